@@ -1,0 +1,27 @@
+# The pneumatic soft arm of the paper (Table 3) and the solver defaults, as ROS 2 parameters
+# shared by every node. SI units throughout; pressures are gauge, in Pa.
+# Every value is validated on load (type, finite, range): see softarm_ros/config.py.
+/**:
+  ros__parameters:
+    arm:
+      length: 0.17                       # L0, m
+      area: 0.6e-3                       # A, m^2
+      second_moment: [3.0e-6, 3.0e-6, 6.0e-6]   # J = diag(I11, I22, I33), m^4
+      youngs_modulus: 350.0e+3           # E, Pa
+      poisson_ratio: 0.48                # nu; G = E / (2 (1 + nu)) = 118.24 kPa
+      density: 1100.0                    # rho, kg/m^3
+      viscosity: 1500.0                  # eta (shear viscosity), Pa s   (eq. 12)
+      chamber_radius: 0.01               # m; A_i = pi r^2 = 3.1416e-4 m^2; 0 = a plain rod
+      chamber_offset: 0.03               # d, m (eq. 10)
+      tip_mass: 0.2                      # m_t, kg
+      # J_t, kg m^2, body frame. The printed value (Table 3) is kept because the paper's runs
+      # used it, but it means a 0.7 m radius of gyration for 0.2 kg, which no real end
+      # effector has (g m^2 would give 1e-4 kg m^2); it slows the arm's bending response.
+      tip_inertia: [0.1, 0.1, 0.2]
+      gravity: [0.0, 0.0, 9.81]          # G, m/s^2, base frame: the arm hangs along +z (paper)
+    solver:
+      n_nodes: 20        # N, spatial steps; the backbone has N + 1 nodes (s = 0 .. L0)
+      dt: 0.001          # time step, s
+      alpha: -0.2        # BDF-alpha (eq. 28), in [-0.5, 0]: -0.5 trapezoidal, 0 BDF2
+      tolerance: 1.0e-8  # shooting residual norm (N and N m) at which a step has converged
+      max_iterations: 30 # Newton iterations per solve before the retry with sub-steps

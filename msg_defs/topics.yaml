@@ -1,0 +1,85 @@
+# The topic contract: the one source of truth for every topic softarm_ros publishes or subscribes.
+# Read by the nodes, the one-process runner, the recorder, replay and the tests (softarm_ros/contract.py).
+# Names are defaults (remappable as usual). QoS: reliability reliable|best_effort, history keep_last|keep_all,
+# durability volatile|transient_local. Units SI; pressures Pa gauge.
+frames:
+  base: softarm_base
+  tip: softarm_tip
+topics:
+  tip_pose:
+    name: /softarm/tip_pose
+    type: geometry_msgs/msg/PoseStamped
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: m (position), unit quaternion x y z w (orientation of the tip section)
+    frame: softarm_base
+    description: tip position r(L) and orientation R(L)
+  tip_twist:
+    name: /softarm/tip_twist
+    type: geometry_msgs/msg/TwistStamped
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: m/s (linear R q), rad/s (angular R omega)
+    frame: softarm_base
+    description: tip velocity, both vectors in the base frame
+  tip_wrench:
+    name: /softarm/tip_wrench
+    type: geometry_msgs/msg/WrenchStamped
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: N (force), N m (torque)
+    frame: softarm_base
+    description: internal wrench at the tip n(L), m(L) (the rod pulling on the tip mass), base frame
+  backbone:
+    name: /softarm/backbone
+    type: geometry_msgs/msg/PoseArray
+    qos: {reliability: reliable, history: keep_last, depth: 5, durability: volatile}
+    units: m, unit quaternions
+    frame: softarm_base
+    description: N + 1 section poses from base to tip
+  pressure_cmd:
+    name: /softarm/pressure_cmd
+    type: std_msgs/msg/Float64MultiArray
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: Pa (gauge), 3 values, layout dimension labelled "chamber"
+    frame: ""
+    description: commanded chamber pressures P1, P2, P3
+  pressure_measured:
+    name: /softarm/pressure_measured
+    type: std_msgs/msg/Float64MultiArray
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: Pa (gauge), 3 values, layout dimension labelled "chamber"
+    frame: ""
+    description: chamber pressures measured by the regulators (bridge) or the emulator
+  setpoint:
+    name: /softarm/setpoint
+    type: trajectory_msgs/msg/MultiDOFJointTrajectory
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: m, m/s, m/s^2 (one point; transforms[0], velocities[0], accelerations[0])
+    frame: softarm_base
+    description: desired tip position, velocity and acceleration
+  disturbance:
+    name: /softarm/disturbance
+    type: geometry_msgs/msg/WrenchStamped
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: N, N m
+    frame: softarm_base
+    description: external tip wrench; header.frame_id softarm_base (base frame) or softarm_tip (body frame)
+  controller_state:
+    name: /softarm/controller_state
+    type: std_msgs/msg/Float64MultiArray
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: SI; layout labels name each value
+    frame: ""
+    description: controller internals for plotting (sigma, e1, e2, F_z, saturation flags), labelled in the layout
+  clock:
+    name: /clock
+    type: rosgraph_msgs/msg/Clock
+    qos: {reliability: best_effort, history: keep_last, depth: 1, durability: volatile}
+    units: s
+    frame: ""
+    description: simulation time published by the simulator
+  diagnostics:
+    name: /diagnostics
+    type: diagnostic_msgs/msg/DiagnosticArray
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: see each key
+    frame: ""
+    description: solver iterations, residual, step time, real-time factor, rejected inputs; bridge link state

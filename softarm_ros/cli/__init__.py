@@ -1,0 +1,66 @@
+"""The ``softarm`` command line: one console script, one module per subcommand.
+
+Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int``. Every error the
+package raises on purpose (:class:`softarm_ros.errors.SoftarmError`) becomes one line on stderr and
+exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..errors import SoftarmError
+
+# subcommand -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "statics": ("softarm_ros.cli.statics", "solve the static shape for given pressures and tip wrench"),
+    "simulate": ("softarm_ros.cli.simulate", "run a scenario in one process (no DDS)"),
+    "bench": ("softarm_ros.cli.bench", "measure solver speed (JSON)"),
+    "plot": ("softarm_ros.cli.plot", "draw the paper's panels for a run (MCAP or CSV)"),
+    "info": ("softarm_ros.cli.info", "summarise an MCAP recording (like ros2 bag info)"),
+    "bag": ("softarm_ros.cli.bag", "recording tools (repair)"),
+    "compare": ("softarm_ros.cli.compare", "re-simulate a recording and compare the tip trajectories"),
+    "bringup": ("softarm_ros.cli.bringup", "start the ROS 2 graph for a scenario, one process per node"),
+    "demo": ("softarm_ros.cli.demo", "the main job: the set-point scenario through the ROS graph"),
+    "regulator-emulator": ("softarm_ros.cli.regulator_emulator", "emulate three pressure regulators"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the argument parser with every subcommand whose module is present."""
+    parser = argparse.ArgumentParser(prog="softarm", description="Pneumatic soft arm: Cosserat model and control")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, (module_name, help_text) in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name == module_name:
+                continue  # not built yet in this version
+            raise
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``softarm``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except SoftarmError as exc:
+        print(f"softarm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"softarm {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,382 @@
+/*
+ * The hot kernel of the Cosserat rod model: the spatial ODE (MODEL-NOTES "The equations"), its
+ * integration base -> tip, the tip residual and the Newton shooting solve. Called through ctypes
+ * from softarm_ros/model/kernel.py; everything else (history, retries, diagnostics) is Python.
+ *
+ * State per node (24 doubles): r[3], R[9] (row-major, columns are d1 d2 d3), n[3], m[3], q[3], w[3].
+ * Strains per node (6 doubles): v[3], u[3].
+ * BDF-alpha history per node (12 doubles): v_h, u_h, q_h, w_h, so that  y_t = c0*y + y_h  (eq. 28).
+ * Frames: r, n, m in the base frame; v, u, q, w in the body frame.
+ *
+ * Spatial scheme: Heun (explicit trapezoid) for r, n, m, q, w and its Lie-group form for R,
+ *   R_{k+1} = R_k exp(ds/2 (u_k + u~_{k+1})),
+ * second order in ds and orthonormal to round-off (exp via Rodrigues' formula).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+typedef struct {
+    int N;               /* spatial steps; N + 1 nodes */
+    double L;            /* reference length L0 */
+    double rhoA;         /* rho * A */
+    double rhoJ[3];      /* rho * diag(I11, I22, I33) */
+    double Kl[3];        /* diag(GA, GA, EA)                 eq. 12 */
+    double Vl[3];        /* diag(eta A, eta A, 3 eta A)      eq. 12 */
+    double Kt[3];        /* diag(E I11, E I22, G I33)        eq. 12 */
+    double Vt[3];        /* diag(3 eta I11, 3 eta I22, eta I33) eq. 12 */
+    double G[3];         /* gravity, base frame */
+    double F[3];         /* chamber forces F_i = P_i A_i      eq. 5 */
+    double p[9];         /* chamber centres p_i (rows), body frame, eq. 10 */
+    double mt;           /* tip mass */
+    double Jt[3];        /* tip inertia, body frame */
+    double Fdis[3];      /* tip disturbance force */
+    double Mdis[3];      /* tip disturbance moment */
+    int dis_body;        /* 1: Fdis, Mdis are in the tip's body frame; 0: base frame */
+    double c0;           /* BDF-alpha c0 (0 in statics) */
+} rod_t;
+
+#define NY 24
+#define NZ 6
+#define NH 12
+
+static inline void cross(const double *a, const double *b, double *c)
+{
+    c[0] = a[1] * b[2] - a[2] * b[1];
+    c[1] = a[2] * b[0] - a[0] * b[2];
+    c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+static inline void matvec(const double *R, const double *x, double *y)
+{
+    y[0] = R[0] * x[0] + R[1] * x[1] + R[2] * x[2];
+    y[1] = R[3] * x[0] + R[4] * x[1] + R[5] * x[2];
+    y[2] = R[6] * x[0] + R[7] * x[1] + R[8] * x[2];
+}
+
+static inline void matTvec(const double *R, const double *x, double *y)
+{
+    y[0] = R[0] * x[0] + R[3] * x[1] + R[6] * x[2];
+    y[1] = R[1] * x[0] + R[4] * x[1] + R[7] * x[2];
+    y[2] = R[2] * x[0] + R[5] * x[1] + R[8] * x[2];
+}
+
+/* out = R * exp(hat(phi)), Rodrigues' formula */
+static void rot_step(const double *R, const double *phi, double *out)
+{
+    double th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2];
+    double a, b;
+    if (th2 < 1e-12) {
+        a = 1.0 - th2 / 6.0 + th2 * th2 / 120.0;
+        b = 0.5 - th2 / 24.0 + th2 * th2 / 720.0;
+    } else {
+        double th = sqrt(th2);
+        a = sin(th) / th;
+        b = (1.0 - cos(th)) / th2;
+    }
+    double K[9] = {0.0, -phi[2], phi[1], phi[2], 0.0, -phi[0], -phi[1], phi[0], 0.0};
+    double E[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double k2 = 0.0;
+            for (int l = 0; l < 3; l++) k2 += K[3 * i + l] * K[3 * l + j];
+            E[3 * i + j] = (i == j ? 1.0 : 0.0) + a * K[3 * i + j] + b * k2;
+        }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            out[3 * i + j] = R[3 * i] * E[j] + R[3 * i + 1] * E[3 + j] + R[3 * i + 2] * E[6 + j];
+}
+
+/* Body-frame pressure couple M_p = sum_i p_i x (F_i e3)   (eq. 5) */
+static void pressure_couple(const rod_t *P, double *Mp)
+{
+    Mp[0] = Mp[1] = Mp[2] = 0.0;
+    for (int i = 0; i < 3; i++) {
+        const double *pi = P->p + 3 * i;
+        /* p x e3 = (p_y, -p_x, 0) */
+        Mp[0] += P->F[i] * pi[1];
+        Mp[1] -= P->F[i] * pi[0];
+    }
+}
+
+/*
+ * The spatial ODE at one node: y' = f(y) given the node's BDF-alpha history h.
+ * Writes dy (the derivative of r, n, m, q, w; the R slot is unused) and z = (v, u).
+ */
+static void rhs(const rod_t *P, const double *y, const double *h, double *dy, double *z)
+{
+    const double *R = y + 3, *n = y + 12, *m = y + 15, *q = y + 18, *w = y + 21;
+    const double *vh = h, *uh = h + 3, *qh = h + 6, *wh = h + 9;
+    const double c0 = P->c0;
+    double nb[3], mb[3], v[3], u[3], vt[3], ut[3], qt[3], wt[3];
+    matTvec(R, n, nb);
+    matTvec(R, m, mb);
+    /* Kelvin-Voigt law solved for the strains (eq. 11-12 with v_t = c0 v + v_h):
+       R^T n = K_l (v - v*) + V_l v_t,  R^T m = K_t u + V_t u_t   (v* = e3, u* = 0) */
+    const double vstar[3] = {0.0, 0.0, 1.0};
+    for (int i = 0; i < 3; i++) {
+        v[i] = (nb[i] + P->Kl[i] * vstar[i] - P->Vl[i] * vh[i]) / (P->Kl[i] + c0 * P->Vl[i]);
+        u[i] = (mb[i] - P->Vt[i] * uh[i]) / (P->Kt[i] + c0 * P->Vt[i]);
+        vt[i] = c0 * v[i] + vh[i];
+        ut[i] = c0 * u[i] + uh[i];
+        qt[i] = c0 * q[i] + qh[i];
+        wt[i] = c0 * w[i] + wh[i];
+    }
+    double *dr = dy, *dn = dy + 12, *dm = dy + 15, *dq = dy + 18, *dw = dy + 21;
+    double t1[3], t2[3], t3[3];
+    /* r' = R v */
+    matvec(R, v, dr);
+    /* q' = v_t - u x q + w x v   (compatibility, MODEL-NOTES; eq. 3b/13 printed signs are wrong) */
+    cross(u, q, t1);
+    cross(w, v, t2);
+    for (int i = 0; i < 3; i++) dq[i] = vt[i] - t1[i] + t2[i];
+    /* w' = u_t - u x w   (compatibility, MODEL-NOTES; eq. 3a/13 erratum) */
+    cross(u, w, t1);
+    for (int i = 0; i < 3; i++) dw[i] = ut[i] - t1[i];
+    /* n' = rhoA R (w x q + q_t) - rhoA G - f_p,   f_p = -(sum F_i) R (u x e3)   (eq. 7-8, 13) */
+    double Fsum = P->F[0] + P->F[1] + P->F[2];
+    cross(w, q, t1);
+    double uxe3[3] = {u[1], -u[0], 0.0};
+    for (int i = 0; i < 3; i++) t2[i] = P->rhoA * (t1[i] + qt[i]) + Fsum * uxe3[i];
+    matvec(R, t2, t3);
+    for (int i = 0; i < 3; i++) dn[i] = t3[i] - P->rhoA * P->G[i];
+    /* m' = R(rhoJ w_t + w x rhoJ w) - r' x n - l_p   (eq. 7, 9, 13; no "r x rhoA G" term: erratum)
+       with -l_p = sum F_i R[(v + u x p_i) x e3 + p_i x (u x e3)] = R[(sum F_i) v x e3 + u x M_p]
+       (Jacobi identity: (u x p) x e3 + p x (u x e3) = u x (p x e3)) */
+    double Jw[3] = {P->rhoJ[0] * w[0], P->rhoJ[1] * w[1], P->rhoJ[2] * w[2]};
+    double Mp[3];
+    pressure_couple(P, Mp);
+    cross(w, Jw, t1);
+    double vxe3[3] = {v[1], -v[0], 0.0};
+    cross(u, Mp, t2);
+    for (int i = 0; i < 3; i++) t3[i] = P->rhoJ[i] * wt[i] + t1[i] + Fsum * vxe3[i] + t2[i];
+    double a[3];
+    matvec(R, t3, a);
+    cross(dr, n, t1);
+    for (int i = 0; i < 3; i++) dm[i] = a[i] - t1[i];
+    z[0] = v[0]; z[1] = v[1]; z[2] = v[2];
+    z[3] = u[0]; z[4] = u[1]; z[5] = u[2];
+}
+
+/* Tip boundary residual (MODEL-NOTES "Boundary conditions"): integrated n(L), m(L) minus
+   n(L) = R_L sum F_i e3 + m_t G + F_dis - m_t R_L (q_t + w x q)
+   m(L) = R_L sum p_i x F_i e3 + M_dis - R_L (J_t w_t + w x J_t w)          (eq. 17 corrected) */
+static void tip_residual(const rod_t *P, const double *yL, const double *hL, double *res)
+{
+    const double *R = yL + 3, *n = yL + 12, *m = yL + 15, *q = yL + 18, *w = yL + 21;
+    const double *qh = hL + 6, *wh = hL + 9;
+    const double c0 = P->c0;
+    double Mp[3], t1[3], t2[3], Fb[3], Mb[3], Fd[3], Md[3];
+    pressure_couple(P, Mp);
+    double qt[3], wt[3], Jw[3];
+    for (int i = 0; i < 3; i++) {
+        qt[i] = c0 * q[i] + qh[i];
+        wt[i] = c0 * w[i] + wh[i];
+        Jw[i] = P->Jt[i] * w[i];
+    }
+    cross(w, q, t1);
+    cross(w, Jw, t2);
+    for (int i = 0; i < 3; i++) {
+        Fb[i] = -P->mt * (qt[i] + t1[i]);
+        Mb[i] = Mp[i] - (P->Jt[i] * wt[i] + t2[i]);
+    }
+    Fb[2] += P->F[0] + P->F[1] + P->F[2];
+    if (P->dis_body) {
+        for (int i = 0; i < 3; i++) {
+            Fb[i] += P->Fdis[i];
+            Mb[i] += P->Mdis[i];
+        }
+        Fd[0] = Fd[1] = Fd[2] = Md[0] = Md[1] = Md[2] = 0.0;
+    } else {
+        memcpy(Fd, P->Fdis, sizeof Fd);
+        memcpy(Md, P->Mdis, sizeof Md);
+    }
+    double nt[3], mtv[3];
+    matvec(R, Fb, nt);
+    matvec(R, Mb, mtv);
+    for (int i = 0; i < 3; i++) {
+        res[i] = n[i] - (nt[i] + P->mt * P->G[i] + Fd[i]);
+        res[3 + i] = m[i] - (mtv[i] + Md[i]);
+    }
+}
+
+/*
+ * Integrate base -> tip from the guess g = (n(0), m(0)) with the base conditions r = 0, R = I,
+ * q = w = 0 (eq. 16). Fills Y (N+1 x 24) and Z (N+1 x 6) when non-NULL; writes the residual.
+ * Returns 0, or 1 if the integration produced a non-finite number.
+ */
+int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y, double *Z, double *res)
+{
+    const int N = P->N;
+    const double ds = P->L / N;
+    double y[NY], yp[NY], d1[NY], d2[NY], z1[NZ], z2[NZ], phi[3];
+    memset(y, 0, sizeof y);
+    y[3] = y[7] = y[11] = 1.0;
+    memcpy(y + 12, g, 6 * sizeof(double));
+    for (int k = 0; k < N; k++) {
+        const double *h0 = hist + (size_t)k * NH, *h1 = hist + (size_t)(k + 1) * NH;
+        rhs(P, y, h0, d1, z1);
+        if (Y) memcpy(Y + (size_t)k * NY, y, sizeof y);
+        if (Z) memcpy(Z + (size_t)k * NZ, z1, sizeof z1);
+        /* predictor */
+        for (int i = 0; i < 3; i++) yp[i] = y[i] + ds * d1[i];
+        for (int i = 12; i < NY; i++) yp[i] = y[i] + ds * d1[i];
+        for (int i = 0; i < 3; i++) phi[i] = ds * z1[3 + i];
+        rot_step(y + 3, phi, yp + 3);
+        rhs(P, yp, h1, d2, z2);
+        /* corrector (trapezoid) */
+        double Rk[9];
+        memcpy(Rk, y + 3, sizeof Rk);
+        for (int i = 0; i < 3; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
+        for (int i = 12; i < NY; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
+        for (int i = 0; i < 3; i++) phi[i] = 0.5 * ds * (z1[3 + i] + z2[3 + i]);
+        rot_step(Rk, phi, y + 3);
+    }
+    rhs(P, y, hist + (size_t)N * NH, d1, z1);
+    if (Y) memcpy(Y + (size_t)N * NY, y, sizeof y);
+    if (Z) memcpy(Z + (size_t)N * NZ, z1, sizeof z1);
+    tip_residual(P, y, hist + (size_t)N * NH, res);
+    for (int i = 0; i < 6; i++)
+        if (!isfinite(res[i])) return 1;
+    return 0;
+}
+
+static double norm6(const double *r)
+{
+    double s = 0.0;
+    for (int i = 0; i < 6; i++) s += r[i] * r[i];
+    return sqrt(s);
+}
+
+/* Solve the 6x6 system A x = b by Gaussian elimination with partial pivoting. Returns 0 or 1 (singular). */
+static int solve6(const double *Ain, const double *b, double *x)
+{
+    double A[36], c[6];
+    memcpy(A, Ain, sizeof A);
+    memcpy(c, b, sizeof c);
+    for (int col = 0; col < 6; col++) {
+        int piv = col;
+        double best = fabs(A[6 * col + col]);
+        for (int r = col + 1; r < 6; r++)
+            if (fabs(A[6 * r + col]) > best) { best = fabs(A[6 * r + col]); piv = r; }
+        if (!(best > 0.0) || !isfinite(best)) return 1;
+        if (piv != col) {
+            for (int j = 0; j < 6; j++) { double t = A[6 * col + j]; A[6 * col + j] = A[6 * piv + j]; A[6 * piv + j] = t; }
+            double t = c[col]; c[col] = c[piv]; c[piv] = t;
+        }
+        for (int r = col + 1; r < 6; r++) {
+            double f = A[6 * r + col] / A[6 * col + col];
+            for (int j = col; j < 6; j++) A[6 * r + j] -= f * A[6 * col + j];
+            c[r] -= f * c[col];
+        }
+    }
+    for (int r = 5; r >= 0; r--) {
+        double s = c[r];
+        for (int j = r + 1; j < 6; j++) s -= A[6 * r + j] * x[j];
+        x[r] = s / A[6 * r + r];
+    }
+    for (int i = 0; i < 6; i++)
+        if (!isfinite(x[i])) return 1;
+    return 0;
+}
+
+/* Forward-difference Jacobian of the residual (column-major in J[6*j + i] = d res_i / d g_j). */
+static int jacobian(const rod_t *P, const double *hist, const double *g, const double *r0, double *J, int *evals)
+{
+    double gp[6], rp[6];
+    for (int j = 0; j < 6; j++) {
+        memcpy(gp, g, sizeof gp);
+        double scale = j < 3 ? 1.0 : P->L;
+        double hstep = 1e-7 * (fabs(g[j]) + 1e-3 * scale + 1e-12);
+        gp[j] += hstep;
+        int bad = sa_integrate(P, hist, gp, NULL, NULL, rp);
+        (*evals)++;
+        if (bad) return 1;
+        for (int i = 0; i < 6; i++) J[6 * i + j] = (rp[i] - r0[i]) / hstep; /* row-major A[i][j] */
+    }
+    return 0;
+}
+
+/*
+ * Newton shooting with a finite-difference Jacobian, Broyden updates between refreshes and an
+ * Armijo backtracking line search. J (row-major 6x6) is reused across calls when *jac_ok is set.
+ * On return g holds the best guess found, Y/Z the matching state and info =
+ * [iterations, residual norm, integrations, jacobians]. Returns 0 converged, 1 iteration limit,
+ * 2 stalled (no descent even with a fresh Jacobian), 3 non-finite integration at the start guess.
+ */
+int sa_solve(const rod_t *P, const double *hist, double *g, double *J, int *jac_ok, double tol, int maxit,
+             double *Y, double *Z, double *info)
+{
+    double r[6], rn[6], dx[6], gn[6], s[6], y6[6], Js[6];
+    int evals = 0, jacs = 0, it = 0, status = 1, fresh = 0;
+    int bad = sa_integrate(P, hist, g, NULL, NULL, r);
+    evals++;
+    if (bad) { info[0] = 0; info[1] = INFINITY; info[2] = evals; info[3] = 0; return 3; }
+    double f = norm6(r);
+    while (f > tol) {
+        if (it >= maxit) { status = 1; goto done; }
+        if (!*jac_ok) {
+            if (jacobian(P, hist, g, r, J, &evals)) { status = 3; goto done; }
+            jacs++;
+            *jac_ok = 1;
+            fresh = 1;
+        }
+        double neg[6];
+        for (int i = 0; i < 6; i++) neg[i] = -r[i];
+        if (solve6(J, neg, dx)) {
+            if (fresh) { status = 2; goto done; }
+            *jac_ok = 0;
+            continue;
+        }
+        double lam = 1.0, fn = INFINITY;
+        int accepted = 0;
+        for (int ls = 0; ls < 12; ls++) {
+            for (int i = 0; i < 6; i++) gn[i] = g[i] + lam * dx[i];
+            int b2 = sa_integrate(P, hist, gn, NULL, NULL, rn);
+            evals++;
+            fn = b2 ? INFINITY : norm6(rn);
+            if (fn <= (1.0 - 1e-4 * lam) * f) { accepted = 1; break; }
+            lam *= 0.5;
+        }
+        it++;
+        if (!accepted) {
+            if (fresh) { status = 2; goto done; }
+            *jac_ok = 0; /* stale Jacobian: refresh and try again */
+            continue;
+        }
+        /* Broyden's good update: J += ((r_n - r) - J s) s^T / (s^T s) */
+        double ss = 0.0;
+        for (int i = 0; i < 6; i++) { s[i] = gn[i] - g[i]; ss += s[i] * s[i]; }
+        if (ss > 0.0) {
+            for (int i = 0; i < 6; i++) {
+                Js[i] = 0.0;
+                for (int j = 0; j < 6; j++) Js[i] += J[6 * i + j] * s[j];
+                y6[i] = (rn[i] - r[i]) - Js[i];
+            }
+            for (int i = 0; i < 6; i++)
+                for (int j = 0; j < 6; j++) J[6 * i + j] += y6[i] * s[j] / ss;
+        }
+        int slow = fn > 0.3 * f;
+        memcpy(g, gn, sizeof gn);
+        memcpy(r, rn, sizeof rn);
+        f = fn;
+        fresh = 0;
+        if (slow) *jac_ok = 0;
+    }
+    status = 0;
+done:
+    sa_integrate(P, hist, g, Y, Z, r);
+    evals++;
+    info[0] = it;
+    info[1] = norm6(r);
+    info[2] = evals;
+    info[3] = jacs;
+    return status;
+}
+
+/* A minimal module object so the shared library is also a valid extension module. */
+static struct PyModuleDef kernel_module = {PyModuleDef_HEAD_INIT, "_kernel",
+                                           "C kernel of the rod model (loaded through ctypes).", -1, NULL};
+
+PyMODINIT_FUNC PyInit__kernel(void) { return PyModule_Create(&kernel_module); }

@@ -1,0 +1,289 @@
+"""The dynamic Cosserat rod of the pneumatic arm: statics and BDF-alpha dynamics solved by shooting.
+
+The spatial ODE, its integration and the Newton solve run in the C kernel (``_kernel.c``); this
+module owns the time history (eq. 28), warm starts, retries and diagnostics.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConditioningError, ConvergenceError
+from . import kernel
+from .kernel import NH, NY, NZ, RodStruct
+from .params import BDFAlpha, RodParameters, SolverSettings
+from .state import Diagnostics, RodState, StepResult, Wrench
+
+__all__ = ["CONDITIONING_LIMIT", "CosseratArm"]
+
+# Beyond this lambda*L, single shooting amplifies round-off by exp(lambda L) > 1e9 and Newton stalls
+# above typical tolerances (MODEL-NOTES, Conditioning of the shooting problem).
+CONDITIONING_LIMIT = 20.0
+
+
+class CosseratArm:
+    """The arm (or any rod): ``statics()``, ``reset()`` to a static initial condition, then ``step()``."""
+
+    def __init__(self, params: RodParameters, solver: SolverSettings | None = None) -> None:
+        self.params = params
+        self.solver = solver or SolverSettings()
+        N = self.solver.n_nodes
+        self._rod = self._make_struct()
+        self._s = np.linspace(0.0, params.length, N + 1)
+        self._zero_hist = np.zeros((N + 1, NH))
+        self._newton = kernel.Solver()
+        self._static_newton = kernel.Solver()
+        self._bdf = BDFAlpha.of(self.solver.dt, self.solver.alpha)
+        self.t = 0.0
+        self.state: RodState | None = None
+        self._g: np.ndarray | None = None  # n(0), m(0) of the last converged step
+        self._g_prev: np.ndarray | None = None
+        self._y1 = self._y2 = self._yd1 = None  # history: y(i-1), y(i-2), y_t(i-1); y = (v, u, q, w)
+        self._dt_last = self.solver.dt
+
+    @classmethod
+    def from_config(cls, p: Mapping[str, Any]) -> CosseratArm:
+        """Build from validated flat parameters (``softarm_ros.config``)."""
+        return cls(RodParameters.from_config(p), SolverSettings.from_config(p))
+
+    # ------------------------------------------------------------------ setup
+    def _make_struct(self) -> RodStruct:
+        p = self.params
+        rod = RodStruct()
+        rod.N = self.solver.n_nodes
+        rod.L = p.length
+        rod.rhoA = p.density * p.area
+        Kl, Kt = p.stiffness
+        Vl, Vt = p.damping
+        for i in range(3):
+            rod.rhoJ[i] = p.density * p.second_moment[i]
+            rod.Kl[i], rod.Kt[i], rod.Vl[i], rod.Vt[i] = Kl[i], Kt[i], Vl[i], Vt[i]
+            rod.G[i] = p.gravity[i]
+            rod.Jt[i] = p.tip_inertia[i]
+        for k, val in enumerate(p.chamber_positions.ravel()):
+            rod.p[k] = val
+        rod.mt = p.tip_mass
+        return rod
+
+    def _set_inputs(self, pressure: Sequence[float], wrench: Wrench | None, c0: float, scale: float = 1.0) -> None:
+        P = np.asarray(pressure, dtype=float)
+        if P.shape != (3,) or not np.all(np.isfinite(P)):
+            raise ValueError(f"pressure must be 3 finite values (Pa), got {pressure!r}")
+        w = wrench or Wrench()
+        F = np.asarray(w.force, dtype=float)
+        M = np.asarray(w.moment, dtype=float)
+        if F.shape != (3,) or M.shape != (3,) or not (np.all(np.isfinite(F)) and np.all(np.isfinite(M))):
+            raise ValueError(f"disturbance must be a finite 3-vector force and moment, got {w!r}")
+        rod = self._rod
+        A_i = self.params.chamber_area
+        for i in range(3):
+            rod.F[i] = scale * P[i] * A_i  # F_i = P_i A_i (eq. 5)
+            rod.Fdis[i] = scale * F[i]
+            rod.Mdis[i] = scale * M[i]
+            rod.G[i] = scale * self.params.gravity[i]
+        rod.dis_body = 1 if w.frame == "body" else 0
+        rod.c0 = c0
+
+    def _result(self, Y: np.ndarray, Z: np.ndarray, t: float, diag: Diagnostics, pressure: Sequence[float]) -> StepResult:
+        N = self.solver.n_nodes
+        Y = Y.copy()
+        Z = Z.copy()
+        state = RodState(
+            t=t,
+            s=self._s,
+            r=Y[:, 0:3],
+            R=Y[:, 3:12].reshape(N + 1, 3, 3),
+            n=Y[:, 12:15],
+            m=Y[:, 15:18],
+            q=Y[:, 18:21],
+            w=Y[:, 21:24],
+            v=Z[:, 0:3],
+            u=Z[:, 3:6],
+        )
+        return StepResult(state=state, diagnostics=diag, pressure=np.array(pressure, dtype=float))
+
+    def _static_guess(self, wrench: Wrench | None) -> np.ndarray:
+        """n(0), m(0) of the straight rod carrying the loads (a starting point for Newton)."""
+        p, rod = self.params, self._rod
+        w = wrench or Wrench()
+        Fsum = rod.F[0] + rod.F[1] + rod.F[2]
+        G = np.array(rod.G[:])
+        nL = np.array([0.0, 0.0, Fsum]) + p.tip_mass * G + np.array(w.force)
+        Mp = np.zeros(3)
+        for i, pi in enumerate(p.chamber_positions):
+            Mp += rod.F[i] * np.cross(pi, [0.0, 0.0, 1.0])
+        mL = Mp + np.array(w.moment)
+        weight = p.density * p.area * p.length * G
+        n0 = nL + weight
+        m0 = mL + np.cross([0.0, 0.0, p.length], nL + 0.5 * weight)
+        return np.concatenate([n0, m0])
+
+    # ------------------------------------------------------------------ statics
+    def _solve_static(self, pressure: Sequence[float], wrench: Wrench | None,
+                      g0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, Diagnostics]:
+        """Static BVP (c0 = 0, no history); load continuation when a direct Newton solve fails."""
+        t0 = time.perf_counter()
+        N = self.solver.n_nodes
+        Y = np.zeros((N + 1, NY))
+        Z = np.zeros((N + 1, NZ))
+        tol, maxit = self.solver.tolerance, self.solver.max_iterations
+        total_it = total_ev = total_jac = 0
+        status = -1
+        residual = float("inf")
+        for increments in (1, 4, 16, 64):
+            g = None
+            ok = True
+            for k in range(1, increments + 1):
+                scale = k / increments
+                self._set_inputs(pressure, wrench, 0.0, scale)
+                if g is None:
+                    g = g0.copy() if (g0 is not None and increments == 1) else self._static_guess(wrench)
+                self._static_newton.invalidate()
+                status = self._static_newton.solve(self._rod, self._zero_hist, g, tol, maxit * 2, Y, Z)
+                info = self._static_newton.info
+                total_it += int(info[0])
+                total_ev += int(info[2])
+                total_jac += int(info[3])
+                residual = float(info[1])
+                if status != 0:
+                    ok = False
+                    break
+            if ok:
+                diag = Diagnostics(True, total_it, residual, time.perf_counter() - t0, 0.0, total_ev, 1, total_jac,
+                                   "" if increments == 1 else f"load continuation in {increments} increments")
+                self._set_inputs(pressure, wrench, 0.0)
+                return g, Y, Z, diag
+        raise ConvergenceError(
+            f"static solve did not converge (residual {residual:.3g} > tolerance {tol:g} after load continuation "
+            f"in 64 increments); the loads may exceed what the rod can carry, or raise solver.max_iterations"
+        )
+
+    def statics(self, pressure: Sequence[float], tip_wrench: Wrench | None = None) -> StepResult:
+        """Solve the static shape for chamber pressures (Pa) and a tip wrench; the dynamic state is untouched."""
+        _, Y, Z, diag = self._solve_static(pressure, tip_wrench)
+        Y[:, 18:24] = 0.0
+        return self._result(Y, Z, self.t, diag, pressure)
+
+    # ------------------------------------------------------------------ dynamics
+    def reset(self, pressure: Sequence[float], disturbance: Wrench | None = None, t: float = 0.0) -> StepResult:
+        """Set the initial condition: the static solution for the initial inputs, at rest (eq. 15-16)."""
+        g, Y, Z, diag = self._solve_static(pressure, disturbance)
+        Y[:, 18:24] = 0.0  # q = w = 0
+        y = np.concatenate([Z, Y[:, 18:24]], axis=1)
+        self._y1 = y
+        self._y2 = y.copy()
+        self._yd1 = np.zeros_like(y)
+        self._g = g.copy()
+        self._g_prev = g.copy()
+        self._newton.invalidate()
+        self.t = float(t)
+        res = self._result(Y, Z, self.t, diag, pressure)
+        self.state = res.state
+        return res
+
+    def _attempt(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, g: np.ndarray,
+                 maxit: int, fresh: bool) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        N = self.solver.n_nodes
+        hist = coef.d1 * yd1 + coef.c1 * y1 + coef.c2 * y2  # y_h of eq. 28: y_t = c0 y + y_h
+        self._rod.c0 = coef.c0
+        Y = np.empty((N + 1, NY))
+        Z = np.empty((N + 1, NZ))
+        if fresh:
+            self._newton.invalidate()
+        status = self._newton.solve(self._rod, hist, g, self.solver.tolerance, maxit, Y, Z)
+        return status, Y, Z, hist, g
+
+    def step(self, pressure: Sequence[float], disturbance: Wrench | None = None) -> StepResult:
+        """Advance one ``solver.dt`` with the inputs at the new time (implicit BDF-alpha, eq. 28)."""
+        if self._y1 is None:
+            raise RuntimeError("call reset() before step()")
+        t0 = time.perf_counter()
+        dt = self.solver.dt
+        coef = self._bdf
+        self._set_inputs(pressure, disturbance, coef.c0)
+        lamL = self.params.lambda_L(coef.c0)
+        maxit = self.solver.max_iterations
+        iters = evals = jacs = 0
+        g_guess = 2.0 * self._g - self._g_prev  # linear extrapolation of n(0), m(0)
+        attempts = [(g_guess, False, maxit), (self._g.copy(), True, 3 * maxit)]
+        last_residual = float("inf")
+        for g, fresh, it_budget in attempts:
+            status, Y, Z, hist, g = self._attempt(coef, self._y1, self._y2, self._yd1, g.copy(), it_budget, fresh)
+            info = self._newton.info
+            iters += int(info[0])
+            evals += int(info[2])
+            jacs += int(info[3])
+            last_residual = float(info[1])
+            if status == 0:
+                y = np.concatenate([Z, Y[:, 18:24]], axis=1)
+                yd = coef.c0 * y + hist
+                self._y2, self._y1, self._yd1 = self._y1, y, yd
+                self._g_prev, self._g = self._g, g
+                diag = Diagnostics(True, iters, last_residual, time.perf_counter() - t0, lamL, evals, 1, jacs)
+                return self._commit(Y, Z, dt, diag, pressure)
+        # Retry with sub-steps: the history at t - delta is interpolated between y(i-1) and y(i-2).
+        for k in (2, 4, 8):
+            out = self._substeps(k, coef, pressure, disturbance)
+            iters += out[3]
+            evals += out[4]
+            jacs += out[5]
+            if out[0] is not None:
+                Y, Z, g = out[0], out[1], out[2]
+                diag = Diagnostics(True, iters, float(self._newton.info[1]), time.perf_counter() - t0, lamL, evals,
+                                   k, jacs, f"converged with {k} sub-steps")
+                self._set_inputs(pressure, disturbance, coef.c0)
+                return self._commit(Y, Z, dt, diag, pressure)
+            last_residual = out[6]
+        self._set_inputs(pressure, disturbance, coef.c0)
+        self._newton.invalidate()
+        msg = (f"step at t = {self.t + dt:.6g} s did not converge: shooting residual {last_residual:.3g} "
+               f"> tolerance {self.solver.tolerance:g} after {iters} Newton iterations and sub-steps of dt/8")
+        if lamL > CONDITIONING_LIMIT:
+            raise ConditioningError(
+                f"{msg}. Cause: the step's boundary value problem is ill-conditioned for single shooting "
+                f"(lambda*L = {lamL:.1f} > {CONDITIONING_LIMIT:g}: solutions grow like exp({lamL:.0f}) along the "
+                "rod). Remedy: a larger solver.dt, more arm.viscosity, or a looser solver.tolerance"
+            )
+        raise ConvergenceError(f"{msg} (lambda*L = {lamL:.1f}); the inputs may change too abruptly: "
+                               "reduce solver.dt or raise solver.max_iterations")
+
+    def _substeps(self, k: int, coef_full: BDFAlpha, pressure: Sequence[float], disturbance: Wrench | None):
+        dt = self.solver.dt
+        delta = dt / k
+        coef = BDFAlpha.of(delta, self.solver.alpha)
+        y1 = self._y1
+        y2 = self._y1 + (delta / dt) * (self._y2 - self._y1)
+        yd1 = self._yd1
+        g = self._g.copy()
+        self._set_inputs(pressure, disturbance, coef.c0)
+        iters = evals = jacs = 0
+        residual = float("inf")
+        for _ in range(k):
+            status, Y, Z, hist, g = self._attempt(coef, y1, y2, yd1, g.copy(), 3 * self.solver.max_iterations, True)
+            info = self._newton.info
+            iters += int(info[0])
+            evals += int(info[2])
+            jacs += int(info[3])
+            residual = float(info[1])
+            if status != 0:
+                self._newton.invalidate()
+                return None, None, None, iters, evals, jacs, residual
+            y = np.concatenate([Z, Y[:, 18:24]], axis=1)
+            yd = coef.c0 * y + hist
+            y2, y1, yd1 = y1, y, yd
+        # The next full step needs y at t - dt, which is exactly the state before the sub-steps.
+        self._y2, self._y1, self._yd1 = self._y1, y1, yd1
+        self._g_prev, self._g = self._g, g
+        self._newton.invalidate()
+        return Y, Z, g, iters, evals, jacs, residual
+
+    def _commit(self, Y: np.ndarray, Z: np.ndarray, dt: float, diag: Diagnostics,
+                pressure: Sequence[float]) -> StepResult:
+        self.t += dt
+        res = self._result(Y, Z, self.t, diag, pressure)
+        self.state = res.state
+        return res
