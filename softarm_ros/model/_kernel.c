@@ -4,13 +4,18 @@
  * from softarm_ros/model/kernel.py; everything else (history, retries, diagnostics) is Python.
  *
  * State per node (24 doubles): r[3], R[9] (row-major, columns are d1 d2 d3), n[3], m[3], q[3], w[3].
- * Strains per node (6 doubles): v[3], u[3].
- * BDF-alpha history per node (12 doubles): v_h, u_h, q_h, w_h, so that  y_t = c0*y + y_h  (eq. 28).
  * Frames: r, n, m in the base frame; v, u, q, w in the body frame.
  *
  * Spatial scheme: Heun (explicit trapezoid) for r, n, m, q, w and its Lie-group form for R,
  *   R_{k+1} = R_k exp(ds/2 (u_k + u~_{k+1})),
  * second order in ds and orthonormal to round-off (exp via Rodrigues' formula).
+ *
+ * Evaluation points: 2N + 1 per integration: the nodes k = 0..N (row k; row N is the tip, used by
+ * the boundary condition) and Heun's predicted point of node k + 1 (row N + 1 + k). Each row has its
+ * history (12 doubles: v_h, u_h, q_h, w_h, so that y_t = c0 y + y_h, eq. 28) and reports its values
+ * S = (v, u, q, w). The caller (rod.py) builds the predicted points' histories from the node's
+ * history and the lagged offset between predicted and node values, which makes a rod at rest an
+ * exact fixed point (dynamics at rest = statics) without adding undamped modes.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -38,7 +43,7 @@ typedef struct {
 } rod_t;
 
 #define NY 24
-#define NZ 6
+#define NS 12 /* stage values v, u, q, w */
 #define NH 12
 
 static inline void cross(const double *a, const double *b, double *c)
@@ -102,7 +107,7 @@ static void pressure_couple(const rod_t *P, double *Mp)
 
 /*
  * The spatial ODE at one node: y' = f(y) given the node's BDF-alpha history h.
- * Writes dy (the derivative of r, n, m, q, w; the R slot is unused) and z = (v, u).
+ * Writes dy (the derivative of r, n, m, q, w; the R slot is unused) and z = (v, u, q, w).
  */
 static void rhs(const rod_t *P, const double *y, const double *h, double *dy, double *z)
 {
@@ -157,6 +162,8 @@ static void rhs(const rod_t *P, const double *y, const double *h, double *dy, do
     for (int i = 0; i < 3; i++) dm[i] = a[i] - t1[i];
     z[0] = v[0]; z[1] = v[1]; z[2] = v[2];
     z[3] = u[0]; z[4] = u[1]; z[5] = u[2];
+    memcpy(z + 6, q, 3 * sizeof(double));
+    memcpy(z + 9, w, 3 * sizeof(double));
 }
 
 /* Tip boundary residual (MODEL-NOTES "Boundary conditions"): integrated n(L), m(L) minus
@@ -203,30 +210,29 @@ static void tip_residual(const rod_t *P, const double *yL, const double *hL, dou
 
 /*
  * Integrate base -> tip from the guess g = (n(0), m(0)) with the base conditions r = 0, R = I,
- * q = w = 0 (eq. 16). Fills Y (N+1 x 24) and Z (N+1 x 6) when non-NULL; writes the residual.
- * Returns 0, or 1 if the integration produced a non-finite number.
+ * q = w = 0 (eq. 16). hist and S have 2N + 1 rows of 12 (see "Evaluation points"). Fills Y
+ * (N+1 x 24) and S when non-NULL; writes the tip residual. Returns 0, or 1 on a non-finite number.
  */
-int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y, double *Z, double *res)
+int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y, double *S, double *res)
 {
     const int N = P->N;
     const double ds = P->L / N;
-    double y[NY], yp[NY], d1[NY], d2[NY], z1[NZ], z2[NZ], phi[3];
+    double y[NY], yp[NY], d1[NY], d2[NY], z1[NS], z2[NS], phi[3], Rk[9];
     memset(y, 0, sizeof y);
     y[3] = y[7] = y[11] = 1.0;
     memcpy(y + 12, g, 6 * sizeof(double));
     for (int k = 0; k < N; k++) {
-        const double *h0 = hist + (size_t)k * NH, *h1 = hist + (size_t)(k + 1) * NH;
-        rhs(P, y, h0, d1, z1);
+        rhs(P, y, hist + (size_t)k * NH, d1, z1);
         if (Y) memcpy(Y + (size_t)k * NY, y, sizeof y);
-        if (Z) memcpy(Z + (size_t)k * NZ, z1, sizeof z1);
+        if (S) memcpy(S + (size_t)k * NS, z1, sizeof z1);
         /* predictor */
         for (int i = 0; i < 3; i++) yp[i] = y[i] + ds * d1[i];
         for (int i = 12; i < NY; i++) yp[i] = y[i] + ds * d1[i];
         for (int i = 0; i < 3; i++) phi[i] = ds * z1[3 + i];
         rot_step(y + 3, phi, yp + 3);
-        rhs(P, yp, h1, d2, z2);
+        rhs(P, yp, hist + (size_t)(N + 1 + k) * NH, d2, z2);
+        if (S) memcpy(S + (size_t)(N + 1 + k) * NS, z2, sizeof z2);
         /* corrector (trapezoid) */
-        double Rk[9];
         memcpy(Rk, y + 3, sizeof Rk);
         for (int i = 0; i < 3; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
         for (int i = 12; i < NY; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
@@ -235,7 +241,7 @@ int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y,
     }
     rhs(P, y, hist + (size_t)N * NH, d1, z1);
     if (Y) memcpy(Y + (size_t)N * NY, y, sizeof y);
-    if (Z) memcpy(Z + (size_t)N * NZ, z1, sizeof z1);
+    if (S) memcpy(S + (size_t)N * NS, z1, sizeof z1);
     tip_residual(P, y, hist + (size_t)N * NH, res);
     for (int i = 0; i < 6; i++)
         if (!isfinite(res[i])) return 1;
@@ -301,12 +307,12 @@ static int jacobian(const rod_t *P, const double *hist, const double *g, const d
 /*
  * Newton shooting with a finite-difference Jacobian, Broyden updates between refreshes and an
  * Armijo backtracking line search. J (row-major 6x6) is reused across calls when *jac_ok is set.
- * On return g holds the best guess found, Y/Z the matching state and info =
+ * On return g holds the best guess found, Y/S the matching state and info =
  * [iterations, residual norm, integrations, jacobians]. Returns 0 converged, 1 iteration limit,
  * 2 stalled (no descent even with a fresh Jacobian), 3 non-finite integration at the start guess.
  */
 int sa_solve(const rod_t *P, const double *hist, double *g, double *J, int *jac_ok, double tol, int maxit,
-             double *Y, double *Z, double *info)
+             double *Y, double *S, double *info)
 {
     double r[6], rn[6], dx[6], gn[6], s[6], y6[6], Js[6];
     int evals = 0, jacs = 0, it = 0, status = 1, fresh = 0;
@@ -366,7 +372,7 @@ int sa_solve(const rod_t *P, const double *hist, double *g, double *J, int *jac_
     }
     status = 0;
 done:
-    sa_integrate(P, hist, g, Y, Z, r);
+    sa_integrate(P, hist, g, Y, S, r);
     evals++;
     info[0] = it;
     info[1] = norm6(r);

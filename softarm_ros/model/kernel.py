@@ -7,9 +7,9 @@ import importlib.util
 
 import numpy as np
 
-__all__ = ["NH", "NY", "NZ", "RodStruct", "Solver", "integrate", "solve"]
+__all__ = ["NH", "NS", "NY", "RodStruct", "Solver", "integrate", "solve"]
 
-NY, NZ, NH = 24, 6, 12  # doubles per node: state, strains, BDF-alpha history
+NY, NS, NH = 24, 12, 12  # doubles: state per node; stage values (v, u, q, w) and history per evaluation
 
 
 class RodStruct(ctypes.Structure):
@@ -63,10 +63,10 @@ def _ptr(a: np.ndarray | None) -> ctypes._Pointer | None:  # type: ignore[name-d
 
 
 def integrate(rod: RodStruct, hist: np.ndarray, g: np.ndarray, Y: np.ndarray | None = None,
-              Z: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+              S: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
     """Integrate base to tip from g = (n(0), m(0)); return (tip residual, finite)."""
     res = np.empty(6)
-    bad = _LIB.sa_integrate(ctypes.byref(rod), _ptr(hist), _ptr(g), _ptr(Y), _ptr(Z), _ptr(res))
+    bad = _LIB.sa_integrate(ctypes.byref(rod), _ptr(hist), _ptr(g), _ptr(Y), _ptr(S), _ptr(res))
     return res, bad == 0
 
 
@@ -83,15 +83,15 @@ class Solver:
         self._jac_ok.value = 0
 
     def solve(self, rod: RodStruct, hist: np.ndarray, g: np.ndarray, tol: float, maxit: int,
-              Y: np.ndarray, Z: np.ndarray) -> int:
+              Y: np.ndarray, S: np.ndarray) -> int:
         """Run the Newton shooting solve in place on g; return the kernel's status (0 = converged)."""
         return _LIB.sa_solve(ctypes.byref(rod), _ptr(hist), _ptr(g), _ptr(self.J), ctypes.byref(self._jac_ok),
-                             float(tol), int(maxit), _ptr(Y), _ptr(Z), _ptr(self.info))
+                             float(tol), int(maxit), _ptr(Y), _ptr(S), _ptr(self.info))
 
 
 def solve(rod: RodStruct, hist: np.ndarray, g: np.ndarray, tol: float, maxit: int, Y: np.ndarray,
-          Z: np.ndarray) -> tuple[int, np.ndarray]:
+          S: np.ndarray) -> tuple[int, np.ndarray]:
     """One-shot solve with a fresh Jacobian; return (status, info)."""
     s = Solver()
-    status = s.solve(rod, hist, g, tol, maxit, Y, Z)
+    status = s.solve(rod, hist, g, tol, maxit, Y, S)
     return status, s.info.copy()

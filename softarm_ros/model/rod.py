@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import ConditioningError, ConvergenceError
 from . import kernel
-from .kernel import NH, NY, NZ, RodStruct
+from .kernel import NH, NS, NY, RodStruct
 from .params import BDFAlpha, RodParameters, SolverSettings
 from .state import Diagnostics, RodState, StepResult, Wrench
 
@@ -34,7 +34,7 @@ class CosseratArm:
         N = self.solver.n_nodes
         self._rod = self._make_struct()
         self._s = np.linspace(0.0, params.length, N + 1)
-        self._zero_hist = np.zeros((N + 1, NH))
+        self._zero_hist = np.zeros((2 * N + 1, NH))  # one history row per ODE evaluation point
         self._newton = kernel.Solver()
         self._static_newton = kernel.Solver()
         self._bdf = BDFAlpha.of(self.solver.dt, self.solver.alpha)
@@ -42,7 +42,10 @@ class CosseratArm:
         self.state: RodState | None = None
         self._g: np.ndarray | None = None  # n(0), m(0) of the last converged step
         self._g_prev: np.ndarray | None = None
-        self._y1 = self._y2 = self._yd1 = None  # history: y(i-1), y(i-2), y_t(i-1); y = (v, u, q, w)
+        # eq. 28 history of the node values y = (v, u, q, w): y(i-1), y(i-2), y_t(i-1); and the offset
+        # of Heun's predicted points from their nodes at the last solve (see _history)
+        self._y1 = self._y2 = self._yd1 = None
+        self._offset: np.ndarray | None = None
         self._dt_last = self.solver.dt
 
     @classmethod
@@ -88,10 +91,11 @@ class CosseratArm:
         rod.dis_body = 1 if w.frame == "body" else 0
         rod.c0 = c0
 
-    def _result(self, Y: np.ndarray, Z: np.ndarray, t: float, diag: Diagnostics, pressure: Sequence[float]) -> StepResult:
+    def _result(self, Y: np.ndarray, S: np.ndarray, t: float, diag: Diagnostics,
+                pressure: Sequence[float]) -> StepResult:
         N = self.solver.n_nodes
         Y = Y.copy()
-        Z = Z.copy()
+        Z = S[: N + 1, 0:6].copy()  # values at the nodes
         state = RodState(
             t=t,
             s=self._s,
@@ -129,7 +133,7 @@ class CosseratArm:
         t0 = time.perf_counter()
         N = self.solver.n_nodes
         Y = np.zeros((N + 1, NY))
-        Z = np.zeros((N + 1, NZ))
+        Z = np.zeros((2 * N + 1, NS))
         tol, maxit = self.solver.tolerance, self.solver.max_iterations
         total_it = total_ev = total_jac = 0
         status = -1
@@ -173,7 +177,9 @@ class CosseratArm:
         """Set the initial condition: the static solution for the initial inputs, at rest (eq. 15-16)."""
         g, Y, Z, diag = self._solve_static(pressure, disturbance)
         Y[:, 18:24] = 0.0  # q = w = 0
-        y = np.concatenate([Z, Y[:, 18:24]], axis=1)
+        Z[:, 6:12] = 0.0
+        y = Z[: self.solver.n_nodes + 1].copy()
+        self._offset = self._offset_of(Z)
         self._y1 = y
         self._y2 = y.copy()
         self._yd1 = np.zeros_like(y)
@@ -185,13 +191,30 @@ class CosseratArm:
         self.state = res.state
         return res
 
+    def _offset_of(self, S: np.ndarray) -> np.ndarray:
+        """Values at Heun's predicted points minus those at their nodes (rows N+1.. vs 1..N)."""
+        N = self.solver.n_nodes
+        return S[N + 1 :] - S[1 : N + 1]
+
+    def _history(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray) -> np.ndarray:
+        """The y_h of eq. 28 (y_t = c0 y + y_h) for all 2N + 1 evaluation points.
+
+        Nodes: BDF-alpha on the node values. A predicted point of node k + 1 takes the node's rate
+        plus the implicit-Euler rate of its offset from the node, y_t~ = y_t(k+1) + (delta - delta_prev)/dt
+        ... with c0 in place of 1/dt so that it is linear in the point's own value:
+        y_h~ = y_h(k+1) - c0 delta_prev. At rest delta = delta_prev, every rate is zero, and the static
+        solution is an exact fixed point of the dynamic scheme (MODEL-NOTES number 7).
+        """
+        node = coef.d1 * yd1 + coef.c1 * y1 + coef.c2 * y2
+        return np.concatenate([node, node[1:] - coef.c0 * self._offset], axis=0)
+
     def _attempt(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, g: np.ndarray,
                  maxit: int, fresh: bool) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         N = self.solver.n_nodes
-        hist = coef.d1 * yd1 + coef.c1 * y1 + coef.c2 * y2  # y_h of eq. 28: y_t = c0 y + y_h
+        hist = self._history(coef, y1, y2, yd1)
         self._rod.c0 = coef.c0
         Y = np.empty((N + 1, NY))
-        Z = np.empty((N + 1, NZ))
+        Z = np.empty((2 * N + 1, NS))
         if fresh:
             self._newton.invalidate()
         status = self._newton.solve(self._rod, hist, g, self.solver.tolerance, maxit, Y, Z)
@@ -203,6 +226,7 @@ class CosseratArm:
             raise RuntimeError("call reset() before step()")
         t0 = time.perf_counter()
         dt = self.solver.dt
+        N1 = self.solver.n_nodes + 1
         coef = self._bdf
         self._set_inputs(pressure, disturbance, coef.c0)
         lamL = self.params.lambda_L(coef.c0)
@@ -219,9 +243,10 @@ class CosseratArm:
             jacs += int(info[3])
             last_residual = float(info[1])
             if status == 0:
-                y = np.concatenate([Z, Y[:, 18:24]], axis=1)
-                yd = coef.c0 * y + hist
+                y = Z[: N1].copy()
+                yd = coef.c0 * y + hist[: N1]
                 self._y2, self._y1, self._yd1 = self._y1, y, yd
+                self._offset = self._offset_of(Z)
                 self._g_prev, self._g = self._g, g
                 diag = Diagnostics(True, iters, last_residual, time.perf_counter() - t0, lamL, evals, 1, jacs)
                 return self._commit(Y, Z, dt, diag, pressure)
@@ -253,6 +278,8 @@ class CosseratArm:
 
     def _substeps(self, k: int, coef_full: BDFAlpha, pressure: Sequence[float], disturbance: Wrench | None):
         dt = self.solver.dt
+        N1 = self.solver.n_nodes + 1
+        offset0 = self._offset.copy()
         delta = dt / k
         coef = BDFAlpha.of(delta, self.solver.alpha)
         y1 = self._y1
@@ -271,10 +298,12 @@ class CosseratArm:
             residual = float(info[1])
             if status != 0:
                 self._newton.invalidate()
+                self._offset = offset0
                 return None, None, None, iters, evals, jacs, residual
-            y = np.concatenate([Z, Y[:, 18:24]], axis=1)
-            yd = coef.c0 * y + hist
+            y = Z[: N1].copy()
+            yd = coef.c0 * y + hist[: N1]
             y2, y1, yd1 = y1, y, yd
+            self._offset = self._offset_of(Z)
         # The next full step needs y at t - dt, which is exactly the state before the sub-steps.
         self._y2, self._y1, self._yd1 = self._y1, y1, yd1
         self._g_prev, self._g = self._g, g
