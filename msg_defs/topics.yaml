@@ -83,3 +83,10 @@ topics:
     units: see each key
     frame: ""
     description: solver iterations, residual, step time, real-time factor, rejected inputs; bridge link state
+  estop:
+    name: /softarm/estop
+    type: std_msgs/msg/Bool
+    qos: {reliability: reliable, history: keep_last, depth: 1, durability: transient_local}
+    units: "true = emergency stop asserted"
+    frame: ""
+    description: latched emergency stop; the regulator bridge vents and refuses commands while asserted, until its reset service

@@ -91,6 +91,43 @@ SPECS: dict[str, Spec] = {
     "solver.alpha": Spec("float", -0.5, 0.0, unit="", doc="BDF-alpha parameter (eq. 28)"),
     "solver.tolerance": Spec("float", 0.0, 1.0, lo_open=True, unit="N, N m", doc="shooting residual norm"),
     "solver.max_iterations": Spec("int", 1, 10000, unit="", doc="Newton iterations per solve"),
+    # --- the simulator node (softarm_ros/nodes/simulator.py, issue 4) ---
+    "simulator.mode": Spec("str", choices=("realtime", "fast", "lockstep"), unit="",
+                           doc="realtime (paced by the wall clock), fast (as fast as possible), lockstep "
+                               "(each step waits for the controller's command for that step)"),
+    "simulator.rate_factor": Spec("float", 0.0, 100.0, lo_open=True, unit="", doc="sim seconds per wall second "
+                                  "in realtime mode"),
+    "simulator.input": Spec("str", choices=("pressure_cmd", "pressure_measured"), unit="",
+                            doc="which pressures drive the model: the commands or the bridge's measurements"),
+    "simulator.command_timeout": Spec("float", 0.0, 3600.0, unit="s", doc="sim time the last command is held "
+                                      "when commands stop arriving; then the chambers vent to zero"),
+    "simulator.lockstep_timeout": Spec("float", 0.0, 3600.0, lo_open=True, unit="s",
+                                       doc="lockstep: wall time to wait for a step's command before the step "
+                                           "goes ahead with the held command"),
+    "simulator.initial_pressure": Spec("vec", 0.0, None, unit="Pa", doc="pressures of the initial static state "
+                                       "and of the command held until the first one arrives"),
+    "simulator.max_pressure": Spec("float", 0.0, 1.0e7, lo_open=True, unit="Pa",
+                                   doc="commands above this (gauge) are rejected as over-limit"),
+    "simulator.duration": Spec("float", 0.0, None, unit="s", doc="sim time at which the simulator stops and "
+                               "exits; 0 runs until stopped"),
+    "simulator.backbone_every": Spec("int", 1, 100000, unit="steps", doc="publish the backbone every n steps"),
+    "simulator.diagnostics_period": Spec("float", 0.0, 3600.0, lo_open=True, unit="s",
+                                         doc="sim time between /diagnostics messages"),
+    "simulator.wait_for_command": Spec("bool", unit="", doc="hold the initial state (republishing it) until "
+                                       "the first command arrives, then start the clock"),
+    "simulator.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be subscribed to "
+                                          "every simulator topic before the clock starts; empty: none"),
+    "simulator.scenario": Spec("str", unit="", doc="scenario file whose disturbance schedule the simulator "
+                               "applies (empty: none; the disturbance topic adds to it)"),
+    # --- the controller and trajectory nodes (issue 4) ---
+    "controller_node.sync": Spec("str", choices=("latest", "exact"), unit="",
+                                 doc="set-point used for the state of t_k: the newest one (latest), or "
+                                     "wait for the one stamped t_k (exact, lockstep)"),
+    "trajectory_node.scenario": Spec("str", unit="", doc="scenario file whose trajectory section is published"),
+    "trajectory_node.section": Spec("str", unit="", doc="the trajectory section as inline YAML (used when "
+                                    "trajectory_node.scenario is empty)"),
+    "trajectory_node.rate": Spec("float", 0.0, 1e5, lo_open=True, unit="Hz",
+                                 doc="publishing rate without sim time (with /clock: one set-point per tick)"),
 }
 
 
@@ -255,3 +292,55 @@ def apply_sets(params: Mapping[str, Any], items: Iterable[str]) -> dict[str, Any
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
+
+
+# --- the controller (issue 3; defaults in config/controller.yaml, MODEL-NOTES "The control law in one frame") ---
+SPECS.update(
+    {
+        "controller.c1": Spec("float", 0.0, 1e6, unit="", doc="sliding surface weight of e1 (eq. 19)"),
+        "controller.c2": Spec("float", 0.0, 1e6, lo_open=True, unit="s", doc="sliding surface weight of e2 (eq. 19)"),
+        "controller.c3": Spec("float", 0.0, 1e6, unit="1/s", doc="sliding surface weight of the integral of e1"),
+        "controller.k1": Spec("float", 0.0, 1e7, unit="1/s", doc="reaching law gain on sigma (eq. 23)"),
+        "controller.k2": Spec("float", 0.0, 1e7, unit="", doc="reaching law gain on sat(sigma/phi) (eq. 23)"),
+        "controller.phi": Spec("float", 0.0, 1e6, lo_open=True, unit="m", doc="boundary layer of sat (eq. 21)"),
+        "controller.saturation": Spec("str", choices=("printed", "clip"), doc="eq. 21 as printed, or clip(sigma/phi)"),
+        "controller.rate": Spec("float", 0.0, 1e5, lo_open=True, unit="Hz", doc="controller update rate"),
+        "controller.p_min": Spec("float", -1e5, 1e6, unit="Pa", doc="lowest chamber pressure command (gauge)"),
+        "controller.p_max": Spec("float", -1e5, 1e6, unit="Pa", doc="highest chamber pressure command (gauge)"),
+        "controller.slew_rate": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max command change rate"),
+        "controller.allocation": Spec("str", choices=("equal", "orientation_hold"), doc="eq. 27, or F_z + tip moment"),
+        "controller.force_source": Spec("str", choices=("plant", "estimate"), doc="where n_L comes from"),
+        "controller.kp_theta": Spec("float", 0.0, 1e6, unit="1/s^2", doc="orientation hold: tilt stiffness"),
+        "controller.kd_theta": Spec("float", 0.0, 1e4, unit="1/s", doc="orientation hold: tilt damping"),
+        "controller.projection": Spec("str", choices=("base_z", "tip_axis"),
+                                      doc="axial force from F_p: F_p,z / (R_L e3)_z, or (R_L^T F_p)_z"),
+    }
+)
+SPECS.update(
+    {
+        # --- the regulator bridge (issue 6; softarm_ros/hil/, config/bridge.yaml) ---
+        "bridge.transport": Spec("str", choices=("serial", "modbus_tcp", "modbus_rtu"),
+                                 doc="link to the regulators: the line protocol on a serial port, or Modbus"),
+        "bridge.port": Spec("str", doc="serial port (line protocol or Modbus RTU), e.g. /dev/ttyACM0"),
+        "bridge.baud": Spec("int", 50, 12_000_000, unit="bit/s", doc="serial baud rate (8N1)"),
+        "bridge.reply_timeout": Spec("float", 0.0, 5.0, lo_open=True, unit="s", doc="wait for one reply"),
+        "bridge.rate": Spec("float", 0.0, 5000.0, lo_open=True, unit="Hz",
+                            doc="device cycle rate (one exchange, one measured message per cycle)"),
+        "bridge.p_max": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa",
+                             doc="highest chamber pressure; commands above are rejected, output clamped"),
+        "bridge.slew": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max change of a sent pressure"),
+        "bridge.watchdog_timeout": Spec("float", 0.0, 60.0, lo_open=True, unit="s",
+                                        doc="vent when no valid command arrives for this long"),
+        "bridge.lost_after": Spec("int", 1, 1000, doc="failed exchanges in a row that mean the device is lost"),
+        "bridge.backoff_min": Spec("float", 0.0, 60.0, lo_open=True, unit="s", doc="first reconnect delay"),
+        "bridge.backoff_max": Spec("float", 0.0, 600.0, lo_open=True, unit="s", doc="reconnect delay cap"),
+        "bridge.diagnostics_rate": Spec("float", 0.0, 100.0, lo_open=True, unit="Hz", doc="/diagnostics rate"),
+        "bridge.modbus.host": Spec("str", doc="Modbus TCP host"),
+        "bridge.modbus.port": Spec("int", 0, 65535, doc="Modbus TCP port"),
+        "bridge.modbus.unit": Spec("int", 0, 247, doc="Modbus unit (device) id"),
+        "bridge.modbus.setpoint_register": Spec("int", 0, 65533, doc="first of 3 set-point holding registers"),
+        "bridge.modbus.measured_register": Spec("int", 0, 65533, doc="first of 3 measured holding registers"),
+        "bridge.modbus.vent_register": Spec("int", -1, 65535, doc="register written 1 to vent (-1: none)"),
+        "bridge.modbus.scale": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa/count", doc="register scaling"),
+    }
+)

@@ -1,0 +1,39 @@
+# The PID sliding-mode tip controller (paper section 3, eq. 18-21 and 27; MODEL-NOTES
+# "The control law in one frame"), as ROS 2 parameters. SI units; pressures are gauge, in Pa.
+# The controller's model (tip mass, gravity, chamber areas and offsets, stiffness for the n_L
+# estimate) is the nominal arm of config/arm.yaml. Every value is validated (softarm_ros/config.py).
+/**:
+  ros__parameters:
+    controller:
+      # sliding surface sigma = c1 e1 + c2 e2 + c3 int(e1) dt (eq. 19), the paper's gains (section 5.2)
+      c1: 5.0
+      c2: 0.1            # s
+      c3: 1.0            # 1/s
+      # reaching law sigma_dot = -k1 sigma - k2 sat(sigma/phi) (eq. 23)
+      k1: 500.0
+      k2: 500.0
+      phi: 10.0
+      # "printed": eq. 21 as printed (returns sigma itself inside |sigma| < phi, sgn beyond);
+      # "clip": the usual clip(sigma/phi, -1, 1)
+      saturation: printed
+      rate: 1000.0       # Hz, the controller's own update rate (held between updates)
+      # limits applied to every command; the integral is frozen while the axial force is saturated
+      p_min: 0.0         # Pa
+      p_max: 100000.0    # Pa (1 bar)
+      slew_rate: 1.0e+7  # Pa/s per chamber (10 kPa per ms)
+      # "equal": the paper's equal pressures (eq. 27); "orientation_hold": F_z and the tip moment
+      # (M_x, M_y) allocated together through the 3x3 chamber map, holding the tip axis along +z
+      allocation: equal
+      # where the tip internal force n_L comes from: "plant" (the simulated state, as the paper) or
+      # "estimate" (Kelvin-Voigt axial estimate from the measured tip pose and velocity)
+      force_source: plant
+      # orientation hold: commanded tip angular acceleration -kp_theta theta - kd_theta omega
+      kp_theta: 400.0    # 1/s^2
+      kd_theta: 40.0     # 1/s
+      # how the axial chamber force F_z is taken from the commanded tip force F_p (eq. 20, 27):
+      # "base_z": F_z = F_p,z / (R_L e3)_z, so the tip height follows the law whatever the tilt
+      #           (extension mode controls z; lateral errors, which no axial force can correct, are
+      #           kept out of the pressures);
+      # "tip_axis": F_z = (R_L^T F_p)_z as MODEL-NOTES writes it (identical while the tip is straight,
+      #           but a tilted tip then projects the lateral errors into the pressures)
+      projection: base_z

@@ -1,0 +1,24 @@
+# Defaults of the ROS nodes' own parameters (softarm_ros/nodes/, issue 4). Every value is validated
+# against softarm_ros/config.py SPECS; scenario files and `--ros-args -p` override them.
+/**:
+  ros__parameters:
+    simulator:
+      mode: realtime            # realtime | fast | lockstep
+      rate_factor: 1.0          # sim s per wall s (realtime mode)
+      input: pressure_cmd       # pressure_cmd | pressure_measured (from the regulator bridge)
+      command_timeout: 0.5      # s of sim time the last command is held, then the chambers vent to zero
+      lockstep_timeout: 2.0     # s of wall time a lockstep step waits for its command
+      initial_pressure: [0.0, 0.0, 0.0]   # Pa gauge
+      max_pressure: 100000.0    # Pa gauge; commands above are rejected (over-limit)
+      duration: 0.0             # s of sim time, then the simulator exits; 0 = until stopped
+      backbone_every: 10        # steps between backbone messages
+      diagnostics_period: 0.1   # s of sim time between /diagnostics messages
+      wait_for_command: true    # hold S_0 until the first command arrives (the controller is up), then start
+      wait_for_subscriber: ""   # node that must be subscribed (matched) to every simulator topic before the start
+      scenario: ""              # scenario file: its disturbance schedule is applied (topic adds to it)
+    controller_node:
+      sync: latest              # latest | exact (lockstep: wait for the set-point of the state's time)
+    trajectory_node:
+      scenario: ""              # scenario file whose trajectory section is published
+      section: ""               # inline YAML trajectory section when no scenario is given; empty: hold home
+      rate: 1000.0              # Hz without sim time; with /clock one set-point per tick

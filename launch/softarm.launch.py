@@ -1,0 +1,56 @@
+"""ros2 launch softarm_ros softarm.launch.py scenario:=SCENARIO.yaml [mode:=realtime|fast|lockstep]
+[duration:=S] [rate_factor:=F] [record:=FILE.mcap]
+
+What ``softarm bringup`` does, for users with ``ros2 launch``: the simulator, controller and trajectory
+nodes (and the recorder with ``record:=``), each node's parameters built from the scenario by the same
+function bringup uses (``softarm_ros.cli.bringup.node_parameters``). When the simulator exits (the run
+reached its duration) or any node dies, the whole launch shuts down. Keep DDS on loopback as this
+package does: ``export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` before launching.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, ExecuteProcess, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def _nodes(context, *args, **kwargs):
+    from softarm_ros.cli.bringup import node_parameters
+
+    def arg(name):
+        return LaunchConfiguration(name).perform(context)
+
+    duration = float(arg("duration")) if arg("duration") else None
+    params = node_parameters(arg("scenario"), duration=duration, mode=arg("mode"),
+                             rate_factor=float(arg("rate_factor")))
+    actions = []
+    record = arg("record")
+    if record:
+        from softarm_ros.nodes.recorder import NODE_NAME, command
+
+        params["simulator"]["simulator.wait_for_subscriber"] = NODE_NAME
+        actions.append(ExecuteProcess(cmd=command(record, scenario=arg("scenario")), output="screen",
+                                      sigterm_timeout="20"))
+    nodes = {name: Node(package="softarm_ros", executable=name, name=name, output="screen",
+                        parameters=[params[name]])
+             for name in ("trajectory", "controller", "simulator")}
+    actions += list(nodes.values())
+    for node in nodes.values():
+        actions.append(RegisterEventHandler(OnProcessExit(
+            target_action=node, on_exit=[EmitEvent(event=Shutdown(reason="a softarm node exited"))])))
+    return actions
+
+
+def generate_launch_description():
+    """Return the launch description of the softarm graph for one scenario."""
+    return LaunchDescription([
+        DeclareLaunchArgument("scenario", description="scenario file (closed loop)"),
+        DeclareLaunchArgument("mode", default_value="realtime", choices=["realtime", "fast", "lockstep"],
+                              description="simulator pacing"),
+        DeclareLaunchArgument("duration", default_value="", description="sim seconds (default: the scenario's)"),
+        DeclareLaunchArgument("rate_factor", default_value="1.0", description="sim s per wall s (realtime)"),
+        DeclareLaunchArgument("record", default_value="", description="MCAP file to record to (empty: none)"),
+        OpaqueFunction(function=_nodes),
+    ])

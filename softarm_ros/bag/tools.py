@@ -1,0 +1,131 @@
+"""Inspect and repair recordings: :func:`info` (like ``ros2 bag info``) and :func:`repair`."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import BagError
+from .reader import BagReader
+from .writer import BagWriter
+
+__all__ = ["BagInfo", "RepairReport", "TopicSummary", "format_info", "info", "repair"]
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    """One topic of a recording."""
+
+    name: str
+    type: str
+    count: int
+    rate_hz: float
+    serialization_format: str
+    qos: str  # e.g. "reliable, keep_last(10), volatile"
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """What ``softarm info`` prints."""
+
+    path: str
+    size_bytes: int
+    complete: bool
+    truncated_bytes: int
+    profile: str
+    library: str
+    start_ns: int
+    end_ns: int
+    duration_s: float
+    message_count: int
+    topics: list[TopicSummary] = field(default_factory=list)
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+
+
+def info(path: str | os.PathLike[str]) -> BagInfo:
+    """Summarise a recording: duration, topics, types, counts, rates, metadata."""
+    with BagReader(path) as reader:
+        duration = reader.duration_ns * 1e-9
+        topics = []
+        for t in sorted(reader.topics.values(), key=lambda t: t.name):
+            rate = (t.count - 1) / duration if duration > 0 and t.count > 1 else 0.0
+            qos = ", ".join(f"{q.reliability}, {q.history}({q.depth}), {q.durability}" for q in t.offered_qos[:1])
+            topics.append(TopicSummary(t.name, t.type, t.count, rate, t.serialization_format, qos or "-"))
+        return BagInfo(
+            path=str(path), size_bytes=reader.size, complete=reader.complete, truncated_bytes=reader.truncated_bytes,
+            profile=reader.profile, library=reader.library, start_ns=reader.start_ns, end_ns=reader.end_ns,
+            duration_s=duration, message_count=reader.message_count, topics=topics, metadata=list(reader.metadata),
+        )
+
+
+def format_info(bag: BagInfo, metadata_values: bool = False) -> str:
+    """Return the summary as text, laid out like ``ros2 bag info``."""
+    state = "complete (summary and index)" if bag.complete else (
+        f"UNFINISHED (no summary; {bag.truncated_bytes} trailing bytes unreadable) - see softarm bag repair")
+    lines = [
+        f"Files:             {bag.path}",
+        f"Bag size:          {bag.size_bytes / 1024**2:.3f} MiB",
+        "Storage id:        mcap",
+        f"Profile:           {bag.profile}   (writer: {bag.library})",
+        f"State:             {state}",
+        f"Duration:          {bag.duration_s:.3f} s",
+        f"Start:             {bag.start_ns / 1e9:.9f} s",
+        f"End:               {bag.end_ns / 1e9:.9f} s",
+        f"Messages:          {bag.message_count}",
+        "Topic information:",
+    ]
+    width = max((len(t.name) for t in bag.topics), default=10)
+    for t in bag.topics:
+        lines.append(f"  {t.name:<{width}}  {t.type:<45} {t.count:>8} msgs  {t.rate_hz:9.2f} Hz  "
+                     f"{t.serialization_format}  [{t.qos}]")
+    if bag.metadata:
+        lines.append("Metadata:")
+        for name, values in bag.metadata:
+            if name == "rosbag2" and not metadata_values:
+                lines.append("  rosbag2: serialized_metadata (rosbag2 bag metadata, version in the YAML)")
+                continue
+            lines.append(f"  {name}:")
+            for k, v in values.items():
+                text = v if metadata_values or len(v) <= 80 and "\n" not in v else (
+                    v.splitlines()[0][:60] + f" ... ({len(v)} chars)")
+                lines.append(f"    {k}: {text}")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class RepairReport:
+    """What :func:`repair` did."""
+
+    source_complete: bool
+    messages: int
+    topics: int
+    metadata_records: int
+    dropped_tail_bytes: int
+
+
+def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression: str = "zstd") -> RepairReport:
+    """Rewrite a (possibly unfinished) recording as a complete, indexed one: every readable message kept."""
+    if Path(src).resolve() == Path(dst).resolve():
+        raise BagError(f"repair writes a new file: output {dst} is the input")
+    with BagReader(src) as reader, BagWriter(dst, compression=compression, overwrite=True) as writer:
+        topics = reader.topics
+        for t in topics.values():
+            qos_text = None
+            for name, ch in reader._channels.items():  # the original offered_qos_profiles text, verbatim
+                if name in t.channel_ids:
+                    qos_text = ch.metadata.get("offered_qos_profiles")
+                    break
+            writer.add_topic(t.name, t.type, offered_qos=qos_text if qos_text is not None else t.offered_qos,
+                             type_hash_=t.type_hash, schema=t.schema, schema_encoding=t.schema_encoding or "ros2msg",
+                             serialization_format=t.serialization_format or "cdr")
+        kept = 0
+        for name, values in reader.metadata:
+            if name != "rosbag2":
+                writer.add_metadata(name, values)
+                kept += 1
+        count = 0
+        for m in reader.messages():
+            writer.write(m.topic, m.data, m.log_time, m.publish_time, m.sequence)
+            count += 1
+        return RepairReport(reader.complete, count, len(topics), kept, reader.truncated_bytes)

@@ -1,0 +1,28 @@
+"""``softarm bag repair IN.mcap OUT.mcap``: rewrite an unfinished recording complete and indexed."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..bag.tools import repair
+from ..bag.writer import COMPRESSIONS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the ``softarm bag`` tools."""
+    sub = parser.add_subparsers(dest="tool", metavar="TOOL")
+    sub.required = True
+    p = sub.add_parser("repair", help="rewrite a recording (e.g. after a crash) with summary and index")
+    p.add_argument("input", help="the recording to repair")
+    p.add_argument("output", help="the repaired file to write")
+    p.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd", help="chunk compression")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the chosen tool."""
+    report = repair(args.input, args.output, compression=args.compression)
+    state = "was complete" if report.source_complete else (
+        f"was unfinished ({report.dropped_tail_bytes} torn bytes at the end dropped)")
+    print(f"{args.output}: {report.messages} messages on {report.topics} topics, "
+          f"{report.metadata_records} metadata records; the input {state}")
+    return 0

@@ -1,0 +1,323 @@
+"""``softarm bringup SCENARIO.yaml``: the ROS 2 graph of a scenario, one process per node, over real DDS.
+
+Starts the simulator, controller and trajectory nodes (``python -m softarm_ros.nodes.<name> --ros-args
+--params-file ...``, the parameters built from the scenario) and, with ``--record``, the recorder first;
+forwards every node's log lines prefixed with its name; ends when the simulator reaches the duration
+(it exits 0), or on Ctrl-C/SIGTERM, by stopping the nodes with SIGINT (the recorder last, so that the
+file is complete). A node that dies on its own stops the rest, and bringup exits 1 with that node's
+last log lines. DDS stays on loopback with a domain of this run (:func:`softarm_ros.rosenv.local_ros_env`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ..errors import SoftarmError
+from ..rosenv import local_ros_env
+
+__all__ = ["GraphResult", "NodeProcess", "add_arguments", "node_parameters", "run", "run_graph"]
+
+NODES = ("simulator", "controller", "trajectory")
+_PR_SET_PDEATHSIG = 1
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the bringup options."""
+    parser.add_argument("scenario", help="scenario file (closed loop: controller + trajectory sections)")
+    parser.add_argument("--record", metavar="FILE.mcap", help="record the contract's topics to this MCAP file")
+    parser.add_argument("--duration", type=float, metavar="S", help="sim time to run (default: the scenario's)")
+    parser.add_argument("--mode", choices=("realtime", "fast", "lockstep"), default="realtime",
+                        help="simulator pacing (default realtime)")
+    parser.add_argument("--rate-factor", type=float, default=1.0, help="sim s per wall s in realtime mode")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter")
+    parser.add_argument("--log-lines", type=int, default=20, help="log lines shown of a node that died")
+
+
+def _nested(flat: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = list(value) if isinstance(value, (list, tuple)) else value
+    return out
+
+
+def node_parameters(scenario_path: str | Path, duration: float | None = None, mode: str = "realtime",
+                    rate_factor: float = 1.0, sets: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
+    """Return every node's flat ROS parameters for a scenario (the params file bringup writes)."""
+    from ..config import validate_value
+    from ..sim.scenario import load_scenario
+
+    path = Path(scenario_path).resolve()
+    sc = load_scenario(path, sets=sets)
+    if not sc.closed_loop:
+        raise SoftarmError(f"{scenario_path}: bringup runs closed-loop scenarios (controller + trajectory); "
+                           "use 'softarm simulate' for an open-loop one")
+    run_for = sc.duration if duration is None else float(duration)
+    if not run_for > 0:
+        raise SoftarmError(f"--duration {duration!r}: must be > 0 (s)")
+    validate_value("simulator.rate_factor", rate_factor, "--rate-factor")
+    plant = {k: v for k, v in sc.plant_params.items() if k.startswith(("arm.", "solver."))}
+    nominal = {k: v for k, v in sc.params.items() if k.startswith(("arm.", "controller."))}
+    # The one-process runner starts from the controller's reset command, clip(0, p_min, p_max) per chamber.
+    p0 = min(max(0.0, float(sc.params["controller.p_min"])), float(sc.params["controller.p_max"]))
+    initial = list(sc.params.get("simulator.initial_pressure", [p0, p0, p0]))
+
+    def own(prefix: str) -> dict[str, Any]:  # node parameters a scenario sets in 'overrides'
+        return {k: v for k, v in sc.params.items() if k.startswith(prefix)}
+
+    return {
+        "simulator": {
+            **plant,
+            **own("simulator."),
+            "simulator.mode": mode,
+            "simulator.rate_factor": float(rate_factor),
+            "simulator.duration": run_for,
+            "simulator.scenario": str(path),
+            "simulator.initial_pressure": initial,
+            "simulator.max_pressure": float(sc.params["controller.p_max"]),
+        },
+        "controller": {
+            **nominal,
+            **own("controller_node."),
+            "use_sim_time": True,
+            "controller_node.sync": "exact" if mode == "lockstep" else "latest",
+        },
+        "trajectory": {
+            **plant,
+            **own("trajectory_node."),
+            "use_sim_time": True,
+            "simulator.initial_pressure": initial,
+            "trajectory_node.scenario": str(path),
+        },
+    }
+
+
+def write_params_file(params: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
+    """Write ROS 2 parameter YAML with one section per node."""
+    doc = {f"/{node}": {"ros__parameters": _nested(values)} for node, values in params.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=True), encoding="utf-8")
+    return path
+
+
+def _die_with_parent() -> None:
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+@dataclass
+class NodeProcess:
+    """A node running as a child process, its log forwarded line by line."""
+
+    name: str
+    argv: list[str]
+    env: dict[str, str]
+    echo: Callable[[str], None] | None = print
+    keep: int = 200
+    lines: deque[str] = field(default_factory=deque)
+    proc: subprocess.Popen | None = None
+    _thread: threading.Thread | None = None
+    _seen: threading.Condition = field(default_factory=threading.Condition)
+
+    def start(self) -> NodeProcess:
+        """Start the process (own session: a terminal's Ctrl-C reaches bringup only)."""
+        self.lines = deque(maxlen=self.keep)
+        self.proc = subprocess.Popen(self.argv, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True,
+                                     preexec_fn=_die_with_parent, text=True, bufsize=1, cwd=tempfile.gettempdir())
+        self._thread = threading.Thread(target=self._pump, name=f"log-{self.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def _pump(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for raw in self.proc.stdout:
+            line = raw.rstrip("\n")
+            with self._seen:
+                self.lines.append(line)
+                self._seen.notify_all()
+            if self.echo is not None:
+                self.echo(f"[{self.name}] {line}")
+
+    def wait_for_line(self, text: str, timeout: float) -> bool:
+        """Wait until a log line containing ``text`` appears (False on timeout or exit)."""
+        deadline = time.monotonic() + timeout
+        with self._seen:
+            while True:
+                if any(text in line for line in self.lines):
+                    return True
+                left = deadline - time.monotonic()
+                if left <= 0 or (self.proc is not None and self.proc.poll() is not None):
+                    return False
+                self._seen.wait(min(left, 0.1))
+
+    def poll(self) -> int | None:
+        """Return the exit status, or None while running."""
+        return None if self.proc is None else self.proc.poll()
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL; return the exit status."""
+        if self.proc is None:
+            return None
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if self.proc.poll() is not None:
+                break
+            try:
+                self.proc.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.proc.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        if self._thread is not None:
+            self._thread.join(2.0)
+        return self.proc.poll()
+
+    def tail(self, n: int) -> list[str]:
+        """Return the last n log lines."""
+        with self._seen:
+            return list(self.lines)[-n:]
+
+
+@dataclass
+class GraphResult:
+    """How a bringup run ended."""
+
+    status: int  # 0 done, 1 a node died, 130 interrupted
+    reason: str
+    processes: dict[str, NodeProcess]
+    failed: str | None = None
+    wall_time: float = 0.0
+
+
+def node_command(name: str, params_file: Path, extra: Sequence[str] = ()) -> list[str]:
+    """Return the argv of one node: ``python -m softarm_ros.nodes.<name> --ros-args --params-file F``."""
+    return [sys.executable, "-m", f"softarm_ros.nodes.{name}", "--ros-args", "--params-file", str(params_file),
+            *extra]
+
+
+def child_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Return the environment for the nodes: loopback DDS and this run's domain, unbuffered, plain logs."""
+    out = dict(os.environ if env is None else env)
+    local_ros_env(out)
+    out.update(PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0", RCUTILS_LOGGING_BUFFERED_STREAM="0")
+    out.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    return out
+
+
+class _Stop(Exception):
+    pass
+
+
+def run_graph(scenario: str | Path, record: str | Path | None = None, duration: float | None = None,
+              mode: str = "realtime", rate_factor: float = 1.0, sets: Sequence[str] = (), log_lines: int = 20,
+              echo: Callable[[str], None] | None = print, env: Mapping[str, str] | None = None,
+              extra_args: Mapping[str, Sequence[str]] | None = None) -> GraphResult:
+    """Run the graph of a scenario to its end; return how it ended (see module docstring)."""
+    params = node_parameters(scenario, duration, mode, rate_factor, sets)
+    if record is not None:
+        from ..nodes.recorder import NODE_NAME
+
+        params["simulator"]["simulator.wait_for_subscriber"] = NODE_NAME
+    env_ = child_env(env)
+    say = echo or (lambda _line: None)
+    procs: dict[str, NodeProcess] = {}
+    t0 = time.monotonic()
+    old_term = signal.getsignal(signal.SIGTERM)
+
+    def _on_term(signum: int, frame: Any) -> None:
+        raise _Stop()
+
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        signal.signal(signal.SIGTERM, _on_term)
+    with tempfile.TemporaryDirectory(prefix="softarm_bringup_") as tmp:
+        params_file = write_params_file(params, Path(tmp) / "params.yaml")
+        try:
+            if record is not None:
+                from ..nodes import recorder
+
+                record = Path(record).resolve()
+                record.parent.mkdir(parents=True, exist_ok=True)
+                rec = NodeProcess("recorder", recorder.command(record, scenario=Path(scenario).resolve()), env_,
+                                  echo=echo).start()
+                procs["recorder"] = rec
+                if not rec.wait_for_line("recording", 30.0):
+                    return _fail(procs, "recorder", "the recorder did not start", log_lines, say, t0)
+            for name in ("trajectory", "controller", "simulator"):
+                extra = list((extra_args or {}).get(name, ()))
+                procs[name] = NodeProcess(name, node_command(name, params_file, extra), env_, echo=echo).start()
+            while True:
+                for name, p in procs.items():
+                    status = p.poll()
+                    if status is None:
+                        continue
+                    if name == "simulator" and status == 0 and any("finished:" in ln for ln in p.tail(50)):
+                        _stop_all(procs)
+                        return GraphResult(0, "the simulator reached the end of the run", procs,
+                                           wall_time=time.monotonic() - t0)
+                    return _fail(procs, name, f"node '{name}' exited with status {status}", log_lines, say, t0)
+                time.sleep(0.05)
+        except (KeyboardInterrupt, _Stop):
+            say("bringup: interrupted, stopping the nodes")
+            _stop_all(procs)
+            return GraphResult(130, "interrupted", procs, wall_time=time.monotonic() - t0)
+        finally:
+            _stop_all(procs)
+            if in_main:
+                signal.signal(signal.SIGTERM, old_term)
+
+
+def _stop_all(procs: Mapping[str, NodeProcess]) -> None:
+    """Stop the nodes (trajectory, controller, simulator), the recorder last."""
+    order = [n for n in ("trajectory", "controller", "simulator") if n in procs]
+    threads = [threading.Thread(target=procs[n].stop) for n in order]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if "recorder" in procs and procs["recorder"].poll() is None:
+        time.sleep(0.3)  # let the last messages reach the file
+        procs["recorder"].stop(timeout=20.0)
+
+
+def _fail(procs: dict[str, NodeProcess], name: str, reason: str, log_lines: int, say: Callable[[str], None],
+          t0: float) -> GraphResult:
+    _stop_all(procs)
+    say(f"bringup: {reason}; stopped the other nodes. Last log lines of {name}:")
+    for line in procs[name].tail(log_lines):
+        say(f"  {name}| {line}")
+    return GraphResult(1, reason, procs, failed=name, wall_time=time.monotonic() - t0)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``softarm bringup``."""
+    local_ros_env()
+    result = run_graph(args.scenario, record=args.record, duration=args.duration, mode=args.mode,
+                       rate_factor=args.rate_factor, sets=args.set, log_lines=args.log_lines)
+    if result.status == 0:
+        print(f"bringup: done ({result.reason}) in {result.wall_time:.1f} s wall"
+              + (f"; recording in {args.record}" if args.record else ""))
+    elif result.status == 1:
+        print(f"bringup: {result.reason}", file=sys.stderr)
+    return result.status

@@ -1,0 +1,78 @@
+"""A model-based estimate of the tip internal wrench n_L, m_L from what a real arm measures.
+
+A real arm gives the tip pose and twist (a tracker) and the pressures, not the rod's internal force.
+The estimate integrates the Kelvin-Voigt law (eq. 11-12) along the arm under a constant-curvature,
+quasi-static assumption (MODEL-NOTES, "The control law in one frame": n_L must be estimated on
+hardware):
+
+- axial force. Along a straight arm n(s) = n_L + ρA g_a (L0 − s) − ρA ∫_s^L0 q̇ ds with the axial
+  velocity growing linearly to the tip, so ∫ n ds = EA(ℓ − L0) + 3ηA ℓ̇ gives
+  N = [EA(ℓ − L0) + 3ηA ℓ̇]/L0 − ρA L0 g_a/2 + ρA L0 a_a/3,
+  with ℓ the arc length (from the chord |r_L| and the tilt θ: ℓ = |r_L| (θ/2)/sin(θ/2)), g_a the
+  gravity along the chord and a_a the tip acceleration along the axis (the set-point's, which the
+  loop tracks). This is exact for a straight arm at rest (MODEL-NOTES number 3).
+- tip moment. Constant curvature u = log(R_L)/L0 (body frame), u̇ ≈ ω_L/L0, so
+  m_L ≈ R_L (K_θ u + V_θ u̇).
+n_L is returned along the tip axis (R_L e3 N): the lateral components do not enter the axial
+command. Pressures are accepted for interface symmetry but not needed by this estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from .rotations import rotation_vector
+
+__all__ = ["TipWrenchEstimator"]
+
+
+class TipWrenchEstimator:
+    """Quasi-static Kelvin-Voigt estimate of n_L and m_L (base frame) from tip pose and twist."""
+
+    def __init__(self, params: Mapping[str, Any]) -> None:
+        E = float(params["arm.youngs_modulus"])
+        nu = float(params["arm.poisson_ratio"])
+        G = E / (2.0 * (1.0 + nu))
+        A = float(params["arm.area"])
+        eta = float(params["arm.viscosity"])
+        J = np.asarray(params["arm.second_moment"], dtype=float)
+        self.L0 = float(params["arm.length"])
+        self.EA, self.VA = E * A, 3.0 * eta * A  # K_l[2], V_l[2] (eq. 12)
+        self.K_theta = np.array([E * J[0], E * J[1], G * J[2]])
+        self.V_theta = np.array([3.0 * eta * J[0], 3.0 * eta * J[1], eta * J[2]])
+        self.rhoA = float(params["arm.density"]) * A
+        self.gravity = np.asarray(params["arm.gravity"], dtype=float)
+
+    def estimate(
+        self,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        velocity: np.ndarray,
+        angular_velocity: np.ndarray,
+        acceleration: np.ndarray | None = None,
+        pressure: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return (n_L, m_L) in the base frame."""
+        r = np.asarray(position, dtype=float)
+        R = np.asarray(rotation, dtype=float)
+        axis = R[:, 2]
+        chord = float(np.linalg.norm(r))
+        tilt = math.acos(max(-1.0, min(1.0, float(axis[2]))))
+        half = 0.5 * tilt
+        arc_factor = 1.0 if half < 1e-8 else half / math.sin(half)
+        arc = chord * arc_factor
+        chord_dir = r / chord if chord > 0.0 else np.array([0.0, 0.0, 1.0])
+        arc_rate = float(chord_dir @ np.asarray(velocity, dtype=float)) * arc_factor
+        acc = 0.0 if acceleration is None else float(axis @ np.asarray(acceleration, dtype=float))
+        g_axial = float(self.gravity @ chord_dir)
+        N = (self.EA * (arc - self.L0) + self.VA * arc_rate) / self.L0 \
+            - 0.5 * self.rhoA * self.L0 * g_axial + self.rhoA * self.L0 * acc / 3.0
+        n_L = N * axis
+        u = rotation_vector(R) / self.L0  # body frame
+        u_rate = (R.T @ np.asarray(angular_velocity, dtype=float)) / self.L0
+        m_L = R @ (self.K_theta * u + self.V_theta * u_rate)
+        return n_L, m_L

@@ -1,0 +1,29 @@
+"""Hardware in the loop: the regulator line protocol, links (serial, Modbus), the safety core and an emulator.
+
+No ROS here; the ROS node is ``softarm_ros/nodes/regulator_bridge.py``.
+"""
+
+from __future__ import annotations
+
+from .bridge import BridgeRunner, limits_from_config
+from .protocol import DeviceInfo
+from .safety import BridgeCore, LinkState, SafetyLimits, StepReport, Verdict, check_command
+from .transport import Measurement, ModbusLink, RegisterMap, RegulatorLink, SerialLink, link_from_config
+
+__all__ = [
+    "BridgeCore",
+    "BridgeRunner",
+    "DeviceInfo",
+    "LinkState",
+    "Measurement",
+    "ModbusLink",
+    "RegisterMap",
+    "RegulatorLink",
+    "SafetyLimits",
+    "SerialLink",
+    "StepReport",
+    "Verdict",
+    "check_command",
+    "limits_from_config",
+    "link_from_config",
+]

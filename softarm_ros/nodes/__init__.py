@@ -1,0 +1,1 @@
+"""ROS 2 nodes: thin wrappers over the library (simulator, controller, trajectory, recorder, replay, bridge)."""

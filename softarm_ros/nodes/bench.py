@@ -1,0 +1,130 @@
+"""Benchmark of the real-time graph (issue 4, acceptance 7): ``graph_realtime(duration)``.
+
+Runs ``softarm bringup`` of a hold scenario in real time (1 kHz control: controller.rate 1000 Hz at
+solver.dt 1 ms) with a probe node on the graph and reports:
+
+- ``real_time_factor``: sim time / wall time of the simulator (its diagnostics);
+- ``late_share``: share of control periods whose command was published more than 1 ms after the
+  period's end (the publication of S_k plus dt), a period without any answer counting as late;
+  times are the DDS source timestamps (same machine, same clock);
+- ``latency_median_ms`` / ``latency_p99_ms``: command-to-apply latency measured by the simulator,
+  from a command's source timestamp to the start of the step that applies it.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..rosenv import local_ros_env
+
+__all__ = ["graph_realtime"]
+
+SCENARIO = """
+duration: {duration}
+description: benchmark - hold z = 0.18 m in real time
+controller: {{}}
+trajectory: {{type: setpoints, start: home, t0: 0.5, blend: 0.3, points: [{{z: 0.18, hold: {hold}}}]}}
+"""
+
+
+def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
+    """Run the real-time graph for ``duration`` sim seconds; return RTF, late share and latency."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from .. import contract
+    from ..cli.bringup import run_graph
+    from .common import message_class, qos_profile
+
+    env = local_ros_env(dict(os.environ), new_domain=True)
+    publish_ns: dict[int, int] = {}  # state stamp -> source time of S_k
+    answer_ns: dict[int, int] = {}  # state stamp -> source time of the controller state answering it
+    diags: list[dict[str, str]] = []
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("bench_probe", context=ctx)
+
+    def on_pose(msg: Any, info: Any) -> None:
+        publish_ns[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = int(info["source_timestamp"])
+
+    def on_state(msg: Any, info: Any) -> None:
+        labels = [d.label for d in msg.layout.dim]
+        if "t" in labels:
+            answer_ns[round(msg.data[labels.index("t")] * 1e9)] = int(info["source_timestamp"])
+
+    def on_diag(msg: Any) -> None:
+        for s in msg.status:
+            if s.name == "softarm/simulator":
+                diags.append({kv.key: kv.value for kv in s.values})
+
+    for key, cb in (("tip_pose", on_pose), ("controller_state", on_state), ("diagnostics", on_diag)):
+        t = contract.topic(key)
+        node.create_subscription(message_class(t.type), t.name, cb, qos_profile(t.qos))
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set() and ctx.ok():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    with tempfile.TemporaryDirectory(prefix="softarm_bench_") as tmp:
+        path = Path(tmp) / "bench.yaml"
+        path.write_text(SCENARIO.format(duration=duration, hold=duration + 10.0), encoding="utf-8")
+        t0 = time.monotonic()
+        result = run_graph(path, mode="realtime", echo=None, env=env,
+                           extra_args={"simulator": ["-p", "simulator.wait_for_subscriber:=bench_probe"]})
+        wall = time.monotonic() - t0
+    time.sleep(0.5)
+    stop.set()
+    spinner.join(2.0)
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+    sim_tail = result.processes["simulator"].tail(5) if "simulator" in result.processes else []
+    final = next((ln for ln in reversed(sim_tail) if "stopped at" in ln or "finished" in ln), "")
+    dt_ns = 1_000_000
+    stamps = sorted(publish_ns)
+    late = 0
+    for ns in stamps:
+        answer = answer_ns.get(ns)
+        if answer is None or answer - publish_ns[ns] > dt_ns + 1_000_000:
+            late += 1
+    last = diags[-1] if diags else {}
+
+    def num(key: str) -> float:
+        try:
+            return float(last.get(key, "nan"))
+        except ValueError:
+            return float("nan")
+
+    response = np.array([answer_ns[ns] - publish_ns[ns] for ns in stamps if ns in answer_ns], dtype=float) * 1e-6
+    return {
+        "status": result.status,
+        "duration_sim_s": duration,
+        "wall_s": round(wall, 2),
+        "real_time_factor": num("real_time_factor"),
+        "control_periods": len(stamps),
+        "late_share": late / len(stamps) if stamps else float("nan"),
+        "unanswered": sum(1 for ns in stamps if ns not in answer_ns),
+        "response_median_ms": float(np.median(response)) if response.size else float("nan"),
+        "latency_median_ms": num("latency_median") * 1e3,
+        "latency_p99_ms": num("latency_p99") * 1e3,
+        "simulator": final,
+    }
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    print(json.dumps(graph_realtime(float(sys.argv[1]) if len(sys.argv) > 1 else 60.0), indent=2))

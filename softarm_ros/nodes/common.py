@@ -1,0 +1,302 @@
+"""What every softarm_ros node shares: contract QoS and endpoints, parameters from SPECS, clean shutdown.
+
+- :func:`qos_profile` turns a contract :class:`~softarm_ros.contract.QosSpec` into an rclpy ``QoSProfile``.
+- :func:`create_publisher` / :func:`create_subscription` open an endpoint by contract key (``tip_pose``...):
+  name, type and QoS come from ``msg_defs/topics.yaml``; ``--ros-args -r`` remapping works as usual
+  because the contract name is handed to rclpy like any topic name.
+- :class:`Parameters` declares a node's parameters from :data:`softarm_ros.config.SPECS` with
+  descriptors (type, range, unit), refuses bad values at run time with the config error as the reason
+  (the old value stays), and tells the node about accepted changes.
+- :func:`run` is ``main()``: init, spin, shut down cleanly on SIGINT/SIGTERM (exit 0), log the ROS way.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import os
+import sys
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+import rclpy
+import rclpy.executors
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .. import config, contract
+from ..config import SPECS, Spec, validate_value
+from ..errors import SoftarmError
+
+__all__ = [
+    "Parameters",
+    "create_publisher",
+    "create_subscription",
+    "descriptor_for",
+    "message_class",
+    "node_defaults",
+    "qos_profile",
+    "run",
+    "stamp_to_seconds",
+    "step_time",
+    "seconds_to_stamp",
+]
+
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}
+_DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
+
+
+def qos_profile(spec: contract.QosSpec) -> QoSProfile:
+    """Return the rclpy QoS profile of a contract QoS spec."""
+    return QoSProfile(
+        reliability=_RELIABILITY[spec.reliability],
+        history=_HISTORY[spec.history],
+        depth=spec.depth,
+        durability=_DURABILITY[spec.durability],
+    )
+
+
+def message_class(type_name: str) -> type:
+    """Return the message class of ``pkg/msg/Name`` (e.g. ``geometry_msgs/msg/PoseStamped``)."""
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def create_publisher(node: Node, key: str) -> Any:
+    """Create the publisher of contract topic ``key`` with the contract's name, type and QoS."""
+    t = contract.topic(key)
+    return node.create_publisher(message_class(t.type), t.name, qos_profile(t.qos))
+
+
+def create_subscription(node: Node, key: str, callback: Callable[[Any], None], raw: bool = False) -> Any:
+    """Create a subscription to contract topic ``key`` (``raw=True`` hands the callback CDR bytes)."""
+    t = contract.topic(key)
+    return node.create_subscription(message_class(t.type), t.name, callback, qos_profile(t.qos), raw=raw)
+
+
+def stamp_to_seconds(stamp: Any) -> float:
+    """Return a ``builtin_interfaces/Time`` as seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def seconds_to_stamp(t: float, stamp: Any) -> Any:
+    """Write ``t`` seconds into ``stamp`` (a ``builtin_interfaces/Time``) at nanosecond resolution; return it."""
+    ns = int(round(t * 1e9))
+    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+    return stamp
+
+
+def step_time(ns: int, dt: float) -> float:
+    """Return the sim time of a stamp as k * dt when it is on the step grid (bit-equal to the runner's t_k)."""
+    k = round(ns / (dt * 1e9))
+    return k * dt if abs(ns - k * dt * 1e9) < 1000.0 else ns * 1e-9
+
+
+# --- parameters ---------------------------------------------------------------------------------
+
+DEFAULT_FILES = ("controller.yaml", "nodes.yaml")  # over arm.yaml
+
+
+def node_defaults() -> dict[str, Any]:
+    """Return the validated defaults of every parameter a node may declare (arm, controller, nodes)."""
+    values = config.defaults()
+    for name in DEFAULT_FILES:
+        path = config.config_path(name)
+        if path.is_file():
+            values = config.validate(config.load_parameters(path), base=values, where=str(path))
+    return values
+
+
+_TYPES = {
+    "float": Parameter.Type.DOUBLE,
+    "int": Parameter.Type.INTEGER,
+    "bool": Parameter.Type.BOOL,
+    "str": Parameter.Type.STRING,
+    "vec": Parameter.Type.DOUBLE_ARRAY,
+}
+
+
+def descriptor_for(key: str, spec: Spec) -> ParameterDescriptor:
+    """Return the ROS parameter descriptor of a SPECS entry (type, range, description with unit)."""
+    unit = f" [{spec.unit}]" if spec.unit else ""
+    text = f"{spec.doc}{unit}; must be {spec.describe_range()}"
+    d = ParameterDescriptor(name=key, type=_TYPES[spec.kind].value, description=text)
+    if spec.kind == "str" and spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    elif spec.kind in ("float", "vec") and (spec.lo is not None or spec.hi is not None):
+        lo = -math.inf if spec.lo is None else float(spec.lo)
+        hi = math.inf if spec.hi is None else float(spec.hi)
+        if spec.kind == "float":
+            # rclpy checks closed ranges; open ends are refused by the validation callback.
+            d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+        else:
+            d.additional_constraints = f"every element in [{lo:g}, {hi:g}]"
+    elif spec.kind == "int" and spec.lo is not None and spec.hi is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
+    if spec.lo_open or spec.hi_open:
+        d.additional_constraints = (d.additional_constraints + "; " if d.additional_constraints else "") + (
+            "range " + spec.describe_range().split(" in ")[-1]
+        )
+    return d
+
+
+def _to_ros(spec: Spec, value: Any) -> Any:
+    if spec.kind == "float":
+        return float(value)
+    if spec.kind == "vec":
+        return [float(v) for v in value]
+    return value
+
+
+def _from_ros(spec: Spec, value: Any) -> Any:
+    if spec.kind == "vec":
+        return [float(v) for v in value]
+    return value
+
+
+class Parameters:
+    """A node's parameters, declared from SPECS and validated on every change.
+
+    ``keys`` are SPECS names (``controller.k1``); ``values`` the validated defaults to declare (for
+    instance from :func:`softarm_ros.config.defaults` plus the node's own table). Overrides from
+    ``--ros-args -p`` / ``--params-file`` win, and are validated too: a bad one stops the node with a
+    :class:`ConfigError`. At run time a bad value is refused with the reason; ``check`` (optional)
+    sees the would-be complete set and may raise ConfigError for cross-parameter rules; ``on_change``
+    gets the accepted ``{key: value}`` changes.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        keys: Iterable[str],
+        values: Mapping[str, Any],
+        check: Callable[[dict[str, Any]], None] | None = None,
+        on_change: Callable[[dict[str, Any]], None] | None = None,
+        read_only: Iterable[str] = (),
+    ) -> None:
+        self._node = node
+        self._check = check
+        self._on_change = on_change
+        self.values: dict[str, Any] = {}
+        frozen = set(read_only)
+        keys = list(keys)
+        overrides = getattr(node, "_parameter_overrides", {})
+        for key in keys:
+            spec = SPECS[key]
+            value = values[key]
+            if key in overrides:  # an int given for a float parameter (-p k1:=500) is still a float
+                value = self._coerce(spec, overrides[key].value)
+            value = validate_value(key, value, where=f"node {node.get_name()}")
+            desc = descriptor_for(key, spec)
+            desc.read_only = key in frozen
+            node.declare_parameter(key, _to_ros(spec, value), desc, ignore_override=True)
+            self.values[key] = value
+        if check is not None:
+            check(dict(self.values))
+        node.add_pre_set_parameters_callback(self._pre_set)
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._post_set)
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+    @staticmethod
+    def _coerce(spec: Spec, value: Any) -> Any:
+        if spec.kind == "float" and isinstance(value, int) and not isinstance(value, bool):
+            return float(value)
+        if spec.kind == "vec" and (isinstance(value, (list, tuple)) or hasattr(value, "tolist")):
+            return [float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v for v in list(value)]
+        return value
+
+    def _pre_set(self, params: list[Parameter]) -> list[Parameter]:
+        """Turn an integer given for a float parameter into a float before rclpy checks the type."""
+        out = []
+        for p in params:
+            spec = SPECS.get(p.name) if p.name in self.values else None
+            if spec is not None and spec.kind == "float" and p.type_ == Parameter.Type.INTEGER:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            elif spec is not None and spec.kind == "vec" and p.type_ == Parameter.Type.INTEGER_ARRAY:
+                p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in p.value])
+            out.append(p)
+        return out
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        ours = {p.name: p for p in params if p.name in self.values}
+        if not ours:
+            return SetParametersResult(successful=True)
+        proposed = dict(self.values)
+        try:
+            for name, p in ours.items():
+                proposed[name] = validate_value(name, _from_ros(SPECS[name], p.value))
+            if self._check is not None:
+                self._check(proposed)
+        except SoftarmError as exc:
+            self._node.get_logger().warning(f"parameter change refused: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params: list[Parameter]) -> None:
+        changes = {
+            p.name: validate_value(p.name, _from_ros(SPECS[p.name], p.value)) for p in params if p.name in self.values
+        }
+        changes = {k: v for k, v in changes.items() if v != self.values.get(k)}
+        if not changes:
+            return
+        self.values.update(changes)
+        self._node.get_logger().info("parameters changed: " + ", ".join(f"{k}={v}" for k, v in changes.items()))
+        if self._on_change is not None:
+            self._on_change(dict(changes))
+
+
+# --- main ---------------------------------------------------------------------------------------
+
+
+def _executor() -> Any:
+    """Return the executor: the SingleThreadedExecutor (``SOFTARM_EXECUTOR=events`` tries rclpy's experimental
+    EventsExecutor, which fails on this package's raw + message-info subscriptions in rclpy 9.1)."""
+    if os.environ.get("SOFTARM_EXECUTOR") == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    return rclpy.executors.SingleThreadedExecutor()
+
+
+def run(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Init rclpy, build the node, spin until SIGINT/SIGTERM or shutdown; return the exit status.
+
+    A :class:`SoftarmError` while building or running the node (a bad parameter, say) is logged as one
+    line and gives status 2. A node may define ``close()``; it is called once before the node is
+    destroyed (final diagnostics, files).
+    """
+    argv = sys.argv if args is None else args
+    status = 0
+    node: Node | None = None
+    try:
+        with rclpy.init(args=argv):
+            try:
+                node = factory()
+                executor = _executor()
+                executor.add_node(node)
+                # A node ends its own run by setting ``done`` (the simulator at its duration).
+                while node.context.ok() and not getattr(node, "done", False):
+                    executor.spin_once(timeout_sec=0.2)
+            except SoftarmError as exc:
+                name = node.get_name() if node is not None else "softarm"
+                rclpy.logging.get_logger(name).error(str(exc))
+                status = 2
+            finally:
+                if node is not None:
+                    close = getattr(node, "close", None)
+                    if callable(close):
+                        try:
+                            close()
+                        except Exception as exc:  # noqa: BLE001 - shutting down; report, do not mask
+                            print(f"{node.get_name()}: error while closing: {exc}", file=sys.stderr)
+                    node.destroy_node()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    return status

@@ -1,0 +1,196 @@
+"""The controller node: the PID sliding-mode controller of ``softarm_ros.control`` on the ROS graph.
+
+Subscribes to the tip pose, twist and internal wrench (all stamped with the sim time of the state they
+describe), the set-point and the measured pressures; when the three tip messages of one time t_k are
+in, it runs one controller update for t_k (the library decides whether t_k is on its own period and
+otherwise returns the held command) and publishes exactly one pressure command and one controller
+state. A state older than, or as old as, the last one handled is ignored, so a republished state
+never gets a second answer (the simulator's lockstep counts on one answer per state).
+
+``controller_node.sync``: ``latest`` uses the newest set-point; ``exact`` (lockstep) waits for the
+set-point stamped t_k. Gains and limits are ROS parameters with descriptors; a change is validated
+(range, and p_min < p_max) and applied between two updates, the controller's integral and schedule kept.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+
+from .. import config
+from ..bag import messages as M
+from ..control import ControllerSettings, SlidingModeController, TipMeasurement, quaternion_to_matrix
+from . import common
+from .messages import decode_topic, encode_topic, quat, vec
+
+NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]
+ARM_KEYS = [k for k in config.SPECS if k.startswith("arm.")] + ["solver.dt"]
+READ_ONLY = ARM_KEYS + ["controller_node.sync"]
+TIP_KEYS = ("tip_pose", "tip_twist", "tip_wrench")
+
+
+def state_values(out: Any, z_des: float, t_state: float) -> dict[str, float]:
+    """Return the controller state published for plotting (the one-process recording's labels, and ``t``)."""
+    return {
+        "e1_x": out.e1[0], "e1_y": out.e1[1], "e1_z": out.e1[2], "e2_z": out.e2[2],
+        "sigma_x": out.sigma[0], "sigma_y": out.sigma[1], "sigma_z": out.sigma[2], "integral_z": out.integral[2],
+        "z_des": z_des, "fz_cmd": out.fz_cmd, "fz": out.fz, "mx_cmd": out.moment_cmd[0],
+        "my_cmd": out.moment_cmd[1], "moment_fraction": out.moment_fraction,
+        "saturated": float(out.saturated), "nonfinite": float(out.nonfinite), "t": t_state,
+    }
+
+
+def _check(values: dict[str, Any]) -> None:
+    ControllerSettings.from_config(values)  # p_min < p_max
+
+
+class ControllerNode(Node):
+    """Runs the controller on every complete tip state and publishes the pressure command."""
+
+    def __init__(self) -> None:
+        super().__init__("controller")
+        self.params = common.Parameters(self, ARM_KEYS + NODE_KEYS, common.node_defaults(), check=_check,
+                                        on_change=self._on_change, read_only=READ_ONLY)
+        self.controller = SlidingModeController(ControllerSettings.from_config(self.params.values),
+                                                self.params.values)
+        self.sync = self.params["controller_node.sync"]
+        self.pub_cmd = common.create_publisher(self, "pressure_cmd")
+        self.pub_state = common.create_publisher(self, "controller_state")
+        self._partial: OrderedDict[int, dict[str, Any]] = OrderedDict()  # stamp ns -> tip messages
+        self._setpoints: OrderedDict[int, tuple] = OrderedDict()  # stamp ns -> (r, v, a)
+        self._last_setpoint: tuple | None = None
+        self._waiting: list[int] = []  # complete states waiting for their set-point (exact sync)
+        self._states: dict[int, dict[str, Any]] = {}
+        self._last_done = -1  # stamp (ns) of the last state answered
+        self.measured: np.ndarray | None = None
+        self.answered = 0
+        for key in TIP_KEYS:
+            common.create_subscription(self, key, lambda data, key=key: self._on_tip(key, data), raw=True)
+        common.create_subscription(self, "setpoint", self._on_setpoint, raw=True)
+        common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
+        s = self.controller.settings
+        self.get_logger().info(f"gains c1={s.c1:g} c2={s.c2:g} c3={s.c3:g} k1={s.k1:g} k2={s.k2:g} phi={s.phi:g}, "
+                               f"allocation {s.allocation}, n_L from {s.force_source}, sync {self.sync}")
+
+    # ------------------------------------------------------------------ parameters
+    def _on_change(self, changes: dict[str, Any]) -> None:
+        """Apply new gains/limits: a new controller that keeps the old one's integral, schedule and command."""
+        old = self.controller
+        new = SlidingModeController(ControllerSettings.from_config(self.params.values), self.params.values)
+        for name in ("integral", "nonfinite", "updates", "_t_first", "_t_last", "last", "known_force",
+                     "known_moment"):
+            if hasattr(old, name):
+                setattr(new, name, getattr(old, name))
+        if new.settings.rate != old.settings.rate and new._t_first is not None:
+            # restart the schedule on the new period at the last update
+            new._t_first, new.updates = new._t_last, 1
+        self.controller = new
+
+    # ------------------------------------------------------------------ inputs
+    def _on_measured(self, data: bytes) -> None:
+        try:
+            p = np.array(M.pressures(decode_topic("pressure_measured", data)), dtype=float)
+        except (ValueError, KeyError):
+            return
+        if np.all(np.isfinite(p)):
+            self.measured = p
+
+    def _on_setpoint(self, data: bytes) -> None:
+        msg = decode_topic("setpoint", data)
+        try:
+            r, v, a = (np.array(x, dtype=float) for x in M.setpoint_values(msg))
+        except (KeyError, IndexError, ValueError):
+            self.get_logger().warning("ignored a malformed set-point", throttle_duration_sec=1.0)
+            return
+        if not all(np.all(np.isfinite(x)) for x in (r, v, a)):
+            self.get_logger().warning("ignored a non-finite set-point", throttle_duration_sec=1.0)
+            return
+        ns = M.stamp_ns(msg)
+        self._setpoints[ns] = (r, v, a)
+        while len(self._setpoints) > 200:
+            self._setpoints.popitem(last=False)
+        if self._last_setpoint is None or ns >= self._last_setpoint[0]:
+            self._last_setpoint = (ns, r, v, a)
+        self._serve_waiting()
+
+    def _on_tip(self, key: str, data: bytes) -> None:
+        msg = decode_topic(key, data)
+        ns = M.stamp_ns(msg)
+        if ns <= self._last_done:
+            return  # already answered (a republished state)
+        parts = self._partial.setdefault(ns, {})
+        parts[key] = msg
+        while len(self._partial) > 50:
+            self._partial.popitem(last=False)
+        if len(parts) == len(TIP_KEYS):
+            del self._partial[ns]
+            self._waiting.append(ns)
+            self._waiting.sort()
+            self._states[ns] = parts
+            self._serve_waiting()
+
+    def _setpoint_for(self, ns: int) -> tuple | None:
+        if self.sync == "exact":
+            return self._setpoints.get(ns)
+        if self._last_setpoint is None:
+            return None
+        return self._last_setpoint[1:]
+
+    def _serve_waiting(self) -> None:
+        while self._waiting:
+            ns = self._waiting[0]
+            if ns <= self._last_done:
+                self._waiting.pop(0)
+                self._states.pop(ns, None)
+                continue
+            sp = self._setpoint_for(ns)
+            if sp is None:
+                if self._last_setpoint is not None and self._last_setpoint[0] > ns:
+                    # exact sync, but the set-point of t_k will not come (its clock tick was lost and the
+                    # simulator went on): drop the stale state rather than block on it.
+                    self._waiting.pop(0)
+                    self._states.pop(ns, None)
+                    continue
+                return
+            self._waiting.pop(0)
+            self._answer(ns, self._states.pop(ns), sp)
+
+    # ------------------------------------------------------------------ the update
+    def _answer(self, ns: int, parts: dict[str, Any], sp: tuple) -> None:
+        pose, twist, wrench = parts["tip_pose"], parts["tip_twist"], parts["tip_wrench"]
+        meas = TipMeasurement(
+            t=common.step_time(ns, float(self.params["solver.dt"])),
+            position=vec(pose["pose"]["position"]),
+            rotation=quaternion_to_matrix(quat(pose["pose"]["orientation"])),
+            velocity=vec(twist["twist"]["linear"]),
+            angular_velocity=vec(twist["twist"]["angular"]),
+            force=vec(wrench["wrench"]["force"]),
+            moment=vec(wrench["wrench"]["torque"]),
+            pressure=self.measured if self.measured is not None else self.controller.last.pressure,
+        )
+        out = self.controller.update(meas, *sp)
+        if not np.all(np.isfinite(out.pressure)):  # the library promises this; never publish NaN anyway
+            self.get_logger().error("controller returned a non-finite command; not published")
+            return
+        self._last_done = ns
+        self.answered += 1
+        self.pub_cmd.publish(encode_topic("pressure_cmd", M.pressure_array(out.pressure)))
+        values = state_values(out, float(sp[0][2]), meas.t)
+        self.pub_state.publish(encode_topic("controller_state", M.controller_state(values)))
+
+    def close(self) -> None:
+        """Log the totals."""
+        self.get_logger().info(f"answered {self.answered} states, last t = {max(self._last_done, 0) * 1e-9:.6g} s, "
+                               f"non-finite updates {self.controller.nonfinite}")
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the controller node (``ros2 run softarm_ros controller``)."""
+    return common.run(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,416 @@
+"""The simulator node: steps the rod engine at ``solver.dt`` and publishes the arm's state and sim time.
+
+Publishes tip pose, twist and internal wrench, the backbone, ``/clock`` and ``/diagnostics``; subscribes
+to the pressure command (or, ``simulator.input: pressure_measured``, to the regulator bridge's
+measurements) and to the disturbance wrench. Modes (``simulator.mode``):
+
+- ``realtime``: paced by the wall clock at ``simulator.rate_factor``; each step applies the newest
+  good command.
+- ``fast``: as fast as the engine goes; each step applies the newest good command.
+- ``lockstep``: after publishing state S_k the simulator waits for the command answering it (one
+  command per published state) and only then steps to S_{k+1}: the order of ENGINE_API.md's lockstep
+  semantics, so the run is deterministic and equals the one-process runner.
+
+Every command is checked (3 finite values, each in [0, simulator.max_pressure]); a bad one is
+rejected, counted in diagnostics, and the last good command stays. When commands stop arriving the
+last one is held for ``simulator.command_timeout`` (sim time), then the chambers vent to zero; the
+diagnostics say which. Nothing non-finite is ever published: a step that cannot converge keeps the
+last state and is reported.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+
+from .. import config, contract
+from ..bag import messages as M
+from ..errors import SolverError
+from ..model import CosseratArm, Wrench
+from ..sim.scenario import load_scenario
+from . import common
+from .messages import decode_topic, encode_topic, state_messages, wrench_from_dict
+
+NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]
+ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
+# Changing these at run time would need a new engine or a new loop: refused (read-only).
+READ_ONLY = ARM_KEYS + ["simulator.mode", "simulator.input"]
+
+
+def check_command(data: Any, max_pressure: float) -> tuple[np.ndarray | None, str]:
+    """Return ``(pressures, "")`` for a good command, ``(None, reason)`` for a bad one."""
+    if len(data) != 3:
+        return None, "wrong_length"
+    p = np.array(data, dtype=float)
+    if not np.all(np.isfinite(p)):
+        return None, "non_finite"
+    if np.any(p < 0.0):
+        return None, "negative"
+    if np.any(p > max_pressure):
+        return None, "over_limit"
+    return p, ""
+
+
+def _finite(state: Any) -> bool:
+    return all(bool(np.all(np.isfinite(getattr(state, name)))) for name in ("r", "R", "n", "m", "q", "w"))
+
+
+class SimulatorNode(Node):
+    """Steps the engine and publishes the contract's state topics, /clock and /diagnostics."""
+
+    def __init__(self) -> None:
+        super().__init__("simulator")
+        self.params = common.Parameters(self, ARM_KEYS + NODE_KEYS, common.node_defaults(), read_only=READ_ONLY)
+        p = self.params.values
+        self.arm = CosseratArm.from_config(p)
+        self.dt = self.arm.solver.dt
+        self.mode: str = p["simulator.mode"]
+        self.pubs = {k: common.create_publisher(self, k)
+                     for k in ("tip_pose", "tip_twist", "tip_wrench", "backbone", "clock", "diagnostics",
+                               "disturbance")}
+        self._own_gid: bytes | None = None  # our disturbance publisher: its messages are not inputs
+        source = p["simulator.input"]
+        self._source = source
+        common.create_subscription(self, source, self._on_command, raw=True)
+        common.create_subscription(self, "disturbance", self._on_disturbance_info, raw=True)
+        self._resolve_own_gid()
+        self.rejected: dict[str, int] = {"wrong_length": 0, "non_finite": 0, "negative": 0, "over_limit": 0}
+        self.accepted = 0
+        self.missed = 0  # lockstep steps that went ahead without their command
+        self.solver_failures = 0
+        self.command = np.array(p["simulator.initial_pressure"], dtype=float)  # last good command
+        self.command_t: float | None = None  # sim time of the last good command (None: none yet)
+        self.command_state = "initial"
+        self.disturbance: Wrench | None = None  # the latest from the disturbance topic
+        scenario = load_scenario(p["simulator.scenario"]) if p["simulator.scenario"] else None
+        self.schedule = scenario.disturbance if scenario is not None else None
+        # An open-loop scenario drives the pressures itself (commands are then ignored).
+        self.open_loop = scenario.pressure if scenario is not None and not scenario.closed_loop else None
+        self._latencies: deque[float] = deque(maxlen=200000)  # command source stamp -> applied, s
+        self._pending_stamp: int | None = None  # source timestamp (ns) of the newest unapplied command
+        self._step_times: deque[float] = deque(maxlen=1000)
+        first = self.open_loop.at(0.0) if self.open_loop is not None else self.command
+        self.applied_disturbance = self.disturbance_at(0.0)  # the wrench the last state was solved with
+        res = self.arm.reset(pressure=first, disturbance=self.applied_disturbance, t=0.0)
+        self._last_diag = res.diagnostics
+        self.k = 0
+        self._k0 = 0  # step at which the wall clock was (re)started
+        self.wall_start = time.monotonic()
+        self._diag_every = max(1, int(round(p["simulator.diagnostics_period"] / self.dt)))
+        self._finished = False
+        self.done = False
+        # Until the first command (the controller is up), S_0 is republished and the clock stands still.
+        self.started = self.open_loop is not None or not (p["simulator.wait_for_command"] or self.mode == "lockstep")
+        self._awaiting = self.mode == "lockstep" and not self.open_loop  # S_k published, waiting for its command
+        self._await_since = time.monotonic()
+        self._ready_since: float | None = None
+        self._answered_first = False
+        self.get_logger().info(
+            f"mode {self.mode}, dt {self.dt:g} s, {self.arm.solver.n_nodes + 1} nodes, input "
+            f"{'scenario pressure schedule' if self.open_loop else source}, duration {p['simulator.duration']:g} s"
+            + ("" if self.started else "; waiting for the first command")
+        )
+        self._publish_state(res)
+        if self.mode == "realtime":
+            self.create_timer(self.dt / p["simulator.rate_factor"], self._on_realtime_tick)
+        elif self.mode == "fast" or self.open_loop is not None:
+            self.create_timer(1e-4, self._on_fast_tick)
+        self.create_timer(0.05, self._on_watchdog)
+
+    def _subscriber_ready(self) -> bool:
+        """Whether ``simulator.wait_for_subscriber`` (if any) is subscribed and matched on every topic."""
+        name = self.params["simulator.wait_for_subscriber"]
+        if not name:
+            return True
+        if self._ready_since is None:
+            for pub in self.pubs.values():
+                subs = self.get_subscriptions_info_by_topic(pub.topic_name)
+                if not any(s.node_name == name for s in subs) or pub.get_subscription_count() < len(subs):
+                    self.get_logger().info(f"waiting for {name} to subscribe to {pub.topic_name} "
+                                           f"({pub.get_subscription_count()} of {len(subs)} matched)",
+                                           throttle_duration_sec=2.0)
+                    return False
+            self._ready_since = time.monotonic()
+        return time.monotonic() - self._ready_since > 0.5  # its other subscriptions match about as fast
+
+    def _try_start(self) -> None:
+        """Start once the first command is in and the awaited subscriber (if any) is matched."""
+        if self.started or not self._answered_first or not self._subscriber_ready():
+            return
+        self._start()
+        if self.mode == "lockstep" and self._awaiting:
+            self._awaiting = False
+            self._advance(1)  # the first command answered S_0
+            self._awaiting = not self._finished
+            self._await_since = time.monotonic()
+
+    def _start(self) -> None:
+        self.started = True
+        self.wall_start = time.monotonic()
+        self._k0 = self.k
+        self.get_logger().info("first command received: clock started")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_command(self, data: bytes, info: Any) -> None:
+        try:
+            values = decode_topic(self._source, data)["data"]
+        except Exception:  # noqa: BLE001 - a malformed message is a rejected input, not a crash
+            values = []
+        p, reason = check_command(values, float(self.params["simulator.max_pressure"]))
+        if p is None:
+            self.rejected[reason] += 1
+            self.get_logger().warning(f"rejected pressure command ({reason}): {list(values)!r}",
+                                      throttle_duration_sec=1.0)
+        else:
+            self.accepted += 1
+            self.command = p
+            self.command_t = self.t
+            self.command_state = "ok"
+            if info is not None:
+                self._pending_stamp = int(info["source_timestamp"])
+        if not self.started:
+            self._answered_first = True
+            self._try_start()
+            return
+        if self.mode == "lockstep" and self._awaiting and not self._finished:
+            # The answer to S_k (good, or bad and replaced by the last good command).
+            self._awaiting = False
+            self._advance(1)
+            if not self._finished:
+                self._awaiting = True
+                self._await_since = time.monotonic()
+
+    def _resolve_own_gid(self) -> None:
+        name, ns = self.get_name(), self.get_namespace()
+        for e in self.get_publishers_info_by_topic(self.pubs["disturbance"].topic_name):
+            if e.node_name == name and e.node_namespace == ns:
+                self._own_gid = bytes(e.endpoint_gid)
+
+    def _own_disturbance(self, info: Any) -> bool:
+        if self._own_gid is None:
+            self._resolve_own_gid()
+            if self._own_gid is None:
+                return True  # cannot tell ours from others' yet: take none (an input is never counted twice)
+        gid = (info.get("publisher_gid") or {}).get("data")
+        return gid is not None and bytes(gid) == self._own_gid
+
+    def _on_disturbance_info(self, data: bytes, info: Any) -> None:
+        if not self._own_disturbance(info):
+            self._on_disturbance(data)
+
+    def _on_disturbance(self, data: bytes) -> None:
+        w = wrench_from_dict(decode_topic("disturbance", data))
+        if w is None:
+            self.rejected["non_finite"] += 1
+            self.get_logger().warning("rejected a non-finite disturbance", throttle_duration_sec=1.0)
+            return
+        zero = not any(w.force) and not any(w.moment)
+        self.disturbance = None if zero else w  # a zero wrench is no wrench (as in the one-process runner)
+
+    def applied_command(self) -> np.ndarray:
+        """Return the pressures the next step applies: the last good command, held, then vented."""
+        if self.open_loop is not None:
+            return self.open_loop.at((self.k + 1) * self.dt)
+        timeout = float(self.params["simulator.command_timeout"])
+        if self.command_t is None:
+            return self.command
+        age = self.t - self.command_t
+        if age > timeout + 1e-12:
+            if self.command_state != "vented":
+                self.get_logger().warning(
+                    f"no command for {age:.3f} s (> command_timeout {timeout:g} s): venting to zero")
+            self.command_state = "vented"
+            return np.zeros(3)
+        if age > 1.5 * self.dt and self.command_state == "ok":
+            self.command_state = "holding"
+        return self.command
+
+    def disturbance_at(self, t: float) -> Wrench | None:
+        """Return the tip wrench at t: the scenario's schedule plus the latest disturbance message."""
+        scheduled = self.schedule.at(t) if self.schedule is not None else None
+        topic = self.disturbance
+        if scheduled is None:
+            return topic
+        force, moment, frame = scheduled
+        if topic is not None and topic.frame == frame:
+            force, moment = force + np.asarray(topic.force), moment + np.asarray(topic.moment)
+        elif topic is not None:
+            self.get_logger().warning("a disturbance message in another frame than the scenario's pulse is "
+                                      "ignored while the pulse acts", throttle_duration_sec=5.0)
+        return Wrench(tuple(float(v) for v in force), tuple(float(v) for v in moment), frame)
+
+    # ------------------------------------------------------------------ stepping
+    def _advance(self, n: int) -> None:
+        for _ in range(n):
+            if self._finished:
+                return
+            u = self.applied_command()
+            t0 = time.perf_counter()
+            try:
+                self.applied_disturbance = self.disturbance_at((self.k + 1) * self.dt)
+                res = self.arm.step(pressure=u, disturbance=self.applied_disturbance)
+            except SolverError as exc:
+                self.solver_failures += 1
+                self.get_logger().error(f"step {self.k + 1} failed, state kept: {exc}")
+                self._publish_diagnostics(force=True)
+                continue
+            if not _finite(res.state):
+                # The engine promises never to return NaN; if it ever does, stop rather than publish it.
+                raise SolverError(f"the engine returned a non-finite state at t = {res.state.t:.6g} s; "
+                                  "stopping (nothing non-finite was published)")
+            if self._pending_stamp is not None:
+                self._latencies.append(time.time() - self._pending_stamp * 1e-9)
+                self._pending_stamp = None
+            self._step_times.append(time.perf_counter() - t0)
+            self._last_diag = res.diagnostics
+            self.k += 1
+            self._publish_state(res)
+            duration = float(self.params["simulator.duration"])
+            if duration > 0.0 and self.t >= duration - 0.5 * self.dt:
+                self._finish()
+
+    def _on_realtime_tick(self) -> None:
+        if not self.started or self._finished:
+            return
+        rate = float(self.params["simulator.rate_factor"])
+        due = self._k0 + int((time.monotonic() - self.wall_start) * rate / self.dt + 1e-9)
+        behind = due - self.k
+        if behind > 0:
+            self._advance(min(behind, 5))  # catch up a little; a persistent lag shows as RTF < 1
+
+    def _on_fast_tick(self) -> None:
+        if not self.started:
+            return
+        end = time.perf_counter() + 0.005
+        while time.perf_counter() < end and not self._finished:
+            self._advance(1)
+
+    def _on_watchdog(self) -> None:
+        if self._finished:
+            return
+        if not self.started:
+            self._try_start()
+            if self.started:
+                return  # the step answering S_0 was just taken; the wait for S_1 starts now
+        waited = time.monotonic() - self._await_since
+        if not self.started:
+            # Discovery may still be in progress: resend S_0 until the controller answers.
+            if waited > 0.25:
+                self.get_logger().info("waiting for the first pressure command", throttle_duration_sec=5.0)
+                self._publish_state(self.arm.state, republish=True)
+                self._await_since = time.monotonic()
+            return
+        if not self._awaiting:
+            return
+        if waited > 0.2:
+            self._publish_clock()  # /clock is best effort: a lost tick must not stall the set-point
+        if waited > float(self.params["simulator.lockstep_timeout"]):
+            self.missed += 1
+            self.get_logger().warning(f"lockstep: no command for step {self.k} after {waited:.1f} s; "
+                                      "going on with the held command", throttle_duration_sec=2.0)
+            self._awaiting = False
+            self._advance(1)
+            self._awaiting = not self._finished
+            self._await_since = time.monotonic()
+
+    def _finish(self) -> None:
+        self._finished = True
+        self._publish_diagnostics(force=True)
+        self.get_logger().info(f"finished: t = {self.t:.6g} s after {self.k} steps, "
+                               f"real-time factor {self.real_time_factor():.3g}")
+        self.done = True  # common.run stops spinning and exits 0
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def t(self) -> float:
+        """Sim time of the current state, k dt (the one-process runner's t_k, no accumulated round-off)."""
+        return self.k * self.dt
+
+    def _publish_clock(self) -> None:
+        self.pubs["clock"].publish(encode_topic("clock", M.clock(M.seconds_to_ns(self.t))))
+
+    def _publish_state(self, res: Any, republish: bool = False) -> None:
+        state = res.state if hasattr(res, "state") else res
+        backbone = self.k % int(self.params["simulator.backbone_every"]) == 0
+        # The clock first: a node on sim time then already reads t_k when the state of t_k arrives.
+        for key, data in state_messages(state, self.t, backbone).items():
+            self.pubs[key].publish(data)
+        w = self.applied_disturbance  # what S_k was solved with, like the one-process recording
+        ns = M.seconds_to_ns(self.t)
+        frames = contract.frames()
+        if w is None:
+            dist = M.wrench_stamped(ns, frames["base"], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        else:
+            dist = M.wrench_stamped(ns, frames["tip" if w.frame == "body" else "base"], w.force, w.moment)
+        self.pubs["disturbance"].publish(encode_topic("disturbance", dist))
+        if not republish and self.k % self._diag_every == 0:
+            self._publish_diagnostics()
+
+    def real_time_factor(self) -> float:
+        """Return sim time / wall time since the clock started."""
+        wall = time.monotonic() - self.wall_start
+        return (self.k - self._k0) * self.dt / wall if wall > 0 and self.started else 0.0
+
+    def latency_stats(self) -> tuple[float, float]:
+        """Return the median and p99 of command-to-apply latency (s), NaN without data."""
+        if not self._latencies:
+            return math.nan, math.nan
+        a = np.array(self._latencies)
+        return float(np.median(a)), float(np.percentile(a, 99))
+
+    def _publish_diagnostics(self, force: bool = False) -> None:
+        d = self._last_diag
+        step = np.array(self._step_times) if self._step_times else np.zeros(1)
+        med, p99 = self.latency_stats()
+        values = {
+            "t": self.t,
+            "step": self.k,
+            "mode": self.mode,
+            "iterations": d.iterations,
+            "residual": float(d.residual),
+            "lambda_L": float(d.lambda_L),
+            "substeps": d.substeps,
+            "step_time_mean": float(step.mean()),
+            "step_time_max": float(step.max()),
+            "real_time_factor": self.real_time_factor(),
+            "command_state": self.command_state,
+            "command": " ".join(repr(float(v)) for v in self.command),
+            "accepted_inputs": self.accepted,
+            "rejected_inputs": sum(self.rejected.values()),
+            **{f"rejected_{k}": v for k, v in self.rejected.items()},
+            "missed_commands": self.missed,
+            "solver_failures": self.solver_failures,
+            "latency_median": med,
+            "latency_p99": p99,
+        }
+        if self.solver_failures or self.command_state == "vented":
+            level, message = "warn", f"command {self.command_state}, {self.solver_failures} solver failures"
+        else:
+            level, message = "ok", f"command {self.command_state}, {sum(self.rejected.values())} inputs rejected"
+        status = {"name": "softarm/simulator", "hardware_id": "softarm_sim", "level": level, "message": message,
+                  "values": values}
+        msg = M.diagnostic_array(M.seconds_to_ns(self.t), [status])
+        self.pubs["diagnostics"].publish(encode_topic("diagnostics", msg))
+
+    def close(self) -> None:
+        """Log the run's totals."""
+        med, p99 = self.latency_stats()
+        self.get_logger().info(
+            f"stopped at t = {self.t:.6g} s ({self.k} steps), rejected {sum(self.rejected.values())}, "
+            f"missed {self.missed}, RTF {self.real_time_factor():.3g}, latency median {med * 1e3:.3f} ms "
+            f"p99 {p99 * 1e3:.3f} ms"
+        )
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the simulator node (``ros2 run softarm_ros simulator``)."""
+    return common.run(SimulatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

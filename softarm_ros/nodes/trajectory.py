@@ -1,0 +1,106 @@
+"""The trajectory node: publishes the tip set-point (position, velocity, acceleration) of the trajectory library.
+
+The trajectory comes from a scenario file's ``trajectory:`` section (``trajectory_node.scenario``) or
+from the same section inline (``trajectory_node.section``, YAML); without either the set-point holds
+the home position. ``start: home`` is the arm's initial tip position: the static solution at
+``simulator.initial_pressure`` (the simulator's initial state), solved here with the same engine.
+
+With a simulator on the graph (``/clock``) one set-point is published per clock tick, stamped with the
+tick's time, so the controller finds the set-point of every state's time (lockstep); republished
+ticks give the same set-point again. Without ``/clock`` messages it publishes at
+``trajectory_node.rate`` on the node's clock.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import yaml
+from rclpy.node import Node
+
+from .. import config, contract
+from ..bag import messages as M
+from ..errors import ScenarioError
+from ..model import CosseratArm
+from ..sim.scenario import load_scenario
+from ..trajectory import SetPoint, Trajectory, from_section
+from . import common
+from .messages import decode_topic, encode_topic
+
+NODE_KEYS = [k for k in config.SPECS if k.startswith("trajectory_node.")]
+ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))] + ["simulator.initial_pressure"]
+
+
+class _Hold(Trajectory):
+    def __init__(self, position: np.ndarray) -> None:
+        self.position = np.asarray(position, dtype=float)
+        self.end_time = 0.0
+
+    def sample(self, t: float) -> SetPoint:
+        return SetPoint(self.position.copy(), np.zeros(3), np.zeros(3))
+
+
+def home_position(params: dict[str, Any]) -> np.ndarray:
+    """Return the initial tip position: the static solution at ``simulator.initial_pressure``."""
+    arm = CosseratArm.from_config(params)
+    return np.array(arm.statics(pressure=params["simulator.initial_pressure"]).state.tip_position, dtype=float)
+
+
+def load_trajectory(params: dict[str, Any], home: np.ndarray) -> Trajectory:
+    """Build the trajectory from the scenario file, the inline section, or hold ``home``."""
+    path = params["trajectory_node.scenario"]
+    text = params["trajectory_node.section"]
+    if path:
+        scenario = load_scenario(path)
+        if not scenario.closed_loop:
+            raise ScenarioError(f"{path}: an open-loop scenario has no trajectory to publish")
+        return scenario.make_trajectory(home)
+    if text.strip():
+        try:
+            section = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ScenarioError(f"trajectory_node.section: not valid YAML ({exc})") from None
+        return from_section(section, home=home)
+    return _Hold(home)
+
+
+class TrajectoryNode(Node):
+    """Publishes the set-point on every /clock tick (or at a fixed rate without sim time)."""
+
+    def __init__(self) -> None:
+        super().__init__("trajectory")
+        self.params = common.Parameters(self, ARM_KEYS + NODE_KEYS, common.node_defaults(),
+                                        read_only=ARM_KEYS + NODE_KEYS)
+        home = home_position(self.params.values)
+        self.trajectory = load_trajectory(self.params.values, home)
+        self.frame = contract.frames()["base"]
+        self.pub = common.create_publisher(self, "setpoint")
+        self.ticks = 0
+        common.create_subscription(self, "clock", self._on_clock, raw=True)
+        self.create_timer(1.0 / float(self.params["trajectory_node.rate"]), self._on_timer)
+        self.get_logger().info(f"{type(self.trajectory).__name__} from home {np.round(home, 6).tolist()} m")
+
+    def publish_at(self, ns: int) -> None:
+        """Publish the set-point of time ``ns`` (ns)."""
+        sp = self.trajectory.sample(common.step_time(ns, float(self.params["solver.dt"])))
+        msg = M.setpoint(ns, self.frame, sp.position, sp.velocity, sp.acceleration)
+        self.pub.publish(encode_topic("setpoint", msg))
+
+    def _on_clock(self, data: bytes) -> None:
+        self.ticks += 1
+        self.publish_at(M.stamp_ns(decode_topic("clock", data)))
+
+    def _on_timer(self) -> None:
+        if self.ticks:
+            return  # a simulator drives the clock
+        self.publish_at(self.get_clock().now().nanoseconds)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the trajectory node (``ros2 run softarm_ros trajectory``)."""
+    return common.run(TrajectoryNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

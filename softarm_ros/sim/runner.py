@@ -1,0 +1,246 @@
+"""The one-process runner: engine + controller + trajectory stepped in lockstep (ENGINE_API.md).
+
+At sim time t_k = k dt the plant holds state S_k (S_0 = ``arm.reset`` for the initial inputs). The
+trajectory gives the set-point at t_k; the controller (when t_k is on its own period) computes u_k
+from S_k's tip measurements and that set-point; the plant then steps with pressure u_k (held
+between controller periods) and the disturbance at t_{k+1} to S_{k+1}. Each :class:`Sample`
+describes one t_k: the state, the inputs it was solved with, the set-point and the command issued
+at t_k. :class:`Lockstep` is that per-step logic, kept small so the ROS simulator node can reuse
+it; :func:`run_scenario` drives it and feeds the samples to sinks (CSV rows, MCAP messages).
+Everything is deterministic: no wall-clock value enters a sample.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..control import ControlOutput, SlidingModeController, TipMeasurement, build_controller, tilt_angle
+from ..trajectory import SetPoint, Trajectory
+from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
+
+__all__ = ["CSV_COLUMNS", "Lockstep", "RunResult", "Sample", "SampleSink", "csv_row", "make_arm",
+           "measurement", "run_scenario"]
+
+
+def make_arm(params: dict[str, Any]) -> Any:
+    """Build the rod engine for the (plant) parameters."""
+    from ..model import CosseratArm
+
+    return CosseratArm.from_config(params)
+
+
+def _wrench(dist: tuple[np.ndarray, np.ndarray, str] | None) -> Any:
+    if dist is None:
+        return None
+    from ..model import Wrench
+
+    force, moment, frame = dist
+    return Wrench(tuple(float(x) for x in force), tuple(float(x) for x in moment), frame)
+
+
+def measurement(state: Any, pressure: np.ndarray | None = None) -> TipMeasurement:
+    """What the controller sees of a plant state: tip pose, twist and the internal tip wrench."""
+    return TipMeasurement(
+        t=float(state.t), position=np.array(state.tip_position), rotation=np.array(state.tip_rotation),
+        velocity=np.array(state.tip_velocity), angular_velocity=np.array(state.tip_angular_velocity),
+        force=np.array(state.tip_force), moment=np.array(state.tip_moment),
+        pressure=None if pressure is None else np.array(pressure),
+    )
+
+
+@dataclass
+class Sample:
+    """Everything known at one t_k."""
+
+    k: int
+    t: float
+    state: Any  # RodState S_k
+    pressure: np.ndarray  # the pressures S_k was solved with, Pa
+    disturbance: tuple[np.ndarray, np.ndarray, str] | None  # the wrench S_k was solved with
+    diagnostics: Any
+    setpoint: SetPoint | None = None
+    control: ControlOutput | None = None  # the command issued at t_k (applied over [t_k, t_k+1])
+
+    @property
+    def command(self) -> np.ndarray:
+        """The pressures the plant gets for the next step."""
+        return self.pressure if self.control is None else self.control.pressure
+
+    def disturbance_base(self) -> tuple[np.ndarray, np.ndarray]:
+        """The disturbance (force, moment) in the base frame (body pulses rotated by R_L)."""
+        if self.disturbance is None:
+            return np.zeros(3), np.zeros(3)
+        f, m, frame = self.disturbance
+        if frame == "body":
+            R = np.asarray(self.state.tip_rotation)
+            return R @ f, R @ m
+        return np.asarray(f, float), np.asarray(m, float)
+
+
+class Lockstep:
+    """One step of the lockstep loop: the plant, and (closed loop) the controller and set-point."""
+
+    def __init__(
+        self,
+        arm: Any,
+        disturbance: DisturbanceSchedule | None = None,
+        pressure: PressureSchedule | None = None,
+        controller: SlidingModeController | None = None,
+        trajectory: Trajectory | Callable[[np.ndarray], Trajectory] | None = None,
+    ) -> None:
+        if (controller is None) != (trajectory is None):
+            raise ValueError("closed loop needs both a controller and a trajectory")
+        if controller is None and pressure is None:
+            raise ValueError("open loop needs a pressure schedule")
+        self.arm = arm
+        self.disturbance = disturbance or DisturbanceSchedule()
+        self.pressure = pressure
+        self.controller = controller
+        self._trajectory = trajectory
+        self.trajectory: Trajectory | None = trajectory if isinstance(trajectory, Trajectory) else None
+        self.k = 0
+        self.dt = float(arm.solver.dt)
+        self.last: Sample | None = None
+
+    def time(self, k: int) -> float:
+        """Sim time of step k (k dt, no accumulated round-off)."""
+        return k * self.dt
+
+    def start(self, t0: float = 0.0) -> Sample:
+        """Solve S_0 (static for the initial inputs) and issue the first command."""
+        self.k = 0
+        self._t0 = float(t0)
+        if self.controller is not None:
+            self.controller.reset()
+            p0 = self.controller.last.pressure
+        else:
+            p0 = self.pressure.at(t0)
+        dist = self.disturbance.at(t0)
+        res = self.arm.reset(pressure=list(map(float, p0)), disturbance=_wrench(dist), t=t0)
+        if self.trajectory is None and self._trajectory is not None:
+            self.trajectory = self._trajectory(np.array(res.state.tip_position))  # type: ignore[operator]
+        return self._sample(res, p0, dist)
+
+    def _sample(self, res: Any, pressure: np.ndarray, dist: Any) -> Sample:
+        t = self._t0 + self.time(self.k)
+        sample = Sample(self.k, t, res.state, np.array(pressure, dtype=float), dist, res.diagnostics)
+        if self.controller is not None and self.trajectory is not None:
+            sp = self.trajectory.sample(t)
+            meas = measurement(res.state, pressure)
+            meas.t = t
+            sample.setpoint = sp
+            sample.control = self.controller.update(meas, sp.position, sp.velocity, sp.acceleration)
+        self.last = sample
+        return sample
+
+    def plant_step(self, pressure: np.ndarray) -> tuple[Any, Any]:
+        """Advance the plant one dt with ``pressure`` and the disturbance at t_{k+1}."""
+        t_next = self._t0 + self.time(self.k + 1)
+        dist = self.disturbance.at(t_next)
+        res = self.arm.step(pressure=list(map(float, pressure)), disturbance=_wrench(dist))
+        self.k += 1
+        return res, dist
+
+    def advance(self) -> Sample:
+        """S_k → S_{k+1} with the command issued at t_k; return sample k+1."""
+        assert self.last is not None, "call start() first"
+        if self.controller is not None:
+            u = self.last.command
+        else:
+            u = self.pressure.at(self._t0 + self.time(self.k + 1))
+        res, dist = self.plant_step(u)
+        return self._sample(res, u, dist)
+
+
+class SampleSink(Protocol):
+    """Something that consumes samples (a CSV table, an MCAP writer)."""
+
+    def add(self, sample: Sample) -> None:
+        """Take one sample."""
+
+
+OPEN_COLUMNS = ["t", "tip_x", "tip_y", "tip_z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "tilt_deg",
+                "p1", "p2", "p3", "dist_fx", "dist_fy", "dist_fz", "dist_mx", "dist_my", "dist_mz",
+                "iterations", "residual"]
+CLOSED_COLUMNS = ["x_des", "y_des", "z_des", "vz_des", "az_des", "e1", "e2", "sigma", "integral",
+                  "fz_cmd", "fz", "mx_cmd", "my_cmd", "moment_fraction", "p1_cmd", "p2_cmd", "p3_cmd",
+                  "saturated", "nonfinite"]
+CSV_COLUMNS = OPEN_COLUMNS + CLOSED_COLUMNS
+
+
+def csv_row(sample: Sample, closed_loop: bool) -> list[float]:
+    """The CSV values of one sample (columns :data:`OPEN_COLUMNS` [+ :data:`CLOSED_COLUMNS`])."""
+    st = sample.state
+    r, q, v = st.tip_position, st.tip_quaternion, st.tip_velocity
+    f, m = sample.disturbance_base()
+    d = sample.diagnostics
+    row = [sample.t, r[0], r[1], r[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2],
+           math.degrees(tilt_angle(st.tip_rotation)), *sample.pressure, *f, *m,
+           float(getattr(d, "iterations", 0)), float(getattr(d, "residual", 0.0))]
+    if closed_loop:
+        sp, c = sample.setpoint, sample.control
+        assert sp is not None and c is not None
+        row += [sp.position[0], sp.position[1], sp.position[2], sp.velocity[2], sp.acceleration[2],
+                c.e1[2], c.e2[2], c.sigma[2], c.integral[2], c.fz_cmd, c.fz, c.moment_cmd[0], c.moment_cmd[1],
+                c.moment_fraction, *c.pressure, float(c.saturated), float(c.nonfinite)]
+    return [float(x) for x in row]
+
+
+@dataclass
+class RunResult:
+    """A finished run: the CSV table (columns and rows) and a summary."""
+
+    columns: list[str]
+    rows: list[list[float]]
+    closed_loop: bool
+    n_steps: int
+    nonfinite: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def column(self, name: str) -> np.ndarray:
+        """One column as an array."""
+        j = self.columns.index(name)
+        return np.array([row[j] for row in self.rows])
+
+    def write_csv(self, path: Any) -> None:
+        """Write the table (header + one row per step; floats as shortest round-trip repr)."""
+        with open(path, "w", encoding="utf-8", newline="") as fh:
+            fh.write(",".join(self.columns) + "\n")
+            for row in self.rows:
+                fh.write(",".join(repr(x) for x in row) + "\n")
+
+
+def run_scenario(
+    scenario: Scenario,
+    sinks: Sequence[SampleSink] = (),
+    progress: Callable[[int, int], None] | None = None,
+    arm: Any = None,
+) -> RunResult:
+    """Run a scenario to its end; feed every sample to ``sinks``; return the CSV table."""
+    arm = arm if arm is not None else make_arm(scenario.plant_params)
+    if scenario.closed_loop:
+        controller = build_controller(scenario.params)
+        loop = Lockstep(arm, scenario.disturbance, controller=controller, trajectory=scenario.make_trajectory)
+    else:
+        loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure)
+    closed = scenario.closed_loop
+    columns = CSV_COLUMNS if closed else OPEN_COLUMNS
+    n = scenario.n_steps
+    rows: list[list[float]] = []
+    sample = loop.start()
+    for k in range(n + 1):
+        if k:
+            sample = loop.advance()
+        rows.append(csv_row(sample, closed))
+        for sink in sinks:
+            sink.add(sample)
+        if progress is not None:
+            progress(k, n)
+    nonfinite = loop.controller.nonfinite if loop.controller is not None else 0
+    return RunResult(list(columns), rows, closed, n, nonfinite)
+

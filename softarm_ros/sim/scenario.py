@@ -1,0 +1,330 @@
+"""Scenario files for ``softarm simulate`` (issue 2's format plus issue 3's closed-loop sections).
+
+```yaml
+duration: 10.0                        # s, required
+description: free text                # optional
+overrides: {arm.viscosity: 150.0}     # any package parameter, validated like the config file
+plant: {arm.youngs_modulus: 420e3}    # arm.* values of the simulated plant only (the controller
+                                      # keeps the nominal model: robustness runs)
+# open loop:
+pressure:                             # piecewise-constant chamber pressures, Pa gauge
+  - {t: 0.0, value: [30000, 30000, 30000]}
+# or closed loop (both sections):
+controller: {allocation: orientation_hold}   # controller.* values by short name ({} = defaults)
+trajectory: {type: setpoints, points: [{z: 0.2, hold: 5.0}]}
+# either way:
+disturbance:                          # optional tip wrench pulses
+  - {t: 5.0, duration: 0.5, force: [0, 0, 20], moment: [0, -1, 0], frame: body}
+```
+
+Open and closed loop are mutually exclusive. Any key the package does not know is rejected with
+its name; every error is a :class:`~softarm_ros.errors.ScenarioError` with a one-line message.
+Precedence: package defaults < ``overrides`` < ``controller:`` < ``--set``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ..config import SPECS, parse_set, validate
+from ..control import controller_defaults
+from ..errors import ConfigError, ScenarioError
+from ..trajectory import Trajectory, from_section
+
+__all__ = ["DisturbancePulse", "DisturbanceSchedule", "PressureSchedule", "Scenario", "load_scenario",
+           "parse_scenario"]
+
+TOP_KEYS = ("duration", "description", "overrides", "plant", "pressure", "controller", "trajectory", "disturbance")
+_EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _finite(value: Any, where: str, lo: float | None = None, lo_open: bool = False) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and lo is not None:
+        ok = value > lo if lo_open else value >= lo
+    if not ok:
+        rng = "" if lo is None else (f" {'>' if lo_open else '>='} {lo:g}")
+        raise ScenarioError(f"{where} = {value!r}: must be a finite number{rng}")
+    return float(value)
+
+
+def _vec3(value: Any, where: str) -> np.ndarray:
+    if not (isinstance(value, (list, tuple)) and len(value) == 3):
+        raise ScenarioError(f"{where} = {value!r}: must be a list of 3 finite numbers")
+    return np.array([_finite(v, where) for v in value])
+
+
+@dataclass(frozen=True)
+class PressureSchedule:
+    """Piecewise-constant chamber pressures: value[i] from times[i] on (zero before the first)."""
+
+    times: tuple[float, ...]
+    values: tuple[tuple[float, float, float], ...]
+
+    def at(self, t: float) -> np.ndarray:
+        """Return the pressures (Pa) in effect at t."""
+        out = np.zeros(3)
+        for ti, vi in zip(self.times, self.values):
+            if t + _EPS >= ti:
+                out = np.array(vi, dtype=float)
+            else:
+                break
+        return out
+
+    @property
+    def max_value(self) -> float:
+        """Largest pressure anywhere in the schedule (Pa)."""
+        return max(max(v) for v in self.values)
+
+
+@dataclass(frozen=True)
+class DisturbancePulse:
+    """A tip wrench (N, N m) in ``frame`` (base or body), active on [t, t + duration)."""
+
+    t: float
+    duration: float
+    force: tuple[float, float, float]
+    moment: tuple[float, float, float]
+    frame: str
+
+    def active(self, t: float) -> bool:
+        """Whether the pulse acts at time t."""
+        return self.t - _EPS <= t < self.t + self.duration - _EPS
+
+
+@dataclass(frozen=True)
+class DisturbanceSchedule:
+    """The scenario's tip wrench pulses (overlapping pulses add; they must share a frame)."""
+
+    pulses: tuple[DisturbancePulse, ...] = ()
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, str] | None:
+        """Return (force, moment, frame) acting at t, or None."""
+        active = [p for p in self.pulses if p.active(t)]
+        if not active:
+            return None
+        force = np.sum([p.force for p in active], axis=0)
+        moment = np.sum([p.moment for p in active], axis=0)
+        return force, moment, active[0].frame
+
+
+@dataclass
+class Scenario:
+    """A validated scenario: parameters, inputs and (closed loop) controller and trajectory sections."""
+
+    duration: float
+    params: dict[str, Any]  # nominal model, solver and controller parameters (validated, flat)
+    plant_params: dict[str, Any]  # the simulated arm (params with the ``plant:`` values)
+    pressure: PressureSchedule | None = None
+    trajectory_section: dict[str, Any] | None = None
+    disturbance: DisturbanceSchedule = field(default_factory=DisturbanceSchedule)
+    path: Path | None = None
+    description: str = ""
+    text: str = ""
+
+    @property
+    def closed_loop(self) -> bool:
+        """Whether the scenario runs the controller."""
+        return self.trajectory_section is not None
+
+    @property
+    def n_steps(self) -> int:
+        """Number of solver steps: round(duration / solver.dt)."""
+        return max(1, int(round(self.duration / float(self.plant_params["solver.dt"]))))
+
+    def make_trajectory(self, home: np.ndarray) -> Trajectory:
+        """Build the trajectory; ``home`` is the plant's initial tip position."""
+        if self.trajectory_section is None:
+            raise ScenarioError("open-loop scenario: there is no trajectory")
+        base_dir = self.path.parent if self.path is not None else None
+        return from_section(self.trajectory_section, home=home, base_dir=base_dir)
+
+
+def _where(path: Path | None) -> str:
+    return str(path) if path is not None else "scenario"
+
+
+def _validated(values: Mapping[str, Any], base: Mapping[str, Any], where: str) -> dict[str, Any]:
+    try:
+        return validate(values, base=base, where=where)
+    except ScenarioError:
+        raise
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def _pressure(raw: Any, where: str, limits: tuple[float, float]) -> PressureSchedule:
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError(f"{where}: pressure: expected a list of {{t: ..., value: [P1, P2, P3]}} entries")
+    times: list[float] = []
+    values: list[tuple[float, float, float]] = []
+    for i, item in enumerate(raw):
+        w = f"{where}: pressure[{i}]"
+        if not isinstance(item, Mapping):
+            raise ScenarioError(f"{w}: expected a mapping {{t: ..., value: [P1, P2, P3]}}")
+        for key in item:
+            if key not in ("t", "value"):
+                raise ScenarioError(f"{w}: unknown key '{key}' (allowed: t, value)")
+        if "t" not in item or "value" not in item:
+            raise ScenarioError(f"{w}: needs both 't' (s) and 'value' ([P1, P2, P3], Pa)")
+        t = _finite(item["t"], f"{w}.t", lo=0.0)
+        if times and t <= times[-1]:
+            raise ScenarioError(f"{w}.t = {t:g}: times must strictly increase")
+        v = _vec3(item["value"], f"{w}.value")
+        if np.any(v < limits[0]) or np.any(v > limits[1]):
+            raise ScenarioError(f"{w}.value = {list(v)}: each pressure must be in [{limits[0]:g}, {limits[1]:g}] Pa "
+                                "(controller.p_min, controller.p_max; raise them in 'overrides' if intended)")
+        times.append(t)
+        values.append((float(v[0]), float(v[1]), float(v[2])))
+    return PressureSchedule(tuple(times), tuple(values))
+
+
+def _disturbance(raw: Any, where: str) -> DisturbanceSchedule:
+    if raw is None:
+        return DisturbanceSchedule()
+    if not isinstance(raw, list):
+        raise ScenarioError(f"{where}: disturbance: expected a list of pulses {{t, duration, force, moment, frame}}")
+    pulses: list[DisturbancePulse] = []
+    allowed = ("t", "duration", "force", "moment", "frame")
+    for i, item in enumerate(raw):
+        w = f"{where}: disturbance[{i}]"
+        if not isinstance(item, Mapping):
+            raise ScenarioError(f"{w}: expected a mapping {{t, duration, force, moment, frame}}")
+        for key in item:
+            if key not in allowed:
+                raise ScenarioError(f"{w}: unknown key '{key}' (allowed: {', '.join(allowed)})")
+        for key in ("t", "duration"):
+            if key not in item:
+                raise ScenarioError(f"{w}: missing '{key}' (s)")
+        frame = item.get("frame", "base")
+        if frame not in ("base", "body"):
+            raise ScenarioError(f"{w}.frame = {frame!r}: must be base or body")
+        f = _vec3(item.get("force", [0.0, 0.0, 0.0]), f"{w}.force")
+        m = _vec3(item.get("moment", [0.0, 0.0, 0.0]), f"{w}.moment")
+        pulses.append(DisturbancePulse(_finite(item["t"], f"{w}.t", lo=0.0),
+                                       _finite(item["duration"], f"{w}.duration", lo=0.0, lo_open=True),
+                                       (float(f[0]), float(f[1]), float(f[2])),
+                                       (float(m[0]), float(m[1]), float(m[2])), frame))
+    for i, a in enumerate(pulses):
+        for j, b in enumerate(pulses[i + 1:], start=i + 1):
+            overlap = a.t < b.t + b.duration and b.t < a.t + a.duration
+            if overlap and a.frame != b.frame:
+                raise ScenarioError(f"{where}: disturbance[{i}] and [{j}] overlap in time with different frames")
+    return DisturbanceSchedule(tuple(pulses))
+
+
+def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (), text: str = "") -> Scenario:
+    """Validate a parsed scenario document (and ``--set KEY=VALUE`` items) into a :class:`Scenario`."""
+    where = _where(path)
+    if not isinstance(doc, Mapping):
+        raise ScenarioError(f"{where}: expected a mapping with 'duration' and either 'pressure' (open loop) "
+                            "or 'controller' + 'trajectory' (closed loop)")
+    for key in doc:
+        if key not in TOP_KEYS:
+            raise ScenarioError(f"{where}: unknown key '{key}' (allowed: {', '.join(TOP_KEYS)})")
+    if "duration" not in doc:
+        raise ScenarioError(f"{where}: missing 'duration' (s)")
+    duration = _finite(doc["duration"], f"{where}: duration", lo=0.0, lo_open=True)
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        raise ScenarioError(f"{where}: description must be text")
+
+    open_loop = "pressure" in doc
+    closed = [k for k in ("controller", "trajectory") if k in doc]
+    if open_loop and closed:
+        raise ScenarioError(f"{where}: 'pressure' (open loop) and '{closed[0]}' (closed loop) are mutually "
+                            "exclusive: give either a pressure schedule or a controller and a trajectory")
+    if not open_loop and not closed:
+        raise ScenarioError(f"{where}: missing section: give 'pressure' (open loop) or 'controller' and "
+                            "'trajectory' (closed loop)")
+    if closed and len(closed) < 2:
+        missing = "trajectory" if closed[0] == "controller" else "controller"
+        hint = " ('controller: {}' uses config/controller.yaml)" if missing == "controller" else ""
+        raise ScenarioError(f"{where}: closed loop needs a '{missing}' section too{hint}")
+
+    try:
+        params = controller_defaults()
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
+    overrides = doc.get("overrides") or {}
+    if not isinstance(overrides, Mapping):
+        raise ScenarioError(f"{where}: overrides: expected a mapping of parameter: value")
+    params = _validated(overrides, params, f"{where}: overrides")
+    if closed:
+        section = doc.get("controller") or {}
+        if not isinstance(section, Mapping):
+            raise ScenarioError(f"{where}: controller: expected a mapping of controller parameters (or {{}})")
+        names = {k[len("controller."):] for k in SPECS if k.startswith("controller.")}
+        for key in section:
+            if key not in names:
+                raise ScenarioError(f"{where}: controller: unknown key '{key}' (allowed: {', '.join(sorted(names))})")
+        params = _validated({f"controller.{k}": v for k, v in section.items()}, params, f"{where}: controller")
+    set_items = list(sets)
+    if set_items:
+        try:
+            parsed = dict(parse_set(i) for i in set_items)
+        except ConfigError as exc:
+            raise ScenarioError(str(exc)) from None
+        params = _validated(parsed, params, "--set")
+    if not params["controller.p_min"] < params["controller.p_max"]:
+        raise ScenarioError(f"{where}: controller.p_min = {params['controller.p_min']:g} must be below "
+                            f"controller.p_max = {params['controller.p_max']:g} (Pa)")
+
+    plant = doc.get("plant") or {}
+    if not isinstance(plant, Mapping):
+        raise ScenarioError(f"{where}: plant: expected a mapping of arm.* parameters")
+    for key in plant:
+        if not str(key).startswith("arm."):
+            raise ScenarioError(f"{where}: plant: '{key}' is not an arm.* parameter (the plant section only "
+                                "changes the simulated arm, not the solver or the controller)")
+    plant_params = _validated(plant, params, f"{where}: plant")
+
+    limits = (float(params["controller.p_min"]), float(params["controller.p_max"]))
+    pressure = _pressure(doc["pressure"], where, limits) if open_loop else None
+    traj = None
+    if closed:
+        if not isinstance(doc["trajectory"], Mapping):
+            raise ScenarioError(f"{where}: trajectory: expected a mapping with a 'type' (setpoints, double_sine, "
+                                "waypoints)")
+        traj = dict(doc["trajectory"])
+    scenario = Scenario(
+        duration=duration, params=params, plant_params=plant_params, pressure=pressure,
+        trajectory_section=traj,
+        disturbance=_disturbance(doc.get("disturbance"), where), path=path, description=description, text=text,
+    )
+    if closed:
+        # validate the trajectory now (a nominal home), so a bad section fails before any simulation
+        try:
+            scenario.make_trajectory(np.array([0.0, 0.0, float(params["arm.length"])]))
+        except ScenarioError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+    return scenario
+
+
+def load_scenario(path: str | Path, sets: Sequence[str] = ()) -> Scenario:
+    """Read and validate a scenario file; ``sets`` are ``--set KEY=VALUE`` items (applied last)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML ({_one_line(exc)})") from None
+    if doc is None:
+        raise ScenarioError(f"{path}: empty scenario file")
+    return parse_scenario(doc, path=path, sets=sets, text=text)

@@ -1,0 +1,55 @@
+"""After ``pip install``, the package is where ``ros2 run`` / ``ros2 launch`` look (issue 4, acceptance 6).
+
+``ros2 run PKG EXE`` finds PKG's prefix through the ament index and runs ``<prefix>/lib/PKG/EXE``;
+this test does the same lookups with ``ament_index_python`` (the library ros2cli uses).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from ament_index_python.packages import get_package_prefix, get_package_share_directory, get_resource
+
+# The executables issue 4 and 5 name for `ros2 run softarm_ros <name>`.
+EXECUTABLES = ("simulator", "controller", "trajectory", "recorder", "replay", "regulator_bridge")
+
+
+def test_ament_index_holds_softarm_ros():
+    content, prefix = get_resource("packages", "softarm_ros")
+    assert Path(prefix).resolve() == Path(sys.prefix).resolve()
+    assert get_package_prefix("softarm_ros") == prefix
+    share = Path(get_package_share_directory("softarm_ros"))
+    xml = (share / "package.xml").read_text()
+    assert "<name>softarm_ros</name>" in xml and "<build_type>ament_python</build_type>" in xml
+    assert (share / "msg_defs" / "topics.yaml").is_file()
+    assert (share / "config" / "arm.yaml").is_file()
+    assert (share / "launch" / "softarm.launch.py").is_file()
+
+
+def test_every_executable_is_where_ros2_run_looks():
+    lib = Path(get_package_prefix("softarm_ros")) / "lib" / "softarm_ros"
+    for name in EXECUTABLES:
+        exe = lib / name
+        assert exe.is_file(), f"{exe} missing"
+        assert os.access(exe, os.X_OK), f"{exe} is not executable"
+        text = exe.read_text()
+        assert text.startswith("#!"), f"{exe} has no interpreter line"
+        module = re.search(r"-m\s+(\S+)", text).group(1)
+        assert module == f"softarm_ros.nodes.{name}"
+        assert importlib.util.find_spec(module) is not None, f"{module} is not importable"
+
+
+def test_launcher_runs_the_installed_python():
+    """In a pip prefix the launcher execs ``<prefix>/bin/python3`` (the venv's), not a python3 on PATH."""
+    lib = Path(get_package_prefix("softarm_ros")) / "lib" / "softarm_ros"
+    py = lib / ".." / ".." / "bin" / "python3"
+    assert os.access(py, os.X_OK)
+    out = subprocess.run([str(py), "-c", "import sys, softarm_ros; print(sys.prefix)"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert Path(out.stdout.strip()).resolve() == Path(sys.prefix).resolve()

@@ -1,0 +1,183 @@
+"""Issue 3's acceptance 1-5 on the full paper arm (engine + controller + trajectory in lockstep).
+
+Each run's numbers are printed (``pytest -s``) for the README's results table.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import curve_fit
+
+from softarm_ros.control import ControllerSettings, SlidingModeController
+from softarm_ros.sim import Lockstep, load_scenario, make_arm, parse_scenario, run_scenario
+from softarm_ros.sim.metrics import disturbance_metrics, step_metrics, tracking_metrics
+
+P_MIN, P_MAX = 0.0, 100e3
+ROBUST_PLANT = {"arm.youngs_modulus": 1.2 * 350e3, "arm.viscosity": 0.7 * 1500.0, "arm.tip_mass": 1.25 * 0.2}
+
+
+def _scenario(repo, name, sets=()):
+    return load_scenario(repo / "config" / "scenarios" / f"{name}.yaml", list(sets))
+
+
+def _assert_commands_in_limits(result, p_min=P_MIN, p_max=P_MAX):
+    """Acceptance 5: every command of the run is finite and inside [p_min, p_max]; none was held for NaN."""
+    for col in ("p1_cmd", "p2_cmd", "p3_cmd", "p1", "p2", "p3"):
+        p = result.column(col)
+        assert np.all(np.isfinite(p)), col
+        assert p.min() >= p_min and p.max() <= p_max, (col, p.min(), p.max())
+    assert result.nonfinite == 0
+
+
+def _steps(sc, result):
+    traj = sc.make_trajectory(np.array([0.0, 0.0, result.column("tip_z")[0]]))
+    return step_metrics(result.column("t"), result.column("tip_z"), traj.events(), traj.start[2],
+                        [p[2] for p in traj.points])
+
+
+def _assert_setpoint_acceptance(steps, label):
+    for m in steps:
+        print(f"{label}: step {1e3 * m.z_from:.2f} -> {1e3 * m.z_to:.2f} mm: overshoot {m.overshoot_percent:.4f} %, "
+              f"end-of-hold error {1e3 * m.end_error:.6f} mm, settled in {m.settling_time:.3f} s")
+        assert m.overshoot_percent <= 1.0
+        assert m.end_error <= 0.02e-3
+        assert m.settling_time < 1.0
+
+
+def test_setpoint_acceptance_1(repo):
+    sc = _scenario(repo, "setpoint")
+    result = run_scenario(sc)
+    steps = _steps(sc, result)
+    assert len(steps) == 3
+    _assert_setpoint_acceptance(steps, "set-point, n_L from the plant")
+    _assert_commands_in_limits(result)
+    # equal pressures (eq. 27)
+    np.testing.assert_array_equal(result.column("p1_cmd"), result.column("p2_cmd"))
+    np.testing.assert_array_equal(result.column("p1_cmd"), result.column("p3_cmd"))
+
+
+def test_setpoint_acceptance_1_with_the_estimated_force(repo):
+    sc = _scenario(repo, "setpoint", ["controller.force_source=estimate"])
+    result = run_scenario(sc)
+    _assert_setpoint_acceptance(_steps(sc, result), "set-point, n_L estimated")
+    _assert_commands_in_limits(result)
+    # the estimate is what the controller used: its axial command differs from the plant-force run
+    plant = run_scenario(_scenario(repo, "setpoint"))
+    diff = np.abs(result.column("fz_cmd") - plant.column("fz_cmd"))
+    assert diff.max() > 1e-4
+    print(f"estimated vs plant n_L: axial command differs by at most {diff.max():.2e} N")
+
+
+def test_double_sine_acceptance_2(repo):
+    sc = _scenario(repo, "double_sine")
+    result = run_scenario(sc)
+    traj = sc.make_trajectory(np.array([0.0, 0.0, result.column("tip_z")[0]]))
+    rms, peak = tracking_metrics(result.column("t"), result.column("e1"), traj.sine_start)
+    print(f"double sine after the positioning move: RMS {1e3 * rms:.4f} mm, peak {1e3 * peak:.4f} mm")
+    assert rms <= 0.1e-3
+    _assert_commands_in_limits(result)
+    # it really tracked the paper's curve: z_des spans 0.175 .. 0.2205 m
+    z_des = result.column("z_des")[result.column("t") >= traj.sine_start]
+    assert z_des.min() == pytest.approx(0.175, abs=1e-6) and z_des.max() > 0.22
+
+
+def _disturbance_run(repo, allocation):
+    sc = _scenario(repo, "disturbance", [f"controller.allocation={allocation}"])
+    result = run_scenario(sc)
+    (pulse,) = sc.disturbance.pulses
+    P = np.stack([result.column(f"p{i}_cmd") for i in (1, 2, 3)], axis=1)
+    m = disturbance_metrics(result.column("t"), result.column("tip_z"), result.column("z_des"),
+                            result.column("tilt_deg"), P, pulse.t, pulse.t + pulse.duration)
+    print(f"disturbance, {allocation}: deviation {1e3 * m.deviation:.3f} mm, max error from 0.5 s after the pulse "
+          f"{1e3 * m.after:.3f} mm, peak tilt {m.peak_tilt_deg:.2f} deg, mean pressure change during the pulse "
+          f"{np.round(m.pressure_change / 1e3, 2).tolist()} kPa")
+    _assert_commands_in_limits(result)
+    return m, result
+
+
+def test_disturbance_acceptance_3(repo):
+    eq, _ = _disturbance_run(repo, "equal")
+    oh, result = _disturbance_run(repo, "orientation_hold")
+    for m in (eq, oh):
+        assert m.deviation <= 2.5e-3
+        assert m.after <= 0.25e-3
+    # MODEL-NOTES: the 1 N m couple on the printed tip inertia tilts the equal-pressure arm about 18 deg
+    assert 15.0 <= eq.peak_tilt_deg <= 21.0
+    assert oh.peak_tilt_deg <= 0.7 * eq.peak_tilt_deg
+    print(f"orientation hold lowers the peak tilt by {100 * (1 - oh.peak_tilt_deg / eq.peak_tilt_deg):.1f} %")
+    # Fig. 15: chamber 1 up, chambers 2 and 3 down while the pulse acts
+    assert oh.pressure_change[0] > 0.0 and oh.pressure_change[1] < 0.0 and oh.pressure_change[2] < 0.0
+    # equal pressures all fall together (the pull needs 21.2 kPa less, MODEL-NOTES)
+    assert np.all(eq.pressure_change < 0.0)
+    # the allocation said when it could not meet the moment command
+    assert result.column("moment_fraction").min() < 1.0
+
+
+def _fit_final_error(t, e, t_from):
+    m = t >= t_from
+    (a, b, lam), _ = curve_fit(lambda x, a, b, lam: a + b * np.exp(-lam * (x - t_from)), t[m], e[m],
+                               p0=[0.0, e[m][0], 0.2])
+    return a, b, lam
+
+
+def test_robustness_acceptance_4():
+    # the plant's E +20 %, eta -30 %, tip mass +25 %; the controller keeps the nominal model
+    doc = {"duration": 9.0, "controller": {}, "plant": ROBUST_PLANT,
+           "trajectory": {"type": "setpoints", "t0": 0.5, "blend": 0.3, "points": [{"z": 0.2, "hold": 8.5}]}}
+    sc = parse_scenario(doc)
+    result = run_scenario(sc)
+    _assert_commands_in_limits(result)
+    (step,) = _steps(sc, result)
+    assert step.settling_time < 1.0 and step.overshoot_percent <= 1.0
+    t, e = result.column("t"), result.column("e1")
+    a, b, lam = _fit_final_error(t, e, 2.0)
+    # zero steady-state error: the error decays to 0 with the surface's slow pole, the root of
+    # c2 s^2 + c1 s + c3 = 0 nearest 0 (the integral term's time constant, about 5 s)
+    slow = (-5.0 + math.sqrt(25.0 - 0.4)) / 0.2
+    print(f"robustness: settled in {step.settling_time:.3f} s, overshoot {step.overshoot_percent:.3f} %, error fit "
+          f"{a:.2e} + {b:.2e} exp(-{lam:.4f} t) m (slow pole {-slow:.4f} 1/s), error at {t[-1]:.1f} s "
+          f"{1e3 * e[-1]:.5f} mm")
+    assert abs(a) < 1e-7
+    assert lam == pytest.approx(-slow, rel=0.02)
+    # without the integral the same mismatch leaves the closed-form offset
+    # e = dm g c2 / (m_nominal (k1 + k2) c1) (the weight the nominal model misses, divided by the gain)
+    short = parse_scenario({**doc, "duration": 4.0}, sets=["controller.c3=0"])
+    e0 = run_scenario(short).column("e1")
+    expected = 0.05 * 9.81 * 0.1 / (0.2 * 1000.0 * 5.0)
+    print(f"robustness without the integral: steady error {1e3 * e0[-1]:.5f} mm (closed form {1e3 * expected:.5f})")
+    assert e0[-1] == pytest.approx(expected, rel=0.01)
+
+
+class _FaultyController(SlidingModeController):
+    """The real controller, fed a corrupted measurement (NaN tip position) at chosen steps (1 ms each)."""
+
+    def __init__(self, params: dict, bad_steps: set[int]) -> None:
+        super().__init__(ControllerSettings.from_config(params), params)
+        self.bad_steps = bad_steps
+
+    def update(self, meas, r_des, v_des, a_des):
+        if round(meas.t * 1000) in self.bad_steps:
+            meas.position = np.array([np.nan, 0.0, np.nan])
+        return super().update(meas, r_des, v_des, a_des)
+
+
+def test_nan_never_reaches_a_pressure_acceptance_5():
+    doc = {"duration": 2.0, "controller": {},
+           "trajectory": {"type": "setpoints", "t0": 0.2, "blend": 0.3, "points": [{"z": 0.19, "hold": 1.8}]}}
+    sc = parse_scenario(doc)
+    bad = {300, 301, 302, 900}
+    ctl = _FaultyController(sc.params, bad)
+    loop = Lockstep(make_arm(sc.plant_params), controller=ctl, trajectory=sc.make_trajectory)
+    sample = loop.start()
+    applied = []
+    for _ in range(sc.n_steps):
+        sample = loop.advance()
+        applied.append(sample.pressure)
+    applied = np.array(applied)
+    assert ctl.nonfinite == len(bad)
+    assert np.all(np.isfinite(applied)) and applied.min() >= P_MIN and applied.max() <= P_MAX
+    # a held command is the last good one
+    assert sample.state.tip_position[2] == pytest.approx(0.19, abs=1e-6)

@@ -1,0 +1,242 @@
+"""The PID sliding-mode controller against closed forms: a point-mass plant, limits, allocation, estimate."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from softarm_ros.config import validate
+from softarm_ros.control import (
+    ChamberMap,
+    ControllerSettings,
+    SlidingModeController,
+    TipMeasurement,
+    TipWrenchEstimator,
+    chamber_positions,
+    controller_defaults,
+)
+from softarm_ros.control.smc import _sat_clip, _sat_printed
+from softarm_ros.errors import ConfigError
+
+AREA = math.pi * 0.01**2
+EA = 350e3 * 0.6e-3
+L0 = 0.17
+
+
+def _params(**over):
+    p = controller_defaults()
+    p.update({f"controller.{k}": v for k, v in over.items()})
+    return p
+
+
+def _meas(t, z, vz=0.0, force=None, R=None):
+    return TipMeasurement(t=t, position=np.array([0.0, 0.0, z]), rotation=np.eye(3) if R is None else R,
+                          velocity=np.array([0.0, 0.0, vz]), angular_velocity=np.zeros(3),
+                          force=None if force is None else np.array([0.0, 0.0, force]), moment=np.zeros(3))
+
+
+class PointMass:
+    """A tip mass on a linear Kelvin-Voigt spring (the rod reduced to n_L = k (z - L0) + c z'), along z."""
+
+    def __init__(self, m=0.2, k=EA / L0, c=3 * 1500 * 0.6e-3 / L0, g=9.81, z0=None):
+        self.m, self.k, self.c, self.g = m, k, c, g
+        self.z = L0 + m * g / k if z0 is None else z0
+        self.v = 0.0
+
+    def n_L(self, z=None, v=None):
+        z = self.z if z is None else z
+        v = self.v if v is None else v
+        return self.k * (z - L0) + self.c * v
+
+    def step(self, pressure, dt):
+        F = AREA * float(np.sum(pressure))
+
+        def f(z, v):
+            return v, (F + self.m * self.g - self.n_L(z, v)) / self.m
+
+        z, v = self.z, self.v
+        k1 = f(z, v)
+        k2 = f(z + dt / 2 * k1[0], v + dt / 2 * k1[1])
+        k3 = f(z + dt / 2 * k2[0], v + dt / 2 * k2[1])
+        k4 = f(z + dt * k3[0], v + dt * k3[1])
+        self.z = z + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        self.v = v + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+
+
+def _closed_form_error(t, e0, c1, c2, c3, K):
+    """e1(t) when sigma' = -K sigma exactly: x = int e1 obeys (D + K)(c2 D^2 + c1 D + c3) x = 0."""
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-K * c3 / c2, -(K * c1 + c3) / c2, -(K * c2 + c1) / c2]])
+    return np.array([(expm(A * ti) @ np.array([0.0, e0, 0.0]))[1] for ti in t])
+
+
+@pytest.mark.parametrize(("saturation", "K"), [("printed", 1000.0), ("clip", 500.0 + 500.0 / 10.0)])
+def test_point_mass_error_follows_the_sliding_closed_form(saturation, K):
+    # sigma' = -k1 sigma - k2 sat(sigma/phi) is linear for small sigma: printed sat gives K = k1 + k2,
+    # clip gives K = k1 + k2/phi (MODEL-NOTES errata on eq. 21). The error then solves a linear ODE.
+    dt = 1e-5
+    ctl = SlidingModeController.from_config(_params(rate=1 / dt, slew_rate=1e10, saturation=saturation))
+    plant = PointMass()
+    z_des = L0 + 0.02
+    plant.z = z_des - 1e-3  # start 1 mm short of the set-point, at rest
+    plant.v = 0.0
+    times = np.arange(0.0, 0.25, dt)
+    err = np.empty_like(times)
+    for i, t in enumerate(times):
+        out = ctl.update(_meas(t, plant.z, plant.v, plant.n_L()), np.array([0, 0, z_des]), np.zeros(3), np.zeros(3))
+        err[i] = out.e1[2]
+        assert not out.saturated
+        plant.step(out.pressure, dt)
+    ref = _closed_form_error(times, -1e-3, 5.0, 0.1, 1.0, K)
+    assert np.max(np.abs(err - ref)) < 1e-3 * 1e-3  # within 0.1 % of the initial error (ZOH at 100 kHz)
+    # the slow pole of the surface (c1/c3 = 5 s) leaves e1 = -0.40 % of the step after the fast transient
+    assert err[-1] / -1e-3 == pytest.approx(ref[-1] / -1e-3, abs=2e-5)
+
+
+def test_saturation_functions():
+    x = np.array([3.0, 12.0, -15.0, -9.99])
+    np.testing.assert_array_equal(_sat_printed(x, 10.0), [3.0, 1.0, -1.0, -9.99])  # eq. 21 as printed
+    np.testing.assert_array_equal(_sat_clip(x, 10.0), [0.3, 1.0, -1.0, -0.999])
+
+
+def test_pressure_limits_and_anti_windup():
+    dt = 1e-3
+    ctl = SlidingModeController.from_config(_params(p_max=20e3))
+    plant = PointMass()
+    z_far = L0 + 0.03  # needs about 33 kPa: beyond p_max = 20 kPa
+    frozen = None
+    for k in range(600):
+        out = ctl.update(_meas(k * dt, plant.z, plant.v, plant.n_L()), np.array([0, 0, z_far]), np.zeros(3),
+                         np.zeros(3))
+        assert np.all(out.pressure <= 20e3) and np.all(out.pressure >= 0.0)
+        if k > 50:
+            assert out.saturated
+            if frozen is None:
+                frozen = out.integral.copy()
+            np.testing.assert_array_equal(out.integral, frozen)  # no wind-up while saturated
+        plant.step(out.pressure, dt)
+    # the arm sits where 20 kPa puts it: F = 3 A p_max balances the spring and the weight
+    assert plant.z == pytest.approx(L0 + (3 * AREA * 20e3 + 0.2 * 9.81) / (EA / L0), abs=2e-6)
+
+
+def test_slew_rate_bounds_every_change():
+    dt = 1e-3
+    ctl = SlidingModeController.from_config(_params(slew_rate=2e6))
+    plant = PointMass()
+    prev = np.zeros(3)
+    for k in range(300):
+        z_des = L0 + (0.02 if k >= 10 else 0.002)
+        out = ctl.update(_meas(k * dt, plant.z, plant.v, plant.n_L()), np.array([0, 0, z_des]), np.zeros(3),
+                         np.zeros(3))
+        assert np.all(np.abs(out.pressure - prev) <= 2e6 * dt * (1 + 1e-12))
+        prev = out.pressure
+        plant.step(out.pressure, dt)
+
+
+def test_non_finite_input_holds_the_last_good_command():
+    ctl = SlidingModeController.from_config(_params())
+    z = L0 + 0.2 * 9.81 / (EA / L0)
+    good = ctl.update(_meas(0.0, z, 0.0, 0.2 * 9.81), np.array([0, 0, z + 0.005]), np.zeros(3), np.zeros(3))
+    for k, bad in enumerate([_meas(0.001, math.nan, 0.0, 1.962), _meas(0.002, z, math.inf, 1.962),
+                             _meas(0.003, z, 0.0, math.nan)], start=1):
+        out = ctl.update(bad, np.array([0, 0, z + 0.005]), np.zeros(3), np.zeros(3))
+        np.testing.assert_array_equal(out.pressure, good.pressure)
+        assert out.nonfinite == k and np.all(np.isfinite(out.pressure))
+    nan_sp = ctl.update(_meas(0.004, z, 0.0, 1.962), np.array([0, 0, math.nan]), np.zeros(3), np.zeros(3))
+    np.testing.assert_array_equal(nan_sp.pressure, good.pressure)
+    after = ctl.update(_meas(0.005, z, 0.0, 1.962), np.array([0, 0, z + 0.005]), np.zeros(3), np.zeros(3))
+    assert after.nonfinite == 4 and not np.array_equal(after.pressure, good.pressure)
+
+
+def test_own_rate_holds_between_periods():
+    ctl = SlidingModeController.from_config(_params(rate=250.0))
+    z = L0 + 0.2 * 9.81 / (EA / L0)
+    updated = [ctl.update(_meas(k * 1e-3, z, 0.0, 1.962), np.array([0, 0, z + 1e-3 * k]), np.zeros(3),
+                          np.zeros(3)).updated for k in range(13)]
+    assert [k for k, u in enumerate(updated) if u] == [0, 4, 8, 12]
+
+
+def test_equal_allocation_is_eq27():
+    cmap = ChamberMap(np.full(3, AREA), chamber_positions(0.03))
+    a = cmap.equal(28.2743, np.zeros(3), np.full(3, 1e5))
+    np.testing.assert_allclose(a.pressure, 28.2743 / (3 * AREA))
+    assert a.fz_met and a.fz == pytest.approx(28.2743)
+
+
+def _wrench_by_eq5(pressure, d=0.03):
+    """Tip force and moment of the chambers, body frame: F = sum P_i A_i e3, M = sum p_i x F_i (eq. 5, 10)."""
+    p = [np.array([-d, 0, 0]), np.array([d / 2, math.sqrt(3) / 2 * d, 0]), np.array([d / 2, -math.sqrt(3) / 2 * d, 0])]
+    F = sum(P * AREA * np.array([0, 0, 1.0]) for P in pressure)
+    M = sum(np.cross(pi, P * AREA * np.array([0, 0, 1.0])) for pi, P in zip(p, pressure))
+    return F[2], M
+
+
+def test_orientation_allocation_solves_the_chamber_map():
+    cmap = ChamberMap(np.full(3, AREA), chamber_positions(0.03))
+    a = cmap.with_moment(30.0, np.array([0.05, -0.2]), np.zeros(3), np.full(3, 1e5))
+    fz, M = _wrench_by_eq5(a.pressure)
+    assert fz == pytest.approx(30.0, rel=1e-12)
+    np.testing.assert_allclose(M, [0.05, -0.2, 0.0], atol=1e-12)
+    assert a.moment_fraction == 1.0 and a.fz_met
+    # MODEL-NOTES: a couple dM_y needs dP1 = +2 D, dP2 = dP3 = -D with D = dM_y / (3 d A_i)
+    b = cmap.with_moment(30.0, np.array([0.0, 0.1]), np.zeros(3), np.full(3, 1e5))
+    D = 0.1 / (3 * 0.03 * AREA)
+    np.testing.assert_allclose(b.pressure - 30.0 / (3 * AREA), [2 * D, -D, -D], rtol=1e-10)
+
+
+def test_orientation_allocation_keeps_the_force_and_says_when_the_moment_does_not_fit():
+    cmap = ChamberMap(np.full(3, AREA), chamber_positions(0.03))
+    fz = 3 * AREA * 15.4e3  # the disturbance case: pressures already lowered for the pull
+    a = cmap.with_moment(fz, np.array([0.0, 1.0]), np.zeros(3), np.full(3, 1e5))
+    assert a.fz_met and a.fz == pytest.approx(fz, rel=1e-12)
+    assert 0.0 < a.moment_fraction < 1.0
+    np.testing.assert_allclose(a.pressure, [3 * 15.4e3, 0.0, 0.0], atol=1e-6)  # chamber 1 up, 2 and 3 down
+    assert _wrench_by_eq5(a.pressure)[1][1] == pytest.approx(AREA * 0.03 * 3 * 15.4e3, rel=1e-9)
+    # an axial force beyond the limits is clipped and reported
+    c = cmap.equal(3 * AREA * 150e3, np.zeros(3), np.full(3, 1e5))
+    assert not c.fz_met and np.all(c.pressure == 1e5)
+
+
+def test_estimator_is_exact_for_a_straight_arm_at_rest():
+    p = controller_defaults()
+    est = TipWrenchEstimator(p)
+    # MODEL-NOTES number 3: home z_L = L0 + (m_t g L0 + rho A g L0^2 / 2) / (EA) with n_L = m_t g
+    z_home = L0 + (0.2 * 9.81 * L0 + 1100 * 0.6e-3 * 9.81 * L0**2 / 2) / EA
+    n, m = est.estimate(np.array([0, 0, z_home]), np.eye(3), np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(n, [0, 0, 0.2 * 9.81], atol=1e-9)
+    np.testing.assert_allclose(m, 0.0, atol=1e-15)
+    # number 1 (no gravity): z_L = L0 (1 + F / EA), n_L = F
+    est0 = TipWrenchEstimator(validate({"arm.gravity": [0.0, 0.0, 0.0]}, base=p))
+    F = 3 * AREA * 30e3
+    n, _ = est0.estimate(np.array([0, 0, L0 * (1 + F / EA)]), np.eye(3), np.zeros(3), np.zeros(3))
+    assert n[2] == pytest.approx(F, rel=1e-12)
+
+
+def test_estimator_against_the_engine_statics():
+    from softarm_ros.model import CosseratArm
+
+    p = controller_defaults()
+    arm = CosseratArm.from_config(p)
+    est = TipWrenchEstimator(p)
+    st = arm.statics(pressure=[30e3, 30e3, 30e3]).state
+    n, _ = est.estimate(st.tip_position, st.tip_rotation, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(n, st.tip_force, rtol=1e-6, atol=1e-6)
+    # bending (number 2): the constant-curvature moment estimate within 1 % of the engine's m(L)
+    p0 = validate({"arm.gravity": [0.0, 0.0, 0.0], "arm.tip_mass": 0.0}, base=p)
+    st = CosseratArm.from_config(p0).statics(pressure=[0.0, 40e3, 40e3]).state
+    _, m = TipWrenchEstimator(p0).estimate(st.tip_position, st.tip_rotation, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(m, st.tip_moment, rtol=0.01, atol=0.01 * abs(st.tip_moment[1]))
+
+
+def test_paper_gains_are_the_defaults_and_bad_gains_are_refused():
+    s = ControllerSettings.from_config(controller_defaults())
+    assert (s.c1, s.c2, s.c3, s.k1, s.k2, s.phi) == (5.0, 0.1, 1.0, 500.0, 500.0, 10.0)
+    assert (s.saturation, s.rate, s.p_min, s.p_max) == ("printed", 1000.0, 0.0, 100e3)
+    for key, value in (("controller.c2", 0.0), ("controller.k1", -1.0), ("controller.phi", math.nan),
+                       ("controller.saturation", "tanh"), ("controller.allocation", "magic")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            validate({key: value}, base=controller_defaults())
+    with pytest.raises(ConfigError, match="p_min"):
+        ControllerSettings.from_config(_params(p_min=50e3, p_max=40e3))

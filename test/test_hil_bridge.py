@@ -1,0 +1,297 @@
+"""The regulator bridge over a REAL pty to the emulator running as its own process (issue 6, acceptance 1-3).
+
+The emulator's log of every line it received is the independent record of what reached the "device".
+Timing numbers are printed (run with -s to see them).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from hil_util import (
+    BAD_COMMANDS,
+    Feeder,
+    assert_nothing_unsafe_arrived,
+    bridge_node,
+    commands,
+    core_safety_suite,
+    emulator,
+    read_log,
+    wait_for,
+)
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import Bool, Float64MultiArray
+from std_srvs.srv import Trigger
+
+from softarm_ros.bag import messages as M
+from softarm_ros.hil import BridgeCore, BridgeRunner, SafetyLimits, SerialLink
+from softarm_ros.hil.protocol import STATUS_VENTED
+from softarm_ros.nodes.common import create_publisher, create_subscription
+from softarm_ros.nodes.messages import decode_topic, encode_topic
+
+P_MAX, SLEW, WATCHDOG = 100e3, 2e6, 0.2
+
+
+def _runner(port: str, rate: float = 200.0, **limits) -> BridgeRunner:
+    lim = SafetyLimits(p_max=P_MAX, slew=SLEW, watchdog=WATCHDOG, **limits)
+    return BridgeRunner(BridgeCore(SerialLink(port, 115200, 0.05), lim), rate)
+
+
+def test_round_trip_over_pty_latency(tmp_path):
+    """Acceptance 1 (link level): commands reach the emulator, measured values come back, rtt p99 <= 5 ms."""
+    with emulator(tmp_path) as emu:
+        runner = _runner(emu.where, rate=500.0)
+        with runner, Feeder(runner, 0.002) as feed:
+            assert wait_for(lambda: runner.core.state.value == "vented", 10.0)
+            feed.command = [60e3, 30e3, 10e3]
+            assert wait_for(lambda: runner.core.snapshot()["exchanges"] > 1200, 20.0)
+            p50, p99 = runner.core.rtt_percentiles()
+            measured = runner.core._measured
+        sets = commands(emu.entries(), "SET")
+        assert sets[-1]["args"] == [60000, 30000, 10000]
+        # what came back is what the device had: within its 10 Pa resolution of the command after settling
+        assert np.allclose(measured, [60e3, 30e3, 10e3], atol=10.0)
+        print(f"\npty round trip: p50 {p50 * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms over {len(runner.core.rtts)}")
+        assert p99 <= 5e-3
+
+
+def test_safety_over_pty(tmp_path):
+    """Acceptance 2 at the core: bad commands never sent, watchdog vent, e-stop latch, vent at start and stop."""
+    report: dict[str, float] = {}
+    with emulator(tmp_path) as emu:
+        core_safety_suite(_runner(emu.where), emu, P_MAX, SLEW, WATCHDOG, tol=10.0, report=report)
+    print("\nserial safety:", {k: round(v, 4) for k, v in report.items()})
+
+
+def test_pty_loss_reconnect_and_vent_before_resuming(tmp_path):
+    """Acceptance 3: the pty vanishes (emulator killed, then closed by SIGUSR1); the bridge reports it, reconnects
+    when the emulator is back and vents before taking commands again."""
+    runner = _runner(str(tmp_path / "regulators"), rate=200.0, backoff_min=0.05, backoff_max=0.4)
+    core = runner.core
+    with emulator(tmp_path, log=tmp_path / "a.jsonl") as emu_a:
+        with runner, Feeder(runner) as feed:
+            feed.command = [50e3, 50e3, 50e3]
+            assert wait_for(lambda: commands(emu_a.entries(), "SET"), 10.0)
+            emu_a.proc.send_signal(signal.SIGKILL)  # the device disappears mid-run: the pty closes under the bridge
+            emu_a.proc.wait()
+            assert wait_for(lambda: core.state.value == "disconnected", 2.0)
+            snap = core.snapshot()
+            assert snap["measured_stale"] and snap["link_losses"] == 1
+            refused = wait_for(lambda: core.snapshot()["refused_not_ready"] > 5, 2.0)
+            assert refused  # commands are refused while the device is away
+            with emulator(tmp_path, "--disconnect-for", "0.5", log=tmp_path / "b.jsonl") as emu_b:
+                assert wait_for(lambda: commands(emu_b.entries(), "SET"), 10.0), core.snapshot()
+                assert core.snapshot()["reconnects"] == 1
+                log_b = emu_b.entries()
+                verbs = [e["verb"] for e in commands(log_b)]
+                assert verbs[0] == "ID" and verbs[1] == "VENT", verbs[:5]
+                first_set = commands(log_b, "SET")[0]["args"]
+                assert max(first_set) <= SLEW * 0.02 + 10, first_set  # resumed from vented, slew limited
+                # the same device closes its pty for 0.5 s and comes back
+                t_cut = time.monotonic()
+                emu_b.proc.send_signal(signal.SIGUSR1)
+                assert wait_for(lambda: core.state.value == "disconnected", 2.0)
+                t_lost = time.monotonic() - t_cut
+                assert wait_for(lambda: core.snapshot()["reconnects"] == 2, 10.0)
+                back = [e for e in emu_b.entries() if e.get("fault") == "reconnect"][0]["t"]
+                assert wait_for(lambda: commands(emu_b.entries(), "SET", after=back), 5.0)
+                log_b = emu_b.entries()
+                after = [e["verb"] for e in commands(log_b, after=back)]
+                assert after[:2] == ["ID", "VENT"] and "SET" in after, after[:5]
+        for name in ("a", "b"):
+            assert assert_nothing_unsafe_arrived(read_log(tmp_path / f"{name}.jsonl"), P_MAX, SLEW, 10.0) > 0
+    print(f"\nloss detected {t_lost * 1e3:.1f} ms after the pty closed; reconnects {core.snapshot()['reconnects']}")
+
+
+def test_corrupted_and_dropped_replies_are_counted_and_skipped(tmp_path):
+    """Acceptance 3: corrupted replies (bad CRC) are counted and skipped, dropped ones time out; the link stays."""
+    with emulator(tmp_path, "--corrupt-every", "7", "--drop-every", "11") as emu:
+        runner = _runner(emu.where, rate=200.0)
+        with runner, Feeder(runner) as feed:
+            feed.command = [20e3, 40e3, 60e3]
+            assert wait_for(lambda: runner.core.snapshot()["exchanges"] > 300, 20.0)
+        snap = runner.core.snapshot()
+        log = emu.entries()
+        corrupted = sum(1 for e in log if e.get("fault") == "corrupt")
+        dropped = sum(1 for e in log if e.get("fault") == "drop")
+        print(f"\nfaults injected: corrupt {corrupted}, drop {dropped}; bridge counted checksum "
+              f"{snap['checksum_errors']}, timeouts {snap['timeouts']}, stray {snap['stray_replies']}")
+        assert corrupted > 30 and dropped > 20
+        assert snap["checksum_errors"] == corrupted
+        assert snap["timeouts"] - snap["stray_replies"] == dropped  # a late reply (slow machine) shows as stray
+        assert snap["link_losses"] == 0
+        assert commands(log, "SET")[-1]["args"] == [20000, 40000, 60000]
+
+
+# ------------------------------------------------------------------ the node, over DDS
+
+
+class Probe:
+    """A test node: publishes pressure commands, listens to measured pressures and diagnostics, calls services."""
+
+    def __init__(self) -> None:
+        self.node = rclpy.create_node("hil_probe")
+        self.cmd_pub = create_publisher(self.node, "pressure_cmd")
+        self.estop_pub = create_publisher(self.node, "estop")
+        self.measured: list[tuple[float, list[float]]] = []
+        self.diag: dict[str, str] = {}
+        self.level = -1
+        create_subscription(self.node, "pressure_measured", self._on_measured, raw=True)
+        create_subscription(self.node, "diagnostics", self._on_diag)
+        self.estop_cli = self.node.create_client(Trigger, "/regulator_bridge/emergency_stop")
+        self.reset_cli = self.node.create_client(Trigger, "/regulator_bridge/reset")
+        self.command: list[float] | None = None
+        self.last_sent = -math.inf
+        self.node.create_timer(0.005, self._tick)
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+
+    def _on_measured(self, data: bytes) -> None:
+        self.measured.append((time.monotonic(), M.pressures(decode_topic("pressure_measured", data))))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            if "regulator link" in s.name:
+                self.diag = {kv.key: kv.value for kv in s.values}
+                self.level = int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level)
+
+    def _tick(self) -> None:
+        if self.command is not None:
+            self.publish(self.command)
+            self.last_sent = time.monotonic()
+
+    def publish(self, values: list[float]) -> None:
+        if len(values) == 3:
+            self.cmd_pub.publish(encode_topic("pressure_cmd", M.pressure_array(values)))
+        else:  # a malformed command on purpose (the message helper refuses to build one)
+            self.cmd_pub.publish(Float64MultiArray(data=[float(v) for v in values]))
+
+    def spin_until(self, predicate, timeout: float):
+        deadline = time.monotonic() + timeout
+        while True:
+            value = predicate()
+            if value or time.monotonic() > deadline:
+                return value
+            self.ex.spin_once(timeout_sec=0.005)
+
+    def spin_for(self, seconds: float) -> None:
+        self.spin_until(lambda: False, seconds)
+
+    def call(self, client, timeout: float = 10.0):
+        assert self.spin_until(lambda: client.service_is_ready(), 20.0), "service not available"
+        future = client.call_async(Trigger.Request())
+        self.spin_until(future.done, timeout)
+        return future.result()
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+
+
+def _params(port: str) -> dict:
+    return {"bridge.port": port, "bridge.rate": 200.0, "bridge.p_max": P_MAX, "bridge.slew": SLEW,
+            "bridge.watchdog_timeout": WATCHDOG, "bridge.diagnostics_rate": 20.0}
+
+
+@pytest.fixture
+def probe(ros_domain):
+    with rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
+        p = Probe()
+        try:
+            yield p
+        finally:
+            p.close()
+
+
+def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_domain, probe):
+    """Acceptance 1 and 2 through ROS: the node between DDS and the pty; SIGTERM leaves the device vented."""
+    with emulator(tmp_path) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log") as proc:
+        assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0), \
+            (tmp_path / "bridge.log").read_text()
+        good = [60e3, 30e3, 10e3]
+        probe.command = good
+        assert probe.spin_until(lambda: probe.measured and np.allclose(probe.measured[-1][1], good, atol=20.0), 10.0)
+        for bad in BAD_COMMANDS.values():
+            for _ in range(5):
+                probe.publish(bad)
+                probe.spin_for(0.01)  # a burst would overflow the contract's keep_last(10) history
+        expected = {f"rejected_{k}": "5" for k in BAD_COMMANDS}
+        assert probe.spin_until(lambda: all(probe.diag.get(k) == v for k, v in expected.items()), 10.0), \
+            {k: probe.diag.get(k) for k in expected}
+        assert float(probe.diag["rtt_p99_ms"]) <= 5.0, probe.diag
+        rtt = (float(probe.diag["rtt_p50_ms"]), float(probe.diag["rtt_p99_ms"]))
+        # the stream stops: vent within the watchdog timeout (+ the DDS hop and one device period)
+        probe.command = None
+        t_stop = probe.last_sent
+        assert probe.spin_until(lambda: commands(emu.entries(), "VENT", after=t_stop), 5.0)
+        t_vent = commands(emu.entries(), "VENT", after=t_stop)[0]["t"] - t_stop
+        assert probe.spin_until(lambda: probe.diag.get("state") == "watchdog", 5.0)
+        assert WATCHDOG - 0.005 <= t_vent <= WATCHDOG + 0.15, t_vent
+        # commands again, then SIGTERM in the middle of the stream
+        probe.command = good
+        assert probe.spin_until(lambda: commands(emu.entries(), "SET", after=t_stop + t_vent), 5.0)
+        probe.spin_for(0.3)
+        t_term = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        probe.spin_until(lambda: proc.poll() is not None, 10.0)
+        assert proc.returncode == 0, (tmp_path / "bridge.log").read_text()
+        log = emu.entries()
+        final = commands(log, after=t_term)
+        assert final and final[-1]["verb"] == "VENT", final[-3:]
+        assert assert_nothing_unsafe_arrived(log, P_MAX, SLEW, 10.0) > 50
+        # ask the device itself: vented, and down to ~0 one ramp later
+        time.sleep(0.3)
+        link = SerialLink(emu.where)
+        link.open()
+        m = link.read()
+        link.close()
+        assert m.status & STATUS_VENTED and max(m.pressures) < 0.01 * good[0], m
+    print(f"\nnode: rtt p50 {rtt[0]:.3f} ms p99 {rtt[1]:.3f} ms; watchdog vent {t_vent * 1e3:.1f} ms after the "
+          f"last command; SIGTERM -> vent {(final[-1]['t'] - t_term) * 1e3:.1f} ms")
+
+
+def test_bridge_node_emergency_stop_service_topic_and_reset(tmp_path, ros_domain, probe):
+    """Acceptance 2: the e-stop (service, latched topic) vents and refuses commands until reset; SIGINT vents."""
+    with emulator(tmp_path) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log") as proc:
+        assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0)
+        probe.command = [40e3, 40e3, 40e3]
+        assert probe.spin_until(lambda: probe.diag.get("state") == "active", 5.0)
+        t0 = time.monotonic()
+        res = probe.call(probe.estop_cli)
+        assert res.success
+        assert probe.spin_until(lambda: commands(emu.entries(), "VENT", after=t0), 2.0)
+        t_estop_vent = commands(emu.entries(), "VENT", after=t0)[0]["t"] - t0
+        probe.spin_for(0.5)
+        assert not commands(emu.entries(), "SET", after=t0 + t_estop_vent)
+        assert probe.spin_until(lambda: probe.diag.get("state") == "estop" and int(probe.diag["refused_estop"]) > 20,
+                                5.0)
+        t1 = time.monotonic()
+        assert probe.call(probe.reset_cli).success
+        assert probe.spin_until(lambda: commands(emu.entries(), "SET", after=t1), 3.0)
+        # the latched topic: a stop asserted there blocks reset until it is released
+        t2 = time.monotonic()
+        probe.estop_pub.publish(Bool(data=True))
+        assert probe.spin_until(lambda: commands(emu.entries(), "VENT", after=t2), 3.0)
+        refused = probe.call(probe.reset_cli)
+        assert not refused.success and "estop topic" in refused.message
+        probe.spin_for(0.3)
+        t3 = time.monotonic()
+        assert not commands(emu.entries(), "SET", after=t3 - 0.25)
+        probe.estop_pub.publish(Bool(data=False))
+        probe.spin_for(0.2)
+        assert probe.call(probe.reset_cli).success
+        assert probe.spin_until(lambda: commands(emu.entries(), "SET", after=t3), 3.0)
+        t_int = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        probe.spin_until(lambda: proc.poll() is not None, 10.0)
+        assert proc.returncode == 0
+        final = commands(emu.entries(), after=t_int)
+        assert final and final[-1]["verb"] == "VENT"
+        assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, SLEW, 10.0) > 3
+    print(f"\ne-stop service -> vent at the device: {t_estop_vent * 1e3:.1f} ms")

@@ -1,0 +1,137 @@
+"""Single nodes and faults over real DDS (issue 4, acceptance 4 and 5).
+
+- Bad pressure commands over the wire (NaN, inf, wrong length, negative, over-limit) are rejected and
+  counted in /diagnostics; the last good command stays; nothing non-finite is published.
+- Killing the controller mid-run: the simulator holds the last command, vents after the timeout;
+  a restarted controller resumes control. Killing the simulator makes bringup stop the rest and report.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from rosgraph_helpers import NodeProc, Probe, all_finite, children_of, cmdline, write_scenario
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+HOLD = """
+duration: 60.0
+controller: {}
+trajectory: {type: setpoints, start: home, t0: 0.1, blend: 0.3, points: [{z: 0.18, hold: 100.0}]}
+"""
+
+
+def _cmd(values):
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label="chamber", size=len(values), stride=len(values))]
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def test_bad_commands_are_rejected_counted_and_the_last_good_one_stays(tmp_path, ros_domain):
+    probe = Probe(ros_domain)
+    sim = NodeProc("simulator", ros_domain, tmp_path, ["-p", "simulator.command_timeout:=600.0",
+                                                       "-p", "simulator.wait_for_subscriber:=probe",
+                                                       "-p", "simulator.diagnostics_period:=0.05"])
+    try:
+        pub = probe.publisher("pressure_cmd")
+        good = [20000.0, 21000.0, 22000.0]
+        probe.wait(lambda: pub.get_subscription_count() > 0, 60.0, "the simulator's subscription")
+        probe.wait(lambda: (pub.publish(_cmd(good)), sim.wait_log("clock started", 0.3))[1], 60.0, "start")
+        bad = {"non_finite": [[math.nan, 0.0, 0.0], [0.0, math.inf, 0.0], [0.0, 0.0, -math.inf]],
+               "wrong_length": [[1.0, 2.0], [1.0, 2.0, 3.0, 4.0], []],
+               "negative": [[-1.0, 10.0, 10.0]],
+               "over_limit": [[100000.5, 0.0, 0.0], [5e6, 5e6, 5e6]]}
+        for values in (v for vs in bad.values() for v in vs):
+            pub.publish(_cmd(values))
+            time.sleep(0.02)
+        total = sum(len(v) for v in bad.values())
+        probe.wait(lambda: probe.diagnostics().get("rejected_inputs") == str(total), 30.0, f"{total} rejections")
+        t_after = probe.sim_time()
+        probe.wait(lambda: probe.sim_time() > t_after + 0.3, 30.0, "the simulation to go on")
+        diag = probe.diagnostics()
+        for reason, items in bad.items():
+            assert diag[f"rejected_{reason}"] == str(len(items)), (reason, diag)
+        assert [float(x) for x in diag["command"].split()] == good
+        assert diag["command_state"] in ("ok", "holding")
+        for key in ("tip_pose", "tip_twist", "tip_wrench", "backbone", "disturbance", "clock"):
+            assert probe.get(key), key
+            assert all(all_finite(m) for m in probe.get(key)), key
+        print(f"acceptance 4: {total} bad commands sent, diagnostics count {diag['rejected_inputs']}; "
+              f"command held at {diag['command']}")
+    finally:
+        probe.close()
+        assert sim.stop() == 0, sim.text()
+
+
+def test_controller_killed_then_hold_vent_and_a_restart_resumes(tmp_path, ros_domain):
+    scenario = write_scenario(tmp_path / "hold.yaml", HOLD)
+    probe = Probe(ros_domain)
+    ctl_args = ["-p", "use_sim_time:=true", "-p", "controller_node.sync:=exact"]
+    traj = NodeProc("trajectory", ros_domain, tmp_path, ["-p", "use_sim_time:=true",
+                                                         "-p", f"trajectory_node.scenario:={scenario}"])
+    ctl = NodeProc("controller", ros_domain, tmp_path, ctl_args)
+    sim = NodeProc("simulator", ros_domain, tmp_path, [
+        "-p", "simulator.mode:=lockstep", "-p", "simulator.lockstep_timeout:=0.02",
+        "-p", "simulator.command_timeout:=0.3", "-p", "simulator.diagnostics_period:=0.02",
+        "-p", f"simulator.scenario:={scenario}", "-p", "simulator.wait_for_subscriber:=probe"])
+    ctl2 = None
+    try:
+        probe.wait(lambda: probe.sim_time() >= 1.0, 90.0, "1 s of controlled sim time")
+        assert probe.diagnostics()["command_state"] == "ok"
+        ctl.kill(signal.SIGKILL)
+        t_kill = probe.sim_time()
+        probe.wait(lambda: probe.diagnostics().get("command_state") == "holding", 30.0, "holding")
+        held = probe.diagnostics()["command"]
+        assert all(float(x) > 0 for x in held.split()), held
+        probe.wait(lambda: probe.diagnostics().get("command_state") == "vented", 60.0, "venting")
+        t_vent = float(probe.diagnostics()["t"])
+        assert 0.3 <= t_vent - t_kill <= 0.3 + 0.2, (t_kill, t_vent)
+        assert probe.diagnostics()["command"] == held  # the last good command is kept, zero is applied
+        ctl2 = NodeProc("controller", ros_domain, tmp_path, ctl_args)
+        probe.wait(lambda: probe.diagnostics().get("command_state") == "ok", 60.0, "control resumed")
+        t_resume = probe.sim_time()
+        probe.wait(lambda: probe.sim_time() > t_resume + 1.5, 90.0, "1.5 s of sim time after the restart")
+        z = probe.get("tip_pose")[-1].pose.position.z
+        print(f"acceptance 5: killed at t={t_kill:.3f} s, vented at t={t_vent:.3f} s, resumed at t={t_resume:.3f} s; "
+              f"z 1.5 s later = {z:.6f} m (set-point 0.18)")
+        assert abs(z - 0.18) < 0.5e-3
+    finally:
+        probe.close()
+        for p in (traj, ctl, ctl2, sim):
+            if p is not None:
+                p.stop()
+
+
+def test_killing_the_simulator_stops_bringup_and_reports(tmp_path, ros_domain):
+    scenario = write_scenario(tmp_path / "hold.yaml", HOLD)
+    bringup = subprocess.Popen([os.path.join(sys.prefix, "bin", "softarm"), "bringup", str(scenario)], env=ros_domain,
+                               cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        sim_pid = None
+        while time.monotonic() < deadline and sim_pid is None:
+            for pid in children_of(bringup.pid):
+                if "softarm_ros.nodes.simulator" in cmdline(pid):
+                    sim_pid = pid
+            time.sleep(0.2)
+        assert sim_pid is not None, "bringup did not start a simulator"
+        others = [p for p in children_of(bringup.pid) if p != sim_pid]
+        time.sleep(4.0)  # let it run
+        os.kill(sim_pid, signal.SIGKILL)
+        out, _ = bringup.communicate(timeout=60)
+    finally:
+        if bringup.poll() is None:
+            bringup.kill()
+    print(out[-1500:])
+    assert bringup.returncode == 1
+    assert "node 'simulator' exited with status -9" in out
+    assert "Last log lines of simulator" in out
+    assert "[controller]" in out and "[trajectory]" in out  # logs forwarded with node names
+    assert not [p for p in others if p in children_of(bringup.pid)]
+    for pid in others:
+        assert not cmdline(pid), f"process {pid} still running"

@@ -1,0 +1,262 @@
+"""The recorder node over real DDS: publisher processes -> recorder process -> MCAP -> rosbags.
+
+Publishers are small rclpy processes (below) that count what they publish; the files are read back by
+the ``rosbags`` library (an independent MCAP/CDR implementation) and by this package's reader.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from softarm_ros import contract
+from softarm_ros.bag import BagReader
+from softarm_ros.nodes import recorder
+
+SOFTARM = str(Path(sys.executable).with_name("softarm"))
+
+PUBLISHER = r'''
+"""Publish contract topics at RATE Hz for DURATION s once every publisher is matched; print JSON counts."""
+import json, os, sys, threading, time
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from softarm_ros import contract
+from softarm_ros.bag import encode, messages as M
+from softarm_ros.nodes.common import message_class, qos_profile
+
+keys, rate, duration = sys.argv[1].split(","), float(sys.argv[2]), float(sys.argv[3])
+linger = float(sys.argv[4]) if len(sys.argv) > 4 else 0.5
+rclpy.init()
+node = rclpy.create_node("bag_test_pub")
+node.declare_parameter("answer", 42)
+ex = SingleThreadedExecutor(); ex.add_node(node)
+threading.Thread(target=ex.spin, daemon=True).start()   # parameter services answer the recorder
+pubs = [(k, contract.topic(k), node.create_publisher(message_class(contract.topic(k).type), contract.topic(k).name,
+                                                       qos_profile(contract.topic(k).qos))) for k in keys]
+deadline = time.monotonic() + 30
+while any(p.get_subscription_count() < 1 for _, _, p in pubs) and time.monotonic() < deadline:
+    time.sleep(0.01)
+time.sleep(0.3)
+
+def build(k, t, i):
+    ns = i * 1_000_000
+    if t.type.endswith("PoseStamped"): return M.pose_stamped(ns, "softarm_base", [i, 0.0, 0.0], [0, 0, 0, 1])
+    if t.type.endswith("TwistStamped"): return M.twist_stamped(ns, "softarm_base", [i, 0, 0], [0, 0, 0])
+    if t.type.endswith("WrenchStamped"): return M.wrench_stamped(ns, "softarm_base", [i, 0, 0], [0, 0, 0])
+    if t.type.endswith("PoseArray"): return M.pose_array(ns, "softarm_base", [[i, 0, 0]] * 21, [[0, 0, 0, 1]] * 21)
+    if k == "controller_state": return M.controller_state({"index": i, "sigma": 0.5})
+    if t.type.endswith("Float64MultiArray"): return M.pressure_array([i, 0, 0])
+    raise KeyError(k)
+
+counts = {t.name: 0 for _, t, _ in pubs}
+stamps = []
+period = 1.0 / rate
+t0 = time.monotonic()
+n = 0
+print("publishing", flush=True)
+while time.monotonic() - t0 < duration:
+    target = t0 + n * period
+    while (left := target - time.monotonic()) > 0:
+        if left > 0.002:
+            time.sleep(left - 0.0015)
+    stamps.append(time.time_ns())
+    for k, t, p in pubs:
+        p.publish(encode(t.type, build(k, t, n)))
+        counts[t.name] += 1
+    n += 1
+time.sleep(linger)
+print(json.dumps({"counts": counts, "stamps": stamps}), flush=True)
+os._exit(0)  # the executor thread is still spinning: leave without tearing it down
+'''
+
+
+_STARTED: list[subprocess.Popen] = []
+
+
+@pytest.fixture(autouse=True)
+def _no_leftover_processes():
+    """Kill (by pid) any recorder or publisher a failed test left running."""
+    yield
+    while _STARTED:
+        proc = _STARTED.pop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+def _start_recorder(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen:
+    proc = subprocess.Popen(recorder.command(out) + list(args), env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    _STARTED.append(proc)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # wait for "recording N topics to FILE"
+        line = proc.stdout.readline()
+        if "recording" in line:
+            return proc
+        if not line and proc.poll() is not None:
+            break
+    proc.kill()
+    raise AssertionError(f"recorder did not start: {proc.stdout.read()}")
+
+
+def _publish(tmp_path: Path, env: dict[str, str], keys: list[str], rate: float, duration: float,
+             linger: float = 0.5) -> subprocess.Popen:
+    script = tmp_path / "publisher.py"
+    script.write_text(PUBLISHER)
+    proc = subprocess.Popen([sys.executable, str(script), ",".join(keys), str(rate), str(duration), str(linger)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _STARTED.append(proc)
+    return proc
+
+
+def _result(pub: subprocess.Popen, timeout: float) -> dict:
+    out, err = pub.communicate(timeout=timeout)
+    assert pub.returncode == 0, err
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 30) -> str:
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=timeout)
+    return out
+
+
+def _rosbags_counts(path: Path) -> tuple[dict[str, int], dict[str, str], dict[str, list]]:
+    counts: dict[str, int] = {}
+    values: dict[str, list] = {}
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        for conn, _ts, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+            if conn.msgtype == "geometry_msgs/msg/PoseStamped":
+                values.setdefault(conn.topic, []).append(int(msg.pose.position.x))
+            elif conn.msgtype == "std_msgs/msg/Float64MultiArray":
+                values.setdefault(conn.topic, []).append(int(msg.data[0]))
+    return counts, types, values
+
+
+def test_recording_of_publishers_is_read_by_rosbags(tmp_path, ros_domain):
+    out = tmp_path / "run.mcap"
+    keys = ["tip_pose", "backbone", "pressure_cmd", "controller_state"]
+    rec = _start_recorder(out, ros_domain)
+    pub = _publish(tmp_path, ros_domain, keys, 200.0, 2.0, linger=2.0)
+    published = _result(pub, 60)["counts"]
+    log = _stop(rec)
+    assert rec.returncode == 0, log
+    counts, types, values = _rosbags_counts(out)
+    assert counts == published
+    assert types == {contract.topic(k).name: contract.topic(k).type for k in keys}
+    n = published[contract.topic("tip_pose").name]
+    assert values[contract.topic("tip_pose").name] == list(range(n))  # every message, in order
+    assert values[contract.topic("pressure_cmd").name] == list(range(n))
+    with BagReader(out) as r:
+        assert r.complete
+        params = r.metadata_dict("parameters:/bag_test_pub")
+        assert yaml.safe_load(params["parameters"])["/bag_test_pub"]["ros__parameters"]["answer"] == 42
+        run_meta = r.metadata_dict("softarm")
+        assert run_meta["package"] == "softarm_ros" and int(run_meta["start_time_ns"]) > 0
+        qos = r.topics[contract.topic("backbone").name].offered_qos[0]
+        assert (qos.reliability, qos.depth) == ("reliable", contract.topic("backbone").qos.depth)
+        for m in r.messages([contract.topic("tip_pose").name]):
+            assert 0 <= m.log_time - m.publish_time < 5e9  # receive after send, both in ns
+
+
+def test_six_topics_at_1khz_for_10s_drop_nothing(tmp_path, ros_domain):
+    out = tmp_path / "load.mcap"
+    keys = ["tip_pose", "tip_twist", "tip_wrench", "backbone", "pressure_cmd", "controller_state"]
+    rec = _start_recorder(out, ros_domain)
+    pub = _publish(tmp_path, ros_domain, keys, 1000.0, 10.0, linger=1.0)
+    published = _result(pub, 120)["counts"]
+    log = _stop(rec)
+    assert rec.returncode == 0, log
+    counts, _, values = _rosbags_counts(out)
+    print(f"published {sum(published.values())}, recorded {sum(counts.values())}; recorder: {log.strip()[-200:]}")
+    assert sum(published.values()) >= 6 * 9000  # the publisher kept (roughly) its rate
+    assert counts == published
+    n = published[contract.topic("tip_pose").name]
+    assert values[contract.topic("tip_pose").name] == list(range(n))
+
+
+def test_sigkill_loses_at_most_one_second_and_repair_completes_the_file(tmp_path, ros_domain):
+    out = tmp_path / "killed.mcap"
+    tip = contract.topic("tip_pose").name
+    rec = _start_recorder(out, ros_domain, "tip_pose")
+    pub = _publish(tmp_path, ros_domain, ["tip_pose"], 500.0, 5.0, linger=0.5)
+    while "publishing" not in pub.stdout.readline():
+        pass
+    time.sleep(3.0)
+    killed_at = time.time_ns()
+    rec.send_signal(signal.SIGKILL)
+    rec.wait(timeout=10)
+    stamps = _result(pub, 60)["stamps"]
+    with BagReader(out) as r:
+        assert not r.complete
+        xs = [int(d["pose"]["position"]["x"]) for _, d in r.decoded([tip])]
+    assert xs == list(range(len(xs)))  # nothing missing before the loss
+    older = sum(1 for s in stamps if s < killed_at - 1_000_000_000)
+    window = (killed_at - stamps[xs[-1]]) / 1e9
+    print(f"SIGKILL: {len(xs)} messages readable, {older} were older than 1 s; loss window {window:.3f} s")
+    assert len(xs) >= older
+    fixed = tmp_path / "fixed.mcap"
+    done = subprocess.run([SOFTARM, "bag", "repair", str(out), str(fixed)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    counts, _, values = _rosbags_counts(fixed)
+    assert counts == {tip: len(xs)} and values[tip] == xs
+
+    # SIGINT: a complete file with every message that was published
+    out2 = tmp_path / "stopped.mcap"
+    rec = _start_recorder(out2, ros_domain, "tip_pose")
+    published = _result(_publish(tmp_path, ros_domain, ["tip_pose"], 500.0, 1.0), 60)["counts"]
+    log = _stop(rec, signal.SIGINT)
+    assert rec.returncode == 0, log
+    with BagReader(out2) as r:
+        assert r.complete and r.message_count == published[tip]
+    assert _rosbags_counts(out2)[0] == published
+
+
+def test_full_disk_stops_the_recorder_with_an_error(ros_domain):
+    done = subprocess.run(recorder.command("/dev/full"), env=ros_domain, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "disk full" in done.stdout + done.stderr
+
+
+@pytest.mark.skipif(not Path(recorder.__file__).with_name("simulator.py").exists(), reason="no simulator node yet")
+def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
+    out = tmp_path / "bringup.mcap"
+    scenario = repo / "config" / "scenarios" / "setpoint.yaml"
+    done = subprocess.run([SOFTARM, "bringup", str(scenario), "--record", str(out), "--duration", "1.0",
+                           "--mode", "lockstep"], env=ros_domain, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    with BagReader(out) as r:
+        assert r.complete
+        ours = {t.name: (t.type, t.count) for t in r.topics.values()}
+        stats = r.metadata_dict("softarm_recorder")
+        assert r.metadata_dict("softarm")["scenario"] == scenario.read_text()  # the run's context is in the file
+        counts = {n: c for n, (_, c) in ours.items()}
+    # what the recorder received it wrote, and the publishers' sequence numbers show no message lost on the way
+    assert int(stats["written"]) == int(stats["received"]) and int(stats["lost_by_sequence"]) == 0
+    rb_counts, rb_types, _ = _rosbags_counts(out)
+    assert rb_counts == {n: c for n, c in counts.items() if c}
+    for name, type_ in rb_types.items():
+        assert type_ == ours[name][0]
+    tip = contract.topic("tip_pose").name
+    assert rb_counts.get(tip, 0) > 100  # the simulator published at 1 kHz into the recording
+    stamps = []
+    with AnyReader([out], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:
+        for conn, _ts, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)  # every message decodes
+            if conn.topic == tip:
+                stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+    steps = sorted({round((s - min(stamps)) / 1e6) for s in stamps})  # sim time in solver steps of 1 ms
+    assert steps == list(range(len(steps)))  # a pose for every step from the first one recorded: none dropped
