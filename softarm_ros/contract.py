@@ -31,18 +31,6 @@ class QosSpec:
     depth: int
     durability: str
 
-    def as_offered_yaml(self) -> str:
-        """Return the profile in rosbag2's ``offered_qos_profiles`` YAML form (one profile list)."""
-        rel = {"reliable": 1, "best_effort": 2}[self.reliability]
-        hist = {"keep_last": 1, "keep_all": 2}[self.history]
-        dur = {"transient_local": 1, "volatile": 2}[self.durability]
-        inf = "\n    sec: 2147483647\n    nsec: 4294967295"
-        return (
-            f"- history: {hist}\n  depth: {self.depth}\n  reliability: {rel}\n  durability: {dur}\n"
-            f"  deadline:{inf}\n  lifespan:{inf}\n  liveliness: 1\n  liveliness_lease_duration:{inf}\n"
-            "  avoid_ros_namespace_conventions: false"
-        )
-
 
 @dataclass(frozen=True)
 class Topic:
