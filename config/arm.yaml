@@ -25,3 +25,5 @@
       alpha: -0.2        # BDF-alpha (eq. 28), in [-0.5, 0]: -0.5 trapezoidal, 0 BDF2
       tolerance: 1.0e-8  # shooting residual norm (N and N m) at which a step has converged
       max_iterations: 30 # Newton iterations per solve before the retry with sub-steps
+      shooting: auto     # auto: single shooting, multiple shooting when that fails (lambda*L > 8) or cannot
+                         # work (lambda*L > 20, MODEL-NOTES "Conditioning"); multiple: always multiple shooting

@@ -91,6 +91,9 @@ SPECS: dict[str, Spec] = {
     "solver.alpha": Spec("float", -0.5, 0.0, unit="", doc="BDF-alpha parameter (eq. 28)"),
     "solver.tolerance": Spec("float", 0.0, 1.0, lo_open=True, unit="N, N m", doc="shooting residual norm"),
     "solver.max_iterations": Spec("int", 1, 10000, unit="", doc="Newton iterations per solve"),
+    "solver.shooting": Spec("str", choices=("auto", "multiple"), unit="",
+                            doc="auto: single shooting, multiple shooting where it fails and lambda*L > 8 or "
+                                "always beyond lambda*L = 20; multiple: always multiple shooting"),
     # --- the simulator node (softarm_ros/nodes/simulator.py, issue 4) ---
     "simulator.mode": Spec("str", choices=("realtime", "fast", "lockstep"), unit="",
                            doc="realtime (paced by the wall clock), fast (as fast as possible), lockstep "

@@ -209,21 +209,20 @@ static void tip_residual(const rod_t *P, const double *yL, const double *hL, dou
 }
 
 /*
- * Integrate base -> tip from the guess g = (n(0), m(0)) with the base conditions r = 0, R = I,
- * q = w = 0 (eq. 16). hist and S have 2N + 1 rows of 12 (see "Evaluation points"). Fills Y
- * (N+1 x 24) and S when non-NULL; writes the tip residual. Returns 0, or 1 on a non-finite number.
+ * Heun steps from node k0 to node k1 (0 <= k0 < k1 <= N) on the state y (24 doubles, updated in
+ * place to the state at node k1). Writes Y rows k0..k1-1 and the S rows of nodes k0..k1-1 and of
+ * their predicted points when non-NULL. When k1 == N it also evaluates the tip (Y and S row N) and
+ * writes the tip residual to res. Returns 0, or 1 on a non-finite number.
  */
-int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y, double *S, double *res)
+static int advance(const rod_t *P, const double *hist, double *y, int k0, int k1, double *Y, double *S,
+                   double *res)
 {
     const int N = P->N;
     const double ds = P->L / N;
-    double y[NY], yp[NY], d1[NY], d2[NY], z1[NS], z2[NS], phi[3], Rk[9];
-    memset(y, 0, sizeof y);
-    y[3] = y[7] = y[11] = 1.0;
-    memcpy(y + 12, g, 6 * sizeof(double));
-    for (int k = 0; k < N; k++) {
+    double yp[NY], d1[NY], d2[NY], z1[NS], z2[NS], phi[3], Rk[9];
+    for (int k = k0; k < k1; k++) {
         rhs(P, y, hist + (size_t)k * NH, d1, z1);
-        if (Y) memcpy(Y + (size_t)k * NY, y, sizeof y);
+        if (Y) memcpy(Y + (size_t)k * NY, y, NY * sizeof(double));
         if (S) memcpy(S + (size_t)k * NS, z1, sizeof z1);
         /* predictor */
         for (int i = 0; i < 3; i++) yp[i] = y[i] + ds * d1[i];
@@ -239,13 +238,48 @@ int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y,
         for (int i = 0; i < 3; i++) phi[i] = 0.5 * ds * (z1[3 + i] + z2[3 + i]);
         rot_step(Rk, phi, y + 3);
     }
-    rhs(P, y, hist + (size_t)N * NH, d1, z1);
-    if (Y) memcpy(Y + (size_t)N * NY, y, sizeof y);
-    if (S) memcpy(S + (size_t)N * NS, z1, sizeof z1);
-    tip_residual(P, y, hist + (size_t)N * NH, res);
-    for (int i = 0; i < 6; i++)
-        if (!isfinite(res[i])) return 1;
+    for (int i = 0; i < NY; i++)
+        if (!isfinite(y[i])) {
+            if (k1 == N)
+                for (int j = 0; j < 6; j++) res[j] = INFINITY;
+            return 1;
+        }
+    if (k1 == N) {
+        rhs(P, y, hist + (size_t)N * NH, d1, z1);
+        if (Y) memcpy(Y + (size_t)N * NY, y, NY * sizeof(double));
+        if (S) memcpy(S + (size_t)N * NS, z1, sizeof z1);
+        tip_residual(P, y, hist + (size_t)N * NH, res);
+        for (int i = 0; i < 6; i++)
+            if (!isfinite(res[i])) return 1;
+    }
     return 0;
+}
+
+/*
+ * Integrate base -> tip from the guess g = (n(0), m(0)) with the base conditions r = 0, R = I,
+ * q = w = 0 (eq. 16). hist and S have 2N + 1 rows of 12 (see "Evaluation points"). Fills Y
+ * (N+1 x 24) and S when non-NULL; writes the tip residual. Returns 0, or 1 on a non-finite number.
+ */
+int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y, double *S, double *res)
+{
+    double y[NY];
+    memset(y, 0, sizeof y);
+    y[3] = y[7] = y[11] = 1.0;
+    memcpy(y + 12, g, 6 * sizeof(double));
+    return advance(P, hist, y, 0, P->N, Y, S, res);
+}
+
+/*
+ * One segment of multiple shooting (MODEL-NOTES "Conditioning"): from the full state y0 at node k0
+ * to node k1; yend receives the state at k1 and, when k1 == N, res the tip residual. Y and S as in
+ * advance(). Returns 0, or 1 on a non-finite number.
+ */
+int sa_integrate_range(const rod_t *P, const double *hist, const double *y0, int k0, int k1, double *Y,
+                       double *S, double *yend, double *res)
+{
+    if (k0 < 0 || k1 > P->N || k0 >= k1) return 1;
+    memcpy(yend, y0, NY * sizeof(double));
+    return advance(P, hist, yend, k0, k1, Y, S, res);
 }
 
 static double norm6(const double *r)

@@ -7,7 +7,7 @@ import importlib.util
 
 import numpy as np
 
-__all__ = ["NH", "NS", "NY", "RodStruct", "Solver", "integrate", "solve"]
+__all__ = ["NH", "NS", "NY", "RodStruct", "Solver", "integrate", "integrate_range", "solve"]
 
 NY, NS, NH = 24, 12, 12  # doubles: state per node; stage values (v, u, q, w) and history per evaluation
 
@@ -51,6 +51,8 @@ def _load() -> ctypes.CDLL:
     lib.sa_integrate.restype = ctypes.c_int
     lib.sa_solve.argtypes = [rp, dp, dp, dp, ip, ctypes.c_double, ctypes.c_int, dp, dp, dp]
     lib.sa_solve.restype = ctypes.c_int
+    lib.sa_integrate_range.argtypes = [rp, dp, dp, ctypes.c_int, ctypes.c_int, dp, dp, dp, dp]
+    lib.sa_integrate_range.restype = ctypes.c_int
     return lib
 
 
@@ -68,6 +70,19 @@ def integrate(rod: RodStruct, hist: np.ndarray, g: np.ndarray, Y: np.ndarray | N
     res = np.empty(6)
     bad = _LIB.sa_integrate(ctypes.byref(rod), _ptr(hist), _ptr(g), _ptr(Y), _ptr(S), _ptr(res))
     return res, bad == 0
+
+
+def integrate_range(rod: RodStruct, hist: np.ndarray, y0: np.ndarray, k0: int, k1: int,
+                    Y: np.ndarray | None = None, S: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
+    """One multiple-shooting segment: from the 24-double state y0 at node k0 to node k1.
+
+    Returns (state at k1, tip residual (meaningful when k1 == N), finite).
+    """
+    yend = np.empty(NY)
+    res = np.zeros(6)
+    bad = _LIB.sa_integrate_range(ctypes.byref(rod), _ptr(hist), _ptr(np.ascontiguousarray(y0, dtype=float)),
+                                  int(k0), int(k1), _ptr(Y), _ptr(S), _ptr(yend), _ptr(res))
+    return yend, res, bad == 0
 
 
 class Solver:

@@ -117,6 +117,7 @@ class SolverSettings:
     alpha: float = -0.2
     tolerance: float = 1e-8
     max_iterations: int = 30
+    shooting: str = "auto"  # "auto" or "multiple" (multishoot.py)
 
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> SolverSettings:
@@ -127,4 +128,5 @@ class SolverSettings:
             alpha=float(p["solver.alpha"]),
             tolerance=float(p["solver.tolerance"]),
             max_iterations=int(p["solver.max_iterations"]),
+            shooting=str(p.get("solver.shooting", "auto")),
         )

@@ -15,14 +15,18 @@ import numpy as np
 from ..errors import ConditioningError, ConvergenceError
 from . import kernel
 from .kernel import NH, NS, NY, RodStruct
+from .multishoot import MAX_LAMBDA_DS, MultipleShooting, segments_for
 from .params import BDFAlpha, RodParameters, SolverSettings
 from .state import Diagnostics, RodState, StepResult, Wrench
 
-__all__ = ["CONDITIONING_LIMIT", "CosseratArm"]
+__all__ = ["CONDITIONING_LIMIT", "MULTIPLE_SHOOTING_FROM", "CosseratArm"]
 
 # Beyond this lambda*L, single shooting amplifies round-off by exp(lambda L) > 1e9 and Newton stalls
 # above typical tolerances (MODEL-NOTES, Conditioning of the shooting problem).
 CONDITIONING_LIMIT = 20.0
+# From this lambda*L on, a step that single shooting fails is retried by multiple shooting (multishoot.py);
+# beyond CONDITIONING_LIMIT multiple shooting is the only method tried.
+MULTIPLE_SHOOTING_FROM = 8.0
 
 
 class CosseratArm:
@@ -45,6 +49,7 @@ class CosseratArm:
         # eq. 28 history of the node values y = (v, u, q, w): y(i-1), y(i-2), y_t(i-1); and the offset
         # of Heun's predicted points from their nodes at the last solve (see _history)
         self._y1 = self._y2 = self._yd1 = None
+        self._multi = MultipleShooting(self.solver.n_nodes, self.params.length)
         self._offset: np.ndarray | None = None
         self._dt_last = self.solver.dt
 
@@ -226,14 +231,14 @@ class CosseratArm:
             raise RuntimeError("call reset() before step()")
         t0 = time.perf_counter()
         dt = self.solver.dt
-        N1 = self.solver.n_nodes + 1
         coef = self._bdf
         self._set_inputs(pressure, disturbance, coef.c0)
         lamL = self.params.lambda_L(coef.c0)
         maxit = self.solver.max_iterations
         iters = evals = jacs = 0
         g_guess = 2.0 * self._g - self._g_prev  # linear extrapolation of n(0), m(0)
-        attempts = [(g_guess, False, maxit), (self._g.copy(), True, 3 * maxit)]
+        single = lamL <= CONDITIONING_LIMIT and self.solver.shooting == "auto"
+        attempts = [(g_guess, False, maxit), (self._g.copy(), True, 3 * maxit)] if single else []
         last_residual = float("inf")
         for g, fresh, it_budget in attempts:
             status, Y, Z, hist, g = self._attempt(coef, self._y1, self._y2, self._yd1, g.copy(), it_budget, fresh)
@@ -243,15 +248,30 @@ class CosseratArm:
             jacs += int(info[3])
             last_residual = float(info[1])
             if status == 0:
-                y = Z[: N1].copy()
-                yd = coef.c0 * y + hist[: N1]
-                self._y2, self._y1, self._yd1 = self._y1, y, yd
-                self._offset = self._offset_of(Z)
-                self._g_prev, self._g = self._g, g
+                self._accept(coef, Z, hist, g)
                 diag = Diagnostics(True, iters, last_residual, time.perf_counter() - t0, lamL, evals, 1, jacs)
                 return self._commit(Y, Z, dt, diag, pressure)
+        # The robust solver: multiple shooting (MODEL-NOTES, Conditioning of the shooting problem).
+        N = self.solver.n_nodes
+        lam_ds = lamL / N
+        segments = segments_for(lamL, N)
+        tried_multiple = (lamL > MULTIPLE_SHOOTING_FROM or not single) and lam_ds <= MAX_LAMBDA_DS
+        if tried_multiple:
+            status, Y, Z, hist, g = self._attempt_multiple(coef, g_guess.copy(), segments, 3 * maxit)
+            info = self._multi.info
+            iters += int(info[0])
+            evals += int(info[2])
+            jacs += int(info[3])
+            last_residual = float(info[1])
+            if status == 0:
+                self._accept(coef, Z, hist, g)
+                self._newton.invalidate()
+                diag = Diagnostics(True, iters, last_residual, time.perf_counter() - t0, lamL, evals, 1, jacs,
+                                   f"multiple shooting over {segments} segments")
+                return self._commit(Y, Z, dt, diag, pressure)
         # Retry with sub-steps: the history at t - delta is interpolated between y(i-1) and y(i-2).
-        for k in (2, 4, 8):
+        # (Sub-steps raise lambda*L, so they are no remedy for conditioning.)
+        for k in (2, 4, 8) if single else ():
             out = self._substeps(k, coef, pressure, disturbance)
             iters += out[3]
             evals += out[4]
@@ -265,16 +285,52 @@ class CosseratArm:
             last_residual = out[6]
         self._set_inputs(pressure, disturbance, coef.c0)
         self._newton.invalidate()
+        self._multi.invalidate()
+        tried = []
+        if single:
+            tried.append(f"single shooting ({iters} Newton iterations in all) and sub-steps of dt/8")
+        if tried_multiple:
+            tried.append(f"multiple shooting over {segments} segments")
         msg = (f"step at t = {self.t + dt:.6g} s did not converge: shooting residual {last_residual:.3g} "
-               f"> tolerance {self.solver.tolerance:g} after {iters} Newton iterations and sub-steps of dt/8")
-        if lamL > CONDITIONING_LIMIT:
+               f"> tolerance {self.solver.tolerance:g} after {' and '.join(tried) or 'no applicable method'}")
+        if lamL > CONDITIONING_LIMIT or lam_ds > MAX_LAMBDA_DS or tried_multiple:
+            why = [f"lambda*L = {lamL:.1f}: solutions grow like exp({lamL:.0f}) along the rod"]
+            if lamL > CONDITIONING_LIMIT:
+                why.append(f"beyond single shooting (lambda*L > {CONDITIONING_LIMIT:g})")
+            if lam_ds > MAX_LAMBDA_DS:
+                why.append(f"and lambda*ds = {lam_ds:.2f} > {MAX_LAMBDA_DS:g}: the grid of {N} nodes does not "
+                           "resolve the step's boundary layer, so the robust (multiple-shooting) solver cannot "
+                           "be used either")
             raise ConditioningError(
-                f"{msg}. Cause: the step's boundary value problem is ill-conditioned for single shooting "
-                f"(lambda*L = {lamL:.1f} > {CONDITIONING_LIMIT:g}: solutions grow like exp({lamL:.0f}) along the "
-                "rod). Remedy: a larger solver.dt, more arm.viscosity, or a looser solver.tolerance"
+                f"{msg}. Cause: the step's boundary value problem is ill-conditioned ({', '.join(why)}). "
+                "Remedy: a larger solver.dt, more arm.viscosity, more solver.n_nodes (for the robust "
+                "multiple-shooting solver, which needs lambda*L/n_nodes <= "
+                f"{MAX_LAMBDA_DS:g}), or a looser solver.tolerance"
             )
         raise ConvergenceError(f"{msg} (lambda*L = {lamL:.1f}); the inputs may change too abruptly: "
                                "reduce solver.dt or raise solver.max_iterations")
+
+    def _accept(self, coef: BDFAlpha, Z: np.ndarray, hist: np.ndarray, g: np.ndarray) -> None:
+        """Shift the eq. 28 history after a converged solve."""
+        N1 = self.solver.n_nodes + 1
+        y = Z[: N1].copy()
+        yd = coef.c0 * y + hist[: N1]
+        self._y2, self._y1, self._yd1 = self._y1, y, yd
+        self._offset = self._offset_of(Z)
+        self._g_prev, self._g = self._g, g
+
+    def _attempt_multiple(self, coef: BDFAlpha, g: np.ndarray, segments: int,
+                          maxit: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Solve the step by multiple shooting, starting from the last step's node states."""
+        N = self.solver.n_nodes
+        hist = self._history(coef, self._y1, self._y2, self._yd1)
+        self._rod.c0 = coef.c0
+        st = self.state
+        guess = np.concatenate([st.r, st.R.reshape(N + 1, 9), st.n, st.m, st.q, st.w], axis=1)
+        Y = np.empty((N + 1, NY))
+        Z = np.empty((2 * N + 1, NS))
+        status = self._multi.solve(self._rod, hist, g, guess, segments, self.solver.tolerance, maxit, Y, Z)
+        return status, Y, Z, hist, g
 
     def _substeps(self, k: int, coef_full: BDFAlpha, pressure: Sequence[float], disturbance: Wrench | None):
         dt = self.solver.dt
