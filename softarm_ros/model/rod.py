@@ -238,36 +238,34 @@ class CosseratArm:
         iters = evals = jacs = 0
         g_guess = 2.0 * self._g - self._g_prev  # linear extrapolation of n(0), m(0)
         single = lamL <= CONDITIONING_LIMIT and self.solver.shooting == "auto"
-        attempts = [(g_guess, False, maxit), (self._g.copy(), True, 3 * maxit)] if single else []
-        last_residual = float("inf")
-        for g, fresh, it_budget in attempts:
-            status, Y, Z, hist, g = self._attempt(coef, self._y1, self._y2, self._yd1, g.copy(), it_budget, fresh)
-            info = self._newton.info
-            iters += int(info[0])
-            evals += int(info[2])
-            jacs += int(info[3])
-            last_residual = float(info[1])
-            if status == 0:
-                self._accept(coef, Z, hist, g)
-                diag = Diagnostics(True, iters, last_residual, time.perf_counter() - t0, lamL, evals, 1, jacs)
-                return self._commit(Y, Z, dt, diag, pressure)
         # The robust solver: multiple shooting (MODEL-NOTES, Conditioning of the shooting problem).
         N = self.solver.n_nodes
         lam_ds = lamL / N
         segments = segments_for(lamL, N)
         tried_multiple = (lamL > MULTIPLE_SHOOTING_FROM or not single) and lam_ds <= MAX_LAMBDA_DS
+        y1, y2, yd1 = self._y1, self._y2, self._yd1
+        tries = []  # (message on success, solve, its solver's info) in order
+        if single:
+            tries.append(("", lambda: self._attempt(coef, y1, y2, yd1, g_guess.copy(), maxit, False), self._newton))
+            tries.append(("", lambda: self._attempt(coef, y1, y2, yd1, self._g.copy(), 3 * maxit, True),
+                          self._newton))
         if tried_multiple:
-            status, Y, Z, hist, g = self._attempt_multiple(coef, g_guess.copy(), segments, 3 * maxit)
-            info = self._multi.info
+            tries.append((f"multiple shooting over {segments} segments",
+                          lambda: self._attempt_multiple(coef, g_guess.copy(), segments, 3 * maxit), self._multi))
+        last_residual = float("inf")
+        for message, solve, solver in tries:
+            status, Y, Z, hist, g = solve()
+            info = solver.info
             iters += int(info[0])
             evals += int(info[2])
             jacs += int(info[3])
             last_residual = float(info[1])
             if status == 0:
                 self._accept(coef, Z, hist, g)
-                self._newton.invalidate()
+                if solver is self._multi:
+                    self._newton.invalidate()
                 diag = Diagnostics(True, iters, last_residual, time.perf_counter() - t0, lamL, evals, 1, jacs,
-                                   f"multiple shooting over {segments} segments")
+                                   message)
                 return self._commit(Y, Z, dt, diag, pressure)
         # Retry with sub-steps: the history at t - delta is interpolated between y(i-1) and y(i-2).
         # (Sub-steps raise lambda*L, so they are no remedy for conditioning.)
