@@ -44,12 +44,15 @@ def test_every_executable_is_where_ros2_run_looks():
         assert importlib.util.find_spec(module) is not None, f"{module} is not importable"
 
 
-def test_launcher_runs_the_installed_python():
-    """In a pip prefix the launcher execs ``<prefix>/bin/python3`` (the venv's), not a python3 on PATH."""
+def test_launcher_runs_the_installed_python(ros_domain):
+    """In a pip prefix the launcher execs ``<prefix>/bin/python3`` (the venv's), not a python3 on PATH.
+
+    Run with a PATH that has no venv on it: the node starts (it gets far enough to validate its parameters
+    and refuse a bad one by name), which it could not if the launcher had picked the system python3.
+    """
     lib = Path(get_package_prefix("softarm_ros")) / "lib" / "softarm_ros"
-    py = lib / ".." / ".." / "bin" / "python3"
-    assert os.access(py, os.X_OK)
-    out = subprocess.run([str(py), "-c", "import sys, softarm_ros; print(sys.prefix)"],
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert Path(out.stdout.strip()).resolve() == Path(sys.prefix).resolve()
+    env = {**ros_domain, "PATH": "/usr/bin:/bin"}
+    out = subprocess.run([str(lib / "simulator"), "--ros-args", "-p", "simulator.mode:=bogus"],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert out.returncode == 2, (out.stdout, out.stderr)
+    assert "simulator.mode" in out.stderr and "No module named" not in out.stderr

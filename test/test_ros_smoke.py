@@ -14,11 +14,20 @@ from rclpy.executors import SingleThreadedExecutor
 
 from softarm_ros import contract
 from softarm_ros.nodes.common import create_publisher, create_subscription, qos_profile
+from softarm_ros.rosenv import local_ros_env
 
 
 def test_discovery_is_loopback_only():
+    # This process (set up by conftest through local_ros_env) and any environment handed to a child:
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    assert 0 <= int(os.environ["ROS_DOMAIN_ID"]) <= 232
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_STATIC_PEERS": "192.0.2.1", "ROS_DOMAIN_ID": "0",
+           "SOFTARM_DOMAIN_LOCKED": "1"}
+    local_ros_env(env, new_domain=True)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and "ROS_STATIC_PEERS" not in env
+    # domains are held by lock files: a second allocation in the same run gets another id
+    other = local_ros_env({}, new_domain=True)["ROS_DOMAIN_ID"]
+    assert env["ROS_DOMAIN_ID"] != other and env["ROS_DOMAIN_ID"] != os.environ["ROS_DOMAIN_ID"]
+    assert all(1 <= int(d) <= 232 for d in (env["ROS_DOMAIN_ID"], other))
 
 
 def test_rclpy_publishes_and_receives_a_pose():
