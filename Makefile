@@ -30,7 +30,7 @@ lint: install
 	$(BIN)/ruff check softarm_ros test
 
 test: install lint
-	cd test && $(BIN)/python -m pytest -q -p no:cacheprovider
+	cd test && $(BIN)/python -m pytest -q -rs -p no:cacheprovider
 
 long: install
 	cd test && $(BIN)/python -m pytest -q -p no:cacheprovider -m long --run-long
