@@ -155,18 +155,29 @@ disturbance:
 def test_lockstep_over_dds_equals_the_one_process_run(tmp_path, ros_domain):
     scenario = write_scenario(tmp_path / "short.yaml", SHORT)
     bag = tmp_path / "lockstep.mcap"
-    result = run_graph(scenario, record=bag, mode="lockstep", echo=None, env=ros_domain)
+    # Lockstep has no timing dependence: a step waits for its own command however loaded the machine is
+    # (a generous lockstep_timeout, so no step ever goes ahead without it), and the simulator starts only once
+    # the recorder is subscribed and matched on its topics (bringup's wait_for_subscriber).
+    result = run_graph(scenario, record=bag, mode="lockstep", echo=None, env=ros_domain,
+                       sets=["simulator.lockstep_timeout=300.0"])
     assert result.status == 0, result.reason + "\n" + "\n".join(
         f"{n}: {line}" for n, p in result.processes.items() for line in p.tail(10))
     ref = run_scenario(load_scenario(scenario))
     ref_xyz = np.column_stack([ref.column("tip_x"), ref.column("tip_y"), ref.column("tip_z")])
     graph_xyz = {}
+    missed = []
     with AnyReader([Path(bag)]) as reader:
-        conns = [c for c in reader.connections if c.topic == contract.topic("tip_pose").name]
+        topics = {contract.topic("tip_pose").name, contract.topic("diagnostics").name}
+        conns = [c for c in reader.connections if c.topic in topics]
         for c, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, c.msgtype)
+            if c.topic == contract.topic("diagnostics").name:
+                missed += [int(kv.value) for s in m.status if s.name == "softarm/simulator"
+                           for kv in s.values if kv.key == "missed_commands"]
+                continue
             k = round((m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) / 1e6)
             graph_xyz[k] = (m.pose.position.x, m.pose.position.y, m.pose.position.z)
+    assert missed and missed[-1] == 0, f"lockstep steps went ahead without their command: {missed[-1:]}"
     steps = sorted(graph_xyz)
     assert len(steps) >= len(ref_xyz) - 5 and steps[-1] == len(ref_xyz) - 1, "steps missing from the recording"
     ours = np.array([graph_xyz[k] for k in steps])

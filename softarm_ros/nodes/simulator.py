@@ -128,9 +128,14 @@ class SimulatorNode(Node):
         if not name:
             return True
         if self._ready_since is None:
-            for pub in self.pubs.values():
+            present = any(any(s.node_name == name for s in self.get_subscriptions_info_by_topic(pub.topic_name))
+                          for pub in self.pubs.values())
+            if not present:
+                self.get_logger().info(f"waiting for {name} to subscribe", throttle_duration_sec=2.0)
+                return False
+            for pub in self.pubs.values():  # every subscription the graph knows of is matched
                 subs = self.get_subscriptions_info_by_topic(pub.topic_name)
-                if not any(s.node_name == name for s in subs) or pub.get_subscription_count() < len(subs):
+                if pub.get_subscription_count() < len(subs):
                     self.get_logger().info(f"waiting for {name} to subscribe to {pub.topic_name} "
                                            f"({pub.get_subscription_count()} of {len(subs)} matched)",
                                            throttle_duration_sec=2.0)

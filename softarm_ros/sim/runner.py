@@ -19,7 +19,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..control import ControlOutput, SlidingModeController, TipMeasurement, build_controller, tilt_angle
+from ..control import (
+    ControlOutput,
+    SlidingModeController,
+    TipMeasurement,
+    build_controller,
+    quaternion_to_matrix,
+    tilt_angle,
+)
 from ..trajectory import SetPoint, Trajectory
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
 
@@ -44,9 +51,14 @@ def _wrench(dist: tuple[np.ndarray, np.ndarray, str] | None) -> Any:
 
 
 def measurement(state: Any, pressure: np.ndarray | None = None) -> TipMeasurement:
-    """What the controller sees of a plant state: tip pose, twist and the internal tip wrench."""
+    """What the controller sees of a plant state: tip pose, twist and the internal tip wrench.
+
+    The tip rotation is rebuilt from the tip quaternion, as the controller node does from the tip pose
+    message (which carries a quaternion), so that both loops feed the controller identical numbers.
+    """
     return TipMeasurement(
-        t=float(state.t), position=np.array(state.tip_position), rotation=np.array(state.tip_rotation),
+        t=float(state.t), position=np.array(state.tip_position),
+        rotation=quaternion_to_matrix(np.array(state.tip_quaternion, dtype=float)),
         velocity=np.array(state.tip_velocity), angular_velocity=np.array(state.tip_angular_velocity),
         force=np.array(state.tip_force), moment=np.array(state.tip_moment),
         pressure=None if pressure is None else np.array(pressure),
