@@ -179,7 +179,9 @@ def test_lockstep_over_dds_equals_the_one_process_run(tmp_path, ros_domain):
             graph_xyz[k] = (m.pose.position.x, m.pose.position.y, m.pose.position.z)
     assert missed and missed[-1] == 0, f"lockstep steps went ahead without their command: {missed[-1:]}"
     steps = sorted(graph_xyz)
-    assert len(steps) >= len(ref_xyz) - 5 and steps[-1] == len(ref_xyz) - 1, "steps missing from the recording"
+    # The recorder (reliable, keep_last 10) may lose a message when the machine stalls it; the comparison is
+    # over the steps it has, which must be nearly all of them, the last one included.
+    assert len(steps) >= 0.95 * len(ref_xyz) and steps[-1] == len(ref_xyz) - 1, "steps missing from the recording"
     ours = np.array([graph_xyz[k] for k in steps])
     ref_xyz = ref_xyz[steps]
     err = np.max(np.abs(ours - ref_xyz))

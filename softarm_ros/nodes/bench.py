@@ -7,13 +7,21 @@ solver.dt 1 ms) with a probe node on the graph and reports:
 - ``late_share``: share of control periods whose command was published more than 1 ms after the
   period's end (the publication of S_k plus dt), a period without any answer counting as late;
   times are the DDS source timestamps (same machine, same clock);
-- ``latency_median_ms`` / ``latency_p99_ms``: command-to-apply latency measured by the simulator,
-  from a command's source timestamp to the start of the step that applies it.
+- ``latency_median_ms`` / ``latency_p99_ms``: command-to-apply latency measured by the simulator, from a
+  command's arrival (its subscription callback) to the start of the step that applies it;
+- ``command_transport_median_ms`` / ``_p99_ms``: DDS transport of the pressure command (controller's
+  publication to the DDS reception in the probe, source and reception timestamps), to add to the above for the
+  latency from the controller's publication;
+- ``response_median_ms`` / ``_p99_ms``: publication of S_k to the controller's answer for S_k (transport of the
+  state, the controller's update, the answer's publication).
+
+The probe takes raw messages and reads only the stamps it needs, so that it loads the machine little.
 """
 
 from __future__ import annotations
 
 import os
+import struct
 import tempfile
 import threading
 import time
@@ -46,27 +54,32 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     env = local_ros_env(dict(os.environ), new_domain=True)
     publish_ns: dict[int, int] = {}  # state stamp -> source time of S_k
     answer_ns: dict[int, int] = {}  # state stamp -> source time of the controller state answering it
+    transport_ns: list[int] = []  # pressure command: DDS reception - source time
     diags: list[dict[str, str]] = []
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
     node = rclpy.create_node("bench_probe", context=ctx)
 
-    def on_pose(msg: Any, info: Any) -> None:
-        publish_ns[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = int(info["source_timestamp"])
+    def on_pose(data: bytes, info: Any) -> None:
+        sec, nsec = struct.unpack_from("<iI", data, 4)  # header.stamp, after the CDR encapsulation header
+        publish_ns[sec * 1_000_000_000 + nsec] = int(info["source_timestamp"])
 
-    def on_state(msg: Any, info: Any) -> None:
-        labels = [d.label for d in msg.layout.dim]
-        if "t" in labels:
-            answer_ns[round(msg.data[labels.index("t")] * 1e9)] = int(info["source_timestamp"])
+    def on_state(data: bytes, info: Any) -> None:
+        (t,) = struct.unpack_from("<d", data, len(data) - 8)  # "t", the controller state's last value
+        answer_ns[round(t * 1e9)] = int(info["source_timestamp"])
+
+    def on_cmd(data: bytes, info: Any) -> None:
+        transport_ns.append(int(info["received_timestamp"]) - int(info["source_timestamp"]))
 
     def on_diag(msg: Any) -> None:
         for s in msg.status:
             if s.name == "softarm/simulator":
                 diags.append({kv.key: kv.value for kv in s.values})
 
-    for key, cb in (("tip_pose", on_pose), ("controller_state", on_state), ("diagnostics", on_diag)):
+    for key, cb, raw in (("tip_pose", on_pose, True), ("controller_state", on_state, True),
+                         ("pressure_cmd", on_cmd, True), ("diagnostics", on_diag, False)):
         t = contract.topic(key)
-        node.create_subscription(message_class(t.type), t.name, cb, qos_profile(t.qos))
+        node.create_subscription(message_class(t.type), t.name, cb, qos_profile(t.qos), raw=raw)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     stop = threading.Event()
@@ -108,6 +121,10 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
             return float("nan")
 
     response = np.array([answer_ns[ns] - publish_ns[ns] for ns in stamps if ns in answer_ns], dtype=float) * 1e-6
+    transport = np.array(transport_ns, dtype=float) * 1e-6
+
+    def pct(a: np.ndarray, q: float) -> float:
+        return float(np.percentile(a, q)) if a.size else float("nan")
     return {
         "status": result.status,
         "duration_sim_s": duration,
@@ -116,9 +133,12 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
         "control_periods": len(stamps),
         "late_share": late / len(stamps) if stamps else float("nan"),
         "unanswered": sum(1 for ns in stamps if ns not in answer_ns),
-        "response_median_ms": float(np.median(response)) if response.size else float("nan"),
+        "response_median_ms": pct(response, 50),
+        "response_p99_ms": pct(response, 99),
         "latency_median_ms": num("latency_median") * 1e3,
         "latency_p99_ms": num("latency_p99") * 1e3,
+        "command_transport_median_ms": pct(transport, 50),
+        "command_transport_p99_ms": pct(transport, 99),
         "simulator": final,
     }
 

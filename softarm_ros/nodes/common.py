@@ -255,22 +255,26 @@ class Parameters:
 # --- main ---------------------------------------------------------------------------------------
 
 
-def _executor() -> Any:
-    """Return the executor: the SingleThreadedExecutor (``SOFTARM_EXECUTOR=events`` tries rclpy's experimental
-    EventsExecutor, which fails on this package's raw + message-info subscriptions in rclpy 9.1)."""
-    if os.environ.get("SOFTARM_EXECUTOR") == "events":
+def _executor(kind: str = "single") -> Any:
+    """Return the executor: ``"events"`` is rclpy's EventsExecutor (C++; about a third of the
+    SingleThreadedExecutor's cost per callback), ``"single"`` the SingleThreadedExecutor. The environment
+    variable ``SOFTARM_EXECUTOR`` (``events`` | ``single``) overrides the node's choice. The EventsExecutor
+    crashes (rclpy 9.1: ``SystemError: null argument to internal routine``) on subscriptions whose callback
+    takes message info, so only nodes without such callbacks choose it."""
+    kind = os.environ.get("SOFTARM_EXECUTOR") or kind
+    if kind == "events":
         from rclpy.experimental import EventsExecutor
 
         return EventsExecutor()
     return rclpy.executors.SingleThreadedExecutor()
 
 
-def run(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def run(factory: Callable[[], Node], args: list[str] | None = None, executor: str = "single") -> int:
     """Init rclpy, build the node, spin until SIGINT/SIGTERM or shutdown; return the exit status.
 
     A :class:`SoftarmError` while building or running the node (a bad parameter, say) is logged as one
     line and gives status 2. A node may define ``close()``; it is called once before the node is
-    destroyed (final diagnostics, files).
+    destroyed (final diagnostics, files). ``executor``: see :func:`_executor`.
     """
     argv = sys.argv if args is None else args
     status = 0
@@ -279,7 +283,7 @@ def run(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         with rclpy.init(args=argv):
             try:
                 node = factory()
-                executor = _executor()
+                executor = _executor(executor)
                 executor.add_node(node)
                 # A node ends its own run by setting ``done`` (the simulator at its duration).
                 while node.context.ok() and not getattr(node, "done", False):

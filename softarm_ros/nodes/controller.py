@@ -7,13 +7,16 @@ otherwise returns the held command) and publishes exactly one pressure command a
 state. A state older than, or as old as, the last one handled is ignored, so a republished state
 never gets a second answer (the simulator's lockstep counts on one answer per state).
 
-``controller_node.sync``: ``latest`` uses the newest set-point; ``exact`` (lockstep) waits for the
-set-point stamped t_k. Gains and limits are ROS parameters with descriptors; a change is validated
-(range, and p_min < p_max) and applied between two updates, the controller's integral and schedule kept.
+``controller_node.sync``: ``latest`` (real time) uses the newest set-point and answers only the newest
+complete state (an older one, complete or not, is dropped: no stale commands queue up); ``exact``
+(lockstep) answers every state, with the set-point stamped t_k. Gains and limits are ROS parameters with
+descriptors; a change is validated (range, and p_min < p_max) and applied between two updates, the
+controller's integral and schedule kept.
 """
 
 from __future__ import annotations
 
+import struct
 from collections import OrderedDict
 from typing import Any
 
@@ -24,12 +27,13 @@ from .. import config
 from ..bag import messages as M
 from ..control import ControllerSettings, SlidingModeController, TipMeasurement, quaternion_to_matrix
 from . import common
-from .messages import decode_topic, encode_topic, quat, vec
+from .messages import decode_topic, pack_labelled, unpack_stamped
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]
 ARM_KEYS = [k for k in config.SPECS if k.startswith("arm.")] + ["solver.dt"]
 READ_ONLY = ARM_KEYS + ["controller_node.sync"]
 TIP_KEYS = ("tip_pose", "tip_twist", "tip_wrench")
+TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields after the header
 
 
 def state_values(out: Any, z_des: float, t_state: float) -> dict[str, float]:
@@ -59,7 +63,7 @@ class ControllerNode(Node):
         self.sync = self.params["controller_node.sync"]
         self.pub_cmd = common.create_publisher(self, "pressure_cmd")
         self.pub_state = common.create_publisher(self, "controller_state")
-        self._partial: OrderedDict[int, dict[str, Any]] = OrderedDict()  # stamp ns -> tip messages
+        self._partial: OrderedDict[int, dict[str, Any]] = OrderedDict()  # stamp ns -> tip message values
         self._setpoints: OrderedDict[int, tuple] = OrderedDict()  # stamp ns -> (r, v, a)
         self._last_setpoint: tuple | None = None
         self._waiting: list[int] = []  # complete states waiting for their set-point (exact sync)
@@ -117,16 +121,23 @@ class ControllerNode(Node):
         self._serve_waiting()
 
     def _on_tip(self, key: str, data: bytes) -> None:
-        msg = decode_topic(key, data)
-        ns = M.stamp_ns(msg)
+        try:
+            ns, _, values = unpack_stamped(data, TIP_FLOATS[key])
+        except (ValueError, struct.error):
+            self.get_logger().warning(f"ignored a malformed {key} message", throttle_duration_sec=1.0)
+            return
         if ns <= self._last_done:
             return  # already answered (a republished state)
         parts = self._partial.setdefault(ns, {})
-        parts[key] = msg
+        parts[key] = np.array(values)
         while len(self._partial) > 50:
             self._partial.popitem(last=False)
         if len(parts) == len(TIP_KEYS):
             del self._partial[ns]
+            if self.sync == "latest":
+                # Real time: an older state not yet complete is stale now; never answer it (no queued stale commands).
+                for old in [k for k in self._partial if k < ns]:
+                    del self._partial[old]
             self._waiting.append(ns)
             self._waiting.sort()
             self._states[ns] = parts
@@ -140,6 +151,12 @@ class ControllerNode(Node):
         return self._last_setpoint[1:]
 
     def _serve_waiting(self) -> None:
+        if self.sync == "latest" and len(self._waiting) > 1:
+            newest = self._waiting[-1]
+            for ns in self._waiting[:-1]:  # only the newest complete state gets an answer
+                if ns != newest:  # (a republished S_0 may be waiting twice)
+                    self._states.pop(ns, None)
+            del self._waiting[:-1]
         while self._waiting:
             ns = self._waiting[0]
             if ns <= self._last_done:
@@ -163,12 +180,12 @@ class ControllerNode(Node):
         pose, twist, wrench = parts["tip_pose"], parts["tip_twist"], parts["tip_wrench"]
         meas = TipMeasurement(
             t=common.step_time(ns, float(self.params["solver.dt"])),
-            position=vec(pose["pose"]["position"]),
-            rotation=quaternion_to_matrix(quat(pose["pose"]["orientation"])),
-            velocity=vec(twist["twist"]["linear"]),
-            angular_velocity=vec(twist["twist"]["angular"]),
-            force=vec(wrench["wrench"]["force"]),
-            moment=vec(wrench["wrench"]["torque"]),
+            position=pose[:3],
+            rotation=quaternion_to_matrix(pose[3:7]),
+            velocity=twist[:3],
+            angular_velocity=twist[3:],
+            force=wrench[:3],
+            moment=wrench[3:],
             pressure=self.measured if self.measured is not None else self.controller.last.pressure,
         )
         out = self.controller.update(meas, *sp)
@@ -177,9 +194,9 @@ class ControllerNode(Node):
             return
         self._last_done = ns
         self.answered += 1
-        self.pub_cmd.publish(encode_topic("pressure_cmd", M.pressure_array(out.pressure)))
+        self.pub_cmd.publish(pack_labelled([M.CHAMBER_LABEL], [float(v) for v in out.pressure], 3, 3))
         values = state_values(out, float(sp[0][2]), meas.t)
-        self.pub_state.publish(encode_topic("controller_state", M.controller_state(values)))
+        self.pub_state.publish(pack_labelled(list(values), [float(v) for v in values.values()]))
 
     def close(self) -> None:
         """Log the totals."""
@@ -189,7 +206,7 @@ class ControllerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the controller node (``ros2 run softarm_ros controller``)."""
-    return common.run(ControllerNode, args)
+    return common.run(ControllerNode, args, executor="events")  # no message-info callbacks (see common._executor)
 
 
 if __name__ == "__main__":

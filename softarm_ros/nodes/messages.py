@@ -3,12 +3,20 @@
 The nodes publish serialized messages (``Publisher.publish(bytes)``) built by ``bag.messages`` and
 encoded by ``bag.encode``, so the ROS graph and the one-process runner write the same bytes; they
 subscribe with ``raw=True`` and read the decoded dicts with ``bag.messages``' readers.
+
+The messages of every control period (clock, tip pose/twist/wrench, disturbance echo, pressure command,
+controller state) have fixed layouts; their hot path packs them with :mod:`struct` (``pack_*``) and reads
+them back with ``unpack_stamped``, a few microseconds instead of the generic encoder's tens. The bytes
+are the generic encoder's, byte for byte (``test/test_node_messages.py`` checks it against
+``bag.encode``/``bag.decode``, i.e. ``mcap_ros2``'s CDR serializer).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping, Sequence
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -19,7 +27,90 @@ from ..bag.cdr import decode, encode
 from ..model import Wrench
 from ..model.rotations import quaternion_xyzw
 
-__all__ = ["decode_topic", "encode_topic", "state_messages", "wrench_from_dict"]
+__all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_labelled", "pack_stamped", "state_messages",
+           "unpack_stamped", "wrench_from_dict"]
+
+_CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: CDR, little endian
+_TIME = struct.Struct("<iI")
+_U32 = struct.Struct("<I")
+
+
+def _pad(n: int, align: int) -> bytes:
+    return b"\0" * (-n % align)
+
+
+def _string(body: bytes, text: str) -> bytes:
+    """Append a CDR string (uint32 length with the NUL, the bytes, NUL) to ``body`` (offsets from the body start)."""
+    raw = text.encode("utf-8")
+    body += _pad(len(body), 4)
+    return body + _U32.pack(len(raw) + 1) + raw + b"\0"
+
+
+@lru_cache(maxsize=64)
+def _header_tail(frame: str) -> bytes:
+    """The frame_id of a std_msgs/Header and the padding that aligns the float64 fields after it."""
+    body = _string(b"\0" * 8, frame)  # after the 8 bytes of the stamp
+    return (body + _pad(len(body), 8))[8:]
+
+
+def pack_stamped(stamp_ns: int, frame: str, values: Sequence[float]) -> bytes:
+    """Return the CDR bytes of a message that is a Header followed by float64 fields only.
+
+    That is ``PoseStamped`` (position x y z, orientation x y z w), ``TwistStamped`` (linear, angular) and
+    ``WrenchStamped`` (force, torque): the same bytes as ``bag.encode`` of the ``bag.messages`` builder.
+    """
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    if sec < 0:
+        raise ValueError(f"a ROS time cannot be negative ({stamp_ns} ns)")
+    n = len(values)
+    return _CDR_LE + _TIME.pack(sec, nsec) + _header_tail(frame) + struct.pack(f"<{n}d", *values)
+
+
+def pack_clock(stamp_ns: int) -> bytes:
+    """Return the CDR bytes of ``rosgraph_msgs/Clock``."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    if sec < 0:
+        raise ValueError(f"a ROS time cannot be negative ({stamp_ns} ns)")
+    return _CDR_LE + _TIME.pack(sec, nsec)
+
+
+@lru_cache(maxsize=64)
+def _layout(labels: tuple[str, ...], size: int, stride: int) -> bytes:
+    """The MultiArrayLayout of a Float64MultiArray (dims with these labels, data_offset 0) and the data count."""
+    body = _U32.pack(len(labels))
+    for label in labels:
+        body = _string(body, label)
+        body += _pad(len(body), 4) + _U32.pack(size) + _U32.pack(stride)
+    body += _pad(len(body), 4) + _U32.pack(0)  # data_offset
+    return body
+
+
+def pack_labelled(labels: Sequence[str], values: Sequence[float], size: int = 1, stride: int = 1) -> bytes:
+    """Return the CDR bytes of a ``std_msgs/Float64MultiArray`` with one layout dimension per label.
+
+    ``pack_labelled(["chamber"], p, 3, 3)`` is the pressure message of ``bag.messages.pressure_array``;
+    ``pack_labelled(names, values)`` the controller state of ``bag.messages.controller_state``.
+    """
+    body = _layout(tuple(labels), int(size), int(stride))
+    n = len(values)
+    body += _U32.pack(n)
+    if n:
+        body += _pad(len(body), 8) + struct.pack(f"<{n}d", *values)
+    return _CDR_LE + body
+
+
+def unpack_stamped(data: bytes, n: int) -> tuple[int, str, tuple[float, ...]]:
+    """Return ``(stamp ns, frame_id, the n float64 fields)`` of a Header + float64s message (see pack_stamped)."""
+    view = memoryview(data)
+    if bytes(view[:4]) != _CDR_LE:
+        raise ValueError("not a little-endian CDR message")
+    sec, nsec = _TIME.unpack_from(view, 4)
+    (length,) = _U32.unpack_from(view, 12)
+    frame = bytes(view[16:16 + length - 1]).decode("utf-8")
+    off = 12 + length  # body offset after the string
+    off += -off % 8
+    values = struct.unpack_from(f"<{n}d", view, 4 + off)
+    return sec * 1_000_000_000 + nsec, frame, values
 
 
 def encode_topic(key: str, message: Mapping[str, Any]) -> bytes:
@@ -36,12 +127,15 @@ def state_messages(state: Any, t: float, backbone: bool) -> dict[str, bytes]:
     """Return the encoded state topics of a RodState at sim time ``t`` (clock, tip pose/twist/wrench[, backbone])."""
     ns = M.seconds_to_ns(t)
     base = contract.frames()["base"]
+
+    def floats(*vectors: Any) -> list[float]:
+        return [float(v) for vec_ in vectors for v in vec_]
+
     out = {
-        "clock": encode_topic("clock", M.clock(ns)),
-        "tip_pose": encode_topic("tip_pose", M.pose_stamped(ns, base, state.tip_position, state.tip_quaternion)),
-        "tip_twist": encode_topic("tip_twist", M.twist_stamped(ns, base, state.tip_velocity,
-                                                               state.tip_angular_velocity)),
-        "tip_wrench": encode_topic("tip_wrench", M.wrench_stamped(ns, base, state.tip_force, state.tip_moment)),
+        "clock": pack_clock(ns),
+        "tip_pose": pack_stamped(ns, base, floats(state.tip_position, state.tip_quaternion)),
+        "tip_twist": pack_stamped(ns, base, floats(state.tip_velocity, state.tip_angular_velocity)),
+        "tip_wrench": pack_stamped(ns, base, floats(state.tip_force, state.tip_moment)),
     }
     if backbone:
         quats = [quaternion_xyzw(R) for R in state.R]

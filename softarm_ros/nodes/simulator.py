@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from typing import Any
 
 import numpy as np
@@ -34,7 +34,7 @@ from ..errors import SolverError
 from ..model import CosseratArm, Wrench
 from ..sim.scenario import load_scenario
 from . import common
-from .messages import decode_topic, encode_topic, state_messages, wrench_from_dict
+from .messages import decode_topic, encode_topic, pack_clock, pack_stamped, state_messages, wrench_from_dict
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
@@ -73,12 +73,14 @@ class SimulatorNode(Node):
         self.pubs = {k: common.create_publisher(self, k)
                      for k in ("tip_pose", "tip_twist", "tip_wrench", "backbone", "clock", "diagnostics",
                                "disturbance")}
-        self._own_gid: bytes | None = None  # our disturbance publisher: its messages are not inputs
+        # Our own disturbance echoes come back on the topic we subscribe to: they are not inputs. They are
+        # recognised by their bytes (stamp included), which needs no message info: callbacks that take
+        # message info crash rclpy's EventsExecutor (rclpy 9.1), the executor these nodes use.
+        self._echoed: OrderedDict[bytes, None] = OrderedDict()
         source = p["simulator.input"]
         self._source = source
         common.create_subscription(self, source, self._on_command, raw=True)
-        common.create_subscription(self, "disturbance", self._on_disturbance_info, raw=True)
-        self._resolve_own_gid()
+        common.create_subscription(self, "disturbance", self._on_disturbance_msg, raw=True)
         self.rejected: dict[str, int] = {"wrong_length": 0, "non_finite": 0, "negative": 0, "over_limit": 0}
         self.accepted = 0
         self.missed = 0  # lockstep steps that went ahead without their command
@@ -91,8 +93,8 @@ class SimulatorNode(Node):
         self.schedule = scenario.disturbance if scenario is not None else None
         # An open-loop scenario drives the pressures itself (commands are then ignored).
         self.open_loop = scenario.pressure if scenario is not None and not scenario.closed_loop else None
-        self._latencies: deque[float] = deque(maxlen=200000)  # command source stamp -> applied, s
-        self._pending_stamp: int | None = None  # source timestamp (ns) of the newest unapplied command
+        self._latencies: deque[float] = deque(maxlen=200000)  # command arrival -> start of the step applying it, s
+        self._pending_rx: float | None = None  # arrival (monotonic s) of the newest good command not yet applied
         self._step_times: deque[float] = deque(maxlen=1000)
         first = self.open_loop.at(0.0) if self.open_loop is not None else self.command
         self.applied_disturbance = self.disturbance_at(0.0)  # the wrench the last state was solved with
@@ -161,7 +163,8 @@ class SimulatorNode(Node):
         self.get_logger().info("first command received: clock started")
 
     # ------------------------------------------------------------------ inputs
-    def _on_command(self, data: bytes, info: Any) -> None:
+    def _on_command(self, data: bytes) -> None:
+        rx = time.monotonic()
         try:
             values = decode_topic(self._source, data)["data"]
         except Exception:  # noqa: BLE001 - a malformed message is a rejected input, not a crash
@@ -176,8 +179,7 @@ class SimulatorNode(Node):
             self.command = p
             self.command_t = self.t
             self.command_state = "ok"
-            if info is not None:
-                self._pending_stamp = int(info["source_timestamp"])
+            self._pending_rx = rx  # a newer command supersedes an unapplied older one: the newest is applied
         if not self.started:
             self._answered_first = True
             self._try_start()
@@ -190,22 +192,8 @@ class SimulatorNode(Node):
                 self._awaiting = True
                 self._await_since = time.monotonic()
 
-    def _resolve_own_gid(self) -> None:
-        name, ns = self.get_name(), self.get_namespace()
-        for e in self.get_publishers_info_by_topic(self.pubs["disturbance"].topic_name):
-            if e.node_name == name and e.node_namespace == ns:
-                self._own_gid = bytes(e.endpoint_gid)
-
-    def _own_disturbance(self, info: Any) -> bool:
-        if self._own_gid is None:
-            self._resolve_own_gid()
-            if self._own_gid is None:
-                return True  # cannot tell ours from others' yet: take none (an input is never counted twice)
-        gid = (info.get("publisher_gid") or {}).get("data")
-        return gid is not None and bytes(gid) == self._own_gid
-
-    def _on_disturbance_info(self, data: bytes, info: Any) -> None:
-        if not self._own_disturbance(info):
+    def _on_disturbance_msg(self, data: bytes) -> None:
+        if bytes(data) not in self._echoed:  # not one of our own echoes
             self._on_disturbance(data)
 
     def _on_disturbance(self, data: bytes) -> None:
@@ -255,6 +243,9 @@ class SimulatorNode(Node):
             if self._finished:
                 return
             u = self.applied_command()
+            if self._pending_rx is not None:
+                self._latencies.append(time.monotonic() - self._pending_rx)
+                self._pending_rx = None
             t0 = time.perf_counter()
             try:
                 self.applied_disturbance = self.disturbance_at((self.k + 1) * self.dt)
@@ -268,9 +259,6 @@ class SimulatorNode(Node):
                 # The engine promises never to return NaN; if it ever does, stop rather than publish it.
                 raise SolverError(f"the engine returned a non-finite state at t = {res.state.t:.6g} s; "
                                   "stopping (nothing non-finite was published)")
-            if self._pending_stamp is not None:
-                self._latencies.append(time.time() - self._pending_stamp * 1e-9)
-                self._pending_stamp = None
             self._step_times.append(time.perf_counter() - t0)
             self._last_diag = res.diagnostics
             self.k += 1
@@ -337,7 +325,7 @@ class SimulatorNode(Node):
         return self.k * self.dt
 
     def _publish_clock(self) -> None:
-        self.pubs["clock"].publish(encode_topic("clock", M.clock(M.seconds_to_ns(self.t))))
+        self.pubs["clock"].publish(pack_clock(M.seconds_to_ns(self.t)))
 
     def _publish_state(self, res: Any, republish: bool = False) -> None:
         state = res.state if hasattr(res, "state") else res
@@ -349,10 +337,14 @@ class SimulatorNode(Node):
         ns = M.seconds_to_ns(self.t)
         frames = contract.frames()
         if w is None:
-            dist = M.wrench_stamped(ns, frames["base"], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            data = pack_stamped(ns, frames["base"], (0.0,) * 6)
         else:
-            dist = M.wrench_stamped(ns, frames["tip" if w.frame == "body" else "base"], w.force, w.moment)
-        self.pubs["disturbance"].publish(encode_topic("disturbance", dist))
+            data = pack_stamped(ns, frames["tip" if w.frame == "body" else "base"],
+                                [float(v) for v in (*w.force, *w.moment)])
+        self._echoed[data] = None
+        while len(self._echoed) > 1000:
+            self._echoed.popitem(last=False)
+        self.pubs["disturbance"].publish(data)
         if not republish and self.k % self._diag_every == 0:
             self._publish_diagnostics()
 
@@ -362,7 +354,7 @@ class SimulatorNode(Node):
         return (self.k - self._k0) * self.dt / wall if wall > 0 and self.started else 0.0
 
     def latency_stats(self) -> tuple[float, float]:
-        """Return the median and p99 of command-to-apply latency (s), NaN without data."""
+        """Return the median and p99 of command-to-apply latency (arrival to step start, s), NaN without data."""
         if not self._latencies:
             return math.nan, math.nan
         a = np.array(self._latencies)
@@ -414,7 +406,7 @@ class SimulatorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the simulator node (``ros2 run softarm_ros simulator``)."""
-    return common.run(SimulatorNode, args)
+    return common.run(SimulatorNode, args, executor="events")  # no message-info callbacks (see common._executor)
 
 
 if __name__ == "__main__":

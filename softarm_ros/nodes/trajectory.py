@@ -78,7 +78,7 @@ class TrajectoryNode(Node):
         self.pub = common.create_publisher(self, "setpoint")
         self.ticks = 0
         common.create_subscription(self, "clock", self._on_clock, raw=True)
-        self.create_timer(1.0 / float(self.params["trajectory_node.rate"]), self._on_timer)
+        self._timer = self.create_timer(1.0 / float(self.params["trajectory_node.rate"]), self._on_timer)
         self.get_logger().info(f"{type(self.trajectory).__name__} from home {np.round(home, 6).tolist()} m")
 
     def publish_at(self, ns: int) -> None:
@@ -88,6 +88,8 @@ class TrajectoryNode(Node):
         self.pub.publish(encode_topic("setpoint", msg))
 
     def _on_clock(self, data: bytes) -> None:
+        if not self.ticks:
+            self._timer.cancel()  # a simulator drives the clock: an idle 1 kHz timer would only cost CPU
         self.ticks += 1
         self.publish_at(M.stamp_ns(decode_topic("clock", data)))
 
@@ -99,7 +101,7 @@ class TrajectoryNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the trajectory node (``ros2 run softarm_ros trajectory``)."""
-    return common.run(TrajectoryNode, args)
+    return common.run(TrajectoryNode, args, executor="events")  # no message-info callbacks (see common._executor)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,54 @@
+"""The nodes' struct packers write the bytes of the generic CDR encoder (mcap_ros2's serializer), byte for byte.
+
+The per-period messages of the graph (clock, tip pose/twist/wrench, disturbance echo, pressure command,
+controller state) are packed with ``struct`` on the hot path (softarm_ros/nodes/messages.py); the
+reference is ``bag.encode`` of the ``bag.messages`` builders, and ``bag.decode`` reads the packed bytes back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from softarm_ros.bag import messages as M
+from softarm_ros.bag.cdr import decode, encode
+from softarm_ros.nodes.messages import pack_clock, pack_labelled, pack_stamped, unpack_stamped
+
+RNG = np.random.default_rng(7)
+# frame_id lengths 0..9 cover every padding before the float64 fields
+FRAMES = ["", "a", "ab", "abc", "base", "frame", "softarm", "softarm_", "softarm_b", "softarm_base", "softarm_tip"]
+STAMPS = [0, 1, 999_999_999, 1_000_000_000, 12_345_678_901, 2**31 * 1_000_000_000 - 1]
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_stamped_messages_match_the_generic_encoder(frame):
+    for ns in STAMPS:
+        v = RNG.standard_normal(7)
+        ref = encode("geometry_msgs/msg/PoseStamped", M.pose_stamped(ns, frame, v[:3], v[3:]))
+        assert pack_stamped(ns, frame, v) == ref
+        assert unpack_stamped(ref, 7) == (ns, frame, tuple(v))
+        ref = encode("geometry_msgs/msg/TwistStamped", M.twist_stamped(ns, frame, v[:3], v[3:6]))
+        assert pack_stamped(ns, frame, v[:6]) == ref
+        ref = encode("geometry_msgs/msg/WrenchStamped", M.wrench_stamped(ns, frame, v[:3], v[3:6]))
+        assert pack_stamped(ns, frame, v[:6]) == ref
+        assert unpack_stamped(ref, 6) == (ns, frame, tuple(v[:6]))
+        back = decode("geometry_msgs/msg/WrenchStamped", pack_stamped(ns, frame, v[:6]))
+        assert back["header"]["frame_id"] == frame and back["wrench"]["torque"]["z"] == v[5]
+
+
+def test_clock_matches_the_generic_encoder():
+    for ns in STAMPS:
+        assert pack_clock(ns) == encode("rosgraph_msgs/msg/Clock", M.clock(ns))
+    with pytest.raises(ValueError):
+        pack_clock(-1)
+
+
+def test_pressure_and_controller_state_match_the_generic_encoder():
+    p = RNG.uniform(0.0, 1e5, 3)
+    assert pack_labelled([M.CHAMBER_LABEL], p, 3, 3) == encode("std_msgs/msg/Float64MultiArray", M.pressure_array(p))
+    for n in (0, 1, 2, 5, 17):
+        labels = ["e1_x", "sigma", "t", "moment_fraction", "z"][:n] + [f"v{i}" for i in range(max(0, n - 5))]
+        values = dict(zip(labels, RNG.standard_normal(n)))
+        ref = encode("std_msgs/msg/Float64MultiArray", M.controller_state(values))
+        assert pack_labelled(list(values), list(values.values())) == ref
+        assert M.labelled_values(decode("std_msgs/msg/Float64MultiArray", ref)) == values
