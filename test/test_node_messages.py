@@ -12,7 +12,14 @@ import pytest
 
 from softarm_ros.bag import messages as M
 from softarm_ros.bag.cdr import decode, encode
-from softarm_ros.nodes.messages import pack_clock, pack_labelled, pack_stamped, unpack_stamped
+from softarm_ros.nodes.messages import (
+    pack_clock,
+    pack_labelled,
+    pack_setpoint,
+    pack_stamped,
+    unpack_setpoint,
+    unpack_stamped,
+)
 
 RNG = np.random.default_rng(7)
 # frame_id lengths 0..9 cover every padding before the float64 fields
@@ -52,3 +59,29 @@ def test_pressure_and_controller_state_match_the_generic_encoder():
         ref = encode("std_msgs/msg/Float64MultiArray", M.controller_state(values))
         assert pack_labelled(list(values), list(values.values())) == ref
         assert M.labelled_values(decode("std_msgs/msg/Float64MultiArray", ref)) == values
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_setpoint_matches_the_generic_encoder(frame):
+    for ns in STAMPS:
+        r, v, a = RNG.standard_normal((3, 3))
+        ref = encode("trajectory_msgs/msg/MultiDOFJointTrajectory", M.setpoint(ns, frame, r, v, a))
+        assert pack_setpoint(ns, frame, r, v, a) == ref
+        got = unpack_setpoint(ref)
+        assert got[0] == ns and [list(x) for x in got[1:]] == [list(r), list(v), list(a)]
+
+
+def test_setpoint_reader_takes_other_shapes_like_the_dict_reader():
+    msg = M.setpoint(5, "softarm_base", [1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0])
+    msg["joint_names"] = ["tip", "other"]
+    point = msg["points"][0]
+    point["transforms"].append({"translation": {"x": -1.0, "y": -2.0, "z": -3.0},
+                                "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}})
+    point["accelerations"] = []
+    data = encode("trajectory_msgs/msg/MultiDOFJointTrajectory", msg)
+    ns, r, v, a = unpack_setpoint(data)
+    ref = M.setpoint_values(decode("trajectory_msgs/msg/MultiDOFJointTrajectory", data))
+    assert ns == 5 and [list(r), list(v), list(a)] == [list(x) for x in ref]
+    msg["points"] = []
+    with pytest.raises(ValueError):
+        unpack_setpoint(encode("trajectory_msgs/msg/MultiDOFJointTrajectory", msg))

@@ -27,7 +27,7 @@ CASES = ("arm", "cantilever", "recorder", "graph")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command's arguments."""
     parser.add_argument("--case", choices=CASES + ("all",), action="append",
-                        help="which benchmark (repeatable; default: arm, cantilever, recorder)")
+                        help="which benchmark (repeatable; default: all: arm, cantilever, recorder, graph)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per solver case; the median run is reported")
 
@@ -113,7 +113,7 @@ def _optional(module: str, func: str, **kwargs: Any) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the chosen cases and print JSON."""
-    cases = args.case or ["arm", "cantilever", "recorder"]
+    cases = args.case or list(CASES)  # the graph case runs 60 s of the real-time graph (issue 4, acceptance 7)
     if "all" in cases:
         cases = list(CASES)
     result: dict[str, Any] = {

@@ -76,10 +76,25 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
             if s.name == "softarm/simulator":
                 diags.append({kv.key: kv.value for kv in s.values})
 
-    for key, cb, raw in (("tip_pose", on_pose, True), ("controller_state", on_state, True),
-                         ("pressure_cmd", on_cmd, True), ("diagnostics", on_diag, False)):
+    def draining(cb: Any, holder: list[Any]) -> Any:
+        def callback(data: bytes, info: Any) -> None:
+            cb(data, info)
+            sub = holder[0]  # take what else is waiting: one executor dispatch per burst, not per message
+            for _ in range(1000):
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    break
+                cb(*got)
+        return callback
+
+    for key, cb in (("tip_pose", on_pose), ("controller_state", on_state), ("pressure_cmd", on_cmd)):
         t = contract.topic(key)
-        node.create_subscription(message_class(t.type), t.name, cb, qos_profile(t.qos), raw=raw)
+        holder: list[Any] = []
+        holder.append(node.create_subscription(message_class(t.type), t.name, draining(cb, holder),
+                                               qos_profile(t.qos), raw=True))
+    t = contract.topic("diagnostics")
+    node.create_subscription(message_class(t.type), t.name, on_diag, qos_profile(t.qos))
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     stop = threading.Event()

@@ -27,7 +27,7 @@ from .. import config
 from ..bag import messages as M
 from ..control import ControllerSettings, SlidingModeController, TipMeasurement, quaternion_to_matrix
 from . import common
-from .messages import decode_topic, pack_labelled, unpack_stamped
+from .messages import decode_topic, pack_labelled, unpack_setpoint, unpack_stamped
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]
 ARM_KEYS = [k for k in config.SPECS if k.startswith("arm.")] + ["solver.dt"]
@@ -103,16 +103,14 @@ class ControllerNode(Node):
             self.measured = p
 
     def _on_setpoint(self, data: bytes) -> None:
-        msg = decode_topic("setpoint", data)
         try:
-            r, v, a = (np.array(x, dtype=float) for x in M.setpoint_values(msg))
-        except (KeyError, IndexError, ValueError):
+            ns, r, v, a = unpack_setpoint(data)
+        except (ValueError, struct.error):
             self.get_logger().warning("ignored a malformed set-point", throttle_duration_sec=1.0)
             return
         if not all(np.all(np.isfinite(x)) for x in (r, v, a)):
             self.get_logger().warning("ignored a non-finite set-point", throttle_duration_sec=1.0)
             return
-        ns = M.stamp_ns(msg)
         self._setpoints[ns] = (r, v, a)
         while len(self._setpoints) > 200:
             self._setpoints.popitem(last=False)

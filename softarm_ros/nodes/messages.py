@@ -27,8 +27,8 @@ from ..bag.cdr import decode, encode
 from ..model import Wrench
 from ..model.rotations import quaternion_xyzw
 
-__all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_labelled", "pack_stamped", "state_messages",
-           "unpack_stamped", "wrench_from_dict"]
+__all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_labelled", "pack_setpoint", "pack_stamped",
+           "state_messages", "unpack_setpoint", "unpack_stamped", "wrench_from_dict"]
 
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: CDR, little endian
 _TIME = struct.Struct("<iI")
@@ -121,6 +121,82 @@ def encode_topic(key: str, message: Mapping[str, Any]) -> bytes:
 def decode_topic(key: str, data: bytes) -> dict[str, Any]:
     """Return the dict of CDR bytes received on contract topic ``key``."""
     return decode(contract.topic(key).type, data)
+
+
+@lru_cache(maxsize=16)
+def _setpoint_head(frame: str) -> bytes:
+    """Header frame_id, joint_names [tip], one point, one transform (up to the aligned translation), as body bytes."""
+    body = _string(b"\0" * 8, frame)
+    body += _pad(len(body), 4) + _U32.pack(1)
+    body = _string(body, M.SETPOINT_JOINT)
+    body += _pad(len(body), 4) + _U32.pack(1)  # points
+    body += _pad(len(body), 4) + _U32.pack(1)  # transforms
+    return (body + _pad(len(body), 8))[8:]
+
+
+def pack_setpoint(stamp_ns: int, frame: str, position: Sequence[float], velocity: Sequence[float],
+                  acceleration: Sequence[float]) -> bytes:
+    """Return the CDR bytes of the set-point (``bag.messages.setpoint``: MultiDOFJointTrajectory, one point)."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    if sec < 0:
+        raise ValueError(f"a ROS time cannot be negative ({stamp_ns} ns)")
+    px, py, pz = (float(v) for v in position)
+    vx, vy, vz = (float(v) for v in velocity)
+    ax, ay, az = (float(v) for v in acceleration)
+    head = _TIME.pack(sec, nsec) + _setpoint_head(frame)
+    # translation, rotation (identity); velocities: 1 twist; accelerations: 1 twist (the counts are uint32 at
+    # offsets = 0 mod 8, so each twist needs 4 bytes of padding); time_from_start 0
+    tail = struct.pack("<7dI4x6dI4x6d2I", px, py, pz, 0.0, 0.0, 0.0, 1.0, 1, vx, vy, vz, 0.0, 0.0, 0.0,
+                       1, ax, ay, az, 0.0, 0.0, 0.0, 0, 0)
+    return _CDR_LE + head + tail
+
+
+def unpack_setpoint(data: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(stamp ns, position, velocity, acceleration)`` of a set-point message (first point).
+
+    Reads any MultiDOFJointTrajectory (any frame, joint names, numbers of transforms, velocities and
+    accelerations), as ``bag.messages.setpoint_values`` does; raises ValueError when it has no point or
+    no transform.
+    """
+    view = memoryview(data)
+    if bytes(view[:4]) != _CDR_LE:
+        raise ValueError("not a little-endian CDR message")
+    sec, nsec = _TIME.unpack_from(view, 4)
+    off = 8  # body offsets (after the encapsulation header)
+
+    def u32() -> int:
+        nonlocal off
+        off += -off % 4
+        (v,) = _U32.unpack_from(view, 4 + off)
+        off += 4
+        return v
+
+    def skip_string() -> None:
+        nonlocal off
+        length = u32()  # (read first: u32 moves off)
+        off += length
+
+    def doubles(n: int) -> tuple[float, ...]:
+        nonlocal off
+        off += -off % 8
+        v = struct.unpack_from(f"<{n}d", view, 4 + off)
+        off += 8 * n
+        return v
+
+    skip_string()  # frame_id
+    for _ in range(u32()):  # joint_names
+        skip_string()
+    if u32() < 1:
+        raise ValueError("a set-point without a point")
+    n_t = u32()
+    if n_t < 1:
+        raise ValueError("a set-point without a transform")
+    position = doubles(7 * n_t)[:3]
+    n_v = u32()
+    velocity = doubles(6 * n_v)[:3] if n_v else (0.0, 0.0, 0.0)
+    n_a = u32()
+    acceleration = doubles(6 * n_a)[:3] if n_a else (0.0, 0.0, 0.0)
+    return sec * 1_000_000_000 + nsec, np.array(position), np.array(velocity), np.array(acceleration)
 
 
 def state_messages(state: Any, t: float, backbone: bool) -> dict[str, bytes]:

@@ -13,6 +13,7 @@ ticks give the same set-point again. Without ``/clock`` messages it publishes at
 
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 import numpy as np
@@ -20,13 +21,12 @@ import yaml
 from rclpy.node import Node
 
 from .. import config, contract
-from ..bag import messages as M
 from ..errors import ScenarioError
 from ..model import CosseratArm
 from ..sim.scenario import load_scenario
 from ..trajectory import SetPoint, Trajectory, from_section
 from . import common
-from .messages import decode_topic, encode_topic
+from .messages import pack_setpoint
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("trajectory_node.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))] + ["simulator.initial_pressure"]
@@ -84,14 +84,14 @@ class TrajectoryNode(Node):
     def publish_at(self, ns: int) -> None:
         """Publish the set-point of time ``ns`` (ns)."""
         sp = self.trajectory.sample(common.step_time(ns, float(self.params["solver.dt"])))
-        msg = M.setpoint(ns, self.frame, sp.position, sp.velocity, sp.acceleration)
-        self.pub.publish(encode_topic("setpoint", msg))
+        self.pub.publish(pack_setpoint(ns, self.frame, sp.position, sp.velocity, sp.acceleration))
 
     def _on_clock(self, data: bytes) -> None:
         if not self.ticks:
             self._timer.cancel()  # a simulator drives the clock: an idle 1 kHz timer would only cost CPU
         self.ticks += 1
-        self.publish_at(M.stamp_ns(decode_topic("clock", data)))
+        sec, nsec = struct.unpack_from("<iI", data, 4)  # rosgraph_msgs/Clock after the CDR encapsulation header
+        self.publish_at(sec * 1_000_000_000 + nsec)
 
     def _on_timer(self) -> None:
         if self.ticks:
