@@ -353,17 +353,23 @@ class SimulatorNode(Node):
         wall = time.monotonic() - self.wall_start
         return (self.k - self._k0) * self.dt / wall if wall > 0 and self.started else 0.0
 
-    def latency_stats(self) -> tuple[float, float]:
-        """Return the median and p99 of command-to-apply latency (arrival to step start, s), NaN without data."""
+    def latency_stats(self, window: int | None = None) -> tuple[float, float]:
+        """Return the median and p99 of command-to-apply latency (arrival to step start, s), NaN without data.
+
+        ``window``: over the newest ``window`` commands only (the periodic diagnostics: the statistics of a
+        whole run, 60000 commands a minute, take milliseconds, a stall the stepping would pay every 0.1 s).
+        """
         if not self._latencies:
             return math.nan, math.nan
-        a = np.array(self._latencies)
+        n = len(self._latencies)
+        a = np.array(self._latencies if window is None or window >= n
+                     else [self._latencies[i] for i in range(n - window, n)])
         return float(np.median(a)), float(np.percentile(a, 99))
 
     def _publish_diagnostics(self, force: bool = False) -> None:
         d = self._last_diag
         step = np.array(self._step_times) if self._step_times else np.zeros(1)
-        med, p99 = self.latency_stats()
+        med, p99 = self.latency_stats(None if force else 1000)  # the final diagnostics: over the whole run
         values = {
             "t": self.t,
             "step": self.k,
