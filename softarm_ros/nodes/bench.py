@@ -9,9 +9,9 @@ solver.dt 1 ms) with a probe node on the graph and reports:
   times are the DDS source timestamps (same machine, same clock);
 - ``latency_median_ms`` / ``latency_p99_ms``: command-to-apply latency measured by the simulator, from a
   command's arrival (its subscription callback) to the start of the step that applies it;
-- ``command_transport_median_ms`` / ``_p99_ms``: DDS transport of the pressure command (controller's
-  publication to the DDS reception in the probe, source and reception timestamps), to add to the above for the
-  latency from the controller's publication;
+- ``command_transport_median_ms`` / ``_p99_ms``: DDS transport of the controller's output (its publication to the
+  DDS reception in the probe, source and reception timestamps of the controller state, published right after the
+  pressure command by the same node), to add to the above for the latency from the controller's publication;
 - ``response_median_ms`` / ``_p99_ms``: publication of S_k to the controller's answer for S_k (transport of the
   state, the controller's update, the answer's publication).
 
@@ -54,7 +54,7 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     env = local_ros_env(dict(os.environ), new_domain=True)
     publish_ns: dict[int, int] = {}  # state stamp -> source time of S_k
     answer_ns: dict[int, int] = {}  # state stamp -> source time of the controller state answering it
-    transport_ns: list[int] = []  # pressure command: DDS reception - source time
+    transport_ns: list[int] = []  # controller output: DDS reception - source time
     diags: list[dict[str, str]] = []
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
@@ -67,8 +67,6 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     def on_state(data: bytes, info: Any) -> None:
         (t,) = struct.unpack_from("<d", data, len(data) - 8)  # "t", the controller state's last value
         answer_ns[round(t * 1e9)] = int(info["source_timestamp"])
-
-    def on_cmd(data: bytes, info: Any) -> None:
         transport_ns.append(int(info["received_timestamp"]) - int(info["source_timestamp"]))
 
     def on_diag(msg: Any) -> None:
@@ -88,7 +86,7 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
                 cb(*got)
         return callback
 
-    for key, cb in (("tip_pose", on_pose), ("controller_state", on_state), ("pressure_cmd", on_cmd)):
+    for key, cb in (("tip_pose", on_pose), ("controller_state", on_state)):
         t = contract.topic(key)
         holder: list[Any] = []
         holder.append(node.create_subscription(message_class(t.type), t.name, draining(cb, holder),
