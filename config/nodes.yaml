@@ -14,7 +14,7 @@
       backbone_every: 10        # steps between backbone messages
       diagnostics_period: 0.1   # s of sim time between /diagnostics messages
       wait_for_command: true    # hold S_0 until the first command arrives (the controller is up), then start
-      wait_for_subscriber: ""   # node that must be subscribed (matched) to every simulator topic before the start
+      wait_for_subscriber: ""   # node that must be subscribed (all matched) to the simulator topics it takes before the start
       scenario: ""              # scenario file: its disturbance schedule is applied (topic adds to it)
     controller_node:
       sync: latest              # latest | exact (lockstep: wait for the set-point of the state's time)

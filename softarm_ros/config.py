@@ -116,7 +116,8 @@ SPECS: dict[str, Spec] = {
     "simulator.wait_for_command": Spec("bool", unit="", doc="hold the initial state (republishing it) until "
                                        "the first command arrives, then start the clock"),
     "simulator.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be subscribed to "
-                                          "every simulator topic before the clock starts; empty: none"),
+                                          "the simulator's topics (those it takes), all matched, before the clock "
+                                          "starts; empty: none"),
     "simulator.scenario": Spec("str", unit="", doc="scenario file whose disturbance schedule the simulator "
                                "applies (empty: none; the disturbance topic adds to it)"),
     # --- the controller and trajectory nodes (issue 4) ---

@@ -12,7 +12,11 @@ measurements) and to the disturbance wrench. Modes (``simulator.mode``):
   semantics, so the run is deterministic and equals the one-process runner.
 
 Every command is checked (3 finite values, each in [0, simulator.max_pressure]); a bad one is
-rejected, counted in diagnostics, and the last good command stays. When commands stop arriving the
+rejected, counted in diagnostics, and the last good command stays. The command-to-apply latency in the
+diagnostics runs from a command's arrival (its callback) to the start of the step that applies it (the
+periodic diagnostics over the newest 1000 commands, the final ones over the run). The node runs on rclpy's
+EventsExecutor, so no callback takes message info; the disturbance messages it echoes itself are told
+from inputs by their bytes. When commands stop arriving the
 last one is held for ``simulator.command_timeout`` (sim time), then the chambers vent to zero; the
 diagnostics say which. Nothing non-finite is ever published: a step that cannot converge keeps the
 last state and is reported.
