@@ -89,8 +89,11 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     for key, cb in (("tip_pose", on_pose), ("controller_state", on_state)):
         t = contract.topic(key)
         holder: list[Any] = []
-        holder.append(node.create_subscription(message_class(t.type), t.name, draining(cb, holder),
-                                               qos_profile(t.qos), raw=True))
+        # The contract's QoS with a deeper reader queue: the probe must not lose the periods it measures when
+        # the machine stalls it (the depth is the reader's own; it does not change what the writers offer).
+        qos = qos_profile(t.qos)
+        qos.depth = 5000
+        holder.append(node.create_subscription(message_class(t.type), t.name, draining(cb, holder), qos, raw=True))
     t = contract.topic("diagnostics")
     node.create_subscription(message_class(t.type), t.name, on_diag, qos_profile(t.qos))
     executor = SingleThreadedExecutor(context=ctx)
