@@ -71,9 +71,10 @@ class ControllerNode(Node):
         self._last_done = -1  # stamp (ns) of the last state answered
         self.measured: np.ndarray | None = None
         self.answered = 0
-        for key in TIP_KEYS:
-            common.create_subscription(self, key, lambda data, key=key: self._on_tip(key, data), raw=True)
-        common.create_subscription(self, "setpoint", self._on_setpoint, raw=True)
+        self._inputs: dict[str, Any] = {}  # the tip and set-point subscriptions
+        for key in (*TIP_KEYS, "setpoint"):
+            self._inputs[key] = common.create_subscription(self, key, lambda data, key=key: self._on_input(key, data),
+                                                           raw=True)
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         s = self.controller.settings
         self.get_logger().info(f"gains c1={s.c1:g} c2={s.c2:g} c3={s.c3:g} k1={s.k1:g} k2={s.k2:g} phi={s.phi:g}, "
@@ -102,7 +103,29 @@ class ControllerNode(Node):
         if np.all(np.isfinite(p)):
             self.measured = p
 
-    def _on_setpoint(self, data: bytes) -> None:
+    def _on_input(self, key: str, data: bytes) -> None:
+        """Take a tip or set-point message, and every one already waiting on those subscriptions; then answer.
+
+        After a stall (a loaded machine) the backlog is handled in one callback, not one per message, and
+        only the newest state gets an answer in real time; the executor's later events find nothing to take.
+        """
+        self._store(key, data)
+        for k, sub in self._inputs.items():
+            for _ in range(1000):
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    break
+                self._store(k, got[0])
+        self._serve_waiting()
+
+    def _store(self, key: str, data: bytes) -> None:
+        if key == "setpoint":
+            self._store_setpoint(data)
+        else:
+            self._store_tip(key, data)
+
+    def _store_setpoint(self, data: bytes) -> None:
         try:
             ns, r, v, a = unpack_setpoint(data)
         except (ValueError, struct.error):
@@ -116,9 +139,8 @@ class ControllerNode(Node):
             self._setpoints.popitem(last=False)
         if self._last_setpoint is None or ns >= self._last_setpoint[0]:
             self._last_setpoint = (ns, r, v, a)
-        self._serve_waiting()
 
-    def _on_tip(self, key: str, data: bytes) -> None:
+    def _store_tip(self, key: str, data: bytes) -> None:
         try:
             ns, _, values = unpack_stamped(data, TIP_FLOATS[key])
         except (ValueError, struct.error):
@@ -139,7 +161,6 @@ class ControllerNode(Node):
             self._waiting.append(ns)
             self._waiting.sort()
             self._states[ns] = parts
-            self._serve_waiting()
 
     def _setpoint_for(self, ns: int) -> tuple | None:
         if self.sync == "exact":
