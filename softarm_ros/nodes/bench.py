@@ -21,6 +21,7 @@ The probe takes raw messages and reads only the stamps it needs, so that it load
 from __future__ import annotations
 
 import os
+import re
 import struct
 import tempfile
 import threading
@@ -120,7 +121,7 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     node.destroy_node()
     rclpy.try_shutdown(context=ctx)
     sim_tail = result.processes["simulator"].tail(5) if "simulator" in result.processes else []
-    final = next((ln for ln in reversed(sim_tail) if "stopped at" in ln or "finished" in ln), "")
+    final_line = next((ln for ln in reversed(sim_tail) if "stopped at" in ln), "")
     dt_ns = 1_000_000
     stamps = sorted(publish_ns)
     late = 0
@@ -128,7 +129,17 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
         answer = answer_ns.get(ns)
         if answer is None or answer - publish_ns[ns] > dt_ns + 1_000_000:
             late += 1
-    last = diags[-1] if diags else {}
+    # The simulator's final diagnostics (at the last step) hold the whole run's statistics; the periodic ones only
+    # the newest 1000 commands. If the final message was lost at the exit, its log line ("stopped at ... RTF r,
+    # latency median m ms p99 p ms") has the same figures, rounded.
+    n_steps = int(round(duration / 1e-3))
+    final = [d for d in diags if d.get("step") == str(n_steps)]
+    last = final[-1] if final else {}
+    if not last:
+        found = re.search(r"RTF (\S+), latency median (\S+) ms p99 (\S+) ms", final_line)
+        if found:
+            last = {"real_time_factor": found[1], "latency_median": str(float(found[2]) * 1e-3),
+                    "latency_p99": str(float(found[3]) * 1e-3)}
 
     def num(key: str) -> float:
         try:
@@ -155,7 +166,8 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
         "latency_p99_ms": num("latency_p99") * 1e3,
         "command_transport_median_ms": pct(transport, 50),
         "command_transport_p99_ms": pct(transport, 99),
-        "simulator": final,
+        "statistics_from": "final diagnostics" if final else ("simulator log" if last else "none"),
+        "simulator": final_line,
     }
 
 
