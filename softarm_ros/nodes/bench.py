@@ -6,7 +6,9 @@ solver.dt 1 ms) with a probe node on the graph and reports:
 - ``real_time_factor``: sim time / wall time of the simulator (its diagnostics);
 - ``late_share``: share of control periods whose command was published more than 1 ms after the
   period's end (the publication of S_k plus dt), a period without any answer counting as late;
-  times are the DDS source timestamps (same machine, same clock);
+  times are the DDS source timestamps (same machine, same clock); ``unanswered`` / ``answered_late`` split the
+  late ones; ``simulator_burst_share``: share of states published less than 0.3 ms after the one before (stepped
+  in a catch-up burst after a late tick of the simulator; the controller answers the newest of a burst only);
 - ``latency_median_ms`` / ``latency_p99_ms``: command-to-apply latency measured by the simulator, from a
   command's arrival (its subscription callback) to the start of the step that applies it;
 - ``command_transport_median_ms`` / ``_p99_ms``: DDS transport of the controller's output (its publication to the
@@ -125,10 +127,16 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     dt_ns = 1_000_000
     stamps = sorted(publish_ns)
     late = 0
+    answered_late = 0
     for ns in stamps:
         answer = answer_ns.get(ns)
         if answer is None or answer - publish_ns[ns] > dt_ns + 1_000_000:
             late += 1
+            answered_late += answer is not None
+    # The simulator's own pacing: a state published less than 0.3 dt after the one before was stepped in a
+    # catch-up burst (the simulator's tick came late), and the controller then answers the newest of a burst only.
+    pairs = [(publish_ns[b] - publish_ns[a]) for a, b in zip(stamps, stamps[1:]) if b - a == dt_ns]
+    burst = float(np.mean(np.array(pairs) < 0.3 * dt_ns)) if pairs else float("nan")
     # The simulator's final diagnostics (at the last step) hold the whole run's statistics; the periodic ones only
     # the newest 1000 commands. If the final message was lost at the exit, its log line ("stopped at ... RTF r,
     # latency median m ms p99 p ms") has the same figures, rounded.
@@ -160,6 +168,8 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
         "control_periods": len(stamps),
         "late_share": late / len(stamps) if stamps else float("nan"),
         "unanswered": sum(1 for ns in stamps if ns not in answer_ns),
+        "answered_late": answered_late,
+        "simulator_burst_share": burst,
         "response_median_ms": pct(response, 50),
         "response_p99_ms": pct(response, 99),
         "latency_median_ms": num("latency_median") * 1e3,
