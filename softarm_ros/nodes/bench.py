@@ -141,7 +141,7 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     # the newest 1000 commands. If the final message was lost at the exit, its log line ("stopped at ... RTF r,
     # latency median m ms p99 p ms") has the same figures, rounded.
     n_steps = int(round(duration / 1e-3))
-    final = [d for d in diags if d.get("step") == str(n_steps)]
+    final = [d for d in diags if d.get("step") == str(n_steps) and d.get("latency_over") == "run"]
     last = final[-1] if final else {}
     if not last:
         found = re.search(r"RTF (\S+), latency median (\S+) ms p99 (\S+) ms", final_line)

@@ -394,6 +394,7 @@ class SimulatorNode(Node):
             "solver_failures": self.solver_failures,
             "latency_median": med,
             "latency_p99": p99,
+            "latency_over": "run" if force else "newest 1000 commands",
         }
         if self.solver_failures or self.command_state == "vented":
             level, message = "warn", f"command {self.command_state}, {self.solver_failures} solver failures"
