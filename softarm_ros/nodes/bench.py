@@ -6,14 +6,25 @@ solver.dt 1 ms) with a probe node on the graph and reports:
 - ``real_time_factor``: sim time / wall time of the simulator (its diagnostics);
 - ``late_share``: share of control periods whose command was published more than 1 ms after the
   period's end (the publication of S_k plus dt), a period without any answer counting as late;
-  times are the DDS source timestamps (same machine, same clock);
-- ``latency_median_ms`` / ``latency_p99_ms``: command-to-apply latency measured by the simulator,
-  from a command's source timestamp to the start of the step that applies it.
+  times are the DDS source timestamps (same machine, same clock); ``unanswered`` / ``answered_late`` split the
+  late ones; ``simulator_burst_share``: share of states published less than 0.3 ms after the one before (stepped
+  in a catch-up burst after a late tick of the simulator; the controller answers the newest of a burst only);
+- ``latency_median_ms`` / ``latency_p99_ms``: command-to-apply latency measured by the simulator, from a
+  command's arrival (its subscription callback) to the start of the step that applies it;
+- ``command_transport_median_ms`` / ``_p99_ms``: DDS transport of the controller's output (its publication to the
+  DDS reception in the probe, source and reception timestamps of the controller state, published right after the
+  pressure command by the same node), to add to the above for the latency from the controller's publication;
+- ``response_median_ms`` / ``_p99_ms``: publication of S_k to the controller's answer for S_k (transport of the
+  state, the controller's update, the answer's publication).
+
+The probe takes raw messages and reads only the stamps it needs, so that it loads the machine little.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import struct
 import tempfile
 import threading
 import time
@@ -46,27 +57,48 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     env = local_ros_env(dict(os.environ), new_domain=True)
     publish_ns: dict[int, int] = {}  # state stamp -> source time of S_k
     answer_ns: dict[int, int] = {}  # state stamp -> source time of the controller state answering it
+    transport_ns: list[int] = []  # controller output: DDS reception - source time
     diags: list[dict[str, str]] = []
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
     node = rclpy.create_node("bench_probe", context=ctx)
 
-    def on_pose(msg: Any, info: Any) -> None:
-        publish_ns[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = int(info["source_timestamp"])
+    def on_pose(data: bytes, info: Any) -> None:
+        sec, nsec = struct.unpack_from("<iI", data, 4)  # header.stamp, after the CDR encapsulation header
+        publish_ns[sec * 1_000_000_000 + nsec] = int(info["source_timestamp"])
 
-    def on_state(msg: Any, info: Any) -> None:
-        labels = [d.label for d in msg.layout.dim]
-        if "t" in labels:
-            answer_ns[round(msg.data[labels.index("t")] * 1e9)] = int(info["source_timestamp"])
+    def on_state(data: bytes, info: Any) -> None:
+        (t,) = struct.unpack_from("<d", data, len(data) - 8)  # "t", the controller state's last value
+        answer_ns[round(t * 1e9)] = int(info["source_timestamp"])
+        transport_ns.append(int(info["received_timestamp"]) - int(info["source_timestamp"]))
 
     def on_diag(msg: Any) -> None:
         for s in msg.status:
             if s.name == "softarm/simulator":
                 diags.append({kv.key: kv.value for kv in s.values})
 
-    for key, cb in (("tip_pose", on_pose), ("controller_state", on_state), ("diagnostics", on_diag)):
+    def draining(cb: Any, holder: list[Any]) -> Any:
+        def callback(data: bytes, info: Any) -> None:
+            cb(data, info)
+            sub = holder[0]  # take what else is waiting: one executor dispatch per burst, not per message
+            for _ in range(1000):
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    break
+                cb(*got)
+        return callback
+
+    for key, cb in (("tip_pose", on_pose), ("controller_state", on_state)):
         t = contract.topic(key)
-        node.create_subscription(message_class(t.type), t.name, cb, qos_profile(t.qos))
+        holder: list[Any] = []
+        # The contract's QoS with a deeper reader queue: the probe must not lose the periods it measures when
+        # the machine stalls it (the depth is the reader's own; it does not change what the writers offer).
+        qos = qos_profile(t.qos)
+        qos.depth = 5000
+        holder.append(node.create_subscription(message_class(t.type), t.name, draining(cb, holder), qos, raw=True))
+    t = contract.topic("diagnostics")
+    node.create_subscription(message_class(t.type), t.name, on_diag, qos_profile(t.qos))
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     stop = threading.Event()
@@ -91,15 +123,31 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     node.destroy_node()
     rclpy.try_shutdown(context=ctx)
     sim_tail = result.processes["simulator"].tail(5) if "simulator" in result.processes else []
-    final = next((ln for ln in reversed(sim_tail) if "stopped at" in ln or "finished" in ln), "")
+    final_line = next((ln for ln in reversed(sim_tail) if "stopped at" in ln), "")
     dt_ns = 1_000_000
     stamps = sorted(publish_ns)
     late = 0
+    answered_late = 0
     for ns in stamps:
         answer = answer_ns.get(ns)
         if answer is None or answer - publish_ns[ns] > dt_ns + 1_000_000:
             late += 1
-    last = diags[-1] if diags else {}
+            answered_late += answer is not None
+    # The simulator's own pacing: a state published less than 0.3 dt after the one before was stepped in a
+    # catch-up burst (the simulator's tick came late), and the controller then answers the newest of a burst only.
+    pairs = [(publish_ns[b] - publish_ns[a]) for a, b in zip(stamps, stamps[1:]) if b - a == dt_ns]
+    burst = float(np.mean(np.array(pairs) < 0.3 * dt_ns)) if pairs else float("nan")
+    # The simulator's final diagnostics (at the last step) hold the whole run's statistics; the periodic ones only
+    # the newest 1000 commands. If the final message was lost at the exit, its log line ("stopped at ... RTF r,
+    # latency median m ms p99 p ms") has the same figures, rounded.
+    n_steps = int(round(duration / 1e-3))
+    final = [d for d in diags if d.get("step") == str(n_steps) and d.get("latency_over") == "run"]
+    last = final[-1] if final else {}
+    if not last:
+        found = re.search(r"RTF (\S+), latency median (\S+) ms p99 (\S+) ms", final_line)
+        if found:
+            last = {"real_time_factor": found[1], "latency_median": str(float(found[2]) * 1e-3),
+                    "latency_p99": str(float(found[3]) * 1e-3)}
 
     def num(key: str) -> float:
         try:
@@ -108,6 +156,10 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
             return float("nan")
 
     response = np.array([answer_ns[ns] - publish_ns[ns] for ns in stamps if ns in answer_ns], dtype=float) * 1e-6
+    transport = np.array(transport_ns, dtype=float) * 1e-6
+
+    def pct(a: np.ndarray, q: float) -> float:
+        return float(np.percentile(a, q)) if a.size else float("nan")
     return {
         "status": result.status,
         "duration_sim_s": duration,
@@ -116,10 +168,16 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
         "control_periods": len(stamps),
         "late_share": late / len(stamps) if stamps else float("nan"),
         "unanswered": sum(1 for ns in stamps if ns not in answer_ns),
-        "response_median_ms": float(np.median(response)) if response.size else float("nan"),
+        "answered_late": answered_late,
+        "simulator_burst_share": burst,
+        "response_median_ms": pct(response, 50),
+        "response_p99_ms": pct(response, 99),
         "latency_median_ms": num("latency_median") * 1e3,
         "latency_p99_ms": num("latency_p99") * 1e3,
-        "simulator": final,
+        "command_transport_median_ms": pct(transport, 50),
+        "command_transport_p99_ms": pct(transport, 99),
+        "statistics_from": "final diagnostics" if final else ("simulator log" if last else "none"),
+        "simulator": final_line,
     }
 
 
