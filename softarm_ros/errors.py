@@ -70,3 +70,7 @@ class BagReadError(BagError):
 
 class MessageDefinitionError(BagError):
     """A message type is unknown (no .msg definition found) or a message does not fit its definition."""
+
+
+class CompareError(SoftarmError):
+    """A recording cannot be re-simulated (topics or parameters missing, the model failed)."""

@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
             from ..sim.recording import McapSink
         except ImportError as exc:  # pragma: no cover - only without the bag package
             raise SoftarmError(f"--out: MCAP recording is not available in this build ({exc})") from None
-        sinks.append(McapSink(args.out, scenario.closed_loop, scenario_path=Path(args.scenario)))
+        sinks.append(McapSink(args.out, scenario.closed_loop, scenario_path=Path(args.scenario),
+                              params=scenario.plant_params))
     progress = _Progress(enabled=sys.stderr.isatty() and not args.quiet)
     wall = time.monotonic()
     try:

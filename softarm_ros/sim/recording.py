@@ -8,8 +8,11 @@ of the state it describes, so the file is the same whatever the wall clock did.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from types import TracebackType
 from typing import Any
+
+import yaml
 
 from .. import contract
 from ..bag import BagWriter, QosProfile, encode, run_metadata
@@ -29,7 +32,9 @@ class McapSink:
             "setpoint", "controller_state")
 
     def __init__(self, path: str | os.PathLike[str], closed_loop: bool, scenario_path: Any = None,
-                 overwrite: bool = True, backbone_every: int = BACKBONE_EVERY) -> None:
+                 overwrite: bool = True, backbone_every: int = BACKBONE_EVERY,
+                 params: Mapping[str, Any] | None = None) -> None:
+        """``params``: the plant's parameters; their ``arm.*``/``solver.*`` values go into the metadata."""
         self.writer = BagWriter(path, overwrite=overwrite, fsync=False)
         self.closed_loop = closed_loop
         self.backbone_every = max(1, int(backbone_every))
@@ -43,6 +48,8 @@ class McapSink:
             self._topics[key] = t
         self.writer.add_metadata("softarm_run", run_metadata(scenario_path, mode="closed_loop" if closed_loop
                                                              else "open_loop", source="softarm simulate"))
+        plant = {k: v for k, v in (params or {}).items() if k.startswith(("arm.", "solver."))}
+        self._plant = yaml.safe_dump(plant, sort_keys=True) if plant else ""
 
     def __enter__(self) -> McapSink:
         return self
@@ -58,6 +65,13 @@ class McapSink:
     def add(self, sample: Sample) -> None:
         """Write the messages of one sample."""
         st = sample.state
+        if sample.k == 0:
+            # what `softarm compare` needs to re-simulate the run: the plant and the initial static state's inputs
+            meta = {"initial_pressure": yaml.safe_dump([float(p) for p in sample.pressure], default_flow_style=True),
+                    "mode": "closed_loop" if self.closed_loop else "open_loop"}
+            if self._plant:
+                meta["parameters"] = self._plant
+            self.writer.add_metadata("softarm_plant", meta)
         ns = msgs.seconds_to_ns(sample.t)
         base = self.base
         self._put("clock", msgs.clock(ns), ns)
