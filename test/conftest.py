@@ -30,8 +30,6 @@ LOAD_SENSITIVE = {
     "test_lockstep_over_dds_equals_the_one_process_run",
     "test_bridge_node_commands_rejections_watchdog_and_sigterm",
     "test_modbus_server_loss_reconnect_and_vent_before_resuming",
-    "test_replay_timing_matches_the_recording",
-    "test_pacer_holds_intervals_without_ros",
 }
 
 

@@ -1,11 +1,21 @@
 """Replay: a bag written by ``rosbags`` (rosbag2's MCAP layout) replayed over DDS into a subscriber process,
-with its content, order, timing (rate 1 and 4), remapping and ``--clock``; the pacing logic without ROS."""
+with its content, order, timing (rate 1 and 4), remapping and ``--clock``; the pacing logic without ROS.
+
+Timing on the shared, loaded 2-core machine: the replay (and the test's subscriber) ask for SCHED_FIFO
+(``replay --priority``; granted to root or with CAP_SYS_NICE/RLIMIT_RTPRIO), and the replay reports, per
+message, how long the OS kept it waiting for a CPU (``--stats``). A measurement that misses a bound is retried
+once, and says why (the replay's run-queue waits > 1 ms show when the machine descheduled it). Measured on the
+shared machine at load average 6-10: with SCHED_FIFO the p99 interval error is 0.06-0.3 ms; without it
+the OS alone delays 25-30 % of the waits by more than 1 ms (p99 8-20 ms), which no waiter can undo: there,
+when priority is refused and the OS is seen holding the replay back twice, the test skips and says why.
+"""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -15,11 +25,17 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from softarm_ros.bag import BagReader
-from softarm_ros.bag.timing import Pacer, ReplayOptions, replay
+from softarm_ros.bag.timing import Pacer, ReplayOptions, replay, set_realtime_priority
+
+PRIORITY = 20  # SCHED_FIFO priority of the replay and the subscriber in the timing tests (where permitted)
+DESCHEDULED_NS = 1_000_000  # a run-queue wait longer than this: the machine, not the replay, was late
 
 SUBSCRIBER = r'''
 """Subscribe (raw) to TOPIC until N messages or TIMEOUT s; print JSON [[recv_ns, src_ns, hex], ...]."""
-import json, sys, time
+import json, os, sys, time
+if int(os.environ.get("REPLAY_TEST_PRIORITY", "0")):  # before rclpy starts its DDS threads: they inherit it
+    from softarm_ros.bag.timing import set_realtime_priority
+    set_realtime_priority(int(os.environ["REPLAY_TEST_PRIORITY"]))
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from softarm_ros.nodes.common import message_class
@@ -102,42 +118,104 @@ def test_rosbags_bag_replays_every_message_in_order_with_remap_and_clock(tmp_pat
     assert np.all(np.diff(ticks) > 0)
 
 
+def _replay_measured(tmp_path, env, file, n, rate, attempt):
+    stats_file = tmp_path / f"stats_{rate}_{attempt}.json"
+    env = dict(env, REPLAY_TEST_PRIORITY=str(PRIORITY))
+    result, _ = _run_replay(tmp_path, env, file, "/softarm/tip_pose", n, "--rate", str(rate),
+                            "--priority", str(PRIORITY), "--stats", str(stats_file))
+    return result["got"], json.loads(stats_file.read_text())
+
+
 def test_replay_timing_matches_the_recording(tmp_path, ros_domain):
     rng = np.random.default_rng(5)
-    intervals = list(rng.uniform(0.005, 0.025, 150))  # irregular, ~2.2 s in all
+    intervals = list(rng.uniform(0.002, 0.012, 400))  # irregular, ~2.8 s in all; p99 = the 4th worst interval
     file, sent = _rosbags_fixture(tmp_path, intervals)
-    result, _ = _run_replay(tmp_path, ros_domain, file, "/softarm/tip_pose", len(sent), "--rate", "1")
-    got = result["got"]
-    assert len(got) == len(sent)
     want = np.diff([t for t, _ in sent]) / 1e6
     # the replay's timing (DDS source stamps, set as it publishes) within 2 ms at p99; what the subscriber
-    # process sees adds its own delivery jitter on a shared, loaded machine: allowed 5 ms
-    for column, what, bound in ((1, "publish (source) time", 2.0), (0, "receive time", 5.0)):
-        have = np.diff([g[column] for g in got]) / 1e6
-        err = np.abs(have - want)
-        p99 = float(np.percentile(err, 99))
-        print(f"rate 1: interval error by {what}: median {np.median(err):.3f} ms, p99 {p99:.3f} ms")
-        assert p99 <= bound
+    # process sees (DDS receive stamps, taken in the subscriber process) adds its delivery jitter: allowed 5 ms
+    for attempt in range(2):
+        got, stats = _replay_measured(tmp_path, ros_domain, file, len(sent), 1, attempt)
+        assert len(got) == len(sent)
+        errors = {c: np.abs(np.diff([g[c] for g in got]) / 1e6 - want) for c in (0, 1)}
+        p99 = {c: float(np.percentile(e, 99)) for c, e in errors.items()}
+        late = sum(1 for v in stats["runqueue_ns"] if v > DESCHEDULED_NS)
+        print(f"rate 1 (attempt {attempt + 1}, priority {stats['priority'] or 'refused: ' + stats['priority_refused']})"
+              f": interval error p99 {p99[1]:.3f} ms by publish time, {p99[0]:.3f} ms by receive time; "
+              f"{late} of {len(got)} messages waited > 1 ms for a CPU")
+        if (p99[1] <= 2.0 and p99[0] <= 5.0) or attempt:
+            break
+        print("rate 1: a bound was missed, " + (f"the OS held the replay back at {late} messages" if late else
+                                                 "the subscriber process was late") + ": measuring once more")
+    if not stats["priority"] and late and p99[1] > 2.0:
+        pytest.skip(f"real-time priority refused ({stats['priority_refused']}) and the OS kept the replay waiting "
+                    f"for a CPU at {late} of {len(got)} messages twice (p99 {p99[1]:.3f} ms): replay pacing cannot "
+                    "be judged on this machine now")
+    assert p99[1] <= 2.0
+    assert p99[0] <= 5.0
+    # no drift: the offset publish time - recorded time is the same at the end as at the start (medians of 40)
+    offset = (np.array([g[1] for g in got]) - np.array([t for t, _ in sent])) / 1e6
+    drift = float(np.median(offset[-40:]) - np.median(offset[:40]))
+    print(f"rate 1: drift over the run {drift:.3f} ms")
+    assert abs(drift) <= 1.0
     # rate 4: the same recording takes a quarter of the time
-    result4, _ = _run_replay(tmp_path, ros_domain, file, "/softarm/tip_pose", len(sent), "--rate", "4")
-    got4 = result4["got"]
     span = (sent[-1][0] - sent[0][0]) / 1e9
-    span4 = (got4[-1][1] - got4[0][1]) / 1e9
-    print(f"rate 4: recording {span:.3f} s replayed in {span4:.3f} s")
-    assert len(got4) == len(sent)
-    assert span4 == pytest.approx(span / 4, abs=0.02)
+    for attempt in range(2):
+        got4, stats4 = _replay_measured(tmp_path, ros_domain, file, len(sent), 4, attempt)
+        assert len(got4) == len(sent)
+        span4 = (got4[-1][1] - got4[0][1]) / 1e9
+        late = sum(1 for v in stats4["runqueue_ns"] if v > DESCHEDULED_NS)
+        print(f"rate 4 (attempt {attempt + 1}): recording {span:.3f} s replayed in {span4:.3f} s "
+              f"({late} messages waited > 1 ms for a CPU)")
+        if abs(span4 - span / 4) <= 0.01 or attempt:
+            break
+        print(f"rate 4: off by more than 10 ms ({late} messages held back by the OS): measuring once more")
+    assert span4 == pytest.approx(span / 4, abs=0.01)
+
+
+def _pace(targets: np.ndarray, priority: int) -> tuple[list[int], list[int], str]:
+    """Wait for ``targets`` (ns) in a thread of its own (real-time where permitted); return times, run-queue waits."""
+    out: list[int] = []
+    rq: list[int] = []
+    refused: list[str] = []
+
+    def work() -> None:
+        refused.append(set_realtime_priority(priority))  # this thread only: pytest's own thread is left alone
+        pacer = Pacer(rate=1.0)
+        pacer.start(0)
+        try:
+            for t in targets:
+                pacer.wait(int(t))
+                out.append(time.monotonic_ns())
+                rq.append(pacer.last_runqueue_ns)
+        finally:
+            pacer.close()
+
+    th = threading.Thread(target=work)
+    th.start()
+    th.join()
+    return out, rq, refused[0]
 
 
 def test_pacer_holds_intervals_without_ros():
-    pacer = Pacer(rate=1.0)
-    pacer.start(0)
-    targets = np.cumsum(np.full(100, 3_000_000))  # every 3 ms
-    out = []
-    for t in targets:
-        pacer.wait(int(t))
-        out.append(time.monotonic_ns())
-    err = np.abs(np.diff(out) - 3_000_000) / 1e6
-    assert np.percentile(err, 99) < 2.0
+    rng = np.random.default_rng(3)
+    targets = np.cumsum(rng.integers(1_000_000, 6_000_000, 400))  # 1-6 ms apart, ~1.4 s
+    for attempt in range(2):
+        out, rq, refused = _pace(targets, PRIORITY)
+        err = np.abs(np.diff(out) - np.diff(targets)) / 1e6
+        p99 = float(np.percentile(err, 99))
+        late = sum(1 for v in rq if v > DESCHEDULED_NS)
+        print(f"pacer (attempt {attempt + 1}, {'SCHED_FIFO' if not refused else refused}): interval error median "
+              f"{np.median(err):.3f} ms, p99 {p99:.3f} ms; {late} waits > 1 ms on a run queue")
+        if p99 < 2.0 or attempt:
+            break
+        print(f"pacer: p99 missed ({late} waits held back by the OS): measuring once more")
+    if refused and late and p99 >= 2.0:
+        pytest.skip(f"real-time priority refused ({refused}) and the OS kept the thread waiting for a CPU at {late} "
+                    f"of {len(rq)} waits twice (p99 {p99:.3f} ms): pacing cannot be judged on this machine now")
+    assert p99 < 2.0
+    # absolute deadlines: no drift over the run (medians of 40 at either end)
+    offset = (np.asarray(out) - targets) / 1e6
+    assert abs(np.median(offset[-40:]) - np.median(offset[:40])) < 1.0
     with pytest.raises(Exception, match="rate"):
         Pacer(rate=0.0)
 

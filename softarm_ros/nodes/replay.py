@@ -3,7 +3,8 @@
 Command line::
 
     ros2 run softarm_ros replay FILE.mcap [--rate R] [--loop] [--start S] [--end S] [--topics T ...]
-        [--remap OLD:=NEW ...] [--clock [HZ]] [--delay S] [--wait-subscribers N] [--ros-args ...]
+        [--remap OLD:=NEW ...] [--clock [HZ]] [--delay S] [--wait-subscribers N] [--priority P]
+        [--stats FILE.json] [--ros-args ...]
 
 Reads files of this package and of ``ros2 bag record -s mcap`` alike (:class:`softarm_ros.bag.BagReader`).
 Each topic gets a publisher with the QoS its publishers offered when recorded (``offered_qos_profiles``,
@@ -11,11 +12,15 @@ adapted as rosbag2 does); the recorded CDR bytes are published unchanged. ``--st
 seconds from the first message; ``--clock HZ`` (default 100 Hz when given without a value) publishes
 ``/clock`` with the playback position on the recording's time axis, like ``ros2 bag play --clock``
 (the recorded ``/clock`` is then not republished). The timing is :func:`softarm_ros.bag.timing.replay`.
+``--priority P`` asks for SCHED_FIFO priority P (before ROS starts, so its DDS threads get it too) and
+goes on with normal scheduling, with a warning, where that is not permitted; ``--stats`` writes each
+message's lateness and the time the OS kept the replay waiting for a CPU (JSON).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import threading
 import time
@@ -29,7 +34,7 @@ from ..bag import encode
 from ..bag import messages as M
 from ..bag.qos import adapt_offers
 from ..bag.reader import BagMessage, BagReader
-from ..bag.timing import ReplayOptions, parse_remaps, replay, selected_topics
+from ..bag.timing import ReplayOptions, parse_remaps, replay, selected_topics, set_realtime_priority
 from ..errors import SoftarmError
 from .common import message_class, qos_profile
 from .recorder import _to_rclpy
@@ -51,6 +56,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--delay", type=float, default=0.5, help="seconds to wait for discovery before starting")
     p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
                    help="wait (up to 30 s) until every publisher has N subscribers")
+    p.add_argument("--priority", type=int, default=0, metavar="P",
+                   help="run at SCHED_FIFO priority P (1-99) where permitted, for timing on a loaded machine")
+    p.add_argument("--stats", default=None, metavar="FILE.json",
+                   help="write per-message lateness and run-queue wait (ns) to FILE.json")
     return p
 
 
@@ -107,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     ros_argv = [full[0], *full[cut:]]
     stop = threading.Event()
     try:
+        refused = set_realtime_priority(args.priority) if args.priority else ""
         remaps = dict(parse_remaps(args.remap))
         with BagReader(args.file) as reader:
             exclude = (contract.topic("clock").name,) if args.clock > 0 else ()
@@ -117,13 +127,23 @@ def main(argv: list[str] | None = None) -> int:
                 init.context.on_shutdown(stop.set)
                 node = ReplayNode(reader, options, remaps)
                 log = node.get_logger()
+                if refused:
+                    log.warning(f"--priority {args.priority}: {refused}; normal scheduling")
                 if args.wait_subscribers > 0 and not node.wait_for_subscribers(args.wait_subscribers):
                     log.warning(f"not every topic has {args.wait_subscribers} subscriber(s); starting anyway")
                 time.sleep(max(0.0, args.delay))
                 log.info(f"replaying {len(node._pubs)} topics of {args.file} at rate {args.rate}")
                 stats = replay(reader, node.publish, options, node.publish_clock, stop,
                                on_loop=lambda n: log.info(f"loop {n} done"))
-                log.info(f"published {stats.published} messages; lateness p99 {stats.lateness_p99_ms():.3f} ms")
+                log.info(f"published {stats.published} messages; lateness p99 {stats.lateness_p99_ms():.3f} ms; "
+                         f"{stats.descheduled()} waited > 1 ms for a CPU")
+                if args.stats:
+                    try:
+                        with open(args.stats, "w", encoding="utf-8") as fh:
+                            json.dump({**stats.as_dict(), "priority": 0 if refused else args.priority,
+                                       "priority_refused": refused}, fh)
+                    except OSError as exc:
+                        raise SoftarmError(f"--stats {args.stats}: cannot write ({exc.strerror})") from None
                 time.sleep(0.5)  # let reliable writers hand the last samples over
                 node.destroy_node()
     except SoftarmError as exc:
