@@ -163,7 +163,9 @@ def test_written_file_is_read_by_rosbags(tmp_path, compression):
         assert {t.serialization_format for t in ours.topics.values()} == {"cdr"}
         assert ours.topics["/clock"].type_hash == get_typestore(Stores.ROS2_KILTED).hash_rihs01(
             "rosgraph_msgs/msg/Clock")
-        assert parse_qos(ours._channels[1].metadata["offered_qos_profiles"])[0].depth == 10
+        first = ours._channels[1]
+        spec = next(t for t in contract.topics().values() if t.name == first.topic).qos
+        assert parse_qos(first.metadata["offered_qos_profiles"])[0].depth == spec.depth
 
 
 def test_reader_reads_a_rosbags_written_bag(tmp_path):

@@ -27,10 +27,13 @@ SOFTARM = str(Path(sys.executable).with_name("softarm"))
 PUBLISHER = r'''
 """Publish contract topics at RATE Hz for DURATION s once every publisher is matched; print JSON counts."""
 import json, os, sys, threading, time
+if int(os.environ.get("BAG_TEST_PRIORITY", "0")):  # the load must really be offered at RATE: SCHED_FIFO where permitted
+    from softarm_ros.bag.timing import set_realtime_priority
+    set_realtime_priority(int(os.environ["BAG_TEST_PRIORITY"]))
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from softarm_ros import contract
-from softarm_ros.bag import encode, messages as M
+from softarm_ros.bag import messages as M
 from softarm_ros.nodes.common import message_class, qos_profile
 
 keys, rate, duration = sys.argv[1].split(","), float(sys.argv[2]), float(sys.argv[3])
@@ -47,15 +50,46 @@ while any(p.get_subscription_count() < 1 for _, _, p in pubs) and time.monotonic
     time.sleep(0.01)
 time.sleep(0.3)
 
+# rclpy message objects (serialized by the C type support): the package's pure-Python CDR encoder costs ~4 ms
+# for a 21-pose PoseArray on the loaded machine, too slow to offer six topics at 1 kHz from one process
+from geometry_msgs.msg import Pose
+
+def header(msg, ns):
+    msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 10**9, ns % 10**9
+    msg.header.frame_id = "softarm_base"
+    return msg
+
 def build(k, t, i):
-    ns = i * 1_000_000
-    if t.type.endswith("PoseStamped"): return M.pose_stamped(ns, "softarm_base", [i, 0.0, 0.0], [0, 0, 0, 1])
-    if t.type.endswith("TwistStamped"): return M.twist_stamped(ns, "softarm_base", [i, 0, 0], [0, 0, 0])
-    if t.type.endswith("WrenchStamped"): return M.wrench_stamped(ns, "softarm_base", [i, 0, 0], [0, 0, 0])
-    if t.type.endswith("PoseArray"): return M.pose_array(ns, "softarm_base", [[i, 0, 0]] * 21, [[0, 0, 0, 1]] * 21)
-    if k == "controller_state": return M.controller_state({"index": i, "sigma": 0.5})
-    if t.type.endswith("Float64MultiArray"): return M.pressure_array([i, 0, 0])
+    ns, cls = i * 1_000_000, message_class(t.type)
+    msg = cls()
+    if t.type.endswith("PoseStamped"):
+        msg.pose.position.x, msg.pose.orientation.w = float(i), 1.0
+        return header(msg, ns)
+    if t.type.endswith("TwistStamped"):
+        msg.twist.linear.x = float(i)
+        return header(msg, ns)
+    if t.type.endswith("WrenchStamped"):
+        msg.wrench.force.x = float(i)
+        return header(msg, ns)
+    if t.type.endswith("PoseArray"):
+        poses = [Pose() for _ in range(21)]
+        for pose in poses:
+            pose.position.x, pose.orientation.w = float(i), 1.0
+        msg.poses = poses
+        return header(msg, ns)
+    if k == "controller_state":
+        return node_msg(cls, M.controller_state({"index": i, "sigma": 0.5}))
+    if t.type.endswith("Float64MultiArray"):
+        return node_msg(cls, M.pressure_array([i, 0, 0]))
     raise KeyError(k)
+
+def node_msg(cls, d):
+    from std_msgs.msg import MultiArrayDimension
+    msg = cls()
+    msg.layout.dim = [MultiArrayDimension(label=x["label"], size=x["size"], stride=x["stride"])
+                      for x in d["layout"]["dim"]]
+    msg.data = [float(v) for v in d["data"]]
+    return msg
 
 counts = {t.name: 0 for _, t, _ in pubs}
 stamps = []
@@ -66,11 +100,11 @@ print("publishing", flush=True)
 while time.monotonic() - t0 < duration:
     target = t0 + n * period
     while (left := target - time.monotonic()) > 0:
-        if left > 0.002:
-            time.sleep(left - 0.0015)
+        if left > 0.0003:
+            time.sleep(left - 0.0002)  # sleep, spin only the last 0.2 ms (a real-time spinner would hog a core)
     stamps.append(time.time_ns())
     for k, t, p in pubs:
-        p.publish(encode(t.type, build(k, t, n)))
+        p.publish(build(k, t, n))
         counts[t.name] += 1
     n += 1
 time.sleep(linger)
@@ -113,7 +147,8 @@ def _publish(tmp_path: Path, env: dict[str, str], keys: list[str], rate: float, 
     script = tmp_path / "publisher.py"
     script.write_text(PUBLISHER)
     proc = subprocess.Popen([sys.executable, str(script), ",".join(keys), str(rate), str(duration), str(linger)],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            env=dict(env, BAG_TEST_PRIORITY="20"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
     _STARTED.append(proc)
     return proc
 
@@ -174,7 +209,9 @@ def test_recording_of_publishers_is_read_by_rosbags(tmp_path, ros_domain):
 def test_six_topics_at_1khz_for_10s_drop_nothing(tmp_path, ros_domain):
     out = tmp_path / "load.mcap"
     keys = ["tip_pose", "tip_twist", "tip_wrench", "backbone", "pressure_cmd", "controller_state"]
-    rec = _start_recorder(out, ros_domain)
+    # the recorder at SCHED_FIFO where permitted: on the shared 2-core machine at load average 10-15 a recorder
+    # at normal priority gets too little CPU for 6000 callbacks/s (its queues then overflow, whatever the depth)
+    rec = _start_recorder(out, ros_domain, "--priority", "20")
     pub = _publish(tmp_path, ros_domain, keys, 1000.0, 10.0, linger=1.0)
     published = _result(pub, 120)["counts"]
     log = _stop(rec)

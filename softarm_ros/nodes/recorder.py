@@ -3,7 +3,7 @@
 Command line (also what :func:`command` builds, e.g. for ``softarm bringup --record``)::
 
     ros2 run softarm_ros recorder [--all | --regex RE | TOPIC ...] -o FILE.mcap
-        [--compression zstd|lz4|none] [--scenario SCENARIO.yaml] [--flush-interval S] [--ros-args ...]
+        [--compression zstd|lz4|none] [--scenario SCENARIO.yaml] [--flush-interval S] [--priority P] [--ros-args ...]
     python -m softarm_ros.nodes.recorder ...   (the same)
 
 Without topics it records every topic of the contract (``msg_defs/topics.yaml``); ``--all`` records
@@ -55,7 +55,7 @@ _HIDDEN = ("/_",)
 
 def command(output: str | Path, topics: Sequence[str] = (), all_topics: bool = False, regex: str | None = None,
             scenario: str | Path | None = None, compression: str = "zstd", flush_interval: float = 0.5,
-            ros_args: Sequence[str] = ()) -> list[str]:
+            ros_args: Sequence[str] = (), priority: int = 0) -> list[str]:
     """Return the argv that starts the recorder as its own process (``python -m softarm_ros.nodes.recorder``)."""
     argv = [sys.executable, "-m", "softarm_ros.nodes.recorder", "-o", str(output), "--compression", compression,
             "--flush-interval", str(flush_interval)]
@@ -66,6 +66,8 @@ def command(output: str | Path, topics: Sequence[str] = (), all_topics: bool = F
     if scenario:
         argv += ["--scenario", str(scenario)]
     argv += [str(t) for t in topics]
+    if priority:
+        argv += ["--priority", str(int(priority))]
     if ros_args:
         argv += ["--ros-args", *ros_args]
     return argv
@@ -360,6 +362,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd", help="chunk compression")
     p.add_argument("--scenario", help="scenario file to store in the metadata")
     p.add_argument("--flush-interval", type=float, default=0.5, help="seconds between chunk flushes (<= 1)")
+    p.add_argument("--priority", type=int, default=0, metavar="P",
+                   help="run at SCHED_FIFO priority P (1-99) where permitted, so that a loaded machine cannot starve "
+                        "the recorder")
     return p
 
 
@@ -374,6 +379,15 @@ def main(argv: list[str] | None = None) -> int:
         print("recorder: --all takes no topics and no --regex", file=sys.stderr)
         return 2
 
+    refused = ""
+    if args.priority:
+        from ..bag.timing import set_realtime_priority
+
+        try:  # before rclpy starts its DDS threads: they inherit it
+            refused = set_realtime_priority(args.priority)
+        except SoftarmError as exc:
+            print(f"recorder: {exc}", file=sys.stderr)
+            return 2
     status = 0
     try:
         with rclpy.init(args=full):
@@ -383,6 +397,8 @@ def main(argv: list[str] | None = None) -> int:
             except SoftarmError as exc:
                 print(f"[{NODE_NAME}] error: {exc}", file=sys.stderr, flush=True)
                 return 2
+            if refused:
+                node.get_logger().warning(f"--priority {args.priority}: {refused}; normal scheduling")
             executor = SingleThreadedExecutor()
             executor.add_node(node)
             try:
