@@ -38,7 +38,7 @@ while any(p.get_subscription_count() < 1 for p in pubs) and time.monotonic() < d
     time.sleep(0.01)
 time.sleep(0.3)
 data = encode("std_msgs/msg/Float64MultiArray", M.pressure_array([1.0, 2.0, 3.0]))
-count = 0
+count = failures = 0
 period = 1.0 / rate if rate > 0 else 0.0
 t0 = time.monotonic()
 wall0 = time.time_ns()
@@ -48,18 +48,27 @@ while (now := time.monotonic()) - t0 < duration:
         if now < target:
             time.sleep(max(0.0, target - now - 0.0002))
             continue
-    pubs[count % len(pubs)].publish(data)
+    try:
+        pubs[count % len(pubs)].publish(data)
+    except Exception:  # a reliable writer whose history the recorder has not acknowledged in time refuses it
+        failures += 1
+        continue
     count += 1
 elapsed = time.monotonic() - t0
 wall1 = time.time_ns()
 time.sleep(1.0)
-print(json.dumps({"count": count, "elapsed": elapsed, "bytes": len(data), "start": wall0, "end": wall1}), flush=True)
+print(json.dumps({"count": count, "failures": failures, "elapsed": elapsed, "bytes": len(data), "start": wall0,
+                  "end": wall1}), flush=True)
 '''
 
 
 def recorder_throughput(duration: float = 5.0, publishers: int = 2, topics_per_publisher: int = 3,
-                        rate_per_publisher: float = 10_500.0) -> dict[str, Any]:
-    """Measure the recorder: messages/s and MB/s written with zero drops (JSON-ready dict)."""
+                        rate_per_publisher: float = 10_500.0, priority: int = 20) -> dict[str, Any]:
+    """Measure the recorder: messages/s and MB/s written with zero drops (JSON-ready dict).
+
+    The recorder runs with ``--priority`` (SCHED_FIFO where permitted, else normal scheduling with a
+    warning in ``recorder_log``): on the shared machine a starved recorder measures the load, not itself.
+    """
     from ..nodes import recorder  # the command line only; the recorder runs in its own process
     from .reader import BagReader
 
@@ -71,7 +80,7 @@ def recorder_throughput(duration: float = 5.0, publishers: int = 2, topics_per_p
         script.write_text(_PUBLISHER)
         names = [[f"/bench/p{p}/t{t}" for t in range(topics_per_publisher)] for p in range(publishers)]
         flat = [n for group in names for n in group]
-        rec = subprocess.Popen(recorder.command(out, topics=flat), env=env, stdout=subprocess.PIPE,
+        rec = subprocess.Popen(recorder.command(out, topics=flat, priority=priority), env=env, stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True)
         pubs = [subprocess.Popen([sys.executable, str(script), ",".join(group), str(duration), str(rate_per_publisher)],
                                  env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -104,7 +113,10 @@ def recorder_throughput(duration: float = 5.0, publishers: int = 2, topics_per_p
         "topics": len(flat),
         "duration_s": elapsed,
         "target_messages_per_s": 20_000,
+        "publish_refused": sum(r.get("failures", 0) for r in results),
+        "recorder_priority": 0 if "--priority" in log and "normal scheduling" in log else priority,
         "recorder_exit": rec.returncode,
+        "recorder_log": log.strip().splitlines()[-1][-300:] if log.strip() else "",
     }
 
 
