@@ -29,8 +29,6 @@ def pytest_configure(config: pytest.Config) -> None:
 LOAD_SENSITIVE = {
     "test_bridge_node_commands_rejections_watchdog_and_sigterm",
     "test_modbus_server_loss_reconnect_and_vent_before_resuming",
-    "test_replay_timing_matches_the_recording",
-    "test_pacer_holds_intervals_without_ros",
 }
 
 
