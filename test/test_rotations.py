@@ -6,7 +6,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from softarm_ros.control import quaternion_to_matrix
-from softarm_ros.model.rotations import quaternion_xyzw, rotation_from_quaternion
+from softarm_ros.model.rotations import quaternion_xyzw
 
 
 def test_quaternions_match_scipy_on_random_rotations():
@@ -15,7 +15,6 @@ def test_quaternions_match_scipy_on_random_rotations():
         q = quaternion_xyzw(R)
         q_ref = q_ref if q_ref[3] >= 0 else -q_ref  # the same sign convention (w >= 0)
         np.testing.assert_allclose(q, q_ref, atol=1e-12)
-        np.testing.assert_allclose(rotation_from_quaternion(q), R, atol=1e-12)
         np.testing.assert_allclose(quaternion_to_matrix(q), R, atol=1e-12)
 
 

@@ -1,10 +1,10 @@
-"""Rotation helpers (numpy): quaternions in ROS order [x, y, z, w]."""
+"""Rotation matrix to quaternion (ROS order [x, y, z, w]); the inverse, for the controller, is in control/."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["quaternion_xyzw", "rotation_from_quaternion", "tilt_angle"]
+__all__ = ["quaternion_xyzw"]
 
 
 def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
@@ -26,20 +26,3 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     if q[3] < 0.0:
         q = -q
     return q / np.linalg.norm(q)
-
-
-def rotation_from_quaternion(q_xyzw: np.ndarray) -> np.ndarray:
-    """Return the rotation matrix of a quaternion [x, y, z, w] (normalised first)."""
-    x, y, z, w = np.asarray(q_xyzw, dtype=float) / np.linalg.norm(q_xyzw)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def tilt_angle(R: np.ndarray) -> float:
-    """Return the angle (rad) between a section's axis d3 = R e3 and the base axis e3."""
-    return float(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))
