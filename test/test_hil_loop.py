@@ -1,38 +1,126 @@
 """The whole software HIL loop (issue 6, acceptance 5): trajectory -> controller -> bridge -> pty -> emulator ->
-measured pressures -> simulator, each its own process over DDS; the tip settles within 1 mm of the set-point.
+measured pressures -> simulator, each its own process over DDS on the wall clock; the tip settles within 1 mm of
+the set-point and holds there.
 
-KNOWN TO FAIL (hence ``long``, outside ``make test``): the path runs end to end, but with the paper's gains the
-loop oscillates (pressures swinging 0 <-> ~96 kPa, worst error ~56 mm in the last second) once the regulator lag
-(40 ms) and the DDS + pty hops (simulator command latency median ~26 ms, p99 ~85 ms with six processes on two
-cores) are in it; a smaller lag (5 ms) does not help, so the delay, not the lag, is what the gains cannot take.
+The scenario is config/scenarios/hil_setpoint.yaml with its HIL gain set (k1 = k2 = 20): the paper's gains
+(k1 = k2 = 500) assume ideal actuation and oscillate once the regulator lag (40 ms) and a few ms of transport
+delay are in the loop; the scenario file and the README's HIL section give the phase-margin argument. The
+simulator runs in realtime mode (the bridge and emulator live on the wall clock, so lockstep cannot apply) and
+takes its pressures from /softarm/pressure_measured.
 """
 
 from __future__ import annotations
 
+import collections
+import math
+import re
 import signal
 import subprocess
 import time
 
-import pytest
+import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from hil_util import BIN, bridge_node, commands, emulator
+from hil_util import BIN, bridge_node, commands, emulator, wait_for
 from rclpy.executors import SingleThreadedExecutor
 
+from softarm_ros import contract
+from softarm_ros.control import build_controller
+from softarm_ros.hil.emulator import RegulatorBank, RegulatorSpec
+from softarm_ros.model import CosseratArm
 from softarm_ros.nodes.common import create_subscription
+from softarm_ros.paths import config_path
+from softarm_ros.sim.runner import measurement
+from softarm_ros.sim.scenario import load_scenario
 
-Z_SET = 0.18  # m; home is z = 0.17203 m
-SCENARIO = f"""duration: 1000.0
-description: one set-point step for the HIL loop test
-controller: {{}}
-trajectory:
-  type: setpoints
-  start: home
-  t0: 0.3
-  blend: 0.3
-  points:
-    - {{z: {Z_SET}, hold: 1000.0}}
-"""
+SCENARIO = config_path("scenarios/hil_setpoint.yaml")
+T_END = 4.0  # s of sim time
+HOLD_FROM = 2.0  # s: from here to T_END the tip must stay within 1 mm (the step ends at 0.6 s)
+
+
+def _one_process_loop(params: dict, delay: float, t_end: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Controller -> a pure delay -> the emulator's regulator model (RegulatorBank, on sim time) -> CosseratArm, in
+    one process without DDS; return (t, z, z_set)."""
+    arm = CosseratArm.from_config(params)
+    ctl = build_controller(params)
+    dt = arm.solver.dt
+    bank = RegulatorBank(RegulatorSpec())  # the emulator's defaults: tau 40 ms, 10 Pa resolution, no deadband
+    res = arm.reset(pressure=[0.0, 0.0, 0.0], t=0.0)
+    traj = load_scenario(SCENARIO).make_trajectory(np.array(res.state.tip_position))
+    queue = collections.deque([np.zeros(3)] * (int(round(delay / dt)) + 1))
+    ts, zs = [], []
+    bank.command([0.0, 0.0, 0.0], now=0.0)
+    for k in range(int(round(t_end / dt))):
+        t = k * dt
+        sp = traj.sample(t)
+        meas = measurement(res.state)
+        meas.t = t
+        queue.append(ctl.update(meas, sp.position, sp.velocity, sp.acceleration).pressure)
+        bank.command(queue.popleft(), now=t)  # what was commanded `delay` ago reaches the regulators now
+        res = arm.step(pressure=bank.pressures(now=t + dt))  # implicit step: the inputs at t + dt
+        ts.append(t + dt)
+        zs.append(float(res.state.tip_position[2]))
+    return np.array(ts), np.array(zs), float(traj.sample(t_end).position[2])
+
+
+def loop_margins(gains: dict, tau: float, delay: float) -> tuple[float, float]:
+    """Phase margin (deg) at the first crossover and gain margin (dB) of the linearised loop (README, HIL section).
+
+    Tip mass plus rod (m_t + rho A L0 / 3), axial stiffness k = EA/L0 and damping c = 3 eta A/L0; the chamber force
+    lags the command by D(s) = exp(-sT)/(tau s + 1); eq. 20 feeds back n_L = (k + c s) x and m a with
+    a = -(Kd s + Kp + Ki/s) x, Kp = (K c1 + c3)/c2, Kd = K + c1/c2, Ki = K c3/c2, K = k1 + k2 (eq. 21 as printed,
+    inside the boundary layer). Characteristic equation m s^2 + (c s + k)(1 - D) + D m C = 0, so the loop is
+    L = D m C / (m s^2 + (c s + k)(1 - D)).
+    """
+    E, A, L0, eta, rho = 350e3, 0.6e-3, 0.17, 1500.0, 1100.0
+    m, k, c = 0.2 + rho * A * L0 / 3.0, E * A / L0, 3.0 * eta * A / L0
+    K = gains["controller.k1"] + gains["controller.k2"]
+    c1, c2, c3 = gains["controller.c1"], gains["controller.c2"], gains["controller.c3"]
+    kp, kd, ki = (K * c1 + c3) / c2, K + c1 / c2, K * c3 / c2
+    w = np.logspace(-2, 3.5, 40000)
+    s = 1j * w
+    D = np.exp(-s * delay) / (tau * s + 1.0)
+    loop = D * m * (kd * s + kp + ki / s) / (m * s**2 + (c * s + k) * (1.0 - D))
+    mag, phase = np.abs(loop), np.unwrap(np.angle(loop))
+    cross = np.flatnonzero(np.diff(np.sign(mag - 1.0)))[0]
+    pm = 180.0 + math.degrees(phase[cross])
+    at180 = np.flatnonzero(np.diff(np.sign(phase + math.pi)))
+    gm = -20.0 * math.log10(mag[at180[0]]) if at180.size else math.inf
+    return pm, gm
+
+
+PAPER = {"controller.c1": 5.0, "controller.c2": 0.1, "controller.c3": 1.0, "controller.k1": 500.0,
+         "controller.k2": 500.0}
+
+
+def test_lag_and_delay_in_one_process_paper_gains_vs_hil_gains():
+    """Without DDS: the regulator lag alone leaves the paper's gains stable; a 5 ms delay on top makes them
+    oscillate (as the linearised phase margin predicts); the HIL gain set settles within 1 mm with 0-100 ms."""
+    sc = load_scenario(SCENARIO)
+    hil = {k: sc.params[k] for k in PAPER}
+    # the linearised loop (independent of the engine): paper gains, 40 ms lag: PM ~18 deg, gone with 5 ms delay
+    pm_lag, _ = loop_margins(PAPER, 0.04, 0.0)
+    pm_delay, _ = loop_margins(PAPER, 0.04, 0.005)
+    assert 5.0 < pm_lag < 30.0 and pm_delay < 0.0, (pm_lag, pm_delay)
+    for delay in (0.0, 0.05, 0.1):
+        pm, gm = loop_margins(hil, 0.04, delay)
+        assert pm >= 60.0 and gm >= 6.0, (delay, pm, gm)
+    # the rod engine, paper gains at the paper's 1 ms step
+    paper = {**sc.params, **PAPER, "solver.dt": 0.001}
+    t, z, z_set = _one_process_loop(paper, 0.0, 2.0)
+    assert np.max(np.abs(z[t >= 1.0] - z_set)) < 0.1e-3  # the lag alone: settled
+    t, z, z_set = _one_process_loop(paper, 0.005, 2.0)
+    paper_delay = np.max(np.abs(z[t >= 1.0] - z_set))
+    assert paper_delay > 1e-3  # + 5 ms of delay: a limit cycle of millimetres
+    # the HIL gain set at the scenario's 5 ms step
+    report = []
+    for delay in (0.0, 0.05, 0.1):
+        t, z, z_set = _one_process_loop(sc.params, delay, 4.0)
+        worst = float(np.max(np.abs(z[t >= 2.0] - z_set)))
+        report.append(f"{delay * 1e3:.0f} ms: {worst * 1e3:.3f} mm")
+        assert worst <= 1e-3, (delay, worst)
+    print(f"\npaper gains: PM {pm_lag:.1f} deg (lag only), {pm_delay:.1f} deg (+5 ms), worst error after 1 s with 5 ms "
+          f"{paper_delay * 1e3:.2f} mm; HIL gains, worst |z - z_set| over [2, 4] s: " + ", ".join(report))
 
 
 def _node(name: str, env: dict, params: dict, log) -> subprocess.Popen:
@@ -42,24 +130,26 @@ def _node(name: str, env: dict, params: dict, log) -> subprocess.Popen:
     return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
-@pytest.mark.long
 def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
+    sc = load_scenario(SCENARIO)
+    z_set = float(sc.make_trajectory([0.0, 0.0, 0.17203]).sample(100.0).position[2])
+    gains = {k: v for k, v in sc.params.items()
+             if k.startswith("controller.") and isinstance(v, float) and k[11:] in ("c1", "c2", "c3", "k1", "k2")}
+    assert gains["controller.k1"] == 20.0  # the HIL gain set, not the paper's
+    dt = float(sc.params["solver.dt"])
     tips: list[tuple[float, float, float, float]] = []  # (sim t, x, y, z)
     procs: list[subprocess.Popen] = []
-    scenario = tmp_path / "hil_setpoint.yaml"
-    scenario.write_text(SCENARIO, encoding="utf-8")
     logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("simulator", "controller", "trajectory")}
+    t0 = time.monotonic()
     with emulator(tmp_path) as emu, bridge_node(
-        ros_domain, {"bridge.port": emu.where, "bridge.rate": 500.0, "bridge.watchdog_timeout": 0.5},
+        ros_domain, {"bridge.port": emu.where, "bridge.rate": 100.0, "bridge.watchdog_timeout": 0.5},
         tmp_path / "bridge.log",
     ):
         try:
-            procs.append(_node("simulator", ros_domain, {"simulator.mode": "realtime",
-                                                          "simulator.input": "pressure_measured"},
-                               logs["simulator"]))
-            procs.append(_node("controller", ros_domain, {"use_sim_time": True}, logs["controller"]))
+            procs.append(_node("controller", ros_domain, {"use_sim_time": True, "solver.dt": dt, **gains},
+                               logs["controller"]))
             procs.append(_node("trajectory", ros_domain,
-                               {"use_sim_time": True, "trajectory_node.scenario": str(scenario)}, logs["trajectory"]))
+                               {"use_sim_time": True, "trajectory_node.scenario": str(SCENARIO)}, logs["trajectory"]))
             with rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
                 node = rclpy.create_node("hil_loop_probe")
 
@@ -70,8 +160,23 @@ def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
                 create_subscription(node, "tip_pose", on_tip)
                 ex = SingleThreadedExecutor()
                 ex.add_node(node)
-                deadline = time.monotonic() + 150.0
-                while time.monotonic() < deadline and not (tips and tips[-1][0] >= 4.0):
+
+                def graph_ready() -> bool:
+                    ex.spin_once(timeout_sec=0.05)
+                    subs = node.get_subscriptions_info_by_topic(contract.topic("tip_pose").name)
+                    pubs = node.get_publishers_info_by_topic(contract.topic("setpoint").name)
+                    return any(e.node_name == "controller" for e in subs) and any(
+                        e.node_name == "trajectory" for e in pubs)
+
+                # The simulator's clock starts with the first measured pressures (the bridge sends them from its
+                # start): start it once the controller and the set-points are up, so no state goes unanswered.
+                assert wait_for(graph_ready, 30.0, period=0.0), [
+                    (tmp_path / f"{n}.log").read_text()[-2000:] for n in logs]
+                procs.append(_node("simulator", ros_domain, {"simulator.mode": "realtime", "solver.dt": dt,
+                                                              "simulator.input": "pressure_measured"},
+                                   logs["simulator"]))
+                deadline = time.monotonic() + 50.0
+                while time.monotonic() < deadline and not (tips and tips[-1][0] >= T_END):
                     ex.spin_once(timeout_sec=0.05)
                     assert all(p.poll() is None for p in procs), [
                         (tmp_path / f"{n}.log").read_text()[-2000:] for n in logs]
@@ -88,11 +193,19 @@ def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
                     p.kill()
             for fh in logs.values():
                 fh.close()
-    assert tips and tips[-1][0] >= 4.0, f"the simulation only reached t = {tips[-1][0] if tips else None} s"
+    wall = time.monotonic() - t0
+    assert tips and tips[-1][0] >= T_END, f"the simulation only reached t = {tips[-1][0] if tips else None} s"
     sets = commands(emu.entries(), "SET")
-    assert len(sets) > 100  # the pressures really went through the emulated regulators
-    tail = [z for t, _x, _y, z in tips if t >= tips[-1][0] - 1.0]
-    worst = max(abs(z - Z_SET) for z in tail)
-    print(f"\nHIL loop: last 1 s of sim time, worst |z - z_set| = {worst * 1e3:.3f} mm over {len(tail)} poses; "
-          f"{len(sets)} SETs reached the emulator")
+    assert len(sets) > 200  # the pressures really went through the emulated regulators (100 Hz)
+    assert max(max(e["args"]) for e in sets) > 5e3
+    hold = [(t, z) for t, _x, _y, z in tips if HOLD_FROM <= t <= T_END]
+    assert len(hold) > 0.5 * (T_END - HOLD_FROM) / dt  # the probe saw most states
+    worst = max(abs(z - z_set) for _t, z in hold)
+    late = [t for t, _x, _y, z in tips if abs(z - z_set) > 1e-3]
+    sim_log = (tmp_path / "simulator.log").read_text()
+    m = re.search(r"RTF ([\d.]+), latency median ([\d.na]+) ms p99 ([\d.na]+) ms", sim_log)
+    print(f"\nHIL loop ({wall:.1f} s wall): worst |z - z_set| over t in [{HOLD_FROM}, {T_END}] s = {worst * 1e3:.3f} "
+          f"mm "
+          f"({len(hold)} poses); last > 1 mm at t = {late[-1] if late else 0.0:.3f} s; {len(sets)} SETs reached the "
+          f"emulator; simulator {m.group(0) if m else '(no totals)'}")
     assert worst <= 1e-3
