@@ -28,8 +28,6 @@ def pytest_configure(config: pytest.Config) -> None:
 # machine while other work loaded it; they run in `make long` until they are made robust to load.
 LOAD_SENSITIVE = {
     "test_lockstep_over_dds_equals_the_one_process_run",
-    "test_bridge_node_commands_rejections_watchdog_and_sigterm",
-    "test_modbus_server_loss_reconnect_and_vent_before_resuming",
     "test_replay_timing_matches_the_recording",
     "test_pacer_holds_intervals_without_ros",
 }

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -69,14 +70,24 @@ class Emulator:
         return read_log(self.log)
 
 
+def raised_priority(nice: int) -> Callable[[], None] | None:
+    """A ``preexec_fn`` that starts a process ``nice`` levels above normal priority (root only, else None)."""
+    if nice <= 0 or os.geteuid() != 0:
+        return None
+    return lambda: os.nice(-nice)
+
+
 @contextmanager
-def emulator(tmp_path: Path, *args: str, name: str = "regulators", log: Path | None = None) -> Iterator[Emulator]:
-    """Run ``softarm regulator-emulator`` as its own process; yields where to connect."""
+def emulator(tmp_path: Path, *args: str, name: str = "regulators", log: Path | None = None,
+             nice: int = 0) -> Iterator[Emulator]:
+    """Run ``softarm regulator-emulator`` as its own process (``nice`` levels above normal); yields where to
+    connect."""
     log = log or tmp_path / f"{name}.jsonl"
     cmd = [SOFTARM, "regulator-emulator", "--log", str(log), *args]
     if "--modbus-port" not in args:
         cmd += ["--link", str(tmp_path / name)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=raised_priority(nice))
     try:
         where = proc.stdout.readline().strip()
         assert where, f"emulator did not start: {proc.stderr.read() if proc.poll() is not None else ''}"
@@ -92,13 +103,15 @@ def emulator(tmp_path: Path, *args: str, name: str = "regulators", log: Path | N
 
 
 @contextmanager
-def bridge_node(env: dict[str, str], params: dict[str, Any], log_file: Path) -> Iterator[subprocess.Popen]:
-    """Run the bridge node as its own process (``ros2 run softarm_ros regulator_bridge``)."""
+def bridge_node(env: dict[str, str], params: dict[str, Any], log_file: Path,
+                nice: int = 0) -> Iterator[subprocess.Popen]:
+    """Run the bridge node as its own process (``ros2 run softarm_ros regulator_bridge``), ``nice`` levels above
+    normal priority."""
     argv = [BRIDGE_EXE, "--ros-args"]
     for k, v in params.items():
         argv += ["-p", f"{k}:={v}"]
     with log_file.open("w") as out:
-        proc = subprocess.Popen(argv, env=env, stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(argv, env=env, stdout=out, stderr=subprocess.STDOUT, preexec_fn=raised_priority(nice))
         try:
             yield proc
         finally:

@@ -70,22 +70,29 @@ def test_safety_over_modbus_tcp(tmp_path):
 
 
 def test_modbus_server_loss_reconnect_and_vent_before_resuming(tmp_path):
+    """Acceptance 3 and 4 over Modbus TCP: the server goes away for 0.5 s; the bridge reports the loss, marks the
+    measurements stale, reconnects and vents (zero set-points, then the vent register) before resuming.
+
+    Every wait polls for its condition; each deadline is generous against load (the loss needs at most lost_after
+    failed exchanges of the 0.2 s timeout, the reconnect one backoff of <= 0.4 s after the server is back).
+    """
     with emulator(tmp_path, "--modbus-port", "0", "--disconnect-for", "0.5", *MAP_ARGS) as emu:
         runner = _runner(emu.port)
         core = runner.core
         with runner, Feeder(runner) as feed:
             feed.command = [30e3, 30e3, 30e3]
-            assert wait_for(lambda: commands(emu.entries(), "SET", after=0) and core.state.value == "active", 10.0)
+            assert wait_for(lambda: len(pressure_sets(emu.entries())) >= 5 and core.state.value == "active", 10.0)
             emu.proc.send_signal(signal.SIGUSR1)  # the server goes away for 0.5 s
-            assert wait_for(lambda: core.state.value == "disconnected", 3.0), core.snapshot()
+            assert wait_for(lambda: core.state.value == "disconnected", 5.0), core.snapshot()
             assert core.snapshot()["measured_stale"]
             assert wait_for(lambda: core.snapshot()["reconnects"] == 1, 10.0), core.snapshot()
-            back = [e for e in emu.entries() if e.get("fault") == "reconnect"][0]["t"]
-            assert wait_for(lambda: pressure_sets(emu.entries(), after=back), 5.0)
+            back = wait_for(lambda: [e for e in emu.entries() if e.get("fault") == "reconnect"], 5.0)[0]["t"]
+            assert wait_for(lambda: len(pressure_sets(emu.entries(), after=back)) >= 5, 10.0), core.snapshot()
+            assert not core.snapshot()["measured_stale"]
         after = [e for e in commands(emu.entries(), after=back) if e["verb"] != "GET"]
         # the first writes after the server came back are the vent (zero set-points, then the vent register)
         assert after[0]["verb"] == "SET" and after[0]["args"] == [0.0, 0.0, 0.0] and after[1]["verb"] == "VENT"
-        assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, SLEW, 5.0) > 5
+        assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, SLEW, 5.0) >= 10
 
 
 def test_bridge_node_over_modbus_rejects_and_vents_on_sigterm(tmp_path, ros_domain):
