@@ -167,9 +167,11 @@ def assert_vented_last(log: list[dict[str, Any]], since: float) -> float:
     return vents[-1]["t"]
 
 
-def assert_nothing_unsafe_arrived(log: list[dict[str, Any]], p_max: float, slew: float, tol: float) -> int:
+def assert_nothing_unsafe_arrived(log: list[dict[str, Any]], p_max: float, slew: float, tol: float,
+                                  jitter: float = 0.01) -> int:
     """Every SET the device received is valid, 3 finite values in [0, p_max], slew limited (from zero after a
-    VENT); return how many SETs there were."""
+    VENT) up to ``jitter`` s of difference between the bridge's send and the device's receive clock; return how
+    many SETs there were."""
     sets = commands(log, "SET")
     assert all(e["valid"] for e in commands(log)), [e for e in commands(log) if not e["valid"]][:3]
     prev = None
@@ -188,7 +190,7 @@ def assert_nothing_unsafe_arrived(log: list[dict[str, Any]], p_max: float, slew:
         if prev is not None:
             dt = e["t"] - prev["t"]
             # the bridge's own clock ticks a little apart from the device's receive times: allow a few ms
-            assert max(abs(a - b) for a, b in zip(args, prev["args"])) <= slew * (dt + 0.01) + tol, (prev, e)
+            assert max(abs(a - b) for a, b in zip(args, prev["args"])) <= slew * (dt + jitter) + tol, (prev, e)
         prev = e
     return len(sets)
 

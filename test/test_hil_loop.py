@@ -34,8 +34,8 @@ from softarm_ros.sim.runner import measurement
 from softarm_ros.sim.scenario import load_scenario
 
 SCENARIO = config_path("scenarios/hil_setpoint.yaml")
-T_END = 4.0  # s of sim time
-HOLD_FROM = 2.5  # s: from here to T_END the tip must stay within 1 mm (the step ends at 0.6 s)
+T_END = 4.5  # s of sim time
+HOLD_FROM = 3.0  # s: from here to T_END the tip must stay within 1 mm (the step is 1.0-1.3 s)
 
 
 def _one_process_loop(params: dict, delay: float, t_end: float) -> tuple[np.ndarray, np.ndarray, float]:
@@ -107,10 +107,10 @@ def test_lag_and_delay_in_one_process_paper_gains_vs_hil_gains():
         assert pm >= 60.0 and gm >= 6.0, (delay, pm, gm)
     # the rod engine, paper gains at the paper's 1 ms step
     paper = {**sc.params, **PAPER, "solver.dt": 0.001}
-    t, z, z_set = _one_process_loop(paper, 0.0, 2.0)
-    assert np.max(np.abs(z[t >= 1.0] - z_set)) < 0.1e-3  # the lag alone: settled
-    t, z, z_set = _one_process_loop(paper, 0.005, 2.0)
-    paper_delay = np.max(np.abs(z[t >= 1.0] - z_set))
+    t, z, z_set = _one_process_loop(paper, 0.0, 2.7)
+    assert np.max(np.abs(z[t >= 1.7] - z_set)) < 0.1e-3  # the lag alone: settled
+    t, z, z_set = _one_process_loop(paper, 0.005, 2.7)
+    paper_delay = np.max(np.abs(z[t >= 1.7] - z_set))
     assert paper_delay > 1e-3  # + 5 ms of delay: a limit cycle of millimetres
     # the HIL gain set at the scenario's 5 ms step
     report = []
@@ -119,8 +119,8 @@ def test_lag_and_delay_in_one_process_paper_gains_vs_hil_gains():
         worst = float(np.max(np.abs(z[t >= HOLD_FROM] - z_set)))
         report.append(f"{delay * 1e3:.0f} ms: {worst * 1e3:.3f} mm")
         assert worst <= 1e-3, (delay, worst)
-    print(f"\npaper gains: PM {pm_lag:.1f} deg (lag only), {pm_delay:.1f} deg (+5 ms), worst error after 1 s with 5 ms "
-          f"{paper_delay * 1e3:.2f} mm; HIL gains, worst |z - z_set| over [{HOLD_FROM}, {T_END}] s: "
+    print(f"\npaper gains: PM {pm_lag:.1f} deg (lag only), {pm_delay:.1f} deg (+5 ms), worst in the last 1 s with "
+          f"5 ms {paper_delay * 1e3:.2f} mm; HIL gains, worst |z - z_set| over [{HOLD_FROM}, {T_END}] s: "
           + ", ".join(report))
 
 

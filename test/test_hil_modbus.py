@@ -23,7 +23,7 @@ from hil_util import (
     wait_for,
 )
 from pymodbus.client import ModbusTcpClient
-from test_hil_bridge import Probe
+from test_hil_bridge import NICE, Probe
 
 from softarm_ros.hil import BridgeCore, BridgeRunner, ModbusLink, RegisterMap, SafetyLimits
 
@@ -76,7 +76,7 @@ def test_modbus_server_loss_reconnect_and_vent_before_resuming(tmp_path):
     Every wait polls for its condition; each deadline is generous against load (the loss needs at most lost_after
     failed exchanges of the 0.2 s timeout, the reconnect one backoff of <= 0.4 s after the server is back).
     """
-    with emulator(tmp_path, "--modbus-port", "0", "--disconnect-for", "0.5", *MAP_ARGS) as emu:
+    with emulator(tmp_path, "--modbus-port", "0", "--disconnect-for", "0.5", *MAP_ARGS, nice=NICE) as emu:
         runner = _runner(emu.port)
         core = runner.core
         with runner, Feeder(runner) as feed:

@@ -15,7 +15,7 @@
 # The plant and the controller step at solver.dt = 10 ms, the bridge's 100 Hz regulator cycle (faster states would
 # only be held by the regulators, and 1 kHz in six Python processes saturates two cores); in one process the 10 ms
 # step changes the lagged, delayed step response by < 0.02 mm (crossover <= 11 rad/s).
-duration: 4.0
+duration: 4.5
 overrides:
   solver.dt: 0.01      # s
 description: one set-point step for the software HIL loop (lag- and delay-tolerant gains)
@@ -26,7 +26,7 @@ controller:
 trajectory:
   type: setpoints
   start: home          # zero pressure, z = 0.17203 m
-  t0: 0.3              # s
+  t0: 1.0              # s: a loaded machine may take ~2 s to connect the graph (the simulator waits ~half)
   blend: 0.3           # s, quintic blend
   points:
     - {z: 0.18, hold: 1000.0}

@@ -22,6 +22,7 @@ from typing import Any
 import rclpy
 import rclpy.executors
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -283,7 +284,12 @@ def run(factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 executor.add_node(node)
                 # A node ends its own run by setting ``done`` (the simulator at its duration).
                 while node.context.ok() and not getattr(node, "done", False):
-                    executor.spin_once(timeout_sec=0.2)
+                    try:
+                        executor.spin_once(timeout_sec=0.2)
+                    except RCLError:
+                        if node.context.ok():
+                            raise
+                        break  # SIGINT/SIGTERM shut the context down while the executor built its wait set
             except SoftarmError as exc:
                 name = node.get_name() if node is not None else "softarm"
                 rclpy.logging.get_logger(name).error(str(exc))
