@@ -38,9 +38,9 @@ from softarm_ros.nodes.messages import decode_topic, encode_topic
 
 P_MAX, SLEW, WATCHDOG = 100e3, 2e6, 0.2
 RAMP = 0.04 * math.log(100.0)  # s: the emulator's first-order lag (tau = 40 ms) down to 1 % of the pressure
-# s: what a loaded 2-core machine adds to a deadline through DDS: the last command's hop to the bridge (p99 of a
-# DDS hop measured here under load: 80-85 ms, the HIL loop's simulator latency) plus one bridge cycle (5 ms at
-# 200 Hz) and one GET poll of the device; an unloaded run uses < 15 ms of it
+# s: what a loaded 2-core machine adds to a device-side deadline of the bridge: one bridge cycle (5 ms at 200 Hz), its
+# thread and the emulator off-CPU for a while (round-trip p99 20-40 ms and the emulator reading ~20 ms late at load
+# average 13), and one GET poll of the device to see the pressure; an unloaded run uses < 15 ms of it
 LOAD_MARGIN = 0.15
 # The emulator stands for a microcontroller that answers within ms: in the tests whose deadlines include its
 # answers it runs (with the bridge node) 5 nice levels above normal, as the HIL loop does, so that what is measured is
@@ -261,22 +261,34 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
         probe.command = good
         assert probe.spin_until(lambda: [e for e in commands(emu.entries(), after=t_resume)
                                          if np.allclose(e["p"], good, atol=0.01 * good[0])], 10.0)
-        # the stream stops: the device vents within the watchdog timeout and is down to 1 % one ramp later
+        # the stream stops: the device vents within the watchdog timeout and is down to 1 % one ramp later. The last
+        # command is marked (+100 Pa): the first SET carrying it dates, on the device's clock, when the bridge got it
+        # (within one 5 ms cycle); the DDS hop before that is not the bridge's (it is up to ~0.5 s at load 14)
+        marker = [good[0] + 100.0, *good[1:]]
         probe.command = None
-        t_stop = probe.last_sent
+        probe.spin_for(0.02)
+        probe.publish(marker)
+        t_stop = time.monotonic()
         assert probe.spin_until(lambda: commands(emu.entries(), "VENT", after=t_stop), WATCHDOG + 5.0)
-        t_vent = commands(emu.entries(), "VENT", after=t_stop)[0]["t"] - t_stop
+        log = emu.entries()
+        t_vent_abs = commands(log, "VENT", after=t_stop)[0]["t"]
+        t_vent = t_vent_abs - t_stop
+        got = [e["t"] for e in commands(log, "SET", after=t_stop) if e["args"][0] == marker[0]]
+        assert got, commands(log, after=t_stop)[:5]
+        t_rx = got[0]
         low = probe.spin_until(lambda: [e for e in commands(emu.entries(), after=t_stop)
                                         if max(e["p"]) < 0.01 * good[0]], WATCHDOG + RAMP + 5.0)
         assert low, "the device did not come down to 1 % after the watchdog vent"
-        t_low = low[0]["t"] - t_stop
+        t_low = low[0]["t"] - t_rx
         assert probe.spin_until(lambda: probe.diag.get("state") == "watchdog", 5.0)
-        # never early (the last command left at t_stop, so it reached the bridge after it) and never late
-        assert WATCHDOG - 0.005 <= t_vent <= WATCHDOG + LOAD_MARGIN, t_vent
+        # never early (not before the timeout after the last command was sent, nor after the bridge got it, less
+        # one bridge cycle and the emulator's read jitter), never late (timeout + LOAD_MARGIN after the bridge got it)
+        assert t_vent >= WATCHDOG - 0.005, t_vent
+        assert WATCHDOG - 0.03 <= t_vent_abs - t_rx <= WATCHDOG + LOAD_MARGIN, (t_vent_abs - t_rx, t_vent)
         assert t_low <= WATCHDOG + RAMP + LOAD_MARGIN, t_low
         # commands again, then SIGTERM in the middle of the stream
         probe.command = good
-        assert probe.spin_until(lambda: len(pressure_sets(emu.entries(), after=t_stop + t_vent)) >= 20, 10.0)
+        assert probe.spin_until(lambda: len(pressure_sets(emu.entries(), after=t_vent_abs)) >= 20, 10.0)
         t_term = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         probe.spin_until(lambda: proc.poll() is not None, 10.0)
@@ -293,8 +305,9 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
         reading = wait_for(lambda: (m := _device_reading(emu.where)).status & STATUS_VENTED
                            and max(m.pressures) < 0.01 * good[0] and m, RAMP + LOAD_MARGIN, period=0.02)
         assert reading, _device_reading(emu.where)
-    print(f"\nnode: rtt p50 {rtt[0]:.3f} ms p99 {rtt[1]:.3f} ms; watchdog vent {t_vent * 1e3:.1f} ms after the "
-          f"last command, 1 % after {t_low * 1e3:.1f} ms (deadline {(WATCHDOG + RAMP + LOAD_MARGIN) * 1e3:.0f} ms); "
+    print(f"\nnode: rtt p50 {rtt[0]:.3f} ms p99 {rtt[1]:.3f} ms; watchdog vent {(t_vent_abs - t_rx) * 1e3:.1f} ms "
+          f"after the last command reached the bridge ({t_vent * 1e3:.1f} ms after it was sent), 1 % after "
+          f"{t_low * 1e3:.1f} ms (deadline {(WATCHDOG + RAMP + LOAD_MARGIN) * 1e3:.0f} ms); "
           f"SIGTERM -> vent {t_term_vent * 1e3:.1f} ms")
 
 
