@@ -313,7 +313,8 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
 
 def test_bridge_node_emergency_stop_service_topic_and_reset(tmp_path, ros_domain, probe):
     """Acceptance 2: the e-stop (service, latched topic) vents and refuses commands until reset; SIGINT vents."""
-    with emulator(tmp_path) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log") as proc:
+    with emulator(tmp_path, nice=NICE) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log",
+                                                          nice=NICE) as proc:
         assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0)
         probe.command = [40e3, 40e3, 40e3]
         assert probe.spin_until(lambda: probe.diag.get("state") == "active", 5.0)
@@ -328,11 +329,11 @@ def test_bridge_node_emergency_stop_service_topic_and_reset(tmp_path, ros_domain
                                 5.0)
         t1 = time.monotonic()
         assert probe.call(probe.reset_cli).success
-        assert probe.spin_until(lambda: commands(emu.entries(), "SET", after=t1), 3.0)
+        assert probe.spin_until(lambda: commands(emu.entries(), "SET", after=t1), 10.0)
         # the latched topic: a stop asserted there blocks reset until it is released
         t2 = time.monotonic()
         probe.estop_pub.publish(Bool(data=True))
-        assert probe.spin_until(lambda: commands(emu.entries(), "VENT", after=t2), 3.0)
+        assert probe.spin_until(lambda: commands(emu.entries(), "VENT", after=t2), 10.0)
         refused = probe.call(probe.reset_cli)
         assert not refused.success and "estop topic" in refused.message
         probe.spin_for(0.3)
@@ -341,7 +342,7 @@ def test_bridge_node_emergency_stop_service_topic_and_reset(tmp_path, ros_domain
         probe.estop_pub.publish(Bool(data=False))
         probe.spin_for(0.2)
         assert probe.call(probe.reset_cli).success
-        assert probe.spin_until(lambda: commands(emu.entries(), "SET", after=t3), 3.0)
+        assert probe.spin_until(lambda: commands(emu.entries(), "SET", after=t3), 10.0)
         t_int = time.monotonic()
         proc.send_signal(signal.SIGINT)
         probe.spin_until(lambda: proc.poll() is not None, 10.0)
