@@ -181,13 +181,13 @@ def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
                     return True
 
                 # Discovery is slow on a loaded machine: the simulator comes last, once the controller's commands
-                # have a way to the bridge, and its clock starts once the controller is matched to its tip topics
-                # (wait_for_subscriber) and the first measured pressures are in: no state goes unanswered.
+                # have a way to the bridge, and its clock starts once the controller (tip topics, /clock) and the
+                # trajectory (/clock) are matched to it (wait_for_subscriber) and the first measured pressures are in.
                 assert wait_for(graph_ready, 40.0, period=0.0), [
                     (tmp_path / f"{n}.log").read_text()[-2000:] for n in logs]
                 procs.append(_node("simulator", ros_domain, {
                     "simulator.mode": "realtime", "solver.dt": dt, "simulator.input": "pressure_measured",
-                    "simulator.wait_for_subscriber": "controller",
+                    "simulator.wait_for_subscriber": "controller,trajectory",
                     # the measured pressures stand for the chambers' own: a stalled stream (a starved bridge)
                     # holds them, it does not empty them (default 0.5 s); a lost device is the bridge's to vent
                     "simulator.command_timeout": 2.0}, logs["simulator"]))

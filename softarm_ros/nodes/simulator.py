@@ -123,26 +123,27 @@ class SimulatorNode(Node):
         self.create_timer(0.05, self._on_watchdog)
 
     def _subscriber_ready(self) -> bool:
-        """Whether ``simulator.wait_for_subscriber`` (if any) is subscribed and matched on every topic it takes
-        (every simulator topic for a recorder; the tip topics and /clock for the controller)."""
-        name = self.params["simulator.wait_for_subscriber"]
-        if not name:
+        """Whether ``simulator.wait_for_subscriber`` (if any; comma-separated names) is subscribed and matched on
+        every topic it takes (every simulator topic for a recorder; the tip topics and /clock for the controller)."""
+        names = [n.strip() for n in self.params["simulator.wait_for_subscriber"].split(",") if n.strip()]
+        if not names:
             return True
         if self._ready_since is None:
-            taken = 0
-            for pub in self.pubs.values():
-                subs = self.get_subscriptions_info_by_topic(pub.topic_name)
-                if not any(s.node_name == name for s in subs):
-                    continue
-                taken += 1
-                if pub.get_subscription_count() < len(subs):
-                    self.get_logger().info(f"waiting for {name} to subscribe to {pub.topic_name} "
-                                           f"({pub.get_subscription_count()} of {len(subs)} matched)",
-                                           throttle_duration_sec=2.0)
+            for name in names:
+                taken = 0
+                for pub in self.pubs.values():
+                    subs = self.get_subscriptions_info_by_topic(pub.topic_name)
+                    if not any(s.node_name == name for s in subs):
+                        continue
+                    taken += 1
+                    if pub.get_subscription_count() < len(subs):
+                        self.get_logger().info(f"waiting for {name} to subscribe to {pub.topic_name} "
+                                               f"({pub.get_subscription_count()} of {len(subs)} matched)",
+                                               throttle_duration_sec=2.0)
+                        return False
+                if not taken:
+                    self.get_logger().info(f"waiting for {name} to subscribe", throttle_duration_sec=2.0)
                     return False
-            if not taken:
-                self.get_logger().info(f"waiting for {name} to subscribe", throttle_duration_sec=2.0)
-                return False
             self._ready_since = time.monotonic()
         return time.monotonic() - self._ready_since > 0.5  # its other subscriptions match about as fast
 
