@@ -5,8 +5,8 @@
 # The HIL gain set. The paper's gains (config/controller.yaml: k1 = k2 = 500) assume ideal actuation: with
 # eq. 20's n_L feedback the loop crosses over at ~170 rad/s with a 18 deg phase margin through the 40 ms lag
 # alone, so any transport delay above ~3 ms destabilises it (one process, no DDS: 5 ms of delay already gives
-# a 3.6 mm limit cycle). The graph's loop delay here is tens of ms (DDS hops, bridge cycle, pty; p99 ~85 ms on
-# the loaded 2-core machine). Linearised (tip mass + rod axial stiffness EA/L0 and damping 3 eta A/L0, lag
+# a ~5 mm limit cycle). The graph's loop delay here is tens of ms (DDS hops, bridge cycle, pty; p99 up to ~0.5 s
+# on the loaded 2-core machine). Linearised (tip mass + rod axial stiffness EA/L0 and damping 3 eta A/L0, lag
 # e^{-sT}/(tau s + 1) on the chamber force), the loop with k1 = k2 = 20 crosses over at 2.0-10.7 rad/s for a
 # delay T of 0-150 ms, with a phase margin >= 80 deg and a gain margin >= 9 dB: a bandwidth the lag and the delay
 # leave room for (README, HIL section). c1 = 5, c2 = 0.1 s as the paper; c3 = 0.5/s (paper 1/s): the tip trails a
