@@ -26,10 +26,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
 # Tests whose timing thresholds (latency p99, reconnect deadlines, replay pacing) failed on this shared 2-core
 # machine while other work loaded it; they run in `make long` until they are made robust to load.
-LOAD_SENSITIVE = {
-    "test_bridge_node_commands_rejections_watchdog_and_sigterm",
-    "test_modbus_server_loss_reconnect_and_vent_before_resuming",
-}
+LOAD_SENSITIVE: set[str] = set()  # none at present
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
