@@ -168,31 +168,44 @@ def assert_vented_last(log: list[dict[str, Any]], since: float) -> float:
 
 
 def assert_nothing_unsafe_arrived(log: list[dict[str, Any]], p_max: float, slew: float, tol: float,
-                                  jitter: float = 0.01) -> int:
-    """Every SET the device received is valid, 3 finite values in [0, p_max], slew limited (from zero after a
-    VENT) up to ``jitter`` s of difference between the bridge's send and the device's receive clock; return how
-    many SETs there were."""
+                                  max_interval: float = 0.01) -> int:
+    """Every SET the device received is valid, 3 finite values in [0, p_max], and slew limited: no chamber moves
+    by more than slew * max_interval (one bridge cycle's worth, whatever time passed) from the previous SET, or
+    from zero after a VENT. Return how many SETs there were. Device receive times play no part, so the check
+    has no clock jitter to allow for."""
     sets = commands(log, "SET")
     assert all(e["valid"] for e in commands(log)), [e for e in commands(log) if not e["valid"]][:3]
-    prev = None
+    prev = [0.0, 0.0, 0.0]  # the device starts vented
+    bound = slew * max_interval + tol
     for e in commands(log):
-        if e["verb"] == "SET":
-            assert len(e["args"]) == 3, e
-        if e["verb"] == "VENT" or (e["verb"] == "SET" and max(e["args"]) == 0):
-            # venting (Modbus: zero set-points, then the vent register) is not slew limited; what follows ramps
-            # up from zero
-            prev = {"t": e["t"], "args": [0.0, 0.0, 0.0]}
+        if e["verb"] == "VENT":
+            prev = [0.0, 0.0, 0.0]  # venting is not slew limited; what follows ramps up from zero
             continue
         if e["verb"] != "SET":
             continue
         args = e["args"]
+        assert len(args) == 3, e
         assert all(math.isfinite(a) and 0.0 <= a <= p_max for a in args), e
-        if prev is not None:
-            dt = e["t"] - prev["t"]
-            # the bridge's own clock ticks a little apart from the device's receive times: allow a few ms
-            assert max(abs(a - b) for a, b in zip(args, prev["args"])) <= slew * (dt + jitter) + tol, (prev, e)
-        prev = e
+        # zero set-points are how Modbus vents (then the vent register): allowed at any time
+        if max(args) > 0:
+            assert max(abs(a - b) for a, b in zip(args, prev)) <= bound, (prev, e, bound)
+        prev = list(args)
     return len(sets)
+
+
+def assert_ramp_not_faster_than_slew(log: list[dict[str, Any]], target: list[float], slew: float, tol: float,
+                                     period: float, after: float = -math.inf) -> float:
+    """From the first non-zero SET after ``after`` to the first within tol of ``target``, the device's clock shows
+    at least (largest target) / slew minus two bridge periods: the ramp is not faster than the slew limit (the
+    nominal ramp takes target / slew - one period between those two SETs; one more period absorbs the device's
+    receive-time jitter; a ramp 1.5x too fast fails). Return the ramp's duration (s)."""
+    sets = [e for e in pressure_sets(log, after=after) if max(e["args"]) > 0]
+    assert sets, "no ramp"
+    t0 = sets[0]["t"]
+    done = next(e for e in sets if all(abs(a - b) <= tol for a, b in zip(e["args"], target)))
+    ramp = done["t"] - t0
+    assert ramp >= max(target) / slew - 2.0 * period, (ramp, max(target) / slew)
+    return ramp
 
 
 def core_safety_suite(runner: Any, emu: Emulator, p_max: float, slew: float, watchdog: float, tol: float,
@@ -210,6 +223,7 @@ def core_safety_suite(runner: Any, emu: Emulator, p_max: float, slew: float, wat
         feed.command = good
         assert wait_for(lambda: (s := commands(emu.entries(), "SET")) and
                         all(abs(a - b) <= tol for a, b in zip(s[-1]["args"], good)), 5.0)
+        report["ramp_s"] = assert_ramp_not_faster_than_slew(emu.entries(), good, slew, tol, runner.period)
         # bad commands interleaved with the good stream: each rejected and counted, none sent
         for reason, bad in BAD_COMMANDS.items():
             for _ in range(5):
@@ -254,11 +268,12 @@ def core_safety_suite(runner: Any, emu: Emulator, p_max: float, slew: float, wat
         resumed = wait_for(lambda: pressure_sets(emu.entries(), after=t_reset), 2.0)
         assert resumed, "commands did not resume after reset"
         first_set = resumed[0]["args"]
-        assert max(first_set) <= slew * 0.02 + tol, first_set  # ramps up from vented under the slew limit
+        assert max(first_set) <= slew * runner.core.limits.max_interval + tol, first_set  # ramps up from vented
         time.sleep(0.2)
     # shutdown vents
     t_close = time.monotonic()
     assert runner.stop()
     assert_vented_last(emu.entries(), t_close)
-    report["sets_checked"] = assert_nothing_unsafe_arrived(emu.entries(), p_max, slew, tol)
+    report["sets_checked"] = assert_nothing_unsafe_arrived(emu.entries(), p_max, slew, tol,
+                                                           runner.core.limits.max_interval)
 

@@ -102,7 +102,8 @@ def test_pty_loss_reconnect_and_vent_before_resuming(tmp_path):
                 verbs = [e["verb"] for e in commands(log_b)]
                 assert verbs[0] == "ID" and verbs[1] == "VENT", verbs[:5]
                 first_set = commands(log_b, "SET")[0]["args"]
-                assert max(first_set) <= SLEW * 0.02 + 10, first_set  # resumed from vented, slew limited
+                # resumed from vented: one cycle's slew step at most (SafetyLimits.max_interval, 10 ms by default)
+                assert max(first_set) <= SLEW * SafetyLimits().max_interval + 10, first_set
                 # the same device closes its pty for 0.5 s and comes back
                 t_cut = time.monotonic()
                 emu_b.proc.send_signal(signal.SIGUSR1)
@@ -297,10 +298,8 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
         final = commands(log, after=t_term)
         assert final and final[-1]["verb"] == "VENT", final[-3:]
         t_term_vent = final[-1]["t"] - t_term
-        # the slew, seen from the device: a reply read late by a starved emulator makes the next SET (slew limited
-        # over the bridge's longer cycle) land just after the previous one; 40 ms covers the ~20 ms seen at load 13
-        # (test_safety_over_pty holds it to 10 ms without DDS)
-        assert assert_nothing_unsafe_arrived(log, P_MAX, SLEW, 10.0, jitter=0.04) > 50
+        # the slew, seen from the device: no SET moves a chamber by more than one cycle's step (1.5 / bridge.rate)
+        assert assert_nothing_unsafe_arrived(log, P_MAX, SLEW, 10.0, 1.5 / 200.0) > 50
         # ask the device itself: vented, and down to 1 % within one ramp of the vent (polled, not slept)
         reading = wait_for(lambda: (m := _device_reading(emu.where)).status & STATUS_VENTED
                            and max(m.pressures) < 0.01 * good[0] and m, RAMP + LOAD_MARGIN, period=0.02)
@@ -349,5 +348,28 @@ def test_bridge_node_emergency_stop_service_topic_and_reset(tmp_path, ros_domain
         assert proc.returncode == 0
         final = commands(emu.entries(), after=t_int)
         assert final and final[-1]["verb"] == "VENT"
-        assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, SLEW, 10.0) > 3
+        assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, SLEW, 10.0, 1.5 / 200.0) > 3
     print(f"\ne-stop service -> vent at the device: {t_estop_vent * 1e3:.1f} ms")
+
+
+def test_a_stalled_cycle_moves_the_output_by_one_cycle_step_only(tmp_path):
+    """The slew limit holds per device cycle even after a stall (a reply timeout, a starved thread): the core's own
+    clock is injected, the device is the real emulator over a real pty."""
+    clock = [1000.0]
+    lim = SafetyLimits(p_max=P_MAX, slew=SLEW, watchdog=10.0, max_interval=0.01)
+    with emulator(tmp_path) as emu:
+        core = BridgeCore(SerialLink(emu.where, 115200, 0.5), lim, clock=lambda: clock[0])
+        try:
+            core.step()
+            assert core.state.value == "vented"
+            assert core.submit([90e3, 90e3, 90e3]).accepted
+            sent = []
+            for dt in (0.005, 0.005, 0.3, 0.005):  # the third cycle comes 300 ms late
+                clock[0] += dt
+                core.step()
+                sent.append(commands(emu.entries(), "SET")[-1]["args"][0])
+        finally:
+            assert core.shutdown()  # vents and closes
+    steps = np.diff([0.0, *sent])
+    # 2e6 Pa/s: 10 kPa per 5 ms cycle; the stalled one moves 20 kPa (max_interval = 10 ms), not 600 kPa
+    np.testing.assert_allclose(steps, [10e3, 10e3, 20e3, 10e3], atol=1.0)

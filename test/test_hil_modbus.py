@@ -125,4 +125,4 @@ def test_bridge_node_over_modbus_rejects_and_vents_on_sigterm(tmp_path, ros_doma
             finally:
                 probe.close()
         assert_vented_last(emu.entries(), t_term)
-        assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, 2e6, 5.0) > 20
+        assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, 2e6, 5.0, 1.5 / 100.0) > 20

@@ -23,6 +23,7 @@ def limits_from_config(params: dict[str, Any]) -> SafetyLimits:
     return SafetyLimits(
         p_max=float(params["bridge.p_max"]),
         slew=float(params["bridge.slew"]),
+        max_interval=1.5 / float(params["bridge.rate"]),
         watchdog=float(params["bridge.watchdog_timeout"]),
         lost_after=int(params["bridge.lost_after"]),
         backoff_min=float(params["bridge.backoff_min"]),

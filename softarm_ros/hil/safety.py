@@ -8,7 +8,8 @@ cycle (the device thread). The rules, always on:
   refused until that vent is acknowledged; :meth:`BridgeCore.shutdown` vents on every exit path;
 - a command is rejected and counted, never sent, if it has the wrong length, a NaN, an inf, a
   negative value or a value above ``p_max`` (:func:`check_command`);
-- what is sent is clamped to ``[0, min(p_max, device p_max)]`` and moves at most ``slew`` Pa/s;
+- what is sent is clamped to ``[0, min(p_max, device p_max)]`` and moves at most ``slew`` Pa/s (and at most
+  ``slew * max_interval`` in one device cycle, however late the cycle);
 - no valid command within ``watchdog`` seconds: vent (the next valid command resumes from zero);
 - an emergency stop latches: vent, refuse every command until :meth:`BridgeCore.reset`;
 - a link error or ``lost_after`` failed exchanges in a row: the link is closed, the measured
@@ -62,6 +63,9 @@ class SafetyLimits:
 
     p_max: float = 200e3  # Pa gauge, per chamber
     slew: float = 2e6  # Pa/s, per chamber
+    # The slew step of one device cycle is slew * min(elapsed, max_interval): after a stalled cycle (a reply
+    # timeout, a slow scheduler) the output still moves by at most one cycle's worth, never slew * stall.
+    max_interval: float = 0.01  # s; from config: 1.5 / bridge.rate
     watchdog: float = 0.2  # s without a valid command before venting
     channels: int = 3
     lost_after: int = 3  # failed exchanges in a row that count as losing the device
@@ -227,7 +231,7 @@ class BridgeCore:
                 self.counters.watchdog_vents += 1
             sent = None
             if state is LinkState.ACTIVE:
-                step = self.limits.slew * dt
+                step = self.limits.slew * min(dt, self.limits.max_interval)
                 self._output += np.clip(self._target - self._output, -step, step)
                 np.clip(self._output, 0.0, self._p_limit, out=self._output)
                 sent = tuple(float(v) for v in self._output)
