@@ -3,6 +3,7 @@ independent implementations (the ROS wheels' own files and serializer, and the `
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from pathlib import Path
 
@@ -241,3 +242,16 @@ def test_info_reports_duration_counts_rates_and_metadata(tmp_path):
     assert by_name["/softarm/tip_pose"].rate_hz == pytest.approx(1000.0)
     assert by_name["/clock"].qos.startswith("best_effort, keep_last(1)")
     assert dict(bag.metadata)["softarm"]["scenario"] == "name: test\n"
+
+def test_info_into_a_closed_pipe_exits_quietly(tmp_path):
+    """``softarm info FILE | head``: the reader goes away; no BrokenPipeError traceback (cli main())."""
+    path = tmp_path / "run.mcap"
+    _write_all(path, 11)
+    softarm = str(Path(sys.executable).with_name("softarm"))
+    proc = subprocess.Popen([softarm, "info", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before anything is written: every write gets EPIPE
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=60)
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
+    assert proc.returncode == 1  # as Python's documentation on SIGPIPE advises
+

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ..errors import SoftarmError
@@ -48,12 +49,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 
+def _stdout_closed() -> int:
+    """The reader of stdout went away (``softarm info FILE | head``): stop quietly, as Python's docs advise."""
+    # Point stdout at /dev/null so that the interpreter's final flush does not raise BrokenPipeError again.
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``softarm``."""
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
-        return int(args._run(args) or 0)
+        args = parser.parse_args(argv)  # --help into a closed pipe is caught as well
+    except BrokenPipeError:
+        return _stdout_closed()
+    try:
+        status = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's shutdown
+        return status
+    except BrokenPipeError:
+        return _stdout_closed()
     except SoftarmError as exc:
         print(f"softarm {args.command}: error: {exc}", file=sys.stderr)
         return 2
