@@ -220,6 +220,29 @@ def test_pacer_holds_intervals_without_ros():
         Pacer(rate=0.0)
 
 
+def _two_topic_fixture(tmp_path: Path, n: int) -> tuple[Path, list[tuple[str, int]]]:
+    """A rosbags-written bag with two PoseStamped topics, /a and /b, interleaved 0.5 ms apart; (topic, log time)."""
+    store = get_typestore(Stores.ROS2_KILTED)
+    T = store.types
+    bag = tmp_path / "two_topics"
+    sent = []
+    t = 1_700_000_000 * 10**9
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {name: w.add_connection(name, "geometry_msgs/msg/PoseStamped", typestore=store)
+                 for name in ("/a", "/b")}
+        for i in range(n):
+            name = ("/a", "/b")[i % 2]
+            msg = T["geometry_msgs/msg/PoseStamped"](
+                T["std_msgs/msg/Header"](T["builtin_interfaces/msg/Time"](i, 0), "softarm_base"),
+                T["geometry_msgs/msg/Pose"](T["geometry_msgs/msg/Point"](float(i), 0.0, 0.0),
+                                            T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0)))
+            w.write(conns[name], t, store.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
+            sent.append((name, t))
+            t += 500_000
+    (file,) = bag.glob("*.mcap")
+    return file, sent
+
+
 def test_replay_selects_topics_and_time_window(tmp_path):
     file, sent = _rosbags_fixture(tmp_path, [0.001] * 49)
     with BagReader(file) as reader:
@@ -228,6 +251,36 @@ def test_replay_selects_topics_and_time_window(tmp_path):
         assert out == [t for t, _ in sent[10:20]] and stats.published == 10
         looped: list[int] = []
         stats = replay(reader, lambda m: looped.append(m.log_time), ReplayOptions(rate=1000.0, end_s=0.004, loop=False))
-        assert len(looped) == 5
+        assert len(looped) == 5 and stats.loops == 1
         with pytest.raises(Exception, match="no such topic"):
             replay(reader, print, ReplayOptions(topics=("/nope",)))
+    # two topics: --topics keeps only the named one, --exclude drops it, nothing selected keeps both
+    file2, sent2 = _two_topic_fixture(tmp_path, 40)
+    with BagReader(file2) as reader:
+        assert sorted(reader.topics) == ["/a", "/b"]
+        for options, want in ((ReplayOptions(rate=1000.0, topics=("/a",)), ["/a"]),
+                              (ReplayOptions(rate=1000.0, topics=("/b",)), ["/b"]),
+                              (ReplayOptions(rate=1000.0, exclude=("/a",)), ["/b"]),
+                              (ReplayOptions(rate=1000.0), ["/a", "/b"])):
+            got: list[tuple[str, int]] = []
+            stats = replay(reader, lambda m, got=got: got.append((m.topic, m.log_time)), options)
+            assert got == [(name, t) for name, t in sent2 if name in want], (options, got[:4])
+            assert stats.published == len(got)
+
+
+def test_replay_loop_repeats_the_recording_until_stopped(tmp_path):
+    """``--loop``: the (selected) recording goes out again after its end; stopped after the second pass."""
+    file, sent = _two_topic_fixture(tmp_path, 20)
+    want = [t for name, t in sent if name == "/a"]
+    with BagReader(file) as reader:
+        got: list[int] = []
+        stop = threading.Event()
+
+        def on_loop(n: int) -> None:
+            if n == 2:
+                stop.set()
+
+        stats = replay(reader, lambda m: got.append(m.log_time), ReplayOptions(rate=1000.0, loop=True, topics=("/a",)),
+                       stop=stop, on_loop=on_loop)
+    assert got == want + want  # the sequence twice, in order, nothing from /b
+    assert stats.loops == 2 and stats.published == 2 * len(want)
