@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from rosgraph_helpers import NodeProc, Probe, all_finite, write_scenario
 
@@ -36,6 +37,7 @@ trajectory: {{type: setpoints, start: home, t0: 0.3, blend: 0.3, points: [{{z: {
 """
 _REL = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 _DUR = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
+_HIST = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}
 
 
 @pytest.fixture(scope="module")
@@ -75,28 +77,93 @@ def test_tip_reaches_and_holds_the_setpoint(graph):
     assert worst <= 0.2e-3
 
 
+def _endpoints_of_node_classes(sim_time: dict[str, bool]) -> list[tuple[tuple[str, str, str], str, QoSProfile]]:
+    """The contract endpoints of the simulator, controller and trajectory node classes, built in this process.
+
+    Fast DDS's graph API reports history UNKNOWN and depth 0 for every endpoint (remote or not): history and
+    depth are not in DDS discovery. The one place they are observable is the endpoint object in the node's own
+    process, so the node classes the processes run are built here (their own context, on a fresh domain of
+    their own, never spun) and each publisher's / subscription's QoS profile is read. ``sim_time``: the nodes
+    that run with ``use_sim_time`` in the graph (rclpy's time source then subscribes to /clock too).
+    Returns ``[((node, topic, PUBLISHER|SUBSCRIPTION), type, profile)]``.
+    """
+    from softarm_ros.nodes.controller import ControllerNode
+    from softarm_ros.nodes.simulator import SimulatorNode
+    from softarm_ros.nodes.trajectory import TrajectoryNode
+
+    env = local_ros_env(dict(os.environ), new_domain=True)
+    names = {t.name for t in contract.topics().values()}
+    out = []
+    rclpy.init(args=["test_graph"], domain_id=int(env["ROS_DOMAIN_ID"]))  # the default context: the node classes use it
+    try:
+        for cls in (SimulatorNode, ControllerNode, TrajectoryNode):
+            node = cls()
+            try:
+                if sim_time.get(node.get_name()):
+                    node.set_parameters([Parameter("use_sim_time", value=True)])
+                for kind, endpoints in (("PUBLISHER", node.publishers), ("SUBSCRIPTION", node.subscriptions)):
+                    for e in endpoints:
+                        if e.topic_name in names:
+                            t = e.msg_type
+                            type_name = f"{t.__module__.split('.')[0]}/msg/{t.__name__}"
+                            out.append(((node.get_name(), e.topic_name, kind), type_name, e.qos_profile))
+            finally:
+                node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    return out
+
+
 def test_every_topic_has_the_contract_type_and_qos(graph):
     probe, _ = graph
     node = probe.node
     expected_publishers = {"tip_pose", "tip_twist", "tip_wrench", "backbone", "clock", "diagnostics", "disturbance",
                            "pressure_cmd", "setpoint", "controller_state"}
     seen = set()
+    by_name = {t.name: t for t in contract.topics().values()}
+    graph_endpoints = set()
+    n_type = n_reliability = n_durability = n_history_graph = 0
+    # 1. the real node processes, through the graph API: type, reliability, durability
     for key, t in contract.topics().items():
         infos = [i for i in node.get_publishers_info_by_topic(t.name) if i.node_name != "probe"]
         infos += [i for i in node.get_subscriptions_info_by_topic(t.name) if i.node_name != "probe"]
         for info in infos:
             where = f"{t.name} ({info.node_name}, {info.endpoint_type.name})"
+            graph_endpoints.add((info.node_name, t.name, info.endpoint_type.name))
             assert info.topic_type == t.type, where
+            n_type += 1
             assert info.qos_profile.reliability == _REL[t.qos.reliability], where
+            n_reliability += 1
             assert info.qos_profile.durability == _DUR[t.qos.durability], where
-            if info.qos_profile.history != HistoryPolicy.UNKNOWN:  # DDS discovery may not carry history/depth
-                assert info.qos_profile.history == HistoryPolicy.KEEP_LAST and info.qos_profile.depth == t.qos.depth
+            n_durability += 1
+            if info.qos_profile.history != HistoryPolicy.UNKNOWN:  # not with Fast DDS: checked in step 2
+                assert info.qos_profile.history == _HIST[t.qos.history] and info.qos_profile.depth == t.qos.depth
+                n_history_graph += 1
         if any(i.endpoint_type.name == "PUBLISHER" for i in infos):
             seen.add(key)
     assert expected_publishers <= seen, f"no publisher found for {expected_publishers - seen}"
     # the one contract topic this graph only subscribes to (the bridge publishes it)
     assert any(i.node_name == "controller" for i in node.get_subscriptions_info_by_topic(
         contract.topic("pressure_measured").name))
+    # 2. history and depth (and the rest again) where they are observable: the node classes' own endpoints
+    local = _endpoints_of_node_classes({"simulator": False, "controller": True, "trajectory": True})  # as in graph()
+    keys = {k for k, _, _ in local}
+    assert keys == graph_endpoints, "the node classes built here do not open the endpoints the graph shows: " \
+        f"only here {keys - graph_endpoints}, only in the graph {graph_endpoints - keys}"
+    n_history = n_depth = 0
+    for (name, topic, kind), type_name, q in local:
+        t, where = by_name[topic], f"{topic} ({name}, {kind})"
+        assert type_name == t.type, where
+        assert (q.reliability, q.durability) == (_REL[t.qos.reliability], _DUR[t.qos.durability]), where
+        assert q.history == _HIST[t.qos.history], (where, q.history)
+        n_history += 1
+        assert q.depth == t.qos.depth, (where, q.depth, t.qos.depth)
+        n_depth += 1
+    print(f"acceptance 3: {len(graph_endpoints)} endpoints of the node processes through the graph API (type "
+          f"{n_type}, reliability {n_reliability}, durability {n_durability}, history/depth reported by the rmw "
+          f"{n_history_graph}); history {n_history} and depth {n_depth} from the node classes' own endpoints")
+    assert min(n_type, n_reliability, n_durability, n_history, n_depth) > 0
+    assert n_history == n_depth == len(local)  # every endpoint of the graph had its history/depth checked
 
 
 def test_nothing_non_finite_is_ever_published(graph):
