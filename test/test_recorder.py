@@ -38,13 +38,18 @@ from softarm_ros.nodes.common import message_class, qos_profile
 
 keys, rate, duration = sys.argv[1].split(","), float(sys.argv[2]), float(sys.argv[3])
 linger = float(sys.argv[4]) if len(sys.argv) > 4 else 0.5
+# BAG_TEST_QOS: {"key": {"reliability": ..., "durability": ..., "depth": ...}} offered instead of the contract's
+import dataclasses
+overrides = json.loads(os.environ.get("BAG_TEST_QOS", "{}"))
+qos = {k: qos_profile(dataclasses.replace(contract.topic(k).qos, **overrides.get(k, {}))) for k in keys}
 rclpy.init()
 node = rclpy.create_node("bag_test_pub")
 node.declare_parameter("answer", 42)
 ex = SingleThreadedExecutor(); ex.add_node(node)
 threading.Thread(target=ex.spin, daemon=True).start()   # parameter services answer the recorder
 pubs = [(k, contract.topic(k), node.create_publisher(message_class(contract.topic(k).type), contract.topic(k).name,
-                                                       qos_profile(contract.topic(k).qos))) for k in keys]
+                                                       qos[k])) for k in keys]
+print("created", flush=True)
 deadline = time.monotonic() + 30
 while any(p.get_subscription_count() < 1 for _, _, p in pubs) and time.monotonic() < deadline:
     time.sleep(0.01)
@@ -143,12 +148,12 @@ def _start_recorder(out: Path, env: dict[str, str], *args: str) -> subprocess.Po
 
 
 def _publish(tmp_path: Path, env: dict[str, str], keys: list[str], rate: float, duration: float,
-             linger: float = 0.5) -> subprocess.Popen:
+             linger: float = 0.5, qos: dict[str, dict] | None = None) -> subprocess.Popen:
     script = tmp_path / "publisher.py"
     script.write_text(PUBLISHER)
     proc = subprocess.Popen([sys.executable, str(script), ",".join(keys), str(rate), str(duration), str(linger)],
-                            env=dict(env, BAG_TEST_PRIORITY="20"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            env=dict(env, BAG_TEST_PRIORITY="20", BAG_TEST_QOS=json.dumps(qos or {})),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _STARTED.append(proc)
     return proc
 
@@ -200,10 +205,50 @@ def test_recording_of_publishers_is_read_by_rosbags(tmp_path, ros_domain):
         assert yaml.safe_load(params["parameters"])["/bag_test_pub"]["ros__parameters"]["answer"] == 42
         run_meta = r.metadata_dict("softarm")
         assert run_meta["package"] == "softarm_ros" and int(run_meta["start_time_ns"]) > 0
+        # what the publisher offered, through the graph (history/depth are not in DDS discovery; see
+        # test_offered_qos_is_the_publishers_not_the_contracts for an offer that differs from the contract)
         qos = r.topics[contract.topic("backbone").name].offered_qos[0]
-        assert (qos.reliability, qos.depth) == ("reliable", contract.topic("backbone").qos.depth)
+        assert (qos.reliability, qos.durability) == ("reliable", "volatile")
         for m in r.messages([contract.topic("tip_pose").name]):
             assert 0 <= m.log_time - m.publish_time < 5e9  # receive after send, both in ns
+
+
+def _offered(path: Path) -> dict[str, list]:
+    """The ``offered_qos_profiles`` of each topic of a file, as the ``rosbags`` library reads them."""
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:
+        return {c.topic: list(c.ext.offered_qos_profiles) for c in reader.connections}
+
+
+def test_offered_qos_is_the_publishers_not_the_contracts(tmp_path, ros_domain):
+    """A publisher that offers another QoS than the contract's, up before the recorders: the files say what it offers.
+
+    Two recorders: one takes the contract topic tip_pose by name (subscribed at start with the contract's
+    QoS, the publisher offering reliable + transient_local, which that subscription matches), the other
+    takes tip_twist by --regex (the publisher offering best_effort + volatile). The graph API gives no
+    history or depth (rosbag2 has the same limit), so only reliability and durability are compared.
+    """
+    pose, twist = contract.topic("tip_pose"), contract.topic("tip_twist")
+    assert (pose.qos.durability, twist.qos.reliability) == ("volatile", "reliable")  # so both offers differ
+    pub = _publish(tmp_path, ros_domain, ["tip_pose", "tip_twist"], 100.0, 1.0, linger=1.0,
+                   qos={"tip_pose": {"durability": "transient_local"}, "tip_twist": {"reliability": "best_effort"}})
+    assert pub.stdout.readline().strip() == "created"  # the publishers exist before either recorder starts
+    named, by_regex = tmp_path / "named.mcap", tmp_path / "regex.mcap"
+    recs = [_start_recorder(named, ros_domain, "tip_pose"),
+            _start_recorder(by_regex, ros_domain, "--regex", f"^{twist.name}$")]
+    published = _result(pub, 60)["counts"]
+    for rec in recs:
+        log = _stop(rec)
+        assert rec.returncode == 0, log
+    for path, t, want in ((named, pose, ("RELIABLE", "TRANSIENT_LOCAL")),
+                          (by_regex, twist, ("BEST_EFFORT", "VOLATILE"))):
+        offered = _offered(path)
+        assert list(offered) == [t.name], offered
+        (q,) = offered[t.name]  # one publisher, one profile
+        print(f"{path.name}: {t.name} offered {q.reliability.name}, {q.durability.name}, {q.history.name}, "
+              f"depth {q.depth}")
+        assert (q.reliability.name, q.durability.name) == want
+        counts, _, _ = _rosbags_counts(path)
+        assert 0 < counts[t.name] <= published[t.name]  # and the messages were recorded with it
 
 
 def test_six_topics_at_1khz_for_10s_drop_nothing(tmp_path, ros_domain):

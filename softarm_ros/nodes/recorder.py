@@ -316,7 +316,9 @@ class RecorderNode(Node):
                     writer.add_metadata(item[1], item[2])
                     continue
                 if not st.announced:
-                    offered = st.offered or self._offers(st.name)
+                    # What the publishers offer, asked when the first message is in (so at least its publisher is
+                    # discovered); what the subscription was made with (the contract's) only if the graph says nothing.
+                    offered = self._offers(st.name) or st.offered
                     writer.add_topic(st.name, st.type, offered, type_hash(st.type))
                     st.announced = True
                 writer.write(st.name, item[1], item[2], item[3])
