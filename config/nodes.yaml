@@ -18,7 +18,9 @@
       scenario: ""              # scenario file: its disturbance schedule is applied (topic adds to it)
     controller_node:
       sync: latest              # latest | exact (lockstep: wait for the set-point of the state's time)
+      wait_for_subscriber: ""   # node that must be subscribed (all matched) to the commands before the first one
     trajectory_node:
       scenario: ""              # scenario file whose trajectory section is published
       section: ""               # inline YAML trajectory section when no scenario is given; empty: hold home
       rate: 1000.0              # Hz without sim time; with /clock one set-point per tick
+      wait_for_subscriber: ""   # node that must be subscribed (all matched) to the set-point before the first one

@@ -132,6 +132,12 @@ SPECS: dict[str, Spec] = {
                                     "trajectory_node.scenario is empty)"),
     "trajectory_node.rate": Spec("float", 0.0, 1e5, lo_open=True, unit="Hz",
                                  doc="publishing rate without sim time (with /clock: one set-point per tick)"),
+    "controller_node.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be "
+                                                "subscribed to the controller's topics, all matched, before it "
+                                                "publishes a command; empty: none"),
+    "trajectory_node.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be "
+                                                "subscribed to the set-point, all matched, before it is published; "
+                                                "empty: none"),
 }
 
 

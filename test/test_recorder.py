@@ -7,10 +7,12 @@ the ``rosbags`` library (an independent MCAP/CDR implementation) and by this pac
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -313,32 +315,75 @@ def test_full_disk_stops_the_recorder_with_an_error(ros_domain):
     assert "disk full" in done.stdout + done.stderr
 
 
-@pytest.mark.skipif(not Path(recorder.__file__).with_name("simulator.py").exists(), reason="no simulator node yet")
+def _stamp_ns(msg) -> int | None:
+    """The sim time a recorded message carries (header stamp, /clock), None for an unstamped one."""
+    stamp = msg.header.stamp if hasattr(msg, "header") else msg.clock if hasattr(msg, "clock") else None
+    return None if stamp is None else stamp.sec * 10**9 + stamp.nanosec
+
+
 def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
+    """Issue 5 acceptance 1: every topic's type, every message decoded, counts equal to what was published.
+
+    What was published is known in a lockstep run of T = 1 s at dt = 1 ms (N = 1000 steps): the simulator
+    publishes each state S_k, k = 1..N, exactly once (tip pose/twist/wrench, disturbance; the backbone when
+    k is a multiple of 10; /diagnostics when k is a multiple of 100, and a final one at N); S_0 is sent
+    until the controller answers it (how often is not known, so stamp 0 is only required to be there).
+    The trajectory publishes one set-point per /clock tick; the controller one command and one state per
+    state it answers, and says how many at the end ("answered N states", in bringup's forwarded log).
+    """
     out = tmp_path / "bringup.mcap"
     scenario = repo / "config" / "scenarios" / "setpoint.yaml"
-    done = subprocess.run([SOFTARM, "bringup", str(scenario), "--record", str(out), "--duration", "1.0",
-                           "--mode", "lockstep"], env=ros_domain, capture_output=True, text=True, timeout=120)
+    duration, dt = 1.0, 1e-3
+    n_steps = round(duration / dt)
+    done = subprocess.run([SOFTARM, "bringup", str(scenario), "--record", str(out), "--duration", str(duration),
+                           "--mode", "lockstep"], env=ros_domain, capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    answered = [int(m) for m in re.findall(r"\[controller\].*answered (\d+) states", done.stdout)]
+    assert answered, done.stdout[-2000:]
     with BagReader(out) as r:
         assert r.complete
         ours = {t.name: (t.type, t.count) for t in r.topics.values()}
         stats = r.metadata_dict("softarm_recorder")
-        assert r.metadata_dict("softarm")["scenario"] == scenario.read_text()  # the run's context is in the file
-        counts = {n: c for n, (_, c) in ours.items()}
-    # what the recorder received it wrote, and the publishers' sequence numbers show no message lost on the way
+        run_meta = r.metadata_dict("softarm")
+    assert run_meta["scenario"] == scenario.read_text()  # the run's context is in the file
+    assert "--priority 20" in run_meta["command_line"]  # bringup --record runs the recorder at SCHED_FIFO 20
     assert int(stats["written"]) == int(stats["received"]) and int(stats["lost_by_sequence"]) == 0
-    rb_counts, rb_types, _ = _rosbags_counts(out)
-    assert rb_counts == {n: c for n, c in counts.items() if c}
-    for name, type_ in rb_types.items():
-        assert type_ == ours[name][0]
-    tip = contract.topic("tip_pose").name
-    assert rb_counts.get(tip, 0) > 100  # the simulator published at 1 kHz into the recording
-    stamps = []
+    # read everything back with rosbags (independent): types, every message decoded, stamps per topic
+    stamps: dict[str, Counter] = {}
+    counts: dict[str, int] = {}
+    answered_t: Counter = Counter()
     with AnyReader([out], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:
+        rb_types = {c.topic: c.msgtype for c in reader.connections}
         for conn, _ts, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)  # every message decodes
-            if conn.topic == tip:
-                stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
-    steps = sorted({round((s - min(stamps)) / 1e6) for s in stamps})  # sim time in solver steps of 1 ms
-    assert steps == list(range(len(steps)))  # a pose for every step from the first one recorded: none dropped
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+            ns = _stamp_ns(msg)
+            if ns is not None:
+                stamps.setdefault(conn.topic, Counter())[round(ns / 1e6)] += 1  # in steps of 1 ms
+            if conn.topic == contract.topic("controller_state").name:
+                labels = [d.label for d in msg.layout.dim]
+                answered_t[round(msg.data[labels.index("t")] / dt)] += 1
+    assert {n: (rb_types[n], counts[n]) for n in counts} == {n: v for n, v in ours.items() if v[1]}
+    name = {k: contract.topic(k).name for k in contract.topics()}
+
+    def after_start(topic: str) -> list[int]:
+        return sorted(k for k, c in stamps[topic].items() if k > 0 for _ in range(c))
+
+    every = list(range(1, n_steps + 1))
+    for key in ("tip_pose", "tip_twist", "tip_wrench", "disturbance"):
+        assert stamps[name[key]][0] >= 1, key  # S_0, sent one or more times
+        assert after_start(name[key]) == every, key  # S_1..S_N, each exactly once
+    assert stamps[name["backbone"]][0] >= 1
+    assert after_start(name["backbone"]) == list(range(10, n_steps + 1, 10))
+    assert after_start(name["diagnostics"]) == [*range(100, n_steps + 1, 100), n_steps]  # + the final one
+    # /clock ticks again when a step waits > 0.2 s for its command: one set-point per tick, each step ticked
+    # (at t = 0 the trajectory also publishes on its own timer, before the first tick: count unknown)
+    assert set(stamps[name["clock"]]) == {0, *every}
+    assert stamps[name["setpoint"]][0] >= 1
+    assert after_start(name["setpoint"]) == after_start(name["clock"])
+    # the controller answered S_0..S_N once each, and every command it says it published is in the file
+    assert answered[-1] == n_steps + 1
+    assert counts[name["pressure_cmd"]] == counts[name["controller_state"]] == answered[-1]
+    assert answered_t == Counter(range(n_steps + 1))
+    print("acceptance 1: " + ", ".join(f"{t} {c}" for t, c in sorted(counts.items()))
+          + f"; controller answered {answered[-1]}")

@@ -4,7 +4,8 @@ Starts the simulator, controller and trajectory nodes (``python -m softarm_ros.n
 --params-file ...``, the parameters built from the scenario) and, with ``--record``, the recorder first;
 forwards every node's log lines prefixed with its name; ends when the simulator reaches the duration
 (it exits 0), or on Ctrl-C/SIGTERM, by stopping the nodes with SIGINT (the recorder last, so that the
-file is complete). A node that dies on its own stops the rest, and bringup exits 1 with that node's
+file is complete; the recorder asks for SCHED_FIFO, ``--record-priority``, and runs normally where that is
+refused). A node that dies on its own stops the rest, and bringup exits 1 with that node's
 last log lines. DDS stays on loopback with a domain of this run (:func:`softarm_ros.rosenv.local_ros_env`).
 """
 
@@ -27,12 +28,15 @@ from typing import Any
 
 import yaml
 
-from ..errors import SoftarmError
+from ..errors import ConfigError, SoftarmError
 from ..rosenv import local_ros_env
 
 __all__ = ["GraphResult", "NodeProcess", "add_arguments", "node_parameters", "run", "run_graph"]
 
 NODES = ("simulator", "controller", "trajectory")
+# SCHED_FIFO priority of the recorder under ``--record``: on a loaded machine a recorder at normal priority can be
+# starved of CPU at 1 kHz on every topic. Where SCHED_FIFO is refused the recorder says so and runs normally.
+RECORD_PRIORITY = 20
 _PR_SET_PDEATHSIG = 1
 
 
@@ -40,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the bringup options."""
     parser.add_argument("scenario", help="scenario file (closed loop: controller + trajectory sections)")
     parser.add_argument("--record", metavar="FILE.mcap", help="record the contract's topics to this MCAP file")
+    parser.add_argument("--record-priority", type=int, default=RECORD_PRIORITY, metavar="P",
+                        help=f"SCHED_FIFO priority of the recorder where permitted (1-99, 0: normal scheduling; "
+                             f"default {RECORD_PRIORITY})")
     parser.add_argument("--duration", type=float, metavar="S", help="sim time to run (default: the scenario's)")
     parser.add_argument("--mode", choices=("realtime", "fast", "lockstep"), default="realtime",
                         help="simulator pacing (default realtime)")
@@ -232,13 +239,17 @@ class _Stop(Exception):
 def run_graph(scenario: str | Path, record: str | Path | None = None, duration: float | None = None,
               mode: str = "realtime", rate_factor: float = 1.0, sets: Sequence[str] = (), log_lines: int = 20,
               echo: Callable[[str], None] | None = print, env: Mapping[str, str] | None = None,
-              extra_args: Mapping[str, Sequence[str]] | None = None) -> GraphResult:
+              extra_args: Mapping[str, Sequence[str]] | None = None,
+              record_priority: int = RECORD_PRIORITY) -> GraphResult:
     """Run the graph of a scenario to its end; return how it ended (see module docstring)."""
     params = node_parameters(scenario, duration, mode, rate_factor, sets)
     if record is not None:
         from ..nodes.recorder import NODE_NAME
 
         params["simulator"]["simulator.wait_for_subscriber"] = NODE_NAME
+        # the controller's and the trajectory's first messages must not go out before the recorder takes them
+        params["controller"]["controller_node.wait_for_subscriber"] = NODE_NAME
+        params["trajectory"]["trajectory_node.wait_for_subscriber"] = NODE_NAME
     env_ = child_env(env)
     say = echo or (lambda _line: None)
     procs: dict[str, NodeProcess] = {}
@@ -259,7 +270,8 @@ def run_graph(scenario: str | Path, record: str | Path | None = None, duration: 
 
                 record = Path(record).resolve()
                 record.parent.mkdir(parents=True, exist_ok=True)
-                rec = NodeProcess("recorder", recorder.command(record, scenario=Path(scenario).resolve()), env_,
+                rec = NodeProcess("recorder", recorder.command(record, scenario=Path(scenario).resolve(),
+                                                               priority=record_priority), env_,
                                   echo=echo).start()
                 procs["recorder"] = rec
                 if not rec.wait_for_line("recording", 30.0):
@@ -312,9 +324,12 @@ def _fail(procs: dict[str, NodeProcess], name: str, reason: str, log_lines: int,
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``softarm bringup``."""
+    if not 0 <= args.record_priority <= 99:
+        raise ConfigError(f"--record-priority must be in 0..99 (0: normal scheduling), got {args.record_priority}")
     local_ros_env()
     result = run_graph(args.scenario, record=args.record, duration=args.duration, mode=args.mode,
-                       rate_factor=args.rate_factor, sets=args.set, log_lines=args.log_lines)
+                       rate_factor=args.rate_factor, sets=args.set, log_lines=args.log_lines,
+                       record_priority=args.record_priority)
     if result.status == 0:
         print(f"bringup: done ({result.reason}) in {result.wall_time:.1f} s wall"
               + (f"; recording in {args.record}" if args.record else ""))

@@ -33,6 +33,7 @@ from ..errors import SoftarmError
 
 __all__ = [
     "Parameters",
+    "SubscriberGate",
     "create_publisher",
     "create_subscription",
     "descriptor_for",
@@ -94,6 +95,38 @@ def step_time(ns: int, dt: float) -> float:
     """Return the sim time of a stamp as k * dt when it is on the step grid (bit-equal to the runner's t_k)."""
     k = round(ns / (dt * 1e9))
     return k * dt if abs(ns - k * dt * 1e9) < 1000.0 else ns * 1e-9
+
+
+class SubscriberGate:
+    """Whether node ``name`` (e.g. the recorder) is subscribed to each of ``publishers``' topics, all matched.
+
+    ``ready()`` is False until the graph shows a subscription of ``name`` on one of the topics and every
+    publisher is matched with every subscription the graph knows of on its topic; once True it stays True.
+    With ``name`` empty it is always True. A node that gates its first publications on it loses nothing to
+    the recorder's late discovery (``softarm bringup --record``).
+    """
+
+    def __init__(self, node: Node, name: str, publishers: Iterable[Any]) -> None:
+        self._node = node
+        self._name = name
+        self._pubs = list(publishers)
+        self._ready = not name
+
+    def ready(self) -> bool:
+        """Return whether the awaited subscriber is in and matched (checked until it is, then cached)."""
+        if self._ready:
+            return True
+        infos = {pub.topic_name: self._node.get_subscriptions_info_by_topic(pub.topic_name) for pub in self._pubs}
+        if not any(i.node_name == self._name for subs in infos.values() for i in subs):
+            self._node.get_logger().info(f"waiting for {self._name} to subscribe", throttle_duration_sec=2.0)
+            return False
+        for pub in self._pubs:
+            if pub.get_subscription_count() < len(infos[pub.topic_name]):
+                self._node.get_logger().info(f"waiting for {self._name} to match on {pub.topic_name}",
+                                             throttle_duration_sec=2.0)
+                return False
+        self._ready = True
+        return True
 
 
 # --- parameters ---------------------------------------------------------------------------------

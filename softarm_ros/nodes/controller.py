@@ -63,6 +63,9 @@ class ControllerNode(Node):
         self.sync = self.params["controller_node.sync"]
         self.pub_cmd = common.create_publisher(self, "pressure_cmd")
         self.pub_state = common.create_publisher(self, "controller_state")
+        # no command before the awaited subscriber (the recorder under bringup --record) takes them all
+        self._gate = common.SubscriberGate(self, self.params["controller_node.wait_for_subscriber"],
+                                           (self.pub_cmd, self.pub_state))
         self._partial: OrderedDict[int, dict[str, Any]] = OrderedDict()  # stamp ns -> tip message values
         self._setpoints: OrderedDict[int, tuple] = OrderedDict()  # stamp ns -> (r, v, a)
         self._last_setpoint: tuple | None = None
@@ -176,6 +179,8 @@ class ControllerNode(Node):
                 if ns != newest:  # (a republished S_0 may be waiting twice)
                     self._states.pop(ns, None)
             del self._waiting[:-1]
+        if not self._gate.ready():
+            return  # the states wait (the simulator republishes S_0 until it is answered)
         while self._waiting:
             ns = self._waiting[0]
             if ns <= self._last_done:

@@ -76,13 +76,16 @@ class TrajectoryNode(Node):
         self.trajectory = load_trajectory(self.params.values, home)
         self.frame = contract.frames()["base"]
         self.pub = common.create_publisher(self, "setpoint")
+        self._gate = common.SubscriberGate(self, self.params["trajectory_node.wait_for_subscriber"], (self.pub,))
         self.ticks = 0
         common.create_subscription(self, "clock", self._on_clock, raw=True)
         self._timer = self.create_timer(1.0 / float(self.params["trajectory_node.rate"]), self._on_timer)
         self.get_logger().info(f"{type(self.trajectory).__name__} from home {np.round(home, 6).tolist()} m")
 
     def publish_at(self, ns: int) -> None:
-        """Publish the set-point of time ``ns`` (ns)."""
+        """Publish the set-point of time ``ns`` (ns), once the awaited subscriber (if any) is matched."""
+        if not self._gate.ready():
+            return
         sp = self.trajectory.sample(common.step_time(ns, float(self.params["solver.dt"])))
         self.pub.publish(pack_setpoint(ns, self.frame, sp.position, sp.velocity, sp.acceleration))
 
