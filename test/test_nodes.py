@@ -25,6 +25,14 @@ trajectory: {type: setpoints, start: home, t0: 0.1, blend: 0.3, points: [{z: 0.1
 """
 
 
+Z_HOME = 0.1720338  # m, tip at zero pressure with gravity and the tip mass (MODEL-NOTES, number 3)
+
+
+def stamp_to_s(stamp) -> float:
+    """Return a header stamp in seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
 def _cmd(values):
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label="chamber", size=len(values), stride=len(values))]
@@ -92,6 +100,22 @@ def test_controller_killed_then_hold_vent_and_a_restart_resumes(tmp_path, ros_do
         t_vent = float(probe.diagnostics()["t"])
         assert 0.3 <= t_vent - t_kill <= 0.3 + 0.2, (t_kill, t_vent)
         assert probe.diagnostics()["command"] == held  # the last good command is kept, zero is applied
+        # The physics of the vent, not only its label: with zero pressure the tip falls back to home, z_L =
+        # 0.1720338 m (MODEL-NOTES, number 3), 8 mm below the set-point (the held command kept it there).
+        # The axial oscillation is damped out within ~0.1 s (Kelvin-Voigt, arm.viscosity); t_vent (from the
+        # diagnostics, every 0.02 s) is at or after the vent. About 20 steps per wall second without a controller.
+        probe.wait(lambda: probe.sim_time() > t_vent + 0.15, 60.0, "0.15 s of sim time after the vent")
+        poses = [(stamp_to_s(m.header.stamp), m.pose.position) for m in probe.get("tip_pose")]
+        hold_z = [p.z for t, p in poses if t_kill <= t <= t_vent - 0.02]
+        late = [p for t, p in poses if t_vent + 0.1 <= t <= t_vent + 0.15]
+        assert hold_z and len(late) > 20, (len(hold_z), len(late))
+        hold_err = max(abs(z - 0.18) for z in hold_z)
+        home_err = max(abs(p.z - Z_HOME) for p in late)
+        radial = max(math.hypot(p.x, p.y) for p in late)
+        print(f"vent physics: held |z - 0.18| <= {hold_err * 1e3:.3f} mm; 0.1-0.15 s after the vent |z - z_home| <= "
+              f"{home_err * 1e3:.3f} mm, off-axis <= {radial * 1e3:.3f} mm")
+        assert hold_err < 1e-3  # holding: the tip stays at the set-point
+        assert home_err < 0.5e-3 and radial < 0.5e-3  # vented: back home, on the axis
         ctl2 = NodeProc("controller", ros_domain, tmp_path, ctl_args)
         probe.wait(lambda: probe.diagnostics().get("command_state") == "ok", 60.0, "control resumed")
         t_resume = probe.sim_time()
