@@ -7,10 +7,12 @@ the ``rosbags`` library (an independent MCAP/CDR implementation) and by this pac
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -38,13 +40,18 @@ from softarm_ros.nodes.common import message_class, qos_profile
 
 keys, rate, duration = sys.argv[1].split(","), float(sys.argv[2]), float(sys.argv[3])
 linger = float(sys.argv[4]) if len(sys.argv) > 4 else 0.5
+# BAG_TEST_QOS: {"key": {"reliability": ..., "durability": ..., "depth": ...}} offered instead of the contract's
+import dataclasses
+overrides = json.loads(os.environ.get("BAG_TEST_QOS", "{}"))
+qos = {k: qos_profile(dataclasses.replace(contract.topic(k).qos, **overrides.get(k, {}))) for k in keys}
 rclpy.init()
 node = rclpy.create_node("bag_test_pub")
 node.declare_parameter("answer", 42)
 ex = SingleThreadedExecutor(); ex.add_node(node)
 threading.Thread(target=ex.spin, daemon=True).start()   # parameter services answer the recorder
 pubs = [(k, contract.topic(k), node.create_publisher(message_class(contract.topic(k).type), contract.topic(k).name,
-                                                       qos_profile(contract.topic(k).qos))) for k in keys]
+                                                       qos[k])) for k in keys]
+print("created", flush=True)
 deadline = time.monotonic() + 30
 while any(p.get_subscription_count() < 1 for _, _, p in pubs) and time.monotonic() < deadline:
     time.sleep(0.01)
@@ -143,12 +150,12 @@ def _start_recorder(out: Path, env: dict[str, str], *args: str) -> subprocess.Po
 
 
 def _publish(tmp_path: Path, env: dict[str, str], keys: list[str], rate: float, duration: float,
-             linger: float = 0.5) -> subprocess.Popen:
+             linger: float = 0.5, qos: dict[str, dict] | None = None) -> subprocess.Popen:
     script = tmp_path / "publisher.py"
     script.write_text(PUBLISHER)
     proc = subprocess.Popen([sys.executable, str(script), ",".join(keys), str(rate), str(duration), str(linger)],
-                            env=dict(env, BAG_TEST_PRIORITY="20"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            env=dict(env, BAG_TEST_PRIORITY="20", BAG_TEST_QOS=json.dumps(qos or {})),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _STARTED.append(proc)
     return proc
 
@@ -200,10 +207,50 @@ def test_recording_of_publishers_is_read_by_rosbags(tmp_path, ros_domain):
         assert yaml.safe_load(params["parameters"])["/bag_test_pub"]["ros__parameters"]["answer"] == 42
         run_meta = r.metadata_dict("softarm")
         assert run_meta["package"] == "softarm_ros" and int(run_meta["start_time_ns"]) > 0
+        # what the publisher offered, through the graph (history/depth are not in DDS discovery; see
+        # test_offered_qos_is_the_publishers_not_the_contracts for an offer that differs from the contract)
         qos = r.topics[contract.topic("backbone").name].offered_qos[0]
-        assert (qos.reliability, qos.depth) == ("reliable", contract.topic("backbone").qos.depth)
+        assert (qos.reliability, qos.durability) == ("reliable", "volatile")
         for m in r.messages([contract.topic("tip_pose").name]):
             assert 0 <= m.log_time - m.publish_time < 5e9  # receive after send, both in ns
+
+
+def _offered(path: Path) -> dict[str, list]:
+    """The ``offered_qos_profiles`` of each topic of a file, as the ``rosbags`` library reads them."""
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:
+        return {c.topic: list(c.ext.offered_qos_profiles) for c in reader.connections}
+
+
+def test_offered_qos_is_the_publishers_not_the_contracts(tmp_path, ros_domain):
+    """A publisher that offers another QoS than the contract's, up before the recorders: the files say what it offers.
+
+    Two recorders: one takes the contract topic tip_pose by name (subscribed at start with the contract's
+    QoS, the publisher offering reliable + transient_local, which that subscription matches), the other
+    takes tip_twist by --regex (the publisher offering best_effort + volatile). The graph API gives no
+    history or depth (rosbag2 has the same limit), so only reliability and durability are compared.
+    """
+    pose, twist = contract.topic("tip_pose"), contract.topic("tip_twist")
+    assert (pose.qos.durability, twist.qos.reliability) == ("volatile", "reliable")  # so both offers differ
+    pub = _publish(tmp_path, ros_domain, ["tip_pose", "tip_twist"], 100.0, 1.0, linger=1.0,
+                   qos={"tip_pose": {"durability": "transient_local"}, "tip_twist": {"reliability": "best_effort"}})
+    assert pub.stdout.readline().strip() == "created"  # the publishers exist before either recorder starts
+    named, by_regex = tmp_path / "named.mcap", tmp_path / "regex.mcap"
+    recs = [_start_recorder(named, ros_domain, "tip_pose"),
+            _start_recorder(by_regex, ros_domain, "--regex", f"^{twist.name}$")]
+    published = _result(pub, 60)["counts"]
+    for rec in recs:
+        log = _stop(rec)
+        assert rec.returncode == 0, log
+    for path, t, want in ((named, pose, ("RELIABLE", "TRANSIENT_LOCAL")),
+                          (by_regex, twist, ("BEST_EFFORT", "VOLATILE"))):
+        offered = _offered(path)
+        assert list(offered) == [t.name], offered
+        (q,) = offered[t.name]  # one publisher, one profile
+        print(f"{path.name}: {t.name} offered {q.reliability.name}, {q.durability.name}, {q.history.name}, "
+              f"depth {q.depth}")
+        assert (q.reliability.name, q.durability.name) == want
+        counts, _, _ = _rosbags_counts(path)
+        assert 0 < counts[t.name] <= published[t.name]  # and the messages were recorded with it
 
 
 def test_six_topics_at_1khz_for_10s_drop_nothing(tmp_path, ros_domain):
@@ -268,32 +315,75 @@ def test_full_disk_stops_the_recorder_with_an_error(ros_domain):
     assert "disk full" in done.stdout + done.stderr
 
 
-@pytest.mark.skipif(not Path(recorder.__file__).with_name("simulator.py").exists(), reason="no simulator node yet")
+def _stamp_ns(msg) -> int | None:
+    """The sim time a recorded message carries (header stamp, /clock), None for an unstamped one."""
+    stamp = msg.header.stamp if hasattr(msg, "header") else msg.clock if hasattr(msg, "clock") else None
+    return None if stamp is None else stamp.sec * 10**9 + stamp.nanosec
+
+
 def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
+    """Issue 5 acceptance 1: every topic's type, every message decoded, counts equal to what was published.
+
+    What was published is known in a lockstep run of T = 1 s at dt = 1 ms (N = 1000 steps): the simulator
+    publishes each state S_k, k = 1..N, exactly once (tip pose/twist/wrench, disturbance; the backbone when
+    k is a multiple of 10; /diagnostics when k is a multiple of 100, and a final one at N); S_0 is sent
+    until the controller answers it (how often is not known, so stamp 0 is only required to be there).
+    The trajectory publishes one set-point per /clock tick; the controller one command and one state per
+    state it answers, and says how many at the end ("answered N states", in bringup's forwarded log).
+    """
     out = tmp_path / "bringup.mcap"
     scenario = repo / "config" / "scenarios" / "setpoint.yaml"
-    done = subprocess.run([SOFTARM, "bringup", str(scenario), "--record", str(out), "--duration", "1.0",
-                           "--mode", "lockstep"], env=ros_domain, capture_output=True, text=True, timeout=120)
+    duration, dt = 1.0, 1e-3
+    n_steps = round(duration / dt)
+    done = subprocess.run([SOFTARM, "bringup", str(scenario), "--record", str(out), "--duration", str(duration),
+                           "--mode", "lockstep"], env=ros_domain, capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    answered = [int(m) for m in re.findall(r"\[controller\].*answered (\d+) states", done.stdout)]
+    assert answered, done.stdout[-2000:]
     with BagReader(out) as r:
         assert r.complete
         ours = {t.name: (t.type, t.count) for t in r.topics.values()}
         stats = r.metadata_dict("softarm_recorder")
-        assert r.metadata_dict("softarm")["scenario"] == scenario.read_text()  # the run's context is in the file
-        counts = {n: c for n, (_, c) in ours.items()}
-    # what the recorder received it wrote, and the publishers' sequence numbers show no message lost on the way
+        run_meta = r.metadata_dict("softarm")
+    assert run_meta["scenario"] == scenario.read_text()  # the run's context is in the file
+    assert "--priority 20" in run_meta["command_line"]  # bringup --record runs the recorder at SCHED_FIFO 20
     assert int(stats["written"]) == int(stats["received"]) and int(stats["lost_by_sequence"]) == 0
-    rb_counts, rb_types, _ = _rosbags_counts(out)
-    assert rb_counts == {n: c for n, c in counts.items() if c}
-    for name, type_ in rb_types.items():
-        assert type_ == ours[name][0]
-    tip = contract.topic("tip_pose").name
-    assert rb_counts.get(tip, 0) > 100  # the simulator published at 1 kHz into the recording
-    stamps = []
+    # read everything back with rosbags (independent): types, every message decoded, stamps per topic
+    stamps: dict[str, Counter] = {}
+    counts: dict[str, int] = {}
+    answered_t: Counter = Counter()
     with AnyReader([out], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:
+        rb_types = {c.topic: c.msgtype for c in reader.connections}
         for conn, _ts, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)  # every message decodes
-            if conn.topic == tip:
-                stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
-    steps = sorted({round((s - min(stamps)) / 1e6) for s in stamps})  # sim time in solver steps of 1 ms
-    assert steps == list(range(len(steps)))  # a pose for every step from the first one recorded: none dropped
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+            ns = _stamp_ns(msg)
+            if ns is not None:
+                stamps.setdefault(conn.topic, Counter())[round(ns / 1e6)] += 1  # in steps of 1 ms
+            if conn.topic == contract.topic("controller_state").name:
+                labels = [d.label for d in msg.layout.dim]
+                answered_t[round(msg.data[labels.index("t")] / dt)] += 1
+    assert {n: (rb_types[n], counts[n]) for n in counts} == {n: v for n, v in ours.items() if v[1]}
+    name = {k: contract.topic(k).name for k in contract.topics()}
+
+    def after_start(topic: str) -> list[int]:
+        return sorted(k for k, c in stamps[topic].items() if k > 0 for _ in range(c))
+
+    every = list(range(1, n_steps + 1))
+    for key in ("tip_pose", "tip_twist", "tip_wrench", "disturbance"):
+        assert stamps[name[key]][0] >= 1, key  # S_0, sent one or more times
+        assert after_start(name[key]) == every, key  # S_1..S_N, each exactly once
+    assert stamps[name["backbone"]][0] >= 1
+    assert after_start(name["backbone"]) == list(range(10, n_steps + 1, 10))
+    assert after_start(name["diagnostics"]) == [*range(100, n_steps + 1, 100), n_steps]  # + the final one
+    # /clock ticks again when a step waits > 0.2 s for its command: one set-point per tick, each step ticked
+    # (at t = 0 the trajectory also publishes on its own timer, before the first tick: count unknown)
+    assert set(stamps[name["clock"]]) == {0, *every}
+    assert stamps[name["setpoint"]][0] >= 1
+    assert after_start(name["setpoint"]) == after_start(name["clock"])
+    # the controller answered S_0..S_N once each, and every command it says it published is in the file
+    assert answered[-1] == n_steps + 1
+    assert counts[name["pressure_cmd"]] == counts[name["controller_state"]] == answered[-1]
+    assert answered_t == Counter(range(n_steps + 1))
+    print("acceptance 1: " + ", ".join(f"{t} {c}" for t, c in sorted(counts.items()))
+          + f"; controller answered {answered[-1]}")
