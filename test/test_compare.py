@@ -157,6 +157,13 @@ def test_missing_topics_are_one_line_errors(tmp_path):
         assert "Traceback" not in proc.stderr
 
 
+def _rosbags_values(bag: Path, key: str) -> list:
+    """A Float64MultiArray topic's data in order, read by rosbags."""
+    with AnyReader([bag]) as reader:
+        cons = [c for c in reader.connections if c.topic == contract.topic(key).name]
+        return [list(reader.deserialize(raw, c.msgtype).data) for c, _, raw in reader.messages(connections=cons)]
+
+
 def test_graph_recording_agrees(tmp_path, ros_domain):
     """A lockstep graph run recorded by the recorder: commands are matched to states by DDS publish time."""
     from softarm_ros.cli.bringup import run_graph
@@ -173,6 +180,14 @@ def test_graph_recording_agrees(tmp_path, ros_domain):
     assert report["poses"] == len(tip) == 501 and np.ptp(tip[:, 2]) > 5e-3
     assert report["parameters"] == "metadata parameters:/simulator"
     assert report["rms_m"] < 1e-6 and report["max_m"] < 1e-6
+    # softarm plot reads the same recording on one time base: the commands (no header, logged at wall time) land
+    # on the sim-time grid of the poses through the recorded /clock
+    from softarm_ros.cli.plot import load_run
+
+    data = load_run(bag)
+    cmd = _rosbags_values(bag, "pressure_cmd")
+    assert np.ptp(data["p1_cmd"]) > 1e3  # the pressures move on the set-point step
+    assert abs(data["p1_cmd"][-1] - cmd[-1][0]) < 1.0 and abs(data["p1_cmd"][0] - cmd[0][0]) < 1.0
 
 
 def test_a_one_step_shift_of_the_commands_is_detected(tmp_path):

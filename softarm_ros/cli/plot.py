@@ -56,14 +56,22 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
     from ..bag import messages as msgs
 
     names = {k: contract.topic(k).name for k in ("tip_pose", "setpoint", "pressure_cmd", "disturbance",
-                                                  "controller_state")}
+                                                  "controller_state", "clock")}
     series: dict[str, list[list[float]]] = {k: [] for k in names}
+    headerless: set[str] = set()  # series timed by log time (Float64MultiArray has no header)
     with BagReader(path) as reader:
         by_name = {v: k for k, v in names.items()}
         for message, data in reader.decoded(topics=list(names.values())):
             key = by_name[message.topic]
-            t = msgs.stamp_ns(data) * 1e-9 if "header" in data else message.log_time * 1e-9
-            if key == "tip_pose":
+            if "header" in data:
+                t = msgs.stamp_ns(data) * 1e-9
+            else:
+                t = message.log_time * 1e-9
+                headerless.add(key)
+            if key == "clock":
+                c = data["clock"]
+                series[key].append([t, c["sec"] + c["nanosec"] * 1e-9])
+            elif key == "tip_pose":
                 p, q = data["pose"]["position"], data["pose"]["orientation"]
                 series[key].append([t, p["x"], p["y"], p["z"], q["x"], q["y"]])
             elif key == "setpoint":
@@ -80,6 +88,14 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
                 series[key].append([t, values.get("e1_z", math.nan)])
     if not series["tip_pose"]:
         raise SoftarmError(f"{path}: no {names['tip_pose']} messages to plot")
+    clock = np.asarray(series.pop("clock"))
+    if len(clock):
+        # A graph recording logs at wall time while the stamps are sim time: the recorded /clock maps one onto the
+        # other (a one-process run logs at sim time, where this is the identity).
+        clock = clock[np.argsort(clock[:, 0], kind="stable")]
+        for key in headerless - {"clock"}:
+            for row in series[key]:
+                row[0] = float(np.interp(row[0], clock[:, 0], clock[:, 1]))
     pose = np.asarray(series["tip_pose"])
     out = {"t": pose[:, 0], "tip_x": pose[:, 1], "tip_y": pose[:, 2], "tip_z": pose[:, 3],
            "tilt_deg": _tilt_deg(pose[:, 4], pose[:, 5])}
