@@ -131,10 +131,9 @@ def load_run(path: str | Path) -> dict[str, np.ndarray]:
 
 def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> Path:
     """Draw the panels of a run and save the figure; return its path."""
-    import matplotlib
+    from ..figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     t = data["t"]
     pressures = [data.get(f"p{i}_cmd", data.get(f"p{i}")) for i in (1, 2, 3)]
@@ -174,16 +173,7 @@ def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> P
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(title)
     fig.tight_layout()
-    out = Path(out)
-    try:
-        fig.savefig(out, dpi=110)
-    except OSError as exc:
-        raise SoftarmError(f"--out {out}: cannot write ({exc.strerror})") from None
-    except ValueError as exc:
-        raise SoftarmError(f"--out {out}: {exc}") from None
-    finally:
-        plt.close(fig)
-    return out
+    return save_figure(fig, out, "--out")
 
 
 def run(args: argparse.Namespace) -> int:

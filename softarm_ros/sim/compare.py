@@ -358,10 +358,9 @@ def compare(path: str | Path, input_topic: str = "auto", sets: Sequence[str] = (
 
 def plot_comparison(result: CompareResult, out: str | Path, title: str = "") -> Path:
     """Draw recorded and simulated tip x, y, z and the error norm; save the figure; return its path."""
-    import matplotlib
+    from ..figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     t, rec, sim = result.t, result.recorded, result.simulated
     err = np.linalg.norm(result.error, axis=1)
@@ -385,13 +384,4 @@ def plot_comparison(result: CompareResult, out: str | Path, title: str = "") -> 
     ax.set_xlabel("t (s)")
     fig.suptitle(title or result.inputs.path.name)
     fig.tight_layout()
-    out = Path(out)
-    try:
-        fig.savefig(out, dpi=110)
-    except OSError as exc:
-        raise CompareError(f"--plot {out}: cannot write ({exc.strerror})") from None
-    except ValueError as exc:
-        raise CompareError(f"--plot {out}: {exc}") from None
-    finally:
-        plt.close(fig)
-    return out
+    return save_figure(fig, out, "--plot", CompareError)
