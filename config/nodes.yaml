@@ -16,9 +16,11 @@
       wait_for_command: true    # hold S_0 until the first command arrives (the controller is up), then start
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the simulator topics it takes before the start
       scenario: ""              # scenario file: its disturbance schedule is applied (topic adds to it)
+      priority: 0               # SCHED_FIFO priority where permitted (realtime/lockstep mode); 0 = normal scheduling
     controller_node:
       sync: latest              # latest | exact (lockstep: wait for the set-point of the state's time)
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the commands before the first one
+      priority: 0               # SCHED_FIFO priority where permitted; 0 = normal scheduling
     trajectory_node:
       scenario: ""              # scenario file whose trajectory section is published
       section: ""               # inline YAML trajectory section when no scenario is given; empty: hold home

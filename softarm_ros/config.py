@@ -354,3 +354,12 @@ SPECS.update(
         "bridge.modbus.scale": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa/count", doc="register scaling"),
     }
 )
+SPECS.update(
+    {
+        # --- real-time scheduling of the 1 kHz loop's nodes (issue 4, acceptance 7; README "Speed") ---
+        "simulator.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the simulator in realtime "
+                                   "and lockstep mode where permitted (0: normal scheduling; not in fast mode)"),
+        "controller_node.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the controller where "
+                                         "permitted (0: normal scheduling)"),
+    }
+)

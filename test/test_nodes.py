@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from rosgraph_helpers import NodeProc, Probe, all_finite, children_of, cmdline, write_scenario
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -159,3 +160,38 @@ def test_killing_the_simulator_stops_bringup_and_reports(tmp_path, ros_domain):
     assert not [p for p in others if p in children_of(bringup.pid)]
     for pid in others:
         assert not cmdline(pid), f"process {pid} still running"
+
+
+def _policies(pid: int) -> set[tuple[int, int]]:
+    """(policy, priority) of every thread of ``pid`` and of its children (the launcher may exec or fork)."""
+    out = set()
+    for p in [pid, *children_of(pid)]:
+        try:
+            tids = os.listdir(f"/proc/{p}/task")
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                out.add((os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority))
+            except OSError:
+                continue
+    return out
+
+
+def test_priority_puts_every_thread_of_the_loop_nodes_at_sched_fifo(tmp_path, ros_domain):
+    if os.geteuid() != 0:
+        pytest.skip("SCHED_FIFO needs root (CAP_SYS_NICE) here")
+    sim = NodeProc("simulator", ros_domain, tmp_path, ["-p", "simulator.priority:=7"])
+    ctrl = NodeProc("controller", ros_domain, tmp_path, ["-p", "controller_node.priority:=7"])
+    plain = NodeProc("controller", ros_domain, tmp_path, ["-r", "__node:=controller_plain"])
+    try:
+        for node in (sim, ctrl):
+            assert node.wait_log("SCHED_FIFO priority 7", 60.0), node.text()
+        assert plain.wait_log("gains", 60.0), plain.text()
+        # the kernel's view (sched_getscheduler), not the node's log: every thread, the DDS ones too
+        assert _policies(sim.proc.pid) == {(os.SCHED_FIFO, 7)}
+        assert _policies(ctrl.proc.pid) == {(os.SCHED_FIFO, 7)}
+        assert _policies(plain.proc.pid) == {(os.SCHED_OTHER, 0)}  # the default (0) changes nothing
+    finally:
+        for node in (sim, ctrl, plain):
+            node.stop()

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..config import defaults, load_parameters, validate
+from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
 from ..paths import config_path
 
@@ -30,6 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which benchmark (repeatable; default: all: arm, cantilever, recorder, graph)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per solver case; the median run is reported")
+    parser.add_argument("--graph-duration", type=float, default=60.0, metavar="S",
+                        help="sim seconds of the graph case (default 60)")
+    parser.add_argument("--graph-priority", type=int, default=20, metavar="P",
+                        help="SCHED_FIFO priority of the graph's simulator and controller where permitted "
+                             "(1-99; 0: normal scheduling; default 20)")
 
 
 def baseline_seconds(repeat: int = 5) -> float:
@@ -113,6 +119,10 @@ def _optional(module: str, func: str, **kwargs: Any) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the chosen cases and print JSON."""
+    if not 0 <= args.graph_priority <= 99:
+        raise ConfigError(f"--graph-priority must be in 0..99 (0: normal scheduling), got {args.graph_priority}")
+    if not args.graph_duration > 0:
+        raise ConfigError(f"--graph-duration must be > 0 s, got {args.graph_duration}")
     cases = args.case or list(CASES)  # the graph case runs 60 s of the real-time graph (issue 4, acceptance 7)
     if "all" in cases:
         cases = list(CASES)
@@ -128,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
         elif case == "recorder":
             result["recorder"] = _optional("softarm_ros.bag.bench", "recorder_throughput")
         elif case == "graph":
-            result["graph"] = _optional("softarm_ros.nodes.bench", "graph_realtime")
+            result["graph"] = _optional("softarm_ros.nodes.bench", "graph_realtime", duration=args.graph_duration,
+                                        priority=args.graph_priority)
         print(f"bench: {case} done", file=sys.stderr)
     print(json.dumps(result, indent=2))
     return 0

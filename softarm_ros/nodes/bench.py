@@ -45,8 +45,16 @@ trajectory: {{type: setpoints, start: home, t0: 0.5, blend: 0.3, points: [{{z: 0
 """
 
 
-def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
-    """Run the real-time graph for ``duration`` sim seconds; return RTF, late share and latency."""
+# SCHED_FIFO priority of the simulator and the controller (the 1 kHz loop) in the benchmark: at normal scheduling
+# their wake-up delays on 2 shared cores leave about a third of the periods unanswered (README "Speed").
+PRIORITY = 20
+
+
+def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str, Any]:
+    """Run the real-time graph for ``duration`` sim seconds; return RTF, late share and latency.
+
+    ``priority``: ``simulator.priority`` and ``controller_node.priority`` (SCHED_FIFO where permitted; 0: normal).
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -114,7 +122,9 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
         path.write_text(SCENARIO.format(duration=duration, hold=duration + 10.0), encoding="utf-8")
         t0 = time.monotonic()
         result = run_graph(path, mode="realtime", echo=None, env=env,
-                           extra_args={"simulator": ["-p", "simulator.wait_for_subscriber:=bench_probe"]})
+                           extra_args={"simulator": ["-p", "simulator.wait_for_subscriber:=bench_probe",
+                                                       "-p", f"simulator.priority:={int(priority)}"],
+                                         "controller": ["-p", f"controller_node.priority:={int(priority)}"]})
         wall = time.monotonic() - t0
     time.sleep(0.5)
     stop.set()
@@ -163,6 +173,7 @@ def graph_realtime(duration: float = 60.0) -> dict[str, Any]:
     return {
         "status": result.status,
         "duration_sim_s": duration,
+        "priority": int(priority),
         "wall_s": round(wall, 2),
         "real_time_factor": num("real_time_factor"),
         "control_periods": len(stamps),
@@ -185,4 +196,5 @@ if __name__ == "__main__":
     import json
     import sys
 
-    print(json.dumps(graph_realtime(float(sys.argv[1]) if len(sys.argv) > 1 else 60.0), indent=2))
+    print(json.dumps(graph_realtime(float(sys.argv[1]) if len(sys.argv) > 1 else 60.0,
+                                    int(sys.argv[2]) if len(sys.argv) > 2 else PRIORITY), indent=2))

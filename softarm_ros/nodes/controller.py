@@ -31,7 +31,7 @@ from .messages import decode_topic, pack_labelled, unpack_setpoint, unpack_stamp
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]
 ARM_KEYS = [k for k in config.SPECS if k.startswith("arm.")] + ["solver.dt"]
-READ_ONLY = ARM_KEYS + ["controller_node.sync"]
+READ_ONLY = ARM_KEYS + ["controller_node.sync", "controller_node.priority"]
 TIP_KEYS = ("tip_pose", "tip_twist", "tip_wrench")
 TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields after the header
 
@@ -79,6 +79,7 @@ class ControllerNode(Node):
             self._inputs[key] = common.create_subscription(self, key, lambda data, key=key: self._on_input(key, data),
                                                            raw=True)
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
+        common.raise_priority(self, int(self.params["controller_node.priority"]))
         s = self.controller.settings
         self.get_logger().info(f"gains c1={s.c1:g} c2={s.c2:g} c3={s.c3:g} k1={s.k1:g} k2={s.k2:g} phi={s.phi:g}, "
                                f"allocation {s.allocation}, n_L from {s.force_source}, sync {self.sync}")

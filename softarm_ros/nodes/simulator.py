@@ -43,7 +43,7 @@ from .messages import decode_topic, encode_topic, pack_clock, pack_stamped, stat
 NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
 # Changing these at run time would need a new engine or a new loop: refused (read-only).
-READ_ONLY = ARM_KEYS + ["simulator.mode", "simulator.input"]
+READ_ONLY = ARM_KEYS + ["simulator.mode", "simulator.input", "simulator.priority"]
 
 
 def check_command(data: Any, max_pressure: float) -> tuple[np.ndarray | None, str]:
@@ -121,7 +121,12 @@ class SimulatorNode(Node):
             f"{'scenario pressure schedule' if self.open_loop else source}, duration {p['simulator.duration']:g} s"
             + ("" if self.started else "; waiting for the first command")
         )
+        if p["simulator.priority"] and self.mode == "fast":
+            self.get_logger().warning("simulator.priority is ignored in fast mode (it steps without pause)")
+        elif p["simulator.priority"]:
+            common.raise_priority(self, int(p["simulator.priority"]))
         self._publish_state(res)
+        self._align = False  # realtime: the next tick sets the wall clock's origin (see _on_realtime_tick)
         if self.mode == "realtime":
             self.create_timer(self.dt / p["simulator.rate_factor"], self._on_realtime_tick)
         elif self.mode == "fast" or self.open_loop is not None:
@@ -168,6 +173,7 @@ class SimulatorNode(Node):
         self.started = True
         self.wall_start = time.monotonic()
         self._k0 = self.k
+        self._align = self.mode == "realtime"
         self.get_logger().info("first command received: clock started")
 
     # ------------------------------------------------------------------ inputs
@@ -278,8 +284,16 @@ class SimulatorNode(Node):
     def _on_realtime_tick(self) -> None:
         if not self.started or self._finished:
             return
+        now = time.monotonic()
+        if self._align:
+            # The wall clock starts at a tick, so the ticks fall on the steps' due times (plus their jitter), and
+            # a step is due at the tick nearest its time: a tick a little early or late then takes one step, not
+            # none and two at the next tick (back-to-back states, of which the controller answers the newest).
+            self._align = False
+            self.wall_start, self._k0 = now, self.k
+            return
         rate = float(self.params["simulator.rate_factor"])
-        due = self._k0 + int((time.monotonic() - self.wall_start) * rate / self.dt + 1e-9)
+        due = self._k0 + int((now - self.wall_start) * rate / self.dt + 0.5)
         behind = due - self.k
         if behind > 0:
             self._advance(min(behind, 5))  # catch up a little; a persistent lag shows as RTF < 1
