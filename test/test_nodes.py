@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from rosgraph_helpers import NodeProc, Probe, all_finite, children_of, cmdline, write_scenario
@@ -195,3 +196,19 @@ def test_priority_puts_every_thread_of_the_loop_nodes_at_sched_fifo(tmp_path, ro
     finally:
         for node in (sim, ctrl, plain):
             node.stop()
+
+
+def test_bringup_runs_the_realtime_loop_at_fifo_unless_told_otherwise(repo):
+    from softarm_ros.cli.bringup import node_parameters, with_loop_priority
+
+    scenario = repo / "config" / "scenarios" / "setpoint.yaml"
+    rt = with_loop_priority(node_parameters(scenario, mode="realtime"), "realtime", 20)
+    assert rt["simulator"]["simulator.priority"] == 20 and rt["controller"]["controller_node.priority"] == 20
+    assert "trajectory_node.priority" not in rt["trajectory"]  # at FIFO it made the loop worse (README)
+    lock = with_loop_priority(node_parameters(scenario, mode="lockstep"), "lockstep", 20)
+    assert "simulator.priority" not in lock["simulator"]  # lockstep does not wait on the wall clock
+    own = with_loop_priority(node_parameters(scenario, mode="realtime", sets=["simulator.priority=3"]), "realtime", 20)
+    assert own["simulator"]["simulator.priority"] == 3  # a --set wins
+    bad = subprocess.run([str(Path(sys.executable).with_name("softarm")), "bringup", str(scenario),
+                          "--loop-priority", "120"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--loop-priority" in bad.stderr and "0..99" in bad.stderr

@@ -31,12 +31,13 @@ import yaml
 from ..errors import ConfigError, SoftarmError
 from ..rosenv import local_ros_env
 
-__all__ = ["GraphResult", "NodeProcess", "add_arguments", "node_parameters", "run", "run_graph"]
+__all__ = ["GraphResult", "NodeProcess", "add_arguments", "node_parameters", "run", "run_graph", "with_loop_priority"]
 
 NODES = ("simulator", "controller", "trajectory")
 # SCHED_FIFO priority of the recorder under ``--record``: on a loaded machine a recorder at normal priority can be
 # starved of CPU at 1 kHz on every topic. Where SCHED_FIFO is refused the recorder says so and runs normally.
 RECORD_PRIORITY = 20
+LOOP_PRIORITY = 20  # realtime mode: the simulator and the controller (README, Speed)
 _PR_SET_PDEATHSIG = 1
 
 
@@ -47,6 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record-priority", type=int, default=RECORD_PRIORITY, metavar="P",
                         help=f"SCHED_FIFO priority of the recorder where permitted (1-99, 0: normal scheduling; "
                              f"default {RECORD_PRIORITY})")
+    parser.add_argument("--loop-priority", type=int, default=LOOP_PRIORITY, metavar="P",
+                        help="realtime mode: SCHED_FIFO priority of the simulator and the controller where permitted "
+                             f"(simulator.priority, controller_node.priority; 0: normal scheduling; default "
+                             f"{LOOP_PRIORITY}; the README's Speed section says why)")
     parser.add_argument("--duration", type=float, metavar="S", help="sim time to run (default: the scenario's)")
     parser.add_argument("--mode", choices=("realtime", "fast", "lockstep"), default="realtime",
                         help="simulator pacing (default realtime)")
@@ -236,13 +241,22 @@ class _Stop(Exception):
     pass
 
 
+def with_loop_priority(params: dict[str, dict[str, Any]], mode: str, priority: int) -> dict[str, dict[str, Any]]:
+    """In realtime mode, run the simulator and the controller at SCHED_FIFO ``priority`` (0: leave them); a
+    ``--set`` of either parameter wins. Lockstep and fast mode do not wait on the wall clock: left alone."""
+    if mode == "realtime" and priority:
+        params["simulator"].setdefault("simulator.priority", int(priority))
+        params["controller"].setdefault("controller_node.priority", int(priority))
+    return params
+
+
 def run_graph(scenario: str | Path, record: str | Path | None = None, duration: float | None = None,
               mode: str = "realtime", rate_factor: float = 1.0, sets: Sequence[str] = (), log_lines: int = 20,
               echo: Callable[[str], None] | None = print, env: Mapping[str, str] | None = None,
               extra_args: Mapping[str, Sequence[str]] | None = None,
-              record_priority: int = RECORD_PRIORITY) -> GraphResult:
+              record_priority: int = RECORD_PRIORITY, loop_priority: int = 0) -> GraphResult:
     """Run the graph of a scenario to its end; return how it ended (see module docstring)."""
-    params = node_parameters(scenario, duration, mode, rate_factor, sets)
+    params = with_loop_priority(node_parameters(scenario, duration, mode, rate_factor, sets), mode, loop_priority)
     if record is not None:
         from ..nodes.recorder import NODE_NAME
 
@@ -324,12 +338,13 @@ def _fail(procs: dict[str, NodeProcess], name: str, reason: str, log_lines: int,
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``softarm bringup``."""
-    if not 0 <= args.record_priority <= 99:
-        raise ConfigError(f"--record-priority must be in 0..99 (0: normal scheduling), got {args.record_priority}")
+    for option, value in (("--record-priority", args.record_priority), ("--loop-priority", args.loop_priority)):
+        if not 0 <= value <= 99:
+            raise ConfigError(f"{option} must be in 0..99 (0: normal scheduling), got {value}")
     local_ros_env()
     result = run_graph(args.scenario, record=args.record, duration=args.duration, mode=args.mode,
                        rate_factor=args.rate_factor, sets=args.set, log_lines=args.log_lines,
-                       record_priority=args.record_priority)
+                       record_priority=args.record_priority, loop_priority=args.loop_priority)
     if result.status == 0:
         print(f"bringup: done ({result.reason}) in {result.wall_time:.1f} s wall"
               + (f"; recording in {args.record}" if args.record else ""))
