@@ -93,13 +93,18 @@ def emulator(tmp_path: Path, *args: str, name: str = "regulators", log: Path | N
         assert where, f"emulator did not start: {proc.stderr.read() if proc.poll() is not None else ''}"
         yield Emulator(proc, where, log)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_process(proc, signal.SIGTERM, 5.0)
+
+
+def stop_process(proc: subprocess.Popen, sig: int, timeout: float) -> None:
+    """Send ``sig`` to a process still running, wait up to ``timeout`` s, then kill it."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 @contextmanager
@@ -115,13 +120,7 @@ def bridge_node(env: dict[str, str], params: dict[str, Any], log_file: Path,
         try:
             yield proc
         finally:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            stop_process(proc, signal.SIGINT, 10.0)
 
 
 class Feeder:
