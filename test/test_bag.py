@@ -162,7 +162,7 @@ def test_written_file_is_read_by_rosbags(tmp_path, compression):
         assert ours.profile == "ros2"
         assert {t.schema_encoding for t in ours.topics.values()} == {"ros2msg"}
         assert {t.serialization_format for t in ours.topics.values()} == {"cdr"}
-        assert ours.topics["/clock"].type_hash == get_typestore(Stores.ROS2_KILTED).hash_rihs01(
+        assert ours.topics[contract.topic("clock").name].type_hash == get_typestore(Stores.ROS2_KILTED).hash_rihs01(
             "rosgraph_msgs/msg/Clock")
         first = ours._channels[1]
         spec = next(t for t in contract.topics().values() if t.name == first.topic).qos
@@ -177,14 +177,14 @@ def test_reader_reads_a_rosbags_written_bag(tmp_path):
     Time = store.types["builtin_interfaces/msg/Time"]
     P, Q, Po = (store.types[f"geometry_msgs/msg/{n}"] for n in ("Point", "Quaternion", "Pose"))
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        conn = w.add_connection("/softarm/tip_pose", "geometry_msgs/msg/PoseStamped", typestore=store)
+        conn = w.add_connection(contract.topic("tip_pose").name, "geometry_msgs/msg/PoseStamped", typestore=store)
         for i in range(20):
             m = Pose(Header(Time(i, 5), "softarm_base"), Po(P(i * 0.5, 0.0, 0.0), Q(0.0, 0.0, 0.0, 1.0)))
             w.write(conn, 10**9 * (i + 1), store.serialize_cdr(m, conn.msgtype))
     (file,) = bag.glob("*.mcap")
     with BagReader(file) as r:
         assert r.complete and r.message_count == 20
-        assert r.topics["/softarm/tip_pose"].type == "geometry_msgs/msg/PoseStamped"
+        assert r.topics[contract.topic("tip_pose").name].type == "geometry_msgs/msg/PoseStamped"
         xs = [d["pose"]["position"]["x"] for _, d in r.decoded()]
         assert xs == [i * 0.5 for i in range(20)]
         assert r.duration_ns == 19 * 10**9
@@ -239,8 +239,8 @@ def test_info_reports_duration_counts_rates_and_metadata(tmp_path):
     assert bag.complete and bag.duration_s == pytest.approx(0.1)
     by_name = {t.name: t for t in bag.topics}
     assert {n: t.count for n, t in by_name.items()} == counts
-    assert by_name["/softarm/tip_pose"].rate_hz == pytest.approx(1000.0)
-    assert by_name["/clock"].qos.startswith("best_effort, keep_last(1)")
+    assert by_name[contract.topic("tip_pose").name].rate_hz == pytest.approx(1000.0)
+    assert by_name[contract.topic("clock").name].qos.startswith("best_effort, keep_last(1)")
     assert dict(bag.metadata)["softarm"]["scenario"] == "name: test\n"
 
 def test_info_into_a_closed_pipe_exits_quietly(tmp_path):

@@ -24,8 +24,11 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from softarm_ros import contract
 from softarm_ros.bag import BagReader
 from softarm_ros.bag.timing import Pacer, ReplayOptions, replay, set_realtime_priority
+
+TIP_POSE = contract.topic("tip_pose").name
 
 PRIORITY = 20  # SCHED_FIFO priority of the replay and the subscriber in the timing tests (where permitted)
 DESCHEDULED_NS = 1_000_000  # a run-queue wait longer than this: the machine, not the replay, was late
@@ -38,7 +41,10 @@ if int(os.environ.get("REPLAY_TEST_PRIORITY", "0")):  # before rclpy starts its 
     set_realtime_priority(int(os.environ["REPLAY_TEST_PRIORITY"]))
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from softarm_ros import contract
 from softarm_ros.nodes.common import message_class
+
+CLOCK = contract.topic("clock").name
 topic, type_, n, timeout = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
 clock = len(sys.argv) > 5
 rclpy.init()
@@ -49,7 +55,7 @@ node.create_subscription(message_class(type_), topic, lambda d, i: got.append(
     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE), raw=True)
 if clock:
     from rosgraph_msgs.msg import Clock
-    node.create_subscription(Clock, "/clock", lambda m: ticks.append(m.clock.sec * 10**9 + m.clock.nanosec),
+    node.create_subscription(Clock, CLOCK, lambda m: ticks.append(m.clock.sec * 10**9 + m.clock.nanosec),
                              QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
 print("ready", flush=True)
 deadline = time.monotonic() + timeout
@@ -62,7 +68,7 @@ print(json.dumps({"got": got, "clock": ticks}), flush=True)
 '''
 
 
-def _rosbags_fixture(tmp_path: Path, intervals_s: list[float], topic: str = "/softarm/tip_pose") -> tuple[Path, list]:
+def _rosbags_fixture(tmp_path: Path, intervals_s: list[float], topic: str = TIP_POSE) -> tuple[Path, list]:
     """Write a PoseStamped bag with rosbags (rosbag2 MCAP layout, version 9); return it and the messages."""
     store = get_typestore(Stores.ROS2_KILTED)
     T = store.types
@@ -109,7 +115,7 @@ def _run_replay(tmp_path: Path, env: dict[str, str], file: Path, listen: str, n:
 def test_rosbags_bag_replays_every_message_in_order_with_remap_and_clock(tmp_path, ros_domain):
     file, sent = _rosbags_fixture(tmp_path, [0.01] * 99)
     result, _ = _run_replay(tmp_path, ros_domain, file, "/elsewhere/pose", len(sent),
-                            "--remap", "/softarm/tip_pose:=/elsewhere/pose", "--clock", "50", clock=True)
+                            "--remap", f"{TIP_POSE}:=/elsewhere/pose", "--clock", "50", clock=True)
     got = result["got"]
     assert [bytes.fromhex(h) for _, _, h in got] == [raw for _, raw in sent]  # all, in order, same bytes
     ticks = result["clock"]
@@ -121,7 +127,7 @@ def test_rosbags_bag_replays_every_message_in_order_with_remap_and_clock(tmp_pat
 def _replay_measured(tmp_path, env, file, n, rate, attempt):
     stats_file = tmp_path / f"stats_{rate}_{attempt}.json"
     env = dict(env, REPLAY_TEST_PRIORITY=str(PRIORITY))
-    result, _ = _run_replay(tmp_path, env, file, "/softarm/tip_pose", n, "--rate", str(rate),
+    result, _ = _run_replay(tmp_path, env, file, TIP_POSE, n, "--rate", str(rate),
                             "--priority", str(PRIORITY), "--stats", str(stats_file))
     return result["got"], json.loads(stats_file.read_text())
 
