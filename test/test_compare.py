@@ -145,9 +145,10 @@ def test_missing_topics_are_one_line_errors(tmp_path):
         w.write(clock.name, encode(clock.type, msgs.clock(0)), 0)
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
-    for path, args, needle in ((no_input, (), "no /softarm/pressure_cmd or /softarm/pressure_measured"),
-                               (bag, ("--input", "pressure_measured"), "no /softarm/pressure_measured"),
-                               (only_clock, (), "no /softarm/tip_pose"),
+    cmd, measured, pose = (contract.topic(k).name for k in ("pressure_cmd", "pressure_measured", "tip_pose"))
+    for path, args, needle in ((no_input, (), f"no {cmd} or {measured}"),
+                               (bag, ("--input", "pressure_measured"), f"no {measured}"),
+                               (only_clock, (), f"no {pose}"),
                                (junk, (), "not an MCAP file"),
                                (tmp_path / "absent.mcap", (), "cannot open"),
                                (bag, ("--set", "arm.youngs_modulus=-1.0"), "arm.youngs_modulus")):
