@@ -94,6 +94,9 @@ SPECS: dict[str, Spec] = {
     "solver.shooting": Spec("str", choices=("auto", "multiple"), unit="",
                             doc="auto: single shooting, multiple shooting where it fails and lambda*L > 8 or "
                                 "always beyond lambda*L = 20; multiple: always multiple shooting"),
+    "solver.startup_steps": Spec("int", 0, 1000, unit="", doc="steps after the initial condition taken in "
+                                 "sub-steps, the first an implicit-Euler one (the restart of a multistep scheme "
+                                 "after an input jump); 0: plain BDF-alpha from the rest history"),
     # --- the simulator node (softarm_ros/nodes/simulator.py, issue 4) ---
     "simulator.mode": Spec("str", choices=("realtime", "fast", "lockstep"), unit="",
                            doc="realtime (paced by the wall clock), fast (as fast as possible), lockstep "

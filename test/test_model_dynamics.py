@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from scipy.optimize import curve_fit
@@ -108,17 +110,105 @@ def test_kinematic_consistency_large_swing_number_5():
 
     Guards against the printed compatibility signs of eq. 3a/13 (w' = u_t + u x w, q' = v_t + u x q - w x v):
     with them R q and omega drift away from the time derivatives of r and R as soon as the arm rotates
-    (an independent implementation blows up on this swing).
+    (an independent implementation blows up on this swing). Bounds: MODEL-NOTES number 5 (an independent
+    implementation at N = 20). Measured: velocity 1.81 % / 0.798 %, omega 5.44 % / 2.35 % (dt = 2 / 1 ms):
+    the velocity at 1 ms is at the bound, not below it with margin (0.79-0.81 % over alpha in [-0.5, 0]).
+    Without the start-up sub-steps (solver.startup_steps = 0) it is 2.82 % / 2.05 %.
     """
     ev2, ew2, swing2 = swing(2e-3)
     ev1, ew1, _ = swing(1e-3)
     assert swing2 > 90.0  # the tip swings through about 100 mm
-    # MODEL-NOTES bounds of an independent implementation: omega 5.9 % (2 ms) and 2.9 % (1 ms)
-    assert ew2 <= 0.059 and ew1 <= 0.029
-    # velocity: measured 2.8 % and 2.1 % (the note's reference: 2.1 % and 0.8 %; see README), dominated by the
-    # first central difference after the abrupt release; it must still fall with dt
-    assert ev2 <= 0.03 and ev1 <= 0.022
+    assert ev2 <= 0.021 and ew2 <= 0.059, (ev2, ew2)
+    assert ev1 <= 0.008 and ew1 <= 0.029, (ev1, ew1)
     assert ev1 < ev2 and ew1 < ew2
+
+
+def release(dt: float, N: int, startup: int, T: float = 0.025) -> tuple[np.ndarray, np.ndarray]:
+    """Number 5's release: r and R q at every node and step."""
+    over = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
+            "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0, "solver.dt": dt,
+            "solver.n_nodes": N, "solver.startup_steps": startup}
+    arm = make(over)
+    states = [arm.reset([0.0, 100e3, 100e3]).state]
+    states += [arm.step([0.0, 0.0, 0.0]).state for _ in range(int(round(T / dt)))]
+    r = np.array([s.r for s in states])
+    return r, np.einsum("tnij,tnj->tni", np.array([s.R for s in states]), np.array([s.q for s in states]))
+
+
+@functools.cache
+def converged_release() -> tuple[np.ndarray, np.ndarray]:
+    """The converged solution of number 5's release, every 50 us: N = 80 (lambda*ds <= 0.46), and the plain
+    eq. 28 start (no start-up sub-steps) at 25 and 50 us Richardson-extrapolated (its error is first order
+    in dt from the abrupt release: 39 um between the two)."""
+    r25, v25 = release(2.5e-5, 80, 0)
+    r50, v50 = release(5e-5, 80, 0)
+    return 2 * r25[::2] - r50, 2 * v25[::2] - v50
+
+
+def test_converged_release_agrees_with_the_start_up_scheme():
+    # two independent routes to the same limit: the extrapolated plain scheme and the start-up at 50 us
+    r, v = converged_release()
+    rs, vs = release(5e-5, 80, 4)
+    assert np.linalg.norm(rs - r, axis=2).max() < 2e-6  # m (measured 0.7 um)
+    assert np.linalg.norm(vs - v, axis=2).max() < 3e-3 * np.linalg.norm(v, axis=2).max()  # (0.15 %)
+
+
+def test_first_central_difference_of_the_converged_solution_exceeds_the_note_bounds():
+    """What number 5's measure means at its first sample (the central difference reaching back to t = 0).
+
+    The converged solution of the same model (N = 80, see converged_release), sampled at 2 ms and 1 ms, differs from
+    its own velocity there by 2.44 % and 1.16 % of the peak speed: above the note's 2.1 % and 0.8 %. The
+    release puts a kink into r(t) at t = 0, and a central difference across it is in error however exact
+    the solution; an engine can score below that only by errors of its own that partly cancel it (this one
+    does: 1.81 % and 0.798 %). From the second central difference on the converged solution is at 1.28 %
+    and 0.55 %. So the first sample of this measure is not a measure of accuracy: see the next test.
+    """
+    r, vel = converged_release()
+    peak = np.linalg.norm(vel, axis=2).max()
+    assert 3.0 < peak < 3.3  # m/s, reached at 16 ms
+    out = []
+    for dt in (2e-3, 1e-3):
+        k = int(round(dt / 5e-5))
+        cd = (r[2 * k :: k][:3] - r[: -2 * k : k][:3]) / (2 * dt)  # central differences at t = dt, 2dt, 3dt
+        out.append(np.linalg.norm(cd - vel[k::k][:3], axis=2).max(axis=1) / peak)
+    e2, e1 = out
+    assert e2[0] > 0.021 and e1[0] > 0.008, (e2, e1)  # the note's bounds, at the first central difference
+    assert e2[1:].max() < 0.021 and e1[1:].max() < 0.008, (e2, e1)  # and below them after it
+
+
+def test_start_up_follows_the_converged_solution_on_the_abrupt_release():
+    """The start-up sub-steps (rod.py, START_SUBSTEPS) against the converged solution of number 5's release.
+
+    A plain BDF-alpha first step from the rest history (y(-1) = y(0), y_t(0) = 0) starts the arm late:
+    measured 3.26 mm / 1.61 mm off the converged tip path at dt = 2 / 1 ms, first order in dt. With the
+    start-up (4 sub-steps): 0.096 mm / 0.053 mm at N = 20. At dt = 0.25 ms, where dt/4 sub-steps would
+    not be resolved by 20 nodes, one implicit-Euler step: 0.033 mm (plain: 0.41 mm).
+    """
+    r_ref, _ = converged_release()
+    errs = {}
+    for dt in (2e-3, 1e-3, 2.5e-4):
+        for startup in (4, 0):
+            r, _ = release(dt, 20, startup)
+            errs[dt, startup] = np.linalg.norm(r[:, -1] - r_ref[:: int(round(dt / 5e-5)), -1], axis=1).max()
+    assert errs[2e-3, 4] < 1.2e-4 and errs[1e-3, 4] < 7e-5 and errs[2.5e-4, 4] < 5e-5, errs
+    assert all(errs[dt, 0] > 8 * errs[dt, 4] for dt in (2e-3, 1e-3, 2.5e-4)), errs
+    assert 1.6 < errs[2e-3, 0] / errs[1e-3, 0] < 2.5, errs  # the plain start: first order
+
+
+def test_start_up_steps_are_reported():
+    arm = make({"solver.dt": 2.5e-4})  # 20 nodes cannot resolve dt/4 here: one implicit-Euler step
+    arm.reset([0.0, 0.0, 0.0])
+    d = [arm.step([30e3] * 3).diagnostics for _ in range(3)]
+    assert d[0].message.startswith("start-up: one implicit-Euler step") and d[1].message == ""
+    arm = make({})
+    arm.reset([0.0, 0.0, 0.0])
+    d = [arm.step([30e3] * 3).diagnostics for _ in range(6)]
+    assert [x.substeps for x in d] == [4, 4, 4, 4, 1, 1] and "implicit Euler" in d[0].message
+    arm.restart()
+    assert arm.step([0.0] * 3).diagnostics.substeps == 4  # a caller-marked input jump
+    arm = make({"solver.startup_steps": 0})
+    arm.reset([0.0, 0.0, 0.0])
+    assert arm.step([30e3] * 3).diagnostics.substeps == 1
 
 
 def _bdf_alpha_rate(x: np.ndarray, dt: float, alpha: float) -> np.ndarray:
@@ -134,7 +224,7 @@ def _bdf_alpha_rate(x: np.ndarray, dt: float, alpha: float) -> np.ndarray:
 def swing_rate_consistency(dt: float, N: int, T: float = 0.2, alpha: float = -0.2) -> tuple[float, float]:
     over = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
             "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0, "solver.dt": dt,
-            "solver.alpha": alpha, "solver.n_nodes": N}
+            "solver.alpha": alpha, "solver.n_nodes": N, "solver.startup_steps": 0}
     arm = make(over)
     states = [arm.reset([0.0, 100e3, 100e3]).state]
     states += [arm.step([0.0, 0.0, 0.0]).state for _ in range(int(round(T / dt)))]
@@ -155,7 +245,8 @@ def test_carried_velocities_are_the_time_rate_of_the_backbone_under_eq_28():
 
     The central-difference check above mixes in the time-truncation difference between a central difference
     and BDF-alpha on an abrupt release (> 2 % on the first steps). Applying eq. 28 itself to the recorded
-    backbone removes that: what is left is the consistency of the compatibility equations (q' = v_t - u x q +
+    backbone removes that (with the plain eq. 28 start, solver.startup_steps = 0, so that the recorded
+    history is all eq. 28's): what is left is the consistency of the compatibility equations (q' = v_t - u x q +
     w x v, w' = u_t - u x w) with r' = R v, R' = R u^. With the printed signs of eq. 3a/13 this is O(1).
     Measured: 0.09 % / 0.13 % at N = 20 for dt = 2 ms and 1 ms alike, 0.03 % / 0.03 % at N = 40.
     """
@@ -202,12 +293,16 @@ def test_dynamics_at_rest_equal_statics_number_7(P):
 def test_every_step_reports_lambda_L():
     arm = make({})
     arm.reset([0.0, 0.0, 0.0])
-    d = arm.step([10e3] * 3).diagnostics
+    diags = [arm.step([10e3] * 3).diagnostics for _ in range(5)]
     # alpha = -0.2, dt = 1 ms: c0 = 1.625 / dt; shear family lambda = c0 sqrt(rho / (G + c0 eta))
+    lam_L = lambda c0: c0 * np.sqrt(1100.0 / (350e3 / 2.96 + c0 * 1500.0)) * 0.17  # noqa: E731
     c0 = 1.3 / (1e-3 * 0.8)
-    expected = c0 * np.sqrt(1100.0 / (350e3 / 2.96 + c0 * 1500.0)) * 0.17
-    assert d.lambda_L == pytest.approx(expected, rel=1e-9) and 5.0 < d.lambda_L < 7.0
-    assert d.converged and d.iterations >= 1 and d.residual <= 1e-8 and d.wall_time > 0
+    d = diags[4]  # after the 4 start-up steps
+    assert d.lambda_L == pytest.approx(lam_L(c0), rel=1e-9) and 5.0 < d.lambda_L < 7.0
+    assert d.converged and d.iterations >= 1 and d.residual <= 1e-8 and d.wall_time > 0 and d.substeps == 1
+    for d in diags[:4]:  # the start-up's sub-steps of dt/4 report their own (larger) lambda L
+        assert d.substeps == 4 and "start-up" in d.message and d.lambda_L == pytest.approx(lam_L(4 * c0), rel=1e-9)
+        assert d.converged and d.residual <= 1e-8
 
 
 def test_ill_conditioned_case_converges_by_multiple_shooting_and_matches_number_4():

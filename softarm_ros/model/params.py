@@ -118,6 +118,7 @@ class SolverSettings:
     tolerance: float = 1e-8
     max_iterations: int = 30
     shooting: str = "auto"  # "auto" or "multiple" (multishoot.py)
+    startup_steps: int = 4  # steps after reset()/restart() taken in sub-steps (rod.py, START_SUBSTEPS)
 
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> SolverSettings:
@@ -129,4 +130,5 @@ class SolverSettings:
             tolerance=float(p["solver.tolerance"]),
             max_iterations=int(p["solver.max_iterations"]),
             shooting=str(p.get("solver.shooting", "auto")),
+            startup_steps=int(p.get("solver.startup_steps", 4)),
         )

@@ -19,7 +19,7 @@ from .multishoot import MAX_LAMBDA_DS, MultipleShooting, segments_for
 from .params import BDFAlpha, RodParameters, SolverSettings
 from .state import Diagnostics, RodState, StepResult, Wrench
 
-__all__ = ["CONDITIONING_LIMIT", "MULTIPLE_SHOOTING_FROM", "CosseratArm"]
+__all__ = ["CONDITIONING_LIMIT", "MULTIPLE_SHOOTING_FROM", "START_MAX_LAMBDA_DS", "START_SUBSTEPS", "CosseratArm"]
 
 # Beyond this lambda*L, single shooting amplifies round-off by exp(lambda L) > 1e9 and Newton stalls
 # above typical tolerances (MODEL-NOTES, Conditioning of the shooting problem).
@@ -27,6 +27,24 @@ CONDITIONING_LIMIT = 20.0
 # From this lambda*L on, a step that single shooting fails is retried by multiple shooting (multishoot.py);
 # beyond CONDITIONING_LIMIT multiple shooting is the only method tried.
 MULTIPLE_SHOOTING_FROM = 8.0
+# Start-up of the multistep scheme (eq. 28) after reset() or restart(). BDF-alpha reads the rate of the
+# previous step (d1 term) and the value two steps back (c2 term), i.e. it assumes y(t) was smooth across
+# them. From the static initial condition an input jump at t = 0+ breaks that: the rates jump, and a
+# plain first step from the rest history (y(-1) = y(0), y_t(0) = 0) starts the arm late, an error of
+# first order in dt (MODEL-NOTES number 5, N = 20: the tip path is 3.26 mm / 1.61 mm off the converged
+# solution at dt = 2 / 1 ms). The first ``solver.startup_steps`` steps are therefore taken in k sub-steps
+# of dt/k, the first an implicit-Euler step (no rate history: the standard restart of a multistep
+# method), the rest BDF-alpha at dt/k; then the full-step history y(t - dt), y(t), y_t(t) is handed over
+# (y_t of the last sub-step). Measured: 0.096 mm / 0.053 mm (0.031 mm at 1 ms with N = 80, i.e. the rest
+# is N = 20's spatial error). k is the first of START_SUBSTEPS whose sub-step boundary layer the grid
+# resolves, lambda*ds <= START_MAX_LAMBDA_DS (Heun's factor for the decaying family, 1 - z + z^2/2, is
+# within 13 % of exp(-z) there; at lambda*ds = 1.3 the start-up of an undamped rod blew up) and that a
+# shooting method can solve (as in step()); k = 1 is a single implicit-Euler first step (dt = 0.25 ms:
+# 0.033 mm against the plain start's 0.41 mm). If none qualifies, or a sub-step fails, the plain scheme
+# (with its own retries) takes over. At rest with constant inputs every sub-step reproduces the static
+# state, so number 7 is unaffected.
+START_SUBSTEPS = (4, 2, 1)
+START_MAX_LAMBDA_DS = 0.75
 
 
 class CosseratArm:
@@ -52,6 +70,8 @@ class CosseratArm:
         self._multi = MultipleShooting(self.solver.n_nodes, self.params.length)
         self._offset: np.ndarray | None = None
         self._dt_last = self.solver.dt
+        self._start_left = 0  # start-up steps still to take in sub-steps (see START_SUBSTEPS)
+        self._start: tuple | None = None  # (k, y(i-1), y(i-2), y_t(i-1), first) at the sub-step spacing
 
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> CosseratArm:
@@ -192,9 +212,19 @@ class CosseratArm:
         self._g_prev = g.copy()
         self._newton.invalidate()
         self.t = float(t)
+        self.restart()
         res = self._result(Y, Z, self.t, diag, pressure)
         self.state = res.state
         return res
+
+    def restart(self) -> None:
+        """Take the next ``solver.startup_steps`` steps as a start-up (the inputs jump here; see START_SUBSTEPS).
+
+        ``reset()`` does this itself. A caller that knows its inputs jump later in a run (a pressure
+        step from a schedule) may call it before that step; the engine does not guess.
+        """
+        self._start_left = self.solver.startup_steps
+        self._start = None
 
     def _offset_of(self, S: np.ndarray) -> np.ndarray:
         """Values at Heun's predicted points minus those at their nodes (rows N+1.. vs 1..N)."""
@@ -230,6 +260,11 @@ class CosseratArm:
         if self._y1 is None:
             raise RuntimeError("call reset() before step()")
         t0 = time.perf_counter()
+        if self._start_left > 0:
+            started = self._start_step(pressure, disturbance, t0)
+            if started is not None:
+                return started
+            self._start_left, self._start = 0, None  # the plain scheme takes over
         dt = self.solver.dt
         coef = self._bdf
         self._set_inputs(pressure, disturbance, coef.c0)
@@ -308,6 +343,86 @@ class CosseratArm:
         raise ConvergenceError(f"{msg} (lambda*L = {lamL:.1f}); the inputs may change too abruptly: "
                                "reduce solver.dt or raise solver.max_iterations")
 
+    def _start_step(self, pressure: Sequence[float], disturbance: Wrench | None, t0: float) -> StepResult | None:
+        """One start-up step in k sub-steps (see START_SUBSTEPS); None when it cannot be taken."""
+        dt, alpha, N = self.solver.dt, self.solver.alpha, self.solver.n_nodes
+        if self._start is None:
+            k = next((k for k in START_SUBSTEPS
+                      if self.params.lambda_L(BDFAlpha.of(dt / k, alpha).c0) / N <= START_MAX_LAMBDA_DS
+                      and self._sub_methods(self.params.lambda_L(BDFAlpha.of(dt / k, alpha).c0))), None)
+            if k is None:
+                return None
+            self._start = (k, self._y1, self._y1, self._yd1, True)
+        k, y1, y2, yd1, first = self._start
+        delta = dt / k
+        euler = BDFAlpha(c0=1.0 / delta, c1=-1.0 / delta, c2=0.0, d1=0.0)  # y_t = (y - y(i-1)) / delta
+        bdf = BDFAlpha.of(delta, alpha)
+        lamL = self.params.lambda_L(bdf.c0)
+        N1 = N + 1
+        offset0, g = self._offset.copy(), self._g.copy()
+        st = self.state
+        guess = np.concatenate([st.r, st.R.reshape(N1, 9), st.n, st.m, st.q, st.w], axis=1)
+        iters = evals = jacs = 0
+        residual = float("inf")
+        used = set()
+        for j in range(k):
+            coef = euler if (first and j == 0) else bdf
+            self._set_inputs(pressure, disturbance, coef.c0)
+            status = -1
+            for method in self._sub_methods(self.params.lambda_L(coef.c0)):
+                if method == "single":
+                    # a fresh Jacobian per sub-step: the fast start-up transient defeats Broyden updates
+                    status, Y, Z, hist, g_new = self._attempt(coef, y1, y2, yd1, g.copy(),
+                                                              3 * self.solver.max_iterations, True)
+                    solver = self._newton
+                else:
+                    status, Y, Z, hist, g_new = self._attempt_multiple(
+                        coef, g.copy(), segments_for(lamL, N), 3 * self.solver.max_iterations, (y1, y2, yd1), guess)
+                    solver = self._multi
+                info = solver.info
+                iters, evals, jacs = iters + int(info[0]), evals + int(info[2]), jacs + int(info[3])
+                residual = float(info[1])
+                if status == 0:
+                    used.add(method)
+                    break
+            if status != 0:
+                self._offset = offset0
+                self._newton.invalidate()
+                self._multi.invalidate()
+                return None
+            g = g_new
+            y = Z[:N1].copy()
+            yd = coef.c0 * y + hist[:N1]
+            y2, y1, yd1 = y1, y, yd
+            self._offset = self._offset_of(Z)
+            guess = Y
+        # hand over the full-step history: y(t - dt) is the last full step's, y_t the last sub-step's
+        self._y2, self._y1, self._yd1 = self._y1, y1, yd1
+        self._g_prev, self._g = self._g, g
+        self._newton.invalidate()
+        self._multi.invalidate()
+        self._start_left = self._start_left - 1 if k > 1 else 0  # k = 1: one implicit-Euler step is the start-up
+        self._start = (k, y1, y2, yd1, False) if self._start_left > 0 else None
+        self._set_inputs(pressure, disturbance, self._bdf.c0)
+        how = "" if used == {"single"} else f", multiple shooting over {segments_for(lamL, N)} segments"
+        what = ("start-up: one implicit-Euler step" if k == 1 else
+                f"start-up in {k} sub-steps" + (" (implicit Euler, then BDF-alpha)" if first else ""))
+        diag = Diagnostics(True, iters, residual, time.perf_counter() - t0, lamL, evals, k, jacs, what + how)
+        return self._commit(Y, Z, dt, diag, pressure)
+
+    def _sub_methods(self, lamL: float) -> list[str]:
+        """Shooting methods, in order, for a start-up sub-step of conditioning lamL (empty: none resolves it).
+
+        As in step(): single shooting up to CONDITIONING_LIMIT (auto), multiple shooting where single
+        shooting may fail (lambda*L > MULTIPLE_SHOOTING_FROM) or cannot work, within MAX_LAMBDA_DS.
+        """
+        out = []
+        if lamL <= CONDITIONING_LIMIT and self.solver.shooting == "auto":
+            out.append("single")
+        if (lamL > MULTIPLE_SHOOTING_FROM or not out) and lamL / self.solver.n_nodes <= MAX_LAMBDA_DS:
+            out.append("multiple")
+        return out
+
     def _accept(self, coef: BDFAlpha, Z: np.ndarray, hist: np.ndarray, g: np.ndarray) -> None:
         """Shift the eq. 28 history after a converged solve."""
         N1 = self.solver.n_nodes + 1
@@ -317,14 +432,18 @@ class CosseratArm:
         self._offset = self._offset_of(Z)
         self._g_prev, self._g = self._g, g
 
-    def _attempt_multiple(self, coef: BDFAlpha, g: np.ndarray, segments: int,
-                          maxit: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Solve the step by multiple shooting, starting from the last step's node states."""
+    def _attempt_multiple(self, coef: BDFAlpha, g: np.ndarray, segments: int, maxit: int,
+                          history: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                          guess: np.ndarray | None = None
+                          ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Solve the step by multiple shooting, by default from the step history and the last step's node states."""
         N = self.solver.n_nodes
-        hist = self._history(coef, self._y1, self._y2, self._yd1)
+        y1, y2, yd1 = history if history is not None else (self._y1, self._y2, self._yd1)
+        hist = self._history(coef, y1, y2, yd1)
         self._rod.c0 = coef.c0
-        st = self.state
-        guess = np.concatenate([st.r, st.R.reshape(N + 1, 9), st.n, st.m, st.q, st.w], axis=1)
+        if guess is None:
+            st = self.state
+            guess = np.concatenate([st.r, st.R.reshape(N + 1, 9), st.n, st.m, st.q, st.w], axis=1)
         Y = np.empty((N + 1, NY))
         Z = np.empty((2 * N + 1, NS))
         status = self._multi.solve(self._rod, hist, g, guess, segments, self.solver.tolerance, maxit, Y, Z)
