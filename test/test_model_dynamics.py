@@ -81,10 +81,13 @@ def test_time_step_convergence_second_order():
     assert all(r > 3.0 for r in ratios), (errs, ratios)  # second order: 4x per halving
 
 
+# MODEL-NOTES number 5: the arm of the large swing (released from the static shape at P2 = P3 = 100 kPa)
+SWING = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
+         "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0}
+
+
 def swing(dt: float, T: float = 0.5, ramp: float = 0.0):
-    over = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
-            "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0, "solver.dt": dt}
-    arm = make(over)
+    arm = make({**SWING, "solver.dt": dt})
     states = [arm.reset([0.0, 100e3, 100e3]).state]
     for k in range(int(round(T / dt))):
         t = (k + 1) * dt
@@ -125,10 +128,7 @@ def test_kinematic_consistency_large_swing_number_5():
 
 def release(dt: float, N: int, startup: int, T: float = 0.025) -> tuple[np.ndarray, np.ndarray]:
     """Number 5's release: r and R q at every node and step."""
-    over = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
-            "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0, "solver.dt": dt,
-            "solver.n_nodes": N, "solver.startup_steps": startup}
-    arm = make(over)
+    arm = make({**SWING, "solver.dt": dt, "solver.n_nodes": N, "solver.startup_steps": startup})
     states = [arm.reset([0.0, 100e3, 100e3]).state]
     states += [arm.step([0.0, 0.0, 0.0]).state for _ in range(int(round(T / dt)))]
     r = np.array([s.r for s in states])
@@ -222,10 +222,7 @@ def _bdf_alpha_rate(x: np.ndarray, dt: float, alpha: float) -> np.ndarray:
 
 
 def swing_rate_consistency(dt: float, N: int, T: float = 0.2, alpha: float = -0.2) -> tuple[float, float]:
-    over = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
-            "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0, "solver.dt": dt,
-            "solver.alpha": alpha, "solver.n_nodes": N, "solver.startup_steps": 0}
-    arm = make(over)
+    arm = make({**SWING, "solver.dt": dt, "solver.alpha": alpha, "solver.n_nodes": N, "solver.startup_steps": 0})
     states = [arm.reset([0.0, 100e3, 100e3]).state]
     states += [arm.step([0.0, 0.0, 0.0]).state for _ in range(int(round(T / dt)))]
     r = np.array([s.r for s in states])

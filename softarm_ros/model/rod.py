@@ -7,7 +7,7 @@ module owns the time history (eq. 28), warm starts, retries and diagnostics.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -347,9 +347,9 @@ class CosseratArm:
         """One start-up step in k sub-steps (see START_SUBSTEPS); None when it cannot be taken."""
         dt, alpha, N = self.solver.dt, self.solver.alpha, self.solver.n_nodes
         if self._start is None:
-            k = next((k for k in START_SUBSTEPS
-                      if self.params.lambda_L(BDFAlpha.of(dt / k, alpha).c0) / N <= START_MAX_LAMBDA_DS
-                      and self._sub_methods(self.params.lambda_L(BDFAlpha.of(dt / k, alpha).c0))), None)
+            lam = {k: self.params.lambda_L(BDFAlpha.of(dt / k, alpha).c0) for k in START_SUBSTEPS}
+            k = next((k for k in START_SUBSTEPS if lam[k] / N <= START_MAX_LAMBDA_DS and self._sub_methods(lam[k])),
+                     None)
             if k is None:
                 return None
             self._start = (k, self._y1, self._y1, self._yd1, True)
@@ -357,45 +357,11 @@ class CosseratArm:
         delta = dt / k
         euler = BDFAlpha(c0=1.0 / delta, c1=-1.0 / delta, c2=0.0, d1=0.0)  # y_t = (y - y(i-1)) / delta
         bdf = BDFAlpha.of(delta, alpha)
-        lamL = self.params.lambda_L(bdf.c0)
-        N1 = N + 1
-        offset0, g = self._offset.copy(), self._g.copy()
-        st = self.state
-        guess = np.concatenate([st.r, st.R.reshape(N1, 9), st.n, st.m, st.q, st.w], axis=1)
-        iters = evals = jacs = 0
-        residual = float("inf")
-        used = set()
-        for j in range(k):
-            coef = euler if (first and j == 0) else bdf
-            self._set_inputs(pressure, disturbance, coef.c0)
-            status = -1
-            for method in self._sub_methods(self.params.lambda_L(coef.c0)):
-                if method == "single":
-                    # a fresh Jacobian per sub-step: the fast start-up transient defeats Broyden updates
-                    status, Y, Z, hist, g_new = self._attempt(coef, y1, y2, yd1, g.copy(),
-                                                              3 * self.solver.max_iterations, True)
-                    solver = self._newton
-                else:
-                    status, Y, Z, hist, g_new = self._attempt_multiple(
-                        coef, g.copy(), segments_for(lamL, N), 3 * self.solver.max_iterations, (y1, y2, yd1), guess)
-                    solver = self._multi
-                info = solver.info
-                iters, evals, jacs = iters + int(info[0]), evals + int(info[2]), jacs + int(info[3])
-                residual = float(info[1])
-                if status == 0:
-                    used.add(method)
-                    break
-            if status != 0:
-                self._offset = offset0
-                self._newton.invalidate()
-                self._multi.invalidate()
-                return None
-            g = g_new
-            y = Z[:N1].copy()
-            yd = coef.c0 * y + hist[:N1]
-            y2, y1, yd1 = y1, y, yd
-            self._offset = self._offset_of(Z)
-            guess = Y
+        coefs = [euler] + [bdf] * (k - 1) if first else [bdf] * k
+        out, counts, residual, used = self._sub_solve(coefs, (y1, y2, yd1), pressure, disturbance, self._sub_methods)
+        if out is None:
+            return None
+        Y, Z, g, (y1, y2, yd1) = out
         # hand over the full-step history: y(t - dt) is the last full step's, y_t the last sub-step's
         self._y2, self._y1, self._yd1 = self._y1, y1, yd1
         self._g_prev, self._g = self._g, g
@@ -404,11 +370,59 @@ class CosseratArm:
         self._start_left = self._start_left - 1 if k > 1 else 0  # k = 1: one implicit-Euler step is the start-up
         self._start = (k, y1, y2, yd1, False) if self._start_left > 0 else None
         self._set_inputs(pressure, disturbance, self._bdf.c0)
+        lamL = self.params.lambda_L(bdf.c0)
         how = "" if used == {"single"} else f", multiple shooting over {segments_for(lamL, N)} segments"
         what = ("start-up: one implicit-Euler step" if k == 1 else
                 f"start-up in {k} sub-steps" + (" (implicit Euler, then BDF-alpha)" if first else ""))
-        diag = Diagnostics(True, iters, residual, time.perf_counter() - t0, lamL, evals, k, jacs, what + how)
+        diag = Diagnostics(True, counts[0], residual, time.perf_counter() - t0, lamL, counts[1], k, counts[2],
+                           what + how)
         return self._commit(Y, Z, dt, diag, pressure)
+
+    def _sub_solve(self, coefs: Sequence[BDFAlpha], history: tuple[np.ndarray, np.ndarray, np.ndarray],
+                   pressure: Sequence[float], disturbance: Wrench | None, methods: Callable[[float], list[str]]
+                   ) -> tuple[tuple | None, list[int], float, set[str]]:
+        """Solve consecutive sub-steps, one per coefficient set, from the history (y(i-1), y(i-2), y_t(i-1)).
+
+        Each sub-step takes the first of ``methods(lambda*L)`` that converges. Returns ((Y, Z, g, history
+        after the last sub-step) or None on a failure, [iterations, evaluations, jacobians], the last
+        residual, the methods used). On a failure the predicted-point offsets are restored.
+        """
+        N1 = self.solver.n_nodes + 1
+        y1, y2, yd1 = history
+        offset0, g = self._offset.copy(), self._g.copy()
+        st = self.state
+        guess = np.concatenate([st.r, st.R.reshape(N1, 9), st.n, st.m, st.q, st.w], axis=1)
+        counts, residual, used = [0, 0, 0], float("inf"), set()
+        maxit = 3 * self.solver.max_iterations
+        for coef in coefs:
+            self._set_inputs(pressure, disturbance, coef.c0)
+            lamL = self.params.lambda_L(coef.c0)
+            status = -1
+            for method in methods(lamL):
+                if method == "single":  # a fresh Jacobian per sub-step: fast transients defeat Broyden updates
+                    status, Y, Z, hist, g_new = self._attempt(coef, y1, y2, yd1, g.copy(), maxit, True)
+                    solver = self._newton
+                else:
+                    status, Y, Z, hist, g_new = self._attempt_multiple(
+                        coef, g.copy(), segments_for(lamL, N1 - 1), maxit, (y1, y2, yd1), guess)
+                    solver = self._multi
+                info = solver.info
+                counts = [counts[0] + int(info[0]), counts[1] + int(info[2]), counts[2] + int(info[3])]
+                residual = float(info[1])
+                if status == 0:
+                    used.add(method)
+                    break
+            if status != 0:
+                self._offset = offset0
+                self._newton.invalidate()
+                self._multi.invalidate()
+                return None, counts, residual, used
+            g = g_new
+            y = Z[:N1].copy()
+            y2, y1, yd1 = y1, y, coef.c0 * y + hist[:N1]
+            self._offset = self._offset_of(Z)
+            guess = Y
+        return (Y, Z, g, (y1, y2, yd1)), counts, residual, used
 
     def _sub_methods(self, lamL: float) -> list[str]:
         """Shooting methods, in order, for a start-up sub-step of conditioning lamL (empty: none resolves it).
@@ -451,37 +465,19 @@ class CosseratArm:
 
     def _substeps(self, k: int, coef_full: BDFAlpha, pressure: Sequence[float], disturbance: Wrench | None):
         dt = self.solver.dt
-        N1 = self.solver.n_nodes + 1
-        offset0 = self._offset.copy()
         delta = dt / k
         coef = BDFAlpha.of(delta, self.solver.alpha)
-        y1 = self._y1
         y2 = self._y1 + (delta / dt) * (self._y2 - self._y1)
-        yd1 = self._yd1
-        g = self._g.copy()
-        self._set_inputs(pressure, disturbance, coef.c0)
-        iters = evals = jacs = 0
-        residual = float("inf")
-        for _ in range(k):
-            status, Y, Z, hist, g = self._attempt(coef, y1, y2, yd1, g.copy(), 3 * self.solver.max_iterations, True)
-            info = self._newton.info
-            iters += int(info[0])
-            evals += int(info[2])
-            jacs += int(info[3])
-            residual = float(info[1])
-            if status != 0:
-                self._newton.invalidate()
-                self._offset = offset0
-                return None, None, None, iters, evals, jacs, residual
-            y = Z[: N1].copy()
-            yd = coef.c0 * y + hist[: N1]
-            y2, y1, yd1 = y1, y, yd
-            self._offset = self._offset_of(Z)
+        out, counts, residual, _ = self._sub_solve([coef] * k, (self._y1, y2, self._yd1), pressure, disturbance,
+                                                   lambda lamL: ["single"])
+        if out is None:
+            return None, None, None, *counts, residual
+        Y, Z, g, (y1, _, yd1) = out
         # The next full step needs y at t - dt, which is exactly the state before the sub-steps.
         self._y2, self._y1, self._yd1 = self._y1, y1, yd1
         self._g_prev, self._g = self._g, g
         self._newton.invalidate()
-        return Y, Z, g, iters, evals, jacs, residual
+        return Y, Z, g, *counts, residual
 
     def _commit(self, Y: np.ndarray, Z: np.ndarray, dt: float, diag: Diagnostics,
                 pressure: Sequence[float]) -> StepResult:
