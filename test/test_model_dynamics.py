@@ -195,6 +195,37 @@ def test_start_up_follows_the_converged_solution_on_the_abrupt_release():
     assert 1.6 < errs[2e-3, 0] / errs[1e-3, 0] < 2.5, errs  # the plain start: first order
 
 
+def test_a_jump_later_in_a_run_restarts_the_scheme():
+    """Number 5's release 10 ms into a run (held at the static pressures until then) follows the converged
+    release as closely as one from t = 0: the engine restarts eq. 28 at the jump by itself (_input_key)."""
+    r_ref, _ = converged_release()
+    errs = {}
+    for startup in (4, 0):
+        arm = make({**SWING, "solver.dt": 1e-3, "solver.startup_steps": startup})
+        arm.reset([0.0, 100e3, 100e3])
+        held = [arm.step([0.0, 100e3, 100e3]) for _ in range(10)]
+        assert all(h.diagnostics.substeps == 1 for h in held)  # a hold is no jump
+        steps = [arm.step([0.0, 0.0, 0.0]) for _ in range(25)]
+        if startup:
+            assert [s.diagnostics.substeps for s in steps[:6]] == [4, 4, 4, 4, 1, 1]
+        tips = np.array([held[-1].state.tip_position] + [s.state.tip_position for s in steps])
+        errs[startup] = np.linalg.norm(tips - r_ref[::20, -1][: len(tips)], axis=1).max()
+    assert errs[4] < 7e-5 and errs[0] > 20 * errs[4], errs
+
+
+def test_inputs_that_change_every_step_restart_only_once():
+    arm = make({})
+    arm.reset([0.0, 0.0, 0.0])
+    d = [arm.step([30.0 * (k + 1)] * 3).diagnostics.substeps for k in range(12)]  # a ramp: 30 kPa/s
+    assert d == [4, 4, 4, 4] + [1] * 8
+    # a disturbance pulse's edges are jumps too
+    from softarm_ros.model import Wrench
+
+    pulse = Wrench(force=(0.0, 0.0, 2.0))
+    d = [arm.step([360.0] * 3, pulse if 2 <= k < 8 else None).diagnostics.substeps for k in range(12)]
+    assert d == [1, 1, 4, 4, 4, 4, 1, 1, 4, 4, 4, 4], d
+
+
 def test_start_up_steps_are_reported():
     arm = make({"solver.dt": 2.5e-4})  # 20 nodes cannot resolve dt/4 here: one implicit-Euler step
     arm.reset([0.0, 0.0, 0.0])

@@ -27,9 +27,10 @@ CONDITIONING_LIMIT = 20.0
 # From this lambda*L on, a step that single shooting fails is retried by multiple shooting (multishoot.py);
 # beyond CONDITIONING_LIMIT multiple shooting is the only method tried.
 MULTIPLE_SHOOTING_FROM = 8.0
-# Start-up of the multistep scheme (eq. 28) after reset() or restart(). BDF-alpha reads the rate of the
-# previous step (d1 term) and the value two steps back (c2 term), i.e. it assumes y(t) was smooth across
-# them. From the static initial condition an input jump at t = 0+ breaks that: the rates jump, and a
+# Start-up of the multistep scheme (eq. 28) at an input jump (see _input_key) or restart(). BDF-alpha reads
+# the rate of the previous step (d1 term) and the value two steps back (c2 term), i.e. it assumes y(t) was
+# smooth across them. An input jump breaks that: the rates jump (at t = 0+ from the static initial
+# condition, or later from a hold), and a
 # plain first step from the rest history (y(-1) = y(0), y_t(0) = 0) starts the arm late, an error of
 # first order in dt (MODEL-NOTES number 5, N = 20: the tip path is 3.26 mm / 1.61 mm off the converged
 # solution at dt = 2 / 1 ms). The first ``solver.startup_steps`` steps are therefore taken in k sub-steps
@@ -71,6 +72,7 @@ class CosseratArm:
         self._offset: np.ndarray | None = None
         self._dt_last = self.solver.dt
         self._start_left = 0  # start-up steps still to take in sub-steps (see START_SUBSTEPS)
+        self._inputs: tuple = ((), ())  # the inputs of the last two steps (see _input_key)
         self._start: tuple | None = None  # (k, y(i-1), y(i-2), y_t(i-1), first) at the sub-step spacing
 
     @classmethod
@@ -212,19 +214,33 @@ class CosseratArm:
         self._g_prev = g.copy()
         self._newton.invalidate()
         self.t = float(t)
-        self.restart()
+        self._start_left, self._start = 0, None
+        self._inputs = (self._input_key(pressure, disturbance),) * 2  # held since before t: the rest history
         res = self._result(Y, Z, self.t, diag, pressure)
         self.state = res.state
         return res
 
     def restart(self) -> None:
-        """Take the next ``solver.startup_steps`` steps as a start-up (the inputs jump here; see START_SUBSTEPS).
+        """Take the next ``solver.startup_steps`` steps as a start-up (see START_SUBSTEPS).
 
-        ``reset()`` does this itself. A caller that knows its inputs jump later in a run (a pressure
-        step from a schedule) may call it before that step; the engine does not guess.
+        step() does this itself when its inputs jump (see _input_key); a caller may force it.
         """
         self._start_left = self.solver.startup_steps
         self._start = None
+
+    @staticmethod
+    def _input_key(pressure: Sequence[float], disturbance: Wrench | None) -> tuple:
+        """The step's inputs, compared exactly: a change after a hold is a jump (step() restarts on it).
+
+        A jump is inputs that differ from the last step's while those equalled the step's before (a held
+        value left: pressure steps of a schedule, the edges of a disturbance pulse, held commands). Inputs
+        that change every step (a controller at the plant's rate) are not jumps after the first change. The
+        rule reads only the input sequence, so every path that feeds the same inputs (one-process runner,
+        simulator node, ``softarm compare``) restarts at the same steps.
+        """
+        w = disturbance
+        wkey = None if w is None else (tuple(map(float, w.force)), tuple(map(float, w.moment)), w.frame)
+        return tuple(map(float, pressure)), wkey
 
     def _offset_of(self, S: np.ndarray) -> np.ndarray:
         """Values at Heun's predicted points minus those at their nodes (rows N+1.. vs 1..N)."""
@@ -260,6 +276,11 @@ class CosseratArm:
         if self._y1 is None:
             raise RuntimeError("call reset() before step()")
         t0 = time.perf_counter()
+        key = self._input_key(pressure, disturbance)
+        last, before = self._inputs
+        if key != last and last == before:
+            self.restart()
+        self._inputs = (key, last)
         if self._start_left > 0:
             started = self._start_step(pressure, disturbance, t0)
             if started is not None:
