@@ -326,7 +326,7 @@ class CosseratArm:
         # Retry with sub-steps: the history at t - delta is interpolated between y(i-1) and y(i-2).
         # (Sub-steps raise lambda*L, so they are no remedy for conditioning.)
         for k in (2, 4, 8) if single else ():
-            out = self._substeps(k, coef, pressure, disturbance)
+            out = self._substeps(k, pressure, disturbance)
             iters += out[3]
             evals += out[4]
             jacs += out[5]
@@ -484,7 +484,7 @@ class CosseratArm:
         status = self._multi.solve(self._rod, hist, g, guess, segments, self.solver.tolerance, maxit, Y, Z)
         return status, Y, Z, hist, g
 
-    def _substeps(self, k: int, coef_full: BDFAlpha, pressure: Sequence[float], disturbance: Wrench | None):
+    def _substeps(self, k: int, pressure: Sequence[float], disturbance: Wrench | None):
         dt = self.solver.dt
         delta = dt / k
         coef = BDFAlpha.of(delta, self.solver.alpha)
