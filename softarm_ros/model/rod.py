@@ -411,8 +411,7 @@ class CosseratArm:
         N1 = self.solver.n_nodes + 1
         y1, y2, yd1 = history
         offset0, g = self._offset.copy(), self._g.copy()
-        st = self.state
-        guess = np.concatenate([st.r, st.R.reshape(N1, 9), st.n, st.m, st.q, st.w], axis=1)
+        guess = None  # multiple shooting starts from the last step's node states, then from the last sub-step's
         counts, residual, used = [0, 0, 0], float("inf"), set()
         maxit = 3 * self.solver.max_iterations
         for coef in coefs:
