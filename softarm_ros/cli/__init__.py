@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bringup": ("softarm_ros.cli.bringup", "start the ROS 2 graph for a scenario, one process per node"),
     "demo": ("softarm_ros.cli.demo", "the main job: the set-point scenario through the ROS graph"),
     "regulator-emulator": ("softarm_ros.cli.regulator_emulator", "emulate three pressure regulators"),
+    "params": ("softarm_ros.cli.params", "list every parameter: range, unit, default (--markdown: docs/parameters.md)"),
 }
 
 
