@@ -161,3 +161,39 @@ def test_docs_stand_on_their_own():
     hits = [f"{p.name}: {b}" for p in [README, *DOCS.glob("*.md"), Path(docgen.__file__), Path(__file__)]
             for b in banned if b in p.read_text(encoding="utf-8")]
     assert not hits, hits
+
+
+# A citation of a section of the docs in the code: `docs/model.md "Boundary conditions"`, `docs/model.md, Conditioning`,
+# `docs/model.md number 5`, `docs/architecture.md "Lockstep semantics"`.
+CITATION = re.compile(r"docs/(\w[\w-]*\.md)(?:'s)?[,:]?\s*"
+                      r"(?:\"([^\"]+)\"|numbers? (\d+(?:(?:,| and|, and) \d+)*)|([A-Z][\w ]+))")
+
+
+def _unresolved(text: str) -> list[str]:
+    bad = []
+    for m in CITATION.finditer(text):
+        dest = DOCS / m.group(1)
+        if not dest.is_file():
+            bad.append(m.group(0))
+            continue
+        doc = dest.read_text(encoding="utf-8")
+        headings = [h.lower() for h in re.findall(r"^#+ (.+)$", doc, re.M)]
+        if m.group(3):
+            wanted = [f"number {n}" for n in re.findall(r"\d+", m.group(3))]
+        else:
+            wanted = [(m.group(2) or m.group(4)).strip().lower()]
+        if not all(any(h.startswith(w) or w in h for h in headings) for w in wanted):
+            bad.append(m.group(0))
+    return bad
+
+
+def test_citations_of_the_docs_in_the_code_name_existing_sections():
+    assert _unresolved('docs/model.md number 9, docs/model.md "No such part"') == [
+        "docs/model.md number 9", 'docs/model.md "No such part"']
+    assert _unresolved('docs/model.md numbers 1, 2 and 7; docs/model.md, Conditioning of the shooting problem') == []
+    bad = []
+    for folder in ("softarm_ros", "test", "config", "launch"):
+        for path in (REPO / folder).rglob("*"):
+            if path.suffix in (".py", ".c", ".yaml") and path != Path(__file__):
+                bad += [f"{path.relative_to(REPO)}: {b}" for b in _unresolved(path.read_text(encoding="utf-8"))]
+    assert not bad, bad
