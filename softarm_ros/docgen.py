@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +21,16 @@ from . import config, contract
 from .errors import ConfigError
 from .paths import config_path
 
-__all__ = ["GENERATED", "parameter_defaults", "parameters_markdown", "replace_block", "stale", "topics_markdown",
-           "write"]
+__all__ = [
+    "GENERATED",
+    "parameter_defaults",
+    "parameters_markdown",
+    "parameters_text",
+    "replace_block",
+    "stale",
+    "topics_markdown",
+    "write",
+]
 
 # Parameter groups (the key's first part) in the order of the reference, each with a heading.
 GROUPS: dict[str, str] = {
@@ -100,15 +108,22 @@ def parameters_markdown(specs: Mapping[str, config.Spec] | None = None) -> str:
         "Also on the command line: `softarm params` (plain text) and `softarm params --markdown` (this file).",
     ]
     for group in order:
-        lines += ["", f"## {GROUPS.get(group, f'`{group}.*`')}", "",
-                  "| parameter | type | allowed | unit | default | meaning |", "|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"## {GROUPS.get(group, f'`{group}.*`')}",
+            "",
+            "| parameter | type | allowed | unit | default | meaning |",
+            "|---|---|---|---|---|---|",
+        ]
         for key in groups[group]:
             spec = specs[key]
             kind = f"{spec.size} floats" if spec.kind == "vec" else spec.kind
             default = defaults.get(key)
             shown = "\u2014" if default is None else f"{_value(default[0])} ({default[1]})"
-            lines.append(f"| `{key}` | {kind} | {_cell(_allowed(spec))} | {_cell(spec.unit) or '-'} | "
-                         f"{shown} | {_cell(spec.doc)} |")
+            lines.append(
+                f"| `{key}` | {kind} | {_cell(_allowed(spec))} | {_cell(spec.unit) or '-'} | "
+                f"{shown} | {_cell(spec.doc)} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -133,8 +148,9 @@ def topics_markdown() -> str:
     for t in contract.topics().values():
         q = t.qos
         qos = f"{q.reliability}, {q.history}({q.depth}), {q.durability}"
-        rows.append(f"| `{t.name}` | `{t.type}` | {qos} | {_cell(t.units)} | {t.frame or '-'} | "
-                    f"{_cell(t.description)} |")
+        rows.append(
+            f"| `{t.name}` | `{t.type}` | {qos} | {_cell(t.units)} | {t.frame or '-'} | {_cell(t.description)} |"
+        )
     return "\n".join(rows) + "\n"
 
 
@@ -148,11 +164,16 @@ def replace_block(text: str, name: str, body: str) -> str:
     return f"{head}{begin}\n{body}{end}{tail}"
 
 
+def _parameters_doc(text: str) -> str:
+    return parameters_markdown()
+
+
+def _architecture_doc(text: str) -> str:
+    return replace_block(text, "topics", topics_markdown())
+
+
 # file under docs/ -> how it is made from its current text
-GENERATED = {
-    "parameters.md": lambda text: parameters_markdown(),
-    "architecture.md": lambda text: replace_block(text, "topics", topics_markdown()),
-}
+GENERATED: dict[str, Callable[[str], str]] = {"parameters.md": _parameters_doc, "architecture.md": _architecture_doc}
 
 
 def stale(docs: Path) -> list[str]:
@@ -184,7 +205,7 @@ def write(docs: Path) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m softarm_ros.docgen [DOCS_DIR] [--check]``."""
-    parser = argparse.ArgumentParser(prog="python -m softarm_ros.docgen", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m softarm_ros.docgen", description="regenerate the reference docs")
     parser.add_argument("docs", nargs="?", default="docs", help="the docs/ folder of a source tree (default docs)")
     parser.add_argument("--check", action="store_true", help="only report stale files (exit 1 if any)")
     args = parser.parse_args(argv)

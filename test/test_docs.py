@@ -27,8 +27,18 @@ README = REPO / "README.md"
 BIN = Path(sys.executable).parent
 
 # docs/ files the README links that other parts of issue 13 write (they exist once those are merged)
-WRITTEN_ELSEWHERE = {"engine.md", "closed-loop-speed.md", "graph.md", "hil.md", "visualization.md", "ros.md",
-                     "recordings.md", "configuration.md", "calibration.md", "sweep.md"}
+WRITTEN_ELSEWHERE = {
+    "engine.md",
+    "closed-loop-speed.md",
+    "graph.md",
+    "hil.md",
+    "visualization.md",
+    "ros.md",
+    "recordings.md",
+    "configuration.md",
+    "calibration.md",
+    "sweep.md",
+}
 
 
 def _block(text: str, heading: str, lang: str) -> str:
@@ -48,7 +58,8 @@ def _quickstart_commands() -> list[list[str]]:
 @pytest.mark.parametrize("name", sorted(docgen.GENERATED))
 def test_generated_reference_is_current(name):
     assert name not in docgen.stale(DOCS), (
-        f"docs/{name} is stale: run `{docgen.REGENERATE}` (after `make install`) and commit the result")
+        f"docs/{name} is stale: run `{docgen.REGENERATE}` (after `make install`) and commit the result"
+    )
 
 
 def test_parameter_reference_names_every_parameter_and_its_range():
@@ -82,8 +93,12 @@ def test_readme_quickstart_runs_as_written(tmp_path):
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "MPLBACKEND": "Agg"}
     outputs = {}
     commands = _quickstart_commands()
-    assert [c[:2] for c in commands][:4] == [["softarm", "statics"], ["softarm", "simulate"], ["softarm", "info"],
-                                              ["softarm", "plot"]]
+    assert [c[:2] for c in commands][:4] == [
+        ["softarm", "statics"],
+        ["softarm", "simulate"],
+        ["softarm", "info"],
+        ["softarm", "plot"],
+    ]
     for cmd in commands:
         res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
         assert res.returncode == 0, f"{shlex.join(cmd)}: exit {res.returncode}\n{res.stderr[-2000:]}"
@@ -126,8 +141,11 @@ def test_every_test_the_docs_cite_exists():
     for path in [README, *DOCS.glob("*.md")]:
         cited |= set(re.findall(r"(test_\w+\.py)::(test_\w+)", path.read_text(encoding="utf-8")))
     assert len(cited) > 40
-    missing = [f"{f}::{t}" for f, t in sorted(cited)
-               if not (REPO / "test" / f).is_file() or t not in _defined_tests(REPO / "test" / f)]
+    missing = [
+        f"{f}::{t}"
+        for f, t in sorted(cited)
+        if not (REPO / "test" / f).is_file() or t not in _defined_tests(REPO / "test" / f)
+    ]
     assert not missing, missing
 
 
@@ -158,15 +176,21 @@ def test_links_between_the_docs_resolve():
 def test_docs_stand_on_their_own():
     # the repository's docs cite only the repository (the lead extends this to softarm_ros/ and test/)
     banned = ("../" + "shared", "MODEL" + "-NOTES", "ENGINE" + "_API")
-    hits = [f"{p.name}: {b}" for p in [README, *DOCS.glob("*.md"), Path(docgen.__file__), Path(__file__)]
-            for b in banned if b in p.read_text(encoding="utf-8")]
+    hits = [
+        f"{p.name}: {b}"
+        for p in [README, *DOCS.glob("*.md"), Path(docgen.__file__), Path(__file__)]
+        for b in banned
+        if b in p.read_text(encoding="utf-8")
+    ]
     assert not hits, hits
 
 
 # A citation of a section of the docs in the code: `docs/model.md "Boundary conditions"`, `docs/model.md, Conditioning`,
 # `docs/model.md number 5`, `docs/architecture.md "Lockstep semantics"`.
-CITATION = re.compile(r"docs/(\w[\w-]*\.md)(?:'s)?[,:]?\s*"
-                      r"(?:\"([^\"]+)\"|numbers? (\d+(?:(?:,| and|, and) \d+)*)|([A-Z][\w ]+))")
+CITATION = re.compile(
+    r"docs/(\w[\w-]*\.md)(?:'s)?[,:]?\s*"
+    r"(?:\"([^\"]+)\"|numbers? (\d+(?:(?:,| and|, and) \d+)*)|([A-Z][\w ]+))"
+)
 
 
 def _unresolved(text: str) -> list[str]:
@@ -189,8 +213,10 @@ def _unresolved(text: str) -> list[str]:
 
 def test_citations_of_the_docs_in_the_code_name_existing_sections():
     assert _unresolved('docs/model.md number 9, docs/model.md "No such part"') == [
-        "docs/model.md number 9", 'docs/model.md "No such part"']
-    assert _unresolved('docs/model.md numbers 1, 2 and 7; docs/model.md, Conditioning of the shooting problem') == []
+        "docs/model.md number 9",
+        'docs/model.md "No such part"',
+    ]
+    assert _unresolved("docs/model.md numbers 1, 2 and 7; docs/model.md, Conditioning of the shooting problem") == []
     bad = []
     for folder in ("softarm_ros", "test", "config", "launch"):
         for path in (REPO / folder).rglob("*"):
