@@ -223,3 +223,22 @@ def test_citations_of_the_docs_in_the_code_name_existing_sections():
             if path.suffix in (".py", ".c", ".yaml") and path != Path(__file__):
                 bad += [f"{path.relative_to(REPO)}: {b}" for b in _unresolved(path.read_text(encoding="utf-8"))]
     assert not bad, bad
+
+
+# subcommands the README names that other parts of issue 13 add (registered once those are merged)
+ADDED_ELSEWHERE = {"calibrate", "table2", "sweep"}
+
+
+def test_commands_and_paths_the_docs_name_exist():
+    from softarm_ros.cli import COMMANDS
+
+    bad = []
+    for path in [README, *DOCS.glob("*.md")]:
+        text = path.read_text(encoding="utf-8")
+        for sub in re.findall(r"`softarm ([a-z][a-z0-9-]*)", text):
+            if sub not in COMMANDS and sub not in ADDED_ELSEWHERE:
+                bad.append(f"{path.name}: softarm {sub}")
+        for name in re.findall(r"`((?:softarm_ros|config|test|msg_defs|launch)/[^`<*\s]*)`", text):
+            if not (REPO / name.split("::")[0]).exists():
+                bad.append(f"{path.name}: {name}")
+    assert not bad, bad
