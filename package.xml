@@ -23,6 +23,8 @@
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-distributed-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-rosbags-pip</test_depend>

@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("softarm_ros.cli.compare", "re-simulate a recording and compare the tip trajectories"),
     "bringup": ("softarm_ros.cli.bringup", "start the ROS 2 graph for a scenario, one process per node"),
     "demo": ("softarm_ros.cli.demo", "the main job: the set-point scenario through the ROS graph"),
+    "sweep": ("softarm_ros.cli.sweep", "run a scenario over a grid or random samples of parameters (Dask)"),
     "regulator-emulator": ("softarm_ros.cli.regulator_emulator", "emulate three pressure regulators"),
 }
 

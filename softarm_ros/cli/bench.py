@@ -22,13 +22,13 @@ from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
 from ..paths import config_path
 
-CASES = ("arm", "cantilever", "recorder", "graph")
+CASES = ("arm", "cantilever", "recorder", "graph", "sweep")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command's arguments."""
     parser.add_argument("--case", choices=CASES + ("all",), action="append",
-                        help="which benchmark (repeatable; default: all: arm, cantilever, recorder, graph)")
+                        help="which benchmark (repeatable; default: all: arm, cantilever, recorder, graph, sweep)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per solver case; the median run is reported")
     parser.add_argument("--graph-duration", type=float, default=60.0, metavar="S",
@@ -140,6 +140,8 @@ def run(args: argparse.Namespace) -> int:
         elif case == "graph":
             result["graph"] = _optional("softarm_ros.nodes.bench", "graph_realtime", duration=args.graph_duration,
                                         priority=args.graph_priority)
+        elif case == "sweep":
+            result["sweep"] = _optional("softarm_ros.sweep.bench", "sweep_speedup")
         print(f"bench: {case} done", file=sys.stderr)
     print(json.dumps(result, indent=2))
     return 0

@@ -22,7 +22,10 @@ __all__ = ["add_arguments", "load_run", "plot_run", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
-    parser.add_argument("run", metavar="RUN.mcap|RUN.csv", help="a run written by softarm simulate (or a recording)")
+    parser.add_argument("run", nargs="?", metavar="RUN.mcap|RUN.csv",
+                        help="a run written by softarm simulate (or a recording)")
+    parser.add_argument("--sweep", default=None, metavar="RESULTS.csv",
+                        help="instead of a run: the metrics of a softarm sweep against its parameters")
     parser.add_argument("--out", required=True, metavar="FIG.png", help="figure file to write (PNG, PDF, SVG)")
     parser.add_argument("--title", default=None, help="figure title (default: the run's file name)")
 
@@ -177,7 +180,14 @@ def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> P
 
 
 def run(args: argparse.Namespace) -> int:
-    """Plot the run."""
+    """Plot the run (or, with ``--sweep``, a sweep's results)."""
+    if args.sweep:
+        from ..sweep.plot import plot_sweep
+
+        plot_sweep(args.sweep, args.out, args.title or "")
+        return 0
+    if not args.run:
+        raise SoftarmError("give a run (RUN.mcap or RUN.csv) or --sweep RESULTS.csv")
     data = load_run(args.run)
     plot_run(data, args.out, args.title if args.title is not None else Path(args.run).name)
     return 0

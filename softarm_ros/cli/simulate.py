@@ -22,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", metavar="SCENARIO.yaml", help="scenario file (see config/scenarios/)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter (applied after the scenario's overrides); repeatable")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="sim time to run, s (default: the scenario's duration)")
     parser.add_argument("--csv", default=None, metavar="FILE", help="write one row per step to FILE")
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the run's topics to an MCAP file")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -55,8 +57,9 @@ class _Progress:
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; write the CSV and MCAP files asked for."""
     from ..sim import load_scenario, run_scenario
+    from ..sim.scenario import with_duration
 
-    scenario = load_scenario(args.scenario, args.set)
+    scenario = with_duration(load_scenario(args.scenario, args.set), args.duration)
     sinks = []
     if args.out:
         try:

@@ -24,6 +24,7 @@ Precedence: package defaults < ``overrides`` < ``controller:`` < ``--set``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -38,11 +39,14 @@ from ..control import controller_defaults
 from ..errors import ConfigError, ScenarioError
 from ..trajectory import Trajectory, from_section
 
-__all__ = ["DisturbancePulse", "DisturbanceSchedule", "PressureSchedule", "Scenario", "load_scenario",
-           "parse_scenario"]
+__all__ = ["PLANT_PREFIX", "DisturbancePulse", "DisturbanceSchedule", "PressureSchedule", "Scenario",
+           "load_scenario", "parse_scenario", "with_duration"]
 
 TOP_KEYS = ("duration", "description", "overrides", "plant", "pressure", "controller", "trajectory", "disturbance")
 _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
+
+# ``--set plant.arm.KEY=VALUE`` changes the simulated arm alone (the controller's nominal model stays).
+PLANT_PREFIX = "plant."
 
 
 def _one_line(text: str) -> str:
@@ -270,7 +274,8 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
             if key not in names:
                 raise ScenarioError(f"{where}: controller: unknown key '{key}' (allowed: {', '.join(sorted(names))})")
         params = _validated({f"controller.{k}": v for k, v in section.items()}, params, f"{where}: controller")
-    set_items = list(sets)
+    set_items = [i for i in sets if not i.lstrip().startswith(PLANT_PREFIX)]
+    plant_sets = [i.lstrip()[len(PLANT_PREFIX):] for i in sets if i.lstrip().startswith(PLANT_PREFIX)]
     if set_items:
         try:
             parsed = dict(parse_set(i) for i in set_items)
@@ -284,6 +289,11 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     plant = doc.get("plant") or {}
     if not isinstance(plant, Mapping):
         raise ScenarioError(f"{where}: plant: expected a mapping of arm.* parameters")
+    if plant_sets:  # --set plant.arm.KEY=VALUE: the simulated arm only, after the file's plant section
+        try:
+            plant = {**plant, **dict(parse_set(i) for i in plant_sets)}
+        except ConfigError as exc:
+            raise ScenarioError(str(exc)) from None
     for key in plant:
         if not str(key).startswith("arm."):
             raise ScenarioError(f"{where}: plant: '{key}' is not an arm.* parameter (the plant section only "
@@ -310,6 +320,14 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         except ScenarioError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
     return scenario
+
+
+def with_duration(scenario: Scenario, duration: float | None) -> Scenario:
+    """The scenario with its duration replaced (``--duration S``); ``None`` keeps it."""
+    if duration is None:
+        return scenario
+    d = _finite(duration, "--duration", lo=0.0, lo_open=True)
+    return dataclasses.replace(scenario, duration=d)
 
 
 def load_scenario(path: str | Path, sets: Sequence[str] = ()) -> Scenario:

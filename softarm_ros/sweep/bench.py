@@ -1,0 +1,50 @@
+"""``softarm bench --case sweep``: a 16-run sweep on a local Dask cluster against the same runs one after another.
+
+Both take the same tasks (the set-point scenario over a 4 x 4 grid of plant stiffness and tip mass) and write
+their results to a temporary CSV; the Dask time includes starting and stopping the cluster, as a user pays it.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from ..paths import config_path
+from .engine import run_tasks, tasks_for
+from .metrics import metric_names
+from .space import grid_runs, parse_grid
+from .task import load_run_scenario
+
+__all__ = ["sweep_speedup"]
+
+GRID = ("plant.arm.youngs_modulus=280000.0,330000.0,380000.0,420000.0", "plant.arm.tip_mass=0.15,0.18,0.22,0.25")
+TARGET_SPEEDUP = 1.7  # issue 15: 16 runs on the 2 cores of these machines
+
+
+def sweep_speedup(workers: int | None = None, duration: float | None = None) -> dict[str, Any]:
+    """Time the 16 runs serially and on ``workers`` Dask workers (default: one per core)."""
+    workers = workers or len(os.sched_getaffinity(0))
+    path = config_path("scenarios/setpoint.yaml")
+    text = Path(path).read_text(encoding="utf-8")
+    nominal = load_run_scenario(text, str(path), [], duration)
+    runs = grid_runs([parse_grid(g) for g in GRID])
+    tasks = tasks_for(runs, [], text, str(path), duration, None, None)
+    header = ["index", *[k for k, _ in runs[0].values], "status", "error", "wall_s", *metric_names(nominal)]
+    out: dict[str, Any] = {"case": f"{len(tasks)} runs of the set-point scenario ({nominal.duration:g} s each), "
+                                   f"plant E x tip mass grid", "runs": len(tasks), "workers": workers}
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        serial = run_tasks(tasks, header, Path(tmp) / "serial.csv", workers=0, scheduler=None, resume=False,
+                           overwrite=True)
+        out["serial_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        dask = run_tasks(tasks, header, Path(tmp) / "dask.csv", workers=workers, scheduler=None, resume=False,
+                         overwrite=True)
+        out["dask_s"] = time.perf_counter() - t0
+    out["ok"] = [serial.ok, dask.ok]
+    out["speedup"] = out["serial_s"] / out["dask_s"]
+    out["target_speedup"] = TARGET_SPEEDUP
+    return out

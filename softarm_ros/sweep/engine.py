@@ -1,0 +1,235 @@
+"""Run a sweep's tasks on Dask (a local cluster on loopback, or an existing scheduler) or in this process.
+
+Results are streamed: each finished run is appended to the results CSV and flushed, so an interrupted sweep
+keeps every completed row and ``--resume`` skips them. At the end the file is rewritten in index order.
+The local cluster is Dask's ``LocalCluster``: one single-threaded worker process per core, scheduler, workers and
+(disabled) dashboard bound to 127.0.0.1; its worker processes are spawned (not forked) and import no ROS.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import SweepError
+from .task import RunTask, run_one
+
+__all__ = ["SweepSummary", "read_results", "run_tasks", "tasks_for"]
+
+FIXED = ["index"]
+TAIL = ["status", "error", "wall_s"]
+SCHEDULER_TIMEOUT = 5.0  # s to reach a scheduler given by address before the sweep is refused
+
+
+@dataclass
+class SweepSummary:
+    """What ``--json`` prints."""
+
+    runs: int
+    ok: int
+    failed: int
+    engine: str
+    workers: int
+    scheduler: str
+    wall_s: float
+    skipped: int = 0
+    failures: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON summary."""
+        return {"runs": self.runs, "ok": self.ok, "failed": self.failed, "skipped": self.skipped,
+                "engine": self.engine, "workers": self.workers, "scheduler": self.scheduler,
+                "wall_s": round(self.wall_s, 3)}
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):  # numpy floats too: their repr would be np.float64(...)
+        return repr(float(value))
+    return "" if value is None else str(value)
+
+
+def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
+    """Read a results CSV: its header and rows (as text)."""
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            return list(reader.fieldnames or []), rows
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise SweepError(f"{path}: cannot read the results file ({exc})") from None
+
+
+class _Results:
+    """The results CSV: the rows a resumed sweep keeps, then appended one row at a time."""
+
+    def __init__(self, path: Path, header: list[str], resume: bool, overwrite: bool) -> None:
+        self.path = path
+        self.header = header
+        self.done: dict[int, dict[str, str]] = {}
+        self.fh: Any = None
+        if path.is_dir():
+            raise SweepError(f"{path}: is a directory (--out names the results file)")
+        if path.exists() and resume:
+            old_header, rows = read_results(path)
+            if old_header != header:
+                raise SweepError(f"{path}: --resume: its columns differ from this sweep's (another sweep's results?)")
+            for row in rows:
+                if None in row or None in row.values():
+                    continue  # a row cut short by a kill: run it again
+                try:
+                    self.done[int(row["index"])] = row
+                except ValueError:
+                    continue
+        elif path.exists() and not overwrite:
+            raise SweepError(f"{path} exists: --resume skips its completed rows, --overwrite replaces it")
+
+    def open(self) -> None:
+        """Start the file: the header and the kept rows."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.fh = open(self.path, "w", encoding="utf-8", newline="")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise SweepError(f"{self.path}: cannot write ({exc.strerror})") from None
+        self.writer = csv.writer(self.fh, lineterminator="\n")
+        self.writer.writerow(self.header)
+        for index in sorted(self.done):
+            self.writer.writerow([self.done[index].get(k, "") for k in self.header])
+        self.fh.flush()
+
+    def add(self, row: dict[str, Any]) -> None:
+        """Append one finished run and flush it to the file."""
+        self.writer.writerow([_cell(row.get(k)) for k in self.header])
+        self.fh.flush()
+        self.done[int(row["index"])] = {k: _cell(row.get(k)) for k in self.header}
+
+    def close(self, sort: bool) -> None:
+        """Close the file; ``sort``: rewrite it in index order (every row exactly once)."""
+        if self.fh is None:
+            return
+        self.fh.close()
+        if sort:
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            with open(tmp, "w", encoding="utf-8", newline="") as fh:
+                w = csv.writer(fh, lineterminator="\n")
+                w.writerow(self.header)
+                for index in sorted(self.done):
+                    w.writerow([self.done[index].get(k, "") for k in self.header])
+            os.replace(tmp, self.path)
+
+
+def _progress(total: int, initial: int) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="run", dynamic_ncols=True, disable=not sys.stderr.isatty(),
+                file=sys.stderr)
+
+
+def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
+    """A Dask client: on ``scheduler``, or on a new LocalCluster of ``workers`` processes on loopback."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+        except (OSError, TimeoutError) as exc:
+            raise SweepError(f"--scheduler {scheduler}: cannot reach the scheduler ({' '.join(str(exc).split())})") \
+                from None
+        n = len(client.scheduler_info().get("workers", {}))
+        if n == 0:
+            client.close()
+            raise SweepError(f"--scheduler {scheduler}: the scheduler has no workers")
+        return client, None, n, scheduler
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    client = Client(cluster)
+    return client, cluster, workers, str(cluster.scheduler_address)
+
+
+def run_tasks(tasks: Sequence[RunTask], header: list[str], out: Path, *, workers: int, scheduler: str | None,
+              resume: bool, overwrite: bool, on_row: Callable[[dict[str, Any]], None] | None = None) -> SweepSummary:
+    """Run every task not already in ``out``; stream the rows to ``out``; return the summary.
+
+    ``workers = 0`` (and no scheduler) runs the tasks one after another in this process (the baseline of the
+    sweep benchmark); otherwise Dask runs them.
+    """
+    results = _Results(out, header, resume, overwrite)
+    todo = [t for t in tasks if t.index not in results.done]
+    skipped = len(tasks) - len(todo)
+    wall = time.perf_counter()
+    failed = [0]
+    bar: Any = None
+
+    def take(row: dict[str, Any]) -> None:
+        results.add(row)
+        if row["status"] != "ok":
+            failed[0] += 1
+        bar.update(1)
+        bar.set_postfix(failed=failed[0], refresh=False)
+        if on_row is not None:
+            on_row(row)
+
+    client = cluster = None
+    complete = False
+    serial = workers == 0 and not scheduler
+    if serial:
+        engine, n_workers, address = "serial", 1, ""
+    else:  # reach the cluster before anything is written: an unreachable scheduler starts nothing
+        engine = "dask"
+        client, cluster, n_workers, address = _client(workers, scheduler)
+    try:
+        results.open()
+        bar = _progress(len(tasks), skipped)
+        if serial:
+            for task in todo:
+                take(run_one(task))
+        else:
+            from dask.distributed import as_completed
+
+            stamp = f"{os.getpid()}-{time.time_ns()}"
+            by_key = {}
+            for task in todo:
+                future = client.submit(run_one, task, key=f"softarm-run-{task.index}-{stamp}", pure=False)
+                by_key[future.key] = (future, task)
+            for future in as_completed([f for f, _ in by_key.values()]):
+                try:
+                    row = future.result()
+                except Exception as exc:  # noqa: BLE001 - a lost worker: that run's row says so
+                    task = by_key[future.key][1]
+                    row = {"index": task.index, **dict(task.values), "status": type(exc).__name__,
+                           "error": " ".join(str(exc).split()), "wall_s": math.nan}
+                take(row)
+        complete = True
+    finally:
+        if bar is not None:
+            bar.close()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+        results.close(sort=complete)
+    rows = [results.done[t.index] for t in tasks if t.index in results.done]
+    ok = sum(1 for r in rows if r.get("status") == "ok")
+    failures = [f"run {r['index']}: {r['status']}: {r['error']}" for r in rows if r.get("status") != "ok"]
+    return SweepSummary(len(tasks), ok, len(rows) - ok, engine, n_workers, address, time.perf_counter() - wall,
+                        skipped, failures)
+
+
+def tasks_for(runs: Iterable[Any], base_sets: Sequence[str], scenario_text: str, scenario_path: str,
+              duration: float | None, csv_dir: Path | None, mcap_dir: Path | None) -> list[RunTask]:
+    """The worker tasks of a sweep's runs (files named by each run's index and values)."""
+    tasks = []
+    for run in runs:
+        name = run.name()
+        tasks.append(RunTask(run.index, run.values, tuple(base_sets) + tuple(run.sets()), scenario_text,
+                             scenario_path, duration,
+                             str(csv_dir / f"{name}.csv") if csv_dir else None,
+                             str(mcap_dir / f"{name}.mcap") if mcap_dir else None))
+    return tasks
