@@ -31,6 +31,13 @@ def _softarm(*args, timeout=300, **kw):
     return subprocess.run([SOFTARM, *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
 
 
+def _in_process(*args) -> int:
+    """``softarm ARGS`` in this process (the same entry point, without an interpreter's start-up)."""
+    from softarm_ros.cli import main
+
+    return main([str(a) for a in args])
+
+
 def _scenario(tmp_path: Path, doc=SHORT) -> Path:
     path = tmp_path / "short.yaml"
     path.write_text(yaml.safe_dump(doc), encoding="utf-8")
@@ -70,9 +77,8 @@ def test_grid_rows_and_each_runs_csv_equal_softarm_simulate(tmp_path):
     for row, f in zip(rows, files):
         assert f.name.startswith(f"run{int(row['index']):04d}_")
         single = tmp_path / f"single{row['index']}.csv"
-        s = _softarm("simulate", sc, "--set", f"arm.youngs_modulus={row['arm.youngs_modulus']}",
-                     "--set", f"controller.k1={row['controller.k1']}", "--csv", single, "--quiet")
-        assert s.returncode == 0, s.stderr
+        assert _in_process("simulate", sc, "--set", f"arm.youngs_modulus={row['arm.youngs_modulus']}",
+                           "--set", f"controller.k1={row['controller.k1']}", "--csv", single, "--quiet") == 0
         assert f.read_bytes() == single.read_bytes(), f.name
     # stiffer arm, same controller: the metrics differ (the runs really had their values)
     assert rows[0]["p_peak_pa"] != rows[2]["p_peak_pa"]
@@ -137,8 +143,7 @@ def test_an_existing_scheduler_with_two_worker_processes_gives_the_local_rows(tm
             assert time.monotonic() < deadline, remote.stderr
             time.sleep(1.0)
         assert json.loads(remote.stdout)["scheduler"] == address
-        local = _softarm("sweep", sc, *grid, "--out", tmp_path / "local.csv", "--workers", "0")
-        assert local.returncode == 0, local.stderr
+        assert _in_process("sweep", sc, *grid, "--out", tmp_path / "local.csv", "--workers", "0") == 0
         assert _without_wall(_rows(tmp_path / "remote.csv")) == _without_wall(_rows(tmp_path / "local.csv"))
     finally:
         _stop(procs[1:])
@@ -169,8 +174,7 @@ def test_a_killed_sweep_resumes_with_every_row_exactly_once(tmp_path):
     rows = _rows(out)
     assert [int(r["index"]) for r in rows] == list(range(8))
     fresh = tmp_path / "fresh.csv"
-    f = _softarm(*args[:-4], "--out", fresh, "--workers", "0")
-    assert f.returncode == 0, f.stderr
+    assert _in_process(*args[:-4], "--out", fresh, "--workers", "0") == 0
     assert _without_wall(rows) == _without_wall(_rows(fresh))  # seeded: the same values, the same results
 
 
@@ -224,8 +228,7 @@ def test_the_worked_example_file_and_the_sweep_figure(tmp_path, repo):
     for row in rows:
         for key, value in nominal.items():
             assert abs(float(row[key]) / value - 1) <= pct[key] / 100
-    p = _softarm("plot", "--sweep", out, "--out", fig)
-    assert p.returncode == 0, p.stderr
+    assert _in_process("plot", "--sweep", out, "--out", fig) == 0
     from PIL import Image
 
     with Image.open(fig) as im:
