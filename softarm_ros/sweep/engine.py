@@ -8,13 +8,14 @@ The local cluster is Dask's ``LocalCluster``: one single-threaded worker process
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import logging
 import math
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ from typing import Any
 from .errors import SweepError
 from .task import RunTask, run_one
 
-__all__ = ["SweepSummary", "read_results", "run_tasks", "tasks_for"]
+__all__ = ["SweepSummary", "dask_executor", "read_results", "run_tasks", "tasks_for"]
 
 FIXED = ["index"]
 TAIL = ["status", "error", "wall_s"]
@@ -151,6 +152,21 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
                            dashboard_address=None, silence_logs=logging.ERROR)
     client = Client(cluster)
     return client, cluster, workers, str(cluster.scheduler_address)
+
+
+@contextlib.contextmanager
+def dask_executor(workers: int | None, scheduler: str | None) -> Iterator[tuple[Any, int, str]]:
+    """A ``concurrent.futures``-style executor on Dask (the sweep's cluster), with its worker count and address.
+
+    For other model evaluations that should run where the sweeps run (``softarm calibrate --workers/--scheduler``).
+    """
+    client, cluster, n, address = _client(workers or len(os.sched_getaffinity(0)), scheduler)
+    try:
+        yield client.get_executor(pure=False), n, address
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def run_tasks(tasks: Sequence[RunTask], header: list[str], out: Path, *, workers: int, scheduler: str | None,
