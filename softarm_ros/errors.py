@@ -74,3 +74,7 @@ class MessageDefinitionError(BagError):
 
 class CompareError(SoftarmError):
     """A recording cannot be re-simulated (topics or parameters missing, the model failed)."""
+
+
+class CalibrationError(SoftarmError, ValueError):
+    """Calibration data or a ``--fit`` key is unusable (missing columns, NaN rows, too few points...)."""

@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bringup": ("softarm_ros.cli.bringup", "start the ROS 2 graph for a scenario, one process per node"),
     "demo": ("softarm_ros.cli.demo", "the main job: the set-point scenario through the ROS graph"),
     "regulator-emulator": ("softarm_ros.cli.regulator_emulator", "emulate three pressure regulators"),
+    "calibrate": ("softarm_ros.cli.calibrate", "fit arm parameters to measured tip positions (CSV, MCAP)"),
+    "table2": ("softarm_ros.cli.table2", "the paper's Table 2: Cosserat, constant curvature and experiment"),
 }
 
 

@@ -18,6 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tip-force", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("FX", "FY", "FZ"))
     parser.add_argument("--tip-moment", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("MX", "MY", "MZ"))
     parser.add_argument("--frame", choices=("base", "body"), default="base", help="frame of the tip wrench")
+    parser.add_argument("--model", choices=("cosserat", "cc"), default="cosserat",
+                        help="cosserat (the paper's rod) or cc (constant curvature: pressures only, no loads)")
     add_config_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -28,7 +30,12 @@ def run(args: argparse.Namespace) -> int:
                          ("--tip-moment", args.tip_moment)):
         if not all(math.isfinite(v) for v in values):
             raise ConfigError(f"{name} {values}: every value must be finite")
-    arm = CosseratArm.from_config(parameters_from(args))
+    if getattr(args, "model", "cosserat") == "cc":
+        from ..model.cc import ConstantCurvatureArm
+
+        arm = ConstantCurvatureArm.from_config(parameters_from(args))
+    else:
+        arm = CosseratArm.from_config(parameters_from(args))
     res = arm.statics(args.pressure, Wrench(tuple(args.tip_force), tuple(args.tip_moment), args.frame))
     st, d = res.state, res.diagnostics
     out = {

@@ -1,0 +1,63 @@
+"""``softarm calibrate DATA... --fit KEY... [--config FILE] [--set KEY=VALUE] [--out FITTED.yaml] [--report FIG.png]``.
+
+Fits ``arm.*`` parameters to measured tip positions (static CSV ``p1,p2,p3,x,y,z[,fx,fy,fz]``, time-series
+CSV ``t,p1,p2,p3,x,y,z``, MCAP recordings) by nonlinear least squares through the model, starting from the
+package defaults < ``--config`` < ``--set`` (:mod:`softarm_ros.calibrate`; docs/calibration.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ..errors import CalibrationError
+from .common import add_config_arguments, parameters_from
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the options."""
+    parser.add_argument("data", nargs="+", metavar="DATA",
+                        help="static CSV (p1,p2,p3,x,y,z[,fx,fy,fz]), time-series CSV (t,p1,p2,p3,x,y,z) or .mcap")
+    parser.add_argument("--fit", nargs="+", required=True, metavar="KEY",
+                        help="arm.* parameters to fit: a scalar, a vector as a whole (one factor) or KEY[i]")
+    add_config_arguments(parser)
+    parser.add_argument("--out", metavar="FITTED.yaml", default=None,
+                        help="write the fitted arm as a ROS parameter file (for --config of compare, nodes...)")
+    parser.add_argument("--report", metavar="FIG.png", default=None, help="draw measured against fitted")
+    parser.add_argument("--starts", type=int, default=3, metavar="N",
+                        help="starting points: the initial values, then scaled by 0.6, 1.6, 0.8, 1.3 (default 3)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="processes for the model evaluations (default: all cores; 1: this process)")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load the data, fit, report."""
+    from ..calibrate import fit, load_data, parse_keys, plot_fit, write_parameter_file
+
+    if args.starts < 1 or args.starts > 5:
+        raise CalibrationError(f"--starts {args.starts}: must be an integer in [1, 5]")
+    if args.workers is not None and args.workers < 1:
+        raise CalibrationError(f"--workers {args.workers}: must be an integer >= 1")
+    params = parameters_from(args)
+    keys = parse_keys(args.fit, params)
+    datasets = load_data(args.data, params)
+    result = fit(datasets, keys, params, starts=args.starts, workers=args.workers)
+    if args.out:
+        write_parameter_file(args.out, result, args.data)
+    if args.report:
+        plot_fit(result, args.report)
+    notes = [n for d in datasets for n in getattr(d, "notes", [])]
+    if args.json:
+        out = result.summary()
+        out["notes"] = notes
+        print(json.dumps(out, indent=2))
+    else:
+        print(result.format())
+        for n in notes:
+            print(f"  note: {n}")
+        if args.out:
+            print(f"  fitted parameters written to {args.out}")
+    return 0
