@@ -27,6 +27,7 @@ CORRELATION_WARNING = 0.95  # |correlation| above which two parameters are repor
 NO_EFFECT_M = 1e-12  # a parameter whose 100 % change moves no measured coordinate by this much is not identified
 FD_STEP = 1e-4  # forward-difference step of the (dimensionless) fit variables
 START_FACTORS = (1.0, 0.6, 1.6, 0.8, 1.3)  # the starts: the initial values times these factors
+RANK_TOLERANCE = 1e-7  # singular value (of the column-normalised Jacobian) below which a combination is unseen
 FAILED_RESIDUAL_M = 1.0  # residual of every coordinate where the model cannot be solved (the fit steps back)
 
 # Pairs a plain warning explains (the physics that couples them).
@@ -84,6 +85,7 @@ class FitResult:
     fitted_params: dict[str, Any]
     starts: list[dict[str, Any]] = field(default_factory=list)
     evaluations: int = 0
+    notes: list[str] = field(default_factory=list)
 
     @staticmethod
     def _rms(e: np.ndarray) -> float:
@@ -114,6 +116,7 @@ class FitResult:
             "n_residuals": self.n_residuals,
             "correlations": self.correlations,
             "warnings": list(self.warnings),
+            "notes": list(self.notes),
             "starts": self.starts,
             "evaluations": self.evaluations,
         })
@@ -142,6 +145,7 @@ class FitResult:
                      f"{s['residual_rms_after_percent_of_length']:.3g} % of L), max "
                      f"{s['residual_max_before_m']:.3e} m -> {s['residual_max_after_m']:.3e} m")
         lines += [f"  warning: {w}" for w in self.warnings]
+        lines += [f"  note: {n}" for n in self.notes]
         return "\n".join(lines)
 
 
@@ -270,13 +274,26 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
         col = np.linalg.norm(J, axis=0)
         ident = col > NO_EFFECT_M
         warnings: list[str] = []
+        notes: list[str] = []
         cov = np.full((k, k), np.nan)
         idx = np.nonzero(ident)[0]
+        unbounded = np.zeros(k, dtype=bool)  # in a direction the data do not see at all: no interval
         if len(idx):
-            Ji = J[:, idx]
-            JtJ = Ji.T @ Ji
-            cov_i = s2 * np.linalg.pinv(JtJ, rcond=1e-15)
-            cov[np.ix_(idx, idx)] = cov_i
+            # covariance s^2 (J^T J)^-1 through the SVD of the column-normalised J, so that a combination
+            # the data cannot see (a singular value at round-off) gives no interval instead of pinv's
+            # minimum-norm (and falsely tight) one
+            Jn = J[:, idx] / col[idx]
+            _, S, Vt = np.linalg.svd(Jn, full_matrices=False)
+            null = S <= RANK_TOLERANCE * S[0]
+            if np.any(null):
+                involved = np.any(np.abs(Vt[null]) > 1e-3, axis=0)
+                unbounded[idx[involved]] = True
+            keep = ~null
+            cov_n = (Vt[keep].T / S[keep] ** 2) @ Vt[keep]
+            cov[np.ix_(idx, idx)] = s2 * cov_n / np.outer(col[idx], col[idx])
+            if np.any(null):
+                cov[np.ix_(idx, idx)] = np.where(np.outer(unbounded[idx], unbounded[idx]), np.nan,
+                                                 cov[np.ix_(idx, idx)])
         fits: list[ParameterFit] = []
         for j, key in enumerate(keys):
             scale = key.scale(params)
@@ -287,9 +304,14 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
                                 + (" (the viscosity acts only while the arm moves: fit it to a time series)"
                                    if key.name == "arm.viscosity" and all(d.kind == "static" for d in datasets)
                                    else ""))
+            elif unbounded[j]:
+                ci = None
+                others = [keys[i].text for i in range(k) if unbounded[i] and i != j]
+                warnings.append(f"{key.text} is not identified by these data: only a combination with "
+                                f"{', '.join(others) or 'the other parameters'} is seen (no meaningful interval)")
             else:
                 half = tq * math.sqrt(max(cov[j, j], 0.0))
-                ci = ((x[j] - half) * scale, (x[j] + half) * scale)
+                ci = (float((x[j] - half) * scale), float((x[j] + half) * scale))
                 if abs(x[j]) > 0 and half > 0.5 * abs(x[j]):
                     warnings.append(f"{key.text} is poorly determined by these data (95 % interval +-"
                                     f"{100 * half / abs(x[j]):.0f} %)")
@@ -310,11 +332,18 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
         for a in range(k):
             for b in range(a + 1, k):
                 c = corr[keys[a].text][keys[b].text]
+                if unbounded[a] and unbounded[b]:
+                    c = 1.0 if np.sum(J[:, a] * J[:, b]) < 0 else -1.0  # exactly degenerate (aligned columns: -1)
+                    corr[keys[a].text][keys[b].text] = corr[keys[b].text][keys[a].text] = c
                 if math.isfinite(c) and abs(c) > CORRELATION_WARNING:
                     hint = _PAIR_HINTS.get(frozenset({keys[a].name, keys[b].name}), "fit one of them, or add data "
                                                                                    "that separate them")
                     warnings.append(f"{keys[a].text} and {keys[b].text} cannot be told apart by these data "
                                     f"(correlation {c:+.3f}; their intervals are wide for that reason): {hint}")
+                elif math.isfinite(c) and {keys[a].name, keys[b].name} == {"arm.youngs_modulus", "arm.second_moment"}:
+                    notes.append(f"{keys[a].text} and {keys[b].text} are told apart here (correlation {c:+.3f}) only "
+                                 "by the extension, through E*A: that one modulus sets both the extension and the "
+                                 "bending is the model's assumption (a fibre-reinforced arm need not follow it)")
         # JSON has no NaN: a correlation with an unidentified parameter is null
         corr_json = {a: {b: (v if math.isfinite(v) else None) for b, v in row.items()} for a, row in corr.items()}
         fitted = model.params_at(x)
@@ -324,7 +353,7 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
             before=_point_norms(ev0.positions, model.measured, model.mask),
             after=_point_norms(ev1.positions, model.measured, model.mask),
             predicted_before=ev0.positions, predicted_after=ev1.positions, measured=model.measured,
-            fitted_params=fitted, starts=tried, evaluations=model.evaluations,
+            fitted_params=fitted, starts=tried, evaluations=model.evaluations, notes=notes,
         )
     finally:
         if pool is not None:

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     notes = [n for d in datasets for n in getattr(d, "notes", [])]
     if args.json:
         out = result.summary()
-        out["notes"] = notes
+        out["notes"] = out.get("notes", []) + notes
         print(json.dumps(out, indent=2))
     else:
         print(result.format())
