@@ -20,6 +20,7 @@ import pytest
 import yaml
 from scipy.stats import t as t_dist
 
+from softarm_ros.bag import BagReader
 from softarm_ros.calibrate import evaluate_many, fit, load_data, parse_keys, predict
 from softarm_ros.cli import main
 from softarm_ros.config import defaults, load_file
@@ -180,8 +181,8 @@ def test_mcap_recording_is_calibrated_back_and_compare_improves(tmp_path):
     plant_e = 420e3
     scenario = tmp_path / "open.yaml"
     scenario.write_text(yaml.safe_dump({
-        "duration": 0.15, "plant": {"arm.youngs_modulus": plant_e},
-        "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]}, {"t": 0.02, "value": [30e3, 10e3, 10e3]}],
+        "duration": 0.1, "plant": {"arm.youngs_modulus": plant_e},
+        "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]}, {"t": 0.01, "value": [30e3, 10e3, 10e3]}],
     }))
     bag = tmp_path / "run.mcap"
     proc = _softarm("simulate", scenario, "--out", bag, "--quiet")
@@ -208,6 +209,14 @@ def test_mcap_recording_is_calibrated_back_and_compare_improves(tmp_path):
 
     with_defaults, with_fit = rms(config_path("arm.yaml")), rms(fitted)
     assert with_fit < 1e-2 * with_defaults, (with_fit, with_defaults)
+    # softarm simulate --config loads it too (the scenario's plant: section still wins for the plant)
+    short = tmp_path / "short.yaml"
+    short.write_text(yaml.safe_dump({"duration": 0.005, "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]}]}))
+    proc = _softarm("simulate", short, "--config", fitted, "--out", tmp_path / "short.mcap", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    with BagReader(tmp_path / "short.mcap") as reader:
+        plant = yaml.safe_load(reader.metadata_dict("softarm_plant")["parameters"])
+    assert plant["arm.youngs_modulus"] == pytest.approx(e["value"])
 
 
 # ------------------------------------------------------------------ bad data (acceptance 5)

@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", metavar="SCENARIO.yaml", help="scenario file (see config/scenarios/)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter (applied after the scenario's overrides); repeatable")
+    parser.add_argument("--config", default=None, metavar="FILE",
+                        help="ROS parameter YAML (e.g. softarm calibrate --out) applied before --set; the "
+                             "scenario's plant: section still changes the simulated arm")
     parser.add_argument("--csv", default=None, metavar="FILE", help="write one row per step to FILE")
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the run's topics to an MCAP file")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -56,7 +59,16 @@ def run(args: argparse.Namespace) -> int:
     """Run the scenario; write the CSV and MCAP files asked for."""
     from ..sim import load_scenario, run_scenario
 
-    scenario = load_scenario(args.scenario, args.set)
+    sets = list(args.set)
+    if getattr(args, "config", None):
+        import yaml
+
+        from ..config import load_parameters
+
+        # the file's values as leading --set items (YAML text, so that the scenario validates them as usual)
+        sets = [f"{k}={yaml.safe_dump(v, default_flow_style=True).splitlines()[0]}"
+                for k, v in load_parameters(args.config).items()] + sets
+    scenario = load_scenario(args.scenario, sets)
     sinks = []
     if args.out:
         try:
