@@ -77,7 +77,7 @@ def plot_fit(result: FitResult, out: str | Path, title: str = "") -> Path:
     ax.legend(loc="best", fontsize=8)
     s = result.summary()
     fig.suptitle(title or "softarm calibrate: " + ", ".join(
-        f"{k} = {v['value'] if not isinstance(v['value'], list) else 'x' + format(v['factor'], '.4g')}"
+        f"{k} = " + (format(v["value"], ".6g") if not isinstance(v["value"], list) else f"x{v['factor']:.4g}")
         for k, v in s["parameters"].items()), fontsize=9)
     fig.tight_layout()
     return save_figure(fig, out, "--report", CalibrationError)
