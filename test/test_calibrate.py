@@ -267,3 +267,18 @@ def test_bad_key_from_the_console_script_is_one_line(good):
     proc = _softarm("calibrate", good, "--fit", "simulator.mode")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.startswith("softarm calibrate: error: --fit 'simulator.mode'")
+
+
+def test_static_csv_with_a_known_tip_force(tmp_path):
+    """fx,fy,fz columns are a known tip force on each equilibrium: fitting without it would be biased."""
+    from softarm_ros.model import Wrench
+
+    truth = {"arm.youngs_modulus": 402.5e3}
+    arm = CosseratArm.from_config({**defaults(), **truth})
+    rng = np.random.default_rng(4)
+    rows = []
+    for pr, f in zip(STATIC_PRESSURES[:5], ([0.5, 0, 0], [0, -0.5, 1.0], [0, 0, -2.0], [1.0, 1.0, 0], [0, 0, 0])):
+        r = arm.statics(pr, Wrench(tuple(f))).state.tip_position + rng.normal(0.0, NOISE, 3)
+        rows.append([*pr, *r, *f])
+    data = _write(tmp_path / "forced.csv", "p1,p2,p3,x,y,z,fx,fy,fz", rows)
+    _check_recovery(_fit([data], list(truth)), truth, {})

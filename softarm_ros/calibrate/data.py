@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CalibrationError, CompareError
+from ..errors import CalibrationError, SoftarmError
 from ..sim.compare import CompareInputs, load_inputs
 
 __all__ = ["SeriesData", "StaticData", "load_data"]
@@ -159,14 +159,8 @@ def _load_csv(path: Path, params: dict[str, Any]) -> Dataset:
 def _load_mcap(path: Path, params: dict[str, Any]) -> SeriesData:
     try:
         inputs = load_inputs(path)
-    except CompareError as exc:
+    except SoftarmError as exc:  # CompareError, or a BagReadError for a file that is not a recording
         raise CalibrationError(str(exc)) from None
-    except Exception as exc:  # noqa: BLE001 - a file that is not a readable recording
-        from ..errors import SoftarmError
-
-        if isinstance(exc, SoftarmError):
-            raise CalibrationError(str(exc)) from None
-        raise
     if not np.all(np.isfinite(inputs.pose_r)):
         raise CalibrationError(f"{path}: recorded tip poses hold non-finite values")
     if len(inputs.pose_t) < 2:
