@@ -282,3 +282,14 @@ def test_static_csv_with_a_known_tip_force(tmp_path):
         rows.append([*pr, *r, *f])
     data = _write(tmp_path / "forced.csv", "p1,p2,p3,x,y,z,fx,fy,fz", rows)
     _check_recovery(_fit([data], list(truth)), truth, {})
+
+
+@pytest.mark.long
+def test_static_fit_is_robust_to_a_far_starting_point(tmp_path):
+    """Starting at E / 2.3, d x 1.7 and m_t / 2.5 of the truth, the three starts all reach the same optimum."""
+    data = static_csv(tmp_path, STATIC_TRUTH, seed=1)
+    far = {"arm.youngs_modulus": 175e3, "arm.chamber_offset": 0.045, "arm.tip_mass": 0.1}
+    result = _fit([data], list(STATIC_TRUTH), sets=far, starts=3, workers=None)
+    _check_recovery(result, STATIC_TRUTH, {})
+    costs = [s["cost"] for s in result.starts]
+    assert max(costs) < 1.001 * min(costs), costs
