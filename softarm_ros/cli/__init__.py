@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("softarm_ros.cli.sweep", "run a scenario over a grid or random samples of parameters (Dask)"),
     "regulator-emulator": ("softarm_ros.cli.regulator_emulator", "emulate three pressure regulators"),
     "params": ("softarm_ros.cli.params", "list every parameter: range, unit, default (--markdown: docs/parameters.md)"),
+    "calibrate": ("softarm_ros.cli.calibrate", "fit arm parameters to measured tip positions (CSV, MCAP)"),
+    "table2": ("softarm_ros.cli.table2", "the paper's Table 2: Cosserat, constant curvature and experiment"),
 }
 
 

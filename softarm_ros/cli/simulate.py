@@ -24,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a parameter (applied after the scenario's overrides); repeatable")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="sim time to run, s (default: the scenario's duration)")
+    parser.add_argument("--config", default=None, metavar="FILE",
+                        help="ROS parameter YAML (e.g. softarm calibrate --out) applied before --set; the "
+                             "scenario's plant: section still changes the simulated arm")
     parser.add_argument("--csv", default=None, metavar="FILE", help="write one row per step to FILE")
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the run's topics to an MCAP file")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -59,7 +62,16 @@ def run(args: argparse.Namespace) -> int:
     from ..sim import load_scenario, run_scenario
     from ..sim.scenario import with_duration
 
-    scenario = with_duration(load_scenario(args.scenario, args.set), args.duration)
+    sets = list(args.set)
+    if getattr(args, "config", None):
+        import yaml
+
+        from ..config import load_parameters
+
+        # the file's values as leading --set items (YAML text, so that the scenario validates them as usual)
+        sets = [f"{k}={yaml.safe_dump(v, default_flow_style=True).splitlines()[0]}"
+                for k, v in load_parameters(args.config).items()] + sets
+    scenario = with_duration(load_scenario(args.scenario, sets), args.duration)
     sinks = []
     if args.out:
         try:
