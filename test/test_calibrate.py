@@ -293,3 +293,18 @@ def test_static_fit_is_robust_to_a_far_starting_point(tmp_path):
     _check_recovery(result, STATIC_TRUTH, {})
     costs = [s["cost"] for s in result.starts]
     assert max(costs) < 1.001 * min(costs), costs
+
+
+def test_calibrate_on_the_sweeps_dask_cluster_gives_the_in_process_fit(tmp_path):
+    """``--workers 2`` runs the model evaluations on a local Dask cluster (the sweep's engine, docs/sweep.md)."""
+    from softarm_ros.cli import main
+
+    data = static_csv(tmp_path, {"arm.youngs_modulus": 402.5e3}, pressures=STATIC_PRESSURES[:4])
+    fits = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"fitted{workers}.yaml"
+        assert main(["calibrate", str(data), "--fit", "arm.youngs_modulus", "--starts", "1", "--workers", workers,
+                     "--out", str(out)]) == 0
+        fits.append(load_file(out)["arm.youngs_modulus"])
+    assert fits[0] == pytest.approx(402.5e3, rel=0.02)
+    assert fits[1] == fits[0]  # the same evaluations, elsewhere: the same fit to the last bit

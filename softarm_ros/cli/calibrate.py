@@ -28,8 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", metavar="FIG.png", default=None, help="draw measured against fitted")
     parser.add_argument("--starts", type=int, default=3, metavar="N",
                         help="starting points: the initial values, then scaled by 0.6, 1.6, 0.8, 1.3 (default 3)")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="processes for the model evaluations (default: all cores; 1: this process)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="the model evaluations on a local Dask cluster of N worker processes, as softarm sweep "
+                            "(1: in this process; default: a process pool over all cores)")
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="the model evaluations on an existing Dask scheduler's workers")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
@@ -44,7 +48,13 @@ def run(args: argparse.Namespace) -> int:
     params = parameters_from(args)
     keys = parse_keys(args.fit, params)
     datasets = load_data(args.data, params)
-    result = fit(datasets, keys, params, starts=args.starts, workers=args.workers)
+    if args.scheduler or (args.workers is not None and args.workers > 1):
+        from ..sweep.engine import dask_executor  # the sweep's engine (docs/sweep.md)
+
+        with dask_executor(args.workers, args.scheduler) as (executor, n_workers, _address):
+            result = fit(datasets, keys, params, starts=args.starts, workers=n_workers, executor=executor)
+    else:
+        result = fit(datasets, keys, params, starts=args.starts, workers=args.workers)
     if args.out:
         write_parameter_file(args.out, result, args.data)
     if args.report:
