@@ -1,4 +1,4 @@
-# The regulator bridge (softarm_ros/nodes/regulator_bridge.py, issue 6) as ROS 2 parameters.
+# The regulator bridge (softarm_ros/nodes/regulator_bridge.py, a lifecycle node; docs/hil.md) as ROS 2 parameters.
 # SI units; pressures are gauge, in Pa. Every value is validated against softarm_ros/config.py SPECS.
 # The line protocol the serial transport speaks is specified in docs/regulator-protocol.md.
 /**:
@@ -16,6 +16,9 @@
       backoff_min: 0.1           # s, first reconnect delay (doubles up to backoff_max)
       backoff_max: 2.0           # s
       diagnostics_rate: 2.0      # Hz on /diagnostics
+      device_link_timeout: 0.5   # s, set on the device at configure (LINK): it vents by itself after this long
+                                 # without a request, e.g. when the bridge is killed (0: keep the device's own)
+      autostart: unconfigured    # lifecycle state at start: unconfigured | inactive | active (docs/hil.md)
       modbus:
         host: 127.0.0.1          # Modbus TCP
         port: 502

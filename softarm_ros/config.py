@@ -366,3 +366,15 @@ SPECS.update(
                                          "permitted (0: normal scheduling)"),
     }
 )
+SPECS.update(
+    {
+        # --- the managed regulator bridge and the device's own link timeout (issues 11 and 16; docs/hil.md) ---
+        "bridge.device_link_timeout": Spec("float", 0.0, 60.0, unit="s",
+                                           doc="set on the device when the link opens (line protocol LINK): it "
+                                               "vents by itself after this long without a request (0: leave "
+                                               "the device's own)"),
+        "bridge.autostart": Spec("str", choices=("unconfigured", "inactive", "active"),
+                                 doc="lifecycle state the node drives itself to at start (unconfigured: wait for "
+                                     "configure/activate on ~/change_state; bringup and the launch file: active)"),
+    }
+)

@@ -111,7 +111,7 @@ def stop_process(proc: subprocess.Popen, sig: int, timeout: float) -> None:
 def bridge_node(env: dict[str, str], params: dict[str, Any], log_file: Path,
                 nice: int = 0) -> Iterator[subprocess.Popen]:
     """Run the bridge node as its own process (``ros2 run softarm_ros regulator_bridge``), ``nice`` levels above
-    normal priority."""
+    normal priority. It is a lifecycle node: unconfigured unless ``params`` set ``bridge.autostart``."""
     argv = [BRIDGE_EXE, "--ros-args"]
     for k, v in params.items():
         argv += ["-p", f"{k}:={v}"]

@@ -27,6 +27,7 @@ from hil_util import (
     wait_for,
 )
 from rclpy.executors import SingleThreadedExecutor
+from lifecycle_msgs.srv import ChangeState, GetState
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -163,6 +164,9 @@ class Probe:
         create_subscription(self.node, "diagnostics", self._on_diag)
         self.estop_cli = self.node.create_client(Trigger, "/regulator_bridge/emergency_stop")
         self.reset_cli = self.node.create_client(Trigger, "/regulator_bridge/reset")
+        # the standard lifecycle services of a managed node
+        self.get_state_cli = self.node.create_client(GetState, "/regulator_bridge/get_state")
+        self.change_state_cli = self.node.create_client(ChangeState, "/regulator_bridge/change_state")
         self.command: list[float] | None = None
         self.last_sent = -math.inf
         self.node.create_timer(0.005, self._tick)
@@ -200,11 +204,29 @@ class Probe:
     def spin_for(self, seconds: float) -> None:
         self.spin_until(lambda: False, seconds)
 
-    def call(self, client, timeout: float = 10.0):
+    def call(self, client, timeout: float = 10.0, request=None):
         assert self.spin_until(lambda: client.service_is_ready(), 20.0), "service not available"
-        future = client.call_async(Trigger.Request())
+        future = client.call_async(Trigger.Request() if request is None else request)
         self.spin_until(future.done, timeout)
         return future.result()
+
+    def lifecycle_state(self) -> str:
+        """The bridge's lifecycle state, asked through ``~/get_state``."""
+        return self.call(self.get_state_cli, request=GetState.Request()).current_state.label
+
+    def transition(self, label: str) -> bool:
+        """Ask for a lifecycle transition (configure, activate, deactivate, cleanup, shutdown) through
+        ``~/change_state``; return whether it succeeded."""
+        request = ChangeState.Request()
+        request.transition.label = label
+        return bool(self.call(self.change_state_cli, request=request).success)
+
+    def configure_and_activate(self) -> None:
+        """Bring the bridge from unconfigured to active through its lifecycle services."""
+        assert self.lifecycle_state() == "unconfigured"
+        assert self.transition("configure")
+        assert self.transition("activate")
+        assert self.lifecycle_state() == "active"
 
     def close(self) -> None:
         self.ex.shutdown()
@@ -246,6 +268,7 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
     """
     with emulator(tmp_path, nice=NICE) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log",
                                                           nice=NICE) as proc:
+        probe.configure_and_activate()  # the managed node, through its lifecycle services
         assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0), \
             (tmp_path / "bridge.log").read_text()
         good = [60e3, 30e3, 10e3]
@@ -320,6 +343,7 @@ def test_bridge_node_emergency_stop_service_topic_and_reset(tmp_path, ros_domain
     """Acceptance 2: the e-stop (service, latched topic) vents and refuses commands until reset; SIGINT vents."""
     with emulator(tmp_path, nice=NICE) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log",
                                                           nice=NICE) as proc:
+        probe.configure_and_activate()  # the managed node, through its lifecycle services
         assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0)
         probe.command = [40e3, 40e3, 40e3]
         assert probe.spin_until(lambda: probe.diag.get("state") == "active", 5.0)

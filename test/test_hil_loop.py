@@ -148,7 +148,7 @@ def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
     procs: list[subprocess.Popen] = []
     logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("simulator", "controller", "trajectory")}
     t0 = time.monotonic()
-    bridge = {"bridge.rate": 100.0, "bridge.watchdog_timeout": 0.5,
+    bridge = {"bridge.rate": 100.0, "bridge.watchdog_timeout": 0.5, "bridge.autostart": "active",
               # 0.25 s (default 50 ms): the emulator is a Python process on a loaded 2-core machine and can be
               # off-CPU for longer than a real device takes to answer; three missed replies would be a loss (vent)
               "bridge.reply_timeout": 0.25}

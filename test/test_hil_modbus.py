@@ -96,13 +96,14 @@ def test_modbus_server_loss_reconnect_and_vent_before_resuming(tmp_path):
 
 
 def test_bridge_node_over_modbus_rejects_and_vents_on_sigterm(tmp_path, ros_domain):
-    """The node with transport modbus_tcp: bad commands over DDS never written, SIGTERM leaves it vented."""
+    """The node with transport modbus_tcp: bad commands over DDS never written, SIGTERM leaves it vented. The node
+    drives itself to active at start (``bridge.autostart: active``, what bringup and the launch file set)."""
     with emulator(tmp_path, "--modbus-port", "0", *MAP_ARGS) as emu:
         params = {"bridge.transport": "modbus_tcp", "bridge.modbus.host": "127.0.0.1", "bridge.modbus.port": emu.port,
                   "bridge.modbus.unit": 3, "bridge.modbus.setpoint_register": 100,
                   "bridge.modbus.measured_register": 200, "bridge.modbus.vent_register": 300,
                   "bridge.modbus.scale": 5.0, "bridge.rate": 100.0, "bridge.p_max": P_MAX,
-                  "bridge.watchdog_timeout": WATCHDOG, "bridge.diagnostics_rate": 20.0}
+                  "bridge.watchdog_timeout": WATCHDOG, "bridge.diagnostics_rate": 20.0, "bridge.autostart": "active"}
         with rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
             probe = Probe()
             try:

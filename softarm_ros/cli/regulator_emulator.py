@@ -12,6 +12,7 @@ import sys
 import threading
 
 from ..errors import ConfigError
+from ..hil.protocol import DEFAULT_LINK_TIMEOUT
 
 __all__ = ["add_arguments", "run"]
 
@@ -35,8 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="seed of the sensor noise")
     parser.add_argument("--drop-every", type=int, default=0, metavar="N", help="drop every N-th reply")
     parser.add_argument("--corrupt-every", type=int, default=0, metavar="N", help="corrupt every N-th reply's CRC")
-    parser.add_argument("--link-timeout", type=float, default=0.0, metavar="S",
-                        help="vent by itself when no valid frame arrives for S seconds (0: off)")
+    parser.add_argument("--link-timeout", type=float, default=DEFAULT_LINK_TIMEOUT, metavar="S",
+                        help="vent by itself when no valid request arrives for S seconds (0: never; default "
+                             f"{DEFAULT_LINK_TIMEOUT:g}; the bridge sets it with LINK on the line protocol)")
+    parser.add_argument("--offset", type=float, default=0.0, metavar="PA",
+                        help="calibration error: each regulator delivers (and reads) set-point + PA (default 0)")
     parser.add_argument("--disconnect-for", type=float, default=1.0, metavar="S",
                         help="how long SIGUSR1 or --disconnect-after keep it disconnected (default 1 s)")
     parser.add_argument("--disconnect-after", type=float, default=None, metavar="S",
@@ -52,14 +56,20 @@ def run(args: argparse.Namespace) -> int:
 
     if args.tau < 0 or args.resolution < 0 or args.deadband < 0 or args.noise < 0 or args.p_max <= 0:
         raise ConfigError("--tau, --resolution, --deadband, --noise must be >= 0 and --p-max > 0")
+    if not 0 <= args.link_timeout <= 60:
+        raise ConfigError(f"--link-timeout {args.link_timeout:g}: must be in [0, 60] s (0: never vent by itself)")
+    if not abs(args.offset) < args.p_max:
+        raise ConfigError(f"--offset {args.offset:g}: must be within (-p_max, p_max) = ±{args.p_max:g} Pa")
     if args.modbus_port is not None and not 0 <= args.modbus_port <= 65535:
         raise ConfigError(f"--modbus-port {args.modbus_port}: must be in [0, 65535]")
-    bank = RegulatorBank(RegulatorSpec(args.tau, args.resolution, args.deadband, args.p_max, args.noise, args.seed))
+    bank = RegulatorBank(RegulatorSpec(args.tau, args.resolution, args.deadband, args.p_max, args.noise, args.seed,
+                                       args.offset))
     log = CommandLog(args.log)
     stop = threading.Event()
     if args.modbus_port is not None:
         registers = RegisterMap(args.setpoint_register, args.measured_register, args.vent_register, args.scale)
-        emu = ModbusEmulator(bank, log, registers, port=args.modbus_port, unit=args.unit)
+        emu = ModbusEmulator(bank, log, registers, port=args.modbus_port, unit=args.unit,
+                             link_timeout=args.link_timeout)
         where = f"127.0.0.1:{emu.start()}"
     else:
         emu = SerialEmulator(bank, log, Faults(args.drop_every, args.corrupt_every, args.link_timeout), link=args.link)

@@ -5,7 +5,7 @@ No ROS here; the ROS node is ``softarm_ros/nodes/regulator_bridge.py``.
 
 from __future__ import annotations
 
-from .bridge import BridgeRunner, limits_from_config
+from .bridge import BridgeRunner, Lifecycle, ManagedBridge, limits_from_config
 from .protocol import DeviceInfo
 from .safety import BridgeCore, LinkState, SafetyLimits, StepReport, Verdict, check_command
 from .transport import Measurement, ModbusLink, RegisterMap, RegulatorLink, SerialLink, link_from_config
@@ -14,7 +14,9 @@ __all__ = [
     "BridgeCore",
     "BridgeRunner",
     "DeviceInfo",
+    "Lifecycle",
     "LinkState",
+    "ManagedBridge",
     "Measurement",
     "ModbusLink",
     "RegisterMap",

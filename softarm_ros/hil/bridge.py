@@ -3,6 +3,11 @@
 No ROS here: the node (``softarm_ros/nodes/regulator_bridge.py``) feeds commands in and publishes what
 ``on_step`` hands it. Leaving the ``with`` block, :meth:`BridgeRunner.stop` or an exception in the
 device thread all end in :meth:`BridgeCore.shutdown` (vent, close).
+
+:class:`ManagedBridge` is the lifecycle of a managed (ROS 2 lifecycle) bridge, without ROS: unconfigured
+(no link, nothing sent), configure (open, set the device's link timeout, vent; measured pressures flow,
+commands are counted, not applied), activate (commands applied), deactivate (vent, stop applying), cleanup
+(vent, close), error and shutdown (vent, close). The node maps its transition callbacks onto it (docs/hil.md).
 """
 
 from __future__ import annotations
@@ -10,17 +15,24 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from enum import Enum
 from typing import Any
 
+from ..errors import ConfigError
 from .safety import BridgeCore, SafetyLimits, StepReport, Verdict
 from .transport import RegulatorLink, link_from_config
 
-__all__ = ["BridgeRunner", "limits_from_config"]
+__all__ = ["BridgeRunner", "Lifecycle", "ManagedBridge", "limits_from_config"]
 
 
 def limits_from_config(params: dict[str, Any]) -> SafetyLimits:
     """Return the safety limits the ``bridge.*`` parameters set."""
+    rate, dlt = float(params["bridge.rate"]), float(params.get("bridge.device_link_timeout", 0.0))
+    if 0.0 < dlt < 3.0 / rate:
+        raise ConfigError(f"bridge.device_link_timeout = {dlt:g} s: must be 0 (off) or at least three bridge cycles "
+                          f"(3 / bridge.rate = {3.0 / rate:g} s), else the device vents between two requests")
     return SafetyLimits(
+        device_link_timeout=dlt,
         p_max=float(params["bridge.p_max"]),
         slew=float(params["bridge.slew"]),
         max_interval=1.5 / float(params["bridge.rate"]),
@@ -86,6 +98,10 @@ class BridgeRunner:
         self._wake.set()
         return verdict
 
+    def wake(self) -> None:
+        """Run the next device cycle now (after a change that must reach the device without waiting a period)."""
+        self._wake.set()
+
     @property
     def alive(self) -> bool:
         """Return whether the device thread is running."""
@@ -123,3 +139,109 @@ class BridgeRunner:
         finally:
             if self._stop.is_set() or self.error is not None:
                 self._shutdown()
+
+
+class Lifecycle(str, Enum):
+    """The primary states of a managed bridge (those of a ROS 2 lifecycle node)."""
+
+    UNCONFIGURED = "unconfigured"  # no link; nothing is sent
+    INACTIVE = "inactive"  # link open, device vented, measured pressures flowing; commands counted, not applied
+    ACTIVE = "active"  # commands applied (watchdog, clamp, slew)
+    FINALIZED = "finalized"  # shut down (vented, closed)
+
+
+class ManagedBridge:
+    """A bridge with a lifecycle (see the module docstring); every transition that leaves ACTIVE vents first.
+
+    ``runner_factory`` builds a fresh :class:`BridgeRunner` at each configure (tests inject the link through it).
+    Each transition returns ``""`` on success or why it failed (the state is then unchanged, except that a failed
+    configure leaves no link open).
+    """
+
+    def __init__(self, runner_factory: Callable[[], BridgeRunner], open_timeout: float = 5.0,
+                 vent_timeout: float = 1.0) -> None:
+        self.runner_factory = runner_factory
+        self.open_timeout, self.vent_timeout = float(open_timeout), float(vent_timeout)
+        self.state = Lifecycle.UNCONFIGURED
+        self.runner: BridgeRunner | None = None
+        self.ignored_unconfigured = 0  # commands that arrived with no link at all
+        self._lock = threading.Lock()
+
+    @property
+    def core(self) -> BridgeCore | None:
+        """Return the safety core of the current link (None while unconfigured)."""
+        return None if self.runner is None else self.runner.core
+
+    def submit(self, values: Any) -> Verdict:
+        """Offer a command: checked and counted in every state, applied only while ACTIVE."""
+        runner = self.runner
+        if runner is None:
+            with self._lock:
+                self.ignored_unconfigured += 1
+            return Verdict(False, f"not configured ({self.state.value})")
+        return runner.submit(values)
+
+    def configure(self) -> str:
+        """Open the link (device link timeout, vent) and hold: measured pressures flow, commands are not applied."""
+        if self.state is not Lifecycle.UNCONFIGURED:
+            return f"configure from {self.state.value}"
+        runner = self.runner_factory()
+        runner.core.hold()  # inactive from the first cycle: nothing but ID, LINK, VENT and GET reaches the device
+        runner.start()
+        deadline = time.monotonic() + self.open_timeout
+        while not runner.core.vent_acknowledged:
+            if time.monotonic() > deadline or runner.error is not None:
+                why = runner.error or runner.core.last_error or "no answer"
+                runner.stop()
+                return f"the device did not answer and vent within {self.open_timeout:g} s: {why}"
+            time.sleep(0.005)
+        self.runner = runner
+        self.state = Lifecycle.INACTIVE
+        return ""
+
+    def activate(self) -> str:
+        """Apply valid commands (the device stays vented until the first one, which ramps up from zero)."""
+        if self.state is not Lifecycle.INACTIVE or self.runner is None:
+            return f"activate from {self.state.value}"
+        self.runner.core.apply()
+        self.state = Lifecycle.ACTIVE
+        return ""
+
+    def deactivate(self) -> str:
+        """Stop applying commands and vent now; wait (up to ``vent_timeout``) for the device to acknowledge it."""
+        if self.state is not Lifecycle.ACTIVE or self.runner is None:
+            return f"deactivate from {self.state.value}"
+        self.runner.core.hold()
+        self.runner.wake()
+        self.state = Lifecycle.INACTIVE
+        deadline = time.monotonic() + self.vent_timeout
+        while not self.runner.core.vent_acknowledged and time.monotonic() < deadline:
+            time.sleep(0.002)
+        return ""  # a lost link cannot vent: the device's own link timeout does (the diagnostics say "disconnected")
+
+    def cleanup(self) -> str:
+        """Vent and close the link (from INACTIVE)."""
+        if self.state is not Lifecycle.INACTIVE:
+            return f"cleanup from {self.state.value}"
+        self._close()
+        self.state = Lifecycle.UNCONFIGURED
+        return ""
+
+    def error(self) -> str:
+        """Error processing, from any state: vent, close, back to UNCONFIGURED."""
+        self._close()
+        self.state = Lifecycle.UNCONFIGURED
+        return ""
+
+    def shutdown(self) -> bool:
+        """Vent and close (any state) and finish; return whether a vent was acknowledged (True if no link)."""
+        vented = self._close()
+        self.state = Lifecycle.FINALIZED
+        return vented
+
+    def _close(self) -> bool:
+        runner, self.runner = self.runner, None
+        if runner is None:
+            return True
+        runner.core.hold()
+        return runner.stop()

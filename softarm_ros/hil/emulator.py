@@ -1,12 +1,15 @@
 """Three emulated pressure regulators behind a pseudo-terminal (line protocol) or a Modbus TCP server on loopback.
 
 Each regulator follows its set-point with a first-order lag (time constant ``tau``), quantises the
-set-point to ``resolution``, holds still while the error is within ``deadband``, never exceeds
+set-point to ``resolution``, misses it by ``offset`` (a calibration error: what it delivers, and its sensor
+reads, is set-point + offset), holds still while the error is within ``deadband``, never exceeds
 ``p_max`` (a SET above it is refused with ``ERR RANGE``), and reports its pressure with Gaussian
-sensor noise. Faults can be injected: drop every n-th reply, corrupt the CRC of every n-th reply,
-disconnect (close the pty or stop the server) for a while. Every command received, valid or not, is
-appended to a JSON-lines log with the time (``time.monotonic()``, the same clock in every process of
-the machine) and the true pressures after it, so that a test can prove what did (not) arrive.
+sensor noise. Like a device should (docs/regulator-protocol.md, section 7), it vents by itself when no valid
+request arrives for its link timeout (``DEFAULT_LINK_TIMEOUT``, 0.5 s; the host may change it with ``LINK``).
+Faults can be injected: drop every n-th reply, corrupt the CRC of every n-th reply, disconnect (close the
+pty or stop the server) for a while. Every command received, valid or not, is appended to a JSON-lines log
+with the time (``time.monotonic()``, the same clock in every process of the machine) and the true pressures
+after it, so that a test can prove what did (not) arrive.
 """
 
 from __future__ import annotations
@@ -28,10 +31,19 @@ import numpy as np
 
 from ..errors import HilError, ProtocolError
 from . import protocol
-from .protocol import DeviceInfo
+from .protocol import DEFAULT_LINK_TIMEOUT, DeviceInfo
 from .transport import RegisterMap
 
-__all__ = ["CommandLog", "Faults", "ModbusEmulator", "RegulatorBank", "RegulatorSpec", "SerialEmulator", "read_log"]
+__all__ = [
+    "DEFAULT_LINK_TIMEOUT",
+    "CommandLog",
+    "Faults",
+    "ModbusEmulator",
+    "RegulatorBank",
+    "RegulatorSpec",
+    "SerialEmulator",
+    "read_log",
+]
 
 
 @dataclass(frozen=True)
@@ -44,6 +56,7 @@ class RegulatorSpec:
     p_max: float = 300e3  # Pa gauge, the regulator's maximum
     noise: float = 0.0  # Pa, standard deviation of the sensor noise
     seed: int | None = None
+    offset: float = 0.0  # Pa, delivered = set-point + offset for a set-point > 0 (clamped to [0, p_max])
 
 
 @dataclass(frozen=True)
@@ -52,7 +65,7 @@ class Faults:
 
     drop_every: int = 0  # no reply to every n-th request
     corrupt_every: int = 0  # a wrong CRC on every n-th reply
-    link_timeout: float = 0.0  # s; the device vents itself when no valid frame arrives for this long
+    link_timeout: float = DEFAULT_LINK_TIMEOUT  # s; the device vents itself when no valid frame arrives (0: never)
 
 
 class RegulatorBank:
@@ -88,13 +101,14 @@ class RegulatorBank:
             self._p[i] = self._target[i] + err
 
     def command(self, pressures: Sequence[float], now: float | None = None) -> None:
-        """Apply new set-points (Pa), quantised to the resolution and limited to [0, p_max]."""
+        """Apply new set-points (Pa), quantised to the resolution, missed by the offset, limited to [0, p_max]."""
         now = time.monotonic() if now is None else now
         res = self.spec.resolution
         with self._lock:
             self._advance(now)
             for i, p in enumerate(pressures):
                 q = round(p / res) * res if res > 0 else float(p)
+                q = q + self.spec.offset if q > 0 else 0.0  # a set-point of zero exhausts, whatever the offset
                 self._target[i] = min(max(q, 0.0), self.spec.p_max)
             self.vented = False
             self.watchdog_tripped = False
@@ -195,6 +209,7 @@ class SerialEmulator:
     ) -> None:
         self.bank, self.log, self.faults = bank, log, faults
         self.link = Path(link) if link else None
+        self.link_timeout = float(faults.link_timeout)  # s; LINK requests change it
         self.info = DeviceInfo(model, bank.channels, int(bank.spec.p_max), firmware)
         self.pty_name = ""
         self._master = -1
@@ -276,9 +291,13 @@ class SerialEmulator:
                 if self.link is not None and self.link.is_symlink():
                     self.link.unlink()
                 self.log.add(fault="disconnect", duration=duration)
-                if self._stop.wait(duration):
-                    return
+                end = time.monotonic() + duration
+                while (left := end - time.monotonic()) > 0:  # the cable is out: the device's watchdog still runs
+                    if self._stop.wait(min(left, 0.01)):
+                        return
+                    self._watchdog()
                 self._open_pty()
+                self._last_valid = time.monotonic()
                 self.log.add(fault="reconnect", port=self.pty_name)
             try:
                 ready, _, _ = select.select([self._master, self._wake_r], [], [], 0.01)
@@ -308,10 +327,11 @@ class SerialEmulator:
                         self._send(reply)
 
     def _watchdog(self) -> None:
-        lt = self.faults.link_timeout
+        lt = self.link_timeout
         if lt > 0 and not self.bank.vented and time.monotonic() - self._last_valid > lt:
             self.bank.vent(watchdog=True)
-            self.log.add(fault="device_watchdog_vent", p=self.bank.pressures())
+            self.log.add(fault="device_watchdog_vent", p=self.bank.pressures(), last_valid=self._last_valid,
+                         link_timeout=lt)
 
     def _send(self, reply: bytes) -> None:
         try:
@@ -341,6 +361,8 @@ class SerialEmulator:
             self.bank.command(req.args, now)
         elif req.verb == "VENT":
             self.bank.vent(now)
+        elif req.verb == "LINK":
+            self.link_timeout = req.args[0] / 1000.0
         self.log.add(raw=text, verb=req.verb, args=list(req.args), valid=True, p=self.bank.pressures(now))
         if req.verb == "ID":
             reply = protocol.encode_id_reply(req.seq, self.info)
@@ -368,9 +390,13 @@ class ModbusEmulator:
         registers: RegisterMap = RegisterMap(),  # noqa: B008 - frozen dataclass
         port: int = 0,
         unit: int = 1,
+        link_timeout: float = DEFAULT_LINK_TIMEOUT,
     ) -> None:
         self.bank, self.log, self.registers = bank, log, registers
         self.port, self.unit = int(port), int(unit)
+        self.link_timeout = float(link_timeout)  # s; set on the device (no register for it in the map)
+        self._last_valid = time.monotonic()
+        self._watchdog_task: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server = None
         self._thread: threading.Thread | None = None
@@ -395,7 +421,7 @@ class ModbusEmulator:
     def stop(self) -> None:
         """Stop the server."""
         if self._loop is not None and self._loop.is_running():
-            asyncio.run_coroutine_threadsafe(self._stop_server(), self._loop).result(5.0)
+            asyncio.run_coroutine_threadsafe(self._shutdown(), self._loop).result(5.0)
             self._loop.call_soon_threadsafe(self._loop.stop)
         if self._thread is not None:
             self._thread.join(5.0)
@@ -430,6 +456,24 @@ class ModbusEmulator:
         self._server = ModbusTcpServer(device, address=("127.0.0.1", self.port))
         await self._server.serve_forever(background=True)
         self.port = self._server.transport.sockets[0].getsockname()[1]
+        if self._watchdog_task is None:
+            self._watchdog_task = asyncio.get_running_loop().create_task(self._watchdog())
+
+    async def _watchdog(self) -> None:
+        """Vent when no request has arrived for the link timeout (what a device should do, protocol section 7)."""
+        while True:
+            await asyncio.sleep(0.01)
+            lt = self.link_timeout
+            if lt > 0 and not self.bank.vented and time.monotonic() - self._last_valid > lt:
+                self.bank.vent(watchdog=True)
+                self.log.add(fault="device_watchdog_vent", p=self.bank.pressures(), last_valid=self._last_valid,
+                             link_timeout=lt)
+
+    async def _shutdown(self) -> None:
+        if self._watchdog_task is not None:
+            self._watchdog_task.cancel()
+            self._watchdog_task = None
+        await self._stop_server()
 
     async def _stop_server(self) -> None:
         if self._server is not None:
@@ -448,6 +492,7 @@ class ModbusEmulator:
         from pymodbus.constants import ExcCodes
 
         now = time.monotonic()
+        self._last_valid = now
         m = self.registers
         span = range(address, address + count)
         if set_values is None and function_code not in (3, 4, 23):

@@ -18,8 +18,11 @@ from dataclasses import dataclass
 from ..errors import ChecksumError, ProtocolError
 
 __all__ = [
+    "ARITY",
     "CHANNELS",
+    "DEFAULT_LINK_TIMEOUT",
     "ERROR_CODES",
+    "LINK_TIMEOUT_MAX_MS",
     "MAX_LINE",
     "STATUS_FAULT",
     "STATUS_LIMIT",
@@ -46,7 +49,11 @@ VERSION = "R1"
 CHANNELS = 3
 MAX_LINE = 96  # bytes, LF included; longer lines are discarded by both sides
 SEQ_MAX = 65535
-VERBS = ("ID", "SET", "GET", "VENT")
+VERBS = ("ID", "SET", "GET", "VENT", "LINK")
+# how many integer arguments each verb takes (LINK: the device's link timeout in ms, 0 = off)
+ARITY = {"ID": 0, "SET": CHANNELS, "GET": 0, "VENT": 0, "LINK": 1}
+LINK_TIMEOUT_MAX_MS = 60000  # the largest link timeout a LINK request may set
+DEFAULT_LINK_TIMEOUT = 0.5  # s: a device vents by itself after this long without a valid request (section 7)
 ERROR_CODES = ("CRC", "VERSION", "SYNTAX", "UNKNOWN", "ARGS", "RANGE", "BUSY")
 
 # status bits of a pressure reply
@@ -167,10 +174,10 @@ class Reply:
 
 
 def encode_request(seq: int, verb: str, args: tuple[int, ...] | list[int] = ()) -> bytes:
-    """Return the request line for ``verb`` (SET takes three integer pressures in Pa)."""
+    """Return the request line for ``verb`` (SET takes three integer pressures in Pa, LINK one timeout in ms)."""
     if verb not in VERBS:
         raise ProtocolError(f"unknown verb {verb!r} (known: {', '.join(VERBS)})")
-    want = CHANNELS if verb == "SET" else 0
+    want = ARITY[verb]
     if len(args) != want:
         raise ProtocolError(f"{verb} takes {want} arguments, got {len(args)}")
     if not 0 <= seq <= SEQ_MAX:
@@ -189,14 +196,17 @@ def decode_request(line: bytes) -> Request:
     verb, args = fields[0], fields[1:]
     if verb not in VERBS:
         raise _perr(f"unknown verb {verb!r}", "UNKNOWN")
-    want = CHANNELS if verb == "SET" else 0
+    want = ARITY[verb]
     if len(args) != want:
         raise _perr(f"{verb} takes {want} arguments, got {len(args)}", "ARGS")
-    return Request(seq, verb, tuple(_int(a, 0, None, f"{verb} argument") for a in args))
+    values = tuple(_int(a, 0, None, f"{verb} argument") for a in args)
+    if verb == "LINK" and values[0] > LINK_TIMEOUT_MAX_MS:
+        raise _perr(f"LINK timeout {values[0]} ms above {LINK_TIMEOUT_MAX_MS}", "RANGE")
+    return Request(seq, verb, values)
 
 
 def encode_pressure_reply(seq: int, pressures: tuple[int, ...] | list[int], status: int = 0) -> bytes:
-    """Return ``OK P m1 m2 m3 status`` (the reply to SET, GET and VENT)."""
+    """Return ``OK P m1 m2 m3 status`` (the reply to SET, GET, VENT and LINK)."""
     if len(pressures) != CHANNELS:
         raise ProtocolError(f"a pressure reply has {CHANNELS} values, got {len(pressures)}")
     values = " ".join(str(int(round(p))) for p in pressures)

@@ -13,7 +13,13 @@ cycle (the device thread). The rules, always on:
 - no valid command within ``watchdog`` seconds: vent (the next valid command resumes from zero);
 - an emergency stop latches: vent, refuse every command until :meth:`BridgeCore.reset`;
 - a link error or ``lost_after`` failed exchanges in a row: the link is closed, the measured
-  pressures are stale, and it is reopened with exponential backoff.
+  pressures are stale, and it is reopened with exponential backoff;
+- on opening, before the vent, the device's own link timeout is set to ``device_link_timeout`` where the
+  link can (the line protocol's ``LINK``), so that a host that dies (SIGKILL, power loss) leaves a device that
+  vents by itself; a device that does not know ``LINK`` is used as it is (counted, said in ``last_error``);
+- :meth:`BridgeCore.hold` (a managed bridge, inactive) vents and stops applying: commands are checked and
+  counted but not applied, the measured pressures keep flowing; :meth:`BridgeCore.apply` applies them again
+  (from the vented state, under the slew limit).
 """
 
 from __future__ import annotations
@@ -71,6 +77,7 @@ class SafetyLimits:
     lost_after: int = 3  # failed exchanges in a row that count as losing the device
     backoff_min: float = 0.1  # s, first reconnect delay
     backoff_max: float = 2.0  # s, reconnect delay cap (doubling from backoff_min)
+    device_link_timeout: float = 0.0  # s, set on the device at open where the link can (0: leave the device's own)
 
 
 @dataclass(frozen=True)
@@ -118,6 +125,8 @@ class _Counters:
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
     refused_estop: int = 0
     refused_not_ready: int = 0
+    ignored_inactive: int = 0  # valid commands counted, not applied, while held (a managed bridge, inactive)
+    link_timeout_unsupported: int = 0  # opens at which the device refused LINK (it keeps its own timeout)
     watchdog_vents: int = 0
     estops: int = 0
     link_losses: int = 0
@@ -152,6 +161,8 @@ class BridgeCore:
         self._measured: tuple[float, ...] | None = None
         self._measured_t = -math.inf
         self._vent_acked = False
+        self._applying = True
+        self.device_link_timeout_set: float | None = None  # s, what the device accepted at the last open
         self.rtts: deque[float] = deque(maxlen=2000)
 
     # ----- called from any thread -----
@@ -159,6 +170,11 @@ class BridgeCore:
     def state(self) -> LinkState:
         """Return the current state."""
         return self._state
+
+    @property
+    def applying(self) -> bool:
+        """Return whether valid commands are applied (False while held: inactive)."""
+        return self._applying
 
     @property
     def estopped(self) -> bool:
@@ -176,6 +192,9 @@ class BridgeCore:
             if self._estop:
                 self.counters.refused_estop += 1
                 return Verdict(False, "estop")
+            if not self._applying:
+                self.counters.ignored_inactive += 1
+                return Verdict(False, "inactive")
             if self._state not in (LinkState.VENTED, LinkState.ACTIVE, LinkState.WATCHDOG):
                 self.counters.refused_not_ready += 1
                 return Verdict(False, f"not_ready ({self._state.value})")
@@ -209,6 +228,25 @@ class BridgeCore:
             if self._state is LinkState.ESTOP:
                 self._state = LinkState.VENTING  # vent again and wait for it to be acknowledged
             return Verdict(True)
+
+    def hold(self) -> None:
+        """Stop applying commands and vent at the next device cycle (a managed bridge going inactive)."""
+        with self._lock:
+            self._applying = False
+            self._target = None
+            if self._state in (LinkState.ACTIVE, LinkState.WATCHDOG, LinkState.VENTED, LinkState.VENTING):
+                self._vent_acked = False
+                self._state = LinkState.VENTING  # vent again and wait for it to be acknowledged
+
+    def apply(self) -> None:
+        """Apply valid commands again (the device stays vented until the next one, which ramps up from zero)."""
+        with self._lock:
+            self._applying = True
+
+    @property
+    def vent_acknowledged(self) -> bool:
+        """Return whether the link is open and the last vent asked for was acknowledged by the device."""
+        return self._state in (LinkState.VENTED, LinkState.ESTOP, LinkState.WATCHDOG) and self._vent_acked
 
     # ----- the device thread -----
     def step(self, now: float | None = None) -> StepReport:
@@ -276,6 +314,7 @@ class BridgeCore:
             return StepReport(LinkState.DISCONNECTED, None, True, None, error=self.last_error)
         try:
             info = self.link.open()
+            self._set_device_link_timeout()
             m = self.link.vent()
         except HilError as exc:
             self.link.close()
@@ -299,6 +338,21 @@ class BridgeCore:
             self._state = LinkState.ESTOP if self._estop else LinkState.VENTED
         self._record(m)
         return StepReport(self._state, m.pressures, False, None, m.rtt)
+
+    def _set_device_link_timeout(self) -> None:
+        """Set the device's own link timeout where the link can (called between open and the first vent)."""
+        want = self.limits.device_link_timeout
+        setter = getattr(self.link, "set_link_timeout", None)
+        self.device_link_timeout_set = None
+        if want <= 0 or setter is None:
+            return
+        try:
+            setter(want)
+        except DeviceError as exc:  # an older device without LINK: it keeps whatever timeout it has
+            self.counters.link_timeout_unsupported += 1
+            self.last_error = f"the device did not take its link timeout ({exc}); it keeps its own"
+            return
+        self.device_link_timeout_set = want
 
     def _ok(self, now: float, m: Measurement, sent: tuple[float, ...] | None, vent: bool) -> StepReport:
         self._fails = 0
@@ -369,6 +423,10 @@ class BridgeCore:
             "accepted": c.accepted,
             "refused_estop": c.refused_estop,
             "refused_not_ready": c.refused_not_ready,
+            "ignored_inactive": c.ignored_inactive,
+            "applying": self._applying,
+            "device_link_timeout_s": -1.0 if self.device_link_timeout_set is None else self.device_link_timeout_set,
+            "link_timeout_unsupported": c.link_timeout_unsupported,
             "watchdog_vents": c.watchdog_vents,
             "estops": c.estops,
             "last_error": self.last_error,

@@ -139,6 +139,15 @@ class SerialLink:
         """Send ``VENT``."""
         return self._measurement("VENT")
 
+    def set_link_timeout(self, seconds: float) -> Measurement:
+        """Send ``LINK``: the device vents by itself after ``seconds`` without a valid request (0: never).
+
+        Raises DeviceError if the device refuses it (``ERR UNKNOWN`` from a device without ``LINK``)."""
+        ms = int(round(float(seconds) * 1000.0))
+        if not 0 <= ms <= protocol.LINK_TIMEOUT_MAX_MS:
+            raise ProtocolError(f"link timeout {seconds!r} s outside [0, {protocol.LINK_TIMEOUT_MAX_MS / 1000:g}] s")
+        return self._measurement("LINK", (ms,))
+
     def _measurement(self, verb: str, args: tuple[int, ...] = ()) -> Measurement:
         t0 = time.monotonic()
         reply = self._exchange(verb, args)

@@ -1,6 +1,14 @@
 """The regulator bridge node: pressure commands in, regulators driven safely, measured pressures out.
 
-A thin wrapper over :mod:`softarm_ros.hil` (all safety rules live in ``hil/safety.py``):
+A managed (lifecycle) node, a thin wrapper over :mod:`softarm_ros.hil` (the lifecycle is
+:class:`~softarm_ros.hil.bridge.ManagedBridge`, every safety rule lives in ``hil/safety.py``), with the standard
+``~/get_state`` and ``~/change_state`` services (``ros2 lifecycle set /regulator_bridge configure``):
+
+- unconfigured at start (no link, nothing sent) unless ``bridge.autostart`` says ``inactive`` or ``active``
+  (bringup and the launch file: ``active``); configure opens the link, sets the device's link timeout, vents
+  and publishes the measured pressures (inactive: commands are checked and counted, not applied); activate
+  applies them; deactivate vents and stops applying; cleanup vents and closes the link; an error in any
+  transition vents, closes and returns to unconfigured; shutdown vents and closes;
 
 - subscribes to ``pressure_cmd``; each command is checked and, if acceptable, followed (clamped,
   slew limited) by the device thread, which runs at ``bridge.rate`` over the configured transport;
@@ -17,13 +25,13 @@ from __future__ import annotations
 import threading
 from typing import Any
 
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from std_srvs.srv import Trigger
 
 from .. import config
 from ..bag import messages as M
 from ..errors import HilError
-from ..hil import BridgeRunner, LinkState, StepReport
+from ..hil import BridgeRunner, Lifecycle, LinkState, ManagedBridge, StepReport
 from . import common
 from .messages import decode_topic, encode_topic
 
@@ -45,31 +53,85 @@ def bridge_defaults() -> dict[str, Any]:
     return config.load_file(config.config_path("bridge.yaml"))
 
 
-class RegulatorBridgeNode(Node):
-    """Drives the pressure regulators through the safety core and reports on the link."""
+_AUTOSTART = {"unconfigured": (), "inactive": ("configure",), "active": ("configure", "activate")}
+
+
+class RegulatorBridgeNode(LifecycleNode):
+    """Drives the pressure regulators through the safety core and reports on the link (a managed node)."""
 
     def __init__(self) -> None:
         super().__init__("regulator_bridge")
         self.params = common.Parameters(self, BRIDGE_KEYS, bridge_defaults(), read_only=BRIDGE_KEYS)
-        values = dict(self.params.values)
+        values = self.values = dict(self.params.values)
+        BridgeRunner.from_config(values)  # every bridge parameter checked now (builds the link, opens nothing)
         self._pub_measured = common.create_publisher(self, "pressure_measured")
         self._pub_diag = common.create_publisher(self, "diagnostics")
         self._estop_asserted = False
         self._last_state: LinkState | None = None
         self._state_lock = threading.Lock()
-        self.runner = BridgeRunner.from_config(values, on_step=self._on_step)
-        hw = self.runner.core.link.name
-        self.get_logger().info(
-            f"regulators on {hw}: p_max {values['bridge.p_max']:g} Pa, slew {values['bridge.slew']:g} Pa/s, "
-            f"watchdog {values['bridge.watchdog_timeout']:g} s, {values['bridge.rate']:g} Hz"
-        )
+        self.bridge = ManagedBridge(lambda: BridgeRunner.from_config(self.values, on_step=self._on_step))
         self.create_subscription_cmd = common.create_subscription(self, "pressure_cmd", self._on_command, raw=True)
         self._sub_estop = common.create_subscription(self, "estop", self._on_estop)
         self.create_service(Trigger, "~/emergency_stop", self._srv_estop)
         self.create_service(Trigger, "~/reset", self._srv_reset)
         self.create_timer(1.0 / values["bridge.diagnostics_rate"], self._publish_diagnostics)
         self.create_timer(0.05, self._check_runner)
-        self.runner.start()  # connects and vents before any command is taken
+        self.get_logger().info(f"unconfigured (bridge.autostart: {values['bridge.autostart']})")
+        for step in _AUTOSTART[values["bridge.autostart"]]:
+            if getattr(self, f"trigger_{step}")() != TransitionCallbackReturn.SUCCESS:
+                raise HilError(f"bridge.autostart = {values['bridge.autostart']}: {step} failed "
+                               f"({self._why or 'see the log'}); the regulators are vented")
+
+    # ----- lifecycle transitions (ManagedBridge does the work) -----
+    _why = ""
+
+    def _transition(self, name: str, ok_text: str) -> TransitionCallbackReturn:
+        try:
+            why = getattr(self.bridge, name)()
+        except Exception as exc:  # noqa: BLE001 - any failure of a transition goes to the error path (vents)
+            self._why = f"{type(exc).__name__}: {exc}"
+            self.get_logger().error(f"{name} failed: {self._why}")
+            return TransitionCallbackReturn.ERROR
+        if why:
+            self._why = why
+            self.get_logger().error(f"{name} failed: {why}")
+            return TransitionCallbackReturn.FAILURE
+        self.get_logger().info(ok_text)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the link, set the device's link timeout, vent; measured pressures flow, commands are not applied."""
+        v = self.values
+        ret = self._transition("configure", "configured (inactive): link open, vented, commands counted, not applied")
+        if ret == TransitionCallbackReturn.SUCCESS:
+            core = self.bridge.core
+            dlt = core.device_link_timeout_set
+            self.get_logger().info(
+                f"regulators on {core.link.name}: p_max {v['bridge.p_max']:g} Pa (device "
+                f"{getattr(core.device_info, 'p_max', 0):g} Pa), slew {v['bridge.slew']:g} Pa/s, watchdog "
+                f"{v['bridge.watchdog_timeout']:g} s, {v['bridge.rate']:g} Hz, device link timeout "
+                + (f"{dlt:g} s" if dlt is not None else "not set (the device keeps its own)"))
+        return ret
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Apply commands (watchdog, clamp, slew)."""
+        return self._transition("activate", "active: applying pressure commands")
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Vent and stop applying commands."""
+        return self._transition("deactivate", "inactive: vented, commands counted, not applied")
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Vent and close the link."""
+        return self._transition("cleanup", "unconfigured: vented, link closed")
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Vent and close the link."""
+        return self._transition("shutdown", "finalized: vented, link closed")
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Error processing from any state: vent, close, back to unconfigured."""
+        return self._transition("error", "error processed: vented, link closed, unconfigured")
 
     # ----- callbacks -----
     def _on_command(self, data: bytes) -> None:
@@ -77,17 +139,17 @@ class RegulatorBridgeNode(Node):
             values = decode_topic("pressure_cmd", data)["data"]
         except Exception:  # noqa: BLE001 - an undecodable message is a malformed command
             values = None
-        self.runner.submit(values)
+        self.bridge.submit(values)
 
     def _on_estop(self, msg: Any) -> None:
         self._estop_asserted = bool(msg.data)
         if self._estop_asserted:
             self.get_logger().error("emergency stop asserted on the estop topic: venting")
-            self.runner.emergency_stop("estop topic")
+            self._estop("estop topic")
 
     def _srv_estop(self, _request: Any, response: Any) -> Any:
         self.get_logger().error("emergency stop requested by service: venting")
-        self.runner.emergency_stop("service")
+        self._estop("service")
         response.success, response.message = True, "emergency stop latched; regulators venting"
         return response
 
@@ -95,12 +157,21 @@ class RegulatorBridgeNode(Node):
         if self._estop_asserted:
             response.success, response.message = False, "the estop topic still asserts the emergency stop"
             return response
-        verdict = self.runner.reset()
+        runner = self.bridge.runner
+        verdict = runner.reset() if runner is not None else None
+        if verdict is None:
+            response.success, response.message = False, f"no link ({self.bridge.state.value})"
+            return response
         response.success = verdict.accepted
         response.message = "emergency stop released; vented until a new command" if verdict.accepted else verdict.reason
         if verdict.accepted:
             self.get_logger().warning("emergency stop reset")
         return response
+
+    def _estop(self, reason: str) -> None:
+        runner = self.bridge.runner
+        if runner is not None:  # unconfigured: no link, nothing to vent (configure vents first anyway)
+            runner.emergency_stop(reason)
 
     def _on_step(self, report: StepReport) -> None:
         """Device thread: publish fresh measurements, log state changes."""
@@ -117,29 +188,43 @@ class RegulatorBridgeNode(Node):
                 self.get_logger().warning(text)
 
     def _status(self) -> dict[str, Any]:
-        snap = self.runner.core.snapshot()
-        state = self.runner.core.state
+        life = self.bridge.state
+        core = self.bridge.core
+        name = f"{self.get_name()}: regulator link"
+        if core is None:
+            values = {"lifecycle": life.value, "state": "closed",
+                      "ignored_unconfigured": self.bridge.ignored_unconfigured}
+            return {"name": name, "level": "ok" if life is Lifecycle.UNCONFIGURED else "warn",
+                    "message": f"{life.value}: link closed", "hardware_id": "", "values": values}
+        snap = {"lifecycle": life.value, **core.snapshot(), "ignored_unconfigured": self.bridge.ignored_unconfigured}
+        state = core.state
+        message = f"{life.value}, {state.value}"
         if snap["measured_stale"]:
-            message = f"{state.value}: measured pressures stale"
-        else:
-            message = state.value
-        return {"name": f"{self.get_name()}: regulator link", "level": _LEVELS[state], "message": message,
-                "hardware_id": snap["link"], "values": snap}
+            message += ": measured pressures stale"
+        return {"name": name, "level": _LEVELS[state], "message": message, "hardware_id": snap["link"],
+                "values": snap}
 
     def _publish_diagnostics(self) -> None:
         stamp = self.get_clock().now().nanoseconds
         self._pub_diag.publish(encode_topic("diagnostics", M.diagnostic_array(stamp, [self._status()])))
 
     def _check_runner(self) -> None:
-        if self.runner.error is not None:
-            raise HilError(f"the device thread failed (regulators vented): {self.runner.error!r}")
+        runner = self.bridge.runner
+        if runner is not None and runner.error is not None:
+            raise HilError(f"the device thread failed (regulators vented): {runner.error!r}")
 
     def close(self) -> None:
         """Vent and close the link (called on every shutdown path by ``common.run``)."""
-        vented = self.runner.stop()
-        snap = self.runner.core.snapshot()
+        core = self.bridge.core
+        vented = self.bridge.shutdown()
+        if core is None:
+            print(f"[regulator_bridge] shutdown: no link open (ignored_unconfigured="
+                  f"{self.bridge.ignored_unconfigured})", flush=True)
+            return
+        snap = core.snapshot()
         print(f"[regulator_bridge] shutdown: vented={vented} exchanges={snap['exchanges']} "
-              f"rejected={snap['rejected_total']} rtt_p99_ms={snap['rtt_p99_ms']:.3f}", flush=True)
+              f"rejected={snap['rejected_total']} ignored_inactive={snap['ignored_inactive']} "
+              f"rtt_p99_ms={snap['rtt_p99_ms']:.3f}", flush=True)
 
 
 def main(args: list[str] | None = None) -> int:
