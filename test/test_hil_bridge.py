@@ -26,8 +26,8 @@ from hil_util import (
     read_log,
     wait_for,
 )
-from rclpy.executors import SingleThreadedExecutor
 from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 
