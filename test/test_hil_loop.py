@@ -4,7 +4,7 @@ the set-point and holds there.
 
 The scenario is config/scenarios/hil_setpoint.yaml with its HIL gain set (k1 = k2 = 20): the paper's gains
 (k1 = k2 = 500) assume ideal actuation and oscillate once the regulator lag (40 ms) and a few ms of transport
-delay are in the loop; the scenario file and the README's HIL section give the phase-margin argument. The
+delay are in the loop; the scenario file and docs/hil.md give the phase-margin argument. The
 simulator runs in realtime mode (the bridge and emulator live on the wall clock, so lockstep cannot apply) and
 takes its pressures from /softarm/pressure_measured.
 """
@@ -36,6 +36,7 @@ from softarm_ros.sim.scenario import load_scenario
 SCENARIO = config_path("scenarios/hil_setpoint.yaml")
 T_END = 4.5  # s of sim time
 HOLD_FROM = 3.0  # s: from here to T_END the tip must stay within 1 mm (the step is 1.0-1.3 s)
+OFFSET = -2000.0  # Pa: in the measured != commanded test, the emulated regulators deliver (and read) set-point + OFFSET
 
 
 def _one_process_loop(params: dict, delay: float, t_end: float) -> tuple[np.ndarray, np.ndarray, float]:
@@ -64,7 +65,7 @@ def _one_process_loop(params: dict, delay: float, t_end: float) -> tuple[np.ndar
 
 
 def loop_margins(gains: dict, tau: float, delay: float) -> tuple[float, float]:
-    """Phase margin (deg) at the first crossover and gain margin (dB) of the linearised loop (README, HIL section).
+    """Phase margin (deg) at the first crossover and gain margin (dB) of the linearised loop (docs/hil.md).
 
     Tip mass plus rod (m_t + rho A L0 / 3), axial stiffness k = EA/L0 and damping c = 3 eta A/L0; the chamber force
     lags the command by D(s) = exp(-sT)/(tau s + 1); eq. 20 feeds back n_L = (k + c s) x and m a with
@@ -137,9 +138,9 @@ def _node(name: str, env: dict, params: dict, log) -> subprocess.Popen:
     return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, preexec_fn=raised_priority(NICE))
 
 
-def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
+def _run_loop(tmp_path, ros_domain, emu_args: tuple[str, ...], t_end: float) -> dict:
+    """Run the six-process HIL loop until the simulator reaches ``t_end``; return what a test checks."""
     sc = load_scenario(SCENARIO)
-    z_set = float(sc.make_trajectory([0.0, 0.0, 0.17203]).sample(100.0).position[2])
     gains = {k: v for k, v in sc.params.items()
              if k.startswith("controller.") and isinstance(v, float) and k[11:] in ("c1", "c2", "c3", "k1", "k2")}
     assert gains["controller.k1"] == 20.0  # the HIL gain set, not the paper's
@@ -152,8 +153,8 @@ def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
               # 0.25 s (default 50 ms): the emulator is a Python process on a loaded 2-core machine and can be
               # off-CPU for longer than a real device takes to answer; three missed replies would be a loss (vent)
               "bridge.reply_timeout": 0.25}
-    with emulator(tmp_path, nice=NICE) as emu, bridge_node(ros_domain, {"bridge.port": emu.where, **bridge},
-                                                          tmp_path / "bridge.log", nice=NICE):
+    with emulator(tmp_path, *emu_args, nice=NICE) as emu, \
+            bridge_node(ros_domain, {"bridge.port": emu.where, **bridge}, tmp_path / "bridge.log", nice=NICE):
         try:
             procs.append(_node("controller", ros_domain, {"use_sim_time": True, "solver.dt": dt, **gains},
                                logs["controller"]))
@@ -192,7 +193,7 @@ def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
                     # holds them, it does not empty them (default 0.5 s); a lost device is the bridge's to vent
                     "simulator.command_timeout": 2.0}, logs["simulator"]))
                 deadline = time.monotonic() + 50.0
-                while time.monotonic() < deadline and not (tips and tips[-1][0] >= T_END):
+                while time.monotonic() < deadline and not (tips and tips[-1][0] >= t_end):
                     ex.spin_once(timeout_sec=0.05)
                     assert all(p.poll() is None for p in procs), [
                         (tmp_path / f"{n}.log").read_text()[-2000:] for n in logs]
@@ -211,30 +212,70 @@ def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
             for fh in logs.values():
                 fh.close()
     wall = time.monotonic() - t0
-    assert tips and tips[-1][0] >= T_END, f"the simulation only reached t = {tips[-1][0] if tips else None} s"
+    assert tips and tips[-1][0] >= t_end, f"the simulation only reached t = {tips[-1][0] if tips else None} s"
     log = emu.entries()
     sets = commands(log, "SET")
     assert len(sets) > 50 and max(max(e["args"]) for e in sets) > 5e3  # pressures went through the regulators
+    sim_log = (tmp_path / "simulator.log").read_text()
+    m = re.search(r"RTF ([\d.]+), latency median ([\d.na]+) ms p99 ([\d.na]+) ms", sim_log)
+    return {"sc": sc, "dt": dt, "tips": tips, "log": log, "sets": sets, "t_done": t_done, "wall": wall,
+            "totals": m.group(0) if m else "(no totals)"}
+
+
+def _end_pressures(run: dict, t_end: float) -> tuple[float, float, float]:
+    """(closed-form pressure of the tip's stretch, the device's pressure, the commanded pressure) at the end of a
+    run, chamber means in Pa. The arm is quasi-static there: its stretch from home is the closed form
+    z - z_home = L0 F / (EA), F = 3 P A_i (docs/model.md, number 1; gravity is in z_home)."""
+    p, tips, t_done = run["sc"].params, run["tips"], run["t_done"]
+    area_i = math.pi * p["arm.chamber_radius"] ** 2
+    z_home = float(CosseratArm.from_config(p).statics(pressure=[0.0, 0.0, 0.0]).state.tip_position[2])
+    z_end = sum(z for t, _x, _y, z in tips if t >= t_end - 0.2) / len([t for t, *_ in tips if t >= t_end - 0.2])
+    p_closed = p["arm.youngs_modulus"] * p["arm.area"] * (z_end - z_home) / (p["arm.length"] * 3.0 * area_i)
+    p_device = [e["p"] for e in run["log"] if "p" in e and t_done - 0.7 <= e["t"] <= t_done - 0.2]
+    p_cmds = [e["args"] for e in run["sets"] if t_done - 0.7 <= e["t"] <= t_done - 0.2]
+    assert p_device and p_cmds, "no device readings or commands at the end of the run"
+    p_dev = sum(sum(v) / 3.0 for v in p_device) / len(p_device)
+    p_cmd = sum(sum(v) / 3.0 for v in p_cmds) / len(p_cmds)
+    return p_closed, p_dev, p_cmd
+
+
+def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
+    run = _run_loop(tmp_path, ros_domain, (), T_END)
+    sc, dt, tips, sets = run["sc"], run["dt"], run["tips"], run["sets"]
+    z_set = float(sc.make_trajectory([0.0, 0.0, 0.17203]).sample(100.0).position[2])
     hold = [(t, z) for t, _x, _y, z in tips if HOLD_FROM <= t <= T_END]
     assert len(hold) > 0.5 * (T_END - HOLD_FROM) / dt  # the probe saw most states
     worst = max(abs(z - z_set) for _t, z in hold)
     late = [t for t, _x, _y, z in tips if abs(z - z_set) > 1e-3]
-    sim_log = (tmp_path / "simulator.log").read_text()
-    m = re.search(r"RTF ([\d.]+), latency median ([\d.na]+) ms p99 ([\d.na]+) ms", sim_log)
-    print(f"\nHIL loop ({wall:.1f} s wall): worst |z - z_set| over t in [{HOLD_FROM}, {T_END}] s = {worst * 1e3:.3f} "
-          f"mm ({len(hold)} poses); last > 1 mm at t = {late[-1] if late else 0.0:.3f} s; {len(sets)} SETs reached the "
-          f"emulator; simulator {m.group(0) if m else '(no totals)'}")
+    print(f"\nHIL loop ({run['wall']:.1f} s wall): worst |z - z_set| over t in [{HOLD_FROM}, {T_END}] s = "
+          f"{worst * 1e3:.3f} mm ({len(hold)} poses); last > 1 mm at t = {late[-1] if late else 0.0:.3f} s; "
+          f"{len(sets)} SETs reached the emulator; simulator {run['totals']}")
     trace = " ".join(f"{t:.2f}:{(z - z_set) * 1e3:+.2f}" for t, _x, _y, z in tips[::max(1, int(0.1 / dt))])
     assert worst <= 1e-3, f"t: z - z_set (mm) {trace}"
-    # ... and the plant ran on what the device measured: at the end the arm is at rest, and its stretch from home
-    # is the closed form z - z_home = L0 F / (EA), F = 3 P A_i (MODEL-NOTES number 1; gravity is in z_home)
-    p = sc.params
-    area_i = math.pi * p["arm.chamber_radius"] ** 2
-    z_home = float(CosseratArm.from_config(p).statics(pressure=[0.0, 0.0, 0.0]).state.tip_position[2])
-    z_end = sum(z for t, _x, _y, z in tips if t >= T_END - 0.2) / len([t for t, *_ in tips if t >= T_END - 0.2])
-    p_closed = p["arm.youngs_modulus"] * p["arm.area"] * (z_end - z_home) / (p["arm.length"] * 3.0 * area_i)
-    p_device = [e["p"] for e in log if "p" in e and t_done - 0.7 <= e["t"] <= t_done - 0.2]
-    assert p_device, "no device readings at the end of the run"
-    p_dev = sum(sum(v) / 3.0 for v in p_device) / len(p_device)
+    # ... and the plant ran on what the device measured (test_hil_loop_plant_follows_the_measured_pressure shows it
+    # with measured != commanded)
+    p_closed, p_dev, _ = _end_pressures(run, T_END)
     print(f"device at the end {p_dev:.0f} Pa, closed form for the tip's stretch {p_closed:.0f} Pa")
     assert abs(p_dev - p_closed) <= 0.05 * p_closed, (p_dev, p_closed)
+
+
+def test_hil_loop_plant_follows_the_measured_pressure(tmp_path, ros_domain):
+    """The emulated regulators miss their set-point (``--offset=-2000``: each delivers, and its sensor reads, 2 kPa
+    less), so measured != commanded: the tip's stretch is the closed form of the device's pressure, and ~4 tolerances
+    away from that of the command. (The offset is a steady disturbance the HIL gains' slow integral (c3 = 0.5/s)
+    takes longer than this run to remove, so the 1 mm hold is the other test's, without an offset.)
+
+    With the simulator run on the commands (``simulator.input: pressure_cmd``, bypassing the bridge and the device)
+    it failed: the stretch's closed form gave the commanded pressure, 10,560 Pa, against the device's 8,560 Pa. With
+    the bridge's measurements (as here): device 5,236 Pa, closed form 5,227 Pa, commanded 7,262 Pa."""
+    t_end = 3.0  # s: the step is over at 1.3 s; from 2.8 s the arm is quasi-static
+    run = _run_loop(tmp_path, ros_domain, (f"--offset={OFFSET:g}",), t_end)
+    p_closed, p_dev, p_cmd = _end_pressures(run, t_end)
+    print(f"\nHIL loop with a {OFFSET:g} Pa regulator offset ({run['wall']:.1f} s wall): device {p_dev:.0f} Pa, "
+          f"commanded {p_cmd:.0f} Pa, closed form for the tip's stretch {p_closed:.0f} Pa; simulator {run['totals']}")
+    # the offset reached the loop: the device's pressure is its set-point + OFFSET (within its 10 Pa resolution and
+    # the slow drift of the command over the averaging window)...
+    assert abs((p_dev - p_cmd) - OFFSET) <= 0.1 * abs(OFFSET), (p_dev, p_cmd)
+    # ... and the plant followed the device, not the command
+    assert abs(p_dev - p_closed) <= 0.05 * p_closed, (p_dev, p_closed)
+    assert abs(p_cmd - p_closed) > 3 * 0.05 * p_closed, (p_cmd, p_closed)
