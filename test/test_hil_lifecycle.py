@@ -12,13 +12,25 @@ import signal
 import time
 
 import numpy as np
+import pytest
+import rclpy
 from hil_util import Feeder, bridge_node, commands, emulator, pressure_sets, wait_for
-from test_hil_bridge import NICE, P_MAX, SLEW, WATCHDOG, _params, probe  # noqa: F401 - probe is a fixture
+from test_hil_bridge import NICE, P_MAX, SLEW, WATCHDOG, Probe, _params
 
 from softarm_ros.hil import BridgeRunner, Lifecycle, ManagedBridge, SafetyLimits, SerialLink
 from softarm_ros.hil.safety import BridgeCore
 
 CMD = [40e3, 40e3, 40e3]
+
+
+@pytest.fixture
+def probe(ros_domain):
+    with rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
+        p = Probe()
+        try:
+            yield p
+        finally:
+            p.close()
 
 
 def _measured_since(probe, t: float) -> list[list[float]]:
