@@ -1,5 +1,5 @@
 """ros2 launch softarm_ros softarm.launch.py scenario:=SCENARIO.yaml [mode:=realtime|fast|lockstep]
-[duration:=S] [rate_factor:=F] [record:=FILE.mcap]
+[duration:=S] [rate_factor:=F] [record:=FILE.mcap] [bridge_port:=PORT [bridge_autostart:=active|inactive]]
 
 What ``softarm bringup`` does, for users with ``ros2 launch``: the simulator, controller and trajectory
 nodes (and the recorder with ``record:=``), each node's parameters built from the scenario by the same
@@ -23,8 +23,11 @@ def _nodes(context, *args, **kwargs):
         return LaunchConfiguration(name).perform(context)
 
     duration = float(arg("duration")) if arg("duration") else None
+    sets = [f"bridge.port={arg('bridge_port')}"] if arg("bridge_port") else []
     params = node_parameters(arg("scenario"), duration=duration, mode=arg("mode"),
-                             rate_factor=float(arg("rate_factor")))
+                             rate_factor=float(arg("rate_factor")), sets=sets)
+    if "regulator_bridge" in params:  # the managed bridge: configured and activated unless bridge_autostart says not
+        params["regulator_bridge"]["bridge.autostart"] = arg("bridge_autostart")
     actions = []
     record = arg("record")
     if record:
@@ -35,7 +38,7 @@ def _nodes(context, *args, **kwargs):
                                       sigterm_timeout="20"))
     nodes = {name: Node(package="softarm_ros", executable=name, name=name, output="screen",
                         parameters=[params[name]])
-             for name in ("trajectory", "controller", "simulator")}
+             for name in ("regulator_bridge", "trajectory", "controller", "simulator") if name in params}
     actions += list(nodes.values())
     for node in nodes.values():
         actions.append(RegisterEventHandler(OnProcessExit(
@@ -52,5 +55,10 @@ def generate_launch_description():
         DeclareLaunchArgument("duration", default_value="", description="sim seconds (default: the scenario's)"),
         DeclareLaunchArgument("rate_factor", default_value="1.0", description="sim s per wall s (realtime)"),
         DeclareLaunchArgument("record", default_value="", description="MCAP file to record to (empty: none)"),
+        DeclareLaunchArgument("bridge_port", default_value="",
+                              description="regulator port: runs the regulator bridge, the plant on its measured "
+                                          "pressures (docs/hil.md; empty: no bridge)"),
+        DeclareLaunchArgument("bridge_autostart", default_value="active",
+                              choices=["unconfigured", "inactive", "active"], description="lifecycle state the regulator bridge drives itself to"),
         OpaqueFunction(function=_nodes),
     ])

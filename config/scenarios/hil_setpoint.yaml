@@ -9,7 +9,7 @@
 # on the loaded 2-core machine). Linearised (tip mass + rod axial stiffness EA/L0 and damping 3 eta A/L0, lag
 # e^{-sT}/(tau s + 1) on the chamber force), the loop with k1 = k2 = 20 crosses over at 2.0-10.7 rad/s for a
 # delay T of 0-150 ms, with a phase margin >= 80 deg and a gain margin >= 9 dB: a bandwidth the lag and the delay
-# leave room for (README, HIL section). c1 = 5, c2 = 0.1 s as the paper; c3 = 0.5/s (paper 1/s): the tip trails a
+# leave room for (docs/hil.md). c1 = 5, c2 = 0.1 s as the paper; c3 = 0.5/s (paper 1/s): the tip trails a
 # step of size D by T_lag ~ 1/w_c + tau + T ~ 0.3 s, the integral keeps D T_lag and leaves an overshoot of about
 # (c3/c1) D T_lag that decays at c3/c1; with c3 = 1 that is ~0.5 mm of the 1 mm budget for an 8 mm step, 0.25 here.
 # The plant and the controller step at solver.dt = 10 ms, the bridge's 100 Hz regulator cycle (faster states would

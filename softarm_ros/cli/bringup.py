@@ -95,7 +95,7 @@ def node_parameters(scenario_path: str | Path, duration: float | None = None, mo
     def own(prefix: str) -> dict[str, Any]:  # node parameters a scenario sets in 'overrides'
         return {k: v for k, v in sc.params.items() if k.startswith(prefix)}
 
-    return {
+    out = {
         "simulator": {
             **plant,
             **own("simulator."),
@@ -120,6 +120,12 @@ def node_parameters(scenario_path: str | Path, duration: float | None = None, mo
             "trajectory_node.scenario": str(path),
         },
     }
+    # A scenario (or --set) that sets any bridge.* parameter runs the regulator bridge in the graph, configured and
+    # activated (bridge.autostart: inactive to start it inactive), the plant on its measured pressures (docs/hil.md)
+    if bridge := own("bridge."):
+        out["regulator_bridge"] = {**bridge, "bridge.autostart": bridge.get("bridge.autostart", "active")}
+        out["simulator"].setdefault("simulator.input", "pressure_measured")
+    return out
 
 
 def write_params_file(params: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
@@ -290,7 +296,7 @@ def run_graph(scenario: str | Path, record: str | Path | None = None, duration: 
                 procs["recorder"] = rec
                 if not rec.wait_for_line("recording", 30.0):
                     return _fail(procs, "recorder", "the recorder did not start", log_lines, say, t0)
-            for name in ("trajectory", "controller", "simulator"):
+            for name in [n for n in ("regulator_bridge", "trajectory", "controller", "simulator") if n in params]:
                 extra = list((extra_args or {}).get(name, ()))
                 procs[name] = NodeProcess(name, node_command(name, params_file, extra), env_, echo=echo).start()
             while True:
@@ -316,7 +322,7 @@ def run_graph(scenario: str | Path, record: str | Path | None = None, duration: 
 
 def _stop_all(procs: Mapping[str, NodeProcess]) -> None:
     """Stop the nodes (trajectory, controller, simulator), the recorder last."""
-    order = [n for n in ("trajectory", "controller", "simulator") if n in procs]
+    order = [n for n in ("trajectory", "controller", "simulator", "regulator_bridge") if n in procs]
     threads = [threading.Thread(target=procs[n].stop) for n in order]
     for t in threads:
         t.start()
