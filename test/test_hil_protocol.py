@@ -142,3 +142,33 @@ def test_device_refuses_set_above_its_maximum_and_logs_it():
     ok = P.decode_reply(emu.handle_line(P.encode_request(7, "SET", (150000, 0, 0))))
     assert ok.kind == "P" and ok.seq == 7 and ok.status & P.STATUS_LIMIT
     assert [e["valid"] for e in emu.log.entries] == [False, False, True]
+
+
+def test_link_request_sets_the_device_link_timeout_and_is_range_checked():
+    """LINK <ms> (protocol section 4): one argument, 0..60000, answered with a pressure reply; a device's default link
+    timeout is 0.5 s (section 7)."""
+    assert P.DEFAULT_LINK_TIMEOUT == 0.5
+    emu = SerialEmulator(RegulatorBank(RegulatorSpec()), CommandLog())
+    assert emu.link_timeout == 0.5
+    ok = P.decode_reply(emu.handle_line(P.encode_request(3, "LINK", (250,))))
+    assert ok.kind == "P" and ok.seq == 3 and emu.link_timeout == 0.25
+    too_long = P.decode_reply(emu.handle_line(P.encode_request(4, "LINK", (60001,))))
+    assert too_long.error == "RANGE" and emu.link_timeout == 0.25
+    no_arg = P.decode_reply(emu.handle_line(P.frame("R1 5 LINK")))
+    assert no_arg.error == "ARGS"
+    with pytest.raises(ProtocolError):
+        P.encode_request(6, "LINK", ())
+
+
+def test_regulator_offset_is_added_to_positive_set_points_only():
+    """The emulator's calibration error: a set-point p > 0 is delivered (and read) as p + offset, within [0, p_max];
+    zero stays zero (vented)."""
+    bank = RegulatorBank(RegulatorSpec(tau=0.01, resolution=10.0, offset=-2000.0, p_max=100e3))
+    bank.pressures(0.0)
+    bank.command([12000.0, 1500.0, 0.0], 0.0)
+    assert bank.targets() == [10000.0, 0.0, 0.0]
+    bank.command([12000.0, 99e3, 0.0], 1.0)
+    assert bank.pressures(11.0) == pytest.approx([10000.0, 97e3, 0.0])
+    up = RegulatorBank(RegulatorSpec(offset=5000.0, p_max=100e3))
+    up.command([99e3, 0.0, 10.0], 0.0)
+    assert up.targets() == [100e3, 0.0, 5010.0]
