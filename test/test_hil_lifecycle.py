@@ -138,3 +138,20 @@ def test_managed_bridge_error_path_vents_and_closes(tmp_path):
                             open_timeout=0.5)
     why = missing.configure()
     assert "did not answer" in why and missing.state is Lifecycle.UNCONFIGURED and missing.runner is None
+
+
+def test_bringup_runs_the_bridge_when_a_bridge_parameter_is_set(repo):
+    """``softarm bringup``'s node parameters: a bridge.* parameter adds the managed bridge, driven to active (or
+    inactive on request), and puts the plant on the measured pressures unless the scenario says otherwise; without
+    one there is no bridge in the graph."""
+    from softarm_ros.cli.bringup import node_parameters
+
+    scenario = repo / "config" / "scenarios" / "hil_setpoint.yaml"
+    assert "regulator_bridge" not in node_parameters(scenario)
+    params = node_parameters(scenario, sets=["bridge.port=/tmp/regulators"])
+    assert params["regulator_bridge"] == {"bridge.port": "/tmp/regulators", "bridge.autostart": "active"}
+    assert params["simulator"]["simulator.input"] == "pressure_measured"
+    held = node_parameters(scenario, sets=["bridge.port=/tmp/regulators", "bridge.autostart=inactive",
+                                           "simulator.input=pressure_cmd"])
+    assert held["regulator_bridge"]["bridge.autostart"] == "inactive"
+    assert held["simulator"]["simulator.input"] == "pressure_cmd"
