@@ -40,7 +40,8 @@ def _measured_since(probe, t: float) -> list[list[float]]:
 def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
     """unconfigured (nothing sent) -> configure (LINK, VENT; measured pressures flow; commands counted, not
     applied) -> activate (the command reached) -> deactivate (vented within 0.5 s, commands not applied) ->
-    cleanup (vented, link closed: nothing more reaches the device) -> configure, activate again -> SIGINT (vents).
+    cleanup (vented, link closed: nothing more reaches the device) -> configure, activate again -> shutdown (vents,
+    finalized) -> SIGINT.
 
     With ``runner.core.hold()`` removed from ManagedBridge.configure (commands applied while inactive) it failed:
     40 kPa measured while inactive; with ``self.runner.core.hold()`` removed from ManagedBridge.deactivate it failed:
@@ -103,12 +104,16 @@ def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
         t_again = time.monotonic()
         assert probe.spin_until(lambda: (m := _measured_since(probe, t_again)) and
                                 np.allclose(m[-1], CMD, atol=0.01 * CMD[0]), 10.0)
-        t_int = time.monotonic()
+        # shutdown (from active): vented, closed, finalized; then SIGINT ends the process cleanly
+        t_shut = time.monotonic()
+        assert probe.transition("shutdown")
+        assert probe.lifecycle_state() == "finalized"
+        final = commands(emu.entries(), after=t_shut)
+        assert final and final[-1]["verb"] == "VENT", final[-3:]
         proc.send_signal(signal.SIGINT)
         probe.spin_until(lambda: proc.poll() is not None, 10.0)
         assert proc.returncode == 0, log_text()
-        final = commands(emu.entries(), after=t_int)
-        assert final and final[-1]["verb"] == "VENT", final[-3:]
+        assert commands(emu.entries())[-1]["verb"] == "VENT"
     print(f"\nlifecycle: command reached {reached * 1e3:.0f} ms after activate; deactivate took "
           f"{(t_done - t_deact) * 1e3:.0f} ms, device VENT {(vent[0]['t'] - t_deact) * 1e3:.1f} ms and measured < 1 % "
           f"{(low - t_deact) * 1e3:.0f} ms after it was asked for")

@@ -79,6 +79,7 @@ class RegulatorBridgeNode(LifecycleNode):
         self.get_logger().info(f"unconfigured (bridge.autostart: {values['bridge.autostart']})")
         for step in _AUTOSTART[values["bridge.autostart"]]:
             if getattr(self, f"trigger_{step}")() != TransitionCallbackReturn.SUCCESS:
+                self.bridge.shutdown()  # nothing left open or pressurised
                 raise HilError(f"bridge.autostart = {values['bridge.autostart']}: {step} failed "
                                f"({self._why or 'see the log'}); the regulators are vented")
 
@@ -127,7 +128,14 @@ class RegulatorBridgeNode(LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Vent and close the link."""
-        return self._transition("shutdown", "finalized: vented, link closed")
+        try:
+            vented = self.bridge.shutdown()
+        except Exception as exc:  # noqa: BLE001 - the error path vents again
+            self._why = f"{type(exc).__name__}: {exc}"
+            self.get_logger().error(f"shutdown failed: {self._why}")
+            return TransitionCallbackReturn.ERROR
+        self.get_logger().info(f"finalized: link closed (vent acknowledged: {vented})")
+        return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Error processing from any state: vent, close, back to unconfigured."""
