@@ -1,4 +1,5 @@
-"""The bridge over Modbus TCP (holding registers, pymodbus) to the emulator's server on 127.0.0.1 (acceptance 4).
+"""The bridge over Modbus TCP (holding registers, pymodbus) to the emulator's server on 127.0.0.1 (acceptance 4),
+and over Modbus RTU on a pty.
 
 The emulator runs as its own process; its log of every register write is the record of what arrived.
 """
@@ -67,6 +68,19 @@ def test_safety_over_modbus_tcp(tmp_path):
     with emulator(tmp_path, "--modbus-port", "0", *MAP_ARGS) as emu:
         core_safety_suite(_runner(emu.port), emu, P_MAX, SLEW, WATCHDOG, tol=5.0, report=report)
     print("\nmodbus safety:", {k: round(v, 4) for k, v in report.items()})
+
+
+def test_safety_over_modbus_rtu_on_a_pty(tmp_path):
+    """The same safety suite over Modbus RTU (pymodbus' serial client and server, RTU framing with CRC) on a real
+    pty: the emulator serves one end of a null-modem pair of ptys, the bridge opens the other (``--link``)."""
+    report: dict[str, float] = {}
+    with emulator(tmp_path, "--modbus-rtu", *MAP_ARGS) as emu:
+        link = ModbusLink(MAP, unit=3, serial_port=emu.where, baudrate=115200, timeout=0.2)
+        lim = SafetyLimits(p_max=P_MAX, slew=SLEW, watchdog=WATCHDOG, backoff_min=0.05, backoff_max=0.4)
+        runner = BridgeRunner(BridgeCore(link, lim), 200.0)
+        assert link.name.startswith("modbus-rtu:")
+        core_safety_suite(runner, emu, P_MAX, SLEW, WATCHDOG, tol=5.0, report=report)
+    print("\nmodbus rtu safety:", {k: round(v, 4) for k, v in report.items()})
 
 
 def test_modbus_server_loss_reconnect_and_vent_before_resuming(tmp_path):

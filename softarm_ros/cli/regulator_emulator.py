@@ -1,4 +1,5 @@
-"""``softarm regulator-emulator``: three emulated pressure regulators on a pty (or Modbus TCP on 127.0.0.1).
+"""``softarm regulator-emulator``: three emulated pressure regulators on a pty (line protocol, or Modbus RTU with
+``--modbus-rtu``) or behind Modbus TCP on 127.0.0.1 (``--modbus-port``).
 
 Prints the port to open on stdout (the pty path, or ``127.0.0.1:PORT`` with ``--modbus-port``) and
 runs until SIGINT or SIGTERM. SIGUSR1 disconnects it for ``--disconnect-for`` seconds (fault injection).
@@ -21,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
     parser.add_argument("--modbus-port", type=int, default=None, metavar="N",
                         help="serve Modbus TCP on 127.0.0.1:N instead of a pty (0: pick a free port)")
+    parser.add_argument("--modbus-rtu", action="store_true",
+                        help="serve Modbus RTU on a pty (its port: --link PATH, required) instead of the line protocol")
     parser.add_argument("--unit", type=int, default=1, help="Modbus unit (device) id (default 1)")
     parser.add_argument("--setpoint-register", type=int, default=0, help="first set-point holding register")
     parser.add_argument("--measured-register", type=int, default=16, help="first measured holding register")
@@ -66,11 +69,14 @@ def run(args: argparse.Namespace) -> int:
                                        args.offset))
     log = CommandLog(args.log)
     stop = threading.Event()
-    if args.modbus_port is not None:
+    if args.modbus_rtu and (args.modbus_port is not None or not args.link):
+        raise ConfigError("--modbus-rtu needs --link PATH (the port a client opens) and no --modbus-port")
+    if args.modbus_port is not None or args.modbus_rtu:
         registers = RegisterMap(args.setpoint_register, args.measured_register, args.vent_register, args.scale)
-        emu = ModbusEmulator(bank, log, registers, port=args.modbus_port, unit=args.unit,
-                             link_timeout=args.link_timeout)
-        where = f"127.0.0.1:{emu.start()}"
+        emu = ModbusEmulator(bank, log, registers, port=args.modbus_port or 0, unit=args.unit,
+                             link_timeout=args.link_timeout, rtu_link=args.link if args.modbus_rtu else None)
+        emu.start()
+        where = emu.path
     else:
         emu = SerialEmulator(bank, log, Faults(args.drop_every, args.corrupt_every, args.link_timeout), link=args.link)
         where = emu.start()

@@ -380,8 +380,48 @@ class SerialEmulator:
         return reply
 
 
+class _NullModem:
+    """Two pseudo-terminals joined back to back (what a null-modem cable does): bytes written to one slave are read
+    from the other. A Modbus RTU server opens ``server_port``, a client ``client_port``."""
+
+    def __init__(self) -> None:
+        self._fds: list[int] = []
+        ends = []
+        for _ in range(2):
+            master, slave = os.openpty()
+            tty.setraw(slave)
+            self._fds += [master, slave]
+            ends.append((master, os.ttyname(slave)))
+        (self._a, self.server_port), (self._b, self.client_port) = ends
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._relay, name="null-modem", daemon=True)
+        self._thread.start()
+
+    def _relay(self) -> None:
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([self._a, self._b], [], [], 0.05)
+                for fd in ready:
+                    data = os.read(fd, 4096)
+                    os.write(self._b if fd == self._a else self._a, data)
+            except OSError:
+                if self._stop.wait(0.01):
+                    return
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        for fd in self._fds:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
 class ModbusEmulator:
-    """The regulators behind a Modbus TCP server on 127.0.0.1 (holding registers laid out by a RegisterMap)."""
+    """The regulators behind a Modbus TCP server on 127.0.0.1 (holding registers laid out by a RegisterMap), or
+    behind Modbus RTU on a pseudo-terminal (``rtu_link``: a symlink to the port a client opens; RTU framing over a
+    null-modem pair of ptys, the server on one end)."""
 
     def __init__(
         self,
@@ -391,8 +431,13 @@ class ModbusEmulator:
         port: int = 0,
         unit: int = 1,
         link_timeout: float = DEFAULT_LINK_TIMEOUT,
+        rtu_link: str | Path | None = None,
+        baudrate: int = 115200,
     ) -> None:
         self.bank, self.log, self.registers = bank, log, registers
+        self.rtu_link = Path(rtu_link) if rtu_link else None
+        self.baudrate = int(baudrate)
+        self._modem: _NullModem | None = None
         self.port, self.unit = int(port), int(unit)
         self.link_timeout = float(link_timeout)  # s; set on the device (no register for it in the map)
         self._last_valid = time.monotonic()
@@ -411,12 +456,24 @@ class ModbusEmulator:
         self.stop()
 
     def start(self) -> int:
-        """Start the server in its own thread; return the TCP port it listens on."""
+        """Start the server in its own thread; return the TCP port it listens on (0 for RTU: see ``path``)."""
+        if self.rtu_link is not None:
+            self._modem = _NullModem()
+            tmp = self.rtu_link.with_name(self.rtu_link.name + ".tmp")
+            if tmp.is_symlink() or tmp.exists():
+                tmp.unlink()
+            tmp.symlink_to(self._modem.client_port)
+            os.replace(tmp, self.rtu_link)
         self._thread = threading.Thread(target=self._run, name="modbus-emulator", daemon=True)
         self._thread.start()
         if not self._ready.wait(10.0) or self._error is not None:
             raise HilError(f"Modbus emulator did not start: {self._error}")
         return self.port
+
+    @property
+    def path(self) -> str:
+        """Return where a client connects: the RTU port (symlink), or 127.0.0.1:PORT."""
+        return str(self.rtu_link) if self.rtu_link is not None else f"127.0.0.1:{self.port}"
 
     def stop(self) -> None:
         """Stop the server."""
@@ -425,6 +482,10 @@ class ModbusEmulator:
             self._loop.call_soon_threadsafe(self._loop.stop)
         if self._thread is not None:
             self._thread.join(5.0)
+        if self._modem is not None:
+            self._modem.close()
+            if self.rtu_link is not None and self.rtu_link.is_symlink():
+                self.rtu_link.unlink()
 
     def disconnect(self, duration: float) -> None:
         """Stop the server now and listen again on the same port after ``duration`` s."""
@@ -453,9 +514,15 @@ class ModbusEmulator:
         device = SimDevice(id=self.unit, simdata=[SimData(address=0, count=size, values=0,
                                                           datatype=DataType.REGISTERS)],
                            action=self._action)
-        self._server = ModbusTcpServer(device, address=("127.0.0.1", self.port))
-        await self._server.serve_forever(background=True)
-        self.port = self._server.transport.sockets[0].getsockname()[1]
+        if self._modem is not None:
+            from pymodbus.server import ModbusSerialServer
+
+            self._server = ModbusSerialServer(device, port=self._modem.server_port, baudrate=self.baudrate)
+            await self._server.serve_forever(background=True)
+        else:
+            self._server = ModbusTcpServer(device, address=("127.0.0.1", self.port))
+            await self._server.serve_forever(background=True)
+            self.port = self._server.transport.sockets[0].getsockname()[1]
         if self._watchdog_task is None:
             self._watchdog_task = asyncio.get_running_loop().create_task(self._watchdog())
 
