@@ -141,3 +141,18 @@ def test_bridge_node_over_modbus_rejects_and_vents_on_sigterm(tmp_path, ros_doma
                 probe.close()
         assert_vented_last(emu.entries(), t_term)
         assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, 2e6, 5.0, 1.5 / 100.0) > 20
+
+
+def test_modbus_device_vents_by_itself_when_requests_stop(tmp_path):
+    """The Modbus emulator's own link timeout (``--link-timeout``, 0.5 s by default; 0.3 s here): a client writes
+    set-points and goes silent; the device vents by itself that long after the last request, never earlier."""
+    with emulator(tmp_path, "--modbus-port", "0", "--link-timeout", "0.3", *MAP_ARGS) as emu:
+        client = ModbusTcpClient("127.0.0.1", port=emu.port, timeout=1)
+        assert client.connect()
+        client.write_registers(100, [8000, 8000, 8000], device_id=3)  # 40 kPa at 5 Pa/count
+        client.close()
+        vent = wait_for(lambda: [e for e in emu.entries() if e.get("fault") == "device_watchdog_vent"], 3.0)
+    assert vent, emu.entries()[-3:]
+    last = [e for e in commands(emu.entries()) if e["t"] < vent[0]["t"]][-1]
+    assert last["verb"] == "SET" and last["args"] == [40e3, 40e3, 40e3]
+    assert 0.3 <= vent[0]["t"] - last["t"] <= 0.3 + 0.1, vent[0]["t"] - last["t"]
