@@ -10,7 +10,6 @@ from __future__ import annotations
 import signal
 import time
 
-import numpy as np
 import pytest
 import rclpy
 from hil_util import Feeder, bridge_node, commands, emulator, pressure_sets, wait_for
@@ -149,7 +148,7 @@ def test_link_verb_sets_the_timeout_and_out_of_range_is_refused(tmp_path):
     ERR RANGE and changes nothing."""
     from softarm_ros.errors import DeviceError
 
-    with emulator(tmp_path, "--link-timeout", "0") as emu:
+    with emulator(tmp_path, "--link-timeout", "0", nice=NICE) as emu:
         link = SerialLink(emu.where, 115200, 0.5)
         link.open()
         try:
@@ -162,5 +161,6 @@ def test_link_verb_sets_the_timeout_and_out_of_range_is_refused(tmp_path):
             link.close()
         vent = wait_for(lambda: [e for e in emu.entries() if e.get("fault") == "device_watchdog_vent"], 2.0)
         assert vent and vent[0]["link_timeout"] == 0.1
-        assert 0.09 <= vent[0]["t"] - t_set <= 0.2  # t_set: after the reply, a little after the device took it
-        assert np.isclose(vent[0]["t"] - vent[0]["last_valid"], 0.1, atol=0.05)
+        last = [e for e in commands(emu.entries()) if e["valid"] and e["t"] < vent[0]["t"]][-1]
+        assert last["verb"] == "SET" and last["t"] <= t_set  # the refused LINK did not feed the device's watchdog
+        assert 0.1 <= vent[0]["t"] - last["t"] <= 0.15, vent[0]["t"] - last["t"]  # its 10 ms poll, a little load
