@@ -105,6 +105,7 @@ def test_the_device_vents_by_itself_when_the_bridge_is_killed(tmp_path, ros_doma
     lt = 0.5 if device is None else bridge_sets
     emu_args = () if device is None else ("--link-timeout", f"{device:g}")
     params = {"bridge.port": "", "bridge.rate": 100.0, "bridge.p_max": P_MAX, "bridge.watchdog_timeout": 1.0,
+              "bridge.reply_timeout": 0.25,  # as in the HIL loop: fewer reconnects on a loaded machine
               "bridge.device_link_timeout": bridge_sets, "bridge.autostart": "active", "bridge.diagnostics_rate": 20.0}
     with emulator(tmp_path, *emu_args, nice=NICE) as emu, \
             rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
@@ -115,8 +116,10 @@ def test_the_device_vents_by_itself_when_the_bridge_is_killed(tmp_path, ros_doma
                 probe.command = [40e3, 40e3, 40e3]
                 assert probe.spin_until(lambda: probe.measured and min(probe.measured[-1][1]) > 39e3, 30.0), \
                     (tmp_path / "bridge.log").read_text()
-                links = commands(emu.entries(), "LINK")
-                assert [e["args"] for e in links] == ([[int(bridge_sets * 1000)]] if bridge_sets else []), links
+                # LINK at every open (a reconnect on a loaded machine sends it again), none when the bridge leaves it
+                links = [e["args"] for e in commands(emu.entries(), "LINK")]
+                assert (links and set(map(tuple, links)) == {(int(bridge_sets * 1000),)}) if bridge_sets else \
+                    not links, links
                 proc.send_signal(signal.SIGKILL)
                 proc.wait(5)
                 t_kill = time.monotonic()
