@@ -1,4 +1,5 @@
-"""The bridge over Modbus TCP (holding registers, pymodbus) to the emulator's server on 127.0.0.1 (acceptance 4).
+"""The bridge over Modbus TCP (holding registers, pymodbus) to the emulator's server on 127.0.0.1 (acceptance 4),
+and over Modbus RTU on a pty.
 
 The emulator runs as its own process; its log of every register write is the record of what arrived.
 """
@@ -69,6 +70,19 @@ def test_safety_over_modbus_tcp(tmp_path):
     print("\nmodbus safety:", {k: round(v, 4) for k, v in report.items()})
 
 
+def test_safety_over_modbus_rtu_on_a_pty(tmp_path):
+    """The same safety suite over Modbus RTU (pymodbus' serial client and server, RTU framing with CRC) on a real
+    pty: the emulator serves one end of a null-modem pair of ptys, the bridge opens the other (``--link``)."""
+    report: dict[str, float] = {}
+    with emulator(tmp_path, "--modbus-rtu", *MAP_ARGS) as emu:
+        link = ModbusLink(MAP, unit=3, serial_port=emu.where, baudrate=115200, timeout=0.2)
+        lim = SafetyLimits(p_max=P_MAX, slew=SLEW, watchdog=WATCHDOG, backoff_min=0.05, backoff_max=0.4)
+        runner = BridgeRunner(BridgeCore(link, lim), 200.0)
+        assert link.name.startswith("modbus-rtu:")
+        core_safety_suite(runner, emu, P_MAX, SLEW, WATCHDOG, tol=5.0, report=report)
+    print("\nmodbus rtu safety:", {k: round(v, 4) for k, v in report.items()})
+
+
 def test_modbus_server_loss_reconnect_and_vent_before_resuming(tmp_path):
     """Acceptance 3 and 4 over Modbus TCP: the server goes away for 0.5 s; the bridge reports the loss, marks the
     measurements stale, reconnects and vents (zero set-points, then the vent register) before resuming.
@@ -96,13 +110,14 @@ def test_modbus_server_loss_reconnect_and_vent_before_resuming(tmp_path):
 
 
 def test_bridge_node_over_modbus_rejects_and_vents_on_sigterm(tmp_path, ros_domain):
-    """The node with transport modbus_tcp: bad commands over DDS never written, SIGTERM leaves it vented."""
+    """The node with transport modbus_tcp: bad commands over DDS never written, SIGTERM leaves it vented. The node
+    drives itself to active at start (``bridge.autostart: active``, what bringup and the launch file set)."""
     with emulator(tmp_path, "--modbus-port", "0", *MAP_ARGS) as emu:
         params = {"bridge.transport": "modbus_tcp", "bridge.modbus.host": "127.0.0.1", "bridge.modbus.port": emu.port,
                   "bridge.modbus.unit": 3, "bridge.modbus.setpoint_register": 100,
                   "bridge.modbus.measured_register": 200, "bridge.modbus.vent_register": 300,
                   "bridge.modbus.scale": 5.0, "bridge.rate": 100.0, "bridge.p_max": P_MAX,
-                  "bridge.watchdog_timeout": WATCHDOG, "bridge.diagnostics_rate": 20.0}
+                  "bridge.watchdog_timeout": WATCHDOG, "bridge.diagnostics_rate": 20.0, "bridge.autostart": "active"}
         with rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
             probe = Probe()
             try:
@@ -126,3 +141,18 @@ def test_bridge_node_over_modbus_rejects_and_vents_on_sigterm(tmp_path, ros_doma
                 probe.close()
         assert_vented_last(emu.entries(), t_term)
         assert assert_nothing_unsafe_arrived(emu.entries(), P_MAX, 2e6, 5.0, 1.5 / 100.0) > 20
+
+
+def test_modbus_device_vents_by_itself_when_requests_stop(tmp_path):
+    """The Modbus emulator's own link timeout (``--link-timeout``, 0.5 s by default; 0.3 s here): a client writes
+    set-points and goes silent; the device vents by itself that long after the last request, never earlier."""
+    with emulator(tmp_path, "--modbus-port", "0", "--link-timeout", "0.3", *MAP_ARGS) as emu:
+        client = ModbusTcpClient("127.0.0.1", port=emu.port, timeout=1)
+        assert client.connect()
+        client.write_registers(100, [8000, 8000, 8000], device_id=3)  # 40 kPa at 5 Pa/count
+        client.close()
+        vent = wait_for(lambda: [e for e in emu.entries() if e.get("fault") == "device_watchdog_vent"], 3.0)
+    assert vent, emu.entries()[-3:]
+    last = [e for e in commands(emu.entries()) if e["t"] < vent[0]["t"]][-1]
+    assert last["verb"] == "SET" and last["args"] == [40e3, 40e3, 40e3]
+    assert 0.3 <= vent[0]["t"] - last["t"] <= 0.3 + 0.1, vent[0]["t"] - last["t"]
