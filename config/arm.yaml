@@ -29,3 +29,5 @@
                          # work (lambda*L > 20, MODEL-NOTES "Conditioning"); multiple: always multiple shooting
       startup_steps: 4   # after the initial condition, steps taken in dt/4 sub-steps, the first implicit
                          # Euler (an input jump at t = 0+ breaks BDF-alpha's rest history); 0: plain eq. 28
+    simulate:
+      wall_time_warning: 600.0  # s; `softarm simulate` warns (with its estimate) when a run will take longer

@@ -8,7 +8,9 @@ same table (``descriptor_for``).
 
 from __future__ import annotations
 
+import difflib
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,14 +22,18 @@ from .errors import ConfigError
 from .paths import config_path
 
 __all__ = [
+    "ROS_BUILTIN",
     "SPECS",
     "ConfigError",
     "Spec",
     "defaults",
+    "closest_key",
     "flatten",
     "load_file",
     "load_parameters",
+    "load_yaml",
     "parse_set",
+    "read_text",
     "validate",
     "validate_value",
 ]
@@ -144,6 +150,64 @@ SPECS: dict[str, Spec] = {
 }
 
 
+# ---- numbers as ROS 2 reads them (docs/configuration.md "Number forms") ----
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 floats, as ROS 2's parameter parser reads them.
+
+    PyYAML follows YAML 1.1, where a float needs a dot and a signed exponent: ``4e5``, ``1.0e6`` and
+    ``1e-6`` are text there. ROS 2 (rcl_yaml_param_parser) and YAML 1.2 read them as floats; so does
+    this loader, with the same value as ``400000.0``. Quoted scalars stay text.
+    """
+
+
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+_YAML12_FLOAT = re.compile(
+    r"""^(?:[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""",
+    re.X,
+)
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != _FLOAT_TAG]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+# after the int resolver (resolvers are tried in order), so "150" stays an int
+_Loader.add_implicit_resolver(_FLOAT_TAG, _YAML12_FLOAT, list("-+0123456789."))
+
+
+def load_yaml(text: str) -> Any:
+    """Parse YAML text as the package's files are read: safe, with YAML 1.2 (ROS 2) number forms."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+
+
+# Parameters every ROS 2 node has (rclpy declares them): allowed in a parameter file, not validated here.
+ROS_BUILTIN = ("use_sim_time", "start_type_description_service")
+_ROS_BUILTIN_PREFIXES = ("qos_overrides.",)
+
+
+def _ros_builtin(key: str) -> bool:
+    return key in ROS_BUILTIN or key.startswith(_ROS_BUILTIN_PREFIXES)
+
+
+def closest_key(key: str) -> str | None:
+    """Return the known parameter nearest to a misspelt ``key`` (difflib), or None if none is near."""
+    names = list(SPECS)
+    found = difflib.get_close_matches(key, names, n=1, cutoff=0.6)
+    if not found and "." in key:  # the right leaf in another group, or a leaf near a known one
+        leaf = key.rsplit(".", 1)[1]
+        leaves = {n.rsplit(".", 1)[1]: n for n in names}
+        near = difflib.get_close_matches(leaf, list(leaves), n=1, cutoff=0.75)
+        found = [leaves[near[0]]] if near else []
+    return found[0] if found else None
+
+
+def _unknown(key: str, prefix: str) -> ConfigError:
+    near = closest_key(key)
+    hint = f" (did you mean '{near}'?)" if near else " (see docs/configuration.md for the known parameters)"
+    return ConfigError(f"{prefix}unknown parameter '{key}'{hint}")
+
+
 def defaults() -> dict[str, Any]:
     """Return the validated defaults of ``config/arm.yaml`` (the paper's arm and solver)."""
     return load_file(config_path("arm.yaml"))
@@ -168,12 +232,11 @@ def load_parameters(path: str | Path, node: str | None = None) -> dict[str, Any]
     """
     path = Path(path)
     try:
-        with path.open(encoding="utf-8") as fh:
-            doc = yaml.safe_load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
+        doc = load_yaml(read_text(path, "parameter file"))
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({_one_line(exc)})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid YAML (nested too deeply)") from None
     if not isinstance(doc, Mapping):
         raise ConfigError(f"{path}: expected a ROS parameter file ('/**: ros__parameters: ...')")
     out: dict[str, Any] = {}
@@ -192,6 +255,27 @@ def load_parameters(path: str | Path, node: str | None = None) -> dict[str, Any]
     return out
 
 
+def read_text(path: str | Path, what: str = "file") -> str:
+    """Read a UTF-8 text file, or raise a one-line :class:`ConfigError` naming the file and the reason."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a {what}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+    if b"\x00" in raw:
+        raise ConfigError(f"{path}: is a binary file, not a YAML {what}")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
+                          f"a {what} is UTF-8 YAML") from None
+    return text.removeprefix("\ufeff")
+
+
 def load_file(path: str | Path, node: str | None = None, known_only: bool = True) -> dict[str, Any]:
     """Load and validate a parameter file over the package defaults it does not set."""
     raw = load_parameters(path, node)
@@ -203,7 +287,7 @@ def validate_value(key: str, value: Any, where: str = "") -> Any:
     prefix = f"{where}: " if where else ""
     spec = SPECS.get(key)
     if spec is None:
-        raise ConfigError(f"{prefix}unknown parameter '{key}'")
+        raise _unknown(key, prefix)
     bad = f"{prefix}{key} = {value!r}: must be {spec.describe_range()}"
     if spec.kind == "bool":
         if not isinstance(value, bool):
@@ -234,7 +318,7 @@ def _check_number(spec: Spec, value: Any, bad: str) -> float:
             float(value)
         except ValueError:
             raise ConfigError(bad) from None
-        raise ConfigError(f"{bad} (YAML reads {value!r} as text: write e.g. 350.0e+3 or 350000.0)")
+        raise ConfigError(f"{bad} (the value is quoted, so it is text: write the number without quotes)")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(bad)
     value = float(value)
@@ -259,15 +343,16 @@ def validate(
 ) -> dict[str, Any]:
     """Validate ``values`` and merge them over ``base`` (default: the package's arm.yaml defaults).
 
-    Unknown keys are an error when ``known_only``; otherwise they pass through unchecked.
+    Unknown keys are an error naming the closest known key when ``known_only``; otherwise they pass
+    through unchecked. ROS 2's own node parameters (:data:`ROS_BUILTIN`, ``qos_overrides.*``) pass through.
     """
     merged: dict[str, Any] = dict(_builtin_defaults() if base is None else base)
     for key, value in values.items():
+        key = str(key)
         if key in SPECS:
             merged[key] = validate_value(key, value, where)
-        elif known_only:
-            prefix = f"{where}: " if where else ""
-            raise ConfigError(f"{prefix}unknown parameter '{key}'")
+        elif known_only and not _ros_builtin(key):
+            raise _unknown(key, f"{where}: " if where else "")
         else:
             merged[key] = value
     return merged
@@ -286,14 +371,14 @@ def _builtin_defaults() -> dict[str, Any]:
 
 
 def parse_set(item: str) -> tuple[str, Any]:
-    """Parse ``KEY=VALUE`` (VALUE read as YAML: ``150``, ``[0, 0, 0]``) without validating it."""
+    """Parse ``KEY=VALUE`` (VALUE read as YAML 1.2: ``150``, ``4e5``, ``[0, 0, 0]``) without validating it."""
     key, sep, text = item.partition("=")
     key = key.strip()
     if not sep or not key:
         raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. arm.viscosity=150")
     try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
+        value = load_yaml(text)
+    except (yaml.YAMLError, RecursionError):
         raise ConfigError(f"--set {item!r}: value is not valid YAML") from None
     return key, value
 
@@ -364,5 +449,13 @@ SPECS.update(
                                    "and lockstep mode where permitted (0: normal scheduling; not in fast mode)"),
         "controller_node.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the controller where "
                                          "permitted (0: normal scheduling)"),
+    }
+)
+SPECS.update(
+    {
+        # --- inputs, the CLI and recordings (issue 11: nothing silent; docs/configuration.md) ---
+        "simulate.wall_time_warning": Spec("float", 0.0, None, unit="s", doc="softarm simulate warns, with its "
+                                           "estimate, when the run's measured pace means more wall time than "
+                                           "this (0: never)"),
     }
 )

@@ -72,5 +72,9 @@ class MessageDefinitionError(BagError):
     """A message type is unknown (no .msg definition found) or a message does not fit its definition."""
 
 
+class OutputWriteError(SoftarmError, OSError):
+    """An output file (a run's CSV table) cannot be written; the message names the file and the reason."""
+
+
 class CompareError(SoftarmError):
     """A recording cannot be re-simulated (topics or parameters missing, the model failed)."""

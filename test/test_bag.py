@@ -3,6 +3,8 @@ independent implementations (the ROS wheels' own files and serializer, and the `
 
 from __future__ import annotations
 
+import io
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from mcap.data_stream import ReadDataStream
+from mcap.reader import SeekingReader
+from mcap.records import MessageIndex
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import parse_qos
@@ -255,3 +260,80 @@ def test_info_into_a_closed_pipe_exits_quietly(tmp_path):
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
     assert proc.returncode == 1  # as Python's documentation on SIGPIPE advises
 
+
+
+# ---- a damaged chunk (issue 11, point 4 and acceptance 6) ----
+def flip_inside_chunk(path: Path, which: int, n_bytes: int = 20) -> tuple[int, int]:
+    """Flip ``n_bytes`` bytes in the middle of chunk ``which`` (file order); return (chunk offset, its messages)."""
+    with path.open("rb") as fh:
+        summary = SeekingReader(fh).get_summary()
+    ci = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)[which]
+    assert ci.compressed_size > 4 * n_bytes, "the chunk is too small to damage only its data"
+    data = bytearray(path.read_bytes())
+    # the chunk's data are its last compressed_size bytes; flip the middle of them
+    start = ci.chunk_start_offset + ci.chunk_length - ci.compressed_size // 2 - n_bytes // 2
+    for i in range(start, start + n_bytes):
+        data[i] ^= 0xFF
+    count = 0
+    for offset in ci.message_index_offsets.values():  # the message index records after the chunk (intact)
+        (length,) = struct.unpack_from("<Q", data, offset + 1)
+        body = io.BytesIO(bytes(data[offset + 9 : offset + 9 + length]))
+        count += len(MessageIndex.read(ReadDataStream(body)).records)
+    path.write_bytes(bytes(data))
+    return ci.chunk_start_offset, count
+
+
+def damaged_recording(path: Path, batches: int = 5, per_batch: int = 200, which: int = 2) -> tuple[list[int], int]:
+    """A tip-pose recording of ``batches`` chunks, chunk ``which`` damaged; return (intact log times, its offset)."""
+    t = contract.topic("tip_pose")
+    times: list[list[int]] = []
+    with BagWriter(path, flush_interval=1e9) as w:
+        w.add_topic(t.name, t.type, [QosProfile.from_spec(t.qos)])
+        for b in range(batches):
+            times.append([])
+            for i in range(per_batch):
+                k = b * per_batch + i
+                stamp = 10**9 + k * 10**6
+                w.write(t.name, encode(t.type, _sample("tip_pose", k)), stamp)
+                times[-1].append(stamp)
+            w.flush()
+    offset, lost = flip_inside_chunk(path, which)
+    assert lost == per_batch
+    return [s for b, ts in enumerate(times) if b != which for s in ts], offset
+
+
+@pytest.mark.parametrize("finished", [True, False])
+def test_a_damaged_chunk_is_named_skipped_and_counted(tmp_path, finished):
+    path = tmp_path / "flipped.mcap"
+    intact, offset = damaged_recording(path)
+    if not finished:  # the same damage in an unfinished file (no summary: read by scanning)
+        with path.open("rb") as fh:
+            end = SeekingReader(fh).get_summary().chunk_indexes[-1]
+        path.write_bytes(path.read_bytes()[: end.chunk_start_offset + end.chunk_length + 300])
+    with BagReader(path) as r:
+        assert [c.offset for c in r.damaged_chunks] == [offset]
+        assert r.damaged_chunks[0].index == 2
+        assert r.lost_messages == 200 and r.damaged_chunks[0].lost == {contract.topic("tip_pose").name: 200}
+        assert [m.log_time for m in r.messages()] == intact  # every message of every other chunk
+        assert r.message_count == len(intact)
+        assert "1 damaged chunk skipped" in r.damage_report() and "200 messages lost" in r.damage_report()
+    bag = info(path)
+    assert [c.offset for c in bag.damaged_chunks] == [offset] and bag.lost_messages == 200
+
+
+def test_info_names_the_damaged_chunk_and_repair_keeps_every_intact_message(tmp_path):
+    path = tmp_path / "flipped.mcap"
+    intact, offset = damaged_recording(path)
+    softarm = str(Path(sys.executable).parent / "softarm")
+    out = subprocess.run([softarm, "info", str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "DAMAGED: 1 of 5 chunks unreadable, 200 messages lost" in out.stdout
+    assert f"#2 at byte {offset}" in out.stdout
+    fixed = tmp_path / "fixed.mcap"
+    rep = subprocess.run([softarm, "bag", "repair", str(path), str(fixed)], capture_output=True, text=True,
+                         timeout=60)
+    assert rep.returncode == 0, rep.stderr
+    assert "warning" in rep.stderr and "200 messages lost" in rep.stderr and len(rep.stderr.splitlines()) == 1
+    with AnyReader([fixed], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:  # independent reader
+        assert [ts for _, ts, _ in reader.messages()] == intact
+    assert not info(fixed).damaged_chunks

@@ -4,6 +4,12 @@ A finished file (footer and summary) is read through its index, messages in log-
 unfinished one (the writer was killed: no summary, maybe a torn last record) is read by streaming
 through the records from the start and stopping at the first incomplete or corrupt one: every chunk
 that was completely written is recovered, in file order (which is log-time order for a live recorder).
+
+Every chunk is checked when the file is opened (decompressed, its CRC compared, its records parsed). A
+damaged chunk (flipped bits, a bad CRC, a torn compression frame) is skipped, never fatal: it is listed
+in :attr:`BagReader.damaged_chunks` with the messages it held (counted from the chunk's message index
+records where they are readable), and :meth:`BagReader.damage_report` says so in one line. Every
+message of every intact chunk is still read.
 """
 
 from __future__ import annotations
@@ -22,14 +28,14 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
 from ..errors import BagReadError
 from .cdr import decode
 from .qos import QosProfile, parse_offered
 
-__all__ = ["BagMessage", "BagReader", "TopicInfo"]
+__all__ = ["BagMessage", "BagReader", "DamagedChunk", "TopicInfo"]
 
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_LEN = 1 + 8 + 20 + 8
@@ -45,6 +51,23 @@ class BagMessage:
     publish_time: int
     sequence: int
     data: bytes
+
+
+@dataclass(frozen=True)
+class DamagedChunk:
+    """A chunk that cannot be read (bad CRC, broken compression, unparsable records): skipped."""
+
+    index: int  # position among the file's chunks, from 0
+    offset: int  # byte offset of the chunk record
+    start_ns: int | None  # message log times it covers (from its index or header), if known
+    end_ns: int | None
+    reason: str
+    lost: dict[str, int] | None  # messages per topic it held (from the message index), None if unknown
+
+    @property
+    def lost_messages(self) -> int | None:
+        """Return the number of messages lost with this chunk, None if unknown."""
+        return None if self.lost is None else sum(self.lost.values())
 
 
 @dataclass
@@ -84,14 +107,19 @@ class BagReader:
         self._channels: dict[int, Channel] = {}
         self._counts: dict[int, int] = defaultdict(int)
         self.metadata: list[tuple[str, dict[str, str]]] = []
+        self.chunk_count = 0
+        self._counts_from_statistics = False
+        self.damaged_chunks: list[DamagedChunk] = []
+        self._damaged_offsets: dict[int, DamagedChunk] = {}
         try:
             self._open()
         except BagReadError:
             self._file.close()
             raise
-        except (McapError, struct.error, ValueError, EOFError) as exc:
+        except (McapError, struct.error, ValueError, EOFError, KeyError, IndexError, OverflowError,
+                MemoryError, UnicodeDecodeError) as exc:
             self._file.close()
-            raise BagReadError(f"{self.path}: not a readable MCAP file ({exc})") from None
+            raise BagReadError(f"{self.path}: not a readable MCAP file ({_one_line(exc)})") from None
 
     # ---- context manager ----
     def __enter__(self) -> BagReader:
@@ -150,11 +178,85 @@ class BagReader:
             self._counts = defaultdict(int, st.channel_message_counts)
             self.message_count = st.message_count
             self.start_ns, self.end_ns = st.message_start_time, st.message_end_time
+            self._counts_from_statistics = True
         else:
             self._count_by_scan()
         self.metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        self._check_indexed_chunks(summary)
         self._reader = reader
         self.complete = True
+
+    def _check_indexed_chunks(self, summary: Any) -> None:
+        """Read every indexed chunk once; drop the damaged ones from the index the reader iterates."""
+        intact: list[ChunkIndex] = []
+        indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+        self.chunk_count = len(indexes)
+        for i, ci in enumerate(indexes):
+            reason = ""
+            try:
+                if ci.chunk_start_offset + 9 + 1 > self.size:
+                    raise ValueError("chunk offset beyond the end of the file")
+                self._file.seek(ci.chunk_start_offset)
+                head = self._file.read(9)
+                opcode, length = struct.unpack("<BQ", head)
+                if opcode != Opcode.CHUNK or ci.chunk_start_offset + 9 + length > self.size:
+                    raise ValueError("the index points at no complete chunk record")
+                body = self._file.read(length)
+                breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(body))), validate_crc=True)
+            except Exception as exc:  # noqa: BLE001 - zstd, lz4, CRC and parse errors alike mean "damaged"
+                reason = _reason(exc)
+            if reason:
+                lost = self._lost_from_index(ci.message_index_offsets, summary.channels)
+                self._mark_damaged(DamagedChunk(i, ci.chunk_start_offset, ci.message_start_time,
+                                                ci.message_end_time, reason, lost))
+            else:
+                intact.append(ci)
+        summary.chunk_indexes = intact
+
+    def _lost_from_index(self, offsets: dict[int, int], channels: dict[int, Channel]) -> dict[str, int] | None:
+        """Count a chunk's messages per topic from its message index records (None if unreadable)."""
+        lost: dict[str, int] = defaultdict(int)
+        by_channel: dict[int, int] = {}
+        try:
+            for _, offset in sorted(offsets.items()):
+                self._file.seek(offset)
+                opcode, length = struct.unpack("<BQ", self._file.read(9))
+                if opcode != Opcode.MESSAGE_INDEX or offset + 9 + length > self.size:
+                    return None
+                mi = MessageIndex.read(ReadDataStream(io.BytesIO(self._file.read(length))))
+                ch = channels.get(mi.channel_id)
+                lost[ch.topic if ch is not None else f"channel {mi.channel_id}"] += len(mi.records)
+                by_channel[mi.channel_id] = by_channel.get(mi.channel_id, 0) + len(mi.records)
+        except Exception:  # noqa: BLE001 - a damaged index: the count is unknown, not a failure
+            return None
+        # the statistics count what was written; from here on the counts are of the readable messages
+        for cid, n in by_channel.items() if self._counts_from_statistics else ():
+            self._counts[cid] = max(0, self._counts.get(cid, 0) - n)
+            self.message_count = max(0, self.message_count - n)
+        return dict(lost)
+
+    def _mark_damaged(self, chunk: DamagedChunk) -> None:
+        if chunk.offset not in self._damaged_offsets:
+            self._damaged_offsets[chunk.offset] = chunk
+            self.damaged_chunks.append(chunk)
+
+    @property
+    def lost_messages(self) -> int | None:
+        """Return the messages in damaged chunks (0 when none are damaged, None if some count is unknown)."""
+        counts = [c.lost_messages for c in self.damaged_chunks]
+        return None if any(n is None for n in counts) else sum(n for n in counts if n is not None)
+
+    def damage_report(self) -> str | None:
+        """Return one line naming the damaged chunks and counting the messages lost, or None if all are intact."""
+        if not self.damaged_chunks:
+            return None
+        n = len(self.damaged_chunks)
+        lost = self.lost_messages
+        counted = "an unknown number of messages" if lost is None else f"{lost} messages"
+        which = "; ".join(f"chunk {c.index} at byte {c.offset}: {c.reason}" for c in self.damaged_chunks[:5])
+        more = f"; and {n - 5} more" if n > 5 else ""
+        return (f"{self.path}: {n} damaged chunk{'s' if n > 1 else ''} skipped ({which}{more}); "
+                f"{counted} lost, every other chunk read")
 
     def _count_by_scan(self) -> None:
         first = True
@@ -187,10 +289,17 @@ class BagReader:
         self._reader = None
 
     def _scan(self) -> Iterator[Any]:
-        """Yield the records of the data section (chunks opened) up to the first incomplete one."""
+        """Yield the records of the data section (chunks opened) up to the first incomplete one.
+
+        A complete chunk record that cannot be read is skipped and recorded as damaged (its message
+        index records, which follow it, give the messages it held).
+        """
         f = self._file
         f.seek(8)
         pos = 8
+        chunk_no = 0
+        damaged: DamagedChunk | None = None  # the last damaged chunk, while its message indexes follow
+        lost: dict[str, int] = defaultdict(int)
         while True:
             f.seek(pos)
             head = f.read(9)
@@ -201,9 +310,25 @@ class BagReader:
                 break  # torn record
             body = f.read(length)
             stream = ReadDataStream(io.BytesIO(body))
+            if damaged is not None and opcode != Opcode.MESSAGE_INDEX:
+                self._mark_damaged(DamagedChunk(damaged.index, damaged.offset, damaged.start_ns, damaged.end_ns,
+                                                damaged.reason, dict(lost) if lost else None))
+                damaged, lost = None, defaultdict(int)
             try:
                 if opcode == Opcode.CHUNK:
-                    records: list[Any] = breakup_chunk(Chunk.read(stream), validate_crc=True)
+                    chunk_no += 1
+                    chunk = Chunk.read(stream)
+                    try:
+                        records: list[Any] = breakup_chunk(chunk, validate_crc=True)
+                    except Exception as exc:  # noqa: BLE001 - zstd, lz4, CRC and parse errors alike
+                        damaged = DamagedChunk(chunk_no - 1, pos, chunk.message_start_time, chunk.message_end_time,
+                                               _reason(exc), None)
+                        records = []
+                elif opcode == Opcode.MESSAGE_INDEX and damaged is not None:
+                    mi = MessageIndex.read(stream)
+                    ch = self._channels.get(mi.channel_id)
+                    lost[ch.topic if ch is not None else f"channel {mi.channel_id}"] += len(mi.records)
+                    records = []
                 elif opcode == Opcode.SCHEMA:
                     records = [Schema.read(stream)]
                 elif opcode == Opcode.CHANNEL:
@@ -224,6 +349,11 @@ class BagReader:
             yield from records
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 break
+        if damaged is not None:
+            self._mark_damaged(DamagedChunk(damaged.index, damaged.offset, damaged.start_ns, damaged.end_ns,
+                                            damaged.reason, dict(lost) if lost else None))
+        if not self.complete:
+            self.chunk_count = max(self.chunk_count, chunk_no)
         self.truncated_bytes = max(0, self.size - pos) if not self.complete else 0
 
     def _scan_messages(self, channel_ids: set[int] | None) -> Iterator[Message]:
@@ -282,8 +412,8 @@ class BagReader:
         try:
             if self._reader is not None:
                 names = sorted({ch.topic for ch in channels.values()})
-                if not names:
-                    return
+                if not names or (self.chunk_count and len(self.damaged_chunks) == self.chunk_count):
+                    return  # (with no intact chunk left, mcap would fall back to reading the damaged ones)
                 source: Iterator[Message] = (
                     m for _, _, m in self._reader.iter_messages(topics=names, starting_at=start, ending_before=end,
                                                                  log_time_order=True)
@@ -297,8 +427,9 @@ class BagReader:
                 if (start is not None and m.log_time < start) or (end is not None and m.log_time >= end):
                     continue
                 yield BagMessage(ch.topic, types[m.channel_id], m.log_time, m.publish_time, m.sequence, bytes(m.data))
-        except (McapError, struct.error, EOFError) as exc:
-            raise BagReadError(f"{self.path}: damaged while reading messages ({exc})") from None
+        except (McapError, struct.error, EOFError, ValueError, KeyError, IndexError, OverflowError,
+                MemoryError) as exc:
+            raise BagReadError(f"{self.path}: damaged while reading messages ({_reason(exc)})") from None
 
     def decoded(self, topics: Iterable[str] | None = None, start: int | None = None,
                 end: int | None = None) -> Iterator[tuple[BagMessage, dict[str, Any]]]:
@@ -306,3 +437,22 @@ class BagReader:
         schemas = {t.name: t.schema for t in self.topics.values()}
         for msg in self.messages(topics, start, end):
             yield msg, decode(msg.type, msg.data, schemas.get(msg.topic) or None)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _reason(exc: BaseException) -> str:
+    """Say in a few words why a chunk cannot be read."""
+    from mcap.stream_reader import CRCValidationError
+
+    if isinstance(exc, CRCValidationError):
+        return "CRC mismatch"
+    name = type(exc).__name__
+    text = _one_line(exc)
+    if "zstd" in name.lower() or "zstd" in text.lower():
+        return f"zstd decompression failed ({text[:80]})"
+    if "lz4" in name.lower() or "lz4" in text.lower() or "LZ4" in text:
+        return f"lz4 decompression failed ({text[:80]})"
+    return f"unreadable ({name}: {text[:80]})"

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import BagError
-from .reader import BagReader
+from .reader import BagReader, DamagedChunk
 from .writer import BagWriter
 
 __all__ = ["BagInfo", "RepairReport", "TopicSummary", "format_info", "info", "repair"]
@@ -41,6 +41,9 @@ class BagInfo:
     message_count: int
     topics: list[TopicSummary] = field(default_factory=list)
     metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    chunks: int = 0
+    damaged_chunks: list[DamagedChunk] = field(default_factory=list)
+    lost_messages: int | None = 0  # messages in damaged chunks (None: some count unknown)
 
 
 def info(path: str | os.PathLike[str]) -> BagInfo:
@@ -56,6 +59,7 @@ def info(path: str | os.PathLike[str]) -> BagInfo:
             path=str(path), size_bytes=reader.size, complete=reader.complete, truncated_bytes=reader.truncated_bytes,
             profile=reader.profile, library=reader.library, start_ns=reader.start_ns, end_ns=reader.end_ns,
             duration_s=duration, message_count=reader.message_count, topics=topics, metadata=list(reader.metadata),
+            chunks=reader.chunk_count, damaged_chunks=list(reader.damaged_chunks), lost_messages=reader.lost_messages,
         )
 
 
@@ -63,6 +67,10 @@ def format_info(bag: BagInfo, metadata_values: bool = False) -> str:
     """Return the summary as text, laid out like ``ros2 bag info``."""
     state = "complete (summary and index)" if bag.complete else (
         f"UNFINISHED (no summary; {bag.truncated_bytes} trailing bytes unreadable) - see softarm bag repair")
+    if bag.damaged_chunks:
+        lost = "an unknown number of" if bag.lost_messages is None else str(bag.lost_messages)
+        state = (f"DAMAGED: {len(bag.damaged_chunks)} of {bag.chunks} chunks unreadable, {lost} messages lost "
+                 f"(file otherwise {state}) - see softarm bag repair")
     lines = [
         f"Files:             {bag.path}",
         f"Bag size:          {bag.size_bytes / 1024**2:.3f} MiB",
@@ -73,6 +81,12 @@ def format_info(bag: BagInfo, metadata_values: bool = False) -> str:
         f"Start:             {bag.start_ns / 1e9:.9f} s",
         f"End:               {bag.end_ns / 1e9:.9f} s",
         f"Messages:          {bag.message_count}",
+    ]
+    for c in bag.damaged_chunks:
+        span = "" if c.start_ns is None else f", log time {c.start_ns * 1e-9:.9f} .. {(c.end_ns or 0) * 1e-9:.9f} s"
+        held = "unknown messages" if c.lost is None else ", ".join(f"{n} {t}" for t, n in sorted(c.lost.items()))
+        lines.append(f"Damaged chunk:     #{c.index} at byte {c.offset}: {c.reason}{span}; lost: {held or 'none'}")
+    lines += [
         "Topic information:",
     ]
     width = max((len(t.name) for t in bag.topics), default=10)
@@ -102,10 +116,16 @@ class RepairReport:
     topics: int
     metadata_records: int
     dropped_tail_bytes: int
+    damaged_chunks: int = 0
+    lost_messages: int | None = 0  # in the damaged chunks (None: unknown)
+    warning: str | None = None  # the reader's damage report, if any
 
 
 def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression: str = "zstd") -> RepairReport:
-    """Rewrite a (possibly unfinished) recording as a complete, indexed one: every readable message kept."""
+    """Rewrite a (possibly unfinished or damaged) recording as a complete, indexed one.
+
+    Every message of every intact chunk is kept; damaged chunks are skipped and counted in the report.
+    """
     if Path(src).resolve() == Path(dst).resolve():
         raise BagError(f"repair writes a new file: output {dst} is the input")
     with BagReader(src) as reader, BagWriter(dst, compression=compression, overwrite=True) as writer:
@@ -128,4 +148,5 @@ def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression
         for m in reader.messages():
             writer.write(m.topic, m.data, m.log_time, m.publish_time, m.sequence)
             count += 1
-        return RepairReport(reader.complete, count, len(topics), kept, reader.truncated_bytes)
+        return RepairReport(reader.complete, count, len(topics), kept, reader.truncated_bytes,
+                            len(reader.damaged_chunks), reader.lost_messages, reader.damage_report())

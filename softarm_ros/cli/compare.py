@@ -10,6 +10,7 @@ metadata when it has them; ``--config`` and ``--set`` change them (e.g. to show 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ..sim.compare import INPUTS, compare, plot_comparison
 
@@ -32,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Re-simulate the recording and print the report."""
     result = compare(args.file, args.input, args.sets, args.config)
+    for warning in result.inputs.warnings:
+        print(f"softarm compare: warning: {warning}", file=sys.stderr)
     if args.plot:
         plot_comparison(result, args.plot)
     print(result.to_json() if args.json else result.format())

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +61,9 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
     series: dict[str, list[list[float]]] = {k: [] for k in names}
     headerless: set[str] = set()  # series timed by log time (Float64MultiArray has no header)
     with BagReader(path) as reader:
+        damage = reader.damage_report()
+        if damage:
+            print(f"softarm plot: warning: {damage}", file=sys.stderr)
         by_name = {v: k for k, v in names.items()}
         for message, data in reader.decoded(topics=list(names.values())):
             key = by_name[message.topic]

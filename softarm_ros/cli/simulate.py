@@ -2,17 +2,23 @@
 
 Runs a scenario (open loop: a pressure schedule; closed loop: the controller tracking a trajectory)
 in one process, engine + controller + trajectory in lockstep (no DDS). The CSV has one row per step;
-the MCAP file carries the ROS graph's topics. A progress bar is drawn on a terminal only.
+the MCAP file carries the ROS graph's topics. Both are streamed (constant memory, handed to the OS
+at least twice a second); SIGINT and SIGTERM stop the run after the step it is taking, with both
+files complete up to that step. A run whose measured pace means more wall time than
+``simulate.wall_time_warning`` is announced with the estimate. A progress bar is drawn on a terminal only.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
-from ..errors import SoftarmError
+from ..errors import BagWriteError, OutputWriteError, SoftarmError
 
 __all__ = ["add_arguments", "run"]
 
@@ -52,36 +58,173 @@ class _Progress:
         sys.stderr.flush()
 
 
+class _Stop(Exception):
+    """SIGTERM (or SIGINT) asked the run to stop after the step it is taking."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class _Outputs:
+    """The run's output files: each write failure is kept with its file's name, and every one is reported."""
+
+    def __init__(self) -> None:
+        self.sinks: list[tuple[str, Any]] = []  # (option, sink)
+        self.failed: list[str] = []  # "--out run.mcap: disk full (...)"
+
+    def open(self, option: str, make: Any) -> None:
+        try:
+            self.sinks.append((option, make()))
+        except (BagWriteError, OutputWriteError) as exc:
+            self.failed.append(f"{option} {exc}")
+
+    def add(self, sample: Any) -> None:
+        for item in list(self.sinks):
+            option, sink = item
+            try:
+                sink.add(sample)
+            except (BagWriteError, OutputWriteError) as exc:
+                self.failed.append(f"{option} {exc}")
+                self.sinks.remove(item)
+                _close_quietly(sink)
+        if self.failed and not self.sinks:
+            raise SoftarmError(self.message())
+
+    def close(self) -> None:
+        for option, sink in self.sinks:
+            try:
+                sink.close()
+            except (BagWriteError, OutputWriteError) as exc:
+                self.failed.append(f"{option} {exc}")
+        self.sinks = []
+
+    def bytes_written(self) -> int:
+        total = 0
+        for _, sink in self.sinks:
+            try:
+                total += os.stat(sink.path).st_size
+            except OSError:
+                pass
+        return total
+
+    def message(self) -> str:
+        return "cannot write " + "; ".join(self.failed)
+
+
+def _close_quietly(sink: Any) -> None:
+    try:
+        sink.close()
+    except (BagWriteError, OutputWriteError, OSError):
+        pass
+
+
+def _duration_text(seconds: float) -> str:
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.3g} s"
+
+
+class _WallTimeCheck:
+    """Warn once, after about half a second, if the run's measured pace means more than ``limit`` s of wall time."""
+
+    def __init__(self, limit: float, duration: float, outputs: _Outputs, after: float = 0.5) -> None:
+        self.limit = limit
+        self.duration = duration
+        self.outputs = outputs
+        self.after = after
+        self.start = time.monotonic()
+        self.done = limit <= 0
+
+    def __call__(self, k: int, n: int) -> None:
+        if self.done or k == 0:
+            return
+        elapsed = time.monotonic() - self.start
+        if elapsed < self.after:
+            return
+        self.done = True
+        estimate = elapsed * n / k
+        if estimate <= self.limit:
+            return
+        rate = self.outputs.bytes_written() / elapsed
+        growth = f"; the output files grow about {rate / 1e6:.3g} MB/s" if rate > 0 else ""
+        print(f"softarm simulate: warning: this run will take about {_duration_text(estimate)} of wall time "
+              f"({self.duration:g} s simulated, {n} steps at {k / elapsed:.0f} steps/s), more than "
+              f"simulate.wall_time_warning = {self.limit:g} s{growth}; Ctrl-C stops it with the files complete",
+              file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
-    """Run the scenario; write the CSV and MCAP files asked for."""
+    """Run the scenario; stream the CSV and MCAP files asked for (complete up to the last step if stopped)."""
     from ..sim import load_scenario, run_scenario
+    from ..sim.recording import CsvSink, McapSink
+    from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS
 
     scenario = load_scenario(args.scenario, args.set)
-    sinks = []
+    closed = scenario.closed_loop
+    outputs = _Outputs()
     if args.out:
-        try:
-            from ..sim.recording import McapSink
-        except ImportError as exc:  # pragma: no cover - only without the bag package
-            raise SoftarmError(f"--out: MCAP recording is not available in this build ({exc})") from None
-        sinks.append(McapSink(args.out, scenario.closed_loop, scenario_path=Path(args.scenario),
-                              params=scenario.plant_params))
-    progress = _Progress(enabled=sys.stderr.isatty() and not args.quiet)
-    wall = time.monotonic()
-    try:
-        result = run_scenario(scenario, sinks=sinks, progress=progress)
-    finally:
-        for sink in sinks:
-            sink.close()
-    wall = time.monotonic() - wall
+        outputs.open("--out", lambda: McapSink(args.out, closed, scenario_path=Path(args.scenario),
+                                               params=scenario.plant_params))
     if args.csv:
-        try:
-            result.write_csv(args.csv)
-        except OSError as exc:
-            raise SoftarmError(f"--csv {args.csv}: cannot write ({exc.strerror})") from None
+        outputs.open("--csv", lambda: CsvSink(args.csv, CSV_COLUMNS if closed else OPEN_COLUMNS, closed))
+    if outputs.failed:
+        outputs.close()
+        raise SoftarmError(outputs.message())
+    progress = _Progress(enabled=sys.stderr.isatty() and not args.quiet)
+    check = _WallTimeCheck(float(scenario.params.get("simulate.wall_time_warning", 0.0)), scenario.duration,
+                           outputs)
+    stop: list[int] = []
+    last_k = [0]
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if stop and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: now
+        stop.append(signum)
+
+    def step_done(k: int, n: int) -> None:
+        last_k[0] = k
+        progress(k, n)
+        check(k, n)
+        if stop:
+            raise _Stop(stop[0])
+
+    class _Tee:
+        def add(self, sample: Any) -> None:
+            outputs.add(sample)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    wall = time.monotonic()
+    stopped: _Stop | None = None
+    try:
+        result = run_scenario(scenario, sinks=[_Tee()], progress=step_done, keep_rows=False)
+    except _Stop as exc:
+        stopped, result = exc, None
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        outputs.close()
+    wall = time.monotonic() - wall
+    if outputs.failed:
+        raise SoftarmError(outputs.message())
+    dt = float(scenario.plant_params["solver.dt"])
+    if stopped is not None:
+        files = ", ".join(outputs_paths(args)) or "no files"
+        print(f"softarm simulate: stopped by {stopped} after step {last_k[0]} (t = {last_k[0] * dt:g} s); "
+              f"{files} complete up to that step", file=sys.stderr)
+        return 128 + stopped.signum
+    assert result is not None
     if not args.quiet:
-        mode = "closed loop" if scenario.closed_loop else "open loop"
-        rtf = scenario.duration / wall if wall > 0 else float("inf")
-        print(f"{args.scenario}: {mode}, {result.n_steps} steps, {scenario.duration:g} s simulated in "
+        mode = "closed loop" if closed else "open loop"
+        simulated = result.n_steps * dt
+        rtf = simulated / wall if wall > 0 else float("inf")
+        print(f"{args.scenario}: {mode}, {result.n_steps} steps, {simulated:g} s simulated in "
               f"{wall:.2f} s ({rtf:.1f}x real time)" + (f", {result.nonfinite} non-finite commands held"
                                                           if result.nonfinite else ""), file=sys.stderr)
     return 0
+
+
+def outputs_paths(args: argparse.Namespace) -> list[str]:
+    """The files the run writes."""
+    return [p for p in (args.out, args.csv) if p]

@@ -8,7 +8,7 @@ import math
 
 from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
-from .common import add_config_arguments, parameters_from
+from .common import add_config_arguments, allow_negative_numbers, check_pressures, parameters_from
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,6 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame", choices=("base", "body"), default="base", help="frame of the tip wrench")
     add_config_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    allow_negative_numbers(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -28,7 +29,9 @@ def run(args: argparse.Namespace) -> int:
                          ("--tip-moment", args.tip_moment)):
         if not all(math.isfinite(v) for v in values):
             raise ConfigError(f"{name} {values}: every value must be finite")
-    arm = CosseratArm.from_config(parameters_from(args))
+    params = parameters_from(args)
+    check_pressures("--pressure", args.pressure, params)
+    arm = CosseratArm.from_config(params)
     res = arm.statics(args.pressure, Wrench(tuple(args.tip_force), tuple(args.tip_moment), args.frame))
     st, d = res.state, res.diagnostics
     out = {

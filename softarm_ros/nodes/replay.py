@@ -127,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
                 init.context.on_shutdown(stop.set)
                 node = ReplayNode(reader, options, remaps)
                 log = node.get_logger()
+                damage = reader.damage_report()
+                if damage:
+                    log.warning(damage)
                 if refused:
                     log.warning(f"--priority {args.priority}: {refused}; normal scheduling")
                 if args.wait_subscribers > 0 and not node.wait_for_subscribers(args.wait_subscribers):

@@ -63,6 +63,7 @@ class CompareInputs:
     initial_pressure: list[float]
     initial_source: str
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # e.g. damaged chunks skipped (the CLI prints them)
 
 
 @dataclass
@@ -139,8 +140,8 @@ class CompareResult:
 # ------------------------------------------------------------------ reading the recording
 def _yaml(text: str) -> Any:
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
+        return config.load_yaml(text)
+    except (yaml.YAMLError, RecursionError):
         return None
 
 
@@ -220,6 +221,9 @@ def load_inputs(path: str | Path, input_topic: str = "auto", sets: Sequence[str]
         if key not in have:
             wanted = names[key] if input_topic != "auto" else f"{names['pressure_cmd']} or {names['pressure_measured']}"
             raise CompareError(f"{path}: no {wanted} messages (the pressure input to feed through the model)")
+        damage = reader.damage_report()
+        if damage:
+            notes.append(damage)
         meta = list(reader.metadata)
         run_meta = reader.metadata_dict("softarm_run") or reader.metadata_dict("softarm")
         poses: dict[int, tuple[int, list[float]]] = {}  # stamp -> (first publish time, position)
@@ -271,7 +275,7 @@ def load_inputs(path: str | Path, input_topic: str = "auto", sets: Sequence[str]
         else:
             source = "package defaults (config/arm.yaml): the recording names no arm parameters"
         if config_file:
-            params = {**params, **config.load_file(config_file, known_only=False)}
+            params = {**params, **config.load_file(config_file)}
             source += f" < --config {config_file}"
         if sets:
             params = config.apply_sets(params, sets)
@@ -287,7 +291,7 @@ def load_inputs(path: str | Path, input_topic: str = "auto", sets: Sequence[str]
         initial_source = f"the {names[key]} message of t_0 (the recording does not say)"
         notes.append("initial pressure not recorded: S_0 is taken as the static state for the first input")
     return CompareInputs(path, pose_t, pose_r, names[key], input_t, input_p, implicit, dist_t, dist, params,
-                         source, initial_p, initial_source, notes)
+                         source, initial_p, initial_source, notes, [damage] if damage else [])
 
 
 # ------------------------------------------------------------------ the re-simulation

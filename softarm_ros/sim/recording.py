@@ -1,14 +1,21 @@
-"""Write a one-process run as an MCAP recording with the ROS graph's topics and message types.
+"""Write a one-process run as it goes: an MCAP recording with the ROS graph's topics, and a CSV table.
 
 Messages are built by :mod:`softarm_ros.bag.messages` (the one place that does so), topic names,
 types and QoS come from the contract, and every message is stamped (and logged) with the sim time
 of the state it describes, so the file is the same whatever the wall clock did.
+
+Both sinks stream: each step is written when it is taken and handed to the OS at least every
+``flush_interval`` seconds of wall time, so memory stays constant and a stopped run leaves files
+complete up to its last step (the MCAP file gets its summary when the sink is closed).
 """
 
 from __future__ import annotations
 
+import errno
 import os
-from collections.abc import Mapping
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -17,10 +24,11 @@ import yaml
 from .. import contract
 from ..bag import BagWriter, QosProfile, encode, run_metadata
 from ..bag import messages as msgs
+from ..errors import OutputWriteError
 from ..model.rotations import quaternion_xyzw
-from .runner import Sample
+from .runner import Sample, csv_row
 
-__all__ = ["BACKBONE_EVERY", "McapSink"]
+__all__ = ["BACKBONE_EVERY", "CsvSink", "McapSink"]
 
 BACKBONE_EVERY = 10  # steps between backbone messages (100 Hz at dt = 1 ms): 21 poses per message
 
@@ -33,9 +41,10 @@ class McapSink:
 
     def __init__(self, path: str | os.PathLike[str], closed_loop: bool, scenario_path: Any = None,
                  overwrite: bool = True, backbone_every: int = BACKBONE_EVERY,
-                 params: Mapping[str, Any] | None = None) -> None:
+                 params: Mapping[str, Any] | None = None, flush_interval: float = 0.5) -> None:
         """``params``: the plant's parameters; their ``arm.*``/``solver.*`` values go into the metadata."""
-        self.writer = BagWriter(path, overwrite=overwrite, fsync=False)
+        self.path = Path(path)
+        self.writer = BagWriter(path, overwrite=overwrite, fsync=False, flush_interval=flush_interval)
         self.closed_loop = closed_loop
         self.backbone_every = max(1, int(backbone_every))
         self.base, self.tip = contract.frames()["base"], contract.frames()["tip"]
@@ -102,3 +111,62 @@ class McapSink:
     def close(self) -> None:
         """Finish the file."""
         self.writer.close()
+
+
+def _why(exc: OSError) -> str:
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"disk full ({exc.strerror})"
+    return str(exc.strerror or exc)
+
+
+class CsvSink:
+    """A :class:`~softarm_ros.sim.runner.SampleSink` that streams one CSV row per step.
+
+    The header, then one row per sample (floats as the shortest round-trip repr, the format of
+    :meth:`~softarm_ros.sim.runner.RunResult.write_csv`); handed to the OS at least every
+    ``flush_interval`` s. Any OS error raises :class:`~softarm_ros.errors.OutputWriteError` naming the file.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], columns: Sequence[str], closed_loop: bool,
+                 flush_interval: float = 0.5) -> None:
+        self.path = Path(path)
+        self.closed_loop = closed_loop
+        self.flush_interval = float(flush_interval)
+        self.rows = 0
+        self._closed = False
+        try:
+            self._fh = open(self.path, "w", encoding="utf-8", newline="")  # noqa: SIM115 - closed in close()
+            self._fh.write(",".join(columns) + "\n")
+        except OSError as exc:
+            self._closed = True
+            raise OutputWriteError(f"{self.path}: cannot write ({_why(exc)})") from None
+        self._last_flush = time.monotonic()
+
+    def __enter__(self) -> CsvSink:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def add(self, sample: Sample) -> None:
+        """Write the row of one sample."""
+        try:
+            self._fh.write(",".join(repr(x) for x in csv_row(sample, self.closed_loop)) + "\n")
+            self.rows += 1
+            now = time.monotonic()
+            if now - self._last_flush >= self.flush_interval:
+                self._fh.flush()
+                self._last_flush = now
+        except OSError as exc:
+            raise OutputWriteError(f"{self.path}: cannot write ({_why(exc)})") from None
+
+    def close(self) -> None:
+        """Flush and close the file."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._fh.close()
+        except OSError as exc:
+            raise OutputWriteError(f"{self.path}: cannot write ({_why(exc)})") from None

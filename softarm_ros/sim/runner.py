@@ -232,8 +232,13 @@ def run_scenario(
     sinks: Sequence[SampleSink] = (),
     progress: Callable[[int, int], None] | None = None,
     arm: Any = None,
+    keep_rows: bool = True,
 ) -> RunResult:
-    """Run a scenario to its end; feed every sample to ``sinks``; return the CSV table."""
+    """Run a scenario to its end; feed every sample to ``sinks``; return the CSV table.
+
+    ``keep_rows=False`` keeps no table in memory (the rows then go only to the sinks, e.g. a
+    :class:`~softarm_ros.sim.recording.CsvSink`): constant memory for runs of any length.
+    """
     arm = arm if arm is not None else make_arm(scenario.plant_params)
     if scenario.closed_loop:
         controller = build_controller(scenario.params)
@@ -248,7 +253,8 @@ def run_scenario(
     for k in range(n + 1):
         if k:
             sample = loop.advance()
-        rows.append(csv_row(sample, closed))
+        if keep_rows:
+            rows.append(csv_row(sample, closed))
         for sink in sinks:
             sink.add(sample)
         if progress is not None:

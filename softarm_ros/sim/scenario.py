@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..config import SPECS, parse_set, validate
+from ..config import SPECS, load_yaml, parse_set, read_text, validate
 from ..control import controller_defaults
 from ..errors import ConfigError, ScenarioError
 from ..trajectory import Trajectory, from_section
@@ -289,6 +289,10 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
             raise ScenarioError(f"{where}: plant: '{key}' is not an arm.* parameter (the plant section only "
                                 "changes the simulated arm, not the solver or the controller)")
     plant_params = _validated(plant, params, f"{where}: plant")
+    dt = float(plant_params["solver.dt"])
+    if dt > duration:
+        raise ScenarioError(f"{where}: solver.dt = {dt:g} s is longer than duration = {duration:g} s: the run "
+                            "would be one step past its end (shorten solver.dt or lengthen the run)")
 
     limits = (float(params["controller.p_min"]), float(params["controller.p_max"]))
     pressure = _pressure(doc["pressure"], where, limits) if open_loop else None
@@ -316,15 +320,15 @@ def load_scenario(path: str | Path, sets: Sequence[str] = ()) -> Scenario:
     """Read and validate a scenario file; ``sets`` are ``--set KEY=VALUE`` items (applied last)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
+        text = read_text(path, "scenario file")
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
     try:
-        doc = yaml.safe_load(text)
+        doc = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ScenarioError(f"{path}: not valid YAML ({_one_line(exc)})") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: not valid YAML (nested too deeply)") from None
     if doc is None:
         raise ScenarioError(f"{path}: empty scenario file")
     return parse_scenario(doc, path=path, sets=sets, text=text)
