@@ -109,7 +109,7 @@ class _Outputs:
         return total
 
     def message(self) -> str:
-        return "cannot write " + "; ".join(self.failed)
+        return "output failed: " + "; ".join(self.failed)
 
 
 def _close_quietly(sink: Any) -> None:

@@ -113,10 +113,10 @@ class McapSink:
         self.writer.close()
 
 
-def _why(exc: OSError) -> str:
+def _describe(exc: OSError, path: Path) -> str:
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-        return f"disk full ({exc.strerror})"
-    return str(exc.strerror or exc)
+        return f"{path}: disk full ({exc.strerror}); the table stops here"
+    return f"{path}: cannot write ({exc.strerror or exc})"
 
 
 class CsvSink:
@@ -139,7 +139,7 @@ class CsvSink:
             self._fh.write(",".join(columns) + "\n")
         except OSError as exc:
             self._closed = True
-            raise OutputWriteError(f"{self.path}: cannot write ({_why(exc)})") from None
+            raise OutputWriteError(_describe(exc, self.path)) from None
         self._last_flush = time.monotonic()
 
     def __enter__(self) -> CsvSink:
@@ -159,7 +159,7 @@ class CsvSink:
                 self._fh.flush()
                 self._last_flush = now
         except OSError as exc:
-            raise OutputWriteError(f"{self.path}: cannot write ({_why(exc)})") from None
+            raise OutputWriteError(_describe(exc, self.path)) from None
 
     def close(self) -> None:
         """Flush and close the file."""
@@ -169,4 +169,4 @@ class CsvSink:
         try:
             self._fh.close()
         except OSError as exc:
-            raise OutputWriteError(f"{self.path}: cannot write ({_why(exc)})") from None
+            raise OutputWriteError(_describe(exc, self.path)) from None
