@@ -337,3 +337,13 @@ def test_info_names_the_damaged_chunk_and_repair_keeps_every_intact_message(tmp_
     with AnyReader([fixed], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:  # independent reader
         assert [ts for _, ts, _ in reader.messages()] == intact
     assert not info(fixed).damaged_chunks
+
+
+def damaged_copy(src: Path, dst: Path, chunk_size: int = 32 * 1024) -> tuple[int, int, int]:
+    """Copy a recording into small chunks and flip 20 bytes in the middle one; return (chunks, its offset, lost)."""
+    repair(src, dst, chunk_size=chunk_size)
+    with dst.open("rb") as fh:
+        n = len(SeekingReader(fh).get_summary().chunk_indexes)
+    assert n >= 3, "too few chunks to damage one in the middle"
+    offset, lost = flip_inside_chunk(dst, n // 2)
+    return n, offset, lost

@@ -110,6 +110,19 @@ def test_open_loop_recording_agrees(tmp_path):
     assert report["input_semantics"].startswith("pressure of the state")
     assert report["recorded_range_m"] > 1e-3
     assert report["max_m"] < 1e-6
+    # the same recording with 20 bytes flipped in one chunk (issue 11, acceptance 6): compared, with the warning
+    from test_bag import damaged_copy
+
+    flipped = tmp_path / "flipped.mcap"
+    _, offset, lost = damaged_copy(bag, flipped)
+    with BagReader(flipped) as reader:
+        lost_poses = reader.damaged_chunks[0].lost[contract.topic("tip_pose").name]
+    proc = _softarm("compare", flipped, "--json")
+    assert proc.returncode == 0, proc.stderr
+    (line,) = [w for w in proc.stderr.splitlines() if "warning" in w]
+    assert f"at byte {offset}" in line and f"{lost} messages lost" in line
+    damaged = json.loads(proc.stdout)
+    assert 0 < lost_poses and damaged["poses"] == report["poses"] - lost_poses
 
 
 def _copy_without(src: Path, dst: Path, drop_metadata: str = "", keep_topics: tuple[str, ...] | None = None) -> Path:

@@ -171,3 +171,93 @@ def test_plot_csv_and_mcap(tmp_path):
         assert width > 600 and height > 800  # four panels (z, error, pressures, disturbance)
     proc = _softarm("plot", tmp_path / "missing.csv", "--out", tmp_path / "x.png")
     assert proc.returncode == 2 and "no such file" in proc.stderr
+    # the same recording with 20 bytes flipped in one chunk (issue 11, acceptance 6): drawn, with the warning
+    from test_bag import damaged_copy
+
+    _, offset, lost = damaged_copy(mcap, tmp_path / "flipped.mcap")
+    png = tmp_path / "flipped.png"
+    proc = _softarm("plot", tmp_path / "flipped.mcap", "--out", png)
+    assert proc.returncode == 0, proc.stderr
+    (line,) = [w for w in proc.stderr.splitlines() if "warning" in w]
+    assert f"at byte {offset}" in line and f"{lost} messages lost" in line
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ---- long and odd runs (issue 11, point 7) ----
+LONG_OPEN = {"duration": 1.0e9, "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]},
+                                             {"t": 0.01, "value": [3.0e4, 3.0e4, 3.0e4]}]}
+
+
+def test_dt_longer_than_the_duration_is_refused(tmp_path):
+    scenario = _write(tmp_path / "s.yaml", {**LONG_OPEN, "duration": 0.005})
+    proc = _softarm("simulate", scenario, "--set", "solver.dt=0.01")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert "solver.dt = 0.01 s is longer than duration = 0.005 s" in line
+
+
+def _wait_for(predicate, timeout: float, what: str) -> None:
+    import time
+
+    end = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_endless_run_warns_streams_and_stops_complete_on_a_signal(tmp_path, signame):
+    import signal
+    import time
+
+    from softarm_ros import contract
+    from softarm_ros.bag import BagReader
+
+    scenario = _write(tmp_path / "long.yaml", LONG_OPEN)
+    mcap, out_csv = tmp_path / "run.mcap", tmp_path / "run.csv"
+    proc = subprocess.Popen([SOFTARM, "simulate", str(scenario), "--out", str(mcap), "--csv", str(out_csv)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(lambda: out_csv.exists() and out_csv.read_text().count("\n") > 2, 120, "the first CSV rows")
+        sizes = (out_csv.stat().st_size, mcap.stat().st_size)
+        time.sleep(1.2)  # both are handed to the OS at least every second while the run goes on
+        assert out_csv.stat().st_size > sizes[0] and mcap.stat().st_size > sizes[1]
+        proc.send_signal(getattr(signal, signame))
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 128 + getattr(signal, signame), err
+    assert "Traceback" not in err
+    warning = [line for line in err.splitlines() if "warning" in line]
+    assert len(warning) == 1 and "of wall time" in warning[0] and "simulate.wall_time_warning = 600 s" in warning[0]
+    assert f"stopped by {signame}" in err and "complete up to that step" in err
+    header, data = _read_csv(out_csv)  # every row whole
+    assert data.shape[1] == len(header) and data.shape[0] > 2
+    with BagReader(mcap) as reader:  # finished: summary and index written
+        assert reader.complete and not reader.damaged_chunks
+        counts = {t.name: t.count for t in reader.topics.values()}
+    assert counts[contract.topic("clock").name] == data.shape[0]  # the same steps in both files
+    assert counts[contract.topic("tip_pose").name] == data.shape[0]
+
+
+def test_short_run_does_not_warn(tmp_path):
+    scenario = _write(tmp_path / "s.yaml", {**LONG_OPEN, "duration": 0.05})
+    proc = _softarm("simulate", scenario)
+    assert proc.returncode == 0 and "warning" not in proc.stderr
+    assert "50 steps, 0.05 s simulated" in proc.stderr
+
+
+def test_full_disk_names_every_file(tmp_path):
+    scenario = _write(tmp_path / "s.yaml", {**LONG_OPEN, "duration": 0.05})
+    (tmp_path / "run.mcap").symlink_to("/dev/full")  # writes fail with ENOSPC, as on a full disk
+    (tmp_path / "run.csv").symlink_to("/dev/full")
+    proc = _softarm("simulate", scenario, "--out", tmp_path / "run.mcap", "--csv", tmp_path / "run.csv")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert f"--out {tmp_path / 'run.mcap'}: disk full" in line and f"--csv {tmp_path / 'run.csv'}: disk full" in line
+    proc = _softarm("simulate", scenario, "--out", tmp_path / "no" / "dir" / "x.mcap", "--csv",
+                    tmp_path / "nodir" / "x.csv")
+    assert proc.returncode == 2 and "--csv" in proc.stderr and "x.csv" in proc.stderr
+

@@ -121,14 +121,16 @@ class RepairReport:
     warning: str | None = None  # the reader's damage report, if any
 
 
-def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression: str = "zstd") -> RepairReport:
+def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression: str = "zstd",
+           chunk_size: int = 1024 * 1024) -> RepairReport:
     """Rewrite a (possibly unfinished or damaged) recording as a complete, indexed one.
 
     Every message of every intact chunk is kept; damaged chunks are skipped and counted in the report.
     """
     if Path(src).resolve() == Path(dst).resolve():
         raise BagError(f"repair writes a new file: output {dst} is the input")
-    with BagReader(src) as reader, BagWriter(dst, compression=compression, overwrite=True) as writer:
+    with BagReader(src) as reader, BagWriter(dst, compression=compression, chunk_size=chunk_size,
+                                                      overwrite=True) as writer:
         topics = reader.topics
         for t in topics.values():
             qos_text = None
