@@ -91,7 +91,7 @@ def _rosbags_fixture(tmp_path: Path, intervals_s: list[float], topic: str = TIP_
 
 
 def _run_replay(tmp_path: Path, env: dict[str, str], file: Path, listen: str, n: int, *args: str,
-                clock: bool = False) -> tuple[dict, float]:
+                clock: bool = False, replay_log: list[str] | None = None) -> tuple[dict, float]:
     script = tmp_path / "subscriber.py"
     script.write_text(SUBSCRIBER)
     sub = subprocess.Popen([sys.executable, str(script), listen, "geometry_msgs/msg/PoseStamped", str(n), "60"]
@@ -104,6 +104,8 @@ def _run_replay(tmp_path: Path, env: dict[str, str], file: Path, listen: str, n:
                               "--delay", "0.3", *args], env=env, capture_output=True, text=True, timeout=120)
         elapsed = time.monotonic() - t0
         assert rep.returncode == 0, rep.stderr
+        if replay_log is not None:
+            replay_log.append(rep.stderr)
         out, err = sub.communicate(timeout=90)
     finally:
         if sub.poll() is None:
@@ -122,6 +124,24 @@ def test_rosbags_bag_replays_every_message_in_order_with_remap_and_clock(tmp_pat
     assert len(ticks) >= 20  # ~1 s at 50 Hz (best effort: a few may be lost)
     assert sent[0][0] <= min(ticks) and max(ticks) <= sent[-1][0]
     assert np.all(np.diff(ticks) > 0)
+
+
+def test_a_damaged_chunk_is_skipped_with_a_warning_and_the_rest_replayed(tmp_path, ros_domain):
+    """Issue 11, acceptance 6: 20 bytes flipped inside one chunk; every message of the other chunks arrives."""
+    from test_bag import damaged_copy
+
+    file, sent = _rosbags_fixture(tmp_path, [0.002] * 299)
+    flipped = tmp_path / "flipped.mcap"
+    _, offset, lost = damaged_copy(file, flipped, chunk_size=4096)
+    with BagReader(flipped) as reader:
+        kept = {m.log_time for m in reader.messages()}
+    expected = [raw for t, raw in sent if t in kept]
+    assert 0 < lost == len(sent) - len(expected)
+    log: list[str] = []
+    result, _ = _run_replay(tmp_path, ros_domain, flipped, TIP_POSE, len(expected), replay_log=log)
+    assert [bytes.fromhex(h) for _, _, h in result["got"]] == expected  # all the others, in order, same bytes
+    (line,) = [w for w in log[0].splitlines() if "damaged chunk" in w]
+    assert f"at byte {offset}" in line and f"{lost} messages lost" in line
 
 
 def _replay_measured(tmp_path, env, file, n, rate, attempt):
