@@ -205,7 +205,7 @@ def closest_key(key: str) -> str | None:
 def _unknown(key: str, prefix: str) -> ConfigError:
     near = closest_key(key)
     hint = f" (did you mean '{near}'?)" if near else " (see docs/configuration.md for the known parameters)"
-    return ConfigError(f"{prefix}unknown parameter '{key}'{hint}")
+    return ConfigError(f"{prefix}unknown parameter {key!r}{hint}")
 
 
 def defaults() -> dict[str, Any]:

@@ -49,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 
+def _one_line(text: str) -> str:
+    """Escape line breaks and other control characters (e.g. from a file name), so an error is one line."""
+    return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+
+
 def _stdout_closed() -> int:
     """The reader of stdout went away (``softarm info FILE | head``): stop quietly, as Python's docs advise."""
     # Point stdout at /dev/null so that the interpreter's final flush does not raise BrokenPipeError again.
@@ -72,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         return _stdout_closed()
     except SoftarmError as exc:
-        print(f"softarm {args.command}: error: {exc}", file=sys.stderr)
+        print(f"softarm {args.command}: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"softarm {args.command}: interrupted", file=sys.stderr)

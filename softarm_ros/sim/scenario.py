@@ -301,6 +301,9 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         if not isinstance(doc["trajectory"], Mapping):
             raise ScenarioError(f"{where}: trajectory: expected a mapping with a 'type' (setpoints, double_sine, "
                                 "waypoints)")
+        if not isinstance(doc["trajectory"].get("type"), str):
+            raise ScenarioError(f"{where}: trajectory.type = {doc['trajectory'].get('type')!r}: must be the name of "
+                                "a trajectory type (setpoints, double_sine, waypoints)")
         traj = dict(doc["trajectory"])
     scenario = Scenario(
         duration=duration, params=params, plant_params=plant_params, pressure=pressure,
@@ -313,6 +316,9 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
             scenario.make_trajectory(np.array([0.0, 0.0, float(params["arm.length"])]))
         except ScenarioError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
+        except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:  # a value of the wrong kind
+            raise ScenarioError(f"{where}: trajectory: malformed section ({type(exc).__name__}: "
+                                f"{_one_line(str(exc))})") from None
     return scenario
 
 
