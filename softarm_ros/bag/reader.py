@@ -317,12 +317,14 @@ class BagReader:
             try:
                 if opcode == Opcode.CHUNK:
                     chunk_no += 1
-                    chunk = Chunk.read(stream)
+                    chunk = None
                     try:
+                        chunk = Chunk.read(stream)
                         records: list[Any] = breakup_chunk(chunk, validate_crc=True)
                     except Exception as exc:  # noqa: BLE001 - zstd, lz4, CRC and parse errors alike
-                        damaged = DamagedChunk(chunk_no - 1, pos, chunk.message_start_time, chunk.message_end_time,
-                                               _reason(exc), None)
+                        # the record is complete (its length fits the file): skip it, read on
+                        damaged = DamagedChunk(chunk_no - 1, pos, getattr(chunk, "message_start_time", None),
+                                               getattr(chunk, "message_end_time", None), _reason(exc), None)
                         records = []
                 elif opcode == Opcode.MESSAGE_INDEX and damaged is not None:
                     mi = MessageIndex.read(stream)
