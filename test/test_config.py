@@ -223,3 +223,18 @@ def test_4e5_gives_the_same_tip_to_the_last_bit_in_set_file_and_scenario(tmp_pat
     # the value matters (so the comparison could fail): a different modulus moves the tip
     p = _cli("statics", "--pressure", "3e4", "0", "1e4", "--set", "arm.youngs_modulus=4.1e5", "--json")
     assert json.loads(p.stdout)["tip_position"] != tips[("set", "4e5")]
+
+
+def test_inline_trajectory_section_reads_the_same_number_forms():
+    """The trajectory node's inline section (``trajectory_node.section``) is read like a scenario file."""
+    import numpy as np
+
+    from softarm_ros.nodes.trajectory import load_trajectory
+
+    home = np.array([0.0, 0.0, 0.17])
+    trajs = [load_trajectory({"trajectory_node.scenario": "",
+                              "trajectory_node.section": f"{{type: setpoints, t0: 0.0, blend: 1e-1, "
+                                                         f"points: [{{z: {z}, hold: 1e0}}]}}"}, home)
+             for z in ("1.8e-1", "0.18")]
+    a, b = (t.sample(0.5).position for t in trajs)
+    assert a[2] == b[2] and abs(a[2] - 0.18) < 1e-12

@@ -58,7 +58,7 @@ def load_trajectory(params: dict[str, Any], home: np.ndarray) -> Trajectory:
         return scenario.make_trajectory(home)
     if text.strip():
         try:
-            section = yaml.safe_load(text)
+            section = config.load_yaml(text)  # YAML 1.2 numbers, as in scenario files
         except yaml.YAMLError as exc:
             raise ScenarioError(f"trajectory_node.section: not valid YAML ({exc})") from None
         return from_section(section, home=home)
