@@ -8,7 +8,7 @@ import math
 
 from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
-from .common import add_config_arguments, parameters_from
+from .common import add_config_arguments, allow_negative_numbers, check_pressures, parameters_from
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cosserat (the paper's rod) or cc (constant curvature: pressures only, no loads)")
     add_config_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    allow_negative_numbers(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,12 +31,14 @@ def run(args: argparse.Namespace) -> int:
                          ("--tip-moment", args.tip_moment)):
         if not all(math.isfinite(v) for v in values):
             raise ConfigError(f"{name} {values}: every value must be finite")
+    params = parameters_from(args)
+    check_pressures("--pressure", args.pressure, params)
     if getattr(args, "model", "cosserat") == "cc":
         from ..model.cc import ConstantCurvatureArm
 
-        arm = ConstantCurvatureArm.from_config(parameters_from(args))
+        arm = ConstantCurvatureArm.from_config(params)
     else:
-        arm = CosseratArm.from_config(parameters_from(args))
+        arm = CosseratArm.from_config(params)
     res = arm.statics(args.pressure, Wrench(tuple(args.tip_force), tuple(args.tip_moment), args.frame))
     st, d = res.state, res.diagnostics
     out = {

@@ -74,18 +74,20 @@ def run_one(task: RunTask) -> dict[str, Any]:
         sinks: list[Any] = []
         retries = _Retries()
         sinks.append(retries)
-        if task.mcap_path:
-            from ..sim.recording import McapSink
-
+        if task.mcap_path or task.csv_path:
+            from ..sim.recording import CsvSink, McapSink
+            from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS
+        if task.mcap_path:  # the sinks of softarm simulate --out / --csv
             sinks.append(McapSink(task.mcap_path, scenario.closed_loop, scenario_path=Path(task.scenario_path),
                                   params=scenario.plant_params))
+        if task.csv_path:
+            sinks.append(CsvSink(task.csv_path, CSV_COLUMNS if scenario.closed_loop else OPEN_COLUMNS,
+                                 scenario.closed_loop))
         try:
             result = run_scenario(scenario, sinks=sinks)
         finally:
             for sink in sinks[1:]:
                 sink.close()
-        if task.csv_path:
-            result.write_csv(task.csv_path)
         row.update(run_metrics(scenario, result, retries.count))
         row["status"], row["error"] = "ok", ""
     except Exception as exc:  # noqa: BLE001 - a failed run is a row, never the end of the sweep
