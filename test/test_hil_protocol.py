@@ -172,3 +172,27 @@ def test_regulator_offset_is_added_to_positive_set_points_only():
     up = RegulatorBank(RegulatorSpec(offset=5000.0, p_max=100e3))
     up.command([99e3, 0.0, 10.0], 0.0)
     assert up.targets() == [100e3, 0.0, 5010.0]
+
+
+def _body_with_small_crc() -> bytes:
+    """A request body whose CRC is below 0x100 and has a letter digit, so every int() form below parses to it."""
+    for i in range(100000):
+        body = f"SET 1 {i}".encode()
+        crc = P.crc16(body)
+        if crc < 0x100 and any(c in "ABCDEF" for c in f"{crc:02X}"):
+            return body
+    raise AssertionError("no such body")
+
+
+@pytest.mark.parametrize("form", ["lower", "0x", "plus", "space", "trailing space"])
+def test_a_crc_field_must_be_four_upper_case_hex_digits(form):
+    """The spec's `crc` is exactly four upper-case hex digits. Python's int(text, 16) also takes lower case, 0x,
+    a sign and white space for the same value (a fuzz finding): each is refused, not taken as the right CRC."""
+    body = _body_with_small_crc()
+    crc = P.crc16(body)
+    assert P.unframe(body + f"*{crc:04X}".encode()) == body.decode()
+    field = {"lower": f"{crc:04x}", "0x": f"0x{crc:02X}", "plus": f"+{crc:03X}", "space": f" {crc:03X}",
+             "trailing space": f"{crc:03X} "}[form]
+    assert int(field, 16) == crc  # what the old parser accepted
+    with pytest.raises(ProtocolError):
+        P.unframe(body + f"*{field}".encode() + b"\r\n")

@@ -13,6 +13,8 @@ for anything else malformed.
 
 from __future__ import annotations
 
+import re
+
 from dataclasses import dataclass
 
 from ..errors import ChecksumError, ProtocolError
@@ -84,6 +86,9 @@ def frame(body: str) -> bytes:
     return line
 
 
+_CRC_FIELD = re.compile(rb"[0-9A-F]{4}")
+
+
 def unframe(line: bytes) -> str:
     """Check one received line (with or without its CR/LF) and return its body."""
     text = line.rstrip(b"\r\n")
@@ -91,10 +96,9 @@ def unframe(line: bytes) -> str:
     if star < 0 or len(text) - star != 5:
         raise ProtocolError(f"no '*CRC' trailer in {line!r}")
     body, crc_text = text[:star], text[star + 1:]
-    try:
-        crc = int(crc_text, 16)
-    except ValueError:
-        raise ProtocolError(f"CRC field {crc_text!r} is not hex") from None
+    if not _CRC_FIELD.fullmatch(crc_text):  # exactly four upper-case hex digits (docs/regulator-protocol.md)
+        raise ProtocolError(f"CRC field {crc_text!r} is not four upper-case hex digits")
+    crc = int(crc_text, 16)
     if crc16(body) != crc:
         raise ChecksumError(f"CRC mismatch in {line!r}: computed {crc16(body):04X}")
     try:
