@@ -14,7 +14,6 @@ for anything else malformed.
 from __future__ import annotations
 
 import re
-
 from dataclasses import dataclass
 
 from ..errors import ChecksumError, ProtocolError
