@@ -27,6 +27,10 @@ class ConditioningError(ConvergenceError):
     """Shooting cannot resolve exp(lambda L) in double precision for these parameters and time step."""
 
 
+class ValidityError(SolverError):
+    """A solution left the model's range of validity (stretch v3 <= 0: the rod passes through itself)."""
+
+
 class ContractError(SoftarmError):
     """The topic contract in ``msg_defs/`` is malformed or a topic is not in it."""
 

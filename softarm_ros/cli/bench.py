@@ -22,13 +22,13 @@ from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
 from ..paths import config_path
 
-CASES = ("arm", "cantilever", "recorder", "graph")
+CASES = ("arm", "cantilever", "scaling", "recorder", "graph")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command's arguments."""
     parser.add_argument("--case", choices=CASES + ("all",), action="append",
-                        help="which benchmark (repeatable; default: all: arm, cantilever, recorder, graph)")
+                        help="which benchmark (repeatable; default: all: " + ", ".join(CASES) + ")")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per solver case; the median run is reported")
     parser.add_argument("--graph-duration", type=float, default=60.0, metavar="S",
@@ -89,24 +89,82 @@ def bench_arm(repeat: int = 3, duration: float = 10.0) -> dict[str, Any]:
         arm.reset([0.0, 0.0, 0.0])
         runs.append(_run_solver(arm, int(round(duration / arm.solver.dt)), [30e3, 30e3, 30e3]))
     out = _median_run(runs)
-    out.update(case="paper arm, N=20, dt=1 ms, alpha=-0.2, 30 kPa step, 10 s", target_real_time_factor=5.0)
+    out.update(case="paper arm, N=20, dt=1 ms, alpha=-0.2, 30 kPa step, 10 s", target_real_time_factor=100.0)
     return out
 
 
-def bench_cantilever(repeat: int = 3) -> dict[str, Any]:
-    """MODEL-NOTES "a peer's cantilever": steel rod released from under a 20 g tip weight, 25 s."""
+# docs/model.md, "A second benchmark": the peer's C++ build of the same method, measured side by side on
+# this machine (g++ -O3 -march=native): real-time factors at N = 40, dt = 2 ms, and its first-order static
+# tip error at N = 40 (-63.917 mm against the converged -63.3025 mm).
+PEER_RTF = {"plain": 32.0, "over_optimised": 63.5}
+PEER_STATIC_ERROR_N40 = 0.6145e-3  # m
+CONVERGED_STATIC_TIP = -63.3025e-3  # m, x of the tip
+
+
+def _cantilever_setup(over: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     raw = load_parameters(config_path("bench/cantilever.yaml"))
     bench = {k: v for k, v in raw.items() if k.startswith("bench.")}
-    params = validate({k: v for k, v in raw.items() if not k.startswith("bench.")})
+    params = validate({**{k: v for k, v in raw.items() if not k.startswith("bench.")}, **(over or {})})
+    return params, bench
+
+
+def _cantilever_runs(repeat: int, duration: float | None, over: dict[str, Any] | None = None) -> dict[str, Any]:
+    params, bench = _cantilever_setup(over)
     runs = []
     for _ in range(repeat):
         arm = CosseratArm.from_config(params)
         weight = float(bench["bench.tip_weight"]) * np.asarray(params["arm.gravity"], dtype=float)
         arm.reset([0.0, 0.0, 0.0], Wrench(force=tuple(weight)))
-        runs.append(_run_solver(arm, int(round(float(bench["bench.duration"]) / arm.solver.dt)), [0.0, 0.0, 0.0]))
-    out = _median_run(runs)
-    out.update(case="steel cantilever, N=40, dt=2 ms, alpha=-0.2, 20 g released, 25 s", target_real_time_factor=10.0)
+        T = float(bench["bench.duration"]) if duration is None else duration
+        runs.append(_run_solver(arm, int(round(T / arm.solver.dt)), [0.0, 0.0, 0.0]))
+    return _median_run(runs)
+
+
+def _static_tip_x(n_nodes: int) -> float:
+    params, bench = _cantilever_setup({"solver.n_nodes": n_nodes})
+    arm = CosseratArm.from_config(params)
+    weight = float(bench["bench.tip_weight"]) * np.asarray(params["arm.gravity"], dtype=float)
+    return float(arm.statics([0.0, 0.0, 0.0], Wrench(force=tuple(weight))).state.tip_position[0])
+
+
+def equal_accuracy(step_median_s: float, dt: float) -> dict[str, Any]:
+    """Speed at equal accuracy: the N the peer's first-order scheme needs to be as close to the converged
+    static tip as this engine at N = 40, and the peer's real-time factor there (its step time grows as N)."""
+    err = abs(_static_tip_x(40) - CONVERGED_STATIC_TIP)
+    n_peer = int(np.ceil(40 * PEER_STATIC_ERROR_N40 / max(err, 1e-12)))  # first order: error ~ 1/N
+    peer_rtf = PEER_RTF["over_optimised"] * 40 / n_peer
+    return {"engine_static_tip_error_m": err, "peer_static_tip_error_m": PEER_STATIC_ERROR_N40,
+            "peer_n_nodes_needed": n_peer, "peer_real_time_factor_at_that_n": peer_rtf,
+            "engine_real_time_factor": dt / step_median_s}
+
+
+def bench_cantilever(repeat: int = 3, duration: float | None = None) -> dict[str, Any]:
+    """docs/model.md "A second benchmark": steel rod released from under a 20 g tip weight, 25 s at dt = 2 ms;
+    the same at dt = 1 ms (bending-dominated conditioning); speed at equal accuracy."""
+    out = _cantilever_runs(repeat, duration)
+    out.update(case="steel cantilever, N=40, dt=2 ms, alpha=-0.2, 20 g released, 25 s", target_real_time_factor=65.0,
+               peer_real_time_factor=PEER_RTF)
+    out["equal_accuracy"] = equal_accuracy(out["step_median_s"], 2e-3)
+    fine = _cantilever_runs(1, duration, {"solver.dt": 1e-3})
+    fine.update(case="the same at dt=1 ms (lambda*L = 12.7, bending)", target_real_time_factor=10.0)
+    out["dt_1ms"] = fine
     return out
+
+
+def bench_scaling(duration: float = 1.0, n_nodes: tuple[int, ...] = (10, 20, 40, 80, 160)) -> dict[str, Any]:
+    """The paper arm's step time against N (30 kPa step, dt = 1 ms, ``duration`` s each) and the peak RSS."""
+    import resource
+
+    medians = []
+    for N in n_nodes:
+        arm = CosseratArm.from_config(validate({**defaults(), "solver.n_nodes": N}))
+        arm.reset([0.0, 0.0, 0.0])
+        medians.append(_run_solver(arm, int(round(duration / arm.solver.dt)), [30e3, 30e3, 30e3])["step_median_s"])
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
+    per_node = [m / N for m, N in zip(medians, n_nodes)]
+    return {"n_nodes": list(n_nodes), "step_median_s": medians, "step_median_per_node_s": per_node,
+            "rss_mb": rss_mb, "target_rss_mb": 300.0,
+            "case": f"paper arm, dt=1 ms, 30 kPa step, {duration:g} s per N"}
 
 
 def _optional(module: str, func: str, **kwargs: Any) -> dict[str, Any]:
@@ -135,6 +193,8 @@ def run(args: argparse.Namespace) -> int:
             result["arm"] = bench_arm(args.repeat)
         elif case == "cantilever":
             result["cantilever"] = bench_cantilever(args.repeat)
+        elif case == "scaling":
+            result["scaling"] = bench_scaling()
         elif case == "recorder":
             result["recorder"] = _optional("softarm_ros.bag.bench", "recorder_throughput")
         elif case == "graph":

@@ -20,6 +20,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stddef.h>
 #include <string.h>
 
 typedef struct {
@@ -45,6 +46,18 @@ typedef struct {
 #define NY 24
 #define NS 12 /* stage values v, u, q, w */
 #define NH 12
+
+/* The layouts shared with Python (kernel.py NODE_DTYPE, STAGE_DTYPE, RodStruct, StepStruct), checked
+   there at load against sa_layout(): a field added on one side only fails loudly. The kernel indexes a
+   node's 24 doubles through these offsets (in doubles). */
+typedef struct { double r[3], R[9], n[3], m[3], q[3], w[3]; } node_t;  /* one row of Y */
+typedef struct { double v[3], u[3], q[3], w[3]; } stage_t;            /* one row of S (and of hist) */
+enum { Y_R = 3, Y_N = 12, Y_M = 15, Y_Q = 18, Y_W = 21 };
+_Static_assert(sizeof(node_t) == NY * sizeof(double), "node_t is NY doubles");
+_Static_assert(sizeof(stage_t) == NS * sizeof(double), "stage_t is NS doubles");
+_Static_assert(offsetof(node_t, R) == Y_R * sizeof(double) && offsetof(node_t, n) == Y_N * sizeof(double) &&
+               offsetof(node_t, m) == Y_M * sizeof(double) && offsetof(node_t, q) == Y_Q * sizeof(double) &&
+               offsetof(node_t, w) == Y_W * sizeof(double), "node_t offsets");
 
 static inline void cross(const double *a, const double *b, double *c)
 {
@@ -111,7 +124,7 @@ static void pressure_couple(const rod_t *P, double *Mp)
  */
 static void rhs(const rod_t *P, const double *y, const double *h, double *dy, double *z)
 {
-    const double *R = y + 3, *n = y + 12, *m = y + 15, *q = y + 18, *w = y + 21;
+    const double *R = y + Y_R, *n = y + Y_N, *m = y + Y_M, *q = y + Y_Q, *w = y + Y_W;
     const double *vh = h, *uh = h + 3, *qh = h + 6, *wh = h + 9;
     const double c0 = P->c0;
     double nb[3], mb[3], v[3], u[3], vt[3], ut[3], qt[3], wt[3];
@@ -128,7 +141,7 @@ static void rhs(const rod_t *P, const double *y, const double *h, double *dy, do
         qt[i] = c0 * q[i] + qh[i];
         wt[i] = c0 * w[i] + wh[i];
     }
-    double *dr = dy, *dn = dy + 12, *dm = dy + 15, *dq = dy + 18, *dw = dy + 21;
+    double *dr = dy, *dn = dy + Y_N, *dm = dy + Y_M, *dq = dy + Y_Q, *dw = dy + Y_W;
     double t1[3], t2[3], t3[3];
     /* r' = R v */
     matvec(R, v, dr);
@@ -171,7 +184,7 @@ static void rhs(const rod_t *P, const double *y, const double *h, double *dy, do
    m(L) = R_L sum p_i x F_i e3 + M_dis - R_L (J_t w_t + w x J_t w)          (eq. 17 corrected) */
 static void tip_residual(const rod_t *P, const double *yL, const double *hL, double *res)
 {
-    const double *R = yL + 3, *n = yL + 12, *m = yL + 15, *q = yL + 18, *w = yL + 21;
+    const double *R = yL + Y_R, *n = yL + Y_N, *m = yL + Y_M, *q = yL + Y_Q, *w = yL + Y_W;
     const double *qh = hL + 6, *wh = hL + 9;
     const double c0 = P->c0;
     double Mp[3], t1[3], t2[3], Fb[3], Mb[3], Fd[3], Md[3];
@@ -225,18 +238,18 @@ static int advance(const rod_t *P, const double *hist, double *y, int k0, int k1
         if (Y) memcpy(Y + (size_t)k * NY, y, NY * sizeof(double));
         if (S) memcpy(S + (size_t)k * NS, z1, sizeof z1);
         /* predictor */
-        for (int i = 0; i < 3; i++) yp[i] = y[i] + ds * d1[i];
-        for (int i = 12; i < NY; i++) yp[i] = y[i] + ds * d1[i];
+        for (int i = 0; i < Y_R; i++) yp[i] = y[i] + ds * d1[i];
+        for (int i = Y_N; i < NY; i++) yp[i] = y[i] + ds * d1[i];
         for (int i = 0; i < 3; i++) phi[i] = ds * z1[3 + i];
-        rot_step(y + 3, phi, yp + 3);
+        rot_step(y + Y_R, phi, yp + Y_R);
         rhs(P, yp, hist + (size_t)(N + 1 + k) * NH, d2, z2);
         if (S) memcpy(S + (size_t)(N + 1 + k) * NS, z2, sizeof z2);
         /* corrector (trapezoid) */
-        memcpy(Rk, y + 3, sizeof Rk);
-        for (int i = 0; i < 3; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
-        for (int i = 12; i < NY; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
+        memcpy(Rk, y + Y_R, sizeof Rk);
+        for (int i = 0; i < Y_R; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
+        for (int i = Y_N; i < NY; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
         for (int i = 0; i < 3; i++) phi[i] = 0.5 * ds * (z1[3 + i] + z2[3 + i]);
-        rot_step(Rk, phi, y + 3);
+        rot_step(Rk, phi, y + Y_R);
     }
     for (int i = 0; i < NY; i++)
         if (!isfinite(y[i])) {
@@ -264,8 +277,8 @@ int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y,
 {
     double y[NY];
     memset(y, 0, sizeof y);
-    y[3] = y[7] = y[11] = 1.0;
-    memcpy(y + 12, g, 6 * sizeof(double));
+    y[Y_R] = y[Y_R + 4] = y[Y_R + 8] = 1.0;
+    memcpy(y + Y_N, g, 6 * sizeof(double));
     return advance(P, hist, y, 0, P->N, Y, S, res);
 }
 
@@ -338,26 +351,59 @@ static int jacobian(const rod_t *P, const double *hist, const double *g, const d
     return 0;
 }
 
+/* How a solve went (kernel.py SolveInfo). */
+typedef struct {
+    int iterations;   /* Newton iterations */
+    int evaluations;  /* base-to-tip integrations */
+    int jacobians;    /* finite-difference Jacobians */
+    int stretch_row;  /* evaluation row of the smallest stretch v3 (see "Evaluation points") */
+    int overflows;    /* integrations that returned a non-finite number */
+    double residual;  /* final residual norm */
+    double min_stretch; /* the smallest stretch v3 over every evaluation point */
+} solve_info_t;
+
+/* BDF-alpha coefficients (eq. 28): y_t(i) = c0 y(i) + c1 y(i-1) + c2 y(i-2) + d1 y_t(i-1). */
+typedef struct { double c0, c1, c2, d1; } bdf_t;
+
+/* The smallest stretch v3 over the 2N + 1 evaluation points of S; its row in *row. */
+double sa_min_stretch(int N, const double *S, int *row)
+{
+    double best = INFINITY;
+    int at = 0;
+    for (int k = 0; k < 2 * N + 1; k++)
+        if (!(S[(size_t)k * NS + 2] >= best)) { best = S[(size_t)k * NS + 2]; at = k; }
+    *row = at;
+    return best;
+}
+
 /*
  * Newton shooting with a finite-difference Jacobian, Broyden updates between refreshes and an
  * Armijo backtracking line search. J (row-major 6x6) is reused across calls when *jac_ok is set.
- * On return g holds the best guess found, Y/S the matching state and info =
- * [iterations, residual norm, integrations, jacobians]. Returns 0 converged, 1 iteration limit,
- * 2 stalled (no descent even with a fresh Jacobian), 3 non-finite integration at the start guess.
+ * On return g holds the best guess found, Y/S the matching state (the integration of the accepted
+ * iterate is kept, not repeated) and info how it went. Returns 0 converged, 1 iteration limit,
+ * 2 stalled (no descent even with a fresh Jacobian), 3 non-finite integration, 4 converged to a
+ * state outside the model (stretch v3 <= 0 somewhere: the rod passes through itself).
  */
 int sa_solve(const rod_t *P, const double *hist, double *g, double *J, int *jac_ok, double tol, int maxit,
-             double *Y, double *S, double *info)
+             double *Y, double *S, solve_info_t *info)
 {
     double r[6], rn[6], dx[6], gn[6], s[6], y6[6], Js[6];
     int evals = 0, jacs = 0, it = 0, status = 1, fresh = 0;
-    int bad = sa_integrate(P, hist, g, NULL, NULL, r);
+    int bad = sa_integrate(P, hist, g, Y, S, r);
+    info->overflows = bad;
+    int have = !bad; /* Y, S hold the integration of g */
     evals++;
-    if (bad) { info[0] = 0; info[1] = INFINITY; info[2] = evals; info[3] = 0; return 3; }
+    info->min_stretch = NAN;
+    info->stretch_row = 0;
+    if (bad) {
+        info->iterations = 0; info->residual = INFINITY; info->evaluations = evals; info->jacobians = 0;
+        return 3;
+    }
     double f = norm6(r);
     while (f > tol) {
         if (it >= maxit) { status = 1; goto done; }
         if (!*jac_ok) {
-            if (jacobian(P, hist, g, r, J, &evals)) { status = 3; goto done; }
+            if (jacobian(P, hist, g, r, J, &evals)) { info->overflows++; status = 3; goto done; }
             jacs++;
             *jac_ok = 1;
             fresh = 1;
@@ -373,7 +419,9 @@ int sa_solve(const rod_t *P, const double *hist, double *g, double *J, int *jac_
         int accepted = 0;
         for (int ls = 0; ls < 12; ls++) {
             for (int i = 0; i < 6; i++) gn[i] = g[i] + lam * dx[i];
-            int b2 = sa_integrate(P, hist, gn, NULL, NULL, rn);
+            int b2 = sa_integrate(P, hist, gn, Y, S, rn);
+            info->overflows += b2;
+            have = 0;
             evals++;
             fn = b2 ? INFINITY : norm6(rn);
             if (fn <= (1.0 - 1e-4 * lam) * f) { accepted = 1; break; }
@@ -400,19 +448,127 @@ int sa_solve(const rod_t *P, const double *hist, double *g, double *J, int *jac_
         int slow = fn > 0.3 * f;
         memcpy(g, gn, sizeof gn);
         memcpy(r, rn, sizeof rn);
+        have = 1;
         f = fn;
         fresh = 0;
         if (slow) *jac_ok = 0;
     }
     status = 0;
 done:
-    sa_integrate(P, hist, g, Y, S, r);
-    evals++;
-    info[0] = it;
-    info[1] = norm6(r);
-    info[2] = evals;
-    info[3] = jacs;
+    if (!have) {
+        sa_integrate(P, hist, g, Y, S, r);
+        evals++;
+        f = norm6(r);
+    }
+    info->iterations = it;
+    info->residual = f;
+    info->evaluations = evals;
+    info->jacobians = jacs;
+    if (S) {
+        info->min_stretch = sa_min_stretch(P->N, S, &info->stretch_row);
+        if (status == 0 && !(info->min_stretch > 0.0)) status = 4;
+    }
     return status;
+}
+
+/*
+ * The history y_h of eq. 28 (y_t = c0 y + y_h) at the 2N + 1 evaluation points, from the node values
+ * of the last two steps y1, y2 ((N+1) x NS), the last rate yd1 and the offsets of the predicted points
+ * from their nodes at the last solve (N x NS; see rod.py _history for why the predicted points take
+ * the node's history minus c0 times the lagged offset).
+ */
+void sa_history(int N, const bdf_t *c, const double *y1, const double *y2, const double *yd1,
+                const double *offset, double *hist)
+{
+    const size_t nn = (size_t)(N + 1) * NS;
+    for (size_t i = 0; i < nn; i++) hist[i] = c->d1 * yd1[i] + c->c1 * y1[i] + c->c2 * y2[i];
+    for (size_t i = 0; i < (size_t)N * NS; i++) hist[nn + i] = hist[NS + i] - c->c0 * offset[i];
+}
+
+/*
+ * Shift the eq. 28 history after a converged solve S (values at the evaluation points) with its
+ * history hist: y2 <- y1, y1 <- y (the node rows of S), yd1 <- c0 y + y_h, offset <- the predicted
+ * points' values minus their nodes'.
+ */
+void sa_accept(int N, double c0, const double *S, const double *hist, double *y1, double *y2, double *yd1,
+               double *offset)
+{
+    const size_t nn = (size_t)(N + 1) * NS;
+    memcpy(y2, y1, nn * sizeof(double));
+    for (size_t i = 0; i < nn; i++) {
+        y1[i] = S[i];
+        yd1[i] = c0 * S[i] + hist[i];
+    }
+    for (size_t i = 0; i < (size_t)N * NS; i++) offset[i] = S[nn + i] - S[NS + i];
+}
+
+/* The common dynamic step (kernel.py StepStruct): buffers owned by Python, allocated once. */
+typedef struct {
+    double *y1, *y2, *yd1; /* (N+1) x NS: node values of the last two steps, the last rate */
+    double *offset;        /* N x NS */
+    double *hist;          /* (2N+1) x NH, work */
+    double *g, *g_prev;    /* n(0), m(0) of the last two steps */
+    double *J;             /* 6 x 6, reused across steps */
+    double *Y, *S;         /* results: (N+1) x NY node states, (2N+1) x NS values */
+    bdf_t coef;
+    double tol;
+    int maxit;
+    int jac_ok;
+    int status;
+    solve_info_t info;
+} step_t;
+
+/*
+ * One BDF-alpha step (eq. 28) by single shooting: the history, the warm start 2 g - g_prev, the Newton
+ * solve with the reused Jacobian and, when it converged, the history shift. No allocation. Returns the
+ * solve's status (0: the step is taken; otherwise nothing of the history has changed and the caller
+ * takes its rare paths: a fresh Jacobian, multiple shooting, sub-steps).
+ */
+int sa_step(const rod_t *P, step_t *W)
+{
+    const int N = P->N;
+    double g[6];
+    sa_history(N, &W->coef, W->y1, W->y2, W->yd1, W->offset, W->hist);
+    for (int i = 0; i < 6; i++) g[i] = 2.0 * W->g[i] - W->g_prev[i];
+    W->status = sa_solve(P, W->hist, g, W->J, &W->jac_ok, W->tol, W->maxit, W->Y, W->S, &W->info);
+    if (W->status) return W->status;
+    sa_accept(N, W->coef.c0, W->S, W->hist, W->y1, W->y2, W->yd1, W->offset);
+    memcpy(W->g_prev, W->g, 6 * sizeof(double));
+    memcpy(W->g, g, 6 * sizeof(double));
+    return 0;
+}
+
+/* Layout of every structure shared with Python: (name, value) pairs, sizes and field offsets in bytes,
+   so that kernel.py can check its mirrors at load. Returns the number of entries; fills at most cap. */
+#define LAYOUT(T, F) {#T "." #F, (long)offsetof(T, F)}
+static const struct { const char *name; long value; } layout[] = {
+    {"NY", NY}, {"NS", NS}, {"NH", NH},
+    {"rod_t", (long)sizeof(rod_t)}, LAYOUT(rod_t, N), LAYOUT(rod_t, L), LAYOUT(rod_t, rhoA), LAYOUT(rod_t, rhoJ),
+    LAYOUT(rod_t, Kl), LAYOUT(rod_t, Vl), LAYOUT(rod_t, Kt), LAYOUT(rod_t, Vt), LAYOUT(rod_t, G), LAYOUT(rod_t, F),
+    LAYOUT(rod_t, p), LAYOUT(rod_t, mt), LAYOUT(rod_t, Jt), LAYOUT(rod_t, Fdis), LAYOUT(rod_t, Mdis),
+    LAYOUT(rod_t, dis_body), LAYOUT(rod_t, c0),
+    {"node_t", (long)sizeof(node_t)}, LAYOUT(node_t, r), LAYOUT(node_t, R), LAYOUT(node_t, n), LAYOUT(node_t, m),
+    LAYOUT(node_t, q), LAYOUT(node_t, w),
+    {"stage_t", (long)sizeof(stage_t)}, LAYOUT(stage_t, v), LAYOUT(stage_t, u), LAYOUT(stage_t, q),
+    LAYOUT(stage_t, w),
+    {"solve_info_t", (long)sizeof(solve_info_t)}, LAYOUT(solve_info_t, iterations),
+    LAYOUT(solve_info_t, evaluations), LAYOUT(solve_info_t, jacobians), LAYOUT(solve_info_t, stretch_row), LAYOUT(solve_info_t, overflows),
+    LAYOUT(solve_info_t, residual), LAYOUT(solve_info_t, min_stretch),
+    {"bdf_t", (long)sizeof(bdf_t)}, LAYOUT(bdf_t, c0), LAYOUT(bdf_t, c1), LAYOUT(bdf_t, c2), LAYOUT(bdf_t, d1),
+    {"step_t", (long)sizeof(step_t)}, LAYOUT(step_t, y1), LAYOUT(step_t, y2), LAYOUT(step_t, yd1),
+    LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, g), LAYOUT(step_t, g_prev), LAYOUT(step_t, J),
+    LAYOUT(step_t, Y), LAYOUT(step_t, S), LAYOUT(step_t, coef), LAYOUT(step_t, tol), LAYOUT(step_t, maxit),
+    LAYOUT(step_t, jac_ok), LAYOUT(step_t, status), LAYOUT(step_t, info),
+};
+
+int sa_layout(const char **names, long *values, int cap)
+{
+    const int n = (int)(sizeof layout / sizeof layout[0]);
+    for (int i = 0; i < n && i < cap; i++) {
+        names[i] = layout[i].name;
+        values[i] = layout[i].value;
+    }
+    return n;
 }
 
 /* A minimal module object so the shared library is also a valid extension module. */

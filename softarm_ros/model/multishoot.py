@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from .kernel import NY, RodStruct, integrate_range
+from .kernel import NY, RodStruct, SolveInfo, integrate_range, min_stretch
 
 __all__ = ["MAX_LAMBDA_DS", "SEGMENT_LAMBDA", "MultipleShooting", "segments_for"]
 
@@ -80,7 +80,7 @@ class MultipleShooting:
         # finite-difference scales of the 18 segment unknowns and of g
         self._scale18 = np.array([length] * 3 + [1.0] * 3 + [1.0] * 3 + [length] * 3 + [1.0] * 6)
         self._scale6 = np.array([1.0] * 3 + [length] * 3)
-        self.info = np.zeros(4)  # iterations, residual (tip, N and N m), segment integrations, jacobians
+        self.info = SolveInfo()  # residual: the tip's (N and N m); evaluations: segment integrations
 
     def invalidate(self) -> None:
         """Force a fresh Jacobian at the next solve."""
@@ -99,7 +99,7 @@ class MultipleShooting:
 
         On return g holds n(0), m(0), Y and S the state (as single shooting fills them). Returns 0 when
         the tip residual and every continuity residual are within tol, 1 at the iteration limit, 2 when
-        Newton stalls, 3 on a non-finite integration.
+        Newton stalls, 3 on a non-finite integration, 4 on a converged state with stretch v3 <= 0.
         """
         N = self.N
         b = np.unique(np.round(np.linspace(0, N, segments + 1)).astype(int))
@@ -211,12 +211,19 @@ class MultipleShooting:
                     self._J = None
             else:
                 status = 0
+        info = self.info
+        info.jacobians, info.evaluations, info.min_stretch, info.stretch_row = counts["jacobians"], counts[
+            "integrations"], math.nan, 0
+        info.overflows = int(status == 3)
         if status == 3 and it == 0:
-            self.info[:] = (0, math.inf, counts["integrations"], counts["jacobians"])
+            info.iterations, info.residual = 0, math.inf
             return 3
         for j in range(M):  # the state of the last accepted iterate, as single shooting reports it
             integrate_range(rod, hist, starts[j], int(b[j]), int(b[j + 1]), Y, S)
         g[:] = starts[0][12:18]
         tip = F[18 * (M - 1): 18 * (M - 1) + 6]
-        self.info[:] = (it, float(np.linalg.norm(tip)), counts["integrations"], counts["jacobians"])
+        info.iterations, info.residual = it, float(np.linalg.norm(tip))
+        info.min_stretch, info.stretch_row = min_stretch(S)
+        if status == 0 and not info.min_stretch > 0.0:
+            status = 4  # converged outside the model (stretch v3 <= 0), as sa_solve reports it
         return status

@@ -74,18 +74,47 @@ class RodParameters:
         eta, A, I = self.viscosity, self.area, self.second_moment
         return np.array([eta * A, eta * A, 3 * eta * A]), np.array([3 * eta * I[0], 3 * eta * I[1], eta * I[2]])
 
-    def lambda_L(self, c0: float) -> float:
-        """Conditioning exponent max(lambda) * L of one step's BVP (MODEL-NOTES, Conditioning).
+    def conditioning(self, c0: float) -> dict[str, float]:
+        """lambda * L of one step's BVP for every wave family (docs/model.md, "Conditioning").
 
-        lambda = c0 sqrt(rho A / (K + c0 V)) per wave family: shear/torsion (G, eta) and
-        extension/bending (E, 3 eta).
+        Solutions of the step's boundary value problem grow along s like exp(lambda s). The
+        non-dispersive families, lambda = c0 sqrt(rho X / (K + c0 V)) for a stiffness K, viscosity V and
+        inertia rho X: shear (GA, eta A; rho A), extension (EA, 3 eta A; rho A), rotary inertia against
+        bending (E I, 3 eta I; rho I) and torsion (G I33, eta I33; rho I33). Bending is dispersive (fourth
+        order in s): lambda_b = (c0^2 rho A / (E I + c0 3 eta I))^(1/4), with the smaller of I11, I22; it
+        grows only as dt^(-1/2) but is the largest family of a stiff, undamped rod. c0 = 0 (statics): 0.
         """
+        names = ("shear", "extension", "rotary", "torsion", "bending")
         if c0 <= 0.0:
-            return 0.0
-        rho, eta = self.density, self.viscosity
-        lam_shear = c0 * np.sqrt(rho / (self.shear_modulus + c0 * eta))
-        lam_ext = c0 * np.sqrt(rho / (self.youngs_modulus + 3.0 * c0 * eta))
-        return float(max(lam_shear, lam_ext) * self.length)
+            return dict.fromkeys(names, 0.0)
+        Kl, Kt = self.stiffness
+        Vl, Vt = self.damping
+        rhoA = self.density * self.area
+        rhoJ = self.density * self.second_moment
+        L = self.length
+
+        def wave(K: float, V: float, inertia: float) -> float:
+            return float(c0 * np.sqrt(inertia / (K + c0 * V)) * L) if inertia > 0.0 else 0.0
+
+        b = int(np.argmin(Kt[:2]))  # the softer bending direction
+        bend = (c0 * c0 * rhoA / (Kt[b] + c0 * Vt[b])) ** 0.25 * L if Kt[b] + c0 * Vt[b] > 0.0 else 0.0
+        return {
+            "shear": max(wave(Kl[0], Vl[0], rhoA), wave(Kl[1], Vl[1], rhoA)),
+            "extension": wave(Kl[2], Vl[2], rhoA),
+            "rotary": max(wave(Kt[0], Vt[0], rhoJ[0]), wave(Kt[1], Vt[1], rhoJ[1])),
+            "torsion": wave(Kt[2], Vt[2], rhoJ[2]),
+            "bending": float(bend),
+        }
+
+    def worst_family(self, c0: float) -> tuple[float, str]:
+        """The largest lambda * L over the wave families (``conditioning``) and its family."""
+        fam = self.conditioning(c0)
+        name = max(fam, key=fam.__getitem__)
+        return fam[name], name
+
+    def lambda_L(self, c0: float) -> float:
+        """The conditioning exponent max(lambda) * L over every family (``conditioning``)."""
+        return self.worst_family(c0)[0]
 
 
 @dataclass(frozen=True)

@@ -1,20 +1,24 @@
 """The dynamic Cosserat rod of the pneumatic arm: statics and BDF-alpha dynamics solved by shooting.
 
-The spatial ODE, its integration and the Newton solve run in the C kernel (``_kernel.c``); this
-module owns the time history (eq. 28), warm starts, retries and diagnostics.
+The spatial ODE, its integration, the Newton solve and the common step (eq. 28's history, the warm
+start, the solve with the reused Jacobian, the history shift) run in the C kernel (``_kernel.c``, one
+call per step: ``kernel.StepWork``); this module owns the setup, the rare paths (start-up sub-steps,
+retries, multiple shooting), the choice of method and the diagnostics (docs/engine.md).
 """
 
 from __future__ import annotations
 
+import ctypes
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from ..errors import ConditioningError, ConvergenceError
+from ..errors import ConditioningError, ConvergenceError, ValidityError
 from . import kernel
-from .kernel import NH, NS, NY, RodStruct
+from .kernel import NH, NODE_FIELDS, NS, NY, STAGE_FIELDS, BdfStruct, RodStruct, SolveInfo
 from .multishoot import MAX_LAMBDA_DS, MultipleShooting, segments_for
 from .params import BDFAlpha, RodParameters, SolverSettings
 from .state import Diagnostics, RodState, StepResult, Wrench
@@ -22,7 +26,7 @@ from .state import Diagnostics, RodState, StepResult, Wrench
 __all__ = ["CONDITIONING_LIMIT", "MULTIPLE_SHOOTING_FROM", "START_MAX_LAMBDA_DS", "START_SUBSTEPS", "CosseratArm"]
 
 # Beyond this lambda*L, single shooting amplifies round-off by exp(lambda L) > 1e9 and Newton stalls
-# above typical tolerances (MODEL-NOTES, Conditioning of the shooting problem).
+# above typical tolerances (docs/model.md, "Conditioning"; lambda*L of every wave family: params.py).
 CONDITIONING_LIMIT = 20.0
 # From this lambda*L on, a step that single shooting fails is retried by multiple shooting (multishoot.py);
 # beyond CONDITIONING_LIMIT multiple shooting is the only method tried.
@@ -32,7 +36,7 @@ MULTIPLE_SHOOTING_FROM = 8.0
 # smooth across them. An input jump breaks that: the rates jump (at t = 0+ from the static initial
 # condition, or later from a hold), and a
 # plain first step from the rest history (y(-1) = y(0), y_t(0) = 0) starts the arm late, an error of
-# first order in dt (MODEL-NOTES number 5, N = 20: the tip path is 3.26 mm / 1.61 mm off the converged
+# first order in dt (docs/model.md number 5, N = 20: the tip path is 3.26 mm / 1.61 mm off the converged
 # solution at dt = 2 / 1 ms). The first ``solver.startup_steps`` steps are therefore taken in k sub-steps
 # of dt/k, the first an implicit-Euler step (no rate history: the standard restart of a multistep
 # method), the rest BDF-alpha at dt/k; then the full-step history y(t - dt), y(t), y_t(t) is handed over
@@ -48,6 +52,35 @@ START_SUBSTEPS = (4, 2, 1)
 START_MAX_LAMBDA_DS = 0.75
 
 
+# Status codes of the kernel's solves (sa_solve, MultipleShooting.solve).
+_OVERFLOW, _INVALID = 3, 4
+
+
+def _bdf(coef: BDFAlpha) -> BdfStruct:
+    return BdfStruct(coef.c0, coef.c1, coef.c2, coef.d1)
+
+
+class _Outcome:
+    """What the attempts of one step measured, for its diagnostics and, on a failure, its error message."""
+
+    def __init__(self) -> None:
+        self.iterations = self.evaluations = self.jacobians = 0
+        self.residual = math.inf
+        self.overflow = False  # an integration returned inf/NaN
+        self.invalid: tuple[float, int] | None = None  # (smallest stretch v3, its evaluation row)
+        self.status = 0  # of the last attempt
+
+    def add(self, status: int, info: SolveInfo) -> None:
+        self.iterations += info.iterations
+        self.evaluations += info.evaluations
+        self.jacobians += info.jacobians
+        self.residual = float(info.residual)
+        self.overflow |= status == _OVERFLOW or info.overflows > 0
+        self.status = status
+        if status == _INVALID and self.invalid is None:  # the first: the full load / the first attempt
+            self.invalid = (float(info.min_stretch), int(info.stretch_row))
+
+
 class CosseratArm:
     """The arm (or any rod): ``statics()``, ``reset()`` to a static initial condition, then ``step()``."""
 
@@ -56,24 +89,33 @@ class CosseratArm:
         self.solver = solver or SolverSettings()
         N = self.solver.n_nodes
         self._rod = self._make_struct()
+        self._rod_ref = ctypes.byref(self._rod)
         self._s = np.linspace(0.0, params.length, N + 1)
         self._zero_hist = np.zeros((2 * N + 1, NH))  # one history row per ODE evaluation point
-        self._newton = kernel.Solver()
-        self._static_newton = kernel.Solver()
         self._bdf = BDFAlpha.of(self.solver.dt, self.solver.alpha)
+        # The compiled step's buffers: eq. 28 history of the node values y = (v, u, q, w): y(i-1), y(i-2),
+        # y_t(i-1); the offset of Heun's predicted points from their nodes at the last solve (see _history);
+        # n(0), m(0) of the last two converged steps; the Jacobian shared with the Python paths.
+        self._work = kernel.StepWork(N)
+        w = self._work
+        self._y1, self._y2, self._yd1, self._offset, self._g, self._g_prev = w.y1, w.y2, w.yd1, w.offset, w.g, w.g_prev
+        c = self._bdf
+        w.set_coefficients(c.c0, c.c1, c.c2, c.d1, self.solver.tolerance, self.solver.max_iterations)
+        self._newton = w.solver
+        self._static_newton = kernel.Solver()
+        self._lamL, self._family = params.worst_family(c.c0)
+        # single shooting first (the compiled step) where it can resolve the step (see step())
+        self._single = self._lamL <= CONDITIONING_LIMIT and self.solver.shooting == "auto"
         self.t = 0.0
         self.state: RodState | None = None
-        self._g: np.ndarray | None = None  # n(0), m(0) of the last converged step
-        self._g_prev: np.ndarray | None = None
-        # eq. 28 history of the node values y = (v, u, q, w): y(i-1), y(i-2), y_t(i-1); and the offset
-        # of Heun's predicted points from their nodes at the last solve (see _history)
-        self._y1 = self._y2 = self._yd1 = None
+        self._ready = False  # reset() was called
         self._multi = MultipleShooting(self.solver.n_nodes, self.params.length)
-        self._offset: np.ndarray | None = None
-        self._dt_last = self.solver.dt
         self._start_left = 0  # start-up steps still to take in sub-steps (see START_SUBSTEPS)
         self._inputs: tuple = ((), ())  # the inputs of the last two steps (see _input_key)
         self._start: tuple | None = None  # (k, y(i-1), y(i-2), y_t(i-1), first) at the sub-step spacing
+        self._A_i = params.chamber_area
+        self._G = tuple(map(float, params.gravity))
+        self._written: tuple | None = None  # (input key, c0) of the last step, while rod_t still holds them
 
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> CosseratArm:
@@ -100,41 +142,38 @@ class CosseratArm:
         return rod
 
     def _set_inputs(self, pressure: Sequence[float], wrench: Wrench | None, c0: float, scale: float = 1.0) -> None:
-        P = np.asarray(pressure, dtype=float)
-        if P.shape != (3,) or not np.all(np.isfinite(P)):
+        """Write the inputs (F_i = P_i A_i, eq. 5; the disturbance; gravity; c0) into the kernel's rod_t."""
+        try:
+            p0, p1, p2 = (float(x) for x in pressure)
+        except (TypeError, ValueError):
+            raise ValueError(f"pressure must be 3 finite values (Pa), got {pressure!r}") from None
+        if not (math.isfinite(p0) and math.isfinite(p1) and math.isfinite(p2)):
             raise ValueError(f"pressure must be 3 finite values (Pa), got {pressure!r}")
-        w = wrench or Wrench()
-        F = np.asarray(w.force, dtype=float)
-        M = np.asarray(w.moment, dtype=float)
-        if F.shape != (3,) or M.shape != (3,) or not (np.all(np.isfinite(F)) and np.all(np.isfinite(M))):
-            raise ValueError(f"disturbance must be a finite 3-vector force and moment, got {w!r}")
         rod = self._rod
-        A_i = self.params.chamber_area
-        for i in range(3):
-            rod.F[i] = scale * P[i] * A_i  # F_i = P_i A_i (eq. 5)
-            rod.Fdis[i] = scale * F[i]
-            rod.Mdis[i] = scale * M[i]
-            rod.G[i] = scale * self.params.gravity[i]
-        rod.dis_body = 1 if w.frame == "body" else 0
+        self._written = None  # see step()
+        A = scale * self._A_i
+        F = rod.F
+        F[0], F[1], F[2] = p0 * A, p1 * A, p2 * A
+        if wrench is None:
+            Fd = Md = (0.0, 0.0, 0.0)
+            rod.dis_body = 0
+        else:
+            try:
+                Fd = tuple(float(x) for x in wrench.force)
+                Md = tuple(float(x) for x in wrench.moment)
+            except (TypeError, ValueError):
+                Fd = Md = ()
+            if len(Fd) != 3 or len(Md) != 3 or not all(math.isfinite(x) for x in Fd + Md):
+                raise ValueError(f"disturbance must be a finite 3-vector force and moment, got {wrench!r}")
+            rod.dis_body = 1 if wrench.frame == "body" else 0
+        rod.Fdis[0], rod.Fdis[1], rod.Fdis[2] = (scale * x for x in Fd)
+        rod.Mdis[0], rod.Mdis[1], rod.Mdis[2] = (scale * x for x in Md)
+        rod.G[0], rod.G[1], rod.G[2] = (scale * x for x in self._G)
         rod.c0 = c0
 
     def _result(self, Y: np.ndarray, S: np.ndarray, t: float, diag: Diagnostics,
                 pressure: Sequence[float]) -> StepResult:
-        N = self.solver.n_nodes
-        Y = Y.copy()
-        Z = S[: N + 1, 0:6].copy()  # values at the nodes
-        state = RodState(
-            t=t,
-            s=self._s,
-            r=Y[:, 0:3],
-            R=Y[:, 3:12].reshape(N + 1, 3, 3),
-            n=Y[:, 12:15],
-            m=Y[:, 15:18],
-            q=Y[:, 18:21],
-            w=Y[:, 21:24],
-            v=Z[:, 0:3],
-            u=Z[:, 3:6],
-        )
+        state = RodState(t, self._s, Y.copy(), S[: self.solver.n_nodes + 1].copy())  # S: the nodes' rows
         return StepResult(state=state, diagnostics=diag, pressure=np.array(pressure, dtype=float))
 
     def _static_guess(self, wrench: Wrench | None) -> np.ndarray:
@@ -153,6 +192,18 @@ class CosseratArm:
         m0 = mL + np.cross([0.0, 0.0, p.length], nL + 0.5 * weight)
         return np.concatenate([n0, m0])
 
+    def _where(self, row: int) -> float:
+        """The arc length s of an evaluation row (a node, or Heun's predicted point of node k + 1)."""
+        N = self.solver.n_nodes
+        return (row if row <= N else row - N) * self.params.length / N
+
+    def _invalid_message(self, invalid: tuple[float, int], what: str) -> str:
+        v3, row = invalid
+        EA = self.params.stiffness[0][2]
+        return (f"{what}: the solution's stretch v3 = {v3:.4g} <= 0 at s = {self._where(row):.4g} m, i.e. the "
+                f"rod would pass through itself there (the axial load exceeds what EA = {EA:.4g} N can carry "
+                "with a positive length); the model is not valid for these inputs, so no state is reported")
+
     # ------------------------------------------------------------------ statics
     def _solve_static(self, pressure: Sequence[float], wrench: Wrench | None,
                       g0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, Diagnostics]:
@@ -162,9 +213,7 @@ class CosseratArm:
         Y = np.zeros((N + 1, NY))
         Z = np.zeros((2 * N + 1, NS))
         tol, maxit = self.solver.tolerance, self.solver.max_iterations
-        total_it = total_ev = total_jac = 0
-        status = -1
-        residual = float("inf")
+        out = _Outcome()
         for increments in (1, 4, 16, 64):
             g = None
             ok = True
@@ -175,44 +224,50 @@ class CosseratArm:
                     g = g0.copy() if (g0 is not None and increments == 1) else self._static_guess(wrench)
                 self._static_newton.invalidate()
                 status = self._static_newton.solve(self._rod, self._zero_hist, g, tol, maxit * 2, Y, Z)
-                info = self._static_newton.info
-                total_it += int(info[0])
-                total_ev += int(info[2])
-                total_jac += int(info[3])
-                residual = float(info[1])
+                out.add(status, self._static_newton.info)
                 if status != 0:
                     ok = False
                     break
             if ok:
-                diag = Diagnostics(True, total_it, residual, time.perf_counter() - t0, 0.0, total_ev, 1, total_jac,
-                                   "" if increments == 1 else f"load continuation in {increments} increments")
+                diag = Diagnostics(True, out.iterations, out.residual, time.perf_counter() - t0, 0.0,
+                                   out.evaluations, 1, out.jacobians,
+                                   "" if increments == 1 else f"load continuation in {increments} increments",
+                                   lambda_family="", method="single")
                 self._set_inputs(pressure, wrench, 0.0)
                 return g, Y, Z, diag
+        self._set_inputs(pressure, wrench, 0.0)
+        if out.invalid is not None:
+            raise ValidityError(self._invalid_message(out.invalid, "the static solve failed"))
         raise ConvergenceError(
-            f"static solve did not converge (residual {residual:.3g} > tolerance {tol:g} after load continuation "
-            f"in 64 increments); the loads may exceed what the rod can carry, or raise solver.max_iterations"
+            f"static solve did not converge (residual {out.residual:.3g} > tolerance {tol:g} after load "
+            "continuation in 64 increments); the loads may exceed what the rod can carry, or raise "
+            "solver.max_iterations"
         )
 
     def statics(self, pressure: Sequence[float], tip_wrench: Wrench | None = None) -> StepResult:
         """Solve the static shape for chamber pressures (Pa) and a tip wrench; the dynamic state is untouched."""
         _, Y, Z, diag = self._solve_static(pressure, tip_wrench)
-        Y[:, 18:24] = 0.0
-        return self._result(Y, Z, self.t, diag, pressure)
+        res = self._result(Y, Z, self.t, diag, pressure)
+        res.state.q[:] = 0.0
+        res.state.w[:] = 0.0
+        return res
 
     # ------------------------------------------------------------------ dynamics
     def reset(self, pressure: Sequence[float], disturbance: Wrench | None = None, t: float = 0.0) -> StepResult:
         """Set the initial condition: the static solution for the initial inputs, at rest (eq. 15-16)."""
         g, Y, Z, diag = self._solve_static(pressure, disturbance)
-        Y[:, 18:24] = 0.0  # q = w = 0
-        Z[:, 6:12] = 0.0
-        y = Z[: self.solver.n_nodes + 1].copy()
-        self._offset = self._offset_of(Z)
-        self._y1 = y
-        self._y2 = y.copy()
-        self._yd1 = np.zeros_like(y)
-        self._g = g.copy()
-        self._g_prev = g.copy()
+        for rows, fields in ((Y, NODE_FIELDS), (Z, STAGE_FIELDS)):  # at rest: q = w = 0
+            rows[:, fields["q"]] = 0.0
+            rows[:, fields["w"]] = 0.0
+        N1 = self.solver.n_nodes + 1
+        self._offset[:] = self._offset_of(Z)
+        self._y1[:] = Z[:N1]
+        self._y2[:] = Z[:N1]
+        self._yd1[:] = 0.0
+        self._g[:] = g
+        self._g_prev[:] = g
         self._newton.invalidate()
+        self._ready = True
         self.t = float(t)
         self._start_left, self._start = 0, None
         self._inputs = (self._input_key(pressure, disturbance),) * 2  # held since before t: the rest history
@@ -248,16 +303,15 @@ class CosseratArm:
         return S[N + 1 :] - S[1 : N + 1]
 
     def _history(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray) -> np.ndarray:
-        """The y_h of eq. 28 (y_t = c0 y + y_h) for all 2N + 1 evaluation points.
+        """The y_h of eq. 28 (y_t = c0 y + y_h) for all 2N + 1 evaluation points (``kernel.history``).
 
         Nodes: BDF-alpha on the node values. A predicted point of node k + 1 takes the node's rate
         plus the implicit-Euler rate of its offset from the node, y_t~ = y_t(k+1) + (delta - delta_prev)/dt
         ... with c0 in place of 1/dt so that it is linear in the point's own value:
         y_h~ = y_h(k+1) - c0 delta_prev. At rest delta = delta_prev, every rate is zero, and the static
-        solution is an exact fixed point of the dynamic scheme (MODEL-NOTES number 7).
+        solution is an exact fixed point of the dynamic scheme (docs/model.md number 7).
         """
-        node = coef.d1 * yd1 + coef.c1 * y1 + coef.c2 * y2
-        return np.concatenate([node, node[1:] - coef.c0 * self._offset], axis=0)
+        return kernel.history(_bdf(coef), y1, y2, yd1, self._offset)
 
     def _attempt(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, g: np.ndarray,
                  maxit: int, fresh: bool) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -273,7 +327,7 @@ class CosseratArm:
 
     def step(self, pressure: Sequence[float], disturbance: Wrench | None = None) -> StepResult:
         """Advance one ``solver.dt`` with the inputs at the new time (implicit BDF-alpha, eq. 28)."""
-        if self._y1 is None:
+        if not self._ready:
             raise RuntimeError("call reset() before step()")
         t0 = time.perf_counter()
         key = self._input_key(pressure, disturbance)
@@ -286,83 +340,151 @@ class CosseratArm:
             if started is not None:
                 return started
             self._start_left, self._start = 0, None  # the plain scheme takes over
-        dt = self.solver.dt
         coef = self._bdf
-        self._set_inputs(pressure, disturbance, coef.c0)
-        lamL = self.params.lambda_L(coef.c0)
+        if self._written != key:  # rod_t holds the inputs of the last step until another path writes it
+            self._set_inputs(pressure, disturbance, coef.c0)
+            self._written = key
+        out = _Outcome()
+        if self._single:
+            # The common step, compiled: history, warm start 2 g - g_prev, Newton with the reused Jacobian,
+            # history shift (kernel.StepWork); the rest of this method is the rare paths.
+            work = self._work
+            status = work.step(self._rod_ref)
+            if status == 0:
+                info = work.info
+                self.t += self.solver.dt
+                diag = Diagnostics(True, info.iterations, info.residual, time.perf_counter() - t0, self._lamL,
+                                   info.evaluations, 1, info.jacobians, "", self._family, "single")
+                res = self._result(work.Y, work.S, self.t, diag, pressure)
+                self.state = res.state
+                return res
+            out.add(status, work.info)
+        return self._rare_step(pressure, disturbance, coef, out, t0)
+
+    def _rare_step(self, pressure: Sequence[float], disturbance: Wrench | None, coef: BDFAlpha, out: _Outcome,
+                   t0: float) -> StepResult:
+        """The step's retries after the compiled step failed (or where single shooting cannot work).
+
+        In order: single shooting from the last solution with a fresh Jacobian; multiple shooting where
+        single shooting may fail (lambda*L > MULTIPLE_SHOOTING_FROM), cannot work (> CONDITIONING_LIMIT,
+        or solver.shooting = multiple), or where an integration overflowed (whatever the estimate), with
+        more segments while it overflows; sub-steps (single shooting). Multiple shooting needs the grid to
+        resolve the step's boundary layer (lambda*ds <= MAX_LAMBDA_DS).
+        """
+        dt = self.solver.dt
+        lamL, family = self._lamL, self._family
         maxit = self.solver.max_iterations
-        iters = evals = jacs = 0
-        g_guess = 2.0 * self._g - self._g_prev  # linear extrapolation of n(0), m(0)
-        single = lamL <= CONDITIONING_LIMIT and self.solver.shooting == "auto"
-        # The robust solver: multiple shooting (MODEL-NOTES, Conditioning of the shooting problem).
+        single = self._single
         N = self.solver.n_nodes
         lam_ds = lamL / N
         segments = segments_for(lamL, N)
-        tried_multiple = (lamL > MULTIPLE_SHOOTING_FROM or not single) and lam_ds <= MAX_LAMBDA_DS
         y1, y2, yd1 = self._y1, self._y2, self._yd1
-        tries = []  # (message on success, solve, its solver's info) in order
-        if single:
-            tries.append(("", lambda: self._attempt(coef, y1, y2, yd1, g_guess.copy(), maxit, False), self._newton))
-            tries.append(("", lambda: self._attempt(coef, y1, y2, yd1, self._g.copy(), 3 * maxit, True),
-                          self._newton))
-        if tried_multiple:
-            tries.append((f"multiple shooting over {segments} segments",
-                          lambda: self._attempt_multiple(coef, g_guess.copy(), segments, 3 * maxit), self._multi))
-        last_residual = float("inf")
-        for message, solve, solver in tries:
-            status, Y, Z, hist, g = solve()
-            info = solver.info
-            iters += int(info[0])
-            evals += int(info[2])
-            jacs += int(info[3])
-            last_residual = float(info[1])
+        tried_multiple = 0  # segments of the last multiple-shooting attempt
+        # after an overflow, multiple shooting directly (whatever the estimate): the step's BVP is worse
+        # conditioned than lambda*L says, and a fresh single-shooting Jacobian would amplify the same way
+        attempts: list[tuple[str, int]] = [("single", 0)] if single and not out.overflow else []
+        while attempts or self._multiple_wanted(out, tried_multiple, lam_ds, single):
+            if attempts:
+                method, m = attempts.pop(0)
+            else:
+                method, m = "multiple", segments if not tried_multiple else min(N, 2 * tried_multiple)
+            if method == "single":
+                g_start = self._g.copy()
+                status, Y, Z, hist, g = self._attempt(coef, y1, y2, yd1, g_start, 3 * maxit, True)
+                info = self._newton.info
+            else:
+                tried_multiple = m
+                g_guess = 2.0 * self._g - self._g_prev  # linear extrapolation of n(0), m(0)
+                status, Y, Z, hist, g = self._attempt_multiple(coef, g_guess, m, 3 * maxit)
+                info = self._multi.info
+            out.add(status, info)
             if status == 0:
                 self._accept(coef, Z, hist, g)
-                if solver is self._multi:
+                if method == "multiple":
                     self._newton.invalidate()
-                diag = Diagnostics(True, iters, last_residual, time.perf_counter() - t0, lamL, evals, 1, jacs,
-                                   message)
+                message = "" if method == "single" else f"multiple shooting over {m} segments"
+                if out.overflow:
+                    message += ("; " if message else "") + "after an integration overflowed"
+                diag = Diagnostics(True, out.iterations, out.residual, time.perf_counter() - t0, lamL,
+                                   out.evaluations, 1, out.jacobians, message, family, method)
                 return self._commit(Y, Z, dt, diag, pressure)
         # Retry with sub-steps: the history at t - delta is interpolated between y(i-1) and y(i-2).
         # (Sub-steps raise lambda*L, so they are no remedy for conditioning.)
         for k in (2, 4, 8) if single else ():
-            out = self._substeps(k, pressure, disturbance)
-            iters += out[3]
-            evals += out[4]
-            jacs += out[5]
-            if out[0] is not None:
-                Y, Z, g = out[0], out[1], out[2]
-                diag = Diagnostics(True, iters, float(self._newton.info[1]), time.perf_counter() - t0, lamL, evals,
-                                   k, jacs, f"converged with {k} sub-steps")
+            sub = self._substeps(k, pressure, disturbance)
+            out.iterations += sub[3]
+            out.evaluations += sub[4]
+            out.jacobians += sub[5]
+            if sub[0] is not None:
+                Y, Z, g = sub[0], sub[1], sub[2]
+                diag = Diagnostics(True, out.iterations, float(self._newton.info.residual),
+                                   time.perf_counter() - t0, lamL, out.evaluations, k, out.jacobians,
+                                   f"converged with {k} sub-steps", family, "single")
                 self._set_inputs(pressure, disturbance, coef.c0)
                 return self._commit(Y, Z, dt, diag, pressure)
-            last_residual = out[6]
+            out.residual = sub[6]
         self._set_inputs(pressure, disturbance, coef.c0)
         self._newton.invalidate()
         self._multi.invalidate()
+        raise self._step_error(out, single, tried_multiple)
+
+    def _multiple_wanted(self, out: _Outcome, tried: int, lam_ds: float, single: bool) -> bool:
+        """Whether (another) multiple-shooting attempt is due (see _rare_step)."""
+        N = self.solver.n_nodes
+        if lam_ds > MAX_LAMBDA_DS:
+            return False
+        if not tried:
+            return self._lamL > MULTIPLE_SHOOTING_FROM or not single or out.overflow
+        return out.status == _OVERFLOW and tried < N  # the last multiple-shooting attempt overflowed
+
+    def _step_error(self, out: _Outcome, single: bool, segments: int) -> Exception:
+        """The typed error of a step that no method solved, naming what was measured and what would help."""
+        N, dt = self.solver.n_nodes, self.solver.dt
+        lamL, family = self._lamL, self._family
+        lam_ds = lamL / N
+        when = f"step at t = {self.t + dt:.6g} s"
+        if out.invalid is not None:
+            return ValidityError(self._invalid_message(out.invalid, f"{when} failed"))
         tried = []
         if single:
-            tried.append(f"single shooting ({iters} Newton iterations in all) and sub-steps of dt/8")
-        if tried_multiple:
-            tried.append(f"multiple shooting over {segments} segments")
-        msg = (f"step at t = {self.t + dt:.6g} s did not converge: shooting residual {last_residual:.3g} "
-               f"> tolerance {self.solver.tolerance:g} after {' and '.join(tried) or 'no applicable method'}")
-        if lamL > CONDITIONING_LIMIT or lam_ds > MAX_LAMBDA_DS or tried_multiple:
-            why = [f"lambda*L = {lamL:.1f}: solutions grow like exp({lamL:.0f}) along the rod"]
+            tried.append(f"single shooting ({out.iterations} Newton iterations in all) and sub-steps of dt/8")
+        if segments:
+            tried.append(f"multiple shooting over up to {segments} segments")
+        msg = (f"{when} did not converge: shooting residual {out.residual:.3g} > tolerance "
+               f"{self.solver.tolerance:g} after {' and '.join(tried) or 'no applicable method'}")
+        cond = f"lambda*L = {lamL:.1f} ({family} family)"
+        # What lowers lambda*L (params.conditioning): a larger dt always; viscosity where it is small.
+        if family == "bending":
+            grow = "lambda*L grows as dt^-1/2 for this family, so a smaller solver.dt makes it worse"
+        else:
+            grow = "lambda*L grows as 1/dt, so a smaller solver.dt makes it worse"
+        need_nodes = math.ceil(lamL / MAX_LAMBDA_DS)
+        robust = (f"more solver.n_nodes (at least {need_nodes}, so that lambda*L/n_nodes <= {MAX_LAMBDA_DS:g} and "
+                  "multiple shooting resolves the step)" if lam_ds > MAX_LAMBDA_DS else
+                  "solver.shooting: multiple" if single else "a looser solver.tolerance")
+        if lamL > CONDITIONING_LIMIT or lam_ds > MAX_LAMBDA_DS or (out.overflow and lamL > MULTIPLE_SHOOTING_FROM):
+            why = [f"{cond}: solutions grow like exp({lamL:.0f}) along the rod"]
             if lamL > CONDITIONING_LIMIT:
                 why.append(f"beyond single shooting (lambda*L > {CONDITIONING_LIMIT:g})")
             if lam_ds > MAX_LAMBDA_DS:
                 why.append(f"and lambda*ds = {lam_ds:.2f} > {MAX_LAMBDA_DS:g}: the grid of {N} nodes does not "
                            "resolve the step's boundary layer, so the robust (multiple-shooting) solver cannot "
                            "be used either")
-            raise ConditioningError(
+            if out.overflow:
+                why.append("an integration overflowed (inf)")
+            return ConditioningError(
                 f"{msg}. Cause: the step's boundary value problem is ill-conditioned ({', '.join(why)}). "
-                "Remedy: a larger solver.dt, more arm.viscosity, more solver.n_nodes (for the robust "
-                "multiple-shooting solver, which needs lambda*L/n_nodes <= "
-                f"{MAX_LAMBDA_DS:g}), or a looser solver.tolerance"
+                f"Remedy: a larger solver.dt ({grow}), more arm.viscosity, {robust}"
             )
-        raise ConvergenceError(f"{msg} (lambda*L = {lamL:.1f}); the inputs may change too abruptly: "
-                               "reduce solver.dt or raise solver.max_iterations")
+        if out.overflow:
+            return ConvergenceError(
+                f"{msg}. Cause: an integration overflowed (inf) although {cond} is moderate: the guess was far "
+                "from the solution (a large or abrupt change of the inputs). Remedy: smaller or smoother input "
+                "changes (a ramp), a smaller solver.dt, or solver.shooting: multiple")
+        return ConvergenceError(
+            f"{msg} ({cond}, well conditioned). Cause: Newton did not reach the tolerance: the inputs may change "
+            "too abruptly or the loads exceed what the rod carries. Remedy: smaller or smoother input changes, "
+            "a smaller solver.dt, or a larger solver.max_iterations")
 
     def _start_step(self, pressure: Sequence[float], disturbance: Wrench | None, t0: float) -> StepResult | None:
         """One start-up step in k sub-steps (see START_SUBSTEPS); None when it cannot be taken."""
@@ -373,7 +495,7 @@ class CosseratArm:
                      None)
             if k is None:
                 return None
-            self._start = (k, self._y1, self._y1, self._yd1, True)
+            self._start = (k, self._y1.copy(), self._y1.copy(), self._yd1.copy(), True)
         k, y1, y2, yd1, first = self._start
         delta = dt / k
         euler = BDFAlpha(c0=1.0 / delta, c1=-1.0 / delta, c2=0.0, d1=0.0)  # y_t = (y - y(i-1)) / delta
@@ -384,20 +506,27 @@ class CosseratArm:
             return None
         Y, Z, g, (y1, y2, yd1) = out
         # hand over the full-step history: y(t - dt) is the last full step's, y_t the last sub-step's
-        self._y2, self._y1, self._yd1 = self._y1, y1, yd1
-        self._g_prev, self._g = self._g, g
+        self._shift(y1, yd1, g)
         self._newton.invalidate()
         self._multi.invalidate()
         self._start_left = self._start_left - 1 if k > 1 else 0  # k = 1: one implicit-Euler step is the start-up
         self._start = (k, y1, y2, yd1, False) if self._start_left > 0 else None
         self._set_inputs(pressure, disturbance, self._bdf.c0)
-        lamL = self.params.lambda_L(bdf.c0)
+        lamL, family = self.params.worst_family(bdf.c0)
         how = "" if used == {"single"} else f", multiple shooting over {segments_for(lamL, N)} segments"
         what = ("start-up: one implicit-Euler step" if k == 1 else
                 f"start-up in {k} sub-steps" + (" (implicit Euler, then BDF-alpha)" if first else ""))
         diag = Diagnostics(True, counts[0], residual, time.perf_counter() - t0, lamL, counts[1], k, counts[2],
-                           what + how)
+                           what + how, family, "single" if used == {"single"} else "multiple")
         return self._commit(Y, Z, dt, diag, pressure)
+
+    def _shift(self, y1: np.ndarray, yd1: np.ndarray, g: np.ndarray) -> None:
+        """Hand a solved sub-step sequence's history to the full-step history (in place): y(i-2) <- y(i-1)."""
+        self._y2[:] = self._y1
+        self._y1[:] = y1
+        self._yd1[:] = yd1
+        self._g_prev[:] = self._g
+        self._g[:] = g
 
     def _sub_solve(self, coefs: Sequence[BDFAlpha], history: tuple[np.ndarray, np.ndarray, np.ndarray],
                    pressure: Sequence[float], disturbance: Wrench | None, methods: Callable[[float], list[str]]
@@ -409,7 +538,7 @@ class CosseratArm:
         residual, the methods used). On a failure the predicted-point offsets are restored.
         """
         N1 = self.solver.n_nodes + 1
-        y1, y2, yd1 = history
+        y1, y2, yd1 = (a.copy() for a in history)
         offset0, g = self._offset.copy(), self._g.copy()
         guess = None  # multiple shooting starts from the last step's node states, then from the last sub-step's
         counts, residual, used = [0, 0, 0], float("inf"), set()
@@ -427,20 +556,18 @@ class CosseratArm:
                         coef, g.copy(), segments_for(lamL, N1 - 1), maxit, (y1, y2, yd1), guess)
                     solver = self._multi
                 info = solver.info
-                counts = [counts[0] + int(info[0]), counts[1] + int(info[2]), counts[2] + int(info[3])]
-                residual = float(info[1])
+                counts = [counts[0] + info.iterations, counts[1] + info.evaluations, counts[2] + info.jacobians]
+                residual = float(info.residual)
                 if status == 0:
                     used.add(method)
                     break
             if status != 0:
-                self._offset = offset0
+                self._offset[:] = offset0
                 self._newton.invalidate()
                 self._multi.invalidate()
                 return None, counts, residual, used
             g = g_new
-            y = Z[:N1].copy()
-            y2, y1, yd1 = y1, y, coef.c0 * y + hist[:N1]
-            self._offset = self._offset_of(Z)
+            kernel.accept(coef.c0, Z, hist, y1, y2, yd1, self._offset)
             guess = Y
         return (Y, Z, g, (y1, y2, yd1)), counts, residual, used
 
@@ -458,13 +585,10 @@ class CosseratArm:
         return out
 
     def _accept(self, coef: BDFAlpha, Z: np.ndarray, hist: np.ndarray, g: np.ndarray) -> None:
-        """Shift the eq. 28 history after a converged solve."""
-        N1 = self.solver.n_nodes + 1
-        y = Z[: N1].copy()
-        yd = coef.c0 * y + hist[: N1]
-        self._y2, self._y1, self._yd1 = self._y1, y, yd
-        self._offset = self._offset_of(Z)
-        self._g_prev, self._g = self._g, g
+        """Shift the eq. 28 history after a converged solve (``kernel.accept``, as the compiled step does)."""
+        kernel.accept(coef.c0, Z, hist, self._y1, self._y2, self._yd1, self._offset)
+        self._g_prev[:] = self._g
+        self._g[:] = g
 
     def _attempt_multiple(self, coef: BDFAlpha, g: np.ndarray, segments: int, maxit: int,
                           history: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
@@ -476,8 +600,7 @@ class CosseratArm:
         hist = self._history(coef, y1, y2, yd1)
         self._rod.c0 = coef.c0
         if guess is None:
-            st = self.state
-            guess = np.concatenate([st.r, st.R.reshape(N + 1, 9), st.n, st.m, st.q, st.w], axis=1)
+            guess = self.state.Y
         Y = np.empty((N + 1, NY))
         Z = np.empty((2 * N + 1, NS))
         status = self._multi.solve(self._rod, hist, g, guess, segments, self.solver.tolerance, maxit, Y, Z)
@@ -494,8 +617,7 @@ class CosseratArm:
             return None, None, None, *counts, residual
         Y, Z, g, (y1, _, yd1) = out
         # The next full step needs y at t - dt, which is exactly the state before the sub-steps.
-        self._y2, self._y1, self._yd1 = self._y1, y1, yd1
-        self._g_prev, self._g = self._g, g
+        self._shift(y1, yd1, g)
         self._newton.invalidate()
         return Y, Z, g, *counts, residual
 

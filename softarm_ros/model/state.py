@@ -6,7 +6,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .kernel import NODE_DTYPE, NODE_FIELDS, STAGE_FIELDS
 from .rotations import quaternion_xyzw
+
+_R_POS, _R_ROT, _N, _M, _Q, _W = (NODE_FIELDS[k] for k in ("r", "R", "n", "m", "q", "w"))
+_V, _U = STAGE_FIELDS["v"], STAGE_FIELDS["u"]
 
 __all__ = ["Diagnostics", "RodState", "StepResult", "Wrench"]
 
@@ -24,58 +28,102 @@ class Wrench:
             raise ValueError(f"wrench frame must be 'base' or 'body', got {self.frame!r}")
 
 
-@dataclass
 class RodState:
     """The full state at the N + 1 nodes s_0 = 0 ... s_N = L0.
 
-    r, n, m are in the base frame; v, u, q, w (omega) in the body frame (MODEL-NOTES, Conventions).
+    r, n, m are in the base frame; v, u, q, w (omega) in the body frame (docs/model.md, Conventions).
+    The values are the kernel's rows, ``Y`` ((N+1) x 24, fields of kernel.NODE_DTYPE: r, R, n, m, q, w)
+    and ``S`` ((N+1) x 12, fields of kernel.STAGE_DTYPE: v, u, q, w); the attributes are named views
+    into them (the layout is checked against the C kernel at load).
     """
 
-    t: float
-    s: np.ndarray  # (N+1,)
-    r: np.ndarray  # (N+1, 3) position, m
-    R: np.ndarray  # (N+1, 3, 3) section rotation (columns d1, d2, d3)
-    n: np.ndarray  # (N+1, 3) internal force, N, base frame
-    m: np.ndarray  # (N+1, 3) internal moment, N m, base frame
-    q: np.ndarray  # (N+1, 3) linear velocity, m/s, body frame
-    w: np.ndarray  # (N+1, 3) angular velocity omega, rad/s, body frame
-    v: np.ndarray  # (N+1, 3) linear strain, body frame
-    u: np.ndarray  # (N+1, 3) angular strain (curvature), 1/m, body frame
+    __slots__ = ("t", "s", "Y", "S")
+
+    def __init__(self, t: float, s: np.ndarray, Y: np.ndarray, S: np.ndarray) -> None:
+        self.t = t
+        self.s = s  # (N+1,) reference arc length, m
+        self.Y = Y
+        self.S = S
+
+    @property
+    def r(self) -> np.ndarray:
+        """(N+1, 3) position, m, base frame."""
+        return self.Y[:, _R_POS]
+
+    @property
+    def R(self) -> np.ndarray:
+        """(N+1, 3, 3) section rotation (columns d1, d2, d3)."""
+        return self.Y[:, _R_ROT].reshape(-1, 3, 3)
+
+    @property
+    def n(self) -> np.ndarray:
+        """(N+1, 3) internal force, N, base frame."""
+        return self.Y[:, _N]
+
+    @property
+    def m(self) -> np.ndarray:
+        """(N+1, 3) internal moment, N m, base frame."""
+        return self.Y[:, _M]
+
+    @property
+    def q(self) -> np.ndarray:
+        """(N+1, 3) linear velocity, m/s, body frame."""
+        return self.Y[:, _Q]
+
+    @property
+    def w(self) -> np.ndarray:
+        """(N+1, 3) angular velocity omega, rad/s, body frame."""
+        return self.Y[:, _W]
+
+    @property
+    def v(self) -> np.ndarray:
+        """(N+1, 3) linear strain, body frame."""
+        return self.S[:, _V]
+
+    @property
+    def u(self) -> np.ndarray:
+        """(N+1, 3) angular strain (curvature), 1/m, body frame."""
+        return self.S[:, _U]
+
+    @property
+    def nodes(self) -> np.ndarray:
+        """The node states as a structured (N+1,) array of kernel.NODE_DTYPE (a view)."""
+        return self.Y.view(NODE_DTYPE)[:, 0]
 
     @property
     def tip_position(self) -> np.ndarray:
         """r(L), base frame, m."""
-        return self.r[-1]
+        return self.Y[-1, _R_POS]
 
     @property
     def tip_rotation(self) -> np.ndarray:
         """R(L)."""
-        return self.R[-1]
+        return self.Y[-1, _R_ROT].reshape(3, 3)
 
     @property
     def tip_quaternion(self) -> np.ndarray:
         """R(L) as a unit quaternion [x, y, z, w]."""
-        return quaternion_xyzw(self.R[-1])
+        return quaternion_xyzw(self.tip_rotation)
 
     @property
     def tip_velocity(self) -> np.ndarray:
         """Tip linear velocity R(L) q(L), base frame, m/s."""
-        return self.R[-1] @ self.q[-1]
+        return self.tip_rotation @ self.Y[-1, _Q]
 
     @property
     def tip_angular_velocity(self) -> np.ndarray:
         """Tip angular velocity R(L) omega(L), base frame, rad/s."""
-        return self.R[-1] @ self.w[-1]
+        return self.tip_rotation @ self.Y[-1, _W]
 
     @property
     def tip_force(self) -> np.ndarray:
         """Internal force n(L), base frame, N (the rod pulling on the tip mass)."""
-        return self.n[-1]
+        return self.Y[-1, _N]
 
     @property
     def tip_moment(self) -> np.ndarray:
         """Internal moment m(L), base frame, N m."""
-        return self.m[-1]
+        return self.Y[-1, _M]
 
 
 @dataclass
@@ -86,11 +134,13 @@ class Diagnostics:
     iterations: int  # Newton iterations (all attempts)
     residual: float  # final shooting residual norm (N, N m)
     wall_time: float  # s
-    lambda_L: float  # conditioning exponent: max over wave families of lambda * L (MODEL-NOTES)
+    lambda_L: float  # conditioning exponent: max over wave families of lambda * L (docs/model.md, Conditioning)
     evaluations: int = 0  # base-to-tip integrations
     substeps: int = 1  # 1 unless a retry split the step
     jacobians: int = 0  # finite-difference Jacobians computed
     message: str = ""
+    lambda_family: str = ""  # the wave family of lambda_L: shear, extension, rotary, torsion or bending
+    method: str = "single"  # the shooting method that solved the step: "single" or "multiple"
 
 
 @dataclass

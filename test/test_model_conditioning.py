@@ -1,0 +1,150 @@
+"""Conditioning of each step's boundary value problem, per wave family, and the method it selects.
+
+docs/model.md, "Conditioning": lambda*L of the shear, extension, rotary, torsion and (dispersive) bending
+families; single shooting up to rod.CONDITIONING_LIMIT, multiple shooting beyond rod.MULTIPLE_SHOOTING_FROM
+when single shooting fails, and after any integration that overflows, whatever the estimate. Also the
+stretch guard (a solution with v3 <= 0 is an error, never "converged").
+"""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from softarm_ros.config import load_parameters, validate
+from softarm_ros.errors import ConditioningError, ValidityError
+from softarm_ros.model import CosseratArm, RodParameters, Wrench
+from softarm_ros.paths import config_path
+
+
+def make(over: dict) -> CosseratArm:
+    return CosseratArm.from_config(validate(over))
+
+
+def cantilever(over: dict) -> tuple[CosseratArm, Wrench]:
+    raw = load_parameters(config_path("bench/cantilever.yaml"))
+    params = validate({**{k: v for k, v in raw.items() if not k.startswith("bench.")}, **over})
+    weight = float(raw["bench.tip_weight"]) * np.asarray(params["arm.gravity"], dtype=float)
+    return CosseratArm.from_config(params), Wrench(force=tuple(weight))
+
+
+def c0_of(dt: float, alpha: float) -> float:
+    return (1.5 + alpha) / (dt * (1 + alpha))  # eq. 28
+
+
+def test_the_soft_arm_at_low_viscosity_is_shear_dominated_and_solved_by_multiple_shooting():
+    # eta = 150, dt = 0.5 ms: shear lambda L = c0 sqrt(rho / (G + c0 eta)) L = 23.5 > CONDITIONING_LIMIT
+    arm = make({"arm.viscosity": 150.0, "solver.dt": 5e-4, "arm.gravity": [0.0, 0.0, 0.0]})
+    c0 = c0_of(5e-4, -0.2)
+    expected = c0 * np.sqrt(1100.0 / (350e3 / 2.96 + c0 * 150.0)) * 0.17
+    arm.reset([0.0] * 3)
+    diags = [arm.step([20e3] * 3).diagnostics for _ in range(12)]
+    d = diags[-1]  # after the start-up
+    assert d.lambda_L == pytest.approx(expected, rel=1e-9) and 23 < d.lambda_L < 24
+    assert d.lambda_family == "shear" and d.method == "multiple" and "multiple shooting" in d.message
+    assert all(x.converged and x.residual <= arm.solver.tolerance for x in diags)
+    assert np.all(np.isfinite(arm.state.r)) and arm.state.tip_position[2] > 0.17
+
+
+@pytest.mark.parametrize("dt, lam_L", [(1e-3, 12.7), (5e-4, 18.0)])
+def test_the_undamped_steel_cantilever_is_bending_dominated(dt, lam_L):
+    """The bending family, lambda_b = (c0^2 rho A / EI)^(1/4) at eta = 0 (docs/model.md "Conditioning":
+    12.7 at 1 ms, 18 at 0.5 ms): reported, the start-up taken by multiple shooting (its sub-steps have
+    lambda L > 20), the plain steps by single shooting where it converges, and a short run completes."""
+    arm, weight = cantilever({"solver.dt": dt})
+    c0 = c0_of(dt, -0.2)
+    rhoA, EI, L = 8000.0 * np.pi * 1e-6, 200e9 * np.pi * 1e-12 / 4, 0.5
+    arm.reset([0.0] * 3, weight)
+    diags = [arm.step([0.0] * 3).diagnostics for _ in range(30)]
+    d = diags[-1]
+    assert d.lambda_family == "bending" and d.lambda_L == pytest.approx((c0 * c0 * rhoA / EI) ** 0.25 * L, rel=1e-9)
+    assert d.lambda_L == pytest.approx(lam_L, abs=0.1)
+    assert diags[0].substeps > 1 and diags[0].method == "multiple" and "start-up" in diags[0].message
+    assert {x.method for x in diags[4:]} <= {"single", "multiple"} and all(x.converged for x in diags)
+    if dt == 1e-3:  # single shooting converges on most plain steps at 1 ms (at 0.5 ms, lambda L = 18, rarely)
+        assert any(x.method == "single" for x in diags[4:])
+    tip = arm.state.tip_position
+    assert np.all(np.isfinite(tip)) and -0.07 < tip[0] < 0.0  # released from -63 mm: swinging back
+
+
+@functools.cache
+def _tips(dt: float, shooting: str, n: int) -> tuple[np.ndarray, tuple[str, ...]]:
+    arm, weight = cantilever({"solver.dt": dt, "solver.shooting": shooting})
+    arm.reset([0.0] * 3, weight)
+    out = [arm.step([0.0] * 3) for _ in range(n)]
+    return np.array([r.state.tip_position for r in out]), tuple(r.diagnostics.method for r in out)
+
+
+def test_cantilever_at_1ms_agrees_with_forced_multiple_shooting():
+    """Where single shooting converges it solves the same discrete equations as multiple shooting: the tip
+    paths agree within 1e-9 m (both within the solver tolerance of 1e-10 N on n(0), m(0))."""
+    auto, methods = _tips(1e-3, "auto", 60)
+    forced, forced_methods = _tips(1e-3, "multiple", 60)
+    assert "single" in methods and set(forced_methods) == {"multiple"}
+    assert np.abs(auto - forced).max() < 1e-9, np.abs(auto - forced).max()
+
+
+def test_an_integration_that_overflows_is_retried_with_multiple_shooting(monkeypatch):
+    """Force an overflow: the conditioning estimate of the old engine (no bending family: lambda L = 0.3 on
+    the cantilever at dt = 1 ms) picks single shooting, whose integration overflows within the first steps
+    (the old engine stopped there with 'shooting residual inf'); the overflow itself brings in multiple
+    shooting, whatever the estimate, and the run goes on."""
+    real = RodParameters.conditioning
+    monkeypatch.setattr(RodParameters, "conditioning",
+                        lambda self, c0: {k: v for k, v in real(self, c0).items() if k != "bending"})
+    arm, weight = cantilever({"solver.dt": 1e-3})
+    arm.reset([0.0] * 3, weight)
+    diags = [arm.step([0.0] * 3).diagnostics for _ in range(15)]
+    assert diags[-1].lambda_L < 1.0  # the (wrong) estimate
+    retried = [d for d in diags if "after an integration overflowed" in d.message]
+    assert retried and all(d.method == "multiple" for d in retried), [d.message for d in diags]
+    assert all(d.converged for d in diags) and np.all(np.isfinite(arm.state.r))
+
+
+def test_conditioning_error_names_family_and_remedies_for_a_stiff_undamped_rod():
+    """Where even multiple shooting cannot be used (lambda*ds > MAX_LAMBDA_DS at N = 5), the error names the
+    bending family and says that a smaller dt makes it worse, never 'reduce solver.dt'."""
+    arm, weight = cantilever({"solver.dt": 2.5e-4, "solver.n_nodes": 5, "solver.max_iterations": 5,
+                              "solver.startup_steps": 0})
+    arm.reset([0.0] * 3, weight)
+    with pytest.raises(ConditioningError) as err:
+        for _ in range(20):
+            arm.step([0.0] * 3)
+    msg = str(err.value)
+    assert "bending family" in msg and "makes it worse" in msg and "reduce solver.dt" not in msg
+    assert "n_nodes" in msg and "arm.viscosity" in msg and "\n" not in msg
+    assert np.all(np.isfinite(arm.state.r))
+
+
+def test_negative_stretch_is_an_error_in_statics():
+    """docs/model.md "number 1": the stretch v3 = 1 + F/(EA); a compressive tip load beyond EA = 210 N
+    makes it negative (the rod would pass through itself). -100 kN 'converged' to z = -80 m before."""
+    arm = make({})
+    with pytest.raises(ValidityError, match=r"stretch v3 = -4\d\d(\.\d+)? <= 0 at s = \d"):
+        arm.statics([0.0] * 3, Wrench(force=(0.0, 0.0, -100e3)))
+    ok = arm.statics([0.0] * 3, Wrench(force=(0.0, 0.0, -100.0)))  # within EA: fine
+    assert ok.diagnostics.converged and ok.state.v[:, 2].min() > 0
+
+
+def test_negative_stretch_is_a_failed_step_in_dynamics():
+    arm = make({"solver.startup_steps": 0})
+    arm.reset([0.0] * 3)
+    before = arm.state.r.copy()
+    with pytest.raises(ValidityError, match="stretch v3"):
+        for _ in range(20):
+            arm.step([0.0] * 3, Wrench(force=(0.0, 0.0, -2000.0)))
+    assert np.all(np.isfinite(arm.state.r)) and np.all(arm.state.v[:, 2] > 0) or np.allclose(arm.state.r, before)
+
+
+def test_statics_cli_refuses_negative_stretch_in_one_line():
+    softarm = str(Path(sys.executable).with_name("softarm"))
+    args = ["statics", "--pressure", "0", "0", "0", "--tip-force", "0", "0", "-100000.0"]
+    p = subprocess.run([softarm, *args], capture_output=True, text=True, timeout=120)
+    lines = [x for x in p.stderr.splitlines() if x.strip()]
+    assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert "stretch v3" in lines[0] and "s = " in lines[0] and "converged" not in p.stdout
