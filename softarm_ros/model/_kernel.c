@@ -538,6 +538,257 @@ int sa_step(const rod_t *P, step_t *W)
     return 0;
 }
 
+/*
+ * Multiple shooting (docs/model.md "Conditioning"; multishoot.py has the design): the rod split at nodes
+ * b_0 = 0 < ... < b_M = N, unknowns g = (n(0), m(0)) and 18 per inner boundary (r, a rotation increment,
+ * n, m, q, w), equations continuity at every inner boundary (r, R, n, m, q, w) and the tip conditions.
+ * The Jacobian is built by finite differences segment by segment and reused across calls while Newton
+ * converges fast (chord iterations); buffers are Python's (kernel.MultiWork), allocated once per M.
+ */
+typedef struct {
+    int M;             /* segments */
+    int n;             /* unknowns: 6 + 18 (M - 1) */
+    int *b;            /* M + 1 boundaries (node indices) */
+    double *starts;    /* M x NY: segment starts (the first is the base state from g) */
+    double *ends;      /* M x NY */
+    double *F;         /* n */
+    double *J;         /* n x n, row-major, reused while jac_ok */
+    double *tmp;       /* n x n + 3 n + 2 M NY doubles of work */
+    double tol;
+    int maxit;
+    int jac_ok;
+    solve_info_t info;
+} multi_t;
+
+static void ms_base(const double *g, double *y)
+{
+    memset(y, 0, NY * sizeof(double));
+    y[Y_R] = y[Y_R + 4] = y[Y_R + 8] = 1.0; /* r = q = w = 0, R = I at the base (eq. 16) */
+    memcpy(y + Y_N, g, 6 * sizeof(double));
+}
+
+/* y moved by the 18 increments d: r + dr, R exp(dphi^), (n, m, q, w) + d */
+static void ms_perturb(const double *y, const double *d, double *out)
+{
+    memcpy(out, y, NY * sizeof(double));
+    for (int i = 0; i < 3; i++) out[i] += d[i];
+    rot_step(y + Y_R, d + 3, out + Y_R);
+    for (int i = 0; i < 12; i++) out[Y_N + i] += d[6 + i];
+}
+
+/* continuity residual (18) of a segment start against the previous segment's end */
+static void ms_mismatch(const double *start, const double *end, double *out)
+{
+    const double *Re = end + Y_R, *Rs = start + Y_R;
+    double A[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            A[3 * i + j] = Re[i] * Rs[j] + Re[3 + i] * Rs[3 + j] + Re[6 + i] * Rs[6 + j]; /* Re^T Rs */
+    for (int i = 0; i < 3; i++) out[i] = start[i] - end[i];
+    out[3] = 0.5 * (A[7] - A[5]);
+    out[4] = 0.5 * (A[2] - A[6]);
+    out[5] = 0.5 * (A[3] - A[1]);
+    for (int i = 0; i < 12; i++) out[6 + i] = start[Y_N + i] - end[Y_N + i];
+}
+
+/* Integrate segment j from y0; end state to yend, tip residual to res (last segment). 0 or 1 (non-finite). */
+static int ms_segment(const rod_t *P, const double *hist, const multi_t *W, int j, const double *y0, double *yend,
+                      double *res, int *evals)
+{
+    (*evals)++;
+    memcpy(yend, y0, NY * sizeof(double));
+    return advance(P, hist, yend, W->b[j], W->b[j + 1], NULL, NULL, res);
+}
+
+/* The residual F of the starts; ends filled. 0, or 1 on a non-finite integration. */
+static int ms_residual(const rod_t *P, const double *hist, const multi_t *W, const double *starts, double *ends,
+                       double *F, int *evals)
+{
+    const int M = W->M;
+    double res[6];
+    for (int j = 0; j < M; j++) {
+        if (ms_segment(P, hist, W, j, starts + (size_t)j * NY, ends + (size_t)j * NY, res, evals)) return 1;
+        if (j < M - 1) ms_mismatch(starts + (size_t)(j + 1) * NY, ends + (size_t)j * NY, F + 18 * j);
+        else memcpy(F + 18 * j, res, sizeof res);
+    }
+    return 0;
+}
+
+static int ms_jacobian(const rod_t *P, const double *hist, multi_t *W, int *evals)
+{
+    const int M = W->M, n = W->n;
+    const double L = P->L;
+    double yp[NY], end[NY], res[6], mis[18], d[18];
+    memset(W->J, 0, (size_t)n * n * sizeof(double));
+    for (int j = 0; j < M; j++) {
+        const int width = j == 0 ? 6 : 18, col0 = j == 0 ? 0 : 6 + 18 * (j - 1);
+        const int row = 18 * j, nrow = j < M - 1 ? 18 : 6;
+        const double *st = W->starts + (size_t)j * NY;
+        for (int c = 0; c < width; c++) {
+            double h;
+            if (j == 0) {
+                double gg[6];
+                memcpy(gg, st + Y_N, sizeof gg);
+                h = 1e-7 * (fabs(gg[c]) + 1e-2 * (c < 3 ? 1.0 : L));
+                gg[c] += h;
+                ms_base(gg, yp);
+            } else {
+                /* scales: r ~ L, rotation 1, n 1, m L, q and w 1 */
+                const double scale = (c < 3 || (c >= 9 && c < 12)) ? L : 1.0;
+                const double val = c < 3 ? fabs(st[c]) : c >= 6 ? fabs(st[Y_N + c - 6]) : 0.0;
+                h = 1e-7 * (val + 1e-2 * scale);
+                memset(d, 0, sizeof d);
+                d[c] = h;
+                ms_perturb(st, d, yp);
+                ms_mismatch(yp, W->ends + (size_t)(j - 1) * NY, mis); /* its own continuity equation */
+                for (int i = 0; i < 18; i++) W->J[(size_t)(18 * (j - 1) + i) * n + col0 + c] = (mis[i] - W->F[18 * (j - 1) + i]) / h;
+            }
+            if (ms_segment(P, hist, W, j, yp, end, res, evals)) return 1;
+            if (j < M - 1) ms_mismatch(W->starts + (size_t)(j + 1) * NY, end, mis);
+            else memcpy(mis, res, sizeof res);
+            for (int i = 0; i < nrow; i++) W->J[(size_t)(row + i) * n + col0 + c] = (mis[i] - W->F[row + i]) / h;
+        }
+    }
+    return 0;
+}
+
+/* Dense solve A x = b (n x n, row-major) by Gaussian elimination with partial pivoting in the work A (copied). */
+static int solve_dense(int n, const double *Ain, const double *b, double *A, double *x)
+{
+    memcpy(A, Ain, (size_t)n * n * sizeof(double));
+    memcpy(x, b, (size_t)n * sizeof(double));
+    for (int col = 0; col < n; col++) {
+        int piv = col;
+        double best = fabs(A[(size_t)col * n + col]);
+        for (int r = col + 1; r < n; r++)
+            if (fabs(A[(size_t)r * n + col]) > best) { best = fabs(A[(size_t)r * n + col]); piv = r; }
+        if (!(best > 0.0) || !isfinite(best)) return 1;
+        if (piv != col) {
+            for (int j = 0; j < n; j++) {
+                double t = A[(size_t)col * n + j]; A[(size_t)col * n + j] = A[(size_t)piv * n + j]; A[(size_t)piv * n + j] = t;
+            }
+            double t = x[col]; x[col] = x[piv]; x[piv] = t;
+        }
+        const double inv = 1.0 / A[(size_t)col * n + col];
+        for (int r = col + 1; r < n; r++) {
+            const double f = A[(size_t)r * n + col] * inv;
+            if (f == 0.0) continue;
+            for (int j = col; j < n; j++) A[(size_t)r * n + j] -= f * A[(size_t)col * n + j];
+            x[r] -= f * x[col];
+        }
+    }
+    for (int r = n - 1; r >= 0; r--) {
+        double s = x[r];
+        for (int j = r + 1; j < n; j++) s -= A[(size_t)r * n + j] * x[j];
+        x[r] = s / A[(size_t)r * n + r];
+        if (!isfinite(x[r])) return 1;
+    }
+    return 0;
+}
+
+static int ms_converged(const multi_t *W, const double *F)
+{
+    const int M = W->M;
+    for (int i = 0; i < 18 * (M - 1); i++)
+        if (!(fabs(F[i]) <= W->tol)) return 0;
+    double s = 0.0;
+    for (int i = 0; i < 6; i++) s += F[18 * (M - 1) + i] * F[18 * (M - 1) + i];
+    return sqrt(s) <= W->tol;
+}
+
+static double normn(int n, const double *x)
+{
+    double s = 0.0;
+    for (int i = 0; i < n; i++) s += x[i] * x[i];
+    return sqrt(s);
+}
+
+/*
+ * Solve one step by multiple shooting from g (n(0), m(0)) and the node states guess ((N+1) x NY) at the
+ * inner boundaries. On return g holds n(0), m(0) and Y, S the state (as sa_solve fills them). Returns
+ * as sa_solve: 0 converged (every continuity residual and the tip residual within tol), 1 iteration
+ * limit, 2 stalled, 3 non-finite integration, 4 converged with a stretch v3 <= 0.
+ */
+int sa_multiple(const rod_t *P, const double *hist, double *g, const double *guess, multi_t *W, double *Y, double *S)
+{
+    const int M = W->M, n = W->n;
+    double *A = W->tmp, *dx = A + (size_t)n * n, *Fn = dx + n, *negF = Fn + n;
+    double *trial = negF + n, *ends_n = trial + (size_t)M * NY;
+    int evals = 0, jacs = 0, it = 0, status = 1, fresh = 0;
+    solve_info_t *info = &W->info;
+    info->overflows = 0;
+    info->min_stretch = NAN;
+    info->stretch_row = 0;
+    ms_base(g, W->starts);
+    for (int j = 1; j < M; j++) memcpy(W->starts + (size_t)j * NY, guess + (size_t)W->b[j] * NY, NY * sizeof(double));
+    if (ms_residual(P, hist, W, W->starts, W->ends, W->F, &evals)) {
+        info->iterations = 0; info->residual = INFINITY; info->evaluations = evals; info->jacobians = 0;
+        info->overflows = 1;
+        return 3;
+    }
+    double f = normn(n, W->F);
+    while (!ms_converged(W, W->F)) {
+        if (it >= W->maxit) { status = 1; goto done; }
+        if (!W->jac_ok) {
+            if (ms_jacobian(P, hist, W, &evals)) { info->overflows++; status = 3; goto done; }
+            jacs++;
+            W->jac_ok = 1;
+            fresh = 1;
+        }
+        for (int i = 0; i < n; i++) negF[i] = -W->F[i];
+        if (solve_dense(n, W->J, negF, A, dx)) {
+            if (fresh) { status = 3; goto done; }
+            W->jac_ok = 0;
+            continue;
+        }
+        double lam = 1.0, fn = INFINITY;
+        int accepted = 0;
+        for (int ls = 0; ls < 12; ls++) { /* Armijo backtracking on |F| */
+            double gg[6];
+            for (int i = 0; i < 6; i++) gg[i] = W->starts[Y_N + i] + lam * dx[i];
+            ms_base(gg, trial);
+            for (int j = 1; j < M; j++) {
+                double d[18];
+                for (int i = 0; i < 18; i++) d[i] = lam * dx[6 + 18 * (j - 1) + i];
+                ms_perturb(W->starts + (size_t)j * NY, d, trial + (size_t)j * NY);
+            }
+            int bad = ms_residual(P, hist, W, trial, ends_n, Fn, &evals);
+            info->overflows += bad;
+            fn = bad ? INFINITY : normn(n, Fn);
+            if (fn <= (1.0 - 1e-4 * lam) * f) { accepted = 1; break; }
+            lam *= 0.5;
+        }
+        it++;
+        if (!accepted) {
+            if (fresh) { status = 2; goto done; }
+            W->jac_ok = 0; /* stale Jacobian: refresh and retry */
+            continue;
+        }
+        int slow = fn > 0.3 * f;
+        memcpy(W->starts, trial, (size_t)M * NY * sizeof(double));
+        memcpy(W->ends, ends_n, (size_t)M * NY * sizeof(double));
+        memcpy(W->F, Fn, (size_t)n * sizeof(double));
+        f = fn;
+        fresh = 0;
+        if (slow) W->jac_ok = 0;
+    }
+    status = 0;
+done:
+    for (int j = 0; j < M; j++) { /* the state of the last accepted iterate, as single shooting reports it */
+        double yend[NY], res[6];
+        memcpy(yend, W->starts + (size_t)j * NY, sizeof yend);
+        advance(P, hist, yend, W->b[j], W->b[j + 1], Y, S, res);
+    }
+    memcpy(g, W->starts + Y_N, 6 * sizeof(double));
+    info->iterations = it;
+    info->residual = normn(6, W->F + 18 * (M - 1));
+    info->evaluations = evals;
+    info->jacobians = jacs;
+    info->min_stretch = sa_min_stretch(P->N, S, &info->stretch_row);
+    if (status == 0 && !(info->min_stretch > 0.0)) status = 4;
+    return status;
+}
+
 /* Layout of every structure shared with Python: (name, value) pairs, sizes and field offsets in bytes,
    so that kernel.py can check its mirrors at load. Returns the number of entries; fills at most cap. */
 #define LAYOUT(T, F) {#T "." #F, (long)offsetof(T, F)}
@@ -559,6 +810,9 @@ static const struct { const char *name; long value; } layout[] = {
     LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, g), LAYOUT(step_t, g_prev), LAYOUT(step_t, J),
     LAYOUT(step_t, Y), LAYOUT(step_t, S), LAYOUT(step_t, coef), LAYOUT(step_t, tol), LAYOUT(step_t, maxit),
     LAYOUT(step_t, jac_ok), LAYOUT(step_t, status), LAYOUT(step_t, info),
+    {"multi_t", (long)sizeof(multi_t)}, LAYOUT(multi_t, M), LAYOUT(multi_t, n), LAYOUT(multi_t, b),
+    LAYOUT(multi_t, starts), LAYOUT(multi_t, ends), LAYOUT(multi_t, F), LAYOUT(multi_t, J), LAYOUT(multi_t, tmp),
+    LAYOUT(multi_t, tol), LAYOUT(multi_t, maxit), LAYOUT(multi_t, jac_ok), LAYOUT(multi_t, info),
 };
 
 int sa_layout(const char **names, long *values, int cap)

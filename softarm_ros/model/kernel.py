@@ -15,8 +15,8 @@ import importlib.util
 import numpy as np
 
 __all__ = ["NH", "NODE_DTYPE", "NODE_FIELDS", "NS", "NY", "STAGE_DTYPE", "STAGE_FIELDS", "BdfStruct", "RodStruct",
-           "SolveInfo", "Solver", "StepStruct", "StepWork", "accept", "history", "integrate", "integrate_range",
-           "min_stretch", "solve"]
+           "MultiStruct", "SolveInfo", "Solver", "StepStruct", "StepWork", "accept", "history", "integrate",
+           "integrate_range", "min_stretch", "multiple", "solve"]
 
 NY, NS, NH = 24, 12, 12  # doubles: state per node; stage values (v, u, q, w) and history per evaluation
 
@@ -102,10 +102,21 @@ class StepStruct(ctypes.Structure):
     ]
 
 
+class MultiStruct(ctypes.Structure):
+    """Mirror of ``multi_t``: the compiled multiple shooting's buffers (owned by multishoot.py) and results."""
+
+    _fields_ = [
+        ("M", ctypes.c_int), ("n", ctypes.c_int), ("b", ctypes.POINTER(ctypes.c_int)),
+        ("starts", _DP), ("ends", _DP), ("F", _DP), ("J", _DP), ("tmp", _DP),
+        ("tol", _D), ("maxit", ctypes.c_int), ("jac_ok", ctypes.c_int),
+        ("info", SolveInfo),
+    ]
+
+
 def _expected_layout() -> dict[str, int]:
     out = {"NY": NY, "NS": NS, "NH": NH}
     for cname, struct in (("rod_t", RodStruct), ("solve_info_t", SolveInfo), ("bdf_t", BdfStruct),
-                          ("step_t", StepStruct)):
+                          ("step_t", StepStruct), ("multi_t", MultiStruct)):
         out[cname] = ctypes.sizeof(struct)
         for name, *_ in struct._fields_:
             out[f"{cname}.{name}"] = getattr(struct, name).offset
@@ -158,6 +169,8 @@ def _load() -> ctypes.CDLL:
     lib.sa_min_stretch.restype = _D
     lib.sa_step.argtypes = [rp, ctypes.POINTER(StepStruct)]
     lib.sa_step.restype = ctypes.c_int
+    lib.sa_multiple.argtypes = [rp, dp, dp, dp, ctypes.POINTER(MultiStruct), dp, dp]
+    lib.sa_multiple.restype = ctypes.c_int
     return lib
 
 
@@ -271,6 +284,13 @@ class StepWork:
     def step(self, rod_ref: ctypes._CArgObject) -> int:  # type: ignore[name-defined]
         """One compiled step (``sa_step``) on this work; the status (0: taken, history shifted)."""
         return _LIB.sa_step(rod_ref, self._ref)
+
+
+def multiple(rod: RodStruct, hist: np.ndarray, g: np.ndarray, guess: np.ndarray, work: MultiStruct,
+             Y: np.ndarray, S: np.ndarray) -> int:
+    """One multiple-shooting solve (``sa_multiple``) on the buffers of ``work``; g in place; the status."""
+    return _LIB.sa_multiple(ctypes.byref(rod), _ptr(hist), _ptr(g), _ptr(np.ascontiguousarray(guess, dtype=float)),
+                            ctypes.byref(work), _ptr(Y), _ptr(S))
 
 
 def solve(rod: RodStruct, hist: np.ndarray, g: np.ndarray, tol: float, maxit: int, Y: np.ndarray,
