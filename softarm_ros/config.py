@@ -92,7 +92,8 @@ SPECS: dict[str, Spec] = {
     "solver.tolerance": Spec("float", 0.0, 1.0, lo_open=True, unit="N, N m", doc="shooting residual norm"),
     "solver.max_iterations": Spec("int", 1, 10000, unit="", doc="Newton iterations per solve"),
     "solver.shooting": Spec("str", choices=("auto", "multiple"), unit="",
-                            doc="auto: single shooting, multiple shooting where it fails and lambda*L > 8 or "
+                            doc="auto: single shooting, multiple shooting where it fails and lambda*L > 8 "
+                                "(every wave family, docs/engine.md), after an integration overflows, or "
                                 "always beyond lambda*L = 20; multiple: always multiple shooting"),
     "solver.startup_steps": Spec("int", 0, 1000, unit="", doc="steps after the initial condition taken in "
                                  "sub-steps, the first an implicit-Euler one (the restart of a multistep scheme "

@@ -12,23 +12,13 @@ import functools
 
 import numpy as np
 
+# number 5's arm (docs/model.md, "number 5"): a large swing, no gravity; eq. 28 applied to a recorded history
+from test_model_dynamics import SWING, _bdf_alpha_rate
+
 from softarm_ros.config import validate
 from softarm_ros.model import CosseratArm
 
-# MODEL-NOTES number 5's arm (docs/model.md, "number 5"): a large swing, no gravity
-SWING = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
-         "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0}
 RESET_P, STEP_P = [0.0, 100e3, 100e3], [0.0, 0.0, 100e3]  # the 3-D release: bent in x, then also in y
-
-
-def _bdf_alpha_rate(x: np.ndarray, dt: float, alpha: float) -> np.ndarray:
-    """Eq. 28 applied to a recorded history x(t_0..t_n) from rest (x(-1) = x(0), x_t(0) = 0)."""
-    c0, c1 = (1.5 + alpha) / (dt * (1 + alpha)), -2.0 / dt
-    c2, d1 = (0.5 + alpha) / (dt * (1 + alpha)), alpha / (1 + alpha)
-    D = np.zeros_like(x)
-    for i in range(1, len(x)):
-        D[i] = c0 * x[i] + c1 * x[i - 1] + c2 * x[max(i - 2, 0)] + d1 * D[i - 1]
-    return D
 
 
 def _trapz(f: np.ndarray, s: np.ndarray) -> np.ndarray:

@@ -259,11 +259,9 @@ class CosseratArm:
         for rows, fields in ((Y, NODE_FIELDS), (Z, STAGE_FIELDS)):  # at rest: q = w = 0
             rows[:, fields["q"]] = 0.0
             rows[:, fields["w"]] = 0.0
-        N1 = self.solver.n_nodes + 1
-        self._offset[:] = self._offset_of(Z)
-        self._y1[:] = Z[:N1]
-        self._y2[:] = Z[:N1]
-        self._yd1[:] = 0.0
+        # the rest history: y(i-1) = y(i-2) = y, y_t = 0 (c0 = 0 and no history), and the predicted offsets
+        kernel.accept(0.0, Z, self._zero_hist, self._y1, self._y2, self._yd1, self._offset)
+        self._y2[:] = self._y1
         self._g[:] = g
         self._g_prev[:] = g
         self._newton.invalidate()
@@ -296,11 +294,6 @@ class CosseratArm:
         w = disturbance
         wkey = None if w is None else (tuple(map(float, w.force)), tuple(map(float, w.moment)), w.frame)
         return tuple(map(float, pressure)), wkey
-
-    def _offset_of(self, S: np.ndarray) -> np.ndarray:
-        """Values at Heun's predicted points minus those at their nodes (rows N+1.. vs 1..N)."""
-        N = self.solver.n_nodes
-        return S[N + 1 :] - S[1 : N + 1]
 
     def _history(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray) -> np.ndarray:
         """The y_h of eq. 28 (y_t = c0 y + y_h) for all 2N + 1 evaluation points (``kernel.history``).

@@ -126,7 +126,7 @@ class RodState:
         return self.Y[-1, _M]
 
 
-@dataclass
+@dataclass(slots=True)
 class Diagnostics:
     """How a solve went."""
 
@@ -143,7 +143,7 @@ class Diagnostics:
     method: str = "single"  # the shooting method that solved the step: "single" or "multiple"
 
 
-@dataclass
+@dataclass(slots=True)
 class StepResult:
     """One solve: the state, the inputs it was solved for, and diagnostics."""
 
