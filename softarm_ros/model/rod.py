@@ -93,6 +93,7 @@ class CosseratArm:
         self._s = np.linspace(0.0, params.length, N + 1)
         self._zero_hist = np.zeros((2 * N + 1, NH))  # one history row per ODE evaluation point
         self._bdf = BDFAlpha.of(self.solver.dt, self.solver.alpha)
+        self._bdf_dt, self._n1 = float(self.solver.dt), N + 1
         # The compiled step's buffers: eq. 28 history of the node values y = (v, u, q, w): y(i-1), y(i-2),
         # y_t(i-1); the offset of Heun's predicted points from their nodes at the last solve (see _history);
         # n(0), m(0) of the last two converged steps; the Jacobian shared with the Python paths.
@@ -173,8 +174,8 @@ class CosseratArm:
 
     def _result(self, Y: np.ndarray, S: np.ndarray, t: float, diag: Diagnostics,
                 pressure: Sequence[float]) -> StepResult:
-        state = RodState(t, self._s, Y.copy(), S[: self.solver.n_nodes + 1].copy())  # S: the nodes' rows
-        return StepResult(state=state, diagnostics=diag, pressure=np.array(pressure, dtype=float))
+        state = RodState(t, self._s, Y.copy(), S[: self._n1].copy())  # S: the nodes' rows
+        return StepResult(state, diag, np.array(pressure, dtype=float))
 
     def _static_guess(self, wrench: Wrench | None) -> np.ndarray:
         """n(0), m(0) of the straight rod carrying the loads (a starting point for Newton)."""
@@ -337,7 +338,7 @@ class CosseratArm:
         if self._written != key:  # rod_t holds the inputs of the last step until another path writes it
             self._set_inputs(pressure, disturbance, coef.c0)
             self._written = key
-        out = _Outcome()
+        out = _Outcome()  # what the attempts measured (the rare paths)
         if self._single:
             # The common step, compiled: history, warm start 2 g - g_prev, Newton with the reused Jacobian,
             # history shift (kernel.StepWork); the rest of this method is the rare paths.
@@ -345,7 +346,7 @@ class CosseratArm:
             status = work.step(self._rod_ref)
             if status == 0:
                 info = work.info
-                self.t += self.solver.dt
+                self.t += self._bdf_dt
                 diag = Diagnostics(True, info.iterations, info.residual, time.perf_counter() - t0, self._lamL,
                                    info.evaluations, 1, info.jacobians, "", self._family, "single")
                 res = self._result(work.Y, work.S, self.t, diag, pressure)
