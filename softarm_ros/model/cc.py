@@ -131,7 +131,7 @@ class ConstantCurvatureArm:
         m_b = sum(F[i] * np.cross(pi, e3) for i, pi in enumerate(p.chamber_positions))
         lam = arc.s / p.length
         u_b = arc.kappa * lam * np.array([-np.sin(arc.phi), np.cos(arc.phi), 0.0])  # per reference length
-        state = RodState(
+        state = RodState.from_fields(
             t=0.0, s=s_ref, r=r, R=R,
             n=np.einsum("kij,j->ki", R, n_b), m=np.einsum("kij,j->ki", R, m_b),
             q=np.zeros((N + 1, 3)), w=np.zeros((N + 1, 3)),

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .kernel import NODE_DTYPE, NODE_FIELDS, STAGE_FIELDS
+from .kernel import NODE_DTYPE, NODE_FIELDS, NS, NY, STAGE_FIELDS
 from .rotations import quaternion_xyzw
 
 _R_POS, _R_ROT, _N, _M, _Q, _W = (NODE_FIELDS[k] for k in ("r", "R", "n", "m", "q", "w"))
@@ -44,6 +44,18 @@ class RodState:
         self.s = s  # (N+1,) reference arc length, m
         self.Y = Y
         self.S = S
+
+    @classmethod
+    def from_fields(cls, t: float, s: np.ndarray, r: np.ndarray, R: np.ndarray, n: np.ndarray, m: np.ndarray,
+                    q: np.ndarray, w: np.ndarray, v: np.ndarray, u: np.ndarray) -> RodState:
+        """A state from its named per-node arrays (for models other than the kernel's, e.g. model/cc.py)."""
+        rows = len(s)
+        Y = np.zeros((rows, NY))
+        S = np.zeros((rows, NS))
+        Y[:, _R_POS], Y[:, _R_ROT], Y[:, _N], Y[:, _M] = r, np.reshape(R, (rows, 9)), n, m
+        Y[:, _Q], Y[:, _W] = q, w
+        S[:, _V], S[:, _U], S[:, STAGE_FIELDS["q"]], S[:, STAGE_FIELDS["w"]] = v, u, q, w
+        return cls(t, s, Y, S)
 
     @property
     def r(self) -> np.ndarray:
