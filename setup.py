@@ -74,12 +74,20 @@ kernel = Extension(
     extra_compile_args=["-O3", "-std=c99", "-fno-math-errno"],
     libraries=["m"],
 )
+# The controller's kernel: -ffp-contract=off keeps every product and sum rounded as written (its fma()
+# calls are explicit), so its output equals numpy's to the last bit (docs/closed-loop-speed.md).
+controller_kernel = Extension(
+    "softarm_ros.control._smc",
+    sources=["softarm_ros/control/_smc.c"],
+    extra_compile_args=["-O2", "-std=c99", "-fno-math-errno", "-ffp-contract=off"],
+    libraries=["m"],
+)
 
 setup(
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     package_data={PACKAGE: ["py.typed"]},
     data_files=data_files,
-    ext_modules=[kernel],
+    ext_modules=[kernel, controller_kernel],
     entry_points={
         "console_scripts": ["softarm = softarm_ros.cli:main"]
         + [f"softarm-{name.replace('_', '-')} = {mod}:main" for name, mod in ROS_EXECUTABLES.items()],

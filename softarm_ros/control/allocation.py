@@ -8,15 +8,20 @@ Both modes respect a per-chamber box [lo_i, hi_i] (the pressure limits intersect
 slew rate allows this period) and say when they cannot meet the command. The axial force has
 priority (it is the position loop): first the pressures closest to equal that produce F_z inside the
 box, then the largest step s ∈ [0, 1] from there towards the commanded moment that stays inside it
-(s < 1: the moment is not met, and ``moment_fraction`` says how far it got).
+(s < 1: the moment is not met, and ``moment_fraction`` says how far it got). Both are computed by
+the controller kernel (``_smc.c``: ``smc_allocate_equal``, ``smc_allocate_moment``); this class holds
+the map.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from ._native import LIB, Params, ptr, vec
 
 __all__ = ["Allocation", "ChamberMap", "chamber_positions"]
 
@@ -50,55 +55,31 @@ class ChamberMap:
         self.B = np.vstack([self.areas, self.areas * p[:, 1], -self.areas * p[:, 0]])
         self.has_moment = abs(np.linalg.det(self.B)) > 1e-300 and float(np.max(np.abs(p[:, :2]))) > 0.0
         self.B_inv = np.linalg.inv(self.B) if self.has_moment else None
+        self.native = Params()
+        self.fill(self.native)
 
     def wrench(self, pressure: np.ndarray) -> np.ndarray:
         """Return (F_z, M_x, M_y) of the given pressures."""
         return self.B @ np.asarray(pressure, dtype=float)
 
-    def _fill(self, fz: float, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Pressures as equal as the box allows with Σ A_i P_i = fz (P_i = clip(c, lo_i, hi_i))."""
-        a = self.areas
-        c = fz / self._area_sum
-        if lo[0] <= c <= hi[0] and lo[1] <= c <= hi[1] and lo[2] <= c <= hi[2]:
-            return np.full(3, c), True  # the usual case: equal pressures fit
-        f_lo, f_hi = float(a @ lo), float(a @ hi)
-        if fz <= f_lo:
-            return lo.copy(), fz >= f_lo - 1e-9 * max(1.0, abs(fz))
-        if fz >= f_hi:
-            return hi.copy(), fz <= f_hi + 1e-9 * max(1.0, abs(fz))
-        # g(c) = Σ A_i clip(c, lo_i, hi_i) is piecewise linear and nondecreasing: find its segment.
-        knots = np.unique(np.concatenate([lo, hi]))
-        g = np.array([float(a @ np.clip(c, lo, hi)) for c in knots])
-        j = int(np.searchsorted(g, fz, side="left"))
-        j = min(max(j, 1), len(knots) - 1)
-        c0, c1, g0, g1 = knots[j - 1], knots[j], g[j - 1], g[j]
-        c = c1 if g1 == g0 else c0 + (fz - g0) * (c1 - c0) / (g1 - g0)
-        return np.clip(c, lo, hi), True
+    def fill(self, P: Params) -> None:
+        """Write the map into the kernel's parameter structure."""
+        P.areas[:] = list(map(float, self.areas))
+        P.area_sum = self._area_sum
+        P.B[:] = list(map(float, self.B.reshape(9)))
+        P.B_inv[:] = [0.0] * 9 if self.B_inv is None else list(map(float, self.B_inv.reshape(9)))
+        P.has_moment = int(self.B_inv is not None)
 
     def equal(self, fz: float, lo: np.ndarray, hi: np.ndarray) -> Allocation:
         """The paper's equal pressures P_i = F_z / (3 A_i) (eq. 27), clipped into the box."""
-        p, met = self._fill(float(fz), lo, hi)
-        w = self.wrench(p)
-        return Allocation(p, float(w[0]), w[1:].copy(), met, 1.0)
+        lo, hi, p, w = vec(lo), vec(hi), np.empty(3), np.empty(3)
+        met = LIB.smc_allocate_equal(ctypes.byref(self.native), float(fz), ptr(lo), ptr(hi), ptr(p), ptr(w))
+        return Allocation(p, float(w[0]), w[1:].copy(), bool(met), 1.0)
 
     def with_moment(self, fz: float, moment_xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Allocation:
         """Solve (F_z, M_x, M_y) ← P with F_z first and the moment scaled down to fit the box."""
-        p_f, met = self._fill(float(fz), lo, hi)
-        mxy = np.asarray(moment_xy, dtype=float).reshape(2)
-        if self.B_inv is None or not np.any(mxy):
-            w = self.wrench(p_f)
-            return Allocation(p_f, float(w[0]), w[1:].copy(), met, 1.0 if not np.any(mxy) else 0.0)
-        # The force-only pressures may already carry a moment (a slew box around unequal pressures):
-        # move from there towards the commanded moment, with zero net force (Σ A_i p_m,i = 0).
-        m_f = self.wrench(p_f)[1:]
-        p_m = self.B_inv @ np.array([0.0, mxy[0] - m_f[0], mxy[1] - m_f[1]])
-        s = 1.0
-        for i in range(3):
-            if p_m[i] > 0.0:
-                s = min(s, (hi[i] - p_f[i]) / p_m[i])
-            elif p_m[i] < 0.0:
-                s = min(s, (lo[i] - p_f[i]) / p_m[i])
-        s = max(0.0, s)
-        p = np.clip(p_f + s * p_m, lo, hi)  # the clip only removes round-off
-        w = self.wrench(p)
-        return Allocation(p, float(w[0]), w[1:].copy(), met, float(s))
+        mxy, lo, hi, p, w = vec(moment_xy, 2), vec(lo), vec(hi), np.empty(3), np.empty(3)
+        fraction = ctypes.c_double()
+        met = LIB.smc_allocate_moment(ctypes.byref(self.native), float(fz), ptr(mxy), ptr(lo), ptr(hi), ptr(p),
+                                      ptr(w), ctypes.byref(fraction))
+        return Allocation(p, float(w[0]), w[1:].copy(), bool(met), float(fraction.value))

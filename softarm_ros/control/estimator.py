@@ -15,17 +15,19 @@ hardware):
   m_L ≈ R_L (K_θ u + V_θ u̇).
 n_L is returned along the tip axis (R_L e3 N): the lateral components do not enter the axial
 command. Pressures are accepted for interface symmetry but not needed by this estimate.
+The estimate is computed by the controller kernel (``_smc.c``, ``smc_estimate``); this class holds
+its constants.
 """
 
 from __future__ import annotations
 
-import math
+import ctypes
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from .rotations import rotation_vector
+from ._native import LIB, Params, ptr, vec
 
 __all__ = ["TipWrenchEstimator"]
 
@@ -46,6 +48,14 @@ class TipWrenchEstimator:
         self.V_theta = np.array([3.0 * eta * J[0], 3.0 * eta * J[1], eta * J[2]])
         self.rhoA = float(params["arm.density"]) * A
         self.gravity = np.asarray(params["arm.gravity"], dtype=float)
+        self.native = Params()
+        self.fill(self.native)
+
+    def fill(self, P: Params) -> None:
+        """Write the estimate's constants into the kernel's parameter structure."""
+        P.L0, P.EA, P.VA, P.rhoA = self.L0, self.EA, self.VA, self.rhoA
+        P.K_theta[:], P.V_theta[:], P.gravity[:] = (list(map(float, x)) for x in
+                                                    (self.K_theta, self.V_theta, self.gravity))
 
     def estimate(
         self,
@@ -57,22 +67,9 @@ class TipWrenchEstimator:
         pressure: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Return (n_L, m_L) in the base frame."""
-        r = np.asarray(position, dtype=float)
-        R = np.asarray(rotation, dtype=float)
-        axis = R[:, 2]
-        chord = float(np.linalg.norm(r))
-        tilt = math.acos(max(-1.0, min(1.0, float(axis[2]))))
-        half = 0.5 * tilt
-        arc_factor = 1.0 if half < 1e-8 else half / math.sin(half)
-        arc = chord * arc_factor
-        chord_dir = r / chord if chord > 0.0 else np.array([0.0, 0.0, 1.0])
-        arc_rate = float(chord_dir @ np.asarray(velocity, dtype=float)) * arc_factor
-        acc = 0.0 if acceleration is None else float(axis @ np.asarray(acceleration, dtype=float))
-        g_axial = float(self.gravity @ chord_dir)
-        N = (self.EA * (arc - self.L0) + self.VA * arc_rate) / self.L0 \
-            - 0.5 * self.rhoA * self.L0 * g_axial + self.rhoA * self.L0 * acc / 3.0
-        n_L = N * axis
-        u = rotation_vector(R) / self.L0  # body frame
-        u_rate = (R.T @ np.asarray(angular_velocity, dtype=float)) / self.L0
-        m_L = R @ (self.K_theta * u + self.V_theta * u_rate)
+        r, R, v, w = vec(position), vec(rotation, 9), vec(velocity), vec(angular_velocity)
+        acc = np.zeros(3) if acceleration is None else vec(acceleration)
+        n_L, m_L = np.empty(3), np.empty(3)
+        LIB.smc_estimate(ctypes.byref(self.native), ptr(r), ptr(R), ptr(v), ptr(w), ptr(acc),
+                         int(acceleration is not None), ptr(n_L), ptr(m_L))
         return n_L, m_L

@@ -1,4 +1,8 @@
-"""Small rotation helpers the controller needs (kept here so control/ does not depend on model/)."""
+"""Small rotation helpers the controller needs (kept here so control/ does not depend on model/).
+
+The log map and the quaternion-to-matrix conversion are the controller kernel's (``_smc.c``), so the
+controller and these helpers compute them once, the same way.
+"""
 
 from __future__ import annotations
 
@@ -6,22 +10,17 @@ import math
 
 import numpy as np
 
+from ._native import LIB, ptr, vec
+
 __all__ = ["quaternion_to_matrix", "rotation_vector", "tilt_angle"]
 
 
 def rotation_vector(R: np.ndarray) -> np.ndarray:
     """Return the rotation vector (axis × angle, rad) of a rotation matrix (log map)."""
-    R = np.asarray(R, dtype=float)
-    cos_a = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
-    angle = math.acos(cos_a)
-    skew = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if angle < 1e-6:
-        return 0.5 * skew
-    if angle > math.pi - 1e-6:  # near pi: take the axis from the symmetric part
-        k = int(np.argmax(np.diag(R)))
-        axis = (R[:, k] + np.eye(3)[k]) / math.sqrt(max(2.0 * (1.0 + R[k, k]), 1e-300))
-        return angle * axis / np.linalg.norm(axis)
-    return angle / (2.0 * math.sin(angle)) * skew
+    R = vec(R, 9)
+    out = np.empty(3)
+    LIB.smc_rotation_vector(ptr(R), ptr(out))
+    return out
 
 
 def tilt_angle(R: np.ndarray) -> float:
@@ -30,12 +29,8 @@ def tilt_angle(R: np.ndarray) -> float:
 
 
 def quaternion_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
-    """Return the rotation matrix of a unit quaternion [x, y, z, w]."""
-    x, y, z, w = (float(v) for v in q_xyzw)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    """Return the rotation matrix of a unit quaternion [x, y, z, w] (normalised first)."""
+    q = vec(q_xyzw, 4)
+    out = np.empty((3, 3))
+    LIB.smc_quaternion_to_matrix(ptr(q), ptr(out))
+    return out

@@ -17,21 +17,26 @@ tip moment that keeps the tip axis along +z is commanded too, the model's tip mo
 and (F_z, M_x, M_y) is allocated through the 3×3 chamber map (allocation.py). Every command is
 clipped to [p_min, p_max] and to the slew rate; the integral is frozen while the axial force is
 saturated (anti-windup); a non-finite computation holds the last good command and is counted.
+
+The update itself is computed by the controller kernel (``_smc.c``, ``smc_update``, compiled at
+install): this module is its face (settings, the update schedule, the hold on failure, the output
+object). docs/closed-loop-speed.md says why, with the measurements.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError
-from .allocation import Allocation, ChamberMap, chamber_positions
+from ._native import IO, IO_FIELD, LIB, Params, io_buffer, ptr
+from .allocation import ChamberMap, chamber_positions
 from .estimator import TipWrenchEstimator
-from .rotations import rotation_vector
 
 __all__ = ["ControllerSettings", "ControlOutput", "SlidingModeController", "TipMeasurement"]
 
@@ -83,38 +88,130 @@ class TipMeasurement:
     pressure: np.ndarray | None = None  # measured chamber pressures, Pa
 
 
-@dataclass
+_OUT0 = IO_FIELD["pressure"].start  # the outputs: pressure ... saturated, the end of the IO structure
+_N_OUT = IO_FIELD["saturated"].stop - _OUT0
+
+
+def _out(name: str) -> slice:
+    f = IO_FIELD[name]
+    return slice(f.start - _OUT0, f.stop - _OUT0)
+
+
+_P, _E1, _E2, _SIGMA, _INT, _ACC, _FORCE, _MOM = (_out(n) for n in (
+    "pressure", "e1", "e2", "sigma", "integral_out", "accel", "force", "moment_cmd"))
+_FZ_CMD, _FZ, _FRACTION, _SAT = (_out(n).start for n in ("fz_cmd", "fz", "moment_fraction", "saturated"))
+
+
 class ControlOutput:
-    """One controller update: the command and the internals for logging and plots."""
+    """One controller update: the command and the internals for logging and plots.
 
-    t: float
-    pressure: np.ndarray  # (3,) commanded chamber pressures, Pa, always inside [p_min, p_max]
-    e1: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    e2: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    sigma: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    integral: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    accel_cmd: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    force_cmd: np.ndarray = field(default_factory=lambda: np.zeros(3))  # F_p, base frame
-    fz_cmd: float = 0.0  # (R_Lᵀ F_p)_z, N
-    fz: float = 0.0  # axial force of the allocated pressures, N
-    moment_cmd: np.ndarray = field(default_factory=lambda: np.zeros(2))  # M_x, M_y body, N m
-    moment_fraction: float = 1.0
-    saturated: bool = False  # the axial force could not be met (limits or slew): integral frozen
-    nonfinite: int = 0  # non-finite computations so far (each held the last good command)
-    updated: bool = True  # False when the command was held (not this controller's period)
+    The values live in one array (``data``, the kernel's outputs); the fields are views of it.
+    """
+
+    __slots__ = ("t", "data", "nonfinite", "updated")
+
+    def __init__(self, t: float, data: np.ndarray, nonfinite: int = 0, updated: bool = True) -> None:
+        self.t = t
+        self.data = data
+        self.nonfinite = nonfinite  # non-finite computations so far (each held the last good command)
+        self.updated = updated  # False when the command was held (not this controller's period)
+
+    @classmethod
+    def holding(cls, pressure: np.ndarray, t: float = -math.inf) -> ControlOutput:
+        """An output that commands ``pressure`` and nothing else (before the first update)."""
+        data = np.zeros(_N_OUT)
+        data[_P] = pressure
+        data[_FRACTION] = 1.0
+        return cls(t, data, 0, False)
+
+    def held(self, t: float, updated: bool, nonfinite: int | None = None) -> ControlOutput:
+        """The same command at t (values shared: outputs are not modified after they are made)."""
+        return ControlOutput(t, self.data, self.nonfinite if nonfinite is None else nonfinite, updated)
+
+    @property
+    def pressure(self) -> np.ndarray:
+        """(3,) commanded chamber pressures, Pa, always inside [p_min, p_max]."""
+        return self.data[_P]
+
+    @property
+    def e1(self) -> np.ndarray:
+        """Position error r_L − r_des (eq. 18), m."""
+        return self.data[_E1]
+
+    @property
+    def e2(self) -> np.ndarray:
+        """Velocity error (eq. 18), m/s."""
+        return self.data[_E2]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """Sliding variable (eq. 19)."""
+        return self.data[_SIGMA]
+
+    @property
+    def integral(self) -> np.ndarray:
+        """∫ e1 dt after this update, m s."""
+        return self.data[_INT]
+
+    @property
+    def accel_cmd(self) -> np.ndarray:
+        """Commanded tip acceleration (eq. 20/25), m/s²."""
+        return self.data[_ACC]
+
+    @property
+    def force_cmd(self) -> np.ndarray:
+        """F_p, base frame (eq. 20/26), N."""
+        return self.data[_FORCE]
+
+    @property
+    def fz_cmd(self) -> float:
+        """(R_Lᵀ F_p)_z or its base_z form, N."""
+        return float(self.data[_FZ_CMD])
+
+    @property
+    def fz(self) -> float:
+        """Axial force of the allocated pressures, N."""
+        return float(self.data[_FZ])
+
+    @property
+    def moment_cmd(self) -> np.ndarray:
+        """M_x, M_y body, N m (zero with equal pressures)."""
+        return self.data[_MOM]
+
+    @property
+    def moment_fraction(self) -> float:
+        """Share of the commanded moment met (1 = met)."""
+        return float(self.data[_FRACTION])
+
+    @property
+    def saturated(self) -> bool:
+        """The axial force could not be met (limits or slew): integral frozen."""
+        return bool(self.data[_SAT])
 
 
-_MIN_AXIS_Z = 0.2  # cos(78 deg): below it the tip axis is too tilted to set the height by the axial force
+def _saturate(x: np.ndarray, phi: float, clip: bool) -> np.ndarray:
+    x = np.array(x, dtype=float).reshape(-1)
+    out = np.empty_like(x)
+    LIB.smc_saturate(int(clip), float(phi), ptr(x), ptr(out), x.size)
+    return out
 
 
 def _sat_printed(x: np.ndarray, phi: float) -> np.ndarray:
     """Eq. 21 as printed: σ itself where |σ| < φ, sgn(σ) elsewhere (MODEL-NOTES errata)."""
-    return np.where(np.abs(x) < phi, x, np.sign(x))
+    return _saturate(x, phi, False)
 
 
 def _sat_clip(x: np.ndarray, phi: float) -> np.ndarray:
     """The continuous boundary-layer saturation clip(σ/φ, −1, 1)."""
-    return np.clip(x / phi, -1.0, 1.0)
+    return _saturate(x, phi, True)
+
+
+_IN = slice(IO_FIELD["r"].start, IO_FIELD["a_des"].stop)  # r, R, v, w, n, m, r_des, v_des, a_des: contiguous
+_T, _HAS_T_LAST, _T_LAST = IO_FIELD["t"].start, IO_FIELD["has_t_last"].start, IO_FIELD["t_last"].start
+_STATE_INT, _PREV, _KF, _KM = IO_FIELD["integral"], IO_FIELD["prev"], IO_FIELD["known_force"], IO_FIELD["known_moment"]
+_OUTS = slice(_OUT0, _OUT0 + _N_OUT)
+_ZERO3 = np.zeros(3)
+_CAUGHT = (ValueError, TypeError, FloatingPointError, ZeroDivisionError)
 
 
 class SlidingModeController:
@@ -133,16 +230,74 @@ class SlidingModeController:
         self.chambers = ChamberMap(np.full(3, area), chamber_positions(float(params["arm.chamber_offset"])))
         if s.allocation == "orientation_hold" and not self.chambers.has_moment:
             raise ConfigError("controller.allocation = orientation_hold needs arm.chamber_offset > 0")
-        self._sat = _sat_printed if s.saturation == "printed" else _sat_clip
         self.estimator = TipWrenchEstimator(params) if s.force_source == "estimate" else None
-        self.known_force = np.zeros(3)  # F_known: a measured external tip force (base frame), if any
-        self.known_moment = np.zeros(3)
+        self.native = P = Params()
+        if self.estimator is not None:
+            self.estimator.fill(P)
+        self.chambers.fill(P)
+        for name in ("c1", "c2", "c3", "k1", "k2", "phi", "p_min", "p_max", "slew_rate", "kp_theta", "kd_theta"):
+            setattr(P, name, float(getattr(s, name)))
+        P.period, P.tip_mass = self.period, self.tip_mass
+        P.tip_inertia[:], P.gravity[:] = list(map(float, self.tip_inertia)), list(map(float, self.gravity))
+        P.sat_clip = int(s.saturation != "printed")
+        P.orientation_hold = int(s.allocation == "orientation_hold")
+        P.tip_axis = int(s.projection == "tip_axis")
+        P.estimate = int(self.estimator is not None)
+        self._io = IO()
+        self._buf = io_buffer(self._io)  # the IO structure's values: inputs, state, outputs
+        self._args = (ctypes.addressof(P), ctypes.addressof(self._io))
         self.reset()
 
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> SlidingModeController:
         """Build from flat validated parameters (``controller.*`` and the nominal ``arm.*``)."""
         return cls(ControllerSettings.from_config(params), params)
+
+    # The controller's state lives in the kernel's IO structure; these properties read and set it.
+    @property
+    def integral(self) -> np.ndarray:
+        """∫ e1 dt (frozen while the axial force is saturated), m s."""
+        return self._buf[_STATE_INT].copy()
+
+    @integral.setter
+    def integral(self, value: np.ndarray) -> None:
+        self._buf[_STATE_INT] = value
+
+    @property
+    def _t_last(self) -> float | None:
+        return float(self._buf[_T_LAST]) if self._buf[_HAS_T_LAST] else None
+
+    @_t_last.setter
+    def _t_last(self, value: float | None) -> None:
+        self._buf[_HAS_T_LAST], self._buf[_T_LAST] = (0.0, 0.0) if value is None else (1.0, float(value))
+
+    @property
+    def last(self) -> ControlOutput:
+        """The last command issued (held between updates)."""
+        return self._last
+
+    @last.setter
+    def last(self, value: ControlOutput) -> None:
+        self._last = value
+        self._buf[_PREV] = value.pressure
+
+    @property
+    def known_force(self) -> np.ndarray:
+        """F_known: a measured external tip force (base frame, N), if any (a view: may be set in place)."""
+        return self._buf[_KF]
+
+    @known_force.setter
+    def known_force(self, value: np.ndarray) -> None:
+        self._buf[_KF] = value
+
+    @property
+    def known_moment(self) -> np.ndarray:
+        """A measured external tip moment (base frame, N m) (a view: may be set in place)."""
+        return self._buf[_KM]
+
+    @known_moment.setter
+    def known_moment(self, value: np.ndarray) -> None:
+        self._buf[_KM] = value
 
     def reset(self, pressure: np.ndarray | None = None) -> None:
         """Forget the integral and the schedule; hold ``pressure`` (default p_min) until the first update."""
@@ -154,8 +309,8 @@ class SlidingModeController:
         self.nonfinite = 0
         self.updates = 0
         self._t_first: float | None = None
-        self._t_last: float | None = None
-        self.last = ControlOutput(t=-math.inf, pressure=np.clip(p0, s.p_min, s.p_max), updated=False)
+        self._t_last = None
+        self.last = ControlOutput.holding(np.clip(p0, s.p_min, s.p_max))
 
     def due(self, t: float) -> bool:
         """Whether t is on the controller's own period (the first call always is)."""
@@ -166,82 +321,27 @@ class SlidingModeController:
     def update(self, meas: TipMeasurement, r_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray) -> ControlOutput:
         """Return the command at meas.t: a new one on the controller's period, else the held one."""
         if not self.due(meas.t):
-            held = self.last
-            return ControlOutput(**{**held.__dict__, "updated": False, "t": meas.t})
+            return self._last.held(meas.t, False)
         if self._t_first is None:
             self._t_first = meas.t
         # next period index after this update (skips periods shorter than the caller's step)
         self.updates = int(math.floor((meas.t - self._t_first) / self.period + 1e-9)) + 1
-        try:
-            out = self._compute(meas, r_des, v_des, a_des)
-        except (ValueError, FloatingPointError, np.linalg.LinAlgError, ZeroDivisionError):
-            out = None
-        if out is None or not np.all(np.isfinite(out.pressure)):
+        ok = meas.force is not None or self.estimator is not None  # plant force source without n_L: hold
+        if ok:
+            buf = self._buf
+            try:
+                buf[_T] = meas.t
+                np.concatenate((meas.position, np.reshape(meas.rotation, 9), meas.velocity, meas.angular_velocity,
+                                _ZERO3 if meas.force is None else meas.force,
+                                _ZERO3 if meas.moment is None else meas.moment, r_des, v_des, a_des),
+                               out=buf[_IN], casting="unsafe")
+            except _CAUGHT:
+                ok = False
+            # Non-finite inputs propagate into F_p (every input enters it), checked by the kernel.
+            ok = ok and LIB.smc_update(*self._args) == 0
+        if not ok:
             self.nonfinite += 1
-            held = self.last
-            out = ControlOutput(**{**held.__dict__, "t": meas.t, "nonfinite": self.nonfinite, "updated": True})
-            self.last = out
-            return out
-        self.last = out
+            self._last = self._last.held(meas.t, True, self.nonfinite)
+            return self._last
+        self._last = out = ControlOutput(meas.t, self._buf[_OUTS].copy(), self.nonfinite, True)
         return out
-
-    def _compute(self, meas: TipMeasurement, r_des: np.ndarray, v_des: np.ndarray,
-                 a_des: np.ndarray) -> ControlOutput | None:
-        s = self.settings
-        r, R = np.asarray(meas.position, float), np.asarray(meas.rotation, float)
-        v, w = np.asarray(meas.velocity, float), np.asarray(meas.angular_velocity, float)
-        r_des, v_des, a_des = (np.asarray(x, float) for x in (r_des, v_des, a_des))
-        if self.estimator is not None:
-            n_L, m_L = self.estimator.estimate(r, R, v, w, a_des, meas.pressure)
-        elif meas.force is None:
-            return None  # force_source = plant but the measurement carries no n_L: hold
-        else:
-            n_L = np.asarray(meas.force, float)
-            m_L = np.zeros(3) if meas.moment is None else np.asarray(meas.moment, float)
-        # Non-finite inputs propagate into F_p (every input enters it), checked once below.
-
-        dt = 0.0 if self._t_last is None else max(0.0, meas.t - self._t_last)
-        e1 = r - r_des  # eq. 18
-        e2 = v - v_des
-        integral = self.integral + e1 * dt
-        sigma = s.c1 * e1 + s.c2 * e2 + s.c3 * integral  # eq. 19
-        accel = a_des + (-s.k1 * sigma - s.k2 * self._sat(sigma, s.phi) - s.c1 * e2 - s.c3 * e1) / s.c2  # eq. 20/25
-        F_p = n_L - self.tip_mass * self.gravity - self.known_force + self.tip_mass * accel  # eq. 20/26
-        if s.projection == "tip_axis":
-            fz_cmd = float(R[:, 2] @ F_p)  # (R_Lᵀ F_p)_z, MODEL-NOTES' form
-        else:  # "base_z": the axial force whose z-component is F_p,z (tip height exact whatever the tilt)
-            fz_cmd = float(F_p[2]) / max(float(R[2, 2]), _MIN_AXIS_Z)
-        if not (math.isfinite(fz_cmd) and math.isfinite(float(sigma.sum())) and math.isfinite(float(F_p.sum()))):
-            return None
-
-        # the box this period: limits ∩ slew
-        prev = self.last.pressure
-        step = s.slew_rate * (self.period if self._t_last is None else max(dt, 1e-12))
-        lo = np.maximum(s.p_min, prev - step)
-        hi = np.minimum(s.p_max, prev + step)
-        if s.allocation == "orientation_hold":
-            w_b = R.T @ w
-            theta = rotation_vector(R)  # tilt of the tip from the base axis, body = base for R's own axis
-            J = self.tip_inertia
-            m_cmd = J * (-s.kp_theta * theta - s.kd_theta * w_b) + R.T @ (m_L - self.known_moment) \
-                + np.cross(w_b, J * w_b)
-            m_xy = m_cmd[:2]
-            if not math.isfinite(float(m_xy.sum())):
-                return None
-            alloc: Allocation = self.chambers.with_moment(fz_cmd, m_xy, lo, hi)
-        else:
-            m_xy = np.zeros(2)
-            alloc = self.chambers.equal(fz_cmd, lo, hi)
-        pressure = np.clip(alloc.pressure, s.p_min, s.p_max)
-        if not math.isfinite(float(pressure.sum())):
-            return None
-
-        saturated = not alloc.fz_met
-        if not saturated:  # anti-windup: the integral only advances while the axial force is met
-            self.integral = integral
-        self._t_last = meas.t
-        return ControlOutput(
-            t=meas.t, pressure=pressure, e1=e1, e2=e2, sigma=sigma, integral=self.integral.copy(),
-            accel_cmd=accel, force_cmd=F_p, fz_cmd=fz_cmd, fz=alloc.fz, moment_cmd=np.asarray(m_xy, float),
-            moment_fraction=alloc.moment_fraction, saturated=saturated, nonfinite=self.nonfinite, updated=True,
-        )

@@ -1,0 +1,330 @@
+/*
+ * The controller's laws in C: one update of the PID sliding-mode tip controller (docs/model.md,
+ * "The control law"; the paper's eq. 18-27), the pressure allocation (eq. 5, 10, 27), the
+ * Kelvin-Voigt estimate of the tip wrench (eq. 11-12) and the two rotation helpers they need.
+ * Called through ctypes from softarm_ros/control/_native.py; smc.py, allocation.py, estimator.py and
+ * rotations.py are the Python faces (settings, schedule, hold on failure, result objects).
+ *
+ * Rounding. Compiled with -ffp-contract=off, so every product and sum rounds as written, like numpy's
+ * element-wise operations. The dot products and 3x3 matrix-vector products are written with fma()
+ * in the order numpy's OpenBLAS kernels use on x86-64 (dot3 and mat_t_vec: fma chain from the first
+ * element; mat_vec: the second element's product first), so the controller's output is the same to
+ * the last bit as the numpy code it replaced (docs/closed-loop-speed.md).
+ *
+ * Layouts: smc_params_t, smc_io_t (inputs, the controller's state and the outputs, all doubles) are
+ * mirrored by ctypes structures in _native.py, checked at load against smc_sizes().
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+typedef struct {
+    double c1, c2, c3;          /* sliding surface, eq. 19 */
+    double k1, k2, phi;         /* reaching law, eq. 23; boundary layer of eq. 21 */
+    double period;              /* 1 / controller.rate, s */
+    double p_min, p_max;        /* Pa */
+    double slew_rate;           /* Pa/s */
+    double kp_theta, kd_theta;  /* orientation hold */
+    double tip_mass;            /* m_t */
+    double tip_inertia[3];      /* J_t (diagonal) */
+    double gravity[3];          /* G, base frame */
+    double areas[3];            /* A_i */
+    double area_sum;            /* sum A_i (numpy's sum, computed once in Python) */
+    double B[9];                /* chamber map (F_z, M_x, M_y) = B P, row-major */
+    double B_inv[9];
+    double L0, EA, VA, rhoA;    /* estimator: eq. 12's axial stiffness and damping, rho A */
+    double K_theta[3], V_theta[3];
+    int sat_clip;               /* 0: eq. 21 as printed, 1: clip(sigma / phi, -1, 1) */
+    int orientation_hold;       /* 0: equal pressures (eq. 27), 1: F_z and (M_x, M_y) */
+    int tip_axis;               /* 0: F_z = F_p,z / (R e3)_z ("base_z"), 1: (R^T F_p)_z */
+    int estimate;               /* n_L, m_L from the estimator instead of the measurement */
+    int has_moment;             /* B is invertible */
+    int pad_;
+} smc_params_t;
+
+typedef struct {
+    /* inputs of one update */
+    double t;
+    double r[3], R[9], v[3], w[3];    /* tip pose and twist, base frame (R row-major) */
+    double n[3], m[3];                /* measured n_L, m_L (unused with estimate) */
+    double r_des[3], v_des[3], a_des[3];
+    double known_force[3], known_moment[3];
+    /* the controller's state (read, and written on success) */
+    double integral[3];
+    double has_t_last, t_last;
+    double prev[3];                   /* the last command */
+    /* outputs */
+    double pressure[3], e1[3], e2[3], sigma[3], integral_out[3], accel[3], force[3];
+    double fz_cmd, fz, moment_cmd[2], moment_fraction, saturated;
+} smc_io_t;
+
+/* numpy's a @ b for 3-vectors (OpenBLAS ddot) */
+static double dot3(const double *a, const double *b) {
+    return fma(a[2], b[2], fma(a[1], b[1], a[0] * b[0]));
+}
+
+/* numpy's M @ x for a C-contiguous 3x3 M (OpenBLAS dgemv) */
+static void mat_vec(const double *M, const double *x, double *y) {
+    for (int i = 0; i < 3; i++) {
+        const double *a = M + 3 * i;
+        y[i] = fma(a[2], x[2], fma(a[0], x[0], a[1] * x[1]));
+    }
+}
+
+/* numpy's M.T @ x: column i of M dotted with x */
+static void mat_t_vec(const double *M, const double *x, double *y) {
+    for (int i = 0; i < 3; i++) y[i] = fma(M[6 + i], x[2], fma(M[3 + i], x[1], M[i] * x[0]));
+}
+
+static double clip(double x, double lo, double hi) { /* np.clip: NaN propagates, ties return the bound */
+    double y = isnan(x) ? x : (x > lo ? x : lo);
+    return isnan(y) ? y : (y < hi ? y : hi);
+}
+
+static double py_max(double a, double b) { return b > a ? b : a; } /* Python's max(a, b) */
+static double py_min(double a, double b) { return b < a ? b : a; } /* Python's min(a, b) */
+
+/* Rotation vector (axis x angle) of a rotation matrix: the log map. */
+void smc_rotation_vector(const double *R, double *out) {
+    double cos_a = py_max(-1.0, py_min(1.0, 0.5 * (R[0] + R[4] + R[8] - 1.0)));
+    double angle = acos(cos_a);
+    double skew[3] = {R[7] - R[5], R[2] - R[6], R[3] - R[1]};
+    if (angle < 1e-6) {
+        for (int i = 0; i < 3; i++) out[i] = 0.5 * skew[i];
+        return;
+    }
+    if (angle > M_PI - 1e-6) { /* near pi: the axis from the symmetric part */
+        int k = 0;
+        if (R[4] > R[0]) k = 1;
+        if (R[8] > R[4 * k]) k = 2;
+        double d = sqrt(py_max(2.0 * (1.0 + R[4 * k]), 1e-300)), axis[3];
+        for (int i = 0; i < 3; i++) axis[i] = (R[3 * i + k] + (i == k ? 1.0 : 0.0)) / d;
+        double norm = sqrt(dot3(axis, axis));
+        for (int i = 0; i < 3; i++) out[i] = angle * axis[i] / norm;
+        return;
+    }
+    double f = angle / (2.0 * sin(angle));
+    for (int i = 0; i < 3; i++) out[i] = f * skew[i];
+}
+
+/* Rotation matrix (row-major) of a quaternion [x, y, z, w], normalised first. */
+void smc_quaternion_to_matrix(const double *q, double *R) {
+    double x = q[0], y = q[1], z = q[2], w = q[3];
+    double n = sqrt(x * x + y * y + z * z + w * w);
+    x = x / n, y = y / n, z = z / n, w = w / n;
+    R[0] = 1 - 2 * (y * y + z * z), R[1] = 2 * (x * y - z * w), R[2] = 2 * (x * z + y * w);
+    R[3] = 2 * (x * y + z * w), R[4] = 1 - 2 * (x * x + z * z), R[5] = 2 * (y * z - x * w);
+    R[6] = 2 * (x * z - y * w), R[7] = 2 * (y * z + x * w), R[8] = 1 - 2 * (x * x + y * y);
+}
+
+/* Quasi-static Kelvin-Voigt estimate of n_L, m_L (base frame): see estimator.py. */
+void smc_estimate(const smc_params_t *P, const double *r, const double *R, const double *v, const double *w,
+                  const double *acceleration, int has_acceleration, double *n_L, double *m_L) {
+    double axis[3] = {R[2], R[5], R[8]};
+    double chord = sqrt(dot3(r, r));
+    double tilt = acos(py_max(-1.0, py_min(1.0, axis[2])));
+    double half = 0.5 * tilt;
+    double arc_factor = half < 1e-8 ? 1.0 : half / sin(half);
+    double arc = chord * arc_factor;
+    double chord_dir[3] = {0.0, 0.0, 1.0};
+    if (chord > 0.0)
+        for (int i = 0; i < 3; i++) chord_dir[i] = r[i] / chord;
+    double arc_rate = dot3(chord_dir, v) * arc_factor;
+    double acc = has_acceleration ? dot3(axis, acceleration) : 0.0;
+    double g_axial = dot3(P->gravity, chord_dir);
+    double N = (P->EA * (arc - P->L0) + P->VA * arc_rate) / P->L0 - 0.5 * P->rhoA * P->L0 * g_axial
+               + P->rhoA * P->L0 * acc / 3.0;
+    double u[3], u_rate[3], mb[3];
+    for (int i = 0; i < 3; i++) n_L[i] = N * axis[i];
+    smc_rotation_vector(R, u);
+    mat_t_vec(R, w, u_rate);
+    for (int i = 0; i < 3; i++) {
+        u[i] = u[i] / P->L0;
+        u_rate[i] = u_rate[i] / P->L0;
+        mb[i] = P->K_theta[i] * u[i] + P->V_theta[i] * u_rate[i];
+    }
+    mat_vec(R, mb, m_L);
+}
+
+/* Pressures as equal as the box allows with sum A_i P_i = fz; returns whether fz is met. */
+static int fill(const smc_params_t *P, double fz, const double *lo, const double *hi, double *p) {
+    const double *a = P->areas;
+    double c = fz / P->area_sum;
+    if (lo[0] <= c && c <= hi[0] && lo[1] <= c && c <= hi[1] && lo[2] <= c && c <= hi[2]) {
+        p[0] = p[1] = p[2] = c; /* the usual case: equal pressures fit */
+        return 1;
+    }
+    double f_lo = dot3(a, lo), f_hi = dot3(a, hi), tol = 1e-9 * py_max(1.0, fabs(fz));
+    if (fz <= f_lo) {
+        for (int i = 0; i < 3; i++) p[i] = lo[i];
+        return fz >= f_lo - tol;
+    }
+    if (fz >= f_hi) {
+        for (int i = 0; i < 3; i++) p[i] = hi[i];
+        return fz <= f_hi + tol;
+    }
+    /* g(c) = sum A_i clip(c, lo_i, hi_i) is piecewise linear and nondecreasing: find its segment. */
+    double knots[6], g[6], x[3];
+    int nk = 0;
+    for (int i = 0; i < 6; i++) { /* sorted unique lo and hi (insertion) */
+        double k = i < 3 ? lo[i] : hi[i - 3];
+        int j = 0, dup = 0;
+        while (j < nk && knots[j] <= k) dup |= knots[j++] == k;
+        if (dup) continue;
+        for (int l = nk; l > j; l--) knots[l] = knots[l - 1];
+        knots[j] = k;
+        nk++;
+    }
+    for (int j = 0; j < nk; j++) {
+        for (int i = 0; i < 3; i++) x[i] = clip(knots[j], lo[i], hi[i]);
+        g[j] = dot3(a, x);
+    }
+    int j = 0;
+    while (j < nk && g[j] < fz) j++; /* numpy searchsorted, side left */
+    j = j < 1 ? 1 : j;
+    j = j > nk - 1 ? nk - 1 : j;
+    double c0 = knots[j - 1], c1 = knots[j], g0 = g[j - 1], g1 = g[j];
+    c = g1 == g0 ? c1 : c0 + (fz - g0) * (c1 - c0) / (g1 - g0);
+    for (int i = 0; i < 3; i++) p[i] = clip(c, lo[i], hi[i]);
+    return 1;
+}
+
+/* Equal pressures (eq. 27) clipped into the box. Writes p, the produced wrench w = B p; returns fz met. */
+int smc_allocate_equal(const smc_params_t *P, double fz, const double *lo, const double *hi, double *p, double *w) {
+    int met = fill(P, fz, lo, hi, p);
+    mat_vec(P->B, p, w);
+    return met;
+}
+
+/* F_z first, then the largest share s in [0, 1] of the way to the commanded moment that fits the box. */
+int smc_allocate_moment(const smc_params_t *P, double fz, const double *mxy, const double *lo, const double *hi,
+                        double *p, double *w, double *fraction) {
+    double p_f[3], w_f[3];
+    int met = fill(P, fz, lo, hi, p_f);
+    int any = mxy[0] != 0.0 || mxy[1] != 0.0;
+    mat_vec(P->B, p_f, w_f);
+    if (!P->has_moment || !any) {
+        for (int i = 0; i < 3; i++) p[i] = p_f[i], w[i] = w_f[i];
+        *fraction = any ? 0.0 : 1.0;
+        return met;
+    }
+    /* from the force-only pressures towards the commanded moment, with zero net force */
+    double dm[3] = {0.0, mxy[0] - w_f[1], mxy[1] - w_f[2]}, p_m[3], s = 1.0;
+    mat_vec(P->B_inv, dm, p_m);
+    for (int i = 0; i < 3; i++) {
+        if (p_m[i] > 0.0) s = py_min(s, (hi[i] - p_f[i]) / p_m[i]);
+        else if (p_m[i] < 0.0) s = py_min(s, (lo[i] - p_f[i]) / p_m[i]);
+    }
+    s = py_max(0.0, s);
+    for (int i = 0; i < 3; i++) p[i] = clip(p_f[i] + s * p_m[i], lo[i], hi[i]); /* the clip removes round-off */
+    mat_vec(P->B, p, w);
+    *fraction = s;
+    return met;
+}
+
+/* eq. 21 as printed (sigma itself inside |sigma| < phi, sgn beyond), or clip(sigma / phi, -1, 1) */
+static double sat_value(int sat_clip, double phi, double x) {
+    if (sat_clip) return clip(x / phi, -1.0, 1.0);
+    if (fabs(x) < phi) return x;
+    return x > 0.0 ? 1.0 : (x < 0.0 ? -1.0 : x);
+}
+
+void smc_saturate(int sat_clip, double phi, const double *x, double *out, long n) {
+    for (long i = 0; i < n; i++) out[i] = sat_value(sat_clip, phi, x[i]);
+}
+
+static int finite3(const double *x) { return isfinite(x[0] + x[1] + x[2]); }
+
+/*
+ * One controller update at io->t (docs/model.md, "The control law"):
+ *   e1 = r - r_des, e2 = v - v_des (eq. 18), sigma = c1 e1 + c2 e2 + c3 int e1 (eq. 19),
+ *   a = a_des + (-k1 sigma - k2 sat(sigma) - c1 e2 - c3 e1) / c2 (eq. 20, 23, 25),
+ *   F_p = n_L - m_t G - F_known + m_t a (eq. 20, 26), F_z from F_p, P from F_z (eq. 27).
+ * Returns 0 with the outputs written and the state advanced, 1 when a value is not finite (nothing
+ * written to the state: the caller holds the last command).
+ */
+int smc_update(const smc_params_t *P, smc_io_t *io) {
+    double n_L[3], m_L[3], e1[3], e2[3], integral[3], sigma[3], accel[3], F_p[3];
+    const double *R = io->R;
+    if (P->estimate) {
+        smc_estimate(P, io->r, R, io->v, io->w, io->a_des, 1, n_L, m_L);
+    } else {
+        for (int i = 0; i < 3; i++) n_L[i] = io->n[i], m_L[i] = io->m[i];
+    }
+    /* Non-finite inputs propagate into F_p (every input enters it), checked once below. */
+    double dt = io->has_t_last != 0.0 ? py_max(0.0, io->t - io->t_last) : 0.0;
+    for (int i = 0; i < 3; i++) {
+        e1[i] = io->r[i] - io->r_des[i]; /* eq. 18 */
+        e2[i] = io->v[i] - io->v_des[i];
+        integral[i] = io->integral[i] + e1[i] * dt;
+        sigma[i] = P->c1 * e1[i] + P->c2 * e2[i] + P->c3 * integral[i]; /* eq. 19 */
+        accel[i] = io->a_des[i]
+                   + (-P->k1 * sigma[i] - P->k2 * sat_value(P->sat_clip, P->phi, sigma[i]) - P->c1 * e2[i] - P->c3 * e1[i]) / P->c2;
+        F_p[i] = n_L[i] - P->tip_mass * P->gravity[i] - io->known_force[i] + P->tip_mass * accel[i]; /* eq. 26 */
+    }
+    double fz_cmd;
+    if (P->tip_axis) {
+        double axis[3] = {R[2], R[5], R[8]};
+        fz_cmd = dot3(axis, F_p); /* (R^T F_p)_z */
+    } else { /* the axial force whose z-component is F_p,z (tip height exact whatever the tilt) */
+        fz_cmd = F_p[2] / py_max(R[8], 0.2); /* 0.2 = cos(78 deg): below it the tilt is too large */
+    }
+    if (!(isfinite(fz_cmd) && finite3(sigma) && finite3(F_p))) return 1;
+
+    /* the box this period: limits and slew */
+    double step = P->slew_rate * (io->has_t_last != 0.0 ? py_max(dt, 1e-12) : P->period), lo[3], hi[3];
+    for (int i = 0; i < 3; i++) {
+        double a = io->prev[i] - step, b = io->prev[i] + step;
+        lo[i] = isnan(a) ? a : py_max(P->p_min, a);
+        hi[i] = isnan(b) ? b : py_min(P->p_max, b);
+    }
+    double p[3], wr[3], m_xy[2] = {0.0, 0.0}, fraction = 1.0;
+    int met;
+    if (P->orientation_hold) {
+        double w_b[3], theta[3], d[3], m_b[3], Jw[3], m_cmd[3];
+        const double *J = P->tip_inertia;
+        mat_t_vec(R, io->w, w_b);
+        smc_rotation_vector(R, theta); /* tilt of the tip from the base axis */
+        for (int i = 0; i < 3; i++) d[i] = m_L[i] - io->known_moment[i], Jw[i] = J[i] * w_b[i];
+        mat_t_vec(R, d, m_b);
+        double cr[3] = {w_b[1] * Jw[2] - w_b[2] * Jw[1], w_b[2] * Jw[0] - w_b[0] * Jw[2],
+                        w_b[0] * Jw[1] - w_b[1] * Jw[0]};
+        for (int i = 0; i < 3; i++)
+            m_cmd[i] = J[i] * (-P->kp_theta * theta[i] - P->kd_theta * w_b[i]) + m_b[i] + cr[i];
+        m_xy[0] = m_cmd[0], m_xy[1] = m_cmd[1];
+        if (!isfinite(m_xy[0] + m_xy[1])) return 1;
+        met = smc_allocate_moment(P, fz_cmd, m_xy, lo, hi, p, wr, &fraction);
+    } else {
+        met = smc_allocate_equal(P, fz_cmd, lo, hi, p, wr);
+    }
+    for (int i = 0; i < 3; i++) p[i] = clip(p[i], P->p_min, P->p_max);
+    if (!finite3(p)) return 1;
+
+    if (met) /* anti-windup: the integral only advances while the axial force is met */
+        for (int i = 0; i < 3; i++) io->integral[i] = integral[i];
+    io->has_t_last = 1.0;
+    io->t_last = io->t;
+    for (int i = 0; i < 3; i++) {
+        io->pressure[i] = p[i], io->prev[i] = p[i];
+        io->e1[i] = e1[i], io->e2[i] = e2[i], io->sigma[i] = sigma[i], io->integral_out[i] = io->integral[i];
+        io->accel[i] = accel[i], io->force[i] = F_p[i];
+    }
+    io->fz_cmd = fz_cmd;
+    io->fz = wr[0];
+    io->moment_cmd[0] = m_xy[0], io->moment_cmd[1] = m_xy[1];
+    io->moment_fraction = fraction;
+    io->saturated = met ? 0.0 : 1.0;
+    return 0;
+}
+
+/* sizeof of the shared structures, checked by _native.py at load */
+void smc_sizes(long *out) {
+    out[0] = (long)sizeof(smc_params_t);
+    out[1] = (long)sizeof(smc_io_t);
+}
+
+/* A minimal module object so the shared library is also a valid extension module. */
+static struct PyModuleDef smc_module = {PyModuleDef_HEAD_INIT, "_smc",
+                                        "C kernel of the controller (loaded through ctypes).", -1, NULL};
+
+PyMODINIT_FUNC PyInit__smc(void) { return PyModule_Create(&smc_module); }
