@@ -181,3 +181,32 @@ def test_nan_never_reaches_a_pressure_acceptance_5():
     assert np.all(np.isfinite(applied)) and applied.min() >= P_MIN and applied.max() <= P_MAX
     # a held command is the last good one
     assert sample.state.tip_position[2] == pytest.approx(0.19, abs=1e-6)
+
+
+def test_bench_closed_loop_json_shape():
+    """`softarm bench --case closed_loop` reports both scenarios, the step split into engine and controller+runner."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    softarm = str(Path(sys.executable).with_name("softarm"))
+    p = subprocess.run([softarm, "bench", "--case", "closed_loop", "--repeat", "1", "--closed-loop-duration", "0.02",
+                        "--json"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert out["baseline_s"] > 0  # the baseline measured in the same command
+    cl = out["closed_loop"]
+    assert cl["target_real_time_factor"] == 50.0
+    for name in ("setpoint", "double_sine"):
+        run = cl[name]
+        assert run["simulated_s"] == pytest.approx(0.02) and run["nonfinite"] == 0
+        for key in ("wall_s", "real_time_factor", "real_time_factor_median_step", "step_median_s",
+                    "engine_step_median_s", "real_time_factor_engine_only"):
+            assert run[key] > 0, key
+        assert 0 < run["engine_step_median_s"] < run["step_median_s"]
+        assert run["control_runner_step_median_s"] > 0 and 0 < run["control_runner_share"] < 1
+        assert len(run["real_time_factor_runs"]) == 1
+    bad = subprocess.run([softarm, "bench", "--case", "closed_loop", "--closed-loop-duration", "0"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--closed-loop-duration" in bad.stderr and "Traceback" not in bad.stderr

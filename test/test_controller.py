@@ -240,3 +240,26 @@ def test_paper_gains_are_the_defaults_and_bad_gains_are_refused():
             validate({key: value}, base=controller_defaults())
     with pytest.raises(ConfigError, match="p_min"):
         ControllerSettings.from_config(_params(p_min=50e3, p_max=40e3))
+
+
+@pytest.mark.parametrize("over", [{}, {"allocation": "orientation_hold"}, {"force_source": "estimate"},
+                                  {"projection": "tip_axis", "saturation": "clip"}])
+def test_quaternion_and_matrix_inputs_give_the_same_command_bit_for_bit(over):
+    """The runner hands the tip quaternion, the controller node the matrix it rebuilt from the pose message's
+    quaternion: both must feed the law identical numbers (the lockstep graph equals the one-process run)."""
+    from scipy.spatial.transform import Rotation
+
+    from softarm_ros.control import quaternion_to_matrix
+
+    rng = np.random.default_rng(3)
+    a, b = SlidingModeController.from_config(_params(**over)), SlidingModeController.from_config(_params(**over))
+    for k in range(20):
+        q = Rotation.from_rotvec(rng.normal(0.0, 0.2, 3)).as_quat()
+        r, v, w, n, m = (rng.normal(s, 0.01, 3) for s in (0.0, 0.0, 0.0, 2.0, 0.0))
+        r[2] += 0.18
+        sp = (np.array([0.0, 0.0, 0.19]), np.zeros(3), np.zeros(3))
+        by_q = a.update(TipMeasurement(k * 1e-3, r, None, v, w, n, m, quaternion=q), *sp)
+        by_R = b.update(TipMeasurement(k * 1e-3, r, quaternion_to_matrix(q), v, w, n, m), *sp)
+        np.testing.assert_array_equal(by_q.data, by_R.data)
+        assert by_q.updated and by_q.nonfinite == 0 and np.all(np.isfinite(by_q.pressure))
+    np.testing.assert_array_equal(a.integral, b.integral)

@@ -22,15 +22,17 @@ from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
 from ..paths import config_path
 
-CASES = ("arm", "cantilever", "recorder", "graph")
+CASES = ("arm", "cantilever", "closed_loop", "recorder", "graph")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command's arguments."""
     parser.add_argument("--case", choices=CASES + ("all",), action="append",
-                        help="which benchmark (repeatable; default: all: arm, cantilever, recorder, graph)")
+                        help="which benchmark (repeatable; default: all: " + ", ".join(CASES) + ")")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per solver case; the median run is reported")
+    parser.add_argument("--closed-loop-duration", type=float, default=None, metavar="S",
+                        help="cap on the sim seconds of each closed_loop scenario (default: the scenario's own)")
     parser.add_argument("--graph-duration", type=float, default=60.0, metavar="S",
                         help="sim seconds of the graph case (default 60)")
     parser.add_argument("--graph-priority", type=int, default=20, metavar="P",
@@ -109,6 +111,71 @@ def bench_cantilever(repeat: int = 3) -> dict[str, Any]:
     return out
 
 
+CLOSED_LOOP_SCENARIOS = ("setpoint", "double_sine")
+
+
+def _run_closed_loop(name: str, duration: float | None) -> dict[str, Any]:
+    """One run of a closed-loop scenario through the one-process runner, no table and no files.
+
+    Each step is timed whole (``Lockstep.advance``: trajectory, measurement, controller, plant) and
+    its engine part (``CosseratArm.step``, through a timing wrapper whose own cost is counted as the
+    engine's), so controller + runner = step - engine.
+    """
+    from ..control import build_controller
+    from ..sim import Lockstep, load_scenario, make_arm
+
+    scenario = load_scenario(config_path(f"scenarios/{name}.yaml"))
+    arm = make_arm(scenario.plant_params)
+    engine_step = arm.step
+    engine: list[float] = []
+
+    def timed_step(*args: Any, **kwargs: Any) -> Any:
+        s0 = time.perf_counter()
+        res = engine_step(*args, **kwargs)
+        engine.append(time.perf_counter() - s0)
+        return res
+
+    arm.step = timed_step
+    loop = Lockstep(arm, scenario.disturbance, controller=build_controller(scenario.params),
+                    trajectory=scenario.make_trajectory)
+    n_steps = int(round((scenario.duration if duration is None else min(duration, scenario.duration)) / loop.dt))
+    loop.start()
+    steps = np.empty(n_steps)
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        s0 = time.perf_counter()
+        loop.advance()
+        steps[k] = time.perf_counter() - s0
+    wall = time.perf_counter() - t0
+    eng = np.asarray(engine[-n_steps:])
+    simulated = n_steps * loop.dt
+    ctl = steps - eng
+    return {
+        "simulated_s": simulated,
+        "wall_s": wall,
+        "real_time_factor": simulated / wall,
+        "step_median_s": float(np.median(steps)),
+        "engine_step_median_s": float(np.median(eng)),
+        "control_runner_step_median_s": float(np.median(ctl)),
+        "control_runner_share": float(np.median(ctl) / np.median(steps)),
+        "real_time_factor_median_step": loop.dt / float(np.median(steps)),
+        "real_time_factor_engine_only": loop.dt / float(np.median(eng)),
+        "nonfinite": loop.controller.nonfinite if loop.controller is not None else 0,
+    }
+
+
+def bench_closed_loop(repeat: int = 3, duration: float | None = None) -> dict[str, Any]:
+    """The set-point and double-sine scenarios in one process: engine + controller + trajectory at 1 kHz."""
+    out: dict[str, Any] = {
+        "case": "config/scenarios/{setpoint,double_sine}.yaml, one process, controller and trajectory at 1 kHz, "
+                "no output files",
+        "target_real_time_factor": 50.0,
+    }
+    for name in CLOSED_LOOP_SCENARIOS:
+        out[name] = _median_run([_run_closed_loop(name, duration) for _ in range(repeat)])
+    return out
+
+
 def _optional(module: str, func: str, **kwargs: Any) -> dict[str, Any]:
     try:
         mod = importlib.import_module(module)
@@ -121,6 +188,8 @@ def run(args: argparse.Namespace) -> int:
     """Run the chosen cases and print JSON."""
     if not 0 <= args.graph_priority <= 99:
         raise ConfigError(f"--graph-priority must be in 0..99 (0: normal scheduling), got {args.graph_priority}")
+    if args.closed_loop_duration is not None and not args.closed_loop_duration > 0:
+        raise ConfigError(f"--closed-loop-duration must be > 0 s, got {args.closed_loop_duration}")
     if not args.graph_duration > 0:
         raise ConfigError(f"--graph-duration must be > 0 s, got {args.graph_duration}")
     cases = args.case or list(CASES)  # the graph case runs 60 s of the real-time graph (issue 4, acceptance 7)
@@ -135,6 +204,8 @@ def run(args: argparse.Namespace) -> int:
             result["arm"] = bench_arm(args.repeat)
         elif case == "cantilever":
             result["cantilever"] = bench_cantilever(args.repeat)
+        elif case == "closed_loop":
+            result["closed_loop"] = bench_closed_loop(args.repeat, args.closed_loop_duration)
         elif case == "recorder":
             result["recorder"] = _optional("softarm_ros.bag.bench", "recorder_throughput")
         elif case == "graph":

@@ -37,7 +37,8 @@ class IO(ctypes.Structure):
     """Mirror of ``smc_io_t``: one update's inputs, the controller's state and the outputs."""
 
     _fields_ = [
-        ("t", _D), ("r", _D3), ("R", _D * 9), ("v", _D3), ("w", _D3), ("n", _D3), ("m", _D3),
+        ("t", _D), ("use_quaternion", _D), ("r", _D3), ("q", _D * 4), ("R", _D * 9), ("v", _D3), ("w", _D3),
+        ("n", _D3), ("m", _D3),
         ("r_des", _D3), ("v_des", _D3), ("a_des", _D3), ("known_force", _D3), ("known_moment", _D3),
         ("integral", _D3), ("has_t_last", _D), ("t_last", _D), ("prev", _D3),
         ("pressure", _D3), ("e1", _D3), ("e2", _D3), ("sigma", _D3), ("integral_out", _D3), ("accel", _D3),

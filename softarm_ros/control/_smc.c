@@ -45,7 +45,8 @@ typedef struct {
 typedef struct {
     /* inputs of one update */
     double t;
-    double r[3], R[9], v[3], w[3];    /* tip pose and twist, base frame (R row-major) */
+    double use_quaternion;            /* nonzero: R is built from q (the tip pose message's form) */
+    double r[3], q[4], R[9], v[3], w[3]; /* tip pose and twist, base frame (q = [x, y, z, w], R row-major) */
     double n[3], m[3];                /* measured n_L, m_L (unused with estimate) */
     double r_des[3], v_des[3], a_des[3];
     double known_force[3], known_moment[3];
@@ -246,6 +247,7 @@ static int finite3(const double *x) { return isfinite(x[0] + x[1] + x[2]); }
 int smc_update(const smc_params_t *P, smc_io_t *io) {
     double n_L[3], m_L[3], e1[3], e2[3], integral[3], sigma[3], accel[3], F_p[3];
     const double *R = io->R;
+    if (io->use_quaternion != 0.0) smc_quaternion_to_matrix(io->q, io->R);
     if (P->estimate) {
         smc_estimate(P, io->r, R, io->v, io->w, io->a_des, 1, n_L, m_L);
     } else {

@@ -80,12 +80,13 @@ class TipMeasurement:
 
     t: float
     position: np.ndarray  # r_L, m
-    rotation: np.ndarray  # R_L (3x3)
+    rotation: np.ndarray | None  # R_L (3x3); None: built from ``quaternion`` (by the controller's kernel)
     velocity: np.ndarray  # ṙ_L, m/s
     angular_velocity: np.ndarray  # R_L ω_L, rad/s
     force: np.ndarray | None = None  # n_L (plant state or a sensor), N
     moment: np.ndarray | None = None  # m_L, N m
     pressure: np.ndarray | None = None  # measured chamber pressures, Pa
+    quaternion: np.ndarray | None = None  # R_L as [x, y, z, w] (used when rotation is None)
 
 
 _OUT0 = IO_FIELD["pressure"].start  # the outputs: pressure ... saturated, the end of the IO structure
@@ -206,11 +207,12 @@ def _sat_clip(x: np.ndarray, phi: float) -> np.ndarray:
     return _saturate(x, phi, True)
 
 
-_IN = slice(IO_FIELD["r"].start, IO_FIELD["a_des"].stop)  # r, R, v, w, n, m, r_des, v_des, a_des: contiguous
+_IN = slice(IO_FIELD["r"].start, IO_FIELD["a_des"].stop)  # r, q, R, v, w, n, m, r_des, v_des, a_des: contiguous
 _T, _HAS_T_LAST, _T_LAST = IO_FIELD["t"].start, IO_FIELD["has_t_last"].start, IO_FIELD["t_last"].start
+_USE_Q = IO_FIELD["use_quaternion"].start
 _STATE_INT, _PREV, _KF, _KM = IO_FIELD["integral"], IO_FIELD["prev"], IO_FIELD["known_force"], IO_FIELD["known_moment"]
 _OUTS = slice(_OUT0, _OUT0 + _N_OUT)
-_ZERO3 = np.zeros(3)
+_ZERO3, _ZERO4, _ZERO9 = np.zeros(3), np.zeros(4), np.zeros(9)
 _CAUGHT = (ValueError, TypeError, FloatingPointError, ZeroDivisionError)
 
 
@@ -331,7 +333,10 @@ class SlidingModeController:
             buf = self._buf
             try:
                 buf[_T] = meas.t
-                np.concatenate((meas.position, np.reshape(meas.rotation, 9), meas.velocity, meas.angular_velocity,
+                by_q = meas.rotation is None
+                buf[_USE_Q] = by_q
+                np.concatenate((meas.position, meas.quaternion if by_q else _ZERO4,
+                                _ZERO9 if by_q else np.reshape(meas.rotation, 9), meas.velocity, meas.angular_velocity,
                                 _ZERO3 if meas.force is None else meas.force,
                                 _ZERO3 if meas.moment is None else meas.moment, r_des, v_des, a_des),
                                out=buf[_IN], casting="unsafe")

@@ -24,7 +24,6 @@ from ..control import (
     SlidingModeController,
     TipMeasurement,
     build_controller,
-    quaternion_to_matrix,
     tilt_angle,
 )
 from ..trajectory import SetPoint, Trajectory
@@ -53,16 +52,12 @@ def _wrench(dist: tuple[np.ndarray, np.ndarray, str] | None) -> Any:
 def measurement(state: Any, pressure: np.ndarray | None = None) -> TipMeasurement:
     """What the controller sees of a plant state: tip pose, twist and the internal tip wrench.
 
-    The tip rotation is rebuilt from the tip quaternion, as the controller node does from the tip pose
-    message (which carries a quaternion), so that both loops feed the controller identical numbers.
+    The tip rotation is given as the tip quaternion, which the controller turns into a matrix as the
+    controller node does from the tip pose message (which carries a quaternion), so that both loops
+    feed the controller identical numbers. The arrays are the state's own (read, not kept).
     """
-    return TipMeasurement(
-        t=float(state.t), position=np.array(state.tip_position),
-        rotation=quaternion_to_matrix(np.array(state.tip_quaternion, dtype=float)),
-        velocity=np.array(state.tip_velocity), angular_velocity=np.array(state.tip_angular_velocity),
-        force=np.array(state.tip_force), moment=np.array(state.tip_moment),
-        pressure=None if pressure is None else np.array(pressure),
-    )
+    return TipMeasurement(state.t, state.tip_position, None, state.tip_velocity, state.tip_angular_velocity,
+                          state.tip_force, state.tip_moment, pressure, state.tip_quaternion)
 
 
 @dataclass

@@ -52,12 +52,18 @@ class QuinticSegment:
         c4 = (-30.0 * dp + (14.0 * v1 + 16.0 * v0) * T + (3.0 * a0 - 2.0 * a1) * T**2) / (2.0 * T**4)
         c5 = (12.0 * dp - 6.0 * (v1 + v0) * T + (a1 - a0) * T**2) / (2.0 * T**5)
         self._c = np.stack([c0, c1, c2, c3, c4, c5])  # (6, 3)
+        self._cols = [tuple(float(x) for x in self._c[:, i]) for i in range(3)]  # per axis, for sample()
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return position, velocity, acceleration at t (clamped to the segment)."""
+        """Return position, velocity, acceleration at t (clamped to the segment).
+
+        Evaluated per axis in Python floats, which round exactly as numpy's element-wise operations on
+        the (6, 3) coefficients would, at a fraction of their call cost.
+        """
         tau = min(max(t - self.t0, 0.0), self.duration)
-        c = self._c
-        p = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
-        v = c[1] + tau * (2.0 * c[2] + tau * (3.0 * c[3] + tau * (4.0 * c[4] + tau * 5.0 * c[5])))
-        a = 2.0 * c[2] + tau * (6.0 * c[3] + tau * (12.0 * c[4] + tau * 20.0 * c[5]))
-        return p, v, a
+        p, v, a = [], [], []
+        for c0, c1, c2, c3, c4, c5 in self._cols:
+            p.append(c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5)))))
+            v.append(c1 + tau * (2.0 * c2 + tau * (3.0 * c3 + tau * (4.0 * c4 + tau * 5.0 * c5))))
+            a.append(2.0 * c2 + tau * (6.0 * c3 + tau * (12.0 * c4 + tau * 20.0 * c5)))
+        return np.array(p), np.array(v), np.array(a)
