@@ -49,15 +49,17 @@ def _wrench(dist: tuple[np.ndarray, np.ndarray, str] | None) -> Any:
     return Wrench(tuple(float(x) for x in force), tuple(float(x) for x in moment), frame)
 
 
-def measurement(state: Any, pressure: np.ndarray | None = None) -> TipMeasurement:
+def measurement(state: Any, pressure: np.ndarray | None = None, quaternion: np.ndarray | None = None) -> TipMeasurement:
     """What the controller sees of a plant state: tip pose, twist and the internal tip wrench.
 
     The tip rotation is given as the tip quaternion, which the controller turns into a matrix as the
     controller node does from the tip pose message (which carries a quaternion), so that both loops
-    feed the controller identical numbers. The arrays are the state's own (read, not kept).
+    feed the controller identical numbers. The arrays are the state's own (read, not kept);
+    ``quaternion``, if given, is ``state.tip_quaternion`` computed already.
     """
     return TipMeasurement(state.t, state.tip_position, None, state.tip_velocity, state.tip_angular_velocity,
-                          state.tip_force, state.tip_moment, pressure, state.tip_quaternion)
+                          state.tip_force, state.tip_moment, pressure,
+                          state.tip_quaternion if quaternion is None else quaternion)
 
 
 @dataclass
@@ -72,6 +74,7 @@ class Sample:
     diagnostics: Any
     setpoint: SetPoint | None = None
     control: ControlOutput | None = None  # the command issued at t_k (applied over [t_k, t_k+1])
+    quaternion: np.ndarray | None = None  # state.tip_quaternion, once computed
 
     @property
     def command(self) -> np.ndarray:
@@ -138,7 +141,8 @@ class Lockstep:
         sample = Sample(self.k, t, res.state, np.array(pressure, dtype=float), dist, res.diagnostics)
         if self.controller is not None and self.trajectory is not None:
             sp = self.trajectory.sample(t)
-            meas = measurement(res.state, pressure)
+            sample.quaternion = res.state.tip_quaternion
+            meas = measurement(res.state, pressure, sample.quaternion)
             meas.t = t
             sample.setpoint = sp
             sample.control = self.controller.update(meas, sp.position, sp.velocity, sp.acceleration)
@@ -149,7 +153,7 @@ class Lockstep:
         """Advance the plant one dt with ``pressure`` and the disturbance at t_{k+1}."""
         t_next = self._t0 + self.time(self.k + 1)
         dist = self.disturbance.at(t_next)
-        res = self.arm.step(pressure=list(map(float, pressure)), disturbance=_wrench(dist))
+        res = self.arm.step(pressure=np.asarray(pressure, dtype=float).tolist(), disturbance=_wrench(dist))
         self.k += 1
         return res, dist
 
@@ -183,7 +187,8 @@ CSV_COLUMNS = OPEN_COLUMNS + CLOSED_COLUMNS
 def csv_row(sample: Sample, closed_loop: bool) -> list[float]:
     """The CSV values of one sample (columns :data:`OPEN_COLUMNS` [+ :data:`CLOSED_COLUMNS`])."""
     st = sample.state
-    r, q, v = st.tip_position, st.tip_quaternion, st.tip_velocity
+    r, v = st.tip_position, st.tip_velocity
+    q = st.tip_quaternion if sample.quaternion is None else sample.quaternion
     f, m = sample.disturbance_base()
     d = sample.diagnostics
     row = [sample.t, r[0], r[1], r[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2],

@@ -47,6 +47,14 @@ class Trajectory:
         return []
 
 
+def _held_point(position: np.ndarray) -> SetPoint:
+    """A set-point at rest at ``position`` whose arrays are read-only (so it can be returned many times)."""
+    arrays = [np.array(position, dtype=float), np.zeros(3), np.zeros(3)]
+    for a in arrays:
+        a.setflags(write=False)
+    return SetPoint(*arrays)
+
+
 def _vec3(value: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
@@ -86,18 +94,19 @@ class SetpointSequence(Trajectory):
             seg = QuinticSegment(ts, self.blend, prev, zero, zero, p, zero, zero) if self.blend > 0 else None
             self._segments.append((ts, prev, p, seg))
             prev = p
+        self._start_point = _held_point(self.start)
+        self._held = [_held_point(p) for p in self.points]
 
     def sample(self, t: float) -> SetPoint:
-        """Return the set-point at time t."""
-        pos, vel, acc = self.start, _ZERO, _ZERO
-        for ts, _p_from, p_to, seg in self._segments:
+        """Return the set-point at time t (a held point is one shared, read-only SetPoint)."""
+        held = self._start_point
+        for (ts, _p_from, _p_to, seg), point in zip(self._segments, self._held):
             if t < ts:
                 break
             if seg is not None and t < ts + self.blend:
-                pos, vel, acc = seg.sample(t)
-                break
-            pos, vel, acc = p_to, _ZERO, _ZERO
-        return SetPoint(np.array(pos, dtype=float), np.array(vel, dtype=float), np.array(acc, dtype=float))
+                return SetPoint(*seg.sample(t))
+            held = point
+        return held
 
     def events(self) -> list[tuple[float, float]]:
         """Return (step start, hold end) of every step."""
