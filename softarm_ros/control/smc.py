@@ -103,6 +103,13 @@ _P, _E1, _E2, _SIGMA, _INT, _ACC, _FORCE, _MOM = (_out(n) for n in (
 _FZ_CMD, _FZ, _FRACTION, _SAT = (_out(n).start for n in ("fz_cmd", "fz", "moment_fraction", "saturated"))
 
 
+def _field(index: slice | int, doc: str, kind: type | None = None) -> Any:
+    """A read-only field of :class:`ControlOutput`: a view of ``data`` (or one value as ``kind``)."""
+    if kind is None:
+        return property(lambda self: self.data[index], doc=doc)
+    return property(lambda self: kind(self.data[index]), doc=doc)
+
+
 class ControlOutput:
     """One controller update: the command and the internals for logging and plots.
 
@@ -129,65 +136,18 @@ class ControlOutput:
         """The same command at t (values shared: outputs are not modified after they are made)."""
         return ControlOutput(t, self.data, self.nonfinite if nonfinite is None else nonfinite, updated)
 
-    @property
-    def pressure(self) -> np.ndarray:
-        """(3,) commanded chamber pressures, Pa, always inside [p_min, p_max]."""
-        return self.data[_P]
-
-    @property
-    def e1(self) -> np.ndarray:
-        """Position error r_L − r_des (eq. 18), m."""
-        return self.data[_E1]
-
-    @property
-    def e2(self) -> np.ndarray:
-        """Velocity error (eq. 18), m/s."""
-        return self.data[_E2]
-
-    @property
-    def sigma(self) -> np.ndarray:
-        """Sliding variable (eq. 19)."""
-        return self.data[_SIGMA]
-
-    @property
-    def integral(self) -> np.ndarray:
-        """∫ e1 dt after this update, m s."""
-        return self.data[_INT]
-
-    @property
-    def accel_cmd(self) -> np.ndarray:
-        """Commanded tip acceleration (eq. 20/25), m/s²."""
-        return self.data[_ACC]
-
-    @property
-    def force_cmd(self) -> np.ndarray:
-        """F_p, base frame (eq. 20/26), N."""
-        return self.data[_FORCE]
-
-    @property
-    def fz_cmd(self) -> float:
-        """(R_Lᵀ F_p)_z or its base_z form, N."""
-        return float(self.data[_FZ_CMD])
-
-    @property
-    def fz(self) -> float:
-        """Axial force of the allocated pressures, N."""
-        return float(self.data[_FZ])
-
-    @property
-    def moment_cmd(self) -> np.ndarray:
-        """M_x, M_y body, N m (zero with equal pressures)."""
-        return self.data[_MOM]
-
-    @property
-    def moment_fraction(self) -> float:
-        """Share of the commanded moment met (1 = met)."""
-        return float(self.data[_FRACTION])
-
-    @property
-    def saturated(self) -> bool:
-        """The axial force could not be met (limits or slew): integral frozen."""
-        return bool(self.data[_SAT])
+    pressure = _field(_P, "(3,) commanded chamber pressures, Pa, always inside [p_min, p_max]")
+    e1 = _field(_E1, "position error r_L − r_des (eq. 18), m")
+    e2 = _field(_E2, "velocity error (eq. 18), m/s")
+    sigma = _field(_SIGMA, "sliding variable (eq. 19)")
+    integral = _field(_INT, "∫ e1 dt after this update, m s")
+    accel_cmd = _field(_ACC, "commanded tip acceleration (eq. 20/25), m/s²")
+    force_cmd = _field(_FORCE, "F_p, base frame (eq. 20/26), N")
+    fz_cmd = _field(_FZ_CMD, "(R_Lᵀ F_p)_z, or F_p,z / (R_L e3)_z with projection base_z, N", float)
+    fz = _field(_FZ, "axial force of the allocated pressures, N", float)
+    moment_cmd = _field(_MOM, "M_x, M_y body, N m (zero with equal pressures)")
+    moment_fraction = _field(_FRACTION, "share of the way to the commanded moment (1 = met)", float)
+    saturated = _field(_SAT, "the axial force could not be met (limits or slew): integral frozen", bool)
 
 
 def _saturate(x: np.ndarray, phi: float, clip: bool) -> np.ndarray:
