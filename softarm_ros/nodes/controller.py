@@ -25,7 +25,7 @@ from rclpy.node import Node
 
 from .. import config
 from ..bag import messages as M
-from ..control import ControllerSettings, SlidingModeController, TipMeasurement, quaternion_to_matrix
+from ..control import ControllerSettings, SlidingModeController, TipMeasurement
 from . import common
 from .messages import decode_topic, pack_labelled, unpack_setpoint, unpack_stamped
 
@@ -206,7 +206,8 @@ class ControllerNode(Node):
         meas = TipMeasurement(
             t=common.step_time(ns, float(self.params["solver.dt"])),
             position=pose[:3],
-            rotation=quaternion_to_matrix(pose[3:7]),
+            rotation=None,  # built from the quaternion by the controller's kernel, as the one-process runner does
+            quaternion=pose[3:7],
             velocity=twist[:3],
             angular_velocity=twist[3:],
             force=wrench[:3],
