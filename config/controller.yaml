@@ -37,3 +37,15 @@
       # "tip_axis": F_z = (R_L^T F_p)_z as MODEL-NOTES writes it (identical while the tip is straight,
       #           but a tilted tip then projects the lateral errors into the pressures)
       projection: base_z
+      # loop delay these gains tolerate (s); 0: derived from the gains, the delay margin of the linearised
+      # loop down to 30 deg of phase margin less half a period (docs/graph.md, "The loop"): the paper's gains
+      # cross over at 1051 rad/s with 87 deg, so about 0.45 ms at 1 kHz. Above it the loop check warns.
+      max_loop_delay: 0.0
+    # The reachable tip workspace (base frame); set-points outside are clamped to it, counted and warned about
+    # (trajectory and controller nodes, the one-process runner; docs/graph.md, "Workspace"). The paper's arm
+    # reaches z = 0.1720 m at zero pressure (the lowest without a pull: p_min = 0) and 0.2483 m with 100 kPa in
+    # every chamber; 100 kPa in one or two chambers bends the tip 14-16 mm off the axis.
+    workspace:
+      z_min: 0.165       # m
+      z_max: 0.25        # m
+      radius: 0.02       # m

@@ -17,10 +17,16 @@
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the simulator topics it takes before the start
       scenario: ""              # scenario file: its disturbance schedule is applied (topic adds to it)
       priority: 0               # SCHED_FIFO priority where permitted (realtime/lockstep mode); 0 = normal scheduling
+      # disturbance messages beyond these are rejected and counted (the paper's pulse is 20 N / 1 N m)
+      max_disturbance_force: 100.0   # N
+      max_disturbance_moment: 10.0   # N m
+      max_loop_delay: 0.0       # s the controller's gains tolerate (bringup derives it); 0 = no delay check
+      status_file: ""           # JSON final status for bringup; empty = none
     controller_node:
       sync: latest              # latest | exact (lockstep: wait for the set-point of the state's time)
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the commands before the first one
       priority: 0               # SCHED_FIFO priority where permitted; 0 = normal scheduling
+      status_file: ""           # JSON final status for bringup; empty = none
     trajectory_node:
       scenario: ""              # scenario file whose trajectory section is published
       section: ""               # inline YAML trajectory section when no scenario is given; empty: hold home

@@ -366,3 +366,31 @@ SPECS.update(
                                          "permitted (0: normal scheduling)"),
     }
 )
+SPECS.update(
+    {
+        # --- the ROS graph: nothing silent (issue 11: loop checks, input limits, workspace, estop; docs/graph.md) ---
+        "simulator.max_disturbance_force": Spec("float", 0.0, 1e6, lo_open=True, unit="N",
+                                                doc="largest disturbance force |F| accepted from the disturbance "
+                                                    "topic; a larger one is rejected and counted"),
+        "simulator.max_disturbance_moment": Spec("float", 0.0, 1e5, lo_open=True, unit="N m",
+                                                 doc="largest disturbance moment |M| accepted from the disturbance "
+                                                     "topic; a larger one is rejected and counted"),
+        "simulator.max_loop_delay": Spec("float", 0.0, 10.0, unit="s",
+                                         doc="loop delay the controller's gains tolerate (bringup derives it from "
+                                             "the gains, docs/graph.md); above it the simulator's loop check warns; "
+                                             "0: no delay check"),
+        "simulator.status_file": Spec("str", unit="", doc="JSON file the simulator writes its final status to "
+                                      "(bringup reads it); empty: none"),
+        "controller.max_loop_delay": Spec("float", 0.0, 10.0, unit="s",
+                                          doc="loop delay the gains tolerate; 0: derived from the gains (delay "
+                                              "margin of the linearised loop to 30 deg, docs/graph.md)"),
+        "controller_node.status_file": Spec("str", unit="", doc="JSON file the controller writes its final status "
+                                            "to (bringup reads it); empty: none"),
+        "workspace.z_min": Spec("float", None, None, unit="m", doc="lowest reachable tip height (base frame); "
+                                "set-points below are clamped and counted"),
+        "workspace.z_max": Spec("float", None, None, unit="m", doc="highest reachable tip height (base frame); "
+                                "set-points above are clamped and counted"),
+        "workspace.radius": Spec("float", 0.0, None, unit="m", doc="largest reachable distance of the tip from the "
+                                 "base axis; set-points beyond are clamped and counted"),
+    }
+)

@@ -346,7 +346,7 @@ def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
         stats = r.metadata_dict("softarm_recorder")
         run_meta = r.metadata_dict("softarm")
     assert run_meta["scenario"] == scenario.read_text()  # the run's context is in the file
-    assert "--priority 20" in run_meta["command_line"]  # bringup --record runs the recorder at SCHED_FIFO 20
+    assert "--priority" not in run_meta["command_line"]  # the recorder is a sink: normal scheduling (docs/graph.md)
     assert int(stats["written"]) == int(stats["received"]) and int(stats["lost_by_sequence"]) == 0
     # read everything back with rosbags (independent): types, every message decoded, stamps per topic
     stamps: dict[str, Counter] = {}
@@ -358,6 +358,9 @@ def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
             msg = reader.deserialize(raw, conn.msgtype)  # every message decodes
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
             ns = _stamp_ns(msg)
+            if conn.topic == contract.topic("diagnostics").name and not any(
+                    s.name == "softarm/simulator" for s in msg.status):
+                ns = None  # the controller's own diagnostics (softarm/controller) are not the simulator's steps
             if ns is not None:
                 stamps.setdefault(conn.topic, Counter())[round(ns / 1e6)] += 1  # in steps of 1 ms
             if conn.topic == contract.topic("controller_state").name:

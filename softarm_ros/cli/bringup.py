@@ -6,13 +6,22 @@ forwards every node's log lines prefixed with its name; ends when the simulator 
 (it exits 0), or on Ctrl-C/SIGTERM, by stopping the nodes with SIGINT (the recorder last, so that the
 file is complete; the recorder asks for SCHED_FIFO, ``--record-priority``, and runs normally where that is
 refused). A node that dies on its own stops the rest, and bringup exits 1 with that node's
-last log lines. DDS stays on loopback with a domain of this run (:func:`softarm_ros.rosenv.local_ros_env`).
+last log lines. DDS stays on loopback, on the user's ``ROS_DOMAIN_ID`` when it is set, else on a private domain
+(:func:`softarm_ros.rosenv.user_ros_env`); the domain is printed.
+
+Nothing silent (docs/graph.md): the recorder is a sink at normal scheduling (below the loop); in realtime mode the
+controller runs the realtime gain set (``config/controller_realtime.yaml``; ``--gains``) unless the scenario sets
+its own gains, and the simulator is told the loop delay those gains tolerate. The simulator and the controller
+write their final status as JSON (``simulator.status_file``, ``controller_node.status_file``); the summary gives
+their loop check (WARN above 1 % late or unanswered periods or above the tolerated delay) and bringup exits 3
+when the simulator ended with a persistent error (a step it could not solve up to the end).
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
+import json
 import os
 import signal
 import subprocess
@@ -29,14 +38,15 @@ from typing import Any
 import yaml
 
 from ..errors import ConfigError, SoftarmError
-from ..rosenv import local_ros_env
+from ..rosenv import local_ros_env, user_ros_env
 
 __all__ = ["GraphResult", "NodeProcess", "add_arguments", "node_parameters", "run", "run_graph", "with_loop_priority"]
 
 NODES = ("simulator", "controller", "trajectory")
-# SCHED_FIFO priority of the recorder under ``--record``: on a loaded machine a recorder at normal priority can be
-# starved of CPU at 1 kHz on every topic. Where SCHED_FIFO is refused the recorder says so and runs normally.
-RECORD_PRIORITY = 20
+# SCHED_FIFO priority of the recorder under ``--record``: 0, normal scheduling. The recorder is a sink (a reader
+# queue of 5000 messages per topic, written in batches): it may lag and catch up, but at the loop's priority it took
+# the CPU from the 1 kHz loop on two cores (issue 11: 4,610-5,941 of 8,000 states answered at FIFO 20).
+RECORD_PRIORITY = 0
 LOOP_PRIORITY = 20  # realtime mode: the simulator and the controller (README, Speed)
 _PR_SET_PDEATHSIG = 1
 
@@ -46,8 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="scenario file (closed loop: controller + trajectory sections)")
     parser.add_argument("--record", metavar="FILE.mcap", help="record the contract's topics to this MCAP file")
     parser.add_argument("--record-priority", type=int, default=RECORD_PRIORITY, metavar="P",
-                        help=f"SCHED_FIFO priority of the recorder where permitted (1-99, 0: normal scheduling; "
-                             f"default {RECORD_PRIORITY})")
+                        help="SCHED_FIFO priority of the recorder where permitted (1-99, below --loop-priority; "
+                             f"0: normal scheduling; default {RECORD_PRIORITY}: the recorder is a sink, docs/graph.md)")
+    parser.add_argument("--gains", choices=("auto", "paper", "realtime"), default="auto",
+                        help="controller gain set: 'paper' (config/controller.yaml), 'realtime' (config/"
+                             "controller_realtime.yaml, a phase margin for the graph's loop delay); 'auto' (default): "
+                             "realtime in realtime mode, the paper's in lockstep and fast mode; a scenario's own "
+                             "gains and --set win")
     parser.add_argument("--loop-priority", type=int, default=LOOP_PRIORITY, metavar="P",
                         help="realtime mode: SCHED_FIFO priority of the simulator and the controller where permitted "
                              f"(simulator.priority, controller_node.priority; 0: normal scheduling; default "
@@ -71,10 +86,45 @@ def _nested(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+GAIN_KEYS = ("controller.c1", "controller.c2", "controller.c3", "controller.k1", "controller.k2", "controller.phi",
+             "controller.saturation", "controller.max_loop_delay")
+
+
+def realtime_gains() -> dict[str, Any]:
+    """Return the realtime gain set (``config/controller_realtime.yaml``; its comments give the argument)."""
+    from ..config import config_path, load_parameters, validate_value
+
+    path = config_path("controller_realtime.yaml")
+    return {k: validate_value(k, v, str(path)) for k, v in load_parameters(path).items()}
+
+
+def _own_gains(path: Path, sets: Sequence[str]) -> set[str]:
+    """The controller keys a scenario file (its controller section and overrides) or a --set gives itself."""
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        doc = {}
+    own: set[str] = set()
+    if isinstance(doc, Mapping):
+        if isinstance(doc.get("controller"), Mapping):
+            own |= {f"controller.{k}" for k in doc["controller"]}
+        if isinstance(doc.get("overrides"), Mapping):
+            own |= {str(k) for k in doc["overrides"] if str(k).startswith("controller.")}
+    own |= {s.split("=", 1)[0].strip() for s in sets if s.strip().startswith("controller.")}
+    return own
+
+
 def node_parameters(scenario_path: str | Path, duration: float | None = None, mode: str = "realtime",
-                    rate_factor: float = 1.0, sets: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
-    """Return every node's flat ROS parameters for a scenario (the params file bringup writes)."""
+                    rate_factor: float = 1.0, sets: Sequence[str] = (), gains: str = "auto"
+                    ) -> dict[str, dict[str, Any]]:
+    """Return every node's flat ROS parameters for a scenario (the params file bringup writes).
+
+    ``gains`` (see ``--gains``): in realtime mode ('auto') the realtime gain set replaces the paper's, key by key,
+    where the scenario and ``sets`` do not give their own. The simulator gets ``simulator.max_loop_delay``, the
+    delay the controller's gains tolerate (:func:`softarm_ros.control.loopcheck.tolerated_delay`).
+    """
     from ..config import validate_value
+    from ..control.loopcheck import tolerated_delay
     from ..sim.scenario import load_scenario
 
     path = Path(scenario_path).resolve()
@@ -87,7 +137,11 @@ def node_parameters(scenario_path: str | Path, duration: float | None = None, mo
         raise SoftarmError(f"--duration {duration!r}: must be > 0 (s)")
     validate_value("simulator.rate_factor", rate_factor, "--rate-factor")
     plant = {k: v for k, v in sc.plant_params.items() if k.startswith(("arm.", "solver."))}
-    nominal = {k: v for k, v in sc.params.items() if k.startswith(("arm.", "controller."))}
+    nominal = {k: v for k, v in sc.params.items() if k.startswith(("arm.", "controller.", "workspace."))}
+    if gains == "realtime" or (gains == "auto" and mode == "realtime"):
+        own = _own_gains(path, sets)
+        nominal.update({k: v for k, v in realtime_gains().items() if k not in own})
+    tolerated = tolerated_delay(nominal, dt=float(sc.plant_params["solver.dt"]))
     # The one-process runner starts from the controller's reset command, clip(0, p_min, p_max) per chamber.
     p0 = min(max(0.0, float(sc.params["controller.p_min"])), float(sc.params["controller.p_max"]))
     initial = list(sc.params.get("simulator.initial_pressure", [p0, p0, p0]))
@@ -105,6 +159,7 @@ def node_parameters(scenario_path: str | Path, duration: float | None = None, mo
             "simulator.scenario": str(path),
             "simulator.initial_pressure": initial,
             "simulator.max_pressure": float(sc.params["controller.p_max"]),
+            "simulator.max_loop_delay": float(min(tolerated, 10.0)),
         },
         "controller": {
             **nominal,
@@ -114,6 +169,7 @@ def node_parameters(scenario_path: str | Path, duration: float | None = None, mo
         },
         "trajectory": {
             **plant,
+            **{k: v for k, v in sc.params.items() if k.startswith("workspace.")},
             **own("trajectory_node."),
             "use_sim_time": True,
             "simulator.initial_pressure": initial,
@@ -215,11 +271,46 @@ class NodeProcess:
 class GraphResult:
     """How a bringup run ended."""
 
-    status: int  # 0 done, 1 a node died, 130 interrupted
+    status: int  # 0 done, 1 a node died, 3 the simulator ended with a persistent error, 130 interrupted
     reason: str
     processes: dict[str, NodeProcess]
     failed: str | None = None
     wall_time: float = 0.0
+    statuses: dict[str, dict[str, Any]] = field(default_factory=dict)  # node -> its final status (JSON)
+    domain: int | None = None
+
+    def summary(self) -> list[str]:
+        """Return the summary lines of the nodes' final status: loop check, errors, inputs rejected, clamps."""
+        out = []
+        for name in ("simulator", "controller"):
+            st = self.statuses.get(name)
+            if not st:
+                continue
+            loop = st.get("loop", {})
+            problems = list(st.get("loop_problems", []))
+            if loop.get("periods"):
+                check = "WARN: " + "; ".join(problems) if problems else "ok"
+                out.append(f"{name}: loop check {check} ({loop.get('late_periods')} of {loop.get('periods')} "
+                           f"periods late or unanswered, delay mean {float(loop.get('loop_delay_mean', 0)) * 1e3:.3g}"
+                           f" ms, tolerated {float(loop.get('loop_delay_tolerated', 0)) * 1e3:.3g} ms)")
+            if st.get("persistent_error"):
+                out.append(f"{name}: ERROR to the end: {st.get('message')}")
+            elif st.get("solver_gaps"):
+                out.append(f"{name}: WARN: recovered from {st['solver_gaps']} solver gaps "
+                           f"({float(st.get('solver_gap_time', 0)):.3g} s of sim time held)")
+            if st.get("rejected_inputs"):
+                bad = {k: v for k, v in st.get("rejected", {}).items() if v}
+                out.append(f"{name}: {st['rejected_inputs']} inputs rejected {bad}")
+            if st.get("clamped_setpoints"):
+                out.append(f"{name}: {st['clamped_setpoints']} set-points clamped to the workspace")
+            if st.get("estops"):
+                out.append(f"{name}: estop asserted {st['estops']} times")
+        return out
+
+    @property
+    def loop_ok(self) -> bool:
+        """Whether no node's loop check warned."""
+        return not any(st.get("loop_problems") for st in self.statuses.values())
 
 
 def node_command(name: str, params_file: Path, extra: Sequence[str] = ()) -> list[str]:
@@ -254,9 +345,37 @@ def run_graph(scenario: str | Path, record: str | Path | None = None, duration: 
               mode: str = "realtime", rate_factor: float = 1.0, sets: Sequence[str] = (), log_lines: int = 20,
               echo: Callable[[str], None] | None = print, env: Mapping[str, str] | None = None,
               extra_args: Mapping[str, Sequence[str]] | None = None,
-              record_priority: int = RECORD_PRIORITY, loop_priority: int = 0) -> GraphResult:
-    """Run the graph of a scenario to its end; return how it ended (see module docstring)."""
-    params = with_loop_priority(node_parameters(scenario, duration, mode, rate_factor, sets), mode, loop_priority)
+              record_priority: int = RECORD_PRIORITY, loop_priority: int = 0, gains: str = "auto") -> GraphResult:
+    """Run the graph of a scenario to its end; return how it ended (see module docstring).
+
+    The nodes' final status files are read into ``statuses``; a persistent simulator error makes the status 3.
+    """
+    env_ = child_env(env)  # the domain is chosen once, here
+    with tempfile.TemporaryDirectory(prefix="softarm_status_") as tmp:
+        files = {"simulator": Path(tmp) / "simulator.json", "controller": Path(tmp) / "controller.json"}
+        result = _run_graph(scenario, record, duration, mode, rate_factor, sets, log_lines, echo, env_, extra_args,
+                            record_priority, loop_priority, gains, files)
+        result.domain = int(env_["ROS_DOMAIN_ID"])
+        for name, path in files.items():
+            try:
+                result.statuses[name] = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                pass
+    sim = result.statuses.get("simulator", {})
+    if result.status == 0 and sim.get("persistent_error"):
+        result.status, result.failed = 3, "simulator"
+        result.reason = f"the simulator ended with a persistent error: {sim.get('message')}"
+    return result
+
+
+def _run_graph(scenario: str | Path, record: str | Path | None, duration: float | None, mode: str,
+               rate_factor: float, sets: Sequence[str], log_lines: int, echo: Callable[[str], None] | None,
+               env: Mapping[str, str] | None, extra_args: Mapping[str, Sequence[str]] | None, record_priority: int,
+               loop_priority: int, gains: str, status_files: Mapping[str, Path]) -> GraphResult:
+    params = with_loop_priority(node_parameters(scenario, duration, mode, rate_factor, sets, gains), mode,
+                                loop_priority)
+    params["simulator"]["simulator.status_file"] = str(status_files["simulator"])
+    params["controller"]["controller_node.status_file"] = str(status_files["controller"])
     if record is not None:
         from ..nodes.recorder import NODE_NAME
 
@@ -341,13 +460,21 @@ def run(args: argparse.Namespace) -> int:
     for option, value in (("--record-priority", args.record_priority), ("--loop-priority", args.loop_priority)):
         if not 0 <= value <= 99:
             raise ConfigError(f"{option} must be in 0..99 (0: normal scheduling), got {value}")
-    local_ros_env()
+    if args.record and args.mode == "realtime" and args.loop_priority and args.record_priority >= args.loop_priority:
+        raise ConfigError(f"--record-priority {args.record_priority} must be below --loop-priority "
+                          f"{args.loop_priority}: the recorder is a sink and must not take the CPU from the loop")
+    domain, how = user_ros_env()
+    print(f"bringup: ROS domain {domain} ({how}); watch it with: ROS_DOMAIN_ID={domain} "
+          "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ros2 topic list", flush=True)
     result = run_graph(args.scenario, record=args.record, duration=args.duration, mode=args.mode,
                        rate_factor=args.rate_factor, sets=args.set, log_lines=args.log_lines,
-                       record_priority=args.record_priority, loop_priority=args.loop_priority)
+                       record_priority=args.record_priority, loop_priority=args.loop_priority, gains=args.gains)
+    for line in result.summary():
+        print(f"bringup: {line}")
     if result.status == 0:
         print(f"bringup: done ({result.reason}) in {result.wall_time:.1f} s wall"
-              + (f"; recording in {args.record}" if args.record else ""))
-    elif result.status == 1:
+              + (f"; recording in {args.record}" if args.record else "")
+              + ("" if result.loop_ok else "; loop check WARN (docs/graph.md, Troubleshooting)"))
+    elif result.status in (1, 3):
         print(f"bringup: {result.reason}", file=sys.stderr)
     return result.status

@@ -163,6 +163,17 @@ class SlidingModeController:
             return True
         return t >= self._t_first + self.updates * self.period - 1e-9 * self.period
 
+    def hold(self, t: float, pressure: np.ndarray | None = None) -> ControlOutput:
+        """Command ``pressure`` (default zero) at t without an update: the integral is held, not integrated over
+        the hold, and the next update slews from ``pressure`` (the estop; docs/graph.md)."""
+        p = np.zeros(3) if pressure is None else np.asarray(pressure, dtype=float)
+        self._t_last = t
+        if self._t_first is not None:
+            self.updates = int(math.floor((t - self._t_first) / self.period + 1e-9)) + 1
+        self.last = ControlOutput(**{**self.last.__dict__, "t": t, "pressure": p.copy(), "updated": False,
+                                     "integral": self.integral.copy()})
+        return self.last
+
     def update(self, meas: TipMeasurement, r_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray) -> ControlOutput:
         """Return the command at meas.t: a new one on the controller's period, else the held one."""
         if not self.due(meas.t):

@@ -12,10 +12,19 @@ complete state (an older one, complete or not, is dropped: no stale commands que
 (lockstep) answers every state, with the set-point stamped t_k. Gains and limits are ROS parameters with
 descriptors; a change is validated (range, and p_min < p_max) and applied between two updates, the
 controller's integral and schedule kept.
+
+Nothing silent (docs/graph.md): a set-point outside the workspace (``workspace.*``) is clamped to it, counted and
+warned about; ``/softarm/estop`` asserted makes every answer a zero command with the integral held (released:
+control resumes from there); the loop check (share of states not answered, how old each answered state was on
+the sim clock, against the delay the gains tolerate, :func:`softarm_ros.control.loopcheck.tolerated_delay`) is
+published on ``/diagnostics`` (``softarm/controller``), logged at the end and written to
+``controller_node.status_file``.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import struct
 from collections import OrderedDict
 from typing import Any
@@ -26,11 +35,13 @@ from rclpy.node import Node
 from .. import config
 from ..bag import messages as M
 from ..control import ControllerSettings, SlidingModeController, TipMeasurement, quaternion_to_matrix
+from ..control.loopcheck import LoopMonitor, tolerated_delay
+from ..control.workspace import Workspace
 from . import common
-from .messages import decode_topic, pack_labelled, unpack_setpoint, unpack_stamped
+from .messages import decode_topic, encode_topic, pack_labelled, unpack_setpoint, unpack_stamped
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]
-ARM_KEYS = [k for k in config.SPECS if k.startswith("arm.")] + ["solver.dt"]
+ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "workspace."))] + ["solver.dt"]
 READ_ONLY = ARM_KEYS + ["controller_node.sync", "controller_node.priority"]
 TIP_KEYS = ("tip_pose", "tip_twist", "tip_wrench")
 TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields after the header
@@ -74,6 +85,16 @@ class ControllerNode(Node):
         self._last_done = -1  # stamp (ns) of the last state answered
         self.measured: np.ndarray | None = None
         self.answered = 0
+        self.workspace = Workspace.from_config(self.params.values)
+        self.clamped = 0  # set-points clamped to the workspace
+        self.estop = False
+        self.estop_answers = 0
+        self.skipped = 0  # states never answered (a newer one was answered instead)
+        self.tolerated = tolerated_delay(self.params.values, dt=float(self.params["solver.dt"]))
+        self.loop = LoopMonitor(self.tolerated)
+        self.pub_diag = common.create_publisher(self, "diagnostics")
+        self._diag_every = max(1, int(round(0.1 / float(self.params["solver.dt"]))))
+        common.create_subscription(self, "estop", self._on_estop, raw=True)
         self._inputs: dict[str, Any] = {}  # the tip and set-point subscriptions
         for key in (*TIP_KEYS, "setpoint"):
             self._inputs[key] = common.create_subscription(self, key, lambda data, key=key: self._on_input(key, data),
@@ -82,7 +103,8 @@ class ControllerNode(Node):
         common.raise_priority(self, int(self.params["controller_node.priority"]))
         s = self.controller.settings
         self.get_logger().info(f"gains c1={s.c1:g} c2={s.c2:g} c3={s.c3:g} k1={s.k1:g} k2={s.k2:g} phi={s.phi:g}, "
-                               f"allocation {s.allocation}, n_L from {s.force_source}, sync {self.sync}")
+                               f"allocation {s.allocation}, n_L from {s.force_source}, sync {self.sync}; "
+                               f"tolerated loop delay {self.tolerated * 1e3:.3g} ms")
 
     # ------------------------------------------------------------------ parameters
     def _on_change(self, changes: dict[str, Any]) -> None:
@@ -97,6 +119,20 @@ class ControllerNode(Node):
             # restart the schedule on the new period at the last update
             new._t_first, new.updates = new._t_last, 1
         self.controller = new
+        self.tolerated = tolerated_delay(self.params.values, dt=float(self.params["solver.dt"]))
+        self.loop.tolerated = self.tolerated
+
+    def _on_estop(self, data: bytes) -> None:
+        try:
+            on = bool(decode_topic("estop", data)["data"])
+        except Exception:  # noqa: BLE001 - a malformed estop is treated as asserted: the safe side
+            on = True
+        if on != self.estop:
+            if on:
+                self.get_logger().warning("estop asserted: commanding zero pressure, integral held")
+            else:
+                self.get_logger().info("estop released: control resumes")
+        self.estop = on
 
     # ------------------------------------------------------------------ inputs
     def _on_measured(self, data: bytes) -> None:
@@ -138,6 +174,13 @@ class ControllerNode(Node):
         if not all(np.all(np.isfinite(x)) for x in (r, v, a)):
             self.get_logger().warning("ignored a non-finite set-point", throttle_duration_sec=1.0)
             return
+        r, v, a, clamped = self.workspace.clamp(r, v, a)
+        if clamped:
+            self.clamped += 1
+            w = self.workspace
+            self.get_logger().warning(
+                f"set-point outside the workspace (z in [{w.z_min:g}, {w.z_max:g}] m, radius {w.radius:g} m): "
+                f"clamped to {[round(float(x), 6) for x in r]} ({self.clamped} so far)", throttle_duration_sec=1.0)
         self._setpoints[ns] = (r, v, a)
         while len(self._setpoints) > 200:
             self._setpoints.popitem(last=False)
@@ -213,7 +256,12 @@ class ControllerNode(Node):
             moment=wrench[3:],
             pressure=self.measured if self.measured is not None else self.controller.last.pressure,
         )
-        out = self.controller.update(meas, *sp)
+        self._count_period(ns, meas.t)
+        if self.estop:
+            out = self.controller.hold(meas.t)
+            self.estop_answers += 1
+        else:
+            out = self.controller.update(meas, *sp)
         if not np.all(np.isfinite(out.pressure)):  # the library promises this; never publish NaN anyway
             self.get_logger().error("controller returned a non-finite command; not published")
             return
@@ -222,11 +270,63 @@ class ControllerNode(Node):
         self.pub_cmd.publish(pack_labelled([M.CHAMBER_LABEL], [float(v) for v in out.pressure], 3, 3))
         values = state_values(out, float(sp[0][2]), meas.t)
         self.pub_state.publish(pack_labelled(list(values), [float(v) for v in values.values()]))
+        if self.answered % self._diag_every == 0:
+            self._publish_diagnostics(ns)
+
+    def _count_period(self, ns: int, t: float) -> None:
+        """Loop check: states skipped since the last answer, and how old this one is on the sim clock."""
+        dt = float(self.params["solver.dt"])
+        if self._prev_answered is not None:
+            missed = int(round((ns - self._prev_answered) * 1e-9 / dt)) - 1
+            for _ in range(max(0, min(missed, 10_000))):
+                self.skipped += 1
+                self.loop.period(dt)  # a state never answered: its period ran on the previous command
+        self._prev_answered = ns
+        now = self.get_clock().now().nanoseconds * 1e-9 if self.sync == "latest" else t
+        self.loop.period(max(0.0, now - t) if math.isfinite(now) else 0.0)
+
+    _prev_answered: int | None = None
+
+    def status_level(self, report: Any) -> tuple[str, str]:
+        """Return the diagnostics level and message of the controller."""
+        problems = report.problems() if report.periods >= 100 else []
+        if self.estop:
+            problems.append("estop asserted: commanding zero")
+        if problems:
+            return "warn", "; ".join(problems)
+        return "ok", f"{self.answered} states answered, {self.clamped} set-points clamped"
+
+    def _publish_diagnostics(self, ns: int, final: bool = False) -> None:
+        report = self.loop.report(window=not final)
+        level, message = self.status_level(report)
+        values = {"answered": self.answered, "skipped_states": self.skipped, "clamped_setpoints": self.clamped,
+                  "estop": self.estop, "estop_answers": self.estop_answers,
+                  "nonfinite_updates": self.controller.nonfinite, **report.values(),
+                  "loop_over": "run" if final else "newest 1000 periods"}
+        status = {"name": "softarm/controller", "hardware_id": "softarm_controller", "level": level,
+                  "message": message, "values": values}
+        self.pub_diag.publish(encode_topic("diagnostics", M.diagnostic_array(ns, [status])))
 
     def close(self) -> None:
-        """Log the totals."""
+        """Log the totals and the loop check; write the status file."""
         self.get_logger().info(f"answered {self.answered} states, last t = {max(self._last_done, 0) * 1e-9:.6g} s, "
-                               f"non-finite updates {self.controller.nonfinite}")
+                               f"non-finite updates {self.controller.nonfinite}, set-points clamped {self.clamped}")
+        report = self.loop.report(window=False)
+        text = (f"loop check: {report.late} of {report.periods} periods late or unanswered "
+                f"({report.late_share * 100:.3g} %), state age mean {report.delay_mean * 1e3:.3g} ms "
+                f"(tolerated {report.tolerated * 1e3:.3g} ms)")
+        if report.ok:
+            self.get_logger().info(text + ": ok")
+        else:
+            self.get_logger().warning(text + ": WARN, " + "; ".join(report.problems()))
+        path = self.params["controller_node.status_file"]
+        if path:
+            level, message = self.status_level(report)
+            with open(path, "w", encoding="utf-8") as fh:
+                json.dump({"node": "controller", "level": level, "message": message, "answered": self.answered,
+                           "skipped_states": self.skipped, "clamped_setpoints": self.clamped,
+                           "loop": report.values(), "loop_problems": report.problems(),
+                           "persistent_error": False}, fh, indent=1)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -20,11 +20,23 @@ from inputs by their bytes. When commands stop arriving the
 last one is held for ``simulator.command_timeout`` (sim time), then the chambers vent to zero; the
 diagnostics say which. Nothing non-finite is ever published: a step that cannot converge keeps the
 last state and is reported.
+
+Nothing silent (docs/graph.md): a disturbance message beyond ``simulator.max_disturbance_force`` /
+``max_disturbance_moment`` is rejected and counted like a bad command. A step the engine cannot solve (after its
+own remedies) holds the last good state (republished at the new times: the clock goes on, the gap is counted),
+publishes ERROR with the cause, retries every step with the newest inputs and resumes by itself once they are
+solvable. ``/softarm/estop`` (latched) vents the chambers while asserted; releasing it resumes the commands. Every
+step's loop age (how much older than S_k the state was that the applied command answered; from the controller
+state's ``t``) feeds :class:`softarm_ros.control.loopcheck.LoopMonitor`: more than 1 % late or unanswered periods,
+or a mean delay above ``simulator.max_loop_delay``, is WARN. ``simulator.status_file`` receives the final status
+as JSON (bringup's exit status and summary).
 """
 
 from __future__ import annotations
 
+import json
 import math
+import struct
 import time
 from collections import OrderedDict, deque
 from typing import Any
@@ -34,6 +46,7 @@ from rclpy.node import Node
 
 from .. import config, contract
 from ..bag import messages as M
+from ..control.loopcheck import LoopMonitor
 from ..errors import SolverError
 from ..model import CosseratArm, Wrench
 from ..sim.scenario import load_scenario
@@ -85,10 +98,25 @@ class SimulatorNode(Node):
         self._source = source
         common.create_subscription(self, source, self._on_command, raw=True)
         common.create_subscription(self, "disturbance", self._on_disturbance_msg, raw=True)
-        self.rejected: dict[str, int] = {"wrong_length": 0, "non_finite": 0, "negative": 0, "over_limit": 0}
+        common.create_subscription(self, "estop", self._on_estop, raw=True)
+        if self.mode != "lockstep":  # which state each command answered: the controller state's last value, t
+            common.create_subscription(self, "controller_state", self._on_controller_state, raw=True)
+        self.rejected: dict[str, int] = {"wrong_length": 0, "non_finite": 0, "negative": 0, "over_limit": 0,
+                                         "disturbance_over_limit": 0}
         self.accepted = 0
         self.missed = 0  # lockstep steps that went ahead without their command
-        self.solver_failures = 0
+        self.solver_failures = 0  # steps that could not be solved (each one a step of a gap)
+        self.failing_since: float | None = None  # sim time of the first failed step of the current gap
+        self.fail_cause = ""
+        self.gaps = 0  # gaps the simulator recovered from
+        self.gap_time = 0.0  # sim time spent in gaps (held state)
+        self.estop = False
+        self.estops = 0
+        tolerated = float(p["simulator.max_loop_delay"])
+        self.loop = LoopMonitor(tolerated if tolerated > 0 else math.inf)
+        self._answered_t = -math.inf  # sim time of the newest state the controller reports answered
+        self._fresh = False  # a good command arrived since the last step
+        self._via_command = False  # lockstep: this step was triggered by the command answering S_k
         self.command = np.array(p["simulator.initial_pressure"], dtype=float)  # last good command
         self.command_t: float | None = None  # sim time of the last good command (None: none yet)
         self.command_state = "initial"
@@ -194,6 +222,7 @@ class SimulatorNode(Node):
             self.command_t = self.t
             self.command_state = "ok"
             self._pending_rx = rx  # a newer command supersedes an unapplied older one: the newest is applied
+            self._fresh = True
         if not self.started:
             self._answered_first = True
             self._try_start()
@@ -201,10 +230,31 @@ class SimulatorNode(Node):
         if self.mode == "lockstep" and self._awaiting and not self._finished:
             # The answer to S_k (good, or bad and replaced by the last good command).
             self._awaiting = False
+            self._via_command = True
             self._advance(1)
+            self._via_command = False
             if not self._finished:
                 self._awaiting = True
                 self._await_since = time.monotonic()
+
+    def _on_controller_state(self, data: bytes) -> None:
+        if len(data) >= 16:
+            (t,) = struct.unpack_from("<d", data, len(data) - 8)  # the state's last value is t (its answered S_k)
+            if math.isfinite(t) and t > self._answered_t:
+                self._answered_t = t
+
+    def _on_estop(self, data: bytes) -> None:
+        try:
+            on = bool(decode_topic("estop", data)["data"])
+        except Exception:  # noqa: BLE001 - a malformed estop is treated as asserted: the safe side
+            on = True
+        if on and not self.estop:
+            self.estops += 1
+            self.get_logger().warning(f"estop asserted at t = {self.t:.6g} s: venting the chambers")
+        elif self.estop and not on:
+            self.get_logger().info(f"estop released at t = {self.t:.6g} s: commands apply again")
+        self.estop = on
+        self._publish_diagnostics()
 
     def _on_disturbance_msg(self, data: bytes) -> None:
         if bytes(data) not in self._echoed:  # not one of our own echoes
@@ -216,6 +266,16 @@ class SimulatorNode(Node):
             self.rejected["non_finite"] += 1
             self.get_logger().warning("rejected a non-finite disturbance", throttle_duration_sec=1.0)
             return
+        f_max = float(self.params["simulator.max_disturbance_force"])
+        m_max = float(self.params["simulator.max_disturbance_moment"])
+        f, m = float(np.linalg.norm(w.force)), float(np.linalg.norm(w.moment))
+        if f > f_max or m > m_max:
+            self.rejected["disturbance_over_limit"] += 1
+            self.get_logger().warning(
+                f"rejected a disturbance of |F| = {f:.4g} N, |M| = {m:.4g} N m: the limits are "
+                f"simulator.max_disturbance_force = {f_max:g} N and max_disturbance_moment = {m_max:g} N m",
+                throttle_duration_sec=1.0)
+            return
         zero = not any(w.force) and not any(w.moment)
         self.disturbance = None if zero else w  # a zero wrench is no wrench (as in the one-process runner)
 
@@ -223,6 +283,8 @@ class SimulatorNode(Node):
         """Return the pressures the next step applies: the last good command, held, then vented."""
         if self.open_loop is not None:
             return self.open_loop.at((self.k + 1) * self.dt)
+        if self.estop:
+            return np.zeros(3)  # vented while the estop is asserted
         timeout = float(self.params["simulator.command_timeout"])
         if self.command_t is None:
             return self.command
@@ -260,19 +322,19 @@ class SimulatorNode(Node):
             if self._pending_rx is not None:
                 self._latencies.append(time.monotonic() - self._pending_rx)
                 self._pending_rx = None
+            self._count_period()
             t0 = time.perf_counter()
             try:
-                self.applied_disturbance = self.disturbance_at((self.k + 1) * self.dt)
-                res = self.arm.step(pressure=u, disturbance=self.applied_disturbance)
+                disturbance = self.disturbance_at((self.k + 1) * self.dt)
+                res = self.arm.step(pressure=u, disturbance=disturbance)
+                if not _finite(res.state):
+                    raise SolverError("the engine returned a non-finite state")
             except SolverError as exc:
-                self.solver_failures += 1
-                self.get_logger().error(f"step {self.k + 1} failed, state kept: {exc}")
-                self._publish_diagnostics(force=True)
+                self._failed_step(exc)
                 continue
-            if not _finite(res.state):
-                # The engine promises never to return NaN; if it ever does, stop rather than publish it.
-                raise SolverError(f"the engine returned a non-finite state at t = {res.state.t:.6g} s; "
-                                  "stopping (nothing non-finite was published)")
+            self.applied_disturbance = disturbance
+            if self.failing_since is not None:
+                self._recovered()
             self._step_times.append(time.perf_counter() - t0)
             self._last_diag = res.diagnostics
             self.k += 1
@@ -280,6 +342,51 @@ class SimulatorNode(Node):
             duration = float(self.params["simulator.duration"])
             if duration > 0.0 and self.t >= duration - 0.5 * self.dt:
                 self._finish()
+
+    def _count_period(self) -> None:
+        """Feed the loop monitor the age of the command this step applies (closed loop only)."""
+        if self.open_loop is not None:
+            return
+        if self.mode == "lockstep":
+            age = 0.0 if self._via_command else self.dt  # a step without its answer applies the previous command
+        elif math.isfinite(self._answered_t):
+            age = max(0.0, self.t - self._answered_t)
+        else:  # no controller state on the graph: a step without a new command is late by one period
+            age = 0.0 if self._fresh else self.dt
+        self._fresh = False
+        self.loop.period(age)
+
+    def _failed_step(self, exc: Exception) -> None:
+        """A step that could not be solved: hold the last good state at the new time, ERROR, retry next step."""
+        self.solver_failures += 1
+        first = self.failing_since is None
+        if first:
+            self.failing_since = self.t
+            self._fail_wall = time.monotonic()
+        self.fail_cause = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        self.k += 1  # the clock goes on; the held state is republished at the new time
+        if first:
+            self.get_logger().error(f"step to t = {self.t:.6g} s failed ({self.fail_cause}); holding the last good "
+                                    "state and retrying every step with the newest inputs")
+        else:
+            self.get_logger().error(f"still failing after {self.t - self.failing_since:.3g} s of sim time "
+                                    f"({self.solver_failures} failed steps): {self.fail_cause}",
+                                    throttle_duration_sec=2.0)
+        self._publish_state(self.arm.state, held=True)
+        if first:
+            self._publish_diagnostics()
+        duration = float(self.params["simulator.duration"])
+        if duration > 0.0 and self.t >= duration - 0.5 * self.dt:
+            self._finish()
+
+    def _recovered(self) -> None:
+        gap = self.t - self.failing_since
+        self.gaps += 1
+        self.gap_time += gap + self.dt
+        self.get_logger().warning(f"recovered at t = {self.t + self.dt:.6g} s after a gap of {gap + self.dt:.4g} s "
+                                  f"of sim time (state held; {self.solver_failures} failed steps in total)")
+        self.failing_since = None
+        self._publish_diagnostics()
 
     def _on_realtime_tick(self) -> None:
         if not self.started or self._finished:
@@ -349,7 +456,7 @@ class SimulatorNode(Node):
     def _publish_clock(self) -> None:
         self.pubs["clock"].publish(pack_clock(M.seconds_to_ns(self.t)))
 
-    def _publish_state(self, res: Any, republish: bool = False) -> None:
+    def _publish_state(self, res: Any, republish: bool = False, held: bool = False) -> None:
         state = res.state if hasattr(res, "state") else res
         backbone = self.k % int(self.params["simulator.backbone_every"]) == 0
         # The clock first: a node on sim time then already reads t_k when the state of t_k arrives.
@@ -413,24 +520,74 @@ class SimulatorNode(Node):
             "latency_median": med,
             "latency_p99": p99,
             "latency_over": "run" if force else "newest 1000 commands",
+            "solver_state": "failing" if self.failing_since is not None else "ok",
+            "solver_error": self.fail_cause if self.failing_since is not None else "",
+            "solver_gaps": self.gaps,
+            "solver_gap_time": self.gap_time,
+            "estop": self.estop,
+            "estops": self.estops,
         }
-        if self.solver_failures or self.command_state == "vented":
-            level, message = "warn", f"command {self.command_state}, {self.solver_failures} solver failures"
-        else:
-            level, message = "ok", f"command {self.command_state}, {sum(self.rejected.values())} inputs rejected"
+        loop = self.loop.report(window=not force)
+        values.update(loop.values())
+        values["loop_over"] = "run" if force else "newest 1000 periods"
+        level, message = self.status_level(loop)
         status = {"name": "softarm/simulator", "hardware_id": "softarm_sim", "level": level, "message": message,
                   "values": values}
         msg = M.diagnostic_array(M.seconds_to_ns(self.t), [status])
         self.pubs["diagnostics"].publish(encode_topic("diagnostics", msg))
 
+    def status_level(self, loop: Any) -> tuple[str, str]:
+        """Return the diagnostics level and message: ERROR while failing, WARN for a loop problem, vent, estop."""
+        if self.failing_since is not None:
+            return "error", (f"step cannot be solved since t = {self.failing_since:.6g} s, state held: "
+                             f"{self.fail_cause}")
+        problems = loop.problems() if loop.periods >= 100 else []  # not on the first few periods
+        if self.estop:
+            problems.append("estop asserted: vented")
+        if self.command_state == "vented":
+            problems.append("no command: vented")
+        if self.gaps:
+            problems.append(f"recovered from {self.gaps} solver gaps ({self.gap_time:.3g} s held)")
+        if problems:
+            return "warn", "; ".join(problems)
+        return "ok", f"command {self.command_state}, {sum(self.rejected.values())} inputs rejected"
+
+    def final_status(self) -> dict[str, Any]:
+        """Return the run's final status (what ``simulator.status_file`` receives)."""
+        loop = self.loop.report(window=False)
+        level, message = self.status_level(loop)
+        return {"node": "simulator", "level": level, "message": message, "t": self.t, "steps": self.k,
+                "persistent_error": self.failing_since is not None,
+                "solver_error": self.fail_cause if self.failing_since is not None else "",
+                "solver_failures": self.solver_failures, "solver_gaps": self.gaps, "solver_gap_time": self.gap_time,
+                "rejected_inputs": sum(self.rejected.values()), "rejected": dict(self.rejected),
+                "missed_commands": self.missed, "estops": self.estops, "real_time_factor": self.real_time_factor(),
+                "loop": loop.values(), "loop_problems": loop.problems() if self.open_loop is None else []}
+
     def close(self) -> None:
-        """Log the run's totals."""
+        """Log the run's totals and the loop check; write the status file."""
         med, p99 = self.latency_stats()
         self.get_logger().info(
             f"stopped at t = {self.t:.6g} s ({self.k} steps), rejected {sum(self.rejected.values())}, "
             f"missed {self.missed}, RTF {self.real_time_factor():.3g}, latency median {med * 1e3:.3f} ms "
             f"p99 {p99 * 1e3:.3f} ms"
         )
+        status = self.final_status()
+        loop = self.loop.report(window=False)
+        if self.open_loop is None:
+            text = (f"loop check: {loop.late} of {loop.periods} periods late or unanswered "
+                    f"({loop.late_share * 100:.3g} %), loop delay mean {loop.delay_mean * 1e3:.3g} ms, "
+                    f"p99 {loop.delay_p99 * 1e3:.3g} ms (tolerated {loop.tolerated * 1e3:.3g} ms)")
+            if loop.ok:
+                self.get_logger().info(text + ": ok")
+            else:
+                self.get_logger().warning(text + ": WARN, " + "; ".join(loop.problems()))
+        if status["persistent_error"]:
+            self.get_logger().error(f"ended with a persistent error: {status['message']}")
+        path = self.params["simulator.status_file"]
+        if path:
+            with open(path, "w", encoding="utf-8") as fh:
+                json.dump(status, fh, indent=1, default=str)
 
 
 def main(args: list[str] | None = None) -> int:

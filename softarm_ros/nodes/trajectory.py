@@ -9,6 +9,10 @@ With a simulator on the graph (``/clock``) one set-point is published per clock 
 tick's time, so the controller finds the set-point of every state's time (lockstep); republished
 ticks give the same set-point again. Without ``/clock`` messages it publishes at
 ``trajectory_node.rate`` on the node's clock.
+
+A set-point outside the workspace (``workspace.z_min``, ``z_max``, ``radius``; docs/graph.md) is clamped to it
+(:class:`softarm_ros.control.workspace.Workspace`, the rule the controller and the one-process runner apply),
+counted and warned about.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import yaml
 from rclpy.node import Node
 
 from .. import config, contract
+from ..control.workspace import Workspace
 from ..errors import ScenarioError
 from ..model import CosseratArm
 from ..sim.scenario import load_scenario
@@ -29,7 +34,7 @@ from . import common
 from .messages import pack_setpoint
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("trajectory_node.")]
-ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))] + ["simulator.initial_pressure"]
+ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver.", "workspace."))] + ["simulator.initial_pressure"]
 
 
 class _Hold(Trajectory):
@@ -78,6 +83,8 @@ class TrajectoryNode(Node):
         self.pub = common.create_publisher(self, "setpoint")
         self._gate = common.SubscriberGate(self, self.params["trajectory_node.wait_for_subscriber"], (self.pub,))
         self.ticks = 0
+        self.workspace = Workspace.from_config(self.params.values)
+        self.clamped = 0
         common.create_subscription(self, "clock", self._on_clock, raw=True)
         self._timer = self.create_timer(1.0 / float(self.params["trajectory_node.rate"]), self._on_timer)
         self.get_logger().info(f"{type(self.trajectory).__name__} from home {np.round(home, 6).tolist()} m")
@@ -87,7 +94,15 @@ class TrajectoryNode(Node):
         if not self._gate.ready():
             return
         sp = self.trajectory.sample(common.step_time(ns, float(self.params["solver.dt"])))
-        self.pub.publish(pack_setpoint(ns, self.frame, sp.position, sp.velocity, sp.acceleration))
+        r, v, a, clamped = self.workspace.clamp(sp.position, sp.velocity, sp.acceleration)
+        if clamped:
+            self.clamped += 1
+            w = self.workspace
+            self.get_logger().warning(
+                f"set-point {[round(float(x), 6) for x in sp.position]} m outside the workspace (z in [{w.z_min:g}, "
+                f"{w.z_max:g}] m, radius {w.radius:g} m): clamped to {[round(float(x), 6) for x in r]} "
+                f"({self.clamped} so far)", throttle_duration_sec=1.0)
+        self.pub.publish(pack_setpoint(ns, self.frame, r, v, a))
 
     def _on_clock(self, data: bytes) -> None:
         if not self.ticks:

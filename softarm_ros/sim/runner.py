@@ -118,6 +118,8 @@ class Lockstep:
         self.k = 0
         self.dt = float(arm.solver.dt)
         self.last: Sample | None = None
+        self.workspace: Any = None  # a control.workspace.Workspace: set-points clamped to it (as the nodes do)
+        self.clamped = 0
 
     def time(self, k: int) -> float:
         """Sim time of step k (k dt, no accumulated round-off)."""
@@ -143,6 +145,10 @@ class Lockstep:
         sample = Sample(self.k, t, res.state, np.array(pressure, dtype=float), dist, res.diagnostics)
         if self.controller is not None and self.trajectory is not None:
             sp = self.trajectory.sample(t)
+            if self.workspace is not None:
+                r, v, a, clamped = self.workspace.clamp(sp.position, sp.velocity, sp.acceleration)
+                if clamped:
+                    sp, self.clamped = SetPoint(r, v, a), self.clamped + 1
             meas = measurement(res.state, pressure)
             meas.t = t
             sample.setpoint = sp
@@ -238,6 +244,10 @@ def run_scenario(
     if scenario.closed_loop:
         controller = build_controller(scenario.params)
         loop = Lockstep(arm, scenario.disturbance, controller=controller, trajectory=scenario.make_trajectory)
+        if "workspace.z_min" in scenario.params:
+            from ..control.workspace import Workspace
+
+            loop.workspace = Workspace.from_config(scenario.params)
     else:
         loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure)
     closed = scenario.closed_loop
