@@ -89,4 +89,8 @@ topics:
     qos: {reliability: reliable, history: keep_last, depth: 1, durability: transient_local}
     units: "true = emergency stop asserted"
     frame: ""
-    description: latched emergency stop; the regulator bridge vents and refuses commands while asserted, until its reset service
+    description: >-
+      latched emergency stop, honoured by every node that commands or simulates pressure (docs/graph.md, Estop):
+      the regulator bridge vents and refuses commands while asserted, until its reset service; the controller
+      commands zero pressure and holds its integral; the simulator vents the chambers (applies zero pressure);
+      publishing false releases it and the controller and simulator resume

@@ -22,7 +22,7 @@ from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
 from ..paths import config_path
 
-CASES = ("arm", "cantilever", "recorder", "graph")
+CASES = ("arm", "cantilever", "recorder", "graph", "graph_record")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -140,6 +140,8 @@ def run(args: argparse.Namespace) -> int:
         elif case == "graph":
             result["graph"] = _optional("softarm_ros.nodes.bench", "graph_realtime", duration=args.graph_duration,
                                         priority=args.graph_priority)
+        elif case == "graph_record":  # issue 11 acceptance 1: three default bringups with --record
+            result["graph_record"] = _optional("softarm_ros.nodes.bench", "graph_record", runs=3)
         print(f"bench: {case} done", file=sys.stderr)
     print(json.dumps(result, indent=2))
     return 0

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import SoftarmError
 from ..paths import config_path
-from ..rosenv import local_ros_env
+from ..rosenv import user_ros_env
 
 __all__ = ["add_arguments", "run"]
 
@@ -40,7 +40,9 @@ def run(args: argparse.Namespace) -> int:
     from .bringup import run_graph
     from .plot import load_run, plot_run
 
-    local_ros_env()
+    domain, how = user_ros_env()  # the user's ROS_DOMAIN_ID when set, else a private one (docs/graph.md, Domains)
+    print(f"demo: ROS domain {domain} ({how}); watch it with: ROS_DOMAIN_ID={domain} "
+          "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ros2 topic list", flush=True)
     scenario = Path(args.scenario)
     sc = load_scenario(scenario)
     out_dir = Path(args.out_dir)
@@ -49,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
     bag, fig = out_dir / f"{stem}.mcap", out_dir / f"{stem}.png"
     print(f"demo: {scenario} through the ROS 2 graph ({args.mode}), recording to {bag}")
     result = run_graph(scenario, record=bag, duration=args.duration, mode=args.mode)
+    for line in result.summary():
+        print(f"demo: {line}")
     if result.status != 0:
         raise SoftarmError(f"the graph did not finish: {result.reason}")
     data = load_run(bag)

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..rosenv import local_ros_env
 
-__all__ = ["graph_realtime"]
+__all__ = ["graph_realtime", "graph_record", "record_run_check"]
 
 SCENARIO = """
 duration: {duration}
@@ -190,6 +190,80 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
         "statistics_from": "final diagnostics" if final else ("simulator log" if last else "none"),
         "simulator": final_line,
     }
+
+
+def record_run_check(scenario: str | Path, bag: str | Path, result: Any) -> dict[str, Any]:
+    """Issue 11 acceptance 1 for one recorded bringup run: late share, kicks in holds, recorder drops.
+
+    Late or unanswered periods: the simulator's own loop check over the run (its final status). Kicks: from the
+    recorded tip poses against the scenario's set-point (:func:`softarm_ros.sim.delayed.hold_checks`: in every
+    hold, from 0.5 s after it starts, |z - z_set| never rises more than 0.1 mm above its value then, and is
+    within 0.1 mm over the last 0.3 s). Recorder: what it received it wrote, no publisher sequence gap, and every
+    step's tip pose S_1..S_N is in the file.
+    """
+    from .. import contract
+    from ..bag import BagReader
+    from ..sim.delayed import hold_checks, holds
+    from ..sim.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    tip = contract.topic("tip_pose").name
+    t, z = [], []
+    with BagReader(bag) as reader:
+        stats = reader.metadata_dict("softarm_recorder")
+        for _message, data in reader.decoded(topics=[tip]):
+            st = data["header"]["stamp"]
+            t.append(st["sec"] + st["nanosec"] * 1e-9)
+            z.append(data["pose"]["position"]["z"])
+    t_arr, z_arr = np.array(t), np.array(z)
+    order = np.argsort(t_arr, kind="stable")
+    t_arr, z_arr = t_arr[order], z_arr[order]
+    dt = float(sc.plant_params["solver.dt"])
+    steps = {int(round(x / dt)) for x in t_arr}
+    n = int(round(float(result.statuses.get("simulator", {}).get("t", sc.duration)) / dt))
+    traj = sc.make_trajectory(np.array([0.0, 0.0, z_arr[0]])) if len(z_arr) else None
+    z_des = np.array([traj.sample(float(x)).position[2] for x in t_arr]) if traj is not None else np.zeros(0)
+    checks = hold_checks(t_arr, z_arr, z_des, holds(traj, sc.duration)) if traj is not None else []
+    loop = result.statuses.get("simulator", {}).get("loop", {})
+    return {
+        "status": result.status,
+        "late_share": float(loop.get("late_share", "nan")),
+        "late_periods": loop.get("late_periods"),
+        "periods": loop.get("periods"),
+        "loop_delay_mean_ms": float(loop.get("loop_delay_mean", "nan")) * 1e3,
+        "hold_rise_mm": [round(c.rise * 1e3, 4) for c in checks],
+        "hold_end_error_mm": [round(c.end_error * 1e3, 4) for c in checks],
+        "holds_ok": bool(checks) and all(c.ok() for c in checks),
+        "recorder_received": int(stats.get("received", -1)),
+        "recorder_written": int(stats.get("written", -1)),
+        "recorder_sequence_gaps": int(stats.get("lost_by_sequence", -1)),
+        "tip_poses_missing": len(set(range(1, n + 1)) - steps),
+        "wall_s": round(result.wall_time, 1),
+    }
+
+
+def graph_record(runs: int = 3, duration: float | None = None) -> dict[str, Any]:
+    """``softarm bringup config/scenarios/setpoint.yaml --record`` with every default, ``runs`` times in a row."""
+    from ..cli.bringup import LOOP_PRIORITY, RECORD_PRIORITY, run_graph
+    from ..paths import config_path
+
+    scenario = config_path("scenarios/setpoint.yaml")
+    out = []
+    for _ in range(runs):
+        env = local_ros_env(dict(os.environ), new_domain=True)
+        with tempfile.TemporaryDirectory(prefix="softarm_bench_rec_") as tmp:
+            bag = Path(tmp) / "run.mcap"
+            result = run_graph(scenario, record=bag, duration=duration, mode="realtime", echo=None, env=env,
+                               record_priority=RECORD_PRIORITY, loop_priority=LOOP_PRIORITY)
+            out.append(record_run_check(scenario, bag, result))
+    shares = [r["late_share"] for r in out]
+    return {"case": "bringup setpoint.yaml --record, every default (realtime, realtime gains, recorder at normal "
+                    "scheduling, loop at SCHED_FIFO 20 where permitted)",
+            "late_share_median": float(np.median(shares)) if shares else float("nan"),
+            "all_ok": all(r["status"] == 0 and r["late_share"] <= 0.01 and r["holds_ok"]
+                          and r["recorder_received"] == r["recorder_written"] and r["recorder_sequence_gaps"] == 0
+                          and r["tip_poses_missing"] == 0 for r in out),
+            "runs": out}
 
 
 if __name__ == "__main__":

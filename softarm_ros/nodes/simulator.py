@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import struct
 import time
 from collections import OrderedDict, deque
@@ -99,8 +100,8 @@ class SimulatorNode(Node):
         common.create_subscription(self, source, self._on_command, raw=True)
         common.create_subscription(self, "disturbance", self._on_disturbance_msg, raw=True)
         common.create_subscription(self, "estop", self._on_estop, raw=True)
-        if self.mode != "lockstep":  # which state each command answered: the controller state's last value, t
-            common.create_subscription(self, "controller_state", self._on_controller_state, raw=True)
+        # which state each command answered: the controller state's last value, t (realtime and fast mode)
+        common.create_subscription(self, "controller_state", self._on_controller_state, raw=True)
         self.rejected: dict[str, int] = {"wrong_length": 0, "non_finite": 0, "negative": 0, "over_limit": 0,
                                          "disturbance_over_limit": 0}
         self.accepted = 0
@@ -117,6 +118,8 @@ class SimulatorNode(Node):
         self._answered_t = -math.inf  # sim time of the newest state the controller reports answered
         self._fresh = False  # a good command arrived since the last step
         self._via_command = False  # lockstep: this step was triggered by the command answering S_k
+        # Test hook: steps whose disturbance force is at least this (N) fail as an unsolvable step would.
+        self._fail_hook = float(os.environ.get("SOFTARM_TEST_FAIL_FORCE", "0") or 0.0)
         self.command = np.array(p["simulator.initial_pressure"], dtype=float)  # last good command
         self.command_t: float | None = None  # sim time of the last good command (None: none yet)
         self.command_state = "initial"
@@ -326,6 +329,8 @@ class SimulatorNode(Node):
             t0 = time.perf_counter()
             try:
                 disturbance = self.disturbance_at((self.k + 1) * self.dt)
+                if self._fail_hook and disturbance is not None and np.linalg.norm(disturbance.force) >= self._fail_hook:
+                    raise SolverError(f"test hook: |F| >= SOFTARM_TEST_FAIL_FORCE = {self._fail_hook:g} N")
                 res = self.arm.step(pressure=u, disturbance=disturbance)
                 if not _finite(res.state):
                     raise SolverError("the engine returned a non-finite state")
