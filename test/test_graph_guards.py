@@ -137,12 +137,16 @@ trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: 5.0
 
 def test_trajectory_node_clamps_a_setpoint_outside_the_workspace(tmp_path, ros_domain):
     probe = Probe(ros_domain)
-    section = "{type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: 5.0, hold: 100.0}]}"
-    traj = NodeProc("trajectory", ros_domain, tmp_path, ["-p", f"trajectory_node.section:={section}"])
+    scenario = write_scenario(tmp_path / "far.yaml", """
+duration: 10.0
+controller: {}
+trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: 5.0, hold: 100.0}]}
+""")
+    traj = NodeProc("trajectory", ros_domain, tmp_path, ["-p", f"trajectory_node.scenario:={scenario}"])
     try:
-        probe.wait(lambda: len(probe.get("setpoint")) > 5, 60.0, "set-points")
-        z = [m.points[0].positions[2] if hasattr(m, "points") else None for m in probe.get("setpoint")]
-        assert traj.wait_log("outside the workspace", 10.0), traj.text()
+        assert traj.wait_log("outside the workspace", 90.0), traj.text()
+        probe.wait(lambda: len(probe.get("setpoint")) > 5, 30.0, "set-points")
+        z = [m.points[0].transforms[0].translation.z for m in probe.get("setpoint")]
         print(f"acceptance 4: set-point z = 5 m published as {z[-1]} m")
         assert z[-1] == 0.25
     finally:
@@ -180,7 +184,7 @@ def test_huge_disturbance_rejected_unsolvable_step_error_then_recovery(tmp_path,
         dist.publish(_wrench(probe, 1e6))
         probe.wait(lambda: probe.diagnostics().get("rejected_disturbance_over_limit") == "1", 30.0, "rejection")
         level, _, diag = _status(probe, "softarm/simulator")
-        assert diag["solver_state"] == "ok" and diag["rejected_inputs"] == "1" and level == 0
+        assert diag["solver_state"] == "ok" and diag["rejected_inputs"] == "1" and level < 2  # (WARN: no controller)
         t2 = probe.sim_time()
         probe.wait(lambda: probe.sim_time() > t2 + 0.1, 30.0, "the simulation to go on after the rejection")
         sent = time.monotonic()
@@ -201,7 +205,7 @@ def test_huge_disturbance_rejected_unsolvable_step_error_then_recovery(tmp_path,
         print(f"acceptance 3: solvable again at t = {t_zero:.3f} s (sim), resumed at t = {t_rec:.3f} s")
         assert t_rec - t_zero <= 0.1
         level, message, diag = _status(probe, "softarm/simulator")
-        assert level == 1 and "recovered from 1 solver gaps" in message and int(diag["solver_gaps"]) == 1
+        assert level == 1 and "recovered from 1 solver gaps" in message and diag["solver_gaps"] == "1"
         z = probe.get("tip_pose")[-1].pose.position.z
         assert abs(z - 0.17) < 0.02  # a real state again, near where it was held
     finally:

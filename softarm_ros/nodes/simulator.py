@@ -94,7 +94,7 @@ class SimulatorNode(Node):
         # Our own disturbance echoes come back on the topic we subscribe to: they are not inputs. They are
         # recognised by their bytes (stamp included), which needs no message info: callbacks that take
         # message info crash rclpy's EventsExecutor (rclpy 9.1), the executor these nodes use.
-        self._echoed: OrderedDict[bytes, None] = OrderedDict()
+        self._echoed: OrderedDict[bytes, int] = OrderedDict()  # echo bytes -> copies sent and not yet back
         source = p["simulator.input"]
         self._source = source
         common.create_subscription(self, source, self._on_command, raw=True)
@@ -260,7 +260,14 @@ class SimulatorNode(Node):
         self._publish_diagnostics()
 
     def _on_disturbance_msg(self, data: bytes) -> None:
-        if bytes(data) not in self._echoed:  # not one of our own echoes
+        key = bytes(data)
+        left = self._echoed.get(key, 0)
+        if left:  # one of our own echoes, back (each copy once): a user's message with the same bytes still counts
+            if left == 1:
+                del self._echoed[key]
+            else:
+                self._echoed[key] = left - 1
+        else:
             self._on_disturbance(data)
 
     def _on_disturbance(self, data: bytes) -> None:
@@ -370,13 +377,15 @@ class SimulatorNode(Node):
             self._fail_wall = time.monotonic()
         self.fail_cause = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         self.k += 1  # the clock goes on; the held state is republished at the new time
+        now = time.monotonic()
         if first:
+            self._fail_logged = now
             self.get_logger().error(f"step to t = {self.t:.6g} s failed ({self.fail_cause}); holding the last good "
                                     "state and retrying every step with the newest inputs")
-        else:
+        elif now - self._fail_logged > 2.0:  # (rclpy's own throttle costs ~1 ms a call: too slow at 1 kHz)
+            self._fail_logged = now
             self.get_logger().error(f"still failing after {self.t - self.failing_since:.3g} s of sim time "
-                                    f"({self.solver_failures} failed steps): {self.fail_cause}",
-                                    throttle_duration_sec=2.0)
+                                    f"({self.solver_failures} failed steps): {self.fail_cause}")
         self._publish_state(self.arm.state, held=True)
         if first:
             self._publish_diagnostics()
@@ -475,7 +484,7 @@ class SimulatorNode(Node):
         else:
             data = pack_stamped(ns, frames["tip" if w.frame == "body" else "base"],
                                 [float(v) for v in (*w.force, *w.moment)])
-        self._echoed[data] = None
+        self._echoed[data] = self._echoed.get(data, 0) + 1
         while len(self._echoed) > 1000:
             self._echoed.popitem(last=False)
         self.pubs["disturbance"].publish(data)
