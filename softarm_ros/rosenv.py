@@ -92,6 +92,6 @@ def user_ros_env(env: dict[str, str] | None = None) -> tuple[int, str]:
     elif "SOFTARM_DOMAIN_LOCKED" in target and given:
         how = "inherited"
     else:
-        how = "private (ROS_DOMAIN_ID unset)"
+        how = "private: ROS_DOMAIN_ID unset"
     local_ros_env(target)
     return int(target["ROS_DOMAIN_ID"]), how

@@ -386,3 +386,23 @@ def test_busy_loop_beside_the_graph_is_warned_in_diagnostics_and_summary(tmp_pat
     assert any(ln.startswith("simulator: loop check WARN") for ln in summary)
     sim = result.statuses["simulator"]
     assert sim["level"] == "warn" and sim["loop"]["late_share"] > 0.01
+
+
+@pytest.mark.long
+def test_default_bringup_with_record_three_runs_keeps_the_loop():
+    """Acceptance 1 (make long; also `softarm bench --case graph_record`): `softarm bringup setpoint.yaml --record`
+    with every default, three runs in a row: at most 1 % of the periods late or unanswered, no kick in any hold
+    (from 0.5 s into it |z - z_set| never rises more than 0.1 mm above its value then, and is within 0.1 mm over
+    its last 0.3 s), and the recorder dropped nothing (received = written, no publisher sequence gap, every
+    step's tip pose in the file). Timing-sensitive: measured on a quiet machine."""
+    from softarm_ros.nodes.bench import graph_record
+
+    out = graph_record(runs=3)
+    for i, r in enumerate(out["runs"], 1):
+        print(f"acceptance 1, run {i}: {r}")
+    for r in out["runs"]:
+        assert r["status"] == 0
+        assert r["late_share"] <= 0.01
+        assert r["holds_ok"], (r["hold_rise_mm"], r["hold_end_error_mm"])
+        assert r["recorder_received"] == r["recorder_written"] and r["recorder_sequence_gaps"] == 0
+        assert r["tip_poses_missing"] == 0

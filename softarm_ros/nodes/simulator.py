@@ -196,7 +196,9 @@ class SimulatorNode(Node):
         self._start()
         if self.mode == "lockstep" and self._awaiting:
             self._awaiting = False
+            self._via_command = True
             self._advance(1)  # the first command answered S_0
+            self._via_command = False
             self._awaiting = not self._finished
             self._await_since = time.monotonic()
 
