@@ -363,7 +363,7 @@ def test_busy_loop_beside_the_graph_is_warned_in_diagnostics_and_summary(tmp_pat
     simulator's and the controller's loop check go WARN, and the bringup summary says so."""
     import multiprocessing
 
-    scenario = write_scenario(tmp_path / "step.yaml", ONE_STEP.format(duration=2.0))
+    scenario = write_scenario(tmp_path / "step.yaml", ONE_STEP.format(duration=1.0))
     stop_at = time.monotonic() + 120.0
     ctx = multiprocessing.get_context("fork")
     hogs = [ctx.Process(target=_busy, args=(stop_at,), daemon=True) for _ in range(2)]

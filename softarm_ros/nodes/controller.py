@@ -93,6 +93,7 @@ class ControllerNode(Node):
         self.tolerated = tolerated_delay(self.params.values, dt=float(self.params["solver.dt"]))
         self.loop = LoopMonitor(self.tolerated)
         self.pub_diag = common.create_publisher(self, "diagnostics")
+        self._sim_clock = bool(self.get_parameter("use_sim_time").value)
         self._diag_every = max(1, int(round(0.1 / float(self.params["solver.dt"]))))
         common.create_subscription(self, "estop", self._on_estop, raw=True)
         self._inputs: dict[str, Any] = {}  # the tip and set-point subscriptions
@@ -282,7 +283,8 @@ class ControllerNode(Node):
                 self.skipped += 1
                 self.loop.period(dt)  # a state never answered: its period ran on the previous command
         self._prev_answered = ns
-        now = self.get_clock().now().nanoseconds * 1e-9 if self.sync == "latest" else t
+        # on the sim clock (/clock, use_sim_time) the newest tick says how old S_k is when it is answered
+        now = self.get_clock().now().nanoseconds * 1e-9 if self.sync == "latest" and self._sim_clock else t
         self.loop.period(max(0.0, now - t) if math.isfinite(now) else 0.0)
 
     _prev_answered: int | None = None
