@@ -311,7 +311,7 @@ def _watch(proc: subprocess.Popen, lines: list[str]) -> threading.Thread:
 @pytest.mark.parametrize("given", [True, False])
 def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
     """Acceptance 5. Domain 47 is taken through softarm_ros.rosenv's lock file first, so no other test draws it."""
-    scenario = write_scenario(tmp_path / "hold.yaml", HOLD.replace("duration: 60.0", "duration: 3.0"))
+    scenario = write_scenario(tmp_path / "hold.yaml", HOLD.replace("duration: 60.0", "duration: 1.5"))
     if given:
         assert lock_domain(47, timeout=120.0), "domain 47 stayed locked"
         env = _user_env(ROS_DOMAIN_ID="47")

@@ -94,7 +94,7 @@ class LoopReport:
         """Return what is wrong, as short phrases (empty when ok)."""
         out = []
         if not self.share_ok:
-            out.append(f"{self.late_share * 100:.2g} % of periods late or unanswered (> {SHARE_LIMIT * 100:g} %)")
+            out.append(f"{self.late_share * 100:.3g} % of periods late or unanswered (> {SHARE_LIMIT * 100:g} %)")
         if not self.delay_ok:
             out.append(f"loop delay {self.delay_mean * 1e3:.3g} ms > {self.tolerated * 1e3:.3g} ms the gains tolerate")
         return out
