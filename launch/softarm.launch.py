@@ -1,5 +1,5 @@
 """ros2 launch softarm_ros softarm.launch.py scenario:=SCENARIO.yaml [mode:=realtime|fast|lockstep]
-[duration:=S] [rate_factor:=F] [record:=FILE.mcap]
+[duration:=S] [rate_factor:=F] [record:=FILE.mcap] [gains:=auto|paper|realtime]
 
 What ``softarm bringup`` does, for users with ``ros2 launch``: the simulator, controller and trajectory
 nodes (and the recorder with ``record:=``), each node's parameters built from the scenario by the same
@@ -24,7 +24,7 @@ def _nodes(context, *args, **kwargs):
 
     duration = float(arg("duration")) if arg("duration") else None
     params = node_parameters(arg("scenario"), duration=duration, mode=arg("mode"),
-                             rate_factor=float(arg("rate_factor")))
+                             rate_factor=float(arg("rate_factor")), gains=arg("gains"))
     actions = []
     record = arg("record")
     if record:
@@ -52,5 +52,7 @@ def generate_launch_description():
         DeclareLaunchArgument("duration", default_value="", description="sim seconds (default: the scenario's)"),
         DeclareLaunchArgument("rate_factor", default_value="1.0", description="sim s per wall s (realtime)"),
         DeclareLaunchArgument("record", default_value="", description="MCAP file to record to (empty: none)"),
+        DeclareLaunchArgument("gains", default_value="auto", choices=["auto", "paper", "realtime"],
+                              description="controller gain set (docs/graph.md): auto = realtime set in realtime mode"),
         OpaqueFunction(function=_nodes),
     ])
