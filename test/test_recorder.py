@@ -346,7 +346,7 @@ def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
         stats = r.metadata_dict("softarm_recorder")
         run_meta = r.metadata_dict("softarm")
     assert run_meta["scenario"] == scenario.read_text()  # the run's context is in the file
-    assert "--priority" not in run_meta["command_line"]  # the recorder is a sink: normal scheduling (docs/graph.md)
+    assert "--priority 10" in run_meta["command_line"]  # the recorder at SCHED_FIFO 10, below the loop (docs/graph.md)
     assert int(stats["written"]) == int(stats["received"]) and int(stats["lost_by_sequence"]) == 0
     # read everything back with rosbags (independent): types, every message decoded, stamps per topic
     stamps: dict[str, Counter] = {}

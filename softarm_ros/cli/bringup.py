@@ -47,8 +47,9 @@ NODES = ("simulator", "controller", "trajectory")
 # 5000 messages per topic, written in batches) and may lag and catch up, but at the loop's priority it took the CPU
 # from the 1 kHz loop on two cores (issue 11: 4,610-5,941 of 8,000 states answered at FIFO 20 beside it). At
 # normal scheduling on a loaded machine it is starved instead, and the publishers' history (keep_last 10) then
-# drops what it has not fetched. So: between the two, and only in realtime mode with the loop above it (otherwise
-# normal scheduling: a lockstep or fast loop at normal scheduling must not be preempted by its recorder).
+# drops what it has not fetched. So: between the two; in realtime mode only with the loop above it (a realtime
+# loop at normal scheduling gets a recorder at normal scheduling); lockstep and fast mode do not wait on the wall
+# clock, so there the recorder may take the CPU first and nothing is lost.
 RECORD_PRIORITY = 10
 LOOP_PRIORITY = 20  # realtime mode: the simulator and the controller (README, Speed)
 _PR_SET_PDEATHSIG = 1
@@ -59,9 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="scenario file (closed loop: controller + trajectory sections)")
     parser.add_argument("--record", metavar="FILE.mcap", help="record the contract's topics to this MCAP file")
     parser.add_argument("--record-priority", type=int, default=RECORD_PRIORITY, metavar="P",
-                        help="realtime mode: SCHED_FIFO priority of the recorder where permitted (1-98, below "
-                             f"--loop-priority; 0: normal scheduling; default {RECORD_PRIORITY}: a sink between the "
-                             "loop and everything else, docs/graph.md); lockstep and fast mode: normal scheduling")
+                        help="SCHED_FIFO priority of the recorder where permitted (1-98; in realtime mode below "
+                             "--loop-priority, else normal scheduling; 0: normal scheduling; default "
+                             f"{RECORD_PRIORITY}: a sink between the loop and everything else, docs/graph.md)")
     parser.add_argument("--gains", choices=("auto", "paper", "realtime"), default="auto",
                         help="controller gain set: 'paper' (config/controller.yaml), 'realtime' (config/"
                              "controller_realtime.yaml, a phase margin for the graph's loop delay); 'auto' (default): "
@@ -407,7 +408,8 @@ def _run_graph(scenario: str | Path, record: str | Path | None, duration: float 
 
                 record = Path(record).resolve()
                 record.parent.mkdir(parents=True, exist_ok=True)
-                below_loop = mode == "realtime" and 0 < record_priority < loop_priority
+                # realtime: only below a loop at SCHED_FIFO; lockstep and fast do not wait on the wall clock
+                below_loop = mode != "realtime" or 0 < record_priority < loop_priority
                 rec = NodeProcess("recorder", recorder.command(record, scenario=Path(scenario).resolve(),
                                                                priority=record_priority if below_loop else 0), env_,
                                   echo=echo).start()
