@@ -1,5 +1,6 @@
 """ros2 launch softarm_ros softarm.launch.py scenario:=SCENARIO.yaml [mode:=realtime|fast|lockstep]
-[duration:=S] [rate_factor:=F] [record:=FILE.mcap] [bridge_port:=PORT [bridge_autostart:=active|inactive]]
+[duration:=S] [rate_factor:=F] [record:=FILE.mcap] [gains:=auto|paper|realtime]
+[bridge_port:=PORT [bridge_autostart:=active|inactive]]
 
 What ``softarm bringup`` does, for users with ``ros2 launch``: the simulator, controller and trajectory
 nodes (and the recorder with ``record:=``), each node's parameters built from the scenario by the same
@@ -8,12 +9,13 @@ reached its duration) or any node dies, the whole launch shuts down. Keep DDS on
 package does: ``export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` before launching.
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, ExecuteProcess, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 
 def _nodes(context, *args, **kwargs):
@@ -25,7 +27,7 @@ def _nodes(context, *args, **kwargs):
     duration = float(arg("duration")) if arg("duration") else None
     sets = [f"bridge.port={arg('bridge_port')}"] if arg("bridge_port") else []
     params = node_parameters(arg("scenario"), duration=duration, mode=arg("mode"),
-                             rate_factor=float(arg("rate_factor")), sets=sets)
+                             rate_factor=float(arg("rate_factor")), sets=sets, gains=arg("gains"))
     if "regulator_bridge" in params:  # the managed bridge: configured and activated unless bridge_autostart says not
         params["regulator_bridge"]["bridge.autostart"] = arg("bridge_autostart")
     actions = []
@@ -60,5 +62,7 @@ def generate_launch_description():
                                           "pressures (docs/hil.md; empty: no bridge)"),
         DeclareLaunchArgument("bridge_autostart", default_value="active",
                               choices=["unconfigured", "inactive", "active"], description="lifecycle state the regulator bridge drives itself to"),
+        DeclareLaunchArgument("gains", default_value="auto", choices=["auto", "paper", "realtime"],
+                              description="controller gain set (docs/graph.md): auto = realtime set in realtime mode"),
         OpaqueFunction(function=_nodes),
     ])
