@@ -32,9 +32,13 @@ LAUNCHER = """#!/bin/sh
 # ros2 run launcher for {module} (installed by setup.py).
 # In a pip/venv prefix, <prefix>/lib/{pkg}/{name} runs <prefix>/bin/python3;
 # in a colcon workspace it runs the python3 that the sourced setup put on PATH.
+# It imports the installed package whatever the working directory: `python -m` and `-c` put the current
+# directory first on sys.path (from a source checkout, the tree without its compiled kernel), so that
+# entry is dropped before the import (`python -P` would do it from Python 3.11 on).
 py="$(dirname "$0")/../../bin/python3"
 [ -x "$py" ] || py=python3
-exec "$py" -m {module} "$@"
+exec "$py" -c 'import sys; sys.path[:] = [p for p in sys.path if p not in ("", ".")]; sys.argv[0] = "{name}"
+from {module} import main; sys.exit(main())' "$@"
 """
 
 
@@ -76,6 +80,7 @@ kernel = Extension(
 )
 
 setup(
+    python_requires=">=3.10",  # here, not in setup.cfg: colcon-python-setup-py reads it back as a literal
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     package_data={PACKAGE: ["py.typed"]},
     data_files=data_files,

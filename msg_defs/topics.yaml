@@ -34,6 +34,13 @@ topics:
     units: m, unit quaternions
     frame: softarm_base
     description: N + 1 section poses from base to tip
+  markers:
+    name: /softarm/markers
+    type: visualization_msgs/msg/MarkerArray
+    qos: {reliability: reliable, history: keep_last, depth: 5, durability: volatile}
+    units: m; colours RGBA in [0, 1] (chamber sectors blue at 0 Pa to red at the simulator's max_pressure)
+    frame: softarm_base
+    description: the arm for RViz/Foxglove at the backbone's rate (namespaces backbone, sections, setpoint, tip_frame; a DELETEALL first)
   pressure_cmd:
     name: /softarm/pressure_cmd
     type: std_msgs/msg/Float64MultiArray

@@ -52,6 +52,12 @@ def _sample(key: str, i: int) -> dict:
                                         "values": {"iterations": i, "residual": 1.5e-11}}])
     if key == "estop":
         return M.estop(i % 2 == 1)
+    if key == "markers":
+        from softarm_ros.viz import Marker
+
+        line = Marker("backbone", 0, 4, scale=(0.002, 0.0, 0.0), color=(0.5, 0.25, 1.0, 1.0),
+                      points=np.linspace([0, 0, 0], [0, 0, 0.17], 21) + i, colors=np.full((21, 4), 0.5))
+        return M.marker_array(ns, "softarm_base", [Marker("", 0, 0, action=3), line])
     raise KeyError(t.type)
 
 

@@ -13,12 +13,16 @@ Conventions fixed here (and nowhere else):
   ``{label: <name>, size: 1, stride: 1}``, in the order of ``data`` (read back with :func:`labelled_values`).
 - set-point: ``trajectory_msgs/MultiDOFJointTrajectory`` with ``joint_names = ["tip"]`` and one point:
   ``transforms[0].translation`` = position, ``velocities[0].linear``, ``accelerations[0].linear``.
+- markers: ``visualization_msgs/MarkerArray`` of :class:`softarm_ros.viz.Marker` values, every marker in
+  the one frame and stamp of the message, lifetime 0 (until replaced), no texture, mesh or text.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
+
+import numpy as np
 
 __all__ = [
     "CHAMBER_LABEL",
@@ -29,6 +33,7 @@ __all__ = [
     "diagnostic_array",
     "estop",
     "labelled_values",
+    "marker_array",
     "pose_array",
     "pose_stamped",
     "pressure_array",
@@ -57,6 +62,7 @@ TYPES = {
     "clock": "rosgraph_msgs/msg/Clock",
     "diagnostic_array": "diagnostic_msgs/msg/DiagnosticArray",
     "estop": "std_msgs/msg/Bool",
+    "marker_array": "visualization_msgs/msg/MarkerArray",
 }
 
 # diagnostic_msgs/DiagnosticStatus levels
@@ -171,6 +177,29 @@ def diagnostic_array(stamp: int, statuses: Iterable[Mapping[str, Any]]) -> dict[
         out.append({"level": level, "name": str(s.get("name", "")), "message": str(s.get("message", "")),
                     "hardware_id": str(s.get("hardware_id", "")), "values": kvs})
     return {"header": _header(stamp, ""), "status": out}
+
+
+def marker_array(stamp: int, frame: str, markers: Iterable[Any]) -> dict[str, Any]:
+    """Return ``visualization_msgs/MarkerArray`` of :class:`softarm_ros.viz.Marker` values (m, RGBA in [0, 1])."""
+    header = _header(stamp, frame)
+    out = []
+    for mk in markers:
+        out.append({
+            "header": dict(header), "ns": str(mk.ns), "id": int(mk.id), "type": int(mk.type),
+            "action": int(mk.action), "pose": _pose(mk.position, mk.orientation), "scale": _vec(mk.scale),
+            "color": _rgba(mk.color), "lifetime": {"sec": 0, "nanosec": 0}, "frame_locked": False,
+            "points": [_vec(p) for p in mk.points], "colors": [_rgba(c) for c in mk.colors],
+            "texture_resource": "",
+            "texture": {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}, "format": "", "data": b""},
+            "uv_coordinates": [], "text": "", "mesh_resource": "", "mesh_file": {"filename": "", "data": b""},
+            "mesh_use_embedded_materials": False,
+        })
+    return {"markers": out}
+
+
+def _rgba(c: Sequence[float]) -> dict[str, float]:
+    r, g, b, a = (float(np.float32(v)) for v in c)  # float32 fields: the values a reader gets back
+    return {"r": r, "g": g, "b": b, "a": a}
 
 
 # ---- readers (decoded dicts back to values) ----

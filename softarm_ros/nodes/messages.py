@@ -27,8 +27,8 @@ from ..bag.cdr import decode, encode
 from ..model import Wrench
 from ..model.rotations import quaternion_xyzw
 
-__all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_labelled", "pack_setpoint", "pack_stamped",
-           "state_messages", "unpack_setpoint", "unpack_stamped", "wrench_from_dict"]
+__all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_labelled", "pack_marker_array", "pack_setpoint",
+           "pack_stamped", "state_messages", "unpack_setpoint", "unpack_stamped", "wrench_from_dict"]
 
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: CDR, little endian
 _TIME = struct.Struct("<iI")
@@ -197,6 +197,83 @@ def unpack_setpoint(data: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarra
     n_a = u32()
     acceleration = doubles(6 * n_a)[:3] if n_a else (0.0, 0.0, 0.0)
     return sec * 1_000_000_000 + nsec, np.array(position), np.array(velocity), np.array(acceleration)
+
+
+class _Body:
+    """A CDR message body being written: primitives aligned to their size from the body's start."""
+
+    def __init__(self) -> None:
+        self.b = bytearray()
+
+    def align(self, n: int) -> None:
+        self.b += b"\0" * (-len(self.b) % n)
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.b += _U32.pack(v)
+
+    def string(self, text: str) -> None:
+        raw = text.encode("utf-8")
+        self.u32(len(raw) + 1)
+        self.b += raw + b"\0"
+
+    def array(self, values: np.ndarray, dtype: str) -> None:
+        """Append the elements of a sequence of fixed-size float structs (count, then the values)."""
+        a = np.ascontiguousarray(values, dtype=dtype)
+        self.u32(a.shape[0] if a.ndim else 0)
+        if a.size:
+            self.align(a.itemsize)
+            self.b += a.tobytes()
+
+
+@lru_cache(maxsize=1)
+def _marker_tail() -> bytes:
+    """The fields of a Marker after ``colors``, all empty (starting 4-aligned)."""
+    body = _Body()
+    body.string("")  # texture_resource
+    body.u32(0)  # texture.header.stamp
+    body.u32(0)
+    body.string("")  # texture.header.frame_id
+    body.string("")  # texture.format
+    body.u32(0)  # texture.data
+    body.u32(0)  # uv_coordinates
+    body.string("")  # text
+    body.string("")  # mesh_resource
+    body.string("")  # mesh_file.filename
+    body.u32(0)  # mesh_file.data
+    body.b += b"\0"  # mesh_use_embedded_materials
+    return bytes(body.b)
+
+
+_MARKER_HEAD = struct.Struct("<3i")  # id, type, action
+_MARKER_POSE = struct.Struct("<10d4fiIB")  # pose (7), scale (3), color (4), lifetime, frame_locked
+
+
+def pack_marker_array(stamp_ns: int, frame: str, markers: Sequence[Any]) -> bytes:
+    """Return the CDR bytes of ``bag.messages.marker_array`` (``visualization_msgs/MarkerArray``).
+
+    The points and colours of a marker go in as one numpy block each (a TRIANGLE_LIST of the discs has
+    hundreds of vertices); the bytes are ``bag.encode``'s of the ``marker_array`` dict (test/test_viz.py).
+    """
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    if sec < 0:
+        raise ValueError(f"a ROS time cannot be negative ({stamp_ns} ns)")
+    body = _Body()
+    body.u32(len(markers))
+    for mk in markers:
+        body.align(4)
+        body.b += _TIME.pack(sec, nsec)
+        body.string(frame)
+        body.string(mk.ns)
+        body.align(4)
+        body.b += _MARKER_HEAD.pack(int(mk.id), int(mk.type), int(mk.action))
+        body.align(8)
+        body.b += _MARKER_POSE.pack(*(float(v) for v in (*mk.position, *mk.orientation, *mk.scale, *mk.color)),
+                                    0, 0, 0)
+        body.array(mk.points, "<f8")
+        body.array(mk.colors, "<f4")
+        body.b += _marker_tail()  # colors end 4-aligned: the empty fields after them are always these bytes
+    return _CDR_LE + bytes(body.b)
 
 
 def state_messages(state: Any, t: float, backbone: bool) -> dict[str, bytes]:

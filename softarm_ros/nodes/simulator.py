@@ -1,6 +1,7 @@
 """The simulator node: steps the rod engine at ``solver.dt`` and publishes the arm's state and sim time.
 
-Publishes tip pose, twist and internal wrench, the backbone, ``/clock`` and ``/diagnostics``; subscribes
+Publishes tip pose, twist and internal wrench, the backbone (and the arm's markers with it), ``/clock`` and
+``/diagnostics``; subscribes
 to the pressure command (or, ``simulator.input: pressure_measured``, to the regulator bridge's
 measurements) and to the disturbance wrench. Modes (``simulator.mode``):
 
@@ -25,6 +26,7 @@ last state and is reported.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections import OrderedDict, deque
 from typing import Any
@@ -38,7 +40,9 @@ from ..errors import SolverError
 from ..model import CosseratArm, Wrench
 from ..sim.scenario import load_scenario
 from . import common
-from .messages import decode_topic, encode_topic, pack_clock, pack_stamped, state_messages, wrench_from_dict
+from ..viz import ArmGeometry, arm_markers
+from .messages import (decode_topic, encode_topic, pack_clock, pack_marker_array, pack_stamped, state_messages,
+                       unpack_setpoint, wrench_from_dict)
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
@@ -116,6 +120,13 @@ class SimulatorNode(Node):
         self._await_since = time.monotonic()
         self._ready_since: float | None = None
         self._answered_first = False
+        # /softarm/markers (issue 16): the arm for RViz/Foxglove, drawn from each backbone state (softarm_ros.viz)
+        self.pubs["markers"] = common.create_publisher(self, "markers")
+        self._marker_geometry = ArmGeometry.from_params(self.arm.params, p["simulator.max_pressure"])
+        self._marker_pressure = np.array(first, dtype=float)  # what the drawn state was solved with
+        self._marker_setpoint: bytes | None = None  # the newest set-point message, decoded when drawn
+        self._markers_started = False  # the first marker message starts with a DELETEALL
+        common.create_subscription(self, "setpoint", self._on_setpoint, raw=True)
         self.get_logger().info(
             f"mode {self.mode}, dt {self.dt:g} s, {self.arm.solver.n_nodes + 1} nodes, input "
             f"{'scenario pressure schedule' if self.open_loop else source}, duration {p['simulator.duration']:g} s"
@@ -355,6 +366,8 @@ class SimulatorNode(Node):
         # The clock first: a node on sim time then already reads t_k when the state of t_k arrives.
         for key, data in state_messages(state, self.t, backbone).items():
             self.pubs[key].publish(data)
+        if backbone:
+            self._publish_markers(state, getattr(res, "pressure", None))
         w = self.applied_disturbance  # what S_k was solved with, like the one-process recording
         ns = M.seconds_to_ns(self.t)
         frames = contract.frames()
@@ -369,6 +382,26 @@ class SimulatorNode(Node):
         self.pubs["disturbance"].publish(data)
         if not republish and self.k % self._diag_every == 0:
             self._publish_diagnostics()
+
+    def _on_setpoint(self, data: bytes) -> None:
+        self._marker_setpoint = bytes(data)
+
+    def _publish_markers(self, state: Any, pressure: Any) -> None:
+        """Publish the markers of ``state`` (solved with ``pressure``; None: a republished state, the last one)."""
+        if pressure is not None:
+            self._marker_pressure = np.asarray(pressure, dtype=float)
+        setpoint = None
+        if self._marker_setpoint is not None:
+            try:
+                setpoint = unpack_setpoint(self._marker_setpoint)[1]
+            except (ValueError, struct.error):
+                setpoint = None
+            if setpoint is not None and not np.all(np.isfinite(setpoint)):
+                setpoint = None  # nothing non-finite is published
+        markers = arm_markers(state.r, state.R, self._marker_pressure, self._marker_geometry, setpoint,
+                              start=not self._markers_started)
+        self._markers_started = True
+        self.pubs["markers"].publish(pack_marker_array(M.seconds_to_ns(self.t), contract.frames()["base"], markers))
 
     def real_time_factor(self) -> float:
         """Return sim time / wall time since the clock started."""

@@ -14,10 +14,13 @@ from typing import Any
 
 import yaml
 
-from .. import contract
+from .. import config, contract
 from ..bag import BagWriter, QosProfile, encode, run_metadata
 from ..bag import messages as msgs
+from ..model.params import RodParameters
 from ..model.rotations import quaternion_xyzw
+from ..nodes.messages import pack_marker_array  # ROS-free: the encoding path the simulator node publishes with
+from ..viz import DEFAULT_PRESSURE_SCALE, ArmGeometry, arm_markers
 from .runner import Sample
 
 __all__ = ["BACKBONE_EVERY", "McapSink"]
@@ -28,7 +31,7 @@ BACKBONE_EVERY = 10  # steps between backbone messages (100 Hz at dt = 1 ms): 21
 class McapSink:
     """A :class:`~softarm_ros.sim.runner.SampleSink` that records samples to MCAP."""
 
-    KEYS = ("clock", "tip_pose", "tip_twist", "tip_wrench", "backbone", "pressure_cmd", "disturbance",
+    KEYS = ("clock", "tip_pose", "tip_twist", "tip_wrench", "backbone", "markers", "pressure_cmd", "disturbance",
             "setpoint", "controller_state")
 
     def __init__(self, path: str | os.PathLike[str], closed_loop: bool, scenario_path: Any = None,
@@ -50,6 +53,10 @@ class McapSink:
                                                              else "open_loop", source="softarm simulate"))
         plant = {k: v for k, v in (params or {}).items() if k.startswith(("arm.", "solver."))}
         self._plant = yaml.safe_dump(plant, sort_keys=True) if plant else ""
+        # the markers' colour scale as bringup gives the graph's simulator (simulator.max_pressure = p_max)
+        full = {**config.defaults(), **(params or {})}
+        scale = float(full.get("controller.p_max", DEFAULT_PRESSURE_SCALE))
+        self._geometry = ArmGeometry.from_params(RodParameters.from_config(full), scale)
 
     def __enter__(self) -> McapSink:
         return self
@@ -81,6 +88,10 @@ class McapSink:
         if sample.k % self.backbone_every == 0:
             quats = [quaternion_xyzw(R) for R in st.R]
             self._put("backbone", msgs.pose_array(ns, base, st.r, quats), ns)
+            sp = sample.setpoint.position if sample.setpoint is not None else None
+            markers = arm_markers(st.r, st.R, sample.pressure, self._geometry, sp, start=sample.k == 0)
+            self.writer.write(self._topics["markers"].name, pack_marker_array(ns, base, markers), log_time=ns,
+                              publish_time=ns)
         self._put("pressure_cmd", msgs.pressure_array(sample.command), ns)
         if sample.disturbance is None:
             self._put("disturbance", msgs.wrench_stamped(ns, base, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), ns)
