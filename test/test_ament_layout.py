@@ -14,7 +14,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from ament_index_python.packages import get_package_prefix, get_package_share_directory, get_resource
 
 # The executables issue 4 and 5 name for `ros2 run softarm_ros <name>`.

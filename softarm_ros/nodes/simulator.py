@@ -39,10 +39,9 @@ from ..bag import messages as M
 from ..errors import SolverError
 from ..model import CosseratArm, Wrench
 from ..sim.scenario import load_scenario
-from . import common
 from ..viz import ArmGeometry, arm_markers
-from .messages import (decode_topic, encode_topic, pack_clock, pack_marker_array, pack_stamped, state_messages,
-                       unpack_setpoint, wrench_from_dict)
+from . import common, messages
+from .messages import decode_topic, encode_topic, pack_clock, pack_stamped, state_messages, wrench_from_dict
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
@@ -393,7 +392,7 @@ class SimulatorNode(Node):
         setpoint = None
         if self._marker_setpoint is not None:
             try:
-                setpoint = unpack_setpoint(self._marker_setpoint)[1]
+                setpoint = messages.unpack_setpoint(self._marker_setpoint)[1]
             except (ValueError, struct.error):
                 setpoint = None
             if setpoint is not None and not np.all(np.isfinite(setpoint)):
@@ -401,7 +400,8 @@ class SimulatorNode(Node):
         markers = arm_markers(state.r, state.R, self._marker_pressure, self._marker_geometry, setpoint,
                               start=not self._markers_started)
         self._markers_started = True
-        self.pubs["markers"].publish(pack_marker_array(M.seconds_to_ns(self.t), contract.frames()["base"], markers))
+        self.pubs["markers"].publish(messages.pack_marker_array(M.seconds_to_ns(self.t), contract.frames()["base"],
+                                                                markers))
 
     def real_time_factor(self) -> float:
         """Return sim time / wall time since the clock started."""

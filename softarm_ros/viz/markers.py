@@ -25,8 +25,8 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["ARROW", "DEFAULT_PRESSURE_SCALE", "DELETEALL", "LINE_STRIP", "SPHERE", "TRIANGLE_LIST", "ArmGeometry", "Marker", "arm_markers",
-           "pressure_color"]
+__all__ = ["ARROW", "DEFAULT_PRESSURE_SCALE", "DELETEALL", "LINE_STRIP", "SPHERE", "TRIANGLE_LIST", "ArmGeometry",
+           "Marker", "arm_markers", "pressure_color"]
 
 # visualization_msgs/Marker types and actions
 ARROW, SPHERE, LINE_STRIP, TRIANGLE_LIST = 0, 2, 4, 11
