@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("softarm_ros.cli.simulate", "run a scenario in one process (no DDS)"),
     "bench": ("softarm_ros.cli.bench", "measure solver speed (JSON)"),
     "plot": ("softarm_ros.cli.plot", "draw the paper's panels for a run (MCAP or CSV)"),
+    "animate": ("softarm_ros.cli.animate", "render the moving arm beside tip z and the pressures (GIF or MP4)"),
     "info": ("softarm_ros.cli.info", "summarise an MCAP recording (like ros2 bag info)"),
     "bag": ("softarm_ros.cli.bag", "recording tools (repair)"),
     "compare": ("softarm_ros.cli.compare", "re-simulate a recording and compare the tip trajectories"),

@@ -1,4 +1,4 @@
-"""``softarm plot RUN.mcap|RUN.csv --out FIG.png``: the paper's panels for a run.
+"""``softarm plot RUN.mcap|RUN.csv --out FIG.png``: the paper's panels for a run (``--shape``: the arm, cli/shape.py).
 
 Panels (paper Fig. 7-15): tip z against its set-point, the error, the three chamber pressures, and,
 when the run has one, the tip disturbance with the tip tilt. CSV files are ``softarm simulate``'s;
@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SoftarmError
+from . import shape
 
 __all__ = ["add_arguments", "load_run", "plot_run", "run"]
 
@@ -25,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", metavar="RUN.mcap|RUN.csv", help="a run written by softarm simulate (or a recording)")
     parser.add_argument("--out", required=True, metavar="FIG.png", help="figure file to write (PNG, PDF, SVG)")
     parser.add_argument("--title", default=None, help="figure title (default: the run's file name)")
+    shape.add_arguments(parser)  # --shape, --times (cli/shape.py)
 
 
 def _load_csv(path: Path) -> dict[str, np.ndarray]:
@@ -178,6 +180,10 @@ def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> P
 
 def run(args: argparse.Namespace) -> int:
     """Plot the run."""
+    if getattr(args, "shape", False):
+        return shape.run(args)
+    if getattr(args, "times", None) is not None:
+        raise SoftarmError("--times goes with --shape")
     data = load_run(args.run)
     plot_run(data, args.out, args.title if args.title is not None else Path(args.run).name)
     return 0

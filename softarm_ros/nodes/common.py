@@ -15,7 +15,9 @@ from __future__ import annotations
 import importlib
 import math
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -27,6 +29,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from .. import config, contract
 from ..config import SPECS, Spec, validate_value
@@ -336,24 +339,34 @@ def run(factory: Callable[[], Node], args: list[str] | None = None, executor: st
     A :class:`SoftarmError` while building or running the node (a bad parameter, say) is logged as one
     line and gives status 2. A node may define ``close()``; it is called once before the node is
     destroyed (final diagnostics, files). ``executor``: see :func:`_executor`.
+
+    SIGINT and SIGTERM (in the main thread) stop the spinning instead of shutting rclpy down at once, as
+    rclpy's own handlers do: ``close()`` then still logs with a valid context (no "Failed to publish log
+    message to rosout: publisher's context is invalid"), and the context is shut down after the node.
     """
     argv = sys.argv if args is None else args
     status = 0
     node: Node | None = None
+    stopping = threading.Event()
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handlers[sig] = signal.signal(sig, lambda signum, frame: stopping.set())
+    options = SignalHandlerOptions.NO if handlers else None  # elsewhere rclpy's handlers, as before
     try:
-        with rclpy.init(args=argv):
+        with rclpy.init(args=argv, signal_handler_options=options):
             try:
                 node = factory()
                 executor = _executor(executor)
                 executor.add_node(node)
                 # A node ends its own run by setting ``done`` (the simulator at its duration).
-                while node.context.ok() and not getattr(node, "done", False):
+                while node.context.ok() and not stopping.is_set() and not getattr(node, "done", False):
                     try:
                         executor.spin_once(timeout_sec=0.2)
                     except RCLError:
                         if node.context.ok():
                             raise
-                        break  # SIGINT/SIGTERM shut the context down while the executor built its wait set
+                        break  # the context was shut down while the executor built its wait set
             except SoftarmError as exc:
                 name = node.get_name() if node is not None else "softarm"
                 rclpy.logging.get_logger(name).error(str(exc))
@@ -369,4 +382,7 @@ def run(factory: Callable[[], Node], args: list[str] | None = None, executor: st
                     node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    finally:
+        for sig, previous in handlers.items():
+            signal.signal(sig, previous)
     return status
