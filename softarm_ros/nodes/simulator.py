@@ -124,7 +124,6 @@ class SimulatorNode(Node):
         self._marker_geometry = ArmGeometry.from_params(self.arm.params, p["simulator.max_pressure"])
         self._marker_pressure = np.array(first, dtype=float)  # what the drawn state was solved with
         self._marker_setpoint: bytes | None = None  # the newest set-point message, decoded when drawn
-        self._markers_started = False  # the first marker message starts with a DELETEALL
         common.create_subscription(self, "setpoint", self._on_setpoint, raw=True)
         self.get_logger().info(
             f"mode {self.mode}, dt {self.dt:g} s, {self.arm.solver.n_nodes + 1} nodes, input "
@@ -397,9 +396,9 @@ class SimulatorNode(Node):
                 setpoint = None
             if setpoint is not None and not np.all(np.isfinite(setpoint)):
                 setpoint = None  # nothing non-finite is published
+        # S_0's markers (sent until the run starts) begin with a DELETEALL: the run starts on a clean display
         markers = arm_markers(state.r, state.R, self._marker_pressure, self._marker_geometry, setpoint,
-                              start=not self._markers_started)
-        self._markers_started = True
+                              start=self.k == 0)
         self.pubs["markers"].publish(messages.pack_marker_array(M.seconds_to_ns(self.t), contract.frames()["base"],
                                                                 markers))
 

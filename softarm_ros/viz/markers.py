@@ -12,7 +12,7 @@ previous one's markers in the viewer:
 - ``setpoint`` 0: SPHERE at the set-point (when there is one).
 - ``tip_frame`` 0, 1, 2: ARROWs along d1, d2, d3 of the tip section (red, green, blue).
 
-A run's first message starts with a DELETEALL (``start=True``), clearing whatever an earlier run left.
+The markers of a run's first state start with a DELETEALL (``start=True``), clearing what an earlier run left.
 Positions are m in the base frame (``softarm_base``); colours RGBA in [0, 1].
 """
 

@@ -219,9 +219,11 @@ def animate(shapes: Shapes, out: str | Path, fps: float = 20.0, speed: float = 1
     axp = fig.add_subplot(grid[1, 1], sharex=axz)
     r_all = 1e3 * shapes.r
     pad = 10.0
-    arm.set_xlim(min(r_all[..., 0].min(), -pad) - pad, max(r_all[..., 0].max(), pad) + pad)
-    arm.set_ylim(-pad, r_all[..., 2].max() + 2 * pad)
-    arm.set_aspect("equal", adjustable="datalim")
+    top_z = r_all[..., 2].max() + 2 * pad
+    half = max(np.abs(r_all[..., 0]).max() + pad, 0.3 * top_z)  # a panel not much narrower than the arm is tall
+    arm.set_xlim(-half, half)
+    arm.set_ylim(-pad, top_z)
+    arm.set_aspect("equal", adjustable="box")
     arm.set(xlabel="x (mm)", ylabel="z (mm)", title="arm, side view (x-z)")
     arm.grid(True, alpha=0.3)
     arm.plot([0.0], [0.0], "ks", ms=6)
