@@ -1,9 +1,9 @@
 """The simulator node: steps the rod engine at ``solver.dt`` and publishes the arm's state and sim time.
 
-Publishes tip pose, twist and internal wrench, the backbone (and the arm's markers with it), ``/clock`` and
-``/diagnostics``; subscribes
+Publishes tip pose, twist and internal wrench, the backbone, ``/clock`` and ``/diagnostics``; subscribes
 to the pressure command (or, ``simulator.input: pressure_measured``, to the regulator bridge's
-measurements) and to the disturbance wrench. Modes (``simulator.mode``):
+measurements) and to the disturbance wrench. With the backbone it publishes the arm's markers
+(``softarm_ros.viz``; the newest set-point drawn too). Modes (``simulator.mode``):
 
 - ``realtime``: paced by the wall clock at ``simulator.rate_factor``; each step applies the newest
   good command.
