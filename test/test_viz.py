@@ -311,3 +311,23 @@ def test_every_node_stops_cleanly_on_sigint(runs):
     assert any(line.startswith("[controller]") and "answered" in line for line in log)
     assert any(line.startswith("[simulator]") and "stopped at t =" in line for line in log)
     assert any(line.startswith("[recorder]") and "wrote" in line for line in log)
+
+
+def test_replay_stops_cleanly_on_sigint(runs, ros_domain):
+    """The replay node (its own main) too: SIGINT mid-replay ends it with status 0, its summary logged."""
+    from ament_index_python.packages import get_package_prefix
+
+    exe = Path(get_package_prefix("softarm_ros")) / "lib" / "softarm_ros" / "replay"
+    proc = subprocess.Popen([str(exe), str(runs["simulate"]), "--rate", "0.05"], env=ros_domain,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        first = proc.stdout.readline()
+        assert "replaying" in first, first
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, first + out
+    assert "published" in out and "Traceback" not in out and "Failed to publish" not in out, out

@@ -12,13 +12,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any
 
 import rclpy
@@ -48,6 +49,7 @@ __all__ = [
     "stamp_to_seconds",
     "step_time",
     "seconds_to_stamp",
+    "stop_on_signals",
 ]
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
@@ -348,13 +350,8 @@ def run(factory: Callable[[], Node], args: list[str] | None = None, executor: st
     status = 0
     node: Node | None = None
     stopping = threading.Event()
-    handlers = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            handlers[sig] = signal.signal(sig, lambda signum, frame: stopping.set())
-    options = SignalHandlerOptions.NO if handlers else None  # elsewhere rclpy's handlers, as before
     try:
-        with rclpy.init(args=argv, signal_handler_options=options):
+        with stop_on_signals(stopping) as options, rclpy.init(args=argv, signal_handler_options=options):
             try:
                 node = factory()
                 executor = _executor(executor)
@@ -382,7 +379,23 @@ def run(factory: Callable[[], Node], args: list[str] | None = None, executor: st
                     node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    return status
+
+
+@contextlib.contextmanager
+def stop_on_signals(event: threading.Event) -> Iterator[Any]:
+    """While open, SIGINT and SIGTERM set ``event`` instead of shutting rclpy down; yield ``rclpy.init``'s option.
+
+    The node then finishes with a valid context (its last log lines reach /rosout, its publishers still work)
+    and shuts rclpy down itself. Outside the main thread (where no handler can be set) rclpy's own handlers
+    stay (the option is None).
+    """
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handlers[sig] = signal.signal(sig, lambda signum, frame: event.set())
+    try:
+        yield SignalHandlerOptions.NO if handlers else None
     finally:
         for sig, previous in handlers.items():
             signal.signal(sig, previous)
-    return status

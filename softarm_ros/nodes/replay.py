@@ -36,7 +36,7 @@ from ..bag.qos import adapt_offers
 from ..bag.reader import BagMessage, BagReader
 from ..bag.timing import ReplayOptions, parse_remaps, replay, selected_topics, set_realtime_priority
 from ..errors import SoftarmError
-from .common import message_class, qos_profile
+from .common import message_class, qos_profile, stop_on_signals
 from .recorder import _to_rclpy
 
 __all__ = ["main"]
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             options = ReplayOptions(rate=args.rate, loop=args.loop, start_s=args.start, end_s=args.end,
                                     topics=tuple(args.topics) if args.topics else None, exclude=exclude,
                                     clock_hz=args.clock)
-            with rclpy.init(args=ros_argv) as init:
+            with stop_on_signals(stop) as signals, rclpy.init(args=ros_argv, signal_handler_options=signals) as init:
                 init.context.on_shutdown(stop.set)
                 node = ReplayNode(reader, options, remaps)
                 log = node.get_logger()
