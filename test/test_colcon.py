@@ -19,7 +19,8 @@ from typing import Any
 
 import pytest
 
-# A build with the C kernel compiled and a graph run: ~20 s of CPU, 0.5-3.5 min wall on the loaded 2-core machine.
+# A build with the C kernel compiled and a graph run: 17 s of CPU; 30 s wall at load average 6 (colcon build 8 s,
+# the graph 17 s), 3.4 min at load average 20. In make long, to keep make test's budget.
 pytestmark = pytest.mark.long
 
 BIN = Path(sys.executable).parent
