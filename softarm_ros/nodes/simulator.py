@@ -365,7 +365,7 @@ class SimulatorNode(Node):
         for key, data in state_messages(state, self.t, backbone).items():
             self.pubs[key].publish(data)
         if backbone:
-            self._publish_markers(state, getattr(res, "pressure", None))
+            self._publish_markers(state, getattr(res, "pressure", None))  # (drawn only when subscribed)
         w = self.applied_disturbance  # what S_k was solved with, like the one-process recording
         ns = M.seconds_to_ns(self.t)
         frames = contract.frames()
@@ -388,6 +388,8 @@ class SimulatorNode(Node):
         """Publish the markers of ``state`` (solved with ``pressure``; None: a republished state, the last one)."""
         if pressure is not None:
             self._marker_pressure = np.asarray(pressure, dtype=float)
+        if not self.pubs["markers"].get_subscription_count():
+            return  # nobody draws them: the loop saves their cost (about that of the backbone message)
         setpoint = None
         if self._marker_setpoint is not None:
             try:
