@@ -18,12 +18,14 @@
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>rcl_lifecycle</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-distributed-pip</exec_depend>

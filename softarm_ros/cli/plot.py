@@ -1,4 +1,4 @@
-"""``softarm plot RUN.mcap|RUN.csv --out FIG.png``: the paper's panels for a run.
+"""``softarm plot RUN.mcap|RUN.csv --out FIG.png``: the paper's panels for a run (``--shape``: the arm, cli/shape.py).
 
 Panels (paper Fig. 7-15): tip z against its set-point, the error, the three chamber pressures, and,
 when the run has one, the tip disturbance with the tip tilt. CSV files are ``softarm simulate``'s;
@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SoftarmError
+from . import shape
 
 __all__ = ["add_arguments", "load_run", "plot_run", "run"]
 
@@ -29,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="instead of a run: the metrics of a softarm sweep against its parameters")
     parser.add_argument("--out", required=True, metavar="FIG.png", help="figure file to write (PNG, PDF, SVG)")
     parser.add_argument("--title", default=None, help="figure title (default: the run's file name)")
+    shape.add_arguments(parser)  # --shape, --times (cli/shape.py)
 
 
 def _load_csv(path: Path) -> dict[str, np.ndarray]:
@@ -184,7 +186,7 @@ def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> P
 
 
 def run(args: argparse.Namespace) -> int:
-    """Plot the run (or, with ``--sweep``, a sweep's results)."""
+    """Plot the run (or, with ``--shape``, its arm's shape; with ``--sweep``, a sweep's results)."""
     if args.sweep:
         from ..sweep.plot import plot_sweep
 
@@ -192,6 +194,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.run:
         raise SoftarmError("give a run (RUN.mcap or RUN.csv) or --sweep RESULTS.csv")
+    if getattr(args, "shape", False):
+        return shape.run(args)
+    if getattr(args, "times", None) is not None:
+        raise SoftarmError("--times goes with --shape")
     data = load_run(args.run)
     plot_run(data, args.out, args.title if args.title is not None else Path(args.run).name)
     return 0
