@@ -26,7 +26,7 @@
       tolerance: 1.0e-8  # shooting residual norm (N and N m) at which a step has converged
       max_iterations: 30 # Newton iterations per solve before the retry with sub-steps
       shooting: auto     # auto: single shooting, multiple shooting when that fails (lambda*L > 8) or cannot
-                         # work (lambda*L > 20, MODEL-NOTES "Conditioning"); multiple: always multiple shooting
+                         # work (lambda*L > 20, docs/model.md "Conditioning"); multiple: always multiple shooting
       startup_steps: 4   # after the initial condition, steps taken in dt/4 sub-steps, the first implicit
                          # Euler (an input jump at t = 0+ breaks BDF-alpha's rest history); 0: plain eq. 28
     simulate:

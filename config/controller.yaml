@@ -1,4 +1,4 @@
-# The PID sliding-mode tip controller (paper section 3, eq. 18-21 and 27; MODEL-NOTES
+# The PID sliding-mode tip controller (paper section 3, eq. 18-21 and 27; docs/model.md
 # "The control law in one frame"), as ROS 2 parameters. SI units; pressures are gauge, in Pa.
 # The controller's model (tip mass, gravity, chamber areas and offsets, stiffness for the n_L
 # estimate) is the nominal arm of config/arm.yaml. Every value is validated (softarm_ros/config.py).
@@ -34,7 +34,7 @@
       # "base_z": F_z = F_p,z / (R_L e3)_z, so the tip height follows the law whatever the tilt
       #           (extension mode controls z; lateral errors, which no axial force can correct, are
       #           kept out of the pressures);
-      # "tip_axis": F_z = (R_L^T F_p)_z as MODEL-NOTES writes it (identical while the tip is straight,
+      # "tip_axis": F_z = (R_L^T F_p)_z as docs/model.md writes it (identical while the tip is straight,
       #           but a tilted tip then projects the lateral errors into the pressures)
       projection: base_z
       # loop delay these gains tolerate (s); 0: derived from the gains, the delay margin of the linearised

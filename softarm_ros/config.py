@@ -393,7 +393,7 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-# --- the controller (issue 3; defaults in config/controller.yaml, MODEL-NOTES "The control law in one frame") ---
+# --- the controller (issue 3; defaults in config/controller.yaml, docs/model.md "The control law in one frame") ---
 SPECS.update(
     {
         "controller.c1": Spec("float", 0.0, 1e6, unit="", doc="sliding surface weight of e1 (eq. 19)"),

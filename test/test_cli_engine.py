@@ -26,7 +26,7 @@ def test_statics_json_matches_closed_form_arc():
     assert out["converged"] and out["residual"] < 1e-8 and out["iterations"] >= 0
     np.testing.assert_allclose(out["tip_position"], [-5.80722e-3, 0.0, 190.22739e-3], atol=1e-5)
     assert len(out["backbone"]) == 21 and out["backbone"][0] == [0.0, 0.0, 0.0]
-    # the arc bends about -y by kappa L0 (MODEL-NOTES number 2): q = [0, -sin(kappa L0 / 2), 0, cos(kappa L0 / 2)]
+    # the arc bends about -y by kappa L0 (docs/model.md number 2): q = [0, -sin(kappa L0 / 2), 0, cos(kappa L0 / 2)]
     half = 0.5 * 0.3590392 * 0.17
     np.testing.assert_allclose(out["tip_quaternion"], [0.0, -np.sin(half), 0.0, np.cos(half)], atol=1e-6)
 

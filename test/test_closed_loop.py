@@ -104,13 +104,13 @@ def test_disturbance_acceptance_3(repo):
     for m in (eq, oh):
         assert m.deviation <= 2.5e-3
         assert m.after <= 0.25e-3
-    # MODEL-NOTES: the 1 N m couple on the printed tip inertia tilts the equal-pressure arm about 18 deg
+    # docs/model.md: the 1 N m couple on the printed tip inertia tilts the equal-pressure arm about 18 deg
     assert 15.0 <= eq.peak_tilt_deg <= 21.0
     assert oh.peak_tilt_deg <= 0.7 * eq.peak_tilt_deg
     print(f"orientation hold lowers the peak tilt by {100 * (1 - oh.peak_tilt_deg / eq.peak_tilt_deg):.1f} %")
     # Fig. 15: chamber 1 up, chambers 2 and 3 down while the pulse acts
     assert oh.pressure_change[0] > 0.0 and oh.pressure_change[1] < 0.0 and oh.pressure_change[2] < 0.0
-    # equal pressures all fall together (the pull needs 21.2 kPa less, MODEL-NOTES)
+    # equal pressures all fall together (the pull needs 21.2 kPa less, docs/model.md)
     assert np.all(eq.pressure_change < 0.0)
     # the allocation said when it could not meet the moment command
     assert result.column("moment_fraction").min() < 1.0

@@ -75,7 +75,7 @@ def _closed_form_error(t, e0, c1, c2, c3, K):
 @pytest.mark.parametrize(("saturation", "K"), [("printed", 1000.0), ("clip", 500.0 + 500.0 / 10.0)])
 def test_point_mass_error_follows_the_sliding_closed_form(saturation, K):
     # sigma' = -k1 sigma - k2 sat(sigma/phi) is linear for small sigma: printed sat gives K = k1 + k2,
-    # clip gives K = k1 + k2/phi (MODEL-NOTES errata on eq. 21). The error then solves a linear ODE.
+    # clip gives K = k1 + k2/phi (docs/model.md errata on eq. 21). The error then solves a linear ODE.
     dt = 1e-5
     ctl = SlidingModeController.from_config(_params(rate=1 / dt, slew_rate=1e10, saturation=saturation))
     plant = PointMass()
@@ -180,7 +180,7 @@ def test_orientation_allocation_solves_the_chamber_map():
     assert fz == pytest.approx(30.0, rel=1e-12)
     np.testing.assert_allclose(M, [0.05, -0.2, 0.0], atol=1e-12)
     assert a.moment_fraction == 1.0 and a.fz_met
-    # MODEL-NOTES: a couple dM_y needs dP1 = +2 D, dP2 = dP3 = -D with D = dM_y / (3 d A_i)
+    # docs/model.md: a couple dM_y needs dP1 = +2 D, dP2 = dP3 = -D with D = dM_y / (3 d A_i)
     b = cmap.with_moment(30.0, np.array([0.0, 0.1]), np.zeros(3), np.full(3, 1e5))
     D = 0.1 / (3 * 0.03 * AREA)
     np.testing.assert_allclose(b.pressure - 30.0 / (3 * AREA), [2 * D, -D, -D], rtol=1e-10)
@@ -202,7 +202,7 @@ def test_orientation_allocation_keeps_the_force_and_says_when_the_moment_does_no
 def test_estimator_is_exact_for_a_straight_arm_at_rest():
     p = controller_defaults()
     est = TipWrenchEstimator(p)
-    # MODEL-NOTES number 3: home z_L = L0 + (m_t g L0 + rho A g L0^2 / 2) / (EA) with n_L = m_t g
+    # docs/model.md number 3: home z_L = L0 + (m_t g L0 + rho A g L0^2 / 2) / (EA) with n_L = m_t g
     z_home = L0 + (0.2 * 9.81 * L0 + 1100 * 0.6e-3 * 9.81 * L0**2 / 2) / EA
     n, m = est.estimate(np.array([0, 0, z_home]), np.eye(3), np.zeros(3), np.zeros(3))
     np.testing.assert_allclose(n, [0, 0, 0.2 * 9.81], atol=1e-9)

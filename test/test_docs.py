@@ -174,11 +174,16 @@ def test_links_between_the_docs_resolve():
 
 
 def test_docs_stand_on_their_own():
-    # the repository's docs cite only the repository (the lead extends this to softarm_ros/ and test/)
+    # the repository cites only itself: README, docs, the package (as installed, and the source tree), the tests,
+    # config and launch files
     banned = ("../" + "shared", "MODEL" + "-NOTES", "ENGINE" + "_API")
+    root = Path(__file__).resolve().parent.parent
+    files = [README, *DOCS.glob("*.md"), *Path(docgen.__file__).parent.rglob("*.py"),
+             *Path(docgen.__file__).parent.rglob("*.c"), *(root / "test").glob("*.py"),
+             *(root / "config").rglob("*.yaml"), *(root / "launch").glob("*.py")]
     hits = [
-        f"{p.name}: {b}"
-        for p in [README, *DOCS.glob("*.md"), Path(docgen.__file__), Path(__file__)]
+        f"{p}: {b}"
+        for p in files
         for b in banned
         if b in p.read_text(encoding="utf-8")
     ]

@@ -1,4 +1,4 @@
-"""Dynamics of the rod engine against continuum values (MODEL-NOTES numbers 4, 5, 7, conditioning)."""
+"""Dynamics of the rod engine against continuum values (docs/model.md numbers 4, 5, 7, conditioning)."""
 
 from __future__ import annotations
 
@@ -81,7 +81,7 @@ def test_time_step_convergence_second_order():
     assert all(r > 3.0 for r in ratios), (errs, ratios)  # second order: 4x per halving
 
 
-# MODEL-NOTES number 5: the arm of the large swing (released from the static shape at P2 = P3 = 100 kPa)
+# docs/model.md number 5: the arm of the large swing (released from the static shape at P2 = P3 = 100 kPa)
 SWING = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
          "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0}
 
@@ -113,7 +113,7 @@ def test_kinematic_consistency_large_swing_number_5():
 
     Guards against the printed compatibility signs of eq. 3a/13 (w' = u_t + u x w, q' = v_t + u x q - w x v):
     with them R q and omega drift away from the time derivatives of r and R as soon as the arm rotates
-    (an independent implementation blows up on this swing). Bounds: MODEL-NOTES number 5 (an independent
+    (an independent implementation blows up on this swing). Bounds: docs/model.md number 5 (an independent
     implementation at N = 20). Measured: velocity 1.81 % / 0.798 %, omega 5.44 % / 2.35 % (dt = 2 / 1 ms):
     the velocity at 1 ms is at the bound, not below it with margin (0.79-0.81 % over alpha in [-0.5, 0]).
     Without the start-up sub-steps (solver.startup_steps = 0) it is 2.82 % / 2.05 %.

@@ -1,4 +1,4 @@
-"""Statics of the rod engine against closed forms (MODEL-NOTES numbers 1, 2, 3, 6)."""
+"""Statics of the rod engine against closed forms (docs/model.md numbers 1, 2, 3, 6)."""
 
 from __future__ import annotations
 

@@ -27,7 +27,7 @@ trajectory: {type: setpoints, start: home, t0: 0.1, blend: 0.3, points: [{z: 0.1
 """
 
 
-Z_HOME = 0.1720338  # m, tip at zero pressure with gravity and the tip mass (MODEL-NOTES, number 3)
+Z_HOME = 0.1720338  # m, tip at zero pressure with gravity and the tip mass (docs/model.md, number 3)
 
 
 def stamp_to_s(stamp) -> float:
@@ -103,7 +103,7 @@ def test_controller_killed_then_hold_vent_and_a_restart_resumes(tmp_path, ros_do
         assert 0.3 <= t_vent - t_kill <= 0.3 + 0.2, (t_kill, t_vent)
         assert probe.diagnostics()["command"] == held  # the last good command is kept, zero is applied
         # The physics of the vent, not only its label: with zero pressure the tip falls back to home, z_L =
-        # 0.1720338 m (MODEL-NOTES, number 3), 8 mm below the set-point (the held command kept it there).
+        # 0.1720338 m (docs/model.md, number 3), 8 mm below the set-point (the held command kept it there).
         # The axial oscillation is damped out within ~0.1 s (Kelvin-Voigt, arm.viscosity); t_vent (from the
         # diagnostics, every 0.02 s) is at or after the vent. About 20 steps per wall second without a controller.
         probe.wait(lambda: probe.sim_time() > t_vent + 0.15, 60.0, "0.15 s of sim time after the vent")

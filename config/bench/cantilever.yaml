@@ -1,4 +1,4 @@
-# "A peer's cantilever" (MODEL-NOTES): the same method (BDF-alpha + shooting) published as C++ for a
+# "A peer's cantilever" (docs/model.md): the same method (BDF-alpha + shooting) published as C++ for a
 # steel rod; used to compare speed. L = 0.5 m, radius 1 mm, E = 200 GPa, G = 80 GPa (nu = 0.25),
 # rho = 8000 kg/m^3, gravity 9.81 m/s^2 along -x, N = 40, dt = 2 ms, alpha = -0.2, no damping,
 # no pressure chambers. Initial condition: the static shape under a 20 g tip weight, removed at t = 0+;

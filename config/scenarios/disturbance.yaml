@@ -2,7 +2,7 @@
 # applied 5 cm off-centre between chambers 2 and 3 (body offset (0.05, 0, 0)): body force (0, 0, 20) N
 # and moment (0.05, 0, 0) x (0, 0, 20) = (0, -1, 0) N m, from t = 5 s for 0.5 s.
 # Why 0.2 m: a 20 N pull needs the mean pressure to fall by 21.2 kPa; at home (about 0 Pa) there is
-# no room below, at 0.2 m (about 36.6 kPa per chamber) there is (MODEL-NOTES).
+# no room below, at 0.2 m (about 36.6 kPa per chamber) there is (docs/model.md).
 # Orientation hold (F_z and the tip moment through the 3x3 chamber map) resists the couple as the
 # paper's Fig. 15 shows: chamber 1 up, 2 and 3 down. `--set controller.allocation=equal` for eq. 27.
 duration: 7.0

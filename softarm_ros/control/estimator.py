@@ -2,7 +2,7 @@
 
 A real arm gives the tip pose and twist (a tracker) and the pressures, not the rod's internal force.
 The estimate integrates the Kelvin-Voigt law (eq. 11-12) along the arm under a constant-curvature,
-quasi-static assumption (MODEL-NOTES, "The control law in one frame": n_L must be estimated on
+quasi-static assumption (docs/model.md, "The control law in one frame": n_L must be estimated on
 hardware):
 
 - axial force. Along a straight arm n(s) = n_L + ρA g_a (L0 − s) − ρA ∫_s^L0 q̇ ds with the axial
@@ -10,7 +10,7 @@ hardware):
   N = [EA(ℓ − L0) + 3ηA ℓ̇]/L0 − ρA L0 g_a/2 + ρA L0 a_a/3,
   with ℓ the arc length (from the chord |r_L| and the tilt θ: ℓ = |r_L| (θ/2)/sin(θ/2)), g_a the
   gravity along the chord and a_a the tip acceleration along the axis (the set-point's, which the
-  loop tracks). This is exact for a straight arm at rest (MODEL-NOTES number 3).
+  loop tracks). This is exact for a straight arm at rest (docs/model.md number 3).
 - tip moment. Constant curvature u = log(R_L)/L0 (body frame), u̇ ≈ ω_L/L0, so
   m_L ≈ R_L (K_θ u + V_θ u̇).
 n_L is returned along the tip axis (R_L e3 N): the lateral components do not enter the axial

@@ -1,4 +1,4 @@
-"""The paper's PID sliding-mode tip controller (section 3; MODEL-NOTES "The control law in one frame").
+"""The paper's PID sliding-mode tip controller (section 3; docs/model.md "The control law in one frame").
 
 Per update, in the base frame:
 
@@ -9,7 +9,7 @@ Per update, in the base frame:
     F_z = (R_Lᵀ F_p)_z,  P_i = F_z / (3 A_i)                              (eq. 27, "equal")
 
 so that σ̇ = −k1 σ − k2 sat(σ/φ) (eq. 23). ``sat`` is eq. 21 as printed by default (σ itself for
-|σ| < φ, sgn(σ) beyond: MODEL-NOTES errata) or ``clip(σ/φ, −1, 1)``. In ``orientation_hold`` the
+|σ| < φ, sgn(σ) beyond: docs/model.md errata) or ``clip(σ/φ, −1, 1)``. In ``orientation_hold`` the
 tip moment that keeps the tip axis along +z is commanded too, the model's tip moment m_L fed forward:
 
     M = J_t(−k_pθ θ − k_dθ ω) + R_Lᵀ m_L + ω × J_t ω     (body frame, from the tip's moment balance)
@@ -158,7 +158,7 @@ def _saturate(x: np.ndarray, phi: float, clip: bool) -> np.ndarray:
 
 
 def _sat_printed(x: np.ndarray, phi: float) -> np.ndarray:
-    """Eq. 21 as printed: σ itself where |σ| < φ, sgn(σ) elsewhere (MODEL-NOTES errata)."""
+    """Eq. 21 as printed: σ itself where |σ| < φ, sgn(σ) elsewhere (docs/model.md errata)."""
     return _saturate(x, phi, False)
 
 

@@ -1,5 +1,5 @@
 /*
- * The hot kernel of the Cosserat rod model: the spatial ODE (MODEL-NOTES "The equations"), its
+ * The hot kernel of the Cosserat rod model: the spatial ODE (docs/model.md "The equations"), its
  * integration base -> tip, the tip residual and the Newton shooting solve. Called through ctypes
  * from softarm_ros/model/kernel.py; everything else (history, retries, diagnostics) is Python.
  *
@@ -145,11 +145,11 @@ static void rhs(const rod_t *P, const double *y, const double *h, double *dy, do
     double t1[3], t2[3], t3[3];
     /* r' = R v */
     matvec(R, v, dr);
-    /* q' = v_t - u x q + w x v   (compatibility, MODEL-NOTES; eq. 3b/13 printed signs are wrong) */
+    /* q' = v_t - u x q + w x v   (compatibility, docs/model.md; eq. 3b/13 printed signs are wrong) */
     cross(u, q, t1);
     cross(w, v, t2);
     for (int i = 0; i < 3; i++) dq[i] = vt[i] - t1[i] + t2[i];
-    /* w' = u_t - u x w   (compatibility, MODEL-NOTES; eq. 3a/13 erratum) */
+    /* w' = u_t - u x w   (compatibility, docs/model.md; eq. 3a/13 erratum) */
     cross(u, w, t1);
     for (int i = 0; i < 3; i++) dw[i] = ut[i] - t1[i];
     /* n' = rhoA R (w x q + q_t) - rhoA G - f_p,   f_p = -(sum F_i) R (u x e3)   (eq. 7-8, 13) */
@@ -179,7 +179,7 @@ static void rhs(const rod_t *P, const double *y, const double *h, double *dy, do
     memcpy(z + 9, w, 3 * sizeof(double));
 }
 
-/* Tip boundary residual (MODEL-NOTES "Boundary conditions"): integrated n(L), m(L) minus
+/* Tip boundary residual (docs/model.md "Boundary conditions"): integrated n(L), m(L) minus
    n(L) = R_L sum F_i e3 + m_t G + F_dis - m_t R_L (q_t + w x q)
    m(L) = R_L sum p_i x F_i e3 + M_dis - R_L (J_t w_t + w x J_t w)          (eq. 17 corrected) */
 static void tip_residual(const rod_t *P, const double *yL, const double *hL, double *res)
@@ -283,7 +283,7 @@ int sa_integrate(const rod_t *P, const double *hist, const double *g, double *Y,
 }
 
 /*
- * One segment of multiple shooting (MODEL-NOTES "Conditioning"): from the full state y0 at node k0
+ * One segment of multiple shooting (docs/model.md "Conditioning"): from the full state y0 at node k0
  * to node k1; yend receives the state at k1 and, when k1 == N, res the tip residual. Y and S as in
  * advance(). Returns 0, or 1 on a non-finite number.
  */

@@ -7,7 +7,7 @@ Splitting the rod into M segments at nodes b_0 = 0 < b_1 < ... < b_M = N, with t
 (r, R, n, m, q, omega) at each inner b_j as unknowns, leaves exp(lambda L / M) per segment. The
 unknowns are g = (n(0), m(0)) and 18 per inner node (r, a rotation increment, n, m, q, omega); the
 equations are continuity at every inner node (r, R^T R, n, m, q, omega) and the tip conditions
-(eq. 17 with the disturbance, MODEL-NOTES "Boundary conditions"). Each segment is integrated by the
+(eq. 17 with the disturbance, docs/model.md "Boundary conditions"). Each segment is integrated by the
 same C kernel (Heun with the Lie-group R update) as single shooting, so a converged multiple-shooting
 solution is the single-shooting solution (the same discrete equations), only reached stably.
 
@@ -31,7 +31,7 @@ __all__ = ["MAX_LAMBDA_DS", "SEGMENT_LAMBDA", "MultipleShooting", "segments_for"
 SEGMENT_LAMBDA = 6.0  # target lambda * (segment length): exp(6) ~ 400 amplification per segment
 # Beyond lambda * ds of this the spatial grid does not resolve the step's boundary layer, whatever the
 # shooting method: Heun's factor for the decaying family, 1 - z + z^2/2, is 0.63 at z = 1.5 where exp(-z)
-# is 0.22, and exceeds one beyond z = 2. Measured on MODEL-NOTES number 5 at N = 20: dt = 25 us
+# is 0.22, and exceeds one beyond z = 2. Measured on docs/model.md number 5 at N = 20: dt = 25 us
 # (lambda*ds = 1.85) puts a spurious 1 m/s spike into the tip velocity in the first 0.3 ms that N = 40
 # (0.93) and dt = 50 us (1.3) do not show.
 MAX_LAMBDA_DS = 1.5

@@ -9,7 +9,7 @@ measurements) and to the disturbance wrench. With the backbone it publishes the 
   good command.
 - ``fast``: as fast as the engine goes; each step applies the newest good command.
 - ``lockstep``: after publishing state S_k the simulator waits for the command answering it (one
-  command per published state) and only then steps to S_{k+1}: the order of ENGINE_API.md's lockstep
+  command per published state) and only then steps to S_{k+1}: the order of docs/architecture.md's lockstep
   semantics, so the run is deterministic and equals the one-process runner.
 
 Every command is checked (3 finite values, each in [0, simulator.max_pressure]); a bad one is

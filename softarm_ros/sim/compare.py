@@ -11,7 +11,7 @@ disturbance wrench, and the arm parameters and initial pressure from the recordi
 - else the scenario text stored in ``softarm_run`` / ``softarm`` (``plant:``/``overrides:`` applied),
 - else the package defaults (``--config``); ``--set`` items always apply last.
 
-Time semantics are the lockstep loop's (ENGINE_API.md "Lockstep semantics"): S_0 = ``arm.reset`` at
+Time semantics are the lockstep loop's (docs/architecture.md "Lockstep semantics"): S_0 = ``arm.reset`` at
 the first pose stamp t_0; a command answering state S_k (the latest tip pose *published* before it,
 by DDS source time, or for a one-process recording the same stamp) is held over t_k -> t_{k+1}; the
 step to t_{k+1} gets the disturbance recorded for t_{k+1} (the wrench S_{k+1} was solved with). An

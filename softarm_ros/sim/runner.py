@@ -1,4 +1,4 @@
-"""The one-process runner: engine + controller + trajectory stepped in lockstep (ENGINE_API.md).
+"""The one-process runner: engine + controller + trajectory stepped in lockstep (docs/architecture.md).
 
 At sim time t_k = k dt the plant holds state S_k (S_0 = ``arm.reset`` for the initial inputs). The
 trajectory gives the set-point at t_k; the controller (when t_k is on its own period) computes u_k
