@@ -263,3 +263,26 @@ def test_quaternion_and_matrix_inputs_give_the_same_command_bit_for_bit(over):
         np.testing.assert_array_equal(by_q.data, by_R.data)
         assert by_q.updated and by_q.nonfinite == 0 and np.all(np.isfinite(by_q.pressure))
     np.testing.assert_array_equal(a.integral, b.integral)
+
+
+def test_hold_commands_zero_keeps_the_integral_and_resumes_from_it():
+    """The estop's hold (docs/graph.md): zero pressure, the integral neither reset nor integrated over the hold."""
+    ctl = SlidingModeController.from_config(_params())
+    z = L0 + 0.2 * 9.81 / (EA / L0)
+    target = np.array([0, 0, z + 0.005])
+    for k in range(20):
+        out = ctl.update(_meas(k * 1e-3, z, 0.0, 1.962), target, np.zeros(3), np.zeros(3))
+    before = ctl.integral.copy()
+    assert np.all(out.pressure > 0) and before[2] < 0  # below the set-point: pushing, error integrated
+    for k in range(20, 520):  # half a second of estop
+        held = ctl.hold(k * 1e-3)
+        np.testing.assert_array_equal(held.pressure, np.zeros(3))
+        assert not held.updated
+    np.testing.assert_array_equal(held.integral, before)
+    np.testing.assert_array_equal(ctl.integral, before)
+    resumed = ctl.update(_meas(0.52, z, 0.0, 1.962), target, np.zeros(3), np.zeros(3))
+    assert resumed.updated
+    # at most one period's worth of integration after the release (none while the command slews), not 0.5 s of it
+    assert abs(resumed.integral[2] - before[2]) <= 0.005 * 1e-3 * (1 + 1e-9)
+    # and the command slews up from the held zero, one slew step (slew_rate x period) at most
+    assert np.all(resumed.pressure <= float(_params()["controller.slew_rate"]) * 1e-3 * (1 + 1e-9))

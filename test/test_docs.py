@@ -193,8 +193,8 @@ def test_docs_stand_on_their_own():
 # A citation of a section of the docs in the code: `docs/model.md "Boundary conditions"`, `docs/model.md, Conditioning`,
 # `docs/model.md number 5`, `docs/architecture.md "Lockstep semantics"`.
 CITATION = re.compile(
-    r"docs/(\w[\w-]*\.md)(?:'s)?[,:]?\s*"
-    r"(?:\"([^\"]+)\"|numbers? (\d+(?:(?:,| and|, and) \d+)*)|([A-Z][\w ]+))"
+    r"docs/(\w[\w-]*\.md)(?:'s)?[,:]?\s+"  # a space after the file: `docs/x.md")` is a file name, not a citation
+    r"(?:\"([^\"\n]+)\"|numbers? (\d+(?:(?:,| and|, and) \d+)*)|([A-Z][\w ]+))"
 )
 
 

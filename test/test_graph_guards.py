@@ -133,6 +133,24 @@ trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: 5.0
     res = run_scenario(sc)
     z_des = res.column("z_des")
     assert z_des[-1] == float(sc.params["workspace.z_max"])  # clamped, not 5 m
+    assert res.extra["clamped_setpoints"] == len(z_des)  # counted: every step's set-point was outside
+
+
+def test_softarm_simulate_says_when_set_points_were_clamped(tmp_path):
+    from softarm_ros.cli import main
+
+    path = write_scenario(tmp_path / "low.yaml", """
+duration: 0.02
+controller: {}
+trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: -1.0, hold: 1.0}]}
+""")
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["simulate", str(path), "--quiet", "--csv", str(tmp_path / "low.csv")]) == 0
+    assert "21 set-point(s) outside the workspace" in err.getvalue()
 
 
 def test_trajectory_node_clamps_a_setpoint_outside_the_workspace(tmp_path, ros_domain):

@@ -230,6 +230,10 @@ def run(args: argparse.Namespace) -> int:
               f"{files} complete up to that step", file=sys.stderr)
         return 128 + stopped.signum
     assert result is not None
+    clamped = int(result.extra.get("clamped_setpoints", 0))
+    if clamped:  # degraded input: said even with --quiet (docs/graph.md, Workspace)
+        print(f"softarm simulate: warning: {clamped} set-point(s) outside the workspace (workspace.z_min, z_max, "
+              "radius) were clamped to it", file=sys.stderr)
     if not args.quiet:
         mode = "closed loop" if closed else "open loop"
         simulated = result.n_steps * dt

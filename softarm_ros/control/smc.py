@@ -287,9 +287,12 @@ class SlidingModeController:
         self._t_last = t
         if self._t_first is not None:
             self.updates = int(math.floor((t - self._t_first) / self.period + 1e-9)) + 1
-        self.last = ControlOutput(**{**self.last.__dict__, "t": t, "pressure": p.copy(), "updated": False,
-                                     "integral": self.integral.copy()})
-        return self.last
+        data = self._last.data.copy()
+        data[_P] = p
+        data[_INT] = self.integral
+        self._buf[_PREV] = p  # the kernel's last command: the next update slews from the held one
+        self._last = ControlOutput(t, data, self.nonfinite, False)
+        return self._last
 
     def update(self, meas: TipMeasurement, r_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray) -> ControlOutput:
         """Return the command at meas.t: a new one on the controller's period, else the held one."""

@@ -270,5 +270,5 @@ def run_scenario(
         if progress is not None:
             progress(k, n)
     nonfinite = loop.controller.nonfinite if loop.controller is not None else 0
-    return RunResult(list(columns), rows, closed, n, nonfinite)
+    return RunResult(list(columns), rows, closed, n, nonfinite, {"clamped_setpoints": loop.clamped})
 
