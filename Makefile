@@ -33,6 +33,7 @@ test: install lint
 	cd test && $(BIN)/python -m pytest -q -rs -p no:cacheprovider
 
 long: install
+	$(BIN)/pip install -q "colcon-common-extensions>=0.3"  # test_colcon.py builds the package with colcon
 	cd test && $(BIN)/python -m pytest -q -p no:cacheprovider -m long --run-long
 
 bench: install

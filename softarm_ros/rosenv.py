@@ -12,7 +12,7 @@ import random
 from pathlib import Path
 
 _LOCK_DIR = Path(os.environ.get("SOFTARM_LOCK_DIR", "/tmp/softarm_ros_domains"))
-_held: list[object] = []  # open lock files, kept for the life of the process
+_held: dict[int, object] = {}  # domain -> its open lock file, kept for the life of the process (or release_domain)
 
 
 def allocate_domain_id(lo: int = 1, hi: int = 100) -> int:
@@ -27,7 +27,7 @@ def allocate_domain_id(lo: int = 1, hi: int = 100) -> int:
         except OSError:
             fh.close()
             continue
-        _held.append(fh)
+        _held[domain] = fh
         return domain
     raise RuntimeError(f"no free ROS domain id in [{lo}, {hi}]")
 
@@ -62,8 +62,15 @@ def lock_domain(domain: int, timeout: float | None = None) -> bool:
                 return False
             time.sleep(0.1)
             continue
-        _held.append(fh)
+        _held[int(domain)] = fh
         return True
+
+
+def release_domain(domain: int) -> None:
+    """Give back a domain this process holds (a test's, once its processes are stopped); unknown ones are ignored."""
+    fh = _held.pop(int(domain), None)
+    if fh is not None:
+        fh.close()  # type: ignore[attr-defined]
 
 
 def user_ros_env(env: dict[str, str] | None = None) -> tuple[int, str]:

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from softarm_ros.rosenv import local_ros_env
+from softarm_ros.rosenv import local_ros_env, release_domain
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -26,7 +27,10 @@ def pytest_configure(config: pytest.Config) -> None:
 
 # Tests whose timing thresholds (latency p99, reconnect deadlines, replay pacing) failed on this shared 2-core
 # machine while other work loaded it; they run in `make long` until they are made robust to load.
-LOAD_SENSITIVE: set[str] = set()  # none at present
+# test_six_topics_at_1khz_for_10s_drop_nothing: 6,000 messages/s into the recorder lost 1-2 % (publisher-side
+# sequence gaps) in two full-suite runs on 2026-12-16 while it passed alone; the recorder's throughput with
+# nothing dropped is measured by `make bench` (case recorder) and this test runs in `make long`.
+LOAD_SENSITIVE: set[str] = {"test_six_topics_at_1khz_for_10s_drop_nothing"}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -42,11 +46,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 @pytest.fixture
-def ros_domain() -> dict[str, str]:
-    """An environment for subprocesses with loopback DDS and a fresh domain id of their own."""
+def ros_domain() -> Iterator[dict[str, str]]:
+    """An environment for subprocesses with loopback DDS and a fresh domain id of their own (given back after the
+    test, so that a long session never runs out of the 100 domains)."""
     env = dict(os.environ)
     local_ros_env(env, new_domain=True)
-    return env
+    yield env
+    release_domain(int(env["ROS_DOMAIN_ID"]))
 
 
 @pytest.fixture

@@ -30,7 +30,7 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from softarm_ros.cli.bringup import realtime_gains, run_graph
 from softarm_ros.control.loopcheck import LoopMonitor, _crossover, loop_polynomial, tolerated_delay
 from softarm_ros.control.workspace import Workspace
-from softarm_ros.rosenv import lock_domain
+from softarm_ros.rosenv import lock_domain, release_domain
 from softarm_ros.sim.delayed import run_delayed
 from softarm_ros.sim.runner import run_scenario
 from softarm_ros.sim.scenario import load_scenario
@@ -357,6 +357,8 @@ def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
             probe.close()
         proc.wait(120)
         pump.join(5)
+        if given:
+            release_domain(47)
     assert proc.returncode == 0, "".join(lines[-30:])
 
 
