@@ -1,8 +1,8 @@
 """colcon, as a ROS user builds it (issue 16, acceptance 5): a clean clone in a scratch workspace, then the graph
 run from ``install/`` after sourcing ``install/setup.bash``, importing the package from the workspace, not the venv.
 
-colcon comes from PyPI (``colcon-common-extensions``, which ``make long`` installs), as in a ROS install. It used to fail in
-``colcon-python-setup-py``, which reads the ``setup()`` arguments back with ``ast.literal_eval`` and met
+colcon comes from PyPI (``colcon-common-extensions``, which ``make long`` installs), as in a ROS install. It used
+to fail in ``colcon-python-setup-py``, which reads the ``setup()`` arguments back with ``ast.literal_eval`` and met
 ``python_requires`` as a ``SpecifierSet`` (setuptools' parse of setup.cfg).
 """
 
