@@ -30,7 +30,12 @@ def pytest_configure(config: pytest.Config) -> None:
 # test_six_topics_at_1khz_for_10s_drop_nothing: 6,000 messages/s into the recorder lost 1-2 % (publisher-side
 # sequence gaps) in two full-suite runs on 2026-12-16 while it passed alone; the recorder's throughput with
 # nothing dropped is measured by `make bench` (case recorder) and this test runs in `make long`.
-LOAD_SENSITIVE: set[str] = {"test_six_topics_at_1khz_for_10s_drop_nothing"}
+# The other three are long integration runs of earlier issues (controller death: hold, vent, restart; SIGKILL of the
+# recorder; replay pacing) moved to `make long` on 2026-12-16 to keep `make test` under 10 minutes from a clean clone.
+LOAD_SENSITIVE: set[str] = {"test_six_topics_at_1khz_for_10s_drop_nothing",
+                            "test_controller_killed_then_hold_vent_and_a_restart_resumes",
+                            "test_sigkill_loses_at_most_one_second_and_repair_completes_the_file",
+                            "test_replay_timing_matches_the_recording"}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

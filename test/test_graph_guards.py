@@ -276,11 +276,15 @@ def test_estop_vents_the_simulated_graph_and_release_resumes(tmp_path, ros_domai
         estop.publish(Bool(data=True))
         probe.wait(lambda: probe.diagnostics().get("estop") == "True", 30.0, "the simulator's estop")
         t_on = float(probe.diagnostics()["t"])
-        probe.wait(lambda: probe.sim_time() > t_on + 0.25, 60.0, "0.25 s under the estop")
+        # each node takes the estop on its own subscription: from the controller's own word on, it commands zero
+        probe.wait(lambda: _status_value(probe, "softarm/controller", "estop") == "True", 30.0,
+                   "the controller's estop")
+        t_ctl = probe.sim_time()
+        probe.wait(lambda: probe.sim_time() > max(t_on, t_ctl) + 0.25, 60.0, "0.25 s under the estop")
         cmds = [list(m.data) for m in probe.get("pressure_cmd")[-20:]]
         z = probe.get("tip_pose")[-1].pose.position.z
         print(f"acceptance 4: estop at t = {t_on:.3f} s; 0.25 s later z = {z:.6f} m, commands {cmds[-1]}")
-        assert all(c == [0.0, 0.0, 0.0] for c in cmds)  # the controller commands zero
+        assert all(c == [0.0, 0.0, 0.0] for c in cmds), cmds  # the controller commands zero
         assert abs(z - Z_HOME) < 0.5e-3  # vented: the tip is back home
         level, message, _ = _status(probe, "softarm/simulator")
         assert level == 1 and "estop" in message

@@ -257,8 +257,8 @@ def graph_record(runs: int = 3, duration: float | None = None) -> dict[str, Any]
                                record_priority=RECORD_PRIORITY, loop_priority=LOOP_PRIORITY)
             out.append(record_run_check(scenario, bag, result))
     shares = [r["late_share"] for r in out]
-    return {"case": "bringup setpoint.yaml --record, every default (realtime, realtime gains, recorder at normal "
-                    "scheduling, loop at SCHED_FIFO 20 where permitted)",
+    return {"case": "bringup setpoint.yaml --record, every default (realtime, realtime gains, recorder at SCHED_FIFO "
+                    "10 below the loop's 20, where permitted)",
             "late_share_median": float(np.median(shares)) if shares else float("nan"),
             "all_ok": all(r["status"] == 0 and r["late_share"] <= 0.01 and r["holds_ok"]
                           and r["recorder_received"] == r["recorder_written"] and r["recorder_sequence_gaps"] == 0
