@@ -17,6 +17,7 @@ from typing import Any
 
 import yaml
 
+from ..config import read_text
 from ..errors import SoftarmError
 
 __all__ = ["add_arguments", "run"]
@@ -51,24 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
 
-def _read_text(path: Path, what: str) -> str:
-    """A text file's contents, or a one-line error (missing, a directory, unreadable, not UTF-8)."""
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SoftarmError(f"{path}: no such {what} file") from None
-    except IsADirectoryError:
-        raise SoftarmError(f"{path}: is a directory, not a {what} file") from None
-    except UnicodeDecodeError:
-        raise SoftarmError(f"{path}: not a text file (not UTF-8)") from None
-    except OSError as exc:
-        raise SoftarmError(f"{path}: cannot read ({exc.strerror})") from None
-
-
 def _sweep_file(path: Path) -> dict[str, Any] | None:
     """The sweep file's options, or None when ``path`` is a scenario."""
     try:
-        doc = yaml.safe_load(_read_text(path, "sweep"))
+        doc = yaml.safe_load(read_text(path, "sweep file"))
     except yaml.YAMLError as exc:
         raise SoftarmError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
     if not isinstance(doc, dict) or "scenario" not in doc:
@@ -127,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
         scenario_path = path.resolve()
     if grid_items and random_items:
         raise SweepError("give either --grid (a Cartesian product) or --random with --samples, not both")
-    text = _read_text(scenario_path, "scenario")
+    text = read_text(scenario_path, "scenario file")
     nominal = load_run_scenario(text, str(scenario_path), sets, duration)
     if grid_items:
         runs = grid_runs([parse_grid(i) for i in grid_items])
