@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -333,7 +334,8 @@ def _watch(proc: subprocess.Popen, lines: list[str]) -> threading.Thread:
 @pytest.mark.parametrize("given", [True, False])
 def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
     """Acceptance 5. Domain 47 is taken through softarm_ros.rosenv's lock file first, so no other test draws it."""
-    scenario = write_scenario(tmp_path / "hold.yaml", HOLD.replace("duration: 60.0", "duration: 1.5"))
+    # long enough that the probe is matched before the run ends (lockstep runs as fast as it can); stopped by SIGINT
+    scenario = write_scenario(tmp_path / "hold.yaml", HOLD.replace("duration: 60.0", "duration: 30.0"))
     if given:
         assert lock_domain(47, timeout=120.0), "domain 47 stayed locked"
         env = _user_env(ROS_DOMAIN_ID="47")
@@ -359,11 +361,13 @@ def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
     finally:
         if probe is not None:
             probe.close()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
         proc.wait(120)
         pump.join(5)
         if given:
             release_domain(47)
-    assert proc.returncode == 0, "".join(lines[-30:])
+    assert proc.returncode in (0, 130), "".join(lines[-30:])  # 130: stopped by SIGINT once the probe saw it
 
 
 # --- the loop check under load --------------------------------------------------------------------------------
