@@ -29,5 +29,7 @@
                          # work (lambda*L > 20, docs/model.md "Conditioning"); multiple: always multiple shooting
       startup_steps: 4   # after the initial condition, steps taken in dt/4 sub-steps, the first implicit
                          # Euler (an input jump at t = 0+ breaks BDF-alpha's rest history); 0: plain eq. 28
+      startup_jump: 2000.0 # Pa; a held pressure that changes by more is a jump (restart); smaller changes (a
+                         # controller's command held for a period) are taken plainly (docs/model.md)
     simulate:
       wall_time_warning: 600.0  # s; `softarm simulate` warns (with its estimate) when a run will take longer

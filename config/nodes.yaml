@@ -8,6 +8,8 @@
       input: pressure_cmd       # pressure_cmd | pressure_measured (from the regulator bridge)
       command_timeout: 0.5      # s of sim time the last command is held, then the chambers vent to zero
       lockstep_timeout: 2.0     # s of wall time a lockstep step waits for its command
+      answer_wait: 0.001        # s of wall time a realtime step may wait past its due time for the answer to
+                                # the state before it (0: never; docs/graph.md, "Realtime pacing")
       initial_pressure: [0.0, 0.0, 0.0]   # Pa gauge
       max_pressure: 100000.0    # Pa gauge; commands above are rejected (over-limit)
       duration: 0.0             # s of sim time, then the simulator exits; 0 = until stopped

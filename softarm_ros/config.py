@@ -104,6 +104,10 @@ SPECS: dict[str, Spec] = {
     "solver.startup_steps": Spec("int", 0, 1000, unit="", doc="steps after the initial condition taken in "
                                  "sub-steps, the first an implicit-Euler one (the restart of a multistep scheme "
                                  "after an input jump); 0: plain BDF-alpha from the rest history"),
+    "solver.startup_jump": Spec("float", 0.0, 1e7, unit="Pa", doc="a held pressure that changes by more than "
+                                "this (any chamber) is an input jump and restarts the scheme; smaller changes "
+                                "are taken plainly (their first-order error is about 5 um of tip path per kPa "
+                                "at dt = 1 ms, docs/model.md); 0: every change after a hold"),
     # --- the simulator node (softarm_ros/nodes/simulator.py, issue 4) ---
     "simulator.mode": Spec("str", choices=("realtime", "fast", "lockstep"), unit="",
                            doc="realtime (paced by the wall clock), fast (as fast as possible), lockstep "
@@ -114,6 +118,11 @@ SPECS: dict[str, Spec] = {
                             doc="which pressures drive the model: the commands or the bridge's measurements"),
     "simulator.command_timeout": Spec("float", 0.0, 3600.0, unit="s", doc="sim time the last command is held "
                                       "when commands stop arriving; then the chambers vent to zero"),
+    "simulator.answer_wait": Spec("float", 0.0, 10.0, unit="s",
+                                  doc="realtime mode: wall time a step may wait past its due time for the "
+                                      "controller's answer to the state before it (the loop stays closed "
+                                      "through the graph's jitter; docs/graph.md); 0: never wait, as a physical "
+                                      "plant does not"),
     "simulator.lockstep_timeout": Spec("float", 0.0, 3600.0, lo_open=True, unit="s",
                                        doc="lockstep: wall time to wait for a step's command before the step "
                                            "goes ahead with the held command"),

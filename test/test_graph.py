@@ -101,13 +101,17 @@ def _endpoints_of_node_classes(sim_time: dict[str, bool]) -> list[tuple[tuple[st
             try:
                 if sim_time.get(node.get_name()):
                     node.set_parameters([Parameter("use_sim_time", value=True)])
-                for kind, endpoints in (("PUBLISHER", node.publishers), ("SUBSCRIPTION", node.subscriptions)):
+                taps = getattr(node, "_taps", None)  # subscriptions taken in bulk (common.Taps) are the node's too
+                subscriptions = [*node.subscriptions, *(taps.subscriptions if taps is not None else [])]
+                for kind, endpoints in (("PUBLISHER", node.publishers), ("SUBSCRIPTION", subscriptions)):
                     for e in endpoints:
                         if e.topic_name in names:
                             t = e.msg_type
                             type_name = f"{t.__module__.split('.')[0]}/msg/{t.__name__}"
                             out.append(((node.get_name(), e.topic_name, kind), type_name, e.qos_profile))
             finally:
+                if taps is not None:
+                    taps.destroy()
                 node.destroy_node()
     finally:
         rclpy.try_shutdown()

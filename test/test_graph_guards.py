@@ -96,6 +96,23 @@ def test_loop_monitor_counts_late_periods_and_the_mean_delay():
     assert run.problems() and "late or unanswered" in run.problems()[0]
 
 
+def test_a_schedule_with_one_period_of_delay_by_design_counts_only_older_answers_late():
+    """Realtime mode applies the answer to S_{k-1} at the latest (nominal = dt): an answer one period old is on time,
+    two periods old is late; the delay itself is reported whole (the gains' check sees the one period too)."""
+    dt = 1e-3
+    mon = LoopMonitor(tolerated=1.5e-3, window=100, nominal=dt)
+    for k in range(1000):
+        mon.period(2 * dt if k % 100 == 0 else (dt if k % 2 else 0.0))  # 1 % two periods old, the rest 0 or 1
+    for report in (mon.report(window=False), mon.report(window=True)):
+        assert report.late == report.periods // 100 and report.share_ok
+    run = mon.report(window=False)
+    assert math.isclose(run.delay_mean, (500 * dt + 10 * 2 * dt) / 1000)  # 0.52 ms: the whole delay
+    assert LoopMonitor(tolerated=1.5e-3).report().late == 0
+    plain = LoopMonitor(tolerated=1.5e-3)
+    plain.period(dt)
+    assert plain.report(window=False).late == 1  # without the design delay one period old is late
+
+
 def test_injected_delay_realtime_gains_hold_and_the_paper_gains_are_reported(tmp_path):
     """Acceptance 2: 5 ms loop delay and 30 % of periods unanswered, in one process (softarm_ros.sim.delayed)."""
     sc = load_scenario(write_scenario(tmp_path / "step.yaml", ONE_STEP.format(duration=1.6)))

@@ -216,14 +216,45 @@ def test_a_jump_later_in_a_run_restarts_the_scheme():
 def test_inputs_that_change_every_step_restart_only_once():
     arm = make({})
     arm.reset([0.0, 0.0, 0.0])
-    d = [arm.step([30.0 * (k + 1)] * 3).diagnostics.substeps for k in range(12)]  # a ramp: 30 kPa/s
+    d = [arm.step([3e3 * (k + 1)] * 3).diagnostics.substeps for k in range(12)]  # a ramp: 3 MPa/s
     assert d == [4, 4, 4, 4] + [1] * 8
     # a disturbance pulse's edges are jumps too
     from softarm_ros.model import Wrench
 
     pulse = Wrench(force=(0.0, 0.0, 2.0))
-    d = [arm.step([360.0] * 3, pulse if 2 <= k < 8 else None).diagnostics.substeps for k in range(12)]
+    d = [arm.step([36e3] * 3, pulse if 2 <= k < 8 else None).diagnostics.substeps for k in range(12)]
     assert d == [1, 1, 4, 4, 4, 4, 1, 1, 4, 4, 4, 4], d
+
+
+def test_a_small_change_of_a_held_pressure_is_no_jump_and_its_plain_step_is_accurate():
+    """solver.startup_jump (2 kPa): a held command that changes by less is taken by the plain scheme (a realtime
+    controller's answer held for a period, then changed a little, is nearly every period); by more, it restarts.
+
+    The plain step's first-order error is proportional to the jump (docs/model.md): a 2 kPa release from 20 kPa,
+    against the converged solution (dt = 0.1 ms with the start-up), is off by about 10 um of tip path (measured
+    9.95 um), a 20 kPa one would be ten times that, so the threshold bounds what the plain step costs. Made to
+    restart at every change (startup_jump = 0) the same 2 kPa release is 0.6 um off (the test asks for 5x closer:
+    the restart is what buys the accuracy, and the threshold is where it stops being worth four sub-stepped steps)."""
+    def tip_path(jump: float, dt: float, over: dict) -> tuple[np.ndarray, list[int]]:
+        arm = make({"solver.dt": dt, **over})
+        arm.reset([20e3] * 3)
+        for _ in range(int(round(0.005 / dt))):  # held 5 ms
+            arm.step([20e3] * 3)
+        res = [arm.step([20e3 + jump, 20e3, 20e3]) for _ in range(int(round(0.04 / dt)))]
+        return np.array([r.state.tip_position for r in res]), [r.diagnostics.substeps for r in res]
+
+    for jump in (2e3, 20e3):
+        ref, _ = tip_path(jump, 1e-4, {"solver.startup_jump": 0.0})
+        ref = ref[9::10]
+        plain, subs = tip_path(jump * 0.999, 1e-3, {})  # just below the threshold for 2 kPa
+        restarted, subs_r = tip_path(jump * 0.999, 1e-3, {"solver.startup_jump": 0.0})
+        err, err_r = (float(np.abs(x - ref).max()) for x in (plain, restarted))
+        print(f"{jump / 1e3:g} kPa: plain {err * 1e6:.2f} um, restarted {err_r * 1e6:.2f} um, sub-steps {subs[:5]}")
+        assert subs_r[:5] == [4, 4, 4, 4, 1]
+        if jump < 2e3 * 1.01:
+            assert subs[:5] == [1] * 5 and err < 12e-6 and err > 5 * err_r
+        else:
+            assert subs[:5] == [4, 4, 4, 4, 1] and err == err_r
 
 
 def test_start_up_steps_are_reported():

@@ -85,3 +85,47 @@ def test_setpoint_reader_takes_other_shapes_like_the_dict_reader():
     msg["points"] = []
     with pytest.raises(ValueError):
         unpack_setpoint(encode("trajectory_msgs/msg/MultiDOFJointTrajectory", msg))
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_pose_array_matches_the_generic_encoder(frame):
+    """The backbone (PoseArray, N + 1 poses) packed directly: the bytes of bag.encode, for any frame padding."""
+    from softarm_ros.nodes.messages import pack_pose_array
+
+    for n in (0, 1, 21):
+        r = RNG.standard_normal((n, 3))
+        q = RNG.standard_normal((n, 4)).tolist()
+        for ns in STAMPS:
+            ref = encode("geometry_msgs/msg/PoseArray", M.pose_array(ns, frame, r, q))
+            assert pack_pose_array(ns, frame, r, q) == ref
+
+
+@pytest.mark.parametrize("frame", ["", "a", "abc", "softarm_base"])
+def test_diagnostic_array_matches_the_generic_encoder(frame):
+    """The diagnostics (some 40 key/value strings a message) packed directly: the bytes of bag.encode."""
+    from softarm_ros.nodes.messages import pack_diagnostic_array
+
+    for n_values in (0, 1, 3, 40):
+        values = {f"k{'x' * (i % 5)}{i}": (RNG.standard_normal() if i % 2 else "t" * (i % 7)) for i in range(n_values)}
+        statuses = [{"name": "softarm/simulator" + frame, "level": "warn", "message": "m" * n_values,
+                     "hardware_id": frame, "values": values},
+                    {"name": "", "level": 2, "message": "", "hardware_id": "", "values": {}}]
+        for ns in STAMPS:
+            msg = M.diagnostic_array(ns, statuses)
+            assert pack_diagnostic_array(msg) == encode("diagnostic_msgs/msg/DiagnosticArray", msg)
+
+
+def test_float64_array_data_is_read_as_the_generic_decoder_reads_it():
+    """A pressure command or controller state read without the decoder's dicts: its data, for any layout."""
+    from softarm_ros.nodes.messages import unpack_float64_data
+
+    for labels in ([], ["chamber"], ["a", "bb", "ccc", "dddd", "e"]):
+        for n in (0, 1, 3, 17):
+            values = RNG.standard_normal(n).tolist()
+            msg = {"layout": {"dim": [{"label": lb, "size": n, "stride": n} for lb in labels], "data_offset": 0},
+                   "data": values}
+            data = encode("std_msgs/msg/Float64MultiArray", msg)
+            assert unpack_float64_data(data) == tuple(decode("std_msgs/msg/Float64MultiArray", data)["data"])
+    with pytest.raises(ValueError):
+        unpack_float64_data(encode("std_msgs/msg/Float64MultiArray", {"layout": {"dim": [], "data_offset": 0},
+                                                                       "data": [1.0, 2.0]})[:-8])

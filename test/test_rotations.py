@@ -25,3 +25,18 @@ def test_near_half_turn_rotations_take_every_branch():
         q = quaternion_xyzw(R)
         np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), R, atol=1e-12)
         assert q[3] >= 0
+
+
+def test_a_batch_of_rotations_gives_each_one_the_bits_it_gets_alone():
+    """The backbone's quaternions (a batch) and the tip pose's (one) come from one function: the backbone's last
+    pose carries the tip pose's bits; and the batch matches scipy on every branch (half turns included)."""
+    from softarm_ros.model.rotations import quaternions_xyzw
+
+    rots = Rotation.random(300, random_state=11).as_matrix()
+    half = [Rotation.from_rotvec(axis * (np.pi - 1e-3)).as_matrix() for axis in np.eye(3)]
+    Rs = np.concatenate([rots, np.array(half), np.eye(3)[None]])
+    batch = np.array(quaternions_xyzw(Rs))
+    assert np.array_equal(batch, np.array([quaternion_xyzw(R) for R in Rs]))
+    ref = Rotation.from_matrix(Rs).as_quat()
+    ref[ref[:, 3] < 0] *= -1.0
+    np.testing.assert_allclose(batch, ref, atol=1e-12)

@@ -169,14 +169,13 @@ def node_parameters(scenario_path: str | Path, duration: float | None = None, mo
         "controller": {
             **nominal,
             **own("controller_node."),
-            "use_sim_time": True,
             "controller_node.sync": "exact" if mode == "lockstep" else "latest",
         },
         "trajectory": {
             **plant,
             **{k: v for k, v in sc.params.items() if k.startswith("workspace.")},
             **own("trajectory_node."),
-            "use_sim_time": True,
+            "use_sim_time": True,  # (its fallback timer then waits for /clock instead of stamping wall time)
             "simulator.initial_pressure": initial,
             "trajectory_node.scenario": str(path),
         },

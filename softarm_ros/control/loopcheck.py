@@ -2,8 +2,10 @@
 
 The lockstep loop (docs/model.md, "The control law") applies the command computed from S_k over the step
 S_k -> S_{k+1}. A step that applies an older command, computed from S_j with j < k (its answer was late,
-never came, or the step was taken in a burst to catch up), runs with an extra loop delay of (k - j) dt. The
-:class:`LoopMonitor` takes that age for every step and gives the share of late or unanswered periods and the
+never came, or the step was taken in a burst to catch up), runs with an extra loop delay of (k - j) dt. A
+schedule may have a delay by design (``nominal``: realtime mode applies the answer to S_{k-1} at the latest,
+the one period of computation a real-time controller has); a step is late when its command is older than
+that. The :class:`LoopMonitor` takes that age for every step and gives the share of late or unanswered periods and the
 mean and 99th percentile of the delay; :func:`tolerated_delay` is the delay the gains stand.
 
 The tolerated delay is the delay margin of the linearised extension-mode loop. With n_L fed back (eq. 20) the
@@ -110,8 +112,9 @@ class LoopReport:
 class LoopMonitor:
     """Count late or unanswered periods and the loop delay, per step (module docstring)."""
 
-    def __init__(self, tolerated: float, window: int = 1000) -> None:
+    def __init__(self, tolerated: float, window: int = 1000, nominal: float = 0.0) -> None:
         self.tolerated = float(tolerated)
+        self.nominal = float(nominal)  # s: the delay the loop's schedule has by design (realtime: one period)
         self.periods = 0
         self.late = 0
         self._sum = 0.0
@@ -122,7 +125,7 @@ class LoopMonitor:
         """Record one step that applied a command computed from a state ``age`` s older than the step's own."""
         age = max(0.0, float(age))
         self.periods += 1
-        if age > 1e-9:
+        if age > self.nominal + 1e-9:
             self.late += 1
         self._sum += age
         self._ages.append(age)
@@ -134,7 +137,7 @@ class LoopMonitor:
         if window:
             a = np.fromiter(self._ages, dtype=float, count=len(self._ages))
             n = len(a)
-            late = int(np.count_nonzero(a > 1e-9))
+            late = int(np.count_nonzero(a > self.nominal + 1e-9))
             mean = float(a.mean()) if n else 0.0
             p99 = float(np.percentile(a, 99)) if n else 0.0
         else:

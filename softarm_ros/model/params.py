@@ -148,6 +148,7 @@ class SolverSettings:
     max_iterations: int = 30
     shooting: str = "auto"  # "auto" or "multiple" (multishoot.py)
     startup_steps: int = 4  # steps after reset()/restart() taken in sub-steps (rod.py, START_SUBSTEPS)
+    startup_jump: float = 2000.0  # Pa: a held pressure changing by more is a jump (rod.py, _is_jump)
 
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> SolverSettings:
@@ -160,4 +161,5 @@ class SolverSettings:
             max_iterations=int(p["solver.max_iterations"]),
             shooting=str(p.get("solver.shooting", "auto")),
             startup_steps=int(p.get("solver.startup_steps", 4)),
+            startup_jump=float(p.get("solver.startup_jump", 2000.0)),
         )

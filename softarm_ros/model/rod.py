@@ -296,6 +296,21 @@ class CosseratArm:
         wkey = None if w is None else (tuple(map(float, w.force)), tuple(map(float, w.moment)), w.frame)
         return tuple(map(float, pressure)), wkey
 
+    def _is_jump(self, key: tuple, last: tuple, before: tuple) -> bool:
+        """Whether inputs ``key`` after ``last`` (and ``before`` it) are a jump, on which step() restarts.
+
+        A jump is a held input that changes: the disturbance by any amount (its edges are rare events), a
+        pressure by more than ``solver.startup_jump`` in some chamber. The plain step's error is first order
+        in dt and proportional to the jump (docs/model.md, "The start-up after an input jump"), so a
+        controller's command held for a period and then changed a little needs no restart: in a realtime
+        loop that is nearly every period, and restarting there would cost sub-steps every step.
+        """
+        if key == last or last != before:
+            return False
+        if key[1] != last[1] or len(key[0]) != len(last[0]):
+            return True
+        return max(abs(a - b) for a, b in zip(key[0], last[0])) > self.solver.startup_jump
+
     def _history(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray) -> np.ndarray:
         """The y_h of eq. 28 (y_t = c0 y + y_h) for all 2N + 1 evaluation points (``kernel.history``).
 
@@ -326,7 +341,7 @@ class CosseratArm:
         t0 = time.perf_counter()
         key = self._input_key(pressure, disturbance)
         last, before = self._inputs
-        if key != last and last == before:
+        if self._is_jump(key, last, before):
             self.restart()
         self._inputs = (key, last)
         if self._start_left > 0:

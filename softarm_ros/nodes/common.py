@@ -85,6 +85,55 @@ def create_subscription(node: Node, key: str, callback: Callable[[Any], None], r
     return node.create_subscription(message_class(t.type), t.name, callback, qos_profile(t.qos), raw=raw)
 
 
+class Taps:
+    """Subscriptions to contract topics that no executor dispatches: the node takes what has arrived when it needs it.
+
+    rclpy's executors dispatch each message as its own event; on a 2-core machine that dispatch costs several
+    times the message's delivery (docs/graph.md, "Realtime pacing"), and a 1 kHz loop has a dozen messages a
+    period. Inputs read at a moment the node chooses (the newest set-point when markers are drawn, the
+    controller state when a command arrives) are taken in bulk here instead. The subscriptions belong to a
+    second node of the same name (never spun; no parameter services, no rosout), so the graph still sees them as
+    this node's (``SubscriberGate``, ``simulator.wait_for_subscriber``).
+    """
+
+    def __init__(self, node: Node) -> None:
+        self._node = Node(node.get_name(), namespace=node.get_namespace(), context=node.context,
+                          start_parameter_services=False, enable_rosout=False)
+        self._subs: dict[str, Any] = {}
+
+    def add(self, key: str) -> Any:
+        """Subscribe (raw) to contract topic ``key``; return the subscription."""
+        sub = create_subscription(self._node, key, lambda _data: None, raw=True)  # taken, never called back
+        self._subs[key] = sub
+        return sub
+
+    def take(self, key: str) -> list[bytes]:
+        """Return every message waiting on ``key``, oldest first (CDR bytes)."""
+        sub = self._subs[key]
+        out = []
+        for _ in range(100_000):
+            with sub.handle:
+                got = sub.handle.take_message(sub.msg_type, True)
+            if got is None:
+                break
+            out.append(got[0])  # (message, info)
+        return out
+
+    def newest(self, key: str) -> bytes | None:
+        """Return the newest message waiting on ``key`` (the older ones are dropped), None if none."""
+        got = self.take(key)
+        return got[-1] if got else None
+
+    @property
+    def subscriptions(self) -> list[Any]:
+        """The subscriptions (for a listing of the node's endpoints)."""
+        return list(self._subs.values())
+
+    def destroy(self) -> None:
+        """Destroy the subscriptions' node."""
+        self._node.destroy_node()
+
+
 def stamp_to_seconds(stamp: Any) -> float:
     """Return a ``builtin_interfaces/Time`` as seconds."""
     return stamp.sec + stamp.nanosec * 1e-9

@@ -15,8 +15,8 @@ controller's integral and schedule kept.
 
 Nothing silent (docs/graph.md): a set-point outside the workspace (``workspace.*``) is clamped to it, counted and
 warned about; ``/softarm/estop`` asserted makes every answer a zero command with the integral held (released:
-control resumes from there); the loop check (share of states not answered, how old each answered state was on
-the sim clock, against the delay the gains tolerate, :func:`softarm_ros.control.loopcheck.tolerated_delay`) is
+control resumes from there); the loop check (share of states not answered, how much older each answered state was than
+the newest one received, against the delay the gains tolerate, :func:`softarm_ros.control.loopcheck.tolerated_delay`) is
 published on ``/diagnostics`` (``softarm/controller``), logged at the end and written to
 ``controller_node.status_file``.
 """
@@ -24,7 +24,6 @@ published on ``/diagnostics`` (``softarm/controller``), logged at the end and wr
 from __future__ import annotations
 
 import json
-import math
 import struct
 from collections import OrderedDict
 from typing import Any
@@ -38,7 +37,7 @@ from ..control import ControllerSettings, SlidingModeController, TipMeasurement
 from ..control.loopcheck import LoopMonitor, tolerated_delay
 from ..control.workspace import Workspace
 from . import common
-from .messages import decode_topic, encode_topic, pack_labelled, unpack_setpoint, unpack_stamped
+from .messages import decode_topic, pack_diagnostic_array, pack_labelled, unpack_setpoint, unpack_stamped
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "workspace."))] + ["solver.dt"]
@@ -93,13 +92,19 @@ class ControllerNode(Node):
         self.tolerated = tolerated_delay(self.params.values, dt=float(self.params["solver.dt"]))
         self.loop = LoopMonitor(self.tolerated)
         self.pub_diag = common.create_publisher(self, "diagnostics")
-        self._sim_clock = bool(self.get_parameter("use_sim_time").value)
+        self._newest_ns = -1  # the newest tip stamp received (how old an answered state is: the loop check)
         self._diag_every = max(1, int(round(0.1 / float(self.params["solver.dt"]))))
         common.create_subscription(self, "estop", self._on_estop, raw=True)
-        self._inputs: dict[str, Any] = {}  # the tip and set-point subscriptions
-        for key in (*TIP_KEYS, "setpoint"):
-            self._inputs[key] = common.create_subscription(self, key, lambda data, key=key: self._on_input(key, data),
-                                                           raw=True)
+        # Each tip message is an event (the last of a state's three completes it and triggers the answer). In latest
+        # sync the set-point is taken when a state is answered (common.Taps: no executor dispatch per set-point);
+        # in exact sync (lockstep) the set-point of t_k may come after the state: its arrival is an event too.
+        self._taps = common.Taps(self)
+        events = (*TIP_KEYS, "setpoint") if self.sync == "exact" else TIP_KEYS
+        self._tapped = () if self.sync == "exact" else ("setpoint",)
+        for key in self._tapped:
+            self._taps.add(key)
+        for key in events:
+            common.create_subscription(self, key, lambda data, key=key: self._on_event(key, data), raw=True)
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         common.raise_priority(self, int(self.params["controller_node.priority"]))
         s = self.controller.settings
@@ -144,27 +149,21 @@ class ControllerNode(Node):
         if np.all(np.isfinite(p)):
             self.measured = p
 
-    def _on_input(self, key: str, data: bytes) -> None:
-        """Take a tip or set-point message, and every one already waiting on those subscriptions; then answer.
+    def _on_event(self, key: str, data: bytes) -> None:
+        """Store a tip or set-point message; answer when a state is complete (with the newest set-point taken)."""
+        complete = self._store(key, data)
+        if complete or key == "setpoint":
+            for tapped in self._tapped:
+                for msg in self._taps.take(tapped):
+                    self._store(tapped, msg)
+            self._serve_waiting()
 
-        After a stall (a loaded machine) the backlog is handled in one callback, not one per message, and
-        only the newest state gets an answer in real time; the executor's later events find nothing to take.
-        """
-        self._store(key, data)
-        for k, sub in self._inputs.items():
-            for _ in range(1000):
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, True)
-                if got is None:
-                    break
-                self._store(k, got[0])
-        self._serve_waiting()
-
-    def _store(self, key: str, data: bytes) -> None:
+    def _store(self, key: str, data: bytes) -> bool:
+        """Store a message; return whether it completed a state."""
         if key == "setpoint":
             self._store_setpoint(data)
-        else:
-            self._store_tip(key, data)
+            return False
+        return self._store_tip(key, data)
 
     def _store_setpoint(self, data: bytes) -> None:
         try:
@@ -188,14 +187,16 @@ class ControllerNode(Node):
         if self._last_setpoint is None or ns >= self._last_setpoint[0]:
             self._last_setpoint = (ns, r, v, a)
 
-    def _store_tip(self, key: str, data: bytes) -> None:
+    def _store_tip(self, key: str, data: bytes) -> bool:
         try:
             ns, _, values = unpack_stamped(data, TIP_FLOATS[key])
         except (ValueError, struct.error):
             self.get_logger().warning(f"ignored a malformed {key} message", throttle_duration_sec=1.0)
-            return
+            return False
+        if ns > self._newest_ns:
+            self._newest_ns = ns
         if ns <= self._last_done:
-            return  # already answered (a republished state)
+            return False  # already answered (a republished state)
         parts = self._partial.setdefault(ns, {})
         parts[key] = np.array(values)
         while len(self._partial) > 50:
@@ -209,6 +210,8 @@ class ControllerNode(Node):
             self._waiting.append(ns)
             self._waiting.sort()
             self._states[ns] = parts
+            return True
+        return False
 
     def _setpoint_for(self, ns: int) -> tuple | None:
         if self.sync == "exact":
@@ -269,9 +272,10 @@ class ControllerNode(Node):
             return
         self._last_done = ns
         self.answered += 1
-        self.pub_cmd.publish(pack_labelled([M.CHAMBER_LABEL], [float(v) for v in out.pressure], 3, 3))
+        # the state first: the simulator takes it when the command arrives, to know which state the command answers
         values = state_values(out, float(sp[0][2]), meas.t)
         self.pub_state.publish(pack_labelled(list(values), [float(v) for v in values.values()]))
+        self.pub_cmd.publish(pack_labelled([M.CHAMBER_LABEL], [float(v) for v in out.pressure], 3, 3))
         if self.answered % self._diag_every == 0:
             self._publish_diagnostics(ns)
 
@@ -284,9 +288,9 @@ class ControllerNode(Node):
                 self.skipped += 1
                 self.loop.period(dt)  # a state never answered: its period ran on the previous command
         self._prev_answered = ns
-        # on the sim clock (/clock, use_sim_time) the newest tick says how old S_k is when it is answered
-        now = self.get_clock().now().nanoseconds * 1e-9 if self.sync == "latest" and self._sim_clock else t
-        self.loop.period(max(0.0, now - t) if math.isfinite(now) else 0.0)
+        # how old S_k is when it is answered: the newest state received then (on the sim's own time grid)
+        newest = common.step_time(self._newest_ns, dt) if self.sync == "latest" and self._newest_ns > ns else t
+        self.loop.period(max(0.0, newest - t))
 
     _prev_answered: int | None = None
 
@@ -308,10 +312,11 @@ class ControllerNode(Node):
                   "loop_over": "run" if final else "newest 1000 periods"}
         status = {"name": "softarm/controller", "hardware_id": "softarm_controller", "level": level,
                   "message": message, "values": values}
-        self.pub_diag.publish(encode_topic("diagnostics", M.diagnostic_array(ns, [status])))
+        self.pub_diag.publish(pack_diagnostic_array(M.diagnostic_array(ns, [status])))
 
     def close(self) -> None:
-        """Log the totals and the loop check; write the status file."""
+        """Log the totals and the loop check; write the status file; destroy the taps' node."""
+        self._taps.destroy()
         self.get_logger().info(f"answered {self.answered} states, last t = {max(self._last_done, 0) * 1e-9:.6g} s, "
                                f"non-finite updates {self.controller.nonfinite}, set-points clamped {self.clamped}")
         report = self.loop.report(window=False)

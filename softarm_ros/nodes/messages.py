@@ -25,10 +25,11 @@ from .. import contract
 from ..bag import messages as M
 from ..bag.cdr import decode, encode
 from ..model import Wrench
-from ..model.rotations import quaternion_xyzw
+from ..model.rotations import quaternions_xyzw
 
-__all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_labelled", "pack_marker_array", "pack_setpoint",
-           "pack_stamped", "state_messages", "unpack_setpoint", "unpack_stamped", "wrench_from_dict"]
+__all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_diagnostic_array", "pack_labelled", "pack_marker_array",
+           "pack_pose_array", "pack_setpoint", "pack_stamped", "state_messages", "unpack_float64_data",
+           "unpack_setpoint", "unpack_stamped", "wrench_from_dict"]
 
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: CDR, little endian
 _TIME = struct.Struct("<iI")
@@ -97,6 +98,32 @@ def pack_labelled(labels: Sequence[str], values: Sequence[float], size: int = 1,
     if n:
         body += _pad(len(body), 8) + struct.pack(f"<{n}d", *values)
     return _CDR_LE + body
+
+
+def unpack_float64_data(data: bytes) -> tuple[float, ...]:
+    """Return the ``data`` of a ``std_msgs/Float64MultiArray`` (any layout): ``decode``'s values, without its dicts."""
+    view = memoryview(data)
+    if bytes(view[:4]) != _CDR_LE:
+        raise ValueError("not a little-endian CDR message")
+    off = 0  # from the body start (CDR alignment is relative to it)
+    body = view[4:]
+    (dims,) = _U32.unpack_from(body, off)
+    off += 4
+    for _ in range(dims):
+        off += -off % 4
+        (length,) = _U32.unpack_from(body, off)
+        off += 4 + length
+        off += -off % 4
+        off += 8  # size, stride
+    off += -off % 4
+    off += 4  # data_offset
+    (n,) = _U32.unpack_from(body, off)
+    off += 4
+    if n:
+        off += -off % 8
+    if off + 8 * n > len(body):
+        raise ValueError("truncated Float64MultiArray")
+    return struct.unpack_from(f"<{n}d", body, off)
 
 
 def unpack_stamped(data: bytes, n: int) -> tuple[int, str, tuple[float, ...]]:
@@ -276,23 +303,61 @@ def pack_marker_array(stamp_ns: int, frame: str, markers: Sequence[Any]) -> byte
     return _CDR_LE + bytes(body.b)
 
 
+def pack_diagnostic_array(message: Mapping[str, Any]) -> bytes:
+    """Return the CDR bytes of ``bag.messages.diagnostic_array``'s dict (``diagnostic_msgs/DiagnosticArray``).
+
+    The diagnostics carry some 40 key/value strings; the generic encoder took milliseconds for them, a stall in
+    the loop every 0.1 s of sim time.
+    """
+    stamp = message["header"]["stamp"]
+    body = _Body()
+    body.b += _TIME.pack(int(stamp["sec"]), int(stamp["nanosec"]))
+    body.string(message["header"]["frame_id"])
+    body.u32(len(message["status"]))
+    for st in message["status"]:
+        body.b.append(int(st["level"]))  # octet
+        body.string(st["name"])
+        body.string(st["message"])
+        body.string(st["hardware_id"])
+        body.u32(len(st["values"]))
+        for kv in st["values"]:
+            body.string(kv["key"])
+            body.string(kv["value"])
+    return _CDR_LE + bytes(body.b)
+
+
+def pack_pose_array(stamp_ns: int, frame: str, positions: np.ndarray, quats_xyzw: Sequence[Sequence[float]]) -> bytes:
+    """Return the CDR bytes of ``geometry_msgs/PoseArray`` (the bytes of ``bag.messages.pose_array`` encoded)."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    if sec < 0:
+        raise ValueError(f"a ROS time cannot be negative ({stamp_ns} ns)")
+    rows = np.asarray(positions, dtype=float).reshape(-1, 3).tolist()
+    if len(rows) != len(quats_xyzw):
+        raise ValueError(f"{len(rows)} positions but {len(quats_xyzw)} orientations")
+    body = _string(b"\0" * 8, frame)  # offsets from the body start: the stamp's 8 bytes, then frame_id
+    body += _pad(len(body), 4) + _U32.pack(len(rows))  # the pose count, then the poses' float64s
+    flat = [v for r, q in zip(rows, quats_xyzw) for v in (*r, *q)]
+    if flat:
+        body += _pad(len(body), 8)
+    return _CDR_LE + _TIME.pack(sec, nsec) + body[8:] + struct.pack(f"<{len(flat)}d", *flat)
+
+
 def state_messages(state: Any, t: float, backbone: bool) -> dict[str, bytes]:
-    """Return the encoded state topics of a RodState at sim time ``t`` (clock, tip pose/twist/wrench[, backbone])."""
+    """Return the encoded state topics of a RodState at sim time ``t`` (clock, tip pose/twist/wrench[, backbone]).
+
+    Each message is packed directly (``pack_stamped``, ``pack_pose_array``): this runs every period of the
+    realtime loop, where the generic encoder's dicts cost more than the engine's step.
+    """
     ns = M.seconds_to_ns(t)
     base = contract.frames()["base"]
-
-    def floats(*vectors: Any) -> list[float]:
-        return [float(v) for vec_ in vectors for v in vec_]
-
     out = {
         "clock": pack_clock(ns),
-        "tip_pose": pack_stamped(ns, base, floats(state.tip_position, state.tip_quaternion)),
-        "tip_twist": pack_stamped(ns, base, floats(state.tip_velocity, state.tip_angular_velocity)),
-        "tip_wrench": pack_stamped(ns, base, floats(state.tip_force, state.tip_moment)),
+        "tip_pose": pack_stamped(ns, base, [*state.tip_position.tolist(), *state.tip_quaternion.tolist()]),
+        "tip_twist": pack_stamped(ns, base, [*state.tip_velocity.tolist(), *state.tip_angular_velocity.tolist()]),
+        "tip_wrench": pack_stamped(ns, base, [*state.tip_force.tolist(), *state.tip_moment.tolist()]),
     }
     if backbone:
-        quats = [quaternion_xyzw(R) for R in state.R]
-        out["backbone"] = encode_topic("backbone", M.pose_array(ns, base, state.r, quats))
+        out["backbone"] = pack_pose_array(ns, base, state.r, quaternions_xyzw(state.R))
     return out
 
 

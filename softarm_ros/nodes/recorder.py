@@ -9,9 +9,13 @@ Command line (also what :func:`command` builds, e.g. for ``softarm bringup --rec
 Without topics it records every topic of the contract (``msg_defs/topics.yaml``); ``--all`` records
 everything on the graph, ``--regex`` the topics whose name matches (both rediscovered every 0.5 s).
 Subscriptions take serialized CDR (``raw=True``) with the reliability/durability every publisher
-offers and a deep keep-last queue; callbacks only append to a queue and a writer thread writes the
-bytes unchanged (no decode/encode) through :class:`softarm_ros.bag.BagWriter`, which flushes a chunk
-at least every ``--flush-interval`` (0.5 s). The context goes into MCAP metadata: ``softarm`` (package
+offers and a deep keep-last queue. They belong to a second node of the same name that no executor spins:
+the writer thread takes what has arrived on every subscription every few milliseconds
+(``take_message``, in bulk) and writes the bytes unchanged (no decode/encode) through
+:class:`softarm_ros.bag.BagWriter`, which flushes a chunk at least every ``--flush-interval`` (0.5 s).
+Taking in bulk costs a fraction of an executor dispatch per message (docs/graph.md, "Realtime pacing"): the
+recorder is a sink that may lag and catch up, and at 10 messages a millisecond the dispatches would take
+the CPU the 1 kHz loop needs. The context goes into MCAP metadata: ``softarm`` (package
 version, start time, scenario file text, command line) and ``parameters:<node>`` (every node's
 parameters, asked over its parameter services when the node appears).
 SIGINT/SIGTERM finish the file (summary, index); a write error (full disk...) stops the recorder
@@ -151,6 +155,10 @@ class RecorderNode(Node):
         self._queue: deque[tuple[Any, ...]] = deque()
         self._states: dict[str, _TopicState] = {}
         self._subs: dict[str, Any] = {}
+        # the subscriptions' node: never spun (the writer thread takes from them); same name, so the graph sees the
+        # recorder's subscriptions as the recorder's (a simulator waiting for "softarm_recorder" finds them)
+        self._taps = Node(NODE_NAME, context=self.context, start_parameter_services=False, enable_rosout=False)
+        self._tap_list: list[tuple[Any, _TopicState]] = []  # appended by the executor thread, read by the writer
         self._error: BaseException | None = None
         self._stop = threading.Event()
         self._all = all_topics
@@ -207,38 +215,12 @@ class RecorderNode(Node):
         self._states[name] = state
         request = _to_rclpy(adapt_request(offers))
 
-        holder: list[Any] = []
-        queue = self._queue
-
-        def take(data: bytes, info: dict[str, Any], st: _TopicState) -> None:
-            st.received += 1
-            seq = info.get("publication_sequence_number")
-            gid = info.get("publisher_gid")
-            if seq is not None and gid is not None:
-                key = bytes(gid.get("data", b"")) if isinstance(gid, dict) else bytes(str(gid), "utf-8")
-                last = st.last_seq.get(key)
-                if last is not None and seq > last + 1:
-                    st.lost += seq - last - 1
-                st.last_seq[key] = seq
-            queue.append((st, data, info["received_timestamp"], info["source_timestamp"]))
-
-        def callback(data: bytes, info: dict[str, Any], st: _TopicState = state) -> None:
-            take(data, info, st)
-            # Drain what else is waiting on this subscription: one executor dispatch per burst, not per message.
-            sub_ = holder[0]
-            for _ in range(10_000):
-                with sub_.handle:
-                    got = sub_.handle.take_message(sub_.msg_type, True)
-                if got is None:
-                    break
-                take(got[0], got[1], st)
-
-        sub = self.create_subscription(cls, name, callback, request, raw=True)
-        holder.append(sub)
+        sub = self._taps.create_subscription(cls, name, lambda data: None, request, raw=True)  # taken, never called
         resolved = sub.topic_name
         if resolved != name:  # remapped with --ros-args -r: record under the name actually used
             state.name = resolved
         self._subs[name] = sub
+        self._tap_list.append((sub, state))
 
     def _discover(self) -> None:
         if not (self._all or self._regex or self._unresolved()):
@@ -298,30 +280,56 @@ class RecorderNode(Node):
         self._discover()
         self._collect_parameters()
 
+    def _take_all(self) -> int:
+        """Take every message waiting on every subscription into the queue; return how many."""
+        taken = 0
+        queue = self._queue
+        for sub, st in list(self._tap_list):
+            for _ in range(100_000):
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    break
+                data, info = got
+                taken += 1
+                st.received += 1
+                seq = info.get("publication_sequence_number")
+                gid = info.get("publisher_gid")
+                if seq is not None and gid is not None:
+                    key = bytes(gid.get("data", b"")) if isinstance(gid, dict) else bytes(str(gid), "utf-8")
+                    last = st.last_seq.get(key)
+                    if last is not None and seq > last + 1:
+                        st.lost += seq - last - 1
+                    st.last_seq[key] = seq
+                queue.append((st, data, info["received_timestamp"], info["source_timestamp"]))
+        return taken
+
     def _write_loop(self) -> None:
         writer = self._writer
         queue = self._queue
         try:
             while True:
-                try:
+                stopping = self._stop.is_set()  # (read before the last take: what arrived before it is written)
+                taken = self._take_all()
+                while queue:
                     item = queue.popleft()
-                except IndexError:
-                    if self._stop.is_set():
-                        break
-                    writer.maybe_flush()
-                    time.sleep(0.002)
-                    continue
-                st = item[0]
-                if st == "meta":
-                    writer.add_metadata(item[1], item[2])
-                    continue
-                if not st.announced:
-                    # What the publishers offer, asked when the first message is in (so at least its publisher is
-                    # discovered); what the subscription was made with (the contract's) only if the graph says nothing.
-                    offered = self._offers(st.name) or st.offered
-                    writer.add_topic(st.name, st.type, offered, type_hash(st.type))
-                    st.announced = True
-                writer.write(st.name, item[1], item[2], item[3])
+                    st = item[0]
+                    if st == "meta":
+                        writer.add_metadata(item[1], item[2])
+                        continue
+                    if not st.announced:
+                        # What the publishers offer, asked when the first message is in (so at least its publisher
+                        # is discovered); what the subscription was made with (the contract's) only if the graph
+                        # says nothing.
+                        offered = self._offers(st.name) or st.offered
+                        writer.add_topic(st.name, st.type, offered, type_hash(st.type))
+                        st.announced = True
+                    writer.write(st.name, item[1], item[2], item[3])
+                if stopping:
+                    break
+                writer.maybe_flush()
+                if not taken:
+                    time.sleep(0.005)  # what arrives meanwhile waits in the subscriptions' deep queues
         except SoftarmError as exc:
             self._error = exc
             print(f"[{NODE_NAME}] error: {exc}", file=sys.stderr, flush=True)
@@ -415,6 +423,7 @@ def main(argv: list[str] | None = None) -> int:
                     node.close()
                 except SystemExit as exc:
                     status = int(exc.code or 2)
+                node._taps.destroy_node()
                 node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

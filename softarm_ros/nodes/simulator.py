@@ -6,7 +6,11 @@ measurements) and to the disturbance wrench. With the backbone it publishes the 
 (``softarm_ros.viz``; the newest set-point drawn too). Modes (``simulator.mode``):
 
 - ``realtime``: paced by the wall clock at ``simulator.rate_factor``; each step applies the newest
-  good command.
+  good command. The command answering S_k is due at the step from S_{k+1} (one period of computation,
+  as a real-time controller has; a faster answer applies earlier); a step due before that answer has
+  arrived waits for it up to ``simulator.answer_wait`` of wall time past its due time (then goes ahead
+  with the held command, a late period): the loop stays closed through the graph's jitter, and the sim
+  clock stays within that wait of the wall clock (docs/graph.md, "Realtime pacing").
 - ``fast``: as fast as the engine goes; each step applies the newest good command.
 - ``lockstep``: after publishing state S_k the simulator waits for the command answering it (one
   command per published state) and only then steps to S_{k+1}: the order of docs/architecture.md's lockstep
@@ -54,8 +58,17 @@ from ..model import CosseratArm, Wrench
 from ..sim.scenario import load_scenario
 from ..viz import ArmGeometry, arm_markers
 from . import common, messages
-from .messages import decode_topic, encode_topic, pack_clock, pack_stamped, state_messages, wrench_from_dict
+from .messages import (
+    decode_topic,
+    pack_clock,
+    pack_diagnostic_array,
+    pack_stamped,
+    state_messages,
+    unpack_float64_data,
+    wrench_from_dict,
+)
 
+RTF_LIMIT = 0.95  # realtime mode: a real-time factor below this share of simulator.rate_factor is WARN
 NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
 # Changing these at run time would need a new engine or a new loop: refused (read-only).
@@ -66,18 +79,19 @@ def check_command(data: Any, max_pressure: float) -> tuple[np.ndarray | None, st
     """Return ``(pressures, "")`` for a good command, ``(None, reason)`` for a bad one."""
     if len(data) != 3:
         return None, "wrong_length"
-    p = np.array(data, dtype=float)
-    if not np.all(np.isfinite(p)):
+    values = [float(v) for v in data]  # (plain floats: this runs every period, numpy's calls cost 10x)
+    if not all(math.isfinite(v) for v in values):
         return None, "non_finite"
-    if np.any(p < 0.0):
+    if min(values) < 0.0:
         return None, "negative"
-    if np.any(p > max_pressure):
+    if max(values) > max_pressure:
         return None, "over_limit"
-    return p, ""
+    return np.array(values), ""
 
 
 def _finite(state: Any) -> bool:
-    return all(bool(np.all(np.isfinite(getattr(state, name)))) for name in ("r", "R", "n", "m", "q", "w"))
+    """Whether every value of the state (node rows r, R, n, m, q, w and strains v, u) is finite."""
+    return bool(np.isfinite(state.Y).all()) and bool(np.isfinite(state.S).all())
 
 
 class SimulatorNode(Node):
@@ -100,10 +114,13 @@ class SimulatorNode(Node):
         source = p["simulator.input"]
         self._source = source
         common.create_subscription(self, source, self._on_command, raw=True)
-        common.create_subscription(self, "disturbance", self._on_disturbance_msg, raw=True)
         common.create_subscription(self, "estop", self._on_estop, raw=True)
-        # which state each command answered: the controller state's last value, t (realtime and fast mode)
-        common.create_subscription(self, "controller_state", self._on_controller_state, raw=True)
+        # Read when the node needs them (common.Taps: no executor dispatch per message): the disturbance at each step,
+        # the controller state (which state each command answered: its last value, t) when a command arrives and at
+        # each step, the newest set-point when markers are drawn.
+        self._taps = common.Taps(self)
+        for key in ("disturbance", "controller_state", "setpoint"):
+            self._taps.add(key)
         self.rejected: dict[str, int] = {"wrong_length": 0, "non_finite": 0, "negative": 0, "over_limit": 0,
                                          "disturbance_over_limit": 0}
         self.accepted = 0
@@ -116,9 +133,19 @@ class SimulatorNode(Node):
         self.estop = False
         self.estops = 0
         tolerated = float(p["simulator.max_loop_delay"])
-        self.loop = LoopMonitor(tolerated if tolerated > 0 else math.inf)
+        # realtime: the command answering S_k is due one period later, at the step from S_{k+1} (the computation
+        # delay of a real-time controller); lockstep and fast mode: at the step from S_k
+        self._lag = 1 if self.mode == "realtime" else 0
+        self.loop = LoopMonitor(tolerated if tolerated > 0 else math.inf, nominal=self._lag * self.dt)
         self._answered_t = -math.inf  # sim time of the newest state the controller reports answered
         self._fresh = False  # a good command arrived since the last step
+        self._stale = 0  # steps since the last one with a new command (no controller state on the graph)
+        # realtime: how long a due step waits for the answer to the state before it (closed loop, commands only)
+        self._answer_wait = float(p["simulator.answer_wait"]) / float(p["simulator.rate_factor"])
+        self._waits = 0  # realtime steps that waited for their answer
+        self._wait_from: float | None = None  # wall time the current due step started waiting
+        self._starved = False  # an answer did not come within the wait: step on without waiting until one does
+        self._waited = 0.0  # wall time they waited in all, s
         self._via_command = False  # lockstep: this step was triggered by the command answering S_k
         # Test hook: steps whose disturbance force is at least this (N) fail as an unsolvable step would.
         self._fail_hook = float(os.environ.get("SOFTARM_TEST_FAIL_FORCE", "0") or 0.0)
@@ -154,7 +181,6 @@ class SimulatorNode(Node):
         self._marker_geometry = ArmGeometry.from_params(self.arm.params, p["simulator.max_pressure"])
         self._marker_pressure = np.array(first, dtype=float)  # what the drawn state was solved with
         self._marker_setpoint: bytes | None = None  # the newest set-point message, decoded when drawn
-        common.create_subscription(self, "setpoint", self._on_setpoint, raw=True)
         self.get_logger().info(
             f"mode {self.mode}, dt {self.dt:g} s, {self.arm.solver.n_nodes + 1} nodes, input "
             f"{'scenario pressure schedule' if self.open_loop else source}, duration {p['simulator.duration']:g} s"
@@ -221,9 +247,9 @@ class SimulatorNode(Node):
     def _on_command(self, data: bytes) -> None:
         rx = time.monotonic()
         try:
-            values = decode_topic(self._source, data)["data"]
+            values = unpack_float64_data(data)
         except Exception:  # noqa: BLE001 - a malformed message is a rejected input, not a crash
-            values = []
+            values = ()
         p, reason = check_command(values, float(self.params["simulator.max_pressure"]))
         if p is None:
             self.rejected[reason] += 1
@@ -240,6 +266,8 @@ class SimulatorNode(Node):
             self._answered_first = True
             self._try_start()
             return
+        if self.mode == "realtime" and self.started and not self._finished:
+            self._realtime_poll()  # the answer a due step may be waiting for
         if self.mode == "lockstep" and self._awaiting and not self._finished:
             # The answer to S_k (good, or bad and replaced by the last good command).
             self._awaiting = False
@@ -255,6 +283,13 @@ class SimulatorNode(Node):
             (t,) = struct.unpack_from("<d", data, len(data) - 8)  # the state's last value is t (its answered S_k)
             if math.isfinite(t) and t > self._answered_t:
                 self._answered_t = t
+
+    def _take_inputs(self) -> None:
+        """Take the controller states and disturbance messages that have arrived (common.Taps)."""
+        for data in self._taps.take("controller_state"):
+            self._on_controller_state(data)
+        for data in self._taps.take("disturbance"):
+            self._on_disturbance_msg(data)
 
     def _on_estop(self, data: bytes) -> None:
         try:
@@ -338,6 +373,7 @@ class SimulatorNode(Node):
         for _ in range(n):
             if self._finished:
                 return
+            self._take_inputs()
             u = self.applied_command()
             if self._pending_rx is not None:
                 self._latencies.append(time.monotonic() - self._pending_rx)
@@ -373,8 +409,9 @@ class SimulatorNode(Node):
             age = 0.0 if self._via_command else self.dt  # a step without its answer applies the previous command
         elif math.isfinite(self._answered_t):
             age = max(0.0, self.t - self._answered_t)
-        else:  # no controller state on the graph: a step without a new command is late by one period
-            age = 0.0 if self._fresh else self.dt
+        else:  # no controller state on the graph: each step since the last new command adds a period
+            self._stale = 0 if self._fresh else self._stale + 1
+            age = self._stale * self.dt
         self._fresh = False
         self.loop.period(age)
 
@@ -423,11 +460,48 @@ class SimulatorNode(Node):
             self._align = False
             self.wall_start, self._k0 = now, self.k
             return
-        rate = float(self.params["simulator.rate_factor"])
-        due = self._k0 + int((now - self.wall_start) * rate / self.dt + 0.5)
-        behind = due - self.k
-        if behind > 0:
-            self._advance(min(behind, 5))  # catch up a little; a persistent lag shows as RTF < 1
+        self._realtime_poll(now)
+
+    def _answered(self) -> bool:
+        """Whether the step from S_k has its answer: to S_{k-1} or later in realtime mode (controller state t), else
+        a fresh command (no controller state on the graph)."""
+        if math.isfinite(self._answered_t):
+            return self._answered_t >= self.t - (self._lag + 0.25) * self.dt
+        return self._fresh or self._stale + 1 <= self._lag
+
+    def _realtime_poll(self, now: float | None = None) -> None:
+        """Take the steps that are due (at a tick, or when an answer arrives while a due step waits for it).
+
+        A due step whose answer is not in waits for it up to ``simulator.answer_wait``; an answered step goes
+        ahead at once, so a loop that fell behind (a slow period) catches up at the pace of its answers. When an
+        answer does not come within the wait, the steps go ahead without waiting (with the held command: late
+        periods, up to 5 at once to catch up) until one comes again (a controller that stopped does not slow
+        the simulation down).
+        """
+        now = time.monotonic() if now is None else now
+        self._take_inputs()
+        period = self.dt / float(self.params["simulator.rate_factor"])
+        behind = self._k0 + int((now - self.wall_start) / period + 0.5) - self.k  # steps due and not taken
+        if behind <= 0:
+            return
+        closed = self.open_loop is None and self._source == "pressure_cmd" and self._answer_wait > 0.0
+        answered = self._answered()
+        if closed and not answered and not self._starved and self.failing_since is None and not self.estop:
+            if self._wait_from is None:
+                self._wait_from = now
+            if now - self._wait_from < self._answer_wait:
+                return  # the answer's arrival (or the next tick) takes the step
+            self._starved = True
+            self.get_logger().warning(f"no answer to the state of t = {self.t - self._lag * self.dt:.6g} s within "
+                                      f"simulator.answer_wait = {self._answer_wait * 1e3:g} ms: stepping on without "
+                                      "waiting until an answer comes", throttle_duration_sec=2.0)
+        if answered:
+            self._starved = False
+        if self._wait_from is not None:
+            self._waits += 1
+            self._waited += now - self._wait_from
+            self._wait_from = None
+        self._advance(1 if closed and answered else min(behind, 5))
 
     def _on_fast_tick(self) -> None:
         if not self.started:
@@ -439,6 +513,7 @@ class SimulatorNode(Node):
     def _on_watchdog(self) -> None:
         if self._finished:
             return
+        self._take_inputs()
         if not self.started:
             self._try_start()
             if self.started:
@@ -503,13 +578,13 @@ class SimulatorNode(Node):
         if not republish and self.k % self._diag_every == 0:
             self._publish_diagnostics()
 
-    def _on_setpoint(self, data: bytes) -> None:
-        self._marker_setpoint = bytes(data)
-
     def _publish_markers(self, state: Any, pressure: Any) -> None:
         """Publish the markers of ``state`` (solved with ``pressure``; None: a republished state, the last one)."""
         if pressure is not None:
             self._marker_pressure = np.asarray(pressure, dtype=float)
+        newest = self._taps.newest("setpoint")
+        if newest is not None:
+            self._marker_setpoint = newest
         if not self.pubs["markers"].get_subscription_count():
             return  # nobody draws them: the loop saves their cost (about that of the backbone message)
         setpoint = None
@@ -575,6 +650,8 @@ class SimulatorNode(Node):
             "solver_gap_time": self.gap_time,
             "estop": self.estop,
             "estops": self.estops,
+            "answer_waits": self._waits,
+            "answer_wait_mean": self._waited / self._waits if self._waits else 0.0,
         }
         loop = self.loop.report(window=not force)
         values.update(loop.values())
@@ -583,7 +660,7 @@ class SimulatorNode(Node):
         status = {"name": "softarm/simulator", "hardware_id": "softarm_sim", "level": level, "message": message,
                   "values": values}
         msg = M.diagnostic_array(M.seconds_to_ns(self.t), [status])
-        self.pubs["diagnostics"].publish(encode_topic("diagnostics", msg))
+        self.pubs["diagnostics"].publish(pack_diagnostic_array(msg))
 
     def status_level(self, loop: Any) -> tuple[str, str]:
         """Return the diagnostics level and message: ERROR while failing, WARN for a loop problem, vent, estop."""
@@ -597,6 +674,10 @@ class SimulatorNode(Node):
             problems.append("no command: vented")
         if self.gaps:
             problems.append(f"recovered from {self.gaps} solver gaps ({self.gap_time:.3g} s held)")
+        rtf = self.real_time_factor()
+        slow = rtf < RTF_LIMIT * float(self.params["simulator.rate_factor"])
+        if self.mode == "realtime" and self.k - self._k0 >= 1000 and slow:
+            problems.append(f"real-time factor {rtf:.3g}: the loop does not keep up with the wall clock")
         if problems:
             return "warn", "; ".join(problems)
         return "ok", f"command {self.command_state}, {sum(self.rejected.values())} inputs rejected"
@@ -614,7 +695,8 @@ class SimulatorNode(Node):
                 "loop": loop.values(), "loop_problems": loop.problems() if self.open_loop is None else []}
 
     def close(self) -> None:
-        """Log the run's totals and the loop check; write the status file."""
+        """Log the run's totals and the loop check; write the status file; destroy the taps' node."""
+        self._taps.destroy()
         med, p99 = self.latency_stats()
         self.get_logger().info(
             f"stopped at t = {self.t:.6g} s ({self.k} steps), rejected {sum(self.rejected.values())}, "

@@ -10,6 +10,7 @@ simulator node does. With ``delay = 0`` and ``drop = 0`` it is the lockstep loop
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -104,8 +105,9 @@ def hold_checks(t: np.ndarray, z: np.ndarray, z_des: np.ndarray, spans: list[tup
             continue
         after = (t >= t0 + settle - 1e-9) & (t <= t1 + 1e-9)
         if not after.any():
+            out.append(HoldCheck(t0, t1, math.inf, math.inf))  # no sample of the hold (a recording lost it): failed
             continue
         e = err[after]
         tail = err[(t >= t1 - last - 1e-9) & (t <= t1 + 1e-9)]
-        out.append(HoldCheck(t0, t1, float(max(0.0, e.max() - e[0])), float(tail.max())))
+        out.append(HoldCheck(t0, t1, float(max(0.0, e.max() - e[0])), float(tail.max()) if tail.size else math.inf))
     return out

@@ -26,7 +26,7 @@ from ..bag import BagWriter, QosProfile, encode, run_metadata
 from ..bag import messages as msgs
 from ..errors import OutputWriteError
 from ..model.params import RodParameters
-from ..model.rotations import quaternion_xyzw
+from ..model.rotations import quaternions_xyzw
 from ..nodes.messages import pack_marker_array  # ROS-free: the encoding path the simulator node publishes with
 from ..viz import DEFAULT_PRESSURE_SCALE, ArmGeometry, arm_markers
 from .runner import Sample, csv_row
@@ -95,8 +95,7 @@ class McapSink:
         self._put("tip_twist", msgs.twist_stamped(ns, base, st.tip_velocity, st.tip_angular_velocity), ns)
         self._put("tip_wrench", msgs.wrench_stamped(ns, base, st.tip_force, st.tip_moment), ns)
         if sample.k % self.backbone_every == 0:
-            quats = [quaternion_xyzw(R) for R in st.R]
-            self._put("backbone", msgs.pose_array(ns, base, st.r, quats), ns)
+            self._put("backbone", msgs.pose_array(ns, base, st.r, quaternions_xyzw(st.R)), ns)
             sp = sample.setpoint.position if sample.setpoint is not None else None
             markers = arm_markers(st.r, st.R, sample.pressure, self._geometry, sp, start=sample.k == 0)
             self.writer.write(self._topics["markers"].name, pack_marker_array(ns, base, markers), log_time=ns,

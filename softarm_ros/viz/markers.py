@@ -77,7 +77,12 @@ class ArmGeometry:
 def pressure_color(p: Sequence[float], scale: float, alpha: float = 1.0) -> np.ndarray:
     """Return the RGBA colours (n, 4) of chamber pressures: blue at 0 Pa to red at ``scale`` (clipped)."""
     p = np.asarray(p, dtype=float).reshape(-1)
-    f = np.clip(np.nan_to_num(p / scale, nan=0.0), 0.0, 1.0) if scale > 0 else np.zeros_like(p)
+    if scale > 0:
+        f = p / scale
+        f[~(f > 0.0)] = 0.0  # (NaN and negative: blue)
+        f[f > 1.0] = 1.0
+    else:
+        f = np.zeros_like(p)
     out = np.empty((p.size, 4))
     out[:, :3] = LOW + f[:, None] * (HIGH - LOW)
     out[:, 3] = alpha
@@ -108,14 +113,13 @@ def arm_markers(r: np.ndarray, R: np.ndarray, pressure: Sequence[float], geometr
     w = geometry.line_width
     out.append(Marker("backbone", 0, LINE_STRIP, scale=(w, 0.0, 0.0), color=(0.9, 0.9, 0.9, 1.0), points=r.copy()))
     # discs: vertex = r_i + rho (c d1 + s d2), per section i, chamber j, triangle k, vertex v
-    fans = geometry.radius * _disc_unit_fans(tuple(geometry.chamber_angles))  # (3, T, 3, 2)
-    d1, d2 = R[:, :, 0], R[:, :, 1]  # (N+1, 3)
-    verts = (r[:, None, None, None, :] + fans[None, ..., 0:1] * d1[:, None, None, None, :]
-             + fans[None, ..., 1:2] * d2[:, None, None, None, :])
+    # (one matmul: the markers are drawn in the realtime loop at the backbone's rate)
+    fans = geometry.radius * _disc_unit_fans(tuple(geometry.chamber_angles)).reshape(-1, 2)  # (3 T 3, 2)
+    verts = r[:, None, :] + fans @ np.swapaxes(R[:, :, :2], 1, 2)  # (N+1, 3 T 3, 3): (c, s) . (d1, d2)
     n_sec = r.shape[0]
     chamber_colors = pressure_color(pressure, geometry.pressure_scale, alpha=0.85)  # (3, 4)
-    colors = np.broadcast_to(chamber_colors[None, :, None, None, :], (n_sec, 3, SECTOR_TRIANGLES, 3, 4))
-    out.append(Marker("sections", 0, TRIANGLE_LIST, points=verts.reshape(-1, 3), colors=colors.reshape(-1, 4).copy()))
+    colors = np.tile(np.repeat(chamber_colors, SECTOR_TRIANGLES * 3, axis=0), (n_sec, 1))
+    out.append(Marker("sections", 0, TRIANGLE_LIST, points=verts.reshape(-1, 3), colors=colors))
     if setpoint is not None:
         d = geometry.setpoint_diameter
         out.append(Marker("setpoint", 0, SPHERE, position=tuple(float(v) for v in setpoint), scale=(d, d, d),
