@@ -390,3 +390,27 @@ def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
     assert answered_t == Counter(range(n_steps + 1))
     print("acceptance 1: " + ", ".join(f"{t} {c}" for t, c in sorted(counts.items()))
           + f"; controller answered {answered[-1]}")
+
+
+def test_bringup_summary_says_when_a_recording_lost_messages(tmp_path):
+    """bringup --record ends with the recording's own count (the recorder's metadata): ok when it is whole, WARN
+    naming what was lost otherwise, and WARN when the recorder never finished the file."""
+    from softarm_ros.bag.writer import BagWriter
+    from softarm_ros.cli.bringup import recording_summary
+
+    def bag(name: str, meta: dict[str, str] | None) -> Path:
+        path = tmp_path / name
+        w = BagWriter(path, overwrite=True)
+        if meta is not None:
+            w.add_metadata("softarm_recorder", meta)
+        w.close()
+        return path
+
+    line, ok = recording_summary(bag("whole.mcap", {"received": "10", "written": "10", "lost_by_sequence": "0"}))
+    assert ok and line.startswith("recording ok: 10 of 10")
+    line, ok = recording_summary(bag("lost.mcap", {"received": "10", "written": "10", "lost_by_sequence": "7"}))
+    assert not ok and "7 lost" in line and line.startswith("recording WARN")
+    line, ok = recording_summary(bag("unfinished.mcap", None))
+    assert not ok and "no recorder summary" in line
+    line, ok = recording_summary(tmp_path / "missing.mcap")
+    assert not ok and "cannot read it back" in line

@@ -467,6 +467,31 @@ def _fail(procs: dict[str, NodeProcess], name: str, reason: str, log_lines: int,
     return GraphResult(1, reason, procs, failed=name, wall_time=time.monotonic() - t0)
 
 
+def recording_summary(path: str | Path) -> tuple[str, bool]:
+    """Return the summary line of a recording (the recorder's own count in its metadata) and whether it is whole.
+
+    The recorder counts what it received and wrote, and the publishers' sequence numbers it never saw (messages
+    the graph published and it did not get: a starved recorder behind a full publisher history).
+    """
+    from ..bag.reader import BagReader
+    from ..errors import BagReadError
+
+    try:
+        with BagReader(path) as bag:
+            meta = bag.metadata_dict("softarm_recorder")
+    except BagReadError as exc:
+        return f"recording WARN: cannot read it back ({exc})", False
+    if not meta:
+        return f"recording WARN: {path} has no recorder summary (the recorder did not finish it)", False
+    received, written, lost = (int(meta.get(k, 0)) for k in ("received", "written", "lost_by_sequence"))
+    whole = lost == 0 and written == received
+    text = f"{written} of {received} received messages written, {lost} lost to publisher sequence gaps"
+    if whole:
+        return f"recording ok: {text}", True
+    return (f"recording WARN: {text} (the recorder could not keep up with the loop on this machine; "
+            "docs/graph.md, Priorities)"), False
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``softarm bringup``."""
     for option, value in (("--record-priority", args.record_priority), ("--loop-priority", args.loop_priority)):
@@ -483,10 +508,15 @@ def run(args: argparse.Namespace) -> int:
                        record_priority=args.record_priority, loop_priority=args.loop_priority, gains=args.gains)
     for line in result.summary():
         print(f"bringup: {line}")
+    recording_ok = True
+    if args.record and result.status in (0, 3):
+        line, recording_ok = recording_summary(args.record)
+        print(f"bringup: {line}")
     if result.status == 0:
         print(f"bringup: done ({result.reason}) in {result.wall_time:.1f} s wall"
               + (f"; recording in {args.record}" if args.record else "")
-              + ("" if result.loop_ok else "; loop check WARN (docs/graph.md, Troubleshooting)"))
+              + ("" if result.loop_ok else "; loop check WARN (docs/graph.md, Troubleshooting)")
+              + ("" if recording_ok else "; recording WARN: messages lost"))
     elif result.status in (1, 3):
         print(f"bringup: {result.reason}", file=sys.stderr)
     return result.status

@@ -103,8 +103,8 @@ class ControllerNode(Node):
         self._tapped = () if self.sync == "exact" else ("setpoint",)
         for key in self._tapped:
             self._taps.add(key)
-        for key in events:
-            common.create_subscription(self, key, lambda data, key=key: self._on_event(key, data), raw=True)
+        self._event_subs = {key: common.create_subscription(self, key, lambda data, key=key: self._on_event(key, data),
+                                                            raw=True) for key in events}
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         common.raise_priority(self, int(self.params["controller_node.priority"]))
         s = self.controller.settings
@@ -150,9 +150,22 @@ class ControllerNode(Node):
             self.measured = p
 
     def _on_event(self, key: str, data: bytes) -> None:
-        """Store a tip or set-point message; answer when a state is complete (with the newest set-point taken)."""
+        """Store a tip or set-point message; answer when a state is complete (with the newest set-point taken).
+
+        A completed state first takes what else is waiting on the tip subscriptions: after a stall (a loaded
+        machine) the backlog is handled in this one callback, and only the newest state gets an answer in real
+        time (the executor's later events find nothing to take).
+        """
         complete = self._store(key, data)
         if complete or key == "setpoint":
+            if complete and self.sync == "latest":
+                for k, sub in self._event_subs.items():
+                    for _ in range(10_000):
+                        with sub.handle:
+                            got = sub.handle.take_message(sub.msg_type, True)
+                        if got is None:
+                            break
+                        self._store(k, got[0])
             for tapped in self._tapped:
                 for msg in self._taps.take(tapped):
                     self._store(tapped, msg)

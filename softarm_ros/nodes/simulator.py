@@ -113,7 +113,7 @@ class SimulatorNode(Node):
         self._echoed: OrderedDict[bytes, int] = OrderedDict()  # echo bytes -> copies sent and not yet back
         source = p["simulator.input"]
         self._source = source
-        common.create_subscription(self, source, self._on_command, raw=True)
+        self._cmd_sub = common.create_subscription(self, source, self._on_command, raw=True)
         common.create_subscription(self, "estop", self._on_estop, raw=True)
         # Read when the node needs them (common.Taps: no executor dispatch per message): the disturbance at each step,
         # the controller state (which state each command answered: its last value, t) when a command arrives and at
@@ -246,6 +246,34 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------ inputs
     def _on_command(self, data: bytes) -> None:
         rx = time.monotonic()
+        self._take_command(data, rx)
+        if self.mode == "realtime":
+            # what else waits (a backlog after a stall) is taken now: the newest good command is the one applied
+            sub = self._cmd_sub
+            for _ in range(10_000):
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    break
+                self._take_command(got[0], rx)
+        if not self.started:
+            self._answered_first = True
+            self._try_start()
+            return
+        if self.mode == "realtime" and self.started and not self._finished:
+            self._realtime_poll()  # the answer a due step may be waiting for
+        if self.mode == "lockstep" and self._awaiting and not self._finished:
+            # The answer to S_k (good, or bad and replaced by the last good command).
+            self._awaiting = False
+            self._via_command = True
+            self._advance(1)
+            self._via_command = False
+            if not self._finished:
+                self._awaiting = True
+                self._await_since = time.monotonic()
+
+    def _take_command(self, data: bytes, rx: float) -> None:
+        """Check a pressure command: a good one becomes the command applied, a bad one is counted."""
         try:
             values = unpack_float64_data(data)
         except Exception:  # noqa: BLE001 - a malformed message is a rejected input, not a crash
@@ -262,21 +290,6 @@ class SimulatorNode(Node):
             self.command_state = "ok"
             self._pending_rx = rx  # a newer command supersedes an unapplied older one: the newest is applied
             self._fresh = True
-        if not self.started:
-            self._answered_first = True
-            self._try_start()
-            return
-        if self.mode == "realtime" and self.started and not self._finished:
-            self._realtime_poll()  # the answer a due step may be waiting for
-        if self.mode == "lockstep" and self._awaiting and not self._finished:
-            # The answer to S_k (good, or bad and replaced by the last good command).
-            self._awaiting = False
-            self._via_command = True
-            self._advance(1)
-            self._via_command = False
-            if not self._finished:
-                self._awaiting = True
-                self._await_since = time.monotonic()
 
     def _on_controller_state(self, data: bytes) -> None:
         if len(data) >= 16:
@@ -479,7 +492,8 @@ class SimulatorNode(Node):
         the simulation down).
         """
         now = time.monotonic() if now is None else now
-        self._take_inputs()
+        for data in self._taps.take("controller_state"):  # (which state the newest command answers)
+            self._on_controller_state(data)
         period = self.dt / float(self.params["simulator.rate_factor"])
         behind = self._k0 + int((now - self.wall_start) / period + 0.5) - self.k  # steps due and not taken
         if behind <= 0:

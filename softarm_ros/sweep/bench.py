@@ -2,11 +2,13 @@
 
 Both take the same tasks (the set-point scenario over a 4 x 4 grid of plant stiffness and tip mass) and write
 their results to a temporary CSV; the Dask time includes starting and stopping the cluster, as a user pays it.
+The two are interleaved and repeated, and the median of the pairs' ratios is the speed-up (the machine is shared).
 """
 
 from __future__ import annotations
 
 import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -24,8 +26,9 @@ GRID = ("plant.arm.youngs_modulus=280000.0,330000.0,380000.0,420000.0", "plant.a
 TARGET_SPEEDUP = 1.7  # issue 15: 16 runs on the 2 cores of these machines
 
 
-def sweep_speedup(workers: int | None = None, duration: float | None = None) -> dict[str, Any]:
-    """Time the 16 runs serially and on ``workers`` Dask workers (default: one per core)."""
+def sweep_speedup(workers: int | None = None, duration: float | None = None, repeat: int = 3) -> dict[str, Any]:
+    """Time the 16 runs serially and on ``workers`` Dask workers (default: one per core), ``repeat`` times each,
+    interleaved (serial, Dask, serial, ...): the medians and the median of the pairs' ratios (a noisy machine)."""
     workers = workers or len(os.sched_getaffinity(0))
     path = config_path("scenarios/setpoint.yaml")
     text = Path(path).read_text(encoding="utf-8")
@@ -34,17 +37,25 @@ def sweep_speedup(workers: int | None = None, duration: float | None = None) -> 
     tasks = tasks_for(runs, [], text, str(path), duration, None, None)
     header = ["index", *[k for k, _ in runs[0].values], "status", "error", "wall_s", *metric_names(nominal)]
     out: dict[str, Any] = {"case": f"{len(tasks)} runs of the set-point scenario ({nominal.duration:g} s each), "
-                                   f"plant E x tip mass grid", "runs": len(tasks), "workers": workers}
+                                   f"plant E x tip mass grid, {repeat} interleaved repeats", "runs": len(tasks),
+                           "workers": workers}
+    serial_s, dask_s, ok = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        serial = run_tasks(tasks, header, Path(tmp) / "serial.csv", workers=0, scheduler=None, resume=False,
-                           overwrite=True)
-        out["serial_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        dask = run_tasks(tasks, header, Path(tmp) / "dask.csv", workers=workers, scheduler=None, resume=False,
-                         overwrite=True)
-        out["dask_s"] = time.perf_counter() - t0
-    out["ok"] = [serial.ok, dask.ok]
-    out["speedup"] = out["serial_s"] / out["dask_s"]
+        for i in range(repeat):
+            t0 = time.perf_counter()
+            serial = run_tasks(tasks, header, Path(tmp) / f"serial{i}.csv", workers=0, scheduler=None, resume=False,
+                               overwrite=True)
+            serial_s.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            dask = run_tasks(tasks, header, Path(tmp) / f"dask{i}.csv", workers=workers, scheduler=None,
+                             resume=False, overwrite=True)
+            dask_s.append(time.perf_counter() - t0)
+            ok.append([serial.ok, dask.ok])
+    out["serial_s"] = [round(x, 2) for x in serial_s]
+    out["dask_s"] = [round(x, 2) for x in dask_s]  # each includes starting and stopping the cluster
+    out["ok"] = ok
+    out["serial_s_median"] = statistics.median(serial_s)
+    out["dask_s_median"] = statistics.median(dask_s)
+    out["speedup"] = statistics.median([a / b for a, b in zip(serial_s, dask_s)])
     out["target_speedup"] = TARGET_SPEEDUP
     return out

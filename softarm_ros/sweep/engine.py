@@ -133,8 +133,24 @@ def _progress(total: int, initial: int) -> Any:
                 file=sys.stderr)
 
 
+def worker_config() -> dict[str, Any]:
+    """The Dask settings of the local cluster's workers (docs/sweep.md, "Speed").
+
+    - The worker's statistical profiler is off: it samples the task thread's stack every 10 ms, and a run is
+      Python between short C calls, so each sample waits for the GIL the run holds (measured: the 16 runs
+      of the benchmark took 31 s of worker time with it, 24-29 s without, against 20-26 s one after another).
+    - The worker processes are forked where that is safe (Linux, no rclpy in this process: a fork of a process
+      with DDS threads is not): they start in about 0.5 s instead of 1.4 s and inherit the loaded kernel.
+    """
+    cfg: dict[str, Any] = {"distributed.worker.profile.enabled": False}
+    if sys.platform.startswith("linux") and "rclpy" not in sys.modules:
+        cfg["distributed.worker.multiprocessing-method"] = "fork"
+    return cfg
+
+
 def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
     """A Dask client: on ``scheduler``, or on a new LocalCluster of ``workers`` processes on loopback."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
@@ -148,8 +164,9 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
             client.close()
             raise SweepError(f"--scheduler {scheduler}: the scheduler has no workers")
         return client, None, n, scheduler
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    with dask.config.set(worker_config()):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.ERROR)
     client = Client(cluster)
     return client, cluster, workers, str(cluster.scheduler_address)
 
