@@ -451,3 +451,18 @@ def test_default_bringup_with_record_three_runs_keeps_the_loop():
         assert r["holds_ok"], (r["hold_rise_mm"], r["hold_end_error_mm"])
         assert r["recorder_received"] == r["recorder_written"] and r["recorder_sequence_gaps"] == 0
         assert r["tip_poses_missing"] == 0
+
+
+def test_the_end_of_run_loop_line_is_one_rule_for_both_nodes():
+    """The simulator and the controller log their loop check with LoopReport.line (one text, two delays)."""
+    mon = LoopMonitor(tolerated=2e-3)
+    for k in range(200):
+        mon.period(3e-3 if k % 10 == 0 else 0.0)
+    run = mon.report(window=False)
+    line = run.line()
+    assert line.startswith("loop check: 20 of 200 periods late or unanswered (10 %), loop delay mean 0.3 ms, p99 ")
+    assert line.endswith("WARN, 10 % of periods late or unanswered (> 1 %)")
+    ok = LoopMonitor(tolerated=2e-3)
+    ok.period(0.0)
+    assert ok.report(window=False).line("state age", p99=False) == (
+        "loop check: 0 of 1 periods late or unanswered (0 %), state age mean 0 ms (tolerated 2 ms): ok")

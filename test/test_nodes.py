@@ -212,3 +212,42 @@ def test_bringup_runs_the_realtime_loop_at_fifo_unless_told_otherwise(repo):
     bad = subprocess.run([str(Path(sys.executable).with_name("softarm")), "bringup", str(scenario),
                           "--loop-priority", "120"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--loop-priority" in bad.stderr and "0..99" in bad.stderr
+
+
+def test_take_waiting_takes_every_waiting_message_in_order(ros_domain):
+    """common.take_waiting (rclpy's private take path, the nodes' one use of it): the messages a publisher sent
+    to a subscription no executor spins come back all, in order, as the CDR bytes of their encoding, with the
+    message info when asked; none is left. Fails loudly if rclpy changes that path."""
+    import rclpy
+
+    from softarm_ros.nodes import common
+    from softarm_ros.nodes.messages import pack_labelled, unpack_float64_data
+
+    rclpy.init(args=["test_take"], domain_id=int(ros_domain["ROS_DOMAIN_ID"]))
+    try:
+        pub_node, sub_node = rclpy.create_node("take_pub"), rclpy.create_node("take_sub")
+        pub = common.create_publisher(pub_node, "pressure_cmd")
+        sub = common.create_subscription(sub_node, "pressure_cmd", lambda _d: None, raw=True)
+        deadline = time.monotonic() + 10.0
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        def send_and_take(values: list[list[float]], info: bool) -> list:
+            for p in values:
+                pub.publish(pack_labelled(["chamber"], p, 3, 3))
+            got: list = []
+            while len(got) < len(values) and time.monotonic() < deadline:
+                got += common.take_waiting(sub, info=info)
+                time.sleep(0.01)
+            return got
+
+        sent = [[float(k), 2.0 * k, 3.0 * k] for k in range(8)]
+        got = send_and_take(sent, info=True)
+        assert [list(unpack_float64_data(d)) for d, _ in got] == sent
+        assert all(isinstance(i, dict) and "source_timestamp" in i for _, i in got)
+        got = send_and_take(sent[:2], info=False)
+        assert [list(unpack_float64_data(d)) for d in got] == sent[:2]
+        assert common.take_waiting(sub) == []
+        pub_node.destroy_node()
+        sub_node.destroy_node()
+    finally:
+        rclpy.try_shutdown()

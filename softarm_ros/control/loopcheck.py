@@ -101,6 +101,14 @@ class LoopReport:
             out.append(f"loop delay {self.delay_mean * 1e3:.3g} ms > {self.tolerated * 1e3:.3g} ms the gains tolerate")
         return out
 
+    def line(self, delay: str = "loop delay", p99: bool = True) -> str:
+        """Return the end-of-run log line: the counts, the delay (``delay`` names it), and ``ok`` or ``WARN, why``."""
+        text = (f"loop check: {self.late} of {self.periods} periods late or unanswered "
+                f"({self.late_share * 100:.3g} %), {delay} mean {self.delay_mean * 1e3:.3g} ms"
+                + (f", p99 {self.delay_p99 * 1e3:.3g} ms" if p99 else "")
+                + f" (tolerated {self.tolerated * 1e3:.3g} ms)")
+        return text + (": ok" if self.ok else ": WARN, " + "; ".join(self.problems()))
+
     def values(self, prefix: str = "") -> dict[str, Any]:
         """Return the diagnostics key/values."""
         return {f"{prefix}periods": self.periods, f"{prefix}late_periods": self.late,

@@ -60,7 +60,7 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
 
     from .. import contract
     from ..cli.bringup import run_graph
-    from .common import message_class, qos_profile
+    from .common import message_class, qos_profile, take_waiting
 
     env = local_ros_env(dict(os.environ), new_domain=True)
     publish_ns: dict[int, int] = {}  # state stamp -> source time of S_k
@@ -88,12 +88,7 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
     def draining(cb: Any, holder: list[Any]) -> Any:
         def callback(data: bytes, info: Any) -> None:
             cb(data, info)
-            sub = holder[0]  # take what else is waiting: one executor dispatch per burst, not per message
-            for _ in range(1000):
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, True)
-                if got is None:
-                    break
+            for got in take_waiting(holder[0], 1000, info=True):  # one executor dispatch per burst, not per message
                 cb(*got)
         return callback
 

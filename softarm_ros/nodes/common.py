@@ -85,6 +85,26 @@ def create_subscription(node: Node, key: str, callback: Callable[[Any], None], r
     return node.create_subscription(message_class(t.type), t.name, callback, qos_profile(t.qos), raw=raw)
 
 
+def take_waiting(sub: Any, limit: int = 100_000, info: bool = False) -> list[Any]:
+    """Take every message waiting on raw subscription ``sub`` (up to ``limit``), oldest first, as CDR bytes
+    (``info=True``: ``(bytes, message info dict)`` pairs).
+
+    The one place that uses rclpy's private take path (``sub.handle.take_message``, what its executors call):
+    rclpy has no public call that takes a message outside a callback, and taking in bulk costs about 45 us of CPU a
+    message against 70 us through an executor dispatch (docs/graph.md, "Realtime pacing");
+    ``test_nodes.py::test_take_waiting_takes_every_waiting_message_in_order`` fails if rclpy changes it. Inside a
+    subscription's own callback this takes a backlog at once (the executor's later events find nothing to take).
+    """
+    out = []
+    for _ in range(limit):
+        with sub.handle:
+            got = sub.handle.take_message(sub.msg_type, True)
+        if got is None:
+            break
+        out.append(got if info else got[0])  # (message, info)
+    return out
+
+
 class Taps:
     """Subscriptions to contract topics that no executor dispatches: the node takes what has arrived when it needs it.
 
@@ -109,15 +129,7 @@ class Taps:
 
     def take(self, key: str) -> list[bytes]:
         """Return every message waiting on ``key``, oldest first (CDR bytes)."""
-        sub = self._subs[key]
-        out = []
-        for _ in range(100_000):
-            with sub.handle:
-                got = sub.handle.take_message(sub.msg_type, True)
-            if got is None:
-                break
-            out.append(got[0])  # (message, info)
-        return out
+        return take_waiting(self._subs[key])
 
     def newest(self, key: str) -> bytes | None:
         """Return the newest message waiting on ``key`` (the older ones are dropped), None if none."""

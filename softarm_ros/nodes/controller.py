@@ -160,12 +160,8 @@ class ControllerNode(Node):
         if complete or key == "setpoint":
             if complete and self.sync == "latest":
                 for k, sub in self._event_subs.items():
-                    for _ in range(10_000):
-                        with sub.handle:
-                            got = sub.handle.take_message(sub.msg_type, True)
-                        if got is None:
-                            break
-                        self._store(k, got[0])
+                    for msg in common.take_waiting(sub):
+                        self._store(k, msg)
             for tapped in self._tapped:
                 for msg in self._taps.take(tapped):
                     self._store(tapped, msg)
@@ -333,13 +329,8 @@ class ControllerNode(Node):
         self.get_logger().info(f"answered {self.answered} states, last t = {max(self._last_done, 0) * 1e-9:.6g} s, "
                                f"non-finite updates {self.controller.nonfinite}, set-points clamped {self.clamped}")
         report = self.loop.report(window=False)
-        text = (f"loop check: {report.late} of {report.periods} periods late or unanswered "
-                f"({report.late_share * 100:.3g} %), state age mean {report.delay_mean * 1e3:.3g} ms "
-                f"(tolerated {report.tolerated * 1e3:.3g} ms)")
-        if report.ok:
-            self.get_logger().info(text + ": ok")
-        else:
-            self.get_logger().warning(text + ": WARN, " + "; ".join(report.problems()))
+        log = self.get_logger().info if report.ok else self.get_logger().warning
+        log(report.line("state age", p99=False))
         path = self.params["controller_node.status_file"]
         if path:
             level, message = self.status_level(report)

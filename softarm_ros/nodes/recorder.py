@@ -49,7 +49,7 @@ from ..bag.definitions import normalize_type, type_hash
 from ..bag.qos import INFINITE_NS, QosProfile, adapt_request
 from ..bag.writer import COMPRESSIONS, BagWriter, run_metadata
 from ..errors import BagWriteError, MessageDefinitionError, SoftarmError
-from .common import message_class
+from .common import message_class, take_waiting
 
 __all__ = ["RecorderNode", "command", "main", "start"]
 
@@ -285,12 +285,7 @@ class RecorderNode(Node):
         taken = 0
         queue = self._queue
         for sub, st in list(self._tap_list):
-            for _ in range(100_000):
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, True)
-                if got is None:
-                    break
-                data, info = got
+            for data, info in take_waiting(sub, info=True):
                 taken += 1
                 st.received += 1
                 seq = info.get("publication_sequence_number")

@@ -249,13 +249,8 @@ class SimulatorNode(Node):
         self._take_command(data, rx)
         if self.mode == "realtime":
             # what else waits (a backlog after a stall) is taken now: the newest good command is the one applied
-            sub = self._cmd_sub
-            for _ in range(10_000):
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, True)
-                if got is None:
-                    break
-                self._take_command(got[0], rx)
+            for msg in common.take_waiting(self._cmd_sub):
+                self._take_command(msg, rx)
         if not self.started:
             self._answered_first = True
             self._try_start()
@@ -720,13 +715,8 @@ class SimulatorNode(Node):
         status = self.final_status()
         loop = self.loop.report(window=False)
         if self.open_loop is None:
-            text = (f"loop check: {loop.late} of {loop.periods} periods late or unanswered "
-                    f"({loop.late_share * 100:.3g} %), loop delay mean {loop.delay_mean * 1e3:.3g} ms, "
-                    f"p99 {loop.delay_p99 * 1e3:.3g} ms (tolerated {loop.tolerated * 1e3:.3g} ms)")
-            if loop.ok:
-                self.get_logger().info(text + ": ok")
-            else:
-                self.get_logger().warning(text + ": WARN, " + "; ".join(loop.problems()))
+            log = self.get_logger().info if loop.ok else self.get_logger().warning
+            log(loop.line())
         if status["persistent_error"]:
             self.get_logger().error(f"ended with a persistent error: {status['message']}")
         path = self.params["simulator.status_file"]
