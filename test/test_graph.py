@@ -22,6 +22,7 @@ from rosgraph_helpers import NodeProc, Probe, all_finite, write_scenario
 
 from softarm_ros import contract
 from softarm_ros.cli.bringup import run_graph
+from softarm_ros.nodes.common import owner
 from softarm_ros.rosenv import local_ros_env
 from softarm_ros.sim.runner import run_scenario
 from softarm_ros.sim.scenario import load_scenario
@@ -133,7 +134,7 @@ def test_every_topic_has_the_contract_type_and_qos(graph):
         infos += [i for i in node.get_subscriptions_info_by_topic(t.name) if i.node_name != "probe"]
         for info in infos:
             where = f"{t.name} ({info.node_name}, {info.endpoint_type.name})"
-            graph_endpoints.add((info.node_name, t.name, info.endpoint_type.name))
+            graph_endpoints.add((owner(info.node_name), t.name, info.endpoint_type.name))  # taps are their node's
             assert info.topic_type == t.type, where
             n_type += 1
             assert info.qos_profile.reliability == _REL[t.qos.reliability], where
@@ -147,7 +148,7 @@ def test_every_topic_has_the_contract_type_and_qos(graph):
             seen.add(key)
     assert expected_publishers <= seen, f"no publisher found for {expected_publishers - seen}"
     # the one contract topic this graph only subscribes to (the bridge publishes it)
-    assert any(i.node_name == "controller" for i in node.get_subscriptions_info_by_topic(
+    assert any(owner(i.node_name) == "controller" for i in node.get_subscriptions_info_by_topic(
         contract.topic("pressure_measured").name))
     # 2. history and depth (and the rest again) where they are observable: the node classes' own endpoints
     local = _endpoints_of_node_classes({"simulator": False, "controller": True, "trajectory": True})  # as in graph()

@@ -28,7 +28,7 @@ from softarm_ros import contract
 from softarm_ros.control import build_controller
 from softarm_ros.hil.emulator import RegulatorBank, RegulatorSpec
 from softarm_ros.model import CosseratArm
-from softarm_ros.nodes.common import create_subscription
+from softarm_ros.nodes.common import create_subscription, owner
 from softarm_ros.paths import config_path
 from softarm_ros.sim.runner import measurement
 from softarm_ros.sim.scenario import load_scenario
@@ -176,8 +176,8 @@ def _run_loop(tmp_path, ros_domain, emu_args: tuple[str, ...], t_end: float) -> 
                     ex.spin_once(timeout_sec=0.05)
                     for key, pub, sub in links:
                         name = contract.topic(key).name
-                        if not (any(e.node_name == pub for e in node.get_publishers_info_by_topic(name)) and
-                                any(e.node_name == sub for e in node.get_subscriptions_info_by_topic(name))):
+                        if not (any(owner(e.node_name) == pub for e in node.get_publishers_info_by_topic(name)) and
+                                any(owner(e.node_name) == sub for e in node.get_subscriptions_info_by_topic(name))):
                             return False
                     return True
 

@@ -105,6 +105,18 @@ def take_waiting(sub: Any, limit: int = 100_000, info: bool = False) -> list[Any
     return out
 
 
+def taps_node_name(name: str) -> str:
+    """The name of node ``name``'s taps node: hidden (a leading underscore: ``ros2 node list`` does not show it)."""
+    return f"_{name}_taps"
+
+
+def owner(node_name: str) -> str:
+    """The node an endpoint belongs to: ``name`` for the taps node ``_name_taps`` (see :class:`Taps`), else itself."""
+    if node_name.startswith("_") and node_name.endswith("_taps"):
+        return node_name[1:-len("_taps")]
+    return node_name
+
+
 class Taps:
     """Subscriptions to contract topics that no executor dispatches: the node takes what has arrived when it needs it.
 
@@ -112,12 +124,12 @@ class Taps:
     times the message's delivery (docs/graph.md, "Realtime pacing"), and a 1 kHz loop has a dozen messages a
     period. Inputs read at a moment the node chooses (the newest set-point when markers are drawn, the
     controller state when a command arrives) are taken in bulk here instead. The subscriptions belong to a
-    second node of the same name (never spun; no parameter services, no rosout), so the graph still sees them as
-    this node's (``SubscriberGate``, ``simulator.wait_for_subscriber``).
+    second node, hidden and named after this one (``_NAME_taps``; never spun; no parameter services, no rosout):
+    :func:`owner` gives them to this node (``SubscriberGate``, ``simulator.wait_for_subscriber``).
     """
 
     def __init__(self, node: Node) -> None:
-        self._node = Node(node.get_name(), namespace=node.get_namespace(), context=node.context,
+        self._node = Node(taps_node_name(node.get_name()), namespace=node.get_namespace(), context=node.context,
                           start_parameter_services=False, enable_rosout=False)
         self._subs: dict[str, Any] = {}
 
@@ -184,7 +196,7 @@ class SubscriberGate:
         if self._ready:
             return True
         infos = {pub.topic_name: self._node.get_subscriptions_info_by_topic(pub.topic_name) for pub in self._pubs}
-        if not any(i.node_name == self._name for subs in infos.values() for i in subs):
+        if not any(owner(i.node_name) == self._name for subs in infos.values() for i in subs):
             self._node.get_logger().info(f"waiting for {self._name} to subscribe", throttle_duration_sec=2.0)
             return False
         for pub in self._pubs:

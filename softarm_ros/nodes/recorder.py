@@ -9,8 +9,8 @@ Command line (also what :func:`command` builds, e.g. for ``softarm bringup --rec
 Without topics it records every topic of the contract (``msg_defs/topics.yaml``); ``--all`` records
 everything on the graph, ``--regex`` the topics whose name matches (both rediscovered every 0.5 s).
 Subscriptions take serialized CDR (``raw=True``) with the reliability/durability every publisher
-offers and a deep keep-last queue. They belong to a second node of the same name that no executor spins:
-the writer thread takes what has arrived on every subscription every few milliseconds
+offers and a deep keep-last queue. They belong to a second, hidden node (``_softarm_recorder_taps``) that no
+executor spins: the writer thread takes what has arrived on every subscription every few milliseconds
 (``take_message``, in bulk) and writes the bytes unchanged (no decode/encode) through
 :class:`softarm_ros.bag.BagWriter`, which flushes a chunk at least every ``--flush-interval`` (0.5 s).
 Taking in bulk costs a fraction of an executor dispatch per message (docs/graph.md, "Realtime pacing"): the
@@ -49,7 +49,7 @@ from ..bag.definitions import normalize_type, type_hash
 from ..bag.qos import INFINITE_NS, QosProfile, adapt_request
 from ..bag.writer import COMPRESSIONS, BagWriter, run_metadata
 from ..errors import BagWriteError, MessageDefinitionError, SoftarmError
-from .common import message_class, take_waiting
+from .common import message_class, take_waiting, taps_node_name
 
 __all__ = ["RecorderNode", "command", "main", "start"]
 
@@ -155,9 +155,10 @@ class RecorderNode(Node):
         self._queue: deque[tuple[Any, ...]] = deque()
         self._states: dict[str, _TopicState] = {}
         self._subs: dict[str, Any] = {}
-        # the subscriptions' node: never spun (the writer thread takes from them); same name, so the graph sees the
-        # recorder's subscriptions as the recorder's (a simulator waiting for "softarm_recorder" finds them)
-        self._taps = Node(NODE_NAME, context=self.context, start_parameter_services=False, enable_rosout=False)
+        # the subscriptions' node: never spun (the writer thread takes from them); hidden, named after the recorder
+        # (common.owner gives its subscriptions to it: a simulator waiting for "softarm_recorder" finds them)
+        self._taps = Node(taps_node_name(NODE_NAME), context=self.context, start_parameter_services=False,
+                          enable_rosout=False)
         self._tap_list: list[tuple[Any, _TopicState]] = []  # appended by the executor thread, read by the writer
         self._error: BaseException | None = None
         self._stop = threading.Event()
@@ -236,7 +237,7 @@ class RecorderNode(Node):
         me = self.get_fully_qualified_name()
         for node_name, ns in self.get_node_names_and_namespaces():
             full = (ns.rstrip("/") + "/" + node_name) if ns != "/" else "/" + node_name
-            if full == me or full in self._param_done or full in self._param_pending:
+            if full == me or node_name.startswith("_") or full in self._param_done or full in self._param_pending:
                 continue
             clients = self._param_clients.get(full)
             if clients is None:  # discovery of the services takes a moment: ask on a later tick

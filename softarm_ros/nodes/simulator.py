@@ -209,7 +209,7 @@ class SimulatorNode(Node):
                 taken = 0
                 for pub in self.pubs.values():
                     subs = self.get_subscriptions_info_by_topic(pub.topic_name)
-                    if not any(s.node_name == name for s in subs):
+                    if not any(common.owner(s.node_name) == name for s in subs):
                         continue
                     taken += 1
                     if pub.get_subscription_count() < len(subs):
