@@ -31,7 +31,6 @@ from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from softarm_ros.cli.bringup import realtime_gains, run_graph
 from softarm_ros.control.loopcheck import LoopMonitor, _crossover, loop_polynomial, tolerated_delay
 from softarm_ros.control.workspace import Workspace
-from softarm_ros.rosenv import lock_domain, release_domain
 from softarm_ros.sim.delayed import run_delayed
 from softarm_ros.sim.runner import run_scenario
 from softarm_ros.sim.scenario import load_scenario
@@ -350,11 +349,11 @@ def _watch(proc: subprocess.Popen, lines: list[str]) -> threading.Thread:
 
 @pytest.mark.parametrize("given", [True, False])
 def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
-    """Acceptance 5. Domain 47 is taken through softarm_ros.rosenv's lock file first, so no other test draws it."""
+    """Acceptance 5. Domain 47 is held through softarm_ros.rosenv's lock file by the test run (conftest.USERS_DOMAIN),
+    so no other test draws it."""
     # long enough that the probe is matched before the run ends (lockstep runs as fast as it can); stopped by SIGINT
     scenario = write_scenario(tmp_path / "hold.yaml", HOLD.replace("duration: 60.0", "duration: 30.0"))
     if given:
-        assert lock_domain(47, timeout=120.0), "domain 47 stayed locked"
         env = _user_env(ROS_DOMAIN_ID="47")
     else:
         env = _user_env()
@@ -382,8 +381,6 @@ def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
             proc.send_signal(signal.SIGINT)
         proc.wait(120)
         pump.join(5)
-        if given:
-            release_domain(47)
     assert proc.returncode in (0, 130), "".join(lines[-30:])  # 130: stopped by SIGINT once the probe saw it
 
 
