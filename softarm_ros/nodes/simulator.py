@@ -292,12 +292,14 @@ class SimulatorNode(Node):
             if math.isfinite(t) and t > self._answered_t:
                 self._answered_t = t
 
-    def _take_inputs(self) -> None:
-        """Take the controller states and disturbance messages that have arrived (common.Taps)."""
+    def _take_inputs(self, disturbance: bool = True) -> None:
+        """Take the controller states (which state the newest command answers) and, unless told not to, the
+        disturbance messages that have arrived (common.Taps)."""
         for data in self._taps.take("controller_state"):
             self._on_controller_state(data)
-        for data in self._taps.take("disturbance"):
-            self._on_disturbance_msg(data)
+        if disturbance:
+            for data in self._taps.take("disturbance"):
+                self._on_disturbance_msg(data)
 
     def _on_estop(self, data: bytes) -> None:
         try:
@@ -487,8 +489,7 @@ class SimulatorNode(Node):
         the simulation down).
         """
         now = time.monotonic() if now is None else now
-        for data in self._taps.take("controller_state"):  # (which state the newest command answers)
-            self._on_controller_state(data)
+        self._take_inputs(disturbance=False)  # (the step takes the disturbance itself)
         period = self.dt / float(self.params["simulator.rate_factor"])
         behind = self._k0 + int((now - self.wall_start) / period + 0.5) - self.k  # steps due and not taken
         if behind <= 0:
