@@ -429,7 +429,7 @@ def _run_graph(scenario: str | Path, record: str | Path | None, duration: float 
                     status = p.poll()
                     if status is None:
                         continue
-                    if name == "simulator" and status == 0 and any("finished:" in ln for ln in p.tail(50)):
+                    if name == "simulator" and status == 0 and _reached_end(status_files["simulator"]):
                         _stop_all(procs)
                         return GraphResult(0, "the simulator reached the end of the run", procs,
                                            wall_time=time.monotonic() - t0)
@@ -465,6 +465,17 @@ def _fail(procs: dict[str, NodeProcess], name: str, reason: str, log_lines: int,
     for line in procs[name].tail(log_lines):
         say(f"  {name}| {line}")
     return GraphResult(1, reason, procs, failed=name, wall_time=time.monotonic() - t0)
+
+
+def _reached_end(status_file: Path) -> bool:
+    """Whether the simulator's status file (written as it exits) says it reached the end of the run.
+
+    Data, not log text: the pipe's last lines may still be on their way when the process is gone.
+    """
+    try:
+        return bool(json.loads(Path(status_file).read_text(encoding="utf-8")).get("finished"))
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def recording_summary(path: str | Path) -> tuple[str, bool]:

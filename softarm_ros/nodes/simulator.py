@@ -697,6 +697,7 @@ class SimulatorNode(Node):
         loop = self.loop.report(window=False)
         level, message = self.status_level(loop)
         return {"node": "simulator", "level": level, "message": message, "t": self.t, "steps": self.k,
+                "finished": self._finished,  # reached simulator.duration (bringup's end of the run)
                 "persistent_error": self.failing_since is not None,
                 "solver_error": self.fail_cause if self.failing_since is not None else "",
                 "solver_failures": self.solver_failures, "solver_gaps": self.gaps, "solver_gap_time": self.gap_time,
