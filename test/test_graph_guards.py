@@ -104,6 +104,8 @@ def test_a_schedule_with_one_period_of_delay_by_design_counts_only_older_answers
         mon.period(2 * dt if k % 100 == 0 else (dt if k % 2 else 0.0))  # 1 % two periods old, the rest 0 or 1
     for report in (mon.report(window=False), mon.report(window=True)):
         assert report.late == report.periods // 100 and report.share_ok
+        assert report.delayed == report.periods // 2 + report.periods // 100  # any delay: the odd k and every 100th
+        assert report.values()["delayed_periods"] == report.delayed
     run = mon.report(window=False)
     assert math.isclose(run.delay_mean, (500 * dt + 10 * 2 * dt) / 1000)  # 0.52 ms: the whole delay
     assert LoopMonitor(tolerated=1.5e-3).report().late == 0

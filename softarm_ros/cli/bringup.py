@@ -301,8 +301,9 @@ class GraphResult:
             if loop.get("periods"):
                 check = "WARN: " + "; ".join(problems) if problems else "ok"
                 out.append(f"{name}: loop check {check} ({loop.get('late_periods')} of {loop.get('periods')} "
-                           f"periods late or unanswered, delay mean {float(loop.get('loop_delay_mean', 0)) * 1e3:.3g}"
-                           f" ms, tolerated {float(loop.get('loop_delay_tolerated', 0)) * 1e3:.3g} ms)")
+                           f"periods late or unanswered, {loop.get('delayed_periods', 0)} with any delay, delay mean "
+                           f"{float(loop.get('loop_delay_mean', 0)) * 1e3:.3g} ms, tolerated "
+                           f"{float(loop.get('loop_delay_tolerated', 0)) * 1e3:.3g} ms)")
             if st.get("persistent_error"):
                 out.append(f"{name}: ERROR to the end: {st.get('message')}")
             elif st.get("solver_gaps"):

@@ -86,6 +86,7 @@ class LoopReport:
     tolerated: float  # s
     share_ok: bool
     delay_ok: bool
+    delayed: int = 0  # periods that applied an answer to an older state than their own (any delay, even nominal)
 
     @property
     def ok(self) -> bool:
@@ -114,6 +115,7 @@ class LoopReport:
         return {f"{prefix}periods": self.periods, f"{prefix}late_periods": self.late,
                 f"{prefix}late_share": self.late_share, f"{prefix}loop_delay_mean": self.delay_mean,
                 f"{prefix}loop_delay_p99": self.delay_p99, f"{prefix}loop_delay_tolerated": self.tolerated,
+                f"{prefix}delayed_periods": self.delayed,
                 f"{prefix}loop_check": "ok" if self.ok else "warn"}
 
 
@@ -125,6 +127,7 @@ class LoopMonitor:
         self.nominal = float(nominal)  # s: the delay the loop's schedule has by design (realtime: one period)
         self.periods = 0
         self.late = 0
+        self.delayed = 0  # periods whose command answered an older state than the step's own (age > 0)
         self._sum = 0.0
         self._ages: deque[float] = deque(maxlen=int(window))
         self._hist: dict[int, int] = {}  # age in microseconds -> count (the run's p99 at constant memory)
@@ -135,6 +138,8 @@ class LoopMonitor:
         self.periods += 1
         if age > self.nominal + 1e-9:
             self.late += 1
+        if age > 1e-9:
+            self.delayed += 1
         self._sum += age
         self._ages.append(age)
         key = int(round(age * 1e6))
@@ -146,10 +151,11 @@ class LoopMonitor:
             a = np.fromiter(self._ages, dtype=float, count=len(self._ages))
             n = len(a)
             late = int(np.count_nonzero(a > self.nominal + 1e-9))
+            delayed = int(np.count_nonzero(a > 1e-9))
             mean = float(a.mean()) if n else 0.0
             p99 = float(np.percentile(a, 99)) if n else 0.0
         else:
-            n, late = self.periods, self.late
+            n, late, delayed = self.periods, self.late, self.delayed
             mean = self._sum / n if n else 0.0
             p99 = 0.0
             if n:
@@ -161,4 +167,4 @@ class LoopMonitor:
                         break
         share = late / n if n else 0.0
         return LoopReport(n, late, share, mean, p99, self.tolerated, share <= SHARE_LIMIT,
-                          mean <= self.tolerated)
+                          mean <= self.tolerated, delayed)

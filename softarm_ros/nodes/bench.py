@@ -225,6 +225,8 @@ def record_run_check(scenario: str | Path, bag: str | Path, result: Any) -> dict
         "late_share": float(loop.get("late_share", "nan")),
         "late_periods": loop.get("late_periods"),
         "periods": loop.get("periods"),
+        # any delay at all, the schedule's one period included: the share a synchronous loop would call late
+        "delayed_periods": loop.get("delayed_periods"),
         "loop_delay_mean_ms": float(loop.get("loop_delay_mean", "nan")) * 1e3,
         "hold_rise_mm": [round(c.rise * 1e3, 4) for c in checks],
         "hold_end_error_mm": [round(c.end_error * 1e3, 4) for c in checks],
