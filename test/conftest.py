@@ -11,15 +11,15 @@ import pytest
 from softarm_ros.rosenv import local_ros_env, lock_domain, release_domain
 
 REPO = Path(__file__).resolve().parent.parent
-
-# The "user's" domain of test_graph_guards' domain test (ROS_DOMAIN_ID=47 softarm bringup): held by this process
-# from the start, before any test draws a private domain, so that none draws it (a draw that got it and kept it for
-# the process's life made that test wait for it in vain).
+# The "user's" domain of test_graph_guards' domain test (ROS_DOMAIN_ID=47 softarm bringup); that test holds it
+# while it runs. The run's own domain, held for the whole run, is drawn while 47 is held, so it is never 47.
 USERS_DOMAIN = 47
-assert lock_domain(USERS_DOMAIN, timeout=300.0), f"domain {USERS_DOMAIN} is held by another test run"
 
 # Before anything imports rclpy: loopback discovery and a domain held by this run.
+_users_held = lock_domain(USERS_DOMAIN)
 local_ros_env()
+if _users_held:
+    release_domain(USERS_DOMAIN)
 os.environ.setdefault("AMENT_PREFIX_PATH", str(Path(os.sys.prefix)))
 
 

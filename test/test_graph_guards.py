@@ -25,12 +25,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import USERS_DOMAIN
 from rosgraph_helpers import NodeProc, Probe, write_scenario
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
 from softarm_ros.cli.bringup import realtime_gains, run_graph
 from softarm_ros.control.loopcheck import LoopMonitor, _crossover, loop_polynomial, tolerated_delay
 from softarm_ros.control.workspace import Workspace
+from softarm_ros.rosenv import lock_domain, release_domain
 from softarm_ros.sim.delayed import run_delayed
 from softarm_ros.sim.runner import run_scenario
 from softarm_ros.sim.scenario import load_scenario
@@ -351,12 +353,15 @@ def _watch(proc: subprocess.Popen, lines: list[str]) -> threading.Thread:
 
 @pytest.mark.parametrize("given", [True, False])
 def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
-    """Acceptance 5. Domain 47 is held through softarm_ros.rosenv's lock file by the test run (conftest.USERS_DOMAIN),
-    so no other test draws it."""
+    """Acceptance 5. The test holds domain 47 through softarm_ros.rosenv's lock file while it runs, so that no other
+    run of this package draws it as a private domain meanwhile (a run that holds it now is waited for)."""
+    users = USERS_DOMAIN
+    if given:
+        assert lock_domain(users, timeout=300.0), f"domain {users} stayed held by another run for 5 minutes"
     # long enough that the probe is matched before the run ends (lockstep runs as fast as it can); stopped by SIGINT
     scenario = write_scenario(tmp_path / "hold.yaml", HOLD.replace("duration: 60.0", "duration: 30.0"))
     if given:
-        env = _user_env(ROS_DOMAIN_ID="47")
+        env = _user_env(ROS_DOMAIN_ID=str(users))
     else:
         env = _user_env()
     lines: list[str] = []
@@ -371,7 +376,7 @@ def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
         domain = int(re.search(r"ROS domain (\d+) \(([^)]*)\)", said)[1])
         print(said.strip())
         if given:
-            assert domain == 47 and "from ROS_DOMAIN_ID" in said
+            assert domain == users and "from ROS_DOMAIN_ID" in said
         else:
             assert "private" in said
         probe = Probe({"ROS_DOMAIN_ID": str(domain)}, name="domain_probe")
@@ -383,6 +388,8 @@ def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
             proc.send_signal(signal.SIGINT)
         proc.wait(120)
         pump.join(5)
+        if given:
+            release_domain(users)
     assert proc.returncode in (0, 130), "".join(lines[-30:])  # 130: stopped by SIGINT once the probe saw it
 
 
