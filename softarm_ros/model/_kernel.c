@@ -825,8 +825,43 @@ int sa_layout(const char **names, long *values, int cap)
     return n;
 }
 
-/* A minimal module object so the shared library is also a valid extension module. */
+/*
+ * The extension module: besides ctypes (every other entry point), the common step has a direct Python
+ * entry, step(rod_address, work_address) -> status: a METH_FASTCALL call costs about a tenth of a ctypes
+ * call, which is most of the Python around a step that needs no Newton iteration (docs/engine.md, "Speed").
+ * The addresses are of a rod_t and a step_t that kernel.StepWork and rod.py keep alive; the GIL is
+ * released during the step as ctypes does.
+ */
+static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "step(rod_address, work_address) takes 2 arguments");
+        return NULL;
+    }
+    const rod_t *P = (const rod_t *)PyLong_AsVoidPtr(args[0]);
+    if (P == NULL && PyErr_Occurred()) return NULL;
+    step_t *W = (step_t *)PyLong_AsVoidPtr(args[1]);
+    if (W == NULL && PyErr_Occurred()) return NULL;
+    if (P == NULL || W == NULL) {
+        PyErr_SetString(PyExc_ValueError, "step: null address");
+        return NULL;
+    }
+    int status;
+    Py_BEGIN_ALLOW_THREADS
+    status = sa_step(P, W);
+    Py_END_ALLOW_THREADS
+    return PyLong_FromLong(status);
+}
+
+static PyMethodDef kernel_methods[] = {
+    {"step", (PyCFunction)(void (*)(void))py_step, METH_FASTCALL,
+     "step(rod_address, work_address) -> int: one compiled step (sa_step); 0 when taken."},
+    {NULL, NULL, 0, NULL},
+};
+
 static struct PyModuleDef kernel_module = {PyModuleDef_HEAD_INIT, "_kernel",
-                                           "C kernel of the rod model (loaded through ctypes).", -1, NULL};
+                                           "C kernel of the rod model (ctypes, and step() for the common step).",
+                                           -1, kernel_methods};
 
 PyMODINIT_FUNC PyInit__kernel(void) { return PyModule_Create(&kernel_module); }

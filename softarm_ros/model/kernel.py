@@ -167,14 +167,14 @@ def _load() -> ctypes.CDLL:
     lib.sa_accept.restype = None
     lib.sa_min_stretch.argtypes = [ctypes.c_int, dp, ip]
     lib.sa_min_stretch.restype = _D
-    lib.sa_step.argtypes = [rp, ctypes.POINTER(StepStruct)]
-    lib.sa_step.restype = ctypes.c_int
     lib.sa_multiple.argtypes = [rp, dp, dp, dp, ctypes.POINTER(MultiStruct), dp, dp]
     lib.sa_multiple.restype = ctypes.c_int
     return lib
 
 
 _LIB = _load()
+# The common step through the extension module's METH_FASTCALL entry (a tenth of a ctypes call's cost; _kernel.c)
+_STEP = importlib.import_module("softarm_ros.model._kernel").step
 
 
 def _ptr(a: np.ndarray | None) -> ctypes._Pointer | None:  # type: ignore[name-defined]
@@ -273,6 +273,7 @@ class StepWork:
         jac_ok = ctypes.cast(ctypes.addressof(self.struct) + StepStruct.jac_ok.offset, ctypes.POINTER(ctypes.c_int))
         self.solver = Solver(self.J, jac_ok)
         self._ref = ctypes.byref(self.struct)
+        self.address = ctypes.addressof(self.struct)
 
     def set_coefficients(self, c0: float, c1: float, c2: float, d1: float, tol: float, maxit: int) -> None:
         """The BDF-alpha coefficients, tolerance and iteration limit of the compiled step."""
@@ -281,9 +282,10 @@ class StepWork:
         self.struct.tol = tol
         self.struct.maxit = maxit
 
-    def step(self, rod_ref: ctypes._CArgObject) -> int:  # type: ignore[name-defined]
-        """One compiled step (``sa_step``) on this work; the status (0: taken, history shifted)."""
-        return _LIB.sa_step(rod_ref, self._ref)
+    def step(self, rod_address: int) -> int:
+        """One compiled step (``sa_step``) on this work for the rod at ``rod_address`` (``ctypes.addressof`` of a
+        RodStruct its caller keeps alive); the status (0: taken, history shifted)."""
+        return _STEP(rod_address, self.address)
 
 
 def multiple(rod: RodStruct, hist: np.ndarray, g: np.ndarray, guess: np.ndarray, work: MultiStruct,

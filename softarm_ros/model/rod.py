@@ -89,7 +89,7 @@ class CosseratArm:
         self.solver = solver or SolverSettings()
         N = self.solver.n_nodes
         self._rod = self._make_struct()
-        self._rod_ref = ctypes.byref(self._rod)
+        self._rod_address = ctypes.addressof(self._rod)  # for the compiled step (kernel.StepWork.step)
         self._s = np.linspace(0.0, params.length, N + 1)
         self._zero_hist = np.zeros((2 * N + 1, NH))  # one history row per ODE evaluation point
         self._bdf = BDFAlpha.of(self.solver.dt, self.solver.alpha)
@@ -117,6 +117,9 @@ class CosseratArm:
         self._A_i = params.chamber_area
         self._G = tuple(map(float, params.gravity))
         self._written: tuple | None = None  # (input key, c0) of the last step, while rod_t still holds them
+        self._S_nodes = self._work.S[: N + 1]  # the compiled step's stage rows of the nodes (a view)
+        self._p_values: tuple = ()  # the pressures of the last result's read-only array (see _pressure_array)
+        self._p_array = np.zeros(3)
 
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> CosseratArm:
@@ -341,7 +344,7 @@ class CosseratArm:
         t0 = time.perf_counter()
         key = self._input_key(pressure, disturbance)
         last, before = self._inputs
-        if self._is_jump(key, last, before):
+        if key != last and self._is_jump(key, last, before):
             self.restart()
         self._inputs = (key, last)
         if self._start_left > 0:
@@ -349,26 +352,35 @@ class CosseratArm:
             if started is not None:
                 return started
             self._start_left, self._start = 0, None  # the plain scheme takes over
-        coef = self._bdf
         if self._written != key:  # rod_t holds the inputs of the last step until another path writes it
-            self._set_inputs(pressure, disturbance, coef.c0)
+            self._set_inputs(pressure, disturbance, self._bdf.c0)
             self._written = key
-        out = _Outcome()  # what the attempts measured (the rare paths)
+        out = None
         if self._single:
             # The common step, compiled: history, warm start 2 g - g_prev, Newton with the reused Jacobian,
             # history shift (kernel.StepWork); the rest of this method is the rare paths.
             work = self._work
-            status = work.step(self._rod_ref)
+            status = work.step(self._rod_address)
             if status == 0:
                 info = work.info
                 self.t += self._bdf_dt
                 diag = Diagnostics(True, info.iterations, info.residual, time.perf_counter() - t0, self._lamL,
                                    info.evaluations, 1, info.jacobians, "", self._family, "single")
-                res = self._result(work.Y, work.S, self.t, diag, pressure)
-                self.state = res.state
+                state = RodState(self.t, self._s, work.Y.copy(), self._S_nodes.copy())
+                res = StepResult(state, diag, self._pressure_array(key[0]))
+                self.state = state
                 return res
+            out = _Outcome()  # what the attempts measured (the rare paths)
             out.add(status, work.info)
-        return self._rare_step(pressure, disturbance, coef, out, t0)
+        return self._rare_step(pressure, disturbance, self._bdf, out or _Outcome(), t0)
+
+    def _pressure_array(self, values: tuple[float, ...]) -> np.ndarray:
+        """The step's pressures as a read-only array, shared by consecutive results with the same pressures."""
+        if values != self._p_values:
+            arr = np.array(values, dtype=float)
+            arr.flags.writeable = False
+            self._p_values, self._p_array = values, arr
+        return self._p_array
 
     def _rare_step(self, pressure: Sequence[float], disturbance: Wrench | None, coef: BDFAlpha, out: _Outcome,
                    t0: float) -> StepResult:
