@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import gc
 import logging
 import math
 import os
@@ -139,10 +140,15 @@ def worker_config() -> dict[str, Any]:
     - The worker's statistical profiler is off: it samples the task thread's stack every 10 ms, and a run is
       Python between short C calls, so each sample waits for the GIL the run holds (measured: the 16 runs
       of the benchmark took 31 s of worker time with it, 24-29 s without, against 20-26 s one after another).
+    - The event loops' housekeeping is slowed: the tick watchdog (20 ms), the system monitor (0.5 s) and the
+      memory monitor (0.1 s) wake each worker's event-loop thread, which then takes the GIL from the run.
     - The worker processes are forked where that is safe (Linux, no rclpy in this process: a fork of a process
       with DDS threads is not): they start in about 0.5 s instead of 1.4 s and inherit the loaded kernel.
     """
-    cfg: dict[str, Any] = {"distributed.worker.profile.enabled": False}
+    cfg: dict[str, Any] = {"distributed.worker.profile.enabled": False,
+                           "distributed.admin.tick.interval": "500ms",
+                           "distributed.admin.system-monitor.interval": "5s",
+                           "distributed.worker.memory.monitor-interval": "1s"}
     if sys.platform.startswith("linux") and "rclpy" not in sys.modules:
         cfg["distributed.worker.multiprocessing-method"] = "fork"
     return cfg
@@ -164,9 +170,17 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
             client.close()
             raise SweepError(f"--scheduler {scheduler}: the scheduler has no workers")
         return client, None, n, scheduler
-    with dask.config.set(worker_config()):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, silence_logs=logging.ERROR)
+    cfg = worker_config()
+    forked = cfg.get("distributed.worker.multiprocessing-method") == "fork"
+    if forked:  # the forked workers' collector then skips what they inherit (no copy-on-write of every page it visits)
+        gc.freeze()
+    try:
+        with dask.config.set(cfg):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, silence_logs=logging.ERROR)
+    finally:
+        if forked:
+            gc.unfreeze()
     client = Client(cluster)
     return client, cluster, workers, str(cluster.scheduler_address)
 
