@@ -137,7 +137,8 @@ class ConstantCurvatureArm:
             q=np.zeros((N + 1, 3)), w=np.zeros((N + 1, 3)),
             v=np.tile([0.0, 0.0, lam], (N + 1, 1)), u=np.tile(u_b, (N + 1, 1)),
         )
-        diag = Diagnostics(True, 0, 0.0, time.perf_counter() - t0, 0.0, 0, 1, 0, "constant curvature (closed form)")
+        diag = Diagnostics(converged=True, iterations=0, residual=0.0, wall_time=time.perf_counter() - t0,
+                           lambda_L=0.0, message="constant curvature (closed form)")
         return StepResult(state=state, diagnostics=diag, pressure=np.array(pressure, dtype=float))
 
     def tip_quaternion(self, pressure: Sequence[float]) -> np.ndarray:

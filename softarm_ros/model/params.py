@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from ..modes import Shooting
+
 __all__ = ["BDFAlpha", "RodParameters", "SolverSettings"]
 
 
@@ -146,7 +148,7 @@ class SolverSettings:
     alpha: float = -0.2
     tolerance: float = 1e-8
     max_iterations: int = 30
-    shooting: str = "auto"  # "auto" or "multiple" (multishoot.py)
+    shooting: Shooting = Shooting.AUTO  # or MULTIPLE (multishoot.py)
     startup_steps: int = 4  # steps after reset()/restart() taken in sub-steps (rod.py, START_SUBSTEPS)
     startup_jump: float = 2000.0  # Pa: a held pressure changing by more is a jump (rod.py, _is_jump)
 
@@ -159,7 +161,7 @@ class SolverSettings:
             alpha=float(p["solver.alpha"]),
             tolerance=float(p["solver.tolerance"]),
             max_iterations=int(p["solver.max_iterations"]),
-            shooting=str(p.get("solver.shooting", "auto")),
+            shooting=Shooting(str(p.get("solver.shooting", "auto"))),
             startup_steps=int(p.get("solver.startup_steps", 4)),
             startup_jump=float(p.get("solver.startup_jump", 2000.0)),
         )

@@ -12,11 +12,12 @@ import ctypes
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ..errors import ConditioningError, ConvergenceError, ValidityError
+from ..modes import Frame, Method, Shooting
 from . import kernel
 from .kernel import NH, NODE_FIELDS, NS, NY, STAGE_FIELDS, BdfStruct, RodStruct, SolveInfo
 from .multishoot import MAX_LAMBDA_DS, MultipleShooting, segments_for
@@ -31,23 +32,10 @@ CONDITIONING_LIMIT = 20.0
 # From this lambda*L on, a step that single shooting fails is retried by multiple shooting (multishoot.py);
 # beyond CONDITIONING_LIMIT multiple shooting is the only method tried.
 MULTIPLE_SHOOTING_FROM = 8.0
-# Start-up of the multistep scheme (eq. 28) at an input jump (see _input_key) or restart(). BDF-alpha reads
-# the rate of the previous step (d1 term) and the value two steps back (c2 term), i.e. it assumes y(t) was
-# smooth across them. An input jump breaks that: the rates jump (at t = 0+ from the static initial
-# condition, or later from a hold), and a
-# plain first step from the rest history (y(-1) = y(0), y_t(0) = 0) starts the arm late, an error of
-# first order in dt (docs/model.md number 5, N = 20: the tip path is 3.26 mm / 1.61 mm off the converged
-# solution at dt = 2 / 1 ms). The first ``solver.startup_steps`` steps are therefore taken in k sub-steps
-# of dt/k, the first an implicit-Euler step (no rate history: the standard restart of a multistep
-# method), the rest BDF-alpha at dt/k; then the full-step history y(t - dt), y(t), y_t(t) is handed over
-# (y_t of the last sub-step). Measured: 0.096 mm / 0.053 mm (0.031 mm at 1 ms with N = 80, i.e. the rest
-# is N = 20's spatial error). k is the first of START_SUBSTEPS whose sub-step boundary layer the grid
-# resolves, lambda*ds <= START_MAX_LAMBDA_DS (Heun's factor for the decaying family, 1 - z + z^2/2, is
-# within 13 % of exp(-z) there; at lambda*ds = 1.3 the start-up of an undamped rod blew up) and that a
-# shooting method can solve (as in step()); k = 1 is a single implicit-Euler first step (dt = 0.25 ms:
-# 0.033 mm against the plain start's 0.41 mm). If none qualifies, or a sub-step fails, the plain scheme
-# (with its own retries) takes over. At rest with constant inputs every sub-step reproduces the static
-# state, so number 7 is unaffected.
+# Start-up of the multistep scheme (eq. 28) after an input jump (see _is_jump) or restart(): the next
+# solver.startup_steps steps are taken in k sub-steps of dt/k, the first implicit Euler (no rate history), k the
+# first of START_SUBSTEPS whose sub-step the grid resolves (lambda*ds <= START_MAX_LAMBDA_DS) and a shooting method
+# solves; why, and what it buys: docs/model.md, "The start-up after an input jump".
 START_SUBSTEPS = (4, 2, 1)
 START_MAX_LAMBDA_DS = 0.75
 
@@ -58,6 +46,36 @@ _OVERFLOW, _INVALID = 3, 4
 
 def _bdf(coef: BDFAlpha) -> BdfStruct:
     return BdfStruct(coef.c0, coef.c1, coef.c2, coef.d1)
+
+
+class _Attempt(NamedTuple):
+    """One solve of a step's BVP: the status, the node states Y and values Z, the history used and n(0), m(0)."""
+
+    status: int
+    Y: np.ndarray
+    Z: np.ndarray
+    hist: np.ndarray
+    g: np.ndarray
+
+
+class _Solved(NamedTuple):
+    """A solved sequence of sub-steps: the last sub-step's Y, Z and n(0), m(0), and the history after it."""
+
+    Y: np.ndarray
+    Z: np.ndarray
+    g: np.ndarray
+    history: tuple[np.ndarray, np.ndarray, np.ndarray]  # y(i-1), y(i-2), y_t(i-1)
+
+
+class _SubSolve(NamedTuple):
+    """What a sequence of sub-steps gave (``solved`` None on a failure) and what it cost."""
+
+    solved: _Solved | None
+    iterations: int
+    evaluations: int
+    jacobians: int
+    residual: float
+    used: set[Method]  # the shooting methods that solved sub-steps
 
 
 class _Outcome:
@@ -106,7 +124,7 @@ class CosseratArm:
         self._static_newton = kernel.Solver()
         self._lamL, self._family = params.worst_family(c.c0)
         # single shooting first (the compiled step) where it can resolve the step (see step())
-        self._single = self._lamL <= CONDITIONING_LIMIT and self.solver.shooting == "auto"
+        self._single = self._lamL <= CONDITIONING_LIMIT and self.solver.shooting == Shooting.AUTO
         self.t = 0.0
         self.state: RodState | None = None
         self._ready = False  # reset() was called
@@ -169,7 +187,7 @@ class CosseratArm:
                 Fd = Md = ()
             if len(Fd) != 3 or len(Md) != 3 or not all(math.isfinite(x) for x in Fd + Md):
                 raise ValueError(f"disturbance must be a finite 3-vector force and moment, got {wrench!r}")
-            rod.dis_body = 1 if wrench.frame == "body" else 0
+            rod.dis_body = 1 if wrench.frame == Frame.BODY else 0
         rod.Fdis[0], rod.Fdis[1], rod.Fdis[2] = (scale * x for x in Fd)
         rod.Mdis[0], rod.Mdis[1], rod.Mdis[2] = (scale * x for x in Md)
         rod.G[0], rod.G[1], rod.G[2] = (scale * x for x in self._G)
@@ -233,10 +251,10 @@ class CosseratArm:
                     ok = False
                     break
             if ok:
-                diag = Diagnostics(True, out.iterations, out.residual, time.perf_counter() - t0, 0.0,
-                                   out.evaluations, 1, out.jacobians,
-                                   "" if increments == 1 else f"load continuation in {increments} increments",
-                                   lambda_family="", method="single")
+                diag = Diagnostics(converged=True, iterations=out.iterations, residual=out.residual,
+                                   wall_time=time.perf_counter() - t0, lambda_L=0.0, evaluations=out.evaluations,
+                                   jacobians=out.jacobians,
+                                   message="" if increments == 1 else f"load continuation in {increments} increments")
                 self._set_inputs(pressure, wrench, 0.0)
                 return g, Y, Z, diag
         self._set_inputs(pressure, wrench, 0.0)
@@ -326,7 +344,7 @@ class CosseratArm:
         return kernel.history(_bdf(coef), y1, y2, yd1, self._offset)
 
     def _attempt(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, g: np.ndarray,
-                 maxit: int, fresh: bool) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 maxit: int, fresh: bool) -> _Attempt:
         N = self.solver.n_nodes
         hist = self._history(coef, y1, y2, yd1)
         self._rod.c0 = coef.c0
@@ -335,7 +353,7 @@ class CosseratArm:
         if fresh:
             self._newton.invalidate()
         status = self._newton.solve(self._rod, hist, g, self.solver.tolerance, maxit, Y, Z)
-        return status, Y, Z, hist, g
+        return _Attempt(status, Y, Z, hist, g)
 
     def step(self, pressure: Sequence[float], disturbance: Wrench | None = None) -> StepResult:
         """Advance one ``solver.dt`` with the inputs at the new time (implicit BDF-alpha, eq. 28)."""
@@ -364,8 +382,10 @@ class CosseratArm:
             if status == 0:
                 info = work.info
                 self.t += self._bdf_dt
-                diag = Diagnostics(True, info.iterations, info.residual, time.perf_counter() - t0, self._lamL,
-                                   info.evaluations, 1, info.jacobians, "", self._family, "single")
+                diag = Diagnostics(converged=True, iterations=info.iterations, residual=info.residual,
+                                   wall_time=time.perf_counter() - t0, lambda_L=self._lamL,
+                                   evaluations=info.evaluations, jacobians=info.jacobians,
+                                   lambda_family=self._family)
                 state = RodState(self.t, self._s, work.Y.copy(), self._S_nodes.copy())
                 res = StepResult(state, diag, self._pressure_array(key[0]))
                 self.state = state
@@ -403,13 +423,13 @@ class CosseratArm:
         tried_multiple = 0  # segments of the last multiple-shooting attempt
         # after an overflow, multiple shooting directly (whatever the estimate): the step's BVP is worse
         # conditioned than lambda*L says, and a fresh single-shooting Jacobian would amplify the same way
-        attempts: list[tuple[str, int]] = [("single", 0)] if single and not out.overflow else []
+        attempts: list[tuple[Method, int]] = [(Method.SINGLE, 0)] if single and not out.overflow else []
         while attempts or self._multiple_wanted(out, tried_multiple, lam_ds, single):
             if attempts:
                 method, m = attempts.pop(0)
             else:
-                method, m = "multiple", segments if not tried_multiple else min(N, 2 * tried_multiple)
-            if method == "single":
+                method, m = Method.MULTIPLE, segments if not tried_multiple else min(N, 2 * tried_multiple)
+            if method == Method.SINGLE:
                 g_start = self._g.copy()
                 status, Y, Z, hist, g = self._attempt(coef, y1, y2, yd1, g_start, 3 * maxit, True)
                 info = self._newton.info
@@ -421,29 +441,31 @@ class CosseratArm:
             out.add(status, info)
             if status == 0:
                 self._accept(coef, Z, hist, g)
-                if method == "multiple":
+                if method == Method.MULTIPLE:
                     self._newton.invalidate()
-                message = "" if method == "single" else f"multiple shooting over {m} segments"
+                message = "" if method == Method.SINGLE else f"multiple shooting over {m} segments"
                 if out.overflow:
                     message += ("; " if message else "") + "after an integration overflowed"
-                diag = Diagnostics(True, out.iterations, out.residual, time.perf_counter() - t0, lamL,
-                                   out.evaluations, 1, out.jacobians, message, family, method)
+                diag = Diagnostics(converged=True, iterations=out.iterations, residual=out.residual,
+                                   wall_time=time.perf_counter() - t0, lambda_L=lamL, evaluations=out.evaluations,
+                                   jacobians=out.jacobians, message=message, lambda_family=family, method=method)
                 return self._commit(Y, Z, dt, diag, pressure)
         # Retry with sub-steps: the history at t - delta is interpolated between y(i-1) and y(i-2).
         # (Sub-steps raise lambda*L, so they are no remedy for conditioning.)
         for k in (2, 4, 8) if single else ():
             sub = self._substeps(k, pressure, disturbance)
-            out.iterations += sub[3]
-            out.evaluations += sub[4]
-            out.jacobians += sub[5]
-            if sub[0] is not None:
-                Y, Z, g = sub[0], sub[1], sub[2]
-                diag = Diagnostics(True, out.iterations, float(self._newton.info.residual),
-                                   time.perf_counter() - t0, lamL, out.evaluations, k, out.jacobians,
-                                   f"converged with {k} sub-steps", family, "single")
+            out.iterations += sub.iterations
+            out.evaluations += sub.evaluations
+            out.jacobians += sub.jacobians
+            if sub.solved is not None:
+                Y, Z = sub.solved.Y, sub.solved.Z
+                diag = Diagnostics(converged=True, iterations=out.iterations,
+                                   residual=float(self._newton.info.residual), wall_time=time.perf_counter() - t0,
+                                   lambda_L=lamL, evaluations=out.evaluations, substeps=k, jacobians=out.jacobians,
+                                   message=f"converged with {k} sub-steps", lambda_family=family)
                 self._set_inputs(pressure, disturbance, coef.c0)
                 return self._commit(Y, Z, dt, diag, pressure)
-            out.residual = sub[6]
+            out.residual = sub.residual
         self._set_inputs(pressure, disturbance, coef.c0)
         self._newton.invalidate()
         self._multi.invalidate()
@@ -522,10 +544,11 @@ class CosseratArm:
         euler = BDFAlpha(c0=1.0 / delta, c1=-1.0 / delta, c2=0.0, d1=0.0)  # y_t = (y - y(i-1)) / delta
         bdf = BDFAlpha.of(delta, alpha)
         coefs = [euler] + [bdf] * (k - 1) if first else [bdf] * k
-        out, counts, residual, used = self._sub_solve(coefs, (y1, y2, yd1), pressure, disturbance, self._sub_methods)
-        if out is None:
+        sub = self._sub_solve(coefs, (y1, y2, yd1), pressure, disturbance, self._sub_methods)
+        if sub.solved is None:
             return None
-        Y, Z, g, (y1, y2, yd1) = out
+        Y, Z, g, (y1, y2, yd1) = sub.solved
+        used = sub.used
         # hand over the full-step history: y(t - dt) is the last full step's, y_t the last sub-step's
         self._shift(y1, yd1, g)
         self._newton.invalidate()
@@ -534,11 +557,13 @@ class CosseratArm:
         self._start = (k, y1, y2, yd1, False) if self._start_left > 0 else None
         self._set_inputs(pressure, disturbance, self._bdf.c0)
         lamL, family = self.params.worst_family(bdf.c0)
-        how = "" if used == {"single"} else f", multiple shooting over {segments_for(lamL, N)} segments"
+        how = "" if used == {Method.SINGLE} else f", multiple shooting over {segments_for(lamL, N)} segments"
         what = ("start-up: one implicit-Euler step" if k == 1 else
                 f"start-up in {k} sub-steps" + (" (implicit Euler, then BDF-alpha)" if first else ""))
-        diag = Diagnostics(True, counts[0], residual, time.perf_counter() - t0, lamL, counts[1], k, counts[2],
-                           what + how, family, "single" if used == {"single"} else "multiple")
+        diag = Diagnostics(converged=True, iterations=sub.iterations, residual=sub.residual,
+                           wall_time=time.perf_counter() - t0, lambda_L=lamL, evaluations=sub.evaluations, substeps=k,
+                           jacobians=sub.jacobians, message=what + how, lambda_family=family,
+                           method=Method.SINGLE if used == {Method.SINGLE} else Method.MULTIPLE)
         return self._commit(Y, Z, dt, diag, pressure)
 
     def _shift(self, y1: np.ndarray, yd1: np.ndarray, g: np.ndarray) -> None:
@@ -550,26 +575,26 @@ class CosseratArm:
         self._g[:] = g
 
     def _sub_solve(self, coefs: Sequence[BDFAlpha], history: tuple[np.ndarray, np.ndarray, np.ndarray],
-                   pressure: Sequence[float], disturbance: Wrench | None, methods: Callable[[float], list[str]]
-                   ) -> tuple[tuple | None, list[int], float, set[str]]:
+                   pressure: Sequence[float], disturbance: Wrench | None, methods: Callable[[float], list[Method]]
+                   ) -> _SubSolve:
         """Solve consecutive sub-steps, one per coefficient set, from the history (y(i-1), y(i-2), y_t(i-1)).
 
-        Each sub-step takes the first of ``methods(lambda*L)`` that converges. Returns ((Y, Z, g, history
-        after the last sub-step) or None on a failure, [iterations, evaluations, jacobians], the last
-        residual, the methods used). On a failure the predicted-point offsets are restored.
+        Each sub-step takes the first of ``methods(lambda*L)`` that converges. On a failure ``solved`` is None
+        and the predicted-point offsets are restored.
         """
         N1 = self.solver.n_nodes + 1
         y1, y2, yd1 = (a.copy() for a in history)
         offset0, g = self._offset.copy(), self._g.copy()
         guess = None  # multiple shooting starts from the last step's node states, then from the last sub-step's
-        counts, residual, used = [0, 0, 0], float("inf"), set()
+        iterations = evaluations = jacobians = 0
+        residual, used = float("inf"), set()
         maxit = 3 * self.solver.max_iterations
         for coef in coefs:
             self._set_inputs(pressure, disturbance, coef.c0)
             lamL = self.params.lambda_L(coef.c0)
             status = -1
             for method in methods(lamL):
-                if method == "single":  # a fresh Jacobian per sub-step: fast transients defeat Broyden updates
+                if method == Method.SINGLE:  # a fresh Jacobian per sub-step: fast transients defeat Broyden updates
                     status, Y, Z, hist, g_new = self._attempt(coef, y1, y2, yd1, g.copy(), maxit, True)
                     solver = self._newton
                 else:
@@ -577,7 +602,9 @@ class CosseratArm:
                         coef, g.copy(), segments_for(lamL, N1 - 1), maxit, (y1, y2, yd1), guess)
                     solver = self._multi
                 info = solver.info
-                counts = [counts[0] + info.iterations, counts[1] + info.evaluations, counts[2] + info.jacobians]
+                iterations += info.iterations
+                evaluations += info.evaluations
+                jacobians += info.jacobians
                 residual = float(info.residual)
                 if status == 0:
                     used.add(method)
@@ -586,23 +613,23 @@ class CosseratArm:
                 self._offset[:] = offset0
                 self._newton.invalidate()
                 self._multi.invalidate()
-                return None, counts, residual, used
+                return _SubSolve(None, iterations, evaluations, jacobians, residual, used)
             g = g_new
             kernel.accept(coef.c0, Z, hist, y1, y2, yd1, self._offset)
             guess = Y
-        return (Y, Z, g, (y1, y2, yd1)), counts, residual, used
+        return _SubSolve(_Solved(Y, Z, g, (y1, y2, yd1)), iterations, evaluations, jacobians, residual, used)
 
-    def _sub_methods(self, lamL: float) -> list[str]:
+    def _sub_methods(self, lamL: float) -> list[Method]:
         """Shooting methods, in order, for a start-up sub-step of conditioning lamL (empty: none resolves it).
 
         As in step(): single shooting up to CONDITIONING_LIMIT (auto), multiple shooting where single
         shooting may fail (lambda*L > MULTIPLE_SHOOTING_FROM) or cannot work, within MAX_LAMBDA_DS.
         """
         out = []
-        if lamL <= CONDITIONING_LIMIT and self.solver.shooting == "auto":
-            out.append("single")
+        if lamL <= CONDITIONING_LIMIT and self.solver.shooting == Shooting.AUTO:
+            out.append(Method.SINGLE)
         if (lamL > MULTIPLE_SHOOTING_FROM or not out) and lamL / self.solver.n_nodes <= MAX_LAMBDA_DS:
-            out.append("multiple")
+            out.append(Method.MULTIPLE)
         return out
 
     def _accept(self, coef: BDFAlpha, Z: np.ndarray, hist: np.ndarray, g: np.ndarray) -> None:
@@ -614,7 +641,7 @@ class CosseratArm:
     def _attempt_multiple(self, coef: BDFAlpha, g: np.ndarray, segments: int, maxit: int,
                           history: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
                           guess: np.ndarray | None = None
-                          ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                          ) -> _Attempt:
         """Solve the step by multiple shooting, by default from the step history and the last step's node states."""
         N = self.solver.n_nodes
         y1, y2, yd1 = history if history is not None else (self._y1, self._y2, self._yd1)
@@ -625,22 +652,22 @@ class CosseratArm:
         Y = np.empty((N + 1, NY))
         Z = np.empty((2 * N + 1, NS))
         status = self._multi.solve(self._rod, hist, g, guess, segments, self.solver.tolerance, maxit, Y, Z)
-        return status, Y, Z, hist, g
+        return _Attempt(status, Y, Z, hist, g)
 
-    def _substeps(self, k: int, pressure: Sequence[float], disturbance: Wrench | None):
+    def _substeps(self, k: int, pressure: Sequence[float], disturbance: Wrench | None) -> _SubSolve:
+        """Retry the step in k sub-steps (single shooting); on success the full-step history is handed over."""
         dt = self.solver.dt
         delta = dt / k
         coef = BDFAlpha.of(delta, self.solver.alpha)
         y2 = self._y1 + (delta / dt) * (self._y2 - self._y1)
-        out, counts, residual, _ = self._sub_solve([coef] * k, (self._y1, y2, self._yd1), pressure, disturbance,
-                                                   lambda lamL: ["single"])
-        if out is None:
-            return None, None, None, *counts, residual
-        Y, Z, g, (y1, _, yd1) = out
-        # The next full step needs y at t - dt, which is exactly the state before the sub-steps.
-        self._shift(y1, yd1, g)
-        self._newton.invalidate()
-        return Y, Z, g, *counts, residual
+        sub = self._sub_solve([coef] * k, (self._y1, y2, self._yd1), pressure, disturbance,
+                              lambda lamL: [Method.SINGLE])
+        if sub.solved is not None:
+            _, _, g, (y1, _, yd1) = sub.solved
+            # The next full step needs y at t - dt, which is exactly the state before the sub-steps.
+            self._shift(y1, yd1, g)
+            self._newton.invalidate()
+        return sub
 
     def _commit(self, Y: np.ndarray, Z: np.ndarray, dt: float, diag: Diagnostics,
                 pressure: Sequence[float]) -> StepResult:

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..modes import Frame, Method
 from .kernel import NODE_DTYPE, NODE_FIELDS, NS, NY, STAGE_FIELDS
 from .rotations import quaternion_xyzw
 
@@ -21,11 +22,13 @@ class Wrench:
 
     force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    frame: str = "base"  # "base" or "body"
+    frame: Frame = Frame.BASE  # or BODY ("base" / "body" are taken)
 
     def __post_init__(self) -> None:
-        if self.frame not in ("base", "body"):
-            raise ValueError(f"wrench frame must be 'base' or 'body', got {self.frame!r}")
+        try:
+            object.__setattr__(self, "frame", Frame(self.frame))
+        except ValueError:
+            raise ValueError(f"wrench frame must be 'base' or 'body', got {self.frame!r}") from None
 
 
 class RodState:
@@ -152,7 +155,7 @@ class Diagnostics:
     jacobians: int = 0  # finite-difference Jacobians computed
     message: str = ""
     lambda_family: str = ""  # the wave family of lambda_L: shear, extension, rotary, torsion or bending
-    method: str = "single"  # the shooting method that solved the step: "single" or "multiple"
+    method: Method = Method.SINGLE  # the shooting method that solved the step
 
 
 @dataclass(slots=True)
