@@ -76,9 +76,10 @@ def _pos(unit: str, doc: str) -> Spec:
     return Spec("float", 0.0, None, lo_open=True, unit=unit, doc=doc)
 
 
-# One table for every parameter of the package. Later parts (controller, bridge...) add theirs here.
+# Every parameter of the package, by topic: its type, range, unit and meaning (docs/parameters.md is generated
+# from it; nodes declare their parameters from it; config files and --set are validated against it).
 SPECS: dict[str, Spec] = {
-    # --- the arm (Table 3) ---
+    # --- the arm (Table 3; docs/model.md) ---
     "arm.length": _pos("m", "L0, reference length"),
     "arm.area": _pos("m^2", "A, cross-section area"),
     "arm.second_moment": Spec("vec", 0.0, None, lo_open=True, unit="m^4", doc="J = diag(I11, I22, I33)"),
@@ -91,7 +92,7 @@ SPECS: dict[str, Spec] = {
     "arm.tip_mass": Spec("float", 0.0, None, unit="kg", doc="m_t"),
     "arm.tip_inertia": Spec("vec", 0.0, None, unit="kg m^2", doc="J_t, body frame"),
     "arm.gravity": Spec("vec", None, None, unit="m/s^2", doc="G, base frame"),
-    # --- the solver ---
+    # --- the solver (docs/engine.md) ---
     "solver.n_nodes": Spec("int", 2, 10000, unit="", doc="N, spatial steps (N + 1 nodes)"),
     "solver.dt": Spec("float", 0.0, 1.0, lo_open=True, unit="s", doc="time step"),
     "solver.alpha": Spec("float", -0.5, 0.0, unit="", doc="BDF-alpha parameter (eq. 28)"),
@@ -108,7 +109,7 @@ SPECS: dict[str, Spec] = {
                                 "this (any chamber) is an input jump and restarts the scheme; smaller changes "
                                 "are taken plainly (their first-order error is about 5 um of tip path per kPa "
                                 "at dt = 1 ms, docs/model.md); 0: every change after a hold"),
-    # --- the simulator node (softarm_ros/nodes/simulator.py, issue 4) ---
+    # --- the simulator node (docs/graph.md) ---
     "simulator.mode": Spec("str", choices=("realtime", "fast", "lockstep"), unit="",
                            doc="realtime (paced by the wall clock), fast (as fast as possible), lockstep "
                                "(each step waits for the controller's command for that step)"),
@@ -142,21 +143,103 @@ SPECS: dict[str, Spec] = {
                                           "starts; empty: none"),
     "simulator.scenario": Spec("str", unit="", doc="scenario file whose disturbance schedule the simulator "
                                "applies (empty: none; the disturbance topic adds to it)"),
-    # --- the controller and trajectory nodes (issue 4) ---
+    "simulator.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the simulator in realtime "
+                               "and lockstep mode where permitted (0: normal scheduling; not in fast mode)"),
+    "simulator.max_disturbance_force": Spec("float", 0.0, 1e6, lo_open=True, unit="N",
+                                            doc="largest disturbance force |F| accepted from the disturbance "
+                                                "topic; a larger one is rejected and counted"),
+    "simulator.max_disturbance_moment": Spec("float", 0.0, 1e5, lo_open=True, unit="N m",
+                                             doc="largest disturbance moment |M| accepted from the disturbance "
+                                                 "topic; a larger one is rejected and counted"),
+    "simulator.max_loop_delay": Spec("float", 0.0, 10.0, unit="s",
+                                     doc="loop delay the controller's gains tolerate (bringup derives it from "
+                                         "the gains, docs/graph.md); above it the simulator's loop check warns; "
+                                         "0: no delay check"),
+    "simulator.status_file": Spec("str", unit="", doc="JSON file the simulator writes its final status to "
+                                  "(bringup reads it); empty: none"),
+    # --- the control law's gains and limits (docs/model.md, "The control law in one frame") ---
+    "controller.c1": Spec("float", 0.0, 1e6, unit="", doc="sliding surface weight of e1 (eq. 19)"),
+    "controller.c2": Spec("float", 0.0, 1e6, lo_open=True, unit="s", doc="sliding surface weight of e2 (eq. 19)"),
+    "controller.c3": Spec("float", 0.0, 1e6, unit="1/s", doc="sliding surface weight of the integral of e1"),
+    "controller.k1": Spec("float", 0.0, 1e7, unit="1/s", doc="reaching law gain on sigma (eq. 23)"),
+    "controller.k2": Spec("float", 0.0, 1e7, unit="", doc="reaching law gain on sat(sigma/phi) (eq. 23)"),
+    "controller.phi": Spec("float", 0.0, 1e6, lo_open=True, unit="m", doc="boundary layer of sat (eq. 21)"),
+    "controller.saturation": Spec("str", choices=("printed", "clip"), doc="eq. 21 as printed, or clip(sigma/phi)"),
+    "controller.rate": Spec("float", 0.0, 1e5, lo_open=True, unit="Hz", doc="controller update rate"),
+    "controller.p_min": Spec("float", -1e5, 1e6, unit="Pa", doc="lowest chamber pressure command (gauge)"),
+    "controller.p_max": Spec("float", -1e5, 1e6, unit="Pa", doc="highest chamber pressure command (gauge)"),
+    "controller.slew_rate": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max command change rate"),
+    "controller.allocation": Spec("str", choices=("equal", "orientation_hold"), doc="eq. 27, or F_z + tip moment"),
+    "controller.force_source": Spec("str", choices=("plant", "estimate"), doc="where n_L comes from"),
+    "controller.kp_theta": Spec("float", 0.0, 1e6, unit="1/s^2", doc="orientation hold: tilt stiffness"),
+    "controller.kd_theta": Spec("float", 0.0, 1e4, unit="1/s", doc="orientation hold: tilt damping"),
+    "controller.projection": Spec("str", choices=("base_z", "tip_axis"),
+                                  doc="axial force from F_p: F_p,z / (R_L e3)_z, or (R_L^T F_p)_z"),
+    "controller.max_loop_delay": Spec("float", 0.0, 10.0, unit="s",
+                                      doc="loop delay the gains tolerate; 0: derived from the gains (delay "
+                                          "margin of the linearised loop to 30 deg, docs/graph.md)"),
+    # --- the controller node (docs/graph.md) ---
     "controller_node.sync": Spec("str", choices=("latest", "exact"), unit="",
                                  doc="set-point used for the state of t_k: the newest one (latest), or "
                                      "wait for the one stamped t_k (exact, lockstep)"),
+    "controller_node.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be "
+                                                "subscribed to the controller's topics, all matched, before it "
+                                                "publishes a command; empty: none"),
+    "controller_node.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the controller where "
+                                     "permitted (0: normal scheduling)"),
+    "controller_node.status_file": Spec("str", unit="", doc="JSON file the controller writes its final status "
+                                        "to (bringup reads it); empty: none"),
+    # --- the trajectory node (docs/graph.md) ---
     "trajectory_node.scenario": Spec("str", unit="", doc="scenario file whose trajectory section is published"),
     "trajectory_node.section": Spec("str", unit="", doc="the trajectory section as inline YAML (used when "
                                     "trajectory_node.scenario is empty)"),
     "trajectory_node.rate": Spec("float", 0.0, 1e5, lo_open=True, unit="Hz",
                                  doc="publishing rate without sim time (with /clock: one set-point per tick)"),
-    "controller_node.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be "
-                                                "subscribed to the controller's topics, all matched, before it "
-                                                "publishes a command; empty: none"),
     "trajectory_node.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be "
                                                 "subscribed to the set-point, all matched, before it is published; "
                                                 "empty: none"),
+    # --- the workspace set-points are clamped to (docs/graph.md) ---
+    "workspace.z_min": Spec("float", None, None, unit="m", doc="lowest reachable tip height (base frame); "
+                            "set-points below are clamped and counted"),
+    "workspace.z_max": Spec("float", None, None, unit="m", doc="highest reachable tip height (base frame); "
+                            "set-points above are clamped and counted"),
+    "workspace.radius": Spec("float", 0.0, None, unit="m", doc="largest reachable distance of the tip from the "
+                             "base axis; set-points beyond are clamped and counted"),
+    # --- the regulator bridge (docs/hil.md) ---
+    "bridge.transport": Spec("str", choices=("serial", "modbus_tcp", "modbus_rtu"),
+                             doc="link to the regulators: the line protocol on a serial port, or Modbus"),
+    "bridge.port": Spec("str", doc="serial port (line protocol or Modbus RTU), e.g. /dev/ttyACM0"),
+    "bridge.baud": Spec("int", 50, 12_000_000, unit="bit/s", doc="serial baud rate (8N1)"),
+    "bridge.reply_timeout": Spec("float", 0.0, 5.0, lo_open=True, unit="s", doc="wait for one reply"),
+    "bridge.rate": Spec("float", 0.0, 5000.0, lo_open=True, unit="Hz",
+                        doc="device cycle rate (one exchange, one measured message per cycle)"),
+    "bridge.p_max": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa",
+                         doc="highest chamber pressure; commands above are rejected, output clamped"),
+    "bridge.slew": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max change of a sent pressure"),
+    "bridge.watchdog_timeout": Spec("float", 0.0, 60.0, lo_open=True, unit="s",
+                                    doc="vent when no valid command arrives for this long"),
+    "bridge.lost_after": Spec("int", 1, 1000, doc="failed exchanges in a row that mean the device is lost"),
+    "bridge.backoff_min": Spec("float", 0.0, 60.0, lo_open=True, unit="s", doc="first reconnect delay"),
+    "bridge.backoff_max": Spec("float", 0.0, 600.0, lo_open=True, unit="s", doc="reconnect delay cap"),
+    "bridge.diagnostics_rate": Spec("float", 0.0, 100.0, lo_open=True, unit="Hz", doc="/diagnostics rate"),
+    "bridge.modbus.host": Spec("str", doc="Modbus TCP host"),
+    "bridge.modbus.port": Spec("int", 0, 65535, doc="Modbus TCP port"),
+    "bridge.modbus.unit": Spec("int", 0, 247, doc="Modbus unit (device) id"),
+    "bridge.modbus.setpoint_register": Spec("int", 0, 65533, doc="first of 3 set-point holding registers"),
+    "bridge.modbus.measured_register": Spec("int", 0, 65533, doc="first of 3 measured holding registers"),
+    "bridge.modbus.vent_register": Spec("int", -1, 65535, doc="register written 1 to vent (-1: none)"),
+    "bridge.modbus.scale": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa/count", doc="register scaling"),
+    "bridge.device_link_timeout": Spec("float", 0.0, 60.0, unit="s",
+                                       doc="set on the device when the link opens (line protocol LINK): it "
+                                           "vents by itself after this long without a request (0: leave "
+                                           "the device's own)"),
+    "bridge.autostart": Spec("str", choices=("unconfigured", "inactive", "active"),
+                             doc="lifecycle state the node drives itself to at start (unconfigured: wait for "
+                                 "configure/activate on ~/change_state; bringup and the launch file: active)"),
+    # --- softarm simulate (docs/configuration.md) ---
+    "simulate.wall_time_warning": Spec("float", 0.0, None, unit="s", doc="softarm simulate warns, with its "
+                                       "estimate, when the run's measured pace means more wall time than "
+                                       "this (0: never)"),
 }
 
 
@@ -400,112 +483,3 @@ def apply_sets(params: Mapping[str, Any], items: Iterable[str]) -> dict[str, Any
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
-
-
-# --- the controller (issue 3; defaults in config/controller.yaml, docs/model.md "The control law in one frame") ---
-SPECS.update(
-    {
-        "controller.c1": Spec("float", 0.0, 1e6, unit="", doc="sliding surface weight of e1 (eq. 19)"),
-        "controller.c2": Spec("float", 0.0, 1e6, lo_open=True, unit="s", doc="sliding surface weight of e2 (eq. 19)"),
-        "controller.c3": Spec("float", 0.0, 1e6, unit="1/s", doc="sliding surface weight of the integral of e1"),
-        "controller.k1": Spec("float", 0.0, 1e7, unit="1/s", doc="reaching law gain on sigma (eq. 23)"),
-        "controller.k2": Spec("float", 0.0, 1e7, unit="", doc="reaching law gain on sat(sigma/phi) (eq. 23)"),
-        "controller.phi": Spec("float", 0.0, 1e6, lo_open=True, unit="m", doc="boundary layer of sat (eq. 21)"),
-        "controller.saturation": Spec("str", choices=("printed", "clip"), doc="eq. 21 as printed, or clip(sigma/phi)"),
-        "controller.rate": Spec("float", 0.0, 1e5, lo_open=True, unit="Hz", doc="controller update rate"),
-        "controller.p_min": Spec("float", -1e5, 1e6, unit="Pa", doc="lowest chamber pressure command (gauge)"),
-        "controller.p_max": Spec("float", -1e5, 1e6, unit="Pa", doc="highest chamber pressure command (gauge)"),
-        "controller.slew_rate": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max command change rate"),
-        "controller.allocation": Spec("str", choices=("equal", "orientation_hold"), doc="eq. 27, or F_z + tip moment"),
-        "controller.force_source": Spec("str", choices=("plant", "estimate"), doc="where n_L comes from"),
-        "controller.kp_theta": Spec("float", 0.0, 1e6, unit="1/s^2", doc="orientation hold: tilt stiffness"),
-        "controller.kd_theta": Spec("float", 0.0, 1e4, unit="1/s", doc="orientation hold: tilt damping"),
-        "controller.projection": Spec("str", choices=("base_z", "tip_axis"),
-                                      doc="axial force from F_p: F_p,z / (R_L e3)_z, or (R_L^T F_p)_z"),
-    }
-)
-SPECS.update(
-    {
-        # --- the regulator bridge (issue 6; softarm_ros/hil/, config/bridge.yaml) ---
-        "bridge.transport": Spec("str", choices=("serial", "modbus_tcp", "modbus_rtu"),
-                                 doc="link to the regulators: the line protocol on a serial port, or Modbus"),
-        "bridge.port": Spec("str", doc="serial port (line protocol or Modbus RTU), e.g. /dev/ttyACM0"),
-        "bridge.baud": Spec("int", 50, 12_000_000, unit="bit/s", doc="serial baud rate (8N1)"),
-        "bridge.reply_timeout": Spec("float", 0.0, 5.0, lo_open=True, unit="s", doc="wait for one reply"),
-        "bridge.rate": Spec("float", 0.0, 5000.0, lo_open=True, unit="Hz",
-                            doc="device cycle rate (one exchange, one measured message per cycle)"),
-        "bridge.p_max": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa",
-                             doc="highest chamber pressure; commands above are rejected, output clamped"),
-        "bridge.slew": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max change of a sent pressure"),
-        "bridge.watchdog_timeout": Spec("float", 0.0, 60.0, lo_open=True, unit="s",
-                                        doc="vent when no valid command arrives for this long"),
-        "bridge.lost_after": Spec("int", 1, 1000, doc="failed exchanges in a row that mean the device is lost"),
-        "bridge.backoff_min": Spec("float", 0.0, 60.0, lo_open=True, unit="s", doc="first reconnect delay"),
-        "bridge.backoff_max": Spec("float", 0.0, 600.0, lo_open=True, unit="s", doc="reconnect delay cap"),
-        "bridge.diagnostics_rate": Spec("float", 0.0, 100.0, lo_open=True, unit="Hz", doc="/diagnostics rate"),
-        "bridge.modbus.host": Spec("str", doc="Modbus TCP host"),
-        "bridge.modbus.port": Spec("int", 0, 65535, doc="Modbus TCP port"),
-        "bridge.modbus.unit": Spec("int", 0, 247, doc="Modbus unit (device) id"),
-        "bridge.modbus.setpoint_register": Spec("int", 0, 65533, doc="first of 3 set-point holding registers"),
-        "bridge.modbus.measured_register": Spec("int", 0, 65533, doc="first of 3 measured holding registers"),
-        "bridge.modbus.vent_register": Spec("int", -1, 65535, doc="register written 1 to vent (-1: none)"),
-        "bridge.modbus.scale": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa/count", doc="register scaling"),
-    }
-)
-SPECS.update(
-    {
-        # --- real-time scheduling of the 1 kHz loop's nodes (issue 4, acceptance 7; README "Speed") ---
-        "simulator.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the simulator in realtime "
-                                   "and lockstep mode where permitted (0: normal scheduling; not in fast mode)"),
-        "controller_node.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the controller where "
-                                         "permitted (0: normal scheduling)"),
-    }
-)
-SPECS.update(
-    {
-        # --- the managed regulator bridge and the device's own link timeout (issues 11 and 16; docs/hil.md) ---
-        "bridge.device_link_timeout": Spec("float", 0.0, 60.0, unit="s",
-                                           doc="set on the device when the link opens (line protocol LINK): it "
-                                               "vents by itself after this long without a request (0: leave "
-                                               "the device's own)"),
-        "bridge.autostart": Spec("str", choices=("unconfigured", "inactive", "active"),
-                                 doc="lifecycle state the node drives itself to at start (unconfigured: wait for "
-                                     "configure/activate on ~/change_state; bringup and the launch file: active)"),
-    }
-)
-SPECS.update(
-    {
-        # --- inputs, the CLI and recordings (issue 11: nothing silent; docs/configuration.md) ---
-        "simulate.wall_time_warning": Spec("float", 0.0, None, unit="s", doc="softarm simulate warns, with its "
-                                           "estimate, when the run's measured pace means more wall time than "
-                                           "this (0: never)"),
-    }
-)
-SPECS.update(
-    {
-        # --- the ROS graph: nothing silent (issue 11: loop checks, input limits, workspace, estop; docs/graph.md) ---
-        "simulator.max_disturbance_force": Spec("float", 0.0, 1e6, lo_open=True, unit="N",
-                                                doc="largest disturbance force |F| accepted from the disturbance "
-                                                    "topic; a larger one is rejected and counted"),
-        "simulator.max_disturbance_moment": Spec("float", 0.0, 1e5, lo_open=True, unit="N m",
-                                                 doc="largest disturbance moment |M| accepted from the disturbance "
-                                                     "topic; a larger one is rejected and counted"),
-        "simulator.max_loop_delay": Spec("float", 0.0, 10.0, unit="s",
-                                         doc="loop delay the controller's gains tolerate (bringup derives it from "
-                                             "the gains, docs/graph.md); above it the simulator's loop check warns; "
-                                             "0: no delay check"),
-        "simulator.status_file": Spec("str", unit="", doc="JSON file the simulator writes its final status to "
-                                      "(bringup reads it); empty: none"),
-        "controller.max_loop_delay": Spec("float", 0.0, 10.0, unit="s",
-                                          doc="loop delay the gains tolerate; 0: derived from the gains (delay "
-                                              "margin of the linearised loop to 30 deg, docs/graph.md)"),
-        "controller_node.status_file": Spec("str", unit="", doc="JSON file the controller writes its final status "
-                                            "to (bringup reads it); empty: none"),
-        "workspace.z_min": Spec("float", None, None, unit="m", doc="lowest reachable tip height (base frame); "
-                                "set-points below are clamped and counted"),
-        "workspace.z_max": Spec("float", None, None, unit="m", doc="highest reachable tip height (base frame); "
-                                "set-points above are clamped and counted"),
-        "workspace.radius": Spec("float", 0.0, None, unit="m", doc="largest reachable distance of the tip from the "
-                                 "base axis; set-points beyond are clamped and counted"),
-    }
-)
