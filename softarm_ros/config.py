@@ -26,6 +26,7 @@ __all__ = [
     "SPECS",
     "ConfigError",
     "Spec",
+    "check_value",
     "defaults",
     "closest_key",
     "flatten",
@@ -381,7 +382,12 @@ def validate_value(key: str, value: Any, where: str = "") -> Any:
     spec = SPECS.get(key)
     if spec is None:
         raise _unknown(key, prefix)
-    bad = f"{prefix}{key} = {value!r}: must be {spec.describe_range()}"
+    return check_value(spec, value, f"{prefix}{key}")
+
+
+def check_value(spec: Spec, value: Any, label: str) -> Any:
+    """Check ``value`` against ``spec`` and return it normalised; the error names ``label`` and the range."""
+    bad = f"{label} = {value!r}: must be {spec.describe_range()}"
     if spec.kind == "bool":
         if not isinstance(value, bool):
             raise ConfigError(bad)

@@ -62,7 +62,7 @@ def _sweep_file(path: Path) -> dict[str, Any] | None:
         return None
     for key in doc:
         if key not in SWEEP_KEYS:
-            raise SoftarmError(f"{path}: unknown key '{key}' (allowed: {', '.join(SWEEP_KEYS)})")
+            raise SoftarmError(f"{path}: unknown key {key!r} (allowed: {', '.join(SWEEP_KEYS)})")
     return doc
 
 

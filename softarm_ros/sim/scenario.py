@@ -25,7 +25,6 @@ Precedence: package defaults < ``overrides`` < ``controller:`` < ``--set``.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +33,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..config import SPECS, load_yaml, parse_set, read_text, validate
+from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, validate
 from ..control import controller_defaults
 from ..errors import ConfigError, ScenarioError
 from ..trajectory import Trajectory, from_section
@@ -48,25 +47,36 @@ _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
 # ``--set plant.arm.KEY=VALUE`` changes the simulated arm alone (the controller's nominal model stays).
 PLANT_PREFIX = "plant."
 
+# The fields of the file's own entries, as specs (the package parameters' rules: config.Spec, check_value).
+TOP_FIELDS = {"duration": Spec("float", 0.0, None, lo_open=True, unit="s", doc="simulated time"),
+              "description": Spec("str", doc="free text")}
+PRESSURE_FIELDS = {"t": Spec("float", 0.0, None, unit="s", doc="from this time on"),
+                   "value": Spec("vec", None, None, unit="Pa", doc="[P1, P2, P3], gauge")}
+PULSE_FIELDS = {"t": Spec("float", 0.0, None, unit="s", doc="start"),
+                "duration": Spec("float", 0.0, None, lo_open=True, unit="s", doc="length"),
+                "force": Spec("vec", None, None, unit="N", doc="tip force"),
+                "moment": Spec("vec", None, None, unit="N m", doc="tip moment"),
+                "frame": Spec("str", choices=("base", "body"), doc="the frame force and moment are given in")}
+
 
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
-def _finite(value: Any, where: str, lo: float | None = None, lo_open: bool = False) -> float:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and lo is not None:
-        ok = value > lo if lo_open else value >= lo
-    if not ok:
-        rng = "" if lo is None else (f" {'>' if lo_open else '>='} {lo:g}")
-        raise ScenarioError(f"{where} = {value!r}: must be a finite number{rng}")
-    return float(value)
-
-
-def _vec3(value: Any, where: str) -> np.ndarray:
-    if not (isinstance(value, (list, tuple)) and len(value) == 3):
-        raise ScenarioError(f"{where} = {value!r}: must be a list of 3 finite numbers")
-    return np.array([_finite(v, where) for v in value])
+def _fields(item: Mapping[str, Any], specs: Mapping[str, Spec], where: str, required: Sequence[str] = (),
+            sep: str = ".") -> dict[str, Any]:
+    """The entry's values checked against ``specs``: no unknown key, every required one, each value in its range."""
+    for key in item:
+        if key not in specs:
+            raise ScenarioError(f"{where}: unknown key {key!r} (allowed: {', '.join(specs)})")
+    for key in required:
+        if key not in item:
+            unit = specs[key].unit
+            raise ScenarioError(f"{where}: missing '{key}'" + (f" ({unit})" if unit else ""))
+    try:
+        return {key: check_value(specs[key], value, f"{where}{sep}{key}") for key, value in item.items()}
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -177,20 +187,15 @@ def _pressure(raw: Any, where: str, limits: tuple[float, float]) -> PressureSche
         w = f"{where}: pressure[{i}]"
         if not isinstance(item, Mapping):
             raise ScenarioError(f"{w}: expected a mapping {{t: ..., value: [P1, P2, P3]}}")
-        for key in item:
-            if key not in ("t", "value"):
-                raise ScenarioError(f"{w}: unknown key '{key}' (allowed: t, value)")
-        if "t" not in item or "value" not in item:
-            raise ScenarioError(f"{w}: needs both 't' (s) and 'value' ([P1, P2, P3], Pa)")
-        t = _finite(item["t"], f"{w}.t", lo=0.0)
+        entry = _fields(item, PRESSURE_FIELDS, w, required=("t", "value"))
+        t, v = entry["t"], entry["value"]
         if times and t <= times[-1]:
             raise ScenarioError(f"{w}.t = {t:g}: times must strictly increase")
-        v = _vec3(item["value"], f"{w}.value")
-        if np.any(v < limits[0]) or np.any(v > limits[1]):
-            raise ScenarioError(f"{w}.value = {list(v)}: each pressure must be in [{limits[0]:g}, {limits[1]:g}] Pa "
+        if min(v) < limits[0] or max(v) > limits[1]:
+            raise ScenarioError(f"{w}.value = {v}: each pressure must be in [{limits[0]:g}, {limits[1]:g}] Pa "
                                 "(controller.p_min, controller.p_max; raise them in 'overrides' if intended)")
         times.append(t)
-        values.append((float(v[0]), float(v[1]), float(v[2])))
+        values.append((v[0], v[1], v[2]))
     return PressureSchedule(tuple(times), tuple(values))
 
 
@@ -200,26 +205,18 @@ def _disturbance(raw: Any, where: str) -> DisturbanceSchedule:
     if not isinstance(raw, list):
         raise ScenarioError(f"{where}: disturbance: expected a list of pulses {{t, duration, force, moment, frame}}")
     pulses: list[DisturbancePulse] = []
-    allowed = ("t", "duration", "force", "moment", "frame")
     for i, item in enumerate(raw):
         w = f"{where}: disturbance[{i}]"
         if not isinstance(item, Mapping):
             raise ScenarioError(f"{w}: expected a mapping {{t, duration, force, moment, frame}}")
-        for key in item:
-            if key not in allowed:
-                raise ScenarioError(f"{w}: unknown key '{key}' (allowed: {', '.join(allowed)})")
-        for key in ("t", "duration"):
-            if key not in item:
-                raise ScenarioError(f"{w}: missing '{key}' (s)")
-        frame = item.get("frame", "base")
-        if frame not in ("base", "body"):
-            raise ScenarioError(f"{w}.frame = {frame!r}: must be base or body")
-        f = _vec3(item.get("force", [0.0, 0.0, 0.0]), f"{w}.force")
-        m = _vec3(item.get("moment", [0.0, 0.0, 0.0]), f"{w}.moment")
-        pulses.append(DisturbancePulse(_finite(item["t"], f"{w}.t", lo=0.0),
-                                       _finite(item["duration"], f"{w}.duration", lo=0.0, lo_open=True),
-                                       (float(f[0]), float(f[1]), float(f[2])),
-                                       (float(m[0]), float(m[1]), float(m[2])), frame))
+        frames = PULSE_FIELDS["frame"].choices
+        if item.get("frame", "base") not in frames:  # before the generic check: its message names the two frames
+            raise ScenarioError(f"{w}.frame = {item['frame']!r}: must be {' or '.join(frames)}")
+        entry = {"force": [0.0, 0.0, 0.0], "moment": [0.0, 0.0, 0.0], "frame": "base",
+                 **_fields(item, PULSE_FIELDS, w, required=("t", "duration"))}
+        f, m = entry["force"], entry["moment"]
+        pulses.append(DisturbancePulse(entry["t"], entry["duration"], (f[0], f[1], f[2]), (m[0], m[1], m[2]),
+                                       entry["frame"]))
     for i, a in enumerate(pulses):
         for j, b in enumerate(pulses[i + 1:], start=i + 1):
             overlap = a.t < b.t + b.duration and b.t < a.t + a.duration
@@ -236,13 +233,9 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
                             "or 'controller' + 'trajectory' (closed loop)")
     for key in doc:
         if key not in TOP_KEYS:
-            raise ScenarioError(f"{where}: unknown key '{key}' (allowed: {', '.join(TOP_KEYS)})")
-    if "duration" not in doc:
-        raise ScenarioError(f"{where}: missing 'duration' (s)")
-    duration = _finite(doc["duration"], f"{where}: duration", lo=0.0, lo_open=True)
-    description = doc.get("description", "")
-    if not isinstance(description, str):
-        raise ScenarioError(f"{where}: description must be text")
+            raise ScenarioError(f"{where}: unknown key {key!r} (allowed: {', '.join(TOP_KEYS)})")
+    top = _fields({k: doc[k] for k in TOP_FIELDS if k in doc}, TOP_FIELDS, where, required=("duration",), sep=": ")
+    duration, description = top["duration"], top.get("description", "")
 
     open_loop = "pressure" in doc
     closed = [k for k in ("controller", "trajectory") if k in doc]
@@ -272,7 +265,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         names = {k[len("controller."):] for k in SPECS if k.startswith("controller.")}
         for key in section:
             if key not in names:
-                raise ScenarioError(f"{where}: controller: unknown key '{key}' (allowed: {', '.join(sorted(names))})")
+                raise ScenarioError(f"{where}: controller: unknown key {key!r} (allowed: {', '.join(sorted(names))})")
         params = _validated({f"controller.{k}": v for k, v in section.items()}, params, f"{where}: controller")
     set_items = [i for i in sets if not i.lstrip().startswith(PLANT_PREFIX)]
     plant_sets = [i.lstrip()[len(PLANT_PREFIX):] for i in sets if i.lstrip().startswith(PLANT_PREFIX)]
@@ -296,7 +289,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
             raise ScenarioError(str(exc)) from None
     for key in plant:
         if not str(key).startswith("arm."):
-            raise ScenarioError(f"{where}: plant: '{key}' is not an arm.* parameter (the plant section only "
+            raise ScenarioError(f"{where}: plant: {key!r} is not an arm.* parameter (the plant section only "
                                 "changes the simulated arm, not the solver or the controller)")
     plant_params = _validated(plant, params, f"{where}: plant")
     dt = float(plant_params["solver.dt"])
@@ -336,7 +329,10 @@ def with_duration(scenario: Scenario, duration: float | None) -> Scenario:
     """The scenario with its duration replaced (``--duration S``); ``None`` keeps it."""
     if duration is None:
         return scenario
-    d = _finite(duration, "--duration", lo=0.0, lo_open=True)
+    try:
+        d = check_value(TOP_FIELDS["duration"], duration, "--duration")
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
     return dataclasses.replace(scenario, duration=d)
 
 

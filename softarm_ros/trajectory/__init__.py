@@ -71,7 +71,7 @@ def _point(item: Any, i: int) -> tuple[np.ndarray, float]:
         raise ScenarioError(f"{where}: expected a mapping like {{z: 0.18, hold: 3.0}}")
     for key in item:
         if key not in ("position", "z", "hold"):
-            raise ScenarioError(f"{where}: unknown key '{key}' (allowed: position, z, hold)")
+            raise ScenarioError(f"{where}: unknown key {key!r} (allowed: position, z, hold)")
     if ("position" in item) == ("z" in item):
         raise ScenarioError(f"{where}: give exactly one of 'position: [x, y, z]' or 'z'")
     if "z" in item:
@@ -105,7 +105,7 @@ def from_section(section: Any, home: np.ndarray | None = None, base_dir: Path | 
     allowed = TRAJECTORY_TYPES[kind]
     for key in section:
         if key != "type" and key not in allowed:
-            raise ScenarioError(f"trajectory: unknown key '{key}' for type {kind} (allowed: {', '.join(allowed)})")
+            raise ScenarioError(f"trajectory: unknown key {key!r} for type {kind} (allowed: {', '.join(allowed)})")
     if kind == "setpoints":
         points = section.get("points")
         if not isinstance(points, list) or not points:
