@@ -4,7 +4,7 @@
 
 What ``softarm bringup`` does, for users with ``ros2 launch``: the simulator, controller and trajectory
 nodes (and the recorder with ``record:=``), each node's parameters built from the scenario by the same
-function bringup uses (``softarm_ros.cli.bringup.node_parameters``). When the simulator exits (the run
+function bringup uses (``softarm_ros.graph.node_parameters``). When the simulator exits (the run
 reached its duration) or any node dies, the whole launch shuts down. Keep DDS on loopback as this
 package does: ``export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` before launching.
 """
@@ -19,7 +19,7 @@ from launch import LaunchDescription
 
 
 def _nodes(context, *args, **kwargs):
-    from softarm_ros.cli.bringup import node_parameters
+    from softarm_ros.graph import node_parameters
 
     def arg(name):
         return LaunchConfiguration(name).perform(context)

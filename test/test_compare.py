@@ -180,7 +180,7 @@ def _rosbags_values(bag: Path, key: str) -> list:
 
 def test_graph_recording_agrees(tmp_path, ros_domain):
     """A lockstep graph run recorded by the recorder: commands are matched to states by DDS publish time."""
-    from softarm_ros.cli.bringup import run_graph
+    from softarm_ros.graph import run_graph
 
     scenario = tmp_path / "graph.yaml"
     scenario.write_text(yaml.safe_dump({**CLOSED, "duration": 0.5}), encoding="utf-8")
@@ -196,7 +196,7 @@ def test_graph_recording_agrees(tmp_path, ros_domain):
     assert report["rms_m"] < 1e-6 and report["max_m"] < 1e-6
     # softarm plot reads the same recording on one time base: the commands (no header, logged at wall time) land
     # on the sim-time grid of the poses through the recorded /clock
-    from softarm_ros.cli.plot import load_run
+    from softarm_ros.sim.runfile import load_run
 
     data = load_run(bag)
     cmd = _rosbags_values(bag, "pressure_cmd")

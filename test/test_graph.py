@@ -21,7 +21,7 @@ from rosbags.highlevel import AnyReader
 from rosgraph_helpers import NodeProc, Probe, all_finite, write_scenario
 
 from softarm_ros import contract
-from softarm_ros.cli.bringup import run_graph
+from softarm_ros.graph import run_graph
 from softarm_ros.nodes.common import owner
 from softarm_ros.rosenv import local_ros_env
 from softarm_ros.sim.runner import run_scenario

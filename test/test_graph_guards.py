@@ -29,9 +29,9 @@ from conftest import USERS_DOMAIN
 from rosgraph_helpers import NodeProc, Probe, write_scenario
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
-from softarm_ros.cli.bringup import realtime_gains, run_graph
 from softarm_ros.control.loopcheck import LoopMonitor, _crossover, loop_polynomial, tolerated_delay
 from softarm_ros.control.workspace import Workspace
+from softarm_ros.graph import realtime_gains, run_graph
 from softarm_ros.rosenv import lock_domain, release_domain
 from softarm_ros.sim.delayed import run_delayed
 from softarm_ros.sim.runner import run_scenario

@@ -149,7 +149,7 @@ def test_bringup_runs_the_bridge_when_a_bridge_parameter_is_set(repo):
     """``softarm bringup``'s node parameters: a bridge.* parameter adds the managed bridge, driven to active (or
     inactive on request), and puts the plant on the measured pressures unless the scenario says otherwise; without
     one there is no bridge in the graph."""
-    from softarm_ros.cli.bringup import node_parameters
+    from softarm_ros.graph import node_parameters
 
     scenario = repo / "config" / "scenarios" / "hil_setpoint.yaml"
     assert "regulator_bridge" not in node_parameters(scenario)

@@ -199,7 +199,7 @@ def test_priority_puts_every_thread_of_the_loop_nodes_at_sched_fifo(tmp_path, ro
 
 
 def test_bringup_runs_the_realtime_loop_at_fifo_unless_told_otherwise(repo):
-    from softarm_ros.cli.bringup import node_parameters, with_loop_priority
+    from softarm_ros.graph import node_parameters, with_loop_priority
 
     scenario = repo / "config" / "scenarios" / "setpoint.yaml"
     rt = with_loop_priority(node_parameters(scenario, mode="realtime"), "realtime", 20)

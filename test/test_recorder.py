@@ -396,7 +396,7 @@ def test_bringup_summary_says_when_a_recording_lost_messages(tmp_path):
     """bringup --record ends with the recording's own count (the recorder's metadata): ok when it is whole, WARN
     naming what was lost otherwise, and WARN when the recorder never finished the file."""
     from softarm_ros.bag.writer import BagWriter
-    from softarm_ros.cli.bringup import recording_summary
+    from softarm_ros.graph import recording_summary
 
     def bag(name: str, meta: dict[str, str] | None) -> Path:
         path = tmp_path / name

@@ -11,7 +11,7 @@ runs it against the wall clock.
 from __future__ import annotations
 
 import argparse
-import re
+import math
 import time
 from pathlib import Path
 
@@ -22,6 +22,15 @@ from ..paths import config_path
 from ..rosenv import user_ros_env
 
 __all__ = ["add_arguments", "run"]
+
+
+def _real_time_factor(status: dict) -> str:
+    """The simulator's real-time factor from its final status (data, not its log), '?' when it wrote none."""
+    try:
+        rtf = float(status["real_time_factor"])
+    except (KeyError, TypeError, ValueError):
+        return "?"
+    return f"{rtf:.3g}" if math.isfinite(rtf) else "?"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,10 +44,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo; return 0 when the graph ran to its end."""
+    from ..graph import run_graph
     from ..sim.metrics import step_metrics, tracking_metrics
+    from ..sim.runfile import load_run
     from ..sim.scenario import load_scenario
-    from .bringup import run_graph
-    from .plot import load_run, plot_run
+    from .plot import plot_run
 
     domain, how = user_ros_env()  # the user's ROS_DOMAIN_ID when set, else a private one (docs/graph.md, Domains)
     print(f"demo: ROS domain {domain} ({how}); watch it with: ROS_DOMAIN_ID={domain} "
@@ -65,8 +75,7 @@ def run(args: argparse.Namespace) -> int:
     steps = step_metrics(t, z, events, home, targets)
     z_des = np.array([traj.sample(float(ti)).position[2] for ti in t])
     rms, peak = tracking_metrics(t, z - z_des, events[0][0] if events else 0.0)
-    sim_log = result.processes["simulator"].tail(20)
-    rtf = next((m.group(1) for ln in reversed(sim_log) if (m := re.search(r"real-time factor ([0-9.]+)", ln))), "?")
+    rtf = _real_time_factor(result.statuses.get("simulator", {}))
     print(f"demo: {len(t)} tip poses recorded over {t[-1] - t[0]:.2f} s of sim time, real-time factor {rtf} "
           f"({result.wall_time:.1f} s wall)")
     print(f"demo: tracking error RMS {rms * 1e3:.4f} mm, peak {peak * 1e3:.3f} mm (from the first step on)")

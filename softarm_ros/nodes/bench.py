@@ -23,7 +23,6 @@ The probe takes raw messages and reads only the stamps it needs, so that it load
 from __future__ import annotations
 
 import os
-import re
 import struct
 import tempfile
 import threading
@@ -59,7 +58,7 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
     from rclpy.executors import SingleThreadedExecutor
 
     from .. import contract
-    from ..cli.bringup import run_graph
+    from ..graph import run_graph
     from .common import message_class, qos_profile, take_waiting
 
     env = local_ros_env(dict(os.environ), new_domain=True)
@@ -127,8 +126,6 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
     executor.shutdown()
     node.destroy_node()
     rclpy.try_shutdown(context=ctx)
-    sim_tail = result.processes["simulator"].tail(5) if "simulator" in result.processes else []
-    final_line = next((ln for ln in reversed(sim_tail) if "stopped at" in ln), "")
     dt_ns = 1_000_000
     stamps = sorted(publish_ns)
     late = 0
@@ -143,16 +140,14 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
     pairs = [(publish_ns[b] - publish_ns[a]) for a, b in zip(stamps, stamps[1:]) if b - a == dt_ns]
     burst = float(np.mean(np.array(pairs) < 0.3 * dt_ns)) if pairs else float("nan")
     # The simulator's final diagnostics (at the last step) hold the whole run's statistics; the periodic ones only
-    # the newest 1000 commands. If the final message was lost at the exit, its log line ("stopped at ... RTF r,
-    # latency median m ms p99 p ms") has the same figures, rounded.
+    # the newest 1000 commands. If the final message was lost at the exit, its final status (simulator.status_file,
+    # written as it exits) has the same figures.
     n_steps = int(round(duration / 1e-3))
     final = [d for d in diags if d.get("step") == str(n_steps) and d.get("latency_over") == "run"]
     last = final[-1] if final else {}
-    if not last:
-        found = re.search(r"RTF (\S+), latency median (\S+) ms p99 (\S+) ms", final_line)
-        if found:
-            last = {"real_time_factor": found[1], "latency_median": str(float(found[2]) * 1e-3),
-                    "latency_p99": str(float(found[3]) * 1e-3)}
+    status = result.statuses.get("simulator", {})
+    if not last and "latency_median" in status:
+        last = {k: str(status.get(k, "nan")) for k in ("real_time_factor", "latency_median", "latency_p99")}
 
     def num(key: str) -> float:
         try:
@@ -182,8 +177,10 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
         "latency_p99_ms": num("latency_p99") * 1e3,
         "command_transport_median_ms": pct(transport, 50),
         "command_transport_p99_ms": pct(transport, 99),
-        "statistics_from": "final diagnostics" if final else ("simulator log" if last else "none"),
-        "simulator": final_line,
+        "statistics_from": "final diagnostics" if final else ("simulator status" if last else "none"),
+        # the simulator's final word, from its status file (not its log)
+        "simulator": (f"stopped at t = {float(status.get('t', 'nan')):.6g} s ({status.get('steps')} steps), "
+                      f"{status.get('level')}: {status.get('message')}") if status else "",
     }
 
 
@@ -241,7 +238,7 @@ def record_run_check(scenario: str | Path, bag: str | Path, result: Any) -> dict
 
 def graph_record(runs: int = 3, duration: float | None = None) -> dict[str, Any]:
     """``softarm bringup config/scenarios/setpoint.yaml --record`` with every default, ``runs`` times in a row."""
-    from ..cli.bringup import LOOP_PRIORITY, RECORD_PRIORITY, run_graph
+    from ..graph import LOOP_PRIORITY, RECORD_PRIORITY, run_graph
     from ..paths import config_path
 
     scenario = config_path("scenarios/setpoint.yaml")

@@ -696,6 +696,7 @@ class SimulatorNode(Node):
         """Return the run's final status (what ``simulator.status_file`` receives)."""
         loop = self.loop.report(window=False)
         level, message = self.status_level(loop)
+        med, p99 = self.latency_stats()  # command-to-apply latency over the whole run (s)
         return {"node": "simulator", "level": level, "message": message, "t": self.t, "steps": self.k,
                 "finished": self._finished,  # reached simulator.duration (bringup's end of the run)
                 "persistent_error": self.failing_since is not None,
@@ -703,6 +704,7 @@ class SimulatorNode(Node):
                 "solver_failures": self.solver_failures, "solver_gaps": self.gaps, "solver_gap_time": self.gap_time,
                 "rejected_inputs": sum(self.rejected.values()), "rejected": dict(self.rejected),
                 "missed_commands": self.missed, "estops": self.estops, "real_time_factor": self.real_time_factor(),
+                "latency_median": med, "latency_p99": p99,
                 "loop": loop.values(), "loop_problems": loop.problems() if self.open_loop is None else []}
 
     def close(self) -> None:

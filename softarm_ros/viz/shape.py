@@ -2,7 +2,7 @@
 
 A recording (``softarm simulate --out``, ``softarm bringup --record``) holds the backbone as
 ``geometry_msgs/PoseArray`` messages stamped with sim time; :func:`load_shapes` reads them, with the
-set-point, the tip and the pressures (through :func:`softarm_ros.cli.plot.load_run`, which maps a graph
+set-point, the tip and the pressures (through :func:`softarm_ros.sim.runfile.load_run`, which maps a graph
 recording's headerless topics onto sim time). A ``softarm simulate`` CSV holds the tip only, one row per
 step, no backbone: :func:`load_shapes` then returns no frames, and :func:`plot_shapes` draws the tip's
 path and the tip at the chosen times instead of the arm (the figure says so).
@@ -69,7 +69,7 @@ class Shapes:
 
 def load_shapes(path: str | Path) -> Shapes:
     """Read a run (MCAP recording or ``softarm simulate`` CSV) for the shape figures."""
-    from ..cli.plot import load_run
+    from ..sim.runfile import load_run
 
     path = Path(path)
     series = load_run(path)  # checks the file and its kind; one-line errors

@@ -1,0 +1,153 @@
+"""Every node's ROS parameters for a scenario: what ``softarm bringup`` writes to its params file and the launch
+file passes to its nodes (no ROS import).
+
+In realtime mode the controller runs the realtime gain set (``config/controller_realtime.yaml``) unless the scenario
+sets its own gains, and the simulator is told the loop delay those gains tolerate (docs/graph.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ..errors import SoftarmError
+
+__all__ = ["GAIN_KEYS", "LOOP_PRIORITY", "RECORD_PRIORITY", "node_parameters", "realtime_gains", "with_loop_priority",
+           "write_params_file"]
+
+# SCHED_FIFO priority of the recorder under ``--record``, below the loop's: the recorder is a sink (a reader queue of
+# 5000 messages per topic, written in batches) and may lag and catch up, but at the loop's priority it took the CPU
+# from the 1 kHz loop on two cores (issue 11: 4,610-5,941 of 8,000 states answered at FIFO 20 beside it). At
+# normal scheduling on a loaded machine it is starved instead, and the publishers' history (keep_last 10) then
+# drops what it has not fetched. So: between the two; in realtime mode only with the loop above it (a realtime
+# loop at normal scheduling gets a recorder at normal scheduling); lockstep and fast mode do not wait on the wall
+# clock, so there the recorder may take the CPU first and nothing is lost.
+RECORD_PRIORITY = 10
+LOOP_PRIORITY = 20  # realtime mode: the simulator and the controller (README, Speed)
+
+
+def _nested(flat: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = list(value) if isinstance(value, (list, tuple)) else value
+    return out
+
+
+GAIN_KEYS = ("controller.c1", "controller.c2", "controller.c3", "controller.k1", "controller.k2", "controller.phi",
+             "controller.saturation", "controller.max_loop_delay")
+
+
+def realtime_gains() -> dict[str, Any]:
+    """Return the realtime gain set (``config/controller_realtime.yaml``; its comments give the argument)."""
+    from ..config import config_path, load_parameters, validate_value
+
+    path = config_path("controller_realtime.yaml")
+    return {k: validate_value(k, v, str(path)) for k, v in load_parameters(path).items()}
+
+
+def _own_gains(path: Path, sets: Sequence[str]) -> set[str]:
+    """The controller keys a scenario file (its controller section and overrides) or a --set gives itself."""
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        doc = {}
+    own: set[str] = set()
+    if isinstance(doc, Mapping):
+        if isinstance(doc.get("controller"), Mapping):
+            own |= {f"controller.{k}" for k in doc["controller"]}
+        if isinstance(doc.get("overrides"), Mapping):
+            own |= {str(k) for k in doc["overrides"] if str(k).startswith("controller.")}
+    own |= {s.split("=", 1)[0].strip() for s in sets if s.strip().startswith("controller.")}
+    return own
+
+
+def node_parameters(scenario_path: str | Path, duration: float | None = None, mode: str = "realtime",
+                    rate_factor: float = 1.0, sets: Sequence[str] = (), gains: str = "auto"
+                    ) -> dict[str, dict[str, Any]]:
+    """Return every node's flat ROS parameters for a scenario (the params file bringup writes).
+
+    ``gains`` (see ``--gains``): in realtime mode ('auto') the realtime gain set replaces the paper's, key by key,
+    where the scenario and ``sets`` do not give their own. The simulator gets ``simulator.max_loop_delay``, the
+    delay the controller's gains tolerate (:func:`softarm_ros.control.loopcheck.tolerated_delay`).
+    """
+    from ..config import validate_value
+    from ..control.loopcheck import tolerated_delay
+    from ..sim.scenario import load_scenario
+
+    path = Path(scenario_path).resolve()
+    sc = load_scenario(path, sets=sets)
+    if not sc.closed_loop:
+        raise SoftarmError(f"{scenario_path}: bringup runs closed-loop scenarios (controller + trajectory); "
+                           "use 'softarm simulate' for an open-loop one")
+    run_for = sc.duration if duration is None else float(duration)
+    if not run_for > 0:
+        raise SoftarmError(f"--duration {duration!r}: must be > 0 (s)")
+    validate_value("simulator.rate_factor", rate_factor, "--rate-factor")
+    plant = {k: v for k, v in sc.plant_params.items() if k.startswith(("arm.", "solver."))}
+    nominal = {k: v for k, v in sc.params.items() if k.startswith(("arm.", "controller.", "workspace."))}
+    if gains == "realtime" or (gains == "auto" and mode == "realtime"):
+        own = _own_gains(path, sets)
+        nominal.update({k: v for k, v in realtime_gains().items() if k not in own})
+    tolerated = tolerated_delay(nominal, dt=float(sc.plant_params["solver.dt"]))
+    # The one-process runner starts from the controller's reset command, clip(0, p_min, p_max) per chamber.
+    p0 = min(max(0.0, float(sc.params["controller.p_min"])), float(sc.params["controller.p_max"]))
+    initial = list(sc.params.get("simulator.initial_pressure", [p0, p0, p0]))
+
+    def own(prefix: str) -> dict[str, Any]:  # node parameters a scenario sets in 'overrides'
+        return {k: v for k, v in sc.params.items() if k.startswith(prefix)}
+
+    out = {
+        "simulator": {
+            **plant,
+            **own("simulator."),
+            "simulator.mode": mode,
+            "simulator.rate_factor": float(rate_factor),
+            "simulator.duration": run_for,
+            "simulator.scenario": str(path),
+            "simulator.initial_pressure": initial,
+            "simulator.max_pressure": float(sc.params["controller.p_max"]),
+            "simulator.max_loop_delay": float(min(tolerated, 10.0)),
+        },
+        "controller": {
+            **nominal,
+            **own("controller_node."),
+            "controller_node.sync": "exact" if mode == "lockstep" else "latest",
+        },
+        "trajectory": {
+            **plant,
+            **{k: v for k, v in sc.params.items() if k.startswith("workspace.")},
+            **own("trajectory_node."),
+            "use_sim_time": True,  # (its fallback timer then waits for /clock instead of stamping wall time)
+            "simulator.initial_pressure": initial,
+            "trajectory_node.scenario": str(path),
+        },
+    }
+    # A scenario (or --set) that sets any bridge.* parameter runs the regulator bridge in the graph, configured and
+    # activated (bridge.autostart: inactive to start it inactive), the plant on its measured pressures (docs/hil.md)
+    if bridge := own("bridge."):
+        out["regulator_bridge"] = {**bridge, "bridge.autostart": bridge.get("bridge.autostart", "active")}
+        out["simulator"].setdefault("simulator.input", "pressure_measured")
+    return out
+
+
+def write_params_file(params: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
+    """Write ROS 2 parameter YAML with one section per node."""
+    doc = {f"/{node}": {"ros__parameters": _nested(values)} for node, values in params.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=True), encoding="utf-8")
+    return path
+
+
+def with_loop_priority(params: dict[str, dict[str, Any]], mode: str, priority: int) -> dict[str, dict[str, Any]]:
+    """In realtime mode, run the simulator and the controller at SCHED_FIFO ``priority`` (0: leave them); a
+    ``--set`` of either parameter wins. Lockstep and fast mode do not wait on the wall clock: left alone."""
+    if mode == "realtime" and priority:
+        params["simulator"].setdefault("simulator.priority", int(priority))
+        params["controller"].setdefault("controller_node.priority", int(priority))
+    return params

@@ -1,0 +1,216 @@
+"""Run the graph of a scenario to its end, one process per node, and return how it ended (no ROS import).
+
+Starts the simulator, controller and trajectory nodes (``python -m softarm_ros.nodes.<name> --ros-args
+--params-file ...``, the parameters from :func:`softarm_ros.graph.params.node_parameters`) and, with a recording,
+the recorder first; forwards every node's log lines prefixed with its name (``echo``); ends when the simulator
+reaches the duration (it exits 0 and its status file says ``finished``), or on Ctrl-C/SIGTERM, by stopping the
+nodes with SIGINT (the recorder last, so that the file is complete). A node that dies on its own stops the rest.
+The result is data: the exit kind, the reason, the nodes' final status files (``simulator.status_file``,
+``controller_node.status_file``) read into :attr:`GraphResult.statuses`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .params import RECORD_PRIORITY, node_parameters, with_loop_priority, write_params_file
+from .process import NodeProcess, child_env, node_command
+from .status import reached_end, read_statuses
+
+__all__ = ["GraphOptions", "GraphResult", "run_graph"]
+
+
+@dataclass(frozen=True)
+class GraphOptions:
+    """How to run the graph of a scenario (``softarm bringup``'s options; every field has bringup's default).
+
+    What runs: ``duration`` (sim s; None: the scenario's), ``mode`` (realtime, fast, lockstep), ``rate_factor``
+    (sim s per wall s in realtime mode), ``sets`` (KEY=VALUE overrides), ``gains`` (auto, paper, realtime).
+    Recording and scheduling: ``record`` (an MCAP file; None: no recorder), ``record_priority`` and
+    ``loop_priority`` (SCHED_FIFO where permitted, 0: normal scheduling; see bringup's ``--record-priority``).
+    Supervision: ``log_lines`` (lines shown of a node that died), ``echo`` (where the nodes' log lines go; None:
+    nowhere), ``env`` (the nodes' environment; None: this process's), ``extra_args`` (node -> more ``--ros-args``).
+    """
+
+    duration: float | None = None
+    mode: str = "realtime"
+    rate_factor: float = 1.0
+    sets: Sequence[str] = ()
+    gains: str = "auto"
+    record: str | Path | None = None
+    record_priority: int = RECORD_PRIORITY
+    loop_priority: int = 0
+    log_lines: int = 20
+    echo: Callable[[str], None] | None = print
+    env: Mapping[str, str] | None = None
+    extra_args: Mapping[str, Sequence[str]] | None = None
+
+
+@dataclass
+class GraphResult:
+    """How a bringup run ended."""
+
+    status: int  # 0 done, 1 a node died, 3 the simulator ended with a persistent error, 130 interrupted
+    reason: str
+    processes: dict[str, NodeProcess]
+    failed: str | None = None
+    wall_time: float = 0.0
+    statuses: dict[str, dict[str, Any]] = field(default_factory=dict)  # node -> its final status (JSON)
+    domain: int | None = None
+
+    def summary(self) -> list[str]:
+        """Return the summary lines of the nodes' final status: loop check, errors, inputs rejected, clamps."""
+        out = []
+        for name in ("simulator", "controller"):
+            st = self.statuses.get(name)
+            if not st:
+                continue
+            loop = st.get("loop", {})
+            problems = list(st.get("loop_problems", []))
+            if loop.get("periods"):
+                check = "WARN: " + "; ".join(problems) if problems else "ok"
+                out.append(f"{name}: loop check {check} ({loop.get('late_periods')} of {loop.get('periods')} "
+                           f"periods late or unanswered, {loop.get('delayed_periods', 0)} with any delay, delay mean "
+                           f"{float(loop.get('loop_delay_mean', 0)) * 1e3:.3g} ms, tolerated "
+                           f"{float(loop.get('loop_delay_tolerated', 0)) * 1e3:.3g} ms)")
+            if st.get("persistent_error"):
+                out.append(f"{name}: ERROR to the end: {st.get('message')}")
+            elif st.get("solver_gaps"):
+                out.append(f"{name}: WARN: recovered from {st['solver_gaps']} solver gaps "
+                           f"({float(st.get('solver_gap_time', 0)):.3g} s of sim time held)")
+            if st.get("rejected_inputs"):
+                bad = {k: v for k, v in st.get("rejected", {}).items() if v}
+                out.append(f"{name}: {st['rejected_inputs']} inputs rejected {bad}")
+            if st.get("clamped_setpoints"):
+                out.append(f"{name}: {st['clamped_setpoints']} set-points clamped to the workspace")
+            if st.get("estops"):
+                out.append(f"{name}: estop asserted {st['estops']} times")
+        return out
+
+    @property
+    def loop_ok(self) -> bool:
+        """Whether no node's loop check warned."""
+        return not any(st.get("loop_problems") for st in self.statuses.values())
+
+
+class _Stop(Exception):
+    pass
+
+
+def run_graph(scenario: str | Path, options: GraphOptions | None = None, **fields: Any) -> GraphResult:
+    """Run the graph of a scenario to its end; return how it ended (see the module docstring).
+
+    ``options`` (default :class:`GraphOptions`), any of its fields given as keywords on top
+    (``run_graph(path, mode="lockstep", echo=None)``). The nodes' final status files are read into ``statuses``; a
+    persistent simulator error makes the status 3.
+    """
+    if options is not None and not isinstance(options, GraphOptions):
+        raise TypeError(f"run_graph: options must be a GraphOptions, got {type(options).__name__}")
+    opts = dataclasses.replace(options or GraphOptions(), **fields)  # an unknown keyword: TypeError
+    env_ = child_env(opts.env)  # the domain is chosen once, here
+    with tempfile.TemporaryDirectory(prefix="softarm_status_") as tmp:
+        files = {"simulator": Path(tmp) / "simulator.json", "controller": Path(tmp) / "controller.json"}
+        result = _run_graph(scenario, opts, env_, files)
+        result.domain = int(env_["ROS_DOMAIN_ID"])
+        result.statuses.update(read_statuses(files))
+    sim = result.statuses.get("simulator", {})
+    if result.status == 0 and sim.get("persistent_error"):
+        result.status, result.failed = 3, "simulator"
+        result.reason = f"the simulator ended with a persistent error: {sim.get('message')}"
+    return result
+
+
+def _run_graph(scenario: str | Path, opts: GraphOptions, env: Mapping[str, str],
+               status_files: Mapping[str, Path]) -> GraphResult:
+    mode, record, echo, log_lines = opts.mode, opts.record, opts.echo, opts.log_lines
+    params = with_loop_priority(node_parameters(scenario, opts.duration, mode, opts.rate_factor, opts.sets,
+                                                opts.gains), mode, opts.loop_priority)
+    params["simulator"]["simulator.status_file"] = str(status_files["simulator"])
+    params["controller"]["controller_node.status_file"] = str(status_files["controller"])
+    if record is not None:
+        from ..nodes.recorder import NODE_NAME
+
+        params["simulator"]["simulator.wait_for_subscriber"] = NODE_NAME
+        # the controller's and the trajectory's first messages must not go out before the recorder takes them
+        params["controller"]["controller_node.wait_for_subscriber"] = NODE_NAME
+        params["trajectory"]["trajectory_node.wait_for_subscriber"] = NODE_NAME
+    env_ = child_env(env)
+    say = echo or (lambda _line: None)
+    procs: dict[str, NodeProcess] = {}
+    t0 = time.monotonic()
+    old_term = signal.getsignal(signal.SIGTERM)
+
+    def _on_term(signum: int, frame: Any) -> None:
+        raise _Stop()
+
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        signal.signal(signal.SIGTERM, _on_term)
+    with tempfile.TemporaryDirectory(prefix="softarm_bringup_") as tmp:
+        params_file = write_params_file(params, Path(tmp) / "params.yaml")
+        try:
+            if record is not None:
+                from ..nodes import recorder
+
+                record = Path(record).resolve()
+                record.parent.mkdir(parents=True, exist_ok=True)
+                # realtime: only below a loop at SCHED_FIFO; lockstep and fast do not wait on the wall clock
+                below_loop = mode != "realtime" or 0 < opts.record_priority < opts.loop_priority
+                rec = NodeProcess("recorder", recorder.command(record, scenario=Path(scenario).resolve(),
+                                                               priority=opts.record_priority if below_loop else 0),
+                                  env_, echo=echo).start()
+                procs["recorder"] = rec
+                if not rec.wait_for_line("recording", 30.0):
+                    return _fail(procs, "recorder", "the recorder did not start", log_lines, say, t0)
+            for name in [n for n in ("regulator_bridge", "trajectory", "controller", "simulator") if n in params]:
+                extra = list((opts.extra_args or {}).get(name, ()))
+                procs[name] = NodeProcess(name, node_command(name, params_file, extra), env_, echo=echo).start()
+            while True:
+                for name, p in procs.items():
+                    status = p.poll()
+                    if status is None:
+                        continue
+                    if name == "simulator" and status == 0 and reached_end(status_files["simulator"]):
+                        _stop_all(procs)
+                        return GraphResult(0, "the simulator reached the end of the run", procs,
+                                           wall_time=time.monotonic() - t0)
+                    return _fail(procs, name, f"node '{name}' exited with status {status}", log_lines, say, t0)
+                time.sleep(0.05)
+        except (KeyboardInterrupt, _Stop):
+            say("bringup: interrupted, stopping the nodes")
+            _stop_all(procs)
+            return GraphResult(130, "interrupted", procs, wall_time=time.monotonic() - t0)
+        finally:
+            _stop_all(procs)
+            if in_main:
+                signal.signal(signal.SIGTERM, old_term)
+
+
+def _stop_all(procs: Mapping[str, NodeProcess]) -> None:
+    """Stop the nodes (trajectory, controller, simulator), the recorder last."""
+    order = [n for n in ("trajectory", "controller", "simulator", "regulator_bridge") if n in procs]
+    threads = [threading.Thread(target=procs[n].stop) for n in order]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if "recorder" in procs and procs["recorder"].poll() is None:
+        time.sleep(0.3)  # let the last messages reach the file
+        procs["recorder"].stop(timeout=20.0)
+
+
+def _fail(procs: dict[str, NodeProcess], name: str, reason: str, log_lines: int, say: Callable[[str], None],
+          t0: float) -> GraphResult:
+    _stop_all(procs)
+    say(f"bringup: {reason}; stopped the other nodes. Last log lines of {name}:")
+    for line in procs[name].tail(log_lines):
+        say(f"  {name}| {line}")
+    return GraphResult(1, reason, procs, failed=name, wall_time=time.monotonic() - t0)
