@@ -1,4 +1,4 @@
-"""The ROS 2 graph of a scenario, without importing ROS: node parameters and process supervision.
+"""The ROS 2 graph of a scenario, without importing ROS at module level: node parameters and process supervision.
 
 Used by ``softarm bringup`` and ``softarm demo`` (the commands: arguments and printing), the launch file
 (``launch/softarm.launch.py``: the same parameters) and the graph benchmarks (``softarm_ros.nodes.bench``).
@@ -10,6 +10,9 @@ the recording's metadata (:func:`recording_summary`); nothing is read back from 
 - :mod:`.process`: a node as a supervised child process (:class:`NodeProcess`), its argv and environment;
 - :mod:`.supervisor`: :func:`run_graph` with :class:`GraphOptions`, returning a :class:`GraphResult`;
 - :mod:`.status`: the nodes' final status files and the recording's summary.
+
+The nodes run as child processes (``python -m softarm_ros.nodes.<name>``); only a recorded run imports a node
+module here, :mod:`softarm_ros.nodes.recorder`, for the recorder's command line and node name.
 """
 
 from __future__ import annotations
