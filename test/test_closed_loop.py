@@ -210,3 +210,13 @@ def test_bench_closed_loop_json_shape():
     bad = subprocess.run([softarm, "bench", "--case", "closed_loop", "--closed-loop-duration", "0"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--closed-loop-duration" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_step_metrics_of_a_step_the_run_never_reached_are_nan():
+    """A run shorter than its trajectory (``softarm demo --duration 2``): the unreached steps are measured as NaN,
+    not an error (np.max of an empty window raised ValueError)."""
+    t = np.arange(0.0, 1.0, 0.01)
+    z = np.full_like(t, 0.2)
+    first, second = step_metrics(t, z, [(0.0, 1.0), (1.0, 2.0)], 0.18, [0.2, 0.22])
+    assert first.end_error == 0.0 and math.isfinite(first.overshoot_percent)
+    assert all(math.isnan(v) for v in (second.overshoot_percent, second.end_error, second.settling_time))

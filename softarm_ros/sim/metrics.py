@@ -35,6 +35,11 @@ def step_metrics(t: np.ndarray, z: np.ndarray, steps: Sequence[tuple[float, floa
         mask = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
         tt, zz = t[mask], z[mask]
         delta = z_to - z_prev
+        if not len(zz):  # the run ended before this step: nothing measured (a run shorter than its trajectory)
+            nan = float("nan")
+            out.append(StepMetrics(t0, t1, z_prev, z_to, nan, nan, nan))
+            z_prev = z_to
+            continue
         sign = 1.0 if delta >= 0 else -1.0
         over = max(0.0, float(np.max(sign * (zz - z_to))))
         outside = np.nonzero(np.abs(zz - z_to) > band * abs(delta))[0]
