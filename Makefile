@@ -26,8 +26,11 @@ $(STAMP): $(BIN)/python $(SOURCES)
 
 install: $(STAMP)
 
+# ruff's settings: ruff.toml; mypy's: setup.cfg [mypy]
 lint: install
 	$(BIN)/ruff check softarm_ros test
+	$(BIN)/ruff format --check softarm_ros test
+	$(BIN)/mypy softarm_ros
 
 test: install lint
 	cd test && $(BIN)/python -m pytest -q -rs -p no:cacheprovider
@@ -43,4 +46,4 @@ demo: install
 	$(BIN)/softarm demo
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info .mypy_cache

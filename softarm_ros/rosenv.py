@@ -9,10 +9,12 @@ from __future__ import annotations
 import fcntl
 import os
 import random
+from collections.abc import MutableMapping
 from pathlib import Path
+from typing import TextIO, TypeVar, overload
 
 _LOCK_DIR = Path(os.environ.get("SOFTARM_LOCK_DIR", "/tmp/softarm_ros_domains"))
-_held: dict[int, object] = {}  # domain -> its open lock file, kept for the life of the process (or release_domain)
+_held: dict[int, TextIO] = {}  # domain -> its open lock file, kept for the life of the process (or release_domain)
 
 
 def allocate_domain_id(lo: int = 1, hi: int = 100) -> int:
@@ -32,7 +34,16 @@ def allocate_domain_id(lo: int = 1, hi: int = 100) -> int:
     raise RuntimeError(f"no free ROS domain id in [{lo}, {hi}]")
 
 
-def local_ros_env(env: dict[str, str] | None = None, new_domain: bool = False) -> dict[str, str]:
+_Env = TypeVar("_Env", bound=MutableMapping[str, str])
+
+
+@overload
+def local_ros_env(env: None = None, new_domain: bool = False) -> MutableMapping[str, str]: ...
+@overload
+def local_ros_env(env: _Env, new_domain: bool = False) -> _Env: ...
+
+
+def local_ros_env(env: MutableMapping[str, str] | None = None, new_domain: bool = False) -> MutableMapping[str, str]:
     """Set loopback-only discovery and a domain id in ``env`` (default ``os.environ``) and return it."""
     target = os.environ if env is None else env
     target["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -40,7 +51,7 @@ def local_ros_env(env: dict[str, str] | None = None, new_domain: bool = False) -
     if new_domain or "SOFTARM_DOMAIN_LOCKED" not in target:
         target["ROS_DOMAIN_ID"] = str(allocate_domain_id())
         target["SOFTARM_DOMAIN_LOCKED"] = "1"
-    return target  # type: ignore[return-value]
+    return target
 
 
 def lock_domain(domain: int, timeout: float | None = None) -> bool:
@@ -70,10 +81,10 @@ def release_domain(domain: int) -> None:
     """Give back a domain this process holds (a test's, once its processes are stopped); unknown ones are ignored."""
     fh = _held.pop(int(domain), None)
     if fh is not None:
-        fh.close()  # type: ignore[attr-defined]
+        fh.close()
 
 
-def user_ros_env(env: dict[str, str] | None = None) -> tuple[int, str]:
+def user_ros_env(env: MutableMapping[str, str] | None = None) -> tuple[int, str]:
     """Loopback DDS on the user's domain when ``ROS_DOMAIN_ID`` is set, else on a private one; return (domain, how).
 
     What ``softarm bringup`` and ``softarm demo`` use (docs/graph.md, "Domains"): a user who set ``ROS_DOMAIN_ID``

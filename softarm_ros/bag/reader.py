@@ -111,6 +111,7 @@ class BagReader:
         self._counts_from_statistics = False
         self.damaged_chunks: list[DamagedChunk] = []
         self._damaged_offsets: dict[int, DamagedChunk] = {}
+        self._reader: SeekingReader | None = None  # the indexed reader (None: a scanned file)
         try:
             self._open()
         except BagReadError:

@@ -134,8 +134,8 @@ def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression
         topics = reader.topics
         for t in topics.values():
             qos_text = None
-            for name, ch in reader._channels.items():  # the original offered_qos_profiles text, verbatim
-                if name in t.channel_ids:
+            for channel_id, ch in reader._channels.items():  # the original offered_qos_profiles text, verbatim
+                if channel_id in t.channel_ids:
                     qos_text = ch.metadata.get("offered_qos_profiles")
                     break
             writer.add_topic(t.name, t.type, offered_qos=qos_text if qos_text is not None else t.offered_qos,

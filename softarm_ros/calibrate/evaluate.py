@@ -71,7 +71,8 @@ def _static_positions(data: Any, params: dict[str, Any]) -> np.ndarray:
     arm = CosseratArm.from_config(params)
     out = np.empty((data.n_points, 3))
     for i in range(data.n_points):
-        wrench = Wrench(tuple(float(v) for v in data.force[i])) if np.any(data.force[i]) else None
+        f = data.force[i]
+        wrench = Wrench((float(f[0]), float(f[1]), float(f[2]))) if np.any(f) else None
         out[i] = arm.statics([float(v) for v in data.pressure[i]], wrench).state.tip_position
     return out
 

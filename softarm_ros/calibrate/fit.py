@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -72,7 +72,7 @@ class FitResult:
     """Everything ``softarm calibrate`` reports."""
 
     parameters: list[ParameterFit]
-    correlations: dict[str, dict[str, float]]
+    correlations: dict[str, dict[str, float | None]]  # None: with a parameter that is not identified
     warnings: list[str]
     n_points: int
     n_residuals: int
@@ -131,7 +131,8 @@ class FitResult:
             if isinstance(p.initial, list):
                 ci = "not identified" if p.ci95 is None else f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]"
                 lines.append(f"  {p.key.text + ' (factor)':<26}{1.0:14.6g}{p.x:14.6g}   {ci}")
-                lines.append(f"  {'':<26}{'':>14}  = [{', '.join(f'{v:.6g}' for v in p.value)}]")  # type: ignore
+                values = cast("list[float]", p.value)  # a whole vector's value is a list, as its initial one
+                lines.append(f"  {'':<26}{'':>14}  = [{', '.join(f'{v:.6g}' for v in values)}]")
             else:
                 ci = "not identified" if p.ci95 is None else f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]"
                 lines.append(f"  {p.key.text:<26}{p.initial:14.6g}{p.value:14.6g}   {ci}")
@@ -170,7 +171,7 @@ class _Model:
         self.cache: dict[tuple[float, ...], Any] = {}
         self.evaluations = 0
 
-    def params_at(self, x: Sequence[float]) -> dict[str, Any]:
+    def params_at(self, x: Iterable[float]) -> dict[str, Any]:
         return apply_values(self.params, self.keys, x)
 
     def evaluate(self, xs: Sequence[np.ndarray]) -> list[Any]:
@@ -254,9 +255,13 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
             raise CalibrationError(f"the model cannot be solved at the initial parameters: {ev0.error}")
         best = None
         tried: list[dict[str, Any]] = []
+
+        def jac(x: np.ndarray) -> np.ndarray:
+            return model.jacobian(x, lo, hi)
+
         for factor in START_FACTORS[:max(1, starts)]:
             xs = np.clip(x0 * factor if np.all(x0 != 0) else x0 + (factor - 1.0), lo, hi)
-            res = least_squares(model.residual, xs, jac=lambda x: model.jacobian(x, lo, hi), bounds=(lo, hi),
+            res = least_squares(model.residual, xs, jac=jac, bounds=(lo, hi),
                                 method="trf", xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=max_nfev)
             tried.append({"factor": factor, "cost": float(res.cost), "status": int(res.status),
                           "x": [float(v) for v in res.x]})

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from ..config import SPECS
 from ..errors import CalibrationError
@@ -34,23 +34,31 @@ class FitKey:
 
     def initial(self, params: Mapping[str, Any]) -> float | list[float]:
         """The key's value in ``params`` (a list for a whole vector)."""
-        value = params[self.name]
         if self.vector and self.index is None:
-            return [float(v) for v in value]
+            return self._initial_vector(params)
+        return self._initial_scalar(params)
+
+    def _initial_scalar(self, params: Mapping[str, Any]) -> float:
+        """The value of a scalar key or of one component."""
+        value = params[self.name]
         return float(value[self.index]) if self.index is not None else float(value)
+
+    def _initial_vector(self, params: Mapping[str, Any]) -> list[float]:
+        """The value of a whole vector."""
+        return [float(v) for v in params[self.name]]
 
     def scale(self, params: Mapping[str, Any]) -> float:
         """The unit of the fit variable: |initial| (for a whole vector: the variable is a factor, scale 1)."""
         if self.vector and self.index is None:
             return 1.0
-        v = abs(float(self.initial(params)))  # type: ignore[arg-type]
+        v = abs(float(self._initial_scalar(params)))
         return v if v > 0.0 else 1.0
 
     def x0(self, params: Mapping[str, Any]) -> float:
         """The starting fit variable."""
         if self.vector and self.index is None:
             return 1.0
-        return float(self.initial(params)) / self.scale(params)  # type: ignore[arg-type]
+        return float(self._initial_scalar(params)) / self.scale(params)
 
     def bounds(self, params: Mapping[str, Any]) -> tuple[float, float]:
         """Bounds of the fit variable from the key's spec (a whole vector: of its common factor)."""
@@ -58,8 +66,8 @@ class FitKey:
         lo = -math.inf if spec.lo is None else float(spec.lo)
         hi = math.inf if spec.hi is None else float(spec.hi)
         if self.vector and self.index is None:
-            values = self.initial(params)
-            pos = [abs(v) for v in values if v != 0.0]  # type: ignore[union-attr]
+            values = self._initial_vector(params)
+            pos = [abs(v) for v in values if v != 0.0]
             if lo >= 0.0:  # every element must stay in [lo, hi]: a factor in [lo/min, hi/max]
                 x_lo = (lo / min(pos)) if lo > 0.0 else 0.0
                 x_hi = (hi / max(pos)) if math.isfinite(hi) and pos else math.inf
@@ -71,13 +79,13 @@ class FitKey:
         scale = self.scale(params)
         x_lo, x_hi = lo / scale, hi / scale
         if spec.lo_open and spec.lo == 0.0:
-            x_lo = OPEN_BOUND_FRACTION * (abs(float(self.initial(params))) / scale or 1.0)  # type: ignore[arg-type]
+            x_lo = OPEN_BOUND_FRACTION * (abs(float(self._initial_scalar(params))) / scale or 1.0)
         return x_lo, x_hi
 
     def value(self, x: float, params: Mapping[str, Any]) -> float | list[float]:
         """The parameter value for fit variable x (a list for a whole vector)."""
         if self.vector and self.index is None:
-            return [x * v for v in self.initial(params)]  # type: ignore[union-attr]
+            return [x * v for v in self._initial_vector(params)]
         return x * self.scale(params)
 
 
@@ -116,7 +124,7 @@ def parse_keys(texts: Sequence[str], params: Mapping[str, Any]) -> list[FitKey]:
     return keys
 
 
-def apply_values(params: Mapping[str, Any], keys: Sequence[FitKey], x: Sequence[float],
+def apply_values(params: Mapping[str, Any], keys: Sequence[FitKey], x: Iterable[float],
                  base: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Return a plain copy of ``params`` with the fit variables ``x`` set (values relative to ``base``)."""
     base = params if base is None else base
@@ -124,7 +132,7 @@ def apply_values(params: Mapping[str, Any], keys: Sequence[FitKey], x: Sequence[
     for key, xi in zip(keys, x):
         if key.index is not None:
             vec = list(out[key.name])
-            vec[key.index] = float(key.value(float(xi), base))
+            vec[key.index] = float(cast(float, key.value(float(xi), base)))  # one component: a scalar
             out[key.name] = vec
         else:
             out[key.name] = key.value(float(xi), base)

@@ -71,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     if args.modbus_rtu and (args.modbus_port is not None or not args.link):
         raise ConfigError("--modbus-rtu needs --link PATH (the port a client opens) and no --modbus-port")
+    emu: ModbusEmulator | SerialEmulator
     if args.modbus_port is not None or args.modbus_rtu:
         registers = RegisterMap(args.setpoint_register, args.measured_register, args.vent_register, args.scale)
         emu = ModbusEmulator(bank, log, registers, port=args.modbus_port or 0, unit=args.unit,

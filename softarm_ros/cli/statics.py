@@ -5,10 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import TYPE_CHECKING
 
 from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
 from .common import add_config_arguments, allow_negative_numbers, check_pressures, parameters_from
+
+if TYPE_CHECKING:
+    from ..model.cc import ConstantCurvatureArm
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{name} {values}: every value must be finite")
     params = parameters_from(args)
     check_pressures("--pressure", args.pressure, params)
+    arm: ConstantCurvatureArm | CosseratArm
     if getattr(args, "model", "cosserat") == "cc":
         from ..model.cc import ConstantCurvatureArm
 

@@ -25,7 +25,7 @@ import tty
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from ..errors import HilError, ProtocolError
 from . import protocol
 from .protocol import DEFAULT_LINK_TIMEOUT, DeviceInfo
 from .transport import RegisterMap
+
+if TYPE_CHECKING:  # imported where used: only the Modbus emulator needs pymodbus
+    from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 
 __all__ = [
     "DEFAULT_LINK_TIMEOUT",
@@ -443,7 +446,7 @@ class ModbusEmulator:
         self._last_valid = time.monotonic()
         self._watchdog_task: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._server = None
+        self._server: ModbusSerialServer | ModbusTcpServer | None = None
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
@@ -517,12 +520,15 @@ class ModbusEmulator:
         if self._modem is not None:
             from pymodbus.server import ModbusSerialServer
 
-            self._server = ModbusSerialServer(device, port=self._modem.server_port, baudrate=self.baudrate)
-            await self._server.serve_forever(background=True)
+            rtu = ModbusSerialServer(device, port=self._modem.server_port, baudrate=self.baudrate)
+            self._server = rtu
+            await rtu.serve_forever(background=True)
         else:
-            self._server = ModbusTcpServer(device, address=("127.0.0.1", self.port))
-            await self._server.serve_forever(background=True)
-            self.port = self._server.transport.sockets[0].getsockname()[1]
+            tcp = ModbusTcpServer(device, address=("127.0.0.1", self.port))
+            self._server = tcp
+            await tcp.serve_forever(background=True)
+            # a listener's transport is the asyncio.Server (pymodbus annotates it as BaseTransport)
+            self.port = tcp.transport.sockets[0].getsockname()[1]  # type: ignore[attr-defined]
         if self._watchdog_task is None:
             self._watchdog_task = asyncio.get_running_loop().create_task(self._watchdog())
 

@@ -14,6 +14,7 @@ for anything else malformed.
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..errors import ChecksumError, ProtocolError
@@ -208,7 +209,7 @@ def decode_request(line: bytes) -> Request:
     return Request(seq, verb, values)
 
 
-def encode_pressure_reply(seq: int, pressures: tuple[int, ...] | list[int], status: int = 0) -> bytes:
+def encode_pressure_reply(seq: int, pressures: Sequence[float], status: int = 0) -> bytes:
     """Return ``OK P m1 m2 m3 status`` (the reply to SET, GET, VENT and LINK)."""
     if len(pressures) != CHANNELS:
         raise ProtocolError(f"a pressure reply has {CHANNELS} values, got {len(pressures)}")

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ChecksumError, DeviceError, HilError, LinkError, LinkTimeout, ProtocolError
+from .protocol import DeviceInfo
 from .transport import Measurement, RegulatorLink
 
 __all__ = [
@@ -143,7 +144,7 @@ class BridgeCore:
         self.limits = limits
         self.clock = clock
         self.counters = _Counters()
-        self.device_info = None
+        self.device_info: DeviceInfo | None = None
         self.last_error = ""
         self._lock = threading.Lock()
         self._state = LinkState.DISCONNECTED
@@ -269,6 +270,7 @@ class BridgeCore:
                 self.counters.watchdog_vents += 1
             sent = None
             if state is LinkState.ACTIVE:
+                assert self._target is not None  # submit() sets it with ACTIVE; whatever clears it leaves ACTIVE
                 step = self.limits.slew * min(dt, self.limits.max_interval)
                 self._output += np.clip(self._target - self._output, -step, step)
                 np.clip(self._output, 0.0, self._p_limit, out=self._output)

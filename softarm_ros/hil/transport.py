@@ -14,11 +14,15 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from ..errors import ChecksumError, DeviceError, LinkError, LinkTimeout, ProtocolError
 from . import protocol
 from .protocol import DeviceInfo
+
+if TYPE_CHECKING:  # imported where used: pyserial and pymodbus are needed only by a link of their kind
+    import serial
+    from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 
 __all__ = [
     "LinkCounters",
@@ -88,7 +92,7 @@ class SerialLink:
         self.timeout = float(timeout)
         self.name = f"serial:{port}@{self.baudrate}"
         self.counters = LinkCounters()
-        self._ser = None
+        self._ser: serial.Serial | None = None
         self._seq = 0
         self._buf = b""
 
@@ -206,8 +210,11 @@ class SerialLink:
             if remaining <= 0:
                 self.counters.timeouts += 1
                 raise LinkTimeout(f"{self.port}: no reply within {self.timeout * 1e3:.0f} ms")
-            self._ser.timeout = remaining
-            chunk = self._ser.read(max(1, self._ser.in_waiting))
+            ser = self._ser
+            if ser is None:  # closed meanwhile (_exchange checked it was open)
+                raise LinkError(f"{self.port} is not open")
+            ser.timeout = remaining
+            chunk = ser.read(max(1, ser.in_waiting))
             self._buf += chunk
 
 
@@ -258,7 +265,7 @@ class ModbusLink:
         where = f"rtu:{serial_port}@{self.baudrate}" if serial_port else f"tcp:{host}:{self.tcp_port}"
         self.name = f"modbus-{where}/unit {self.unit}"
         self.counters = LinkCounters()
-        self._client = None
+        self._client: ModbusSerialClient | ModbusTcpClient | None = None
 
     @property
     def is_open(self) -> bool:
@@ -270,6 +277,7 @@ class ModbusLink:
         from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 
         self.close()
+        client: ModbusSerialClient | ModbusTcpClient
         if self.serial_port:
             client = ModbusSerialClient(self.serial_port, baudrate=self.baudrate, timeout=self.timeout, retries=0)
         else:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .params import RodParameters, SolverSettings
 from .rotations import quaternion_xyzw
@@ -44,7 +45,7 @@ class ArcParameters:
     phi: float
 
 
-def chamber_lengths(params: RodParameters, pressure: Sequence[float]) -> np.ndarray:
+def chamber_lengths(params: RodParameters, pressure: npt.ArrayLike) -> np.ndarray:
     """Chamber lengths l_i (m) from the pressures by the Cosserat model's linear law (module docstring)."""
     P = np.asarray(pressure, dtype=float)
     F = P * params.chamber_area  # F_i = P_i A_i (eq. 5)
@@ -56,7 +57,7 @@ def chamber_lengths(params: RodParameters, pressure: Sequence[float]) -> np.ndar
     return np.array([params.length * (lam + np.cross(u, p)[2]) for p in params.chamber_positions])
 
 
-def arc_from_lengths(lengths: Sequence[float], positions: np.ndarray) -> ArcParameters:
+def arc_from_lengths(lengths: npt.ArrayLike, positions: np.ndarray) -> ArcParameters:
     """Arc parameters from the chamber lengths (Webster & Jones, three actuators at radius d, 120 deg apart).
 
     With chamber i at body offset d (cos t_i, sin t_i), a circular arc of length s, curvature kappa

@@ -106,6 +106,7 @@ class RegulatorBridgeNode(LifecycleNode):
         ret = self._transition("configure", "configured (inactive): link open, vented, commands counted, not applied")
         if ret == TransitionCallbackReturn.SUCCESS:
             core = self.bridge.core
+            assert core is not None  # configured: the link's runner exists
             dlt = core.device_link_timeout_set
             self.get_logger().info(
                 f"regulators on {core.link.name}: p_max {v['bridge.p_max']:g} Pa (device "

@@ -28,6 +28,7 @@ from typing import Any
 
 import rclpy
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 
 from .. import contract
 from ..bag import encode
@@ -81,7 +82,7 @@ class ReplayNode(Node):
                 continue
             qos = _to_rclpy(adapt_offers(info.offered_qos))
             self._pubs[name] = self.create_publisher(cls, remaps.get(name, name), qos)
-        self._clock_pub = None
+        self._clock_pub: Publisher[Any] | None = None
         if options.clock_hz > 0:
             t = contract.topic("clock")
             self._clock_pub = self.create_publisher(message_class(t.type), t.name, qos_profile(t.qos))
@@ -136,8 +137,11 @@ def main(argv: list[str] | None = None) -> int:
                     log.warning(f"not every topic has {args.wait_subscribers} subscriber(s); starting anyway")
                 time.sleep(max(0.0, args.delay))
                 log.info(f"replaying {len(node._pubs)} topics of {args.file} at rate {args.rate}")
-                stats = replay(reader, node.publish, options, node.publish_clock, stop,
-                               on_loop=lambda n: log.info(f"loop {n} done"))
+
+                def loop_done(n: int) -> None:
+                    log.info(f"loop {n} done")
+
+                stats = replay(reader, node.publish, options, node.publish_clock, stop, on_loop=loop_done)
                 log.info(f"published {stats.published} messages; lateness p99 {stats.lateness_p99_ms():.3f} ms; "
                          f"{stats.descheduled()} waited > 1 ms for a CPU")
                 if args.stats:

@@ -295,9 +295,9 @@ def load_inputs(path: str | Path, input_topic: str = "auto", sets: Sequence[str]
 
 
 # ------------------------------------------------------------------ the re-simulation
-def _latest(times: np.ndarray, t: int) -> int:
+def _latest(times: Sequence[int], t: int) -> int:
     """Index of the last time <= t (within the tolerance), -1 if none."""
-    return bisect.bisect_right(times, t + _TOL_NS) - 1  # type: ignore[arg-type]
+    return bisect.bisect_right(times, t + _TOL_NS) - 1
 
 
 def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
@@ -318,9 +318,12 @@ def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
 
     def wrench(t: int) -> Any:
         i = _latest(d_t, t)
-        if i < 0 or inputs.dist[i] is None:
+        if i < 0:
             return None
-        f, m, frame = inputs.dist[i]  # type: ignore[misc]
+        dist = inputs.dist[i]
+        if dist is None:
+            return None
+        f, m, frame = dist
         return Wrench(f, m, frame)
 
     def pressure(t: int) -> list[float]:

@@ -50,10 +50,12 @@ def run_delayed(scenario: Scenario, delay: float, drop: float, seed: int = 0,
     rng = np.random.default_rng(seed)
     monitor = LoopMonitor(tolerated_delay(params, dt=dt), window=10**9)
     sample = loop.start()
+    traj = loop.trajectory
+    # a closed-loop scenario: the loop has its trajectory from start() on, and every sample its set-point
+    assert traj is not None and sample.setpoint is not None, "run_delayed needs a closed-loop scenario"
     pending: deque[tuple[int, int, np.ndarray]] = deque()  # (step first applied, state index, command)
     applied_k, applied_u = 0, np.array(sample.command, dtype=float)  # S_0's answer, as in lockstep
     t, z, z_des = [sample.t], [sample.state.tip_position[2]], [sample.setpoint.position[2]]
-    traj = loop.trajectory
     for k in range(scenario.n_steps):
         while pending and pending[0][0] <= k:
             _, applied_k, applied_u = pending.popleft()

@@ -96,8 +96,8 @@ class McapSink:
         self._put("tip_wrench", msgs.wrench_stamped(ns, base, st.tip_force, st.tip_moment), ns)
         if sample.k % self.backbone_every == 0:
             self._put("backbone", msgs.pose_array(ns, base, st.r, quaternions_xyzw(st.R)), ns)
-            sp = sample.setpoint.position if sample.setpoint is not None else None
-            markers = arm_markers(st.r, st.R, sample.pressure, self._geometry, sp, start=sample.k == 0)
+            sp_position = sample.setpoint.position if sample.setpoint is not None else None
+            markers = arm_markers(st.r, st.R, sample.pressure, self._geometry, sp_position, start=sample.k == 0)
             self.writer.write(self._topics["markers"].name, pack_marker_array(ns, base, markers), log_time=ns,
                               publish_time=ns)
         self._put("pressure_cmd", msgs.pressure_array(sample.command), ns)

@@ -26,9 +26,10 @@ def _trajectory(scenario: Scenario, z0: float) -> Any:
 
 
 def _n_steps(scenario: Scenario) -> int:
-    if not scenario.closed_loop or scenario.trajectory_section.get("type") != "setpoints":  # type: ignore[union-attr]
+    section = scenario.trajectory_section  # None: an open-loop scenario (Scenario.closed_loop)
+    if section is None or section.get("type") != "setpoints":
         return 0
-    return len(scenario.trajectory_section.get("points") or [])  # type: ignore[union-attr]
+    return len(section.get("points") or [])
 
 
 def metric_names(scenario: Scenario) -> list[str]:
@@ -65,10 +66,10 @@ def run_metrics(scenario: Scenario, result: RunResult, retries: int) -> dict[str
             inside = [(t0, min(t1, t[-1] + 1e-9)) for t0, t1 in events if t0 < t[-1]]
             steps = step_metrics(t, tip[:, 2], inside, traj.start[2], [q[2] for q in traj.points][:len(inside)])
             for i in range(1, len(events) + 1):
-                m = steps[i - 1] if i <= len(steps) else None
-                out[f"step{i}_overshoot_pct"] = m.overshoot_percent if m else float("nan")
-                out[f"step{i}_settling_s"] = m.settling_time if m else float("nan")
-                out[f"step{i}_end_error_m"] = m.end_error if m else float("nan")
+                sm = steps[i - 1] if i <= len(steps) else None
+                out[f"step{i}_overshoot_pct"] = sm.overshoot_percent if sm else float("nan")
+                out[f"step{i}_settling_s"] = sm.settling_time if sm else float("nan")
+                out[f"step{i}_end_error_m"] = sm.end_error if sm else float("nan")
         z_des = des[:, 2]
     else:
         z_des = np.full_like(t, tip[0, 2])
@@ -78,9 +79,9 @@ def run_metrics(scenario: Scenario, result: RunResult, retries: int) -> dict[str
             out[f"pulse{i}_deviation_m"] = float("nan")  # the run ends before the pulse is over
             out[f"pulse{i}_recovery_m"] = float("nan")
             continue
-        m = disturbance_metrics(t, tip[:, 2], z_des, result.column("tilt_deg"), p, pulse.t, t_off, RECOVERY)
-        out[f"pulse{i}_deviation_m"] = m.deviation
-        out[f"pulse{i}_recovery_m"] = m.after
+        dm = disturbance_metrics(t, tip[:, 2], z_des, result.column("tilt_deg"), p, pulse.t, t_off, RECOVERY)
+        out[f"pulse{i}_deviation_m"] = dm.deviation
+        out[f"pulse{i}_recovery_m"] = dm.after
     out["p_peak_pa"] = float(p.max())
     out["p_min_pa"] = float(p.min())
     if scenario.closed_loop:

@@ -22,8 +22,13 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from ..model.params import RodParameters
 
 __all__ = ["ARROW", "DEFAULT_PRESSURE_SCALE", "DELETEALL", "LINE_STRIP", "SPHERE", "TRIANGLE_LIST", "ArmGeometry",
            "Marker", "arm_markers", "pressure_color"]
@@ -58,39 +63,39 @@ class ArmGeometry:
     """What the markers need of the arm: its radius, the chambers' directions, the colour scale."""
 
     radius: float  # m, of the cross-section discs
-    chamber_angles: tuple[float, float, float]  # rad, direction of p_i in the (d1, d2) plane
+    chamber_angles: tuple[float, ...]  # rad, direction of p_i in the (d1, d2) plane (one per chamber)
     pressure_scale: float  # Pa drawn fully red
     line_width: float = 0.002  # m, backbone line and arrow shafts
     setpoint_diameter: float = 0.012  # m
 
     @classmethod
-    def from_params(cls, params: object, pressure_scale: float) -> ArmGeometry:
+    def from_params(cls, params: RodParameters, pressure_scale: float) -> ArmGeometry:
         """Build from ``RodParameters`` (disc radius sqrt(A / pi); chamber directions of eq. 10)."""
-        p = np.asarray(params.chamber_positions)  # type: ignore[attr-defined]
+        p = np.asarray(params.chamber_positions)
         angles = tuple(float(math.atan2(y, x)) for x, y in p[:, :2])
         if not any(np.hypot(p[:, 0], p[:, 1])):  # no chambers (offset 0): the usual layout
             angles = (math.pi, math.pi / 3, -math.pi / 3)
-        return cls(radius=math.sqrt(float(params.area) / math.pi),  # type: ignore[attr-defined]
+        return cls(radius=math.sqrt(float(params.area) / math.pi),
                    chamber_angles=angles, pressure_scale=float(pressure_scale))
 
 
-def pressure_color(p: Sequence[float], scale: float, alpha: float = 1.0) -> np.ndarray:
+def pressure_color(p: npt.ArrayLike, scale: float, alpha: float = 1.0) -> np.ndarray:
     """Return the RGBA colours (n, 4) of chamber pressures: blue at 0 Pa to red at ``scale`` (clipped)."""
-    p = np.asarray(p, dtype=float).reshape(-1)
+    pa = np.asarray(p, dtype=float).reshape(-1)
     if scale > 0:
-        f = p / scale
+        f = pa / scale
         f[~(f > 0.0)] = 0.0  # (NaN and negative: blue)
         f[f > 1.0] = 1.0
     else:
-        f = np.zeros_like(p)
-    out = np.empty((p.size, 4))
+        f = np.zeros_like(pa)
+    out = np.empty((pa.size, 4))
     out[:, :3] = LOW + f[:, None] * (HIGH - LOW)
     out[:, 3] = alpha
     return out
 
 
 @lru_cache(maxsize=8)
-def _disc_unit_fans(angles: tuple[float, float, float]) -> np.ndarray:
+def _disc_unit_fans(angles: tuple[float, ...]) -> np.ndarray:
     """Vertices (3 chambers, SECTOR_TRIANGLES, 3 vertices, 2) of the unit-disc fans in the (d1, d2) plane."""
     out = np.zeros((3, SECTOR_TRIANGLES, 3, 2))
     for j, centre in enumerate(angles):
@@ -102,8 +107,8 @@ def _disc_unit_fans(angles: tuple[float, float, float]) -> np.ndarray:
     return out
 
 
-def arm_markers(r: np.ndarray, R: np.ndarray, pressure: Sequence[float], geometry: ArmGeometry,
-                setpoint: Sequence[float] | None = None, start: bool = False) -> list[Marker]:
+def arm_markers(r: np.ndarray, R: np.ndarray, pressure: npt.ArrayLike, geometry: ArmGeometry,
+                setpoint: Sequence[float] | np.ndarray | None = None, start: bool = False) -> list[Marker]:
     """Return the markers of one state: section positions ``r`` (N+1, 3), rotations ``R`` (N+1, 3, 3)."""
     r = np.asarray(r, dtype=float)
     R = np.asarray(R, dtype=float)
@@ -122,7 +127,8 @@ def arm_markers(r: np.ndarray, R: np.ndarray, pressure: Sequence[float], geometr
     out.append(Marker("sections", 0, TRIANGLE_LIST, points=verts.reshape(-1, 3), colors=colors))
     if setpoint is not None:
         d = geometry.setpoint_diameter
-        out.append(Marker("setpoint", 0, SPHERE, position=tuple(float(v) for v in setpoint), scale=(d, d, d),
+        out.append(Marker("setpoint", 0, SPHERE, position=(float(setpoint[0]), float(setpoint[1]), float(setpoint[2])),
+                          scale=(d, d, d),
                           color=(0.1, 0.85, 0.2, 0.8)))
     tip, Rt = r[-1], R[-1]
     length = 4.0 * geometry.radius
