@@ -56,6 +56,8 @@ def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> P
             ax.set_ylabel("error (mm)")
         elif panel == "p":
             for i, p in enumerate(pressures):
+                if p is None:
+                    continue
                 ax.plot(t, 1e-3 * p, lw=1.2, ls=("-", "--", ":")[i], label=f"P{i + 1}")
             ax.set_ylabel("pressure (kPa)")
         else:

@@ -49,7 +49,7 @@ class IO(ctypes.Structure):
 
 def _field_slices() -> dict[str, slice]:
     out = {}
-    for name, ctype in IO._fields_:
+    for name, ctype, *_ in IO._fields_:
         start = getattr(IO, name).offset // 8
         out[name] = slice(start, start + ctypes.sizeof(ctype) // 8)
     return out
@@ -61,7 +61,7 @@ IO_FIELD = _field_slices()
 
 def io_buffer(io: IO) -> np.ndarray:
     """The IO structure as a float64 array sharing its memory."""
-    return np.frombuffer(io, dtype=np.float64)
+    return np.frombuffer(memoryview(io).cast("B"), dtype=np.float64)
 
 
 def _load() -> ctypes.CDLL:

@@ -93,8 +93,8 @@ def node_parameters(scenario_path: str | Path, duration: float | None = None, mo
     plant = {k: v for k, v in sc.plant_params.items() if k.startswith(("arm.", "solver."))}
     nominal = {k: v for k, v in sc.params.items() if k.startswith(("arm.", "controller.", "workspace."))}
     if gains == "realtime" or (gains == "auto" and mode == "realtime"):
-        own = _own_gains(path, sets)
-        nominal.update({k: v for k, v in realtime_gains().items() if k not in own})
+        given = _own_gains(path, sets)
+        nominal.update({k: v for k, v in realtime_gains().items() if k not in given})
     tolerated = tolerated_delay(nominal, dt=float(sc.plant_params["solver.dt"]))
     # The one-process runner starts from the controller's reset command, clip(0, p_min, p_max) per chamber.
     p0 = min(max(0.0, float(sc.params["controller.p_min"])), float(sc.params["controller.p_max"]))

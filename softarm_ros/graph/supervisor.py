@@ -170,7 +170,8 @@ def _run_graph(scenario: str | Path, opts: GraphOptions, env: Mapping[str, str],
                 procs["recorder"] = rec
                 if not rec.wait_for_line("recording", 30.0):
                     return _fail(procs, "recorder", "the recorder did not start", log_lines, say, t0)
-            for name in [n for n in ("regulator_bridge", "trajectory", "controller", "simulator") if n in params]:
+            order: list[str] = ["regulator_bridge", "trajectory", "controller", "simulator"]
+            for name in [n for n in order if n in params]:
                 extra = list((opts.extra_args or {}).get(name, ()))
                 procs[name] = NodeProcess(name, node_command(name, params_file, extra), env_, echo=echo).start()
             while True:

@@ -30,6 +30,7 @@ STAGE_DTYPE = np.dtype([("v", "f8", 3), ("u", "f8", 3), ("q", "f8", 3), ("w", "f
 def _columns(dtype: np.dtype) -> dict[str, slice]:
     """The columns of each field of a row dtype in the plain (rows, doubles) arrays the kernel fills."""
     out = {}
+    assert dtype.names is not None and dtype.fields is not None  # a structured dtype
     for name in dtype.names:
         sub, offset = dtype.fields[name][:2]
         out[name] = slice(offset // 8, offset // 8 + sub.itemsize // 8)
@@ -122,6 +123,7 @@ def _expected_layout() -> dict[str, int]:
             out[f"{cname}.{name}"] = getattr(struct, name).offset
     for cname, dtype in (("node_t", NODE_DTYPE), ("stage_t", STAGE_DTYPE)):
         out[cname] = dtype.itemsize
+        assert dtype.names is not None and dtype.fields is not None
         for name in dtype.names:
             out[f"{cname}.{name}"] = dtype.fields[name][1]
     return out
@@ -132,7 +134,7 @@ def check_layout(lib: ctypes.CDLL) -> None:
     names = (ctypes.c_char_p * 256)()
     values = (ctypes.c_long * 256)()
     n = lib.sa_layout(names, values, 256)
-    kernel = {names[i].decode(): int(values[i]) for i in range(min(n, 256))}
+    kernel = {(names[i] or b"").decode(): int(values[i]) for i in range(min(n, 256))}
     expected = _expected_layout()
     wrong = [f"{k}: C {kernel.get(k)}, Python {expected.get(k)}" for k in sorted(set(kernel) | set(expected))
              if kernel.get(k) != expected.get(k)]
@@ -177,7 +179,7 @@ _LIB = _load()
 _STEP = importlib.import_module("softarm_ros.model._kernel").step
 
 
-def _ptr(a: np.ndarray | None) -> ctypes._Pointer | None:  # type: ignore[name-defined]
+def _ptr(a: np.ndarray | None) -> ctypes._Pointer | None:
     return None if a is None else a.ctypes.data_as(_DP)
 
 
@@ -231,7 +233,7 @@ class Solver:
     share one Jacobian.
     """
 
-    def __init__(self, J: np.ndarray | None = None, jac_ok: ctypes._Pointer | None = None) -> None:  # type: ignore[name-defined]
+    def __init__(self, J: np.ndarray | None = None, jac_ok: ctypes._Pointer | None = None) -> None:
         self.J = np.zeros((6, 6)) if J is None else J
         self._jac_ok = ctypes.pointer(ctypes.c_int(0)) if jac_ok is None else jac_ok
         self.info = SolveInfo()

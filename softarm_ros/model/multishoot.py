@@ -61,8 +61,9 @@ class MultipleShooting:
         M = len(b) - 1
         if M not in self._work:
             n = 6 + 18 * (M - 1)
-            arrays = [np.ascontiguousarray(b, dtype=np.int32), np.zeros((M, NY)), np.zeros((M, NY)), np.zeros(n),
-                      np.zeros((n, n)), np.zeros(n * n + 3 * n + 2 * M * NY)]
+            arrays: list[np.ndarray] = [np.ascontiguousarray(b, dtype=np.int32), np.zeros((M, NY)),
+                                        np.zeros((M, NY)), np.zeros(n), np.zeros((n, n)),
+                                        np.zeros(n * n + 3 * n + 2 * M * NY)]
             struct = MultiStruct()
             struct.M, struct.n = M, n
             struct.b = arrays[0].ctypes.data_as(ctypes.POINTER(ctypes.c_int))

@@ -176,6 +176,8 @@ class CosseratArm:
         A = scale * self._A_i
         F = rod.F
         F[0], F[1], F[2] = p0 * A, p1 * A, p2 * A
+        Fd: tuple[float, ...]
+        Md: tuple[float, ...]
         if wrench is None:
             Fd = Md = (0.0, 0.0, 0.0)
             rod.dis_body = 0
@@ -250,7 +252,7 @@ class CosseratArm:
                 if status != 0:
                     ok = False
                     break
-            if ok:
+            if ok and g is not None:  # g: set by the first increment
                 diag = Diagnostics(converged=True, iterations=out.iterations, residual=out.residual,
                                    wall_time=time.perf_counter() - t0, lambda_L=0.0, evaluations=out.evaluations,
                                    jacobians=out.jacobians,
@@ -596,12 +598,11 @@ class CosseratArm:
             for method in methods(lamL):
                 if method == Method.SINGLE:  # a fresh Jacobian per sub-step: fast transients defeat Broyden updates
                     status, Y, Z, hist, g_new = self._attempt(coef, y1, y2, yd1, g.copy(), maxit, True)
-                    solver = self._newton
+                    info = self._newton.info
                 else:
                     status, Y, Z, hist, g_new = self._attempt_multiple(
                         coef, g.copy(), segments_for(lamL, N1 - 1), maxit, (y1, y2, yd1), guess)
-                    solver = self._multi
-                info = solver.info
+                    info = self._multi.info
                 iterations += info.iterations
                 evaluations += info.evaluations
                 jacobians += info.jacobians
@@ -648,6 +649,7 @@ class CosseratArm:
         hist = self._history(coef, y1, y2, yd1)
         self._rod.c0 = coef.c0
         if guess is None:
+            assert self.state is not None  # reset() set it
             guess = self.state.Y
         Y = np.empty((N + 1, NY))
         Z = np.empty((2 * N + 1, NS))

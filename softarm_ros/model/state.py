@@ -22,7 +22,7 @@ class Wrench:
 
     force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    frame: Frame = Frame.BASE  # or BODY ("base" / "body" are taken)
+    frame: Frame | str = Frame.BASE  # or BODY; "base" / "body" are taken and turned into Frame
 
     def __post_init__(self) -> None:
         try:

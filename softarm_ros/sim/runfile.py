@@ -94,11 +94,11 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
     pose = np.asarray(series["tip_pose"])
     out = {"t": pose[:, 0], "tip_x": pose[:, 1], "tip_y": pose[:, 2], "tip_z": pose[:, 3],
            "tilt_deg": _tilt_deg(pose[:, 4], pose[:, 5])}
-    t = out["t"]
+    t_pose = out["t"]
 
     def on_pose_times(rows: list[list[float]], col: int) -> np.ndarray:
         arr = np.asarray(rows)
-        return np.interp(t, arr[:, 0], arr[:, col])  # recordings may stamp topics at other instants
+        return np.interp(t_pose, arr[:, 0], arr[:, col])  # recordings may stamp topics at other instants
 
     if series["setpoint"]:
         out["z_des"] = on_pose_times(series["setpoint"], 3)

@@ -346,7 +346,7 @@ def load_scenario(path: str | Path, sets: Sequence[str] = ()) -> Scenario:
     try:
         doc = load_yaml(text)
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML ({_one_line(exc)})") from None
+        raise ScenarioError(f"{path}: not valid YAML ({_one_line(str(exc))})") from None
     except RecursionError:
         raise ScenarioError(f"{path}: not valid YAML (nested too deeply)") from None
     if doc is None:

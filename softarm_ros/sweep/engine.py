@@ -240,6 +240,7 @@ def run_tasks(tasks: Sequence[RunTask], header: list[str], out: Path, *, workers
         else:
             from dask.distributed import as_completed
 
+            assert client is not None  # not serial: _client() gave one
             stamp = f"{os.getpid()}-{time.time_ns()}"
             by_key = {}
             for task in todo:

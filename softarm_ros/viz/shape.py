@@ -74,9 +74,9 @@ def load_shapes(path: str | Path) -> Shapes:
     path = Path(path)
     series = load_run(path)  # checks the file and its kind; one-line errors
     if path.suffix.lower() == ".csv":
-        sp = np.column_stack([series[k] for k in ("x_des", "y_des", "z_des")]) if "x_des" in series else None
+        des = np.column_stack([series[k] for k in ("x_des", "y_des", "z_des")]) if "x_des" in series else None
         return Shapes(path, np.zeros(0), np.zeros((0, 0, 3)), series,
-                      series["t"] if sp is not None else np.zeros(0), sp if sp is not None else np.zeros((0, 3)))
+                      series["t"] if des is not None else np.zeros(0), des if des is not None else np.zeros((0, 3)))
     from .. import contract
     from ..bag import BagReader
     from ..bag import messages as msgs
@@ -260,7 +260,8 @@ def animate(shapes: Shapes, out: str | Path, fps: float = 20.0, speed: float = 1
         for c in cursors:
             c.set_xdata([t, t])
 
-    writer = animation.PillowWriter(fps=fps) if kind == ".gif" else animation.FFMpegWriter(fps=fps)
+    rate = max(1, round(fps))  # the writers take whole frames per second (the frame times use fps as given)
+    writer = animation.PillowWriter(fps=rate) if kind == ".gif" else animation.FFMpegWriter(fps=rate)
     try:
         with writer.saving(fig, str(out), dpi=80):
             for k in range(len(times)):
