@@ -13,7 +13,7 @@ import importlib.util
 
 import numpy as np
 
-__all__ = ["IO", "IO_FIELD", "LIB", "Params", "io_buffer", "ptr", "vec"]
+__all__ = ["IO", "IO_FIELD", "LIB", "UPDATE", "Params", "io_buffer", "ptr", "vec"]
 
 _D = ctypes.c_double
 _D3 = _D * 3
@@ -94,6 +94,8 @@ def _load() -> ctypes.CDLL:
 
 
 LIB = _load()
+# The per-period update through the extension module's METH_FASTCALL entry (a tenth of a ctypes call; _smc.c)
+UPDATE = importlib.import_module("softarm_ros.control._smc").update
 
 
 def ptr(x: np.ndarray) -> ctypes._Pointer:

@@ -325,8 +325,34 @@ void smc_sizes(long *out) {
     out[1] = (long)sizeof(smc_io_t);
 }
 
-/* A minimal module object so the shared library is also a valid extension module. */
+/* The extension module: update(params_address, io_address) -> status, the per-period call, through METH_FASTCALL
+   (about a tenth of a ctypes call; docs/engine.md, "Speed"); everything else goes through ctypes (_native.py).
+   The addresses are of an smc_params_t and an smc_io_t that the Python controller keeps alive. */
+static PyObject *py_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "update(params_address, io_address) takes 2 arguments");
+        return NULL;
+    }
+    const smc_params_t *P = (const smc_params_t *)PyLong_AsVoidPtr(args[0]);
+    if (P == NULL && PyErr_Occurred()) return NULL;
+    smc_io_t *io = (smc_io_t *)PyLong_AsVoidPtr(args[1]);
+    if (io == NULL && PyErr_Occurred()) return NULL;
+    if (P == NULL || io == NULL) {
+        PyErr_SetString(PyExc_ValueError, "update: null address");
+        return NULL;
+    }
+    return PyLong_FromLong(smc_update(P, io));
+}
+
+static PyMethodDef smc_methods[] = {
+    {"update", (PyCFunction)(void (*)(void))py_update, METH_FASTCALL,
+     "update(params_address, io_address) -> int: one control update (smc_update); 0 when finite."},
+    {NULL, NULL, 0, NULL},
+};
+
 static struct PyModuleDef smc_module = {PyModuleDef_HEAD_INIT, "_smc",
-                                        "C kernel of the controller (loaded through ctypes).", -1, NULL};
+                                        "C kernel of the controller (ctypes, and update() per period).", -1,
+                                        smc_methods};
 
 PyMODINIT_FUNC PyInit__smc(void) { return PyModule_Create(&smc_module); }

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ._native import IO, IO_FIELD, LIB, Params, io_buffer, ptr
+from ._native import IO, IO_FIELD, LIB, UPDATE, Params, io_buffer, ptr
 from .allocation import ChamberMap, chamber_positions
 from .estimator import TipWrenchEstimator
 
@@ -317,7 +317,7 @@ class SlidingModeController:
             except _CAUGHT:
                 ok = False
             # Non-finite inputs propagate into F_p (every input enters it), checked by the kernel.
-            ok = ok and LIB.smc_update(*self._args) == 0
+            ok = ok and UPDATE(*self._args) == 0
         if not ok:
             self.nonfinite += 1
             self._last = self._last.held(meas.t, True, self.nonfinite)
