@@ -26,29 +26,43 @@ from dataclasses import dataclass, field
 from ..errors import BagError
 from .reader import BagMessage, BagReader
 
-__all__ = ["Pacer", "ReplayOptions", "ReplayStats", "parse_remaps", "replay", "runqueue_wait_ns", "selected_topics",
-           "set_realtime_priority"]
+__all__ = ["Pacer", "ReplayOptions", "ReplayStats", "parse_remaps", "process_threads", "replay", "runqueue_wait_ns",
+           "selected_topics", "set_realtime_priority"]
 
 SPIN_S = 0.0003  # s spun before each deadline (the sleep's wake-up latency on an idle machine is ~0.1 ms)
 
 
-def set_realtime_priority(priority: int) -> str:
-    """Ask for ``SCHED_FIFO`` at ``priority`` (1-99) for the calling thread and threads it starts later.
+def set_realtime_priority(priority: int, threads: Iterable[int] = (0,)) -> str:
+    """Ask for ``SCHED_FIFO`` at ``priority`` (1-99) for ``threads`` (thread ids; 0, the default: the calling
+    thread) and threads they start later; :func:`process_threads` gives every thread of the process.
 
     Return "" when granted, else why not (needs CAP_SYS_NICE or an RLIMIT_RTPRIO; the caller goes on
-    with normal scheduling). A thread that mostly sleeps is harmless at real-time priority.
+    with normal scheduling). A thread that ended meanwhile is skipped. A thread that mostly sleeps is
+    harmless at real-time priority.
     """
     if not 1 <= int(priority) <= 99:
         raise BagError(f"real-time priority must be in 1..99, got {priority}")
     if not hasattr(os, "sched_setscheduler"):
         return "real-time scheduling is not available on this system"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        for tid in threads:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+            except ProcessLookupError:
+                continue  # the thread ended meanwhile
     except PermissionError:
         return "not permitted (needs CAP_SYS_NICE or an RLIMIT_RTPRIO)"
     except OSError as exc:
         return f"refused ({exc.strerror})"
     return ""
+
+
+def process_threads() -> list[int]:
+    """Return the ids of every thread of this process (``/proc/self/task``; ``[0]``, the calling one, if unknown)."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
 
 
 class _RunQueueClock:

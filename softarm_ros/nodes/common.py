@@ -33,6 +33,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from .. import config, contract
+from ..bag.timing import process_threads, set_realtime_priority
 from ..config import SPECS, Spec, validate_value
 from ..errors import SoftarmError
 
@@ -370,22 +371,14 @@ def raise_priority(node: Node, priority: int) -> bool:
     Threads started later inherit it. Return whether it was granted; a refusal (no CAP_SYS_NICE nor RLIMIT_RTPRIO)
     is logged and the node runs with normal scheduling. On a shared 2-core machine the 1 kHz loop at normal
     scheduling loses about a third of its periods to wake-up delays (README "Speed"); a thread that mostly sleeps
-    is harmless at real-time priority.
+    is harmless at real-time priority. The scheduling itself is :func:`softarm_ros.bag.timing.set_realtime_priority`.
     """
     if priority <= 0:
         return False
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
-    try:
-        for tid in tids:
-            try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
-            except ProcessLookupError:
-                continue  # the thread ended meanwhile
-    except (PermissionError, AttributeError, OSError) as exc:
-        node.get_logger().warning(f"priority {priority}: SCHED_FIFO refused ({exc}); normal scheduling")
+    tids = process_threads()
+    refused = set_realtime_priority(priority, tids)
+    if refused:
+        node.get_logger().warning(f"priority {priority}: SCHED_FIFO refused ({refused}); normal scheduling")
         return False
     node.get_logger().info(f"SCHED_FIFO priority {priority} ({len(tids)} threads)")
     return True
