@@ -1,6 +1,7 @@
 """What every softarm_ros node shares: contract QoS and endpoints, parameters from SPECS, clean shutdown.
 
-- :func:`qos_profile` turns a contract :class:`~softarm_ros.contract.QosSpec` into an rclpy ``QoSProfile``.
+- :func:`qos_profile` turns a contract :class:`~softarm_ros.contract.QosSpec` (or a bag profile) into an rclpy
+  ``QoSProfile``.
 - :func:`create_publisher` / :func:`create_subscription` open an endpoint by contract key (``tip_pose``...):
   name, type and QoS come from ``msg_defs/topics.yaml``; ``--ros-args -r`` remapping works as usual
   because the contract name is handed to rclpy like any topic name.
@@ -33,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from .. import config, contract
+from ..bag.qos import QosProfile
 from ..bag.timing import process_threads, set_realtime_priority
 from ..config import SPECS, Spec, validate_value
 from ..errors import SoftarmError
@@ -58,13 +60,18 @@ _HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP
 _DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
 
 
-def qos_profile(spec: contract.QosSpec) -> QoSProfile:
-    """Return the rclpy QoS profile of a contract QoS spec."""
+def qos_profile(spec: contract.QosSpec | QosProfile) -> QoSProfile:
+    """Return the rclpy QoS profile of a contract QoS spec or of a bag profile (``bag.qos.QosProfile``).
+
+    The one conversion to rclpy: history keep_all or keep_last (anything else), depth at least 1, reliability
+    reliable or best_effort (anything else), durability transient_local or volatile (anything else).
+    """
+    p = spec if isinstance(spec, QosProfile) else QosProfile.from_spec(spec)
     return QoSProfile(
-        reliability=_RELIABILITY[spec.reliability],
-        history=_HISTORY[spec.history],
-        depth=spec.depth,
-        durability=_DURABILITY[spec.durability],
+        reliability=_RELIABILITY.get(p.reliability, ReliabilityPolicy.BEST_EFFORT),
+        history=_HISTORY.get(p.history, HistoryPolicy.KEEP_LAST),
+        depth=max(1, p.depth),
+        durability=_DURABILITY.get(p.durability, DurabilityPolicy.VOLATILE),
     )
 
 

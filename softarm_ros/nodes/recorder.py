@@ -41,7 +41,6 @@ from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
 from .. import contract
@@ -49,7 +48,7 @@ from ..bag.definitions import normalize_type, type_hash
 from ..bag.qos import INFINITE_NS, QosProfile, adapt_request
 from ..bag.writer import COMPRESSIONS, BagWriter, run_metadata
 from ..errors import BagWriteError, MessageDefinitionError, SoftarmError
-from .common import message_class, take_waiting, taps_node_name
+from .common import message_class, qos_profile, take_waiting, taps_node_name
 
 __all__ = ["RecorderNode", "command", "main", "start"]
 
@@ -92,16 +91,6 @@ def _plain(value: Any) -> Any:
     if isinstance(value, (list, tuple)) or type(value).__name__ == "array":
         return [_plain(v) for v in value]
     return value
-
-
-def _to_rclpy(p: QosProfile) -> QoSProfile:
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST if p.history != "keep_all" else HistoryPolicy.KEEP_ALL,
-        depth=max(1, p.depth),
-        reliability=ReliabilityPolicy.RELIABLE if p.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if p.durability == "transient_local"
-                    else DurabilityPolicy.VOLATILE),
-    )
 
 
 def _duration_ns(d: Any) -> int:
@@ -214,7 +203,7 @@ class RecorderNode(Node):
         offers = live or offered
         state = _TopicState(name, normalize_type(type_name), offers)
         self._states[name] = state
-        request = _to_rclpy(adapt_request(offers))
+        request = qos_profile(adapt_request(offers))
 
         sub = self._taps.create_subscription(cls, name, lambda data: None, request, raw=True)  # taken, never called
         resolved = sub.topic_name

@@ -37,7 +37,6 @@ from ..bag.reader import BagMessage, BagReader
 from ..bag.timing import ReplayOptions, parse_remaps, replay, selected_topics, set_realtime_priority
 from ..errors import SoftarmError
 from .common import message_class, qos_profile, stop_on_signals
-from .recorder import _to_rclpy
 
 __all__ = ["main"]
 
@@ -79,7 +78,7 @@ class ReplayNode(Node):
             except (ImportError, AttributeError, ValueError):
                 self.get_logger().warning(f"skipping {name}: message type {info.type} is not installed")
                 continue
-            qos = _to_rclpy(adapt_offers(info.offered_qos))
+            qos = qos_profile(adapt_offers(info.offered_qos))
             self._pubs[name] = self.create_publisher(cls, remaps.get(name, name), qos)
         self._clock_pub = None
         if options.clock_hz > 0:
