@@ -274,6 +274,23 @@ class SlidingModeController:
         self._t_last = None
         self.last = ControlOutput.holding(np.clip(p0, s.p_min, s.p_max))
 
+    def retuned(self, settings: ControllerSettings, params: Mapping[str, Any]) -> SlidingModeController:
+        """Return a controller with new ``settings`` (gains, limits, modes; ``params`` as for the constructor) that
+        carries this one's run state: the integral, the non-finite count, the schedule, the last command and the
+        known tip wrench. A new rate restarts the schedule on the new period at the last update."""
+        new = SlidingModeController(settings, params)
+        new.integral = self.integral
+        new.nonfinite = self.nonfinite
+        new.updates = self.updates
+        new._t_first = self._t_first
+        new._t_last = self._t_last
+        new.last = self.last
+        new.known_force = self.known_force
+        new.known_moment = self.known_moment
+        if new.settings.rate != self.settings.rate and new._t_first is not None:
+            new._t_first, new.updates = new._t_last, 1
+        return new
+
     def due(self, t: float) -> bool:
         """Whether t is on the controller's own period (the first call always is)."""
         if self._t_first is None:

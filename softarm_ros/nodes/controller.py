@@ -115,16 +115,8 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ parameters
     def _on_change(self, changes: dict[str, Any]) -> None:
         """Apply new gains/limits: a new controller that keeps the old one's integral, schedule and command."""
-        old = self.controller
-        new = SlidingModeController(ControllerSettings.from_config(self.params.values), self.params.values)
-        for name in ("integral", "nonfinite", "updates", "_t_first", "_t_last", "last", "known_force",
-                     "known_moment"):
-            if hasattr(old, name):
-                setattr(new, name, getattr(old, name))
-        if new.settings.rate != old.settings.rate and new._t_first is not None:
-            # restart the schedule on the new period at the last update
-            new._t_first, new.updates = new._t_last, 1
-        self.controller = new
+        p = self.params.values
+        self.controller = self.controller.retuned(ControllerSettings.from_config(p), p)
         self.tolerated = tolerated_delay(self.params.values, dt=float(self.params["solver.dt"]))
         self.loop.tolerated = self.tolerated
 
