@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SoftarmError
+from ..rotations import quaternion_tilt
 from . import shape
 
 __all__ = ["add_arguments", "load_run", "plot_run", "run"]
@@ -52,8 +53,7 @@ def _load_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def _tilt_deg(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
-    # (R e3)_z = 1 - 2 (qx^2 + qy^2) for a unit quaternion
-    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (qx**2 + qy**2), -1.0, 1.0)))
+    return np.degrees(quaternion_tilt(qx, qy))
 
 
 def _load_mcap(path: Path) -> dict[str, np.ndarray]:

@@ -15,9 +15,9 @@ from typing import Any
 
 from ..config import defaults, load_parameters, validate
 from ..paths import config_path
+from ..rotations import quaternion_to_matrix, rotation_vector, tilt_angle
 from .allocation import Allocation, ChamberMap, chamber_positions
 from .estimator import TipWrenchEstimator
-from .rotations import quaternion_to_matrix, rotation_vector, tilt_angle
 from .smc import ControllerSettings, ControlOutput, SlidingModeController, TipMeasurement
 
 __all__ = [

@@ -2,7 +2,7 @@
 
 Organised by concept: ``params`` (rod and solver settings, eq. 12 and 28), ``kernel`` / ``_kernel.c``
 (the spatial ODE, tip conditions and Newton shooting), ``rod`` (statics, BDF-alpha dynamics,
-retries), ``state`` (what a solve returns), ``energy`` (mechanical energy), ``rotations``.
+retries), ``state`` (what a solve returns), ``energy`` (mechanical energy); rotations are ``softarm_ros.rotations``.
 """
 
 from .energy import mechanical_energy

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from ..rotations import quaternion_xyzw
 from .params import RodParameters, SolverSettings
-from .rotations import quaternion_xyzw
 from .state import Diagnostics, RodState, StepResult
 
 __all__ = ["ArcParameters", "ConstantCurvatureArm", "arc_from_lengths", "arc_pose", "chamber_lengths"]

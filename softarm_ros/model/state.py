@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..rotations import quaternion_xyzw
 from .kernel import NODE_DTYPE, NODE_FIELDS, NS, NY, STAGE_FIELDS
-from .rotations import quaternion_xyzw
 
 _R_POS, _R_ROT, _N, _M, _Q, _W = (NODE_FIELDS[k] for k in ("r", "R", "n", "m", "q", "w"))
 _V, _U = STAGE_FIELDS["v"], STAGE_FIELDS["u"]

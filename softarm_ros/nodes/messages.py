@@ -25,7 +25,7 @@ from .. import contract
 from ..bag import messages as M
 from ..bag.cdr import decode, encode
 from ..model import Wrench
-from ..model.rotations import quaternions_xyzw
+from ..rotations import quaternions_xyzw
 
 __all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_diagnostic_array", "pack_labelled", "pack_marker_array",
            "pack_pose_array", "pack_setpoint", "pack_stamped", "state_messages", "unpack_float64_data",
