@@ -27,8 +27,8 @@ from rosbags.typesys import Stores, get_typestore
 from softarm_ros import config, contract
 from softarm_ros.bag import encode
 from softarm_ros.bag import messages as M
+from softarm_ros.bag.packers import pack_marker_array
 from softarm_ros.model import CosseratArm
-from softarm_ros.nodes.messages import pack_marker_array
 from softarm_ros.rosenv import local_ros_env
 from softarm_ros.viz import ArmGeometry, arm_markers, pressure_color
 from softarm_ros.viz.markers import HIGH, LOW, SECTOR_TRIANGLES

@@ -4,7 +4,8 @@
   (profile ``ros2``, ``ros2msg`` schemas, ``cdr`` messages, ``offered_qos_profiles``); unfinished files
   (after a crash) are read up to their last complete chunk.
 - :func:`encode` / :func:`decode`: CDR bytes from and to plain dicts, using the vendored ``.msg`` files.
-- :mod:`softarm_ros.bag.messages`: the one place that builds contract messages from library values.
+- :mod:`softarm_ros.bag.messages`: the one place that builds contract messages from library values;
+  :mod:`softarm_ros.bag.packers`: the same bytes packed directly on the hot path (nodes, runner), and read back.
 - :func:`repair`, :func:`info`; :mod:`softarm_ros.bag.timing`: replay scheduling.
 """
 

@@ -5,6 +5,7 @@ the CDR bytes that the ROS nodes publish (``Publisher.publish`` accepts ``bytes`
 one-process runner writes, so both produce the same recording. Stamps are integer nanoseconds of the
 clock in use (sim time); :func:`seconds_to_ns` converts. Vectors are any length-3 sequences (numpy
 arrays welcome), quaternions ``[x, y, z, w]``. Readers (``stamp_ns``, ``pressures``...) go the other way.
+The per-period messages are also packed directly, to the same bytes, by :mod:`softarm_ros.bag.packers`.
 
 Conventions fixed here (and nowhere else):
 - pressures (command and measured): ``std_msgs/Float64MultiArray``, 3 values in Pa gauge, layout

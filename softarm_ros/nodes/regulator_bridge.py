@@ -30,10 +30,10 @@ from std_srvs.srv import Trigger
 
 from .. import config
 from ..bag import messages as M
+from ..bag.packers import decode_topic, encode_topic
 from ..errors import HilError
 from ..hil import BridgeRunner, Lifecycle, LinkState, ManagedBridge, StepReport
 from . import common
-from .messages import decode_topic, encode_topic
 
 BRIDGE_KEYS = [k for k in config.SPECS if k.startswith("bridge.")]
 

@@ -52,13 +52,8 @@ from rclpy.node import Node
 
 from .. import config, contract
 from ..bag import messages as M
-from ..control.loopcheck import LoopMonitor
-from ..errors import SolverError
-from ..model import CosseratArm, Wrench
-from ..sim.scenario import load_scenario
-from ..viz import ArmGeometry, arm_markers
-from . import common, messages
-from .messages import (
+from ..bag import packers as messages
+from ..bag.packers import (
     decode_topic,
     pack_clock,
     pack_diagnostic_array,
@@ -67,6 +62,12 @@ from .messages import (
     unpack_float64_data,
     wrench_from_dict,
 )
+from ..control.loopcheck import LoopMonitor
+from ..errors import SolverError
+from ..model import CosseratArm, Wrench
+from ..sim.scenario import load_scenario
+from ..viz import ArmGeometry, arm_markers
+from . import common
 
 RTF_LIMIT = 0.95  # realtime mode: a real-time factor below this share of simulator.rate_factor is WARN
 NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]

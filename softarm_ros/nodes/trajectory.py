@@ -25,13 +25,13 @@ import yaml
 from rclpy.node import Node
 
 from .. import config, contract
+from ..bag.packers import pack_setpoint
 from ..control.workspace import Workspace
 from ..errors import ScenarioError
 from ..model import CosseratArm
 from ..sim.scenario import load_scenario
 from ..trajectory import SetPoint, Trajectory, from_section
 from . import common
-from .messages import pack_setpoint
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("trajectory_node.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver.", "workspace."))] + ["simulator.initial_pressure"]

@@ -24,9 +24,9 @@ import yaml
 from .. import config, contract
 from ..bag import BagWriter, QosProfile, encode, run_metadata
 from ..bag import messages as msgs
+from ..bag.packers import pack_marker_array  # the encoding path the simulator node publishes with
 from ..errors import OutputWriteError
 from ..model.params import RodParameters
-from ..nodes.messages import pack_marker_array  # ROS-free: the encoding path the simulator node publishes with
 from ..rotations import quaternions_xyzw
 from ..viz import DEFAULT_PRESSURE_SCALE, ArmGeometry, arm_markers
 from .runner import Sample, csv_row

@@ -1,7 +1,7 @@
 """The arm as RViz/Foxglove markers, built from the engine's state (no ROS).
 
 :func:`arm_markers` returns plain :class:`Marker` values; ``bag.messages.marker_array`` turns them into the
-``visualization_msgs/MarkerArray`` dict and ``nodes.messages.pack_marker_array`` into its CDR bytes (the
+``visualization_msgs/MarkerArray`` dict and ``bag.packers.pack_marker_array`` into its CDR bytes (the
 same bytes, checked by ``test/test_viz.py``). Namespaces and ids are stable, so each message replaces the
 previous one's markers in the viewer:
 

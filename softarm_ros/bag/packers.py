@@ -1,14 +1,13 @@
-"""Library values -> CDR bytes for the nodes, through ``softarm_ros.bag.messages`` (THE place for messages).
+"""The fast half of the one message encoding path: contract messages packed with :mod:`struct`, and read back.
 
-The nodes publish serialized messages (``Publisher.publish(bytes)``) built by ``bag.messages`` and
-encoded by ``bag.encode``, so the ROS graph and the one-process runner write the same bytes; they
-subscribe with ``raw=True`` and read the decoded dicts with ``bag.messages``' readers.
-
-The messages of every control period (clock, tip pose/twist/wrench, disturbance echo, pressure command,
-controller state) have fixed layouts; their hot path packs them with :mod:`struct` (``pack_*``) and reads
-them back with ``unpack_stamped``, a few microseconds instead of the generic encoder's tens. The bytes
-are the generic encoder's, byte for byte (``test/test_node_messages.py`` checks it against
-``bag.encode``/``bag.decode``, i.e. ``mcap_ros2``'s CDR serializer).
+The builders of :mod:`softarm_ros.bag.messages` and :func:`softarm_ros.bag.encode` are the encoding path; the
+messages of every control period (clock, tip pose/twist/wrench, backbone, disturbance echo, pressure command,
+controller state, set-point, markers, diagnostics) have fixed layouts, and their hot path packs them here
+(``pack_*``) and reads them back (``unpack_*``), a few microseconds instead of the generic encoder's tens. The
+bytes are the generic encoder's, byte for byte (``test/test_node_messages.py`` checks it against
+``bag.encode``/``bag.decode``, i.e. ``mcap_ros2``'s CDR serializer), so the ROS nodes (``Publisher.publish(bytes)``,
+subscriptions with ``raw=True``), the one-process runner and the recorder share the same bytes.
+:func:`encode_topic` / :func:`decode_topic` are the generic path by contract topic key.
 """
 
 from __future__ import annotations
@@ -22,10 +21,10 @@ from typing import Any
 import numpy as np
 
 from .. import contract
-from ..bag import messages as M
-from ..bag.cdr import decode, encode
 from ..model import Wrench
 from ..rotations import quaternions_xyzw
+from . import messages as M
+from .cdr import decode, encode
 
 __all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_diagnostic_array", "pack_labelled", "pack_marker_array",
            "pack_pose_array", "pack_setpoint", "pack_stamped", "state_messages", "unpack_float64_data",
@@ -374,22 +373,3 @@ def wrench_from_dict(msg: Mapping[str, Any]) -> Wrench | None:
     frame = "body" if msg["header"]["frame_id"] == contract.frames()["tip"] else "base"
     return Wrench(f, m, frame)
 
-
-def vec(v: Mapping[str, float]) -> np.ndarray:
-    """Return a decoded Vector3/Point as an array."""
-    return np.array(_xyz(v))
-
-
-def quat(q: Mapping[str, float]) -> np.ndarray:
-    """Return a decoded Quaternion as ``[x, y, z, w]``."""
-    return np.array([float(q["x"]), float(q["y"]), float(q["z"]), float(q["w"])])
-
-
-def stamp_s(msg: Mapping[str, Any]) -> float:
-    """Return a decoded message's stamp in seconds."""
-    return M.stamp_ns(msg) * 1e-9
-
-
-def as_list(values: Sequence[float]) -> list[float]:
-    """Return floats."""
-    return [float(v) for v in values]
