@@ -46,6 +46,10 @@ typedef struct {
 #define NY 24
 #define NS 12 /* stage values v, u, q, w */
 #define NH 12
+/* Newton (sa_solve) refreshes its reused Jacobian when an iteration reduces the residual by less than this factor:
+   at 0.3 the stiff undamped cantilever refreshed it every step (6 more integrations); at 0.5 Broyden's updates
+   carry it and a step takes 21 % fewer integrations, the paper arm's steps unchanged (docs/engine.md, "Speed"). */
+#define SLOW_RATIO 0.5
 
 /* The layouts shared with Python (kernel.py NODE_DTYPE, STAGE_DTYPE, RodStruct, StepStruct), checked
    there at load against sa_layout(): a field added on one side only fails loudly. The kernel indexes a
@@ -445,7 +449,7 @@ int sa_solve(const rod_t *P, const double *hist, double *g, double *J, int *jac_
             for (int i = 0; i < 6; i++)
                 for (int j = 0; j < 6; j++) J[6 * i + j] += y6[i] * s[j] / ss;
         }
-        int slow = fn > 0.3 * f;
+        int slow = fn > SLOW_RATIO * f;
         memcpy(g, gn, sizeof gn);
         memcpy(r, rn, sizeof rn);
         have = 1;
