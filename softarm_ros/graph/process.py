@@ -11,7 +11,6 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -64,18 +63,6 @@ class NodeProcess:
                 self._seen.notify_all()
             if self.echo is not None:
                 self.echo(f"[{self.name}] {line}")
-
-    def wait_for_line(self, text: str, timeout: float) -> bool:
-        """Wait until a log line containing ``text`` appears (False on timeout or exit)."""
-        deadline = time.monotonic() + timeout
-        with self._seen:
-            while True:
-                if any(text in line for line in self.lines):
-                    return True
-                left = deadline - time.monotonic()
-                if left <= 0 or (self.proc is not None and self.proc.poll() is not None):
-                    return False
-                self._seen.wait(min(left, 0.1))
 
     def poll(self) -> int | None:
         """Return the exit status, or None while running."""

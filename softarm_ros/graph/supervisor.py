@@ -28,6 +28,8 @@ from .status import reached_end, read_statuses
 __all__ = ["GraphOptions", "GraphResult", "run_graph"]
 
 
+RECORDER_START_TIMEOUT = 30.0  # s for the recorder to take its subscriptions (a started rclpy process: ~1-3 s)
+
 @dataclass(frozen=True)
 class GraphOptions:
     """How to run the graph of a scenario (``softarm bringup``'s options; every field has bringup's default).
@@ -164,11 +166,13 @@ def _run_graph(scenario: str | Path, opts: GraphOptions, env: Mapping[str, str],
                 record.parent.mkdir(parents=True, exist_ok=True)
                 # realtime: only below a loop at SCHED_FIFO; lockstep and fast do not wait on the wall clock
                 below_loop = mode != "realtime" or 0 < opts.record_priority < opts.loop_priority
+                ready = Path(tmp) / "recorder.ready"
                 rec = NodeProcess("recorder", recorder.command(record, scenario=Path(scenario).resolve(),
-                                                               priority=opts.record_priority if below_loop else 0),
+                                                               priority=opts.record_priority if below_loop else 0,
+                                                               ready_file=ready),
                                   env_, echo=echo).start()
                 procs["recorder"] = rec
-                if not rec.wait_for_line("recording", 30.0):
+                if not _wait_ready(rec, ready, RECORDER_START_TIMEOUT):
                     return _fail(procs, "recorder", "the recorder did not start", log_lines, say, t0)
             order: list[str] = ["regulator_bridge", "trajectory", "controller", "simulator"]
             for name in [n for n in order if n in params]:
@@ -193,6 +197,16 @@ def _run_graph(scenario: str | Path, opts: GraphOptions, env: Mapping[str, str],
             _stop_all(procs)
             if in_main:
                 signal.signal(signal.SIGTERM, old_term)
+
+
+def _wait_ready(proc: NodeProcess, ready: Path, timeout: float) -> bool:
+    """Wait until the recorder has written its ready file (its subscriptions taken); False on exit or timeout."""
+    deadline = time.monotonic() + timeout
+    while not ready.exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
 
 
 def _stop_all(procs: Mapping[str, NodeProcess]) -> None:

@@ -25,6 +25,8 @@ with the reason and exit status 2. It logs ``recording N topics to FILE`` once s
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import re
 import subprocess
 import sys
@@ -58,7 +60,7 @@ _HIDDEN = ("/_",)
 
 def command(output: str | Path, topics: Sequence[str] = (), all_topics: bool = False, regex: str | None = None,
             scenario: str | Path | None = None, compression: str = "zstd", flush_interval: float = 0.5,
-            ros_args: Sequence[str] = (), priority: int = 0) -> list[str]:
+            ros_args: Sequence[str] = (), priority: int = 0, ready_file: str | Path | None = None) -> list[str]:
     """Return the argv that starts the recorder as its own process (``python -m softarm_ros.nodes.recorder``)."""
     argv = [sys.executable, "-m", "softarm_ros.nodes.recorder", "-o", str(output), "--compression", compression,
             "--flush-interval", str(flush_interval)]
@@ -71,6 +73,8 @@ def command(output: str | Path, topics: Sequence[str] = (), all_topics: bool = F
     argv += [str(t) for t in topics]
     if priority:
         argv += ["--priority", str(int(priority))]
+    if ready_file:
+        argv += ["--ready-file", str(ready_file)]
     if ros_args:
         argv += ["--ros-args", *ros_args]
     return argv
@@ -360,6 +364,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--priority", type=int, default=0, metavar="P",
                    help="run at SCHED_FIFO priority P (1-99) where permitted, so that a loaded machine cannot starve "
                         "the recorder")
+    p.add_argument("--ready-file", metavar="PATH",
+                   help="write this file (JSON: pid, output) once the recorder has taken its subscriptions (what a "
+                        "supervisor such as softarm bringup waits for before it starts the other nodes)")
     return p
 
 
@@ -394,6 +401,10 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             if refused:
                 node.get_logger().warning(f"--priority {args.priority}: {refused}; normal scheduling")
+            if args.ready_file:
+                tmp = Path(args.ready_file).with_name(Path(args.ready_file).name + ".tmp")
+                tmp.write_text(json.dumps({"pid": os.getpid(), "output": str(args.output)}), encoding="utf-8")
+                os.replace(tmp, args.ready_file)  # whole or absent: the supervisor never reads a partial file
             executor = SingleThreadedExecutor()
             executor.add_node(node)
             try:
