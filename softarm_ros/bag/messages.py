@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+Vector = Sequence[float] | np.ndarray  # a 3-vector (or quaternion, or pressures): a sequence or an array
+
 __all__ = [
     "CHAMBER_LABEL",
     "SETPOINT_JOINT",
@@ -87,31 +89,31 @@ def _header(t_ns: int, frame: str) -> dict[str, Any]:
     return {"stamp": time_msg(t_ns), "frame_id": str(frame)}
 
 
-def _vec(v: Sequence[float], name: str = "vector") -> dict[str, float]:
+def _vec(v: Vector, name: str = "vector") -> dict[str, float]:
     x, y, z = (float(c) for c in v)
     return {"x": x, "y": y, "z": z}
 
 
-def _quat(q: Sequence[float]) -> dict[str, float]:
+def _quat(q: Vector) -> dict[str, float]:
     x, y, z, w = (float(c) for c in q)
     return {"x": x, "y": y, "z": z, "w": w}
 
 
-def _pose(position: Sequence[float], quat_xyzw: Sequence[float]) -> dict[str, Any]:
+def _pose(position: Vector, quat_xyzw: Vector) -> dict[str, Any]:
     return {"position": _vec(position), "orientation": _quat(quat_xyzw)}
 
 
-def pose_stamped(stamp: int, frame: str, position: Sequence[float], quat_xyzw: Sequence[float]) -> dict[str, Any]:
+def pose_stamped(stamp: int, frame: str, position: Vector, quat_xyzw: Vector) -> dict[str, Any]:
     """Return ``geometry_msgs/PoseStamped``."""
     return {"header": _header(stamp, frame), "pose": _pose(position, quat_xyzw)}
 
 
-def twist_stamped(stamp: int, frame: str, linear: Sequence[float], angular: Sequence[float]) -> dict[str, Any]:
+def twist_stamped(stamp: int, frame: str, linear: Vector, angular: Vector) -> dict[str, Any]:
     """Return ``geometry_msgs/TwistStamped`` (m/s, rad/s)."""
     return {"header": _header(stamp, frame), "twist": {"linear": _vec(linear), "angular": _vec(angular)}}
 
 
-def wrench_stamped(stamp: int, frame: str, force: Sequence[float], torque: Sequence[float]) -> dict[str, Any]:
+def wrench_stamped(stamp: int, frame: str, force: Vector, torque: Vector) -> dict[str, Any]:
     """Return ``geometry_msgs/WrenchStamped`` (N, N m)."""
     return {"header": _header(stamp, frame), "wrench": {"force": _vec(force), "torque": _vec(torque)}}
 
@@ -123,7 +125,7 @@ def pose_array(stamp: int, frame: str, positions: Iterable[Sequence[float]],
     return {"header": _header(stamp, frame), "poses": poses}
 
 
-def pressure_array(values: Sequence[float]) -> dict[str, Any]:
+def pressure_array(values: Vector) -> dict[str, Any]:
     """Return the pressure message (command or measured): ``Float64MultiArray``, 3 values, Pa gauge."""
     data = [float(v) for v in values]
     if len(data) != 3:
@@ -140,8 +142,8 @@ def controller_state(values: Mapping[str, float]) -> dict[str, Any]:
     }
 
 
-def setpoint(stamp: int, frame: str, position: Sequence[float], velocity: Sequence[float] = (0.0, 0.0, 0.0),
-             acceleration: Sequence[float] = (0.0, 0.0, 0.0)) -> dict[str, Any]:
+def setpoint(stamp: int, frame: str, position: Vector, velocity: Vector = (0.0, 0.0, 0.0),
+             acceleration: Vector = (0.0, 0.0, 0.0)) -> dict[str, Any]:
     """Return the set-point (``trajectory_msgs/MultiDOFJointTrajectory``, one point): m, m/s, m/s^2."""
     zero = {"x": 0.0, "y": 0.0, "z": 0.0}
     point = {

@@ -160,8 +160,7 @@ def _setpoint_head(frame: str) -> bytes:
     return (body + _pad(len(body), 8))[8:]
 
 
-def pack_setpoint(stamp_ns: int, frame: str, position: Sequence[float], velocity: Sequence[float],
-                  acceleration: Sequence[float]) -> bytes:
+def pack_setpoint(stamp_ns: int, frame: str, position: M.Vector, velocity: M.Vector, acceleration: M.Vector) -> bytes:
     """Return the CDR bytes of the set-point (``bag.messages.setpoint``: MultiDOFJointTrajectory, one point)."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     if sec < 0:

@@ -29,7 +29,7 @@ import ctypes
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -326,8 +326,9 @@ class SlidingModeController:
                 buf[_T] = meas.t
                 by_q = meas.rotation is None
                 buf[_USE_Q] = by_q
-                np.concatenate((meas.position, meas.quaternion if by_q else _ZERO4,
-                                _ZERO9 if by_q else np.reshape(meas.rotation, 9), meas.velocity, meas.angular_velocity,
+                np.concatenate((meas.position, cast(np.ndarray, meas.quaternion) if by_q else _ZERO4,
+                                _ZERO9 if by_q else np.reshape(cast(np.ndarray, meas.rotation), 9), meas.velocity,
+                                meas.angular_velocity,
                                 _ZERO3 if meas.force is None else meas.force,
                                 _ZERO3 if meas.moment is None else meas.moment, r_des, v_des, a_des),
                                out=buf[_IN], casting="unsafe")

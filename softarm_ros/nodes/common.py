@@ -427,12 +427,12 @@ def run(factory: Callable[[], Node], args: list[str] | None = None, executor: st
         with stop_on_signals(stopping) as options, rclpy.init(args=argv, signal_handler_options=options):
             try:
                 node = factory()
-                executor = _executor(executor)
-                executor.add_node(node)
+                spinner = _executor(executor)
+                spinner.add_node(node)
                 # A node ends its own run by setting ``done`` (the simulator at its duration).
                 while node.context.ok() and not stopping.is_set() and not getattr(node, "done", False):
                     try:
-                        executor.spin_once(timeout_sec=0.2)
+                        spinner.spin_once(timeout_sec=0.2)
                     except RCLError:
                         if node.context.ok():
                             raise

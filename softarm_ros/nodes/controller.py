@@ -23,6 +23,7 @@ published on ``/diagnostics`` (``softarm/controller``), logged at the end and wr
 
 from __future__ import annotations
 
+import functools
 import json
 import struct
 from collections import OrderedDict
@@ -103,8 +104,8 @@ class ControllerNode(Node):
         self._tapped = () if self.sync == "exact" else ("setpoint",)
         for key in self._tapped:
             self._taps.add(key)
-        self._event_subs = {key: common.create_subscription(self, key, lambda data, key=key: self._on_event(key, data),
-                                                            raw=True) for key in events}
+        self._event_subs = {key: common.create_subscription(self, key, functools.partial(self._on_event, key), raw=True)
+                            for key in events}
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         common.raise_priority(self, int(self.params["controller_node.priority"]))
         s = self.controller.settings
