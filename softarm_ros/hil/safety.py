@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ChecksumError, DeviceError, HilError, LinkError, LinkTimeout, ProtocolError
+from ..sim.plant import check_command as _check_command
 from .protocol import DeviceInfo
 from .transport import Measurement, RegulatorLink
 
@@ -102,22 +103,15 @@ class StepReport:
 
 
 def check_command(values: Any, p_max: float, channels: int = 3) -> str:
-    """Return why a command is unacceptable (one of REJECT_REASONS), or "" if it may be used."""
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        return "wrong_length"
-    if arr.ndim != 1 or arr.shape[0] != channels:
-        return "wrong_length"
-    if np.isnan(arr).any():
-        return "nan"
-    if np.isinf(arr).any():
-        return "inf"
-    if (arr < 0.0).any():
-        return "negative"
-    if (arr > p_max).any():
-        return "over_limit"
-    return ""
+    """Return why a command is unacceptable (one of REJECT_REASONS), or "" if it may be used.
+
+    The simulator's rule (:func:`softarm_ros.sim.plant.check_command`); the bridge tells its ``non_finite`` apart
+    as ``nan`` or ``inf`` (docs/hil.md).
+    """
+    reason = _check_command(values, p_max, channels)
+    if reason == "non_finite":
+        return "nan" if any(math.isnan(float(v)) for v in values) else "inf"
+    return reason
 
 
 @dataclass

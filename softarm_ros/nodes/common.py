@@ -20,6 +20,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any
 
@@ -185,35 +186,43 @@ def step_time(ns: int, dt: float) -> float:
 
 
 class SubscriberGate:
-    """Whether node ``name`` (e.g. the recorder) is subscribed to each of ``publishers``' topics, all matched.
+    """Whether node ``name`` (e.g. the recorder) is subscribed to ``publishers``' topics, all matched.
 
-    ``ready()`` is False until the graph shows a subscription of ``name`` on one of the topics and every
-    publisher is matched with every subscription the graph knows of on its topic; once True it stays True.
-    With ``name`` empty it is always True. A node that gates its first publications on it loses nothing to
-    the recorder's late discovery (``softarm bringup --record``).
+    ``name`` may list several nodes, comma-separated. ``ready()`` is False until, for each of them, the graph shows
+    a subscription of it on one of the topics and every publisher on a topic it takes is matched with every
+    subscription the graph knows of there; then True once ``settle`` seconds more have passed (its other
+    subscriptions match about as fast), and from then on. With ``name`` empty it is always True. A node that gates
+    its first publications on it loses nothing to the recorder's late discovery (``softarm bringup --record``).
     """
 
-    def __init__(self, node: Node, name: str, publishers: Iterable[Any]) -> None:
+    def __init__(self, node: Node, name: str, publishers: Iterable[Any], settle: float = 0.0) -> None:
         self._node = node
-        self._name = name
+        self._names = [n.strip() for n in name.split(",") if n.strip()]
         self._pubs = list(publishers)
-        self._ready = not name
+        self._settle = float(settle)
+        self._since: float | None = None  # monotonic time the subscribers were all in and matched
+        self._ready = not self._names
 
     def ready(self) -> bool:
-        """Return whether the awaited subscriber is in and matched (checked until it is, then cached)."""
+        """Return whether the awaited subscribers are in and matched (checked until they are, then cached)."""
         if self._ready:
             return True
-        infos = {pub.topic_name: self._node.get_subscriptions_info_by_topic(pub.topic_name) for pub in self._pubs}
-        if not any(owner(i.node_name) == self._name for subs in infos.values() for i in subs):
-            self._node.get_logger().info(f"waiting for {self._name} to subscribe", throttle_duration_sec=2.0)
-            return False
-        for pub in self._pubs:
-            if pub.get_subscription_count() < len(infos[pub.topic_name]):
-                self._node.get_logger().info(f"waiting for {self._name} to match on {pub.topic_name}",
-                                             throttle_duration_sec=2.0)
-                return False
-        self._ready = True
-        return True
+        if self._since is None:
+            log = self._node.get_logger()
+            infos = {pub.topic_name: self._node.get_subscriptions_info_by_topic(pub.topic_name) for pub in self._pubs}
+            for name in self._names:
+                taken = [pub for pub in self._pubs if any(owner(i.node_name) == name for i in infos[pub.topic_name])]
+                if not taken:
+                    log.info(f"waiting for {name} to subscribe", throttle_duration_sec=2.0)
+                    return False
+                for pub in taken:
+                    if pub.get_subscription_count() < len(infos[pub.topic_name]):
+                        log.info(f"waiting for {name} to match on {pub.topic_name} ({pub.get_subscription_count()} "
+                                 f"of {len(infos[pub.topic_name])} matched)", throttle_duration_sec=2.0)
+                        return False
+            self._since = time.monotonic()
+        self._ready = time.monotonic() - self._since >= self._settle
+        return self._ready
 
 
 # --- parameters ---------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """One-process simulation (no ROS): scenario files, the lockstep runner of engine + controller + trajectory,
 MCAP recording of a run (``recording.McapSink``) and the acceptance metrics.
 
-The ROS simulator node reuses :class:`Lockstep` (``start``, ``plant_step``) so both step in the same order.
+Both loops step the engine by one rule, :class:`~.plant.Plant` (the runner's :class:`Lockstep` and the simulator
+node's core, :class:`~.simulator.Simulator`, which has no ROS in it either).
 """
 
 from __future__ import annotations

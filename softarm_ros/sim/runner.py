@@ -5,9 +5,9 @@ trajectory gives the set-point at t_k; the controller (when t_k is on its own pe
 from S_k's tip measurements and that set-point; the plant then steps with pressure u_k (held
 between controller periods) and the disturbance at t_{k+1} to S_{k+1}. Each :class:`Sample`
 describes one t_k: the state, the inputs it was solved with, the set-point and the command issued
-at t_k. :class:`Lockstep` is that per-step logic, kept small so the ROS simulator node can reuse
-it; :func:`run_scenario` drives it and feeds the samples to sinks (CSV rows, MCAP messages).
-Everything is deterministic: no wall-clock value enters a sample.
+at t_k. :class:`Lockstep` is that per-step logic around the :class:`~.plant.Plant` (the plant's rule, which the
+simulator node's core steps by too); :func:`run_scenario` drives it and feeds the samples to sinks (CSV rows,
+MCAP messages). Everything is deterministic: no wall-clock value enters a sample.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from ..control import (
     tilt_angle,
 )
 from ..trajectory import SetPoint, Trajectory
+from .plant import Plant, PlantStep, wrench_tuple
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
 
 __all__ = ["CSV_COLUMNS", "Lockstep", "RunResult", "Sample", "SampleSink", "csv_row", "make_arm",
@@ -38,15 +39,6 @@ def make_arm(params: dict[str, Any]) -> Any:
     from ..model import CosseratArm
 
     return CosseratArm.from_config(params)
-
-
-def _wrench(dist: tuple[np.ndarray, np.ndarray, str] | None) -> Any:
-    if dist is None:
-        return None
-    from ..model import Wrench
-
-    force, moment, frame = dist
-    return Wrench(tuple(float(x) for x in force), tuple(float(x) for x in moment), frame)
 
 
 def measurement(state: Any, pressure: np.ndarray | None = None, quaternion: np.ndarray | None = None) -> TipMeasurement:
@@ -110,6 +102,7 @@ class Lockstep:
         self.arm = arm
         self.disturbance = disturbance or DisturbanceSchedule()
         self.pressure = pressure
+        self.plant = Plant(arm, self.disturbance, pressure)
         self.controller = controller
         self._trajectory = trajectory
         self.trajectory: Trajectory | None = trajectory if isinstance(trajectory, Trajectory) else None
@@ -132,11 +125,10 @@ class Lockstep:
             p0 = self.controller.last.pressure
         else:
             p0 = self.pressure.at(t0)
-        dist = self.disturbance.at(t0)
-        res = self.arm.reset(pressure=list(map(float, p0)), disturbance=_wrench(dist), t=t0)
+        res = self.plant.reset(list(map(float, p0)), t0)
         if self.trajectory is None and self._trajectory is not None:
             self.trajectory = self._trajectory(np.array(res.state.tip_position))  # type: ignore[operator]
-        return self._sample(res, p0, dist)
+        return self._sample(res, p0, wrench_tuple(self.plant.applied))
 
     def _sample(self, res: Any, pressure: np.ndarray, dist: Any) -> Sample:
         t = self._t0 + self.time(self.k)
@@ -155,13 +147,11 @@ class Lockstep:
         self.last = sample
         return sample
 
-    def plant_step(self, pressure: np.ndarray) -> tuple[Any, Any]:
+    def plant_step(self, pressure: np.ndarray) -> PlantStep:
         """Advance the plant one dt with ``pressure`` and the disturbance at t_{k+1}."""
-        t_next = self._t0 + self.time(self.k + 1)
-        dist = self.disturbance.at(t_next)
-        res = self.arm.step(pressure=np.asarray(pressure, dtype=float).tolist(), disturbance=_wrench(dist))
-        self.k += 1
-        return res, dist
+        res = self.plant.step(np.asarray(pressure, dtype=float).tolist())
+        self.k = self.plant.k
+        return PlantStep(res, wrench_tuple(self.plant.applied))
 
     def advance(self) -> Sample:
         """S_k → S_{k+1} with the command issued at t_k; return sample k+1."""
@@ -169,7 +159,7 @@ class Lockstep:
         if self.controller is not None:
             u = self.last.command
         else:
-            u = self.pressure.at(self._t0 + self.time(self.k + 1))
+            u = self.plant.scheduled_pressure()
         res, dist = self.plant_step(u)
         return self._sample(res, u, dist)
 

@@ -1,0 +1,135 @@
+"""The simulated plant on the step grid, and the one check of a pressure command (no ROS).
+
+:class:`Plant` is the rule both loops step the rod engine by, the one-process runner (:class:`~.runner.Lockstep`)
+and the simulator node (through :class:`~.simulator.Simulator`): docs/architecture.md "Lockstep semantics".
+Time is the grid t_k = t_0 + k dt (``solver.dt``, never accumulated). S_0 is ``arm.reset`` for the initial
+pressure and the disturbance at t_0; the step S_k -> S_{k+1} takes the pressure given (an open-loop schedule's
+value at t_{k+1}: :meth:`Plant.scheduled_pressure`) and the disturbance at t_{k+1}. The disturbance at t is the
+scenario's schedule plus the latest external wrench (the node's disturbance topic, :attr:`Plant.external`), in the
+schedule's frame (docs/graph.md "Inputs and their limits").
+
+:func:`check_command` is the rule every pressure command is checked by, in the simulator and the regulator bridge
+(``softarm_ros.hil.safety``): the reasons of :data:`REJECT_REASONS`, counted in the diagnostics as
+``rejected_<reason>`` (docs/graph.md "Diagnostics").
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..errors import SolverError
+from ..model import Wrench
+from .scenario import DisturbanceSchedule, PressureSchedule
+
+__all__ = ["REJECT_REASONS", "Plant", "PlantStep", "check_command", "finite_state", "wrench_tuple"]
+
+REJECT_REASONS = ("wrong_length", "non_finite", "negative", "over_limit")
+
+
+def check_command(values: Any, max_pressure: float, channels: int = 3) -> str:
+    """Return why a pressure command (Pa, one value per chamber) is refused, one of :data:`REJECT_REASONS`, or ""
+    when it is good: ``channels`` finite values, each in [0, ``max_pressure``].
+
+    Plain floats, no numpy: the simulator runs it on every command (numpy's calls cost ten times as much).
+    """
+    if isinstance(values, (str, bytes)):
+        return "wrong_length"
+    try:
+        if len(values) != channels:
+            return "wrong_length"
+        floats = [float(v) for v in values]
+    except (TypeError, ValueError):
+        return "wrong_length"  # not a sequence of numbers (a nested array, a string)
+    for v in floats:
+        if not math.isfinite(v):
+            return "non_finite"
+    if min(floats) < 0.0:
+        return "negative"
+    if max(floats) > max_pressure:
+        return "over_limit"
+    return ""
+
+
+def finite_state(state: Any) -> bool:
+    """Whether every value of a rod state (node rows r, R, n, m, q, w and strains v, u) is finite."""
+    return bool(np.isfinite(state.Y).all()) and bool(np.isfinite(state.S).all())
+
+
+def wrench_tuple(w: Wrench | None) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """A wrench as the runner's samples hold it, ``(force, moment, frame)`` arrays, None for none."""
+    return None if w is None else (np.array(w.force, dtype=float), np.array(w.moment, dtype=float), w.frame)
+
+
+class PlantStep(NamedTuple):
+    """One step of the plant: the engine's result (``state``, ``diagnostics``) and the wrench it was solved with."""
+
+    result: Any
+    disturbance: tuple[np.ndarray, np.ndarray, str] | None
+
+
+class Plant:
+    """The rod engine stepped on the grid t_k = t_0 + k dt with the scheduled inputs (see the module docstring).
+
+    ``strict``: a step that returns a non-finite state raises :class:`SolverError` (the simulator node holds the
+    last good state instead); ``fail_force`` > 0 (a test hook) makes a step whose disturbance force is at least
+    that (N) fail as an unsolvable step would. A step that raises leaves ``k`` and the state as they were.
+    """
+
+    def __init__(self, arm: Any, disturbance: DisturbanceSchedule | None = None,
+                 pressure: PressureSchedule | None = None, strict: bool = False, fail_force: float = 0.0,
+                 log: Any = None) -> None:
+        self.arm = arm
+        self.schedule = disturbance
+        self.pressure = pressure
+        self.dt = float(arm.solver.dt)
+        self.t0 = 0.0
+        self.k = 0
+        self.external: Wrench | None = None  # the latest external wrench (the disturbance topic), added to the schedule
+        self.applied: Wrench | None = None  # the wrench the current state was solved with
+        self.strict = strict
+        self.fail_force = float(fail_force)
+        self.log = log  # warns of an external wrench ignored (rclpy-like: ``warning(msg, throttle_duration_sec=)``)
+
+    def time(self, k: int) -> float:
+        """Sim time of step k: t_0 + k dt."""
+        return self.t0 + k * self.dt
+
+    def scheduled_pressure(self) -> np.ndarray:
+        """The open-loop schedule's pressure for the step to t_{k+1} (its value at t_{k+1})."""
+        return self.pressure.at(self.time(self.k + 1))
+
+    def disturbance_at(self, t: float) -> Wrench | None:
+        """Return the tip wrench at t: the schedule's plus the external one (ignored, with a warning, while a pulse in
+        another frame acts)."""
+        scheduled = self.schedule.at(t) if self.schedule is not None else None
+        topic = self.external
+        if scheduled is None:
+            return topic
+        force, moment, frame = scheduled
+        if topic is not None and topic.frame == frame:
+            force, moment = force + np.asarray(topic.force), moment + np.asarray(topic.moment)
+        elif topic is not None and self.log is not None:
+            self.log.warning("a disturbance message in another frame than the scenario's pulse is "
+                             "ignored while the pulse acts", throttle_duration_sec=5.0)
+        return Wrench(tuple(float(v) for v in force), tuple(float(v) for v in moment), frame)
+
+    def reset(self, pressure: Any, t0: float = 0.0) -> Any:
+        """S_0: the static solution for ``pressure`` and the disturbance at t_0; return the engine's result."""
+        self.t0, self.k = float(t0), 0
+        self.applied = self.disturbance_at(self.t0)
+        return self.arm.reset(pressure=pressure, disturbance=self.applied, t=self.t0)
+
+    def step(self, pressure: Any) -> Any:
+        """S_k -> S_{k+1} with ``pressure`` and the disturbance at t_{k+1}; return the engine's result."""
+        disturbance = self.disturbance_at(self.time(self.k + 1))
+        if self.fail_force and disturbance is not None and np.linalg.norm(disturbance.force) >= self.fail_force:
+            raise SolverError(f"test hook: |F| >= SOFTARM_TEST_FAIL_FORCE = {self.fail_force:g} N")
+        res = self.arm.step(pressure=pressure, disturbance=disturbance)
+        if self.strict and not finite_state(res.state):
+            raise SolverError("the engine returned a non-finite state")
+        self.k += 1
+        self.applied = disturbance
+        return res

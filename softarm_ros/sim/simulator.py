@@ -1,0 +1,565 @@
+"""The simulator node's core, with no ROS in it: stepping, lockstep, pacing, hold-then-vent, the checks of its inputs.
+
+:class:`Simulator` steps a :class:`~.plant.Plant` (the rule the one-process runner steps by, docs/architecture.md
+"Lockstep semantics") with the parameters ``simulator.*`` (docs/parameters.md) and tells its outputs (the node:
+:class:`Outputs`) when to publish. The node (``softarm_ros.nodes.simulator``) translates messages and parameters
+only: it hands in the decoded inputs (:meth:`Simulator.take_command`, :meth:`~Simulator.answered`,
+:meth:`~Simulator.take_disturbance`, :meth:`~Simulator.set_estop`) and calls the timers' methods.
+
+- Modes (docs/graph.md "The loop"): ``lockstep`` publishes S_k and steps only on the command answering it (at most
+  ``simulator.lockstep_timeout`` of wall time, then on the held command, counted as missed); ``realtime`` paces the
+  steps by the wall clock (docs/graph.md "Realtime pacing": one period of nominal lag, ``simulator.answer_wait``,
+  the starved mode, a backlog taken up to 5 steps at once); ``fast`` steps as fast as the engine goes. An open-loop
+  scenario drives the pressures itself.
+- Commands (docs/graph.md "Inputs and their limits"): each is checked (:func:`~.plant.check_command`); a bad one is
+  counted and the last good one stays. It is held for ``simulator.command_timeout`` of sim time, then the chambers
+  vent; an asserted estop vents them (docs/graph.md "Estop"). Disturbances beyond the limits are rejected.
+- A step the engine cannot solve holds the last good state (republished at the new times), is ERROR, is retried
+  every step and recovers by itself (docs/graph.md "Diagnostics"; the model's own remedies: docs/model.md).
+- Each step's loop age feeds a :class:`~softarm_ros.control.loopcheck.LoopMonitor`; :meth:`Simulator.diagnostic_status`
+  and :meth:`~Simulator.final_status` are the diagnostics and the status file (with ``finished``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..control.loopcheck import LoopMonitor, LoopReport
+from ..errors import SolverError
+from ..model import CosseratArm, Wrench
+from .plant import Plant, check_command
+from .scenario import load_scenario
+
+__all__ = ["RTF_LIMIT", "Level", "Outputs", "Simulator"]
+
+RTF_LIMIT = 0.95  # realtime mode: a real-time factor below this share of simulator.rate_factor is WARN
+
+
+class Outputs(Protocol):
+    """What the core asks of the node."""
+
+    def take_inputs(self, disturbance: bool = True) -> None:
+        """Hand in the controller states and (unless told not to) the disturbances that have arrived."""
+
+    def publish_state(self, res: Any, republish: bool = False) -> None:
+        """Publish the state (an engine result, or a state: held or republished) at the current time."""
+
+    def publish_clock(self) -> None:
+        """Publish /clock at the current time."""
+
+    def publish_diagnostics(self, force: bool = False) -> None:
+        """Publish the diagnostics (``force``: the final ones, over the run)."""
+
+
+class _StdLog:
+    """An rclpy-like logger on :mod:`logging` (``throttle_duration_sec`` ignored), for use without ROS."""
+
+    def __init__(self) -> None:
+        self._log = logging.getLogger("softarm_ros.simulator")
+
+    def info(self, msg: str, **_: Any) -> None:
+        self._log.info(msg)
+
+    def warning(self, msg: str, **_: Any) -> None:
+        self._log.warning(msg)
+
+    def error(self, msg: str, **_: Any) -> None:
+        self._log.error(msg)
+
+
+@dataclass(frozen=True)
+class Level:
+    """A diagnostics level (``ok``, ``warn``, ``error``) and its message."""
+
+    level: str
+    message: str
+
+
+class Simulator:
+    """The simulator's rules (module docstring). ``p``: the node's parameter values (read as they change);
+    ``ready``: whether the awaited subscriber is in (``simulator.wait_for_subscriber``); ``fail_force``: the test hook
+    of :class:`~.plant.Plant`."""
+
+    def __init__(self, p: dict[str, Any], out: Outputs, log: Any = None, ready: Any = None,
+                 fail_force: float = 0.0) -> None:
+        self.p = p
+        self.out = out
+        self.log = log if log is not None else _StdLog()
+        self.ready = ready if ready is not None else (lambda: True)
+        self.mode: str = p["simulator.mode"]
+        self.source: str = p["simulator.input"]
+        self.rejected: dict[str, int] = {"wrong_length": 0, "non_finite": 0, "negative": 0, "over_limit": 0,
+                                         "disturbance_over_limit": 0}
+        self.accepted = 0
+        self.missed = 0  # lockstep steps that went ahead without their command
+        self.solver_failures = 0  # steps that could not be solved (each one a step of a gap)
+        self.failing_since: float | None = None  # sim time of the first failed step of the current gap
+        self.fail_cause = ""
+        self.gaps = 0  # gaps the simulator recovered from
+        self.gap_time = 0.0  # sim time spent in gaps (held state)
+        self.estop = False
+        self.estops = 0
+        scenario = load_scenario(p["simulator.scenario"]) if p["simulator.scenario"] else None
+        # An open-loop scenario drives the pressures itself (commands are then ignored).
+        self.open_loop = scenario.pressure if scenario is not None and not scenario.closed_loop else None
+        self.arm = CosseratArm.from_config(p)
+        self.plant = Plant(self.arm, scenario.disturbance if scenario is not None else None, self.open_loop,
+                           strict=True, fail_force=fail_force, log=self.log)
+        self.dt = self.plant.dt
+        tolerated = float(p["simulator.max_loop_delay"])
+        # realtime: the command answering S_k is due one period later, at the step from S_{k+1} (the computation
+        # delay of a real-time controller); lockstep and fast mode: at the step from S_k
+        self._lag = 1 if self.mode == "realtime" else 0
+        self.loop = LoopMonitor(tolerated if tolerated > 0 else math.inf, nominal=self._lag * self.dt)
+        self._answered_t = -math.inf  # sim time of the newest state the controller reports answered
+        self._fresh = False  # a good command arrived since the last step
+        self._stale = 0  # steps since the last one with a new command (no controller state on the graph)
+        # realtime: how long a due step waits for the answer to the state before it (closed loop, commands only)
+        self._answer_wait = float(p["simulator.answer_wait"]) / float(p["simulator.rate_factor"])
+        self._waits = 0  # realtime steps that waited for their answer
+        self._wait_from: float | None = None  # wall time the current due step started waiting
+        self._starved = False  # an answer did not come within the wait: step on without waiting until one does
+        self._waited = 0.0  # wall time they waited in all, s
+        self._via_command = False  # lockstep: this step was triggered by the command answering S_k
+        self.command = np.array(p["simulator.initial_pressure"], dtype=float)  # last good command
+        self.command_t: float | None = None  # sim time of the last good command (None: none yet)
+        self.command_state = "initial"
+        self._latencies: deque[float] = deque(maxlen=200000)  # command arrival -> start of the step applying it, s
+        self._pending_rx: float | None = None  # arrival (monotonic s) of the newest good command not yet applied
+        self._step_times: deque[float] = deque(maxlen=1000)
+        self.initial_pressure = self.open_loop.at(0.0) if self.open_loop is not None else self.command
+        self.first = self.plant.reset(self.initial_pressure)  # S_0
+        self._last_diag = self.first.diagnostics
+        self._k0 = 0  # step at which the wall clock was (re)started
+        self.wall_start = time.monotonic()
+        self._diag_every = max(1, int(round(p["simulator.diagnostics_period"] / self.dt)))
+        self.finished = False
+        self.done = False
+        # Until the first command (the controller is up), S_0 is republished and the clock stands still.
+        self.started = self.open_loop is not None or not (p["simulator.wait_for_command"] or self.mode == "lockstep")
+        self._awaiting = self.mode == "lockstep" and not self.open_loop  # S_k published, waiting for its command
+        self._await_since = time.monotonic()
+        self._answered_first = False
+        self._align = False  # realtime: the next tick sets the wall clock's origin (see realtime_tick)
+
+    @property
+    def k(self) -> int:
+        """The current step: the state is S_k."""
+        return self.plant.k
+
+    @property
+    def t(self) -> float:
+        """Sim time of the current state, k dt (the one-process runner's t_k, no accumulated round-off)."""
+        return self.plant.k * self.dt
+
+    def publish(self, res: Any) -> None:
+        """Publish a new state (and, every ``simulator.diagnostics_period``, the diagnostics)."""
+        self.out.publish_state(res)
+        if self.plant.k % self._diag_every == 0:
+            self.out.publish_diagnostics()
+
+    # ------------------------------------------------------------------ start
+    def _try_start(self) -> None:
+        """Start once the first command is in and the awaited subscriber (if any) is matched."""
+        if self.started or not self._answered_first or not self.ready():
+            return
+        self.started = True
+        self.wall_start = time.monotonic()
+        self._k0 = self.plant.k
+        self._align = self.mode == "realtime"
+        self.log.info("first command received: clock started")
+        if self.mode == "lockstep" and self._awaiting:
+            self._answer_step()  # the first command answered S_0
+
+    def _answer_step(self) -> None:
+        """Lockstep: the step answered by its command (or gone ahead without it); then wait for the next one."""
+        self._awaiting = False
+        self._via_command = True
+        self.advance(1)
+        self._via_command = False
+        self._awaiting = not self.finished
+        self._await_since = time.monotonic()
+
+    # ------------------------------------------------------------------ inputs
+    def take_command(self, values: Any, rx: float) -> None:
+        """Check a pressure command (decoded; ``()`` if it could not be): a good one becomes the command applied, a
+        bad one is counted. ``rx``: its arrival (monotonic s). Call :meth:`commanded` after a batch."""
+        reason = check_command(values, float(self.p["simulator.max_pressure"]))
+        if reason:
+            self.rejected[reason] += 1
+            self.log.warning(f"rejected pressure command ({reason}): {list(values)!r}", throttle_duration_sec=1.0)
+        else:
+            self.accepted += 1
+            self.command = np.array(values, dtype=float)
+            self.command_t = self.t
+            self.command_state = "ok"
+            self._pending_rx = rx  # a newer command supersedes an unapplied older one: the newest is applied
+            self._fresh = True
+
+    def commanded(self) -> None:
+        """Commands arrived: start, take the realtime steps waiting for them, or the lockstep step they answer."""
+        if not self.started:
+            self._answered_first = True
+            self._try_start()
+            return
+        if self.finished:
+            return
+        if self.mode == "realtime":
+            self.realtime_poll()  # the answer a due step may be waiting for
+        elif self.mode == "lockstep" and self._awaiting:
+            self._answer_step()  # the answer to S_k (good, or bad and replaced by the last good command)
+
+    def answered(self, t: float) -> None:
+        """The controller reports having answered the state of sim time ``t`` (its controller state's ``t``)."""
+        if math.isfinite(t) and t > self._answered_t:
+            self._answered_t = t
+
+    def take_disturbance(self, w: Wrench | None) -> None:
+        """A disturbance from the topic (None: not finite): within the limits it replaces the last one."""
+        if w is None:
+            self.rejected["non_finite"] += 1
+            self.log.warning("rejected a non-finite disturbance", throttle_duration_sec=1.0)
+            return
+        f_max = float(self.p["simulator.max_disturbance_force"])
+        m_max = float(self.p["simulator.max_disturbance_moment"])
+        f, m = float(np.linalg.norm(w.force)), float(np.linalg.norm(w.moment))
+        if f > f_max or m > m_max:
+            self.rejected["disturbance_over_limit"] += 1
+            self.log.warning(
+                f"rejected a disturbance of |F| = {f:.4g} N, |M| = {m:.4g} N m: the limits are "
+                f"simulator.max_disturbance_force = {f_max:g} N and max_disturbance_moment = {m_max:g} N m",
+                throttle_duration_sec=1.0)
+            return
+        zero = not any(w.force) and not any(w.moment)
+        self.plant.external = None if zero else w  # a zero wrench is no wrench (as in the one-process runner)
+
+    def set_estop(self, on: bool) -> None:
+        """The estop (asserted: vent while it is)."""
+        if on and not self.estop:
+            self.estops += 1
+            self.log.warning(f"estop asserted at t = {self.t:.6g} s: venting the chambers")
+        elif self.estop and not on:
+            self.log.info(f"estop released at t = {self.t:.6g} s: commands apply again")
+        self.estop = on
+        self.out.publish_diagnostics()
+
+    def applied_command(self) -> np.ndarray:
+        """Return the pressures the next step applies: the last good command, held, then vented."""
+        if self.open_loop is not None:
+            return self.plant.scheduled_pressure()
+        if self.estop:
+            return np.zeros(3)  # vented while the estop is asserted
+        timeout = float(self.p["simulator.command_timeout"])
+        if self.command_t is None:
+            return self.command
+        age = self.t - self.command_t
+        if age > timeout + 1e-12:
+            if self.command_state != "vented":
+                self.log.warning(f"no command for {age:.3f} s (> command_timeout {timeout:g} s): venting to zero")
+            self.command_state = "vented"
+            return np.zeros(3)
+        if age > 1.5 * self.dt and self.command_state == "ok":
+            self.command_state = "holding"
+        return self.command
+
+    # ------------------------------------------------------------------ stepping
+    def advance(self, n: int) -> None:
+        """Take up to ``n`` steps (fewer once the run is over)."""
+        plant = self.plant
+        for _ in range(n):
+            if self.finished:
+                return
+            self.out.take_inputs()
+            u = self.applied_command()
+            if self._pending_rx is not None:
+                self._latencies.append(time.monotonic() - self._pending_rx)
+                self._pending_rx = None
+            self._count_period()
+            t0 = time.perf_counter()
+            try:
+                res = plant.step(u)
+            except SolverError as exc:
+                self._failed_step(exc)
+                continue
+            if self.failing_since is not None:
+                self._recovered()
+            self._step_times.append(time.perf_counter() - t0)
+            self._last_diag = res.diagnostics
+            self.publish(res)
+            duration = float(self.p["simulator.duration"])
+            if duration > 0.0 and self.t >= duration - 0.5 * self.dt:
+                self._finish()
+
+    def _count_period(self) -> None:
+        """Feed the loop monitor the age of the command this step applies (closed loop only)."""
+        if self.open_loop is not None:
+            return
+        if self.mode == "lockstep":
+            age = 0.0 if self._via_command else self.dt  # a step without its answer applies the previous command
+        elif math.isfinite(self._answered_t):
+            age = max(0.0, self.t - self._answered_t)
+        else:  # no controller state on the graph: each step since the last new command adds a period
+            self._stale = 0 if self._fresh else self._stale + 1
+            age = self._stale * self.dt
+        self._fresh = False
+        self.loop.period(age)
+
+    def _failed_step(self, exc: Exception) -> None:
+        """A step that could not be solved: hold the last good state at the new time, ERROR, retry next step."""
+        self.solver_failures += 1
+        first = self.failing_since is None
+        if first:
+            self.failing_since = self.t
+        self.fail_cause = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        self.plant.k += 1  # the clock goes on; the held state is republished at the new time
+        now = time.monotonic()
+        if first:
+            self._fail_logged = now
+            self.log.error(f"step to t = {self.t:.6g} s failed ({self.fail_cause}); holding the last good "
+                           "state and retrying every step with the newest inputs")
+        elif now - self._fail_logged > 2.0:  # (rclpy's own throttle costs ~1 ms a call: too slow at 1 kHz)
+            self._fail_logged = now
+            self.log.error(f"still failing after {self.t - self.failing_since:.3g} s of sim time "
+                           f"({self.solver_failures} failed steps): {self.fail_cause}")
+        self.publish(self.arm.state)
+        if first:
+            self.out.publish_diagnostics()
+        duration = float(self.p["simulator.duration"])
+        if duration > 0.0 and self.t >= duration - 0.5 * self.dt:
+            self._finish()
+
+    def _recovered(self) -> None:
+        """The step to the current state was solved after a gap."""
+        before = (self.plant.k - 1) * self.dt  # the last held state's time
+        gap = before - self.failing_since
+        self.gaps += 1
+        self.gap_time += gap + self.dt
+        self.log.warning(f"recovered at t = {before + self.dt:.6g} s after a gap of {gap + self.dt:.4g} s "
+                         f"of sim time (state held; {self.solver_failures} failed steps in total)")
+        self.failing_since = None
+        self.out.publish_diagnostics()
+
+    def realtime_tick(self) -> None:
+        """The realtime timer (every period of wall time)."""
+        if not self.started or self.finished:
+            return
+        now = time.monotonic()
+        if self._align:
+            # The wall clock starts at a tick, so the ticks fall on the steps' due times (plus their jitter), and
+            # a step is due at the tick nearest its time: a tick a little early or late then takes one step, not
+            # none and two at the next tick (back-to-back states, of which the controller answers the newest).
+            self._align = False
+            self.wall_start, self._k0 = now, self.plant.k
+            return
+        self.realtime_poll(now)
+
+    def _answered(self) -> bool:
+        """Whether the step from S_k has its answer: to S_{k-1} or later in realtime mode (controller state t), else
+        a fresh command (no controller state on the graph)."""
+        if math.isfinite(self._answered_t):
+            return self._answered_t >= self.t - (self._lag + 0.25) * self.dt
+        return self._fresh or self._stale + 1 <= self._lag
+
+    def realtime_poll(self, now: float | None = None) -> None:
+        """Take the steps that are due (at a tick, or when an answer arrives while a due step waits for it).
+
+        A due step whose answer is not in waits for it up to ``simulator.answer_wait``; an answered step goes
+        ahead at once, so a loop that fell behind (a slow period) catches up at the pace of its answers. When an
+        answer does not come within the wait, the steps go ahead without waiting (with the held command: late
+        periods, up to 5 at once to catch up) until one comes again (a controller that stopped does not slow
+        the simulation down).
+        """
+        now = time.monotonic() if now is None else now
+        self.out.take_inputs(False)  # (the step takes the disturbance itself)
+        period = self.dt / float(self.p["simulator.rate_factor"])
+        behind = self._k0 + int((now - self.wall_start) / period + 0.5) - self.plant.k  # steps due and not taken
+        if behind <= 0:
+            return
+        closed = self.open_loop is None and self.source == "pressure_cmd" and self._answer_wait > 0.0
+        answered = self._answered()
+        if closed and not answered and not self._starved and self.failing_since is None and not self.estop:
+            if self._wait_from is None:
+                self._wait_from = now
+            if now - self._wait_from < self._answer_wait:
+                return  # the answer's arrival (or the next tick) takes the step
+            self._starved = True
+            self.log.warning(f"no answer to the state of t = {self.t - self._lag * self.dt:.6g} s within "
+                             f"simulator.answer_wait = {self._answer_wait * 1e3:g} ms: stepping on without "
+                             "waiting until an answer comes", throttle_duration_sec=2.0)
+        if answered:
+            self._starved = False
+        if self._wait_from is not None:
+            self._waits += 1
+            self._waited += now - self._wait_from
+            self._wait_from = None
+        self.advance(1 if closed and answered else min(behind, 5))
+
+    def fast_tick(self) -> None:
+        """The fast mode's timer: step for 5 ms."""
+        if not self.started:
+            return
+        end = time.perf_counter() + 0.005
+        while time.perf_counter() < end and not self.finished:
+            self.advance(1)
+
+    def watchdog(self) -> None:
+        """Every 50 ms of wall time: start when ready; resend S_0 until then; lockstep: a step whose command is late."""
+        if self.finished:
+            return
+        self.out.take_inputs()
+        if not self.started:
+            self._try_start()
+            if self.started:
+                return  # the step answering S_0 was just taken; the wait for S_1 starts now
+        waited = time.monotonic() - self._await_since
+        if not self.started:
+            # Discovery may still be in progress: resend S_0 until the controller answers.
+            if waited > 0.25:
+                self.log.info("waiting for the first pressure command", throttle_duration_sec=5.0)
+                self.out.publish_state(self.arm.state, republish=True)
+                self._await_since = time.monotonic()
+            return
+        if not self._awaiting:
+            return
+        if waited > 0.2:
+            self.out.publish_clock()  # /clock is best effort: a lost tick must not stall the set-point
+        if waited > float(self.p["simulator.lockstep_timeout"]):
+            self.missed += 1
+            self.log.warning(f"lockstep: no command for step {self.plant.k} after {waited:.1f} s; "
+                             "going on with the held command", throttle_duration_sec=2.0)
+            self._awaiting = False
+            self.advance(1)
+            self._awaiting = not self.finished
+            self._await_since = time.monotonic()
+
+    def _finish(self) -> None:
+        self.finished = True
+        self.out.publish_diagnostics(force=True)
+        self.log.info(f"finished: t = {self.t:.6g} s after {self.plant.k} steps, "
+                      f"real-time factor {self.real_time_factor():.3g}")
+        self.done = True  # the node's spinning stops and it exits 0
+
+    # ------------------------------------------------------------------ reports
+    def real_time_factor(self) -> float:
+        """Return sim time / wall time since the clock started."""
+        wall = time.monotonic() - self.wall_start
+        return (self.plant.k - self._k0) * self.dt / wall if wall > 0 and self.started else 0.0
+
+    def latency_stats(self, window: int | None = None) -> tuple[float, float]:
+        """Return the median and p99 of command-to-apply latency (arrival to step start, s), NaN without data.
+
+        ``window``: over the newest ``window`` commands only (the periodic diagnostics: the statistics of a
+        whole run, 60000 commands a minute, take milliseconds, a stall the stepping would pay every 0.1 s).
+        """
+        if not self._latencies:
+            return math.nan, math.nan
+        n = len(self._latencies)
+        a = np.array(self._latencies if window is None or window >= n
+                     else [self._latencies[i] for i in range(n - window, n)])
+        return float(np.median(a)), float(np.percentile(a, 99))
+
+    def diagnostic_status(self, force: bool = False) -> dict[str, Any]:
+        """Return the diagnostic status (name, hardware_id, level, message, values; docs/graph.md "Diagnostics"):
+        over the newest 1000 periods, or (``force``, the final one) over the run."""
+        d = self._last_diag
+        step = np.array(self._step_times) if self._step_times else np.zeros(1)
+        med, p99 = self.latency_stats(None if force else 1000)  # the final diagnostics: over the whole run
+        values = {
+            "t": self.t,
+            "step": self.plant.k,
+            "mode": self.mode,
+            "iterations": d.iterations,
+            "residual": float(d.residual),
+            "lambda_L": float(d.lambda_L),
+            "substeps": d.substeps,
+            "step_time_mean": float(step.mean()),
+            "step_time_max": float(step.max()),
+            "real_time_factor": self.real_time_factor(),
+            "command_state": self.command_state,
+            "command": " ".join(repr(float(v)) for v in self.command),
+            "accepted_inputs": self.accepted,
+            "rejected_inputs": sum(self.rejected.values()),
+            **{f"rejected_{k}": v for k, v in self.rejected.items()},
+            "missed_commands": self.missed,
+            "solver_failures": self.solver_failures,
+            "latency_median": med,
+            "latency_p99": p99,
+            "latency_over": "run" if force else "newest 1000 commands",
+            "solver_state": "failing" if self.failing_since is not None else "ok",
+            "solver_error": self.fail_cause if self.failing_since is not None else "",
+            "solver_gaps": self.gaps,
+            "solver_gap_time": self.gap_time,
+            "estop": self.estop,
+            "estops": self.estops,
+            "answer_waits": self._waits,
+            "answer_wait_mean": self._waited / self._waits if self._waits else 0.0,
+        }
+        loop = self.loop.report(window=not force)
+        values.update(loop.values())
+        values["loop_over"] = "run" if force else "newest 1000 periods"
+        level = self.status_level(loop)
+        return {"name": "softarm/simulator", "hardware_id": "softarm_sim", "level": level.level,
+                "message": level.message, "values": values}
+
+    def status_level(self, loop: LoopReport) -> Level:
+        """Return the diagnostics level and message: ERROR while failing, WARN for a loop problem, vent, estop."""
+        if self.failing_since is not None:
+            return Level("error", f"step cannot be solved since t = {self.failing_since:.6g} s, state held: "
+                                  f"{self.fail_cause}")
+        problems = loop.problems() if loop.periods >= 100 else []  # not on the first few periods
+        if self.estop:
+            problems.append("estop asserted: vented")
+        if self.command_state == "vented":
+            problems.append("no command: vented")
+        if self.gaps:
+            problems.append(f"recovered from {self.gaps} solver gaps ({self.gap_time:.3g} s held)")
+        rtf = self.real_time_factor()
+        slow = rtf < RTF_LIMIT * float(self.p["simulator.rate_factor"])
+        if self.mode == "realtime" and self.plant.k - self._k0 >= 1000 and slow:
+            problems.append(f"real-time factor {rtf:.3g}: the loop does not keep up with the wall clock")
+        if problems:
+            return Level("warn", "; ".join(problems))
+        return Level("ok", f"command {self.command_state}, {sum(self.rejected.values())} inputs rejected")
+
+    def final_status(self) -> dict[str, Any]:
+        """Return the run's final status (what ``simulator.status_file`` receives)."""
+        loop = self.loop.report(window=False)
+        level = self.status_level(loop)
+        med, p99 = self.latency_stats()  # command-to-apply latency over the whole run (s)
+        return {"node": "simulator", "level": level.level, "message": level.message, "t": self.t,
+                "steps": self.plant.k,
+                "finished": self.finished,  # reached simulator.duration (bringup's end of the run)
+                "persistent_error": self.failing_since is not None,
+                "solver_error": self.fail_cause if self.failing_since is not None else "",
+                "solver_failures": self.solver_failures, "solver_gaps": self.gaps, "solver_gap_time": self.gap_time,
+                "rejected_inputs": sum(self.rejected.values()), "rejected": dict(self.rejected),
+                "missed_commands": self.missed, "estops": self.estops, "real_time_factor": self.real_time_factor(),
+                "latency_median": med, "latency_p99": p99,
+                "loop": loop.values(), "loop_problems": loop.problems() if self.open_loop is None else []}
+
+    def close(self) -> None:
+        """Log the run's totals and the loop check; write ``simulator.status_file`` (if any)."""
+        med, p99 = self.latency_stats()
+        self.log.info(
+            f"stopped at t = {self.t:.6g} s ({self.plant.k} steps), rejected {sum(self.rejected.values())}, "
+            f"missed {self.missed}, RTF {self.real_time_factor():.3g}, latency median {med * 1e3:.3f} ms "
+            f"p99 {p99 * 1e3:.3f} ms"
+        )
+        status = self.final_status()
+        loop = self.loop.report(window=False)
+        if self.open_loop is None:
+            (self.log.info if loop.ok else self.log.warning)(loop.line())
+        if status["persistent_error"]:
+            self.log.error(f"ended with a persistent error: {status['message']}")
+        path = self.p["simulator.status_file"]
+        if path:
+            with open(path, "w", encoding="utf-8") as fh:
+                json.dump(status, fh, indent=1, default=str)
