@@ -16,13 +16,15 @@ schedule's frame (docs/graph.md "Inputs and their limits").
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from ..errors import SolverError
-from ..model import Wrench
-from .scenario import DisturbanceSchedule, PressureSchedule
+
+if TYPE_CHECKING:  # (imported when a Plant is made: check_command needs neither the engine nor the scenarios)
+    from ..model import Wrench
+    from .scenario import DisturbanceSchedule, PressureSchedule
 
 __all__ = ["REJECT_REASONS", "Plant", "PlantStep", "check_command", "finite_state", "wrench_tuple"]
 
@@ -81,6 +83,9 @@ class Plant:
     def __init__(self, arm: Any, disturbance: DisturbanceSchedule | None = None,
                  pressure: PressureSchedule | None = None, strict: bool = False, fail_force: float = 0.0,
                  log: Any = None) -> None:
+        from ..model import Wrench
+
+        self._wrench = Wrench
         self.arm = arm
         self.schedule = disturbance
         self.pressure = pressure
@@ -114,7 +119,7 @@ class Plant:
         elif topic is not None and self.log is not None:
             self.log.warning("a disturbance message in another frame than the scenario's pulse is "
                              "ignored while the pulse acts", throttle_duration_sec=5.0)
-        return Wrench(tuple(float(v) for v in force), tuple(float(v) for v in moment), frame)
+        return self._wrench(tuple(float(v) for v in force), tuple(float(v) for v in moment), frame)
 
     def reset(self, pressure: Any, t0: float = 0.0) -> Any:
         """S_0: the static solution for ``pressure`` and the disturbance at t_0; return the engine's result."""
