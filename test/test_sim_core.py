@@ -132,5 +132,7 @@ def test_an_unsolvable_step_holds_the_state_and_recovers():
     core.take_disturbance(Wrench((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), "base"))
     core.advance(1)
     assert core.failing_since is None and core.gaps == 1 and core.solver_failures == 4
-    assert abs(core.gap_time - 5 * core.dt) < 1e-12 and "recovered from 1 solver gaps" in core.status_level(
-        core.loop.report()).message
+    assert (
+        abs(core.gap_time - 5 * core.dt) < 1e-12
+        and "recovered from 1 solver gaps" in core.status_level(core.loop.report()).message
+    )

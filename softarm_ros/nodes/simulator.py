@@ -1,12 +1,10 @@
 """The simulator node: the ROS side of :class:`softarm_ros.sim.simulator.Simulator` (messages and parameters only).
 
-Publishes tip pose, twist and internal wrench, the backbone and the arm's markers (``softarm_ros.viz``, with the
-newest set-point), ``/clock``, ``/diagnostics`` and the disturbance it applies (an echo: docs/architecture.md "The
-graph"); subscribes to the pressure command (or, ``simulator.input: pressure_measured``, to the bridge's
-measurements) and ``/softarm/estop``, and takes the disturbance, controller state and set-point when it needs them
-(``common.Taps``, docs/graph.md "Realtime pacing"). Every rule (modes, pacing, checks, hold-then-vent, solver
-failures, diagnostics) is the core's. The node runs on rclpy's EventsExecutor, so no callback takes message info;
-its own disturbance echoes are told from inputs by their bytes.
+Publishes the tip pose, twist and wrench, the backbone, the markers (``softarm_ros.viz``), ``/clock``,
+``/diagnostics`` and the disturbance applied (an echo, told from inputs by its bytes: no callback takes message
+info on rclpy's EventsExecutor); subscribes to the pressure command (or ``pressure_measured``) and the estop, and
+takes the disturbance, controller state and set-point when it needs them (``common.Taps``, docs/graph.md "Realtime
+pacing"). Every rule (modes, pacing, checks, hold-then-vent, solver failures, diagnostics) is the core's.
 """
 
 from __future__ import annotations
@@ -66,8 +64,9 @@ class SimulatorNode(Node):
         for key in ("disturbance", "controller_state", "setpoint"):
             self._taps.add(key)
         gate = common.SubscriberGate(self, p["simulator.wait_for_subscriber"], self.pubs.values(), settle=0.5)
-        self.core = core = Simulator(p, self, self.get_logger(), gate.ready,
-                                     float(os.environ.get("SOFTARM_TEST_FAIL_FORCE", "0") or 0.0))
+        self.core = core = Simulator(
+            p, self, self.get_logger(), gate.ready, float(os.environ.get("SOFTARM_TEST_FAIL_FORCE", "0") or 0.0)
+        )
         self.arm, self.dt, self.mode = core.arm, core.dt, core.mode
         self._realtime = self.mode == "realtime"
         self._marker_geometry = ArmGeometry.from_params(self.arm.params, p["simulator.max_pressure"])
@@ -76,7 +75,8 @@ class SimulatorNode(Node):
         self.get_logger().info(
             f"mode {self.mode}, dt {self.dt:g} s, {self.arm.solver.n_nodes + 1} nodes, input "
             f"{'scenario pressure schedule' if core.open_loop else p['simulator.input']}, duration "
-            f"{p['simulator.duration']:g} s" + ("" if core.started else "; waiting for the first command"))
+            f"{p['simulator.duration']:g} s" + ("" if core.started else "; waiting for the first command")
+        )
         if p["simulator.priority"] and self.mode == "fast":
             self.get_logger().warning("simulator.priority is ignored in fast mode (it steps without pause)")
         elif p["simulator.priority"]:
@@ -149,8 +149,9 @@ class SimulatorNode(Node):
         if w is None:
             data = pack_stamped(ns, frames["base"], (0.0,) * 6)
         else:
-            data = pack_stamped(ns, frames["tip" if w.frame == "body" else "base"],
-                                [float(v) for v in (*w.force, *w.moment)])
+            data = pack_stamped(
+                ns, frames["tip" if w.frame == "body" else "base"], [float(v) for v in (*w.force, *w.moment)]
+            )
         self._echoed[data] = self._echoed.get(data, 0) + 1
         while len(self._echoed) > 1000:
             self._echoed.popitem(last=False)
@@ -175,8 +176,7 @@ class SimulatorNode(Node):
                 setpoint = None  # nothing non-finite is published
         # S_0's markers (sent until the run starts) begin with a DELETEALL: the run starts on a clean display
         markers = arm_markers(state.r, state.R, self._marker_pressure, self._marker_geometry, setpoint, start=k == 0)
-        self.pubs["markers"].publish(messages.pack_marker_array(M.seconds_to_ns(t), contract.frames()["base"],
-                                                                markers))
+        self.pubs["markers"].publish(messages.pack_marker_array(M.seconds_to_ns(t), contract.frames()["base"], markers))
 
     def publish_diagnostics(self, force: bool = False) -> None:
         """Publish the core's diagnostic status (``force``: the final one, over the run)."""

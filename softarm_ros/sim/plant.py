@@ -80,9 +80,15 @@ class Plant:
     that (N) fail as an unsolvable step would. A step that raises leaves ``k`` and the state as they were.
     """
 
-    def __init__(self, arm: Any, disturbance: DisturbanceSchedule | None = None,
-                 pressure: PressureSchedule | None = None, strict: bool = False, fail_force: float = 0.0,
-                 log: Any = None) -> None:
+    def __init__(
+        self,
+        arm: Any,
+        disturbance: DisturbanceSchedule | None = None,
+        pressure: PressureSchedule | None = None,
+        strict: bool = False,
+        fail_force: float = 0.0,
+        log: Any = None,
+    ) -> None:
         from ..model import Wrench
 
         self._wrench = Wrench
@@ -104,6 +110,7 @@ class Plant:
 
     def scheduled_pressure(self) -> np.ndarray:
         """The open-loop schedule's pressure for the step to t_{k+1} (its value at t_{k+1})."""
+        assert self.pressure is not None, "no pressure schedule (closed loop)"
         return self.pressure.at(self.time(self.k + 1))
 
     def disturbance_at(self, t: float) -> Wrench | None:
@@ -117,9 +124,15 @@ class Plant:
         if topic is not None and topic.frame == frame:
             force, moment = force + np.asarray(topic.force), moment + np.asarray(topic.moment)
         elif topic is not None and self.log is not None:
-            self.log.warning("a disturbance message in another frame than the scenario's pulse is "
-                             "ignored while the pulse acts", throttle_duration_sec=5.0)
-        return self._wrench(tuple(float(v) for v in force), tuple(float(v) for v in moment), frame)
+            self.log.warning(
+                "a disturbance message in another frame than the scenario's pulse is ignored while the pulse acts",
+                throttle_duration_sec=5.0,
+            )
+        return self._wrench(
+            (float(force[0]), float(force[1]), float(force[2])),
+            (float(moment[0]), float(moment[1]), float(moment[2])),
+            frame,
+        )
 
     def reset(self, pressure: Any, t0: float = 0.0) -> Any:
         """S_0: the static solution for ``pressure`` and the disturbance at t_0; return the engine's result."""

@@ -124,6 +124,7 @@ class Lockstep:
             self.controller.reset()
             p0 = self.controller.last.pressure
         else:
+            assert self.pressure is not None  # (checked in __init__: open loop has a schedule)
             p0 = self.pressure.at(t0)
         res = self.plant.reset(list(map(float, p0)), t0)
         if self.trajectory is None and self._trajectory is not None:

@@ -88,16 +88,22 @@ class Simulator:
     ``ready``: whether the awaited subscriber is in (``simulator.wait_for_subscriber``); ``fail_force``: the test hook
     of :class:`~.plant.Plant`."""
 
-    def __init__(self, p: dict[str, Any], out: Outputs, log: Any = None, ready: Any = None,
-                 fail_force: float = 0.0) -> None:
+    def __init__(
+        self, p: dict[str, Any], out: Outputs, log: Any = None, ready: Any = None, fail_force: float = 0.0
+    ) -> None:
         self.p = p
         self.out = out
         self.log = log if log is not None else _StdLog()
         self.ready = ready if ready is not None else (lambda: True)
         self.mode: str = p["simulator.mode"]
         self.source: str = p["simulator.input"]
-        self.rejected: dict[str, int] = {"wrong_length": 0, "non_finite": 0, "negative": 0, "over_limit": 0,
-                                         "disturbance_over_limit": 0}
+        self.rejected: dict[str, int] = {
+            "wrong_length": 0,
+            "non_finite": 0,
+            "negative": 0,
+            "over_limit": 0,
+            "disturbance_over_limit": 0,
+        }
         self.accepted = 0
         self.missed = 0  # lockstep steps that went ahead without their command
         self.solver_failures = 0  # steps that could not be solved (each one a step of a gap)
@@ -111,8 +117,14 @@ class Simulator:
         # An open-loop scenario drives the pressures itself (commands are then ignored).
         self.open_loop = scenario.pressure if scenario is not None and not scenario.closed_loop else None
         self.arm = CosseratArm.from_config(p)
-        self.plant = Plant(self.arm, scenario.disturbance if scenario is not None else None, self.open_loop,
-                           strict=True, fail_force=fail_force, log=self.log)
+        self.plant = Plant(
+            self.arm,
+            scenario.disturbance if scenario is not None else None,
+            self.open_loop,
+            strict=True,
+            fail_force=fail_force,
+            log=self.log,
+        )
         self.dt = self.plant.dt
         tolerated = float(p["simulator.max_loop_delay"])
         # realtime: the command answering S_k is due one period later, at the step from S_{k+1} (the computation
@@ -236,7 +248,8 @@ class Simulator:
             self.log.warning(
                 f"rejected a disturbance of |F| = {f:.4g} N, |M| = {m:.4g} N m: the limits are "
                 f"simulator.max_disturbance_force = {f_max:g} N and max_disturbance_moment = {m_max:g} N m",
-                throttle_duration_sec=1.0)
+                throttle_duration_sec=1.0,
+            )
             return
         zero = not any(w.force) and not any(w.moment)
         self.plant.external = None if zero else w  # a zero wrench is no wrench (as in the one-process runner)
@@ -323,12 +336,18 @@ class Simulator:
         now = time.monotonic()
         if first:
             self._fail_logged = now
-            self.log.error(f"step to t = {self.t:.6g} s failed ({self.fail_cause}); holding the last good "
-                           "state and retrying every step with the newest inputs")
+            self.log.error(
+                f"step to t = {self.t:.6g} s failed ({self.fail_cause}); holding the last good "
+                "state and retrying every step with the newest inputs"
+            )
         elif now - self._fail_logged > 2.0:  # (rclpy's own throttle costs ~1 ms a call: too slow at 1 kHz)
             self._fail_logged = now
-            self.log.error(f"still failing after {self.t - self.failing_since:.3g} s of sim time "
-                           f"({self.solver_failures} failed steps): {self.fail_cause}")
+            since = self.failing_since
+            assert since is not None  # (set above on the first failed step)
+            self.log.error(
+                f"still failing after {self.t - since:.3g} s of sim time "
+                f"({self.solver_failures} failed steps): {self.fail_cause}"
+            )
         self.publish(self.arm.state)
         if first:
             self.out.publish_diagnostics()
@@ -339,11 +358,15 @@ class Simulator:
     def _recovered(self) -> None:
         """The step to the current state was solved after a gap."""
         before = (self.plant.k - 1) * self.dt  # the last held state's time
-        gap = before - self.failing_since
+        since = self.failing_since
+        assert since is not None  # (called only while failing)
+        gap = before - since
         self.gaps += 1
         self.gap_time += gap + self.dt
-        self.log.warning(f"recovered at t = {before + self.dt:.6g} s after a gap of {gap + self.dt:.4g} s "
-                         f"of sim time (state held; {self.solver_failures} failed steps in total)")
+        self.log.warning(
+            f"recovered at t = {before + self.dt:.6g} s after a gap of {gap + self.dt:.4g} s "
+            f"of sim time (state held; {self.solver_failures} failed steps in total)"
+        )
         self.failing_since = None
         self.out.publish_diagnostics()
 
@@ -391,9 +414,12 @@ class Simulator:
             if now - self._wait_from < self._answer_wait:
                 return  # the answer's arrival (or the next tick) takes the step
             self._starved = True
-            self.log.warning(f"no answer to the state of t = {self.t - self._lag * self.dt:.6g} s within "
-                             f"simulator.answer_wait = {self._answer_wait * 1e3:g} ms: stepping on without "
-                             "waiting until an answer comes", throttle_duration_sec=2.0)
+            self.log.warning(
+                f"no answer to the state of t = {self.t - self._lag * self.dt:.6g} s within "
+                f"simulator.answer_wait = {self._answer_wait * 1e3:g} ms: stepping on without "
+                "waiting until an answer comes",
+                throttle_duration_sec=2.0,
+            )
         if answered:
             self._starved = False
         if self._wait_from is not None:
@@ -433,8 +459,10 @@ class Simulator:
             self.out.publish_clock()  # /clock is best effort: a lost tick must not stall the set-point
         if waited > float(self.p["simulator.lockstep_timeout"]):
             self.missed += 1
-            self.log.warning(f"lockstep: no command for step {self.plant.k} after {waited:.1f} s; "
-                             "going on with the held command", throttle_duration_sec=2.0)
+            self.log.warning(
+                f"lockstep: no command for step {self.plant.k} after {waited:.1f} s; going on with the held command",
+                throttle_duration_sec=2.0,
+            )
             self._awaiting = False
             self.advance(1)
             self._awaiting = not self.finished
@@ -443,8 +471,9 @@ class Simulator:
     def _finish(self) -> None:
         self.finished = True
         self.out.publish_diagnostics(force=True)
-        self.log.info(f"finished: t = {self.t:.6g} s after {self.plant.k} steps, "
-                      f"real-time factor {self.real_time_factor():.3g}")
+        self.log.info(
+            f"finished: t = {self.t:.6g} s after {self.plant.k} steps, real-time factor {self.real_time_factor():.3g}"
+        )
         self.done = True  # the node's spinning stops and it exits 0
 
     # ------------------------------------------------------------------ reports
@@ -462,8 +491,9 @@ class Simulator:
         if not self._latencies:
             return math.nan, math.nan
         n = len(self._latencies)
-        a = np.array(self._latencies if window is None or window >= n
-                     else [self._latencies[i] for i in range(n - window, n)])
+        a = np.array(
+            self._latencies if window is None or window >= n else [self._latencies[i] for i in range(n - window, n)]
+        )
         return float(np.median(a)), float(np.percentile(a, 99))
 
     def diagnostic_status(self, force: bool = False) -> dict[str, Any]:
@@ -506,14 +536,20 @@ class Simulator:
         values.update(loop.values())
         values["loop_over"] = "run" if force else "newest 1000 periods"
         level = self.status_level(loop)
-        return {"name": "softarm/simulator", "hardware_id": "softarm_sim", "level": level.level,
-                "message": level.message, "values": values}
+        return {
+            "name": "softarm/simulator",
+            "hardware_id": "softarm_sim",
+            "level": level.level,
+            "message": level.message,
+            "values": values,
+        }
 
     def status_level(self, loop: LoopReport) -> Level:
         """Return the diagnostics level and message: ERROR while failing, WARN for a loop problem, vent, estop."""
         if self.failing_since is not None:
-            return Level("error", f"step cannot be solved since t = {self.failing_since:.6g} s, state held: "
-                                  f"{self.fail_cause}")
+            return Level(
+                "error", f"step cannot be solved since t = {self.failing_since:.6g} s, state held: {self.fail_cause}"
+            )
         problems = loop.problems() if loop.periods >= 100 else []  # not on the first few periods
         if self.estop:
             problems.append("estop asserted: vented")
@@ -534,16 +570,28 @@ class Simulator:
         loop = self.loop.report(window=False)
         level = self.status_level(loop)
         med, p99 = self.latency_stats()  # command-to-apply latency over the whole run (s)
-        return {"node": "simulator", "level": level.level, "message": level.message, "t": self.t,
-                "steps": self.plant.k,
-                "finished": self.finished,  # reached simulator.duration (bringup's end of the run)
-                "persistent_error": self.failing_since is not None,
-                "solver_error": self.fail_cause if self.failing_since is not None else "",
-                "solver_failures": self.solver_failures, "solver_gaps": self.gaps, "solver_gap_time": self.gap_time,
-                "rejected_inputs": sum(self.rejected.values()), "rejected": dict(self.rejected),
-                "missed_commands": self.missed, "estops": self.estops, "real_time_factor": self.real_time_factor(),
-                "latency_median": med, "latency_p99": p99,
-                "loop": loop.values(), "loop_problems": loop.problems() if self.open_loop is None else []}
+        return {
+            "node": "simulator",
+            "level": level.level,
+            "message": level.message,
+            "t": self.t,
+            "steps": self.plant.k,
+            "finished": self.finished,  # reached simulator.duration (bringup's end of the run)
+            "persistent_error": self.failing_since is not None,
+            "solver_error": self.fail_cause if self.failing_since is not None else "",
+            "solver_failures": self.solver_failures,
+            "solver_gaps": self.gaps,
+            "solver_gap_time": self.gap_time,
+            "rejected_inputs": sum(self.rejected.values()),
+            "rejected": dict(self.rejected),
+            "missed_commands": self.missed,
+            "estops": self.estops,
+            "real_time_factor": self.real_time_factor(),
+            "latency_median": med,
+            "latency_p99": p99,
+            "loop": loop.values(),
+            "loop_problems": loop.problems() if self.open_loop is None else [],
+        }
 
     def close(self) -> None:
         """Log the run's totals and the loop check; write ``simulator.status_file`` (if any)."""
