@@ -99,65 +99,146 @@ SPECS: dict[str, Spec] = {
     "solver.alpha": Spec("float", -0.5, 0.0, unit="", doc="BDF-alpha parameter (eq. 28)"),
     "solver.tolerance": Spec("float", 0.0, 1.0, lo_open=True, unit="N, N m", doc="shooting residual norm"),
     "solver.max_iterations": Spec("int", 1, 10000, unit="", doc="Newton iterations per solve"),
-    "solver.shooting": Spec("str", choices=("auto", "multiple"), unit="",
-                            doc="auto: single shooting, multiple shooting where it fails and lambda*L > 8 "
-                                "(every wave family, docs/engine.md), after an integration overflows, or "
-                                "always beyond lambda*L = 20; multiple: always multiple shooting"),
-    "solver.startup_steps": Spec("int", 0, 1000, unit="", doc="steps after the initial condition taken in "
-                                 "sub-steps, the first an implicit-Euler one (the restart of a multistep scheme "
-                                 "after an input jump); 0: plain BDF-alpha from the rest history"),
-    "solver.startup_jump": Spec("float", 0.0, 1e7, unit="Pa", doc="a held pressure that changes by more than "
-                                "this (any chamber) is an input jump and restarts the scheme; smaller changes "
-                                "are taken plainly (their first-order error is about 5 um of tip path per kPa "
-                                "at dt = 1 ms, docs/model.md); 0: every change after a hold"),
+    "solver.shooting": Spec(
+        "str",
+        choices=("auto", "multiple"),
+        unit="",
+        doc="auto: single shooting, multiple shooting where it fails and lambda*L > 8 "
+        "(every wave family, docs/engine.md), after an integration overflows, or "
+        "always beyond lambda*L = 20; multiple: always multiple shooting",
+    ),
+    "solver.startup_steps": Spec(
+        "int",
+        0,
+        1000,
+        unit="",
+        doc="steps after the initial condition taken in "
+        "sub-steps, the first an implicit-Euler one (the restart of a multistep scheme "
+        "after an input jump); 0: plain BDF-alpha from the rest history",
+    ),
+    "solver.startup_jump": Spec(
+        "float",
+        0.0,
+        1e7,
+        unit="Pa",
+        doc="a held pressure that changes by more than "
+        "this (any chamber) is an input jump and restarts the scheme; smaller changes "
+        "are taken plainly (their first-order error is about 5 um of tip path per kPa "
+        "at dt = 1 ms, docs/model.md); 0: every change after a hold",
+    ),
     # --- the simulator node (docs/graph.md) ---
-    "simulator.mode": Spec("str", choices=("realtime", "fast", "lockstep"), unit="",
-                           doc="realtime (paced by the wall clock), fast (as fast as possible), lockstep "
-                               "(each step waits for the controller's command for that step)"),
-    "simulator.rate_factor": Spec("float", 0.0, 100.0, lo_open=True, unit="", doc="sim seconds per wall second "
-                                  "in realtime mode"),
-    "simulator.input": Spec("str", choices=("pressure_cmd", "pressure_measured"), unit="",
-                            doc="which pressures drive the model: the commands or the bridge's measurements"),
-    "simulator.command_timeout": Spec("float", 0.0, 3600.0, unit="s", doc="sim time the last command is held "
-                                      "when commands stop arriving; then the chambers vent to zero"),
-    "simulator.answer_wait": Spec("float", 0.0, 10.0, unit="s",
-                                  doc="realtime mode: wall time a step may wait past its due time for the "
-                                      "controller's answer to the state before it (the loop stays closed "
-                                      "through the graph's jitter; docs/graph.md); 0: never wait, as a physical "
-                                      "plant does not"),
-    "simulator.lockstep_timeout": Spec("float", 0.0, 3600.0, lo_open=True, unit="s",
-                                       doc="lockstep: wall time to wait for a step's command before the step "
-                                           "goes ahead with the held command"),
-    "simulator.initial_pressure": Spec("vec", 0.0, None, unit="Pa", doc="pressures of the initial static state "
-                                       "and of the command held until the first one arrives"),
-    "simulator.max_pressure": Spec("float", 0.0, 1.0e7, lo_open=True, unit="Pa",
-                                   doc="commands above this (gauge) are rejected as over-limit"),
-    "simulator.duration": Spec("float", 0.0, None, unit="s", doc="sim time at which the simulator stops and "
-                               "exits; 0 runs until stopped"),
+    "simulator.mode": Spec(
+        "str",
+        choices=("realtime", "fast", "lockstep"),
+        unit="",
+        doc="realtime (paced by the wall clock), fast (as fast as possible), lockstep "
+        "(each step waits for the controller's command for that step)",
+    ),
+    "simulator.rate_factor": Spec(
+        "float", 0.0, 100.0, lo_open=True, unit="", doc="sim seconds per wall second in realtime mode"
+    ),
+    "simulator.input": Spec(
+        "str",
+        choices=("pressure_cmd", "pressure_measured"),
+        unit="",
+        doc="which pressures drive the model: the commands or the bridge's measurements",
+    ),
+    "simulator.command_timeout": Spec(
+        "float",
+        0.0,
+        3600.0,
+        unit="s",
+        doc="sim time the last command is held when commands stop arriving; then the chambers vent to zero",
+    ),
+    "simulator.answer_wait": Spec(
+        "float",
+        0.0,
+        10.0,
+        unit="s",
+        doc="realtime mode: wall time a step may wait past its due time for the "
+        "controller's answer to the state before it (the loop stays closed "
+        "through the graph's jitter; docs/graph.md); 0: never wait, as a physical "
+        "plant does not",
+    ),
+    "simulator.lockstep_timeout": Spec(
+        "float",
+        0.0,
+        3600.0,
+        lo_open=True,
+        unit="s",
+        doc="lockstep: wall time to wait for a step's command before the step goes ahead with the held command",
+    ),
+    "simulator.initial_pressure": Spec(
+        "vec",
+        0.0,
+        None,
+        unit="Pa",
+        doc="pressures of the initial static state and of the command held until the first one arrives",
+    ),
+    "simulator.max_pressure": Spec(
+        "float", 0.0, 1.0e7, lo_open=True, unit="Pa", doc="commands above this (gauge) are rejected as over-limit"
+    ),
+    "simulator.duration": Spec(
+        "float", 0.0, None, unit="s", doc="sim time at which the simulator stops and exits; 0 runs until stopped"
+    ),
     "simulator.backbone_every": Spec("int", 1, 100000, unit="steps", doc="publish the backbone every n steps"),
-    "simulator.diagnostics_period": Spec("float", 0.0, 3600.0, lo_open=True, unit="s",
-                                         doc="sim time between /diagnostics messages"),
-    "simulator.wait_for_command": Spec("bool", unit="", doc="hold the initial state (republishing it) until "
-                                       "the first command arrives, then start the clock"),
-    "simulator.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be subscribed to "
-                                          "the simulator's topics (those it takes), all matched, before the clock "
-                                          "starts; empty: none"),
-    "simulator.scenario": Spec("str", unit="", doc="scenario file whose disturbance schedule the simulator "
-                               "applies (empty: none; the disturbance topic adds to it)"),
-    "simulator.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the simulator in realtime "
-                               "and lockstep mode where permitted (0: normal scheduling; not in fast mode)"),
-    "simulator.max_disturbance_force": Spec("float", 0.0, 1e6, lo_open=True, unit="N",
-                                            doc="largest disturbance force |F| accepted from the disturbance "
-                                                "topic; a larger one is rejected and counted"),
-    "simulator.max_disturbance_moment": Spec("float", 0.0, 1e5, lo_open=True, unit="N m",
-                                             doc="largest disturbance moment |M| accepted from the disturbance "
-                                                 "topic; a larger one is rejected and counted"),
-    "simulator.max_loop_delay": Spec("float", 0.0, 10.0, unit="s",
-                                     doc="loop delay the controller's gains tolerate (bringup derives it from "
-                                         "the gains, docs/graph.md); above it the simulator's loop check warns; "
-                                         "0: no delay check"),
-    "simulator.status_file": Spec("str", unit="", doc="JSON file the simulator writes its final status to "
-                                  "(bringup reads it); empty: none"),
+    "simulator.diagnostics_period": Spec(
+        "float", 0.0, 3600.0, lo_open=True, unit="s", doc="sim time between /diagnostics messages"
+    ),
+    "simulator.wait_for_command": Spec(
+        "bool",
+        unit="",
+        doc="hold the initial state (republishing it) until the first command arrives, then start the clock",
+    ),
+    "simulator.wait_for_subscriber": Spec(
+        "str",
+        unit="",
+        doc="node (e.g. the recorder) that must be subscribed to "
+        "the simulator's topics (those it takes), all matched, before the clock "
+        "starts; empty: none",
+    ),
+    "simulator.scenario": Spec(
+        "str",
+        unit="",
+        doc="scenario file whose disturbance schedule the simulator "
+        "applies (empty: none; the disturbance topic adds to it)",
+    ),
+    "simulator.priority": Spec(
+        "int",
+        0,
+        99,
+        unit="",
+        doc="SCHED_FIFO priority of the simulator in realtime "
+        "and lockstep mode where permitted (0: normal scheduling; not in fast mode)",
+    ),
+    "simulator.max_disturbance_force": Spec(
+        "float",
+        0.0,
+        1e6,
+        lo_open=True,
+        unit="N",
+        doc="largest disturbance force |F| accepted from the disturbance topic; a larger one is rejected and counted",
+    ),
+    "simulator.max_disturbance_moment": Spec(
+        "float",
+        0.0,
+        1e5,
+        lo_open=True,
+        unit="N m",
+        doc="largest disturbance moment |M| accepted from the disturbance topic; a larger one is rejected and counted",
+    ),
+    "simulator.max_loop_delay": Spec(
+        "float",
+        0.0,
+        10.0,
+        unit="s",
+        doc="loop delay the controller's gains tolerate (bringup derives it from "
+        "the gains, docs/graph.md); above it the simulator's loop check warns; "
+        "0: no delay check",
+    ),
+    "simulator.status_file": Spec(
+        "str", unit="", doc="JSON file the simulator writes its final status to (bringup reads it); empty: none"
+    ),
     # --- the control law's gains and limits (docs/model.md, "The control law in one frame") ---
     "controller.c1": Spec("float", 0.0, 1e6, unit="", doc="sliding surface weight of e1 (eq. 19)"),
     "controller.c2": Spec("float", 0.0, 1e6, lo_open=True, unit="s", doc="sliding surface weight of e2 (eq. 19)"),
@@ -174,51 +255,109 @@ SPECS: dict[str, Spec] = {
     "controller.force_source": Spec("str", choices=("plant", "estimate"), doc="where n_L comes from"),
     "controller.kp_theta": Spec("float", 0.0, 1e6, unit="1/s^2", doc="orientation hold: tilt stiffness"),
     "controller.kd_theta": Spec("float", 0.0, 1e4, unit="1/s", doc="orientation hold: tilt damping"),
-    "controller.projection": Spec("str", choices=("base_z", "tip_axis"),
-                                  doc="axial force from F_p: F_p,z / (R_L e3)_z, or (R_L^T F_p)_z"),
-    "controller.max_loop_delay": Spec("float", 0.0, 10.0, unit="s",
-                                      doc="loop delay the gains tolerate; 0: derived from the gains (delay "
-                                          "margin of the linearised loop to 30 deg, docs/graph.md)"),
+    "controller.projection": Spec(
+        "str", choices=("base_z", "tip_axis"), doc="axial force from F_p: F_p,z / (R_L e3)_z, or (R_L^T F_p)_z"
+    ),
+    "controller.max_loop_delay": Spec(
+        "float",
+        0.0,
+        10.0,
+        unit="s",
+        doc="loop delay the gains tolerate; 0: derived from the gains (delay "
+        "margin of the linearised loop to 30 deg, docs/graph.md)",
+    ),
     # --- the controller node (docs/graph.md) ---
-    "controller_node.sync": Spec("str", choices=("latest", "exact"), unit="",
-                                 doc="set-point used for the state of t_k: the newest one (latest), or "
-                                     "wait for the one stamped t_k (exact, lockstep)"),
-    "controller_node.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be "
-                                                "subscribed to the controller's topics, all matched, before it "
-                                                "publishes a command; empty: none"),
-    "controller_node.priority": Spec("int", 0, 99, unit="", doc="SCHED_FIFO priority of the controller where "
-                                     "permitted (0: normal scheduling)"),
-    "controller_node.status_file": Spec("str", unit="", doc="JSON file the controller writes its final status "
-                                        "to (bringup reads it); empty: none"),
+    "controller_node.sync": Spec(
+        "str",
+        choices=("latest", "exact"),
+        unit="",
+        doc="set-point used for the state of t_k: the newest one (latest), or "
+        "wait for the one stamped t_k (exact, lockstep)",
+    ),
+    "controller_node.wait_for_subscriber": Spec(
+        "str",
+        unit="",
+        doc="node (e.g. the recorder) that must be "
+        "subscribed to the controller's topics, all matched, before it "
+        "publishes a command; empty: none",
+    ),
+    "controller_node.priority": Spec(
+        "int", 0, 99, unit="", doc="SCHED_FIFO priority of the controller where permitted (0: normal scheduling)"
+    ),
+    "controller_node.status_file": Spec(
+        "str", unit="", doc="JSON file the controller writes its final status to (bringup reads it); empty: none"
+    ),
     # --- the trajectory node (docs/graph.md) ---
     "trajectory_node.scenario": Spec("str", unit="", doc="scenario file whose trajectory section is published"),
-    "trajectory_node.section": Spec("str", unit="", doc="the trajectory section as inline YAML (used when "
-                                    "trajectory_node.scenario is empty)"),
-    "trajectory_node.rate": Spec("float", 0.0, 1e5, lo_open=True, unit="Hz",
-                                 doc="publishing rate without sim time (with /clock: one set-point per tick)"),
-    "trajectory_node.wait_for_subscriber": Spec("str", unit="", doc="node (e.g. the recorder) that must be "
-                                                "subscribed to the set-point, all matched, before it is published; "
-                                                "empty: none"),
+    "trajectory_node.section": Spec(
+        "str", unit="", doc="the trajectory section as inline YAML (used when trajectory_node.scenario is empty)"
+    ),
+    "trajectory_node.rate": Spec(
+        "float",
+        0.0,
+        1e5,
+        lo_open=True,
+        unit="Hz",
+        doc="publishing rate without sim time (with /clock: one set-point per tick)",
+    ),
+    "trajectory_node.wait_for_subscriber": Spec(
+        "str",
+        unit="",
+        doc="node (e.g. the recorder) that must be "
+        "subscribed to the set-point, all matched, before it is published; "
+        "empty: none",
+    ),
     # --- the workspace set-points are clamped to (docs/graph.md) ---
-    "workspace.z_min": Spec("float", None, None, unit="m", doc="lowest reachable tip height (base frame); "
-                            "set-points below are clamped and counted"),
-    "workspace.z_max": Spec("float", None, None, unit="m", doc="highest reachable tip height (base frame); "
-                            "set-points above are clamped and counted"),
-    "workspace.radius": Spec("float", 0.0, None, unit="m", doc="largest reachable distance of the tip from the "
-                             "base axis; set-points beyond are clamped and counted"),
+    "workspace.z_min": Spec(
+        "float",
+        None,
+        None,
+        unit="m",
+        doc="lowest reachable tip height (base frame); set-points below are clamped and counted",
+    ),
+    "workspace.z_max": Spec(
+        "float",
+        None,
+        None,
+        unit="m",
+        doc="highest reachable tip height (base frame); set-points above are clamped and counted",
+    ),
+    "workspace.radius": Spec(
+        "float",
+        0.0,
+        None,
+        unit="m",
+        doc="largest reachable distance of the tip from the base axis; set-points beyond are clamped and counted",
+    ),
     # --- the regulator bridge (docs/hil.md) ---
-    "bridge.transport": Spec("str", choices=("serial", "modbus_tcp", "modbus_rtu"),
-                             doc="link to the regulators: the line protocol on a serial port, or Modbus"),
+    "bridge.transport": Spec(
+        "str",
+        choices=("serial", "modbus_tcp", "modbus_rtu"),
+        doc="link to the regulators: the line protocol on a serial port, or Modbus",
+    ),
     "bridge.port": Spec("str", doc="serial port (line protocol or Modbus RTU), e.g. /dev/ttyACM0"),
     "bridge.baud": Spec("int", 50, 12_000_000, unit="bit/s", doc="serial baud rate (8N1)"),
     "bridge.reply_timeout": Spec("float", 0.0, 5.0, lo_open=True, unit="s", doc="wait for one reply"),
-    "bridge.rate": Spec("float", 0.0, 5000.0, lo_open=True, unit="Hz",
-                        doc="device cycle rate (one exchange, one measured message per cycle)"),
-    "bridge.p_max": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa",
-                         doc="highest chamber pressure; commands above are rejected, output clamped"),
+    "bridge.rate": Spec(
+        "float",
+        0.0,
+        5000.0,
+        lo_open=True,
+        unit="Hz",
+        doc="device cycle rate (one exchange, one measured message per cycle)",
+    ),
+    "bridge.p_max": Spec(
+        "float",
+        0.0,
+        1e6,
+        lo_open=True,
+        unit="Pa",
+        doc="highest chamber pressure; commands above are rejected, output clamped",
+    ),
     "bridge.slew": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max change of a sent pressure"),
-    "bridge.watchdog_timeout": Spec("float", 0.0, 60.0, lo_open=True, unit="s",
-                                    doc="vent when no valid command arrives for this long"),
+    "bridge.watchdog_timeout": Spec(
+        "float", 0.0, 60.0, lo_open=True, unit="s", doc="vent when no valid command arrives for this long"
+    ),
     "bridge.lost_after": Spec("int", 1, 1000, doc="failed exchanges in a row that mean the device is lost"),
     "bridge.backoff_min": Spec("float", 0.0, 60.0, lo_open=True, unit="s", doc="first reconnect delay"),
     "bridge.backoff_max": Spec("float", 0.0, 600.0, lo_open=True, unit="s", doc="reconnect delay cap"),
@@ -230,17 +369,31 @@ SPECS: dict[str, Spec] = {
     "bridge.modbus.measured_register": Spec("int", 0, 65533, doc="first of 3 measured holding registers"),
     "bridge.modbus.vent_register": Spec("int", -1, 65535, doc="register written 1 to vent (-1: none)"),
     "bridge.modbus.scale": Spec("float", 0.0, 1e6, lo_open=True, unit="Pa/count", doc="register scaling"),
-    "bridge.device_link_timeout": Spec("float", 0.0, 60.0, unit="s",
-                                       doc="set on the device when the link opens (line protocol LINK): it "
-                                           "vents by itself after this long without a request (0: leave "
-                                           "the device's own)"),
-    "bridge.autostart": Spec("str", choices=("unconfigured", "inactive", "active"),
-                             doc="lifecycle state the node drives itself to at start (unconfigured: wait for "
-                                 "configure/activate on ~/change_state; bringup and the launch file: active)"),
+    "bridge.device_link_timeout": Spec(
+        "float",
+        0.0,
+        60.0,
+        unit="s",
+        doc="set on the device when the link opens (line protocol LINK): it "
+        "vents by itself after this long without a request (0: leave "
+        "the device's own)",
+    ),
+    "bridge.autostart": Spec(
+        "str",
+        choices=("unconfigured", "inactive", "active"),
+        doc="lifecycle state the node drives itself to at start (unconfigured: wait for "
+        "configure/activate on ~/change_state; bringup and the launch file: active)",
+    ),
     # --- softarm simulate (docs/configuration.md) ---
-    "simulate.wall_time_warning": Spec("float", 0.0, None, unit="s", doc="softarm simulate warns, with its "
-                                       "estimate, when the run's measured pace means more wall time than "
-                                       "this (0: never)"),
+    "simulate.wall_time_warning": Spec(
+        "float",
+        0.0,
+        None,
+        unit="s",
+        doc="softarm simulate warns, with its "
+        "estimate, when the run's measured pace means more wall time than "
+        "this (0: never)",
+    ),
 }
 
 
@@ -365,8 +518,9 @@ def read_text(path: str | Path, what: str = "file") -> str:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
-                          f"a {what} is UTF-8 YAML") from None
+        raise ConfigError(
+            f"{path}: is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); a {what} is UTF-8 YAML"
+        ) from None
     return text.removeprefix("\ufeff")
 
 

@@ -68,12 +68,17 @@ def load_contract(path: str | None = None) -> tuple[dict[str, Topic], dict[str, 
         try:
             q = t["qos"]
             qos = QosSpec(str(q["reliability"]), str(q["history"]), int(q["depth"]), str(q["durability"]))
-            topic_ = Topic(key, str(t["name"]), str(t["type"]), qos, str(t["units"]), str(t["frame"]),
-                           str(t["description"]))
+            topic_ = Topic(
+                key, str(t["name"]), str(t["type"]), qos, str(t["units"]), str(t["frame"]), str(t["description"])
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise ContractError(f"{file}: topic '{key}' is malformed ({exc})") from None
-        if (qos.reliability not in _RELIABILITY or qos.history not in _HISTORY
-                or qos.durability not in _DURABILITY or qos.depth < 1):
+        if (
+            qos.reliability not in _RELIABILITY
+            or qos.history not in _HISTORY
+            or qos.durability not in _DURABILITY
+            or qos.depth < 1
+        ):
             raise ContractError(f"{file}: topic '{key}' has an invalid QoS {qos}")
         if topic_.type.count("/") != 2:
             raise ContractError(f"{file}: topic '{key}' type must be pkg/msg/Name, got {topic_.type}")

@@ -35,7 +35,6 @@ class ContractError(SoftarmError):
     """The topic contract in ``msg_defs/`` is malformed or a topic is not in it."""
 
 
-
 class HilError(SoftarmError):
     """Hardware in the loop: something between the bridge and the pressure regulators went wrong."""
 

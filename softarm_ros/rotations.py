@@ -14,8 +14,14 @@ import math
 
 import numpy as np
 
-__all__ = ["quaternion_tilt", "quaternion_to_matrix", "quaternion_xyzw", "quaternions_xyzw", "rotation_vector",
-           "tilt_angle"]
+__all__ = [
+    "quaternion_tilt",
+    "quaternion_to_matrix",
+    "quaternion_xyzw",
+    "quaternions_xyzw",
+    "rotation_vector",
+    "tilt_angle",
+]
 
 
 def _shepperd(r: list[list[float]]) -> list[float]:

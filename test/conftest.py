@@ -38,18 +38,20 @@ def pytest_configure(config: pytest.Config) -> None:
 # nothing dropped is measured by `make bench` (case recorder) and this test runs in `make long`.
 # The other three are long integration runs of earlier issues (controller death: hold, vent, restart; SIGKILL of the
 # recorder; replay pacing) moved to `make long` on 2026-12-16 to keep `make test` under 10 minutes from a clean clone.
-LOAD_SENSITIVE: set[str] = {"test_six_topics_at_1khz_for_10s_drop_nothing",
-                            "test_controller_killed_then_hold_vent_and_a_restart_resumes",
-                            "test_sigkill_loses_at_most_one_second_and_repair_completes_the_file",
-                            "test_replay_timing_matches_the_recording",
-                            # flaky in one of four full-suite runs on 2026-12-16, not yet understood: the controller's
-                            # final diagnostics counted 1000 of 1001 answers; the simulator's final log line missing
-                            # after SIGINT (every other node's present, no traceback)
-                            "test_bringup_recording_is_read_by_rosbags",
-                            "test_every_node_stops_cleanly_on_sigint",
-                            # a latency bound in a test (p99 5.17 ms against 5 ms in a full-suite run): speed belongs
-                            # in benchmarks; the bridge's timing safety is shown with injected clocks (test_hil_safety)
-                            "test_round_trip_over_pty_latency"}
+LOAD_SENSITIVE: set[str] = {
+    "test_six_topics_at_1khz_for_10s_drop_nothing",
+    "test_controller_killed_then_hold_vent_and_a_restart_resumes",
+    "test_sigkill_loses_at_most_one_second_and_repair_completes_the_file",
+    "test_replay_timing_matches_the_recording",
+    # flaky in one of four full-suite runs on 2026-12-16, not yet understood: the controller's
+    # final diagnostics counted 1000 of 1001 answers; the simulator's final log line missing
+    # after SIGINT (every other node's present, no traceback)
+    "test_bringup_recording_is_read_by_rosbags",
+    "test_every_node_stops_cleanly_on_sigint",
+    # a latency bound in a test (p99 5.17 ms against 5 ms in a full-suite run): speed belongs
+    # in benchmarks; the bridge's timing safety is shown with injected clocks (test_hil_safety)
+    "test_round_trip_over_pty_latency",
+}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -78,16 +78,18 @@ def raised_priority(nice: int) -> Callable[[], None] | None:
 
 
 @contextmanager
-def emulator(tmp_path: Path, *args: str, name: str = "regulators", log: Path | None = None,
-             nice: int = 0) -> Iterator[Emulator]:
+def emulator(
+    tmp_path: Path, *args: str, name: str = "regulators", log: Path | None = None, nice: int = 0
+) -> Iterator[Emulator]:
     """Run ``softarm regulator-emulator`` as its own process (``nice`` levels above normal); yields where to
     connect."""
     log = log or tmp_path / f"{name}.jsonl"
     cmd = [SOFTARM, "regulator-emulator", "--log", str(log), *args]
     if "--modbus-port" not in args:
         cmd += ["--link", str(tmp_path / name)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=raised_priority(nice))
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=raised_priority(nice)
+    )
     try:
         where = proc.stdout.readline().strip()
         assert where, f"emulator did not start: {proc.stderr.read() if proc.poll() is not None else ''}"
@@ -108,8 +110,9 @@ def stop_process(proc: subprocess.Popen, sig: int, timeout: float) -> None:
 
 
 @contextmanager
-def bridge_node(env: dict[str, str], params: dict[str, Any], log_file: Path,
-                nice: int = 0) -> Iterator[subprocess.Popen]:
+def bridge_node(
+    env: dict[str, str], params: dict[str, Any], log_file: Path, nice: int = 0
+) -> Iterator[subprocess.Popen]:
     """Run the bridge node as its own process (``ros2 run softarm_ros regulator_bridge``), ``nice`` levels above
     normal priority. It is a lifecycle node: unconfigured unless ``params`` set ``bridge.autostart``."""
     argv = [BRIDGE_EXE, "--ros-args"]
@@ -166,8 +169,9 @@ def assert_vented_last(log: list[dict[str, Any]], since: float) -> float:
     return vents[-1]["t"]
 
 
-def assert_nothing_unsafe_arrived(log: list[dict[str, Any]], p_max: float, slew: float, tol: float,
-                                  max_interval: float = 0.01) -> int:
+def assert_nothing_unsafe_arrived(
+    log: list[dict[str, Any]], p_max: float, slew: float, tol: float, max_interval: float = 0.01
+) -> int:
     """Every SET the device received is valid, 3 finite values in [0, p_max], and slew limited: no chamber moves
     by more than slew * max_interval (one bridge cycle's worth, whatever time passed) from the previous SET, or
     from zero after a VENT. Return how many SETs there were. Device receive times play no part, so the check
@@ -192,8 +196,9 @@ def assert_nothing_unsafe_arrived(log: list[dict[str, Any]], p_max: float, slew:
     return len(sets)
 
 
-def assert_ramp_not_faster_than_slew(log: list[dict[str, Any]], target: list[float], slew: float, tol: float,
-                                     period: float, after: float = -math.inf) -> float:
+def assert_ramp_not_faster_than_slew(
+    log: list[dict[str, Any]], target: list[float], slew: float, tol: float, period: float, after: float = -math.inf
+) -> float:
     """From the first non-zero SET after ``after`` to the first within tol of ``target``, the device's clock shows
     at least (largest target) / slew minus two bridge periods: the ramp is not faster than the slew limit (the
     nominal ramp takes target / slew - one period between those two SETs; one more period absorbs the device's
@@ -207,8 +212,9 @@ def assert_ramp_not_faster_than_slew(log: list[dict[str, Any]], target: list[flo
     return ramp
 
 
-def core_safety_suite(runner: Any, emu: Emulator, p_max: float, slew: float, watchdog: float, tol: float,
-                      report: dict[str, float]) -> None:
+def core_safety_suite(
+    runner: Any, emu: Emulator, p_max: float, slew: float, watchdog: float, tol: float, report: dict[str, float]
+) -> None:
     """Acceptance 2 on a running BridgeRunner (serial or Modbus): bad commands, watchdog, e-stop, shutdown."""
     core = runner.core
     runner.start()
@@ -216,12 +222,16 @@ def core_safety_suite(runner: Any, emu: Emulator, p_max: float, slew: float, wat
     first = [e for e in commands(emu.entries()) if e["verb"] in ("SET", "VENT")]
     # vent at start: VENT (line protocol) or zero set-points then the vent register (Modbus), before any SET > 0
     n_vent = [e["verb"] for e in first].index("VENT")
-    assert all(max(e["args"]) == 0 for e in first[:n_vent]), first[:n_vent + 1]
+    assert all(max(e["args"]) == 0 for e in first[:n_vent]), first[: n_vent + 1]
     good = [60e3, 30e3, 10e3]
     with Feeder(runner) as feed:
         feed.command = good
-        assert wait_for(lambda: (s := commands(emu.entries(), "SET")) and
-                        all(abs(a - b) <= tol for a, b in zip(s[-1]["args"], good)), 5.0)
+        assert wait_for(
+            lambda: (
+                (s := commands(emu.entries(), "SET")) and all(abs(a - b) <= tol for a, b in zip(s[-1]["args"], good))
+            ),
+            5.0,
+        )
         report["ramp_s"] = assert_ramp_not_faster_than_slew(emu.entries(), good, slew, tol, runner.period)
         # bad commands interleaved with the good stream: each rejected and counted, none sent
         for reason, bad in BAD_COMMANDS.items():
@@ -239,8 +249,10 @@ def core_safety_suite(runner: Any, emu: Emulator, p_max: float, slew: float, wat
         assert vent, "no vent after the command stream stopped"
         t_vent = vent[0]["t"] - t_stop
         ramp = 0.04 * math.log(100.0)  # the emulator's tau = 40 ms: down to 1 % of the pressure
-        low = wait_for(lambda: [e for e in commands(emu.entries(), after=t_stop) if max(e["p"]) < 0.01 * good[0]],
-                       watchdog + ramp + 2.0)
+        low = wait_for(
+            lambda: [e for e in commands(emu.entries(), after=t_stop) if max(e["p"]) < 0.01 * good[0]],
+            watchdog + ramp + 2.0,
+        )
         assert low, "the device did not come down to 1 % after the watchdog vent"
         t_low = low[0]["t"] - t_stop
         report.update(watchdog_vent_s=t_vent, watchdog_to_1pct_s=t_low)
@@ -249,8 +261,9 @@ def core_safety_suite(runner: Any, emu: Emulator, p_max: float, slew: float, wat
         assert core.snapshot()["watchdog_vents"] == 1
         # the emergency stop: vents now, refuses commands until reset
         feed.command = good
-        assert wait_for(lambda: core.state.value == "active" and
-                        pressure_sets(emu.entries(), after=t_stop + t_vent), 3.0)
+        assert wait_for(
+            lambda: core.state.value == "active" and pressure_sets(emu.entries(), after=t_stop + t_vent), 3.0
+        )
         time.sleep(0.1)
         t_estop = time.monotonic()
         runner.emergency_stop("test")
@@ -273,6 +286,6 @@ def core_safety_suite(runner: Any, emu: Emulator, p_max: float, slew: float, wat
     t_close = time.monotonic()
     assert runner.stop()
     assert_vented_last(emu.entries(), t_close)
-    report["sets_checked"] = assert_nothing_unsafe_arrived(emu.entries(), p_max, slew, tol,
-                                                           runner.core.limits.max_interval)
-
+    report["sets_checked"] = assert_nothing_unsafe_arrived(
+        emu.entries(), p_max, slew, tol, runner.core.limits.max_interval
+    )

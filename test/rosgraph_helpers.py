@@ -36,8 +36,14 @@ class NodeProc:
         self.log = cwd / f"{name}.{time.monotonic_ns()}.log"
         self._fh = self.log.open("w")
         env = dict(env, PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
-        self.proc = subprocess.Popen([str(LIB / name), "--ros-args", *ros_args], env=env, cwd=cwd,
-                                     stdout=self._fh, stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen(
+            [str(LIB / name), "--ros-args", *ros_args],
+            env=env,
+            cwd=cwd,
+            stdout=self._fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     def text(self) -> str:
         """Return the log so far."""
@@ -83,8 +89,9 @@ class Probe:
         self.msgs: dict[str, list[tuple[float, Any]]] = defaultdict(list)  # key -> [(monotonic, msg)]
         self.callbacks: list[Callable[[str, Any], None]] = []
         for key, t in contract.topics().items():
-            self.node.create_subscription(message_class(t.type), t.name,
-                                          lambda m, key=key: self._on(key, m), qos_profile(t.qos))
+            self.node.create_subscription(
+                message_class(t.type), t.name, lambda m, key=key: self._on(key, m), qos_profile(t.qos)
+            )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)

@@ -53,8 +53,13 @@ def test_launcher_runs_the_installed_python(ros_domain):
     """
     lib = Path(get_package_prefix("softarm_ros")) / "lib" / "softarm_ros"
     env = {**ros_domain, "PATH": "/usr/bin:/bin"}
-    out = subprocess.run([str(lib / "simulator"), "--ros-args", "-p", "simulator.mode:=bogus"],
-                         capture_output=True, text=True, timeout=60, env=env)
+    out = subprocess.run(
+        [str(lib / "simulator"), "--ros-args", "-p", "simulator.mode:=bogus"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
     assert out.returncode == 2, (out.stdout, out.stderr)
     assert "simulator.mode" in out.stderr and "No module named" not in out.stderr
 
@@ -71,7 +76,13 @@ def test_launcher_imports_the_installed_package_whatever_the_directory(where, ro
     cwd = repo if where == "repository root" else tmp_path
     if where == "repository root":
         assert (cwd / "softarm_ros" / "model" / "_kernel.c").is_file()  # the source tree is right there
-    out = subprocess.run([str(lib / "simulator"), "--ros-args", "-p", "simulator.mode:=bogus"], cwd=cwd,
-                         capture_output=True, text=True, timeout=60, env=ros_domain)
+    out = subprocess.run(
+        [str(lib / "simulator"), "--ros-args", "-p", "simulator.mode:=bogus"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=ros_domain,
+    )
     assert out.returncode == 2, (out.stdout, out.stderr)
     assert "simulator.mode" in out.stderr and "Error" not in out.stderr.replace("[ERROR]", ""), out.stderr

@@ -53,15 +53,31 @@ def _sample(key: str, i: int) -> dict:
     if key == "clock":
         return M.clock(ns)
     if key == "diagnostics":
-        return M.diagnostic_array(ns, [{"name": "softarm/simulator", "level": "warn", "message": "held",
-                                        "values": {"iterations": i, "residual": 1.5e-11}}])
+        return M.diagnostic_array(
+            ns,
+            [
+                {
+                    "name": "softarm/simulator",
+                    "level": "warn",
+                    "message": "held",
+                    "values": {"iterations": i, "residual": 1.5e-11},
+                }
+            ],
+        )
     if key == "estop":
         return M.estop(i % 2 == 1)
     if key == "markers":
         from softarm_ros.viz import Marker
 
-        line = Marker("backbone", 0, 4, scale=(0.002, 0.0, 0.0), color=(0.5, 0.25, 1.0, 1.0),
-                      points=np.linspace([0, 0, 0], [0, 0, 0.17], 21) + i, colors=np.full((21, 4), 0.5))
+        line = Marker(
+            "backbone",
+            0,
+            4,
+            scale=(0.002, 0.0, 0.0),
+            color=(0.5, 0.25, 1.0, 1.0),
+            points=np.linspace([0, 0, 0], [0, 0, 0.17], 21) + i,
+            colors=np.full((21, 4), 0.5),
+        )
         return M.marker_array(ns, "softarm_base", [Marker("", 0, 0, action=3), line])
     raise KeyError(t.type)
 
@@ -90,8 +106,13 @@ def test_schema_text_is_concatenated_like_rosbag2():
     assert parts[0] == (SHARE / "geometry_msgs/msg/PoseStamped.msg").read_text()
     # rosbag2's order: the field types of each definition sorted, depth first, each once
     headers = [p.splitlines()[0] for p in parts[1:]]
-    assert headers == ["MSG: geometry_msgs/Pose", "MSG: geometry_msgs/Point", "MSG: geometry_msgs/Quaternion",
-                       "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
+    assert headers == [
+        "MSG: geometry_msgs/Pose",
+        "MSG: geometry_msgs/Point",
+        "MSG: geometry_msgs/Quaternion",
+        "MSG: std_msgs/Header",
+        "MSG: builtin_interfaces/Time",
+    ]
     assert parts[4] == "MSG: std_msgs/Header\n" + (SHARE / "std_msgs/msg/Header.msg").read_text()
     with pytest.raises(MessageDefinitionError):
         schema_text("nonexistent_msgs/msg/Nothing")
@@ -115,12 +136,17 @@ def test_encode_field_values_reach_rclpy():
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-    p = deserialize_message(encode("std_msgs/msg/Float64MultiArray", M.pressure_array([1.0, 2.0, 3e4])),
-                            Float64MultiArray)
+    p = deserialize_message(
+        encode("std_msgs/msg/Float64MultiArray", M.pressure_array([1.0, 2.0, 3e4])), Float64MultiArray
+    )
     assert list(p.data) == [1.0, 2.0, 3e4] and p.layout.dim[0].label == "chamber" and p.layout.dim[0].size == 3
-    sp = deserialize_message(encode("trajectory_msgs/msg/MultiDOFJointTrajectory",
-                                    M.setpoint(1_500_000_000, "softarm_base", [0.01, 0.02, 0.16], [0.1, 0, 0])),
-                             MultiDOFJointTrajectory)
+    sp = deserialize_message(
+        encode(
+            "trajectory_msgs/msg/MultiDOFJointTrajectory",
+            M.setpoint(1_500_000_000, "softarm_base", [0.01, 0.02, 0.16], [0.1, 0, 0]),
+        ),
+        MultiDOFJointTrajectory,
+    )
     assert sp.header.stamp.sec == 1 and sp.header.stamp.nanosec == 500_000_000
     assert sp.points[0].transforms[0].translation.z == 0.16 and sp.points[0].velocities[0].linear.x == 0.1
     with pytest.raises(MessageDefinitionError):
@@ -174,7 +200,8 @@ def test_written_file_is_read_by_rosbags(tmp_path, compression):
         assert {t.schema_encoding for t in ours.topics.values()} == {"ros2msg"}
         assert {t.serialization_format for t in ours.topics.values()} == {"cdr"}
         assert ours.topics[contract.topic("clock").name].type_hash == get_typestore(Stores.ROS2_KILTED).hash_rihs01(
-            "rosgraph_msgs/msg/Clock")
+            "rosgraph_msgs/msg/Clock"
+        )
         first = ours._channels[1]
         spec = next(t for t in contract.topics().values() if t.name == first.topic).qos
         assert parse_qos(first.metadata["offered_qos_profiles"])[0].depth == spec.depth
@@ -254,6 +281,7 @@ def test_info_reports_duration_counts_rates_and_metadata(tmp_path):
     assert by_name[contract.topic("clock").name].qos.startswith("best_effort, keep_last(1)")
     assert dict(bag.metadata)["softarm"]["scenario"] == "name: test\n"
 
+
 def test_info_into_a_closed_pipe_exits_quietly(tmp_path):
     """``softarm info FILE | head``: the reader goes away; no BrokenPipeError traceback (cli main())."""
     path = tmp_path / "run.mcap"
@@ -265,7 +293,6 @@ def test_info_into_a_closed_pipe_exits_quietly(tmp_path):
     proc.wait(timeout=60)
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
     assert proc.returncode == 1  # as Python's documentation on SIGPIPE advises
-
 
 
 # ---- a damaged chunk (issue 11, point 4 and acceptance 6) ----
@@ -336,8 +363,7 @@ def test_info_names_the_damaged_chunk_and_repair_keeps_every_intact_message(tmp_
     assert "DAMAGED: 1 of 5 chunks unreadable, 200 messages lost" in out.stdout
     assert f"#2 at byte {offset}" in out.stdout
     fixed = tmp_path / "fixed.mcap"
-    rep = subprocess.run([softarm, "bag", "repair", str(path), str(fixed)], capture_output=True, text=True,
-                         timeout=60)
+    rep = subprocess.run([softarm, "bag", "repair", str(path), str(fixed)], capture_output=True, text=True, timeout=60)
     assert rep.returncode == 0, rep.stderr
     assert "warning" in rep.stderr and "200 messages lost" in rep.stderr and len(rep.stderr.splitlines()) == 1
     with AnyReader([fixed], default_typestore=get_typestore(Stores.ROS2_KILTED)) as reader:  # independent reader

@@ -29,8 +29,16 @@ from softarm_ros.paths import config_path
 
 SOFTARM = str(Path(sys.executable).parent / "softarm")
 NOISE = 5e-5  # m, 0.05 mm
-STATIC_PRESSURES = [[0, 0, 0], [30e3, 0, 0], [0, 30e3, 0], [0, 0, 30e3], [0, 40e3, 40e3], [20e3, 20e3, 20e3],
-                    [50e3, 10e3, 0], [0, 60e3, 20e3]]
+STATIC_PRESSURES = [
+    [0, 0, 0],
+    [30e3, 0, 0],
+    [0, 30e3, 0],
+    [0, 0, 30e3],
+    [0, 40e3, 40e3],
+    [20e3, 20e3, 20e3],
+    [50e3, 10e3, 0],
+    [0, 60e3, 20e3],
+]
 
 
 def _write(path: Path, header: str, rows) -> Path:
@@ -137,8 +145,11 @@ def test_time_series_recovery_of_e_and_viscosity(tmp_path):
 def test_e_with_i11_from_pure_bending_is_flagged_and_has_no_tight_interval(tmp_path):
     """A weightless arm bent about x only (P2 = -P3): no extension, so only E * I11 is seen."""
     light = {"arm.gravity": [0.0, 0.0, 0.0], "arm.tip_mass": 0.0}
-    data = static_csv(tmp_path, {**light, "arm.youngs_modulus": 402.5e3},
-                      pressures=[[0, p, -p] for p in (10e3, 20e3, 30e3, 40e3, -20e3)])
+    data = static_csv(
+        tmp_path,
+        {**light, "arm.youngs_modulus": 402.5e3},
+        pressures=[[0, p, -p] for p in (10e3, 20e3, 30e3, 40e3, -20e3)],
+    )
     result = _fit([data], ["arm.youngs_modulus", "arm.second_moment[0]"], sets=light)
     text = " ".join(result.warnings)
     assert "cannot be told apart" in text and "E*I" in text
@@ -180,17 +191,23 @@ def _softarm(*args: object) -> subprocess.CompletedProcess:
 def test_mcap_recording_is_calibrated_back_and_compare_improves(tmp_path):
     plant_e = 420e3
     scenario = tmp_path / "open.yaml"
-    scenario.write_text(yaml.safe_dump({
-        "duration": 0.1, "plant": {"arm.youngs_modulus": plant_e},
-        "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]}, {"t": 0.01, "value": [30e3, 10e3, 10e3]}],
-    }))
+    scenario.write_text(
+        yaml.safe_dump(
+            {
+                "duration": 0.1,
+                "plant": {"arm.youngs_modulus": plant_e},
+                "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]}, {"t": 0.01, "value": [30e3, 10e3, 10e3]}],
+            }
+        )
+    )
     bag = tmp_path / "run.mcap"
     proc = _softarm("simulate", scenario, "--out", bag, "--quiet")
     assert proc.returncode == 0, proc.stderr
     fitted = tmp_path / "fitted.yaml"
     fig = tmp_path / "fit.png"
-    proc = _softarm("calibrate", bag, "--fit", "arm.youngs_modulus", "--starts", "1", "--out", fitted,
-                    "--report", fig, "--json")
+    proc = _softarm(
+        "calibrate", bag, "--fit", "arm.youngs_modulus", "--starts", "1", "--out", fitted, "--report", fig, "--json"
+    )
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     e = report["parameters"]["arm.youngs_modulus"]
@@ -250,8 +267,7 @@ def test_bad_data_is_one_line_and_exit_2(tmp_path, capsys, good):
     assert "times must increase: row 4" in _error(capsys, back, "--fit", e)
     one = tmp_path / "one.csv"
     one.write_text("p1,p2,p3,x,y,z\n0,0,0,0,0,0.17\n")
-    assert "too few points" in _error(capsys, one, "--fit", e, "arm.chamber_offset", "arm.tip_mass",
-                                      "arm.density")
+    assert "too few points" in _error(capsys, one, "--fit", e, "arm.chamber_offset", "arm.tip_mass", "arm.density")
     assert "only arm.* parameters" in _error(capsys, good, "--fit", "solver.dt")
     assert "only arm.* parameters" in _error(capsys, good, "--fit", "controller.saturation")
     assert "unknown parameter" in _error(capsys, good, "--fit", "arm.stiffness")
@@ -303,8 +319,23 @@ def test_calibrate_on_the_sweeps_dask_cluster_gives_the_in_process_fit(tmp_path)
     fits = []
     for workers in ("1", "2"):
         out = tmp_path / f"fitted{workers}.yaml"
-        assert main(["calibrate", str(data), "--fit", "arm.youngs_modulus", "--starts", "1", "--workers", workers,
-                     "--out", str(out)]) == 0
+        assert (
+            main(
+                [
+                    "calibrate",
+                    str(data),
+                    "--fit",
+                    "arm.youngs_modulus",
+                    "--starts",
+                    "1",
+                    "--workers",
+                    workers,
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
         fits.append(load_file(out)["arm.youngs_modulus"])
     assert fits[0] == pytest.approx(402.5e3, rel=0.02)
     assert fits[1] == fits[0]  # the same evaluations, elsewhere: the same fit to the last bit

@@ -123,8 +123,7 @@ def test_gravity_and_tip_mass_move_the_cosserat_tip_not_the_cc_tip():
 
 
 def _statics(*args: object) -> dict:
-    proc = subprocess.run([SOFTARM, "statics", *map(str, args), "--json"], capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run([SOFTARM, "statics", *map(str, args), "--json"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout)
 

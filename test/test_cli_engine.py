@@ -19,8 +19,18 @@ def run(*args: str, **kw) -> subprocess.CompletedProcess:
 
 
 def test_statics_json_matches_closed_form_arc():
-    p = run("statics", "--pressure", "0", "40000", "40000", "--set", "arm.gravity=[0, 0, 0]",
-            "--set", "arm.tip_mass=0", "--json")
+    p = run(
+        "statics",
+        "--pressure",
+        "0",
+        "40000",
+        "40000",
+        "--set",
+        "arm.gravity=[0, 0, 0]",
+        "--set",
+        "arm.tip_mass=0",
+        "--json",
+    )
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert out["converged"] and out["residual"] < 1e-8 and out["iterations"] >= 0

@@ -34,14 +34,17 @@ def _assert_commands_in_limits(result, p_min=P_MIN, p_max=P_MAX):
 
 def _steps(sc, result):
     traj = sc.make_trajectory(np.array([0.0, 0.0, result.column("tip_z")[0]]))
-    return step_metrics(result.column("t"), result.column("tip_z"), traj.events(), traj.start[2],
-                        [p[2] for p in traj.points])
+    return step_metrics(
+        result.column("t"), result.column("tip_z"), traj.events(), traj.start[2], [p[2] for p in traj.points]
+    )
 
 
 def _assert_setpoint_acceptance(steps, label):
     for m in steps:
-        print(f"{label}: step {1e3 * m.z_from:.2f} -> {1e3 * m.z_to:.2f} mm: overshoot {m.overshoot_percent:.4f} %, "
-              f"end-of-hold error {1e3 * m.end_error:.6f} mm, settled in {m.settling_time:.3f} s")
+        print(
+            f"{label}: step {1e3 * m.z_from:.2f} -> {1e3 * m.z_to:.2f} mm: overshoot {m.overshoot_percent:.4f} %, "
+            f"end-of-hold error {1e3 * m.end_error:.6f} mm, settled in {m.settling_time:.3f} s"
+        )
         assert m.overshoot_percent <= 1.0
         assert m.end_error <= 0.02e-3
         assert m.settling_time < 1.0
@@ -89,11 +92,20 @@ def _disturbance_run(repo, allocation):
     result = run_scenario(sc)
     (pulse,) = sc.disturbance.pulses
     P = np.stack([result.column(f"p{i}_cmd") for i in (1, 2, 3)], axis=1)
-    m = disturbance_metrics(result.column("t"), result.column("tip_z"), result.column("z_des"),
-                            result.column("tilt_deg"), P, pulse.t, pulse.t + pulse.duration)
-    print(f"disturbance, {allocation}: deviation {1e3 * m.deviation:.3f} mm, max error from 0.5 s after the pulse "
-          f"{1e3 * m.after:.3f} mm, peak tilt {m.peak_tilt_deg:.2f} deg, mean pressure change during the pulse "
-          f"{np.round(m.pressure_change / 1e3, 2).tolist()} kPa")
+    m = disturbance_metrics(
+        result.column("t"),
+        result.column("tip_z"),
+        result.column("z_des"),
+        result.column("tilt_deg"),
+        P,
+        pulse.t,
+        pulse.t + pulse.duration,
+    )
+    print(
+        f"disturbance, {allocation}: deviation {1e3 * m.deviation:.3f} mm, max error from 0.5 s after the pulse "
+        f"{1e3 * m.after:.3f} mm, peak tilt {m.peak_tilt_deg:.2f} deg, mean pressure change during the pulse "
+        f"{np.round(m.pressure_change / 1e3, 2).tolist()} kPa"
+    )
     _assert_commands_in_limits(result)
     return m, result
 
@@ -118,15 +130,20 @@ def test_disturbance_acceptance_3(repo):
 
 def _fit_final_error(t, e, t_from):
     m = t >= t_from
-    (a, b, lam), _ = curve_fit(lambda x, a, b, lam: a + b * np.exp(-lam * (x - t_from)), t[m], e[m],
-                               p0=[0.0, e[m][0], 0.2])
+    (a, b, lam), _ = curve_fit(
+        lambda x, a, b, lam: a + b * np.exp(-lam * (x - t_from)), t[m], e[m], p0=[0.0, e[m][0], 0.2]
+    )
     return a, b, lam
 
 
 def test_robustness_acceptance_4():
     # the plant's E +20 %, eta -30 %, tip mass +25 %; the controller keeps the nominal model
-    doc = {"duration": 9.0, "controller": {}, "plant": ROBUST_PLANT,
-           "trajectory": {"type": "setpoints", "t0": 0.5, "blend": 0.3, "points": [{"z": 0.2, "hold": 8.5}]}}
+    doc = {
+        "duration": 9.0,
+        "controller": {},
+        "plant": ROBUST_PLANT,
+        "trajectory": {"type": "setpoints", "t0": 0.5, "blend": 0.3, "points": [{"z": 0.2, "hold": 8.5}]},
+    }
     sc = parse_scenario(doc)
     result = run_scenario(sc)
     _assert_commands_in_limits(result)
@@ -137,9 +154,11 @@ def test_robustness_acceptance_4():
     # zero steady-state error: the error decays to 0 with the surface's slow pole, the root of
     # c2 s^2 + c1 s + c3 = 0 nearest 0 (the integral term's time constant, about 5 s)
     slow = (-5.0 + math.sqrt(25.0 - 0.4)) / 0.2
-    print(f"robustness: settled in {step.settling_time:.3f} s, overshoot {step.overshoot_percent:.3f} %, error fit "
-          f"{a:.2e} + {b:.2e} exp(-{lam:.4f} t) m (slow pole {-slow:.4f} 1/s), error at {t[-1]:.1f} s "
-          f"{1e3 * e[-1]:.5f} mm")
+    print(
+        f"robustness: settled in {step.settling_time:.3f} s, overshoot {step.overshoot_percent:.3f} %, error fit "
+        f"{a:.2e} + {b:.2e} exp(-{lam:.4f} t) m (slow pole {-slow:.4f} 1/s), error at {t[-1]:.1f} s "
+        f"{1e3 * e[-1]:.5f} mm"
+    )
     assert abs(a) < 1e-7
     assert lam == pytest.approx(-slow, rel=0.02)
     # without the integral the same mismatch leaves the closed-form offset
@@ -165,8 +184,11 @@ class _FaultyController(SlidingModeController):
 
 
 def test_nan_never_reaches_a_pressure_acceptance_5():
-    doc = {"duration": 2.0, "controller": {},
-           "trajectory": {"type": "setpoints", "t0": 0.2, "blend": 0.3, "points": [{"z": 0.19, "hold": 1.8}]}}
+    doc = {
+        "duration": 2.0,
+        "controller": {},
+        "trajectory": {"type": "setpoints", "t0": 0.2, "blend": 0.3, "points": [{"z": 0.19, "hold": 1.8}]},
+    }
     sc = parse_scenario(doc)
     bad = {300, 301, 302, 900}
     ctl = _FaultyController(sc.params, bad)
@@ -191,8 +213,12 @@ def test_bench_closed_loop_json_shape():
     from pathlib import Path
 
     softarm = str(Path(sys.executable).with_name("softarm"))
-    p = subprocess.run([softarm, "bench", "--case", "closed_loop", "--repeat", "1", "--closed-loop-duration", "0.02",
-                        "--json"], capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [softarm, "bench", "--case", "closed_loop", "--repeat", "1", "--closed-loop-duration", "0.02", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert out["baseline_s"] > 0  # the baseline measured in the same command
@@ -201,14 +227,24 @@ def test_bench_closed_loop_json_shape():
     for name in ("setpoint", "double_sine"):
         run = cl[name]
         assert run["simulated_s"] == pytest.approx(0.02) and run["nonfinite"] == 0
-        for key in ("wall_s", "real_time_factor", "real_time_factor_median_step", "step_median_s",
-                    "engine_step_median_s", "real_time_factor_engine_only"):
+        for key in (
+            "wall_s",
+            "real_time_factor",
+            "real_time_factor_median_step",
+            "step_median_s",
+            "engine_step_median_s",
+            "real_time_factor_engine_only",
+        ):
             assert run[key] > 0, key
         assert 0 < run["engine_step_median_s"] < run["step_median_s"]
         assert run["control_runner_step_median_s"] > 0 and 0 < run["control_runner_share"] < 1
         assert len(run["real_time_factor_runs"]) == 1
-    bad = subprocess.run([softarm, "bench", "--case", "closed_loop", "--closed-loop-duration", "0"],
-                         capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [softarm, "bench", "--case", "closed_loop", "--closed-loop-duration", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and "--closed-loop-duration" in bad.stderr and "Traceback" not in bad.stderr
 
 

@@ -54,8 +54,14 @@ def workspace(tmp_path_factory, ros_domain_module):
     env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"  # colcon and python3 of the venv, as a ROS install's
     env.pop("PYTHONPATH", None)
     t0 = time.monotonic()
-    done = subprocess.run([str(BIN / "colcon"), "build", "--packages-select", "softarm_ros"], cwd=ws, env=env,
-                          capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [str(BIN / "colcon"), "build", "--packages-select", "softarm_ros"],
+        cwd=ws,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     print(f"colcon build: {time.monotonic() - t0:.1f} s")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return ws, env
@@ -69,8 +75,14 @@ def ros_domain_module():
 
 
 def _sourced(ws: Path, env: dict[str, str], command: str, cwd: Path, timeout: float = 300) -> Any:
-    return subprocess.run(["bash", "-c", f"source {ws}/install/setup.bash && {command}"], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        ["bash", "-c", f"source {ws}/install/setup.bash && {command}"],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_colcon_builds_the_package_with_its_kernel(workspace):
@@ -85,9 +97,14 @@ def test_colcon_builds_the_package_with_its_kernel(workspace):
 
 def test_sourced_workspace_imports_its_own_package(workspace, tmp_path):
     ws, env = workspace
-    done = _sourced(ws, env, "python3 -c 'import softarm_ros, softarm_ros.model.kernel as k; "
-                             "from ament_index_python.packages import get_package_prefix as p; "
-                             "print(softarm_ros.__file__); print(k.__file__); print(p(\"softarm_ros\"))'", tmp_path)
+    done = _sourced(
+        ws,
+        env,
+        "python3 -c 'import softarm_ros, softarm_ros.model.kernel as k; "
+        "from ament_index_python.packages import get_package_prefix as p; "
+        "print(softarm_ros.__file__); print(k.__file__); print(p(\"softarm_ros\"))'",
+        tmp_path,
+    )
     assert done.returncode == 0, done.stderr
     package, kernel, prefix = done.stdout.split()
     install = ws / "install" / "softarm_ros"
@@ -100,8 +117,14 @@ def test_installed_launcher_runs_the_workspace_node_and_stops_cleanly(workspace,
     process maps the workspace's compiled kernel, and SIGINT stops it with status 0 and a clean log."""
     ws, env = workspace
     exe = ws / "install" / "softarm_ros" / "lib" / "softarm_ros" / "simulator"
-    proc = subprocess.Popen(["bash", "-c", f"source {ws}/install/setup.bash && exec {exe}"], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        ["bash", "-c", f"source {ws}/install/setup.bash && exec {exe}"],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120
         maps = ""

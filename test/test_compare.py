@@ -32,13 +32,15 @@ CLOSED = {
     "plant": {"arm.youngs_modulus": PLANT_E},
     "controller": {},
     "trajectory": {"type": "setpoints", "t0": 0.1, "blend": 0.2, "points": [{"z": 0.18, "hold": 0.5}]},
-    "disturbance": [{"t": 0.4, "duration": 0.1, "force": [0.0, 0.0, 2.0], "moment": [0.0, -0.1, 0.0],
-                     "frame": "body"}],
+    "disturbance": [{"t": 0.4, "duration": 0.1, "force": [0.0, 0.0, 2.0], "moment": [0.0, -0.1, 0.0], "frame": "body"}],
 }
 OPEN = {
     "duration": 0.4,
-    "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]}, {"t": 0.05, "value": [30000.0, 10000.0, 10000.0]},
-                 {"t": 0.25, "value": [20000.0, 20000.0, 40000.0]}],
+    "pressure": [
+        {"t": 0.0, "value": [0.0, 0.0, 0.0]},
+        {"t": 0.05, "value": [30000.0, 10000.0, 10000.0]},
+        {"t": 0.25, "value": [20000.0, 20000.0, 40000.0]},
+    ],
 }
 
 
@@ -68,8 +70,11 @@ def _rosbags_tip(path: Path) -> np.ndarray:
         conns = [c for c in reader.connections if c.topic == contract.topic("tip_pose").name]
         for c, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, c.msgtype)
-            rows[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = (m.pose.position.x, m.pose.position.y,
-                                                                        m.pose.position.z)
+            rows[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = (
+                m.pose.position.x,
+                m.pose.position.y,
+                m.pose.position.z,
+            )
     return np.array([rows[k] for k in sorted(rows)])
 
 
@@ -78,8 +83,10 @@ def test_one_process_recording_agrees_to_the_solver_tolerance(tmp_path):
     fig = tmp_path / "compare.png"
     report = _compare(bag, "--plot", fig)
     tip = _rosbags_tip(bag)
-    print(f"acceptance 6 (one process): {report['poses']} poses, RMS {report['rms_m']:.3e} m, "
-          f"max {report['max_m']:.3e} m; recorded tip moved {1e3 * report['recorded_range_m']:.3f} mm")
+    print(
+        f"acceptance 6 (one process): {report['poses']} poses, RMS {report['rms_m']:.3e} m, "
+        f"max {report['max_m']:.3e} m; recorded tip moved {1e3 * report['recorded_range_m']:.3f} mm"
+    )
     assert report["poses"] == len(tip) == 601
     assert np.ptp(tip[:, 2]) > 5e-3 and np.ptp(tip[:, 0]) > 1e-6  # the run did something (step + tilting pulse)
     assert report["recorded_range_m"] == pytest.approx(float(np.max(np.ptp(tip, axis=0))), rel=1e-12)
@@ -149,8 +156,11 @@ def test_without_the_plant_metadata_the_scenario_text_is_used(tmp_path):
 
 def test_missing_topics_are_one_line_errors(tmp_path):
     bag = _simulate(tmp_path, CLOSED, "closed")
-    no_input = _copy_without(bag, tmp_path / "no_input.mcap",
-                             keep_topics=(contract.topic("tip_pose").name, contract.topic("disturbance").name))
+    no_input = _copy_without(
+        bag,
+        tmp_path / "no_input.mcap",
+        keep_topics=(contract.topic("tip_pose").name, contract.topic("disturbance").name),
+    )
     clock = contract.topic("clock")
     only_clock = tmp_path / "clock.mcap"
     with BagWriter(only_clock) as w:
@@ -159,12 +169,14 @@ def test_missing_topics_are_one_line_errors(tmp_path):
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
     cmd, measured, pose = (contract.topic(k).name for k in ("pressure_cmd", "pressure_measured", "tip_pose"))
-    for path, args, needle in ((no_input, (), f"no {cmd} or {measured}"),
-                               (bag, ("--input", "pressure_measured"), f"no {measured}"),
-                               (only_clock, (), f"no {pose}"),
-                               (junk, (), "not an MCAP file"),
-                               (tmp_path / "absent.mcap", (), "cannot open"),
-                               (bag, ("--set", "arm.youngs_modulus=-1.0"), "arm.youngs_modulus")):
+    for path, args, needle in (
+        (no_input, (), f"no {cmd} or {measured}"),
+        (bag, ("--input", "pressure_measured"), f"no {measured}"),
+        (only_clock, (), f"no {pose}"),
+        (junk, (), "not an MCAP file"),
+        (tmp_path / "absent.mcap", (), "cannot open"),
+        (bag, ("--set", "arm.youngs_modulus=-1.0"), "arm.youngs_modulus"),
+    ):
         proc = _softarm("compare", path, *args)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], proc.stderr
@@ -189,8 +201,10 @@ def test_graph_recording_agrees(tmp_path, ros_domain):
     assert result.status == 0, result.reason
     report = _compare(bag)
     tip = _rosbags_tip(bag)
-    print(f"acceptance 6 (ROS graph, lockstep): {report['poses']} poses, RMS {report['rms_m']:.3e} m, "
-          f"max {report['max_m']:.3e} m, parameters from {report['parameters']}; graph wall {result.wall_time:.1f} s")
+    print(
+        f"acceptance 6 (ROS graph, lockstep): {report['poses']} poses, RMS {report['rms_m']:.3e} m, "
+        f"max {report['max_m']:.3e} m, parameters from {report['parameters']}; graph wall {result.wall_time:.1f} s"
+    )
     assert report["poses"] == len(tip) == 501 and np.ptp(tip[:, 2]) > 5e-3
     assert report["parameters"] == "metadata parameters:/simulator"
     assert report["rms_m"] < 1e-6 and report["max_m"] < 1e-6

@@ -64,8 +64,15 @@ def test_misspelt_key_in_a_config_file_names_the_closest_key(tmp_path):
         load_file(f)
 
 
-@pytest.mark.parametrize(("key", "near"), [("solver.dtt", "solver.dt"), ("arm.youngs_modul", "arm.youngs_modulus"),
-                                           ("controler.k1", "controller.k1"), ("rod.tip_mass", "arm.tip_mass")])
+@pytest.mark.parametrize(
+    ("key", "near"),
+    [
+        ("solver.dtt", "solver.dt"),
+        ("arm.youngs_modul", "arm.youngs_modulus"),
+        ("controler.k1", "controller.k1"),
+        ("rod.tip_mass", "arm.tip_mass"),
+    ],
+)
 def test_closest_key(key, near):
     assert closest_key(key) == near
     with pytest.raises(ConfigError, match=f"did you mean '{near}'"):
@@ -187,8 +194,9 @@ def test_number_forms_read_as_ros2_reads_a_params_file(tmp_path, ros_domain):
         "n.destroy_node()\n"
         "rclpy.shutdown()\n"
     )
-    p = subprocess.run([sys.executable, "-c", script, str(f), *names], capture_output=True, text=True, timeout=120,
-                       env=ros_domain)
+    p = subprocess.run(
+        [sys.executable, "-c", script, str(f), *names], capture_output=True, text=True, timeout=120, env=ros_domain
+    )
     assert p.returncode == 0, p.stderr
     ros = json.loads(p.stdout.strip().splitlines()[-1])
     ours = load_yaml(f.read_text(encoding="utf-8"))["/**"]["ros__parameters"]
@@ -210,8 +218,11 @@ def test_4e5_gives_the_same_tip_to_the_last_bit_in_set_file_and_scenario(tmp_pat
         assert p.returncode == 0, p.stderr
         tips[("file", text)] = json.loads(p.stdout)["tip_position"]
         sc = tmp_path / f"s_{text}.yaml"
-        sc.write_text(f"duration: 0.005\noverrides: {{arm.youngs_modulus: {text}}}\n"
-                      "pressure:\n  - {t: 0.0, value: [3e4, 0, 1e4]}\n", encoding="utf-8")
+        sc.write_text(
+            f"duration: 0.005\noverrides: {{arm.youngs_modulus: {text}}}\n"
+            "pressure:\n  - {t: 0.0, value: [3e4, 0, 1e4]}\n",
+            encoding="utf-8",
+        )
         csv = tmp_path / f"s_{text}.csv"
         p = _cli("simulate", sc, "--csv", csv, "--quiet")
         assert p.returncode == 0, p.stderr
@@ -232,9 +243,16 @@ def test_inline_trajectory_section_reads_the_same_number_forms():
     from softarm_ros.nodes.trajectory import load_trajectory
 
     home = np.array([0.0, 0.0, 0.17])
-    trajs = [load_trajectory({"trajectory_node.scenario": "",
-                              "trajectory_node.section": f"{{type: setpoints, t0: 0.0, blend: 1e-1, "
-                                                         f"points: [{{z: {z}, hold: 1e0}}]}}"}, home)
-             for z in ("1.8e-1", "0.18")]
+    trajs = [
+        load_trajectory(
+            {
+                "trajectory_node.scenario": "",
+                "trajectory_node.section": f"{{type: setpoints, t0: 0.0, blend: 1e-1, "
+                f"points: [{{z: {z}, hold: 1e0}}]}}",
+            },
+            home,
+        )
+        for z in ("1.8e-1", "0.18")
+    ]
     a, b = (t.sample(0.5).position for t in trajs)
     assert a[2] == b[2] and abs(a[2] - 0.18) < 1e-12

@@ -33,9 +33,15 @@ def _params(**over):
 
 
 def _meas(t, z, vz=0.0, force=None, R=None):
-    return TipMeasurement(t=t, position=np.array([0.0, 0.0, z]), rotation=np.eye(3) if R is None else R,
-                          velocity=np.array([0.0, 0.0, vz]), angular_velocity=np.zeros(3),
-                          force=None if force is None else np.array([0.0, 0.0, force]), moment=np.zeros(3))
+    return TipMeasurement(
+        t=t,
+        position=np.array([0.0, 0.0, z]),
+        rotation=np.eye(3) if R is None else R,
+        velocity=np.array([0.0, 0.0, vz]),
+        angular_velocity=np.zeros(3),
+        force=None if force is None else np.array([0.0, 0.0, force]),
+        moment=np.zeros(3),
+    )
 
 
 class PointMass:
@@ -108,8 +114,9 @@ def test_pressure_limits_and_anti_windup():
     z_far = L0 + 0.03  # needs about 33 kPa: beyond p_max = 20 kPa
     frozen = None
     for k in range(600):
-        out = ctl.update(_meas(k * dt, plant.z, plant.v, plant.n_L()), np.array([0, 0, z_far]), np.zeros(3),
-                         np.zeros(3))
+        out = ctl.update(
+            _meas(k * dt, plant.z, plant.v, plant.n_L()), np.array([0, 0, z_far]), np.zeros(3), np.zeros(3)
+        )
         assert np.all(out.pressure <= 20e3) and np.all(out.pressure >= 0.0)
         if k > 50:
             assert out.saturated
@@ -128,8 +135,9 @@ def test_slew_rate_bounds_every_change():
     prev = np.zeros(3)
     for k in range(300):
         z_des = L0 + (0.02 if k >= 10 else 0.002)
-        out = ctl.update(_meas(k * dt, plant.z, plant.v, plant.n_L()), np.array([0, 0, z_des]), np.zeros(3),
-                         np.zeros(3))
+        out = ctl.update(
+            _meas(k * dt, plant.z, plant.v, plant.n_L()), np.array([0, 0, z_des]), np.zeros(3), np.zeros(3)
+        )
         assert np.all(np.abs(out.pressure - prev) <= 2e6 * dt * (1 + 1e-12))
         prev = out.pressure
         plant.step(out.pressure, dt)
@@ -139,8 +147,9 @@ def test_non_finite_input_holds_the_last_good_command():
     ctl = SlidingModeController.from_config(_params())
     z = L0 + 0.2 * 9.81 / (EA / L0)
     good = ctl.update(_meas(0.0, z, 0.0, 0.2 * 9.81), np.array([0, 0, z + 0.005]), np.zeros(3), np.zeros(3))
-    for k, bad in enumerate([_meas(0.001, math.nan, 0.0, 1.962), _meas(0.002, z, math.inf, 1.962),
-                             _meas(0.003, z, 0.0, math.nan)], start=1):
+    for k, bad in enumerate(
+        [_meas(0.001, math.nan, 0.0, 1.962), _meas(0.002, z, math.inf, 1.962), _meas(0.003, z, 0.0, math.nan)], start=1
+    ):
         out = ctl.update(bad, np.array([0, 0, z + 0.005]), np.zeros(3), np.zeros(3))
         np.testing.assert_array_equal(out.pressure, good.pressure)
         assert out.nonfinite == k and np.all(np.isfinite(out.pressure))
@@ -153,8 +162,10 @@ def test_non_finite_input_holds_the_last_good_command():
 def test_own_rate_holds_between_periods():
     ctl = SlidingModeController.from_config(_params(rate=250.0))
     z = L0 + 0.2 * 9.81 / (EA / L0)
-    updated = [ctl.update(_meas(k * 1e-3, z, 0.0, 1.962), np.array([0, 0, z + 1e-3 * k]), np.zeros(3),
-                          np.zeros(3)).updated for k in range(13)]
+    updated = [
+        ctl.update(_meas(k * 1e-3, z, 0.0, 1.962), np.array([0, 0, z + 1e-3 * k]), np.zeros(3), np.zeros(3)).updated
+        for k in range(13)
+    ]
     assert [k for k, u in enumerate(updated) if u] == [0, 4, 8, 12]
 
 
@@ -234,16 +245,28 @@ def test_paper_gains_are_the_defaults_and_bad_gains_are_refused():
     s = ControllerSettings.from_config(controller_defaults())
     assert (s.c1, s.c2, s.c3, s.k1, s.k2, s.phi) == (5.0, 0.1, 1.0, 500.0, 500.0, 10.0)
     assert (s.saturation, s.rate, s.p_min, s.p_max) == ("printed", 1000.0, 0.0, 100e3)
-    for key, value in (("controller.c2", 0.0), ("controller.k1", -1.0), ("controller.phi", math.nan),
-                       ("controller.saturation", "tanh"), ("controller.allocation", "magic")):
+    for key, value in (
+        ("controller.c2", 0.0),
+        ("controller.k1", -1.0),
+        ("controller.phi", math.nan),
+        ("controller.saturation", "tanh"),
+        ("controller.allocation", "magic"),
+    ):
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
             validate({key: value}, base=controller_defaults())
     with pytest.raises(ConfigError, match="p_min"):
         ControllerSettings.from_config(_params(p_min=50e3, p_max=40e3))
 
 
-@pytest.mark.parametrize("over", [{}, {"allocation": "orientation_hold"}, {"force_source": "estimate"},
-                                  {"projection": "tip_axis", "saturation": "clip"}])
+@pytest.mark.parametrize(
+    "over",
+    [
+        {},
+        {"allocation": "orientation_hold"},
+        {"force_source": "estimate"},
+        {"projection": "tip_axis", "saturation": "clip"},
+    ],
+)
 def test_quaternion_and_matrix_inputs_give_the_same_command_bit_for_bit(over):
     """The runner hands the tip quaternion, the controller node the matrix it rebuilt from the pose message's
     quaternion: both must feed the law identical numbers (the lockstep graph equals the one-process run)."""

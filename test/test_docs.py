@@ -178,15 +178,16 @@ def test_docs_stand_on_their_own():
     # config and launch files
     banned = ("../" + "shared", "MODEL" + "-NOTES", "ENGINE" + "_API")
     root = Path(__file__).resolve().parent.parent
-    files = [README, *DOCS.glob("*.md"), *Path(docgen.__file__).parent.rglob("*.py"),
-             *Path(docgen.__file__).parent.rglob("*.c"), *(root / "test").glob("*.py"),
-             *(root / "config").rglob("*.yaml"), *(root / "launch").glob("*.py")]
-    hits = [
-        f"{p}: {b}"
-        for p in files
-        for b in banned
-        if b in p.read_text(encoding="utf-8")
+    files = [
+        README,
+        *DOCS.glob("*.md"),
+        *Path(docgen.__file__).parent.rglob("*.py"),
+        *Path(docgen.__file__).parent.rglob("*.c"),
+        *(root / "test").glob("*.py"),
+        *(root / "config").rglob("*.yaml"),
+        *(root / "launch").glob("*.py"),
     ]
+    hits = [f"{p}: {b}" for p in files for b in banned if b in p.read_text(encoding="utf-8")]
     assert not hits, hits
 
 

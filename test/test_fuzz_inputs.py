@@ -32,14 +32,23 @@ SCRATCH = Path(tempfile.mkdtemp(prefix="softarm_fuzz_"))
 NAMES = sorted(SPECS)
 LEAVES = sorted({n.split(".")[-1] for n in NAMES} | {n.split(".")[0] for n in NAMES})
 
-numbers = st.one_of(st.integers(-10**12, 10**12), st.floats(allow_nan=True, allow_infinity=True),
-                    st.sampled_from([0, 1, -1, 0.5, 1e-6, 4e5, 1e300, -0.0]))
-number_text = st.one_of(numbers.map(repr), st.sampled_from(["4e5", "1.0e6", "1e-6", ".5", "-.5", "1e", "e5", "0x10",
-                                                            "1_000", "0o17", ".inf", "-.inf", ".nan", "1:30"]))
+numbers = st.one_of(
+    st.integers(-(10**12), 10**12),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0, 1, -1, 0.5, 1e-6, 4e5, 1e300, -0.0]),
+)
+number_text = st.one_of(
+    numbers.map(repr),
+    st.sampled_from(
+        ["4e5", "1.0e6", "1e-6", ".5", "-.5", "1e", "e5", "0x10", "1_000", "0o17", ".inf", "-.inf", ".nan", "1:30"]
+    ),
+)
 scalars = st.one_of(numbers, st.booleans(), st.none(), st.text(max_size=12), number_text)
-values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=5),
-                                                       st.dictionaries(st.text(max_size=8), inner, max_size=4)),
-                      max_leaves=12)
+values = st.recursive(
+    scalars,
+    lambda inner: st.one_of(st.lists(inner, max_size=5), st.dictionaries(st.text(max_size=8), inner, max_size=4)),
+    max_leaves=12,
+)
 keys = st.one_of(st.sampled_from(NAMES), st.sampled_from(LEAVES), st.text(max_size=16))
 
 
@@ -68,8 +77,19 @@ file_bytes = st.one_of(
     param_docs.map(lambda d: yaml.safe_dump(d, allow_unicode=True).encode("utf-8")),
     st.binary(max_size=200),
     st.text(max_size=200).map(lambda s: s.encode("utf-8")),
-    st.sampled_from([b"", b"\xff\xfe", b"[", b"{a: [", b"/**: {ros__parameters: 5}", b"&a [*a]", b"!!python/none ~",
-                     b"- - - - - - - - - - - - - - - - - - - - -", b"/**:\n  ros__parameters:\n    arm: {tip_mas: 1}"]),
+    st.sampled_from(
+        [
+            b"",
+            b"\xff\xfe",
+            b"[",
+            b"{a: [",
+            b"/**: {ros__parameters: 5}",
+            b"&a [*a]",
+            b"!!python/none ~",
+            b"- - - - - - - - - - - - - - - - - - - - -",
+            b"/**:\n  ros__parameters:\n    arm: {tip_mas: 1}",
+        ]
+    ),
 )
 
 
@@ -148,14 +168,23 @@ def test_yaml_numbers_are_never_text_where_python_reads_a_float(text):
 section = st.one_of(values, st.dictionaries(st.sampled_from(NAMES + ["z", "t", "hold"]), values, max_size=3))
 scenario_docs = st.one_of(
     st.dictionaries(st.sampled_from(TOP_KEYS + ("gains",)), section, max_size=5),
-    st.fixed_dictionaries({"duration": st.one_of(numbers, st.just(0.002)),
-                           "pressure": st.lists(st.fixed_dictionaries({"t": numbers, "value": values}), max_size=3)}),
-    st.fixed_dictionaries({"duration": st.just(0.002), "controller": st.dictionaries(st.text(max_size=6), values,
-                                                                                     max_size=2),
-                           "trajectory": st.dictionaries(st.sampled_from(["type", "points", "z0", "t0", "blend"]),
-                                                         st.one_of(values, st.sampled_from(["setpoints",
-                                                                                            "double_sine"])),
-                                                         max_size=4)}),
+    st.fixed_dictionaries(
+        {
+            "duration": st.one_of(numbers, st.just(0.002)),
+            "pressure": st.lists(st.fixed_dictionaries({"t": numbers, "value": values}), max_size=3),
+        }
+    ),
+    st.fixed_dictionaries(
+        {
+            "duration": st.just(0.002),
+            "controller": st.dictionaries(st.text(max_size=6), values, max_size=2),
+            "trajectory": st.dictionaries(
+                st.sampled_from(["type", "points", "z0", "t0", "blend"]),
+                st.one_of(values, st.sampled_from(["setpoints", "double_sine"])),
+                max_size=4,
+            ),
+        }
+    ),
     values,
 )
 
@@ -193,11 +222,37 @@ def _run(argv: list[str]) -> tuple[int, str]:
 
 
 tokens = st.one_of(
-    st.sampled_from(["--pressure", "--tip-force", "--tip-moment", "--frame", "base", "body", "--config", "--set",
-                     "--json", "--csv", "--out", "--quiet", "--metadata", "-1e5", "0", "1e4", "nan", "-inf", "4e5",
-                     "arm.tip_mass=0.1", "arm.tip_mas=1", "solver.dt=2", "solver.n_nodes=1.5", "=", "--"]),
-    number_text, st.text(alphabet=st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"),
-                         max_size=10),
+    st.sampled_from(
+        [
+            "--pressure",
+            "--tip-force",
+            "--tip-moment",
+            "--frame",
+            "base",
+            "body",
+            "--config",
+            "--set",
+            "--json",
+            "--csv",
+            "--out",
+            "--quiet",
+            "--metadata",
+            "-1e5",
+            "0",
+            "1e4",
+            "nan",
+            "-inf",
+            "4e5",
+            "arm.tip_mass=0.1",
+            "arm.tip_mas=1",
+            "solver.dt=2",
+            "solver.n_nodes=1.5",
+            "=",
+            "--",
+        ]
+    ),
+    number_text,
+    st.text(alphabet=st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=10),
 )
 FILE = "@file"  # replaced by a random file's path
 
@@ -229,8 +284,13 @@ def _is_float(text: str) -> bool:
 
 
 @QUICK
-@given(st.lists(st.one_of(number_text.filter(_is_float), st.sampled_from(["-1e5", "-.5", "-1E+3", "1e4", "0"])),
-                min_size=3, max_size=3))
+@given(
+    st.lists(
+        st.one_of(number_text.filter(_is_float), st.sampled_from(["-1e5", "-.5", "-1E+3", "1e4", "0"])),
+        min_size=3,
+        max_size=3,
+    )
+)
 def test_pressure_values_are_values_not_options(pressures):
     """``--pressure`` takes any three numbers, negative ones too; a bad one is a range error naming it."""
     code, err = _run(["statics", "--pressure", *pressures, "--json"])

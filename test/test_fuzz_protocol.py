@@ -24,12 +24,39 @@ requests = st.one_of(
     st.tuples(seqs, st.just("SET"), pressures.map(tuple)),
     st.tuples(seqs, st.sampled_from(["ID", "GET", "VENT"]), st.just(())),
 )
-TOKENS = ["R1", "R2", "OK", "ERR", "P", "ID", "SET", "GET", "VENT", "CRC", "SYNTAX", "0", "-1", "65535", "65536",
-          "99999999999", "1e5", "", " ", "*", "-", "+5", "x"]
-bodies = st.lists(st.one_of(st.sampled_from(TOKENS), st.integers(-10**12, 10**12).map(str),
-                            st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=126,
-                                                           blacklist_characters="*"), max_size=6)),
-                  max_size=9).map(" ".join)
+TOKENS = [
+    "R1",
+    "R2",
+    "OK",
+    "ERR",
+    "P",
+    "ID",
+    "SET",
+    "GET",
+    "VENT",
+    "CRC",
+    "SYNTAX",
+    "0",
+    "-1",
+    "65535",
+    "65536",
+    "99999999999",
+    "1e5",
+    "",
+    " ",
+    "*",
+    "-",
+    "+5",
+    "x",
+]
+bodies = st.lists(
+    st.one_of(
+        st.sampled_from(TOKENS),
+        st.integers(-(10**12), 10**12).map(str),
+        st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=126, blacklist_characters="*"), max_size=6),
+    ),
+    max_size=9,
+).map(" ".join)
 
 
 def _decode_both(line: bytes) -> tuple[object, object]:
@@ -93,10 +120,10 @@ test_framed_bodies = QUICK(given(bodies)(_check_framed_body))
 test_framed_bodies_long = pytest.mark.long(LONG(given(bodies)(_check_framed_body)))
 test_request_round_trip = QUICK(given(requests)(_check_request_round_trip))
 test_request_round_trip_long = pytest.mark.long(LONG(given(requests)(_check_request_round_trip)))
-measured = st.lists(st.integers(-10**8, 10**9), min_size=P.CHANNELS, max_size=P.CHANNELS)
+measured = st.lists(st.integers(-(10**8), 10**9), min_size=P.CHANNELS, max_size=P.CHANNELS)
 test_reply_round_trip = QUICK(given(seqs, measured, st.integers(0, 255))(_check_reply_round_trip))
-test_reply_round_trip_long = pytest.mark.long(LONG(given(seqs, measured, st.integers(0, 255))(
-    _check_reply_round_trip)))
+test_reply_round_trip_long = pytest.mark.long(LONG(given(seqs, measured, st.integers(0, 255))(_check_reply_round_trip)))
 test_one_byte_changed = QUICK(given(requests, st.integers(0, 200), st.integers(0, 255))(_check_one_byte_changed))
-test_one_byte_changed_long = pytest.mark.long(LONG(given(requests, st.integers(0, 200), st.integers(0, 255))(
-    _check_one_byte_changed)))
+test_one_byte_changed_long = pytest.mark.long(
+    LONG(given(requests, st.integers(0, 200), st.integers(0, 255))(_check_one_byte_changed))
+)

@@ -115,18 +115,23 @@ flips = st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size
 test_cdr_random_bytes = QUICK(given(types, st.binary(max_size=300))(_check_decode_bytes))
 test_cdr_random_bytes_long = pytest.mark.long(LONG(given(types, st.binary(max_size=300))(_check_decode_bytes)))
 test_cdr_mutated = QUICK(given(keys, st.integers(0, 10**6), st.integers(0, 40), flips)(_check_decode_mutated))
-test_cdr_mutated_long = pytest.mark.long(LONG(given(keys, st.integers(0, 10**6), st.integers(0, 40), flips)(
-    _check_decode_mutated)))
+test_cdr_mutated_long = pytest.mark.long(
+    LONG(given(keys, st.integers(0, 10**6), st.integers(0, 40), flips)(_check_decode_mutated))
+)
 test_cdr_round_trip = QUICK(given(st.floats(), st.floats(), st.floats())(_check_round_trip))
 
 
 # ---- MCAP ----
-mutations = st.lists(st.one_of(
-    st.tuples(st.just("flip"), st.integers(0, len(BASE) - 1), st.integers(1, 255)),
-    st.tuples(st.just("cut"), st.integers(0, len(BASE)), st.just(0)),
-    st.tuples(st.just("insert"), st.integers(0, len(BASE)), st.integers(0, 255)),
-    st.tuples(st.just("delete"), st.integers(0, len(BASE) - 1), st.just(0)),
-), min_size=1, max_size=6)
+mutations = st.lists(
+    st.one_of(
+        st.tuples(st.just("flip"), st.integers(0, len(BASE) - 1), st.integers(1, 255)),
+        st.tuples(st.just("cut"), st.integers(0, len(BASE)), st.just(0)),
+        st.tuples(st.just("insert"), st.integers(0, len(BASE)), st.integers(0, 255)),
+        st.tuples(st.just("delete"), st.integers(0, len(BASE) - 1), st.just(0)),
+    ),
+    min_size=1,
+    max_size=6,
+)
 
 
 def _mutate(data: bytes, ops: list[tuple[str, int, int]]) -> bytes:

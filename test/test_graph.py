@@ -51,9 +51,21 @@ def graph(tmp_path_factory):
     procs = [
         NodeProc("trajectory", env, tmp, ["-p", "use_sim_time:=true", "-p", f"trajectory_node.scenario:={scenario}"]),
         NodeProc("controller", env, tmp, ["-p", "use_sim_time:=true", "-p", "controller_node.sync:=exact"]),
-        NodeProc("simulator", env, tmp, ["-p", f"simulator.scenario:={scenario}", "-p", "simulator.backbone_every:=5",
-                                         "-p", f"simulator.mode:={MODE}",
-                                         "-p", "simulator.wait_for_subscriber:=probe"]),
+        NodeProc(
+            "simulator",
+            env,
+            tmp,
+            [
+                "-p",
+                f"simulator.scenario:={scenario}",
+                "-p",
+                "simulator.backbone_every:=5",
+                "-p",
+                f"simulator.mode:={MODE}",
+                "-p",
+                "simulator.wait_for_subscriber:=probe",
+            ],
+        ),
     ]
     try:
         assert procs[2].wait_log("clock started", 60.0), procs[2].text()
@@ -122,8 +134,18 @@ def _endpoints_of_node_classes(sim_time: dict[str, bool]) -> list[tuple[tuple[st
 def test_every_topic_has_the_contract_type_and_qos(graph):
     probe, _ = graph
     node = probe.node
-    expected_publishers = {"tip_pose", "tip_twist", "tip_wrench", "backbone", "clock", "diagnostics", "disturbance",
-                           "pressure_cmd", "setpoint", "controller_state"}
+    expected_publishers = {
+        "tip_pose",
+        "tip_twist",
+        "tip_wrench",
+        "backbone",
+        "clock",
+        "diagnostics",
+        "disturbance",
+        "pressure_cmd",
+        "setpoint",
+        "controller_state",
+    }
     seen = set()
     by_name = {t.name: t for t in contract.topics().values()}
     graph_endpoints = set()
@@ -148,13 +170,17 @@ def test_every_topic_has_the_contract_type_and_qos(graph):
             seen.add(key)
     assert expected_publishers <= seen, f"no publisher found for {expected_publishers - seen}"
     # the one contract topic this graph only subscribes to (the bridge publishes it)
-    assert any(owner(i.node_name) == "controller" for i in node.get_subscriptions_info_by_topic(
-        contract.topic("pressure_measured").name))
+    assert any(
+        owner(i.node_name) == "controller"
+        for i in node.get_subscriptions_info_by_topic(contract.topic("pressure_measured").name)
+    )
     # 2. history and depth (and the rest again) where they are observable: the node classes' own endpoints
     local = _endpoints_of_node_classes({"simulator": False, "controller": True, "trajectory": True})  # as in graph()
     keys = {k for k, _, _ in local}
-    assert keys == graph_endpoints, "the node classes built here do not open the endpoints the graph shows: " \
+    assert keys == graph_endpoints, (
+        "the node classes built here do not open the endpoints the graph shows: "
         f"only here {keys - graph_endpoints}, only in the graph {graph_endpoints - keys}"
+    )
     n_history = n_depth = 0
     for (name, topic, kind), type_name, q in local:
         t, where = by_name[topic], f"{topic} ({name}, {kind})"
@@ -164,17 +190,27 @@ def test_every_topic_has_the_contract_type_and_qos(graph):
         n_history += 1
         assert q.depth == t.qos.depth, (where, q.depth, t.qos.depth)
         n_depth += 1
-    print(f"acceptance 3: {len(graph_endpoints)} endpoints of the node processes through the graph API (type "
-          f"{n_type}, reliability {n_reliability}, durability {n_durability}, history/depth reported by the rmw "
-          f"{n_history_graph}); history {n_history} and depth {n_depth} from the node classes' own endpoints")
+    print(
+        f"acceptance 3: {len(graph_endpoints)} endpoints of the node processes through the graph API (type "
+        f"{n_type}, reliability {n_reliability}, durability {n_durability}, history/depth reported by the rmw "
+        f"{n_history_graph}); history {n_history} and depth {n_depth} from the node classes' own endpoints"
+    )
     assert min(n_type, n_reliability, n_durability, n_history, n_depth) > 0
     assert n_history == n_depth == len(local)  # every endpoint of the graph had its history/depth checked
 
 
 def test_nothing_non_finite_is_ever_published(graph):
     probe, _ = graph
-    for key in ("tip_pose", "tip_twist", "tip_wrench", "backbone", "pressure_cmd", "setpoint", "controller_state",
-                "disturbance"):
+    for key in (
+        "tip_pose",
+        "tip_twist",
+        "tip_wrench",
+        "backbone",
+        "pressure_cmd",
+        "setpoint",
+        "controller_state",
+        "disturbance",
+    ):
         msgs = probe.get(key)
         assert msgs, f"nothing received on {key}"
         assert all(all_finite(m) for m in msgs), key
@@ -230,10 +266,12 @@ def test_lockstep_over_dds_equals_the_one_process_run(tmp_path, ros_domain):
     # Lockstep has no timing dependence: a step waits for its own command however loaded the machine is
     # (a generous lockstep_timeout, so no step ever goes ahead without it), and the simulator starts only once
     # the recorder is subscribed and matched on its topics (bringup's wait_for_subscriber).
-    result = run_graph(scenario, record=bag, mode="lockstep", echo=None, env=ros_domain,
-                       sets=["simulator.lockstep_timeout=300.0"])
-    assert result.status == 0, result.reason + "\n" + "\n".join(
-        f"{n}: {line}" for n, p in result.processes.items() for line in p.tail(10))
+    result = run_graph(
+        scenario, record=bag, mode="lockstep", echo=None, env=ros_domain, sets=["simulator.lockstep_timeout=300.0"]
+    )
+    assert result.status == 0, (
+        result.reason + "\n" + "\n".join(f"{n}: {line}" for n, p in result.processes.items() for line in p.tail(10))
+    )
     ref = run_scenario(load_scenario(scenario))
     ref_xyz = np.column_stack([ref.column("tip_x"), ref.column("tip_y"), ref.column("tip_z")])
     graph_xyz = {}
@@ -244,8 +282,13 @@ def test_lockstep_over_dds_equals_the_one_process_run(tmp_path, ros_domain):
         for c, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, c.msgtype)
             if c.topic == contract.topic("diagnostics").name:
-                missed += [int(kv.value) for s in m.status if s.name == "softarm/simulator"
-                           for kv in s.values if kv.key == "missed_commands"]
+                missed += [
+                    int(kv.value)
+                    for s in m.status
+                    if s.name == "softarm/simulator"
+                    for kv in s.values
+                    if kv.key == "missed_commands"
+                ]
                 continue
             k = round((m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) / 1e6)
             graph_xyz[k] = (m.pose.position.x, m.pose.position.y, m.pose.position.z)
@@ -257,8 +300,10 @@ def test_lockstep_over_dds_equals_the_one_process_run(tmp_path, ros_domain):
     ours = np.array([graph_xyz[k] for k in steps])
     ref_xyz = ref_xyz[steps]
     err = np.max(np.abs(ours - ref_xyz))
-    print(f"acceptance 2: {len(ours)} steps, max |r_graph - r_one_process| = {err:.3e} m "
-          f"(bit-identical: {np.array_equal(ours, ref_xyz)}), wall {result.wall_time:.1f} s")
+    print(
+        f"acceptance 2: {len(ours)} steps, max |r_graph - r_one_process| = {err:.3e} m "
+        f"(bit-identical: {np.array_equal(ours, ref_xyz)}), wall {result.wall_time:.1f} s"
+    )
     assert err <= 1e-9
     assert ref_xyz[-1, 2] > 0.179  # the run did something: the tip moved to the set-point
 

@@ -62,8 +62,11 @@ def _status(probe: Probe, name: str) -> tuple[int, str, dict[str, str]] | None:
     for msg in reversed(probe.get("diagnostics")):
         for s in msg.status:
             if s.name == name:
-                return int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level), \
-                    s.message, {kv.key: kv.value for kv in s.values}
+                return (
+                    int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level),
+                    s.message,
+                    {kv.key: kv.value for kv in s.values},
+                )
     return None
 
 
@@ -72,8 +75,9 @@ def _status(probe: Probe, name: str) -> tuple[int, str, dict[str, str]] | None:
 
 def test_tolerated_delay_is_the_delay_margin_of_the_linearised_loop():
     """Closed form: at the delay T = PM / w_c the loop L(s) e^{-sT} has a pole on the imaginary axis (1 + L = 0)."""
-    sc = load_scenario(write_scenario(Path(os.environ.get("TMPDIR", "/tmp")) / "g_one.yaml",
-                                      ONE_STEP.format(duration=0.1)))
+    sc = load_scenario(
+        write_scenario(Path(os.environ.get("TMPDIR", "/tmp")) / "g_one.yaml", ONE_STEP.format(duration=0.1))
+    )
     for params in (sc.params, {**sc.params, **realtime_gains()}):
         a2, a1, a0 = loop_polynomial(params)
         w, pm = _crossover(a2, a1, a0)
@@ -122,9 +126,11 @@ def test_injected_delay_realtime_gains_hold_and_the_paper_gains_are_reported(tmp
     rt = run_delayed(sc, delay=0.005, drop=0.3, seed=3, params={**sc.params, **realtime_gains()})
     hold = rt.t >= 0.5  # the set-point rests at 0.18 m from the end of its blend
     worst = float(np.max(np.abs(rt.z - rt.z_des)[hold]))
-    print(f"acceptance 2: realtime gains, 5 ms + 30 % unanswered: max |z - z_set| in the hold {worst * 1e3:.3f} mm, "
-          f"loop delay {rt.loop.delay_mean * 1e3:.2f} ms (tolerated {rt.loop.tolerated * 1e3:.2f} ms), "
-          f"{rt.loop.late_share * 100:.0f} % late")
+    print(
+        f"acceptance 2: realtime gains, 5 ms + 30 % unanswered: max |z - z_set| in the hold {worst * 1e3:.3f} mm, "
+        f"loop delay {rt.loop.delay_mean * 1e3:.2f} ms (tolerated {rt.loop.tolerated * 1e3:.2f} ms), "
+        f"{rt.loop.late_share * 100:.0f} % late"
+    )
     assert 0.0045 < rt.loop.delay_mean < 0.0065 and rt.loop.late_share > 0.9  # the pattern is what was asked
     assert worst <= 1e-3
     assert rt.loop.delay_ok and not rt.loop.share_ok  # the delay is inside what these gains stand
@@ -146,11 +152,16 @@ def test_workspace_clamps_and_the_runner_applies_it(tmp_path):
     inside = np.array([0.001, 0.0, 0.18])
     r, _, _, clamped = w.clamp(inside)
     assert not clamped and np.array_equal(r, inside)
-    sc = load_scenario(write_scenario(tmp_path / "far.yaml", """
+    sc = load_scenario(
+        write_scenario(
+            tmp_path / "far.yaml",
+            """
 duration: 0.05
 controller: {}
 trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: 5.0, hold: 1.0}]}
-"""))
+""",
+        )
+    )
     res = run_scenario(sc)
     z_des = res.column("z_des")
     assert z_des[-1] == float(sc.params["workspace.z_max"])  # clamped, not 5 m
@@ -160,11 +171,14 @@ trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: 5.0
 def test_softarm_simulate_says_when_set_points_were_clamped(tmp_path):
     from softarm_ros.cli import main
 
-    path = write_scenario(tmp_path / "low.yaml", """
+    path = write_scenario(
+        tmp_path / "low.yaml",
+        """
 duration: 0.02
 controller: {}
 trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: -1.0, hold: 1.0}]}
-""")
+""",
+    )
     import contextlib
     import io
 
@@ -176,11 +190,14 @@ trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: -1.
 
 def test_trajectory_node_clamps_a_setpoint_outside_the_workspace(tmp_path, ros_domain):
     probe = Probe(ros_domain)
-    scenario = write_scenario(tmp_path / "far.yaml", """
+    scenario = write_scenario(
+        tmp_path / "far.yaml",
+        """
 duration: 10.0
 controller: {}
 trajectory: {type: setpoints, start: home, t0: 0.0, blend: 0.0, points: [{z: 5.0, hold: 100.0}]}
-""")
+""",
+    )
     traj = NodeProc("trajectory", ros_domain, tmp_path, ["-p", f"trajectory_node.scenario:={scenario}"])
     try:
         assert traj.wait_log("outside the workspace", 90.0), traj.text()
@@ -210,9 +227,19 @@ def test_huge_disturbance_rejected_unsolvable_step_error_then_recovery(tmp_path,
     within 0.5 s wall; the input back to zero, the simulator resumes within 0.1 s of sim time, by itself."""
     env = dict(ros_domain, SOFTARM_TEST_FAIL_FORCE="50")
     probe = Probe(env)
-    sim = NodeProc("simulator", env, tmp_path, ["-p", "simulator.command_timeout:=600.0",
-                                                 "-p", "simulator.wait_for_subscriber:=probe",
-                                                 "-p", "simulator.diagnostics_period:=0.02"])
+    sim = NodeProc(
+        "simulator",
+        env,
+        tmp_path,
+        [
+            "-p",
+            "simulator.command_timeout:=600.0",
+            "-p",
+            "simulator.wait_for_subscriber:=probe",
+            "-p",
+            "simulator.diagnostics_period:=0.02",
+        ],
+    )
     try:
         cmd = probe.publisher("pressure_cmd")
         dist = probe.publisher("disturbance")
@@ -256,13 +283,16 @@ def test_huge_disturbance_rejected_unsolvable_step_error_then_recovery(tmp_path,
 def test_bringup_fails_only_when_the_simulator_never_recovers(tmp_path, ros_domain, pulse, expected):
     """A scheduled pulse the engine cannot solve (the hook): recovered after it, bringup exits 0 (the summary says
     so); lasting to the end of the run, bringup exits 3 with the error (the status file, not the log)."""
-    scenario = write_scenario(tmp_path / "pulse.yaml", f"""
+    scenario = write_scenario(
+        tmp_path / "pulse.yaml",
+        f"""
 duration: 0.4
 controller: {{}}
 trajectory: {{type: setpoints, start: home, t0: 0.05, blend: 0.1, points: [{{z: 0.175, hold: 10.0}}]}}
 disturbance:
   - {{t: 0.15, duration: {pulse}, force: [0.0, 0.0, 60.0], moment: [0.0, 0.0, 0.0], frame: base}}
-""")
+""",
+    )
     env = dict(ros_domain, SOFTARM_TEST_FAIL_FORCE="50")
     result = run_graph(scenario, mode="lockstep", echo=None, env=env)
     sim = result.statuses.get("simulator", {})
@@ -281,13 +311,27 @@ disturbance:
 def test_estop_vents_the_simulated_graph_and_release_resumes(tmp_path, ros_domain):
     scenario = write_scenario(tmp_path / "hold.yaml", HOLD)
     probe = Probe(ros_domain)
-    traj = NodeProc("trajectory", ros_domain, tmp_path, ["-p", "use_sim_time:=true",
-                                                         "-p", f"trajectory_node.scenario:={scenario}"])
-    ctl = NodeProc("controller", ros_domain, tmp_path,
-                   ["-p", "use_sim_time:=true", "-p", "controller_node.sync:=exact"])
-    sim = NodeProc("simulator", ros_domain, tmp_path, [
-        "-p", "simulator.mode:=lockstep", "-p", "simulator.diagnostics_period:=0.02",
-        "-p", f"simulator.scenario:={scenario}", "-p", "simulator.wait_for_subscriber:=probe"])
+    traj = NodeProc(
+        "trajectory", ros_domain, tmp_path, ["-p", "use_sim_time:=true", "-p", f"trajectory_node.scenario:={scenario}"]
+    )
+    ctl = NodeProc(
+        "controller", ros_domain, tmp_path, ["-p", "use_sim_time:=true", "-p", "controller_node.sync:=exact"]
+    )
+    sim = NodeProc(
+        "simulator",
+        ros_domain,
+        tmp_path,
+        [
+            "-p",
+            "simulator.mode:=lockstep",
+            "-p",
+            "simulator.diagnostics_period:=0.02",
+            "-p",
+            f"simulator.scenario:={scenario}",
+            "-p",
+            "simulator.wait_for_subscriber:=probe",
+        ],
+    )
     estop = probe.publisher("estop")
     try:
         probe.wait(lambda: probe.sim_time() >= 0.8, 120.0, "0.8 s of controlled sim time")
@@ -298,8 +342,9 @@ def test_estop_vents_the_simulated_graph_and_release_resumes(tmp_path, ros_domai
         probe.wait(lambda: probe.diagnostics().get("estop") == "True", 30.0, "the simulator's estop")
         t_on = float(probe.diagnostics()["t"])
         # each node takes the estop on its own subscription: from the controller's own word on, it commands zero
-        probe.wait(lambda: _status_value(probe, "softarm/controller", "estop") == "True", 30.0,
-                   "the controller's estop")
+        probe.wait(
+            lambda: _status_value(probe, "softarm/controller", "estop") == "True", 30.0, "the controller's estop"
+        )
         t_ctl = probe.sim_time()
         probe.wait(lambda: probe.sim_time() > max(t_on, t_ctl) + 0.25, 60.0, "0.25 s under the estop")
         cmds = [list(m.data) for m in probe.get("pressure_cmd")[-20:]]
@@ -331,8 +376,13 @@ def _status_value(probe: Probe, name: str, key: str) -> str | None:
 
 
 def _bringup(scenario: Path, env: dict[str, str], *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([SOFTARM, "bringup", str(scenario), "--mode", "lockstep", *extra], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [SOFTARM, "bringup", str(scenario), "--mode", "lockstep", *extra],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def _user_env(**extra: str) -> dict[str, str]:
@@ -471,4 +521,5 @@ def test_the_end_of_run_loop_line_is_one_rule_for_both_nodes():
     ok = LoopMonitor(tolerated=2e-3)
     ok.period(0.0)
     assert ok.report(window=False).line("state age", p99=False) == (
-        "loop check: 0 of 1 periods late or unanswered (0 %), state age mean 0 ms (tolerated 2 ms): ok")
+        "loop check: 0 of 1 periods late or unanswered (0 %), state age mean 0 ms (tolerated 2 ms): ok"
+    )

@@ -135,8 +135,10 @@ def test_corrupted_and_dropped_replies_are_counted_and_skipped(tmp_path):
         log = emu.entries()
         corrupted = sum(1 for e in log if e.get("fault") == "corrupt")
         dropped = sum(1 for e in log if e.get("fault") == "drop")
-        print(f"\nfaults injected: corrupt {corrupted}, drop {dropped}; bridge counted checksum "
-              f"{snap['checksum_errors']}, timeouts {snap['timeouts']}, stray {snap['stray_replies']}")
+        print(
+            f"\nfaults injected: corrupt {corrupted}, drop {dropped}; bridge counted checksum "
+            f"{snap['checksum_errors']}, timeouts {snap['timeouts']}, stray {snap['stray_replies']}"
+        )
         assert corrupted > 30 and dropped > 20
         # every injected fault is accounted for, except possibly the reply to the one exchange still in flight when
         # the runner stopped (the emulator logged it; the bridge never read it)
@@ -234,8 +236,14 @@ class Probe:
 
 
 def _params(port: str) -> dict:
-    return {"bridge.port": port, "bridge.rate": 200.0, "bridge.p_max": P_MAX, "bridge.slew": SLEW,
-            "bridge.watchdog_timeout": WATCHDOG, "bridge.diagnostics_rate": 20.0}
+    return {
+        "bridge.port": port,
+        "bridge.rate": 200.0,
+        "bridge.p_max": P_MAX,
+        "bridge.slew": SLEW,
+        "bridge.watchdog_timeout": WATCHDOG,
+        "bridge.diagnostics_rate": 20.0,
+    }
 
 
 @pytest.fixture
@@ -266,11 +274,14 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
     trips also count the times its process waited for a core (p50 0.3-5 ms, p99 8-41 ms at load 7-13), so they are
     only held to the reply timeout.
     """
-    with emulator(tmp_path, nice=NICE) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log",
-                                                          nice=NICE) as proc:
+    with (
+        emulator(tmp_path, nice=NICE) as emu,
+        bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log", nice=NICE) as proc,
+    ):
         probe.configure_and_activate()  # the managed node, through its lifecycle services
-        assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0), \
-            (tmp_path / "bridge.log").read_text()
+        assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0), (
+            tmp_path / "bridge.log"
+        ).read_text()
         good = [60e3, 30e3, 10e3]
         probe.command = good
         assert probe.spin_until(lambda: probe.measured and np.allclose(probe.measured[-1][1], good, atol=20.0), 10.0)
@@ -282,15 +293,20 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
                 probe.publish(bad)
                 probe.spin_for(0.02)
         expected = {f"rejected_{k}": "5" for k in BAD_COMMANDS}
-        assert probe.spin_until(lambda: all(probe.diag.get(k) == v for k, v in expected.items()), 10.0), \
-            {k: probe.diag.get(k) for k in expected}
+        assert probe.spin_until(lambda: all(probe.diag.get(k) == v for k, v in expected.items()), 10.0), {
+            k: probe.diag.get(k) for k in expected
+        }
         rtt = (float(probe.diag["rtt_p50_ms"]), float(probe.diag["rtt_p99_ms"]))
         assert rtt[0] <= 50.0, probe.diag  # answered well within the 50 ms reply timeout (p99 5 ms: the link test)
         # (the pause may have let the watchdog vent: the good stream again, up to its pressures, before the test)
         t_resume = time.monotonic()
         probe.command = good
-        assert probe.spin_until(lambda: [e for e in commands(emu.entries(), after=t_resume)
-                                         if np.allclose(e["p"], good, atol=0.01 * good[0])], 10.0)
+        assert probe.spin_until(
+            lambda: [
+                e for e in commands(emu.entries(), after=t_resume) if np.allclose(e["p"], good, atol=0.01 * good[0])
+            ],
+            10.0,
+        )
         # the stream stops: the device vents within the watchdog timeout and is down to 1 % one ramp later. The last
         # command is marked (+100 Pa): the first SET carrying it dates, on the device's clock, when the bridge got it
         # (within one 5 ms cycle); the DDS hop before that is not the bridge's (it is up to ~0.5 s at load 14)
@@ -306,8 +322,10 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
         got = [e["t"] for e in commands(log, "SET", after=t_stop) if e["args"][0] == marker[0]]
         assert got, commands(log, after=t_stop)[:5]
         t_rx = got[0]
-        low = probe.spin_until(lambda: [e for e in commands(emu.entries(), after=t_stop)
-                                        if max(e["p"]) < 0.01 * good[0]], WATCHDOG + RAMP + 5.0)
+        low = probe.spin_until(
+            lambda: [e for e in commands(emu.entries(), after=t_stop) if max(e["p"]) < 0.01 * good[0]],
+            WATCHDOG + RAMP + 5.0,
+        )
         assert low, "the device did not come down to 1 % after the watchdog vent"
         t_low = low[0]["t"] - t_rx
         assert probe.spin_until(lambda: probe.diag.get("state") == "watchdog", 5.0)
@@ -330,19 +348,28 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
         # the slew, seen from the device: no SET moves a chamber by more than one cycle's step (1.5 / bridge.rate)
         assert assert_nothing_unsafe_arrived(log, P_MAX, SLEW, 10.0, 1.5 / 200.0) > 50
         # ask the device itself: vented, and down to 1 % within one ramp of the vent (polled, not slept)
-        reading = wait_for(lambda: (m := _device_reading(emu.where)).status & STATUS_VENTED
-                           and max(m.pressures) < 0.01 * good[0] and m, RAMP + LOAD_MARGIN, period=0.02)
+        reading = wait_for(
+            lambda: (
+                (m := _device_reading(emu.where)).status & STATUS_VENTED and max(m.pressures) < 0.01 * good[0] and m
+            ),
+            RAMP + LOAD_MARGIN,
+            period=0.02,
+        )
         assert reading, _device_reading(emu.where)
-    print(f"\nnode: rtt p50 {rtt[0]:.3f} ms p99 {rtt[1]:.3f} ms; watchdog vent {(t_vent_abs - t_rx) * 1e3:.1f} ms "
-          f"after the last command reached the bridge ({t_vent * 1e3:.1f} ms after it was sent), 1 % after "
-          f"{t_low * 1e3:.1f} ms (deadline {(WATCHDOG + RAMP + LOAD_MARGIN) * 1e3:.0f} ms); "
-          f"SIGTERM -> vent {t_term_vent * 1e3:.1f} ms")
+    print(
+        f"\nnode: rtt p50 {rtt[0]:.3f} ms p99 {rtt[1]:.3f} ms; watchdog vent {(t_vent_abs - t_rx) * 1e3:.1f} ms "
+        f"after the last command reached the bridge ({t_vent * 1e3:.1f} ms after it was sent), 1 % after "
+        f"{t_low * 1e3:.1f} ms (deadline {(WATCHDOG + RAMP + LOAD_MARGIN) * 1e3:.0f} ms); "
+        f"SIGTERM -> vent {t_term_vent * 1e3:.1f} ms"
+    )
 
 
 def test_bridge_node_emergency_stop_service_topic_and_reset(tmp_path, ros_domain, probe):
     """Acceptance 2: the e-stop (service, latched topic) vents and refuses commands until reset; SIGINT vents."""
-    with emulator(tmp_path, nice=NICE) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log",
-                                                          nice=NICE) as proc:
+    with (
+        emulator(tmp_path, nice=NICE) as emu,
+        bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log", nice=NICE) as proc,
+    ):
         probe.configure_and_activate()  # the managed node, through its lifecycle services
         assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0)
         probe.command = [40e3, 40e3, 40e3]
@@ -354,8 +381,9 @@ def test_bridge_node_emergency_stop_service_topic_and_reset(tmp_path, ros_domain
         t_estop_vent = commands(emu.entries(), "VENT", after=t0)[0]["t"] - t0
         probe.spin_for(0.5)
         assert not commands(emu.entries(), "SET", after=t0 + t_estop_vent)
-        assert probe.spin_until(lambda: probe.diag.get("state") == "estop" and int(probe.diag["refused_estop"]) > 20,
-                                5.0)
+        assert probe.spin_until(
+            lambda: probe.diag.get("state") == "estop" and int(probe.diag["refused_estop"]) > 20, 5.0
+        )
         t1 = time.monotonic()
         assert probe.call(probe.reset_cli).success
         assert probe.spin_until(lambda: commands(emu.entries(), "SET", after=t1), 10.0)

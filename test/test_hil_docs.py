@@ -39,8 +39,7 @@ def test_hil_commands_run_as_written(tmp_path, ros_domain, name):
     vented at the end (the bridge's last words to it are a VENT)."""
     script = doc_blocks()[name].replace("/tmp/softarm-", f"{tmp_path}/softarm-")
     env = {**ros_domain, "PATH": f"{BIN}{os.pathsep}{ros_domain.get('PATH', os.environ.get('PATH', ''))}"}
-    proc = subprocess.run(["bash", "-e", "-c", script], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=240)
+    proc = subprocess.run(["bash", "-e", "-c", script], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-4000:]
     assert "bringup: done" in out, out[-4000:]

@@ -46,8 +46,10 @@ def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
     With ``runner.core.hold()`` removed from ManagedBridge.configure (commands applied while inactive) it failed:
     40 kPa measured while inactive; with ``self.runner.core.hold()`` removed from ManagedBridge.deactivate it failed:
     the measured pressures stayed at 40 kPa after deactivate."""
-    with emulator(tmp_path, nice=NICE) as emu, bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log",
-                                                          nice=NICE) as proc:
+    with (
+        emulator(tmp_path, nice=NICE) as emu,
+        bridge_node(ros_domain, _params(emu.where), tmp_path / "bridge.log", nice=NICE) as proc,
+    ):
         log_text = lambda: (tmp_path / "bridge.log").read_text()  # noqa: E731
         assert probe.lifecycle_state() == "unconfigured", log_text()
         # unconfigured: commands arrive over DDS, nothing at all reaches the device (not even ID)
@@ -68,22 +70,25 @@ def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
         assert len(inactive) > 10, len(inactive)  # published while inactive (200 Hz; fewer arrive on a loaded machine)
         assert max(max(p) for p in inactive) < 100.0, inactive[-3:]  # nothing applied
         assert not pressure_sets(emu.entries()), pressure_sets(emu.entries())[:3]
-        assert probe.spin_until(lambda: int(probe.diag.get("ignored_inactive", "0")) > 50 and
-                                probe.diag.get("lifecycle") == "inactive", 5.0), probe.diag
+        assert probe.spin_until(
+            lambda: int(probe.diag.get("ignored_inactive", "0")) > 50 and probe.diag.get("lifecycle") == "inactive", 5.0
+        ), probe.diag
         # activate: the command is reached (the device, and the measured pressures)
         t_act = time.monotonic()
         assert probe.transition("activate")
         assert probe.lifecycle_state() == "active"
-        assert probe.spin_until(lambda: (m := _measured_since(probe, t_act)) and
-                                np.allclose(m[-1], CMD, atol=0.01 * CMD[0]), 10.0), probe.measured[-3:]
+        assert probe.spin_until(
+            lambda: (m := _measured_since(probe, t_act)) and np.allclose(m[-1], CMD, atol=0.01 * CMD[0]), 10.0
+        ), probe.measured[-3:]
         reached = time.monotonic() - t_act
         # deactivate: vented within 0.5 s, the commands (still streaming) not applied
         t_deact = time.monotonic()
         assert probe.transition("deactivate")
         t_done = time.monotonic()
         assert probe.lifecycle_state() == "inactive"
-        assert probe.spin_until(lambda: (m := _measured_since(probe, t_deact)) and max(m[-1]) < 0.01 * CMD[0],
-                                5.0), probe.measured[-3:]
+        assert probe.spin_until(lambda: (m := _measured_since(probe, t_deact)) and max(m[-1]) < 0.01 * CMD[0], 5.0), (
+            probe.measured[-3:]
+        )
         low = next(tm for tm, p in probe.measured if tm >= t_deact and max(p) < 0.01 * CMD[0])
         vent = commands(emu.entries(), "VENT", after=t_deact)
         assert vent, commands(emu.entries())[-3:]
@@ -102,8 +107,9 @@ def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
         # and back: configure, activate, the command reached again; SIGINT vents
         assert probe.transition("configure") and probe.transition("activate")
         t_again = time.monotonic()
-        assert probe.spin_until(lambda: (m := _measured_since(probe, t_again)) and
-                                np.allclose(m[-1], CMD, atol=0.01 * CMD[0]), 10.0)
+        assert probe.spin_until(
+            lambda: (m := _measured_since(probe, t_again)) and np.allclose(m[-1], CMD, atol=0.01 * CMD[0]), 10.0
+        )
         # shutdown (from active): vented, closed, finalized; then SIGINT ends the process cleanly
         t_shut = time.monotonic()
         assert probe.transition("shutdown")
@@ -114,9 +120,11 @@ def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
         probe.spin_until(lambda: proc.poll() is not None, 10.0)
         assert proc.returncode == 0, log_text()
         assert commands(emu.entries())[-1]["verb"] == "VENT"
-    print(f"\nlifecycle: command reached {reached * 1e3:.0f} ms after activate; deactivate took "
-          f"{(t_done - t_deact) * 1e3:.0f} ms, device VENT {(vent[0]['t'] - t_deact) * 1e3:.1f} ms and measured < 1 % "
-          f"{(low - t_deact) * 1e3:.0f} ms after it was asked for")
+    print(
+        f"\nlifecycle: command reached {reached * 1e3:.0f} ms after activate; deactivate took "
+        f"{(t_done - t_deact) * 1e3:.0f} ms, device VENT {(vent[0]['t'] - t_deact) * 1e3:.1f} ms and measured < 1 % "
+        f"{(low - t_deact) * 1e3:.0f} ms after it was asked for"
+    )
 
 
 def test_managed_bridge_error_path_vents_and_closes(tmp_path):
@@ -139,8 +147,9 @@ def test_managed_bridge_error_path_vents_and_closes(tmp_path):
         assert [e["verb"] for e in after if e["verb"] != "SET"] == ["VENT"] and after[-1]["verb"] == "VENT", after
         assert bridge.ignored_unconfigured > 10
         assert bridge.submit(CMD).reason.startswith("not configured")
-    missing = ManagedBridge(lambda: BridgeRunner(BridgeCore(SerialLink(str(tmp_path / "nothing")), lim), 200.0),
-                            open_timeout=0.5)
+    missing = ManagedBridge(
+        lambda: BridgeRunner(BridgeCore(SerialLink(str(tmp_path / "nothing")), lim), 200.0), open_timeout=0.5
+    )
     why = missing.configure()
     assert "did not answer" in why and missing.state is Lifecycle.UNCONFIGURED and missing.runner is None
 
@@ -156,7 +165,8 @@ def test_bringup_runs_the_bridge_when_a_bridge_parameter_is_set(repo):
     params = node_parameters(scenario, sets=["bridge.port=/tmp/regulators"])
     assert params["regulator_bridge"] == {"bridge.port": "/tmp/regulators", "bridge.autostart": "active"}
     assert params["simulator"]["simulator.input"] == "pressure_measured"
-    held = node_parameters(scenario, sets=["bridge.port=/tmp/regulators", "bridge.autostart=inactive",
-                                           "simulator.input=pressure_cmd"])
+    held = node_parameters(
+        scenario, sets=["bridge.port=/tmp/regulators", "bridge.autostart=inactive", "simulator.input=pressure_cmd"]
+    )
     assert held["regulator_bridge"]["bridge.autostart"] == "inactive"
     assert held["simulator"]["simulator.input"] == "pressure_cmd"

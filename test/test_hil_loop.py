@@ -90,8 +90,13 @@ def loop_margins(gains: dict, tau: float, delay: float) -> tuple[float, float]:
     return pm, gm
 
 
-PAPER = {"controller.c1": 5.0, "controller.c2": 0.1, "controller.c3": 1.0, "controller.k1": 500.0,
-         "controller.k2": 500.0}
+PAPER = {
+    "controller.c1": 5.0,
+    "controller.c2": 0.1,
+    "controller.c3": 1.0,
+    "controller.k1": 500.0,
+    "controller.k2": 500.0,
+}
 
 
 def test_lag_and_delay_in_one_process_paper_gains_vs_hil_gains():
@@ -120,9 +125,11 @@ def test_lag_and_delay_in_one_process_paper_gains_vs_hil_gains():
         worst = float(np.max(np.abs(z[t >= HOLD_FROM] - z_set)))
         report.append(f"{delay * 1e3:.0f} ms: {worst * 1e3:.3f} mm")
         assert worst <= 1e-3, (delay, worst)
-    print(f"\npaper gains: PM {pm_lag:.1f} deg (lag only), {pm_delay:.1f} deg (+5 ms), worst in the last 1 s with "
-          f"5 ms {paper_delay * 1e3:.2f} mm; HIL gains, worst |z - z_set| over [{HOLD_FROM}, {T_END}] s: "
-          + ", ".join(report))
+    print(
+        f"\npaper gains: PM {pm_lag:.1f} deg (lag only), {pm_delay:.1f} deg (+5 ms), worst in the last 1 s with "
+        f"5 ms {paper_delay * 1e3:.2f} mm; HIL gains, worst |z - z_set| over [{HOLD_FROM}, {T_END}] s: "
+        + ", ".join(report)
+    )
 
 
 # The loop's processes run 5 nice levels above normal (3x the CPU share of a normal process under contention), as a
@@ -141,25 +148,41 @@ def _node(name: str, env: dict, params: dict, log) -> subprocess.Popen:
 def _run_loop(tmp_path, ros_domain, emu_args: tuple[str, ...], t_end: float) -> dict:
     """Run the six-process HIL loop until the simulator reaches ``t_end``; return what a test checks."""
     sc = load_scenario(SCENARIO)
-    gains = {k: v for k, v in sc.params.items()
-             if k.startswith("controller.") and isinstance(v, float) and k[11:] in ("c1", "c2", "c3", "k1", "k2")}
+    gains = {
+        k: v
+        for k, v in sc.params.items()
+        if k.startswith("controller.") and isinstance(v, float) and k[11:] in ("c1", "c2", "c3", "k1", "k2")
+    }
     assert gains["controller.k1"] == 20.0  # the HIL gain set, not the paper's
     dt = float(sc.params["solver.dt"])
     tips: list[tuple[float, float, float, float]] = []  # (sim t, x, y, z)
     procs: list[subprocess.Popen] = []
     logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("simulator", "controller", "trajectory")}
     t0 = time.monotonic()
-    bridge = {"bridge.rate": 100.0, "bridge.watchdog_timeout": 0.5, "bridge.autostart": "active",
-              # 0.25 s (default 50 ms): the emulator is a Python process on a loaded 2-core machine and can be
-              # off-CPU for longer than a real device takes to answer; three missed replies would be a loss (vent)
-              "bridge.reply_timeout": 0.25}
-    with emulator(tmp_path, *emu_args, nice=NICE) as emu, \
-            bridge_node(ros_domain, {"bridge.port": emu.where, **bridge}, tmp_path / "bridge.log", nice=NICE):
+    bridge = {
+        "bridge.rate": 100.0,
+        "bridge.watchdog_timeout": 0.5,
+        "bridge.autostart": "active",
+        # 0.25 s (default 50 ms): the emulator is a Python process on a loaded 2-core machine and can be
+        # off-CPU for longer than a real device takes to answer; three missed replies would be a loss (vent)
+        "bridge.reply_timeout": 0.25,
+    }
+    with (
+        emulator(tmp_path, *emu_args, nice=NICE) as emu,
+        bridge_node(ros_domain, {"bridge.port": emu.where, **bridge}, tmp_path / "bridge.log", nice=NICE),
+    ):
         try:
-            procs.append(_node("controller", ros_domain, {"use_sim_time": True, "solver.dt": dt, **gains},
-                               logs["controller"]))
-            procs.append(_node("trajectory", ros_domain,
-                               {"use_sim_time": True, "trajectory_node.scenario": str(SCENARIO)}, logs["trajectory"]))
+            procs.append(
+                _node("controller", ros_domain, {"use_sim_time": True, "solver.dt": dt, **gains}, logs["controller"])
+            )
+            procs.append(
+                _node(
+                    "trajectory",
+                    ros_domain,
+                    {"use_sim_time": True, "trajectory_node.scenario": str(SCENARIO)},
+                    logs["trajectory"],
+                )
+            )
             with rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
                 node = rclpy.create_node("hil_loop_probe")
 
@@ -176,8 +199,10 @@ def _run_loop(tmp_path, ros_domain, emu_args: tuple[str, ...], t_end: float) -> 
                     ex.spin_once(timeout_sec=0.05)
                     for key, pub, sub in links:
                         name = contract.topic(key).name
-                        if not (any(owner(e.node_name) == pub for e in node.get_publishers_info_by_topic(name)) and
-                                any(owner(e.node_name) == sub for e in node.get_subscriptions_info_by_topic(name))):
+                        if not (
+                            any(owner(e.node_name) == pub for e in node.get_publishers_info_by_topic(name))
+                            and any(owner(e.node_name) == sub for e in node.get_subscriptions_info_by_topic(name))
+                        ):
                             return False
                     return True
 
@@ -185,18 +210,30 @@ def _run_loop(tmp_path, ros_domain, emu_args: tuple[str, ...], t_end: float) -> 
                 # have a way to the bridge, and its clock starts once the controller (tip topics, /clock) and the
                 # trajectory (/clock) are matched to it (wait_for_subscriber) and the first measured pressures are in.
                 assert wait_for(graph_ready, 40.0, period=0.0), [
-                    (tmp_path / f"{n}.log").read_text()[-2000:] for n in logs]
-                procs.append(_node("simulator", ros_domain, {
-                    "simulator.mode": "realtime", "solver.dt": dt, "simulator.input": "pressure_measured",
-                    "simulator.wait_for_subscriber": "controller,trajectory",
-                    # the measured pressures stand for the chambers' own: a stalled stream (a starved bridge)
-                    # holds them, it does not empty them (default 0.5 s); a lost device is the bridge's to vent
-                    "simulator.command_timeout": 2.0}, logs["simulator"]))
+                    (tmp_path / f"{n}.log").read_text()[-2000:] for n in logs
+                ]
+                procs.append(
+                    _node(
+                        "simulator",
+                        ros_domain,
+                        {
+                            "simulator.mode": "realtime",
+                            "solver.dt": dt,
+                            "simulator.input": "pressure_measured",
+                            "simulator.wait_for_subscriber": "controller,trajectory",
+                            # the measured pressures stand for the chambers' own: a stalled stream (a starved bridge)
+                            # holds them, it does not empty them (default 0.5 s); a lost device is the bridge's to vent
+                            "simulator.command_timeout": 2.0,
+                        },
+                        logs["simulator"],
+                    )
+                )
                 deadline = time.monotonic() + 50.0
                 while time.monotonic() < deadline and not (tips and tips[-1][0] >= t_end):
                     ex.spin_once(timeout_sec=0.05)
                     assert all(p.poll() is None for p in procs), [
-                        (tmp_path / f"{n}.log").read_text()[-2000:] for n in logs]
+                        (tmp_path / f"{n}.log").read_text()[-2000:] for n in logs
+                    ]
                 t_done = time.monotonic()
                 ex.shutdown()
                 node.destroy_node()
@@ -218,8 +255,16 @@ def _run_loop(tmp_path, ros_domain, emu_args: tuple[str, ...], t_end: float) -> 
     assert len(sets) > 50 and max(max(e["args"]) for e in sets) > 5e3  # pressures went through the regulators
     sim_log = (tmp_path / "simulator.log").read_text()
     m = re.search(r"RTF ([\d.]+), latency median ([\d.na]+) ms p99 ([\d.na]+) ms", sim_log)
-    return {"sc": sc, "dt": dt, "tips": tips, "log": log, "sets": sets, "t_done": t_done, "wall": wall,
-            "totals": m.group(0) if m else "(no totals)"}
+    return {
+        "sc": sc,
+        "dt": dt,
+        "tips": tips,
+        "log": log,
+        "sets": sets,
+        "t_done": t_done,
+        "wall": wall,
+        "totals": m.group(0) if m else "(no totals)",
+    }
 
 
 def _end_pressures(run: dict, t_end: float) -> tuple[float, float, float]:
@@ -247,10 +292,12 @@ def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
     assert len(hold) > 0.5 * (T_END - HOLD_FROM) / dt  # the probe saw most states
     worst = max(abs(z - z_set) for _t, z in hold)
     late = [t for t, _x, _y, z in tips if abs(z - z_set) > 1e-3]
-    print(f"\nHIL loop ({run['wall']:.1f} s wall): worst |z - z_set| over t in [{HOLD_FROM}, {T_END}] s = "
-          f"{worst * 1e3:.3f} mm ({len(hold)} poses); last > 1 mm at t = {late[-1] if late else 0.0:.3f} s; "
-          f"{len(sets)} SETs reached the emulator; simulator {run['totals']}")
-    trace = " ".join(f"{t:.2f}:{(z - z_set) * 1e3:+.2f}" for t, _x, _y, z in tips[::max(1, int(0.1 / dt))])
+    print(
+        f"\nHIL loop ({run['wall']:.1f} s wall): worst |z - z_set| over t in [{HOLD_FROM}, {T_END}] s = "
+        f"{worst * 1e3:.3f} mm ({len(hold)} poses); last > 1 mm at t = {late[-1] if late else 0.0:.3f} s; "
+        f"{len(sets)} SETs reached the emulator; simulator {run['totals']}"
+    )
+    trace = " ".join(f"{t:.2f}:{(z - z_set) * 1e3:+.2f}" for t, _x, _y, z in tips[:: max(1, int(0.1 / dt))])
     assert worst <= 1e-3, f"t: z - z_set (mm) {trace}"
     # ... and the plant ran on what the device measured (test_hil_loop_plant_follows_the_measured_pressure shows it
     # with measured != commanded)
@@ -271,8 +318,10 @@ def test_hil_loop_plant_follows_the_measured_pressure(tmp_path, ros_domain):
     t_end = 3.0  # s: the step is over at 1.3 s; from 2.8 s the arm is quasi-static
     run = _run_loop(tmp_path, ros_domain, (f"--offset={OFFSET:g}",), t_end)
     p_closed, p_dev, p_cmd = _end_pressures(run, t_end)
-    print(f"\nHIL loop with a {OFFSET:g} Pa regulator offset ({run['wall']:.1f} s wall): device {p_dev:.0f} Pa, "
-          f"commanded {p_cmd:.0f} Pa, closed form for the tip's stretch {p_closed:.0f} Pa; simulator {run['totals']}")
+    print(
+        f"\nHIL loop with a {OFFSET:g} Pa regulator offset ({run['wall']:.1f} s wall): device {p_dev:.0f} Pa, "
+        f"commanded {p_cmd:.0f} Pa, closed form for the tip's stretch {p_closed:.0f} Pa; simulator {run['totals']}"
+    )
     # the offset reached the loop: the device's pressure is its set-point + OFFSET (within its 10 Pa resolution and
     # the slow drift of the command over the averaging window)...
     assert abs((p_dev - p_cmd) - OFFSET) <= 0.1 * abs(OFFSET), (p_dev, p_cmd)

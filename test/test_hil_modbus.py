@@ -31,8 +31,18 @@ from softarm_ros.hil import BridgeCore, BridgeRunner, ModbusLink, RegisterMap, S
 P_MAX, SLEW, WATCHDOG = 100e3, 2e6, 0.2
 # a register map other than the defaults, to show it is honoured on both sides
 MAP = RegisterMap(setpoint=100, measured=200, vent=300, scale=5.0)
-MAP_ARGS = ("--setpoint-register", "100", "--measured-register", "200", "--vent-register", "300", "--scale", "5",
-            "--unit", "3")
+MAP_ARGS = (
+    "--setpoint-register",
+    "100",
+    "--measured-register",
+    "200",
+    "--vent-register",
+    "300",
+    "--scale",
+    "5",
+    "--unit",
+    "3",
+)
 
 
 def _runner(port: int, rate: float = 200.0) -> BridgeRunner:
@@ -48,8 +58,13 @@ def test_modbus_registers_and_scaling_seen_by_an_independent_client(tmp_path):
         with runner, Feeder(runner) as feed:
             assert wait_for(lambda: runner.core.state.value == "vented", 10.0), runner.core.snapshot()
             feed.command = [60e3, 30e3, 10e3]
-            assert wait_for(lambda: runner.core._measured is not None and
-                            np.allclose(runner.core._measured, [60e3, 30e3, 10e3], atol=5.0), 5.0)
+            assert wait_for(
+                lambda: (
+                    runner.core._measured is not None
+                    and np.allclose(runner.core._measured, [60e3, 30e3, 10e3], atol=5.0)
+                ),
+                5.0,
+            )
             client = ModbusTcpClient("127.0.0.1", port=emu.port, timeout=1)
             assert client.connect()
             setpoints = client.read_holding_registers(100, count=3, device_id=3).registers
@@ -113,26 +128,39 @@ def test_bridge_node_over_modbus_rejects_and_vents_on_sigterm(tmp_path, ros_doma
     """The node with transport modbus_tcp: bad commands over DDS never written, SIGTERM leaves it vented. The node
     drives itself to active at start (``bridge.autostart: active``, what bringup and the launch file set)."""
     with emulator(tmp_path, "--modbus-port", "0", *MAP_ARGS) as emu:
-        params = {"bridge.transport": "modbus_tcp", "bridge.modbus.host": "127.0.0.1", "bridge.modbus.port": emu.port,
-                  "bridge.modbus.unit": 3, "bridge.modbus.setpoint_register": 100,
-                  "bridge.modbus.measured_register": 200, "bridge.modbus.vent_register": 300,
-                  "bridge.modbus.scale": 5.0, "bridge.rate": 100.0, "bridge.p_max": P_MAX,
-                  "bridge.watchdog_timeout": WATCHDOG, "bridge.diagnostics_rate": 20.0, "bridge.autostart": "active"}
+        params = {
+            "bridge.transport": "modbus_tcp",
+            "bridge.modbus.host": "127.0.0.1",
+            "bridge.modbus.port": emu.port,
+            "bridge.modbus.unit": 3,
+            "bridge.modbus.setpoint_register": 100,
+            "bridge.modbus.measured_register": 200,
+            "bridge.modbus.vent_register": 300,
+            "bridge.modbus.scale": 5.0,
+            "bridge.rate": 100.0,
+            "bridge.p_max": P_MAX,
+            "bridge.watchdog_timeout": WATCHDOG,
+            "bridge.diagnostics_rate": 20.0,
+            "bridge.autostart": "active",
+        }
         with rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
             probe = Probe()
             try:
                 with bridge_node(ros_domain, params, tmp_path / "bridge.log") as proc:
-                    assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0), \
-                        (tmp_path / "bridge.log").read_text()
+                    assert probe.spin_until(lambda: probe.diag.get("state") == "vented", 30.0), (
+                        tmp_path / "bridge.log"
+                    ).read_text()
                     probe.command = [50e3, 20e3, 0.0]
-                    assert probe.spin_until(lambda: probe.measured and
-                                            np.allclose(probe.measured[-1][1], [50e3, 20e3, 0.0], atol=5.0), 10.0)
+                    assert probe.spin_until(
+                        lambda: probe.measured and np.allclose(probe.measured[-1][1], [50e3, 20e3, 0.0], atol=5.0), 10.0
+                    )
                     for bad in BAD_COMMANDS.values():
                         for _ in range(3):
                             probe.publish(bad)
                             probe.spin_for(0.01)
-                    assert probe.spin_until(lambda: probe.diag.get("rejected_total") == str(3 * len(BAD_COMMANDS)),
-                                            10.0), probe.diag
+                    assert probe.spin_until(
+                        lambda: probe.diag.get("rejected_total") == str(3 * len(BAD_COMMANDS)), 10.0
+                    ), probe.diag
                     t_term = time.monotonic()
                     proc.send_signal(signal.SIGTERM)
                     probe.spin_until(lambda: proc.poll() is not None, 10.0)

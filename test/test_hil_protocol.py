@@ -191,8 +191,13 @@ def test_a_crc_field_must_be_four_upper_case_hex_digits(form):
     body = _body_with_small_crc()
     crc = P.crc16(body)
     assert P.unframe(body + f"*{crc:04X}".encode()) == body.decode()
-    field = {"lower": f"{crc:04x}", "0x": f"0x{crc:02X}", "plus": f"+{crc:03X}", "space": f" {crc:03X}",
-             "trailing space": f"{crc:03X} "}[form]
+    field = {
+        "lower": f"{crc:04x}",
+        "0x": f"0x{crc:02X}",
+        "plus": f"+{crc:03X}",
+        "space": f" {crc:03X}",
+        "trailing space": f"{crc:03X} ",
+    }[form]
     assert int(field, 16) == crc  # what the old parser accepted
     with pytest.raises(ProtocolError):
         P.unframe(body + f"*{field}".encode() + b"\r\n")

@@ -39,9 +39,12 @@ def test_every_set_is_at_most_the_device_maximum(tmp_path):
             assert runner.core.device_info.p_max == DEVICE_MAX
             feed.command = cmd
             # the ramp takes 95 kPa / 2 MPa/s ~ 50 ms: wait for 40 SETs at the clamped values
-            assert wait_for(lambda: len([e for e in pressure_sets(emu.entries())
-                                         if e["args"] == [DEVICE_MAX, DEVICE_MAX, 20e3]]) >= 40, 10.0), \
-                commands(emu.entries())[-3:]
+            assert wait_for(
+                lambda: (
+                    len([e for e in pressure_sets(emu.entries()) if e["args"] == [DEVICE_MAX, DEVICE_MAX, 20e3]]) >= 40
+                ),
+                10.0,
+            ), commands(emu.entries())[-3:]
             snap = runner.core.snapshot()
         sets = commands(emu.entries(), "SET")
     over = [e for e in sets if max(e["args"]) > DEVICE_MAX]
@@ -92,8 +95,9 @@ def test_watchdog_vents_on_the_first_cycle_past_its_timeout(tmp_path):
     assert core.snapshot()["watchdog_vents"] == 1
 
 
-@pytest.mark.parametrize("device, bridge_sets", [(None, 0.0), (0.0, 0.3)],
-                         ids=["device-default-0.5s", "bridge-sets-0.3s-at-configure"])
+@pytest.mark.parametrize(
+    "device, bridge_sets", [(None, 0.0), (0.0, 0.3)], ids=["device-default-0.5s", "bridge-sets-0.3s-at-configure"]
+)
 def test_the_device_vents_by_itself_when_the_bridge_is_killed(tmp_path, ros_domain, device, bridge_sets):
     """SIGKILL the bridge node while it commands 40 kPa: the emulated device vents by itself within its link
     timeout of the last valid request (its default 0.5 s; or, with the device's own timeout off, the 0.3 s the bridge
@@ -104,27 +108,40 @@ def test_the_device_vents_by_itself_when_the_bridge_is_killed(tmp_path, ros_doma
     (``self._set_device_link_timeout()``) the second case failed (no LINK reached the device)."""
     lt = 0.5 if device is None else bridge_sets
     emu_args = () if device is None else ("--link-timeout", f"{device:g}")
-    params = {"bridge.port": "", "bridge.rate": 100.0, "bridge.p_max": P_MAX, "bridge.watchdog_timeout": 1.0,
-              "bridge.reply_timeout": 0.25,  # as in the HIL loop: fewer reconnects on a loaded machine
-              "bridge.device_link_timeout": bridge_sets, "bridge.autostart": "active", "bridge.diagnostics_rate": 20.0}
-    with emulator(tmp_path, *emu_args, nice=NICE) as emu, \
-            rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
+    params = {
+        "bridge.port": "",
+        "bridge.rate": 100.0,
+        "bridge.p_max": P_MAX,
+        "bridge.watchdog_timeout": 1.0,
+        "bridge.reply_timeout": 0.25,  # as in the HIL loop: fewer reconnects on a loaded machine
+        "bridge.device_link_timeout": bridge_sets,
+        "bridge.autostart": "active",
+        "bridge.diagnostics_rate": 20.0,
+    }
+    with (
+        emulator(tmp_path, *emu_args, nice=NICE) as emu,
+        rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])),
+    ):
         probe = Probe()
         try:
-            with bridge_node(ros_domain, {**params, "bridge.port": emu.where}, tmp_path / "bridge.log",
-                             nice=NICE) as proc:
+            with bridge_node(
+                ros_domain, {**params, "bridge.port": emu.where}, tmp_path / "bridge.log", nice=NICE
+            ) as proc:
                 probe.command = [40e3, 40e3, 40e3]
-                assert probe.spin_until(lambda: probe.measured and min(probe.measured[-1][1]) > 39e3, 30.0), \
-                    (tmp_path / "bridge.log").read_text()
+                assert probe.spin_until(lambda: probe.measured and min(probe.measured[-1][1]) > 39e3, 30.0), (
+                    tmp_path / "bridge.log"
+                ).read_text()
                 # LINK at every open (a reconnect on a loaded machine sends it again), none when the bridge leaves it
                 links = [e["args"] for e in commands(emu.entries(), "LINK")]
-                assert (links and set(map(tuple, links)) == {(int(bridge_sets * 1000),)}) if bridge_sets else \
-                    not links, links
+                assert (
+                    (links and set(map(tuple, links)) == {(int(bridge_sets * 1000),)}) if bridge_sets else not links
+                ), links
                 proc.send_signal(signal.SIGKILL)
                 proc.wait(5)
                 t_kill = time.monotonic()
-                vent = wait_for(lambda: [e for e in emu.entries() if e.get("fault") == "device_watchdog_vent"],
-                                lt + 5.0)
+                vent = wait_for(
+                    lambda: [e for e in emu.entries() if e.get("fault") == "device_watchdog_vent"], lt + 5.0
+                )
         finally:
             probe.close()
         assert vent, commands(emu.entries())[-3:]

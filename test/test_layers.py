@@ -37,8 +37,12 @@ def test_nothing_outside_the_command_line_imports_it():
     files += sorted(LAUNCH.glob("*.py"))
     assert len(files) > 50 and any(p.name == "shape.py" for p in files)
     assert "softarm_ros.sim.runfile.load_run" in _imported(PACKAGE / "viz" / "shape.py")
-    bad = [f"{p}: {m}" for p in files for m in sorted(_imported(p))
-           if m == "softarm_ros.cli" or m.startswith("softarm_ros.cli.")]
+    bad = [
+        f"{p}: {m}"
+        for p in files
+        for m in sorted(_imported(p))
+        if m == "softarm_ros.cli" or m.startswith("softarm_ros.cli.")
+    ]
     assert not bad, bad
 
 

@@ -28,12 +28,21 @@ def _trapz(f: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 @functools.cache
-def release_3d(N: int, over: tuple = (), dt: float = 1e-3, T: float = 0.2, alpha: float = -0.2,
-               ramp: float = 0.0):
+def release_3d(N: int, over: tuple = (), dt: float = 1e-3, T: float = 0.2, alpha: float = -0.2, ramp: float = 0.0):
     """The 3-D release (abrupt, or over ``ramp`` s as a raised cosine) with the plain eq. 28 start (so that
     eq. 28 is the rate of every step): the arm and its results."""
-    arm = CosseratArm.from_config(validate({**SWING, **dict(over), "solver.dt": dt, "solver.alpha": alpha,
-                                            "solver.n_nodes": N, "solver.startup_steps": 0}))
+    arm = CosseratArm.from_config(
+        validate(
+            {
+                **SWING,
+                **dict(over),
+                "solver.dt": dt,
+                "solver.alpha": alpha,
+                "solver.n_nodes": N,
+                "solver.startup_steps": 0,
+            }
+        )
+    )
     out = [arm.reset(RESET_P)]
     for k in range(int(round(T / dt))):
         t = (k + 1) * dt
@@ -62,8 +71,9 @@ def test_kinematic_consistency_of_a_3d_release():
     vel = np.einsum("tnij,tnj->tni", R, q)
     e_v = np.linalg.norm(_bdf_alpha_rate(r, dt, alpha) - vel, axis=2).max() / np.linalg.norm(vel, axis=2).max()
     Om = np.einsum("tnji,tnjk->tnik", R, _bdf_alpha_rate(R, dt, alpha))
-    wv = 0.5 * np.stack([Om[..., 2, 1] - Om[..., 1, 2], Om[..., 0, 2] - Om[..., 2, 0],
-                         Om[..., 1, 0] - Om[..., 0, 1]], axis=-1)
+    wv = 0.5 * np.stack(
+        [Om[..., 2, 1] - Om[..., 1, 2], Om[..., 0, 2] - Om[..., 2, 0], Om[..., 1, 0] - Om[..., 0, 1]], axis=-1
+    )
     e_w = np.linalg.norm(wv - w, axis=2).max() / np.linalg.norm(w, axis=2).max()
     assert e_v < 0.004 and e_w < 0.004, (e_v, e_w)
 
@@ -91,7 +101,7 @@ def momentum_balance(arm: CosseratArm, states) -> tuple[float, float]:
     Fp = np.stack([0 * F[:, 0], 0 * F[:, 0], F.sum(axis=1)], axis=1)
     Mp = F @ np.cross(p.chamber_positions, [0.0, 0.0, 1.0])
     load_f = -n[:, 0] + (rhoA * p.length + mt) * G + Fp
-    load_m = (-m[:, 0] + _trapz(rhoA * np.cross(r, G), s) + mt * np.cross(r[:, -1], G) + Mp)
+    load_m = -m[:, 0] + _trapz(rhoA * np.cross(r, G), s) + mt * np.cross(r[:, -1], G) + Mp
     dP, dH = _bdf_alpha_rate(P, dt, alpha), _bdf_alpha_rate(H, dt, alpha)
     k = slice(1, None)  # from the first step on (the reset state has the initial inputs' loads)
     e_f = np.linalg.norm(dP[k] - load_f[k], axis=1).max() / np.linalg.norm(dP[k], axis=1).max()

@@ -95,8 +95,9 @@ def test_an_integration_that_overflows_is_retried_with_multiple_shooting(monkeyp
     (the old engine stopped there with 'shooting residual inf'); the overflow itself brings in multiple
     shooting, whatever the estimate, and the run goes on."""
     real = RodParameters.conditioning
-    monkeypatch.setattr(RodParameters, "conditioning",
-                        lambda self, c0: {k: v for k, v in real(self, c0).items() if k != "bending"})
+    monkeypatch.setattr(
+        RodParameters, "conditioning", lambda self, c0: {k: v for k, v in real(self, c0).items() if k != "bending"}
+    )
     arm, weight = cantilever({"solver.dt": 1e-3})
     arm.reset([0.0] * 3, weight)
     diags = [arm.step([0.0] * 3).diagnostics for _ in range(15)]
@@ -109,8 +110,9 @@ def test_an_integration_that_overflows_is_retried_with_multiple_shooting(monkeyp
 def test_conditioning_error_names_family_and_remedies_for_a_stiff_undamped_rod():
     """Where even multiple shooting cannot be used (lambda*ds > MAX_LAMBDA_DS at N = 5), the error names the
     bending family and says that a smaller dt makes it worse, never 'reduce solver.dt'."""
-    arm, weight = cantilever({"solver.dt": 2.5e-4, "solver.n_nodes": 5, "solver.max_iterations": 5,
-                              "solver.startup_steps": 0})
+    arm, weight = cantilever(
+        {"solver.dt": 2.5e-4, "solver.n_nodes": 5, "solver.max_iterations": 5, "solver.startup_steps": 0}
+    )
     arm.reset([0.0] * 3, weight)
     with pytest.raises(ConditioningError) as err:
         for _ in range(20):

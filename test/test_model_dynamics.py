@@ -41,8 +41,14 @@ def _fit_damped_cosine(t: np.ndarray, z: np.ndarray) -> tuple[float, float, floa
     spec = np.abs(np.fft.rfft(z - z.mean()))
     freqs = 2 * np.pi * np.fft.rfftfreq(len(z), t[1] - t[0])
     w0 = float(freqs[1:][spec[1:].argmax()])
-    model = lambda t, a, zt, w, ph, zi: zi + a * np.exp(-zt * w * (t - t[0])) * np.cos(  # noqa: E731
-        w * np.sqrt(1 - zt**2) * (t - t[0]) + ph)
+    model = lambda t, a, zt, w, ph, zi: (
+        zi
+        + a
+        * np.exp(-zt * w * (t - t[0]))
+        * np.cos(  # noqa: E731
+            w * np.sqrt(1 - zt**2) * (t - t[0]) + ph
+        )
+    )
     popt, _ = curve_fit(model, t, z, p0=[z[0] - zi0, 0.1, w0, 0.0, zi0], maxfev=20000)
     amp = np.ptp(z)
     return float(popt[2]), float(popt[1]), float(np.sqrt(np.mean((model(t, *popt) - z) ** 2)) / amp)
@@ -82,8 +88,13 @@ def test_time_step_convergence_second_order():
 
 
 # docs/model.md number 5: the arm of the large swing (released from the static shape at P2 = P3 = 100 kPa)
-SWING = {"arm.gravity": [0.0, 0.0, 0.0], "arm.youngs_modulus": 100e3, "arm.tip_mass": 0.05,
-         "arm.tip_inertia": [1e-4, 1e-4, 2e-4], "arm.viscosity": 1500.0}
+SWING = {
+    "arm.gravity": [0.0, 0.0, 0.0],
+    "arm.youngs_modulus": 100e3,
+    "arm.tip_mass": 0.05,
+    "arm.tip_inertia": [1e-4, 1e-4, 2e-4],
+    "arm.viscosity": 1500.0,
+}
 
 
 def swing(dt: float, T: float = 0.5, ramp: float = 0.0):
@@ -101,8 +112,9 @@ def swing(dt: float, T: float = 0.5, ramp: float = 0.0):
     cd = (r[2:] - r[:-2]) / (2 * dt)  # central time difference of r ...
     e_v = np.linalg.norm(cd - vel[1:-1], axis=2).max() / np.linalg.norm(vel, axis=2).max()  # ... against R q
     Om = np.einsum("tnji,tnjk->tnik", R[1:-1], (R[2:] - R[:-2]) / (2 * dt))  # R^T dR/dt = hat(omega)
-    wv = 0.5 * np.stack([Om[..., 2, 1] - Om[..., 1, 2], Om[..., 0, 2] - Om[..., 2, 0],
-                         Om[..., 1, 0] - Om[..., 0, 1]], axis=-1)
+    wv = 0.5 * np.stack(
+        [Om[..., 2, 1] - Om[..., 1, 2], Om[..., 0, 2] - Om[..., 2, 0], Om[..., 1, 0] - Om[..., 0, 1]], axis=-1
+    )
     e_w = np.linalg.norm(wv - w[1:-1], axis=2).max() / np.linalg.norm(w, axis=2).max()
     swing_mm = 1e3 * (r[:, -1, 0].max() - r[:, -1, 0].min())
     return e_v, e_w, swing_mm
@@ -235,6 +247,7 @@ def test_a_small_change_of_a_held_pressure_is_no_jump_and_its_plain_step_is_accu
     9.95 um), a 20 kPa one would be ten times that, so the threshold bounds what the plain step costs. Made to
     restart at every change (startup_jump = 0) the same 2 kPa release is 0.6 um off (the test asks for 5x closer:
     the restart is what buys the accuracy, and the threshold is where it stops being worth four sub-stepped steps)."""
+
     def tip_path(jump: float, dt: float, over: dict) -> tuple[np.ndarray, list[int]]:
         arm = make({"solver.dt": dt, **over})
         arm.reset([20e3] * 3)
@@ -293,8 +306,9 @@ def swing_rate_consistency(dt: float, N: int, T: float = 0.2, alpha: float = -0.
     w = np.array([s.w for s in states])
     e_v = np.linalg.norm(_bdf_alpha_rate(r, dt, alpha) - vel, axis=2).max() / np.linalg.norm(vel, axis=2).max()
     Om = np.einsum("tnji,tnjk->tnik", R, _bdf_alpha_rate(R, dt, alpha))
-    wv = 0.5 * np.stack([Om[..., 2, 1] - Om[..., 1, 2], Om[..., 0, 2] - Om[..., 2, 0],
-                         Om[..., 1, 0] - Om[..., 0, 1]], axis=-1)
+    wv = 0.5 * np.stack(
+        [Om[..., 2, 1] - Om[..., 1, 2], Om[..., 0, 2] - Om[..., 2, 0], Om[..., 1, 0] - Om[..., 0, 1]], axis=-1
+    )
     e_w = np.linalg.norm(wv - w, axis=2).max() / np.linalg.norm(w, axis=2).max()
     return e_v, e_w
 
@@ -328,8 +342,15 @@ def test_energy_drift_falls_with_N():
     # eta = 0, alpha = -0.5: release the bent shape of number 2 (Table 3 tip mass and inertia), dt = 5 ms, 1 s.
     drifts = []
     for N in (20, 40, 80):
-        arm = make({"arm.gravity": [0.0, 0.0, 0.0], "arm.viscosity": 0.0, "solver.alpha": -0.5,
-                    "solver.dt": 5e-3, "solver.n_nodes": N})
+        arm = make(
+            {
+                "arm.gravity": [0.0, 0.0, 0.0],
+                "arm.viscosity": 0.0,
+                "solver.alpha": -0.5,
+                "solver.dt": 5e-3,
+                "solver.n_nodes": N,
+            }
+        )
         E0 = mechanical_energy(arm.params, arm.reset([0.0, 40e3, 40e3]).state)["total"]
         for _ in range(200):
             state = arm.step([0.0, 0.0, 0.0]).state

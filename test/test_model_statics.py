@@ -15,8 +15,15 @@ def arm_with(**over: object) -> CosseratArm:
     return CosseratArm.from_config(validate({**NO_LOADS, **{k.replace("__", "."): v for k, v in over.items()}}))
 
 
-def arc_tip(P23: float, E: float = 350e3, d: float = 0.03, A: float = 0.6e-3, I11: float = 3e-6,
-            L: float = 0.17, r_c: float = 0.01) -> np.ndarray:
+def arc_tip(
+    P23: float,
+    E: float = 350e3,
+    d: float = 0.03,
+    A: float = 0.6e-3,
+    I11: float = 3e-6,
+    L: float = 0.17,
+    r_c: float = 0.01,
+) -> np.ndarray:
     """Closed form of number 2: chambers 2 and 3 at P23, a circular arc of stretch lam and curvature kappa."""
     F = P23 * np.pi * r_c**2
     M = d * F  # |M_b| = d/2 (F2 + F3)
@@ -55,8 +62,9 @@ def test_bending_arc_number_2():
     np.testing.assert_allclose(Mb, np.tile([0.0, -0.376991, 0.0], (21, 1)), atol=2e-6)
 
 
-@pytest.mark.parametrize("P23, E, d", [(20e3, 350e3, 0.03), (60e3, 350e3, 0.03), (40e3, 600e3, 0.025),
-                                       (80e3, 250e3, 0.04)])
+@pytest.mark.parametrize(
+    "P23, E, d", [(20e3, 350e3, 0.03), (60e3, 350e3, 0.03), (40e3, 600e3, 0.025), (80e3, 250e3, 0.04)]
+)
 def test_bending_arc_other_cases(P23, E, d):
     res = arm_with(arm__youngs_modulus=E, arm__chamber_offset=d).statics([0.0, P23, P23])
     expected = arc_tip(P23, E=E, d=d)
@@ -105,10 +113,22 @@ def test_plain_rod_any_gravity_direction():
     # A plain rod (no chambers) with gravity along -x: small-deflection cantilever under its own weight,
     # tip deflection w = q L^4 / (8 EI) (Euler-Bernoulli; EA, GA made large).
     E, I, L, rho, A = 200e9, np.pi * 1e-3**4 / 4, 0.5, 8000.0, np.pi * 1e-6
-    p = validate({"arm.length": L, "arm.area": A, "arm.second_moment": [I, I, 2 * I], "arm.youngs_modulus": E,
-                  "arm.poisson_ratio": 0.25, "arm.density": rho, "arm.viscosity": 0.0, "arm.chamber_radius": 0.0,
-                  "arm.tip_mass": 0.0, "arm.gravity": [-9.81 * 1e-3, 0.0, 0.0], "solver.n_nodes": 40,
-                  "solver.tolerance": 1e-14})
+    p = validate(
+        {
+            "arm.length": L,
+            "arm.area": A,
+            "arm.second_moment": [I, I, 2 * I],
+            "arm.youngs_modulus": E,
+            "arm.poisson_ratio": 0.25,
+            "arm.density": rho,
+            "arm.viscosity": 0.0,
+            "arm.chamber_radius": 0.0,
+            "arm.tip_mass": 0.0,
+            "arm.gravity": [-9.81 * 1e-3, 0.0, 0.0],
+            "solver.n_nodes": 40,
+            "solver.tolerance": 1e-14,
+        }
+    )
     res = CosseratArm.from_config(p).statics([0.0, 0.0, 0.0])
     w = rho * A * 9.81e-3 * L**4 / (8 * E * I)
     assert res.state.tip_position[0] == pytest.approx(-w, rel=2e-3)

@@ -75,8 +75,9 @@ def test_setpoint_reader_takes_other_shapes_like_the_dict_reader():
     msg = M.setpoint(5, "softarm_base", [1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0])
     msg["joint_names"] = ["tip", "other"]
     point = msg["points"][0]
-    point["transforms"].append({"translation": {"x": -1.0, "y": -2.0, "z": -3.0},
-                                "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}})
+    point["transforms"].append(
+        {"translation": {"x": -1.0, "y": -2.0, "z": -3.0}, "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+    )
     point["accelerations"] = []
     data = encode("trajectory_msgs/msg/MultiDOFJointTrajectory", msg)
     ns, r, v, a = unpack_setpoint(data)
@@ -107,9 +108,16 @@ def test_diagnostic_array_matches_the_generic_encoder(frame):
 
     for n_values in (0, 1, 3, 40):
         values = {f"k{'x' * (i % 5)}{i}": (RNG.standard_normal() if i % 2 else "t" * (i % 7)) for i in range(n_values)}
-        statuses = [{"name": "softarm/simulator" + frame, "level": "warn", "message": "m" * n_values,
-                     "hardware_id": frame, "values": values},
-                    {"name": "", "level": 2, "message": "", "hardware_id": "", "values": {}}]
+        statuses = [
+            {
+                "name": "softarm/simulator" + frame,
+                "level": "warn",
+                "message": "m" * n_values,
+                "hardware_id": frame,
+                "values": values,
+            },
+            {"name": "", "level": 2, "message": "", "hardware_id": "", "values": {}},
+        ]
         for ns in STAMPS:
             msg = M.diagnostic_array(ns, statuses)
             assert pack_diagnostic_array(msg) == encode("diagnostic_msgs/msg/DiagnosticArray", msg)
@@ -122,10 +130,13 @@ def test_float64_array_data_is_read_as_the_generic_decoder_reads_it():
     for labels in ([], ["chamber"], ["a", "bb", "ccc", "dddd", "e"]):
         for n in (0, 1, 3, 17):
             values = RNG.standard_normal(n).tolist()
-            msg = {"layout": {"dim": [{"label": lb, "size": n, "stride": n} for lb in labels], "data_offset": 0},
-                   "data": values}
+            msg = {
+                "layout": {"dim": [{"label": lb, "size": n, "stride": n} for lb in labels], "data_offset": 0},
+                "data": values,
+            }
             data = encode("std_msgs/msg/Float64MultiArray", msg)
             assert unpack_float64_data(data) == tuple(decode("std_msgs/msg/Float64MultiArray", data)["data"])
     with pytest.raises(ValueError):
-        unpack_float64_data(encode("std_msgs/msg/Float64MultiArray", {"layout": {"dim": [], "data_offset": 0},
-                                                                       "data": [1.0, 2.0]})[:-8])
+        unpack_float64_data(
+            encode("std_msgs/msg/Float64MultiArray", {"layout": {"dim": [], "data_offset": 0}, "data": [1.0, 2.0]})[:-8]
+        )

@@ -44,18 +44,30 @@ def _cmd(values):
 
 def test_bad_commands_are_rejected_counted_and_the_last_good_one_stays(tmp_path, ros_domain):
     probe = Probe(ros_domain)
-    sim = NodeProc("simulator", ros_domain, tmp_path, ["-p", "simulator.command_timeout:=600.0",
-                                                       "-p", "simulator.wait_for_subscriber:=probe",
-                                                       "-p", "simulator.diagnostics_period:=0.05"])
+    sim = NodeProc(
+        "simulator",
+        ros_domain,
+        tmp_path,
+        [
+            "-p",
+            "simulator.command_timeout:=600.0",
+            "-p",
+            "simulator.wait_for_subscriber:=probe",
+            "-p",
+            "simulator.diagnostics_period:=0.05",
+        ],
+    )
     try:
         pub = probe.publisher("pressure_cmd")
         good = [20000.0, 21000.0, 22000.0]
         probe.wait(lambda: pub.get_subscription_count() > 0, 60.0, "the simulator's subscription")
         probe.wait(lambda: (pub.publish(_cmd(good)), sim.wait_log("clock started", 0.3))[1], 60.0, "start")
-        bad = {"non_finite": [[math.nan, 0.0, 0.0], [0.0, math.inf, 0.0], [0.0, 0.0, -math.inf]],
-               "wrong_length": [[1.0, 2.0], [1.0, 2.0, 3.0, 4.0], []],
-               "negative": [[-1.0, 10.0, 10.0]],
-               "over_limit": [[100000.5, 0.0, 0.0], [5e6, 5e6, 5e6]]}
+        bad = {
+            "non_finite": [[math.nan, 0.0, 0.0], [0.0, math.inf, 0.0], [0.0, 0.0, -math.inf]],
+            "wrong_length": [[1.0, 2.0], [1.0, 2.0, 3.0, 4.0], []],
+            "negative": [[-1.0, 10.0, 10.0]],
+            "over_limit": [[100000.5, 0.0, 0.0], [5e6, 5e6, 5e6]],
+        }
         for values in (v for vs in bad.values() for v in vs):
             pub.publish(_cmd(values))
             time.sleep(0.02)
@@ -71,8 +83,10 @@ def test_bad_commands_are_rejected_counted_and_the_last_good_one_stays(tmp_path,
         for key in ("tip_pose", "tip_twist", "tip_wrench", "backbone", "disturbance", "clock"):
             assert probe.get(key), key
             assert all(all_finite(m) for m in probe.get(key)), key
-        print(f"acceptance 4: {total} bad commands sent, diagnostics count {diag['rejected_inputs']}; "
-              f"command held at {diag['command']}")
+        print(
+            f"acceptance 4: {total} bad commands sent, diagnostics count {diag['rejected_inputs']}; "
+            f"command held at {diag['command']}"
+        )
     finally:
         probe.close()
         assert sim.stop() == 0, sim.text()
@@ -82,13 +96,29 @@ def test_controller_killed_then_hold_vent_and_a_restart_resumes(tmp_path, ros_do
     scenario = write_scenario(tmp_path / "hold.yaml", HOLD)
     probe = Probe(ros_domain)
     ctl_args = ["-p", "use_sim_time:=true", "-p", "controller_node.sync:=exact"]
-    traj = NodeProc("trajectory", ros_domain, tmp_path, ["-p", "use_sim_time:=true",
-                                                         "-p", f"trajectory_node.scenario:={scenario}"])
+    traj = NodeProc(
+        "trajectory", ros_domain, tmp_path, ["-p", "use_sim_time:=true", "-p", f"trajectory_node.scenario:={scenario}"]
+    )
     ctl = NodeProc("controller", ros_domain, tmp_path, ctl_args)
-    sim = NodeProc("simulator", ros_domain, tmp_path, [
-        "-p", "simulator.mode:=lockstep", "-p", "simulator.lockstep_timeout:=0.02",
-        "-p", "simulator.command_timeout:=0.3", "-p", "simulator.diagnostics_period:=0.02",
-        "-p", f"simulator.scenario:={scenario}", "-p", "simulator.wait_for_subscriber:=probe"])
+    sim = NodeProc(
+        "simulator",
+        ros_domain,
+        tmp_path,
+        [
+            "-p",
+            "simulator.mode:=lockstep",
+            "-p",
+            "simulator.lockstep_timeout:=0.02",
+            "-p",
+            "simulator.command_timeout:=0.3",
+            "-p",
+            "simulator.diagnostics_period:=0.02",
+            "-p",
+            f"simulator.scenario:={scenario}",
+            "-p",
+            "simulator.wait_for_subscriber:=probe",
+        ],
+    )
     ctl2 = None
     try:
         probe.wait(lambda: probe.sim_time() >= 1.0, 90.0, "1 s of controlled sim time")
@@ -114,8 +144,10 @@ def test_controller_killed_then_hold_vent_and_a_restart_resumes(tmp_path, ros_do
         hold_err = max(abs(z - 0.18) for z in hold_z)
         home_err = max(abs(p.z - Z_HOME) for p in late)
         radial = max(math.hypot(p.x, p.y) for p in late)
-        print(f"vent physics: held |z - 0.18| <= {hold_err * 1e3:.3f} mm; 0.1-0.15 s after the vent |z - z_home| <= "
-              f"{home_err * 1e3:.3f} mm, off-axis <= {radial * 1e3:.3f} mm")
+        print(
+            f"vent physics: held |z - 0.18| <= {hold_err * 1e3:.3f} mm; 0.1-0.15 s after the vent |z - z_home| <= "
+            f"{home_err * 1e3:.3f} mm, off-axis <= {radial * 1e3:.3f} mm"
+        )
         assert hold_err < 1e-3  # holding: the tip stays at the set-point
         assert home_err < 0.5e-3 and radial < 0.5e-3  # vented: back home, on the axis
         ctl2 = NodeProc("controller", ros_domain, tmp_path, ctl_args)
@@ -123,8 +155,10 @@ def test_controller_killed_then_hold_vent_and_a_restart_resumes(tmp_path, ros_do
         t_resume = probe.sim_time()
         probe.wait(lambda: probe.sim_time() > t_resume + 1.5, 90.0, "1.5 s of sim time after the restart")
         z = probe.get("tip_pose")[-1].pose.position.z
-        print(f"acceptance 5: killed at t={t_kill:.3f} s, vented at t={t_vent:.3f} s, resumed at t={t_resume:.3f} s; "
-              f"z 1.5 s later = {z:.6f} m (set-point 0.18)")
+        print(
+            f"acceptance 5: killed at t={t_kill:.3f} s, vented at t={t_vent:.3f} s, resumed at t={t_resume:.3f} s; "
+            f"z 1.5 s later = {z:.6f} m (set-point 0.18)"
+        )
         assert abs(z - 0.18) < 0.5e-3
     finally:
         probe.close()
@@ -135,8 +169,14 @@ def test_controller_killed_then_hold_vent_and_a_restart_resumes(tmp_path, ros_do
 
 def test_killing_the_simulator_stops_bringup_and_reports(tmp_path, ros_domain):
     scenario = write_scenario(tmp_path / "hold.yaml", HOLD)
-    bringup = subprocess.Popen([os.path.join(sys.prefix, "bin", "softarm"), "bringup", str(scenario)], env=ros_domain,
-                               cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    bringup = subprocess.Popen(
+        [os.path.join(sys.prefix, "bin", "softarm"), "bringup", str(scenario)],
+        env=ros_domain,
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 90
         sim_pid = None
@@ -209,8 +249,12 @@ def test_bringup_runs_the_realtime_loop_at_fifo_unless_told_otherwise(repo):
     assert "simulator.priority" not in lock["simulator"]  # lockstep does not wait on the wall clock
     own = with_loop_priority(node_parameters(scenario, mode="realtime", sets=["simulator.priority=3"]), "realtime", 20)
     assert own["simulator"]["simulator.priority"] == 3  # a --set wins
-    bad = subprocess.run([str(Path(sys.executable).with_name("softarm")), "bringup", str(scenario),
-                          "--loop-priority", "120"], capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [str(Path(sys.executable).with_name("softarm")), "bringup", str(scenario), "--loop-priority", "120"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and "--loop-priority" in bad.stderr and "0..99" in bad.stderr
 
 
@@ -231,6 +275,7 @@ def test_take_waiting_takes_every_waiting_message_in_order(ros_domain):
         deadline = time.monotonic() + 10.0
         while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
             time.sleep(0.05)
+
         def send_and_take(values: list[list[float]], info: bool) -> list:
             for p in values:
                 pub.publish(pack_labelled(["chamber"], p, 3, 3))

@@ -135,8 +135,9 @@ def _no_leftover_processes():
 
 
 def _start_recorder(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen:
-    proc = subprocess.Popen(recorder.command(out) + list(args), env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        recorder.command(out) + list(args), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     _STARTED.append(proc)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:  # wait for "recording N topics to FILE"
@@ -149,13 +150,24 @@ def _start_recorder(out: Path, env: dict[str, str], *args: str) -> subprocess.Po
     raise AssertionError(f"recorder did not start: {proc.stdout.read()}")
 
 
-def _publish(tmp_path: Path, env: dict[str, str], keys: list[str], rate: float, duration: float,
-             linger: float = 0.5, qos: dict[str, dict] | None = None) -> subprocess.Popen:
+def _publish(
+    tmp_path: Path,
+    env: dict[str, str],
+    keys: list[str],
+    rate: float,
+    duration: float,
+    linger: float = 0.5,
+    qos: dict[str, dict] | None = None,
+) -> subprocess.Popen:
     script = tmp_path / "publisher.py"
     script.write_text(PUBLISHER)
-    proc = subprocess.Popen([sys.executable, str(script), ",".join(keys), str(rate), str(duration), str(linger)],
-                            env=dict(env, BAG_TEST_PRIORITY="20", BAG_TEST_QOS=json.dumps(qos or {})),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), ",".join(keys), str(rate), str(duration), str(linger)],
+        env=dict(env, BAG_TEST_PRIORITY="20", BAG_TEST_QOS=json.dumps(qos or {})),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     _STARTED.append(proc)
     return proc
 
@@ -231,23 +243,36 @@ def test_offered_qos_is_the_publishers_not_the_contracts(tmp_path, ros_domain):
     """
     pose, twist = contract.topic("tip_pose"), contract.topic("tip_twist")
     assert (pose.qos.durability, twist.qos.reliability) == ("volatile", "reliable")  # so both offers differ
-    pub = _publish(tmp_path, ros_domain, ["tip_pose", "tip_twist"], 100.0, 1.0, linger=1.0,
-                   qos={"tip_pose": {"durability": "transient_local"}, "tip_twist": {"reliability": "best_effort"}})
+    pub = _publish(
+        tmp_path,
+        ros_domain,
+        ["tip_pose", "tip_twist"],
+        100.0,
+        1.0,
+        linger=1.0,
+        qos={"tip_pose": {"durability": "transient_local"}, "tip_twist": {"reliability": "best_effort"}},
+    )
     assert pub.stdout.readline().strip() == "created"  # the publishers exist before either recorder starts
     named, by_regex = tmp_path / "named.mcap", tmp_path / "regex.mcap"
-    recs = [_start_recorder(named, ros_domain, "tip_pose"),
-            _start_recorder(by_regex, ros_domain, "--regex", f"^{twist.name}$")]
+    recs = [
+        _start_recorder(named, ros_domain, "tip_pose"),
+        _start_recorder(by_regex, ros_domain, "--regex", f"^{twist.name}$"),
+    ]
     published = _result(pub, 60)["counts"]
     for rec in recs:
         log = _stop(rec)
         assert rec.returncode == 0, log
-    for path, t, want in ((named, pose, ("RELIABLE", "TRANSIENT_LOCAL")),
-                          (by_regex, twist, ("BEST_EFFORT", "VOLATILE"))):
+    for path, t, want in (
+        (named, pose, ("RELIABLE", "TRANSIENT_LOCAL")),
+        (by_regex, twist, ("BEST_EFFORT", "VOLATILE")),
+    ):
         offered = _offered(path)
         assert list(offered) == [t.name], offered
         (q,) = offered[t.name]  # one publisher, one profile
-        print(f"{path.name}: {t.name} offered {q.reliability.name}, {q.durability.name}, {q.history.name}, "
-              f"depth {q.depth}")
+        print(
+            f"{path.name}: {t.name} offered {q.reliability.name}, {q.durability.name}, {q.history.name}, "
+            f"depth {q.depth}"
+        )
         assert (q.reliability.name, q.durability.name) == want
         counts, _, _ = _rosbags_counts(path)
         assert 0 < counts[t.name] <= published[t.name]  # and the messages were recorded with it
@@ -292,8 +317,7 @@ def test_sigkill_loses_at_most_one_second_and_repair_completes_the_file(tmp_path
     print(f"SIGKILL: {len(xs)} messages readable, {older} were older than 1 s; loss window {window:.3f} s")
     assert len(xs) >= older
     fixed = tmp_path / "fixed.mcap"
-    done = subprocess.run([SOFTARM, "bag", "repair", str(out), str(fixed)],
-                          capture_output=True, text=True, timeout=60)
+    done = subprocess.run([SOFTARM, "bag", "repair", str(out), str(fixed)], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     counts, _, values = _rosbags_counts(fixed)
     assert counts == {tip: len(xs)} and values[tip] == xs
@@ -335,8 +359,13 @@ def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
     scenario = repo / "config" / "scenarios" / "setpoint.yaml"
     duration, dt = 1.0, 1e-3
     n_steps = round(duration / dt)
-    done = subprocess.run([SOFTARM, "bringup", str(scenario), "--record", str(out), "--duration", str(duration),
-                           "--mode", "lockstep"], env=ros_domain, capture_output=True, text=True, timeout=180)
+    done = subprocess.run(
+        [SOFTARM, "bringup", str(scenario), "--record", str(out), "--duration", str(duration), "--mode", "lockstep"],
+        env=ros_domain,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     answered = [int(m) for m in re.findall(r"\[controller\].*answered (\d+) states", done.stdout)]
     assert answered, done.stdout[-2000:]
@@ -359,7 +388,8 @@ def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
             ns = _stamp_ns(msg)
             if conn.topic == contract.topic("diagnostics").name and not any(
-                    s.name == "softarm/simulator" for s in msg.status):
+                s.name == "softarm/simulator" for s in msg.status
+            ):
                 ns = None  # the controller's own diagnostics (softarm/controller) are not the simulator's steps
             if ns is not None:
                 stamps.setdefault(conn.topic, Counter())[round(ns / 1e6)] += 1  # in steps of 1 ms
@@ -388,8 +418,11 @@ def test_bringup_recording_is_read_by_rosbags(tmp_path, ros_domain, repo):
     assert answered[-1] == n_steps + 1
     assert counts[name["pressure_cmd"]] == counts[name["controller_state"]] == answered[-1]
     assert answered_t == Counter(range(n_steps + 1))
-    print("acceptance 1: " + ", ".join(f"{t} {c}" for t, c in sorted(counts.items()))
-          + f"; controller answered {answered[-1]}")
+    print(
+        "acceptance 1: "
+        + ", ".join(f"{t} {c}" for t, c in sorted(counts.items()))
+        + f"; controller answered {answered[-1]}"
+    )
 
 
 def test_bringup_summary_says_when_a_recording_lost_messages(tmp_path):

@@ -81,8 +81,11 @@ def _rosbags_fixture(tmp_path: Path, intervals_s: list[float], topic: str = TIP_
             t += int(dt * 1e9)
             msg = T["geometry_msgs/msg/PoseStamped"](
                 T["std_msgs/msg/Header"](T["builtin_interfaces/msg/Time"](i, 0), "softarm_base"),
-                T["geometry_msgs/msg/Pose"](T["geometry_msgs/msg/Point"](float(i), 0.5, -0.25),
-                                            T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0)))
+                T["geometry_msgs/msg/Pose"](
+                    T["geometry_msgs/msg/Point"](float(i), 0.5, -0.25),
+                    T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0),
+                ),
+            )
             raw = store.serialize_cdr(msg, conn.msgtype)
             w.write(conn, t, raw)
             sent.append((t, bytes(raw)))
@@ -90,18 +93,46 @@ def _rosbags_fixture(tmp_path: Path, intervals_s: list[float], topic: str = TIP_
     return file, sent
 
 
-def _run_replay(tmp_path: Path, env: dict[str, str], file: Path, listen: str, n: int, *args: str,
-                clock: bool = False, replay_log: list[str] | None = None) -> tuple[dict, float]:
+def _run_replay(
+    tmp_path: Path,
+    env: dict[str, str],
+    file: Path,
+    listen: str,
+    n: int,
+    *args: str,
+    clock: bool = False,
+    replay_log: list[str] | None = None,
+) -> tuple[dict, float]:
     script = tmp_path / "subscriber.py"
     script.write_text(SUBSCRIBER)
-    sub = subprocess.Popen([sys.executable, str(script), listen, "geometry_msgs/msg/PoseStamped", str(n), "60"]
-                           + (["clock"] if clock else []), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
+    sub = subprocess.Popen(
+        [sys.executable, str(script), listen, "geometry_msgs/msg/PoseStamped", str(n), "60"]
+        + (["clock"] if clock else []),
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert sub.stdout.readline().strip() == "ready"
         t0 = time.monotonic()
-        rep = subprocess.run([sys.executable, "-m", "softarm_ros.nodes.replay", str(file), "--wait-subscribers", "1",
-                              "--delay", "0.3", *args], env=env, capture_output=True, text=True, timeout=120)
+        rep = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "softarm_ros.nodes.replay",
+                str(file),
+                "--wait-subscribers",
+                "1",
+                "--delay",
+                "0.3",
+                *args,
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         elapsed = time.monotonic() - t0
         assert rep.returncode == 0, rep.stderr
         if replay_log is not None:
@@ -116,8 +147,18 @@ def _run_replay(tmp_path: Path, env: dict[str, str], file: Path, listen: str, n:
 
 def test_rosbags_bag_replays_every_message_in_order_with_remap_and_clock(tmp_path, ros_domain):
     file, sent = _rosbags_fixture(tmp_path, [0.01] * 99)
-    result, _ = _run_replay(tmp_path, ros_domain, file, "/elsewhere/pose", len(sent),
-                            "--remap", f"{TIP_POSE}:=/elsewhere/pose", "--clock", "50", clock=True)
+    result, _ = _run_replay(
+        tmp_path,
+        ros_domain,
+        file,
+        "/elsewhere/pose",
+        len(sent),
+        "--remap",
+        f"{TIP_POSE}:=/elsewhere/pose",
+        "--clock",
+        "50",
+        clock=True,
+    )
     got = result["got"]
     assert [bytes.fromhex(h) for _, _, h in got] == [raw for _, raw in sent]  # all, in order, same bytes
     ticks = result["clock"]
@@ -147,8 +188,9 @@ def test_a_damaged_chunk_is_skipped_with_a_warning_and_the_rest_replayed(tmp_pat
 def _replay_measured(tmp_path, env, file, n, rate, attempt):
     stats_file = tmp_path / f"stats_{rate}_{attempt}.json"
     env = dict(env, REPLAY_TEST_PRIORITY=str(PRIORITY))
-    result, _ = _run_replay(tmp_path, env, file, TIP_POSE, n, "--rate", str(rate),
-                            "--priority", str(PRIORITY), "--stats", str(stats_file))
+    result, _ = _run_replay(
+        tmp_path, env, file, TIP_POSE, n, "--rate", str(rate), "--priority", str(PRIORITY), "--stats", str(stats_file)
+    )
     return result["got"], json.loads(stats_file.read_text())
 
 
@@ -165,17 +207,24 @@ def test_replay_timing_matches_the_recording(tmp_path, ros_domain):
         errors = {c: np.abs(np.diff([g[c] for g in got]) / 1e6 - want) for c in (0, 1)}
         p99 = {c: float(np.percentile(e, 99)) for c, e in errors.items()}
         late = sum(1 for v in stats["runqueue_ns"] if v > DESCHEDULED_NS)
-        print(f"rate 1 (attempt {attempt + 1}, priority {stats['priority'] or 'refused: ' + stats['priority_refused']})"
-              f": interval error p99 {p99[1]:.3f} ms by publish time, {p99[0]:.3f} ms by receive time; "
-              f"{late} of {len(got)} messages waited > 1 ms for a CPU")
+        print(
+            f"rate 1 (attempt {attempt + 1}, priority {stats['priority'] or 'refused: ' + stats['priority_refused']})"
+            f": interval error p99 {p99[1]:.3f} ms by publish time, {p99[0]:.3f} ms by receive time; "
+            f"{late} of {len(got)} messages waited > 1 ms for a CPU"
+        )
         if (p99[1] <= 2.0 and p99[0] <= 5.0) or attempt:
             break
-        print("rate 1: a bound was missed, " + (f"the OS held the replay back at {late} messages" if late else
-                                                 "the subscriber process was late") + ": measuring once more")
+        print(
+            "rate 1: a bound was missed, "
+            + (f"the OS held the replay back at {late} messages" if late else "the subscriber process was late")
+            + ": measuring once more"
+        )
     if not stats["priority"] and late and p99[1] > 2.0:
-        pytest.skip(f"real-time priority refused ({stats['priority_refused']}) and the OS kept the replay waiting "
-                    f"for a CPU at {late} of {len(got)} messages twice (p99 {p99[1]:.3f} ms): replay pacing cannot "
-                    "be judged on this machine now")
+        pytest.skip(
+            f"real-time priority refused ({stats['priority_refused']}) and the OS kept the replay waiting "
+            f"for a CPU at {late} of {len(got)} messages twice (p99 {p99[1]:.3f} ms): replay pacing cannot "
+            "be judged on this machine now"
+        )
     assert p99[1] <= 2.0
     assert p99[0] <= 5.0
     # no drift: the offset publish time - recorded time is the same at the end as at the start (medians of 40)
@@ -190,8 +239,10 @@ def test_replay_timing_matches_the_recording(tmp_path, ros_domain):
         assert len(got4) == len(sent)
         span4 = (got4[-1][1] - got4[0][1]) / 1e9
         late = sum(1 for v in stats4["runqueue_ns"] if v > DESCHEDULED_NS)
-        print(f"rate 4 (attempt {attempt + 1}): recording {span:.3f} s replayed in {span4:.3f} s "
-              f"({late} messages waited > 1 ms for a CPU)")
+        print(
+            f"rate 4 (attempt {attempt + 1}): recording {span:.3f} s replayed in {span4:.3f} s "
+            f"({late} messages waited > 1 ms for a CPU)"
+        )
         if abs(span4 - span / 4) <= 0.01 or attempt:
             break
         print(f"rate 4: off by more than 10 ms ({late} messages held back by the OS): measuring once more")
@@ -230,14 +281,18 @@ def test_pacer_holds_intervals_without_ros():
         err = np.abs(np.diff(out) - np.diff(targets)) / 1e6
         p99 = float(np.percentile(err, 99))
         late = sum(1 for v in rq if v > DESCHEDULED_NS)
-        print(f"pacer (attempt {attempt + 1}, {'SCHED_FIFO' if not refused else refused}): interval error median "
-              f"{np.median(err):.3f} ms, p99 {p99:.3f} ms; {late} waits > 1 ms on a run queue")
+        print(
+            f"pacer (attempt {attempt + 1}, {'SCHED_FIFO' if not refused else refused}): interval error median "
+            f"{np.median(err):.3f} ms, p99 {p99:.3f} ms; {late} waits > 1 ms on a run queue"
+        )
         if p99 < 2.0 or attempt:
             break
         print(f"pacer: p99 missed ({late} waits held back by the OS): measuring once more")
     if refused and late and p99 >= 2.0:
-        pytest.skip(f"real-time priority refused ({refused}) and the OS kept the thread waiting for a CPU at {late} "
-                    f"of {len(rq)} waits twice (p99 {p99:.3f} ms): pacing cannot be judged on this machine now")
+        pytest.skip(
+            f"real-time priority refused ({refused}) and the OS kept the thread waiting for a CPU at {late} "
+            f"of {len(rq)} waits twice (p99 {p99:.3f} ms): pacing cannot be judged on this machine now"
+        )
     assert p99 < 2.0
     # absolute deadlines: no drift over the run (medians of 40 at either end)
     offset = (np.asarray(out) - targets) / 1e6
@@ -254,14 +309,18 @@ def _two_topic_fixture(tmp_path: Path, n: int) -> tuple[Path, list[tuple[str, in
     sent = []
     t = 1_700_000_000 * 10**9
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        conns = {name: w.add_connection(name, "geometry_msgs/msg/PoseStamped", typestore=store)
-                 for name in ("/a", "/b")}
+        conns = {
+            name: w.add_connection(name, "geometry_msgs/msg/PoseStamped", typestore=store) for name in ("/a", "/b")
+        }
         for i in range(n):
             name = ("/a", "/b")[i % 2]
             msg = T["geometry_msgs/msg/PoseStamped"](
                 T["std_msgs/msg/Header"](T["builtin_interfaces/msg/Time"](i, 0), "softarm_base"),
-                T["geometry_msgs/msg/Pose"](T["geometry_msgs/msg/Point"](float(i), 0.0, 0.0),
-                                            T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0)))
+                T["geometry_msgs/msg/Pose"](
+                    T["geometry_msgs/msg/Point"](float(i), 0.0, 0.0),
+                    T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0),
+                ),
+            )
             w.write(conns[name], t, store.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
             sent.append((name, t))
             t += 500_000
@@ -284,10 +343,12 @@ def test_replay_selects_topics_and_time_window(tmp_path):
     file2, sent2 = _two_topic_fixture(tmp_path, 40)
     with BagReader(file2) as reader:
         assert sorted(reader.topics) == ["/a", "/b"]
-        for options, want in ((ReplayOptions(rate=1000.0, topics=("/a",)), ["/a"]),
-                              (ReplayOptions(rate=1000.0, topics=("/b",)), ["/b"]),
-                              (ReplayOptions(rate=1000.0, exclude=("/a",)), ["/b"]),
-                              (ReplayOptions(rate=1000.0), ["/a", "/b"])):
+        for options, want in (
+            (ReplayOptions(rate=1000.0, topics=("/a",)), ["/a"]),
+            (ReplayOptions(rate=1000.0, topics=("/b",)), ["/b"]),
+            (ReplayOptions(rate=1000.0, exclude=("/a",)), ["/b"]),
+            (ReplayOptions(rate=1000.0), ["/a", "/b"]),
+        ):
             got: list[tuple[str, int]] = []
             stats = replay(reader, lambda m, got=got: got.append((m.topic, m.log_time)), options)
             assert got == [(name, t) for name, t in sent2 if name in want], (options, got[:4])
@@ -306,7 +367,12 @@ def test_replay_loop_repeats_the_recording_until_stopped(tmp_path):
             if n == 2:
                 stop.set()
 
-        stats = replay(reader, lambda m: got.append(m.log_time), ReplayOptions(rate=1000.0, loop=True, topics=("/a",)),
-                       stop=stop, on_loop=on_loop)
+        stats = replay(
+            reader,
+            lambda m: got.append(m.log_time),
+            ReplayOptions(rate=1000.0, loop=True, topics=("/a",)),
+            stop=stop,
+            on_loop=on_loop,
+        )
     assert got == want + want  # the sequence twice, in order, nothing from /b
     assert stats.loops == 2 and stats.published == 2 * len(want)

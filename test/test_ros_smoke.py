@@ -20,8 +20,12 @@ from softarm_ros.rosenv import local_ros_env
 def test_discovery_is_loopback_only():
     # This process (set up by conftest through local_ros_env) and any environment handed to a child:
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_STATIC_PEERS": "192.0.2.1", "ROS_DOMAIN_ID": "0",
-           "SOFTARM_DOMAIN_LOCKED": "1"}
+    env = {
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+        "ROS_STATIC_PEERS": "192.0.2.1",
+        "ROS_DOMAIN_ID": "0",
+        "SOFTARM_DOMAIN_LOCKED": "1",
+    }
     local_ros_env(env, new_domain=True)
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and "ROS_STATIC_PEERS" not in env
     # domains are held by lock files: a second allocation in the same run gets another id

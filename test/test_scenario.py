@@ -58,10 +58,15 @@ def test_plant_section_changes_only_the_plant():
 
 
 def test_schedules():
-    sc = parse_scenario(_with(OPEN, disturbance=[
-        {"t": 0.2, "duration": 0.1, "force": [0, 0, 5]},
-        {"t": 0.25, "duration": 0.1, "force": [1, 0, 0], "moment": [0, 0, 1]},
-    ]))
+    sc = parse_scenario(
+        _with(
+            OPEN,
+            disturbance=[
+                {"t": 0.2, "duration": 0.1, "force": [0, 0, 5]},
+                {"t": 0.25, "duration": 0.1, "force": [1, 0, 0], "moment": [0, 0, 1]},
+            ],
+        )
+    )
     np.testing.assert_array_equal(sc.pressure.at(0.4999), [0, 0, 0])
     np.testing.assert_array_equal(sc.pressure.at(0.5), [1e4, 1e4, 1e4])
     d: DisturbanceSchedule = sc.disturbance
@@ -94,8 +99,10 @@ BAD = [
     (_with(OPEN, pressure=[{"time": 0.0, "value": [0, 0, 0]}]), "unknown key 'time'"),
     (_with(OPEN, disturbance=[{"t": 1.0, "force": [0, 0, 1]}]), "missing 'duration'"),
     (_with(OPEN, disturbance=[{"t": 1.0, "duration": 1, "frame": "tip"}]), "base or body"),
-    (_with(OPEN, disturbance=[{"t": 1.0, "duration": 1, "frame": "body"}, {"t": 1.5, "duration": 1}]),
-     "different frames"),
+    (
+        _with(OPEN, disturbance=[{"t": 1.0, "duration": 1, "frame": "body"}, {"t": 1.5, "duration": 1}]),
+        "different frames",
+    ),
     ([1, 2, 3], "expected a mapping"),
 ]
 

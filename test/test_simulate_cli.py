@@ -59,9 +59,11 @@ def test_bad_scenario_input_acceptance_7(tmp_path, doc, message):
 
 def test_bad_set_and_missing_file(tmp_path):
     good = _write(tmp_path / "ok.yaml", SHORT_CLOSED)
-    for args, message in (((good, "--set", "controller.c2=0"), "controller.c2"),
-                          ((good, "--set", "controller.saturation=tanh"), "printed, clip"),
-                          ((tmp_path / "nope.yaml",), "no such scenario file")):
+    for args, message in (
+        ((good, "--set", "controller.c2=0"), "controller.c2"),
+        ((good, "--set", "controller.saturation=tanh"), "printed, clip"),
+        ((tmp_path / "nope.yaml",), "no such scenario file"),
+    ):
         proc = _softarm("simulate", *args)
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and message in proc.stderr
 
@@ -75,22 +77,38 @@ def test_csv_is_deterministic_acceptance_6(tmp_path):
         assert "\r" not in proc.stderr  # piped: no progress bar
     assert a.read_bytes() == b.read_bytes()
     header, data = _read_csv(a)
-    for col in ("t", "tip_x", "tip_y", "tip_z", "p1", "p2", "p3", "z_des", "e1", "sigma", "fz_cmd", "tilt_deg",
-                "dist_fz", "dist_my"):
+    for col in (
+        "t",
+        "tip_x",
+        "tip_y",
+        "tip_z",
+        "p1",
+        "p2",
+        "p3",
+        "z_des",
+        "e1",
+        "sigma",
+        "fz_cmd",
+        "tilt_deg",
+        "dist_fz",
+        "dist_my",
+    ):
         assert col in header
     assert len(data) == 601
     np.testing.assert_allclose(data[:, header.index("t")], np.arange(601) * 1e-3, atol=1e-12)
     # e1 is tip z minus the set-point
-    np.testing.assert_allclose(data[:, header.index("e1")],
-                               data[:, header.index("tip_z")] - data[:, header.index("z_des")], atol=1e-15)
+    np.testing.assert_allclose(
+        data[:, header.index("e1")], data[:, header.index("tip_z")] - data[:, header.index("z_des")], atol=1e-15
+    )
 
 
 def test_progress_bar_only_on_a_terminal(tmp_path):
     scenario = _write(tmp_path / "s.yaml", {**SHORT_CLOSED, "duration": 0.3})
     leader, follower = pty.openpty()
     try:
-        proc = subprocess.run([SOFTARM, "simulate", str(scenario)], stdout=subprocess.PIPE, stderr=follower,
-                              timeout=300)
+        proc = subprocess.run(
+            [SOFTARM, "simulate", str(scenario)], stdout=subprocess.PIPE, stderr=follower, timeout=300
+        )
         os.close(follower)
         follower = -1
         chunks = []
@@ -112,8 +130,10 @@ def test_progress_bar_only_on_a_terminal(tmp_path):
 
 def test_open_loop_csv(repo, tmp_path):
     out = tmp_path / "o.csv"
-    scenario = _write(tmp_path / "o.yaml", {"duration": 0.05, "pressure": [{"t": 0.0, "value": [0, 0, 0]},
-                                                                             {"t": 0.02, "value": [1e4, 2e4, 2e4]}]})
+    scenario = _write(
+        tmp_path / "o.yaml",
+        {"duration": 0.05, "pressure": [{"t": 0.0, "value": [0, 0, 0]}, {"t": 0.02, "value": [1e4, 2e4, 2e4]}]},
+    )
     assert _softarm("simulate", scenario, "--csv", out).returncode == 0
     header, data = _read_csv(out)
     assert "z_des" not in header
@@ -133,8 +153,20 @@ def test_mcap_has_the_contract_topics_read_by_rosbags(tmp_path):
     proc = _softarm("simulate", scenario, "--csv", out_csv, "--out", mcap)
     assert proc.returncode == 0, proc.stderr
     header, data = _read_csv(out_csv)
-    expected = {k: contract.topic(k) for k in ("tip_pose", "tip_twist", "tip_wrench", "backbone", "pressure_cmd",
-                                               "setpoint", "disturbance", "controller_state", "clock")}
+    expected = {
+        k: contract.topic(k)
+        for k in (
+            "tip_pose",
+            "tip_twist",
+            "tip_wrench",
+            "backbone",
+            "pressure_cmd",
+            "setpoint",
+            "disturbance",
+            "controller_state",
+            "clock",
+        )
+    }
     with AnyReader([mcap]) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         for t in expected.values():
@@ -184,8 +216,10 @@ def test_plot_csv_and_mcap(tmp_path):
 
 
 # ---- long and odd runs (issue 11, point 7) ----
-LONG_OPEN = {"duration": 1.0e9, "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]},
-                                             {"t": 0.01, "value": [3.0e4, 3.0e4, 3.0e4]}]}
+LONG_OPEN = {
+    "duration": 1.0e9,
+    "pressure": [{"t": 0.0, "value": [0.0, 0.0, 0.0]}, {"t": 0.01, "value": [3.0e4, 3.0e4, 3.0e4]}],
+}
 
 
 def test_dt_longer_than_the_duration_is_refused(tmp_path):
@@ -215,8 +249,12 @@ def test_endless_run_warns_streams_and_stops_complete_on_a_signal(tmp_path, sign
 
     scenario = _write(tmp_path / "long.yaml", LONG_OPEN)
     mcap, out_csv = tmp_path / "run.mcap", tmp_path / "run.csv"
-    proc = subprocess.Popen([SOFTARM, "simulate", str(scenario), "--out", str(mcap), "--csv", str(out_csv)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [SOFTARM, "simulate", str(scenario), "--out", str(mcap), "--csv", str(out_csv)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         _wait_for(lambda: out_csv.exists() and out_csv.read_text().count("\n") > 2, 120, "the first CSV rows")
         sizes = (out_csv.stat().st_size, mcap.stat().st_size)
@@ -257,7 +295,7 @@ def test_full_disk_names_every_file(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     (line,) = proc.stderr.strip().splitlines()
     assert f"--out {tmp_path / 'run.mcap'}: disk full" in line and f"--csv {tmp_path / 'run.csv'}: disk full" in line
-    proc = _softarm("simulate", scenario, "--out", tmp_path / "no" / "dir" / "x.mcap", "--csv",
-                    tmp_path / "nodir" / "x.csv")
+    proc = _softarm(
+        "simulate", scenario, "--out", tmp_path / "no" / "dir" / "x.mcap", "--csv", tmp_path / "nodir" / "x.csv"
+    )
     assert proc.returncode == 2 and "--csv" in proc.stderr and "x.csv" in proc.stderr
-

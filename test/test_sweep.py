@@ -57,8 +57,21 @@ def test_grid_rows_and_each_runs_csv_equal_softarm_simulate(tmp_path):
     """A 2 x 2 grid (E x k1) gives 4 rows, and each run's CSV is byte-identical to ``softarm simulate``'s."""
     sc = _scenario(tmp_path)
     out, csv_dir = tmp_path / "results.csv", tmp_path / "runs"
-    r = _softarm("sweep", sc, "--grid", "arm.youngs_modulus=300000.0,400000.0", "--grid", "controller.k1=250,500",
-                 "--out", out, "--csv-dir", csv_dir, "--workers", "2", "--json")
+    r = _softarm(
+        "sweep",
+        sc,
+        "--grid",
+        "arm.youngs_modulus=300000.0,400000.0",
+        "--grid",
+        "controller.k1=250,500",
+        "--out",
+        out,
+        "--csv-dir",
+        csv_dir,
+        "--workers",
+        "2",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["runs"] == 4 and summary["ok"] == 4 and summary["failed"] == 0
@@ -67,7 +80,11 @@ def test_grid_rows_and_each_runs_csv_equal_softarm_simulate(tmp_path):
     rows = _rows(out)
     assert [r["index"] for r in rows] == ["0", "1", "2", "3"]
     assert [(r["arm.youngs_modulus"], r["controller.k1"]) for r in rows] == [
-        ("300000.0", "250.0"), ("300000.0", "500.0"), ("400000.0", "250.0"), ("400000.0", "500.0")]
+        ("300000.0", "250.0"),
+        ("300000.0", "500.0"),
+        ("400000.0", "250.0"),
+        ("400000.0", "500.0"),
+    ]
     for row in rows:
         assert row["status"] == "ok" and row["error"] == ""
         assert 0.0 < float(row["tracking_peak_m"]) < 0.01  # the 8 mm step, tracked
@@ -77,8 +94,20 @@ def test_grid_rows_and_each_runs_csv_equal_softarm_simulate(tmp_path):
     for row, f in zip(rows, files):
         assert f.name.startswith(f"run{int(row['index']):04d}_")
         single = tmp_path / f"single{row['index']}.csv"
-        assert _in_process("simulate", sc, "--set", f"arm.youngs_modulus={row['arm.youngs_modulus']}",
-                           "--set", f"controller.k1={row['controller.k1']}", "--csv", single, "--quiet") == 0
+        assert (
+            _in_process(
+                "simulate",
+                sc,
+                "--set",
+                f"arm.youngs_modulus={row['arm.youngs_modulus']}",
+                "--set",
+                f"controller.k1={row['controller.k1']}",
+                "--csv",
+                single,
+                "--quiet",
+            )
+            == 0
+        )
         assert f.read_bytes() == single.read_bytes(), f.name
     # stiffer arm, same controller: the metrics differ (the runs really had their values)
     assert rows[0]["p_peak_pa"] != rows[2]["p_peak_pa"]
@@ -88,8 +117,19 @@ def test_a_run_that_fails_is_a_row_and_the_others_complete(tmp_path):
     """One value that the engine cannot solve (an undamped arm at dt = 1 ms: lambda*ds beyond what N = 20 resolves)."""
     sc = _scenario(tmp_path)
     out = tmp_path / "results.csv"
-    r = _softarm("sweep", sc, "--grid", "plant.arm.viscosity=1500.0,0.0", "--set", "solver.alpha=-0.5",
-                 "--out", out, "--workers", "0", "--json")
+    r = _softarm(
+        "sweep",
+        sc,
+        "--grid",
+        "plant.arm.viscosity=1500.0,0.0",
+        "--set",
+        "solver.alpha=-0.5",
+        "--out",
+        out,
+        "--workers",
+        "0",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     rows = _rows(out)
     assert len(rows) == 2
@@ -125,19 +165,46 @@ def test_an_existing_scheduler_with_two_worker_processes_gives_the_local_rows(tm
     address = f"tcp://127.0.0.1:{port}"
     env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
     log = (tmp_path / "dask.log").open("w")
-    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], stdout=log, stderr=log, env=env, cwd=tmp_path)]
+    procs = [
+        subprocess.Popen(
+            [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            stdout=log,
+            stderr=log,
+            env=env,
+            cwd=tmp_path,
+        )
+    ]
     try:
         time.sleep(0.5)
         for i in range(2):
-            procs.append(subprocess.Popen([str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
-                                           "--host", "127.0.0.1", "--no-dashboard", "--name", f"w{i}"],
-                                          stdout=log, stderr=log, env=env, cwd=tmp_path))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        str(BIN / "dask"),
+                        "worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--nworkers",
+                        "1",
+                        "--host",
+                        "127.0.0.1",
+                        "--no-dashboard",
+                        "--name",
+                        f"w{i}",
+                    ],
+                    stdout=log,
+                    stderr=log,
+                    env=env,
+                    cwd=tmp_path,
+                )
+            )
         grid = ["--grid", "arm.youngs_modulus=300000.0,400000.0", "--grid", "controller.k1=250,500"]
         deadline = time.monotonic() + 60
         while True:  # the workers take a few seconds to register
-            remote = _softarm("sweep", sc, *grid, "--out", tmp_path / "remote.csv", "--scheduler", address, "--json",
-                              "--overwrite")
+            remote = _softarm(
+                "sweep", sc, *grid, "--out", tmp_path / "remote.csv", "--scheduler", address, "--json", "--overwrite"
+            )
             if remote.returncode == 0 and json.loads(remote.stdout)["workers"] == 2:
                 break
             assert time.monotonic() < deadline, remote.stderr
@@ -155,8 +222,20 @@ def test_a_killed_sweep_resumes_with_every_row_exactly_once(tmp_path):
     """SIGKILL after some rows (a row may be cut short), then the same command with --resume."""
     sc = _scenario(tmp_path)
     out = tmp_path / "results.csv"
-    args = ["sweep", sc, "--random", "plant.arm.youngs_modulus=relative(20)", "--samples", "8", "--seed", "3",
-            "--out", out, "--workers", "0"]
+    args = [
+        "sweep",
+        sc,
+        "--random",
+        "plant.arm.youngs_modulus=relative(20)",
+        "--samples",
+        "8",
+        "--seed",
+        "3",
+        "--out",
+        out,
+        "--workers",
+        "0",
+    ]
     p = subprocess.Popen([SOFTARM, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     while not (out.exists() and len(out.read_text().splitlines()) >= 3):  # header + 2 rows
@@ -181,9 +260,22 @@ def test_a_killed_sweep_resumes_with_every_row_exactly_once(tmp_path):
 def test_ctrl_c_stops_cleanly_and_keeps_the_completed_rows(tmp_path):
     sc = _scenario(tmp_path)
     out = tmp_path / "results.csv"
-    p = subprocess.Popen([SOFTARM, "sweep", str(sc), "--grid", "controller.k1=100,200,300,400,500,600,700,800",
-                          "--out", str(out), "--workers", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen(
+        [
+            SOFTARM,
+            "sweep",
+            str(sc),
+            "--grid",
+            "controller.k1=100,200,300,400,500,600,700,800",
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while not (out.exists() and len(out.read_text().splitlines()) >= 2):
         assert p.poll() is None and time.monotonic() < deadline
@@ -196,15 +288,18 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_completed_rows(tmp_path):
     assert 1 <= len(rows) <= 8 and all(r["status"] == "ok" for r in rows)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--grid", "arm.youngs_modulu=1.0,2.0"], "unknown parameter 'arm.youngs_modulu'"),
-    (["--grid", "arm.youngs_modulus=-5.0,300000.0"], "arm.youngs_modulus = -5.0"),
-    (["--grid", "arm.youngs_modulus="], "empty grid"),
-    ([], "empty sweep"),
-    (["--random", "arm.viscosity=relative(150)", "--samples", "4"], "relative(pct) needs 0 < pct < 100"),
-    (["--random", "arm.viscosity=uniform(1,2)"], "needs --samples"),
-    (["--grid", "controller.k1=1.0", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach the scheduler"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--grid", "arm.youngs_modulu=1.0,2.0"], "unknown parameter 'arm.youngs_modulu'"),
+        (["--grid", "arm.youngs_modulus=-5.0,300000.0"], "arm.youngs_modulus = -5.0"),
+        (["--grid", "arm.youngs_modulus="], "empty grid"),
+        ([], "empty sweep"),
+        (["--random", "arm.viscosity=relative(150)", "--samples", "4"], "relative(pct) needs 0 < pct < 100"),
+        (["--random", "arm.viscosity=uniform(1,2)"], "needs --samples"),
+        (["--grid", "controller.k1=1.0", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach the scheduler"),
+    ],
+)
 def test_bad_input_is_one_line_exit_2_and_nothing_started(tmp_path, args, message):
     sc = _scenario(tmp_path)
     out = tmp_path / "results.csv"
@@ -218,8 +313,19 @@ def test_bad_input_is_one_line_exit_2_and_nothing_started(tmp_path, args, messag
 def test_the_worked_example_file_and_the_sweep_figure(tmp_path, repo):
     """config/sweeps/robustness.yaml runs (here 3 samples of 0.4 s) and `softarm plot --sweep` draws it."""
     out, fig = tmp_path / "robustness.csv", tmp_path / "robustness.png"
-    r = _softarm("sweep", repo / "config/sweeps/robustness.yaml", "--samples", "3", "--duration", "0.4",
-                 "--out", out, "--workers", "0", "--json")
+    r = _softarm(
+        "sweep",
+        repo / "config/sweeps/robustness.yaml",
+        "--samples",
+        "3",
+        "--duration",
+        "0.4",
+        "--out",
+        out,
+        "--workers",
+        "0",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     rows = _rows(out)
     assert len(rows) == 3 and all(r["status"] == "ok" for r in rows)

@@ -47,7 +47,8 @@ def test_minimum_jerk_step_closed_form():
     # s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 at tau = 0.25
     tau = 0.25
     assert seq.sample(1.0 + tau * 0.4).position[2] == pytest.approx(
-        HOME[2] + step * (10 * tau**3 - 15 * tau**4 + 6 * tau**5), abs=1e-15)
+        HOME[2] + step * (10 * tau**3 - 15 * tau**4 + 6 * tau**5), abs=1e-15
+    )
     assert seq.sample(0.5).position[2] == HOME[2]
     assert seq.sample(3.9).position[2] == 0.2
 
@@ -73,10 +74,13 @@ def test_double_sine_is_the_papers_formula_after_the_fade():
     for tau in (1.0, 1.37, 2.5, 4.0, 7.77):
         sp = ds.sample(2.5 + tau)
         # z = 0.2 + 0.025/2 (sin(w1 t + 3 pi/2) + sin(w2 t + 3 pi/2)), w_i = 2 pi / T_i, T = 2, 3 (section 5.2)
-        z = 0.2 + 0.025 / 2 * (math.sin(math.pi * tau + 1.5 * math.pi)
-                               + math.sin(2 * math.pi * tau / 3 + 1.5 * math.pi))
-        dz = 0.0125 * (math.pi * math.cos(math.pi * tau + 1.5 * math.pi)
-                       + 2 * math.pi / 3 * math.cos(2 * math.pi * tau / 3 + 1.5 * math.pi))
+        z = 0.2 + 0.025 / 2 * (
+            math.sin(math.pi * tau + 1.5 * math.pi) + math.sin(2 * math.pi * tau / 3 + 1.5 * math.pi)
+        )
+        dz = 0.0125 * (
+            math.pi * math.cos(math.pi * tau + 1.5 * math.pi)
+            + 2 * math.pi / 3 * math.cos(2 * math.pi * tau / 3 + 1.5 * math.pi)
+        )
         assert sp.position[2] == pytest.approx(z, abs=1e-15)
         assert sp.velocity[2] == pytest.approx(dz, abs=1e-14)
         assert sp.position[0] == 0.0 and sp.position[1] == 0.0
@@ -91,8 +95,9 @@ def test_double_sine_join_is_smooth_and_starts_at_0_175():
     # the faded set-point stays between the lowest point and the paper's curve
     for t in np.linspace(2.5, 3.5, 41):
         tau = t - 2.5
-        z_paper = 0.2 + 0.0125 * (math.sin(math.pi * tau + 1.5 * math.pi)
-                                  + math.sin(2 * math.pi * tau / 3 + 1.5 * math.pi))
+        z_paper = 0.2 + 0.0125 * (
+            math.sin(math.pi * tau + 1.5 * math.pi) + math.sin(2 * math.pi * tau / 3 + 1.5 * math.pi)
+        )
         assert 0.175 - 1e-15 <= ds.sample(t).position[2] <= z_paper + 1e-15
 
 

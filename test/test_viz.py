@@ -41,8 +41,13 @@ SCENARIO = {
     "duration": 0.4,
     "controller": {},
     # the set-point moves over 0.05-0.15 s, holds, moves over 0.25-0.35 s (a point's hold counts from its blend)
-    "trajectory": {"type": "setpoints", "start": "home", "t0": 0.05, "blend": 0.1,
-                   "points": [{"z": 0.176, "hold": 0.2}, {"z": 0.174, "hold": 1.0}]},
+    "trajectory": {
+        "type": "setpoints",
+        "start": "home",
+        "t0": 0.05,
+        "blend": 0.1,
+        "points": [{"z": 0.176, "hold": 0.2}, {"z": 0.174, "hold": 1.0}],
+    },
 }
 STABLE = {("backbone", 0), ("sections", 0), ("setpoint", 0), ("tip_frame", 0), ("tip_frame", 1), ("tip_frame", 2)}
 
@@ -75,8 +80,13 @@ def runs(tmp_path_factory):
     assert done.returncode == 0, done.stderr
     env = local_ros_env(dict(os.environ), new_domain=True)
     bag = tmp / "graph.mcap"
-    proc = subprocess.Popen([SOFTARM, "bringup", str(scenario), "--record", str(bag), "--mode", "lockstep",
-                             "--duration", "30"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [SOFTARM, "bringup", str(scenario), "--record", str(bag), "--mode", "lockstep", "--duration", "30"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
     started = threading.Event()
 
@@ -97,8 +107,7 @@ def runs(tmp_path_factory):
         if proc.poll() is None:
             proc.kill()
     reader.join(10)
-    return {"simulate": tmp / "sim.mcap", "csv": tmp / "sim.csv", "bringup": bag, "log": lines, "rc": rc,
-            "tmp": tmp}
+    return {"simulate": tmp / "sim.mcap", "csv": tmp / "sim.csv", "bringup": bag, "log": lines, "rc": rc, "tmp": tmp}
 
 
 @functools.lru_cache(maxsize=4)
@@ -139,11 +148,18 @@ def test_marker_bytes_are_the_encoders_and_rclpy_reads_them():
     msg = deserialize_message(fast, MarkerArray)
     assert [m.action for m in msg.markers][:2] == [Marker.DELETEALL, Marker.ADD]
     kinds = {(m.ns, m.id): m.type for m in msg.markers[1:]}
-    assert kinds == {("backbone", 0): Marker.LINE_STRIP, ("sections", 0): Marker.TRIANGLE_LIST,
-                     ("setpoint", 0): Marker.SPHERE, ("tip_frame", 0): Marker.ARROW, ("tip_frame", 1): Marker.ARROW,
-                     ("tip_frame", 2): Marker.ARROW}
-    assert all(m.header.frame_id == BASE and m.header.stamp.sec == 1 and m.header.stamp.nanosec == 234_000_000
-               for m in msg.markers)
+    assert kinds == {
+        ("backbone", 0): Marker.LINE_STRIP,
+        ("sections", 0): Marker.TRIANGLE_LIST,
+        ("setpoint", 0): Marker.SPHERE,
+        ("tip_frame", 0): Marker.ARROW,
+        ("tip_frame", 1): Marker.ARROW,
+        ("tip_frame", 2): Marker.ARROW,
+    }
+    assert all(
+        m.header.frame_id == BASE and m.header.stamp.sec == 1 and m.header.stamp.nanosec == 234_000_000
+        for m in msg.markers
+    )
     line = msg.markers[1]
     assert [(p.x, p.y, p.z) for p in line.points] == [tuple(map(float, r)) for r in st.r]
     sphere = next(m for m in msg.markers if m.ns == "setpoint")
@@ -174,8 +190,9 @@ def test_discs_lie_in_the_section_planes_with_each_chamber_sector_coloured_by_it
 
 
 def test_pressure_colours_and_tip_arrows():
-    np.testing.assert_allclose(pressure_color([0.0, 1e5, 5e4, 3e5, math.nan], 1e5)[:, :3],
-                               [LOW, HIGH, (LOW + HIGH) / 2, HIGH, LOW])
+    np.testing.assert_allclose(
+        pressure_color([0.0, 1e5, 5e4, 3e5, math.nan], 1e5)[:, :3], [LOW, HIGH, (LOW + HIGH) / 2, HIGH, LOW]
+    )
     arm, st = _arm_state()
     geometry = ArmGeometry.from_params(arm.params, 1e5)
     arrows = [m for m in arm_markers(st.r, st.R, (0, 0, 0), geometry) if m.ns == "tip_frame"]
@@ -203,14 +220,17 @@ def test_recorded_markers_match_the_backbone_of_the_same_stamp(runs, kind):
         assert ids <= STABLE and STABLE - ids <= {("setpoint", 0)}
         line = next(m for m in msg.markers if m.ns == "backbone")
         assert line.type == 4 and len(line.points) == len(poses[stamp]) == 21
-        worst = max(worst, float(np.max(np.abs(np.array([(p.x, p.y, p.z) for p in line.points])
-                                               - np.array(poses[stamp])))))
+        worst = max(
+            worst, float(np.max(np.abs(np.array([(p.x, p.y, p.z) for p in line.points]) - np.array(poses[stamp]))))
+        )
     assert ids == STABLE  # the set-point is drawn once there is one
     print(f"acceptance 1 ({kind}): {len(markers)} MarkerArrays, frame {BASE}, LINE_STRIP - backbone max {worst:.1e} m")
     assert worst <= 1e-9
     if kind == "simulate":  # the one-process sphere is the set-point of the same stamp
-        sp = {s: tuple(msg.points[0].transforms[0].translation.__getattribute__(a) for a in "xyz")
-              for _, s, msg in topics[contract.topic("setpoint").name]}
+        sp = {
+            s: tuple(msg.points[0].transforms[0].translation.__getattribute__(a) for a in "xyz")
+            for _, s, msg in topics[contract.topic("setpoint").name]
+        }
         for _, stamp, msg in markers:
             sphere = next(m for m in msg.markers if m.ns == "setpoint")
             assert (sphere.pose.position.x, sphere.pose.position.y, sphere.pose.position.z) == sp[stamp]
@@ -276,7 +296,8 @@ def test_animate_renders_a_gif(runs, kind, capsys):
     gif = runs["tmp"] / f"{kind}.gif"
     fps, speed = 10.0, 0.5
     done = (_softarm if kind == "bringup" else functools.partial(_cli, capsys))(  # the console script once
-        "animate", runs[kind], "--out", gif, "--fps", fps, "--speed", speed)
+        "animate", runs[kind], "--out", gif, "--fps", fps, "--speed", speed
+    )
     assert done.returncode == 0, done.stderr
     stamps = sorted({s for _, s, _ in _read(runs[kind])[contract.topic("backbone").name]})
     expected = math.floor((stamps[-1] - stamps[0]) * 1e-9 * fps / speed + 1e-9) + 1  # one frame per speed/fps s
@@ -318,8 +339,13 @@ def test_replay_stops_cleanly_on_sigint(runs, ros_domain):
     from ament_index_python.packages import get_package_prefix
 
     exe = Path(get_package_prefix("softarm_ros")) / "lib" / "softarm_ros" / "replay"
-    proc = subprocess.Popen([str(exe), str(runs["simulate"]), "--rate", "0.05"], env=ros_domain,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [str(exe), str(runs["simulate"]), "--rate", "0.05"],
+        env=ros_domain,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         first = proc.stdout.readline()
         assert "replaying" in first, first

@@ -62,8 +62,13 @@ print(json.dumps({"count": count, "failures": failures, "elapsed": elapsed, "byt
 '''
 
 
-def recorder_throughput(duration: float = 5.0, publishers: int = 2, topics_per_publisher: int = 3,
-                        rate_per_publisher: float = 10_500.0, priority: int = 20) -> dict[str, Any]:
+def recorder_throughput(
+    duration: float = 5.0,
+    publishers: int = 2,
+    topics_per_publisher: int = 3,
+    rate_per_publisher: float = 10_500.0,
+    priority: int = 20,
+) -> dict[str, Any]:
     """Measure the recorder: messages/s and MB/s written with zero drops (JSON-ready dict).
 
     The recorder runs with ``--priority`` (SCHED_FIFO where permitted, else normal scheduling with a
@@ -80,11 +85,23 @@ def recorder_throughput(duration: float = 5.0, publishers: int = 2, topics_per_p
         script.write_text(_PUBLISHER)
         names = [[f"/bench/p{p}/t{t}" for t in range(topics_per_publisher)] for p in range(publishers)]
         flat = [n for group in names for n in group]
-        rec = subprocess.Popen(recorder.command(out, topics=flat, priority=priority), env=env, stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)
-        pubs = [subprocess.Popen([sys.executable, str(script), ",".join(group), str(duration), str(rate_per_publisher)],
-                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                for group in names]
+        rec = subprocess.Popen(
+            recorder.command(out, topics=flat, priority=priority),
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        pubs = [
+            subprocess.Popen(
+                [sys.executable, str(script), ",".join(group), str(duration), str(rate_per_publisher)],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for group in names
+        ]
         results = []
         for p in pubs:
             o, e = p.communicate(timeout=duration + 90)

@@ -118,8 +118,9 @@ def wrench_stamped(stamp: int, frame: str, force: Vector, torque: Vector) -> dic
     return {"header": _header(stamp, frame), "wrench": {"force": _vec(force), "torque": _vec(torque)}}
 
 
-def pose_array(stamp: int, frame: str, positions: Iterable[Sequence[float]],
-               quats_xyzw: Iterable[Sequence[float]]) -> dict[str, Any]:
+def pose_array(
+    stamp: int, frame: str, positions: Iterable[Sequence[float]], quats_xyzw: Iterable[Sequence[float]]
+) -> dict[str, Any]:
     """Return ``geometry_msgs/PoseArray`` (e.g. the N + 1 backbone sections, base to tip)."""
     poses = [_pose(p, q) for p, q in zip(positions, quats_xyzw, strict=True)]
     return {"header": _header(stamp, frame), "poses": poses}
@@ -142,8 +143,9 @@ def controller_state(values: Mapping[str, float]) -> dict[str, Any]:
     }
 
 
-def setpoint(stamp: int, frame: str, position: Vector, velocity: Vector = (0.0, 0.0, 0.0),
-             acceleration: Vector = (0.0, 0.0, 0.0)) -> dict[str, Any]:
+def setpoint(
+    stamp: int, frame: str, position: Vector, velocity: Vector = (0.0, 0.0, 0.0), acceleration: Vector = (0.0, 0.0, 0.0)
+) -> dict[str, Any]:
     """Return the set-point (``trajectory_msgs/MultiDOFJointTrajectory``, one point): m, m/s, m/s^2."""
     zero = {"x": 0.0, "y": 0.0, "z": 0.0}
     point = {
@@ -177,8 +179,15 @@ def diagnostic_array(stamp: int, statuses: Iterable[Mapping[str, Any]]) -> dict[
         level = LEVELS[level.lower()] if isinstance(level, str) else int(level)
         values = s.get("values", {}) or {}
         kvs = [{"key": str(k), "value": repr(float(v)) if isinstance(v, float) else str(v)} for k, v in values.items()]
-        out.append({"level": level, "name": str(s.get("name", "")), "message": str(s.get("message", "")),
-                    "hardware_id": str(s.get("hardware_id", "")), "values": kvs})
+        out.append(
+            {
+                "level": level,
+                "name": str(s.get("name", "")),
+                "message": str(s.get("message", "")),
+                "hardware_id": str(s.get("hardware_id", "")),
+                "values": kvs,
+            }
+        )
     return {"header": _header(stamp, ""), "status": out}
 
 
@@ -187,16 +196,29 @@ def marker_array(stamp: int, frame: str, markers: Iterable[Any]) -> dict[str, An
     header = _header(stamp, frame)
     out = []
     for mk in markers:
-        out.append({
-            "header": dict(header), "ns": str(mk.ns), "id": int(mk.id), "type": int(mk.type),
-            "action": int(mk.action), "pose": _pose(mk.position, mk.orientation), "scale": _vec(mk.scale),
-            "color": _rgba(mk.color), "lifetime": {"sec": 0, "nanosec": 0}, "frame_locked": False,
-            "points": [_vec(p) for p in mk.points], "colors": [_rgba(c) for c in mk.colors],
-            "texture_resource": "",
-            "texture": {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}, "format": "", "data": b""},
-            "uv_coordinates": [], "text": "", "mesh_resource": "", "mesh_file": {"filename": "", "data": b""},
-            "mesh_use_embedded_materials": False,
-        })
+        out.append(
+            {
+                "header": dict(header),
+                "ns": str(mk.ns),
+                "id": int(mk.id),
+                "type": int(mk.type),
+                "action": int(mk.action),
+                "pose": _pose(mk.position, mk.orientation),
+                "scale": _vec(mk.scale),
+                "color": _rgba(mk.color),
+                "lifetime": {"sec": 0, "nanosec": 0},
+                "frame_locked": False,
+                "points": [_vec(p) for p in mk.points],
+                "colors": [_rgba(c) for c in mk.colors],
+                "texture_resource": "",
+                "texture": {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}, "format": "", "data": b""},
+                "uv_coordinates": [],
+                "text": "",
+                "mesh_resource": "",
+                "mesh_file": {"filename": "", "data": b""},
+                "mesh_use_embedded_materials": False,
+            }
+        )
     return {"markers": out}
 
 
@@ -206,6 +228,7 @@ def _rgba(c: Sequence[float]) -> dict[str, float]:
 
 
 # ---- readers (decoded dicts back to values) ----
+
 
 def stamp_ns(message: Mapping[str, Any]) -> int:
     """Return the stamp of a message with a ``header`` (or a ``Clock``) in ns."""

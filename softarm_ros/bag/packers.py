@@ -26,9 +26,22 @@ from ..rotations import quaternions_xyzw
 from . import messages as M
 from .cdr import decode, encode
 
-__all__ = ["decode_topic", "encode_topic", "pack_clock", "pack_diagnostic_array", "pack_labelled", "pack_marker_array",
-           "pack_pose_array", "pack_setpoint", "pack_stamped", "state_messages", "unpack_float64_data",
-           "unpack_setpoint", "unpack_stamped", "wrench_from_dict"]
+__all__ = [
+    "decode_topic",
+    "encode_topic",
+    "pack_clock",
+    "pack_diagnostic_array",
+    "pack_labelled",
+    "pack_marker_array",
+    "pack_pose_array",
+    "pack_setpoint",
+    "pack_stamped",
+    "state_messages",
+    "unpack_float64_data",
+    "unpack_setpoint",
+    "unpack_stamped",
+    "wrench_from_dict",
+]
 
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: CDR, little endian
 _TIME = struct.Struct("<iI")
@@ -132,7 +145,7 @@ def unpack_stamped(data: bytes, n: int) -> tuple[int, str, tuple[float, ...]]:
         raise ValueError("not a little-endian CDR message")
     sec, nsec = _TIME.unpack_from(view, 4)
     (length,) = _U32.unpack_from(view, 12)
-    frame = bytes(view[16:16 + length - 1]).decode("utf-8")
+    frame = bytes(view[16 : 16 + length - 1]).decode("utf-8")
     off = 12 + length  # body offset after the string
     off += -off % 8
     values = struct.unpack_from(f"<{n}d", view, 4 + off)
@@ -171,8 +184,32 @@ def pack_setpoint(stamp_ns: int, frame: str, position: M.Vector, velocity: M.Vec
     head = _TIME.pack(sec, nsec) + _setpoint_head(frame)
     # translation, rotation (identity); velocities: 1 twist; accelerations: 1 twist (the counts are uint32 at
     # offsets = 0 mod 8, so each twist needs 4 bytes of padding); time_from_start 0
-    tail = struct.pack("<7dI4x6dI4x6d2I", px, py, pz, 0.0, 0.0, 0.0, 1.0, 1, vx, vy, vz, 0.0, 0.0, 0.0,
-                       1, ax, ay, az, 0.0, 0.0, 0.0, 0, 0)
+    tail = struct.pack(
+        "<7dI4x6dI4x6d2I",
+        px,
+        py,
+        pz,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+        1,
+        vx,
+        vy,
+        vz,
+        0.0,
+        0.0,
+        0.0,
+        1,
+        ax,
+        ay,
+        az,
+        0.0,
+        0.0,
+        0.0,
+        0,
+        0,
+    )
     return _CDR_LE + head + tail
 
 
@@ -293,8 +330,7 @@ def pack_marker_array(stamp_ns: int, frame: str, markers: Sequence[Any]) -> byte
         body.align(4)
         body.b += _MARKER_HEAD.pack(int(mk.id), int(mk.type), int(mk.action))
         body.align(8)
-        body.b += _MARKER_POSE.pack(*(float(v) for v in (*mk.position, *mk.orientation, *mk.scale, *mk.color)),
-                                    0, 0, 0)
+        body.b += _MARKER_POSE.pack(*(float(v) for v in (*mk.position, *mk.orientation, *mk.scale, *mk.color)), 0, 0, 0)
         body.array(mk.points, "<f8")
         body.array(mk.colors, "<f4")
         body.b += _marker_tail()  # colors end 4-aligned: the empty fields after them are always these bytes
@@ -371,4 +407,3 @@ def wrench_from_dict(msg: Mapping[str, Any]) -> Wrench | None:
         return None
     frame = "body" if msg["header"]["frame_id"] == contract.frames()["tip"] else "base"
     return Wrench(f, m, frame)
-

@@ -24,8 +24,14 @@ _FOXY_INFINITE = {(2147483647, 4294967295), (2147483647, 2147483647), (922337203
 _HISTORY = {0: "system_default", 1: "keep_last", 2: "keep_all", 3: "unknown"}
 _RELIABILITY = {0: "system_default", 1: "reliable", 2: "best_effort", 3: "unknown", 4: "best_available"}
 _DURABILITY = {0: "system_default", 1: "transient_local", 2: "volatile", 3: "unknown", 4: "best_available"}
-_LIVELINESS = {0: "system_default", 1: "automatic", 2: "manual_by_node", 3: "manual_by_topic", 4: "unknown",
-               5: "best_available"}
+_LIVELINESS = {
+    0: "system_default",
+    1: "automatic",
+    2: "manual_by_node",
+    3: "manual_by_topic",
+    4: "unknown",
+    5: "best_available",
+}
 
 
 @dataclass(frozen=True)
@@ -45,8 +51,7 @@ class QosProfile:
     @classmethod
     def from_spec(cls, spec: QosSpec) -> QosProfile:
         """Return the profile of a contract QoS spec (other policies at their defaults)."""
-        return cls(history=spec.history, depth=spec.depth, reliability=spec.reliability,
-                   durability=spec.durability)
+        return cls(history=spec.history, depth=spec.depth, reliability=spec.reliability, durability=spec.durability)
 
     def as_dict(self) -> dict[str, object]:
         """Return the profile as rosbag2's version-9 YAML mapping."""
@@ -74,8 +79,11 @@ def _dump_one(p: QosProfile) -> str:
 
     return (
         f"- history: {p.history}\n  depth: {p.depth}\n  reliability: {p.reliability}\n"
-        f"  durability: {p.durability}\n" + dur("deadline", p.deadline_ns) + dur("lifespan", p.lifespan_ns)
-        + f"  liveliness: {p.liveliness}\n" + dur("liveliness_lease_duration", p.liveliness_lease_duration_ns)
+        f"  durability: {p.durability}\n"
+        + dur("deadline", p.deadline_ns)
+        + dur("lifespan", p.lifespan_ns)
+        + f"  liveliness: {p.liveliness}\n"
+        + dur("liveliness_lease_duration", p.liveliness_lease_duration_ns)
         + f"  avoid_ros_namespace_conventions: {'true' if p.avoid_ros_namespace_conventions else 'false'}"
     )
 
@@ -119,17 +127,19 @@ def parse_offered(text: str | Sequence[dict] | None) -> list[QosProfile]:
     out = []
     try:
         for item in items:
-            out.append(QosProfile(
-                history=_policy(item.get("history", 1), _HISTORY),
-                depth=int(item.get("depth", 0)),
-                reliability=_policy(item.get("reliability", 1), _RELIABILITY),
-                durability=_policy(item.get("durability", 2), _DURABILITY),
-                deadline_ns=_parse_duration(item.get("deadline")),
-                lifespan_ns=_parse_duration(item.get("lifespan")),
-                liveliness=_policy(item.get("liveliness", 1), _LIVELINESS),
-                liveliness_lease_duration_ns=_parse_duration(item.get("liveliness_lease_duration")),
-                avoid_ros_namespace_conventions=bool(item.get("avoid_ros_namespace_conventions", False)),
-            ))
+            out.append(
+                QosProfile(
+                    history=_policy(item.get("history", 1), _HISTORY),
+                    depth=int(item.get("depth", 0)),
+                    reliability=_policy(item.get("reliability", 1), _RELIABILITY),
+                    durability=_policy(item.get("durability", 2), _DURABILITY),
+                    deadline_ns=_parse_duration(item.get("deadline")),
+                    lifespan_ns=_parse_duration(item.get("lifespan")),
+                    liveliness=_policy(item.get("liveliness", 1), _LIVELINESS),
+                    liveliness_lease_duration_ns=_parse_duration(item.get("liveliness_lease_duration")),
+                    avoid_ros_namespace_conventions=bool(item.get("avoid_ros_namespace_conventions", False)),
+                )
+            )
     except (AttributeError, TypeError, ValueError) as exc:
         raise BagReadError(f"offered_qos_profiles is malformed: {exc}") from None
     return out
@@ -143,8 +153,12 @@ def adapt_request(offers: Sequence[QosProfile], depth: int = 5000) -> QosProfile
     """
     reliable = bool(offers) and all(o.reliability == "reliable" for o in offers)
     transient = bool(offers) and all(o.durability == "transient_local" for o in offers)
-    return QosProfile(history="keep_last", depth=depth, reliability="reliable" if reliable else "best_effort",
-                      durability="transient_local" if transient else "volatile")
+    return QosProfile(
+        history="keep_last",
+        depth=depth,
+        reliability="reliable" if reliable else "best_effort",
+        durability="transient_local" if transient else "volatile",
+    )
 
 
 def adapt_offers(offers: Sequence[QosProfile]) -> QosProfile:
@@ -158,8 +172,13 @@ def adapt_offers(offers: Sequence[QosProfile]) -> QosProfile:
     first = offers[0]
     same = all(
         (o.reliability, o.durability, o.deadline_ns, o.liveliness, o.liveliness_lease_duration_ns)
-        == (first.reliability, first.durability, first.deadline_ns, first.liveliness,
-            first.liveliness_lease_duration_ns)
+        == (
+            first.reliability,
+            first.durability,
+            first.deadline_ns,
+            first.liveliness,
+            first.liveliness_lease_duration_ns,
+        )
         for o in offers
     )
     if not same:

@@ -117,8 +117,17 @@ class BagReader:
         except BagReadError:
             self._file.close()
             raise
-        except (McapError, struct.error, ValueError, EOFError, KeyError, IndexError, OverflowError,
-                MemoryError, UnicodeDecodeError) as exc:
+        except (
+            McapError,
+            struct.error,
+            ValueError,
+            EOFError,
+            KeyError,
+            IndexError,
+            OverflowError,
+            MemoryError,
+            UnicodeDecodeError,
+        ) as exc:
             self._file.close()
             raise BagReadError(f"{self.path}: not a readable MCAP file ({_one_line(exc)})") from None
 
@@ -126,8 +135,9 @@ class BagReader:
     def __enter__(self) -> BagReader:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     def close(self) -> None:
@@ -208,8 +218,9 @@ class BagReader:
                 reason = _reason(exc)
             if reason:
                 lost = self._lost_from_index(ci.message_index_offsets, summary.channels)
-                self._mark_damaged(DamagedChunk(i, ci.chunk_start_offset, ci.message_start_time,
-                                                ci.message_end_time, reason, lost))
+                self._mark_damaged(
+                    DamagedChunk(i, ci.chunk_start_offset, ci.message_start_time, ci.message_end_time, reason, lost)
+                )
             else:
                 intact.append(ci)
         summary.chunk_indexes = intact
@@ -256,8 +267,10 @@ class BagReader:
         counted = "an unknown number of messages" if lost is None else f"{lost} messages"
         which = "; ".join(f"chunk {c.index} at byte {c.offset}: {c.reason}" for c in self.damaged_chunks[:5])
         more = f"; and {n - 5} more" if n > 5 else ""
-        return (f"{self.path}: {n} damaged chunk{'s' if n > 1 else ''} skipped ({which}{more}); "
-                f"{counted} lost, every other chunk read")
+        return (
+            f"{self.path}: {n} damaged chunk{'s' if n > 1 else ''} skipped ({which}{more}); "
+            f"{counted} lost, every other chunk read"
+        )
 
     def _count_by_scan(self) -> None:
         first = True
@@ -312,8 +325,16 @@ class BagReader:
             body = f.read(length)
             stream = ReadDataStream(io.BytesIO(body))
             if damaged is not None and opcode != Opcode.MESSAGE_INDEX:
-                self._mark_damaged(DamagedChunk(damaged.index, damaged.offset, damaged.start_ns, damaged.end_ns,
-                                                damaged.reason, dict(lost) if lost else None))
+                self._mark_damaged(
+                    DamagedChunk(
+                        damaged.index,
+                        damaged.offset,
+                        damaged.start_ns,
+                        damaged.end_ns,
+                        damaged.reason,
+                        dict(lost) if lost else None,
+                    )
+                )
                 damaged, lost = None, defaultdict(int)
             try:
                 if opcode == Opcode.CHUNK:
@@ -324,8 +345,14 @@ class BagReader:
                         records: list[Any] = breakup_chunk(chunk, validate_crc=True)
                     except Exception as exc:  # noqa: BLE001 - zstd, lz4, CRC and parse errors alike
                         # the record is complete (its length fits the file): skip it, read on
-                        damaged = DamagedChunk(chunk_no - 1, pos, getattr(chunk, "message_start_time", None),
-                                               getattr(chunk, "message_end_time", None), _reason(exc), None)
+                        damaged = DamagedChunk(
+                            chunk_no - 1,
+                            pos,
+                            getattr(chunk, "message_start_time", None),
+                            getattr(chunk, "message_end_time", None),
+                            _reason(exc),
+                            None,
+                        )
                         records = []
                 elif opcode == Opcode.MESSAGE_INDEX and damaged is not None:
                     mi = MessageIndex.read(stream)
@@ -353,8 +380,16 @@ class BagReader:
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 break
         if damaged is not None:
-            self._mark_damaged(DamagedChunk(damaged.index, damaged.offset, damaged.start_ns, damaged.end_ns,
-                                            damaged.reason, dict(lost) if lost else None))
+            self._mark_damaged(
+                DamagedChunk(
+                    damaged.index,
+                    damaged.offset,
+                    damaged.start_ns,
+                    damaged.end_ns,
+                    damaged.reason,
+                    dict(lost) if lost else None,
+                )
+            )
         if not self.complete:
             self.chunk_count = max(self.chunk_count, chunk_no)
         self.truncated_bytes = max(0, self.size - pos) if not self.complete else 0
@@ -405,21 +440,26 @@ class BagReader:
         """Return the time between the first and the last message (log time)."""
         return max(0, self.end_ns - self.start_ns) if self.message_count else 0
 
-    def messages(self, topics: Iterable[str] | None = None, start: int | None = None,
-                 end: int | None = None) -> Iterator[BagMessage]:
+    def messages(
+        self, topics: Iterable[str] | None = None, start: int | None = None, end: int | None = None
+    ) -> Iterator[BagMessage]:
         """Yield messages (optionally of some topics, log time in [start, end) ns), in log-time order."""
         wanted = None if topics is None else set(topics)
         channels = {cid: ch for cid, ch in self._channels.items() if wanted is None or ch.topic in wanted}
-        types = {cid: (self._schemas[ch.schema_id].name if ch.schema_id in self._schemas else "")
-                 for cid, ch in channels.items()}
+        types = {
+            cid: (self._schemas[ch.schema_id].name if ch.schema_id in self._schemas else "")
+            for cid, ch in channels.items()
+        }
         try:
             if self._reader is not None:
                 names = sorted({ch.topic for ch in channels.values()})
                 if not names or (self.chunk_count and len(self.damaged_chunks) == self.chunk_count):
                     return  # (with no intact chunk left, mcap would fall back to reading the damaged ones)
                 source: Iterator[Message] = (
-                    m for _, _, m in self._reader.iter_messages(topics=names, starting_at=start, ending_before=end,
-                                                                 log_time_order=True)
+                    m
+                    for _, _, m in self._reader.iter_messages(
+                        topics=names, starting_at=start, ending_before=end, log_time_order=True
+                    )
                 )
             else:
                 source = self._scan_messages(set(channels))
@@ -430,12 +470,12 @@ class BagReader:
                 if (start is not None and m.log_time < start) or (end is not None and m.log_time >= end):
                     continue
                 yield BagMessage(ch.topic, types[m.channel_id], m.log_time, m.publish_time, m.sequence, bytes(m.data))
-        except (McapError, struct.error, EOFError, ValueError, KeyError, IndexError, OverflowError,
-                MemoryError) as exc:
+        except (McapError, struct.error, EOFError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as exc:
             raise BagReadError(f"{self.path}: damaged while reading messages ({_reason(exc)})") from None
 
-    def decoded(self, topics: Iterable[str] | None = None, start: int | None = None,
-                end: int | None = None) -> Iterator[tuple[BagMessage, dict[str, Any]]]:
+    def decoded(
+        self, topics: Iterable[str] | None = None, start: int | None = None, end: int | None = None
+    ) -> Iterator[tuple[BagMessage, dict[str, Any]]]:
         """Yield ``(message, decoded dict)`` pairs, decoded with the schema stored in the file."""
         schemas = {t.name: t.schema for t in self.topics.values()}
         for msg in self.messages(topics, start, end):

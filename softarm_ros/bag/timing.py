@@ -26,8 +26,17 @@ from dataclasses import dataclass, field
 from ..errors import BagError
 from .reader import BagMessage, BagReader
 
-__all__ = ["Pacer", "ReplayOptions", "ReplayStats", "parse_remaps", "process_threads", "replay", "runqueue_wait_ns",
-           "selected_topics", "set_realtime_priority"]
+__all__ = [
+    "Pacer",
+    "ReplayOptions",
+    "ReplayStats",
+    "parse_remaps",
+    "process_threads",
+    "replay",
+    "runqueue_wait_ns",
+    "selected_topics",
+    "set_realtime_priority",
+]
 
 SPIN_S = 0.0003  # s spun before each deadline (the sleep's wake-up latency on an idle machine is ~0.1 ms)
 
@@ -184,8 +193,13 @@ class ReplayStats:
 
     def as_dict(self) -> dict[str, object]:
         """Return the statistics as plain data (JSON)."""
-        return {"published": self.published, "loops": self.loops, "clock_ticks": self.clock_ticks,
-                "lateness_ns": self.lateness_ns, "runqueue_ns": self.runqueue_ns}
+        return {
+            "published": self.published,
+            "loops": self.loops,
+            "clock_ticks": self.clock_ticks,
+            "lateness_ns": self.lateness_ns,
+            "runqueue_ns": self.runqueue_ns,
+        }
 
 
 def selected_topics(reader: BagReader, options: ReplayOptions) -> list[str]:

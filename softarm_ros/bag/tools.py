@@ -56,21 +56,37 @@ def info(path: str | os.PathLike[str]) -> BagInfo:
             qos = ", ".join(f"{q.reliability}, {q.history}({q.depth}), {q.durability}" for q in t.offered_qos[:1])
             topics.append(TopicSummary(t.name, t.type, t.count, rate, t.serialization_format, qos or "-"))
         return BagInfo(
-            path=str(path), size_bytes=reader.size, complete=reader.complete, truncated_bytes=reader.truncated_bytes,
-            profile=reader.profile, library=reader.library, start_ns=reader.start_ns, end_ns=reader.end_ns,
-            duration_s=duration, message_count=reader.message_count, topics=topics, metadata=list(reader.metadata),
-            chunks=reader.chunk_count, damaged_chunks=list(reader.damaged_chunks), lost_messages=reader.lost_messages,
+            path=str(path),
+            size_bytes=reader.size,
+            complete=reader.complete,
+            truncated_bytes=reader.truncated_bytes,
+            profile=reader.profile,
+            library=reader.library,
+            start_ns=reader.start_ns,
+            end_ns=reader.end_ns,
+            duration_s=duration,
+            message_count=reader.message_count,
+            topics=topics,
+            metadata=list(reader.metadata),
+            chunks=reader.chunk_count,
+            damaged_chunks=list(reader.damaged_chunks),
+            lost_messages=reader.lost_messages,
         )
 
 
 def format_info(bag: BagInfo, metadata_values: bool = False) -> str:
     """Return the summary as text, laid out like ``ros2 bag info``."""
-    state = "complete (summary and index)" if bag.complete else (
-        f"UNFINISHED (no summary; {bag.truncated_bytes} trailing bytes unreadable) - see softarm bag repair")
+    state = (
+        "complete (summary and index)"
+        if bag.complete
+        else (f"UNFINISHED (no summary; {bag.truncated_bytes} trailing bytes unreadable) - see softarm bag repair")
+    )
     if bag.damaged_chunks:
         lost = "an unknown number of" if bag.lost_messages is None else str(bag.lost_messages)
-        state = (f"DAMAGED: {len(bag.damaged_chunks)} of {bag.chunks} chunks unreadable, {lost} messages lost "
-                 f"(file otherwise {state}) - see softarm bag repair")
+        state = (
+            f"DAMAGED: {len(bag.damaged_chunks)} of {bag.chunks} chunks unreadable, {lost} messages lost "
+            f"(file otherwise {state}) - see softarm bag repair"
+        )
     lines = [
         f"Files:             {bag.path}",
         f"Bag size:          {bag.size_bytes / 1024**2:.3f} MiB",
@@ -91,8 +107,10 @@ def format_info(bag: BagInfo, metadata_values: bool = False) -> str:
     ]
     width = max((len(t.name) for t in bag.topics), default=10)
     for t in bag.topics:
-        lines.append(f"  {t.name:<{width}}  {t.type:<45} {t.count:>8} msgs  {t.rate_hz:9.2f} Hz  "
-                     f"{t.serialization_format}  [{t.qos}]")
+        lines.append(
+            f"  {t.name:<{width}}  {t.type:<45} {t.count:>8} msgs  {t.rate_hz:9.2f} Hz  "
+            f"{t.serialization_format}  [{t.qos}]"
+        )
     if bag.metadata:
         lines.append("Metadata:")
         for name, values in bag.metadata:
@@ -101,8 +119,11 @@ def format_info(bag: BagInfo, metadata_values: bool = False) -> str:
                 continue
             lines.append(f"  {name}:")
             for k, v in values.items():
-                text = v if metadata_values or len(v) <= 80 and "\n" not in v else (
-                    v.splitlines()[0][:60] + f" ... ({len(v)} chars)")
+                text = (
+                    v
+                    if metadata_values or len(v) <= 80 and "\n" not in v
+                    else (v.splitlines()[0][:60] + f" ... ({len(v)} chars)")
+                )
                 lines.append(f"    {k}: {text}")
     return "\n".join(lines)
 
@@ -121,16 +142,19 @@ class RepairReport:
     warning: str | None = None  # the reader's damage report, if any
 
 
-def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression: str = "zstd",
-           chunk_size: int = 1024 * 1024) -> RepairReport:
+def repair(
+    src: str | os.PathLike[str], dst: str | os.PathLike[str], compression: str = "zstd", chunk_size: int = 1024 * 1024
+) -> RepairReport:
     """Rewrite a (possibly unfinished or damaged) recording as a complete, indexed one.
 
     Every message of every intact chunk is kept; damaged chunks are skipped and counted in the report.
     """
     if Path(src).resolve() == Path(dst).resolve():
         raise BagError(f"repair writes a new file: output {dst} is the input")
-    with BagReader(src) as reader, BagWriter(dst, compression=compression, chunk_size=chunk_size,
-                                                      overwrite=True) as writer:
+    with (
+        BagReader(src) as reader,
+        BagWriter(dst, compression=compression, chunk_size=chunk_size, overwrite=True) as writer,
+    ):
         topics = reader.topics
         for t in topics.values():
             qos_text = None
@@ -138,9 +162,15 @@ def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression
                 if channel_id in t.channel_ids:
                     qos_text = ch.metadata.get("offered_qos_profiles")
                     break
-            writer.add_topic(t.name, t.type, offered_qos=qos_text if qos_text is not None else t.offered_qos,
-                             type_hash_=t.type_hash, schema=t.schema, schema_encoding=t.schema_encoding or "ros2msg",
-                             serialization_format=t.serialization_format or "cdr")
+            writer.add_topic(
+                t.name,
+                t.type,
+                offered_qos=qos_text if qos_text is not None else t.offered_qos,
+                type_hash_=t.type_hash,
+                schema=t.schema,
+                schema_encoding=t.schema_encoding or "ros2msg",
+                serialization_format=t.serialization_format or "cdr",
+            )
         kept = 0
         for name, values in reader.metadata:
             if name != "rosbag2":
@@ -150,5 +180,13 @@ def repair(src: str | os.PathLike[str], dst: str | os.PathLike[str], compression
         for m in reader.messages():
             writer.write(m.topic, m.data, m.log_time, m.publish_time, m.sequence)
             count += 1
-        return RepairReport(reader.complete, count, len(topics), kept, reader.truncated_bytes,
-                            len(reader.damaged_chunks), reader.lost_messages, reader.damage_report())
+        return RepairReport(
+            reader.complete,
+            count,
+            len(topics),
+            kept,
+            reader.truncated_bytes,
+            len(reader.damaged_chunks),
+            reader.lost_messages,
+            reader.damage_report(),
+        )

@@ -145,8 +145,9 @@ class BagWriter:
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     # ---- internals ----
@@ -204,8 +205,7 @@ class BagWriter:
         self._topics[name] = entry
         return entry
 
-    def write(self, topic: str, data: bytes, log_time: int, publish_time: int | None = None,
-              sequence: int = 0) -> None:
+    def write(self, topic: str, data: bytes, log_time: int, publish_time: int | None = None, sequence: int = 0) -> None:
         """Append one serialized message (times in ns); flushes the chunk when ``flush_interval`` has passed."""
         entry = self._topics.get(topic)
         if entry is None:
@@ -273,8 +273,14 @@ class BagWriter:
             "compression_format": "",
             "compression_mode": "",
             "relative_file_paths": [self.path.name],
-            "files": [{"path": self.path.name, "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": self.message_count}],
+            "files": [
+                {
+                    "path": self.path.name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": self.message_count,
+                }
+            ],
             "custom_data": {"writer": f"softarm_ros {__version__}", "chunk_compression": self.compression},
             "ros_distro": ROS_DISTRO,
         }

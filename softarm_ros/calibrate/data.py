@@ -111,8 +111,9 @@ def _columns(path: Path, header: list[str], body: list[list[str]], names: Sequen
             except ValueError:
                 raise CalibrationError(f"{path}: row {line}, column {names[j]}: {text!r} is not a number") from None
             if not math.isfinite(value):
-                raise CalibrationError(f"{path}: row {line}, column {names[j]}: {text!r} is not finite "
-                                       "(drop or repair the row)")
+                raise CalibrationError(
+                    f"{path}: row {line}, column {names[j]}: {text!r} is not finite (drop or repair the row)"
+                )
             out[i, j] = value
     return out
 
@@ -122,8 +123,9 @@ def _load_csv(path: Path, params: dict[str, Any]) -> Dataset:
     if "t" in header:
         missing = [c for c in SERIES_COLUMNS if c not in header]
         if missing:
-            raise CalibrationError(f"{path}: time-series CSV without column(s) {', '.join(missing)} "
-                                   f"(header {','.join(SERIES_COLUMNS)})")
+            raise CalibrationError(
+                f"{path}: time-series CSV without column(s) {', '.join(missing)} (header {','.join(SERIES_COLUMNS)})"
+            )
         if len(body) < 2:
             raise CalibrationError(f"{path}: a time series needs at least 2 rows, it has {len(body)}")
         a = _columns(path, header, body, SERIES_COLUMNS)
@@ -131,27 +133,41 @@ def _load_csv(path: Path, params: dict[str, Any]) -> Dataset:
         bad = np.nonzero(np.diff(t) <= 0.0)[0]
         if len(bad):
             i = int(bad[0])
-            raise CalibrationError(f"{path}: times must increase: row {i + 3} has t = {t[i + 1]:g} s after "
-                                   f"t = {t[i]:g} s")
+            raise CalibrationError(
+                f"{path}: times must increase: row {i + 3} has t = {t[i + 1]:g} s after t = {t[i]:g} s"
+            )
         stamps = np.round(t * 1e9).astype(np.int64)
         inputs = CompareInputs(
-            path=path, pose_t=stamps, pose_r=a[:, 4:7].copy(), input_topic="csv p1,p2,p3", input_t=stamps.copy(),
-            input_p=a[:, 1:4].copy(), implicit_input=False, dist_t=np.zeros(0, dtype=np.int64), dist=[],
-            params=dict(params), param_source="calibration", initial_pressure=[float(v) for v in a[0, 1:4]],
+            path=path,
+            pose_t=stamps,
+            pose_r=a[:, 4:7].copy(),
+            input_topic="csv p1,p2,p3",
+            input_t=stamps.copy(),
+            input_p=a[:, 1:4].copy(),
+            implicit_input=False,
+            dist_t=np.zeros(0, dtype=np.int64),
+            dist=[],
+            params=dict(params),
+            param_source="calibration",
+            initial_pressure=[float(v) for v in a[0, 1:4]],
             initial_source="the first row (at rest)",
         )
         return SeriesData(str(path), inputs, "csv")
     missing = [c for c in STATIC_COLUMNS if c not in header]
     if missing:
-        raise CalibrationError(f"{path}: static CSV without column(s) {', '.join(missing)} (header "
-                               f"{','.join(STATIC_COLUMNS)}[,{','.join(FORCE_COLUMNS)}]; a time series adds t)")
+        raise CalibrationError(
+            f"{path}: static CSV without column(s) {', '.join(missing)} (header "
+            f"{','.join(STATIC_COLUMNS)}[,{','.join(FORCE_COLUMNS)}]; a time series adds t)"
+        )
     if not body:
         raise CalibrationError(f"{path}: no data rows")
     a = _columns(path, header, body, STATIC_COLUMNS)
     have_force = [c in header for c in FORCE_COLUMNS]
     if any(have_force) and not all(have_force):
-        raise CalibrationError(f"{path}: a tip force needs all of fx,fy,fz (found "
-                               f"{', '.join(c for c, h in zip(FORCE_COLUMNS, have_force) if h)})")
+        raise CalibrationError(
+            f"{path}: a tip force needs all of fx,fy,fz (found "
+            f"{', '.join(c for c, h in zip(FORCE_COLUMNS, have_force) if h)})"
+        )
     force = _columns(path, header, body, FORCE_COLUMNS) if all(have_force) else np.zeros((len(body), 3))
     return StaticData(str(path), a[:, 0:3].copy(), force, a[:, 3:6].copy())
 

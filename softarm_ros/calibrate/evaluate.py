@@ -46,8 +46,12 @@ def make_executor(workers: int | None = None) -> Executor | None:
     return ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
 
 
-def evaluate_many(fn: Callable[[dict[str, Any]], Any], param_sets: Sequence[dict[str, Any]],
-                  workers: int | None = None, executor: Any = None) -> list[Any]:
+def evaluate_many(
+    fn: Callable[[dict[str, Any]], Any],
+    param_sets: Sequence[dict[str, Any]],
+    workers: int | None = None,
+    executor: Any = None,
+) -> list[Any]:
     """Return ``[fn(p) for p in param_sets]``, evaluated in parallel.
 
     ``executor``: an open executor (anything with ``map``) to reuse; else a spawn process pool of

@@ -32,17 +32,18 @@ FAILED_RESIDUAL_M = 1.0  # residual of every coordinate where the model cannot b
 
 # Pairs a plain warning explains (the physics that couples them).
 _PAIR_HINTS = {
-    frozenset({"arm.youngs_modulus", "arm.second_moment"}):
-        "E and I enter the bending only as the product E*I; only the extension (E*A) and the torsion tell them "
-        "apart: fit one of them, or add data that separate them",
-    frozenset({"arm.youngs_modulus", "arm.area"}):
-        "E and A enter the extension only as E*A: fit one of them",
-    frozenset({"arm.chamber_offset", "arm.youngs_modulus"}):
-        "the chamber offset d and E enter the bending as d/(E*I): fit one of them",
-    frozenset({"arm.chamber_offset", "arm.second_moment"}):
-        "the chamber offset d and I enter the bending as d/(E*I): fit one of them",
-    frozenset({"arm.chamber_radius", "arm.youngs_modulus"}):
-        "the chamber area and E enter as A_i/E: fit one of them",
+    frozenset(
+        {"arm.youngs_modulus", "arm.second_moment"}
+    ): "E and I enter the bending only as the product E*I; only the extension (E*A) and the torsion tell them "
+    "apart: fit one of them, or add data that separate them",
+    frozenset({"arm.youngs_modulus", "arm.area"}): "E and A enter the extension only as E*A: fit one of them",
+    frozenset(
+        {"arm.chamber_offset", "arm.youngs_modulus"}
+    ): "the chamber offset d and E enter the bending as d/(E*I): fit one of them",
+    frozenset(
+        {"arm.chamber_offset", "arm.second_moment"}
+    ): "the chamber offset d and I enter the bending as d/(E*I): fit one of them",
+    frozenset({"arm.chamber_radius", "arm.youngs_modulus"}): "the chamber area and E enter as A_i/E: fit one of them",
 }
 
 
@@ -104,29 +105,35 @@ class FitResult:
                 entry["identified"] = False
             out["parameters"][p.key.text] = entry
         rb, ra = self._rms(self.before), self._rms(self.after)
-        out.update({
-            "residual_rms_before_m": rb,
-            "residual_rms_after_m": ra,
-            "residual_max_before_m": float(np.max(self.before)) if len(self.before) else 0.0,
-            "residual_max_after_m": float(np.max(self.after)) if len(self.after) else 0.0,
-            "residual_rms_before_percent_of_length": 100.0 * rb / L,
-            "residual_rms_after_percent_of_length": 100.0 * ra / L,
-            "residual_max_after_percent_of_length": 100.0 * (float(np.max(self.after)) if len(self.after) else 0.0) / L,
-            "n_points": self.n_points,
-            "n_residuals": self.n_residuals,
-            "correlations": self.correlations,
-            "warnings": list(self.warnings),
-            "notes": list(self.notes),
-            "starts": self.starts,
-            "evaluations": self.evaluations,
-        })
+        out.update(
+            {
+                "residual_rms_before_m": rb,
+                "residual_rms_after_m": ra,
+                "residual_max_before_m": float(np.max(self.before)) if len(self.before) else 0.0,
+                "residual_max_after_m": float(np.max(self.after)) if len(self.after) else 0.0,
+                "residual_rms_before_percent_of_length": 100.0 * rb / L,
+                "residual_rms_after_percent_of_length": 100.0 * ra / L,
+                "residual_max_after_percent_of_length": 100.0
+                * (float(np.max(self.after)) if len(self.after) else 0.0)
+                / L,
+                "n_points": self.n_points,
+                "n_residuals": self.n_residuals,
+                "correlations": self.correlations,
+                "warnings": list(self.warnings),
+                "notes": list(self.notes),
+                "starts": self.starts,
+                "evaluations": self.evaluations,
+            }
+        )
         return out
 
     def format(self) -> str:
         """The report as text."""
         s = self.summary()
-        lines = [f"{s['n_points']} points ({s['n_residuals']} coordinates), {s['evaluations']} model evaluations",
-                 f"  {'parameter':<26}{'initial':>14}{'fitted':>14}   95 % interval"]
+        lines = [
+            f"{s['n_points']} points ({s['n_residuals']} coordinates), {s['evaluations']} model evaluations",
+            f"  {'parameter':<26}{'initial':>14}{'fitted':>14}   95 % interval",
+        ]
         for p in self.parameters:
             if isinstance(p.initial, list):
                 ci = "not identified" if p.ci95 is None else f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]"
@@ -138,13 +145,17 @@ class FitResult:
                 lines.append(f"  {p.key.text:<26}{p.initial:14.6g}{p.value:14.6g}   {ci}")
         names = list(self.correlations)
         if len(names) > 1:
-            pairs = [(a, b, self.correlations[a][b]) for i, a in enumerate(names) for b in names[i + 1:]]
-            lines.append("  correlations: " + ", ".join(
-                f"{a} ~ {b}: " + ("n/a" if c is None else f"{c:+.3f}") for a, b, c in pairs))
-        lines.append(f"  residual RMS {s['residual_rms_before_m']:.3e} m -> {s['residual_rms_after_m']:.3e} m "
-                     f"({s['residual_rms_before_percent_of_length']:.3g} % -> "
-                     f"{s['residual_rms_after_percent_of_length']:.3g} % of L), max "
-                     f"{s['residual_max_before_m']:.3e} m -> {s['residual_max_after_m']:.3e} m")
+            pairs = [(a, b, self.correlations[a][b]) for i, a in enumerate(names) for b in names[i + 1 :]]
+            lines.append(
+                "  correlations: "
+                + ", ".join(f"{a} ~ {b}: " + ("n/a" if c is None else f"{c:+.3f}") for a, b, c in pairs)
+            )
+        lines.append(
+            f"  residual RMS {s['residual_rms_before_m']:.3e} m -> {s['residual_rms_after_m']:.3e} m "
+            f"({s['residual_rms_before_percent_of_length']:.3g} % -> "
+            f"{s['residual_rms_after_percent_of_length']:.3g} % of L), max "
+            f"{s['residual_max_before_m']:.3e} m -> {s['residual_max_after_m']:.3e} m"
+        )
         lines += [f"  warning: {w}" for w in self.warnings]
         lines += [f"  note: {n}" for n in self.notes]
         return "\n".join(lines)
@@ -153,8 +164,14 @@ class FitResult:
 class _Model:
     """Residuals and forward-difference Jacobians with a cache, evaluations through evaluate_many."""
 
-    def __init__(self, datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, Any],
-                 executor: Any, workers: int | None) -> None:
+    def __init__(
+        self,
+        datasets: Sequence[Any],
+        keys: Sequence[FitKey],
+        params: Mapping[str, Any],
+        executor: Any,
+        workers: int | None,
+    ) -> None:
         self.datasets = list(datasets)
         self.keys = list(keys)
         self.params = dict(params)
@@ -164,7 +181,7 @@ class _Model:
         mask = np.zeros((len(self.measured), 3), dtype=bool)
         row = 0
         for d in self.datasets:
-            mask[row:row + d.n_points, list(d.axes)] = True
+            mask[row : row + d.n_points, list(d.axes)] = True
             row += d.n_points
         self.mask = mask
         self.fn = functools.partial(predict, self.datasets)
@@ -178,8 +195,9 @@ class _Model:
         todo = [x for x in xs if tuple(x) not in self.cache]
         unique = list({tuple(x): x for x in todo}.values())
         if unique:
-            results = evaluate_many(self.fn, [self.params_at(x) for x in unique], workers=self.workers,
-                                    executor=self.executor)
+            results = evaluate_many(
+                self.fn, [self.params_at(x) for x in unique], workers=self.workers, executor=self.executor
+            )
             self.evaluations += len(unique)
             for x, r in zip(unique, results):
                 self.cache[tuple(x)] = r
@@ -212,8 +230,10 @@ class _Model:
                 xb = x - np.eye(len(x))[j] * steps[j]
                 rj = self.residual_of(self.evaluate([xb])[0])
                 if rj is None:
-                    raise CalibrationError(f"the model cannot be solved next to {self.keys[j].text} = "
-                                           f"{self.keys[j].value(x[j], self.params)}: {evs[j + 1].error}")
+                    raise CalibrationError(
+                        f"the model cannot be solved next to {self.keys[j].text} = "
+                        f"{self.keys[j].value(x[j], self.params)}: {evs[j + 1].error}"
+                    )
                 J[:, j] = (r0 - rj) / steps[j]
             else:
                 J[:, j] = (rj - r0) / steps[j]
@@ -225,8 +245,15 @@ def _point_norms(pred: np.ndarray, meas: np.ndarray, mask: np.ndarray) -> np.nda
     return np.linalg.norm(e, axis=1)
 
 
-def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, Any], starts: int = 3,
-        workers: int | None = None, executor: Any = None, max_nfev: int = 60) -> FitResult:
+def fit(
+    datasets: Sequence[Any],
+    keys: Sequence[FitKey],
+    params: Mapping[str, Any],
+    starts: int = 3,
+    workers: int | None = None,
+    executor: Any = None,
+    max_nfev: int = 60,
+) -> FitResult:
     """Fit ``keys`` to the datasets from ``params`` (the initial values); see the module docstring.
 
     ``starts``: how many starting points (the initial values, then scaled by START_FACTORS); the best wins.
@@ -238,14 +265,21 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
     n_points = sum(d.n_points for d in datasets)
     n_coords = sum(d.n_points * len(d.axes) for d in datasets)
     if n_coords <= len(keys):
-        raise CalibrationError(f"too few points: {n_points} measured tip position(s) give {n_coords} coordinate(s) "
-                               f"for {len(keys)} fitted parameter(s); need more coordinates than parameters (one "
-                               "left over at least, to estimate the noise)")
+        raise CalibrationError(
+            f"too few points: {n_points} measured tip position(s) give {n_coords} coordinate(s) "
+            f"for {len(keys)} fitted parameter(s); need more coordinates than parameters (one "
+            "left over at least, to estimate the noise)"
+        )
     own = executor is None and (workers is None or workers > 1)
     pool = make_executor(workers) if own else None
     try:
-        model = _Model(datasets, keys, params, executor if executor is not None else pool,
-                       1 if (pool is None and executor is None) else workers)
+        model = _Model(
+            datasets,
+            keys,
+            params,
+            executor if executor is not None else pool,
+            1 if (pool is None and executor is None) else workers,
+        )
         x0 = np.array([k.x0(params) for k in keys])
         bounds = [k.bounds(params) for k in keys]
         lo = np.array([b[0] for b in bounds])
@@ -259,12 +293,22 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
         def jac(x: np.ndarray) -> np.ndarray:
             return model.jacobian(x, lo, hi)
 
-        for factor in START_FACTORS[:max(1, starts)]:
+        for factor in START_FACTORS[: max(1, starts)]:
             xs = np.clip(x0 * factor if np.all(x0 != 0) else x0 + (factor - 1.0), lo, hi)
-            res = least_squares(model.residual, xs, jac=jac, bounds=(lo, hi),
-                                method="trf", xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=max_nfev)
-            tried.append({"factor": factor, "cost": float(res.cost), "status": int(res.status),
-                          "x": [float(v) for v in res.x]})
+            res = least_squares(
+                model.residual,
+                xs,
+                jac=jac,
+                bounds=(lo, hi),
+                method="trf",
+                xtol=1e-10,
+                ftol=1e-12,
+                gtol=1e-12,
+                max_nfev=max_nfev,
+            )
+            tried.append(
+                {"factor": factor, "cost": float(res.cost), "status": int(res.status), "x": [float(v) for v in res.x]}
+            )
             if best is None or res.cost < best.cost:
                 best = res
         assert best is not None
@@ -297,34 +341,46 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
             cov_n = (Vt[keep].T / S[keep] ** 2) @ Vt[keep]
             cov[np.ix_(idx, idx)] = s2 * cov_n / np.outer(col[idx], col[idx])
             if np.any(null):
-                cov[np.ix_(idx, idx)] = np.where(np.outer(unbounded[idx], unbounded[idx]), np.nan,
-                                                 cov[np.ix_(idx, idx)])
+                cov[np.ix_(idx, idx)] = np.where(
+                    np.outer(unbounded[idx], unbounded[idx]), np.nan, cov[np.ix_(idx, idx)]
+                )
         fits: list[ParameterFit] = []
         for j, key in enumerate(keys):
             scale = key.scale(params)
             if not ident[j]:
                 ci = None
-                warnings.append(f"{key.text} has no effect on these data (a 100 % change moves the tip by "
-                                f"{col[j]:.1e} m): it is not identified and keeps no meaningful interval"
-                                + (" (the viscosity acts only while the arm moves: fit it to a time series)"
-                                   if key.name == "arm.viscosity" and all(d.kind == "static" for d in datasets)
-                                   else ""))
+                warnings.append(
+                    f"{key.text} has no effect on these data (a 100 % change moves the tip by "
+                    f"{col[j]:.1e} m): it is not identified and keeps no meaningful interval"
+                    + (
+                        " (the viscosity acts only while the arm moves: fit it to a time series)"
+                        if key.name == "arm.viscosity" and all(d.kind == "static" for d in datasets)
+                        else ""
+                    )
+                )
             elif unbounded[j]:
                 ci = None
                 others = [keys[i].text for i in range(k) if unbounded[i] and i != j]
-                warnings.append(f"{key.text} is not identified by these data: only a combination with "
-                                f"{', '.join(others) or 'the other parameters'} is seen (no meaningful interval)")
+                warnings.append(
+                    f"{key.text} is not identified by these data: only a combination with "
+                    f"{', '.join(others) or 'the other parameters'} is seen (no meaningful interval)"
+                )
             else:
                 half = tq * math.sqrt(max(cov[j, j], 0.0))
                 ci = (float((x[j] - half) * scale), float((x[j] + half) * scale))
                 if abs(x[j]) > 0 and half > 0.5 * abs(x[j]):
-                    warnings.append(f"{key.text} is poorly determined by these data (95 % interval +-"
-                                    f"{100 * half / abs(x[j]):.0f} %)")
+                    warnings.append(
+                        f"{key.text} is poorly determined by these data (95 % interval +-"
+                        f"{100 * half / abs(x[j]):.0f} %)"
+                    )
             if np.isclose(x[j], lo[j], rtol=1e-6, atol=0) or np.isclose(x[j], hi[j], rtol=1e-6, atol=0):
-                warnings.append(f"{key.text} ended on its bound ({key.value(x[j], params)}): the data want a value "
-                                "outside the allowed range, or the model does not describe them")
-            fits.append(ParameterFit(key, key.initial(params), key.value(x[j], params), float(x[j]), ci,
-                                     bool(ident[j])))
+                warnings.append(
+                    f"{key.text} ended on its bound ({key.value(x[j], params)}): the data want a value "
+                    "outside the allowed range, or the model does not describe them"
+                )
+            fits.append(
+                ParameterFit(key, key.initial(params), key.value(x[j], params), float(x[j]), ci, bool(ident[j]))
+            )
         corr: dict[str, dict[str, float]] = {}
         for a in range(k):
             corr[keys[a].text] = {}
@@ -341,24 +397,38 @@ def fit(datasets: Sequence[Any], keys: Sequence[FitKey], params: Mapping[str, An
                     c = 1.0 if np.sum(J[:, a] * J[:, b]) < 0 else -1.0  # exactly degenerate (aligned columns: -1)
                     corr[keys[a].text][keys[b].text] = corr[keys[b].text][keys[a].text] = c
                 if math.isfinite(c) and abs(c) > CORRELATION_WARNING:
-                    hint = _PAIR_HINTS.get(frozenset({keys[a].name, keys[b].name}), "fit one of them, or add data "
-                                                                                   "that separate them")
-                    warnings.append(f"{keys[a].text} and {keys[b].text} cannot be told apart by these data "
-                                    f"(correlation {c:+.3f}; their intervals are wide for that reason): {hint}")
+                    hint = _PAIR_HINTS.get(
+                        frozenset({keys[a].name, keys[b].name}), "fit one of them, or add data that separate them"
+                    )
+                    warnings.append(
+                        f"{keys[a].text} and {keys[b].text} cannot be told apart by these data "
+                        f"(correlation {c:+.3f}; their intervals are wide for that reason): {hint}"
+                    )
                 elif math.isfinite(c) and {keys[a].name, keys[b].name} == {"arm.youngs_modulus", "arm.second_moment"}:
-                    notes.append(f"{keys[a].text} and {keys[b].text} are told apart here (correlation {c:+.3f}) only "
-                                 "by the extension, through E*A: that one modulus sets both the extension and the "
-                                 "bending is the model's assumption (a fibre-reinforced arm need not follow it)")
+                    notes.append(
+                        f"{keys[a].text} and {keys[b].text} are told apart here (correlation {c:+.3f}) only "
+                        "by the extension, through E*A: that one modulus sets both the extension and the "
+                        "bending is the model's assumption (a fibre-reinforced arm need not follow it)"
+                    )
         # JSON has no NaN: a correlation with an unidentified parameter is null
         corr_json = {a: {b: (v if math.isfinite(v) else None) for b, v in row.items()} for a, row in corr.items()}
         fitted = model.params_at(x)
         return FitResult(
-            parameters=fits, correlations=corr_json, warnings=warnings, n_points=n_points, n_residuals=m,
+            parameters=fits,
+            correlations=corr_json,
+            warnings=warnings,
+            n_points=n_points,
+            n_residuals=m,
             length=float(fitted["arm.length"]),
             before=_point_norms(ev0.positions, model.measured, model.mask),
             after=_point_norms(ev1.positions, model.measured, model.mask),
-            predicted_before=ev0.positions, predicted_after=ev1.positions, measured=model.measured,
-            fitted_params=fitted, starts=tried, evaluations=model.evaluations, notes=notes,
+            predicted_before=ev0.positions,
+            predicted_after=ev1.positions,
+            measured=model.measured,
+            fitted_params=fitted,
+            starts=tried,
+            evaluations=model.evaluations,
+            notes=notes,
         )
     finally:
         if pool is not None:

@@ -97,8 +97,9 @@ def parse_keys(texts: Sequence[str], params: Mapping[str, Any]) -> list[FitKey]:
     for text in texts:
         m = _KEY.match(text.strip())
         if m is None:
-            raise CalibrationError(f"--fit {text!r}: expected KEY or KEY[i], e.g. arm.youngs_modulus or "
-                                   "arm.second_moment[0]")
+            raise CalibrationError(
+                f"--fit {text!r}: expected KEY or KEY[i], e.g. arm.youngs_modulus or arm.second_moment[0]"
+            )
         name, index = m["name"], (int(m["index"]) if m["index"] is not None else None)
         if not name.startswith("arm."):
             raise CalibrationError(f"--fit {text!r}: only arm.* parameters describe the arm and can be fitted")
@@ -110,8 +111,11 @@ def parse_keys(texts: Sequence[str], params: Mapping[str, Any]) -> list[FitKey]:
             raise CalibrationError(f"--fit {text!r}: not a numeric parameter ({spec.kind})")
         vector = spec.kind == "vec"
         if index is not None and (not vector or index >= spec.size):
-            raise CalibrationError(f"--fit {text!r}: index out of range (a vector of {spec.size} components)"
-                                   if vector else f"--fit {text!r}: {name} is a scalar, not a vector")
+            raise CalibrationError(
+                f"--fit {text!r}: index out of range (a vector of {spec.size} components)"
+                if vector
+                else f"--fit {text!r}: {name} is a scalar, not a vector"
+            )
         key = FitKey(text.strip(), name, index, vector)
         if any(k.name == name and (k.index is None or index is None or k.index == index) for k in keys):
             raise CalibrationError(f"--fit {text!r}: the same parameter is asked for twice")
@@ -119,13 +123,16 @@ def parse_keys(texts: Sequence[str], params: Mapping[str, Any]) -> list[FitKey]:
     for key in keys:
         lo, hi = key.bounds(params)
         if not lo <= key.x0(params) <= hi:
-            raise CalibrationError(f"--fit {key.text}: the initial value {key.initial(params)} is outside the "
-                                   f"allowed range {SPECS[key.name].describe_range()}")
+            raise CalibrationError(
+                f"--fit {key.text}: the initial value {key.initial(params)} is outside the "
+                f"allowed range {SPECS[key.name].describe_range()}"
+            )
     return keys
 
 
-def apply_values(params: Mapping[str, Any], keys: Sequence[FitKey], x: Iterable[float],
-                 base: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def apply_values(
+    params: Mapping[str, Any], keys: Sequence[FitKey], x: Iterable[float], base: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     """Return a plain copy of ``params`` with the fit variables ``x`` set (values relative to ``base``)."""
     base = params if base is None else base
     out = {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in params.items()}

@@ -34,8 +34,11 @@ def write_parameter_file(path: str | Path, result: FitResult, data: Sequence[str
     the package defaults (``--config``) it gives the fitted arm whatever the recording or scenario said.
     """
     path = Path(path)
-    arm = {k: (list(map(float, v)) if isinstance(v, (list, tuple)) else float(v))
-           for k, v in sorted(result.fitted_params.items()) if k.startswith("arm.")}
+    arm = {
+        k: (list(map(float, v)) if isinstance(v, (list, tuple)) else float(v))
+        for k, v in sorted(result.fitted_params.items())
+        if k.startswith("arm.")
+    }
     s = result.summary()
     head = [
         f"# Arm parameters fitted by `softarm calibrate` ({datetime.datetime.now().isoformat(timespec='seconds')})",
@@ -76,8 +79,14 @@ def plot_fit(result: FitResult, out: str | Path, title: str = "") -> Path:
     ax.grid(True, alpha=0.3, which="both")
     ax.legend(loc="best", fontsize=8)
     s = result.summary()
-    fig.suptitle(title or "softarm calibrate: " + ", ".join(
-        f"{k} = " + (format(v["value"], ".6g") if not isinstance(v["value"], list) else f"x{v['factor']:.4g}")
-        for k, v in s["parameters"].items()), fontsize=9)
+    fig.suptitle(
+        title
+        or "softarm calibrate: "
+        + ", ".join(
+            f"{k} = " + (format(v["value"], ".6g") if not isinstance(v["value"], list) else f"x{v['factor']:.4g}")
+            for k, v in s["parameters"].items()
+        ),
+        fontsize=9,
+    )
     fig.tight_layout()
     return save_figure(fig, out, "--report", CalibrationError)

@@ -75,21 +75,36 @@ def table2(params: Mapping[str, Any]) -> dict[str, Any]:
     for bar in PRESSURES_BAR:
         r_cos = cos.statics(_pressure(bar)).state.tip_position
         r_cc = cc.statics(_pressure(bar)).state.tip_position
-        rows.append({
-            "pressure_bar": bar,
-            "cosserat_mm": [1e3 * float(r_cos[0]), 1e3 * float(r_cos[2])],
-            "cc_mm": [1e3 * float(r_cc[0]), 1e3 * float(r_cc[2])],
-            "paper": {k: paper_in_frame(v, L) for k, v in PAPER[bar].items()},
-        })
+        rows.append(
+            {
+                "pressure_bar": bar,
+                "cosserat_mm": [1e3 * float(r_cos[0]), 1e3 * float(r_cos[2])],
+                "cc_mm": [1e3 * float(r_cc[0]), 1e3 * float(r_cc[2])],
+                "paper": {k: paper_in_frame(v, L) for k, v in PAPER[bar].items()},
+            }
+        )
     return {"rows": rows, "notes": notes(L)}
 
 
 def calibrate_to_experiment(params: Mapping[str, Any], workers: int | None = 1) -> FitResult:
     """Fit FIT_KEYS to the paper's four experimental numbers (x and z at 0.4 and 0.6 bar)."""
     L = float(params["arm.length"])
-    meas = np.array([[paper_in_frame(PAPER[b]["experiment_mm"], L)[0] * 1e-3, 0.0,
-                      paper_in_frame(PAPER[b]["experiment_mm"], L)[1] * 1e-3] for b in PRESSURES_BAR])
-    data = StaticData("paper Table 2, experiment", np.array([_pressure(b) for b in PRESSURES_BAR]),
-                      np.zeros((len(PRESSURES_BAR), 3)), meas, axes=(0, 2))
+    meas = np.array(
+        [
+            [
+                paper_in_frame(PAPER[b]["experiment_mm"], L)[0] * 1e-3,
+                0.0,
+                paper_in_frame(PAPER[b]["experiment_mm"], L)[1] * 1e-3,
+            ]
+            for b in PRESSURES_BAR
+        ]
+    )
+    data = StaticData(
+        "paper Table 2, experiment",
+        np.array([_pressure(b) for b in PRESSURES_BAR]),
+        np.zeros((len(PRESSURES_BAR), 3)),
+        meas,
+        axes=(0, 2),
+    )
     keys = parse_keys(list(FIT_KEYS), params)
     return fit([data], keys, params, starts=3, workers=workers)

@@ -52,8 +52,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-
-
 def _one_line(text: str) -> str:
     """Escape line breaks and other control characters (e.g. from a file name), so an error is one line."""
     return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)

@@ -22,8 +22,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", metavar="RUN.mcap", help="a recording (simulate --out, bringup --record)")
     parser.add_argument("--out", required=True, metavar="RUN.gif|RUN.mp4", help="animation to write")
     parser.add_argument("--fps", type=float, default=20.0, metavar="N", help="frames per second (default 20)")
-    parser.add_argument("--speed", type=float, default=1.0, metavar="X",
-                        help="sim seconds per second of the animation (default 1: real time)")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="sim seconds per second of the animation (default 1: real time)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

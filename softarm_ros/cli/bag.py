@@ -24,11 +24,16 @@ def run(args: argparse.Namespace) -> int:
     report = repair(args.input, args.output, compression=args.compression)
     if report.warning:
         print(f"softarm bag: warning: {report.warning}", file=sys.stderr)
-    state = "was complete" if report.source_complete else (
-        f"was unfinished ({report.dropped_tail_bytes} torn bytes at the end dropped)")
+    state = (
+        "was complete"
+        if report.source_complete
+        else (f"was unfinished ({report.dropped_tail_bytes} torn bytes at the end dropped)")
+    )
     if report.damaged_chunks:
         lost = "an unknown number of" if report.lost_messages is None else str(report.lost_messages)
         state += f"; {report.damaged_chunks} damaged chunk(s) skipped, {lost} messages lost"
-    print(f"{args.output}: {report.messages} messages on {report.topics} topics, "
-          f"{report.metadata_records} metadata records; the input {state}")
+    print(
+        f"{args.output}: {report.messages} messages on {report.topics} topics, "
+        f"{report.metadata_records} metadata records; the input {state}"
+    )
     return 0

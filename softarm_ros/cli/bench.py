@@ -27,17 +27,32 @@ CASES = ("arm", "cantilever", "scaling", "closed_loop", "recorder", "graph", "gr
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command's arguments."""
-    parser.add_argument("--case", choices=CASES + ("all",), action="append",
-                        help="which benchmark (repeatable; default: all: " + ", ".join(CASES) + ")")
+    parser.add_argument(
+        "--case",
+        choices=CASES + ("all",),
+        action="append",
+        help="which benchmark (repeatable; default: all: " + ", ".join(CASES) + ")",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per solver case; the median run is reported")
-    parser.add_argument("--closed-loop-duration", type=float, default=None, metavar="S",
-                        help="cap on the sim seconds of each closed_loop scenario (default: the scenario's own)")
-    parser.add_argument("--graph-duration", type=float, default=60.0, metavar="S",
-                        help="sim seconds of the graph case (default 60)")
-    parser.add_argument("--graph-priority", type=int, default=20, metavar="P",
-                        help="SCHED_FIFO priority of the graph's simulator and controller where permitted "
-                             "(1-99; 0: normal scheduling; default 20)")
+    parser.add_argument(
+        "--closed-loop-duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="cap on the sim seconds of each closed_loop scenario (default: the scenario's own)",
+    )
+    parser.add_argument(
+        "--graph-duration", type=float, default=60.0, metavar="S", help="sim seconds of the graph case (default 60)"
+    )
+    parser.add_argument(
+        "--graph-priority",
+        type=int,
+        default=20,
+        metavar="P",
+        help="SCHED_FIFO priority of the graph's simulator and controller where permitted "
+        "(1-99; 0: normal scheduling; default 20)",
+    )
 
 
 def baseline_seconds(repeat: int = 5) -> float:
@@ -135,17 +150,24 @@ def equal_accuracy(step_median_s: float, dt: float) -> dict[str, Any]:
     err = abs(_static_tip_x(40) - CONVERGED_STATIC_TIP)
     n_peer = int(np.ceil(40 * PEER_STATIC_ERROR_N40 / max(err, 1e-12)))  # first order: error ~ 1/N
     peer_rtf = PEER_RTF["over_optimised"] * 40 / n_peer
-    return {"engine_static_tip_error_m": err, "peer_static_tip_error_m": PEER_STATIC_ERROR_N40,
-            "peer_n_nodes_needed": n_peer, "peer_real_time_factor_at_that_n": peer_rtf,
-            "engine_real_time_factor": dt / step_median_s}
+    return {
+        "engine_static_tip_error_m": err,
+        "peer_static_tip_error_m": PEER_STATIC_ERROR_N40,
+        "peer_n_nodes_needed": n_peer,
+        "peer_real_time_factor_at_that_n": peer_rtf,
+        "engine_real_time_factor": dt / step_median_s,
+    }
 
 
 def bench_cantilever(repeat: int = 3, duration: float | None = None) -> dict[str, Any]:
     """docs/model.md "A second benchmark": steel rod released from under a 20 g tip weight, 25 s at dt = 2 ms;
     the same at dt = 1 ms (bending-dominated conditioning); speed at equal accuracy."""
     out = _cantilever_runs(repeat, duration)
-    out.update(case="steel cantilever, N=40, dt=2 ms, alpha=-0.2, 20 g released, 25 s", target_real_time_factor=65.0,
-               peer_real_time_factor=PEER_RTF)
+    out.update(
+        case="steel cantilever, N=40, dt=2 ms, alpha=-0.2, 20 g released, 25 s",
+        target_real_time_factor=65.0,
+        peer_real_time_factor=PEER_RTF,
+    )
     out["equal_accuracy"] = equal_accuracy(out["step_median_s"], 2e-3)
     fine = _cantilever_runs(1, duration, {"solver.dt": 1e-3})
     fine.update(case="the same at dt=1 ms (lambda*L = 12.7, bending)", target_real_time_factor=10.0)
@@ -164,9 +186,14 @@ def bench_scaling(duration: float = 1.0, n_nodes: tuple[int, ...] = (10, 20, 40,
         medians.append(_run_solver(arm, int(round(duration / arm.solver.dt)), [30e3, 30e3, 30e3])["step_median_s"])
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
     per_node = [m / N for m, N in zip(medians, n_nodes)]
-    return {"n_nodes": list(n_nodes), "step_median_s": medians, "step_median_per_node_s": per_node,
-            "rss_mb": rss_mb, "target_rss_mb": 300.0,
-            "case": f"paper arm, dt=1 ms, 30 kPa step, {duration:g} s per N"}
+    return {
+        "n_nodes": list(n_nodes),
+        "step_median_s": medians,
+        "step_median_per_node_s": per_node,
+        "rss_mb": rss_mb,
+        "target_rss_mb": 300.0,
+        "case": f"paper arm, dt=1 ms, 30 kPa step, {duration:g} s per N",
+    }
 
 
 CLOSED_LOOP_SCENARIOS = ("setpoint", "double_sine")
@@ -194,8 +221,9 @@ def _run_closed_loop(name: str, duration: float | None) -> dict[str, Any]:
         return res
 
     arm.step = timed_step
-    loop = Lockstep(arm, scenario.disturbance, controller=build_controller(scenario.params),
-                    trajectory=scenario.make_trajectory)
+    loop = Lockstep(
+        arm, scenario.disturbance, controller=build_controller(scenario.params), trajectory=scenario.make_trajectory
+    )
     n_steps = int(round((scenario.duration if duration is None else min(duration, scenario.duration)) / loop.dt))
     loop.start()
     steps = np.empty(n_steps)
@@ -226,7 +254,7 @@ def bench_closed_loop(repeat: int = 3, duration: float | None = None) -> dict[st
     """The set-point and double-sine scenarios in one process: engine + controller + trajectory at 1 kHz."""
     out: dict[str, Any] = {
         "case": "config/scenarios/{setpoint,double_sine}.yaml, one process, controller and trajectory at 1 kHz, "
-                "no output files",
+        "no output files",
         "target_real_time_factor": 50.0,
     }
     for name in CLOSED_LOOP_SCENARIOS:
@@ -269,8 +297,9 @@ def run(args: argparse.Namespace) -> int:
         elif case == "recorder":
             result["recorder"] = _optional("softarm_ros.bag.bench", "recorder_throughput")
         elif case == "graph":
-            result["graph"] = _optional("softarm_ros.nodes.bench", "graph_realtime", duration=args.graph_duration,
-                                        priority=args.graph_priority)
+            result["graph"] = _optional(
+                "softarm_ros.nodes.bench", "graph_realtime", duration=args.graph_duration, priority=args.graph_priority
+            )
         elif case == "graph_record":  # issue 11 acceptance 1: three default bringups with --record
             result["graph_record"] = _optional("softarm_ros.nodes.bench", "graph_record", runs=3)
         elif case == "sweep":

@@ -36,22 +36,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the bringup options."""
     parser.add_argument("scenario", help="scenario file (closed loop: controller + trajectory sections)")
     parser.add_argument("--record", metavar="FILE.mcap", help="record the contract's topics to this MCAP file")
-    parser.add_argument("--record-priority", type=int, default=RECORD_PRIORITY, metavar="P",
-                        help="SCHED_FIFO priority of the recorder where permitted (1-98; in realtime mode below "
-                             "--loop-priority, else normal scheduling; 0: normal scheduling; default "
-                             f"{RECORD_PRIORITY}: a sink between the loop and everything else, docs/graph.md)")
-    parser.add_argument("--gains", choices=("auto", "paper", "realtime"), default="auto",
-                        help="controller gain set: 'paper' (config/controller.yaml), 'realtime' (config/"
-                             "controller_realtime.yaml, a phase margin for the graph's loop delay); 'auto' (default): "
-                             "realtime in realtime mode, the paper's in lockstep and fast mode; a scenario's own "
-                             "gains and --set win")
-    parser.add_argument("--loop-priority", type=int, default=LOOP_PRIORITY, metavar="P",
-                        help="realtime mode: SCHED_FIFO priority of the simulator and the controller where permitted "
-                             f"(simulator.priority, controller_node.priority; 0: normal scheduling; default "
-                             f"{LOOP_PRIORITY}; the README's Speed section says why)")
+    parser.add_argument(
+        "--record-priority",
+        type=int,
+        default=RECORD_PRIORITY,
+        metavar="P",
+        help="SCHED_FIFO priority of the recorder where permitted (1-98; in realtime mode below "
+        "--loop-priority, else normal scheduling; 0: normal scheduling; default "
+        f"{RECORD_PRIORITY}: a sink between the loop and everything else, docs/graph.md)",
+    )
+    parser.add_argument(
+        "--gains",
+        choices=("auto", "paper", "realtime"),
+        default="auto",
+        help="controller gain set: 'paper' (config/controller.yaml), 'realtime' (config/"
+        "controller_realtime.yaml, a phase margin for the graph's loop delay); 'auto' (default): "
+        "realtime in realtime mode, the paper's in lockstep and fast mode; a scenario's own "
+        "gains and --set win",
+    )
+    parser.add_argument(
+        "--loop-priority",
+        type=int,
+        default=LOOP_PRIORITY,
+        metavar="P",
+        help="realtime mode: SCHED_FIFO priority of the simulator and the controller where permitted "
+        f"(simulator.priority, controller_node.priority; 0: normal scheduling; default "
+        f"{LOOP_PRIORITY}; the README's Speed section says why)",
+    )
     parser.add_argument("--duration", type=float, metavar="S", help="sim time to run (default: the scenario's)")
-    parser.add_argument("--mode", choices=("realtime", "fast", "lockstep"), default="realtime",
-                        help="simulator pacing (default realtime)")
+    parser.add_argument(
+        "--mode",
+        choices=("realtime", "fast", "lockstep"),
+        default="realtime",
+        help="simulator pacing (default realtime)",
+    )
     parser.add_argument("--rate-factor", type=float, default=1.0, help="sim s per wall s in realtime mode")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter")
     parser.add_argument("--log-lines", type=int, default=20, help="log lines shown of a node that died")
@@ -59,9 +77,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def options(args: argparse.Namespace) -> GraphOptions:
     """Return the graph's options from the parsed command line."""
-    return GraphOptions(record=args.record, duration=args.duration, mode=args.mode, rate_factor=args.rate_factor,
-                        sets=args.set, log_lines=args.log_lines, record_priority=args.record_priority,
-                        loop_priority=args.loop_priority, gains=args.gains)
+    return GraphOptions(
+        record=args.record,
+        duration=args.duration,
+        mode=args.mode,
+        rate_factor=args.rate_factor,
+        sets=args.set,
+        log_lines=args.log_lines,
+        record_priority=args.record_priority,
+        loop_priority=args.loop_priority,
+        gains=args.gains,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,11 +96,16 @@ def run(args: argparse.Namespace) -> int:
         if not 0 <= value <= 99:
             raise ConfigError(f"{option} must be in 0..99 (0: normal scheduling), got {value}")
     if args.record and args.mode == "realtime" and args.loop_priority and args.record_priority >= args.loop_priority:
-        raise ConfigError(f"--record-priority {args.record_priority} must be below --loop-priority "
-                          f"{args.loop_priority}: the recorder is a sink and must not take the CPU from the loop")
+        raise ConfigError(
+            f"--record-priority {args.record_priority} must be below --loop-priority "
+            f"{args.loop_priority}: the recorder is a sink and must not take the CPU from the loop"
+        )
     domain, how = user_ros_env()
-    print(f"bringup: ROS domain {domain} ({how}); watch it with: ROS_DOMAIN_ID={domain} "
-          "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ros2 topic list", flush=True)
+    print(
+        f"bringup: ROS domain {domain} ({how}); watch it with: ROS_DOMAIN_ID={domain} "
+        "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ros2 topic list",
+        flush=True,
+    )
     result = run_graph(args.scenario, options(args))
     for line in result.summary():
         print(f"bringup: {line}")
@@ -83,10 +114,12 @@ def run(args: argparse.Namespace) -> int:
         line, recording_ok = recording_summary(args.record)
         print(f"bringup: {line}")
     if result.status == 0:
-        print(f"bringup: done ({result.reason}) in {result.wall_time:.1f} s wall"
-              + (f"; recording in {args.record}" if args.record else "")
-              + ("" if result.loop_ok else "; loop check WARN (docs/graph.md, Troubleshooting)")
-              + ("" if recording_ok else "; recording WARN: messages lost"))
+        print(
+            f"bringup: done ({result.reason}) in {result.wall_time:.1f} s wall"
+            + (f"; recording in {args.record}" if args.record else "")
+            + ("" if result.loop_ok else "; loop check WARN (docs/graph.md, Troubleshooting)")
+            + ("" if recording_ok else "; recording WARN: messages lost")
+        )
     elif result.status in (1, 3):
         print(f"bringup: {result.reason}", file=sys.stderr)
     return result.status

@@ -18,22 +18,49 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
-    parser.add_argument("data", nargs="+", metavar="DATA",
-                        help="static CSV (p1,p2,p3,x,y,z[,fx,fy,fz]), time-series CSV (t,p1,p2,p3,x,y,z) or .mcap")
-    parser.add_argument("--fit", nargs="+", required=True, metavar="KEY",
-                        help="arm.* parameters to fit: a scalar, a vector as a whole (one factor) or KEY[i]")
+    parser.add_argument(
+        "data",
+        nargs="+",
+        metavar="DATA",
+        help="static CSV (p1,p2,p3,x,y,z[,fx,fy,fz]), time-series CSV (t,p1,p2,p3,x,y,z) or .mcap",
+    )
+    parser.add_argument(
+        "--fit",
+        nargs="+",
+        required=True,
+        metavar="KEY",
+        help="arm.* parameters to fit: a scalar, a vector as a whole (one factor) or KEY[i]",
+    )
     add_config_arguments(parser)
-    parser.add_argument("--out", metavar="FITTED.yaml", default=None,
-                        help="write the fitted arm as a ROS parameter file (for --config of compare, nodes...)")
+    parser.add_argument(
+        "--out",
+        metavar="FITTED.yaml",
+        default=None,
+        help="write the fitted arm as a ROS parameter file (for --config of compare, nodes...)",
+    )
     parser.add_argument("--report", metavar="FIG.png", default=None, help="draw measured against fitted")
-    parser.add_argument("--starts", type=int, default=3, metavar="N",
-                        help="starting points: the initial values, then scaled by 0.6, 1.6, 0.8, 1.3 (default 3)")
+    parser.add_argument(
+        "--starts",
+        type=int,
+        default=3,
+        metavar="N",
+        help="starting points: the initial values, then scaled by 0.6, 1.6, 0.8, 1.3 (default 3)",
+    )
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="the model evaluations on a local Dask cluster of N worker processes, as softarm sweep "
-                            "(1: in this process; default: a process pool over all cores)")
-    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                       help="the model evaluations on an existing Dask scheduler's workers")
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the model evaluations on a local Dask cluster of N worker processes, as softarm sweep "
+        "(1: in this process; default: a process pool over all cores)",
+    )
+    where.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="the model evaluations on an existing Dask scheduler's workers",
+    )
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
 
 

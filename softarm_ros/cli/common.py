@@ -24,8 +24,14 @@ def allow_negative_numbers(parser: argparse.ArgumentParser) -> None:
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--config FILE`` and ``--set KEY=VALUE`` (repeatable)."""
     parser.add_argument("--config", metavar="FILE", help="ROS parameter YAML over the defaults (config/arm.yaml)")
-    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
-                        help="override one parameter, e.g. --set arm.viscosity=150 (repeatable)")
+    parser.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        dest="sets",
+        help="override one parameter, e.g. --set arm.viscosity=150 (repeatable)",
+    )
 
 
 def parameters_from(args: argparse.Namespace) -> dict[str, Any]:
@@ -44,5 +50,7 @@ def check_pressures(option: str, values: Sequence[float], params: Mapping[str, A
     for v in values:
         if not math.isfinite(v) or not lo <= v <= hi:
             shown = " ".join(f"{x:g}" for x in values)
-            raise ConfigError(f"{option} {shown}: each pressure must be a finite number in [{lo:g}, {hi:g}] Pa gauge "
-                              "(controller.p_min, controller.p_max; change them with --set if intended)")
+            raise ConfigError(
+                f"{option} {shown}: each pressure must be a finite number in [{lo:g}, {hi:g}] Pa gauge "
+                "(controller.p_min, controller.p_max; change them with --set if intended)"
+            )

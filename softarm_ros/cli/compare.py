@@ -19,13 +19,26 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
-    parser.add_argument("file", metavar="FILE.mcap", help="a recording (softarm simulate --out, bringup --record, "
-                                                          "ros2 bag record -s mcap)")
-    parser.add_argument("--input", choices=INPUTS, default="auto",
-                        help="pressure topic to feed the model (auto: the measured pressures when recorded)")
+    parser.add_argument(
+        "file",
+        metavar="FILE.mcap",
+        help="a recording (softarm simulate --out, bringup --record, ros2 bag record -s mcap)",
+    )
+    parser.add_argument(
+        "--input",
+        choices=INPUTS,
+        default="auto",
+        help="pressure topic to feed the model (auto: the measured pressures when recorded)",
+    )
     parser.add_argument("--config", metavar="FILE", help="ROS parameter YAML over the recording's arm parameters")
-    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
-                        help="override one parameter, e.g. --set arm.youngs_modulus=420e3 (repeatable)")
+    parser.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        dest="sets",
+        help="override one parameter, e.g. --set arm.youngs_modulus=420e3 (repeatable)",
+    )
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--plot", metavar="FIG.png", default=None, help="draw recorded and simulated trajectories")
 

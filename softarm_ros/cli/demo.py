@@ -36,8 +36,12 @@ def _real_time_factor(status: dict) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the demo options."""
     parser.add_argument("--scenario", default=str(config_path("scenarios/setpoint.yaml")), help="scenario file")
-    parser.add_argument("--mode", choices=("lockstep", "realtime", "fast"), default="lockstep",
-                        help="simulator pacing (default lockstep)")
+    parser.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime", "fast"),
+        default="lockstep",
+        help="simulator pacing (default lockstep)",
+    )
     parser.add_argument("--out-dir", default="runs", help="where the recording and figure go (default runs/)")
     parser.add_argument("--duration", type=float, default=None, help="sim seconds (default: the scenario's)")
 
@@ -51,8 +55,11 @@ def run(args: argparse.Namespace) -> int:
     from .plot import plot_run
 
     domain, how = user_ros_env()  # the user's ROS_DOMAIN_ID when set, else a private one (docs/graph.md, Domains)
-    print(f"demo: ROS domain {domain} ({how}); watch it with: ROS_DOMAIN_ID={domain} "
-          "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ros2 topic list", flush=True)
+    print(
+        f"demo: ROS domain {domain} ({how}); watch it with: ROS_DOMAIN_ID={domain} "
+        "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ros2 topic list",
+        flush=True,
+    )
     scenario = Path(args.scenario)
     sc = load_scenario(scenario)
     out_dir = Path(args.out_dir)
@@ -76,12 +83,16 @@ def run(args: argparse.Namespace) -> int:
     z_des = np.array([traj.sample(float(ti)).position[2] for ti in t])
     rms, peak = tracking_metrics(t, z - z_des, events[0][0] if events else 0.0)
     rtf = _real_time_factor(result.statuses.get("simulator", {}))
-    print(f"demo: {len(t)} tip poses recorded over {t[-1] - t[0]:.2f} s of sim time, real-time factor {rtf} "
-          f"({result.wall_time:.1f} s wall)")
+    print(
+        f"demo: {len(t)} tip poses recorded over {t[-1] - t[0]:.2f} s of sim time, real-time factor {rtf} "
+        f"({result.wall_time:.1f} s wall)"
+    )
     print(f"demo: tracking error RMS {rms * 1e3:.4f} mm, peak {peak * 1e3:.3f} mm (from the first step on)")
     for i, s in enumerate(steps, 1):
-        print(f"demo: step {i} {s.z_from:.4f} -> {s.z_to:.4f} m: overshoot {s.overshoot_percent:.2f} %, "
-              f"settling (2 %) {s.settling_time:.3f} s, end-of-hold error {s.end_error * 1e3:.4f} mm")
+        print(
+            f"demo: step {i} {s.z_from:.4f} -> {s.z_to:.4f} m: overshoot {s.overshoot_percent:.2f} %, "
+            f"settling (2 %) {s.settling_time:.3f} s, end-of-hold error {s.end_error * 1e3:.4f} mm"
+        )
     print(f"demo: recording {bag.resolve()}")
     print(f"demo: figure    {fig.resolve()}")
     return 0

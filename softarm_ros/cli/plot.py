@@ -21,10 +21,15 @@ __all__ = ["add_arguments", "plot_run", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
-    parser.add_argument("run", nargs="?", metavar="RUN.mcap|RUN.csv",
-                        help="a run written by softarm simulate (or a recording)")
-    parser.add_argument("--sweep", default=None, metavar="RESULTS.csv",
-                        help="instead of a run: the metrics of a softarm sweep against its parameters")
+    parser.add_argument(
+        "run", nargs="?", metavar="RUN.mcap|RUN.csv", help="a run written by softarm simulate (or a recording)"
+    )
+    parser.add_argument(
+        "--sweep",
+        default=None,
+        metavar="RESULTS.csv",
+        help="instead of a run: the metrics of a softarm sweep against its parameters",
+    )
     parser.add_argument("--out", required=True, metavar="FIG.png", help="figure file to write (PNG, PDF, SVG)")
     parser.add_argument("--title", default=None, help="figure title (default: the run's file name)")
     shape.add_arguments(parser)  # --shape, --times (cli/shape.py)
@@ -41,8 +46,9 @@ def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> P
     has_sp = "z_des" in data
     dist_keys = ("dist_fx", "dist_fy", "dist_fz", "dist_mx", "dist_my", "dist_mz")
     has_dist = all(k in data for k in dist_keys) and any(np.any(data[k] != 0.0) for k in dist_keys)
-    panels = ["z"] + (["e"] if has_sp else []) + (["p"] if pressures[0] is not None else []) \
-        + (["d"] if has_dist else [])
+    panels = (
+        ["z"] + (["e"] if has_sp else []) + (["p"] if pressures[0] is not None else []) + (["d"] if has_dist else [])
+    )
     fig, axes = plt.subplots(len(panels), 1, figsize=(8.0, 2.3 * len(panels) + 0.6), sharex=True, squeeze=False)
     axes = axes[:, 0]
     for ax, panel in zip(axes, panels):

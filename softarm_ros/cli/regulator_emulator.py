@@ -20,17 +20,29 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
-    parser.add_argument("--modbus-port", type=int, default=None, metavar="N",
-                        help="serve Modbus TCP on 127.0.0.1:N instead of a pty (0: pick a free port)")
-    parser.add_argument("--modbus-rtu", action="store_true",
-                        help="serve Modbus RTU on a pty (its port: --link PATH, required) instead of the line protocol")
+    parser.add_argument(
+        "--modbus-port",
+        type=int,
+        default=None,
+        metavar="N",
+        help="serve Modbus TCP on 127.0.0.1:N instead of a pty (0: pick a free port)",
+    )
+    parser.add_argument(
+        "--modbus-rtu",
+        action="store_true",
+        help="serve Modbus RTU on a pty (its port: --link PATH, required) instead of the line protocol",
+    )
     parser.add_argument("--unit", type=int, default=1, help="Modbus unit (device) id (default 1)")
     parser.add_argument("--setpoint-register", type=int, default=0, help="first set-point holding register")
     parser.add_argument("--measured-register", type=int, default=16, help="first measured holding register")
     parser.add_argument("--vent-register", type=int, default=32, help="vent register (-1: none)")
     parser.add_argument("--scale", type=float, default=10.0, help="Modbus scaling, Pa per count (default 10)")
-    parser.add_argument("--link", default=None, metavar="PATH",
-                        help="keep a symlink at PATH pointing at the current pty (so clients can reconnect)")
+    parser.add_argument(
+        "--link",
+        default=None,
+        metavar="PATH",
+        help="keep a symlink at PATH pointing at the current pty (so clients can reconnect)",
+    )
     parser.add_argument("--tau", type=float, default=0.04, help="first-order lag time constant, s (default 0.04)")
     parser.add_argument("--resolution", type=float, default=10.0, help="set-point resolution, Pa (default 10)")
     parser.add_argument("--deadband", type=float, default=0.0, help="valve deadband, Pa (default 0)")
@@ -39,17 +51,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="seed of the sensor noise")
     parser.add_argument("--drop-every", type=int, default=0, metavar="N", help="drop every N-th reply")
     parser.add_argument("--corrupt-every", type=int, default=0, metavar="N", help="corrupt every N-th reply's CRC")
-    parser.add_argument("--link-timeout", type=float, default=DEFAULT_LINK_TIMEOUT, metavar="S",
-                        help="vent by itself when no valid request arrives for S seconds (0: never; default "
-                             f"{DEFAULT_LINK_TIMEOUT:g}; the bridge sets it with LINK on the line protocol)")
-    parser.add_argument("--offset", type=float, default=0.0, metavar="PA",
-                        help="calibration error: each regulator delivers (and reads) set-point + PA (default 0)")
-    parser.add_argument("--disconnect-for", type=float, default=1.0, metavar="S",
-                        help="how long SIGUSR1 or --disconnect-after keep it disconnected (default 1 s)")
-    parser.add_argument("--disconnect-after", type=float, default=None, metavar="S",
-                        help="disconnect once, S seconds after start")
-    parser.add_argument("--log", default=None, metavar="FILE",
-                        help="append every command received to FILE (JSON lines)")
+    parser.add_argument(
+        "--link-timeout",
+        type=float,
+        default=DEFAULT_LINK_TIMEOUT,
+        metavar="S",
+        help="vent by itself when no valid request arrives for S seconds (0: never; default "
+        f"{DEFAULT_LINK_TIMEOUT:g}; the bridge sets it with LINK on the line protocol)",
+    )
+    parser.add_argument(
+        "--offset",
+        type=float,
+        default=0.0,
+        metavar="PA",
+        help="calibration error: each regulator delivers (and reads) set-point + PA (default 0)",
+    )
+    parser.add_argument(
+        "--disconnect-for",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="how long SIGUSR1 or --disconnect-after keep it disconnected (default 1 s)",
+    )
+    parser.add_argument(
+        "--disconnect-after", type=float, default=None, metavar="S", help="disconnect once, S seconds after start"
+    )
+    parser.add_argument(
+        "--log", default=None, metavar="FILE", help="append every command received to FILE (JSON lines)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,8 +94,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--offset {args.offset:g}: must be within (-p_max, p_max) = ±{args.p_max:g} Pa")
     if args.modbus_port is not None and not 0 <= args.modbus_port <= 65535:
         raise ConfigError(f"--modbus-port {args.modbus_port}: must be in [0, 65535]")
-    bank = RegulatorBank(RegulatorSpec(args.tau, args.resolution, args.deadband, args.p_max, args.noise, args.seed,
-                                       args.offset))
+    bank = RegulatorBank(
+        RegulatorSpec(args.tau, args.resolution, args.deadband, args.p_max, args.noise, args.seed, args.offset)
+    )
     log = CommandLog(args.log)
     stop = threading.Event()
     if args.modbus_rtu and (args.modbus_port is not None or not args.link):
@@ -74,8 +104,15 @@ def run(args: argparse.Namespace) -> int:
     emu: ModbusEmulator | SerialEmulator
     if args.modbus_port is not None or args.modbus_rtu:
         registers = RegisterMap(args.setpoint_register, args.measured_register, args.vent_register, args.scale)
-        emu = ModbusEmulator(bank, log, registers, port=args.modbus_port or 0, unit=args.unit,
-                             link_timeout=args.link_timeout, rtu_link=args.link if args.modbus_rtu else None)
+        emu = ModbusEmulator(
+            bank,
+            log,
+            registers,
+            port=args.modbus_port or 0,
+            unit=args.unit,
+            link_timeout=args.link_timeout,
+            rtu_link=args.link if args.modbus_rtu else None,
+        )
         emu.start()
         where = emu.path
     else:

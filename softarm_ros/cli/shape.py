@@ -18,10 +18,17 @@ __all__ = ["add_arguments", "parse_times", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the shape options (added to ``softarm plot``)."""
-    parser.add_argument("--shape", action="store_true",
-                        help="draw the arm's backbone (side and top views) at chosen times instead of time series")
-    parser.add_argument("--times", default=None, metavar="T1,T2,...",
-                        help="with --shape: sim times in s (default: start, end and each set-point change)")
+    parser.add_argument(
+        "--shape",
+        action="store_true",
+        help="draw the arm's backbone (side and top views) at chosen times instead of time series",
+    )
+    parser.add_argument(
+        "--times",
+        default=None,
+        metavar="T1,T2,...",
+        help="with --shape: sim times in s (default: start, end and each set-point change)",
+    )
 
 
 def parse_times(text: str | None) -> list[float] | None:

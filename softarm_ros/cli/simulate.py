@@ -26,13 +26,27 @@ __all__ = ["add_arguments", "run"]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
     parser.add_argument("scenario", metavar="SCENARIO.yaml", help="scenario file (see config/scenarios/)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a parameter (applied after the scenario's overrides); repeatable")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="sim time to run, s (default: the scenario's duration)")
-    parser.add_argument("--config", default=None, metavar="FILE",
-                        help="ROS parameter YAML (e.g. softarm calibrate --out) applied before --set; the "
-                             "scenario's plant: section still changes the simulated arm")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter (applied after the scenario's overrides); repeatable",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="sim time to run, s (default: the scenario's duration)",
+    )
+    parser.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="ROS parameter YAML (e.g. softarm calibrate --out) applied before --set; the "
+        "scenario's plant: section still changes the simulated arm",
+    )
     parser.add_argument("--csv", default=None, metavar="FILE", help="write one row per step to FILE")
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the run's topics to an MCAP file")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -154,10 +168,13 @@ class _WallTimeCheck:
             return
         rate = self.outputs.bytes_written() / elapsed
         growth = f"; the output files grow about {rate / 1e6:.3g} MB/s" if rate > 0 else ""
-        print(f"softarm simulate: warning: this run will take about {_duration_text(estimate)} of wall time "
-              f"({self.duration:g} s simulated, {n} steps at {k / elapsed:.0f} steps/s), more than "
-              f"simulate.wall_time_warning = {self.limit:g} s{growth}; Ctrl-C stops it with the files complete",
-              file=sys.stderr, flush=True)
+        print(
+            f"softarm simulate: warning: this run will take about {_duration_text(estimate)} of wall time "
+            f"({self.duration:g} s simulated, {n} steps at {k / elapsed:.0f} steps/s), more than "
+            f"simulate.wall_time_warning = {self.limit:g} s{growth}; Ctrl-C stops it with the files complete",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -174,22 +191,24 @@ def run(args: argparse.Namespace) -> int:
         from ..config import load_parameters
 
         # the file's values as leading --set items (YAML text, so that the scenario validates them as usual)
-        sets = [f"{k}={yaml.safe_dump(v, default_flow_style=True).splitlines()[0]}"
-                for k, v in load_parameters(args.config).items()] + sets
+        sets = [
+            f"{k}={yaml.safe_dump(v, default_flow_style=True).splitlines()[0]}"
+            for k, v in load_parameters(args.config).items()
+        ] + sets
     scenario = with_duration(load_scenario(args.scenario, sets), args.duration)
     closed = scenario.closed_loop
     outputs = _Outputs()
     if args.out:
-        outputs.open("--out", lambda: McapSink(args.out, closed, scenario_path=Path(args.scenario),
-                                               params=scenario.plant_params))
+        outputs.open(
+            "--out", lambda: McapSink(args.out, closed, scenario_path=Path(args.scenario), params=scenario.plant_params)
+        )
     if args.csv:
         outputs.open("--csv", lambda: CsvSink(args.csv, CSV_COLUMNS if closed else OPEN_COLUMNS, closed))
     if outputs.failed:
         outputs.close()
         raise SoftarmError(outputs.message())
     progress = _Progress(enabled=sys.stderr.isatty() and not args.quiet)
-    check = _WallTimeCheck(float(scenario.params.get("simulate.wall_time_warning", 0.0)), scenario.duration,
-                           outputs)
+    check = _WallTimeCheck(float(scenario.params.get("simulate.wall_time_warning", 0.0)), scenario.duration, outputs)
     stop: list[int] = []
     last_k = [0]
 
@@ -226,21 +245,30 @@ def run(args: argparse.Namespace) -> int:
     dt = float(scenario.plant_params["solver.dt"])
     if stopped is not None:
         files = ", ".join(outputs_paths(args)) or "no files"
-        print(f"softarm simulate: stopped by {stopped} after step {last_k[0]} (t = {last_k[0] * dt:g} s); "
-              f"{files} complete up to that step", file=sys.stderr)
+        print(
+            f"softarm simulate: stopped by {stopped} after step {last_k[0]} (t = {last_k[0] * dt:g} s); "
+            f"{files} complete up to that step",
+            file=sys.stderr,
+        )
         return 128 + stopped.signum
     assert result is not None
     clamped = int(result.extra.get("clamped_setpoints", 0))
     if clamped:  # degraded input: said even with --quiet (docs/graph.md, Workspace)
-        print(f"softarm simulate: warning: {clamped} set-point(s) outside the workspace (workspace.z_min, z_max, "
-              "radius) were clamped to it", file=sys.stderr)
+        print(
+            f"softarm simulate: warning: {clamped} set-point(s) outside the workspace (workspace.z_min, z_max, "
+            "radius) were clamped to it",
+            file=sys.stderr,
+        )
     if not args.quiet:
         mode = "closed loop" if closed else "open loop"
         simulated = result.n_steps * dt
         rtf = simulated / wall if wall > 0 else float("inf")
-        print(f"{args.scenario}: {mode}, {result.n_steps} steps, {simulated:g} s simulated in "
-              f"{wall:.2f} s ({rtf:.1f}x real time)" + (f", {result.nonfinite} non-finite commands held"
-                                                          if result.nonfinite else ""), file=sys.stderr)
+        print(
+            f"{args.scenario}: {mode}, {result.n_steps} steps, {simulated:g} s simulated in "
+            f"{wall:.2f} s ({rtf:.1f}x real time)"
+            + (f", {result.nonfinite} non-finite commands held" if result.nonfinite else ""),
+            file=sys.stderr,
+        )
     return 0
 
 

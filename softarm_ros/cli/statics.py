@@ -17,13 +17,18 @@ if TYPE_CHECKING:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command's arguments."""
-    parser.add_argument("--pressure", nargs=3, type=float, required=True, metavar=("P1", "P2", "P3"),
-                        help="chamber pressures, Pa gauge")
+    parser.add_argument(
+        "--pressure", nargs=3, type=float, required=True, metavar=("P1", "P2", "P3"), help="chamber pressures, Pa gauge"
+    )
     parser.add_argument("--tip-force", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("FX", "FY", "FZ"))
     parser.add_argument("--tip-moment", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("MX", "MY", "MZ"))
     parser.add_argument("--frame", choices=("base", "body"), default="base", help="frame of the tip wrench")
-    parser.add_argument("--model", choices=("cosserat", "cc"), default="cosserat",
-                        help="cosserat (the paper's rod) or cc (constant curvature: pressures only, no loads)")
+    parser.add_argument(
+        "--model",
+        choices=("cosserat", "cc"),
+        default="cosserat",
+        help="cosserat (the paper's rod) or cc (constant curvature: pressures only, no loads)",
+    )
     add_config_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     allow_negative_numbers(parser)
@@ -31,8 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Solve and print."""
-    for name, values in (("--pressure", args.pressure), ("--tip-force", args.tip_force),
-                         ("--tip-moment", args.tip_moment)):
+    for name, values in (
+        ("--pressure", args.pressure),
+        ("--tip-force", args.tip_force),
+        ("--tip-moment", args.tip_moment),
+    ):
         if not all(math.isfinite(v) for v in values):
             raise ConfigError(f"{name} {values}: every value must be finite")
     params = parameters_from(args)

@@ -27,25 +27,47 @@ SWEEP_KEYS = ("scenario", "description", "duration", "set", "grid", "random", "s
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
-    parser.add_argument("scenario", metavar="SCENARIO.yaml|SWEEP.yaml",
-                        help="a scenario (config/scenarios/) or a sweep file (config/sweeps/)")
+    parser.add_argument(
+        "scenario",
+        metavar="SCENARIO.yaml|SWEEP.yaml",
+        help="a scenario (config/scenarios/) or a sweep file (config/sweeps/)",
+    )
     parser.add_argument("--duration", type=float, default=None, metavar="S", help="sim time of each run, s")
-    parser.add_argument("--grid", action="append", default=[], metavar="KEY=v1,v2,...",
-                        help="values of one key; several --grid give their Cartesian product")
-    parser.add_argument("--random", action="append", default=[], metavar="KEY=DIST",
-                        help="draw KEY from uniform(a,b), normal(mu,sigma), lognormal(mu,sigma) or relative(pct) "
-                             "(uniform within ±pct %% of the scenario's value)")
+    parser.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=v1,v2,...",
+        help="values of one key; several --grid give their Cartesian product",
+    )
+    parser.add_argument(
+        "--random",
+        action="append",
+        default=[],
+        metavar="KEY=DIST",
+        help="draw KEY from uniform(a,b), normal(mu,sigma), lognormal(mu,sigma) or relative(pct) "
+        "(uniform within ±pct %% of the scenario's value)",
+    )
     parser.add_argument("--samples", type=int, default=None, metavar="N", help="number of random runs")
     parser.add_argument("--seed", type=int, default=None, metavar="S", help="seed of the random runs (default 0)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a value for every run (as softarm simulate --set); plant.arm.KEY=VALUE changes the "
-                             "simulated arm alone")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a value for every run (as softarm simulate --set); plant.arm.KEY=VALUE changes the simulated arm alone",
+    )
     parser.add_argument("--out", required=True, metavar="RESULTS.csv", help="one row per run")
     parser.add_argument("--csv-dir", default=None, metavar="DIR", help="each run's CSV (as softarm simulate --csv)")
     parser.add_argument("--mcap-dir", default=None, metavar="DIR", help="each run's MCAP recording")
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="local worker processes (default: one per core; 0: one after another in this process)")
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="local worker processes (default: one per core; 0: one after another in this process)",
+    )
     where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
     parser.add_argument("--resume", action="store_true", help="keep RESULTS.csv's completed rows and run the rest")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing RESULTS.csv")
@@ -122,9 +144,17 @@ def run(args: argparse.Namespace) -> int:
         if samples is None:
             raise SweepError("--random needs --samples N")
         dists = [parse_distribution(i) for i in random_items]
-        runs = random_runs(dists, int(samples), int(seed or 0),
-                           {spec_key(d.key): (nominal.plant_params if d.key.startswith("plant.") else nominal.params)
-                            [spec_key(d.key)] for d in dists})
+        runs = random_runs(
+            dists,
+            int(samples),
+            int(seed or 0),
+            {
+                spec_key(d.key): (nominal.plant_params if d.key.startswith("plant.") else nominal.params)[
+                    spec_key(d.key)
+                ]
+                for d in dists
+            },
+        )
     else:
         raise SweepError("empty sweep: give --grid KEY=v1,v2,... or --random KEY=DIST --samples N")
     csv_dir = Path(args.csv_dir) if args.csv_dir else None
@@ -140,20 +170,29 @@ def run(args: argparse.Namespace) -> int:
         try:
             load_run_scenario(text, str(scenario_path), task.sets, duration)
         except SoftarmError as exc:
-            raise SweepError(f"run {task.index} ({', '.join(task.sets[len(sets):])}): {exc}") from None
+            raise SweepError(f"run {task.index} ({', '.join(task.sets[len(sets) :])}): {exc}") from None
     keys = [k for k, _ in runs[0].values]
     header = ["index", *keys, "status", "error", "wall_s", *metric_names(nominal)]
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 0:
         raise SweepError(f"--workers {workers}: must be 0 (this process) or more")
-    summary = run_tasks(tasks, header, Path(args.out), workers=workers, scheduler=args.scheduler,
-                        resume=args.resume, overwrite=args.overwrite)
+    summary = run_tasks(
+        tasks,
+        header,
+        Path(args.out),
+        workers=workers,
+        scheduler=args.scheduler,
+        resume=args.resume,
+        overwrite=args.overwrite,
+    )
     for line in summary.failures[:10]:
         print(f"softarm sweep: {line}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary.as_dict()))
     else:
-        print(f"{args.out}: {summary.runs} runs ({summary.skipped} already done), {summary.ok} ok, "
-              f"{summary.failed} failed, {summary.wall_s:.1f} s on {summary.workers} {summary.engine} worker(s)",
-              file=sys.stderr)
+        print(
+            f"{args.out}: {summary.runs} runs ({summary.skipped} already done), {summary.ok} ok, "
+            f"{summary.failed} failed, {summary.wall_s:.1f} s on {summary.workers} {summary.engine} worker(s)",
+            file=sys.stderr,
+        )
     return 0

@@ -46,30 +46,39 @@ def run(args: argparse.Namespace) -> int:
             "residual_rms_after_m": s["residual_rms_after_m"],
             "residual_max_after_m": s["residual_max_after_m"],
             "identifiable": "four numbers at one bending direction identify two stiffness combinations: the "
-                            "bending compliance (chamber force x d / (E I), through x) and the axial one "
-                            "(chamber force / (E A), through z, given the z reading of the notes). E, I, A, d and "
-                            "the chamber area cannot be separated further; the viscosity, density and tip inertia "
-                            "not at all (static data); two numbers are left to check the fit",
+            "bending compliance (chamber force x d / (E I), through x) and the axial one "
+            "(chamber force / (E A), through z, given the z reading of the notes). E, I, A, d and "
+            "the chamber area cannot be separated further; the viscosity, density and tip inertia "
+            "not at all (static data); two numbers are left to check the fit",
             "warnings": s["warnings"],
         }
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
     print("Table 2: tip (x, z) in mm, this package's frame; chambers 2 and 3 at the pressure, chamber 1 at 0")
-    print(f"  {'bar':>4}  {'Cosserat':>18}  {'CC':>18}  {'paper Cosserat':>18}  {'paper CC':>18}  "
-          f"{'experiment':>18}")
+    print(f"  {'bar':>4}  {'Cosserat':>18}  {'CC':>18}  {'paper Cosserat':>18}  {'paper CC':>18}  {'experiment':>18}")
     for row in out["rows"]:
         p = row["paper"]
-        print(f"  {row['pressure_bar']:4.1f}  {_xz(row['cosserat_mm'])}  {_xz(row['cc_mm'])}  "
-              f"{_xz(p['cosserat_mm'])}  {_xz(p['cc_mm'])}  {_xz(p['experiment_mm'])}")
+        print(
+            f"  {row['pressure_bar']:4.1f}  {_xz(row['cosserat_mm'])}  {_xz(row['cc_mm'])}  "
+            f"{_xz(p['cosserat_mm'])}  {_xz(p['cc_mm'])}  {_xz(p['experiment_mm'])}"
+        )
     print("  differences (mm):")
     for row in out["rows"]:
         e = row["paper"]["experiment_mm"]
-        d = [[a - b for a, b in zip(row[k], ref)] for k, ref in (("cosserat_mm", e), ("cc_mm", e),
-                                                                  ("cosserat_mm", row["paper"]["cosserat_mm"]),
-                                                                  ("cc_mm", row["paper"]["cc_mm"]))]
-        print(f"  {row['pressure_bar']:4.1f}  Cosserat - experiment {_xz(d[0])}, CC - experiment {_xz(d[1])}, "
-              f"Cosserat - paper's {_xz(d[2])}, CC - paper's {_xz(d[3])}")
+        d = [
+            [a - b for a, b in zip(row[k], ref)]
+            for k, ref in (
+                ("cosserat_mm", e),
+                ("cc_mm", e),
+                ("cosserat_mm", row["paper"]["cosserat_mm"]),
+                ("cc_mm", row["paper"]["cc_mm"]),
+            )
+        ]
+        print(
+            f"  {row['pressure_bar']:4.1f}  Cosserat - experiment {_xz(d[0])}, CC - experiment {_xz(d[1])}, "
+            f"Cosserat - paper's {_xz(d[2])}, CC - paper's {_xz(d[3])}"
+        )
     for n in out["notes"]:
         print(f"  note: {n}")
     if result is not None:

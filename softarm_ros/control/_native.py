@@ -23,13 +23,37 @@ class Params(ctypes.Structure):
     """Mirror of ``smc_params_t``: gains, limits, chamber map and estimator constants (set once)."""
 
     _fields_ = [
-        ("c1", _D), ("c2", _D), ("c3", _D), ("k1", _D), ("k2", _D), ("phi", _D), ("period", _D),
-        ("p_min", _D), ("p_max", _D), ("slew_rate", _D), ("kp_theta", _D), ("kd_theta", _D),
-        ("tip_mass", _D), ("tip_inertia", _D3), ("gravity", _D3), ("areas", _D3), ("area_sum", _D),
-        ("B", _D * 9), ("B_inv", _D * 9), ("L0", _D), ("EA", _D), ("VA", _D), ("rhoA", _D),
-        ("K_theta", _D3), ("V_theta", _D3),
-        ("sat_clip", ctypes.c_int), ("orientation_hold", ctypes.c_int), ("tip_axis", ctypes.c_int),
-        ("estimate", ctypes.c_int), ("has_moment", ctypes.c_int), ("pad_", ctypes.c_int),
+        ("c1", _D),
+        ("c2", _D),
+        ("c3", _D),
+        ("k1", _D),
+        ("k2", _D),
+        ("phi", _D),
+        ("period", _D),
+        ("p_min", _D),
+        ("p_max", _D),
+        ("slew_rate", _D),
+        ("kp_theta", _D),
+        ("kd_theta", _D),
+        ("tip_mass", _D),
+        ("tip_inertia", _D3),
+        ("gravity", _D3),
+        ("areas", _D3),
+        ("area_sum", _D),
+        ("B", _D * 9),
+        ("B_inv", _D * 9),
+        ("L0", _D),
+        ("EA", _D),
+        ("VA", _D),
+        ("rhoA", _D),
+        ("K_theta", _D3),
+        ("V_theta", _D3),
+        ("sat_clip", ctypes.c_int),
+        ("orientation_hold", ctypes.c_int),
+        ("tip_axis", ctypes.c_int),
+        ("estimate", ctypes.c_int),
+        ("has_moment", ctypes.c_int),
+        ("pad_", ctypes.c_int),
     ]
 
 
@@ -37,12 +61,35 @@ class IO(ctypes.Structure):
     """Mirror of ``smc_io_t``: one update's inputs, the controller's state and the outputs."""
 
     _fields_ = [
-        ("t", _D), ("use_quaternion", _D), ("r", _D3), ("q", _D * 4), ("R", _D * 9), ("v", _D3), ("w", _D3),
-        ("n", _D3), ("m", _D3),
-        ("r_des", _D3), ("v_des", _D3), ("a_des", _D3), ("known_force", _D3), ("known_moment", _D3),
-        ("integral", _D3), ("has_t_last", _D), ("t_last", _D), ("prev", _D3),
-        ("pressure", _D3), ("e1", _D3), ("e2", _D3), ("sigma", _D3), ("integral_out", _D3), ("accel", _D3),
-        ("force", _D3), ("fz_cmd", _D), ("fz", _D), ("moment_cmd", _D * 2), ("moment_fraction", _D),
+        ("t", _D),
+        ("use_quaternion", _D),
+        ("r", _D3),
+        ("q", _D * 4),
+        ("R", _D * 9),
+        ("v", _D3),
+        ("w", _D3),
+        ("n", _D3),
+        ("m", _D3),
+        ("r_des", _D3),
+        ("v_des", _D3),
+        ("a_des", _D3),
+        ("known_force", _D3),
+        ("known_moment", _D3),
+        ("integral", _D3),
+        ("has_t_last", _D),
+        ("t_last", _D),
+        ("prev", _D3),
+        ("pressure", _D3),
+        ("e1", _D3),
+        ("e2", _D3),
+        ("sigma", _D3),
+        ("integral_out", _D3),
+        ("accel", _D3),
+        ("force", _D3),
+        ("fz_cmd", _D),
+        ("fz", _D),
+        ("moment_cmd", _D * 2),
+        ("moment_fraction", _D),
         ("saturated", _D),
     ]
 
@@ -67,8 +114,10 @@ def io_buffer(io: IO) -> np.ndarray:
 def _load() -> ctypes.CDLL:
     spec = importlib.util.find_spec("softarm_ros.control._smc")
     if spec is None or not spec.origin:
-        raise ImportError("the compiled controller kernel softarm_ros/control/_smc*.so is missing: install the "
-                          "package with 'pip install .' (or 'make install'), which compiles it")
+        raise ImportError(
+            "the compiled controller kernel softarm_ros/control/_smc*.so is missing: install the "
+            "package with 'pip install .' (or 'make install'), which compiles it"
+        )
     lib = ctypes.CDLL(spec.origin)
     vp, dp = ctypes.c_void_p, ctypes.POINTER(_D)
     lib.smc_update.argtypes = [vp, vp]
@@ -88,8 +137,10 @@ def _load() -> ctypes.CDLL:
     sizes = (ctypes.c_long * 2)()
     lib.smc_sizes(sizes)
     if (sizes[0], sizes[1]) != (ctypes.sizeof(Params), ctypes.sizeof(IO)):
-        raise ImportError(f"softarm_ros/control/_smc: structure sizes {tuple(sizes)} differ from the Python "
-                          f"mirror ({ctypes.sizeof(Params)}, {ctypes.sizeof(IO)}): reinstall the package")
+        raise ImportError(
+            f"softarm_ros/control/_smc: structure sizes {tuple(sizes)} differ from the Python "
+            f"mirror ({ctypes.sizeof(Params)}, {ctypes.sizeof(IO)}): reinstall the package"
+        )
     return lib
 
 

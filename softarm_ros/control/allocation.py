@@ -80,6 +80,7 @@ class ChamberMap:
         """Solve (F_z, M_x, M_y) ← P with F_z first and the moment scaled down to fit the box."""
         mxy, lo, hi, p, w = vec(moment_xy, 2), vec(lo), vec(hi), np.empty(3), np.empty(3)
         fraction = ctypes.c_double()
-        met = LIB.smc_allocate_moment(ctypes.byref(self.native), float(fz), ptr(mxy), ptr(lo), ptr(hi), ptr(p),
-                                      ptr(w), ctypes.byref(fraction))
+        met = LIB.smc_allocate_moment(
+            ctypes.byref(self.native), float(fz), ptr(mxy), ptr(lo), ptr(hi), ptr(p), ptr(w), ctypes.byref(fraction)
+        )
         return Allocation(p, float(w[0]), w[1:].copy(), bool(met), float(fraction.value))

@@ -54,8 +54,9 @@ class TipWrenchEstimator:
     def fill(self, P: Params) -> None:
         """Write the estimate's constants into the kernel's parameter structure."""
         P.L0, P.EA, P.VA, P.rhoA = self.L0, self.EA, self.VA, self.rhoA
-        P.K_theta[:], P.V_theta[:], P.gravity[:] = (list(map(float, x)) for x in
-                                                    (self.K_theta, self.V_theta, self.gravity))
+        P.K_theta[:], P.V_theta[:], P.gravity[:] = (
+            list(map(float, x)) for x in (self.K_theta, self.V_theta, self.gravity)
+        )
 
     def estimate(
         self,
@@ -70,6 +71,15 @@ class TipWrenchEstimator:
         r, R, v, w = vec(position), vec(rotation, 9), vec(velocity), vec(angular_velocity)
         acc = np.zeros(3) if acceleration is None else vec(acceleration)
         n_L, m_L = np.empty(3), np.empty(3)
-        LIB.smc_estimate(ctypes.byref(self.native), ptr(r), ptr(R), ptr(v), ptr(w), ptr(acc),
-                         int(acceleration is not None), ptr(n_L), ptr(m_L))
+        LIB.smc_estimate(
+            ctypes.byref(self.native),
+            ptr(r),
+            ptr(R),
+            ptr(v),
+            ptr(w),
+            ptr(acc),
+            int(acceleration is not None),
+            ptr(n_L),
+            ptr(m_L),
+        )
         return n_L, m_L

@@ -48,6 +48,7 @@ def loop_polynomial(params: Mapping[str, Any]) -> tuple[float, float, float]:
 
 def _crossover(a2: float, a1: float, a0: float) -> tuple[float, float]:
     """Return (w_c in rad/s, phase margin in rad) of L(s) = (a2 s^2 + a1 s + a0) / s^3."""
+
     def mag(w: float) -> float:
         return abs(complex(a0 - a2 * w * w, a1 * w)) / w**3
 
@@ -60,8 +61,9 @@ def _crossover(a2: float, a1: float, a0: float) -> tuple[float, float]:
     return w, math.pi + phase
 
 
-def tolerated_delay(params: Mapping[str, Any], dt: float | None = None,
-                    min_margin_deg: float = MIN_MARGIN_DEG) -> float:
+def tolerated_delay(
+    params: Mapping[str, Any], dt: float | None = None, min_margin_deg: float = MIN_MARGIN_DEG
+) -> float:
     """Return the loop delay (s) the gains of ``params`` tolerate (``controller.max_loop_delay`` if > 0).
 
     ``dt``: the loop's sample period (default 1/controller.rate).
@@ -104,19 +106,26 @@ class LoopReport:
 
     def line(self, delay: str = "loop delay", p99: bool = True) -> str:
         """Return the end-of-run log line: the counts, the delay (``delay`` names it), and ``ok`` or ``WARN, why``."""
-        text = (f"loop check: {self.late} of {self.periods} periods late or unanswered "
-                f"({self.late_share * 100:.3g} %), {delay} mean {self.delay_mean * 1e3:.3g} ms"
-                + (f", p99 {self.delay_p99 * 1e3:.3g} ms" if p99 else "")
-                + f" (tolerated {self.tolerated * 1e3:.3g} ms)")
+        text = (
+            f"loop check: {self.late} of {self.periods} periods late or unanswered "
+            f"({self.late_share * 100:.3g} %), {delay} mean {self.delay_mean * 1e3:.3g} ms"
+            + (f", p99 {self.delay_p99 * 1e3:.3g} ms" if p99 else "")
+            + f" (tolerated {self.tolerated * 1e3:.3g} ms)"
+        )
         return text + (": ok" if self.ok else ": WARN, " + "; ".join(self.problems()))
 
     def values(self, prefix: str = "") -> dict[str, Any]:
         """Return the diagnostics key/values."""
-        return {f"{prefix}periods": self.periods, f"{prefix}late_periods": self.late,
-                f"{prefix}late_share": self.late_share, f"{prefix}loop_delay_mean": self.delay_mean,
-                f"{prefix}loop_delay_p99": self.delay_p99, f"{prefix}loop_delay_tolerated": self.tolerated,
-                f"{prefix}delayed_periods": self.delayed,
-                f"{prefix}loop_check": "ok" if self.ok else "warn"}
+        return {
+            f"{prefix}periods": self.periods,
+            f"{prefix}late_periods": self.late,
+            f"{prefix}late_share": self.late_share,
+            f"{prefix}loop_delay_mean": self.delay_mean,
+            f"{prefix}loop_delay_p99": self.delay_p99,
+            f"{prefix}loop_delay_tolerated": self.tolerated,
+            f"{prefix}delayed_periods": self.delayed,
+            f"{prefix}loop_check": "ok" if self.ok else "warn",
+        }
 
 
 class LoopMonitor:
@@ -166,5 +175,6 @@ class LoopMonitor:
                         p99 = key * 1e-6
                         break
         share = late / n if n else 0.0
-        return LoopReport(n, late, share, mean, p99, self.tolerated, share <= SHARE_LIMIT,
-                          mean <= self.tolerated, delayed)
+        return LoopReport(
+            n, late, share, mean, p99, self.tolerated, share <= SHARE_LIMIT, mean <= self.tolerated, delayed
+        )

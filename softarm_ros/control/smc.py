@@ -65,12 +65,14 @@ class ControllerSettings:
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> ControllerSettings:
         """Build from validated flat parameters (``controller.c1`` ...); missing keys keep the defaults."""
-        kwargs = {name: params[f"controller.{name}"] for name in cls.__dataclass_fields__
-                  if f"controller.{name}" in params}
+        kwargs = {
+            name: params[f"controller.{name}"] for name in cls.__dataclass_fields__ if f"controller.{name}" in params
+        }
         settings = cls(**kwargs)
         if not settings.p_min < settings.p_max:
-            raise ConfigError(f"controller.p_min = {settings.p_min:g} must be below controller.p_max = "
-                              f"{settings.p_max:g} (Pa)")
+            raise ConfigError(
+                f"controller.p_min = {settings.p_min:g} must be below controller.p_max = {settings.p_max:g} (Pa)"
+            )
         return settings
 
 
@@ -98,8 +100,9 @@ def _out(name: str) -> slice:
     return slice(f.start - _OUT0, f.stop - _OUT0)
 
 
-_P, _E1, _E2, _SIGMA, _INT, _ACC, _FORCE, _MOM = (_out(n) for n in (
-    "pressure", "e1", "e2", "sigma", "integral_out", "accel", "force", "moment_cmd"))
+_P, _E1, _E2, _SIGMA, _INT, _ACC, _FORCE, _MOM = (
+    _out(n) for n in ("pressure", "e1", "e2", "sigma", "integral_out", "accel", "force", "moment_cmd")
+)
 _FZ_CMD, _FZ, _FRACTION, _SAT = (_out(n).start for n in ("fz_cmd", "fz", "moment_fraction", "saturated"))
 
 
@@ -326,12 +329,22 @@ class SlidingModeController:
                 buf[_T] = meas.t
                 by_q = meas.rotation is None
                 buf[_USE_Q] = by_q
-                np.concatenate((meas.position, cast(np.ndarray, meas.quaternion) if by_q else _ZERO4,
-                                _ZERO9 if by_q else np.reshape(cast(np.ndarray, meas.rotation), 9), meas.velocity,
-                                meas.angular_velocity,
-                                _ZERO3 if meas.force is None else meas.force,
-                                _ZERO3 if meas.moment is None else meas.moment, r_des, v_des, a_des),
-                               out=buf[_IN], casting="unsafe")
+                np.concatenate(
+                    (
+                        meas.position,
+                        cast(np.ndarray, meas.quaternion) if by_q else _ZERO4,
+                        _ZERO9 if by_q else np.reshape(cast(np.ndarray, meas.rotation), 9),
+                        meas.velocity,
+                        meas.angular_velocity,
+                        _ZERO3 if meas.force is None else meas.force,
+                        _ZERO3 if meas.moment is None else meas.moment,
+                        r_des,
+                        v_des,
+                        a_des,
+                    ),
+                    out=buf[_IN],
+                    casting="unsafe",
+                )
             except _CAUGHT:
                 ok = False
             # Non-finite inputs propagate into F_p (every input enters it), checked by the kernel.

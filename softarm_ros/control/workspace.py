@@ -30,16 +30,18 @@ class Workspace:
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> Workspace:
         """Build from ``workspace.z_min``, ``workspace.z_max``, ``workspace.radius``."""
-        return cls(float(params["workspace.z_min"]), float(params["workspace.z_max"]),
-                   float(params["workspace.radius"]))
+        return cls(
+            float(params["workspace.z_min"]), float(params["workspace.z_max"]), float(params["workspace.radius"])
+        )
 
     def contains(self, position: Any) -> bool:
         """Whether a position is inside (boundary included)."""
         r = np.asarray(position, dtype=float)
         return bool(self.z_min <= r[2] <= self.z_max and math.hypot(r[0], r[1]) <= self.radius)
 
-    def clamp(self, position: Any, velocity: Any = None, acceleration: Any = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    def clamp(
+        self, position: Any, velocity: Any = None, acceleration: Any = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         """Return (position, velocity, acceleration, clamped): inside unchanged, outside on the boundary."""
         r = np.array(position, dtype=float)
         v = np.zeros(3) if velocity is None else np.array(velocity, dtype=float)

@@ -15,8 +15,15 @@ import yaml
 
 from ..errors import SoftarmError
 
-__all__ = ["GAIN_KEYS", "LOOP_PRIORITY", "RECORD_PRIORITY", "node_parameters", "realtime_gains", "with_loop_priority",
-           "write_params_file"]
+__all__ = [
+    "GAIN_KEYS",
+    "LOOP_PRIORITY",
+    "RECORD_PRIORITY",
+    "node_parameters",
+    "realtime_gains",
+    "with_loop_priority",
+    "write_params_file",
+]
 
 # SCHED_FIFO priority of the recorder under ``--record``, below the loop's: the recorder is a sink (a reader queue of
 # 5000 messages per topic, written in batches) and may lag and catch up, but at the loop's priority it took the CPU
@@ -40,8 +47,16 @@ def _nested(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-GAIN_KEYS = ("controller.c1", "controller.c2", "controller.c3", "controller.k1", "controller.k2", "controller.phi",
-             "controller.saturation", "controller.max_loop_delay")
+GAIN_KEYS = (
+    "controller.c1",
+    "controller.c2",
+    "controller.c3",
+    "controller.k1",
+    "controller.k2",
+    "controller.phi",
+    "controller.saturation",
+    "controller.max_loop_delay",
+)
 
 
 def realtime_gains() -> dict[str, Any]:
@@ -68,9 +83,14 @@ def _own_gains(path: Path, sets: Sequence[str]) -> set[str]:
     return own
 
 
-def node_parameters(scenario_path: str | Path, duration: float | None = None, mode: str = "realtime",
-                    rate_factor: float = 1.0, sets: Sequence[str] = (), gains: str = "auto"
-                    ) -> dict[str, dict[str, Any]]:
+def node_parameters(
+    scenario_path: str | Path,
+    duration: float | None = None,
+    mode: str = "realtime",
+    rate_factor: float = 1.0,
+    sets: Sequence[str] = (),
+    gains: str = "auto",
+) -> dict[str, dict[str, Any]]:
     """Return every node's flat ROS parameters for a scenario (the params file bringup writes).
 
     ``gains`` (see ``--gains``): in realtime mode ('auto') the realtime gain set replaces the paper's, key by key,
@@ -84,8 +104,10 @@ def node_parameters(scenario_path: str | Path, duration: float | None = None, mo
     path = Path(scenario_path).resolve()
     sc = load_scenario(path, sets=sets)
     if not sc.closed_loop:
-        raise SoftarmError(f"{scenario_path}: bringup runs closed-loop scenarios (controller + trajectory); "
-                           "use 'softarm simulate' for an open-loop one")
+        raise SoftarmError(
+            f"{scenario_path}: bringup runs closed-loop scenarios (controller + trajectory); "
+            "use 'softarm simulate' for an open-loop one"
+        )
     run_for = sc.duration if duration is None else float(duration)
     if not run_for > 0:
         raise SoftarmError(f"--duration {duration!r}: must be > 0 (s)")

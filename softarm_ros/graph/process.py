@@ -47,9 +47,18 @@ class NodeProcess:
     def start(self) -> NodeProcess:
         """Start the process (own session: a terminal's Ctrl-C reaches bringup only)."""
         self.lines = deque(maxlen=self.keep)
-        self.proc = subprocess.Popen(self.argv, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True,
-                                     preexec_fn=_die_with_parent, text=True, bufsize=1, cwd=tempfile.gettempdir())
+        self.proc = subprocess.Popen(
+            self.argv,
+            env=self.env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+            text=True,
+            bufsize=1,
+            cwd=tempfile.gettempdir(),
+        )
         self._thread = threading.Thread(target=self._pump, name=f"log-{self.name}", daemon=True)
         self._thread.start()
         return self
@@ -95,8 +104,7 @@ class NodeProcess:
 
 def node_command(name: str, params_file: Path, extra: Sequence[str] = ()) -> list[str]:
     """Return the argv of one node: ``python -m softarm_ros.nodes.<name> --ros-args --params-file F``."""
-    return [sys.executable, "-m", f"softarm_ros.nodes.{name}", "--ros-args", "--params-file", str(params_file),
-            *extra]
+    return [sys.executable, "-m", f"softarm_ros.nodes.{name}", "--ros-args", "--params-file", str(params_file), *extra]
 
 
 def child_env(env: Mapping[str, str] | None = None) -> dict[str, str]:

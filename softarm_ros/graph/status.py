@@ -60,5 +60,7 @@ def recording_summary(path: str | Path) -> tuple[str, bool]:
     text = f"{written} of {received} received messages written, {lost} lost to publisher sequence gaps"
     if whole:
         return f"recording ok: {text}", True
-    return (f"recording WARN: {text} (the recorder could not keep up with the loop on this machine; "
-            "docs/graph.md, Priorities)"), False
+    return (
+        f"recording WARN: {text} (the recorder could not keep up with the loop on this machine; "
+        "docs/graph.md, Priorities)"
+    ), False

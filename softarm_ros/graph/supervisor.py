@@ -30,6 +30,7 @@ __all__ = ["GraphOptions", "GraphResult", "run_graph"]
 
 RECORDER_START_TIMEOUT = 30.0  # s for the recorder to take its subscriptions (a started rclpy process: ~1-3 s)
 
+
 @dataclass(frozen=True)
 class GraphOptions:
     """How to run the graph of a scenario (``softarm bringup``'s options; every field has bringup's default).
@@ -79,15 +80,19 @@ class GraphResult:
             problems = list(st.get("loop_problems", []))
             if loop.get("periods"):
                 check = "WARN: " + "; ".join(problems) if problems else "ok"
-                out.append(f"{name}: loop check {check} ({loop.get('late_periods')} of {loop.get('periods')} "
-                           f"periods late or unanswered, {loop.get('delayed_periods', 0)} with any delay, delay mean "
-                           f"{float(loop.get('loop_delay_mean', 0)) * 1e3:.3g} ms, tolerated "
-                           f"{float(loop.get('loop_delay_tolerated', 0)) * 1e3:.3g} ms)")
+                out.append(
+                    f"{name}: loop check {check} ({loop.get('late_periods')} of {loop.get('periods')} "
+                    f"periods late or unanswered, {loop.get('delayed_periods', 0)} with any delay, delay mean "
+                    f"{float(loop.get('loop_delay_mean', 0)) * 1e3:.3g} ms, tolerated "
+                    f"{float(loop.get('loop_delay_tolerated', 0)) * 1e3:.3g} ms)"
+                )
             if st.get("persistent_error"):
                 out.append(f"{name}: ERROR to the end: {st.get('message')}")
             elif st.get("solver_gaps"):
-                out.append(f"{name}: WARN: recovered from {st['solver_gaps']} solver gaps "
-                           f"({float(st.get('solver_gap_time', 0)):.3g} s of sim time held)")
+                out.append(
+                    f"{name}: WARN: recovered from {st['solver_gaps']} solver gaps "
+                    f"({float(st.get('solver_gap_time', 0)):.3g} s of sim time held)"
+                )
             if st.get("rejected_inputs"):
                 bad = {k: v for k, v in st.get("rejected", {}).items() if v}
                 out.append(f"{name}: {st['rejected_inputs']} inputs rejected {bad}")
@@ -130,11 +135,15 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
     return result
 
 
-def _run_graph(scenario: str | Path, opts: GraphOptions, env: Mapping[str, str],
-               status_files: Mapping[str, Path]) -> GraphResult:
+def _run_graph(
+    scenario: str | Path, opts: GraphOptions, env: Mapping[str, str], status_files: Mapping[str, Path]
+) -> GraphResult:
     mode, record, echo, log_lines = opts.mode, opts.record, opts.echo, opts.log_lines
-    params = with_loop_priority(node_parameters(scenario, opts.duration, mode, opts.rate_factor, opts.sets,
-                                                opts.gains), mode, opts.loop_priority)
+    params = with_loop_priority(
+        node_parameters(scenario, opts.duration, mode, opts.rate_factor, opts.sets, opts.gains),
+        mode,
+        opts.loop_priority,
+    )
     params["simulator"]["simulator.status_file"] = str(status_files["simulator"])
     params["controller"]["controller_node.status_file"] = str(status_files["controller"])
     if record is not None:
@@ -167,10 +176,17 @@ def _run_graph(scenario: str | Path, opts: GraphOptions, env: Mapping[str, str],
                 # realtime: only below a loop at SCHED_FIFO; lockstep and fast do not wait on the wall clock
                 below_loop = mode != "realtime" or 0 < opts.record_priority < opts.loop_priority
                 ready = Path(tmp) / "recorder.ready"
-                rec = NodeProcess("recorder", recorder.command(record, scenario=Path(scenario).resolve(),
-                                                               priority=opts.record_priority if below_loop else 0,
-                                                               ready_file=ready),
-                                  env_, echo=echo).start()
+                rec = NodeProcess(
+                    "recorder",
+                    recorder.command(
+                        record,
+                        scenario=Path(scenario).resolve(),
+                        priority=opts.record_priority if below_loop else 0,
+                        ready_file=ready,
+                    ),
+                    env_,
+                    echo=echo,
+                ).start()
                 procs["recorder"] = rec
                 if not _wait_ready(rec, ready, RECORDER_START_TIMEOUT):
                     return _fail(procs, "recorder", "the recorder did not start", log_lines, say, t0)
@@ -185,8 +201,9 @@ def _run_graph(scenario: str | Path, opts: GraphOptions, env: Mapping[str, str],
                         continue
                     if name == "simulator" and status == 0 and reached_end(status_files["simulator"]):
                         _stop_all(procs)
-                        return GraphResult(0, "the simulator reached the end of the run", procs,
-                                           wall_time=time.monotonic() - t0)
+                        return GraphResult(
+                            0, "the simulator reached the end of the run", procs, wall_time=time.monotonic() - t0
+                        )
                     return _fail(procs, name, f"node '{name}' exited with status {status}", log_lines, say, t0)
                 time.sleep(0.05)
         except (KeyboardInterrupt, _Stop):
@@ -222,8 +239,9 @@ def _stop_all(procs: Mapping[str, NodeProcess]) -> None:
         procs["recorder"].stop(timeout=20.0)
 
 
-def _fail(procs: dict[str, NodeProcess], name: str, reason: str, log_lines: int, say: Callable[[str], None],
-          t0: float) -> GraphResult:
+def _fail(
+    procs: dict[str, NodeProcess], name: str, reason: str, log_lines: int, say: Callable[[str], None], t0: float
+) -> GraphResult:
     _stop_all(procs)
     say(f"bringup: {reason}; stopped the other nodes. Last log lines of {name}:")
     for line in procs[name].tail(log_lines):

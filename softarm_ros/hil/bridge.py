@@ -29,8 +29,10 @@ def limits_from_config(params: dict[str, Any]) -> SafetyLimits:
     """Return the safety limits the ``bridge.*`` parameters set."""
     rate, dlt = float(params["bridge.rate"]), float(params.get("bridge.device_link_timeout", 0.0))
     if 0.0 < dlt < 3.0 / rate:
-        raise ConfigError(f"bridge.device_link_timeout = {dlt:g} s: must be 0 (off) or at least three bridge cycles "
-                          f"(3 / bridge.rate = {3.0 / rate:g} s), else the device vents between two requests")
+        raise ConfigError(
+            f"bridge.device_link_timeout = {dlt:g} s: must be 0 (off) or at least three bridge cycles "
+            f"(3 / bridge.rate = {3.0 / rate:g} s), else the device vents between two requests"
+        )
     return SafetyLimits(
         device_link_timeout=dlt,
         p_max=float(params["bridge.p_max"]),
@@ -64,7 +66,9 @@ class BridgeRunner:
 
     @classmethod
     def from_config(
-        cls, params: dict[str, Any], on_step: Callable[[StepReport], None] | None = None,
+        cls,
+        params: dict[str, Any],
+        on_step: Callable[[StepReport], None] | None = None,
         link: RegulatorLink | None = None,
     ) -> BridgeRunner:
         """Build the link, limits and runner from the ``bridge.*`` parameters."""
@@ -158,8 +162,9 @@ class ManagedBridge:
     configure leaves no link open).
     """
 
-    def __init__(self, runner_factory: Callable[[], BridgeRunner], open_timeout: float = 5.0,
-                 vent_timeout: float = 1.0) -> None:
+    def __init__(
+        self, runner_factory: Callable[[], BridgeRunner], open_timeout: float = 5.0, vent_timeout: float = 1.0
+    ) -> None:
         self.runner_factory = runner_factory
         self.open_timeout, self.vent_timeout = float(open_timeout), float(vent_timeout)
         self.state = Lifecycle.UNCONFIGURED

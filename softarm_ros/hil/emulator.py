@@ -324,7 +324,7 @@ class SerialEmulator:
                             self.log.add(raw=self._buf.decode("latin-1"), valid=False, error="line too long")
                             self._buf = b""
                         break
-                    line, self._buf = self._buf[:nl + 1], self._buf[nl + 1:]
+                    line, self._buf = self._buf[: nl + 1], self._buf[nl + 1 :]
                     reply = self.handle_line(line)
                     if reply:
                         self._send(reply)
@@ -333,8 +333,9 @@ class SerialEmulator:
         lt = self.link_timeout
         if lt > 0 and not self.bank.vented and time.monotonic() - self._last_valid > lt:
             self.bank.vent(watchdog=True)
-            self.log.add(fault="device_watchdog_vent", p=self.bank.pressures(), last_valid=self._last_valid,
-                         link_timeout=lt)
+            self.log.add(
+                fault="device_watchdog_vent", p=self.bank.pressures(), last_valid=self._last_valid, link_timeout=lt
+            )
 
     def _send(self, reply: bytes) -> None:
         try:
@@ -514,9 +515,11 @@ class ModbusEmulator:
 
         m = self.registers
         size = max(m.setpoint, m.measured, m.vent) + m.channels + 1
-        device = SimDevice(id=self.unit, simdata=[SimData(address=0, count=size, values=0,
-                                                          datatype=DataType.REGISTERS)],
-                           action=self._action)
+        device = SimDevice(
+            id=self.unit,
+            simdata=[SimData(address=0, count=size, values=0, datatype=DataType.REGISTERS)],
+            action=self._action,
+        )
         if self._modem is not None:
             from pymodbus.server import ModbusSerialServer
 
@@ -539,8 +542,9 @@ class ModbusEmulator:
             lt = self.link_timeout
             if lt > 0 and not self.bank.vented and time.monotonic() - self._last_valid > lt:
                 self.bank.vent(watchdog=True)
-                self.log.add(fault="device_watchdog_vent", p=self.bank.pressures(), last_valid=self._last_valid,
-                             link_timeout=lt)
+                self.log.add(
+                    fault="device_watchdog_vent", p=self.bank.pressures(), last_valid=self._last_valid, link_timeout=lt
+                )
 
     async def _shutdown(self) -> None:
         if self._watchdog_task is not None:
@@ -560,8 +564,15 @@ class ModbusEmulator:
         await self._start_server()
         self.log.add(fault="reconnect", port=self.port)
 
-    async def _action(self, function_code: int, start_address: int, address: int, count: int,
-                      registers: list[int], set_values: list[int] | list[bool] | None):
+    async def _action(
+        self,
+        function_code: int,
+        start_address: int,
+        address: int,
+        count: int,
+        registers: list[int],
+        set_values: list[int] | list[bool] | None,
+    ):
         from pymodbus.constants import ExcCodes
 
         now = time.monotonic()
@@ -574,15 +585,21 @@ class ModbusEmulator:
             measured = self.bank.measure(now)
             for i, p in enumerate(measured):
                 registers[m.measured + i - start_address] = min(max(int(round(p / m.scale)), 0), 0xFFFF)
-            self.log.add(verb="GET", args=[], valid=True, p=self.bank.pressures(now), fc=function_code,
-                         address=address, count=count)
+            self.log.add(
+                verb="GET",
+                args=[],
+                valid=True,
+                p=self.bank.pressures(now),
+                fc=function_code,
+                address=address,
+                count=count,
+            )
             return None
         values = [int(v) for v in set_values]
         written = dict(zip(span, values))
         entry: dict[str, Any] = {"fc": function_code, "address": address, "values": values}
         if any(m.setpoint + i in written for i in range(m.channels)):
-            counts = [written.get(m.setpoint + i, registers[m.setpoint + i - start_address])
-                      for i in range(m.channels)]
+            counts = [written.get(m.setpoint + i, registers[m.setpoint + i - start_address]) for i in range(m.channels)]
             pressures = [c * m.scale for c in counts]
             if any(p > self.bank.spec.p_max for p in pressures):
                 self.log.add(verb="SET", args=pressures, valid=False, error="over p_max", **entry)

@@ -95,7 +95,7 @@ def unframe(line: bytes) -> str:
     star = text.rfind(b"*")
     if star < 0 or len(text) - star != 5:
         raise ProtocolError(f"no '*CRC' trailer in {line!r}")
-    body, crc_text = text[:star], text[star + 1:]
+    body, crc_text = text[:star], text[star + 1 :]
     if not _CRC_FIELD.fullmatch(crc_text):  # exactly four upper-case hex digits (docs/regulator-protocol.md)
         raise ProtocolError(f"CRC field {crc_text!r} is not four upper-case hex digits")
     crc = int(crc_text, 16)
@@ -247,7 +247,7 @@ def decode_reply(line: bytes) -> Reply:
     if kind == "P":
         if len(fields) != 3 + CHANNELS:
             raise ProtocolError(f"pressure reply needs {CHANNELS} values and a status, got {fields[2:]!r}")
-        values = tuple(_int(v, None, None, "pressure") for v in fields[2:2 + CHANNELS])
+        values = tuple(_int(v, None, None, "pressure") for v in fields[2 : 2 + CHANNELS])
         return Reply(seq, "P", pressures=values, status=_int(fields[-1], 0, 255, "status"))
     if kind == "ID":
         if len(fields) != 6:

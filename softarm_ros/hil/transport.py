@@ -199,7 +199,7 @@ class SerialLink:
         while True:
             nl = self._buf.find(b"\n")
             if nl >= 0:
-                raw, self._buf = self._buf[:nl + 1], self._buf[nl + 1:]
+                raw, self._buf = self._buf[: nl + 1], self._buf[nl + 1 :]
                 if len(raw) > protocol.MAX_LINE:
                     self.counters.protocol_errors += 1
                     continue
@@ -370,9 +370,19 @@ def link_from_config(params: dict) -> RegulatorLink:
         scale=float(params["bridge.modbus.scale"]),
     )
     if kind == "modbus_tcp":
-        return ModbusLink(registers, host=params["bridge.modbus.host"], port=int(params["bridge.modbus.port"]),
-                          unit=int(params["bridge.modbus.unit"]), timeout=timeout)
+        return ModbusLink(
+            registers,
+            host=params["bridge.modbus.host"],
+            port=int(params["bridge.modbus.port"]),
+            unit=int(params["bridge.modbus.unit"]),
+            timeout=timeout,
+        )
     if kind == "modbus_rtu":
-        return ModbusLink(registers, unit=int(params["bridge.modbus.unit"]), serial_port=params["bridge.port"],
-                          baudrate=int(params["bridge.baud"]), timeout=timeout)
+        return ModbusLink(
+            registers,
+            unit=int(params["bridge.modbus.unit"]),
+            serial_port=params["bridge.port"],
+            baudrate=int(params["bridge.baud"]),
+            timeout=timeout,
+        )
     raise LinkError(f"bridge.transport = {kind!r}: must be serial, modbus_tcp or modbus_rtu")

@@ -133,13 +133,25 @@ class ConstantCurvatureArm:
         lam = arc.s / p.length
         u_b = arc.kappa * lam * np.array([-np.sin(arc.phi), np.cos(arc.phi), 0.0])  # per reference length
         state = RodState.from_fields(
-            t=0.0, s=s_ref, r=r, R=R,
-            n=np.einsum("kij,j->ki", R, n_b), m=np.einsum("kij,j->ki", R, m_b),
-            q=np.zeros((N + 1, 3)), w=np.zeros((N + 1, 3)),
-            v=np.tile([0.0, 0.0, lam], (N + 1, 1)), u=np.tile(u_b, (N + 1, 1)),
+            t=0.0,
+            s=s_ref,
+            r=r,
+            R=R,
+            n=np.einsum("kij,j->ki", R, n_b),
+            m=np.einsum("kij,j->ki", R, m_b),
+            q=np.zeros((N + 1, 3)),
+            w=np.zeros((N + 1, 3)),
+            v=np.tile([0.0, 0.0, lam], (N + 1, 1)),
+            u=np.tile(u_b, (N + 1, 1)),
         )
-        diag = Diagnostics(converged=True, iterations=0, residual=0.0, wall_time=time.perf_counter() - t0,
-                           lambda_L=0.0, message="constant curvature (closed form)")
+        diag = Diagnostics(
+            converged=True,
+            iterations=0,
+            residual=0.0,
+            wall_time=time.perf_counter() - t0,
+            lambda_L=0.0,
+            message="constant curvature (closed form)",
+        )
         return StepResult(state=state, diagnostics=diag, pressure=np.array(pressure, dtype=float))
 
     def tip_quaternion(self, pressure: Sequence[float]) -> np.ndarray:

@@ -14,15 +14,36 @@ import importlib.util
 
 import numpy as np
 
-__all__ = ["NH", "NODE_DTYPE", "NODE_FIELDS", "NS", "NY", "STAGE_DTYPE", "STAGE_FIELDS", "BdfStruct", "RodStruct",
-           "MultiStruct", "SolveInfo", "Solver", "StepStruct", "StepWork", "accept", "history", "integrate",
-           "integrate_range", "min_stretch", "multiple", "solve"]
+__all__ = [
+    "NH",
+    "NODE_DTYPE",
+    "NODE_FIELDS",
+    "NS",
+    "NY",
+    "STAGE_DTYPE",
+    "STAGE_FIELDS",
+    "BdfStruct",
+    "RodStruct",
+    "MultiStruct",
+    "SolveInfo",
+    "Solver",
+    "StepStruct",
+    "StepWork",
+    "accept",
+    "history",
+    "integrate",
+    "integrate_range",
+    "min_stretch",
+    "multiple",
+    "solve",
+]
 
 NY, NS, NH = 24, 12, 12  # doubles: state per node; stage values (v, u, q, w) and history per evaluation
 
 # One row of Y (node_t): the state at a node. r, n, m base frame; R columns d1 d2 d3; q, w body frame.
-NODE_DTYPE = np.dtype([("r", "f8", 3), ("R", "f8", (3, 3)), ("n", "f8", 3), ("m", "f8", 3), ("q", "f8", 3),
-                       ("w", "f8", 3)])
+NODE_DTYPE = np.dtype(
+    [("r", "f8", 3), ("R", "f8", (3, 3)), ("n", "f8", 3), ("m", "f8", 3), ("q", "f8", 3), ("w", "f8", 3)]
+)
 # One row of S (stage_t): the values at an evaluation point; the history rows (y_h) have the same fields.
 STAGE_DTYPE = np.dtype([("v", "f8", 3), ("u", "f8", 3), ("q", "f8", 3), ("w", "f8", 3)])
 
@@ -92,8 +113,16 @@ class StepStruct(ctypes.Structure):
     """Mirror of ``step_t``: the compiled step's buffers (owned by StepWork), settings and results."""
 
     _fields_ = [
-        ("y1", _DP), ("y2", _DP), ("yd1", _DP), ("offset", _DP), ("hist", _DP), ("g", _DP), ("g_prev", _DP),
-        ("J", _DP), ("Y", _DP), ("S", _DP),
+        ("y1", _DP),
+        ("y2", _DP),
+        ("yd1", _DP),
+        ("offset", _DP),
+        ("hist", _DP),
+        ("g", _DP),
+        ("g_prev", _DP),
+        ("J", _DP),
+        ("Y", _DP),
+        ("S", _DP),
         ("coef", BdfStruct),
         ("tol", _D),
         ("maxit", ctypes.c_int),
@@ -107,17 +136,30 @@ class MultiStruct(ctypes.Structure):
     """Mirror of ``multi_t``: the compiled multiple shooting's buffers (owned by multishoot.py) and results."""
 
     _fields_ = [
-        ("M", ctypes.c_int), ("n", ctypes.c_int), ("b", ctypes.POINTER(ctypes.c_int)),
-        ("starts", _DP), ("ends", _DP), ("F", _DP), ("J", _DP), ("tmp", _DP),
-        ("tol", _D), ("maxit", ctypes.c_int), ("jac_ok", ctypes.c_int),
+        ("M", ctypes.c_int),
+        ("n", ctypes.c_int),
+        ("b", ctypes.POINTER(ctypes.c_int)),
+        ("starts", _DP),
+        ("ends", _DP),
+        ("F", _DP),
+        ("J", _DP),
+        ("tmp", _DP),
+        ("tol", _D),
+        ("maxit", ctypes.c_int),
+        ("jac_ok", ctypes.c_int),
         ("info", SolveInfo),
     ]
 
 
 def _expected_layout() -> dict[str, int]:
     out = {"NY": NY, "NS": NS, "NH": NH}
-    for cname, struct in (("rod_t", RodStruct), ("solve_info_t", SolveInfo), ("bdf_t", BdfStruct),
-                          ("step_t", StepStruct), ("multi_t", MultiStruct)):
+    for cname, struct in (
+        ("rod_t", RodStruct),
+        ("solve_info_t", SolveInfo),
+        ("bdf_t", BdfStruct),
+        ("step_t", StepStruct),
+        ("multi_t", MultiStruct),
+    ):
         out[cname] = ctypes.sizeof(struct)
         for name, *_ in struct._fields_:
             out[f"{cname}.{name}"] = getattr(struct, name).offset
@@ -136,11 +178,17 @@ def check_layout(lib: ctypes.CDLL) -> None:
     n = lib.sa_layout(names, values, 256)
     kernel = {(names[i] or b"").decode(): int(values[i]) for i in range(min(n, 256))}
     expected = _expected_layout()
-    wrong = [f"{k}: C {kernel.get(k)}, Python {expected.get(k)}" for k in sorted(set(kernel) | set(expected))
-             if kernel.get(k) != expected.get(k)]
+    wrong = [
+        f"{k}: C {kernel.get(k)}, Python {expected.get(k)}"
+        for k in sorted(set(kernel) | set(expected))
+        if kernel.get(k) != expected.get(k)
+    ]
     if wrong:
-        raise ImportError("the compiled rod kernel's structures do not match softarm_ros/model/kernel.py ("
-                          + "; ".join(wrong) + "): reinstall the package ('make install') or fix the mirror")
+        raise ImportError(
+            "the compiled rod kernel's structures do not match softarm_ros/model/kernel.py ("
+            + "; ".join(wrong)
+            + "): reinstall the package ('make install') or fix the mirror"
+        )
 
 
 def _load() -> ctypes.CDLL:
@@ -183,29 +231,47 @@ def _ptr(a: np.ndarray | None) -> ctypes._Pointer | None:
     return None if a is None else a.ctypes.data_as(_DP)
 
 
-def integrate(rod: RodStruct, hist: np.ndarray, g: np.ndarray, Y: np.ndarray | None = None,
-              S: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+def integrate(
+    rod: RodStruct, hist: np.ndarray, g: np.ndarray, Y: np.ndarray | None = None, S: np.ndarray | None = None
+) -> tuple[np.ndarray, bool]:
     """Integrate base to tip from g = (n(0), m(0)); return (tip residual, finite)."""
     res = np.empty(6)
     bad = _LIB.sa_integrate(ctypes.byref(rod), _ptr(hist), _ptr(g), _ptr(Y), _ptr(S), _ptr(res))
     return res, bad == 0
 
 
-def integrate_range(rod: RodStruct, hist: np.ndarray, y0: np.ndarray, k0: int, k1: int,
-                    Y: np.ndarray | None = None, S: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
+def integrate_range(
+    rod: RodStruct,
+    hist: np.ndarray,
+    y0: np.ndarray,
+    k0: int,
+    k1: int,
+    Y: np.ndarray | None = None,
+    S: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """One multiple-shooting segment: from the 24-double state y0 at node k0 to node k1.
 
     Returns (state at k1, tip residual (meaningful when k1 == N), finite).
     """
     yend = np.empty(NY)
     res = np.zeros(6)
-    bad = _LIB.sa_integrate_range(ctypes.byref(rod), _ptr(hist), _ptr(np.ascontiguousarray(y0, dtype=float)),
-                                  int(k0), int(k1), _ptr(Y), _ptr(S), _ptr(yend), _ptr(res))
+    bad = _LIB.sa_integrate_range(
+        ctypes.byref(rod),
+        _ptr(hist),
+        _ptr(np.ascontiguousarray(y0, dtype=float)),
+        int(k0),
+        int(k1),
+        _ptr(Y),
+        _ptr(S),
+        _ptr(yend),
+        _ptr(res),
+    )
     return yend, res, bad == 0
 
 
-def history(coef: BdfStruct, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, offset: np.ndarray,
-            out: np.ndarray | None = None) -> np.ndarray:
+def history(
+    coef: BdfStruct, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, offset: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
     """The eq. 28 history y_h at all 2N + 1 evaluation points (``sa_history``; rod.py explains the rows)."""
     N = len(y1) - 1
     out = np.empty((2 * N + 1, NH)) if out is None else out
@@ -213,8 +279,9 @@ def history(coef: BdfStruct, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, of
     return out
 
 
-def accept(c0: float, S: np.ndarray, hist: np.ndarray, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray,
-           offset: np.ndarray) -> None:
+def accept(
+    c0: float, S: np.ndarray, hist: np.ndarray, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, offset: np.ndarray
+) -> None:
     """Shift the eq. 28 history in place after a converged solve (``sa_accept``)."""
     _LIB.sa_accept(len(y1) - 1, float(c0), _ptr(S), _ptr(hist), _ptr(y1), _ptr(y2), _ptr(yd1), _ptr(offset))
 
@@ -242,11 +309,22 @@ class Solver:
         """Force a fresh finite-difference Jacobian at the next solve."""
         self._jac_ok[0] = 0
 
-    def solve(self, rod: RodStruct, hist: np.ndarray, g: np.ndarray, tol: float, maxit: int,
-              Y: np.ndarray, S: np.ndarray) -> int:
+    def solve(
+        self, rod: RodStruct, hist: np.ndarray, g: np.ndarray, tol: float, maxit: int, Y: np.ndarray, S: np.ndarray
+    ) -> int:
         """Run the Newton shooting solve in place on g; return the kernel's status (0 = converged, 4 = stretch <= 0)."""
-        return _LIB.sa_solve(ctypes.byref(rod), _ptr(hist), _ptr(g), _ptr(self.J), self._jac_ok,
-                             float(tol), int(maxit), _ptr(Y), _ptr(S), ctypes.byref(self.info))
+        return _LIB.sa_solve(
+            ctypes.byref(rod),
+            _ptr(hist),
+            _ptr(g),
+            _ptr(self.J),
+            self._jac_ok,
+            float(tol),
+            int(maxit),
+            _ptr(Y),
+            _ptr(S),
+            ctypes.byref(self.info),
+        )
 
 
 class StepWork:
@@ -290,15 +368,24 @@ class StepWork:
         return _STEP(rod_address, self.address)
 
 
-def multiple(rod: RodStruct, hist: np.ndarray, g: np.ndarray, guess: np.ndarray, work: MultiStruct,
-             Y: np.ndarray, S: np.ndarray) -> int:
+def multiple(
+    rod: RodStruct, hist: np.ndarray, g: np.ndarray, guess: np.ndarray, work: MultiStruct, Y: np.ndarray, S: np.ndarray
+) -> int:
     """One multiple-shooting solve (``sa_multiple``) on the buffers of ``work``; g in place; the status."""
-    return _LIB.sa_multiple(ctypes.byref(rod), _ptr(hist), _ptr(g), _ptr(np.ascontiguousarray(guess, dtype=float)),
-                            ctypes.byref(work), _ptr(Y), _ptr(S))
+    return _LIB.sa_multiple(
+        ctypes.byref(rod),
+        _ptr(hist),
+        _ptr(g),
+        _ptr(np.ascontiguousarray(guess, dtype=float)),
+        ctypes.byref(work),
+        _ptr(Y),
+        _ptr(S),
+    )
 
 
-def solve(rod: RodStruct, hist: np.ndarray, g: np.ndarray, tol: float, maxit: int, Y: np.ndarray,
-          S: np.ndarray) -> tuple[int, SolveInfo]:
+def solve(
+    rod: RodStruct, hist: np.ndarray, g: np.ndarray, tol: float, maxit: int, Y: np.ndarray, S: np.ndarray
+) -> tuple[int, SolveInfo]:
     """One-shot solve with a fresh Jacobian; return (status, info)."""
     s = Solver()
     status = s.solve(rod, hist, g, tol, maxit, Y, S)

@@ -61,9 +61,14 @@ class MultipleShooting:
         M = len(b) - 1
         if M not in self._work:
             n = 6 + 18 * (M - 1)
-            arrays: list[np.ndarray] = [np.ascontiguousarray(b, dtype=np.int32), np.zeros((M, NY)),
-                                        np.zeros((M, NY)), np.zeros(n), np.zeros((n, n)),
-                                        np.zeros(n * n + 3 * n + 2 * M * NY)]
+            arrays: list[np.ndarray] = [
+                np.ascontiguousarray(b, dtype=np.int32),
+                np.zeros((M, NY)),
+                np.zeros((M, NY)),
+                np.zeros(n),
+                np.zeros((n, n)),
+                np.zeros(n * n + 3 * n + 2 * M * NY),
+            ]
             struct = MultiStruct()
             struct.M, struct.n = M, n
             struct.b = arrays[0].ctypes.data_as(ctypes.POINTER(ctypes.c_int))
@@ -72,8 +77,18 @@ class MultipleShooting:
             self._work[M] = (struct, arrays)
         return self._work[M][0]
 
-    def solve(self, rod: RodStruct, hist: np.ndarray, g: np.ndarray, guess: np.ndarray, segments: int,
-              tol: float, maxit: int, Y: np.ndarray, S: np.ndarray) -> int:
+    def solve(
+        self,
+        rod: RodStruct,
+        hist: np.ndarray,
+        g: np.ndarray,
+        guess: np.ndarray,
+        segments: int,
+        tol: float,
+        maxit: int,
+        Y: np.ndarray,
+        S: np.ndarray,
+    ) -> int:
         """Solve the step from g = (n(0), m(0)) and node states ``guess`` ((N+1) x 24, e.g. the last step).
 
         On return g holds n(0), m(0), Y and S the state (as single shooting fills them). Returns 0 when

@@ -195,8 +195,9 @@ class CosseratArm:
         rod.G[0], rod.G[1], rod.G[2] = (scale * x for x in self._G)
         rod.c0 = c0
 
-    def _result(self, Y: np.ndarray, S: np.ndarray, t: float, diag: Diagnostics,
-                pressure: Sequence[float]) -> StepResult:
+    def _result(
+        self, Y: np.ndarray, S: np.ndarray, t: float, diag: Diagnostics, pressure: Sequence[float]
+    ) -> StepResult:
         state = RodState(t, self._s, Y.copy(), S[: self._n1].copy())  # S: the nodes' rows
         return StepResult(state, diag, np.array(pressure, dtype=float))
 
@@ -224,13 +225,16 @@ class CosseratArm:
     def _invalid_message(self, invalid: tuple[float, int], what: str) -> str:
         v3, row = invalid
         EA = self.params.stiffness[0][2]
-        return (f"{what}: the solution's stretch v3 = {v3:.4g} <= 0 at s = {self._where(row):.4g} m, i.e. the "
-                f"rod would pass through itself there (the axial load exceeds what EA = {EA:.4g} N can carry "
-                "with a positive length); the model is not valid for these inputs, so no state is reported")
+        return (
+            f"{what}: the solution's stretch v3 = {v3:.4g} <= 0 at s = {self._where(row):.4g} m, i.e. the "
+            f"rod would pass through itself there (the axial load exceeds what EA = {EA:.4g} N can carry "
+            "with a positive length); the model is not valid for these inputs, so no state is reported"
+        )
 
     # ------------------------------------------------------------------ statics
-    def _solve_static(self, pressure: Sequence[float], wrench: Wrench | None,
-                      g0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, Diagnostics]:
+    def _solve_static(
+        self, pressure: Sequence[float], wrench: Wrench | None, g0: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Diagnostics]:
         """Static BVP (c0 = 0, no history); load continuation when a direct Newton solve fails."""
         t0 = time.perf_counter()
         N = self.solver.n_nodes
@@ -253,10 +257,16 @@ class CosseratArm:
                     ok = False
                     break
             if ok and g is not None:  # g: set by the first increment
-                diag = Diagnostics(converged=True, iterations=out.iterations, residual=out.residual,
-                                   wall_time=time.perf_counter() - t0, lambda_L=0.0, evaluations=out.evaluations,
-                                   jacobians=out.jacobians,
-                                   message="" if increments == 1 else f"load continuation in {increments} increments")
+                diag = Diagnostics(
+                    converged=True,
+                    iterations=out.iterations,
+                    residual=out.residual,
+                    wall_time=time.perf_counter() - t0,
+                    lambda_L=0.0,
+                    evaluations=out.evaluations,
+                    jacobians=out.jacobians,
+                    message="" if increments == 1 else f"load continuation in {increments} increments",
+                )
                 self._set_inputs(pressure, wrench, 0.0)
                 return g, Y, Z, diag
         self._set_inputs(pressure, wrench, 0.0)
@@ -345,8 +355,9 @@ class CosseratArm:
         """
         return kernel.history(_bdf(coef), y1, y2, yd1, self._offset)
 
-    def _attempt(self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, g: np.ndarray,
-                 maxit: int, fresh: bool) -> _Attempt:
+    def _attempt(
+        self, coef: BDFAlpha, y1: np.ndarray, y2: np.ndarray, yd1: np.ndarray, g: np.ndarray, maxit: int, fresh: bool
+    ) -> _Attempt:
         N = self.solver.n_nodes
         hist = self._history(coef, y1, y2, yd1)
         self._rod.c0 = coef.c0
@@ -384,10 +395,16 @@ class CosseratArm:
             if status == 0:
                 info = work.info
                 self.t += self._bdf_dt
-                diag = Diagnostics(converged=True, iterations=info.iterations, residual=info.residual,
-                                   wall_time=time.perf_counter() - t0, lambda_L=self._lamL,
-                                   evaluations=info.evaluations, jacobians=info.jacobians,
-                                   lambda_family=self._family)
+                diag = Diagnostics(
+                    converged=True,
+                    iterations=info.iterations,
+                    residual=info.residual,
+                    wall_time=time.perf_counter() - t0,
+                    lambda_L=self._lamL,
+                    evaluations=info.evaluations,
+                    jacobians=info.jacobians,
+                    lambda_family=self._family,
+                )
                 state = RodState(self.t, self._s, work.Y.copy(), self._S_nodes.copy())
                 res = StepResult(state, diag, self._pressure_array(key[0]))
                 self.state = state
@@ -404,8 +421,9 @@ class CosseratArm:
             self._p_values, self._p_array = values, arr
         return self._p_array
 
-    def _rare_step(self, pressure: Sequence[float], disturbance: Wrench | None, coef: BDFAlpha, out: _Outcome,
-                   t0: float) -> StepResult:
+    def _rare_step(
+        self, pressure: Sequence[float], disturbance: Wrench | None, coef: BDFAlpha, out: _Outcome, t0: float
+    ) -> StepResult:
         """The step's retries after the compiled step failed (or where single shooting cannot work).
 
         In order: single shooting from the last solution with a fresh Jacobian; multiple shooting where
@@ -448,9 +466,18 @@ class CosseratArm:
                 message = "" if method == Method.SINGLE else f"multiple shooting over {m} segments"
                 if out.overflow:
                     message += ("; " if message else "") + "after an integration overflowed"
-                diag = Diagnostics(converged=True, iterations=out.iterations, residual=out.residual,
-                                   wall_time=time.perf_counter() - t0, lambda_L=lamL, evaluations=out.evaluations,
-                                   jacobians=out.jacobians, message=message, lambda_family=family, method=method)
+                diag = Diagnostics(
+                    converged=True,
+                    iterations=out.iterations,
+                    residual=out.residual,
+                    wall_time=time.perf_counter() - t0,
+                    lambda_L=lamL,
+                    evaluations=out.evaluations,
+                    jacobians=out.jacobians,
+                    message=message,
+                    lambda_family=family,
+                    method=method,
+                )
                 return self._commit(Y, Z, dt, diag, pressure)
         # Retry with sub-steps: the history at t - delta is interpolated between y(i-1) and y(i-2).
         # (Sub-steps raise lambda*L, so they are no remedy for conditioning.)
@@ -461,10 +488,18 @@ class CosseratArm:
             out.jacobians += sub.jacobians
             if sub.solved is not None:
                 Y, Z = sub.solved.Y, sub.solved.Z
-                diag = Diagnostics(converged=True, iterations=out.iterations,
-                                   residual=float(self._newton.info.residual), wall_time=time.perf_counter() - t0,
-                                   lambda_L=lamL, evaluations=out.evaluations, substeps=k, jacobians=out.jacobians,
-                                   message=f"converged with {k} sub-steps", lambda_family=family)
+                diag = Diagnostics(
+                    converged=True,
+                    iterations=out.iterations,
+                    residual=float(self._newton.info.residual),
+                    wall_time=time.perf_counter() - t0,
+                    lambda_L=lamL,
+                    evaluations=out.evaluations,
+                    substeps=k,
+                    jacobians=out.jacobians,
+                    message=f"converged with {k} sub-steps",
+                    lambda_family=family,
+                )
                 self._set_inputs(pressure, disturbance, coef.c0)
                 return self._commit(Y, Z, dt, diag, pressure)
             out.residual = sub.residual
@@ -495,8 +530,10 @@ class CosseratArm:
             tried.append(f"single shooting ({out.iterations} Newton iterations in all) and sub-steps of dt/8")
         if segments:
             tried.append(f"multiple shooting over up to {segments} segments")
-        msg = (f"{when} did not converge: shooting residual {out.residual:.3g} > tolerance "
-               f"{self.solver.tolerance:g} after {' and '.join(tried) or 'no applicable method'}")
+        msg = (
+            f"{when} did not converge: shooting residual {out.residual:.3g} > tolerance "
+            f"{self.solver.tolerance:g} after {' and '.join(tried) or 'no applicable method'}"
+        )
         cond = f"lambda*L = {lamL:.1f} ({family} family)"
         # What lowers lambda*L (params.conditioning): a larger dt always; viscosity where it is small.
         if family == "bending":
@@ -504,17 +541,24 @@ class CosseratArm:
         else:
             grow = "lambda*L grows as 1/dt, so a smaller solver.dt makes it worse"
         need_nodes = math.ceil(lamL / MAX_LAMBDA_DS)
-        robust = (f"more solver.n_nodes (at least {need_nodes}, so that lambda*L/n_nodes <= {MAX_LAMBDA_DS:g} and "
-                  "multiple shooting resolves the step)" if lam_ds > MAX_LAMBDA_DS else
-                  "solver.shooting: multiple" if single else "a looser solver.tolerance")
+        robust = (
+            f"more solver.n_nodes (at least {need_nodes}, so that lambda*L/n_nodes <= {MAX_LAMBDA_DS:g} and "
+            "multiple shooting resolves the step)"
+            if lam_ds > MAX_LAMBDA_DS
+            else "solver.shooting: multiple"
+            if single
+            else "a looser solver.tolerance"
+        )
         if lamL > CONDITIONING_LIMIT or lam_ds > MAX_LAMBDA_DS or (out.overflow and lamL > MULTIPLE_SHOOTING_FROM):
             why = [f"{cond}: solutions grow like exp({lamL:.0f}) along the rod"]
             if lamL > CONDITIONING_LIMIT:
                 why.append(f"beyond single shooting (lambda*L > {CONDITIONING_LIMIT:g})")
             if lam_ds > MAX_LAMBDA_DS:
-                why.append(f"and lambda*ds = {lam_ds:.2f} > {MAX_LAMBDA_DS:g}: the grid of {N} nodes does not "
-                           "resolve the step's boundary layer, so the robust (multiple-shooting) solver cannot "
-                           "be used either")
+                why.append(
+                    f"and lambda*ds = {lam_ds:.2f} > {MAX_LAMBDA_DS:g}: the grid of {N} nodes does not "
+                    "resolve the step's boundary layer, so the robust (multiple-shooting) solver cannot "
+                    "be used either"
+                )
             if out.overflow:
                 why.append("an integration overflowed (inf)")
             return ConditioningError(
@@ -525,19 +569,22 @@ class CosseratArm:
             return ConvergenceError(
                 f"{msg}. Cause: an integration overflowed (inf) although {cond} is moderate: the guess was far "
                 "from the solution (a large or abrupt change of the inputs). Remedy: smaller or smoother input "
-                "changes (a ramp), a smaller solver.dt, or solver.shooting: multiple")
+                "changes (a ramp), a smaller solver.dt, or solver.shooting: multiple"
+            )
         return ConvergenceError(
             f"{msg} ({cond}, well conditioned). Cause: Newton did not reach the tolerance: the inputs may change "
             "too abruptly or the loads exceed what the rod carries. Remedy: smaller or smoother input changes, "
-            "a smaller solver.dt, or a larger solver.max_iterations")
+            "a smaller solver.dt, or a larger solver.max_iterations"
+        )
 
     def _start_step(self, pressure: Sequence[float], disturbance: Wrench | None, t0: float) -> StepResult | None:
         """One start-up step in k sub-steps (see START_SUBSTEPS); None when it cannot be taken."""
         dt, alpha, N = self.solver.dt, self.solver.alpha, self.solver.n_nodes
         if self._start is None:
             lam = {k: self.params.lambda_L(BDFAlpha.of(dt / k, alpha).c0) for k in START_SUBSTEPS}
-            k = next((k for k in START_SUBSTEPS if lam[k] / N <= START_MAX_LAMBDA_DS and self._sub_methods(lam[k])),
-                     None)
+            k = next(
+                (k for k in START_SUBSTEPS if lam[k] / N <= START_MAX_LAMBDA_DS and self._sub_methods(lam[k])), None
+            )
             if k is None:
                 return None
             self._start = (k, self._y1.copy(), self._y1.copy(), self._yd1.copy(), True)
@@ -560,12 +607,24 @@ class CosseratArm:
         self._set_inputs(pressure, disturbance, self._bdf.c0)
         lamL, family = self.params.worst_family(bdf.c0)
         how = "" if used == {Method.SINGLE} else f", multiple shooting over {segments_for(lamL, N)} segments"
-        what = ("start-up: one implicit-Euler step" if k == 1 else
-                f"start-up in {k} sub-steps" + (" (implicit Euler, then BDF-alpha)" if first else ""))
-        diag = Diagnostics(converged=True, iterations=sub.iterations, residual=sub.residual,
-                           wall_time=time.perf_counter() - t0, lambda_L=lamL, evaluations=sub.evaluations, substeps=k,
-                           jacobians=sub.jacobians, message=what + how, lambda_family=family,
-                           method=Method.SINGLE if used == {Method.SINGLE} else Method.MULTIPLE)
+        what = (
+            "start-up: one implicit-Euler step"
+            if k == 1
+            else f"start-up in {k} sub-steps" + (" (implicit Euler, then BDF-alpha)" if first else "")
+        )
+        diag = Diagnostics(
+            converged=True,
+            iterations=sub.iterations,
+            residual=sub.residual,
+            wall_time=time.perf_counter() - t0,
+            lambda_L=lamL,
+            evaluations=sub.evaluations,
+            substeps=k,
+            jacobians=sub.jacobians,
+            message=what + how,
+            lambda_family=family,
+            method=Method.SINGLE if used == {Method.SINGLE} else Method.MULTIPLE,
+        )
         return self._commit(Y, Z, dt, diag, pressure)
 
     def _shift(self, y1: np.ndarray, yd1: np.ndarray, g: np.ndarray) -> None:
@@ -576,9 +635,14 @@ class CosseratArm:
         self._g_prev[:] = self._g
         self._g[:] = g
 
-    def _sub_solve(self, coefs: Sequence[BDFAlpha], history: tuple[np.ndarray, np.ndarray, np.ndarray],
-                   pressure: Sequence[float], disturbance: Wrench | None, methods: Callable[[float], list[Method]]
-                   ) -> _SubSolve:
+    def _sub_solve(
+        self,
+        coefs: Sequence[BDFAlpha],
+        history: tuple[np.ndarray, np.ndarray, np.ndarray],
+        pressure: Sequence[float],
+        disturbance: Wrench | None,
+        methods: Callable[[float], list[Method]],
+    ) -> _SubSolve:
         """Solve consecutive sub-steps, one per coefficient set, from the history (y(i-1), y(i-2), y_t(i-1)).
 
         Each sub-step takes the first of ``methods(lambda*L)`` that converges. On a failure ``solved`` is None
@@ -601,7 +665,8 @@ class CosseratArm:
                     info = self._newton.info
                 else:
                     status, Y, Z, hist, g_new = self._attempt_multiple(
-                        coef, g.copy(), segments_for(lamL, N1 - 1), maxit, (y1, y2, yd1), guess)
+                        coef, g.copy(), segments_for(lamL, N1 - 1), maxit, (y1, y2, yd1), guess
+                    )
                     info = self._multi.info
                 iterations += info.iterations
                 evaluations += info.evaluations
@@ -639,10 +704,15 @@ class CosseratArm:
         self._g_prev[:] = self._g
         self._g[:] = g
 
-    def _attempt_multiple(self, coef: BDFAlpha, g: np.ndarray, segments: int, maxit: int,
-                          history: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-                          guess: np.ndarray | None = None
-                          ) -> _Attempt:
+    def _attempt_multiple(
+        self,
+        coef: BDFAlpha,
+        g: np.ndarray,
+        segments: int,
+        maxit: int,
+        history: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        guess: np.ndarray | None = None,
+    ) -> _Attempt:
         """Solve the step by multiple shooting, by default from the step history and the last step's node states."""
         N = self.solver.n_nodes
         y1, y2, yd1 = history if history is not None else (self._y1, self._y2, self._yd1)
@@ -662,8 +732,9 @@ class CosseratArm:
         delta = dt / k
         coef = BDFAlpha.of(delta, self.solver.alpha)
         y2 = self._y1 + (delta / dt) * (self._y2 - self._y1)
-        sub = self._sub_solve([coef] * k, (self._y1, y2, self._yd1), pressure, disturbance,
-                              lambda lamL: [Method.SINGLE])
+        sub = self._sub_solve(
+            [coef] * k, (self._y1, y2, self._yd1), pressure, disturbance, lambda lamL: [Method.SINGLE]
+        )
         if sub.solved is not None:
             _, _, g, (y1, _, yd1) = sub.solved
             # The next full step needs y at t - dt, which is exactly the state before the sub-steps.
@@ -671,8 +742,9 @@ class CosseratArm:
             self._newton.invalidate()
         return sub
 
-    def _commit(self, Y: np.ndarray, Z: np.ndarray, dt: float, diag: Diagnostics,
-                pressure: Sequence[float]) -> StepResult:
+    def _commit(
+        self, Y: np.ndarray, Z: np.ndarray, dt: float, diag: Diagnostics, pressure: Sequence[float]
+    ) -> StepResult:
         self.t += dt
         res = self._result(Y, Z, self.t, diag, pressure)
         self.state = res.state

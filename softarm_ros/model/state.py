@@ -49,8 +49,19 @@ class RodState:
         self.S = S
 
     @classmethod
-    def from_fields(cls, t: float, s: np.ndarray, r: np.ndarray, R: np.ndarray, n: np.ndarray, m: np.ndarray,
-                    q: np.ndarray, w: np.ndarray, v: np.ndarray, u: np.ndarray) -> RodState:
+    def from_fields(
+        cls,
+        t: float,
+        s: np.ndarray,
+        r: np.ndarray,
+        R: np.ndarray,
+        n: np.ndarray,
+        m: np.ndarray,
+        q: np.ndarray,
+        w: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+    ) -> RodState:
         """A state from its named per-node arrays (for models other than the kernel's, e.g. model/cc.py)."""
         rows = len(s)
         Y = np.zeros((rows, NY))

@@ -89,6 +89,7 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
             cb(data, info)
             for got in take_waiting(holder[0], 1000, info=True):  # one executor dispatch per burst, not per message
                 cb(*got)
+
         return callback
 
     for key, cb in (("tip_pose", on_pose), ("controller_state", on_state)):
@@ -115,10 +116,21 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
         path = Path(tmp) / "bench.yaml"
         path.write_text(SCENARIO.format(duration=duration, hold=duration + 10.0), encoding="utf-8")
         t0 = time.monotonic()
-        result = run_graph(path, mode="realtime", echo=None, env=env,
-                           extra_args={"simulator": ["-p", "simulator.wait_for_subscriber:=bench_probe",
-                                                       "-p", f"simulator.priority:={int(priority)}"],
-                                         "controller": ["-p", f"controller_node.priority:={int(priority)}"]})
+        result = run_graph(
+            path,
+            mode="realtime",
+            echo=None,
+            env=env,
+            extra_args={
+                "simulator": [
+                    "-p",
+                    "simulator.wait_for_subscriber:=bench_probe",
+                    "-p",
+                    f"simulator.priority:={int(priority)}",
+                ],
+                "controller": ["-p", f"controller_node.priority:={int(priority)}"],
+            },
+        )
         wall = time.monotonic() - t0
     time.sleep(0.5)
     stop.set()
@@ -160,6 +172,7 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
 
     def pct(a: np.ndarray, q: float) -> float:
         return float(np.percentile(a, q)) if a.size else float("nan")
+
     return {
         "status": result.status,
         "duration_sim_s": duration,
@@ -179,8 +192,12 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
         "command_transport_p99_ms": pct(transport, 99),
         "statistics_from": "final diagnostics" if final else ("simulator status" if last else "none"),
         # the simulator's final word, from its status file (not its log)
-        "simulator": (f"stopped at t = {float(status.get('t', 'nan')):.6g} s ({status.get('steps')} steps), "
-                      f"{status.get('level')}: {status.get('message')}") if status else "",
+        "simulator": (
+            f"stopped at t = {float(status.get('t', 'nan')):.6g} s ({status.get('steps')} steps), "
+            f"{status.get('level')}: {status.get('message')}"
+        )
+        if status
+        else "",
     }
 
 
@@ -247,22 +264,44 @@ def graph_record(runs: int = 3, duration: float | None = None) -> dict[str, Any]
         env = local_ros_env(dict(os.environ), new_domain=True)
         with tempfile.TemporaryDirectory(prefix="softarm_bench_rec_") as tmp:
             bag = Path(tmp) / "run.mcap"
-            result = run_graph(scenario, record=bag, duration=duration, mode="realtime", echo=None, env=env,
-                               record_priority=RECORD_PRIORITY, loop_priority=LOOP_PRIORITY)
+            result = run_graph(
+                scenario,
+                record=bag,
+                duration=duration,
+                mode="realtime",
+                echo=None,
+                env=env,
+                record_priority=RECORD_PRIORITY,
+                loop_priority=LOOP_PRIORITY,
+            )
             out.append(record_run_check(scenario, bag, result))
     shares = [r["late_share"] for r in out]
-    return {"case": "bringup setpoint.yaml --record, every default (realtime, realtime gains, recorder at SCHED_FIFO "
-                    "10 below the loop's 20, where permitted)",
-            "late_share_median": float(np.median(shares)) if shares else float("nan"),
-            "all_ok": all(r["status"] == 0 and r["late_share"] <= 0.01 and r["holds_ok"]
-                          and r["recorder_received"] == r["recorder_written"] and r["recorder_sequence_gaps"] == 0
-                          and r["tip_poses_missing"] == 0 for r in out),
-            "runs": out}
+    return {
+        "case": "bringup setpoint.yaml --record, every default (realtime, realtime gains, recorder at SCHED_FIFO "
+        "10 below the loop's 20, where permitted)",
+        "late_share_median": float(np.median(shares)) if shares else float("nan"),
+        "all_ok": all(
+            r["status"] == 0
+            and r["late_share"] <= 0.01
+            and r["holds_ok"]
+            and r["recorder_received"] == r["recorder_written"]
+            and r["recorder_sequence_gaps"] == 0
+            and r["tip_poses_missing"] == 0
+            for r in out
+        ),
+        "runs": out,
+    }
 
 
 if __name__ == "__main__":
     import json
     import sys
 
-    print(json.dumps(graph_realtime(float(sys.argv[1]) if len(sys.argv) > 1 else 60.0,
-                                    int(sys.argv[2]) if len(sys.argv) > 2 else PRIORITY), indent=2))
+    print(
+        json.dumps(
+            graph_realtime(
+                float(sys.argv[1]) if len(sys.argv) > 1 else 60.0, int(sys.argv[2]) if len(sys.argv) > 2 else PRIORITY
+            ),
+            indent=2,
+        )
+    )

@@ -122,7 +122,7 @@ def taps_node_name(name: str) -> str:
 def owner(node_name: str) -> str:
     """The node an endpoint belongs to: ``name`` for the taps node ``_name_taps`` (see :class:`Taps`), else itself."""
     if node_name.startswith("_") and node_name.endswith("_taps"):
-        return node_name[1:-len("_taps")]
+        return node_name[1 : -len("_taps")]
     return node_name
 
 
@@ -138,8 +138,13 @@ class Taps:
     """
 
     def __init__(self, node: Node) -> None:
-        self._node = Node(taps_node_name(node.get_name()), namespace=node.get_namespace(), context=node.context,
-                          start_parameter_services=False, enable_rosout=False)
+        self._node = Node(
+            taps_node_name(node.get_name()),
+            namespace=node.get_namespace(),
+            context=node.context,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
         self._subs: dict[str, Any] = {}
 
     def add(self, key: str) -> Any:
@@ -217,8 +222,11 @@ class SubscriberGate:
                     return False
                 for pub in taken:
                     if pub.get_subscription_count() < len(infos[pub.topic_name]):
-                        log.info(f"waiting for {name} to match on {pub.topic_name} ({pub.get_subscription_count()} "
-                                 f"of {len(infos[pub.topic_name])} matched)", throttle_duration_sec=2.0)
+                        log.info(
+                            f"waiting for {name} to match on {pub.topic_name} ({pub.get_subscription_count()} "
+                            f"of {len(infos[pub.topic_name])} matched)",
+                            throttle_duration_sec=2.0,
+                        )
                         return False
             self._since = time.monotonic()
         self._ready = time.monotonic() - self._since >= self._settle

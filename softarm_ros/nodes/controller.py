@@ -50,11 +50,23 @@ TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields 
 def state_values(out: Any, z_des: float, t_state: float) -> dict[str, float]:
     """Return the controller state published for plotting (the one-process recording's labels, and ``t``)."""
     return {
-        "e1_x": out.e1[0], "e1_y": out.e1[1], "e1_z": out.e1[2], "e2_z": out.e2[2],
-        "sigma_x": out.sigma[0], "sigma_y": out.sigma[1], "sigma_z": out.sigma[2], "integral_z": out.integral[2],
-        "z_des": z_des, "fz_cmd": out.fz_cmd, "fz": out.fz, "mx_cmd": out.moment_cmd[0],
-        "my_cmd": out.moment_cmd[1], "moment_fraction": out.moment_fraction,
-        "saturated": float(out.saturated), "nonfinite": float(out.nonfinite), "t": t_state,
+        "e1_x": out.e1[0],
+        "e1_y": out.e1[1],
+        "e1_z": out.e1[2],
+        "e2_z": out.e2[2],
+        "sigma_x": out.sigma[0],
+        "sigma_y": out.sigma[1],
+        "sigma_z": out.sigma[2],
+        "integral_z": out.integral[2],
+        "z_des": z_des,
+        "fz_cmd": out.fz_cmd,
+        "fz": out.fz,
+        "mx_cmd": out.moment_cmd[0],
+        "my_cmd": out.moment_cmd[1],
+        "moment_fraction": out.moment_fraction,
+        "saturated": float(out.saturated),
+        "nonfinite": float(out.nonfinite),
+        "t": t_state,
     }
 
 
@@ -67,16 +79,22 @@ class ControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("controller")
-        self.params = common.Parameters(self, ARM_KEYS + NODE_KEYS, common.node_defaults(), check=_check,
-                                        on_change=self._on_change, read_only=READ_ONLY)
-        self.controller = SlidingModeController(ControllerSettings.from_config(self.params.values),
-                                                self.params.values)
+        self.params = common.Parameters(
+            self,
+            ARM_KEYS + NODE_KEYS,
+            common.node_defaults(),
+            check=_check,
+            on_change=self._on_change,
+            read_only=READ_ONLY,
+        )
+        self.controller = SlidingModeController(ControllerSettings.from_config(self.params.values), self.params.values)
         self.sync = self.params["controller_node.sync"]
         self.pub_cmd = common.create_publisher(self, "pressure_cmd")
         self.pub_state = common.create_publisher(self, "controller_state")
         # no command before the awaited subscriber (the recorder under bringup --record) takes them all
-        self._gate = common.SubscriberGate(self, self.params["controller_node.wait_for_subscriber"],
-                                           (self.pub_cmd, self.pub_state))
+        self._gate = common.SubscriberGate(
+            self, self.params["controller_node.wait_for_subscriber"], (self.pub_cmd, self.pub_state)
+        )
         self._partial: OrderedDict[int, dict[str, Any]] = OrderedDict()  # stamp ns -> tip message values
         self._setpoints: OrderedDict[int, tuple] = OrderedDict()  # stamp ns -> (r, v, a)
         self._last_setpoint: tuple | None = None
@@ -104,14 +122,18 @@ class ControllerNode(Node):
         self._tapped = () if self.sync == "exact" else ("setpoint",)
         for key in self._tapped:
             self._taps.add(key)
-        self._event_subs = {key: common.create_subscription(self, key, functools.partial(self._on_event, key), raw=True)
-                            for key in events}
+        self._event_subs = {
+            key: common.create_subscription(self, key, functools.partial(self._on_event, key), raw=True)
+            for key in events
+        }
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         common.raise_priority(self, int(self.params["controller_node.priority"]))
         s = self.controller.settings
-        self.get_logger().info(f"gains c1={s.c1:g} c2={s.c2:g} c3={s.c3:g} k1={s.k1:g} k2={s.k2:g} phi={s.phi:g}, "
-                               f"allocation {s.allocation}, n_L from {s.force_source}, sync {self.sync}; "
-                               f"tolerated loop delay {self.tolerated * 1e3:.3g} ms")
+        self.get_logger().info(
+            f"gains c1={s.c1:g} c2={s.c2:g} c3={s.c3:g} k1={s.k1:g} k2={s.k2:g} phi={s.phi:g}, "
+            f"allocation {s.allocation}, n_L from {s.force_source}, sync {self.sync}; "
+            f"tolerated loop delay {self.tolerated * 1e3:.3g} ms"
+        )
 
     # ------------------------------------------------------------------ parameters
     def _on_change(self, changes: dict[str, Any]) -> None:
@@ -182,7 +204,9 @@ class ControllerNode(Node):
             w = self.workspace
             self.get_logger().warning(
                 f"set-point outside the workspace (z in [{w.z_min:g}, {w.z_max:g}] m, radius {w.radius:g} m): "
-                f"clamped to {[round(float(x), 6) for x in r]} ({self.clamped} so far)", throttle_duration_sec=1.0)
+                f"clamped to {[round(float(x), 6) for x in r]} ({self.clamped} so far)",
+                throttle_duration_sec=1.0,
+            )
         self._setpoints[ns] = (r, v, a)
         while len(self._setpoints) > 200:
             self._setpoints.popitem(last=False)
@@ -308,19 +332,32 @@ class ControllerNode(Node):
     def _publish_diagnostics(self, ns: int, final: bool = False) -> None:
         report = self.loop.report(window=not final)
         level, message = self.status_level(report)
-        values = {"answered": self.answered, "skipped_states": self.skipped, "clamped_setpoints": self.clamped,
-                  "estop": self.estop, "estop_answers": self.estop_answers,
-                  "nonfinite_updates": self.controller.nonfinite, **report.values(),
-                  "loop_over": "run" if final else "newest 1000 periods"}
-        status = {"name": "softarm/controller", "hardware_id": "softarm_controller", "level": level,
-                  "message": message, "values": values}
+        values = {
+            "answered": self.answered,
+            "skipped_states": self.skipped,
+            "clamped_setpoints": self.clamped,
+            "estop": self.estop,
+            "estop_answers": self.estop_answers,
+            "nonfinite_updates": self.controller.nonfinite,
+            **report.values(),
+            "loop_over": "run" if final else "newest 1000 periods",
+        }
+        status = {
+            "name": "softarm/controller",
+            "hardware_id": "softarm_controller",
+            "level": level,
+            "message": message,
+            "values": values,
+        }
         self.pub_diag.publish(pack_diagnostic_array(M.diagnostic_array(ns, [status])))
 
     def close(self) -> None:
         """Log the totals and the loop check; write the status file; destroy the taps' node."""
         self._taps.destroy()
-        self.get_logger().info(f"answered {self.answered} states, last t = {max(self._last_done, 0) * 1e-9:.6g} s, "
-                               f"non-finite updates {self.controller.nonfinite}, set-points clamped {self.clamped}")
+        self.get_logger().info(
+            f"answered {self.answered} states, last t = {max(self._last_done, 0) * 1e-9:.6g} s, "
+            f"non-finite updates {self.controller.nonfinite}, set-points clamped {self.clamped}"
+        )
         report = self.loop.report(window=False)
         log = self.get_logger().info if report.ok else self.get_logger().warning
         log(report.line("state age", p99=False))
@@ -328,10 +365,21 @@ class ControllerNode(Node):
         if path:
             level, message = self.status_level(report)
             with open(path, "w", encoding="utf-8") as fh:
-                json.dump({"node": "controller", "level": level, "message": message, "answered": self.answered,
-                           "skipped_states": self.skipped, "clamped_setpoints": self.clamped,
-                           "loop": report.values(), "loop_problems": report.problems(),
-                           "persistent_error": False}, fh, indent=1)
+                json.dump(
+                    {
+                        "node": "controller",
+                        "level": level,
+                        "message": message,
+                        "answered": self.answered,
+                        "skipped_states": self.skipped,
+                        "clamped_setpoints": self.clamped,
+                        "loop": report.values(),
+                        "loop_problems": report.problems(),
+                        "persistent_error": False,
+                    },
+                    fh,
+                    indent=1,
+                )
 
 
 def main(args: list[str] | None = None) -> int:

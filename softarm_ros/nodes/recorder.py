@@ -58,12 +58,30 @@ NODE_NAME = "softarm_recorder"
 _HIDDEN = ("/_",)
 
 
-def command(output: str | Path, topics: Sequence[str] = (), all_topics: bool = False, regex: str | None = None,
-            scenario: str | Path | None = None, compression: str = "zstd", flush_interval: float = 0.5,
-            ros_args: Sequence[str] = (), priority: int = 0, ready_file: str | Path | None = None) -> list[str]:
+def command(
+    output: str | Path,
+    topics: Sequence[str] = (),
+    all_topics: bool = False,
+    regex: str | None = None,
+    scenario: str | Path | None = None,
+    compression: str = "zstd",
+    flush_interval: float = 0.5,
+    ros_args: Sequence[str] = (),
+    priority: int = 0,
+    ready_file: str | Path | None = None,
+) -> list[str]:
     """Return the argv that starts the recorder as its own process (``python -m softarm_ros.nodes.recorder``)."""
-    argv = [sys.executable, "-m", "softarm_ros.nodes.recorder", "-o", str(output), "--compression", compression,
-            "--flush-interval", str(flush_interval)]
+    argv = [
+        sys.executable,
+        "-m",
+        "softarm_ros.nodes.recorder",
+        "-o",
+        str(output),
+        "--compression",
+        compression,
+        "--flush-interval",
+        str(flush_interval),
+    ]
     if all_topics:
         argv.append("--all")
     if regex:
@@ -139,9 +157,17 @@ class _TopicState:
 class RecorderNode(Node):
     """Subscribe (raw), queue, and write on a separate thread."""
 
-    def __init__(self, output: str, topics: Sequence[str] = (), all_topics: bool = False, regex: str | None = None,
-                 scenario: str | None = None, compression: str = "zstd", flush_interval: float = 0.5,
-                 argv: Sequence[str] = ()) -> None:
+    def __init__(
+        self,
+        output: str,
+        topics: Sequence[str] = (),
+        all_topics: bool = False,
+        regex: str | None = None,
+        scenario: str | None = None,
+        compression: str = "zstd",
+        flush_interval: float = 0.5,
+        argv: Sequence[str] = (),
+    ) -> None:
         super().__init__(NODE_NAME)
         self._writer = BagWriter(output, compression=compression, flush_interval=flush_interval, overwrite=True)
         self._writer.add_metadata("softarm", run_metadata(scenario, command_line=" ".join(argv), recorder=NODE_NAME))
@@ -150,8 +176,9 @@ class RecorderNode(Node):
         self._subs: dict[str, Any] = {}
         # the subscriptions' node: never spun (the writer thread takes from them); hidden, named after the recorder
         # (common.owner gives its subscriptions to it: a simulator waiting for "softarm_recorder" finds them)
-        self._taps = Node(taps_node_name(NODE_NAME), context=self.context, start_parameter_services=False,
-                          enable_rosout=False)
+        self._taps = Node(
+            taps_node_name(NODE_NAME), context=self.context, start_parameter_services=False, enable_rosout=False
+        )
         self._tap_list: list[tuple[Any, _TopicState]] = []  # appended by the executor thread, read by the writer
         self._error: BaseException | None = None
         self._stop = threading.Event()
@@ -167,8 +194,10 @@ class RecorderNode(Node):
             self._subscribe_contract_or_named()
         self._discover()
         self.create_timer(0.5, self._tick)
-        self.get_logger().info(f"recording {len(self._subs)} topics to {output}"
-                               + (" (discovering more)" if (all_topics or regex or self._unresolved()) else ""))
+        self.get_logger().info(
+            f"recording {len(self._subs)} topics to {output}"
+            + (" (discovering more)" if (all_topics or regex or self._unresolved()) else "")
+        )
 
     # ---- subscriptions ----
     def _unresolved(self) -> list[str]:
@@ -234,8 +263,10 @@ class RecorderNode(Node):
                 continue
             clients = self._param_clients.get(full)
             if clients is None:  # discovery of the services takes a moment: ask on a later tick
-                self._param_clients[full] = (self.create_client(ListParameters, f"{full}/list_parameters"),
-                                             self.create_client(GetParameters, f"{full}/get_parameters"))
+                self._param_clients[full] = (
+                    self.create_client(ListParameters, f"{full}/list_parameters"),
+                    self.create_client(GetParameters, f"{full}/get_parameters"),
+                )
                 continue
             if not (clients[0].service_is_ready() and clients[1].service_is_ready()):
                 continue
@@ -261,8 +292,9 @@ class RecorderNode(Node):
             return
         values = {n: _plain(parameter_value_to_python(v)) for n, v in zip(names, result.values, strict=False)}
         text = yaml.safe_dump({full: {"ros__parameters": values}}, sort_keys=True)
-        self._queue.append(("meta", f"parameters:{full}", {"node": full, "parameters": text,
-                                                            "time_ns": str(time.time_ns())}))
+        self._queue.append(
+            ("meta", f"parameters:{full}", {"node": full, "parameters": text, "time_ns": str(time.time_ns())})
+        )
         self._param_done.add(full)
         for client in self._param_clients.pop(full, ()):
             self.destroy_client(client)
@@ -334,18 +366,26 @@ class RecorderNode(Node):
         lost = sum(s.lost for s in self._states.values())
         if self._error is None:
             try:
-                self._writer.add_metadata("softarm_recorder", {
-                    "received": str(received), "written": str(self._writer.message_count),
-                    "lost_by_sequence": str(lost), "stop_time_ns": str(time.time_ns())})
+                self._writer.add_metadata(
+                    "softarm_recorder",
+                    {
+                        "received": str(received),
+                        "written": str(self._writer.message_count),
+                        "lost_by_sequence": str(lost),
+                        "stop_time_ns": str(time.time_ns()),
+                    },
+                )
             except SoftarmError as exc:
                 self._error = exc
         try:
             self._writer.close()
         except SoftarmError as exc:
             self._error = self._error or exc
-        msg = (f"wrote {self._writer.message_count} of {received} received messages on "
-               f"{sum(1 for s in self._states.values() if s.received)} topics to {self._writer.path}"
-               f" (publisher sequence gaps: {lost})")
+        msg = (
+            f"wrote {self._writer.message_count} of {received} received messages on "
+            f"{sum(1 for s in self._states.values() if s.received)} topics to {self._writer.path}"
+            f" (publisher sequence gaps: {lost})"
+        )
         print(f"[{NODE_NAME}] {msg}", file=sys.stderr, flush=True)
         if self._error is not None:
             print(f"[{NODE_NAME}] error: recording incomplete: {self._error}", file=sys.stderr, flush=True)
@@ -361,12 +401,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd", help="chunk compression")
     p.add_argument("--scenario", help="scenario file to store in the metadata")
     p.add_argument("--flush-interval", type=float, default=0.5, help="seconds between chunk flushes (<= 1)")
-    p.add_argument("--priority", type=int, default=0, metavar="P",
-                   help="run at SCHED_FIFO priority P (1-99) where permitted, so that a loaded machine cannot starve "
-                        "the recorder")
-    p.add_argument("--ready-file", metavar="PATH",
-                   help="write this file (JSON: pid, output) once the recorder has taken its subscriptions (what a "
-                        "supervisor such as softarm bringup waits for before it starts the other nodes)")
+    p.add_argument(
+        "--priority",
+        type=int,
+        default=0,
+        metavar="P",
+        help="run at SCHED_FIFO priority P (1-99) where permitted, so that a loaded machine cannot starve the recorder",
+    )
+    p.add_argument(
+        "--ready-file",
+        metavar="PATH",
+        help="write this file (JSON: pid, output) once the recorder has taken its subscriptions (what a "
+        "supervisor such as softarm bringup waits for before it starts the other nodes)",
+    )
     return p
 
 
@@ -394,8 +441,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with rclpy.init(args=full):
             try:
-                node = RecorderNode(args.output, args.topics, args.all, args.regex, args.scenario, args.compression,
-                                    args.flush_interval, full)
+                node = RecorderNode(
+                    args.output,
+                    args.topics,
+                    args.all,
+                    args.regex,
+                    args.scenario,
+                    args.compression,
+                    args.flush_interval,
+                    full,
+                )
             except SoftarmError as exc:
                 print(f"[{NODE_NAME}] error: {exc}", file=sys.stderr, flush=True)
                 return 2
@@ -424,6 +479,7 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     return status
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -80,8 +80,10 @@ class RegulatorBridgeNode(LifecycleNode):
         for step in _AUTOSTART[values["bridge.autostart"]]:
             if getattr(self, f"trigger_{step}")() != TransitionCallbackReturn.SUCCESS:
                 self.bridge.shutdown()  # nothing left open or pressurised
-                raise HilError(f"bridge.autostart = {values['bridge.autostart']}: {step} failed "
-                               f"({self._why or 'see the log'}); the regulators are vented")
+                raise HilError(
+                    f"bridge.autostart = {values['bridge.autostart']}: {step} failed "
+                    f"({self._why or 'see the log'}); the regulators are vented"
+                )
 
     # ----- lifecycle transitions (ManagedBridge does the work) -----
     _why = ""
@@ -112,7 +114,8 @@ class RegulatorBridgeNode(LifecycleNode):
                 f"regulators on {core.link.name}: p_max {v['bridge.p_max']:g} Pa (device "
                 f"{getattr(core.device_info, 'p_max', 0):g} Pa), slew {v['bridge.slew']:g} Pa/s, watchdog "
                 f"{v['bridge.watchdog_timeout']:g} s, {v['bridge.rate']:g} Hz, device link timeout "
-                + (f"{dlt:g} s" if dlt is not None else "not set (the device keeps its own)"))
+                + (f"{dlt:g} s" if dlt is not None else "not set (the device keeps its own)")
+            )
         return ret
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -201,17 +204,24 @@ class RegulatorBridgeNode(LifecycleNode):
         core = self.bridge.core
         name = f"{self.get_name()}: regulator link"
         if core is None:
-            values = {"lifecycle": life.value, "state": "closed",
-                      "ignored_unconfigured": self.bridge.ignored_unconfigured}
-            return {"name": name, "level": "ok" if life is Lifecycle.UNCONFIGURED else "warn",
-                    "message": f"{life.value}: link closed", "hardware_id": "", "values": values}
+            values = {
+                "lifecycle": life.value,
+                "state": "closed",
+                "ignored_unconfigured": self.bridge.ignored_unconfigured,
+            }
+            return {
+                "name": name,
+                "level": "ok" if life is Lifecycle.UNCONFIGURED else "warn",
+                "message": f"{life.value}: link closed",
+                "hardware_id": "",
+                "values": values,
+            }
         snap = {"lifecycle": life.value, **core.snapshot(), "ignored_unconfigured": self.bridge.ignored_unconfigured}
         state = core.state
         message = f"{life.value}, {state.value}"
         if snap["measured_stale"]:
             message += ": measured pressures stale"
-        return {"name": name, "level": _LEVELS[state], "message": message, "hardware_id": snap["link"],
-                "values": snap}
+        return {"name": name, "level": _LEVELS[state], "message": message, "hardware_id": snap["link"], "values": snap}
 
     def _publish_diagnostics(self) -> None:
         stamp = self.get_clock().now().nanoseconds
@@ -227,13 +237,18 @@ class RegulatorBridgeNode(LifecycleNode):
         core = self.bridge.core
         vented = self.bridge.shutdown()
         if core is None:
-            print(f"[regulator_bridge] shutdown: no link open (ignored_unconfigured="
-                  f"{self.bridge.ignored_unconfigured})", flush=True)
+            print(
+                f"[regulator_bridge] shutdown: no link open (ignored_unconfigured={self.bridge.ignored_unconfigured})",
+                flush=True,
+            )
             return
         snap = core.snapshot()
-        print(f"[regulator_bridge] shutdown: vented={vented} exchanges={snap['exchanges']} "
-              f"rejected={snap['rejected_total']} ignored_inactive={snap['ignored_inactive']} "
-              f"rtt_p99_ms={snap['rtt_p99_ms']:.3f}", flush=True)
+        print(
+            f"[regulator_bridge] shutdown: vented={vented} exchanges={snap['exchanges']} "
+            f"rejected={snap['rejected_total']} ignored_inactive={snap['ignored_inactive']} "
+            f"rtt_p99_ms={snap['rtt_p99_ms']:.3f}",
+            flush=True,
+        )
 
 
 def main(args: list[str] | None = None) -> int:

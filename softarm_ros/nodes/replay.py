@@ -51,15 +51,36 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--end", type=float, default=None, help="stop at S seconds from the first message")
     p.add_argument("--topics", nargs="+", default=None, help="only these topics")
     p.add_argument("--remap", nargs="+", default=[], metavar="OLD:=NEW", help="publish topic OLD as NEW")
-    p.add_argument("--clock", nargs="?", type=float, const=100.0, default=0.0, metavar="HZ",
-                   help="publish /clock at HZ (default 100) from the recording's time")
+    p.add_argument(
+        "--clock",
+        nargs="?",
+        type=float,
+        const=100.0,
+        default=0.0,
+        metavar="HZ",
+        help="publish /clock at HZ (default 100) from the recording's time",
+    )
     p.add_argument("--delay", type=float, default=0.5, help="seconds to wait for discovery before starting")
-    p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
-                   help="wait (up to 30 s) until every publisher has N subscribers")
-    p.add_argument("--priority", type=int, default=0, metavar="P",
-                   help="run at SCHED_FIFO priority P (1-99) where permitted, for timing on a loaded machine")
-    p.add_argument("--stats", default=None, metavar="FILE.json",
-                   help="write per-message lateness and run-queue wait (ns) to FILE.json")
+    p.add_argument(
+        "--wait-subscribers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="wait (up to 30 s) until every publisher has N subscribers",
+    )
+    p.add_argument(
+        "--priority",
+        type=int,
+        default=0,
+        metavar="P",
+        help="run at SCHED_FIFO priority P (1-99) where permitted, for timing on a loaded machine",
+    )
+    p.add_argument(
+        "--stats",
+        default=None,
+        metavar="FILE.json",
+        help="write per-message lateness and run-queue wait (ns) to FILE.json",
+    )
     return p
 
 
@@ -120,9 +141,15 @@ def main(argv: list[str] | None = None) -> int:
         remaps = dict(parse_remaps(args.remap))
         with BagReader(args.file) as reader:
             exclude = (contract.topic("clock").name,) if args.clock > 0 else ()
-            options = ReplayOptions(rate=args.rate, loop=args.loop, start_s=args.start, end_s=args.end,
-                                    topics=tuple(args.topics) if args.topics else None, exclude=exclude,
-                                    clock_hz=args.clock)
+            options = ReplayOptions(
+                rate=args.rate,
+                loop=args.loop,
+                start_s=args.start,
+                end_s=args.end,
+                topics=tuple(args.topics) if args.topics else None,
+                exclude=exclude,
+                clock_hz=args.clock,
+            )
             with stop_on_signals(stop) as signals, rclpy.init(args=ros_argv, signal_handler_options=signals) as init:
                 init.context.on_shutdown(stop.set)
                 node = ReplayNode(reader, options, remaps)
@@ -141,13 +168,21 @@ def main(argv: list[str] | None = None) -> int:
                     log.info(f"loop {n} done")
 
                 stats = replay(reader, node.publish, options, node.publish_clock, stop, on_loop=loop_done)
-                log.info(f"published {stats.published} messages; lateness p99 {stats.lateness_p99_ms():.3f} ms; "
-                         f"{stats.descheduled()} waited > 1 ms for a CPU")
+                log.info(
+                    f"published {stats.published} messages; lateness p99 {stats.lateness_p99_ms():.3f} ms; "
+                    f"{stats.descheduled()} waited > 1 ms for a CPU"
+                )
                 if args.stats:
                     try:
                         with open(args.stats, "w", encoding="utf-8") as fh:
-                            json.dump({**stats.as_dict(), "priority": 0 if refused else args.priority,
-                                       "priority_refused": refused}, fh)
+                            json.dump(
+                                {
+                                    **stats.as_dict(),
+                                    "priority": 0 if refused else args.priority,
+                                    "priority_refused": refused,
+                                },
+                                fh,
+                            )
                     except OSError as exc:
                         raise SoftarmError(f"--stats {args.stats}: cannot write ({exc.strerror})") from None
                 time.sleep(0.5)  # let reliable writers hand the last samples over

@@ -75,8 +75,9 @@ class TrajectoryNode(Node):
 
     def __init__(self) -> None:
         super().__init__("trajectory")
-        self.params = common.Parameters(self, ARM_KEYS + NODE_KEYS, common.node_defaults(),
-                                        read_only=ARM_KEYS + NODE_KEYS)
+        self.params = common.Parameters(
+            self, ARM_KEYS + NODE_KEYS, common.node_defaults(), read_only=ARM_KEYS + NODE_KEYS
+        )
         home = home_position(self.params.values)
         self.trajectory = load_trajectory(self.params.values, home)
         self.frame = contract.frames()["base"]
@@ -101,7 +102,9 @@ class TrajectoryNode(Node):
             self.get_logger().warning(
                 f"set-point {[round(float(x), 6) for x in sp.position]} m outside the workspace (z in [{w.z_min:g}, "
                 f"{w.z_max:g}] m, radius {w.radius:g} m): clamped to {[round(float(x), 6) for x in r]} "
-                f"({self.clamped} so far)", throttle_duration_sec=1.0)
+                f"({self.clamped} so far)",
+                throttle_duration_sec=1.0,
+            )
         self.pub.publish(pack_setpoint(ns, self.frame, r, v, a))
 
     def _on_clock(self, data: bytes) -> None:

@@ -15,8 +15,14 @@ from typing import Any
 _SOURCES = {
     "metrics": ("DisturbanceMetrics", "StepMetrics", "disturbance_metrics", "step_metrics", "tracking_metrics"),
     "runner": ("CSV_COLUMNS", "Lockstep", "RunResult", "Sample", "csv_row", "make_arm", "measurement", "run_scenario"),
-    "scenario": ("DisturbancePulse", "DisturbanceSchedule", "PressureSchedule", "Scenario", "load_scenario",
-                 "parse_scenario"),
+    "scenario": (
+        "DisturbancePulse",
+        "DisturbanceSchedule",
+        "PressureSchedule",
+        "Scenario",
+        "load_scenario",
+        "parse_scenario",
+    ),
 }
 _WHERE = {name: module for module, names in _SOURCES.items() for name in names}
 

@@ -86,8 +86,10 @@ class CompareResult:
         """Return the numbers of the report (m): RMS and max of the position error, per axis and as a norm."""
         e = self.error
         norm = np.linalg.norm(e, axis=1)
-        per_axis = {ax: {"rms": float(np.sqrt(np.mean(e[:, j] ** 2))), "max": float(np.max(np.abs(e[:, j])))}
-                    for j, ax in enumerate("xyz")}
+        per_axis = {
+            ax: {"rms": float(np.sqrt(np.mean(e[:, j] ** 2))), "max": float(np.max(np.abs(e[:, j])))}
+            for j, ax in enumerate("xyz")
+        }
         i = int(np.argmax(norm))
         inp = self.inputs
         return {
@@ -182,8 +184,11 @@ def _plant_from_metadata(meta: list[tuple[str, dict[str, str]]]) -> tuple[dict[s
             initial = sc.params.get("simulator.initial_pressure", [min(max(0.0, p_min), p_max)] * 3)
         else:
             initial = list(map(float, sc.pressure.at(0.0))) if sc.pressure is not None else None
-        return values, initial, (f"scenario text in metadata {name} (plant: and overrides: applied; "
-                                 "--set of the run unknown)")
+        return (
+            values,
+            initial,
+            (f"scenario text in metadata {name} (plant: and overrides: applied; --set of the run unknown)"),
+        )
     return {}, None, ""
 
 
@@ -198,8 +203,9 @@ def _assign_to_states(pose_pub: np.ndarray, pose_t: np.ndarray, msg_pub: np.ndar
     return np.where(idx >= 0, t_running[np.clip(idx, 0, None)], pose_t[0]).astype(np.int64)
 
 
-def load_inputs(path: str | Path, input_topic: str = "auto", sets: Sequence[str] = (),
-                config_file: str | Path | None = None) -> CompareInputs:
+def load_inputs(
+    path: str | Path, input_topic: str = "auto", sets: Sequence[str] = (), config_file: str | Path | None = None
+) -> CompareInputs:
     """Read what the re-simulation needs from a recording (raises :class:`CompareError` if it is missing)."""
     from ..bag import BagReader
     from ..bag import messages as msgs
@@ -253,8 +259,11 @@ def load_inputs(path: str | Path, input_topic: str = "auto", sets: Sequence[str]
             raise CompareError(f"{path}: a recorded message is not what the contract says ({exc})") from None
     pose_t = np.array(sorted(poses), dtype=np.int64)
     pose_r = np.array([poses[t][1] for t in pose_t], dtype=float)
-    input_t = _assign_to_states(np.array(pose_pub_all, dtype=np.int64), np.array(pose_t_all, dtype=np.int64),
-                                np.array([pub for pub, _ in inputs], dtype=np.int64))
+    input_t = _assign_to_states(
+        np.array(pose_pub_all, dtype=np.int64),
+        np.array(pose_t_all, dtype=np.int64),
+        np.array([pub for pub, _ in inputs], dtype=np.int64),
+    )
     order = np.argsort(input_t, kind="stable")
     input_t = input_t[order]
     input_p = np.array([inputs[i][1] for i in order], dtype=float)
@@ -290,8 +299,23 @@ def load_inputs(path: str | Path, input_topic: str = "auto", sets: Sequence[str]
         initial_p = [float(v) for v in input_p[i]]
         initial_source = f"the {names[key]} message of t_0 (the recording does not say)"
         notes.append("initial pressure not recorded: S_0 is taken as the static state for the first input")
-    return CompareInputs(path, pose_t, pose_r, names[key], input_t, input_p, implicit, dist_t, dist, params,
-                         source, initial_p, initial_source, notes, [damage] if damage else [])
+    return CompareInputs(
+        path,
+        pose_t,
+        pose_r,
+        names[key],
+        input_t,
+        input_p,
+        implicit,
+        dist_t,
+        dist,
+        params,
+        source,
+        initial_p,
+        initial_source,
+        notes,
+        [damage] if damage else [],
+    )
 
 
 # ------------------------------------------------------------------ the re-simulation
@@ -342,8 +366,9 @@ def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
             res = arm.step(pressure=u, disturbance=wrench(grid[j + 1]))
             positions[j + 1] = res.state.tip_position
     except SolverError as exc:
-        raise CompareError(f"{inputs.path}: the re-simulation failed at step {j + 1} "
-                           f"(t = {(grid[j + 1] - t0) * 1e-9:.6g} s): {exc}") from None
+        raise CompareError(
+            f"{inputs.path}: the re-simulation failed at step {j + 1} (t = {(grid[j + 1] - t0) * 1e-9:.6g} s): {exc}"
+        ) from None
     grid_s = (np.array(grid, dtype=np.int64) - t0) / 1e9
     t_s = (inputs.pose_t - t0) / 1e9
     on_grid = {g: i for i, g in enumerate(grid)}
@@ -357,8 +382,9 @@ def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
     return CompareResult(inputs, t_s, inputs.pose_r.copy(), sim, n_steps, _time.monotonic() - wall)
 
 
-def compare(path: str | Path, input_topic: str = "auto", sets: Sequence[str] = (),
-            config_file: str | Path | None = None) -> CompareResult:
+def compare(
+    path: str | Path, input_topic: str = "auto", sets: Sequence[str] = (), config_file: str | Path | None = None
+) -> CompareResult:
     """Read a recording, re-simulate it and return the comparison."""
     return resimulate(load_inputs(path, input_topic, sets, config_file))
 

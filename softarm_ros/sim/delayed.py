@@ -35,8 +35,9 @@ class DelayedRun:
     loop: LoopReport
 
 
-def run_delayed(scenario: Scenario, delay: float, drop: float, seed: int = 0,
-                params: dict[str, Any] | None = None) -> DelayedRun:
+def run_delayed(
+    scenario: Scenario, delay: float, drop: float, seed: int = 0, params: dict[str, Any] | None = None
+) -> DelayedRun:
     """Run a closed-loop scenario with ``delay`` (s) and a share ``drop`` of unanswered periods.
 
     ``params``: the controller's parameters (default ``scenario.params``), e.g. another gain set.
@@ -95,8 +96,14 @@ class HoldCheck:
         return self.rise <= tol and self.end_error <= tol
 
 
-def hold_checks(t: np.ndarray, z: np.ndarray, z_des: np.ndarray, spans: list[tuple[float, float]],
-                settle: float = 0.5, last: float = 0.3) -> list[HoldCheck]:
+def hold_checks(
+    t: np.ndarray,
+    z: np.ndarray,
+    z_des: np.ndarray,
+    spans: list[tuple[float, float]],
+    settle: float = 0.5,
+    last: float = 0.3,
+) -> list[HoldCheck]:
     """For each hold at least ``settle + last`` long: from ``settle`` after its start, how far |z - z_set| rises
     above its value at that moment, and its largest value over the hold's last ``last`` seconds."""
     err = np.abs(np.asarray(z) - np.asarray(z_des))

@@ -26,8 +26,14 @@ class StepMetrics:
     settling_time: float  # s after t_step until |z - z_to| stays within band * |step|
 
 
-def step_metrics(t: np.ndarray, z: np.ndarray, steps: Sequence[tuple[float, float]], z_start: float,
-                 targets: Sequence[float], band: float = 0.02) -> list[StepMetrics]:
+def step_metrics(
+    t: np.ndarray,
+    z: np.ndarray,
+    steps: Sequence[tuple[float, float]],
+    z_start: float,
+    targets: Sequence[float],
+    band: float = 0.02,
+) -> list[StepMetrics]:
     """Return overshoot, end-of-hold error and settling time of each (t_step, t_end) step."""
     out = []
     z_prev = z_start
@@ -44,8 +50,11 @@ def step_metrics(t: np.ndarray, z: np.ndarray, steps: Sequence[tuple[float, floa
         over = max(0.0, float(np.max(sign * (zz - z_to))))
         outside = np.nonzero(np.abs(zz - z_to) > band * abs(delta))[0]
         settle = 0.0 if outside.size == 0 else float(tt[min(outside[-1] + 1, len(tt) - 1)] - t0)
-        out.append(StepMetrics(t0, t1, z_prev, z_to, 100.0 * over / abs(delta) if delta else 0.0,
-                               float(abs(zz[-1] - z_to)), settle))
+        out.append(
+            StepMetrics(
+                t0, t1, z_prev, z_to, 100.0 * over / abs(delta) if delta else 0.0, float(abs(zz[-1] - z_to)), settle
+            )
+        )
         z_prev = z_to
     return out
 
@@ -67,13 +76,26 @@ class DisturbanceMetrics:
     pressure_change: np.ndarray  # (3,) mean change during the pulse relative to before, Pa
 
 
-def disturbance_metrics(t: np.ndarray, z: np.ndarray, z_des: np.ndarray, tilt_deg: np.ndarray,
-                        pressures: np.ndarray, t_on: float, t_off: float, recovery: float = 0.5) -> DisturbanceMetrics:
+def disturbance_metrics(
+    t: np.ndarray,
+    z: np.ndarray,
+    z_des: np.ndarray,
+    tilt_deg: np.ndarray,
+    pressures: np.ndarray,
+    t_on: float,
+    t_off: float,
+    recovery: float = 0.5,
+) -> DisturbanceMetrics:
     """Return the deviation during the pulse, the error after it, the peak tilt and the pressure moves."""
     e = np.abs(z - z_des)
     during = (t >= t_on - 1e-12) & (t < t_off - 1e-12)
     after = t >= t_off + recovery - 1e-12
     before = int(np.nonzero(t < t_on - 1e-12)[0][-1])
     p = np.asarray(pressures, float)  # (n, 3)
-    return DisturbanceMetrics(float(e[during].max()), float(e[after].max()), float(tilt_deg[t >= t_on - 1e-12].max()),
-                              p[before].copy(), p[during].mean(axis=0) - p[before])
+    return DisturbanceMetrics(
+        float(e[during].max()),
+        float(e[after].max()),
+        float(tilt_deg[t >= t_on - 1e-12].max()),
+        p[before].copy(),
+        p[during].mean(axis=0) - p[before],
+    )

@@ -39,12 +39,29 @@ BACKBONE_EVERY = 10  # steps between backbone messages (100 Hz at dt = 1 ms): 21
 class McapSink:
     """A :class:`~softarm_ros.sim.runner.SampleSink` that records samples to MCAP."""
 
-    KEYS = ("clock", "tip_pose", "tip_twist", "tip_wrench", "backbone", "markers", "pressure_cmd", "disturbance",
-            "setpoint", "controller_state")
+    KEYS = (
+        "clock",
+        "tip_pose",
+        "tip_twist",
+        "tip_wrench",
+        "backbone",
+        "markers",
+        "pressure_cmd",
+        "disturbance",
+        "setpoint",
+        "controller_state",
+    )
 
-    def __init__(self, path: str | os.PathLike[str], closed_loop: bool, scenario_path: Any = None,
-                 overwrite: bool = True, backbone_every: int = BACKBONE_EVERY,
-                 params: Mapping[str, Any] | None = None, flush_interval: float = 0.5) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        closed_loop: bool,
+        scenario_path: Any = None,
+        overwrite: bool = True,
+        backbone_every: int = BACKBONE_EVERY,
+        params: Mapping[str, Any] | None = None,
+        flush_interval: float = 0.5,
+    ) -> None:
         """``params``: the plant's parameters; their ``arm.*``/``solver.*`` values go into the metadata."""
         self.path = Path(path)
         self.writer = BagWriter(path, overwrite=overwrite, fsync=False, flush_interval=flush_interval)
@@ -58,8 +75,10 @@ class McapSink:
             t = contract.topic(key)
             self.writer.add_topic(t.name, t.type, [QosProfile.from_spec(t.qos)])
             self._topics[key] = t
-        self.writer.add_metadata("softarm_run", run_metadata(scenario_path, mode="closed_loop" if closed_loop
-                                                             else "open_loop", source="softarm simulate"))
+        self.writer.add_metadata(
+            "softarm_run",
+            run_metadata(scenario_path, mode="closed_loop" if closed_loop else "open_loop", source="softarm simulate"),
+        )
         plant = {k: v for k, v in (params or {}).items() if k.startswith(("arm.", "solver."))}
         self._plant = yaml.safe_dump(plant, sort_keys=True) if plant else ""
         # the markers' colour scale as bringup gives the graph's simulator (simulator.max_pressure = p_max)
@@ -70,8 +89,9 @@ class McapSink:
     def __enter__(self) -> McapSink:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     def _put(self, key: str, message: dict[str, Any], stamp: int) -> None:
@@ -83,8 +103,10 @@ class McapSink:
         st = sample.state
         if sample.k == 0:
             # what `softarm compare` needs to re-simulate the run: the plant and the initial static state's inputs
-            meta = {"initial_pressure": yaml.safe_dump([float(p) for p in sample.pressure], default_flow_style=True),
-                    "mode": "closed_loop" if self.closed_loop else "open_loop"}
+            meta = {
+                "initial_pressure": yaml.safe_dump([float(p) for p in sample.pressure], default_flow_style=True),
+                "mode": "closed_loop" if self.closed_loop else "open_loop",
+            }
             if self._plant:
                 meta["parameters"] = self._plant
             self.writer.add_metadata("softarm_plant", meta)
@@ -98,8 +120,9 @@ class McapSink:
             self._put("backbone", msgs.pose_array(ns, base, st.r, quaternions_xyzw(st.R)), ns)
             sp_position = sample.setpoint.position if sample.setpoint is not None else None
             markers = arm_markers(st.r, st.R, sample.pressure, self._geometry, sp_position, start=sample.k == 0)
-            self.writer.write(self._topics["markers"].name, pack_marker_array(ns, base, markers), log_time=ns,
-                              publish_time=ns)
+            self.writer.write(
+                self._topics["markers"].name, pack_marker_array(ns, base, markers), log_time=ns, publish_time=ns
+            )
         self._put("pressure_cmd", msgs.pressure_array(sample.command), ns)
         if sample.disturbance is None:
             self._put("disturbance", msgs.wrench_stamped(ns, base, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), ns)
@@ -110,11 +133,22 @@ class McapSink:
             sp, c = sample.setpoint, sample.control
             self._put("setpoint", msgs.setpoint(ns, base, sp.position, sp.velocity, sp.acceleration), ns)
             values = {
-                "e1_x": c.e1[0], "e1_y": c.e1[1], "e1_z": c.e1[2], "e2_z": c.e2[2],
-                "sigma_x": c.sigma[0], "sigma_y": c.sigma[1], "sigma_z": c.sigma[2], "integral_z": c.integral[2],
-                "z_des": sp.position[2], "fz_cmd": c.fz_cmd, "fz": c.fz, "mx_cmd": c.moment_cmd[0],
-                "my_cmd": c.moment_cmd[1], "moment_fraction": c.moment_fraction,
-                "saturated": float(c.saturated), "nonfinite": float(c.nonfinite),
+                "e1_x": c.e1[0],
+                "e1_y": c.e1[1],
+                "e1_z": c.e1[2],
+                "e2_z": c.e2[2],
+                "sigma_x": c.sigma[0],
+                "sigma_y": c.sigma[1],
+                "sigma_z": c.sigma[2],
+                "integral_z": c.integral[2],
+                "z_des": sp.position[2],
+                "fz_cmd": c.fz_cmd,
+                "fz": c.fz,
+                "mx_cmd": c.moment_cmd[0],
+                "my_cmd": c.moment_cmd[1],
+                "moment_fraction": c.moment_fraction,
+                "saturated": float(c.saturated),
+                "nonfinite": float(c.nonfinite),
             }
             self._put("controller_state", msgs.controller_state(values), ns)
 
@@ -137,8 +171,9 @@ class CsvSink:
     ``flush_interval`` s. Any OS error raises :class:`~softarm_ros.errors.OutputWriteError` naming the file.
     """
 
-    def __init__(self, path: str | os.PathLike[str], columns: Sequence[str], closed_loop: bool,
-                 flush_interval: float = 0.5) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], columns: Sequence[str], closed_loop: bool, flush_interval: float = 0.5
+    ) -> None:
         self.path = Path(path)
         self.closed_loop = closed_loop
         self.flush_interval = float(flush_interval)
@@ -155,8 +190,9 @@ class CsvSink:
     def __enter__(self) -> CsvSink:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     def add(self, sample: Sample) -> None:

@@ -47,8 +47,10 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
     from ..bag import BagReader
     from ..bag import messages as msgs
 
-    names = {k: contract.topic(k).name for k in ("tip_pose", "setpoint", "pressure_cmd", "disturbance",
-                                                  "controller_state", "clock")}
+    names = {
+        k: contract.topic(k).name
+        for k in ("tip_pose", "setpoint", "pressure_cmd", "disturbance", "controller_state", "clock")
+    }
     series: dict[str, list[list[float]]] = {k: [] for k in names}
     headerless: set[str] = set()  # series timed by log time (Float64MultiArray has no header)
     with BagReader(path) as reader:
@@ -76,8 +78,17 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
                 series[key].append([t, *msgs.pressures(data)])
             elif key == "disturbance":
                 w = data["wrench"]
-                series[key].append([t, w["force"]["x"], w["force"]["y"], w["force"]["z"],
-                                    w["torque"]["x"], w["torque"]["y"], w["torque"]["z"]])
+                series[key].append(
+                    [
+                        t,
+                        w["force"]["x"],
+                        w["force"]["y"],
+                        w["force"]["z"],
+                        w["torque"]["x"],
+                        w["torque"]["y"],
+                        w["torque"]["z"],
+                    ]
+                )
             else:  # controller_state: time from the log (Float64MultiArray has no header)
                 values = msgs.labelled_values(data)
                 series[key].append([t, values.get("e1_z", math.nan)])
@@ -92,8 +103,13 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
             for row in series[key]:
                 row[0] = float(np.interp(row[0], clock[:, 0], clock[:, 1]))
     pose = np.asarray(series["tip_pose"])
-    out = {"t": pose[:, 0], "tip_x": pose[:, 1], "tip_y": pose[:, 2], "tip_z": pose[:, 3],
-           "tilt_deg": _tilt_deg(pose[:, 4], pose[:, 5])}
+    out = {
+        "t": pose[:, 0],
+        "tip_x": pose[:, 1],
+        "tip_y": pose[:, 2],
+        "tip_z": pose[:, 3],
+        "tilt_deg": _tilt_deg(pose[:, 4], pose[:, 5]),
+    }
     t_pose = out["t"]
 
     def on_pose_times(rows: list[list[float]], col: int) -> np.ndarray:

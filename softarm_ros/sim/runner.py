@@ -30,8 +30,17 @@ from ..trajectory import SetPoint, Trajectory
 from .plant import Plant, PlantStep, wrench_tuple
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
 
-__all__ = ["CSV_COLUMNS", "Lockstep", "RunResult", "Sample", "SampleSink", "csv_row", "make_arm",
-           "measurement", "run_scenario"]
+__all__ = [
+    "CSV_COLUMNS",
+    "Lockstep",
+    "RunResult",
+    "Sample",
+    "SampleSink",
+    "csv_row",
+    "make_arm",
+    "measurement",
+    "run_scenario",
+]
 
 
 def make_arm(params: dict[str, Any]) -> Any:
@@ -49,9 +58,17 @@ def measurement(state: Any, pressure: np.ndarray | None = None, quaternion: np.n
     feed the controller identical numbers. The arrays are the state's own (read, not kept);
     ``quaternion``, if given, is ``state.tip_quaternion`` computed already.
     """
-    return TipMeasurement(state.t, state.tip_position, None, state.tip_velocity, state.tip_angular_velocity,
-                          state.tip_force, state.tip_moment, pressure,
-                          state.tip_quaternion if quaternion is None else quaternion)
+    return TipMeasurement(
+        state.t,
+        state.tip_position,
+        None,
+        state.tip_velocity,
+        state.tip_angular_velocity,
+        state.tip_force,
+        state.tip_moment,
+        pressure,
+        state.tip_quaternion if quaternion is None else quaternion,
+    )
 
 
 @dataclass
@@ -172,12 +189,52 @@ class SampleSink(Protocol):
         """Take one sample."""
 
 
-OPEN_COLUMNS = ["t", "tip_x", "tip_y", "tip_z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "tilt_deg",
-                "p1", "p2", "p3", "dist_fx", "dist_fy", "dist_fz", "dist_mx", "dist_my", "dist_mz",
-                "iterations", "residual"]
-CLOSED_COLUMNS = ["x_des", "y_des", "z_des", "vz_des", "az_des", "e1", "e2", "sigma", "integral",
-                  "fz_cmd", "fz", "mx_cmd", "my_cmd", "moment_fraction", "p1_cmd", "p2_cmd", "p3_cmd",
-                  "saturated", "nonfinite"]
+OPEN_COLUMNS = [
+    "t",
+    "tip_x",
+    "tip_y",
+    "tip_z",
+    "qx",
+    "qy",
+    "qz",
+    "qw",
+    "vx",
+    "vy",
+    "vz",
+    "tilt_deg",
+    "p1",
+    "p2",
+    "p3",
+    "dist_fx",
+    "dist_fy",
+    "dist_fz",
+    "dist_mx",
+    "dist_my",
+    "dist_mz",
+    "iterations",
+    "residual",
+]
+CLOSED_COLUMNS = [
+    "x_des",
+    "y_des",
+    "z_des",
+    "vz_des",
+    "az_des",
+    "e1",
+    "e2",
+    "sigma",
+    "integral",
+    "fz_cmd",
+    "fz",
+    "mx_cmd",
+    "my_cmd",
+    "moment_fraction",
+    "p1_cmd",
+    "p2_cmd",
+    "p3_cmd",
+    "saturated",
+    "nonfinite",
+]
 CSV_COLUMNS = OPEN_COLUMNS + CLOSED_COLUMNS
 
 
@@ -188,15 +245,47 @@ def csv_row(sample: Sample, closed_loop: bool) -> list[float]:
     q = st.tip_quaternion if sample.quaternion is None else sample.quaternion
     f, m = sample.disturbance_base()
     d = sample.diagnostics
-    row = [sample.t, r[0], r[1], r[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2],
-           math.degrees(tilt_angle(st.tip_rotation)), *sample.pressure, *f, *m,
-           float(getattr(d, "iterations", 0)), float(getattr(d, "residual", 0.0))]
+    row = [
+        sample.t,
+        r[0],
+        r[1],
+        r[2],
+        q[0],
+        q[1],
+        q[2],
+        q[3],
+        v[0],
+        v[1],
+        v[2],
+        math.degrees(tilt_angle(st.tip_rotation)),
+        *sample.pressure,
+        *f,
+        *m,
+        float(getattr(d, "iterations", 0)),
+        float(getattr(d, "residual", 0.0)),
+    ]
     if closed_loop:
         sp, c = sample.setpoint, sample.control
         assert sp is not None and c is not None
-        row += [sp.position[0], sp.position[1], sp.position[2], sp.velocity[2], sp.acceleration[2],
-                c.e1[2], c.e2[2], c.sigma[2], c.integral[2], c.fz_cmd, c.fz, c.moment_cmd[0], c.moment_cmd[1],
-                c.moment_fraction, *c.pressure, float(c.saturated), float(c.nonfinite)]
+        row += [
+            sp.position[0],
+            sp.position[1],
+            sp.position[2],
+            sp.velocity[2],
+            sp.acceleration[2],
+            c.e1[2],
+            c.e2[2],
+            c.sigma[2],
+            c.integral[2],
+            c.fz_cmd,
+            c.fz,
+            c.moment_cmd[0],
+            c.moment_cmd[1],
+            c.moment_fraction,
+            *c.pressure,
+            float(c.saturated),
+            float(c.nonfinite),
+        ]
     return [float(x) for x in row]
 
 
@@ -262,4 +351,3 @@ def run_scenario(
             progress(k, n)
     nonfinite = loop.controller.nonfinite if loop.controller is not None else 0
     return RunResult(list(columns), rows, closed, n, nonfinite, {"clamped_setpoints": loop.clamped})
-

@@ -38,8 +38,16 @@ from ..control import controller_defaults
 from ..errors import ConfigError, ScenarioError
 from ..trajectory import Trajectory, from_section
 
-__all__ = ["PLANT_PREFIX", "DisturbancePulse", "DisturbanceSchedule", "PressureSchedule", "Scenario",
-           "load_scenario", "parse_scenario", "with_duration"]
+__all__ = [
+    "PLANT_PREFIX",
+    "DisturbancePulse",
+    "DisturbanceSchedule",
+    "PressureSchedule",
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+    "with_duration",
+]
 
 TOP_KEYS = ("duration", "description", "overrides", "plant", "pressure", "controller", "trajectory", "disturbance")
 _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
@@ -48,23 +56,30 @@ _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
 PLANT_PREFIX = "plant."
 
 # The fields of the file's own entries, as specs (the package parameters' rules: config.Spec, check_value).
-TOP_FIELDS = {"duration": Spec("float", 0.0, None, lo_open=True, unit="s", doc="simulated time"),
-              "description": Spec("str", doc="free text")}
-PRESSURE_FIELDS = {"t": Spec("float", 0.0, None, unit="s", doc="from this time on"),
-                   "value": Spec("vec", None, None, unit="Pa", doc="[P1, P2, P3], gauge")}
-PULSE_FIELDS = {"t": Spec("float", 0.0, None, unit="s", doc="start"),
-                "duration": Spec("float", 0.0, None, lo_open=True, unit="s", doc="length"),
-                "force": Spec("vec", None, None, unit="N", doc="tip force"),
-                "moment": Spec("vec", None, None, unit="N m", doc="tip moment"),
-                "frame": Spec("str", choices=("base", "body"), doc="the frame force and moment are given in")}
+TOP_FIELDS = {
+    "duration": Spec("float", 0.0, None, lo_open=True, unit="s", doc="simulated time"),
+    "description": Spec("str", doc="free text"),
+}
+PRESSURE_FIELDS = {
+    "t": Spec("float", 0.0, None, unit="s", doc="from this time on"),
+    "value": Spec("vec", None, None, unit="Pa", doc="[P1, P2, P3], gauge"),
+}
+PULSE_FIELDS = {
+    "t": Spec("float", 0.0, None, unit="s", doc="start"),
+    "duration": Spec("float", 0.0, None, lo_open=True, unit="s", doc="length"),
+    "force": Spec("vec", None, None, unit="N", doc="tip force"),
+    "moment": Spec("vec", None, None, unit="N m", doc="tip moment"),
+    "frame": Spec("str", choices=("base", "body"), doc="the frame force and moment are given in"),
+}
 
 
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
-def _fields(item: Mapping[str, Any], specs: Mapping[str, Spec], where: str, required: Sequence[str] = (),
-            sep: str = ".") -> dict[str, Any]:
+def _fields(
+    item: Mapping[str, Any], specs: Mapping[str, Spec], where: str, required: Sequence[str] = (), sep: str = "."
+) -> dict[str, Any]:
     """The entry's values checked against ``specs``: no unknown key, every required one, each value in its range."""
     for key in item:
         if key not in specs:
@@ -192,8 +207,10 @@ def _pressure(raw: Any, where: str, limits: tuple[float, float]) -> PressureSche
         if times and t <= times[-1]:
             raise ScenarioError(f"{w}.t = {t:g}: times must strictly increase")
         if min(v) < limits[0] or max(v) > limits[1]:
-            raise ScenarioError(f"{w}.value = {v}: each pressure must be in [{limits[0]:g}, {limits[1]:g}] Pa "
-                                "(controller.p_min, controller.p_max; raise them in 'overrides' if intended)")
+            raise ScenarioError(
+                f"{w}.value = {v}: each pressure must be in [{limits[0]:g}, {limits[1]:g}] Pa "
+                "(controller.p_min, controller.p_max; raise them in 'overrides' if intended)"
+            )
         times.append(t)
         values.append((v[0], v[1], v[2]))
     return PressureSchedule(tuple(times), tuple(values))
@@ -212,13 +229,18 @@ def _disturbance(raw: Any, where: str) -> DisturbanceSchedule:
         frames = PULSE_FIELDS["frame"].choices
         if item.get("frame", "base") not in frames:  # before the generic check: its message names the two frames
             raise ScenarioError(f"{w}.frame = {item['frame']!r}: must be {' or '.join(frames)}")
-        entry = {"force": [0.0, 0.0, 0.0], "moment": [0.0, 0.0, 0.0], "frame": "base",
-                 **_fields(item, PULSE_FIELDS, w, required=("t", "duration"))}
+        entry = {
+            "force": [0.0, 0.0, 0.0],
+            "moment": [0.0, 0.0, 0.0],
+            "frame": "base",
+            **_fields(item, PULSE_FIELDS, w, required=("t", "duration")),
+        }
         f, m = entry["force"], entry["moment"]
-        pulses.append(DisturbancePulse(entry["t"], entry["duration"], (f[0], f[1], f[2]), (m[0], m[1], m[2]),
-                                       entry["frame"]))
+        pulses.append(
+            DisturbancePulse(entry["t"], entry["duration"], (f[0], f[1], f[2]), (m[0], m[1], m[2]), entry["frame"])
+        )
     for i, a in enumerate(pulses):
-        for j, b in enumerate(pulses[i + 1:], start=i + 1):
+        for j, b in enumerate(pulses[i + 1 :], start=i + 1):
             overlap = a.t < b.t + b.duration and b.t < a.t + a.duration
             if overlap and a.frame != b.frame:
                 raise ScenarioError(f"{where}: disturbance[{i}] and [{j}] overlap in time with different frames")
@@ -229,8 +251,10 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     """Validate a parsed scenario document (and ``--set KEY=VALUE`` items) into a :class:`Scenario`."""
     where = _where(path)
     if not isinstance(doc, Mapping):
-        raise ScenarioError(f"{where}: expected a mapping with 'duration' and either 'pressure' (open loop) "
-                            "or 'controller' + 'trajectory' (closed loop)")
+        raise ScenarioError(
+            f"{where}: expected a mapping with 'duration' and either 'pressure' (open loop) "
+            "or 'controller' + 'trajectory' (closed loop)"
+        )
     for key in doc:
         if key not in TOP_KEYS:
             raise ScenarioError(f"{where}: unknown key {key!r} (allowed: {', '.join(TOP_KEYS)})")
@@ -240,11 +264,14 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     open_loop = "pressure" in doc
     closed = [k for k in ("controller", "trajectory") if k in doc]
     if open_loop and closed:
-        raise ScenarioError(f"{where}: 'pressure' (open loop) and '{closed[0]}' (closed loop) are mutually "
-                            "exclusive: give either a pressure schedule or a controller and a trajectory")
+        raise ScenarioError(
+            f"{where}: 'pressure' (open loop) and '{closed[0]}' (closed loop) are mutually "
+            "exclusive: give either a pressure schedule or a controller and a trajectory"
+        )
     if not open_loop and not closed:
-        raise ScenarioError(f"{where}: missing section: give 'pressure' (open loop) or 'controller' and "
-                            "'trajectory' (closed loop)")
+        raise ScenarioError(
+            f"{where}: missing section: give 'pressure' (open loop) or 'controller' and 'trajectory' (closed loop)"
+        )
     if closed and len(closed) < 2:
         missing = "trajectory" if closed[0] == "controller" else "controller"
         hint = " ('controller: {}' uses config/controller.yaml)" if missing == "controller" else ""
@@ -262,13 +289,13 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         section = doc.get("controller") or {}
         if not isinstance(section, Mapping):
             raise ScenarioError(f"{where}: controller: expected a mapping of controller parameters (or {{}})")
-        names = {k[len("controller."):] for k in SPECS if k.startswith("controller.")}
+        names = {k[len("controller.") :] for k in SPECS if k.startswith("controller.")}
         for key in section:
             if key not in names:
                 raise ScenarioError(f"{where}: controller: unknown key {key!r} (allowed: {', '.join(sorted(names))})")
         params = _validated({f"controller.{k}": v for k, v in section.items()}, params, f"{where}: controller")
     set_items = [i for i in sets if not i.lstrip().startswith(PLANT_PREFIX)]
-    plant_sets = [i.lstrip()[len(PLANT_PREFIX):] for i in sets if i.lstrip().startswith(PLANT_PREFIX)]
+    plant_sets = [i.lstrip()[len(PLANT_PREFIX) :] for i in sets if i.lstrip().startswith(PLANT_PREFIX)]
     if set_items:
         try:
             parsed = dict(parse_set(i) for i in set_items)
@@ -276,8 +303,10 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
             raise ScenarioError(str(exc)) from None
         params = _validated(parsed, params, "--set")
     if not params["controller.p_min"] < params["controller.p_max"]:
-        raise ScenarioError(f"{where}: controller.p_min = {params['controller.p_min']:g} must be below "
-                            f"controller.p_max = {params['controller.p_max']:g} (Pa)")
+        raise ScenarioError(
+            f"{where}: controller.p_min = {params['controller.p_min']:g} must be below "
+            f"controller.p_max = {params['controller.p_max']:g} (Pa)"
+        )
 
     plant = doc.get("plant") or {}
     if not isinstance(plant, Mapping):
@@ -289,29 +318,42 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
             raise ScenarioError(str(exc)) from None
     for key in plant:
         if not str(key).startswith("arm."):
-            raise ScenarioError(f"{where}: plant: {key!r} is not an arm.* parameter (the plant section only "
-                                "changes the simulated arm, not the solver or the controller)")
+            raise ScenarioError(
+                f"{where}: plant: {key!r} is not an arm.* parameter (the plant section only "
+                "changes the simulated arm, not the solver or the controller)"
+            )
     plant_params = _validated(plant, params, f"{where}: plant")
     dt = float(plant_params["solver.dt"])
     if dt > duration:
-        raise ScenarioError(f"{where}: solver.dt = {dt:g} s is longer than duration = {duration:g} s: the run "
-                            "would be one step past its end (shorten solver.dt or lengthen the run)")
+        raise ScenarioError(
+            f"{where}: solver.dt = {dt:g} s is longer than duration = {duration:g} s: the run "
+            "would be one step past its end (shorten solver.dt or lengthen the run)"
+        )
 
     limits = (float(params["controller.p_min"]), float(params["controller.p_max"]))
     pressure = _pressure(doc["pressure"], where, limits) if open_loop else None
     traj = None
     if closed:
         if not isinstance(doc["trajectory"], Mapping):
-            raise ScenarioError(f"{where}: trajectory: expected a mapping with a 'type' (setpoints, double_sine, "
-                                "waypoints)")
+            raise ScenarioError(
+                f"{where}: trajectory: expected a mapping with a 'type' (setpoints, double_sine, waypoints)"
+            )
         if not isinstance(doc["trajectory"].get("type"), str):
-            raise ScenarioError(f"{where}: trajectory.type = {doc['trajectory'].get('type')!r}: must be the name of "
-                                "a trajectory type (setpoints, double_sine, waypoints)")
+            raise ScenarioError(
+                f"{where}: trajectory.type = {doc['trajectory'].get('type')!r}: must be the name of "
+                "a trajectory type (setpoints, double_sine, waypoints)"
+            )
         traj = dict(doc["trajectory"])
     scenario = Scenario(
-        duration=duration, params=params, plant_params=plant_params, pressure=pressure,
+        duration=duration,
+        params=params,
+        plant_params=plant_params,
+        pressure=pressure,
         trajectory_section=traj,
-        disturbance=_disturbance(doc.get("disturbance"), where), path=path, description=description, text=text,
+        disturbance=_disturbance(doc.get("disturbance"), where),
+        path=path,
+        description=description,
+        text=text,
     )
     if closed:
         # validate the trajectory now (a nominal home), so a bad section fails before any simulation
@@ -320,8 +362,9 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         except ScenarioError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
         except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:  # a value of the wrong kind
-            raise ScenarioError(f"{where}: trajectory: malformed section ({type(exc).__name__}: "
-                                f"{_one_line(str(exc))})") from None
+            raise ScenarioError(
+                f"{where}: trajectory: malformed section ({type(exc).__name__}: {_one_line(str(exc))})"
+            ) from None
     return scenario
 
 

@@ -11,5 +11,18 @@ from .errors import SweepError
 from .space import RunSpec, grid_runs, parse_distribution, parse_grid, random_runs
 from .task import RunTask, load_run_scenario, run_one
 
-__all__ = ["RunSpec", "RunTask", "SweepError", "SweepSummary", "grid_runs", "load_run_scenario", "parse_distribution",
-           "parse_grid", "random_runs", "read_results", "run_one", "run_tasks", "tasks_for"]
+__all__ = [
+    "RunSpec",
+    "RunTask",
+    "SweepError",
+    "SweepSummary",
+    "grid_runs",
+    "load_run_scenario",
+    "parse_distribution",
+    "parse_grid",
+    "random_runs",
+    "read_results",
+    "run_one",
+    "run_tasks",
+    "tasks_for",
+]

@@ -36,19 +36,24 @@ def sweep_speedup(workers: int | None = None, duration: float | None = None, rep
     runs = grid_runs([parse_grid(g) for g in GRID])
     tasks = tasks_for(runs, [], text, str(path), duration, None, None)
     header = ["index", *[k for k, _ in runs[0].values], "status", "error", "wall_s", *metric_names(nominal)]
-    out: dict[str, Any] = {"case": f"{len(tasks)} runs of the set-point scenario ({nominal.duration:g} s each), "
-                                   f"plant E x tip mass grid, {repeat} interleaved repeats", "runs": len(tasks),
-                           "workers": workers}
+    out: dict[str, Any] = {
+        "case": f"{len(tasks)} runs of the set-point scenario ({nominal.duration:g} s each), "
+        f"plant E x tip mass grid, {repeat} interleaved repeats",
+        "runs": len(tasks),
+        "workers": workers,
+    }
     serial_s, dask_s, ok = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeat):
             t0 = time.perf_counter()
-            serial = run_tasks(tasks, header, Path(tmp) / f"serial{i}.csv", workers=0, scheduler=None, resume=False,
-                               overwrite=True)
+            serial = run_tasks(
+                tasks, header, Path(tmp) / f"serial{i}.csv", workers=0, scheduler=None, resume=False, overwrite=True
+            )
             serial_s.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            dask = run_tasks(tasks, header, Path(tmp) / f"dask{i}.csv", workers=workers, scheduler=None,
-                             resume=False, overwrite=True)
+            dask = run_tasks(
+                tasks, header, Path(tmp) / f"dask{i}.csv", workers=workers, scheduler=None, resume=False, overwrite=True
+            )
             dask_s.append(time.perf_counter() - t0)
             ok.append([serial.ok, dask.ok])
     out["serial_s"] = [round(x, 2) for x in serial_s]

@@ -47,9 +47,16 @@ class SweepSummary:
 
     def as_dict(self) -> dict[str, Any]:
         """The JSON summary."""
-        return {"runs": self.runs, "ok": self.ok, "failed": self.failed, "skipped": self.skipped,
-                "engine": self.engine, "workers": self.workers, "scheduler": self.scheduler,
-                "wall_s": round(self.wall_s, 3)}
+        return {
+            "runs": self.runs,
+            "ok": self.ok,
+            "failed": self.failed,
+            "skipped": self.skipped,
+            "engine": self.engine,
+            "workers": self.workers,
+            "scheduler": self.scheduler,
+            "wall_s": round(self.wall_s, 3),
+        }
 
 
 def _cell(value: Any) -> str:
@@ -130,8 +137,9 @@ class _Results:
 def _progress(total: int, initial: int) -> Any:
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="run", dynamic_ncols=True, disable=not sys.stderr.isatty(),
-                file=sys.stderr)
+    return tqdm(
+        total=total, initial=initial, unit="run", dynamic_ncols=True, disable=not sys.stderr.isatty(), file=sys.stderr
+    )
 
 
 def worker_config() -> dict[str, Any]:
@@ -145,10 +153,12 @@ def worker_config() -> dict[str, Any]:
     - The worker processes are forked where that is safe (Linux, no rclpy in this process: a fork of a process
       with DDS threads is not): they start in about 0.5 s instead of 1.4 s and inherit the loaded kernel.
     """
-    cfg: dict[str, Any] = {"distributed.worker.profile.enabled": False,
-                           "distributed.admin.tick.interval": "500ms",
-                           "distributed.admin.system-monitor.interval": "5s",
-                           "distributed.worker.memory.monitor-interval": "1s"}
+    cfg: dict[str, Any] = {
+        "distributed.worker.profile.enabled": False,
+        "distributed.admin.tick.interval": "500ms",
+        "distributed.admin.system-monitor.interval": "5s",
+        "distributed.worker.memory.monitor-interval": "1s",
+    }
     if sys.platform.startswith("linux") and "rclpy" not in sys.modules:
         cfg["distributed.worker.multiprocessing-method"] = "fork"
     return cfg
@@ -163,8 +173,9 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
         try:
             client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
         except (OSError, TimeoutError) as exc:
-            raise SweepError(f"--scheduler {scheduler}: cannot reach the scheduler ({' '.join(str(exc).split())})") \
-                from None
+            raise SweepError(
+                f"--scheduler {scheduler}: cannot reach the scheduler ({' '.join(str(exc).split())})"
+            ) from None
         n = len(client.scheduler_info().get("workers", {}))
         if n == 0:
             client.close()
@@ -176,8 +187,14 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
         gc.freeze()
     try:
         with dask.config.set(cfg):
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            )
     finally:
         if forked:
             gc.unfreeze()
@@ -200,8 +217,17 @@ def dask_executor(workers: int | None, scheduler: str | None) -> Iterator[tuple[
             cluster.close()
 
 
-def run_tasks(tasks: Sequence[RunTask], header: list[str], out: Path, *, workers: int, scheduler: str | None,
-              resume: bool, overwrite: bool, on_row: Callable[[dict[str, Any]], None] | None = None) -> SweepSummary:
+def run_tasks(
+    tasks: Sequence[RunTask],
+    header: list[str],
+    out: Path,
+    *,
+    workers: int,
+    scheduler: str | None,
+    resume: bool,
+    overwrite: bool,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> SweepSummary:
     """Run every task not already in ``out``; stream the rows to ``out``; return the summary.
 
     ``workers = 0`` (and no scheduler) runs the tasks one after another in this process (the baseline of the
@@ -251,8 +277,13 @@ def run_tasks(tasks: Sequence[RunTask], header: list[str], out: Path, *, workers
                     row = future.result()
                 except Exception as exc:  # noqa: BLE001 - a lost worker: that run's row says so
                     task = by_key[future.key][1]
-                    row = {"index": task.index, **dict(task.values), "status": type(exc).__name__,
-                           "error": " ".join(str(exc).split()), "wall_s": math.nan}
+                    row = {
+                        "index": task.index,
+                        **dict(task.values),
+                        "status": type(exc).__name__,
+                        "error": " ".join(str(exc).split()),
+                        "wall_s": math.nan,
+                    }
                 take(row)
         complete = True
     finally:
@@ -266,18 +297,34 @@ def run_tasks(tasks: Sequence[RunTask], header: list[str], out: Path, *, workers
     rows = [results.done[t.index] for t in tasks if t.index in results.done]
     ok = sum(1 for r in rows if r.get("status") == "ok")
     failures = [f"run {r['index']}: {r['status']}: {r['error']}" for r in rows if r.get("status") != "ok"]
-    return SweepSummary(len(tasks), ok, len(rows) - ok, engine, n_workers, address, time.perf_counter() - wall,
-                        skipped, failures)
+    return SweepSummary(
+        len(tasks), ok, len(rows) - ok, engine, n_workers, address, time.perf_counter() - wall, skipped, failures
+    )
 
 
-def tasks_for(runs: Iterable[Any], base_sets: Sequence[str], scenario_text: str, scenario_path: str,
-              duration: float | None, csv_dir: Path | None, mcap_dir: Path | None) -> list[RunTask]:
+def tasks_for(
+    runs: Iterable[Any],
+    base_sets: Sequence[str],
+    scenario_text: str,
+    scenario_path: str,
+    duration: float | None,
+    csv_dir: Path | None,
+    mcap_dir: Path | None,
+) -> list[RunTask]:
     """The worker tasks of a sweep's runs (files named by each run's index and values)."""
     tasks = []
     for run in runs:
         name = run.name()
-        tasks.append(RunTask(run.index, run.values, tuple(base_sets) + tuple(run.sets()), scenario_text,
-                             scenario_path, duration,
-                             str(csv_dir / f"{name}.csv") if csv_dir else None,
-                             str(mcap_dir / f"{name}.mcap") if mcap_dir else None))
+        tasks.append(
+            RunTask(
+                run.index,
+                run.values,
+                tuple(base_sets) + tuple(run.sets()),
+                scenario_text,
+                scenario_path,
+                duration,
+                str(csv_dir / f"{name}.csv") if csv_dir else None,
+                str(mcap_dir / f"{name}.mcap") if mcap_dir else None,
+            )
+        )
     return tasks

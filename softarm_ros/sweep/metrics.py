@@ -64,7 +64,7 @@ def run_metrics(scenario: Scenario, result: RunResult, retries: int) -> dict[str
             events = traj.events()
             # steps the run reaches (a --duration shorter than the scenario's cuts the last holds short)
             inside = [(t0, min(t1, t[-1] + 1e-9)) for t0, t1 in events if t0 < t[-1]]
-            steps = step_metrics(t, tip[:, 2], inside, traj.start[2], [q[2] for q in traj.points][:len(inside)])
+            steps = step_metrics(t, tip[:, 2], inside, traj.start[2], [q[2] for q in traj.points][: len(inside)])
             for i in range(1, len(events) + 1):
                 sm = steps[i - 1] if i <= len(steps) else None
                 out[f"step{i}_overshoot_pct"] = sm.overshoot_percent if sm else float("nan")

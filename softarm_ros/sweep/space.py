@@ -21,9 +21,16 @@ from ..errors import ConfigError
 from ..sim.scenario import PLANT_PREFIX
 from .errors import SweepError
 
-__all__ = ["Distribution", "RunSpec", "format_value", "grid_runs", "parse_distribution", "parse_grid",
-           "random_runs", "spec_key"]
-
+__all__ = [
+    "Distribution",
+    "RunSpec",
+    "format_value",
+    "grid_runs",
+    "parse_distribution",
+    "parse_grid",
+    "random_runs",
+    "spec_key",
+]
 
 
 @dataclass(frozen=True)
@@ -63,7 +70,7 @@ def format_value(value: Any) -> str:
 def spec_key(key: str) -> str:
     """The config key whose spec checks ``key`` (``plant.arm.x`` is checked as ``arm.x``)."""
     if key.startswith(PLANT_PREFIX):
-        inner = key[len(PLANT_PREFIX):]
+        inner = key[len(PLANT_PREFIX) :]
         if not inner.startswith("arm."):
             raise SweepError(f"{key}: only arm.* parameters can be set on the plant alone (plant.arm.KEY)")
         return inner
@@ -150,8 +157,9 @@ def parse_distribution(item: str) -> Distribution:
         raise SweepError(f"--random {key}: only float parameters can be drawn at random ({key} is {spec.kind})")
     m = _DIST.match(text)
     if not m:
-        raise SweepError(f"--random {item!r}: expected uniform(a,b), normal(mu,sigma), lognormal(mu,sigma) or "
-                         "relative(pct)")
+        raise SweepError(
+            f"--random {item!r}: expected uniform(a,b), normal(mu,sigma), lognormal(mu,sigma) or relative(pct)"
+        )
     kind = m.group(1)
     try:
         args = [float(x) for x in m.group(2).split(",")]
@@ -184,8 +192,7 @@ def grid_runs(grid: Sequence[tuple[str, Sequence[Any]]]) -> list[RunSpec]:
     return [RunSpec(i, tuple(zip(keys, combo))) for i, combo in enumerate(combos)]
 
 
-def random_runs(dists: Sequence[Distribution], samples: int, seed: int,
-                nominal: Mapping[str, Any]) -> list[RunSpec]:
+def random_runs(dists: Sequence[Distribution], samples: int, seed: int, nominal: Mapping[str, Any]) -> list[RunSpec]:
     """``samples`` seeded draws of every distribution; each value is validated (a draw out of range is an error)."""
     if not dists:
         raise SweepError("no --random KEY=DIST given")

@@ -78,11 +78,18 @@ def run_one(task: RunTask) -> dict[str, Any]:
             from ..sim.recording import CsvSink, McapSink
             from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS
         if task.mcap_path:  # the sinks of softarm simulate --out / --csv
-            sinks.append(McapSink(task.mcap_path, scenario.closed_loop, scenario_path=Path(task.scenario_path),
-                                  params=scenario.plant_params))
+            sinks.append(
+                McapSink(
+                    task.mcap_path,
+                    scenario.closed_loop,
+                    scenario_path=Path(task.scenario_path),
+                    params=scenario.plant_params,
+                )
+            )
         if task.csv_path:
-            sinks.append(CsvSink(task.csv_path, CSV_COLUMNS if scenario.closed_loop else OPEN_COLUMNS,
-                                 scenario.closed_loop))
+            sinks.append(
+                CsvSink(task.csv_path, CSV_COLUMNS if scenario.closed_loop else OPEN_COLUMNS, scenario.closed_loop)
+            )
         try:
             result = run_scenario(scenario, sinks=sinks)
         finally:

@@ -81,8 +81,11 @@ def _point(item: Any, i: int) -> tuple[np.ndarray, float]:
         pos = np.array([0.0, 0.0, float(z)])
     else:
         raw = item["position"]
-        ok = isinstance(raw, (list, tuple)) and len(raw) == 3 and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in raw)
+        ok = (
+            isinstance(raw, (list, tuple))
+            and len(raw) == 3
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in raw)
+        )
         if not ok:
             raise ScenarioError(f"{where}.position = {raw!r}: must be [x, y, z], finite numbers in m")
         pos = np.asarray(raw, dtype=float)
@@ -100,8 +103,9 @@ def from_section(section: Any, home: np.ndarray | None = None, base_dir: Path | 
         raise ScenarioError("trajectory: expected a mapping with a 'type' (" + ", ".join(TRAJECTORY_TYPES) + ")")
     kind = section.get("type")
     if kind not in TRAJECTORY_TYPES:
-        raise ScenarioError(f"trajectory.type = {kind!r}: unknown trajectory type (one of "
-                            + ", ".join(TRAJECTORY_TYPES) + ")")
+        raise ScenarioError(
+            f"trajectory.type = {kind!r}: unknown trajectory type (one of " + ", ".join(TRAJECTORY_TYPES) + ")"
+        )
     allowed = TRAJECTORY_TYPES[kind]
     for key in section:
         if key != "type" and key not in allowed:
@@ -111,20 +115,33 @@ def from_section(section: Any, home: np.ndarray | None = None, base_dir: Path | 
         if not isinstance(points, list) or not points:
             raise ScenarioError("trajectory.points: expected a list of {z: ..., hold: ...} (at least one)")
         parsed = [_point(p, i) for i, p in enumerate(points)]
-        return SetpointSequence(_start(section, home), [p for p, _ in parsed], [h for _, h in parsed],
-                                blend=_number(section, "blend", 0.3), t0=_number(section, "t0", 0.0))
+        return SetpointSequence(
+            _start(section, home),
+            [p for p, _ in parsed],
+            [h for _, h in parsed],
+            blend=_number(section, "blend", 0.3),
+            t0=_number(section, "t0", 0.0),
+        )
     if kind == "double_sine":
         periods = section.get("periods", [2.0, 3.0])
-        if not (isinstance(periods, (list, tuple)) and len(periods) == 2
-                and all(isinstance(p, (int, float)) and not isinstance(p, bool) and p > 0 for p in periods)):
+        if not (
+            isinstance(periods, (list, tuple))
+            and len(periods) == 2
+            and all(isinstance(p, (int, float)) and not isinstance(p, bool) and p > 0 for p in periods)
+        ):
             raise ScenarioError(f"trajectory.periods = {periods!r}: must be two positive numbers (s)")
         move = _number(section, "move", 2.0)
         if move <= 0:
             raise ScenarioError(f"trajectory.move = {move!r}: must be > 0 (s)")
-        return DoubleSine(_start(section, home), t0=_number(section, "t0", 0.0), move=move,
-                          fade=_number(section, "fade", 1.0), z0=_number(section, "z0", 0.2, lo=-math.inf),
-                          amplitude=_number(section, "amplitude", 0.0125), periods=(float(periods[0]),
-                                                                                     float(periods[1])))
+        return DoubleSine(
+            _start(section, home),
+            t0=_number(section, "t0", 0.0),
+            move=move,
+            fade=_number(section, "fade", 1.0),
+            z0=_number(section, "z0", 0.2, lo=-math.inf),
+            amplitude=_number(section, "amplitude", 0.0125),
+            periods=(float(periods[0]), float(periods[1])),
+        )
     # waypoints
     file = section.get("file")
     if not isinstance(file, str) or not file:

@@ -71,8 +71,14 @@ class SetpointSequence(Trajectory):
     paper's Fig. 7 input.
     """
 
-    def __init__(self, start: np.ndarray, points: Sequence[np.ndarray], holds: Sequence[float],
-                 blend: float = 0.3, t0: float = 0.0) -> None:
+    def __init__(
+        self,
+        start: np.ndarray,
+        points: Sequence[np.ndarray],
+        holds: Sequence[float],
+        blend: float = 0.3,
+        t0: float = 0.0,
+    ) -> None:
         if len(points) != len(holds) or not points:
             raise ScenarioError("trajectory.points: need at least one point, each with a hold time")
         if blend < 0.0 or t0 < 0.0:
@@ -129,9 +135,17 @@ class DoubleSine(Trajectory):
     for τ ≥ fade.
     """
 
-    def __init__(self, home: np.ndarray, t0: float = 0.0, move: float = 2.0, fade: float = 1.0,
-                 z0: float = 0.2, amplitude: float = 0.0125, periods: tuple[float, float] = (2.0, 3.0),
-                 xy: tuple[float, float] = (0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        home: np.ndarray,
+        t0: float = 0.0,
+        move: float = 2.0,
+        fade: float = 1.0,
+        z0: float = 0.2,
+        amplitude: float = 0.0125,
+        periods: tuple[float, float] = (2.0, 3.0),
+        xy: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
         if not (move > 0 and fade >= 0 and t0 >= 0):
             raise ScenarioError(f"trajectory: need move > 0, fade >= 0, t0 >= 0 (got {move}, {fade}, {t0})")
         if not all(p > 0 for p in periods) or len(periods) != 2:

@@ -30,8 +30,18 @@ import numpy.typing as npt
 if TYPE_CHECKING:
     from ..model.params import RodParameters
 
-__all__ = ["ARROW", "DEFAULT_PRESSURE_SCALE", "DELETEALL", "LINE_STRIP", "SPHERE", "TRIANGLE_LIST", "ArmGeometry",
-           "Marker", "arm_markers", "pressure_color"]
+__all__ = [
+    "ARROW",
+    "DEFAULT_PRESSURE_SCALE",
+    "DELETEALL",
+    "LINE_STRIP",
+    "SPHERE",
+    "TRIANGLE_LIST",
+    "ArmGeometry",
+    "Marker",
+    "arm_markers",
+    "pressure_color",
+]
 
 # visualization_msgs/Marker types and actions
 ARROW, SPHERE, LINE_STRIP, TRIANGLE_LIST = 0, 2, 4, 11
@@ -75,8 +85,9 @@ class ArmGeometry:
         angles = tuple(float(math.atan2(y, x)) for x, y in p[:, :2])
         if not any(np.hypot(p[:, 0], p[:, 1])):  # no chambers (offset 0): the usual layout
             angles = (math.pi, math.pi / 3, -math.pi / 3)
-        return cls(radius=math.sqrt(float(params.area) / math.pi),
-                   chamber_angles=angles, pressure_scale=float(pressure_scale))
+        return cls(
+            radius=math.sqrt(float(params.area) / math.pi), chamber_angles=angles, pressure_scale=float(pressure_scale)
+        )
 
 
 def pressure_color(p: npt.ArrayLike, scale: float, alpha: float = 1.0) -> np.ndarray:
@@ -107,8 +118,14 @@ def _disc_unit_fans(angles: tuple[float, ...]) -> np.ndarray:
     return out
 
 
-def arm_markers(r: np.ndarray, R: np.ndarray, pressure: npt.ArrayLike, geometry: ArmGeometry,
-                setpoint: Sequence[float] | np.ndarray | None = None, start: bool = False) -> list[Marker]:
+def arm_markers(
+    r: np.ndarray,
+    R: np.ndarray,
+    pressure: npt.ArrayLike,
+    geometry: ArmGeometry,
+    setpoint: Sequence[float] | np.ndarray | None = None,
+    start: bool = False,
+) -> list[Marker]:
     """Return the markers of one state: section positions ``r`` (N+1, 3), rotations ``R`` (N+1, 3, 3)."""
     r = np.asarray(r, dtype=float)
     R = np.asarray(R, dtype=float)
@@ -127,12 +144,27 @@ def arm_markers(r: np.ndarray, R: np.ndarray, pressure: npt.ArrayLike, geometry:
     out.append(Marker("sections", 0, TRIANGLE_LIST, points=verts.reshape(-1, 3), colors=colors))
     if setpoint is not None:
         d = geometry.setpoint_diameter
-        out.append(Marker("setpoint", 0, SPHERE, position=(float(setpoint[0]), float(setpoint[1]), float(setpoint[2])),
-                          scale=(d, d, d),
-                          color=(0.1, 0.85, 0.2, 0.8)))
+        out.append(
+            Marker(
+                "setpoint",
+                0,
+                SPHERE,
+                position=(float(setpoint[0]), float(setpoint[1]), float(setpoint[2])),
+                scale=(d, d, d),
+                color=(0.1, 0.85, 0.2, 0.8),
+            )
+        )
     tip, Rt = r[-1], R[-1]
     length = 4.0 * geometry.radius
     for j, color in enumerate(((1.0, 0.0, 0.0, 1.0), (0.0, 1.0, 0.0, 1.0), (0.0, 0.0, 1.0, 1.0))):
-        out.append(Marker("tip_frame", j, ARROW, scale=(w, 2.0 * w, 3.0 * w), color=color,
-                          points=np.array([tip, tip + length * Rt[:, j]])))
+        out.append(
+            Marker(
+                "tip_frame",
+                j,
+                ARROW,
+                scale=(w, 2.0 * w, 3.0 * w),
+                color=color,
+                points=np.array([tip, tip + length * Rt[:, j]]),
+            )
+        )
     return out

@@ -75,8 +75,14 @@ def load_shapes(path: str | Path) -> Shapes:
     series = load_run(path)  # checks the file and its kind; one-line errors
     if path.suffix.lower() == ".csv":
         des = np.column_stack([series[k] for k in ("x_des", "y_des", "z_des")]) if "x_des" in series else None
-        return Shapes(path, np.zeros(0), np.zeros((0, 0, 3)), series,
-                      series["t"] if des is not None else np.zeros(0), des if des is not None else np.zeros((0, 3)))
+        return Shapes(
+            path,
+            np.zeros(0),
+            np.zeros((0, 0, 3)),
+            series,
+            series["t"] if des is not None else np.zeros(0),
+            des if des is not None else np.zeros((0, 3)),
+        )
     from .. import contract
     from ..bag import BagReader
     from ..bag import messages as msgs
@@ -101,8 +107,14 @@ def load_shapes(path: str | Path) -> Shapes:
     t_arr, keep = np.unique(np.asarray(t_bb)[order], return_index=True)  # S_0 may be sent more than once
     r_arr = np.asarray(r_bb, dtype=float)[order][keep]
     sp_order = np.argsort(t_sp, kind="stable")
-    return Shapes(path, t_arr, r_arr, series, np.asarray(t_sp, dtype=float)[sp_order],
-                  np.asarray(sp, dtype=float).reshape(-1, 3)[sp_order])
+    return Shapes(
+        path,
+        t_arr,
+        r_arr,
+        series,
+        np.asarray(t_sp, dtype=float)[sp_order],
+        np.asarray(sp, dtype=float).reshape(-1, 3)[sp_order],
+    )
 
 
 def default_times(shapes: Shapes) -> list[float]:
@@ -136,8 +148,9 @@ def _check_times(shapes: Shapes, times: Sequence[float], option: str) -> list[fl
     return out
 
 
-def plot_shapes(shapes: Shapes, out: str | Path, times: Sequence[float] | None = None, title: str = "",
-                option: str = "--times") -> Path:
+def plot_shapes(
+    shapes: Shapes, out: str | Path, times: Sequence[float] | None = None, title: str = "", option: str = "--times"
+) -> Path:
     """Draw the backbone in side (x-z) and top (x-y) views at ``times`` (default :func:`default_times`); save."""
     from ..figures import pyplot, save_figure
 
@@ -190,8 +203,9 @@ def frame_times(shapes: Shapes, fps: float, speed: float) -> np.ndarray:
     return t0 + np.arange(n) * (speed / fps)
 
 
-def animate(shapes: Shapes, out: str | Path, fps: float = 20.0, speed: float = 1.0,
-            progress: Callable[[int], Any] | None = None) -> tuple[Path, int]:
+def animate(
+    shapes: Shapes, out: str | Path, fps: float = 20.0, speed: float = 1.0, progress: Callable[[int], Any] | None = None
+) -> tuple[Path, int]:
     """Render the moving arm (side view) beside tip z and the pressures; GIF or MP4. Return (path, frames).
 
     ``progress(n)`` is called after each frame (a progress bar's update).
@@ -205,8 +219,10 @@ def animate(shapes: Shapes, out: str | Path, fps: float = 20.0, speed: float = 1
     if kind not in (".gif", ".mp4"):
         raise SoftarmError(f"--out {out}: expected a .gif or .mp4 file")
     if not shapes.has_backbone:
-        raise SoftarmError(f"{shapes.source}: no backbone in this run (a CSV holds the tip only): animate a recording "
-                           "(softarm simulate --out RUN.mcap, or softarm bringup --record)")
+        raise SoftarmError(
+            f"{shapes.source}: no backbone in this run (a CSV holds the tip only): animate a recording "
+            "(softarm simulate --out RUN.mcap, or softarm bringup --record)"
+        )
     if kind == ".mp4" and not animation.writers.is_available("ffmpeg"):
         raise SoftarmError(f"--out {out}: an MP4 needs ffmpeg on PATH, which is not there; write a .gif instead")
     plt = pyplot()
