@@ -21,6 +21,7 @@ from typing import Any
 import rclpy
 from ament_index_python.packages import get_package_prefix
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import deserialize_message
 
 from softarm_ros import contract
 from softarm_ros.nodes.common import create_publisher, message_class, qos_profile
@@ -86,11 +87,15 @@ class Probe:
         rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node(name, context=self.context)
         self.lock = threading.Lock()
-        self.msgs: dict[str, list[tuple[float, Any]]] = defaultdict(list)  # key -> [(monotonic, msg)]
-        self.callbacks: list[Callable[[str, Any], None]] = []
+        # Messages are kept serialized and decoded when read (get): decoding every message of a dozen 1 kHz topics in
+        # the callback (a MarkerArray takes milliseconds) made the probe fall behind a lockstep graph, which runs
+        # faster than real time, and lose messages from the contract's keep_last histories.
+        self.msgs: dict[str, list[tuple[float, Any]]] = defaultdict(list)  # key -> [(monotonic, bytes or msg)]
+        self._decoded: dict[str, int] = defaultdict(int)  # key -> how many of msgs[key] are decoded
+        self._classes = {key: message_class(t.type) for key, t in contract.topics().items()}
         for key, t in contract.topics().items():
             self.node.create_subscription(
-                message_class(t.type), t.name, lambda m, key=key: self._on(key, m), qos_profile(t.qos)
+                self._classes[key], t.name, lambda m, key=key: self._on(key, m), qos_profile(t.qos), raw=True
             )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -111,7 +116,12 @@ class Probe:
     def get(self, key: str) -> list[Any]:
         """Return the messages received on a topic so far."""
         with self.lock:
-            return [m for _, m in self.msgs[key]]
+            items = self.msgs[key]
+            cls = self._classes[key]
+            for i in range(self._decoded[key], len(items)):
+                items[i] = (items[i][0], deserialize_message(items[i][1], cls))
+            self._decoded[key] = len(items)
+            return [m for _, m in items]
 
     def publisher(self, key: str) -> Any:
         """Create a publisher on a contract topic."""
