@@ -159,6 +159,22 @@ BAD_COMMANDS = {
     "over_limit": [1000.0, 100000.5, 1000.0],
     "wrong_length": [1000.0, 1000.0],
 }
+# the reject reason of each (the simulator's and the bridge's one set: softarm_ros.sim.plant.REJECT_REASONS)
+BAD_REASONS = {
+    "nan": "non_finite",
+    "inf": "non_finite",
+    "negative": "negative",
+    "over_limit": "over_limit",
+    "wrong_length": "wrong_length",
+}
+
+
+def expected_rejections(times: int) -> dict[str, int]:
+    """The rejected_<reason> counts after ``times`` of each of BAD_COMMANDS."""
+    out: dict[str, int] = {}
+    for label in BAD_COMMANDS:
+        out[BAD_REASONS[label]] = out.get(BAD_REASONS[label], 0) + times
+    return out
 
 
 def assert_vented_last(log: list[dict[str, Any]], since: float) -> float:
@@ -234,13 +250,13 @@ def core_safety_suite(
         )
         report["ramp_s"] = assert_ramp_not_faster_than_slew(emu.entries(), good, slew, tol, runner.period)
         # bad commands interleaved with the good stream: each rejected and counted, none sent
-        for reason, bad in BAD_COMMANDS.items():
+        for label, bad in BAD_COMMANDS.items():
             for _ in range(5):
                 verdict = runner.submit(bad)
-                assert not verdict.accepted and verdict.reason == reason
+                assert not verdict.accepted and verdict.reason == BAD_REASONS[label]
         snap = core.snapshot()
-        for reason in BAD_COMMANDS:
-            assert snap[f"rejected_{reason}"] == 5, snap
+        for reason, n in expected_rejections(5).items():
+            assert snap[f"rejected_{reason}"] == n, snap
         time.sleep(0.1)
         # the watchdog: the stream stops, the device vents within the timeout plus one ramp
         feed.command = None

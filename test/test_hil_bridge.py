@@ -22,6 +22,7 @@ from hil_util import (
     commands,
     core_safety_suite,
     emulator,
+    expected_rejections,
     pressure_sets,
     read_log,
     wait_for,
@@ -292,7 +293,7 @@ def test_bridge_node_commands_rejections_watchdog_and_sigterm(tmp_path, ros_doma
             for _ in range(5):
                 probe.publish(bad)
                 probe.spin_for(0.02)
-        expected = {f"rejected_{k}": "5" for k in BAD_COMMANDS}
+        expected = {f"rejected_{k}": str(n) for k, n in expected_rejections(5).items()}
         assert probe.spin_until(lambda: all(probe.diag.get(k) == v for k, v in expected.items()), 10.0), {
             k: probe.diag.get(k) for k in expected
         }

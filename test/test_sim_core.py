@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from softarm_ros import config
+from softarm_ros.hil.safety import REJECT_REASONS as BRIDGE_REASONS
 from softarm_ros.hil.safety import check_command as bridge_check
 from softarm_ros.model import Wrench
 from softarm_ros.sim.plant import REJECT_REASONS, check_command
@@ -65,13 +66,13 @@ def _core(**sets) -> tuple[Simulator, Outputs]:
     return core, out
 
 
-def test_one_check_of_a_command_and_the_bridge_tells_nan_from_inf():
+def test_one_check_of_a_command_with_one_set_of_reasons_in_the_simulator_and_the_bridge():
     assert REJECT_REASONS == ("wrong_length", "non_finite", "negative", "over_limit")
     cases = {"wrong_length": [1.0, 2.0], "negative": [1.0, -1.0, 1.0], "over_limit": [1.0, 100000.5, 1.0]}
     for reason, values in cases.items():
         assert check_command(values, 1e5) == reason and bridge_check(values, 1e5) == reason
     assert check_command([np.nan, 1.0, 1.0], 1e5) == check_command([1.0, np.inf, 1.0], 1e5) == "non_finite"
-    assert bridge_check([np.nan, 1.0, 1.0], 1e5) == "nan" and bridge_check([1.0, np.inf, 1.0], 1e5) == "inf"
+    assert bridge_check is check_command and BRIDGE_REASONS == REJECT_REASONS
     assert check_command((0.0, 5e4, 1e5), 1e5) == "" and check_command("123", 1e5) == "wrong_length"
 
 

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ChecksumError, DeviceError, HilError, LinkError, LinkTimeout, ProtocolError
-from ..sim.plant import check_command as _check_command
+from ..sim.plant import REJECT_REASONS, check_command  # the simulator's rule and reasons: one check
 from .protocol import DeviceInfo
 from .transport import Measurement, RegulatorLink
 
@@ -49,8 +49,6 @@ __all__ = [
     "Verdict",
     "check_command",
 ]
-
-REJECT_REASONS = ("wrong_length", "nan", "inf", "negative", "over_limit")
 
 
 class LinkState(str, Enum):
@@ -100,18 +98,6 @@ class StepReport:
     sent: tuple[float, ...] | None  # the pressures sent with SET this cycle (None: VENT, GET or nothing)
     rtt: float | None = None
     error: str = ""
-
-
-def check_command(values: Any, p_max: float, channels: int = 3) -> str:
-    """Return why a command is unacceptable (one of REJECT_REASONS), or "" if it may be used.
-
-    The simulator's rule (:func:`softarm_ros.sim.plant.check_command`); the bridge tells its ``non_finite`` apart
-    as ``nan`` or ``inf`` (docs/hil.md).
-    """
-    reason = _check_command(values, p_max, channels)
-    if reason == "non_finite":
-        return "nan" if any(math.isnan(float(v)) for v in values) else "inf"
-    return reason
 
 
 @dataclass
