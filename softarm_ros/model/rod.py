@@ -136,6 +136,7 @@ class CosseratArm:
         self._G = tuple(map(float, params.gravity))
         self._written: tuple | None = None  # (input key, c0) of the last step, while rod_t still holds them
         self._S_nodes = self._work.S[: N + 1]  # the compiled step's stage rows of the nodes (a view)
+        self._loads: tuple[Any, float] = ((), 0.0)  # (disturbance object, scale) whose loads rod_t holds
         self._p_values: tuple = ()  # the pressures of the last result's read-only array (see _pressure_array)
         self._p_array = np.zeros(3)
 
@@ -176,6 +177,10 @@ class CosseratArm:
         A = scale * self._A_i
         F = rod.F
         F[0], F[1], F[2] = p0 * A, p1 * A, p2 * A
+        rod.c0 = c0
+        last_wrench, last_scale = self._loads
+        if wrench is last_wrench and scale == last_scale:  # rod_t holds these loads already (a controller's step)
+            return
         Fd: tuple[float, ...]
         Md: tuple[float, ...]
         if wrench is None:
@@ -193,7 +198,7 @@ class CosseratArm:
         rod.Fdis[0], rod.Fdis[1], rod.Fdis[2] = (scale * x for x in Fd)
         rod.Mdis[0], rod.Mdis[1], rod.Mdis[2] = (scale * x for x in Md)
         rod.G[0], rod.G[1], rod.G[2] = (scale * x for x in self._G)
-        rod.c0 = c0
+        self._loads = (wrench, scale)
 
     def _result(
         self, Y: np.ndarray, S: np.ndarray, t: float, diag: Diagnostics, pressure: Sequence[float]
