@@ -28,8 +28,8 @@ install: $(STAMP)
 
 # ruff's settings: ruff.toml; mypy's: setup.cfg [mypy]
 lint: install
-	$(BIN)/ruff check softarm_ros test
-	$(BIN)/ruff format --check softarm_ros test
+	$(BIN)/ruff check softarm_ros test launch
+	$(BIN)/ruff format --check softarm_ros test launch
 	$(BIN)/mypy softarm_ros
 
 test: install lint
