@@ -134,6 +134,28 @@ def pressure_array(values: Vector) -> dict[str, Any]:
     return {"layout": {"dim": [{"label": CHAMBER_LABEL, "size": 3, "stride": 3}], "data_offset": 0}, "data": data}
 
 
+def controller_state_values(out: Any, z_des: float) -> dict[str, float]:
+    """The values of the controller state message, in its label order, from a controller output (ControlOutput)."""
+    return {
+        "e1_x": out.e1[0],
+        "e1_y": out.e1[1],
+        "e1_z": out.e1[2],
+        "e2_z": out.e2[2],
+        "sigma_x": out.sigma[0],
+        "sigma_y": out.sigma[1],
+        "sigma_z": out.sigma[2],
+        "integral_z": out.integral[2],
+        "z_des": z_des,
+        "fz_cmd": out.fz_cmd,
+        "fz": out.fz,
+        "mx_cmd": out.moment_cmd[0],
+        "my_cmd": out.moment_cmd[1],
+        "moment_fraction": out.moment_fraction,
+        "saturated": float(out.saturated),
+        "nonfinite": float(out.nonfinite),
+    }
+
+
 def controller_state(values: Mapping[str, float]) -> dict[str, Any]:
     """Return the controller state (``Float64MultiArray``): one labelled layout dimension per value."""
     names = [str(k) for k in values]

@@ -49,25 +49,7 @@ TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields 
 
 def state_values(out: Any, z_des: float, t_state: float) -> dict[str, float]:
     """Return the controller state published for plotting (the one-process recording's labels, and ``t``)."""
-    return {
-        "e1_x": out.e1[0],
-        "e1_y": out.e1[1],
-        "e1_z": out.e1[2],
-        "e2_z": out.e2[2],
-        "sigma_x": out.sigma[0],
-        "sigma_y": out.sigma[1],
-        "sigma_z": out.sigma[2],
-        "integral_z": out.integral[2],
-        "z_des": z_des,
-        "fz_cmd": out.fz_cmd,
-        "fz": out.fz,
-        "mx_cmd": out.moment_cmd[0],
-        "my_cmd": out.moment_cmd[1],
-        "moment_fraction": out.moment_fraction,
-        "saturated": float(out.saturated),
-        "nonfinite": float(out.nonfinite),
-        "t": t_state,
-    }
+    return {**M.controller_state_values(out, z_des), "t": t_state}
 
 
 def _check(values: dict[str, Any]) -> None:

@@ -132,24 +132,7 @@ class McapSink:
         if self.closed_loop and sample.setpoint is not None and sample.control is not None:
             sp, c = sample.setpoint, sample.control
             self._put("setpoint", msgs.setpoint(ns, base, sp.position, sp.velocity, sp.acceleration), ns)
-            values = {
-                "e1_x": c.e1[0],
-                "e1_y": c.e1[1],
-                "e1_z": c.e1[2],
-                "e2_z": c.e2[2],
-                "sigma_x": c.sigma[0],
-                "sigma_y": c.sigma[1],
-                "sigma_z": c.sigma[2],
-                "integral_z": c.integral[2],
-                "z_des": sp.position[2],
-                "fz_cmd": c.fz_cmd,
-                "fz": c.fz,
-                "mx_cmd": c.moment_cmd[0],
-                "my_cmd": c.moment_cmd[1],
-                "moment_fraction": c.moment_fraction,
-                "saturated": float(c.saturated),
-                "nonfinite": float(c.nonfinite),
-            }
+            values = msgs.controller_state_values(c, sp.position[2])
             self._put("controller_state", msgs.controller_state(values), ns)
 
     def close(self) -> None:
