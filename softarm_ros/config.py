@@ -378,6 +378,14 @@ SPECS: dict[str, Spec] = {
         "vents by itself after this long without a request (0: leave "
         "the device's own)",
     ),
+    "bridge.priority": Spec(
+        "int",
+        0,
+        99,
+        unit="",
+        doc="SCHED_FIFO priority of the bridge where permitted (0: normal scheduling); beside a realtime graph at "
+        "SCHED_FIFO it should have the loop's, or its DDS threads starve and commands reach it late or not at all",
+    ),
     "bridge.autostart": Spec(
         "str",
         choices=("unconfigured", "inactive", "active"),

@@ -172,4 +172,6 @@ def with_loop_priority(params: dict[str, dict[str, Any]], mode: str, priority: i
     if mode == "realtime" and priority:
         params["simulator"].setdefault("simulator.priority", int(priority))
         params["controller"].setdefault("controller_node.priority", int(priority))
+        if "regulator_bridge" in params:  # the bridge beside the loop: at its priority, or its DDS threads starve
+            params["regulator_bridge"].setdefault("bridge.priority", int(priority))
     return params

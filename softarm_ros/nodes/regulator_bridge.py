@@ -76,6 +76,7 @@ class RegulatorBridgeNode(LifecycleNode):
         self.create_service(Trigger, "~/reset", self._srv_reset)
         self.create_timer(1.0 / values["bridge.diagnostics_rate"], self._publish_diagnostics)
         self.create_timer(0.05, self._check_runner)
+        common.raise_priority(self, int(values["bridge.priority"]))
         self.get_logger().info(f"unconfigured (bridge.autostart: {values['bridge.autostart']})")
         for step in _AUTOSTART[values["bridge.autostart"]]:
             if getattr(self, f"trigger_{step}")() != TransitionCallbackReturn.SUCCESS:
