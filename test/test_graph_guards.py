@@ -336,7 +336,12 @@ def test_estop_vents_the_simulated_graph_and_release_resumes(tmp_path, ros_domai
     try:
         probe.wait(lambda: probe.sim_time() >= 0.8, 120.0, "0.8 s of controlled sim time")
         assert abs(probe.get("tip_pose")[-1].pose.position.z - 0.18) < 0.5e-3
-        integral = _status_value(probe, "softarm/controller", "late_share")  # the controller reports too
+        # the controller reports too (waited for: its diagnostics publisher may be matched a moment after the clock
+        # started, the simulator waiting for the probe's subscriptions only)
+        probe.wait(
+            lambda: _status_value(probe, "softarm/controller", "late_share") is not None, 30.0, "its diagnostics"
+        )
+        integral = _status_value(probe, "softarm/controller", "late_share")
         assert integral is not None
         estop.publish(Bool(data=True))
         probe.wait(lambda: probe.diagnostics().get("estop") == "True", 30.0, "the simulator's estop")
