@@ -19,7 +19,7 @@ import os
 import struct
 from collections import defaultdict
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
@@ -325,16 +325,7 @@ class BagReader:
             body = f.read(length)
             stream = ReadDataStream(io.BytesIO(body))
             if damaged is not None and opcode != Opcode.MESSAGE_INDEX:
-                self._mark_damaged(
-                    DamagedChunk(
-                        damaged.index,
-                        damaged.offset,
-                        damaged.start_ns,
-                        damaged.end_ns,
-                        damaged.reason,
-                        dict(lost) if lost else None,
-                    )
-                )
+                self._mark_damaged(replace(damaged, lost=dict(lost) if lost else None))
                 damaged, lost = None, defaultdict(int)
             try:
                 if opcode == Opcode.CHUNK:
@@ -380,16 +371,7 @@ class BagReader:
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 break
         if damaged is not None:
-            self._mark_damaged(
-                DamagedChunk(
-                    damaged.index,
-                    damaged.offset,
-                    damaged.start_ns,
-                    damaged.end_ns,
-                    damaged.reason,
-                    dict(lost) if lost else None,
-                )
-            )
+            self._mark_damaged(replace(damaged, lost=dict(lost) if lost else None))
         if not self.complete:
             self.chunk_count = max(self.chunk_count, chunk_no)
         self.truncated_bytes = max(0, self.size - pos) if not self.complete else 0

@@ -21,16 +21,18 @@ def allow_negative_numbers(parser: argparse.ArgumentParser) -> None:
     parser._negative_number_matcher = _NEGATIVE_NUMBER  # argparse has no public hook for this
 
 
-def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--config FILE`` and ``--set KEY=VALUE`` (repeatable)."""
-    parser.add_argument("--config", metavar="FILE", help="ROS parameter YAML over the defaults (config/arm.yaml)")
+def add_config_arguments(
+    parser: argparse.ArgumentParser, over: str = "the defaults (config/arm.yaml)", example: str = "arm.viscosity=150"
+) -> None:
+    """Add ``--config FILE`` (a parameter file over ``over``) and ``--set KEY=VALUE`` (repeatable)."""
+    parser.add_argument("--config", metavar="FILE", help=f"ROS parameter YAML over {over}")
     parser.add_argument(
         "--set",
         metavar="KEY=VALUE",
         action="append",
         default=[],
         dest="sets",
-        help="override one parameter, e.g. --set arm.viscosity=150 (repeatable)",
+        help=f"override one parameter, e.g. --set {example} (repeatable)",
     )
 
 

@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from ..sim.compare import INPUTS, compare, plot_comparison
+from .common import add_config_arguments
 
 __all__ = ["add_arguments", "run"]
 
@@ -30,15 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="auto",
         help="pressure topic to feed the model (auto: the measured pressures when recorded)",
     )
-    parser.add_argument("--config", metavar="FILE", help="ROS parameter YAML over the recording's arm parameters")
-    parser.add_argument(
-        "--set",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        dest="sets",
-        help="override one parameter, e.g. --set arm.youngs_modulus=420e3 (repeatable)",
-    )
+    add_config_arguments(parser, over="the recording's arm parameters", example="arm.youngs_modulus=420e3")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--plot", metavar="FIG.png", default=None, help="draw recorded and simulated trajectories")
 
