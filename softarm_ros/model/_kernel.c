@@ -84,30 +84,31 @@ static inline void matTvec(const double *R, const double *x, double *y)
     y[2] = R[2] * x[0] + R[5] * x[1] + R[8] * x[2];
 }
 
-/* out = R * exp(hat(phi)), Rodrigues' formula */
+/* out = R exp(hat(phi)) by Rodrigues' formula, exp(K) = I + a K + b K^2, a = sin th / th, b = (1 - cos th) / th^2.
+   Row by row: a row r of R K is r x phi, of R K^2 (r x phi) x phi. For th^2 < 0.04 (every step of a
+   resolved rod) a and b come from their Taylor series to th^10: truncation < 1e-18, below round-off, and
+   no sin/cos calls (they were a quarter of an integration's time). */
 static void rot_step(const double *R, const double *phi, double *out)
 {
-    double th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2];
+    const double th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2];
     double a, b;
-    if (th2 < 1e-12) {
-        a = 1.0 - th2 / 6.0 + th2 * th2 / 120.0;
-        b = 0.5 - th2 / 24.0 + th2 * th2 / 720.0;
+    if (th2 < 0.04) {
+        a = 1.0 - th2 * (1.0 / 6.0) * (1.0 - th2 * (1.0 / 20.0) * (1.0 - th2 * (1.0 / 42.0) *
+            (1.0 - th2 * (1.0 / 72.0) * (1.0 - th2 * (1.0 / 110.0)))));
+        b = 0.5 * (1.0 - th2 * (1.0 / 12.0) * (1.0 - th2 * (1.0 / 30.0) * (1.0 - th2 * (1.0 / 56.0) *
+            (1.0 - th2 * (1.0 / 90.0) * (1.0 - th2 * (1.0 / 132.0))))));
     } else {
-        double th = sqrt(th2);
+        const double th = sqrt(th2);
         a = sin(th) / th;
         b = (1.0 - cos(th)) / th2;
     }
-    double K[9] = {0.0, -phi[2], phi[1], phi[2], 0.0, -phi[0], -phi[1], phi[0], 0.0};
-    double E[9];
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            double k2 = 0.0;
-            for (int l = 0; l < 3; l++) k2 += K[3 * i + l] * K[3 * l + j];
-            E[3 * i + j] = (i == j ? 1.0 : 0.0) + a * K[3 * i + j] + b * k2;
-        }
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++)
-            out[3 * i + j] = R[3 * i] * E[j] + R[3 * i + 1] * E[3 + j] + R[3 * i + 2] * E[6 + j];
+    for (int i = 0; i < 3; i++) {
+        const double *r = R + 3 * i;
+        double c[3], cc[3];
+        cross(r, phi, c);
+        cross(c, phi, cc);
+        for (int j = 0; j < 3; j++) out[3 * i + j] = r[j] + a * c[j] + b * cc[j];
+    }
 }
 
 /* Body-frame pressure couple M_p = sum_i p_i x (F_i e3)   (eq. 5) */
@@ -122,11 +123,29 @@ static void pressure_couple(const rod_t *P, double *Mp)
     }
 }
 
+/* What rhs() needs of rod_t that is the same at every node of an integration, computed once per integration:
+   the reciprocals of the Kelvin-Voigt stiffnesses (eq. 11-12 solved for v, u), sum F_i and M_p (eq. 5). */
+typedef struct {
+    double iKl[3], iKt[3]; /* 1 / (K_l + c0 V_l), 1 / (K_t + c0 V_t) */
+    double Fsum;
+    double Mp[3];
+} node_ctx_t;
+
+static void node_ctx(const rod_t *P, node_ctx_t *C)
+{
+    for (int i = 0; i < 3; i++) {
+        C->iKl[i] = 1.0 / (P->Kl[i] + P->c0 * P->Vl[i]);
+        C->iKt[i] = 1.0 / (P->Kt[i] + P->c0 * P->Vt[i]);
+    }
+    C->Fsum = P->F[0] + P->F[1] + P->F[2];
+    pressure_couple(P, C->Mp);
+}
+
 /*
  * The spatial ODE at one node: y' = f(y) given the node's BDF-alpha history h.
  * Writes dy (the derivative of r, n, m, q, w; the R slot is unused) and z = (v, u, q, w).
  */
-static void rhs(const rod_t *P, const double *y, const double *h, double *dy, double *z)
+static void rhs(const rod_t *P, const node_ctx_t *C, const double *y, const double *h, double *dy, double *z)
 {
     const double *R = y + Y_R, *n = y + Y_N, *m = y + Y_M, *q = y + Y_Q, *w = y + Y_W;
     const double *vh = h, *uh = h + 3, *qh = h + 6, *wh = h + 9;
@@ -138,8 +157,8 @@ static void rhs(const rod_t *P, const double *y, const double *h, double *dy, do
        R^T n = K_l (v - v*) + V_l v_t,  R^T m = K_t u + V_t u_t   (v* = e3, u* = 0) */
     const double vstar[3] = {0.0, 0.0, 1.0};
     for (int i = 0; i < 3; i++) {
-        v[i] = (nb[i] + P->Kl[i] * vstar[i] - P->Vl[i] * vh[i]) / (P->Kl[i] + c0 * P->Vl[i]);
-        u[i] = (mb[i] - P->Vt[i] * uh[i]) / (P->Kt[i] + c0 * P->Vt[i]);
+        v[i] = (nb[i] + P->Kl[i] * vstar[i] - P->Vl[i] * vh[i]) * C->iKl[i];
+        u[i] = (mb[i] - P->Vt[i] * uh[i]) * C->iKt[i];
         vt[i] = c0 * v[i] + vh[i];
         ut[i] = c0 * u[i] + uh[i];
         qt[i] = c0 * q[i] + qh[i];
@@ -157,7 +176,7 @@ static void rhs(const rod_t *P, const double *y, const double *h, double *dy, do
     cross(u, w, t1);
     for (int i = 0; i < 3; i++) dw[i] = ut[i] - t1[i];
     /* n' = rhoA R (w x q + q_t) - rhoA G - f_p,   f_p = -(sum F_i) R (u x e3)   (eq. 7-8, 13) */
-    double Fsum = P->F[0] + P->F[1] + P->F[2];
+    const double Fsum = C->Fsum;
     cross(w, q, t1);
     double uxe3[3] = {u[1], -u[0], 0.0};
     for (int i = 0; i < 3; i++) t2[i] = P->rhoA * (t1[i] + qt[i]) + Fsum * uxe3[i];
@@ -167,8 +186,7 @@ static void rhs(const rod_t *P, const double *y, const double *h, double *dy, do
        with -l_p = sum F_i R[(v + u x p_i) x e3 + p_i x (u x e3)] = R[(sum F_i) v x e3 + u x M_p]
        (Jacobi identity: (u x p) x e3 + p x (u x e3) = u x (p x e3)) */
     double Jw[3] = {P->rhoJ[0] * w[0], P->rhoJ[1] * w[1], P->rhoJ[2] * w[2]};
-    double Mp[3];
-    pressure_couple(P, Mp);
+    const double *Mp = C->Mp;
     cross(w, Jw, t1);
     double vxe3[3] = {v[1], -v[0], 0.0};
     cross(u, Mp, t2);
@@ -237,8 +255,10 @@ static int advance(const rod_t *P, const double *hist, double *y, int k0, int k1
     const int N = P->N;
     const double ds = P->L / N;
     double yp[NY], d1[NY], d2[NY], z1[NS], z2[NS], phi[3], Rk[9];
+    node_ctx_t C;
+    node_ctx(P, &C);
     for (int k = k0; k < k1; k++) {
-        rhs(P, y, hist + (size_t)k * NH, d1, z1);
+        rhs(P, &C, y, hist + (size_t)k * NH, d1, z1);
         if (Y) memcpy(Y + (size_t)k * NY, y, NY * sizeof(double));
         if (S) memcpy(S + (size_t)k * NS, z1, sizeof z1);
         /* predictor */
@@ -246,7 +266,7 @@ static int advance(const rod_t *P, const double *hist, double *y, int k0, int k1
         for (int i = Y_N; i < NY; i++) yp[i] = y[i] + ds * d1[i];
         for (int i = 0; i < 3; i++) phi[i] = ds * z1[3 + i];
         rot_step(y + Y_R, phi, yp + Y_R);
-        rhs(P, yp, hist + (size_t)(N + 1 + k) * NH, d2, z2);
+        rhs(P, &C, yp, hist + (size_t)(N + 1 + k) * NH, d2, z2);
         if (S) memcpy(S + (size_t)(N + 1 + k) * NS, z2, sizeof z2);
         /* corrector (trapezoid) */
         memcpy(Rk, y + Y_R, sizeof Rk);
@@ -262,7 +282,7 @@ static int advance(const rod_t *P, const double *hist, double *y, int k0, int k1
             return 1;
         }
     if (k1 == N) {
-        rhs(P, y, hist + (size_t)N * NH, d1, z1);
+        rhs(P, &C, y, hist + (size_t)N * NH, d1, z1);
         if (Y) memcpy(Y + (size_t)N * NY, y, NY * sizeof(double));
         if (S) memcpy(S + (size_t)N * NS, z1, sizeof z1);
         tip_residual(P, y, hist + (size_t)N * NH, res);
