@@ -72,6 +72,24 @@ def test_the_undamped_steel_cantilever_is_bending_dominated(dt, lam_L):
     assert np.all(np.isfinite(tip)) and -0.07 < tip[0] < 0.0  # released from -63 mm: swinging back
 
 
+def test_the_cantilever_release_at_every_tolerance_takes_its_start_up_by_multiple_shooting():
+    """The release at dt = 2 ms: the start-up sub-steps (dt/4, lambda L = 18) are taken by multiple shooting
+    first. Before, single shooting went first there; at solver.tolerance 1e-8 it wandered for 68 iterations
+    to a spurious root and the step at t = 6 ms failed with 'shooting residual inf' (1e-10 and 1e-6 passed by
+    luck). Every tolerance now completes, and the tip paths agree to within what the tolerances allow."""
+    tips = {}
+    for tol in (1e-10, 1e-8, 1e-6):
+        arm, weight = cantilever({"solver.tolerance": tol})
+        arm.reset([0.0] * 3, weight)
+        out = [arm.step([0.0] * 3) for _ in range(50)]
+        assert all(r.diagnostics.converged for r in out)
+        assert all(r.diagnostics.method == "multiple" and "start-up" in r.diagnostics.message for r in out[:4])
+        tips[tol] = np.array([r.state.tip_position for r in out])
+        assert np.all(np.isfinite(tips[tol]))
+    assert np.abs(tips[1e-8] - tips[1e-10]).max() < 1e-6
+    assert np.abs(tips[1e-6] - tips[1e-10]).max() < 1e-4
+
+
 @functools.cache
 def _tips(dt: float, shooting: str, n: int) -> tuple[np.ndarray, tuple[str, ...]]:
     arm, weight = cantilever({"solver.dt": dt, "solver.shooting": shooting})

@@ -41,7 +41,19 @@ START_MAX_LAMBDA_DS = 0.75
 
 
 # Status codes of the kernel's solves (sa_solve, MultipleShooting.solve).
-_OVERFLOW, _INVALID = 3, 4
+_STALLED, _OVERFLOW, _INVALID = 2, 3, 4
+
+
+def _more_segments(status: int, segments: int, n_nodes: int) -> bool:
+    """Whether a failed multiple-shooting solve is retried with twice the segments: when it overflowed or
+    stalled (no descent even with a fresh Jacobian), both signs that a segment still amplifies too much
+    for its guess (the release of the steel cantilever at solver.tolerance 1e-8 stalled at 4 segments)."""
+    return status in (_STALLED, _OVERFLOW) and segments < n_nodes
+
+
+def _counted(info: SolveInfo, iterations: int, evaluations: int, jacobians: int) -> tuple[int, int, int]:
+    """The running counts of a sequence of solves, with ``info``'s added."""
+    return iterations + info.iterations, evaluations + info.evaluations, jacobians + info.jacobians
 
 
 def _bdf(coef: BDFAlpha) -> BdfStruct:
@@ -520,7 +532,7 @@ class CosseratArm:
             return False
         if not tried:
             return self._lamL > MULTIPLE_SHOOTING_FROM or not single or out.overflow
-        return out.status == _OVERFLOW and tried < N  # the last multiple-shooting attempt overflowed
+        return _more_segments(out.status, tried, N)  # the last multiple-shooting attempt overflowed or stalled
 
     def _step_error(self, out: _Outcome, single: bool, segments: int) -> Exception:
         """The typed error of a step that no method solved, naming what was measured and what would help."""
@@ -668,14 +680,18 @@ class CosseratArm:
                 if method == Method.SINGLE:  # a fresh Jacobian per sub-step: fast transients defeat Broyden updates
                     status, Y, Z, hist, g_new = self._attempt(coef, y1, y2, yd1, g.copy(), maxit, True)
                     info = self._newton.info
+                    iterations, evaluations, jacobians = _counted(info, iterations, evaluations, jacobians)
                 else:
-                    status, Y, Z, hist, g_new = self._attempt_multiple(
-                        coef, g.copy(), segments_for(lamL, N1 - 1), maxit, (y1, y2, yd1), guess
-                    )
-                    info = self._multi.info
-                iterations += info.iterations
-                evaluations += info.evaluations
-                jacobians += info.jacobians
+                    m = segments_for(lamL, N1 - 1)
+                    while True:
+                        status, Y, Z, hist, g_new = self._attempt_multiple(
+                            coef, g.copy(), m, maxit, (y1, y2, yd1), guess
+                        )
+                        info = self._multi.info
+                        iterations, evaluations, jacobians = _counted(info, iterations, evaluations, jacobians)
+                        if status == 0 or not _more_segments(status, m, N1 - 1):
+                            break
+                        m = min(N1 - 1, 2 * m)
                 residual = float(info.residual)
                 if status == 0:
                     used.add(method)
@@ -694,13 +710,17 @@ class CosseratArm:
         """Shooting methods, in order, for a start-up sub-step of conditioning lamL (empty: none resolves it).
 
         As in step(): single shooting up to CONDITIONING_LIMIT (auto), multiple shooting where single
-        shooting may fail (lambda*L > MULTIPLE_SHOOTING_FROM) or cannot work, within MAX_LAMBDA_DS.
+        shooting may fail (lambda*L > MULTIPLE_SHOOTING_FROM) or cannot work, within MAX_LAMBDA_DS; unlike
+        step(), multiple shooting is tried first where both apply.
         """
         out = []
         if lamL <= CONDITIONING_LIMIT and self.solver.shooting == Shooting.AUTO:
             out.append(Method.SINGLE)
         if (lamL > MULTIPLE_SHOOTING_FROM or not out) and lamL / self.solver.n_nodes <= MAX_LAMBDA_DS:
-            out.append(Method.MULTIPLE)
+            # multiple shooting first: a start-up's fast transient from a guess one sub-step old can send
+            # single shooting at this conditioning on a long line search to a spurious root (the steel
+            # cantilever's release at solver.tolerance 1e-8: 68 iterations, then no step could follow)
+            out.insert(0, Method.MULTIPLE)
         return out
 
     def _accept(self, coef: BDFAlpha, Z: np.ndarray, hist: np.ndarray, g: np.ndarray) -> None:
