@@ -168,3 +168,41 @@ def test_statics_cli_refuses_negative_stretch_in_one_line():
     lines = [x for x in p.stderr.splitlines() if x.strip()]
     assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
     assert "stretch v3" in lines[0] and "s = " in lines[0] and "converged" not in p.stdout
+
+
+def test_the_warm_start_is_quadratic_only_where_it_predicted_better_and_the_inputs_held():
+    """sa_step's warm start: the quadratic extrapolation of n(0), m(0) once it would have left the smaller
+    residual (through J) at the last step, the linear one after any change of the inputs. The swinging
+    cantilever takes the quadratic one on most steps and then needs fewer integrations than with the
+    linear one forced (the same steps otherwise: tip paths within 1e-9 m)."""
+
+    def run(force_linear: bool) -> tuple[np.ndarray, float, float]:
+        arm, weight = cantilever({})
+        arm.reset([0.0] * 3, weight)
+        quad = evals = 0
+        tips = []
+        for _ in range(400):
+            if force_linear:
+                arm._work.struct.quad = 0
+            quad += arm._work.struct.quad
+            r = arm.step([0.0] * 3)
+            evals += r.diagnostics.evaluations
+            tips.append(r.state.tip_position)
+        return np.array(tips), quad / 400, evals / 400
+
+    tips, quad_share, evals = run(False)
+    tips_lin, _, evals_lin = run(True)
+    assert quad_share > 0.5 and evals < 0.95 * evals_lin, (quad_share, evals, evals_lin)
+    assert np.abs(tips - tips_lin).max() < 1e-9
+    arm, weight = cantilever({})
+    arm.reset([0.0] * 3, weight)
+    for _ in range(40):
+        arm.step([0.0] * 3)
+    seen = []
+    compiled = arm._work.step
+    arm._work.step = lambda rod: seen.append(arm._work.struct.quad) or compiled(rod)  # the warm start it takes
+    arm._work.struct.quad = 1
+    arm.step([0.0] * 3)
+    arm._work.struct.quad = 1
+    arm.step([100.0, 0.0, 0.0])  # an input change (below solver.startup_jump: no start-up)
+    assert seen == [1, 0]

@@ -46,10 +46,10 @@ typedef struct {
 #define NY 24
 #define NS 12 /* stage values v, u, q, w */
 #define NH 12
-/* Newton (sa_solve) refreshes its reused Jacobian when an iteration reduces the residual by less than this factor:
-   at 0.3 the stiff undamped cantilever refreshed it every step (6 more integrations); at 0.5 Broyden's updates
-   carry it and a step takes 21 % fewer integrations, the paper arm's steps unchanged (docs/engine.md, "Speed"). */
-#define SLOW_RATIO 0.5
+/* Newton (sa_solve) refreshes its reused Jacobian when an iteration reduces the residual by less than this factor.
+   With the adaptive warm start (sa_step) 0.6 takes the fewest integrations on the stiff undamped cantilever at
+   dt = 2 ms and 1 ms (0.3 refreshed it nearly every step; docs/engine.md, "Speed"). */
+#define SLOW_RATIO 0.6
 
 /* The layouts shared with Python (kernel.py NODE_DTYPE, STAGE_DTYPE, RodStruct, StepStruct), checked
    there at load against sa_layout(): a field added on one side only fails loudly. The kernel indexes a
@@ -531,32 +531,55 @@ typedef struct {
     double *y1, *y2, *yd1; /* (N+1) x NS: node values of the last two steps, the last rate */
     double *offset;        /* N x NS */
     double *hist;          /* (2N+1) x NH, work */
-    double *g, *g_prev;    /* n(0), m(0) of the last two steps */
+    double *g, *g_prev, *g_prev2; /* n(0), m(0) of the last three steps */
     double *J;             /* 6 x 6, reused across steps */
     double *Y, *S;         /* results: (N+1) x NY node states, (2N+1) x NS values */
     bdf_t coef;
     double tol;
     int maxit;
     int jac_ok;
+    int quad;              /* warm start: 1 quadratic, 0 linear extrapolation (set by the last step, see sa_step) */
     int status;
     solve_info_t info;
 } step_t;
 
+/* |J (a - b)|^2: the residual a guess b would leave, to first order, if a is the solution */
+static double predicted_residual2(const double *J, const double *a, const double *b)
+{
+    double s = 0.0;
+    for (int i = 0; i < 6; i++) {
+        double r = 0.0;
+        for (int j = 0; j < 6; j++) r += J[6 * i + j] * (a[j] - b[j]);
+        s += r * r;
+    }
+    return s;
+}
+
 /*
- * One BDF-alpha step (eq. 28) by single shooting: the history, the warm start 2 g - g_prev, the Newton
- * solve with the reused Jacobian and, when it converged, the history shift. No allocation. Returns the
- * solve's status (0: the step is taken; otherwise nothing of the history has changed and the caller
- * takes its rare paths: a fresh Jacobian, multiple shooting, sub-steps).
+ * One BDF-alpha step (eq. 28) by single shooting: the history, the warm start, the Newton solve with the
+ * reused Jacobian and, when it converged, the history shift. No allocation. Returns the solve's status (0:
+ * the step is taken; otherwise nothing of the history has changed and the caller takes its rare paths: a
+ * fresh Jacobian, multiple shooting, sub-steps).
+ * Warm start: the linear extrapolation 2 g - g_prev, or the quadratic 3 g - 3 g_prev + g_prev2 when that
+ * one would have left the smaller residual (through J) at the last step. An oscillating rod gains (the
+ * undamped cantilever starts 30x closer, 15 % fewer integrations); at a steady state the quadratic one
+ * amplifies the converged solutions' round-off and the linear one is kept.
  */
 int sa_step(const rod_t *P, step_t *W)
 {
     const int N = P->N;
-    double g[6];
+    double g[6], lin[6], quad[6];
     sa_history(N, &W->coef, W->y1, W->y2, W->yd1, W->offset, W->hist);
-    for (int i = 0; i < 6; i++) g[i] = 2.0 * W->g[i] - W->g_prev[i];
+    for (int i = 0; i < 6; i++) {
+        lin[i] = 2.0 * W->g[i] - W->g_prev[i];
+        quad[i] = 3.0 * W->g[i] - 3.0 * W->g_prev[i] + W->g_prev2[i];
+        g[i] = W->quad ? quad[i] : lin[i];
+    }
     W->status = sa_solve(P, W->hist, g, W->J, &W->jac_ok, W->tol, W->maxit, W->Y, W->S, &W->info);
     if (W->status) return W->status;
+    W->quad = predicted_residual2(W->J, g, quad) < predicted_residual2(W->J, g, lin);
     sa_accept(N, W->coef.c0, W->S, W->hist, W->y1, W->y2, W->yd1, W->offset);
+    memcpy(W->g_prev2, W->g_prev, 6 * sizeof(double));
     memcpy(W->g_prev, W->g, 6 * sizeof(double));
     memcpy(W->g, g, 6 * sizeof(double));
     return 0;
@@ -831,9 +854,9 @@ static const struct { const char *name; long value; } layout[] = {
     LAYOUT(solve_info_t, residual), LAYOUT(solve_info_t, min_stretch),
     {"bdf_t", (long)sizeof(bdf_t)}, LAYOUT(bdf_t, c0), LAYOUT(bdf_t, c1), LAYOUT(bdf_t, c2), LAYOUT(bdf_t, d1),
     {"step_t", (long)sizeof(step_t)}, LAYOUT(step_t, y1), LAYOUT(step_t, y2), LAYOUT(step_t, yd1),
-    LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, g), LAYOUT(step_t, g_prev), LAYOUT(step_t, J),
+    LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, g), LAYOUT(step_t, g_prev), LAYOUT(step_t, g_prev2), LAYOUT(step_t, J),
     LAYOUT(step_t, Y), LAYOUT(step_t, S), LAYOUT(step_t, coef), LAYOUT(step_t, tol), LAYOUT(step_t, maxit),
-    LAYOUT(step_t, jac_ok), LAYOUT(step_t, status), LAYOUT(step_t, info),
+    LAYOUT(step_t, jac_ok), LAYOUT(step_t, quad), LAYOUT(step_t, status), LAYOUT(step_t, info),
     {"multi_t", (long)sizeof(multi_t)}, LAYOUT(multi_t, M), LAYOUT(multi_t, n), LAYOUT(multi_t, b),
     LAYOUT(multi_t, starts), LAYOUT(multi_t, ends), LAYOUT(multi_t, F), LAYOUT(multi_t, J), LAYOUT(multi_t, tmp),
     LAYOUT(multi_t, tol), LAYOUT(multi_t, maxit), LAYOUT(multi_t, jac_ok), LAYOUT(multi_t, info),

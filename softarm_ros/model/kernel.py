@@ -120,6 +120,7 @@ class StepStruct(ctypes.Structure):
         ("hist", _DP),
         ("g", _DP),
         ("g_prev", _DP),
+        ("g_prev2", _DP),
         ("J", _DP),
         ("Y", _DP),
         ("S", _DP),
@@ -127,6 +128,7 @@ class StepStruct(ctypes.Structure):
         ("tol", _D),
         ("maxit", ctypes.c_int),
         ("jac_ok", ctypes.c_int),
+        ("quad", ctypes.c_int),  # the next warm start: 1 quadratic, 0 linear extrapolation
         ("status", ctypes.c_int),
         ("info", SolveInfo),
     ]
@@ -330,7 +332,7 @@ class Solver:
 class StepWork:
     """The buffers of the compiled step (``sa_step``), allocated once per arm, and the step's settings.
 
-    The eq. 28 history (y1, y2, yd1, offset), n(0), m(0) of the last two steps (g, g_prev), the reused
+    The eq. 28 history (y1, y2, yd1, offset), n(0), m(0) of the last three steps (g, g_prev, g_prev2), the reused
     Jacobian, the work history and the results Y (NODE_DTYPE rows) and S (STAGE_DTYPE rows).
     """
 
@@ -343,11 +345,12 @@ class StepWork:
         self.hist = np.zeros((2 * N + 1, NH))
         self.g = np.zeros(6)
         self.g_prev = np.zeros(6)
+        self.g_prev2 = np.zeros(6)
         self.J = np.zeros((6, 6))
         self.Y = np.zeros((N + 1, NY))
         self.S = np.zeros((2 * N + 1, NS))
         self.struct = StepStruct()
-        for name in ("y1", "y2", "yd1", "offset", "hist", "g", "g_prev", "J", "Y", "S"):
+        for name in ("y1", "y2", "yd1", "offset", "hist", "g", "g_prev", "g_prev2", "J", "Y", "S"):
             setattr(self.struct, name, _ptr(getattr(self, name)))
         self.info = self.struct.info
         jac_ok = ctypes.cast(ctypes.addressof(self.struct) + StepStruct.jac_ok.offset, ctypes.POINTER(ctypes.c_int))
@@ -361,6 +364,14 @@ class StepWork:
         coef.c0, coef.c1, coef.c2, coef.d1 = c0, c1, c2, d1
         self.struct.tol = tol
         self.struct.maxit = maxit
+
+    def push_guess(self, g: np.ndarray) -> None:
+        """Shift n(0), m(0) after a step the rare paths took: g_prev2 <- g_prev <- g <- ``g``, and the next warm
+        start linear (the compiled step picks the quadratic one from its own steps)."""
+        self.g_prev2[:] = self.g_prev
+        self.g_prev[:] = self.g
+        self.g[:] = g
+        self.struct.quad = 0
 
     def step(self, rod_address: int) -> int:
         """One compiled step (``sa_step``) on this work for the rod at ``rod_address`` (``ctypes.addressof`` of a

@@ -126,7 +126,7 @@ class CosseratArm:
         self._bdf_dt, self._n1 = float(self.solver.dt), N + 1
         # The compiled step's buffers: eq. 28 history of the node values y = (v, u, q, w): y(i-1), y(i-2),
         # y_t(i-1); the offset of Heun's predicted points from their nodes at the last solve (see _history);
-        # n(0), m(0) of the last two converged steps; the Jacobian shared with the Python paths.
+        # n(0), m(0) of the last three converged steps; the Jacobian shared with the Python paths.
         self._work = kernel.StepWork(N)
         w = self._work
         self._y1, self._y2, self._yd1, self._offset, self._g, self._g_prev = w.y1, w.y2, w.yd1, w.offset, w.g, w.g_prev
@@ -313,8 +313,8 @@ class CosseratArm:
         # the rest history: y(i-1) = y(i-2) = y, y_t = 0 (c0 = 0 and no history), and the predicted offsets
         kernel.accept(0.0, Z, self._zero_hist, self._y1, self._y2, self._yd1, self._offset)
         self._y2[:] = self._y1
-        self._g[:] = g
-        self._g_prev[:] = g
+        for _ in range(3):  # g(i-2) = g(i-1) = g(i): at rest
+            self._work.push_guess(g)
         self._newton.invalidate()
         self._ready = True
         self.t = float(t)
@@ -392,8 +392,12 @@ class CosseratArm:
         t0 = time.perf_counter()
         key = self._input_key(pressure, disturbance)
         last, before = self._inputs
-        if key != last and self._is_jump(key, last, before):
-            self.restart()
+        if key != last:
+            if self._is_jump(key, last, before):
+                self.restart()
+            # the linear warm start after an input change: the change breaks the smoothness in time that the
+            # quadratic one relies on (a closed loop's setpoint scenario: 13 % more integrations with it)
+            self._work.struct.quad = 0
         self._inputs = (key, last)
         if self._start_left > 0:
             started = self._start_step(pressure, disturbance, t0)
@@ -405,7 +409,7 @@ class CosseratArm:
             self._written = key
         out = None
         if self._single:
-            # The common step, compiled: history, warm start 2 g - g_prev, Newton with the reused Jacobian,
+            # The common step, compiled: history, warm start (sa_step), Newton with the reused Jacobian,
             # history shift (kernel.StepWork); the rest of this method is the rare paths.
             work = self._work
             status = work.step(self._rod_address)
@@ -649,8 +653,7 @@ class CosseratArm:
         self._y2[:] = self._y1
         self._y1[:] = y1
         self._yd1[:] = yd1
-        self._g_prev[:] = self._g
-        self._g[:] = g
+        self._work.push_guess(g)
 
     def _sub_solve(
         self,
@@ -726,8 +729,7 @@ class CosseratArm:
     def _accept(self, coef: BDFAlpha, Z: np.ndarray, hist: np.ndarray, g: np.ndarray) -> None:
         """Shift the eq. 28 history after a converged solve (``kernel.accept``, as the compiled step does)."""
         kernel.accept(coef.c0, Z, hist, self._y1, self._y2, self._yd1, self._offset)
-        self._g_prev[:] = self._g
-        self._g[:] = g
+        self._work.push_guess(g)
 
     def _attempt_multiple(
         self,
