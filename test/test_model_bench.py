@@ -28,3 +28,4 @@ def test_arm_and_cantilever_cases_carry_their_targets():
     # needs N = 40 * 0.6145 mm / error nodes to match it
     assert eq["engine_static_tip_error_m"] < 2e-5 and eq["peer_n_nodes_needed"] > 40 * 30
     assert cant["dt_1ms"]["target_real_time_factor"] == 10.0 and cant["dt_1ms"]["lambda_L"] > 12.0
+    assert cant["at_peer_tolerance"]["real_time_factor"] > 0 and "1e-06" in cant["at_peer_tolerance"]["case"]

@@ -115,6 +115,9 @@ def bench_arm(repeat: int = 3, duration: float = 10.0) -> dict[str, Any]:
 # tip error at N = 40 (-63.917 mm against the converged -63.3025 mm).
 PEER_RTF = {"plain": 32.0, "over_optimised": 63.5}
 PEER_STATIC_ERROR_N40 = 0.6145e-3  # m
+# The peer's Levenberg-Marquardt stops at a squared residual of 1e-12 (N^2, its default sos_tol), i.e. a
+# residual norm of 1e-6; config/bench/cantilever.yaml solves 1e-4 times tighter (1e-10).
+PEER_TOLERANCE = 1e-6  # N, N m
 CONVERGED_STATIC_TIP = -63.3025e-3  # m, x of the tip
 
 
@@ -161,7 +164,8 @@ def equal_accuracy(step_median_s: float, dt: float) -> dict[str, Any]:
 
 def bench_cantilever(repeat: int = 3, duration: float | None = None) -> dict[str, Any]:
     """docs/model.md "A second benchmark": steel rod released from under a 20 g tip weight, 25 s at dt = 2 ms;
-    the same at dt = 1 ms (bending-dominated conditioning); speed at equal accuracy."""
+    the same at the peer's solver tolerance and at dt = 1 ms (bending-dominated conditioning); speed at equal
+    accuracy."""
     out = _cantilever_runs(repeat, duration)
     out.update(
         case="steel cantilever, N=40, dt=2 ms, alpha=-0.2, 20 g released, 25 s",
@@ -169,6 +173,9 @@ def bench_cantilever(repeat: int = 3, duration: float | None = None) -> dict[str
         peer_real_time_factor=PEER_RTF,
     )
     out["equal_accuracy"] = equal_accuracy(out["step_median_s"], 2e-3)
+    peer = _cantilever_runs(1, duration, {"solver.tolerance": PEER_TOLERANCE})
+    peer.update(case=f"the same at the peer's stopping rule, solver.tolerance {PEER_TOLERANCE:g}")
+    out["at_peer_tolerance"] = peer
     fine = _cantilever_runs(1, duration, {"solver.dt": 1e-3})
     fine.update(case="the same at dt=1 ms (lambda*L = 12.7, bending)", target_real_time_factor=10.0)
     out["dt_1ms"] = fine
