@@ -40,3 +40,21 @@ def test_a_batch_of_rotations_gives_each_one_the_bits_it_gets_alone():
     ref = Rotation.from_matrix(Rs).as_quat()
     ref[ref[:, 3] < 0] *= -1.0
     np.testing.assert_allclose(batch, ref, atol=1e-12)
+
+
+def test_the_tip_measurement_is_one_call_with_numpy_s_bits():
+    """RodState.tip_values (one compiled call, what every loop feeds the controller): the tip quaternion is
+    quaternion_xyzw(R(L)) and the base-frame twist is R(L) q(L), R(L) omega(L) to the last bit of numpy's matmul."""
+    from softarm_ros.model.kernel import NODE_FIELDS, NY
+    from softarm_ros.model.state import RodState
+
+    rng = np.random.default_rng(5)
+    for R in Rotation.random(500, random_state=13).as_matrix():
+        Y = rng.standard_normal((3, NY))
+        Y[-1, NODE_FIELDS["R"]] = R.reshape(9)
+        st = RodState(0.0, np.zeros(3), Y, np.zeros((3, 12)))
+        tip = st.tip_values()
+        assert np.array_equal(tip[:4], quaternion_xyzw(R))
+        assert np.array_equal(tip[4:7], R @ Y[-1, NODE_FIELDS["q"]])
+        assert np.array_equal(tip[7:], R @ Y[-1, NODE_FIELDS["w"]])
+        assert np.array_equal(st.tip_velocity, tip[4:7]) and np.array_equal(st.tip_quaternion, tip[:4])

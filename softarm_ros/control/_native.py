@@ -13,7 +13,7 @@ import importlib.util
 
 import numpy as np
 
-__all__ = ["IO", "IO_FIELD", "LIB", "UPDATE", "Params", "io_buffer", "ptr", "vec"]
+__all__ = ["IO", "IO_FIELD", "LIB", "TIP", "UPDATE", "Params", "io_buffer", "ptr", "vec"]
 
 _D = ctypes.c_double
 _D3 = _D * 3
@@ -132,6 +132,8 @@ def _load() -> ctypes.CDLL:
     lib.smc_allocate_equal.restype = ctypes.c_int
     lib.smc_allocate_moment.argtypes = [vp, _D, dp, dp, dp, dp, dp, dp]
     lib.smc_allocate_moment.restype = ctypes.c_int
+    lib.smc_matrices_to_quaternions.argtypes = [dp, ctypes.c_long, dp]
+    lib.smc_matrices_to_quaternions.restype = None
     lib.smc_saturate.argtypes = [ctypes.c_int, _D, dp, dp, ctypes.c_long]
     lib.smc_saturate.restype = None
     sizes = (ctypes.c_long * 2)()
@@ -145,8 +147,10 @@ def _load() -> ctypes.CDLL:
 
 
 LIB = _load()
-# The per-period update through the extension module's METH_FASTCALL entry (a tenth of a ctypes call; _smc.c)
-UPDATE = importlib.import_module("softarm_ros.control._smc").update
+# The per-period update and the per-step tip measurement through the extension module's METH_FASTCALL
+# entries (a tenth of a ctypes call; _smc.c)
+_EXT = importlib.import_module("softarm_ros.control._smc")
+UPDATE, TIP = _EXT.update, _EXT.tip
 
 
 def ptr(x: np.ndarray) -> ctypes._Pointer:

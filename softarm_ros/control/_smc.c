@@ -1,9 +1,10 @@
 /*
  * The controller's laws in C: one update of the PID sliding-mode tip controller (docs/model.md,
  * "The control law"; the paper's eq. 18-27), the pressure allocation (eq. 5, 10, 27), the
- * Kelvin-Voigt estimate of the tip wrench (eq. 11-12) and the two rotation helpers they need.
- * Called through ctypes from softarm_ros/control/_native.py; smc.py, allocation.py, estimator.py and
- * rotations.py are the Python faces (settings, schedule, hold on failure, result objects).
+ * Kelvin-Voigt estimate of the tip wrench (eq. 11-12), the rotation helpers they need, and the tip
+ * measurement (quaternion and base-frame twist) of the rod's tip node, which every loop feeds the controller.
+ * Called through ctypes from softarm_ros/control/_native.py; smc.py, allocation.py, estimator.py,
+ * rotations.py and model/state.py are the Python faces (settings, schedule, hold on failure, result objects).
  *
  * Rounding. Compiled with -ffp-contract=off, so every product and sum rounds as written, like numpy's
  * element-wise operations. The dot products and 3x3 matrix-vector products are written with fma()
@@ -17,6 +18,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <string.h>
 
 typedef struct {
     double c1, c2, c3;          /* sliding surface, eq. 19 */
@@ -116,6 +118,42 @@ void smc_quaternion_to_matrix(const double *q, double *R) {
     R[0] = 1 - 2 * (y * y + z * z), R[1] = 2 * (x * y - z * w), R[2] = 2 * (x * z + y * w);
     R[3] = 2 * (x * y + z * w), R[4] = 1 - 2 * (x * x + z * z), R[5] = 2 * (y * z - x * w);
     R[6] = 2 * (x * z - y * w), R[7] = 2 * (y * z + x * w), R[8] = 1 - 2 * (x * x + y * y);
+}
+
+/* Unit quaternion [x, y, z, w] (w >= 0) of a row-major rotation matrix: Shepperd's method (the largest of
+   the four squared components first, so that nothing is divided by a small number). */
+void smc_matrix_to_quaternion(const double *R, double *out) {
+    double r00 = R[0], r01 = R[1], r02 = R[2], r10 = R[3], r11 = R[4], r12 = R[5], r20 = R[6], r21 = R[7], r22 = R[8];
+    double tr = r00 + r11 + r22, s, x, y, z, w;
+    if (tr > 0.0) {
+        s = 2.0 * sqrt(tr + 1.0);
+        x = (r21 - r12) / s, y = (r02 - r20) / s, z = (r10 - r01) / s, w = 0.25 * s;
+    } else if (r00 > r11 && r00 > r22) {
+        s = 2.0 * sqrt(1.0 + r00 - r11 - r22);
+        x = 0.25 * s, y = (r01 + r10) / s, z = (r02 + r20) / s, w = (r21 - r12) / s;
+    } else if (r11 > r22) {
+        s = 2.0 * sqrt(1.0 + r11 - r00 - r22);
+        x = (r01 + r10) / s, y = 0.25 * s, z = (r12 + r21) / s, w = (r02 - r20) / s;
+    } else {
+        s = 2.0 * sqrt(1.0 + r22 - r00 - r11);
+        x = (r02 + r20) / s, y = (r12 + r21) / s, z = 0.25 * s, w = (r10 - r01) / s;
+    }
+    if (w < 0.0) x = -x, y = -y, z = -z, w = -w;
+    double n = sqrt(x * x + y * y + z * z + w * w);
+    out[0] = x / n, out[1] = y / n, out[2] = z / n, out[3] = w / n;
+}
+
+/* The quaternions of n row-major rotation matrices (R: 9 n values, out: 4 n). */
+void smc_matrices_to_quaternions(const double *R, long n, double *out) {
+    for (long i = 0; i < n; i++) smc_matrix_to_quaternion(R + 9 * i, out + 4 * i);
+}
+
+/* What the controller measures of the tip, from the rod's tip node row: R(L) as a quaternion, the base-frame
+   velocity R(L) q(L) and angular velocity R(L) omega(L) (q, omega are body-frame); out: 10 values. */
+void smc_tip(const double *R, const double *q, const double *w, double *out) {
+    smc_matrix_to_quaternion(R, out);
+    mat_vec(R, q, out + 4);
+    mat_vec(R, w, out + 7);
 }
 
 /* Quasi-static Kelvin-Voigt estimate of n_L, m_L (base frame): see estimator.py. */
@@ -345,9 +383,48 @@ static PyObject *py_update(PyObject *self, PyObject *const *args, Py_ssize_t nar
     return PyLong_FromLong(smc_update(P, io));
 }
 
+/* tip(Y, layout, out): smc_tip on the last row of the node rows Y (a C-contiguous float64 buffer); layout =
+   (row length, offset of R, of q, of omega in a row), the engine's node layout (model/state.py); out: 10
+   writable doubles. Through METH_FASTCALL and the buffer protocol: once per step in the closed loop. */
+static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 3 || !PyTuple_Check(args[1]) || PyTuple_GET_SIZE(args[1]) != 4) {
+        PyErr_SetString(PyExc_TypeError, "tip(Y, (row, R, q, w), out) takes 3 arguments");
+        return NULL;
+    }
+    Py_ssize_t lay[4];
+    for (int i = 0; i < 4; i++) {
+        lay[i] = PyLong_AsSsize_t(PyTuple_GET_ITEM(args[1], i));
+        if (lay[i] == -1 && PyErr_Occurred()) return NULL;
+    }
+    Py_buffer y, o;
+    if (PyObject_GetBuffer(args[0], &y, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (PyObject_GetBuffer(args[2], &o, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyBuffer_Release(&y);
+        return NULL;
+    }
+    Py_ssize_t n = y.len / (Py_ssize_t)sizeof(double), row = lay[0];
+    int ok = y.itemsize == sizeof(double) && o.itemsize == sizeof(double) && strcmp(y.format, "d") == 0
+             && strcmp(o.format, "d") == 0 && o.len >= 10 * (Py_ssize_t)sizeof(double) && row > 0 && n >= row
+             && n % row == 0 && lay[1] >= 0 && lay[1] + 9 <= row && lay[2] >= 0 && lay[2] + 3 <= row && lay[3] >= 0
+             && lay[3] + 3 <= row;
+    if (ok) {
+        const double *tip = (const double *)y.buf + (n - row);
+        smc_tip(tip + lay[1], tip + lay[2], tip + lay[3], (double *)o.buf);
+    } else {
+        PyErr_SetString(PyExc_ValueError, "tip: Y must be float64 node rows of the layout's length, out 10 float64");
+    }
+    PyBuffer_Release(&y);
+    PyBuffer_Release(&o);
+    if (!ok) return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef smc_methods[] = {
     {"update", (PyCFunction)(void (*)(void))py_update, METH_FASTCALL,
      "update(params_address, io_address) -> int: one control update (smc_update); 0 when finite."},
+    {"tip", (PyCFunction)(void (*)(void))py_tip, METH_FASTCALL,
+     "tip(Y, (row, R, q, w), out): the tip's quaternion, velocity and angular velocity (smc_tip) into out."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -3,15 +3,27 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from ..modes import Frame, Method
-from ..rotations import quaternion_xyzw
 from .kernel import NODE_DTYPE, NODE_FIELDS, NS, NY, STAGE_FIELDS
 
 _R_POS, _R_ROT, _N, _M, _Q, _W = (NODE_FIELDS[k] for k in ("r", "R", "n", "m", "q", "w"))
 _V, _U = STAGE_FIELDS["v"], STAGE_FIELDS["u"]
+# A node row as the compiled tip measurement reads it: (row length, offset of R, of q, of omega)
+_TIP_LAYOUT = (NY, _R_ROT.start, _Q.start, _W.start)
+_TIP: Any = None  # control/_smc.c's tip(), loaded on the first use (the controller package imports no model)
+
+
+def _tip_kernel() -> Any:
+    global _TIP
+    from ..control._native import TIP
+
+    _TIP = TIP
+    return TIP
+
 
 __all__ = ["Diagnostics", "RodState", "StepResult", "Wrench"]
 
@@ -126,20 +138,31 @@ class RodState:
         """R(L)."""
         return self.Y[-1, _R_ROT].reshape(3, 3)
 
+    def tip_values(self) -> np.ndarray:
+        """The tip's quaternion [x, y, z, w] of R(L), velocity R(L) q(L) and angular velocity R(L) omega(L) (base
+        frame): 10 new values from one compiled call (``smc_tip``, control/_smc.c).
+
+        The one computation of the tip pose's quaternion and twist: the properties below, the one-process
+        runner's measurement and the simulator's messages, so every loop feeds the controller the same bits.
+        """
+        out = np.empty(10)
+        (_TIP or _tip_kernel())(self.Y, _TIP_LAYOUT, out)
+        return out
+
     @property
     def tip_quaternion(self) -> np.ndarray:
-        """R(L) as a unit quaternion [x, y, z, w]."""
-        return quaternion_xyzw(self.tip_rotation)
+        """R(L) as a unit quaternion [x, y, z, w] (w >= 0)."""
+        return self.tip_values()[:4]
 
     @property
     def tip_velocity(self) -> np.ndarray:
         """Tip linear velocity R(L) q(L), base frame, m/s."""
-        return self.tip_rotation @ self.Y[-1, _Q]
+        return self.tip_values()[4:7]
 
     @property
     def tip_angular_velocity(self) -> np.ndarray:
         """Tip angular velocity R(L) omega(L), base frame, rad/s."""
-        return self.tip_rotation @ self.Y[-1, _W]
+        return self.tip_values()[7:]
 
     @property
     def tip_force(self) -> np.ndarray:

@@ -50,24 +50,25 @@ def make_arm(params: dict[str, Any]) -> Any:
     return CosseratArm.from_config(params)
 
 
-def measurement(state: Any, pressure: np.ndarray | None = None, quaternion: np.ndarray | None = None) -> TipMeasurement:
+def measurement(state: Any, pressure: np.ndarray | None = None, tip: np.ndarray | None = None) -> TipMeasurement:
     """What the controller sees of a plant state: tip pose, twist and the internal tip wrench.
 
     The tip rotation is given as the tip quaternion, which the controller turns into a matrix as the
     controller node does from the tip pose message (which carries a quaternion), so that both loops
-    feed the controller identical numbers. The arrays are the state's own (read, not kept);
-    ``quaternion``, if given, is ``state.tip_quaternion`` computed already.
+    feed the controller identical numbers. The arrays are the state's own (read, not kept) and views
+    of ``tip``: ``state.tip_values()`` (quaternion, velocity, angular velocity), computed here if not given.
     """
+    tip = state.tip_values() if tip is None else tip
     return TipMeasurement(
         state.t,
         state.tip_position,
         None,
-        state.tip_velocity,
-        state.tip_angular_velocity,
+        tip[4:7],
+        tip[7:],
         state.tip_force,
         state.tip_moment,
         pressure,
-        state.tip_quaternion if quaternion is None else quaternion,
+        tip[:4],
     )
 
 
@@ -83,7 +84,7 @@ class Sample:
     diagnostics: Any
     setpoint: SetPoint | None = None
     control: ControlOutput | None = None  # the command issued at t_k (applied over [t_k, t_k+1])
-    quaternion: np.ndarray | None = None  # state.tip_quaternion, once computed
+    tip: np.ndarray | None = None  # state.tip_values() (quaternion, velocity, angular velocity), once computed
 
     @property
     def command(self) -> np.ndarray:
@@ -157,8 +158,8 @@ class Lockstep:
                 r, v, a, clamped = self.workspace.clamp(sp.position, sp.velocity, sp.acceleration)
                 if clamped:
                     sp, self.clamped = SetPoint(r, v, a), self.clamped + 1
-            sample.quaternion = res.state.tip_quaternion
-            meas = measurement(res.state, pressure, sample.quaternion)
+            sample.tip = res.state.tip_values()
+            meas = measurement(res.state, pressure, sample.tip)
             meas.t = t
             sample.setpoint = sp
             sample.control = self.controller.update(meas, sp.position, sp.velocity, sp.acceleration)
@@ -241,8 +242,9 @@ CSV_COLUMNS = OPEN_COLUMNS + CLOSED_COLUMNS
 def csv_row(sample: Sample, closed_loop: bool) -> list[float]:
     """The CSV values of one sample (columns :data:`OPEN_COLUMNS` [+ :data:`CLOSED_COLUMNS`])."""
     st = sample.state
-    r, v = st.tip_position, st.tip_velocity
-    q = st.tip_quaternion if sample.quaternion is None else sample.quaternion
+    r = st.tip_position
+    tip = st.tip_values() if sample.tip is None else sample.tip
+    q, v = tip[:4], tip[4:7]
     f, m = sample.disturbance_base()
     d = sample.diagnostics
     row = [
