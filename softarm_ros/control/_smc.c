@@ -18,6 +18,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stddef.h>
 #include <string.h>
 
 typedef struct {
@@ -60,6 +61,9 @@ typedef struct {
     double pressure[3], e1[3], e2[3], sigma[3], integral_out[3], accel[3], force[3];
     double fz_cmd, fz, moment_cmd[2], moment_fraction, saturated;
 } smc_io_t;
+
+/* py_update copies the inputs r ... a_des as one block of 37 doubles */
+typedef char inputs_are_contiguous[offsetof(smc_io_t, known_force) - offsetof(smc_io_t, r) == 37 * sizeof(double) ? 1 : -1];
 
 /* numpy's a @ b for 3-vectors (OpenBLAS ddot) */
 static double dot3(const double *a, const double *b) {
@@ -363,13 +367,53 @@ void smc_sizes(long *out) {
     out[1] = (long)sizeof(smc_io_t);
 }
 
-/* The extension module: update(params_address, io_address) -> status, the per-period call, through METH_FASTCALL
-   (about a tenth of a ctypes call; docs/engine.md, "Speed"); everything else goes through ctypes (_native.py).
-   The addresses are of an smc_params_t and an smc_io_t that the Python controller keeps alive. */
+static PyObject *to_float64 = NULL; /* numpy.ascontiguousarray, imported for the first input not float64 already */
+
+/* Copy n doubles from obj to dst: a C-contiguous float64 buffer as it is, anything else (a list, another
+   dtype) through numpy.ascontiguousarray(obj, "float64"), the cast np.concatenate made. A vector must be
+   1-D (np.concatenate's rule), a matrix (any_shape) any shape of n values (np.reshape's). -1: an error set. */
+static int read_values(PyObject *obj, double *dst, Py_ssize_t n, int any_shape) {
+    PyObject *converted = NULL;
+    Py_buffer b;
+    int got = PyObject_GetBuffer(obj, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0;
+    if (got && !(b.itemsize == sizeof(double) && b.format != NULL && strcmp(b.format, "d") == 0)) {
+        PyBuffer_Release(&b);
+        got = 0;
+    }
+    if (!got) {
+        PyErr_Clear();
+        if (to_float64 == NULL) {
+            PyObject *np = PyImport_ImportModule("numpy");
+            if (np == NULL) return -1;
+            to_float64 = PyObject_GetAttrString(np, "ascontiguousarray");
+            Py_DECREF(np);
+            if (to_float64 == NULL) return -1;
+        }
+        converted = PyObject_CallFunction(to_float64, "Os", obj, "float64");
+        if (converted == NULL) return -1;
+        if (PyObject_GetBuffer(converted, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            Py_DECREF(converted);
+            return -1;
+        }
+    }
+    int ok = b.len == n * (Py_ssize_t)sizeof(double) && (any_shape || b.ndim == 1);
+    if (ok) memcpy(dst, b.buf, (size_t)n * sizeof(double));
+    PyBuffer_Release(&b);
+    Py_XDECREF(converted);
+    if (!ok) PyErr_Format(PyExc_ValueError, "a controller input has the wrong shape (expected %zd values)", n);
+    return ok ? 0 : -1;
+}
+
+/* The extension module: update(params_address, io_address, t, r, q, R, v, w, n, m, r_des, v_des, a_des) ->
+   status, the per-period call: writes the inputs into the smc_io_t (R None: built from q, the tip pose
+   message's form), then smc_update. Through METH_FASTCALL (about a tenth of a ctypes call; docs/engine.md,
+   "Speed"); everything else goes through ctypes (_native.py). The addresses are of an smc_params_t and an
+   smc_io_t that the Python controller keeps alive. An input of the wrong shape or type raises (ValueError,
+   TypeError) with nothing updated. */
 static PyObject *py_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 2) {
-        PyErr_SetString(PyExc_TypeError, "update(params_address, io_address) takes 2 arguments");
+    if (nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) takes 13 arguments");
         return NULL;
     }
     const smc_params_t *P = (const smc_params_t *)PyLong_AsVoidPtr(args[0]);
@@ -380,6 +424,18 @@ static PyObject *py_update(PyObject *self, PyObject *const *args, Py_ssize_t nar
         PyErr_SetString(PyExc_ValueError, "update: null address");
         return NULL;
     }
+    double t = PyFloat_AsDouble(args[2]);
+    if (t == -1.0 && PyErr_Occurred()) return NULL;
+    double in[37]; /* r, q, R, v, w, n, m, r_des, v_des, a_des: the layout of smc_io_t from r on */
+    int by_q = args[5] == Py_None;
+    memset(in, 0, sizeof(in));
+    if (read_values(args[3], in, 3, 0) < 0 || (by_q ? read_values(args[4], in + 3, 4, 0) : read_values(args[5], in + 7, 9, 1)) < 0)
+        return NULL;
+    for (int i = 0; i < 7; i++) /* v, w, n, m, r_des, v_des, a_des */
+        if (read_values(args[6 + i], in + 16 + 3 * i, 3, 0) < 0) return NULL;
+    io->t = t;
+    io->use_quaternion = by_q ? 1.0 : 0.0;
+    memcpy(io->r, in, sizeof(in));
     return PyLong_FromLong(smc_update(P, io));
 }
 
@@ -422,7 +478,8 @@ static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 
 static PyMethodDef smc_methods[] = {
     {"update", (PyCFunction)(void (*)(void))py_update, METH_FASTCALL,
-     "update(params_address, io_address) -> int: one control update (smc_update); 0 when finite."},
+     "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) -> int: one control update (smc_update) "
+     "of these inputs; 0 when finite."},
     {"tip", (PyCFunction)(void (*)(void))py_tip, METH_FASTCALL,
      "tip(Y, (row, R, q, w), out): the tip's quaternion, velocity and angular velocity (smc_tip) into out."},
     {NULL, NULL, 0, NULL},

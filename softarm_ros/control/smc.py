@@ -29,7 +29,7 @@ import ctypes
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -170,12 +170,10 @@ def _sat_clip(x: np.ndarray, phi: float) -> np.ndarray:
     return _saturate(x, phi, True)
 
 
-_IN = slice(IO_FIELD["r"].start, IO_FIELD["a_des"].stop)  # r, q, R, v, w, n, m, r_des, v_des, a_des: contiguous
-_T, _HAS_T_LAST, _T_LAST = IO_FIELD["t"].start, IO_FIELD["has_t_last"].start, IO_FIELD["t_last"].start
-_USE_Q = IO_FIELD["use_quaternion"].start
+_HAS_T_LAST, _T_LAST = IO_FIELD["has_t_last"].start, IO_FIELD["t_last"].start
 _STATE_INT, _PREV, _KF, _KM = IO_FIELD["integral"], IO_FIELD["prev"], IO_FIELD["known_force"], IO_FIELD["known_moment"]
 _OUTS = slice(_OUT0, _OUT0 + _N_OUT)
-_ZERO3, _ZERO4, _ZERO9 = np.zeros(3), np.zeros(4), np.zeros(9)
+_ZERO3 = np.zeros(3)
 _CAUGHT = (ValueError, TypeError, FloatingPointError, ZeroDivisionError)
 
 
@@ -210,7 +208,7 @@ class SlidingModeController:
         P.estimate = int(self.estimator is not None)
         self._io = IO()
         self._buf = io_buffer(self._io)  # the IO structure's values: inputs, state, outputs
-        self._args = (ctypes.addressof(P), ctypes.addressof(self._io))
+        self._p_address, self._io_address = ctypes.addressof(P), ctypes.addressof(self._io)
         self.reset()
 
     @classmethod
@@ -324,31 +322,26 @@ class SlidingModeController:
         self.updates = int(math.floor((meas.t - self._t_first) / self.period + 1e-9)) + 1
         ok = meas.force is not None or self.estimator is not None  # plant force source without n_L: hold
         if ok:
-            buf = self._buf
-            try:
-                buf[_T] = meas.t
-                by_q = meas.rotation is None
-                buf[_USE_Q] = by_q
-                np.concatenate(
-                    (
-                        meas.position,
-                        cast(np.ndarray, meas.quaternion) if by_q else _ZERO4,
-                        _ZERO9 if by_q else np.reshape(cast(np.ndarray, meas.rotation), 9),
-                        meas.velocity,
-                        meas.angular_velocity,
-                        _ZERO3 if meas.force is None else meas.force,
-                        _ZERO3 if meas.moment is None else meas.moment,
-                        r_des,
-                        v_des,
-                        a_des,
-                    ),
-                    out=buf[_IN],
-                    casting="unsafe",
+            try:  # the kernel reads the inputs (rotation None: R from the quaternion) and updates
+                status = UPDATE(
+                    self._p_address,
+                    self._io_address,
+                    meas.t,
+                    meas.position,
+                    meas.quaternion,
+                    meas.rotation,
+                    meas.velocity,
+                    meas.angular_velocity,
+                    _ZERO3 if meas.force is None else meas.force,
+                    _ZERO3 if meas.moment is None else meas.moment,
+                    r_des,
+                    v_des,
+                    a_des,
                 )
             except _CAUGHT:
-                ok = False
+                status = -1
             # Non-finite inputs propagate into F_p (every input enters it), checked by the kernel.
-            ok = ok and UPDATE(*self._args) == 0
+            ok = status == 0
         if not ok:
             self.nonfinite += 1
             self._last = self._last.held(meas.t, True, self.nonfinite)
