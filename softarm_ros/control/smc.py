@@ -76,7 +76,7 @@ class ControllerSettings:
         return settings
 
 
-@dataclass
+@dataclass(slots=True)
 class TipMeasurement:
     """What the controller sees of the arm at one instant (base frame, SI)."""
 

@@ -145,7 +145,7 @@ class Plant:
         disturbance = self.disturbance_at(self.time(self.k + 1))
         if self.fail_force and disturbance is not None and np.linalg.norm(disturbance.force) >= self.fail_force:
             raise SolverError(f"test hook: |F| >= SOFTARM_TEST_FAIL_FORCE = {self.fail_force:g} N")
-        res = self.arm.step(pressure=pressure, disturbance=disturbance)
+        res = self.arm.step(pressure, disturbance)
         if self.strict and not finite_state(res.state):
             raise SolverError("the engine returned a non-finite state")
         self.k += 1

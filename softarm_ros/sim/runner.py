@@ -72,7 +72,7 @@ def measurement(state: Any, pressure: np.ndarray | None = None, tip: np.ndarray 
     )
 
 
-@dataclass
+@dataclass(slots=True)
 class Sample:
     """Everything known at one t_k."""
 
@@ -151,18 +151,20 @@ class Lockstep:
 
     def _sample(self, res: Any, pressure: np.ndarray, dist: Any) -> Sample:
         t = self._t0 + self.time(self.k)
-        sample = Sample(self.k, t, res.state, np.array(pressure, dtype=float), dist, res.diagnostics)
-        if self.controller is not None and self.trajectory is not None:
-            sp = self.trajectory.sample(t)
+        state = res.state
+        sample = Sample(self.k, t, state, np.array(pressure, dtype=float), dist, res.diagnostics)
+        controller, trajectory = self.controller, self.trajectory
+        if controller is not None and trajectory is not None:
+            sp = trajectory.sample(t)
             if self.workspace is not None:
                 r, v, a, clamped = self.workspace.clamp(sp.position, sp.velocity, sp.acceleration)
                 if clamped:
                     sp, self.clamped = SetPoint(r, v, a), self.clamped + 1
-            sample.tip = res.state.tip_values()
-            meas = measurement(res.state, pressure, sample.tip)
+            sample.tip = tip = state.tip_values()
+            meas = measurement(state, pressure, tip)
             meas.t = t
             sample.setpoint = sp
-            sample.control = self.controller.update(meas, sp.position, sp.velocity, sp.acceleration)
+            sample.control = controller.update(meas, sp.position, sp.velocity, sp.acceleration)
         self.last = sample
         return sample
 
