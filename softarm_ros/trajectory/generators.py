@@ -155,6 +155,7 @@ class DoubleSine(Trajectory):
         self.z0, self.amplitude = float(z0), float(amplitude)
         self.omegas = (2.0 * math.pi / periods[0], 2.0 * math.pi / periods[1])
         self.low = np.array([xy[0], xy[1], self.z0 - 2.0 * self.amplitude])
+        self._low = tuple(map(float, self.low))  # as Python floats for sample() (numpy scalars cost more, same bits)
         self.sine_start = self.t0 + self.move  # τ = 0 of the double sine
         self._move = QuinticSegment(self.t0, self.move, self.home, _ZERO, _ZERO, self.low, _ZERO, _ZERO)
 
@@ -163,24 +164,25 @@ class DoubleSine(Trajectory):
         z, dz, ddz = self.z0, 0.0, 0.0
         for w in self.omegas:
             ph = w * tau + 1.5 * math.pi
-            z += self.amplitude * math.sin(ph)
+            sin_ph = math.sin(ph)  # (once: z and z'' both take it)
+            z += self.amplitude * sin_ph
             dz += self.amplitude * w * math.cos(ph)
-            ddz -= self.amplitude * w * w * math.sin(ph)
+            ddz -= self.amplitude * w * w * sin_ph
         return z, dz, ddz
 
     def sample(self, t: float) -> SetPoint:
         """Return the set-point at time t."""
         if t < self.sine_start:
-            pos, vel, acc = self._move.sample(t)
-            return SetPoint(np.array(pos), np.array(vel), np.array(acc))
+            return SetPoint(*self._move.sample(t))  # (new arrays: nothing to copy)
         tau = t - self.sine_start
         z, dz, ddz = self.paper_z(tau)
+        x_low, y_low, z_low = self._low
         if self.fade > 0.0 and tau < self.fade:
             b, db, ddb = smoothstep5(tau / self.fade)
             db, ddb = db / self.fade, ddb / self.fade**2
-            d = z - self.low[2]
-            z, dz, ddz = self.low[2] + b * d, db * d + b * dz, ddb * d + 2.0 * db * dz + b * ddz
-        pos = np.array([self.low[0], self.low[1], z])
+            d = z - z_low
+            z, dz, ddz = z_low + b * d, db * d + b * dz, ddb * d + 2.0 * db * dz + b * ddz
+        pos = np.array([x_low, y_low, z])
         return SetPoint(pos, np.array([0.0, 0.0, dz]), np.array([0.0, 0.0, ddz]))
 
     def events(self) -> list[tuple[float, float]]:
