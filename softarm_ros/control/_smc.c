@@ -1,9 +1,10 @@
 /*
  * The controller's laws in C: one update of the PID sliding-mode tip controller (docs/model.md,
  * "The control law"; the paper's eq. 18-27), the pressure allocation (eq. 5, 10, 27), the
- * Kelvin-Voigt estimate of the tip wrench (eq. 11-12) and the two rotation helpers they need.
- * Called through ctypes from softarm_ros/control/_native.py; smc.py, allocation.py, estimator.py and
- * rotations.py are the Python faces (settings, schedule, hold on failure, result objects).
+ * Kelvin-Voigt estimate of the tip wrench (eq. 11-12), the rotation helpers they need, and the tip
+ * measurement (quaternion and base-frame twist) of the rod's tip node, which every loop feeds the controller.
+ * Called through ctypes from softarm_ros/control/_native.py; smc.py, allocation.py, estimator.py,
+ * rotations.py and model/state.py are the Python faces (settings, schedule, hold on failure, result objects).
  *
  * Rounding. Compiled with -ffp-contract=off, so every product and sum rounds as written, like numpy's
  * element-wise operations. The dot products and 3x3 matrix-vector products are written with fma()
@@ -17,6 +18,8 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stddef.h>
+#include <string.h>
 
 typedef struct {
     double c1, c2, c3;          /* sliding surface, eq. 19 */
@@ -58,6 +61,9 @@ typedef struct {
     double pressure[3], e1[3], e2[3], sigma[3], integral_out[3], accel[3], force[3];
     double fz_cmd, fz, moment_cmd[2], moment_fraction, saturated;
 } smc_io_t;
+
+/* py_update copies the inputs r ... a_des as one block of 37 doubles */
+typedef char inputs_are_contiguous[offsetof(smc_io_t, known_force) - offsetof(smc_io_t, r) == 37 * sizeof(double) ? 1 : -1];
 
 /* numpy's a @ b for 3-vectors (OpenBLAS ddot) */
 static double dot3(const double *a, const double *b) {
@@ -116,6 +122,42 @@ void smc_quaternion_to_matrix(const double *q, double *R) {
     R[0] = 1 - 2 * (y * y + z * z), R[1] = 2 * (x * y - z * w), R[2] = 2 * (x * z + y * w);
     R[3] = 2 * (x * y + z * w), R[4] = 1 - 2 * (x * x + z * z), R[5] = 2 * (y * z - x * w);
     R[6] = 2 * (x * z - y * w), R[7] = 2 * (y * z + x * w), R[8] = 1 - 2 * (x * x + y * y);
+}
+
+/* Unit quaternion [x, y, z, w] (w >= 0) of a row-major rotation matrix: Shepperd's method (the largest of
+   the four squared components first, so that nothing is divided by a small number). */
+void smc_matrix_to_quaternion(const double *R, double *out) {
+    double r00 = R[0], r01 = R[1], r02 = R[2], r10 = R[3], r11 = R[4], r12 = R[5], r20 = R[6], r21 = R[7], r22 = R[8];
+    double tr = r00 + r11 + r22, s, x, y, z, w;
+    if (tr > 0.0) {
+        s = 2.0 * sqrt(tr + 1.0);
+        x = (r21 - r12) / s, y = (r02 - r20) / s, z = (r10 - r01) / s, w = 0.25 * s;
+    } else if (r00 > r11 && r00 > r22) {
+        s = 2.0 * sqrt(1.0 + r00 - r11 - r22);
+        x = 0.25 * s, y = (r01 + r10) / s, z = (r02 + r20) / s, w = (r21 - r12) / s;
+    } else if (r11 > r22) {
+        s = 2.0 * sqrt(1.0 + r11 - r00 - r22);
+        x = (r01 + r10) / s, y = 0.25 * s, z = (r12 + r21) / s, w = (r02 - r20) / s;
+    } else {
+        s = 2.0 * sqrt(1.0 + r22 - r00 - r11);
+        x = (r02 + r20) / s, y = (r12 + r21) / s, z = 0.25 * s, w = (r10 - r01) / s;
+    }
+    if (w < 0.0) x = -x, y = -y, z = -z, w = -w;
+    double n = sqrt(x * x + y * y + z * z + w * w);
+    out[0] = x / n, out[1] = y / n, out[2] = z / n, out[3] = w / n;
+}
+
+/* The quaternions of n row-major rotation matrices (R: 9 n values, out: 4 n). */
+void smc_matrices_to_quaternions(const double *R, long n, double *out) {
+    for (long i = 0; i < n; i++) smc_matrix_to_quaternion(R + 9 * i, out + 4 * i);
+}
+
+/* What the controller measures of the tip, from the rod's tip node row: R(L) as a quaternion, the base-frame
+   velocity R(L) q(L) and angular velocity R(L) omega(L) (q, omega are body-frame); out: 10 values. */
+void smc_tip(const double *R, const double *q, const double *w, double *out) {
+    smc_matrix_to_quaternion(R, out);
+    mat_vec(R, q, out + 4);
+    mat_vec(R, w, out + 7);
 }
 
 /* Quasi-static Kelvin-Voigt estimate of n_L, m_L (base frame): see estimator.py. */
@@ -325,13 +367,53 @@ void smc_sizes(long *out) {
     out[1] = (long)sizeof(smc_io_t);
 }
 
-/* The extension module: update(params_address, io_address) -> status, the per-period call, through METH_FASTCALL
-   (about a tenth of a ctypes call; docs/engine.md, "Speed"); everything else goes through ctypes (_native.py).
-   The addresses are of an smc_params_t and an smc_io_t that the Python controller keeps alive. */
+static PyObject *to_float64 = NULL; /* numpy.ascontiguousarray, imported for the first input not float64 already */
+
+/* Copy n doubles from obj to dst: a C-contiguous float64 buffer as it is, anything else (a list, another
+   dtype) through numpy.ascontiguousarray(obj, "float64"), the cast np.concatenate made. A vector must be
+   1-D (np.concatenate's rule), a matrix (any_shape) any shape of n values (np.reshape's). -1: an error set. */
+static int read_values(PyObject *obj, double *dst, Py_ssize_t n, int any_shape) {
+    PyObject *converted = NULL;
+    Py_buffer b;
+    int got = PyObject_GetBuffer(obj, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0;
+    if (got && !(b.itemsize == sizeof(double) && b.format != NULL && strcmp(b.format, "d") == 0)) {
+        PyBuffer_Release(&b);
+        got = 0;
+    }
+    if (!got) {
+        PyErr_Clear();
+        if (to_float64 == NULL) {
+            PyObject *np = PyImport_ImportModule("numpy");
+            if (np == NULL) return -1;
+            to_float64 = PyObject_GetAttrString(np, "ascontiguousarray");
+            Py_DECREF(np);
+            if (to_float64 == NULL) return -1;
+        }
+        converted = PyObject_CallFunction(to_float64, "Os", obj, "float64");
+        if (converted == NULL) return -1;
+        if (PyObject_GetBuffer(converted, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            Py_DECREF(converted);
+            return -1;
+        }
+    }
+    int ok = b.len == n * (Py_ssize_t)sizeof(double) && (any_shape || b.ndim == 1);
+    if (ok) memcpy(dst, b.buf, (size_t)n * sizeof(double));
+    PyBuffer_Release(&b);
+    Py_XDECREF(converted);
+    if (!ok) PyErr_Format(PyExc_ValueError, "a controller input has the wrong shape (expected %zd values)", n);
+    return ok ? 0 : -1;
+}
+
+/* The extension module: update(params_address, io_address, t, r, q, R, v, w, n, m, r_des, v_des, a_des) ->
+   status, the per-period call: writes the inputs into the smc_io_t (R None: built from q, the tip pose
+   message's form), then smc_update. Through METH_FASTCALL (about a tenth of a ctypes call; docs/engine.md,
+   "Speed"); everything else goes through ctypes (_native.py). The addresses are of an smc_params_t and an
+   smc_io_t that the Python controller keeps alive. An input of the wrong shape or type raises (ValueError,
+   TypeError) with nothing updated. */
 static PyObject *py_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 2) {
-        PyErr_SetString(PyExc_TypeError, "update(params_address, io_address) takes 2 arguments");
+    if (nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) takes 13 arguments");
         return NULL;
     }
     const smc_params_t *P = (const smc_params_t *)PyLong_AsVoidPtr(args[0]);
@@ -342,12 +424,64 @@ static PyObject *py_update(PyObject *self, PyObject *const *args, Py_ssize_t nar
         PyErr_SetString(PyExc_ValueError, "update: null address");
         return NULL;
     }
+    double t = PyFloat_AsDouble(args[2]);
+    if (t == -1.0 && PyErr_Occurred()) return NULL;
+    double in[37]; /* r, q, R, v, w, n, m, r_des, v_des, a_des: the layout of smc_io_t from r on */
+    int by_q = args[5] == Py_None;
+    memset(in, 0, sizeof(in));
+    if (read_values(args[3], in, 3, 0) < 0 || (by_q ? read_values(args[4], in + 3, 4, 0) : read_values(args[5], in + 7, 9, 1)) < 0)
+        return NULL;
+    for (int i = 0; i < 7; i++) /* v, w, n, m, r_des, v_des, a_des */
+        if (read_values(args[6 + i], in + 16 + 3 * i, 3, 0) < 0) return NULL;
+    io->t = t;
+    io->use_quaternion = by_q ? 1.0 : 0.0;
+    memcpy(io->r, in, sizeof(in));
     return PyLong_FromLong(smc_update(P, io));
+}
+
+/* tip(Y, layout, out): smc_tip on the last row of the node rows Y (a C-contiguous float64 buffer); layout =
+   (row length, offset of R, of q, of omega in a row), the engine's node layout (model/state.py); out: 10
+   writable doubles. Through METH_FASTCALL and the buffer protocol: once per step in the closed loop. */
+static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 3 || !PyTuple_Check(args[1]) || PyTuple_GET_SIZE(args[1]) != 4) {
+        PyErr_SetString(PyExc_TypeError, "tip(Y, (row, R, q, w), out) takes 3 arguments");
+        return NULL;
+    }
+    Py_ssize_t lay[4];
+    for (int i = 0; i < 4; i++) {
+        lay[i] = PyLong_AsSsize_t(PyTuple_GET_ITEM(args[1], i));
+        if (lay[i] == -1 && PyErr_Occurred()) return NULL;
+    }
+    Py_buffer y, o;
+    if (PyObject_GetBuffer(args[0], &y, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (PyObject_GetBuffer(args[2], &o, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyBuffer_Release(&y);
+        return NULL;
+    }
+    Py_ssize_t n = y.len / (Py_ssize_t)sizeof(double), row = lay[0];
+    int ok = y.itemsize == sizeof(double) && o.itemsize == sizeof(double) && strcmp(y.format, "d") == 0
+             && strcmp(o.format, "d") == 0 && o.len >= 10 * (Py_ssize_t)sizeof(double) && row > 0 && n >= row
+             && n % row == 0 && lay[1] >= 0 && lay[1] + 9 <= row && lay[2] >= 0 && lay[2] + 3 <= row && lay[3] >= 0
+             && lay[3] + 3 <= row;
+    if (ok) {
+        const double *tip = (const double *)y.buf + (n - row);
+        smc_tip(tip + lay[1], tip + lay[2], tip + lay[3], (double *)o.buf);
+    } else {
+        PyErr_SetString(PyExc_ValueError, "tip: Y must be float64 node rows of the layout's length, out 10 float64");
+    }
+    PyBuffer_Release(&y);
+    PyBuffer_Release(&o);
+    if (!ok) return NULL;
+    Py_RETURN_NONE;
 }
 
 static PyMethodDef smc_methods[] = {
     {"update", (PyCFunction)(void (*)(void))py_update, METH_FASTCALL,
-     "update(params_address, io_address) -> int: one control update (smc_update); 0 when finite."},
+     "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) -> int: one control update (smc_update) "
+     "of these inputs; 0 when finite."},
+    {"tip", (PyCFunction)(void (*)(void))py_tip, METH_FASTCALL,
+     "tip(Y, (row, R, q, w), out): the tip's quaternion, velocity and angular velocity (smc_tip) into out."},
     {NULL, NULL, 0, NULL},
 };
 
