@@ -452,21 +452,24 @@ def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
 
 
 def _busy(stop_at: float) -> None:
-    """Spin at SCHED_FIFO 30 on one CPU, 20 ms busy then 20 ms idle (the loop at FIFO 20 loses those periods)."""
+    """Spin at SCHED_FIFO 30 on one CPU, 30 ms busy then 10 ms idle (the loop at FIFO 20 loses those periods).
+
+    At 20 ms busy, 20 ms idle a CPU was often free, and the faster engine caught up within the schedule's one
+    period of slack: no period late in a CI run (2026-12-18)."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(30))
     except (PermissionError, OSError):
         pass
     while time.monotonic() < stop_at:
-        end = time.monotonic() + 0.02
+        end = time.monotonic() + 0.03
         while time.monotonic() < end:
             pass
-        time.sleep(0.02)
+        time.sleep(0.01)
 
 
 def test_busy_loop_beside_the_graph_is_warned_in_diagnostics_and_summary(tmp_path, ros_domain):
-    """Two busy loops above the loop's priority, one per CPU, half the time: the periods they take are late; the
-    simulator's and the controller's loop check go WARN, and the bringup summary says so."""
+    """Two busy loops above the loop's priority, one per CPU, three quarters of the time: the periods they take
+    are late; the simulator's and the controller's loop check go WARN, and the bringup summary says so."""
     import multiprocessing
 
     scenario = write_scenario(tmp_path / "step.yaml", ONE_STEP.format(duration=1.0))
