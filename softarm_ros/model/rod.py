@@ -88,6 +88,7 @@ class _SubSolve(NamedTuple):
     jacobians: int
     residual: float
     used: set[Method]  # the shooting methods that solved sub-steps
+    segments: int = 0  # the most segments a multiple-shooting sub-step was solved with
 
 
 class _Outcome:
@@ -630,7 +631,7 @@ class CosseratArm:
         self._start = (k, y1, y2, yd1, False) if self._start_left > 0 else None
         self._set_inputs(pressure, disturbance, self._bdf.c0)
         lamL, family = self.params.worst_family(bdf.c0)
-        how = "" if used == {Method.SINGLE} else f", multiple shooting over {segments_for(lamL, N)} segments"
+        how = "" if used == {Method.SINGLE} else f", multiple shooting over {sub.segments} segments"
         what = (
             "start-up: one implicit-Euler step"
             if k == 1
@@ -676,7 +677,7 @@ class CosseratArm:
         offset0, g = self._offset.copy(), self._g.copy()
         guess = None  # multiple shooting starts from the last step's node states, then from the last sub-step's
         iterations = evaluations = jacobians = 0
-        residual, used = float("inf"), set()
+        residual, used, most = float("inf"), set(), 0
         maxit = 3 * self.solver.max_iterations
         for coef in coefs:
             self._set_inputs(pressure, disturbance, coef.c0)
@@ -701,16 +702,17 @@ class CosseratArm:
                 residual = float(info.residual)
                 if status == 0:
                     used.add(method)
+                    most = max(most, m) if method == Method.MULTIPLE else most
                     break
             if status != 0:
                 self._offset[:] = offset0
                 self._newton.invalidate()
                 self._multi.invalidate()
-                return _SubSolve(None, iterations, evaluations, jacobians, residual, used)
+                return _SubSolve(None, iterations, evaluations, jacobians, residual, used, most)
             g = g_new
             kernel.accept(coef.c0, Z, hist, y1, y2, yd1, self._offset)
             guess = Y
-        return _SubSolve(_Solved(Y, Z, g, (y1, y2, yd1)), iterations, evaluations, jacobians, residual, used)
+        return _SubSolve(_Solved(Y, Z, g, (y1, y2, yd1)), iterations, evaluations, jacobians, residual, used, most)
 
     def _sub_methods(self, lamL: float) -> list[Method]:
         """Shooting methods, in order, for a start-up sub-step of conditioning lamL (empty: none resolves it).
