@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
@@ -49,6 +50,9 @@ def _more_segments(status: int, segments: int, n_nodes: int) -> bool:
     stalled (no descent even with a fresh Jacobian), both signs that a segment still amplifies too much
     for its guess (the release of the steel cantilever at solver.tolerance 1e-8 stalled at 4 segments)."""
     return status in (_STALLED, _OVERFLOW) and segments < n_nodes
+
+
+_PACK3 = struct.Struct("=3d").pack  # three float64 in native order, numpy's float64
 
 
 def _counted(info: SolveInfo, iterations: int, evaluations: int, jacobians: int) -> tuple[int, int, int]:
@@ -406,7 +410,7 @@ class CosseratArm:
                 return started
             self._start_left, self._start = 0, None  # the plain scheme takes over
         if self._written != key:  # rod_t holds the inputs of the last step until another path writes it
-            self._set_inputs(pressure, disturbance, self._bdf.c0)
+            self._set_inputs(key[0], disturbance, self._bdf.c0)  # the pressures as parsed for the key
             self._written = key
         out = None
         if self._single:
@@ -441,9 +445,8 @@ class CosseratArm:
     def _pressure_array(self, values: tuple[float, ...]) -> np.ndarray:
         """The step's pressures as a read-only array, shared by consecutive results with the same pressures."""
         if values != self._p_values:
-            arr = np.array(values, dtype=float)
-            arr.setflags(write=False)  # (not ``arr.flags.writeable = False``: that costs 1.6 us, a step's tenth)
-            self._p_values, self._p_array = values, arr
+            # read-only because its buffer is immutable bytes: 0.37 us, against 0.78 us for np.array + setflags
+            self._p_values, self._p_array = values, np.frombuffer(_PACK3(*values))
         return self._p_array
 
     def _rare_step(
