@@ -165,8 +165,13 @@ def test_bringup_runs_the_bridge_when_a_bridge_parameter_is_set(repo):
     params = node_parameters(scenario, sets=["bridge.port=/tmp/regulators"])
     assert params["regulator_bridge"] == {"bridge.port": "/tmp/regulators", "bridge.autostart": "active"}
     assert params["simulator"]["simulator.input"] == "pressure_measured"
+    # its first answer (to S_0, answered once) waits for the bridge's match: the simulator's clock waits for it applied
+    assert params["controller"]["controller_node.wait_for_subscriber"] == "regulator_bridge"
+    by_hand = node_parameters(scenario, sets=["simulator.input=pressure_measured"])  # docs/hil.md's by-hand block
+    assert by_hand["controller"]["controller_node.wait_for_subscriber"] == "regulator_bridge"
     held = node_parameters(
         scenario, sets=["bridge.port=/tmp/regulators", "bridge.autostart=inactive", "simulator.input=pressure_cmd"]
     )
     assert held["regulator_bridge"]["bridge.autostart"] == "inactive"
     assert held["simulator"]["simulator.input"] == "pressure_cmd"
+    assert held["controller"].get("controller_node.wait_for_subscriber", "") == ""  # on the commands: no wait

@@ -156,7 +156,24 @@ def node_parameters(
     if bridge := own("bridge."):
         out["regulator_bridge"] = {**bridge, "bridge.autostart": bridge.get("bridge.autostart", "active")}
         out["simulator"].setdefault("simulator.input", "pressure_measured")
+    # On the measured pressures the simulator's clock waits until the bridge applies a command, and the controller
+    # answers S_0 once (a republished state gets no second answer): that first command must not go out before the
+    # bridge's subscription is matched, else neither waits for the other's next message (docs/hil.md)
+    if out["simulator"].get("simulator.input") == "pressure_measured":
+        ctl = out["controller"]
+        ctl["controller_node.wait_for_subscriber"] = with_subscriber(
+            str(ctl.get("controller_node.wait_for_subscriber", "")), BRIDGE_NODE
+        )
     return out
+
+
+BRIDGE_NODE = "regulator_bridge"  # the regulator bridge's node name (softarm_ros/nodes/regulator_bridge.py)
+
+
+def with_subscriber(names: str, name: str) -> str:
+    """Return a ``*.wait_for_subscriber`` value (comma-separated node names) with ``name`` added."""
+    have = [n.strip() for n in names.split(",") if n.strip()]
+    return ",".join(have if name in have else [*have, name])
 
 
 def write_params_file(params: Mapping[str, Mapping[str, Any]], path: Path) -> Path:

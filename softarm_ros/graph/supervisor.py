@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .params import RECORD_PRIORITY, node_parameters, with_loop_priority, write_params_file
+from .params import RECORD_PRIORITY, node_parameters, with_loop_priority, with_subscriber, write_params_file
 from .process import NodeProcess, child_env, node_command
 from .status import reached_end, read_statuses
 
@@ -151,7 +151,10 @@ def _run_graph(
 
         params["simulator"]["simulator.wait_for_subscriber"] = NODE_NAME
         # the controller's and the trajectory's first messages must not go out before the recorder takes them
-        params["controller"]["controller_node.wait_for_subscriber"] = NODE_NAME
+        ctl = params["controller"]
+        ctl["controller_node.wait_for_subscriber"] = with_subscriber(
+            ctl.get("controller_node.wait_for_subscriber", ""), NODE_NAME
+        )
         params["trajectory"]["trajectory_node.wait_for_subscriber"] = NODE_NAME
     env_ = child_env(env)
     say = echo or (lambda _line: None)
