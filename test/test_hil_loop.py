@@ -25,10 +25,12 @@ from hil_util import BIN, bridge_node, commands, emulator, raised_priority, wait
 from rclpy.executors import SingleThreadedExecutor
 
 from softarm_ros import contract
+from softarm_ros.bag import messages as M
+from softarm_ros.bag.packers import encode_topic
 from softarm_ros.control import build_controller
 from softarm_ros.hil.emulator import RegulatorBank, RegulatorSpec
 from softarm_ros.model import CosseratArm
-from softarm_ros.nodes.common import create_subscription, owner
+from softarm_ros.nodes.common import create_publisher, create_subscription, owner
 from softarm_ros.paths import config_path
 from softarm_ros.sim.runner import measurement
 from softarm_ros.sim.scenario import load_scenario
@@ -265,6 +267,73 @@ def _run_loop(tmp_path, ros_domain, emu_args: tuple[str, ...], t_end: float) -> 
         "wall": wall,
         "totals": m.group(0) if m else "(no totals)",
     }
+
+
+def test_on_measured_pressures_the_clock_waits_until_the_bridge_applies_the_commands(tmp_path, ros_domain):
+    """The bridge (active, the emulator behind it) publishes the vented device's measured pressures every cycle, but
+    no command reaches it (no controller yet: what a bridge whose subscription has not matched the controller's
+    publisher sees). The simulator on ``pressure_measured`` gets them and does not start its clock: it logs that it
+    waits for the bridge to apply the commands. Once commands reach the bridge (its link state goes ``active``,
+    SETs reach the device) the clock starts.
+
+    Before the wait the simulator logged "first command received: clock started" a few ms after its first measured
+    pressures: docs/hil.md's by-hand block then ran its 2.5 s on a vented device in about one run of seven under
+    load (0 SETs, test_hil_docs.py).
+    """
+    log_path = tmp_path / "simulator.log"
+    params = {"bridge.rate": 100.0, "bridge.watchdog_timeout": 0.5, "bridge.autostart": "active"}
+    params["bridge.reply_timeout"] = 0.25
+    with (
+        emulator(tmp_path, nice=NICE) as emu,
+        bridge_node(ros_domain, {"bridge.port": emu.where, **params}, tmp_path / "bridge.log", nice=NICE),
+        log_path.open("w") as log,
+    ):
+        sim_params = {"simulator.mode": "realtime", "solver.dt": 0.01, "simulator.input": "pressure_measured"}
+        sim = _node("simulator", ros_domain, sim_params, log)
+        try:
+
+            def waiting_or_started() -> bool:
+                text = log_path.read_text()
+                return "waiting for the regulator bridge" in text or "clock started" in text or sim.poll() is not None
+
+            assert wait_for(waiting_or_started, 60.0, period=0.05), log_path.read_text()
+            time.sleep(1.0)  # (a few more bridge diagnostics, 2 Hz: each one says "not applying")
+            text = log_path.read_text()
+            assert "clock started" not in text, f"the clock started on the vented device's pressures:\n{text}"
+            assert "waiting for the regulator bridge to apply the controller's commands" in text, text
+            assert not commands(emu.entries(), "SET")  # nothing was applied: the measured pressures are vented zeros
+            with rclpy.init(args=[], domain_id=int(ros_domain["ROS_DOMAIN_ID"])):
+                node = rclpy.create_node("hil_start_probe")
+                pub = create_publisher(node, "pressure_cmd")
+                cmd = encode_topic("pressure_cmd", M.pressure_array([10e3, 10e3, 10e3]))
+                node.create_timer(0.01, lambda: pub.publish(cmd))
+                ex = SingleThreadedExecutor()
+                ex.add_node(node)
+                t_cmd = time.monotonic()
+
+                def started() -> bool:
+                    ex.spin_once(timeout_sec=0.01)
+                    return "clock started" in log_path.read_text() or sim.poll() is not None
+
+                assert wait_for(started, 60.0, period=0.0), log_path.read_text()
+                t_start = time.monotonic()
+                ex.shutdown()
+                node.destroy_node()
+        finally:
+            if sim.poll() is None:
+                sim.send_signal(signal.SIGINT)
+            try:
+                sim.wait(10)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+    text = log_path.read_text()
+    sets = commands(emu.entries(), "SET")
+    assert sets and sets[0]["t"] >= t_cmd, sets[:1]  # the commands reached the device, after they were sent
+    assert "the regulator bridge applies the commands" in text, text
+    print(
+        f"\nthe clock started {t_start - t_cmd:.2f} s after the first command was sent, "
+        f"{t_start - sets[0]['t']:.2f} s after the device's first SET"
+    )
 
 
 def _end_pressures(run: dict, t_end: float) -> tuple[float, float, float]:

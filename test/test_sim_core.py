@@ -137,3 +137,68 @@ def test_an_unsolvable_step_holds_the_state_and_recovers():
         abs(core.gap_time - 5 * core.dt) < 1e-12
         and "recovered from 1 solver gaps" in core.status_level(core.loop.report()).message
     )
+
+
+def test_on_measured_pressures_the_clock_starts_only_once_the_bridge_applies_the_commands():
+    """``simulator.input: pressure_measured``: a bridge publishes measured pressures every device cycle, the vented
+    device's zeros too, before any command reaches it. They are not the controller's answer: the clock waits (S_0
+    republished, the reason logged) until the bridge's diagnostics say it applies the commands (link state
+    ``active``, or ``watchdog`` after it), then starts. On the commands (``pressure_cmd``) the first one starts it, as
+    before.
+
+    Without the wait (the core before it) the first measured pressures started the clock: a HIL run whose bridge had
+    not matched the controller's publisher yet ran its whole duration on a vented device (0 SETs).
+    """
+    from softarm_ros.bag import messages as M
+    from softarm_ros.bag.packers import decode_topic, encode_topic
+
+    class Log:
+        def __init__(self) -> None:
+            self.lines: list[str] = []
+
+        def info(self, msg: str, **_) -> None:
+            self.lines.append(msg)
+
+        warning = error = info
+
+    def bridge_status(state: LinkState) -> dict:
+        """A bridge's diagnostic status as the simulator node decodes it off /diagnostics."""
+        status = {"name": f"regulator_bridge{LINK_STATUS}", "message": f"active, {state.value}", "level": "ok"}
+        status["values"] = {"lifecycle": "active", "state": state.value, "accepted": 0}
+        msg = M.diagnostic_array(0, [status, {"name": "softarm/simulator", "values": {"state": "active"}}])
+        return decode_topic("diagnostics", encode_topic("diagnostics", msg))["status"]
+
+    out, log = Outputs(), Log()
+    core = Simulator(_params(mode="realtime", input="pressure_measured"), out, log)
+    out.core = core
+    core.publish(core.first)
+    for _ in range(20):  # the vented device's measured pressures, every bridge cycle
+        core.take_command((0.0, 0.0, 0.0), 0.0)
+        core.commanded()
+        core._await_since -= 0.3  # (the watchdog's 0.25 s between republications of S_0, without sleeping)
+        core.watchdog()
+        core.realtime_tick()
+    assert not core.started, "the clock started on measured pressures no command had reached"
+    assert core.k == 0 and len(out.states) > 10  # S_0 republished while it waits
+    from softarm_ros.hil import LINK_STATUS, LinkState, applies_commands
+
+    waiting = [line for line in log.lines if "waiting for the regulator bridge" in line]
+    assert waiting and "no regulator bridge diagnostics yet" in waiting[0], log.lines
+    statuses = bridge_status(LinkState.VENTED)
+    assert [applies_commands(s) for s in statuses] == [False, None]  # a bridge's, not applying; not a bridge's
+    # commands reach it: following one (active), or it followed one and they paused (watchdog); else not
+    applying = {state: applies_commands(bridge_status(state)[0]) for state in LinkState}
+    assert {state for state, yes in applying.items() if yes} == {LinkState.ACTIVE, LinkState.WATCHDOG}, applying
+    core.take_bridge_status(False, statuses[0]["message"])
+    core._await_since -= 0.3
+    core.watchdog()
+    assert not core.started and "active, vented" in log.lines[-1], log.lines[-1]
+    statuses = bridge_status(LinkState.WATCHDOG)  # (a bridge whose active diagnostics this simulator missed)
+    core.take_bridge_status(True, statuses[0]["message"])
+    assert core.started and "clock started" in log.lines[-1], log.lines
+    # on the commands: the first command starts the clock (no bridge is waited for)
+    cmd, _ = _core(mode="realtime")
+    assert cmd.bridge_applying and not cmd.started
+    cmd.take_command((1e4, 1e4, 1e4), 0.0)
+    cmd.commanded()
+    assert cmd.started

@@ -5,12 +5,13 @@ No ROS here; the ROS node is ``softarm_ros/nodes/regulator_bridge.py``.
 
 from __future__ import annotations
 
-from .bridge import BridgeRunner, Lifecycle, ManagedBridge, limits_from_config
+from .bridge import LINK_STATUS, BridgeRunner, Lifecycle, ManagedBridge, applies_commands, limits_from_config
 from .protocol import DeviceInfo
 from .safety import BridgeCore, LinkState, SafetyLimits, StepReport, Verdict, check_command
 from .transport import Measurement, ModbusLink, RegisterMap, RegulatorLink, SerialLink, link_from_config
 
 __all__ = [
+    "LINK_STATUS",
     "BridgeCore",
     "BridgeRunner",
     "DeviceInfo",
@@ -25,6 +26,7 @@ __all__ = [
     "SerialLink",
     "StepReport",
     "Verdict",
+    "applies_commands",
     "check_command",
     "limits_from_config",
     "link_from_config",

@@ -14,15 +14,28 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from enum import Enum
 from typing import Any
 
 from ..errors import ConfigError
-from .safety import BridgeCore, SafetyLimits, StepReport, Verdict
+from .safety import BridgeCore, LinkState, SafetyLimits, StepReport, Verdict
 from .transport import RegulatorLink, link_from_config
 
-__all__ = ["BridgeRunner", "Lifecycle", "ManagedBridge", "limits_from_config"]
+__all__ = ["LINK_STATUS", "BridgeRunner", "Lifecycle", "ManagedBridge", "applies_commands", "limits_from_config"]
+
+LINK_STATUS = ": regulator link"  # the end of the name of a bridge's diagnostic status ("<node name>: regulator link")
+
+
+def applies_commands(status: Mapping[str, Any]) -> bool | None:
+    """Whether a decoded ``diagnostic_msgs/DiagnosticStatus`` of a regulator bridge says it applies the
+    controller's commands: its link state (value ``state``) is ``active`` (following a command it took) or
+    ``watchdog`` (it followed one, then the commands paused; the next resumes): commands reach it. Vented (none taken
+    since it vented), venting, estop, disconnected, closed: not. None: not a bridge's status."""
+    if not str(status.get("name", "")).endswith(LINK_STATUS):
+        return None
+    values = {kv.get("key"): kv.get("value") for kv in status.get("values", ())}
+    return values.get("state") in (LinkState.ACTIVE.value, LinkState.WATCHDOG.value)
 
 
 def limits_from_config(params: dict[str, Any]) -> SafetyLimits:

@@ -14,7 +14,9 @@ A managed (lifecycle) node, a thin wrapper over :mod:`softarm_ros.hil` (the life
   slew limited) by the device thread, which runs at ``bridge.rate`` over the configured transport;
 - publishes ``pressure_measured`` (layout ``chamber``) once per successful device cycle (nothing while
   the device is lost: the diagnostics then say the measurements are stale), and ``/diagnostics``
-  (state, round-trip latency, error and rejection counts) at ``bridge.diagnostics_rate``;
+  (state, round-trip latency, error and rejection counts) at ``bridge.diagnostics_rate`` and within 50 ms of a
+  change of the link state (``active``, then ``watchdog``: commands reach it, what a simulator on ``pressure_measured``
+  waits for);
 - emergency stop: the ``~/emergency_stop`` service (``std_srvs/Trigger``) or ``True`` on the latched
   ``estop`` topic vents and refuses commands until ``~/reset`` (refused while the topic still says True);
 - vents at start, on SIGINT/SIGTERM, and when anything in the node fails.
@@ -32,7 +34,7 @@ from .. import config
 from ..bag import messages as M
 from ..bag.packers import decode_topic, encode_topic
 from ..errors import HilError
-from ..hil import BridgeRunner, Lifecycle, LinkState, ManagedBridge, StepReport
+from ..hil import LINK_STATUS, BridgeRunner, Lifecycle, LinkState, ManagedBridge, StepReport
 from . import common
 
 BRIDGE_KEYS = [k for k in config.SPECS if k.startswith("bridge.")]
@@ -68,6 +70,7 @@ class RegulatorBridgeNode(LifecycleNode):
         self._pub_diag = common.create_publisher(self, "diagnostics")
         self._estop_asserted = False
         self._last_state: LinkState | None = None
+        self._diag_due = False  # the link state changed: publish the diagnostics now, not at the next period
         self._state_lock = threading.Lock()
         self.bridge = ManagedBridge(lambda: BridgeRunner.from_config(self.values, on_step=self._on_step))
         self.create_subscription_cmd = common.create_subscription(self, "pressure_cmd", self._on_command, raw=True)
@@ -194,6 +197,7 @@ class RegulatorBridgeNode(LifecycleNode):
             changed = report.state is not self._last_state
             self._last_state = report.state
         if changed:
+            self._diag_due = True  # published by the next _check_runner: a simulator on pressure_measured waits for it
             text = f"link {report.state.value}" + (f" ({report.error})" if report.error else "")
             if _LEVELS[report.state] == "ok":
                 self.get_logger().info(text)
@@ -203,7 +207,7 @@ class RegulatorBridgeNode(LifecycleNode):
     def _status(self) -> dict[str, Any]:
         life = self.bridge.state
         core = self.bridge.core
-        name = f"{self.get_name()}: regulator link"
+        name = f"{self.get_name()}{LINK_STATUS}"
         if core is None:
             values = {
                 "lifecycle": life.value,
@@ -229,6 +233,9 @@ class RegulatorBridgeNode(LifecycleNode):
         self._pub_diag.publish(encode_topic("diagnostics", M.diagnostic_array(stamp, [self._status()])))
 
     def _check_runner(self) -> None:
+        if self._diag_due:
+            self._diag_due = False
+            self._publish_diagnostics()
         runner = self.bridge.runner
         if runner is not None and runner.error is not None:
             raise HilError(f"the device thread failed (regulators vented): {runner.error!r}")

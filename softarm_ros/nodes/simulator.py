@@ -2,9 +2,10 @@
 
 Publishes the tip pose, twist and wrench, the backbone, the markers (``softarm_ros.viz``), ``/clock``,
 ``/diagnostics`` and the disturbance applied (an echo, told from inputs by its bytes: no callback takes message
-info on rclpy's EventsExecutor); subscribes to the pressure command (or ``pressure_measured``) and the estop, and
-takes the disturbance, controller state and set-point when it needs them (``common.Taps``, docs/graph.md "Realtime
-pacing"). Every rule (modes, pacing, checks, hold-then-vent, solver failures, diagnostics) is the core's.
+info on rclpy's EventsExecutor); subscribes to the pressure command (or ``pressure_measured``, and then
+``/diagnostics``, whose regulator bridge status tells the core when the bridge applies the commands) and the estop,
+and takes the disturbance, controller state and set-point when it needs them (``common.Taps``, docs/graph.md
+"Realtime pacing"). Every rule (modes, pacing, checks, hold-then-vent, solver failures, diagnostics) is the core's.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from ..bag.packers import (
     unpack_float64_data,
     wrench_from_dict,
 )
+from ..hil.bridge import applies_commands
 from ..sim.simulator import Simulator
 from ..viz import ArmGeometry, arm_markers
 from . import common
@@ -60,6 +62,8 @@ class SimulatorNode(Node):
         self._echoed: OrderedDict[bytes, int] = OrderedDict()  # echo bytes -> copies sent and not yet back
         self._cmd_sub = common.create_subscription(self, p["simulator.input"], self._on_command, raw=True)
         common.create_subscription(self, "estop", self._on_estop, raw=True)
+        if p["simulator.input"] == "pressure_measured":  # the bridge's diagnostics say when it applies the commands
+            common.create_subscription(self, "diagnostics", self._on_diagnostics, raw=True)
         self._taps = common.Taps(self)
         for key in ("disturbance", "controller_state", "setpoint"):
             self._taps.add(key)
@@ -102,6 +106,19 @@ class SimulatorNode(Node):
             for msg in common.take_waiting(self._cmd_sub):
                 take(_command_values(msg), rx)
         self.core.commanded()
+
+    def _on_diagnostics(self, data: bytes) -> None:
+        """pressure_measured, until the clock starts: hand the core what a regulator bridge's status says."""
+        if self.core.bridge_applying:
+            return
+        try:
+            statuses = decode_topic("diagnostics", data)["status"]
+        except Exception:  # noqa: BLE001 - a malformed diagnostics message says nothing about the bridge
+            return
+        for status in statuses:
+            applying = applies_commands(status)
+            if applying is not None:
+                self.core.take_bridge_status(applying, f"{status.get('name', '')}: {status.get('message', '')}")
 
     def take_inputs(self, disturbance: bool = True) -> None:
         """Hand the core the controller states (each one's last value is t, the state it answered) and, unless told

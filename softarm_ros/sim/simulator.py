@@ -14,6 +14,9 @@ only: it hands in the decoded inputs (:meth:`Simulator.take_command`, :meth:`~Si
 - Commands (docs/graph.md "Inputs and their limits"): each is checked (:func:`~.plant.check_command`); a bad one is
   counted and the last good one stays. It is held for ``simulator.command_timeout`` of sim time, then the chambers
   vent; an asserted estop vents them (docs/graph.md "Estop"). Disturbances beyond the limits are rejected.
+  On ``pressure_measured`` the clock starts only once a regulator bridge says it applies the controller's
+  commands (:meth:`Simulator.take_bridge_status`, docs/hil.md): until then the measured pressures are those of a
+  vented device that no command has reached yet, and the loop is not closed.
 - A step the engine cannot solve holds the last good state (republished at the new times), is ERROR, is retried
   every step and recovers by itself (docs/graph.md "Diagnostics"; the model's own remedies: docs/model.md).
 - Each step's loop age feeds a :class:`~softarm_ros.control.loopcheck.LoopMonitor`; :meth:`Simulator.diagnostic_status`
@@ -160,6 +163,10 @@ class Simulator:
         self._awaiting = self.mode == "lockstep" and not self.open_loop  # S_k published, waiting for its command
         self._await_since = time.monotonic()
         self._answered_first = False
+        # pressure_measured: the measured pressures close the loop only once a regulator bridge applies the
+        # controller's commands (its diagnostics: link state active or watchdog); before that the vented device's
+        self.bridge_applying = self.source != "pressure_measured" or self.open_loop is not None
+        self.bridge_status = "no regulator bridge diagnostics yet"
         self._align = False  # realtime: the next tick sets the wall clock's origin (see realtime_tick)
 
     @property
@@ -180,8 +187,9 @@ class Simulator:
 
     # ------------------------------------------------------------------ start
     def _try_start(self) -> None:
-        """Start once the first command is in and the awaited subscriber (if any) is matched."""
-        if self.started or not self._answered_first or not self.ready():
+        """Start once the first command is in, (pressure_measured) the bridge applies the controller's commands, and
+        the awaited subscriber (if any) is matched."""
+        if self.started or not self._answered_first or not self.bridge_applying or not self.ready():
             return
         self.started = True
         self.wall_start = time.monotonic()
@@ -228,6 +236,19 @@ class Simulator:
             self.realtime_poll()  # the answer a due step may be waiting for
         elif self.mode == "lockstep" and self._awaiting:
             self._answer_step()  # the answer to S_k (good, or bad and replaced by the last good command)
+
+    def take_bridge_status(self, applying: bool, message: str) -> None:
+        """A regulator bridge's diagnostics (pressure_measured): whether it applies the controller's commands (its
+        link state ``active``, or ``watchdog`` after it: :func:`~softarm_ros.hil.bridge.applies_commands`) and its
+        message. Once one has, the measured pressures close the loop: the clock may
+        start (a bridge that stops applying later is the bridge's watchdog and diagnostics' business)."""
+        if self.bridge_applying:
+            return
+        self.bridge_status = message
+        if applying:
+            self.bridge_applying = True
+            self.log.info(f"the regulator bridge applies the commands ({message}): the loop is closed")
+            self._try_start()
 
     def answered(self, t: float) -> None:
         """The controller reports having answered the state of sim time ``t`` (its controller state's ``t``)."""
@@ -449,7 +470,14 @@ class Simulator:
         if not self.started:
             # Discovery may still be in progress: resend S_0 until the controller answers.
             if waited > 0.25:
-                self.log.info("waiting for the first pressure command", throttle_duration_sec=5.0)
+                if self._answered_first and not self.bridge_applying:
+                    self.log.info(
+                        "measured pressures in, waiting for the regulator bridge to apply the controller's commands "
+                        f"(until it does they do not close the loop; bridge: {self.bridge_status})",
+                        throttle_duration_sec=5.0,
+                    )
+                else:
+                    self.log.info("waiting for the first pressure command", throttle_duration_sec=5.0)
                 self.out.publish_state(self.arm.state, republish=True)
                 self._await_since = time.monotonic()
             return
