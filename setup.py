@@ -75,6 +75,7 @@ for folder in ("config", "msg_defs", "launch"):
 kernel = Extension(
     "softarm_ros.model._kernel",
     sources=["softarm_ros/model/_kernel.c"],
+    depends=["softarm_ros/model/_kernel_ode.h"],  # included twice by _kernel.c (the ODE for one and two lanes)
     extra_compile_args=["-O3", "-std=c99", "-fno-math-errno"],
     libraries=["m"],
 )

@@ -9,6 +9,7 @@ stretch guard (a solution with v3 <= 0 is an error, never "converged").
 from __future__ import annotations
 
 import functools
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +19,7 @@ import pytest
 
 from softarm_ros.config import load_parameters, validate
 from softarm_ros.errors import ConditioningError, ValidityError
-from softarm_ros.model import CosseratArm, RodParameters, Wrench
+from softarm_ros.model import CosseratArm, RodParameters, Wrench, kernel
 from softarm_ros.paths import config_path
 
 
@@ -111,14 +112,19 @@ def test_an_integration_that_overflows_is_retried_with_multiple_shooting(monkeyp
     """Force an overflow: the conditioning estimate of the old engine (no bending family: lambda L = 0.3 on
     the cantilever at dt = 1 ms) picks single shooting, whose integration overflows within the first steps
     (the old engine stopped there with 'shooting residual inf'); the overflow itself brings in multiple
-    shooting, whatever the estimate, and the run goes on."""
+    shooting, whatever the estimate, and the run goes on. (With the adaptive warm start's higher orders single
+    shooting no longer overflows on this run in 300 steps, so the test keeps the linear one.)"""
     real = RodParameters.conditioning
     monkeypatch.setattr(
         RodParameters, "conditioning", lambda self, c0: {k: v for k, v in real(self, c0).items() if k != "bending"}
     )
     arm, weight = cantilever({"solver.dt": 1e-3})
     arm.reset([0.0] * 3, weight)
-    diags = [arm.step([0.0] * 3).diagnostics for _ in range(15)]
+    diags = []
+    for _ in range(15):
+        # the linear warm start: from the higher orders' closer starts single shooting no longer overflows here
+        arm._work.struct.order = 1
+        diags.append(arm.step([0.0] * 3).diagnostics)
     assert diags[-1].lambda_L < 1.0  # the (wrong) estimate
     retried = [d for d in diags if "after an integration overflowed" in d.message]
     assert retried and all(d.method == "multiple" for d in retried), [d.message for d in diags]
@@ -170,39 +176,53 @@ def test_statics_cli_refuses_negative_stretch_in_one_line():
     assert "stretch v3" in lines[0] and "s = " in lines[0] and "converged" not in p.stdout
 
 
-def test_the_warm_start_is_quadratic_only_where_it_predicted_better_and_the_inputs_held():
-    """sa_step's warm start: the quadratic extrapolation of n(0), m(0) once it would have left the smaller
-    residual (through J) at the last step, the linear one after any change of the inputs. The swinging
-    cantilever takes the quadratic one on most steps and then needs fewer integrations than with the
-    linear one forced (the same steps otherwise: tip paths within 1e-9 m)."""
+def test_the_warm_start_takes_the_order_that_predicted_best_and_a_margin_after_an_input_change():
+    """sa_step's warm start: the extrapolation of n(0), m(0) of the order (1 .. NG - 1) that would have left the
+    smallest residual (through J) at the last step. The swinging cantilever rises to the highest orders and then
+    needs fewer integrations than with the orders capped at 2, and those fewer than with the linear one (the
+    same steps otherwise: tip paths within 1e-9 m). After an input change a higher order must predict
+    VARIED_MARGIN times better; the caller's flag is consumed by the step.
+    Fails if the selection keeps the linear order, if it picks by another rule, or if the flag is not read."""
 
-    def run(force_linear: bool) -> tuple[np.ndarray, float, float]:
+    def run(cap: int) -> tuple[np.ndarray, np.ndarray, float]:
         arm, weight = cantilever({})
         arm.reset([0.0] * 3, weight)
-        quad = evals = 0
+        orders = np.zeros(kernel.NG)
+        evals = 0
         tips = []
         for _ in range(400):
-            if force_linear:
-                arm._work.struct.quad = 0
-            quad += arm._work.struct.quad
+            arm._work.struct.order = min(arm._work.struct.order, cap)
+            orders[arm._work.struct.order] += 1
             r = arm.step([0.0] * 3)
             evals += r.diagnostics.evaluations
             tips.append(r.state.tip_position)
-        return np.array(tips), quad / 400, evals / 400
+        return np.array(tips), orders / 400, evals / 400
 
-    tips, quad_share, evals = run(False)
-    tips_lin, _, evals_lin = run(True)
-    assert quad_share > 0.5 and evals < 0.95 * evals_lin, (quad_share, evals, evals_lin)
+    tips, orders, evals = run(kernel.NG - 1)
+    tips_lin, _, evals_lin = run(1)
+    _, _, evals_quad = run(2)
+    assert orders[kernel.NG - 2 :].sum() > 0.8, orders  # the two highest orders
+    assert evals < 0.97 * evals_quad and evals_quad < 0.95 * evals_lin, (evals, evals_quad, evals_lin)
     assert np.abs(tips - tips_lin).max() < 1e-9
+    # the selection itself, on a step whose solution and history are known: compare with numpy's
     arm, weight = cantilever({})
     arm.reset([0.0] * 3, weight)
-    for _ in range(40):
+    for _ in range(200):
         arm.step([0.0] * 3)
-    seen = []
-    compiled = arm._work.step
-    arm._work.step = lambda rod: seen.append(arm._work.struct.quad) or compiled(rod)  # the warm start it takes
-    arm._work.struct.quad = 1
+    w = arm._work
+    history = w.gh.copy()
     arm.step([0.0] * 3)
-    arm._work.struct.quad = 1
-    arm.step([100.0, 0.0, 0.0])  # an input change (below solver.startup_jump: no start-up)
-    assert seen == [1, 0]
+    solution = w.g.copy()
+    errors = []
+    for p in range(1, kernel.NG):
+        coefficients = [(-1) ** i * math.comb(p + 1, i + 1) for i in range(p + 1)]
+        predicted = np.dot(coefficients, history[: p + 1])
+        errors.append(float(np.sum((w.J @ (solution - predicted)) ** 2)))
+    assert w.struct.order == 1 + int(np.argmin(errors)) > 1, errors
+    # an input change: the flag set by the arm, consumed by the step, and the margin applied
+    seen = []
+    compiled = w.step
+    w.step = lambda rod: seen.append(w.struct.varied) or compiled(rod)
+    arm.step([0.0] * 3)
+    arm.step([100.0, 0.0, 0.0])  # below solver.startup_jump: no start-up
+    assert seen == [0, 1] and w.struct.varied == 0

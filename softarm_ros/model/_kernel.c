@@ -50,6 +50,16 @@ typedef struct {
    With the adaptive warm start (sa_step) 0.6 takes the fewest integrations on the stiff undamped cantilever at
    dt = 2 ms and 1 ms (0.3 refreshed it nearly every step; docs/engine.md, "Speed"). */
 #define SLOW_RATIO 0.6
+/* A step that took this many Newton iterations or more starts the next one with a fresh Jacobian (sa_step): its
+   reused one has drifted from the state's (the undamped cantilever: 4.6 iterations a step on the reused one, 1.8
+   on a fresh one), and with the pairwise Jacobian (3 integrations' time) the refresh pays (docs/engine.md). */
+#define REFRESH_AFTER 5
+/* The warm start extrapolates n(0), m(0) from the last NG steps' solutions: orders 1 .. NG - 1 (sa_step). */
+#define NG 6
+/* ... and a higher order is taken only where it predicts a residual this many times smaller than the best lower
+   one, when the step's inputs changed (a closed loop: its smoothness in time is the inputs', and the last step's
+   prediction errors estimate it noisily; docs/engine.md "Speed") */
+#define VARIED_MARGIN 16.0
 
 /* The layouts shared with Python (kernel.py NODE_DTYPE, STAGE_DTYPE, RodStruct, StepStruct), checked
    there at load against sa_layout(): a field added on one side only fails loudly. The kernel indexes a
@@ -63,56 +73,8 @@ _Static_assert(offsetof(node_t, R) == Y_R * sizeof(double) && offsetof(node_t, n
                offsetof(node_t, m) == Y_M * sizeof(double) && offsetof(node_t, q) == Y_Q * sizeof(double) &&
                offsetof(node_t, w) == Y_W * sizeof(double), "node_t offsets");
 
-static inline void cross(const double *a, const double *b, double *c)
-{
-    c[0] = a[1] * b[2] - a[2] * b[1];
-    c[1] = a[2] * b[0] - a[0] * b[2];
-    c[2] = a[0] * b[1] - a[1] * b[0];
-}
-
-static inline void matvec(const double *R, const double *x, double *y)
-{
-    y[0] = R[0] * x[0] + R[1] * x[1] + R[2] * x[2];
-    y[1] = R[3] * x[0] + R[4] * x[1] + R[5] * x[2];
-    y[2] = R[6] * x[0] + R[7] * x[1] + R[8] * x[2];
-}
-
-static inline void matTvec(const double *R, const double *x, double *y)
-{
-    y[0] = R[0] * x[0] + R[3] * x[1] + R[6] * x[2];
-    y[1] = R[1] * x[0] + R[4] * x[1] + R[7] * x[2];
-    y[2] = R[2] * x[0] + R[5] * x[1] + R[8] * x[2];
-}
-
-/* out = R exp(hat(phi)) by Rodrigues' formula, exp(K) = I + a K + b K^2, a = sin th / th, b = (1 - cos th) / th^2.
-   Row by row: a row r of R K is r x phi, of R K^2 (r x phi) x phi. For th^2 < 0.04 (every step of a
-   resolved rod) a and b come from their Taylor series to th^10: truncation < 1e-18, below round-off, and
-   no sin/cos calls (they were a quarter of an integration's time). */
-/* HOT: inlined into advance(), its only hot caller (the cantilever's step 14 % faster, results bit-identical) */
+/* HOT: inlined into their callers (the cantilever's step 14 % faster, results bit-identical) */
 #define HOT static inline __attribute__((always_inline))
-
-HOT void rot_step(const double *R, const double *phi, double *out)
-{
-    const double th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2];
-    double a, b;
-    if (th2 < 0.04) {
-        a = 1.0 - th2 * (1.0 / 6.0) * (1.0 - th2 * (1.0 / 20.0) * (1.0 - th2 * (1.0 / 42.0) *
-            (1.0 - th2 * (1.0 / 72.0) * (1.0 - th2 * (1.0 / 110.0)))));
-        b = 0.5 * (1.0 - th2 * (1.0 / 12.0) * (1.0 - th2 * (1.0 / 30.0) * (1.0 - th2 * (1.0 / 56.0) *
-            (1.0 - th2 * (1.0 / 90.0) * (1.0 - th2 * (1.0 / 132.0))))));
-    } else {
-        const double th = sqrt(th2);
-        a = sin(th) / th;
-        b = (1.0 - cos(th)) / th2;
-    }
-    for (int i = 0; i < 3; i++) {
-        const double *r = R + 3 * i;
-        double c[3], cc[3];
-        cross(r, phi, c);
-        cross(c, phi, cc);
-        for (int j = 0; j < 3; j++) out[3 * i + j] = r[j] + a * c[j] + b * cc[j];
-    }
-}
 
 /* Body-frame pressure couple M_p = sum_i p_i x (F_i e3)   (eq. 5) */
 static void pressure_couple(const rod_t *P, double *Mp)
@@ -144,107 +106,32 @@ static void node_ctx(const rod_t *P, node_ctx_t *C)
     pressure_couple(P, C->Mp);
 }
 
-/*
- * The spatial ODE at one node: y' = f(y) given the node's BDF-alpha history h.
- * Writes dy (the derivative of r, n, m, q, w; the R slot is unused) and z = (v, u, q, w).
- */
-HOT void rhs(const rod_t *P, const node_ctx_t *C, const double *y, const double *h, double *dy, double *z)
-{
-    const double *R = y + Y_R, *n = y + Y_N, *m = y + Y_M, *q = y + Y_Q, *w = y + Y_W;
-    const double *vh = h, *uh = h + 3, *qh = h + 6, *wh = h + 9;
-    const double c0 = P->c0;
-    double nb[3], mb[3], v[3], u[3], vt[3], ut[3], qt[3], wt[3];
-    matTvec(R, n, nb);
-    matTvec(R, m, mb);
-    /* Kelvin-Voigt law solved for the strains (eq. 11-12 with v_t = c0 v + v_h):
-       R^T n = K_l (v - v*) + V_l v_t,  R^T m = K_t u + V_t u_t   (v* = e3, u* = 0) */
-    const double vstar[3] = {0.0, 0.0, 1.0};
-    for (int i = 0; i < 3; i++) {
-        v[i] = (nb[i] + P->Kl[i] * vstar[i] - P->Vl[i] * vh[i]) * C->iKl[i];
-        u[i] = (mb[i] - P->Vt[i] * uh[i]) * C->iKt[i];
-        vt[i] = c0 * v[i] + vh[i];
-        ut[i] = c0 * u[i] + uh[i];
-        qt[i] = c0 * q[i] + qh[i];
-        wt[i] = c0 * w[i] + wh[i];
-    }
-    double *dr = dy, *dn = dy + Y_N, *dm = dy + Y_M, *dq = dy + Y_Q, *dw = dy + Y_W;
-    double t1[3], t2[3], t3[3];
-    /* r' = R v */
-    matvec(R, v, dr);
-    /* q' = v_t - u x q + w x v   (compatibility, docs/model.md; eq. 3b/13 printed signs are wrong) */
-    cross(u, q, t1);
-    cross(w, v, t2);
-    for (int i = 0; i < 3; i++) dq[i] = vt[i] - t1[i] + t2[i];
-    /* w' = u_t - u x w   (compatibility, docs/model.md; eq. 3a/13 erratum) */
-    cross(u, w, t1);
-    for (int i = 0; i < 3; i++) dw[i] = ut[i] - t1[i];
-    /* n' = rhoA R (w x q + q_t) - rhoA G - f_p,   f_p = -(sum F_i) R (u x e3)   (eq. 7-8, 13) */
-    const double Fsum = C->Fsum;
-    cross(w, q, t1);
-    double uxe3[3] = {u[1], -u[0], 0.0};
-    for (int i = 0; i < 3; i++) t2[i] = P->rhoA * (t1[i] + qt[i]) + Fsum * uxe3[i];
-    matvec(R, t2, t3);
-    for (int i = 0; i < 3; i++) dn[i] = t3[i] - P->rhoA * P->G[i];
-    /* m' = R(rhoJ w_t + w x rhoJ w) - r' x n - l_p   (eq. 7, 9, 13; no "r x rhoA G" term: erratum)
-       with -l_p = sum F_i R[(v + u x p_i) x e3 + p_i x (u x e3)] = R[(sum F_i) v x e3 + u x M_p]
-       (Jacobi identity: (u x p) x e3 + p x (u x e3) = u x (p x e3)) */
-    double Jw[3] = {P->rhoJ[0] * w[0], P->rhoJ[1] * w[1], P->rhoJ[2] * w[2]};
-    const double *Mp = C->Mp;
-    cross(w, Jw, t1);
-    double vxe3[3] = {v[1], -v[0], 0.0};
-    cross(u, Mp, t2);
-    for (int i = 0; i < 3; i++) t3[i] = P->rhoJ[i] * wt[i] + t1[i] + Fsum * vxe3[i] + t2[i];
-    double a[3];
-    matvec(R, t3, a);
-    cross(dr, n, t1);
-    for (int i = 0; i < 3; i++) dm[i] = a[i] - t1[i];
-    z[0] = v[0]; z[1] = v[1]; z[2] = v[2];
-    z[3] = u[0]; z[4] = u[1]; z[5] = u[2];
-    memcpy(z + 6, q, 3 * sizeof(double));
-    memcpy(z + 9, w, 3 * sizeof(double));
-}
+/* The ODE (_kernel_ode.h) for one integration (double) and for two at a time (the Jacobian's, SSE2 lanes). */
+#define T double
+#define NAME(f) f
+#define SPLAT(x) (x)
+#define LANES 1
+#define LANE(x, l) (x)
+#include "_kernel_ode.h"
+#undef T
+#undef NAME
+#undef SPLAT
+#undef LANES
+#undef LANE
 
-/* Tip boundary residual (docs/model.md "Boundary conditions"): integrated n(L), m(L) minus
-   n(L) = R_L sum F_i e3 + m_t G + F_dis - m_t R_L (q_t + w x q)
-   m(L) = R_L sum p_i x F_i e3 + M_dis - R_L (J_t w_t + w x J_t w)          (eq. 17 corrected) */
-static void tip_residual(const rod_t *P, const double *yL, const double *hL, double *res)
-{
-    const double *R = yL + Y_R, *n = yL + Y_N, *m = yL + Y_M, *q = yL + Y_Q, *w = yL + Y_W;
-    const double *qh = hL + 6, *wh = hL + 9;
-    const double c0 = P->c0;
-    double Mp[3], t1[3], t2[3], Fb[3], Mb[3], Fd[3], Md[3];
-    pressure_couple(P, Mp);
-    double qt[3], wt[3], Jw[3];
-    for (int i = 0; i < 3; i++) {
-        qt[i] = c0 * q[i] + qh[i];
-        wt[i] = c0 * w[i] + wh[i];
-        Jw[i] = P->Jt[i] * w[i];
-    }
-    cross(w, q, t1);
-    cross(w, Jw, t2);
-    for (int i = 0; i < 3; i++) {
-        Fb[i] = -P->mt * (qt[i] + t1[i]);
-        Mb[i] = Mp[i] - (P->Jt[i] * wt[i] + t2[i]);
-    }
-    Fb[2] += P->F[0] + P->F[1] + P->F[2];
-    if (P->dis_body) {
-        for (int i = 0; i < 3; i++) {
-            Fb[i] += P->Fdis[i];
-            Mb[i] += P->Mdis[i];
-        }
-        Fd[0] = Fd[1] = Fd[2] = Md[0] = Md[1] = Md[2] = 0.0;
-    } else {
-        memcpy(Fd, P->Fdis, sizeof Fd);
-        memcpy(Md, P->Mdis, sizeof Md);
-    }
-    double nt[3], mtv[3];
-    matvec(R, Fb, nt);
-    matvec(R, Mb, mtv);
-    for (int i = 0; i < 3; i++) {
-        res[i] = n[i] - (nt[i] + P->mt * P->G[i] + Fd[i]);
-        res[3 + i] = m[i] - (mtv[i] + Md[i]);
-    }
-}
+typedef double v2d __attribute__((vector_size(16)));
+#define SPLAT2(x) ((v2d){(x), (x)})
+#define T v2d
+#define NAME(f) f##_v2
+#define SPLAT(x) ((v2d){(x), (x)})
+#define LANES 2
+#define LANE(x, l) ((x)[l])
+#include "_kernel_ode.h"
+#undef T
+#undef NAME
+#undef SPLAT
+#undef LANES
+#undef LANE
 
 /*
  * Heun steps from node k0 to node k1 (0 <= k0 < k1 <= N) on the state y (24 doubles, updated in
@@ -257,27 +144,24 @@ static int advance(const rod_t *P, const double *hist, double *y, int k0, int k1
 {
     const int N = P->N;
     const double ds = P->L / N;
-    double yp[NY], d1[NY], d2[NY], z1[NS], z2[NS], phi[3], Rk[9];
+    /* Each node's state and values are computed in place in their rows of Y and S (or in local buffers where
+       those are NULL or the row is not this call's): no copies (they were a tenth of an integration). */
+    double d1[NY], buf[2][NY], zb[2][NS];
     node_ctx_t C;
     node_ctx(P, &C);
-    for (int k = k0; k < k1; k++) {
-        rhs(P, &C, y, hist + (size_t)k * NH, d1, z1);
-        if (Y) memcpy(Y + (size_t)k * NY, y, NY * sizeof(double));
-        if (S) memcpy(S + (size_t)k * NS, z1, sizeof z1);
-        /* predictor */
-        for (int i = 0; i < Y_R; i++) yp[i] = y[i] + ds * d1[i];
-        for (int i = Y_N; i < NY; i++) yp[i] = y[i] + ds * d1[i];
-        for (int i = 0; i < 3; i++) phi[i] = ds * z1[3 + i];
-        rot_step(y + Y_R, phi, yp + Y_R);
-        rhs(P, &C, yp, hist + (size_t)(N + 1 + k) * NH, d2, z2);
-        if (S) memcpy(S + (size_t)(N + 1 + k) * NS, z2, sizeof z2);
-        /* corrector (trapezoid) */
-        memcpy(Rk, y + Y_R, sizeof Rk);
-        for (int i = 0; i < Y_R; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
-        for (int i = Y_N; i < NY; i++) y[i] += 0.5 * ds * (d1[i] + d2[i]);
-        for (int i = 0; i < 3; i++) phi[i] = 0.5 * ds * (z1[3 + i] + z2[3 + i]);
-        rot_step(Rk, phi, y + Y_R);
+    const double *cur = y;
+    if (Y) {
+        memcpy(Y + (size_t)k0 * NY, y, NY * sizeof(double));
+        cur = Y + (size_t)k0 * NY;
     }
+    for (int k = k0; k < k1; k++) {
+        double *z1 = S ? S + (size_t)k * NS : zb[0];
+        double *z2 = S ? S + (size_t)(N + 1 + k) * NS : zb[1];
+        double *nxt = Y && (k + 1 < k1 || k1 == N) ? Y + (size_t)(k + 1) * NY : buf[k & 1];
+        heun(P, &C, ds, cur, hist + (size_t)k * NH, hist + (size_t)(N + 1 + k) * NH, z1, z2, nxt);
+        cur = nxt;
+    }
+    if (cur != y) memcpy(y, cur, NY * sizeof(double));
     for (int i = 0; i < NY; i++)
         if (!isfinite(y[i])) {
             if (k1 == N)
@@ -285,9 +169,7 @@ static int advance(const rod_t *P, const double *hist, double *y, int k0, int k1
             return 1;
         }
     if (k1 == N) {
-        rhs(P, &C, y, hist + (size_t)N * NH, d1, z1);
-        if (Y) memcpy(Y + (size_t)N * NY, y, NY * sizeof(double));
-        if (S) memcpy(S + (size_t)N * NS, z1, sizeof z1);
+        if (S) rhs(P, &C, y, hist + (size_t)N * NH, d1, S + (size_t)N * NS); /* the tip's values */
         tip_residual(P, y, hist + (size_t)N * NH, res);
         for (int i = 0; i < 6; i++)
             if (!isfinite(res[i])) return 1;
@@ -361,19 +243,39 @@ static int solve6(const double *Ain, const double *b, double *x)
     return 0;
 }
 
-/* Forward-difference Jacobian of the residual (column-major in J[6*j + i] = d res_i / d g_j). */
+/* Forward-difference Jacobian of the residual (row-major J[6*i + j] = d res_i / d g_j). The six perturbed
+   integrations run two at a time in the lanes of heun_v2 (_kernel_ode.h): the integration is latency-bound, so
+   a pair takes little longer than one (the six: 3.05 integrations' time, against 6), and each lane does the
+   scalar integration's operations in its order, so the columns are those of six scalar integrations. */
 static int jacobian(const rod_t *P, const double *hist, const double *g, const double *r0, double *J, int *evals)
 {
-    double gp[6], rp[6];
-    for (int j = 0; j < 6; j++) {
-        memcpy(gp, g, sizeof gp);
-        double scale = j < 3 ? 1.0 : P->L;
-        double hstep = 1e-7 * (fabs(g[j]) + 1e-3 * scale + 1e-12);
-        gp[j] += hstep;
-        int bad = sa_integrate(P, hist, gp, NULL, NULL, rp);
-        (*evals)++;
-        if (bad) return 1;
-        for (int i = 0; i < 6; i++) J[6 * i + j] = (rp[i] - r0[i]) / hstep; /* row-major A[i][j] */
+    const int N = P->N;
+    const double ds = P->L / N;
+    node_ctx_t C;
+    node_ctx(P, &C);
+    for (int j = 0; j < 6; j += 2) {
+        v2d y[2][NY], z1[NS], z2[NS], res[6];
+        double hstep[2];
+        for (int i = 0; i < NY; i++) y[0][i] = SPLAT2(0.0);
+        y[0][Y_R] = y[0][Y_R + 4] = y[0][Y_R + 8] = SPLAT2(1.0);
+        for (int i = 0; i < 6; i++) y[0][Y_N + i] = SPLAT2(g[i]);
+        for (int l = 0; l < 2; l++) {
+            const double scale = j + l < 3 ? 1.0 : P->L;
+            hstep[l] = 1e-7 * (fabs(g[j + l]) + 1e-3 * scale + 1e-12);
+            y[0][Y_N + j + l][l] = g[j + l] + hstep[l];
+        }
+        int c = 0;
+        for (int k = 0; k < N; k++, c ^= 1)
+            heun_v2(P, &C, ds, y[c], hist + (size_t)k * NH, hist + (size_t)(N + 1 + k) * NH, z1, z2, y[c ^ 1]);
+        *evals += 2;
+        for (int i = 0; i < NY; i++)
+            if (!isfinite(y[c][i][0]) || !isfinite(y[c][i][1])) return 1;
+        tip_residual_v2(P, y[c], hist + (size_t)N * NH, res);
+        for (int l = 0; l < 2; l++)
+            for (int i = 0; i < 6; i++) {
+                if (!isfinite(res[i][l])) return 1;
+                J[6 * i + j + l] = (res[i][l] - r0[i]) / hstep[l];
+            }
     }
     return 0;
 }
@@ -534,14 +436,15 @@ typedef struct {
     double *y1, *y2, *yd1; /* (N+1) x NS: node values of the last two steps, the last rate */
     double *offset;        /* N x NS */
     double *hist;          /* (2N+1) x NH, work */
-    double *g, *g_prev, *g_prev2; /* n(0), m(0) of the last three steps */
+    double *gh;            /* NG x 6: n(0), m(0) of the last NG steps, the newest first */
     double *J;             /* 6 x 6, reused across steps */
     double *Y, *S;         /* results: (N+1) x NY node states, (2N+1) x NS values */
     bdf_t coef;
     double tol;
     int maxit;
     int jac_ok;
-    int quad;              /* warm start: 1 quadratic, 0 linear extrapolation (set by the last step, see sa_step) */
+    int order;             /* the next warm start's extrapolation order, 1 .. NG - 1 (set by the last step, see sa_step) */
+    int varied;            /* set by the caller: this step's inputs differ from the last one's (sa_step clears it) */
     int status;
     solve_info_t info;
 } step_t;
@@ -558,33 +461,50 @@ static double predicted_residual2(const double *J, const double *a, const double
     return s;
 }
 
+/* The extrapolation of order p (1 .. NG - 1) to the next step from gh (newest first), the polynomial through the
+   last p + 1 solutions: pred = sum_i (-1)^i C(p + 1, i + 1) gh[i], i = 0 .. p (order 1: 2 g(i-1) - g(i-2)). */
+static void extrapolate(const double *gh, int p, double *pred)
+{
+    static const double C[NG][NG] = {{0}, {2, -1}, {3, -3, 1}, {4, -6, 4, -1}, {5, -10, 10, -5, 1},
+                                     {6, -15, 20, -15, 6, -1}};
+    for (int j = 0; j < 6; j++) {
+        double s = 0.0;
+        for (int i = 0; i <= p; i++) s += C[p][i] * gh[6 * i + j];
+        pred[j] = s;
+    }
+}
+
 /*
  * One BDF-alpha step (eq. 28) by single shooting: the history, the warm start, the Newton solve with the
  * reused Jacobian and, when it converged, the history shift. No allocation. Returns the solve's status (0:
  * the step is taken; otherwise nothing of the history has changed and the caller takes its rare paths: a
  * fresh Jacobian, multiple shooting, sub-steps).
- * Warm start: the linear extrapolation 2 g - g_prev, or the quadratic 3 g - 3 g_prev + g_prev2 when that
- * one would have left the smaller residual (through J) at the last step. An oscillating rod gains (the
- * undamped cantilever starts 30x closer, 15 % fewer integrations); at a steady state the quadratic one
- * amplifies the converged solutions' round-off and the linear one is kept.
+ * Warm start: the extrapolation of n(0), m(0) of the order (1 .. NG - 1) that would have left the smallest
+ * residual (through J) at the last step. A swinging rod gains with each order up to the highest (the undamped
+ * cantilever at dt = 2 ms: about 15x closer per order, docs/engine.md "Speed"); at a steady state the high
+ * orders amplify the converged solutions' round-off and a low one wins. After an input change a higher order
+ * must predict VARIED_MARGIN times better than the best lower one.
  */
 int sa_step(const rod_t *P, step_t *W)
 {
     const int N = P->N;
-    double g[6], lin[6], quad[6];
+    double g[6], pred[6];
     sa_history(N, &W->coef, W->y1, W->y2, W->yd1, W->offset, W->hist);
-    for (int i = 0; i < 6; i++) {
-        lin[i] = 2.0 * W->g[i] - W->g_prev[i];
-        quad[i] = 3.0 * W->g[i] - 3.0 * W->g_prev[i] + W->g_prev2[i];
-        g[i] = W->quad ? quad[i] : lin[i];
-    }
+    extrapolate(W->gh, W->order < 1 ? 1 : W->order > NG - 1 ? NG - 1 : W->order, g);
+    if (W->info.iterations >= REFRESH_AFTER) W->jac_ok = 0; /* the last step's solve */
     W->status = sa_solve(P, W->hist, g, W->J, &W->jac_ok, W->tol, W->maxit, W->Y, W->S, &W->info);
+    const double margin = W->varied ? VARIED_MARGIN * VARIED_MARGIN : 1.0; /* on squared residuals */
+    W->varied = 0;
     if (W->status) return W->status;
-    W->quad = predicted_residual2(W->J, g, quad) < predicted_residual2(W->J, g, lin);
+    double best = INFINITY;
+    for (int p = 1; p < NG; p++) {
+        extrapolate(W->gh, p, pred);
+        const double e = predicted_residual2(W->J, g, pred);
+        if (e * margin < best) { best = e; W->order = p; }
+    }
     sa_accept(N, W->coef.c0, W->S, W->hist, W->y1, W->y2, W->yd1, W->offset);
-    memcpy(W->g_prev2, W->g_prev, 6 * sizeof(double));
-    memcpy(W->g_prev, W->g, 6 * sizeof(double));
-    memcpy(W->g, g, 6 * sizeof(double));
+    memmove(W->gh + 6, W->gh, (NG - 1) * 6 * sizeof(double));
+    memcpy(W->gh, g, 6 * sizeof(double));
     return 0;
 }
 
@@ -843,7 +763,7 @@ done:
    so that kernel.py can check its mirrors at load. Returns the number of entries; fills at most cap. */
 #define LAYOUT(T, F) {#T "." #F, (long)offsetof(T, F)}
 static const struct { const char *name; long value; } layout[] = {
-    {"NY", NY}, {"NS", NS}, {"NH", NH},
+    {"NY", NY}, {"NS", NS}, {"NH", NH}, {"NG", NG},
     {"rod_t", (long)sizeof(rod_t)}, LAYOUT(rod_t, N), LAYOUT(rod_t, L), LAYOUT(rod_t, rhoA), LAYOUT(rod_t, rhoJ),
     LAYOUT(rod_t, Kl), LAYOUT(rod_t, Vl), LAYOUT(rod_t, Kt), LAYOUT(rod_t, Vt), LAYOUT(rod_t, G), LAYOUT(rod_t, F),
     LAYOUT(rod_t, p), LAYOUT(rod_t, mt), LAYOUT(rod_t, Jt), LAYOUT(rod_t, Fdis), LAYOUT(rod_t, Mdis),
@@ -857,9 +777,9 @@ static const struct { const char *name; long value; } layout[] = {
     LAYOUT(solve_info_t, residual), LAYOUT(solve_info_t, min_stretch),
     {"bdf_t", (long)sizeof(bdf_t)}, LAYOUT(bdf_t, c0), LAYOUT(bdf_t, c1), LAYOUT(bdf_t, c2), LAYOUT(bdf_t, d1),
     {"step_t", (long)sizeof(step_t)}, LAYOUT(step_t, y1), LAYOUT(step_t, y2), LAYOUT(step_t, yd1),
-    LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, g), LAYOUT(step_t, g_prev), LAYOUT(step_t, g_prev2), LAYOUT(step_t, J),
+    LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, gh), LAYOUT(step_t, J),
     LAYOUT(step_t, Y), LAYOUT(step_t, S), LAYOUT(step_t, coef), LAYOUT(step_t, tol), LAYOUT(step_t, maxit),
-    LAYOUT(step_t, jac_ok), LAYOUT(step_t, quad), LAYOUT(step_t, status), LAYOUT(step_t, info),
+    LAYOUT(step_t, jac_ok), LAYOUT(step_t, order), LAYOUT(step_t, varied), LAYOUT(step_t, status), LAYOUT(step_t, info),
     {"multi_t", (long)sizeof(multi_t)}, LAYOUT(multi_t, M), LAYOUT(multi_t, n), LAYOUT(multi_t, b),
     LAYOUT(multi_t, starts), LAYOUT(multi_t, ends), LAYOUT(multi_t, F), LAYOUT(multi_t, J), LAYOUT(multi_t, tmp),
     LAYOUT(multi_t, tol), LAYOUT(multi_t, maxit), LAYOUT(multi_t, jac_ok), LAYOUT(multi_t, info),

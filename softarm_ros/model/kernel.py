@@ -39,6 +39,7 @@ __all__ = [
 ]
 
 NY, NS, NH = 24, 12, 12  # doubles: state per node; stage values (v, u, q, w) and history per evaluation
+NG = 6  # n(0), m(0) of the last NG steps kept for the compiled step's warm start (orders 1 .. NG - 1)
 
 # One row of Y (node_t): the state at a node. r, n, m base frame; R columns d1 d2 d3; q, w body frame.
 NODE_DTYPE = np.dtype(
@@ -118,9 +119,7 @@ class StepStruct(ctypes.Structure):
         ("yd1", _DP),
         ("offset", _DP),
         ("hist", _DP),
-        ("g", _DP),
-        ("g_prev", _DP),
-        ("g_prev2", _DP),
+        ("gh", _DP),
         ("J", _DP),
         ("Y", _DP),
         ("S", _DP),
@@ -128,7 +127,8 @@ class StepStruct(ctypes.Structure):
         ("tol", _D),
         ("maxit", ctypes.c_int),
         ("jac_ok", ctypes.c_int),
-        ("quad", ctypes.c_int),  # the next warm start: 1 quadratic, 0 linear extrapolation
+        ("order", ctypes.c_int),  # the next warm start's extrapolation order, 1 .. NG - 1
+        ("varied", ctypes.c_int),  # set by the caller when the step's inputs changed; sa_step clears it
         ("status", ctypes.c_int),
         ("info", SolveInfo),
     ]
@@ -154,7 +154,7 @@ class MultiStruct(ctypes.Structure):
 
 
 def _expected_layout() -> dict[str, int]:
-    out = {"NY": NY, "NS": NS, "NH": NH}
+    out = {"NY": NY, "NS": NS, "NH": NH, "NG": NG}
     for cname, struct in (
         ("rod_t", RodStruct),
         ("solve_info_t", SolveInfo),
@@ -332,7 +332,8 @@ class Solver:
 class StepWork:
     """The buffers of the compiled step (``sa_step``), allocated once per arm, and the step's settings.
 
-    The eq. 28 history (y1, y2, yd1, offset), n(0), m(0) of the last three steps (g, g_prev, g_prev2), the reused
+    The eq. 28 history (y1, y2, yd1, offset), n(0), m(0) of the last NG steps (gh, newest first; g and g_prev are
+    views of its first two rows), the reused
     Jacobian, the work history and the results Y (NODE_DTYPE rows) and S (STAGE_DTYPE rows).
     """
 
@@ -343,14 +344,13 @@ class StepWork:
         self.yd1 = np.zeros((N + 1, NS))
         self.offset = np.zeros((N, NS))
         self.hist = np.zeros((2 * N + 1, NH))
-        self.g = np.zeros(6)
-        self.g_prev = np.zeros(6)
-        self.g_prev2 = np.zeros(6)
+        self.gh = np.zeros((NG, 6))
+        self.g, self.g_prev = self.gh[0], self.gh[1]
         self.J = np.zeros((6, 6))
         self.Y = np.zeros((N + 1, NY))
         self.S = np.zeros((2 * N + 1, NS))
         self.struct = StepStruct()
-        for name in ("y1", "y2", "yd1", "offset", "hist", "g", "g_prev", "g_prev2", "J", "Y", "S"):
+        for name in ("y1", "y2", "yd1", "offset", "hist", "gh", "J", "Y", "S"):
             setattr(self.struct, name, _ptr(getattr(self, name)))
         self.info = self.struct.info
         jac_ok = ctypes.cast(ctypes.addressof(self.struct) + StepStruct.jac_ok.offset, ctypes.POINTER(ctypes.c_int))
@@ -366,12 +366,11 @@ class StepWork:
         self.struct.maxit = maxit
 
     def push_guess(self, g: np.ndarray) -> None:
-        """Shift n(0), m(0) after a step the rare paths took: g_prev2 <- g_prev <- g <- ``g``, and the next warm
-        start linear (the compiled step picks the quadratic one from its own steps)."""
-        self.g_prev2[:] = self.g_prev
-        self.g_prev[:] = self.g
-        self.g[:] = g
-        self.struct.quad = 0
+        """Shift n(0), m(0) after a step the rare paths took (gh[i + 1] <- gh[i], gh[0] <- ``g``), and the next warm
+        start linear (the compiled step picks its order from its own steps)."""
+        self.gh[1:] = self.gh[:-1].copy()
+        self.gh[0] = g
+        self.struct.order = 1
 
     def step(self, rod_address: int) -> int:
         """One compiled step (``sa_step``) on this work for the rod at ``rod_address`` (``ctypes.addressof`` of a

@@ -318,7 +318,7 @@ class CosseratArm:
         # the rest history: y(i-1) = y(i-2) = y, y_t = 0 (c0 = 0 and no history), and the predicted offsets
         kernel.accept(0.0, Z, self._zero_hist, self._y1, self._y2, self._yd1, self._offset)
         self._y2[:] = self._y1
-        for _ in range(3):  # g(i-2) = g(i-1) = g(i): at rest
+        for _ in range(kernel.NG):  # g(i-k) = g(i): at rest
             self._work.push_guess(g)
         self._newton.invalidate()
         self._ready = True
@@ -400,9 +400,9 @@ class CosseratArm:
         if key != last:
             if self._is_jump(key, last, before):
                 self.restart()
-            # the linear warm start after an input change: the change breaks the smoothness in time that the
-            # quadratic one relies on (a closed loop's setpoint scenario: 13 % more integrations with it)
-            self._work.struct.quad = 0
+            # the warm start's order rises more cautiously after an input change (sa_step, VARIED_MARGIN): the
+            # solutions' smoothness in time is then the inputs' (docs/engine.md, "Speed")
+            self._work.struct.varied = 1
         self._inputs = (key, last)
         if self._start_left > 0:
             started = self._start_step(pressure, disturbance, t0)
