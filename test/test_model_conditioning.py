@@ -222,7 +222,7 @@ def test_the_warm_start_takes_the_order_that_predicted_best_and_a_margin_after_a
     # an input change: the flag set by the arm, consumed by the step, and the margin applied
     seen = []
     compiled = w.step
-    w.step = lambda rod: seen.append(w.struct.varied) or compiled(rod)
+    w.step = lambda rod, pressures: seen.append(w.struct.varied) or compiled(rod, pressures)
     arm.step([0.0] * 3)
     arm.step([100.0, 0.0, 0.0])  # below solver.startup_jump: no start-up
     assert seen == [0, 1] and w.struct.varied == 0

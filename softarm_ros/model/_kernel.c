@@ -445,6 +445,7 @@ typedef struct {
     int jac_ok;
     int order;             /* the next warm start's extrapolation order, 1 .. NG - 1 (set by the last step, see sa_step) */
     int varied;            /* set by the caller: this step's inputs differ from the last one's (sa_step clears it) */
+    double area;           /* chamber area A_i: py_step writes F_i = P_i A_i (eq. 5) into rod_t */
     int status;
     solve_info_t info;
 } step_t;
@@ -779,7 +780,7 @@ static const struct { const char *name; long value; } layout[] = {
     {"step_t", (long)sizeof(step_t)}, LAYOUT(step_t, y1), LAYOUT(step_t, y2), LAYOUT(step_t, yd1),
     LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, gh), LAYOUT(step_t, J),
     LAYOUT(step_t, Y), LAYOUT(step_t, S), LAYOUT(step_t, coef), LAYOUT(step_t, tol), LAYOUT(step_t, maxit),
-    LAYOUT(step_t, jac_ok), LAYOUT(step_t, order), LAYOUT(step_t, varied), LAYOUT(step_t, status), LAYOUT(step_t, info),
+    LAYOUT(step_t, jac_ok), LAYOUT(step_t, order), LAYOUT(step_t, varied), LAYOUT(step_t, area), LAYOUT(step_t, status), LAYOUT(step_t, info),
     {"multi_t", (long)sizeof(multi_t)}, LAYOUT(multi_t, M), LAYOUT(multi_t, n), LAYOUT(multi_t, b),
     LAYOUT(multi_t, starts), LAYOUT(multi_t, ends), LAYOUT(multi_t, F), LAYOUT(multi_t, J), LAYOUT(multi_t, tmp),
     LAYOUT(multi_t, tol), LAYOUT(multi_t, maxit), LAYOUT(multi_t, jac_ok), LAYOUT(multi_t, info),
@@ -805,11 +806,11 @@ int sa_layout(const char **names, long *values, int cap)
 static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 2) {
-        PyErr_SetString(PyExc_TypeError, "step(rod_address, work_address) takes 2 arguments");
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "step(rod_address, work_address, pressures) takes 3 arguments");
         return NULL;
     }
-    const rod_t *P = (const rod_t *)PyLong_AsVoidPtr(args[0]);
+    rod_t *P = (rod_t *)PyLong_AsVoidPtr(args[0]);
     if (P == NULL && PyErr_Occurred()) return NULL;
     step_t *W = (step_t *)PyLong_AsVoidPtr(args[1]);
     if (W == NULL && PyErr_Occurred()) return NULL;
@@ -817,6 +818,20 @@ static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         PyErr_SetString(PyExc_ValueError, "step: null address");
         return NULL;
     }
+    /* the step's chamber pressures (a tuple of 3 floats, Pa): F_i = P_i A_i, eq. 5 (rod.py _set_inputs for
+       the other paths); a non-finite one is refused before anything is written */
+    PyObject *p = args[2];
+    double pi[3];
+    int ok = PyTuple_Check(p) && PyTuple_GET_SIZE(p) == 3;
+    for (int i = 0; ok && i < 3; i++) {
+        PyObject *x = PyTuple_GET_ITEM(p, i);
+        ok = PyFloat_CheckExact(x) && isfinite(pi[i] = PyFloat_AS_DOUBLE(x));
+    }
+    if (!ok) {
+        PyErr_Format(PyExc_ValueError, "pressure must be 3 finite values (Pa), got %R", p);
+        return NULL;
+    }
+    for (int i = 0; i < 3; i++) P->F[i] = pi[i] * W->area;
     int status;
     Py_BEGIN_ALLOW_THREADS
     status = sa_step(P, W);

@@ -129,6 +129,7 @@ class StepStruct(ctypes.Structure):
         ("jac_ok", ctypes.c_int),
         ("order", ctypes.c_int),  # the next warm start's extrapolation order, 1 .. NG - 1
         ("varied", ctypes.c_int),  # set by the caller when the step's inputs changed; sa_step clears it
+        ("area", _D),  # chamber area A_i: the compiled step writes F_i = P_i A_i from its pressures
         ("status", ctypes.c_int),
         ("info", SolveInfo),
     ]
@@ -372,10 +373,11 @@ class StepWork:
         self.gh[0] = g
         self.struct.order = 1
 
-    def step(self, rod_address: int) -> int:
+    def step(self, rod_address: int, pressures: tuple[float, float, float]) -> int:
         """One compiled step (``sa_step``) on this work for the rod at ``rod_address`` (``ctypes.addressof`` of a
-        RodStruct its caller keeps alive); the status (0: taken, history shifted)."""
-        return _STEP(rod_address, self.address)
+        RodStruct its caller keeps alive) with the chamber ``pressures`` (Pa, floats: F_i = P_i A_i written into
+        the rod; ValueError unless 3 finite floats); the status (0: taken, history shifted)."""
+        return _STEP(rod_address, self.address, pressures)
 
 
 def multiple(

@@ -41,6 +41,8 @@ START_SUBSTEPS = (4, 2, 1)
 START_MAX_LAMBDA_DS = 0.75
 
 
+_UNWRITTEN = object()  # CosseratArm._written before any loads are written (no disturbance key equals it)
+
 # Status codes of the kernel's solves (sa_solve, MultipleShooting.solve).
 _STALLED, _OVERFLOW, _INVALID = 2, 3, 4
 
@@ -151,7 +153,9 @@ class CosseratArm:
         self._start: tuple | None = None  # (k, y(i-1), y(i-2), y_t(i-1), first) at the sub-step spacing
         self._A_i = params.chamber_area
         self._G = tuple(map(float, params.gravity))
-        self._written: tuple | None = None  # (input key, c0) of the last step, while rod_t still holds them
+        # the disturbance key whose loads (and gravity, and the plain step's c0) rod_t holds, or _UNWRITTEN
+        self._written: object = _UNWRITTEN
+        self._work.struct.area = self._A_i  # the compiled step writes F_i = P_i A_i itself
         self._S_nodes = self._work.S[: N + 1]  # the compiled step's stage rows of the nodes (a view)
         self._loads: tuple[Any, float] = ((), 0.0)  # (disturbance object, scale) whose loads rod_t holds
         self._p_values: tuple = ()  # the pressures of the last result's read-only array (see _pressure_array)
@@ -190,7 +194,7 @@ class CosseratArm:
         if not (math.isfinite(p0) and math.isfinite(p1) and math.isfinite(p2)):
             raise ValueError(f"pressure must be 3 finite values (Pa), got {pressure!r}")
         rod = self._rod
-        self._written = None  # see step()
+        self._written = _UNWRITTEN  # see step()
         A = scale * self._A_i
         F = rod.F
         F[0], F[1], F[2] = p0 * A, p1 * A, p2 * A
@@ -409,15 +413,15 @@ class CosseratArm:
             if started is not None:
                 return started
             self._start_left, self._start = 0, None  # the plain scheme takes over
-        if self._written != key:  # rod_t holds the inputs of the last step until another path writes it
+        if self._written != key[1]:  # rod_t holds the loads of the last step until another path writes them
             self._set_inputs(key[0], disturbance, self._bdf.c0)  # the pressures as parsed for the key
-            self._written = key
+            self._written = key[1]
         out = None
         if self._single:
-            # The common step, compiled: history, warm start (sa_step), Newton with the reused Jacobian,
-            # history shift (kernel.StepWork); the rest of this method is the rare paths.
+            # The common step, compiled: the pressures' forces, history, warm start (sa_step), Newton with the
+            # reused Jacobian, history shift (kernel.StepWork); the rest of this method is the rare paths.
             work = self._work
-            status = work.step(self._rod_address)
+            status = work.step(self._rod_address, key[0])
             if status == 0:
                 info = work.info
                 self.t += self._bdf_dt

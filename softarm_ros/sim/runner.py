@@ -152,7 +152,8 @@ class Lockstep:
     def _sample(self, res: Any, pressure: np.ndarray, dist: Any) -> Sample:
         t = self._t0 + self.time(self.k)
         state = res.state
-        sample = Sample(self.k, t, state, np.array(pressure, dtype=float), dist, res.diagnostics)
+        # the engine's own read-only copy of the pressures it solved with (the same values as ``pressure``)
+        sample = Sample(self.k, t, state, res.pressure, dist, res.diagnostics)
         controller, trajectory = self.controller, self.trajectory
         if controller is not None and trajectory is not None:
             sp = trajectory.sample(t)
