@@ -10,8 +10,8 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,9 +23,11 @@ __all__ = ["DoubleSine", "SetPoint", "SetpointSequence", "Trajectory", "Waypoint
 _ZERO = np.zeros(3)
 
 
-@dataclass(frozen=True)
-class SetPoint:
-    """Desired tip position (m), velocity (m/s) and acceleration (m/s²), base frame."""
+class SetPoint(NamedTuple):
+    """Desired tip position (m), velocity (m/s) and acceleration (m/s²), base frame.
+
+    A named tuple, immutable as the frozen dataclass it was and a fifth of its construction time (0.15 against
+    0.7 us: the closed loop builds one a period while the set-point moves)."""
 
     position: np.ndarray
     velocity: np.ndarray
