@@ -61,7 +61,7 @@ def test_kinematic_consistency_of_a_3d_release():
     The release from [0, 100, 100] kPa to [0, 0, 100] kPa turns the bending plane, so u x omega != 0 and
     the u x omega and u x q terms of the compatibility equations (docs/model.md, "The equations") are
     exercised, which the planar swings are not. Measured at N = 20: 0.087 % (velocity) / 0.099 % (angular
-    velocity) of the peaks; with the printed sign of eq. 3a (omega' = u_t + u x omega in _kernel.c's rhs)
+    velocity) of the peaks; with the printed sign of eq. 3a (omega' = u_t + u x omega in _kernel_ode.h's rhs)
     7.4 % / 43 %.
     """
     arm, states = release_3d(20)
@@ -113,7 +113,7 @@ def test_global_linear_momentum_balance():
     """d/dt of the total linear momentum equals the loads on the rod (momentum_balance), at N = 40.
 
     Catches the rho A (omega x q) term of n' (the rate of R q is R (omega x q + q_t)): measured on the abrupt
-    3-D release 0.19 % with it, 1.05 % with it removed from _kernel.c's rhs. The rest is the spatial error of
+    3-D release 0.19 % with it, 1.05 % with it removed from _kernel_ode.h's rhs. The rest is the spatial error of
     the trapezoid integrals (0.53 % at N = 20, 0.12 % at N = 80).
     """
     arm, states = release_3d(40)
@@ -127,7 +127,7 @@ def test_global_angular_momentum_balance():
     The 3-D release over 50 ms (raised cosine; the abrupt one puts the product rule's time error of its
     first steps, 1.6 %, above the term's effect) at N = 40. Catches the gyroscopic term omega x rho J omega
     of m' (nonzero with torsion, J33 != J22): measured 0.089 % with it, 0.223 % with it removed from
-    _kernel.c's rhs; without rho A (omega x q) in n' 11 %, with the printed omega' sign 9.5 %.
+    _kernel_ode.h's rhs; without rho A (omega x q) in n' 11 %, with the printed omega' sign 9.5 %.
     """
     arm, states = release_3d(40, ramp=0.05)
     _, e_m = momentum_balance(arm, states)

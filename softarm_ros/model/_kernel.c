@@ -1,7 +1,8 @@
 /*
- * The hot kernel of the Cosserat rod model: the spatial ODE (docs/model.md "The equations"), its
- * integration base -> tip, the tip residual and the Newton shooting solve. The common step is called through
- * the module entry step() (METH_FASTCALL), the rare paths through ctypes (softarm_ros/model/kernel.py).
+ * The hot kernel of the Cosserat rod model: the spatial ODE (docs/model.md "The equations"; written once, for
+ * one and for two lanes, in _kernel_ode.h), its integration base -> tip, the tip residual and the Newton shooting
+ * solve. The common step is called through the module entry step() (METH_FASTCALL), the rare paths through
+ * ctypes (softarm_ros/model/kernel.py).
  *
  * State per node (24 doubles): r[3], R[9] (row-major, columns are d1 d2 d3), n[3], m[3], q[3], w[3].
  * Frames: r, n, m in the base frame; v, u, q, w in the body frame.

@@ -1,5 +1,5 @@
-"""ctypes binding of the C kernel (``_kernel.c``): the spatial ODE, its integration, the Newton solve and
-the common dynamic step.
+"""ctypes binding of the C kernel (``_kernel.c``; the spatial ODE itself in ``_kernel_ode.h``): its integration,
+the Newton solve and the common dynamic step.
 
 Every structure shared with C has a mirror here (ctypes Structures, numpy structured dtypes for the
 per-node rows) and is checked at load against the kernel's own ``sa_layout()`` table (sizes and field
