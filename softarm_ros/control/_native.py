@@ -13,7 +13,7 @@ import importlib.util
 
 import numpy as np
 
-__all__ = ["IO", "IO_FIELD", "LIB", "TIP", "UPDATE", "Params", "io_buffer", "ptr", "vec"]
+__all__ = ["IO", "IO_FIELD", "LIB", "TIP", "UPDATE", "UPDATE_STATE", "Params", "io_buffer", "ptr", "vec"]
 
 _D = ctypes.c_double
 _D3 = _D * 3
@@ -147,10 +147,10 @@ def _load() -> ctypes.CDLL:
 
 
 LIB = _load()
-# The per-period update and the per-step tip measurement through the extension module's METH_FASTCALL
-# entries (a tenth of a ctypes call; _smc.c)
+# The per-period update, the per-step tip measurement and the two fused (the one-process runner's, from the
+# state's node rows) through the extension module's METH_FASTCALL entries (a tenth of a ctypes call; _smc.c)
 _EXT = importlib.import_module("softarm_ros.control._smc")
-UPDATE, TIP = _EXT.update, _EXT.tip
+UPDATE, TIP, UPDATE_STATE = _EXT.update, _EXT.tip, _EXT.update_state
 
 
 def ptr(x: np.ndarray) -> ctypes._Pointer:

@@ -62,7 +62,7 @@ typedef struct {
     double fz_cmd, fz, moment_cmd[2], moment_fraction, saturated;
 } smc_io_t;
 
-/* py_update copies the inputs r ... a_des as one block of 37 doubles */
+/* the update entries copy the inputs r ... a_des as one block of 37 doubles (run_update) */
 typedef char inputs_are_contiguous[offsetof(smc_io_t, known_force) - offsetof(smc_io_t, r) == 37 * sizeof(double) ? 1 : -1];
 
 /* numpy's a @ b for 3-vectors (OpenBLAS ddot) */
@@ -404,6 +404,54 @@ static int read_values(PyObject *obj, double *dst, Py_ssize_t n, int any_shape) 
     return ok ? 0 : -1;
 }
 
+/* The inputs of one update as one block of doubles: in[IN(field)] is smc_io_t's field (r ... a_des) */
+#define IN(field) ((offsetof(smc_io_t, field) - offsetof(smc_io_t, r)) / sizeof(double))
+enum { N_IN = IN(known_force) };
+
+/* One call of an update entry: the structures, t and the inputs gathered before they are written to io */
+typedef struct {
+    const smc_params_t *P;
+    smc_io_t *io;
+    double t, in[N_IN];
+} update_call_t;
+
+/* An update entry's arguments (nargs of them, usage the message if not): args[0], args[1] the addresses of an
+   smc_params_t and an smc_io_t that the Python controller keeps alive, args[2] t; the inputs zeroed. -1: an
+   error set. */
+static int update_args(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t expected, const char *usage,
+                       update_call_t *c) {
+    if (nargs != expected) {
+        PyErr_SetString(PyExc_TypeError, usage);
+        return -1;
+    }
+    c->P = (const smc_params_t *)PyLong_AsVoidPtr(args[0]);
+    if (c->P == NULL && PyErr_Occurred()) return -1;
+    c->io = (smc_io_t *)PyLong_AsVoidPtr(args[1]);
+    if (c->io == NULL && PyErr_Occurred()) return -1;
+    if (c->P == NULL || c->io == NULL) {
+        PyErr_SetString(PyExc_ValueError, "update: null address");
+        return -1;
+    }
+    c->t = PyFloat_AsDouble(args[2]);
+    memset(c->in, 0, sizeof(c->in));
+    return c->t == -1.0 && PyErr_Occurred() ? -1 : 0;
+}
+
+/* count 3-vectors from args into dst (consecutive): -1 with an error set */
+static int read_vectors(PyObject *const *args, int count, double *dst) {
+    for (int i = 0; i < count; i++)
+        if (read_values(args[i], dst + 3 * i, 3, 0) < 0) return -1;
+    return 0;
+}
+
+/* The one update of both entries: the call's t and inputs (by_q: R built from q) into io, then smc_update. */
+static PyObject *run_update(update_call_t *c, int by_q) {
+    c->io->t = c->t;
+    c->io->use_quaternion = by_q ? 1.0 : 0.0;
+    memcpy(c->io->r, c->in, N_IN * sizeof(double));
+    return PyLong_FromLong(smc_update(c->P, c->io));
+}
+
 /* The extension module: update(params_address, io_address, t, r, q, R, v, w, n, m, r_des, v_des, a_des) ->
    status, the per-period call: writes the inputs into the smc_io_t (R None: built from q, the tip pose
    message's form), then smc_update. Through METH_FASTCALL (about a tenth of a ctypes call; docs/engine.md,
@@ -412,68 +460,95 @@ static int read_values(PyObject *obj, double *dst, Py_ssize_t n, int any_shape) 
    TypeError) with nothing updated. */
 static PyObject *py_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 13) {
-        PyErr_SetString(PyExc_TypeError, "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) takes 13 arguments");
+    update_call_t c;
+    if (update_args(args, nargs, 13, "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) takes 13 arguments", &c) < 0)
         return NULL;
-    }
-    const smc_params_t *P = (const smc_params_t *)PyLong_AsVoidPtr(args[0]);
-    if (P == NULL && PyErr_Occurred()) return NULL;
-    smc_io_t *io = (smc_io_t *)PyLong_AsVoidPtr(args[1]);
-    if (io == NULL && PyErr_Occurred()) return NULL;
-    if (P == NULL || io == NULL) {
-        PyErr_SetString(PyExc_ValueError, "update: null address");
-        return NULL;
-    }
-    double t = PyFloat_AsDouble(args[2]);
-    if (t == -1.0 && PyErr_Occurred()) return NULL;
-    double in[37]; /* r, q, R, v, w, n, m, r_des, v_des, a_des: the layout of smc_io_t from r on */
     int by_q = args[5] == Py_None;
-    memset(in, 0, sizeof(in));
-    if (read_values(args[3], in, 3, 0) < 0 || (by_q ? read_values(args[4], in + 3, 4, 0) : read_values(args[5], in + 7, 9, 1)) < 0)
+    if (read_values(args[3], c.in + IN(r), 3, 0) < 0
+        || (by_q ? read_values(args[4], c.in + IN(q), 4, 0) : read_values(args[5], c.in + IN(R), 9, 1)) < 0
+        || read_vectors(args + 6, 7, c.in + IN(v)) < 0) /* v, w, n, m, r_des, v_des, a_des */
         return NULL;
-    for (int i = 0; i < 7; i++) /* v, w, n, m, r_des, v_des, a_des */
-        if (read_values(args[6 + i], in + 16 + 3 * i, 3, 0) < 0) return NULL;
-    io->t = t;
-    io->use_quaternion = by_q ? 1.0 : 0.0;
-    memcpy(io->r, in, sizeof(in));
-    return PyLong_FromLong(smc_update(P, io));
+    return run_update(&c, by_q);
 }
 
-/* tip(Y, layout, out): smc_tip on the last row of the node rows Y (a C-contiguous float64 buffer); layout =
-   (row length, offset of R, of q, of omega in a row), the engine's node layout (model/state.py); out: 10
-   writable doubles. Through METH_FASTCALL and the buffer protocol: once per step in the closed loop. */
-static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    (void)self;
-    if (nargs != 3 || !PyTuple_Check(args[1]) || PyTuple_GET_SIZE(args[1]) != 4) {
-        PyErr_SetString(PyExc_TypeError, "tip(Y, (row, R, q, w), out) takes 3 arguments");
+/* A node row's layout: (row length, offset of r, R, n, m, q, omega), the engine's (model/state.py) */
+enum { L_ROW, L_POS, L_ROT, L_N, L_M, L_Q, L_W, L_COUNT };
+static const Py_ssize_t field_size[L_COUNT] = {0, 3, 9, 3, 3, 3, 3};
+
+/* The tip (last) row of the node rows Y, a C-contiguous float64 buffer exported into *y (the caller releases it
+   after use), with layout's offsets in lay; and out, 10 writable float64 exported into *o. NULL: an error set,
+   nothing to release. */
+static const double *tip_row(PyObject *Y, PyObject *layout, PyObject *out, Py_buffer *y, Py_buffer *o, Py_ssize_t *lay) {
+    if (!PyTuple_Check(layout) || PyTuple_GET_SIZE(layout) != L_COUNT) {
+        PyErr_SetString(PyExc_TypeError, "the node layout is a tuple (row, r, R, n, m, q, w)");
         return NULL;
     }
-    Py_ssize_t lay[4];
-    for (int i = 0; i < 4; i++) {
-        lay[i] = PyLong_AsSsize_t(PyTuple_GET_ITEM(args[1], i));
+    for (int i = 0; i < L_COUNT; i++) {
+        lay[i] = PyLong_AsSsize_t(PyTuple_GET_ITEM(layout, i));
         if (lay[i] == -1 && PyErr_Occurred()) return NULL;
     }
-    Py_buffer y, o;
-    if (PyObject_GetBuffer(args[0], &y, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
-    if (PyObject_GetBuffer(args[2], &o, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
-        PyBuffer_Release(&y);
+    if (PyObject_GetBuffer(Y, y, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (PyObject_GetBuffer(out, o, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyBuffer_Release(y);
         return NULL;
     }
-    Py_ssize_t n = y.len / (Py_ssize_t)sizeof(double), row = lay[0];
-    int ok = y.itemsize == sizeof(double) && o.itemsize == sizeof(double) && strcmp(y.format, "d") == 0
-             && strcmp(o.format, "d") == 0 && o.len >= 10 * (Py_ssize_t)sizeof(double) && row > 0 && n >= row
-             && n % row == 0 && lay[1] >= 0 && lay[1] + 9 <= row && lay[2] >= 0 && lay[2] + 3 <= row && lay[3] >= 0
-             && lay[3] + 3 <= row;
-    if (ok) {
-        const double *tip = (const double *)y.buf + (n - row);
-        smc_tip(tip + lay[1], tip + lay[2], tip + lay[3], (double *)o.buf);
-    } else {
+    Py_ssize_t n = y->len / (Py_ssize_t)sizeof(double), row = lay[L_ROW];
+    int ok = y->itemsize == sizeof(double) && o->itemsize == sizeof(double) && strcmp(y->format, "d") == 0
+             && strcmp(o->format, "d") == 0 && o->len >= 10 * (Py_ssize_t)sizeof(double) && row > 0 && n >= row
+             && n % row == 0;
+    for (int i = 1; i < L_COUNT; i++) ok = ok && lay[i] >= 0 && lay[i] + field_size[i] <= row;
+    if (!ok) {
+        PyBuffer_Release(y);
+        PyBuffer_Release(o);
         PyErr_SetString(PyExc_ValueError, "tip: Y must be float64 node rows of the layout's length, out 10 float64");
+        return NULL;
     }
+    return (const double *)y->buf + (n - row);
+}
+
+/* tip(Y, layout, out): smc_tip on the last row of the node rows Y (tip_row: the buffers, the layout) into out.
+   Through METH_FASTCALL and the buffer protocol: once per step in the closed loop. */
+static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "tip(Y, layout, out) takes 3 arguments");
+        return NULL;
+    }
+    Py_buffer y, o;
+    Py_ssize_t lay[L_COUNT];
+    const double *tip = tip_row(args[0], args[1], args[2], &y, &o, lay);
+    if (tip == NULL) return NULL;
+    smc_tip(tip + lay[L_ROT], tip + lay[L_Q], tip + lay[L_W], (double *)o.buf);
     PyBuffer_Release(&y);
     PyBuffer_Release(&o);
-    if (!ok) return NULL;
     Py_RETURN_NONE;
+}
+
+/* update_state(params, io, t, Y, layout, r_des, v_des, a_des, tip_out) -> status: the one-process runner's update
+   from a state's node rows, tip() and update() in one call: smc_tip of Y's tip row into tip_out (the 10 values of
+   RodState.tip_values), then the update that update(params, io, t, r, tip_out[:4], None, tip_out[4:7],
+   tip_out[7:], n, m, r_des, v_des, a_des) makes with the tip row's r, n, m (R built from the quaternion, as the
+   measurement the runner gave before: the same bits). tip_out is written before the set-point is read. */
+static PyObject *py_update_state(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    update_call_t c;
+    if (update_args(args, nargs, 9, "update_state(params, io, t, Y, layout, r_des, v_des, a_des, tip_out) takes 9 arguments", &c) < 0)
+        return NULL;
+    Py_buffer y, o;
+    Py_ssize_t lay[L_COUNT];
+    const double *tip = tip_row(args[3], args[4], args[8], &y, &o, lay);
+    if (tip == NULL) return NULL;
+    double *values = (double *)o.buf;
+    smc_tip(tip + lay[L_ROT], tip + lay[L_Q], tip + lay[L_W], values);
+    memcpy(c.in + IN(r), tip + lay[L_POS], 3 * sizeof(double));
+    memcpy(c.in + IN(q), values, 4 * sizeof(double));
+    memcpy(c.in + IN(v), values + 4, 6 * sizeof(double)); /* v, w */
+    memcpy(c.in + IN(n), tip + lay[L_N], 3 * sizeof(double));
+    memcpy(c.in + IN(m), tip + lay[L_M], 3 * sizeof(double));
+    PyBuffer_Release(&y);
+    PyBuffer_Release(&o);
+    if (read_vectors(args + 5, 3, c.in + IN(r_des)) < 0) return NULL; /* r_des, v_des, a_des */
+    return run_update(&c, 1);
 }
 
 static PyMethodDef smc_methods[] = {
@@ -481,7 +556,10 @@ static PyMethodDef smc_methods[] = {
      "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) -> int: one control update (smc_update) "
      "of these inputs; 0 when finite."},
     {"tip", (PyCFunction)(void (*)(void))py_tip, METH_FASTCALL,
-     "tip(Y, (row, R, q, w), out): the tip's quaternion, velocity and angular velocity (smc_tip) into out."},
+     "tip(Y, (row, r, R, n, m, q, w), out): the tip's quaternion, velocity and angular velocity (smc_tip) into out."},
+    {"update_state", (PyCFunction)(void (*)(void))py_update_state, METH_FASTCALL,
+     "update_state(params, io, t, Y, (row, r, R, n, m, q, w), r_des, v_des, a_des, tip_out) -> int: tip() into "
+     "tip_out and the update of the tip row's measurement (R from the quaternion); 0 when finite."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ._native import IO, IO_FIELD, LIB, UPDATE, Params, io_buffer, ptr
+from ._native import IO, IO_FIELD, LIB, TIP, UPDATE, UPDATE_STATE, Params, io_buffer, ptr
 from .allocation import ChamberMap, chamber_positions
 from .estimator import TipWrenchEstimator
 
@@ -314,19 +314,16 @@ class SlidingModeController:
 
     def update(self, meas: TipMeasurement, r_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray) -> ControlOutput:
         """Return the command at meas.t: a new one on the controller's period, else the held one."""
-        if not self.due(meas.t):
-            return self._last.held(meas.t, False)
-        if self._t_first is None:
-            self._t_first = meas.t
-        # next period index after this update (skips periods shorter than the caller's step)
-        self.updates = int(math.floor((meas.t - self._t_first) / self.period + 1e-9)) + 1
-        ok = meas.force is not None or self.estimator is not None  # plant force source without n_L: hold
-        if ok:
+        t = meas.t
+        if not self._schedule(t):
+            return self._last.held(t, False)
+        status = -1  # plant force source without n_L: hold
+        if meas.force is not None or self.estimator is not None:
             try:  # the kernel reads the inputs (rotation None: R from the quaternion) and updates
                 status = UPDATE(
                     self._p_address,
                     self._io_address,
-                    meas.t,
+                    t,
                     meas.position,
                     meas.quaternion,
                     meas.rotation,
@@ -340,11 +337,49 @@ class SlidingModeController:
                 )
             except _CAUGHT:
                 status = -1
-            # Non-finite inputs propagate into F_p (every input enters it), checked by the kernel.
-            ok = status == 0
-        if not ok:
+        return self._issue(t, status)
+
+    def update_state(
+        self,
+        t: float,
+        Y: np.ndarray,
+        layout: tuple[int, ...],
+        r_des: np.ndarray,
+        v_des: np.ndarray,
+        a_des: np.ndarray,
+        tip: np.ndarray,
+    ) -> ControlOutput:
+        """:meth:`update` of the measurement of a rod state's tip row, read by the kernel from the node rows ``Y``
+        (``layout``: model/state.py's ``NODE_LAYOUT``), as the one-process runner makes it: tip pose and twist of
+        ``tip_values()`` (the quaternion, R built from it), n_L and m_L of the row. ``tip`` (10 float64) receives
+        the tip values, due or not. The same output, to the bit, as ``update(measurement(state), ...)``
+        (sim/runner.py) in one compiled call, without the views and the measurement object."""
+        if not self._schedule(t):
+            TIP(Y, layout, tip)
+            return self._last.held(t, False)
+        try:
+            status = UPDATE_STATE(self._p_address, self._io_address, t, Y, layout, r_des, v_des, a_des, tip)
+        except _CAUGHT:
+            status = -1
+        return self._issue(t, status)
+
+    def _schedule(self, t: float) -> bool:
+        """Whether an update is due at t; if so, the schedule moves on to the next period after it."""
+        if not self.due(t):
+            return False
+        if self._t_first is None:
+            self._t_first = t
+        # next period index after this update (skips periods shorter than the caller's step)
+        self.updates = int(math.floor((t - self._t_first) / self.period + 1e-9)) + 1
+        return True
+
+    def _issue(self, t: float, status: int) -> ControlOutput:
+        """The command of an update at t from the kernel's status: the new one (0), else (a non-finite value, which
+        propagates into F_p and is checked by the kernel, or an input it could not read) the last good one held
+        and counted."""
+        if status != 0:
             self.nonfinite += 1
-            self._last = self._last.held(meas.t, True, self.nonfinite)
-            return self._last
-        self._last = out = ControlOutput(meas.t, self._buf[_OUTS].copy(), self.nonfinite, True)
-        return out
+            self._last = self._last.held(t, True, self.nonfinite)
+        else:
+            self._last = ControlOutput(t, self._buf[_OUTS].copy(), self.nonfinite, True)
+        return self._last

@@ -12,8 +12,9 @@ from .kernel import NODE_DTYPE, NODE_FIELDS, NS, NY, STAGE_FIELDS
 
 _R_POS, _R_ROT, _N, _M, _Q, _W = (NODE_FIELDS[k] for k in ("r", "R", "n", "m", "q", "w"))
 _V, _U = STAGE_FIELDS["v"], STAGE_FIELDS["u"]
-# A node row as the compiled tip measurement reads it: (row length, offset of R, of q, of omega)
-_TIP_LAYOUT = (NY, _R_ROT.start, _Q.start, _W.start)
+# A node row as the compiled tip measurement and the controller's fused update read it (control/_smc.c, tip and
+# update_state): (row length, offset of r, R, n, m, q, omega)
+NODE_LAYOUT = (NY, _R_POS.start, _R_ROT.start, _N.start, _M.start, _Q.start, _W.start)
 _TIP: Any = None  # control/_smc.c's tip(), loaded on the first use (the controller package imports no model)
 
 
@@ -25,7 +26,7 @@ def _tip_kernel() -> Any:
     return TIP
 
 
-__all__ = ["Diagnostics", "RodState", "StepResult", "Wrench"]
+__all__ = ["NODE_LAYOUT", "Diagnostics", "RodState", "StepResult", "Wrench"]
 
 
 @dataclass(frozen=True)
@@ -146,7 +147,7 @@ class RodState:
         runner's measurement and the simulator's messages, so every loop feeds the controller the same bits.
         """
         out = np.empty(10)
-        (_TIP or _tip_kernel())(self.Y, _TIP_LAYOUT, out)
+        (_TIP or _tip_kernel())(self.Y, NODE_LAYOUT, out)
         return out
 
     @property
