@@ -256,3 +256,71 @@ def test_step_metrics_of_a_step_the_run_never_reached_are_nan():
     first, second = step_metrics(t, z, [(0.0, 1.0), (1.0, 2.0)], 0.18, [0.2, 0.22])
     assert first.end_error == 0.0 and math.isfinite(first.overshoot_percent)
     assert all(math.isnan(v) for v in (second.overshoot_percent, second.end_error, second.settling_time))
+
+
+class _FusedSpy(SlidingModeController):
+    """Counts the fused updates (its update() is the base one, so the runner's samples go through update_state)."""
+
+    fused = 0
+
+    def update_state(self, *args):
+        self.fused += 1
+        return super().update_state(*args)
+
+
+@pytest.mark.parametrize(
+    "controller", [{"allocation": "orientation_hold"}, {"allocation": "equal"}, {"force_source": "estimate"}]
+)
+def test_fused_update_gives_the_bits_of_measurement_and_update(controller):
+    """Lockstep's fused path (update_state: the tip row read in the kernel, R from the quaternion) against a twin
+    controller fed measurement() + update() with the same states: the same output data, held or new, the same tip
+    values, and a non-finite tip row rejected and counted by both (the plant's own state stays good)."""
+    from softarm_ros.model import RodState
+    from softarm_ros.model.state import NODE_LAYOUT
+    from softarm_ros.sim import measurement
+
+    doc = {
+        "duration": 0.4,
+        "controller": {"rate": 500.0, **controller},  # 500 Hz at dt = 1 ms: every other step is held
+        "trajectory": {"type": "setpoints", "t0": 0.02, "blend": 0.2, "points": [{"z": 0.19, "hold": 0.2}]},
+        # a body-frame pulse: the tip tilts and turns, so R, omega and the quaternion are not trivial
+        "disturbance": [
+            {"t": 0.05, "duration": 0.2, "force": [2.0, 0.0, 5.0], "moment": [0.0, -1.0, 0.3], "frame": "body"}
+        ],
+    }
+    sc = parse_scenario(doc)
+    ctl, twin = (
+        _FusedSpy(ControllerSettings.from_config(sc.params), sc.params),
+        SlidingModeController.from_config(sc.params),
+    )
+    loop = Lockstep(make_arm(sc.plant_params), sc.disturbance, controller=ctl, trajectory=sc.make_trajectory)
+    bad = {101, 150, 152, 153}  # due at the even steps: 150 and 152 are rejected, 101 and 153 held (not read)
+    step = loop.plant.step
+
+    def poisoned_step(pressure):  # the sample's state gets a NaN in its tip row; the engine keeps its own
+        res = step(pressure)
+        if loop.plant.k in bad:
+            Y = res.state.Y.copy()
+            Y[-1, NODE_LAYOUT[1] + loop.plant.k % 3] = math.nan  # r_x, r_y or r_z of the tip
+            res.state = RodState(res.state.t, res.state.s, Y, res.state.S)
+        return res
+
+    loop.plant.step = poisoned_step
+    sample = loop.start()
+    held = 0
+    for k in range(sc.n_steps + 1):
+        if k:
+            sample = loop.advance()
+        tip = sample.state.tip_values()
+        meas = measurement(sample.state, sample.pressure, tip)
+        meas.t = sample.t  # the loop's time, as the runner's measurement had it
+        ref = twin.update(meas, *sample.setpoint)
+        np.testing.assert_array_equal(sample.tip, tip)
+        out = sample.control
+        assert out.data.tobytes() == ref.data.tobytes(), k
+        assert (out.t, out.updated, out.nonfinite) == (ref.t, ref.updated, ref.nonfinite), k
+        held += not out.updated
+    assert ctl.fused == sc.n_steps + 1  # every sample through the fused path
+    assert held >= sc.n_steps // 2 - 1  # the steps between the controller's periods
+    assert ctl.nonfinite == twin.nonfinite == 2  # the bad rows of the due steps 150 and 152
+    assert np.all(np.isfinite(sample.control.pressure)) and np.isfinite(sample.state.Y).all()

@@ -57,6 +57,8 @@ def measurement(state: Any, pressure: np.ndarray | None = None, tip: np.ndarray 
     controller node does from the tip pose message (which carries a quaternion), so that both loops
     feed the controller identical numbers. The arrays are the state's own (read, not kept) and views
     of ``tip``: ``state.tip_values()`` (quaternion, velocity, angular velocity), computed here if not given.
+    :class:`Lockstep` hands the engine's states to ``SlidingModeController.update_state`` instead, which reads
+    these values from the node rows in the kernel (the same bits, without the views and this object).
     """
     tip = state.tip_values() if tip is None else tip
     return TipMeasurement(
@@ -129,6 +131,14 @@ class Lockstep:
         self.last: Sample | None = None
         self.workspace: Any = None  # a control.workspace.Workspace: set-points clamped to it (as the nodes do)
         self.clamped = 0
+        from ..model.state import NODE_LAYOUT, RodState
+
+        # The engine's states (RodState) go to the controller's fused update (update_state: the measurement read
+        # from the node rows in the kernel, the same bits as measurement() + update()); other states, and a
+        # controller whose update() is its own (a wrapper, a fault injector), to measurement() + update().
+        fused = controller is not None and type(controller).update is SlidingModeController.update
+        self._fused_state: Any = RodState if fused else None
+        self._layout = NODE_LAYOUT
 
     def time(self, k: int) -> float:
         """Sim time of step k (k dt, no accumulated round-off)."""
@@ -161,11 +171,17 @@ class Lockstep:
                 r, v, a, clamped = self.workspace.clamp(sp.position, sp.velocity, sp.acceleration)
                 if clamped:
                     sp, self.clamped = SetPoint(r, v, a), self.clamped + 1
-            sample.tip = tip = state.tip_values()
-            meas = measurement(state, pressure, tip)
-            meas.t = t
             sample.setpoint = sp
-            sample.control = controller.update(meas, sp.position, sp.velocity, sp.acceleration)
+            if type(state) is self._fused_state:
+                sample.tip = tip = np.empty(10)
+                sample.control = controller.update_state(
+                    t, state.Y, self._layout, sp.position, sp.velocity, sp.acceleration, tip
+                )
+            else:
+                sample.tip = tip = state.tip_values()
+                meas = measurement(state, pressure, tip)
+                meas.t = t
+                sample.control = controller.update(meas, sp.position, sp.velocity, sp.acceleration)
         self.last = sample
         return sample
 
