@@ -177,8 +177,9 @@ def test_statics_cli_refuses_negative_stretch_in_one_line():
 
 
 def test_the_warm_start_takes_the_order_that_predicted_best_and_a_margin_after_an_input_change():
-    """sa_step's warm start: the extrapolation of n(0), m(0) of the order (1 .. NG - 1) that would have left the
-    smallest residual (through J) at the last step. The swinging cantilever rises to the highest orders and then
+    """sa_step's warm start: the extrapolation of n(0), m(0) of the order (1 .. NG - 1) with the smallest score: the
+    residual it would have left (through J) at the last step plus the solutions' errors it passes on (sum c^2 r^2,
+    r their final residuals; numpy's computation below). The swinging cantilever rises to the highest orders and then
     needs fewer integrations than with the orders capped at 2, and those fewer than with the linear one (the
     same steps otherwise: tip paths within 1e-9 m). After an input change a higher order must predict
     VARIED_MARGIN times better; the caller's flag is consumed by the step.
@@ -201,7 +202,7 @@ def test_the_warm_start_takes_the_order_that_predicted_best_and_a_margin_after_a
     tips, orders, evals = run(kernel.NG - 1)
     tips_lin, _, evals_lin = run(1)
     _, _, evals_quad = run(2)
-    assert orders[kernel.NG - 2 :].sum() > 0.8, orders  # the two highest orders
+    assert orders[kernel.NG - 3 :].sum() > 0.7, orders  # the three highest orders
     assert evals < 0.97 * evals_quad and evals_quad < 0.95 * evals_lin, (evals, evals_quad, evals_lin)
     assert np.abs(tips - tips_lin).max() < 1e-9
     # the selection itself, on a step whose solution and history are known: compare with numpy's
@@ -213,12 +214,13 @@ def test_the_warm_start_takes_the_order_that_predicted_best_and_a_margin_after_a
     history = w.gh.copy()
     arm.step([0.0] * 3)
     solution = w.g.copy()
-    errors = []
+    scores = []
     for p in range(1, kernel.NG):
-        coefficients = [(-1) ** i * math.comb(p + 1, i + 1) for i in range(p + 1)]
-        predicted = np.dot(coefficients, history[: p + 1])
-        errors.append(float(np.sum((w.J @ (solution - predicted)) ** 2)))
-    assert w.struct.order == 1 + int(np.argmin(errors)) > 1, errors
+        coefficients = np.array([(-1) ** i * math.comb(p + 1, i + 1) for i in range(p + 1)], dtype=float)
+        predicted = coefficients @ history[: p + 1]
+        noise = float(np.sum(coefficients**2 * w.rh[: p + 1] ** 2))  # the solutions' errors passed on
+        scores.append(float(np.sum((w.J @ (solution - predicted)) ** 2)) + noise)
+    assert w.struct.order == 1 + int(np.argmin(scores)) > 1, scores
     # an input change: the flag set by the arm, consumed by the step, and the margin applied
     seen = []
     compiled = w.step

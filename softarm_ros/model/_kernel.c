@@ -56,7 +56,7 @@ typedef struct {
    on a fresh one), and with the pairwise Jacobian (3 integrations' time) the refresh pays (docs/engine.md). */
 #define REFRESH_AFTER 5
 /* The warm start extrapolates n(0), m(0) from the last NG steps' solutions: orders 1 .. NG - 1 (sa_step). */
-#define NG 6
+#define NG 10
 /* ... and a higher order is taken only where it predicts a residual this many times smaller than the best lower
    one, when the step's inputs changed (a closed loop: its smoothness in time is the inputs', and the last step's
    prediction errors estimate it noisily; docs/engine.md "Speed") */
@@ -438,6 +438,7 @@ typedef struct {
     double *offset;        /* N x NS */
     double *hist;          /* (2N+1) x NH, work */
     double *gh;            /* NG x 6: n(0), m(0) of the last NG steps, the newest first */
+    double *rh;            /* NG: the final residual norms of those solutions (their accuracy, for the warm start) */
     double *J;             /* 6 x 6, reused across steps */
     double *Y, *S;         /* results: (N+1) x NY node states, (2N+1) x NS values */
     bdf_t coef;
@@ -464,14 +465,25 @@ static double predicted_residual2(const double *J, const double *a, const double
 }
 
 /* The extrapolation of order p (1 .. NG - 1) to the next step from gh (newest first), the polynomial through the
-   last p + 1 solutions: pred = sum_i (-1)^i C(p + 1, i + 1) gh[i], i = 0 .. p (order 1: 2 g(i-1) - g(i-2)). */
+   last p + 1 solutions: pred = sum_i c_pi gh[i], c_pi = (-1)^i C(p + 1, i + 1), i = 0 .. p (order 1: 2 g(i-1) -
+   g(i-2)). */
+static const double EXTRAPOLATION[NG][NG] = {
+    {0},
+    {2, -1},
+    {3, -3, 1},
+    {4, -6, 4, -1},
+    {5, -10, 10, -5, 1},
+    {6, -15, 20, -15, 6, -1},
+    {7, -21, 35, -35, 21, -7, 1},
+    {8, -28, 56, -70, 56, -28, 8, -1},
+    {9, -36, 84, -126, 126, -84, 36, -9, 1},
+    {10, -45, 120, -210, 252, -210, 120, -45, 10, -1}};
+
 static void extrapolate(const double *gh, int p, double *pred)
 {
-    static const double C[NG][NG] = {{0}, {2, -1}, {3, -3, 1}, {4, -6, 4, -1}, {5, -10, 10, -5, 1},
-                                     {6, -15, 20, -15, 6, -1}};
     for (int j = 0; j < 6; j++) {
         double s = 0.0;
-        for (int i = 0; i <= p; i++) s += C[p][i] * gh[6 * i + j];
+        for (int i = 0; i <= p; i++) s += EXTRAPOLATION[p][i] * gh[6 * i + j];
         pred[j] = s;
     }
 }
@@ -481,11 +493,13 @@ static void extrapolate(const double *gh, int p, double *pred)
  * reused Jacobian and, when it converged, the history shift. No allocation. Returns the solve's status (0:
  * the step is taken; otherwise nothing of the history has changed and the caller takes its rare paths: a
  * fresh Jacobian, multiple shooting, sub-steps).
- * Warm start: the extrapolation of n(0), m(0) of the order (1 .. NG - 1) that would have left the smallest
- * residual (through J) at the last step. A swinging rod gains with each order up to the highest (the undamped
- * cantilever at dt = 2 ms: about 15x closer per order, docs/engine.md "Speed"); at a steady state the high
- * orders amplify the converged solutions' round-off and a low one wins. After an input change a higher order
- * must predict VARIED_MARGIN times better than the best lower one.
+ * Warm start: the extrapolation of n(0), m(0) of the order (1 .. NG - 1) expected to leave the smallest residual
+ * at this step: the residual it would have left (through J) at the last step, plus what it makes of the solutions'
+ * own errors (each solved to its final residual r_i; the order amplifies them by its coefficients: sum c_pi^2
+ * r_i^2). A swinging rod gains with each order (the undamped cantilever at dt = 2 ms: about 15x closer per
+ * order, docs/engine.md "Speed"); near a steady state the solutions' errors dominate and a low order wins, so
+ * that a step may need no iteration. After an input change a higher order must score VARIED_MARGIN times
+ * better than the best lower one.
  */
 int sa_step(const rod_t *P, step_t *W)
 {
@@ -498,11 +512,15 @@ int sa_step(const rod_t *P, step_t *W)
     const double margin = W->varied ? VARIED_MARGIN * VARIED_MARGIN : 1.0; /* on squared residuals */
     W->varied = 0;
     if (W->status) return W->status;
+    memmove(W->rh + 1, W->rh, (NG - 1) * sizeof(double));
+    W->rh[0] = W->info.residual;
     double best = INFINITY;
     for (int p = 1; p < NG; p++) {
         extrapolate(W->gh, p, pred);
-        const double e = predicted_residual2(W->J, g, pred);
-        if (e * margin < best) { best = e; W->order = p; }
+        double noise = 0.0; /* the solutions' errors as this order passes them on (squared, through J) */
+        for (int i = 0; i <= p; i++) noise += EXTRAPOLATION[p][i] * EXTRAPOLATION[p][i] * W->rh[i] * W->rh[i];
+        const double score = predicted_residual2(W->J, g, pred) + noise;
+        if (score * margin < best) { best = score; W->order = p; }
     }
     sa_accept(N, W->coef.c0, W->S, W->hist, W->y1, W->y2, W->yd1, W->offset);
     memmove(W->gh + 6, W->gh, (NG - 1) * 6 * sizeof(double));
@@ -779,7 +797,7 @@ static const struct { const char *name; long value; } layout[] = {
     LAYOUT(solve_info_t, residual), LAYOUT(solve_info_t, min_stretch),
     {"bdf_t", (long)sizeof(bdf_t)}, LAYOUT(bdf_t, c0), LAYOUT(bdf_t, c1), LAYOUT(bdf_t, c2), LAYOUT(bdf_t, d1),
     {"step_t", (long)sizeof(step_t)}, LAYOUT(step_t, y1), LAYOUT(step_t, y2), LAYOUT(step_t, yd1),
-    LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, gh), LAYOUT(step_t, J),
+    LAYOUT(step_t, offset), LAYOUT(step_t, hist), LAYOUT(step_t, gh), LAYOUT(step_t, rh), LAYOUT(step_t, J),
     LAYOUT(step_t, Y), LAYOUT(step_t, S), LAYOUT(step_t, coef), LAYOUT(step_t, tol), LAYOUT(step_t, maxit),
     LAYOUT(step_t, jac_ok), LAYOUT(step_t, order), LAYOUT(step_t, varied), LAYOUT(step_t, area), LAYOUT(step_t, status), LAYOUT(step_t, info),
     {"multi_t", (long)sizeof(multi_t)}, LAYOUT(multi_t, M), LAYOUT(multi_t, n), LAYOUT(multi_t, b),

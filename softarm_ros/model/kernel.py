@@ -39,7 +39,7 @@ __all__ = [
 ]
 
 NY, NS, NH = 24, 12, 12  # doubles: state per node; stage values (v, u, q, w) and history per evaluation
-NG = 6  # n(0), m(0) of the last NG steps kept for the compiled step's warm start (orders 1 .. NG - 1)
+NG = 10  # n(0), m(0) of the last NG steps kept for the compiled step's warm start (orders 1 .. NG - 1)
 
 # One row of Y (node_t): the state at a node. r, n, m base frame; R columns d1 d2 d3; q, w body frame.
 NODE_DTYPE = np.dtype(
@@ -120,6 +120,7 @@ class StepStruct(ctypes.Structure):
         ("offset", _DP),
         ("hist", _DP),
         ("gh", _DP),
+        ("rh", _DP),
         ("J", _DP),
         ("Y", _DP),
         ("S", _DP),
@@ -346,12 +347,13 @@ class StepWork:
         self.offset = np.zeros((N, NS))
         self.hist = np.zeros((2 * N + 1, NH))
         self.gh = np.zeros((NG, 6))
+        self.rh = np.zeros(NG)  # the final residual norms of the solutions in gh
         self.g, self.g_prev = self.gh[0], self.gh[1]
         self.J = np.zeros((6, 6))
         self.Y = np.zeros((N + 1, NY))
         self.S = np.zeros((2 * N + 1, NS))
         self.struct = StepStruct()
-        for name in ("y1", "y2", "yd1", "offset", "hist", "gh", "J", "Y", "S"):
+        for name in ("y1", "y2", "yd1", "offset", "hist", "gh", "rh", "J", "Y", "S"):
             setattr(self.struct, name, _ptr(getattr(self, name)))
         self.info = self.struct.info
         jac_ok = ctypes.cast(ctypes.addressof(self.struct) + StepStruct.jac_ok.offset, ctypes.POINTER(ctypes.c_int))
@@ -366,11 +368,14 @@ class StepWork:
         self.struct.tol = tol
         self.struct.maxit = maxit
 
-    def push_guess(self, g: np.ndarray) -> None:
-        """Shift n(0), m(0) after a step the rare paths took (gh[i + 1] <- gh[i], gh[0] <- ``g``), and the next warm
-        start linear (the compiled step picks its order from its own steps)."""
+    def push_guess(self, g: np.ndarray, residual: float) -> None:
+        """Shift n(0), m(0) after a step the rare paths took (gh[i + 1] <- gh[i], gh[0] <- ``g``, solved to the
+        residual norm ``residual``), and the next warm start linear (the compiled step picks its order from its own
+        steps)."""
         self.gh[1:] = self.gh[:-1].copy()
         self.gh[0] = g
+        self.rh[1:] = self.rh[:-1].copy()
+        self.rh[0] = residual
         self.struct.order = 1
 
     def step(self, rod_address: int, pressures: tuple[float, float, float]) -> int:

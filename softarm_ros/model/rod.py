@@ -323,7 +323,7 @@ class CosseratArm:
         kernel.accept(0.0, Z, self._zero_hist, self._y1, self._y2, self._yd1, self._offset)
         self._y2[:] = self._y1
         for _ in range(kernel.NG):  # g(i-k) = g(i): at rest
-            self._work.push_guess(g)
+            self._work.push_guess(g, self.solver.tolerance)
         self._newton.invalidate()
         self._ready = True
         self.t = float(t)
@@ -664,7 +664,7 @@ class CosseratArm:
         self._y2[:] = self._y1
         self._y1[:] = y1
         self._yd1[:] = yd1
-        self._work.push_guess(g)
+        self._work.push_guess(g, self.solver.tolerance)  # (solved to within the tolerance)
 
     def _sub_solve(
         self,
@@ -741,7 +741,7 @@ class CosseratArm:
     def _accept(self, coef: BDFAlpha, Z: np.ndarray, hist: np.ndarray, g: np.ndarray) -> None:
         """Shift the eq. 28 history after a converged solve (``kernel.accept``, as the compiled step does)."""
         kernel.accept(coef.c0, Z, hist, self._y1, self._y2, self._yd1, self._offset)
-        self._work.push_guess(g)
+        self._work.push_guess(g, self.solver.tolerance)  # (solved to within the tolerance)
 
     def _attempt_multiple(
         self,
