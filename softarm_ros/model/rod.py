@@ -133,7 +133,7 @@ class CosseratArm:
         self._bdf_dt, self._n1 = float(self.solver.dt), N + 1
         # The compiled step's buffers: eq. 28 history of the node values y = (v, u, q, w): y(i-1), y(i-2),
         # y_t(i-1); the offset of Heun's predicted points from their nodes at the last solve (see _history);
-        # n(0), m(0) of the last three converged steps; the Jacobian shared with the Python paths.
+        # n(0), m(0) of the last NG converged steps and their residuals; the Jacobian shared with the Python paths.
         self._work = kernel.StepWork(N)
         w = self._work
         self._y1, self._y2, self._yd1, self._offset, self._g, self._g_prev = w.y1, w.y2, w.yd1, w.offset, w.g, w.g_prev
