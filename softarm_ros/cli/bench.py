@@ -22,7 +22,10 @@ from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
 from ..paths import config_path
 
-CASES = ("arm", "cantilever", "scaling", "closed_loop", "recorder", "graph", "graph_record", "sweep")
+# In this order whatever order --case gives: the sweep before the ROS cases, which load rclpy into this process, after
+# which the sweep's local cluster spawns its workers instead of forking them (sweep/engine.py worker_config), as no
+# `softarm sweep` does (measured: 1.47x after them, 1.66x before, on 2026-12-18).
+CASES = ("arm", "cantilever", "scaling", "closed_loop", "sweep", "recorder", "graph", "graph_record")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -285,9 +288,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--closed-loop-duration must be > 0 s, got {args.closed_loop_duration}")
     if not args.graph_duration > 0:
         raise ConfigError(f"--graph-duration must be > 0 s, got {args.graph_duration}")
-    cases = args.case or list(CASES)  # the graph case runs 60 s of the real-time graph (issue 4, acceptance 7)
-    if "all" in cases:
-        cases = list(CASES)
+    chosen = args.case or list(CASES)  # the graph case runs 60 s of the real-time graph (issue 4, acceptance 7)
+    cases = [c for c in CASES if c in chosen or "all" in chosen]
     result: dict[str, Any] = {
         "machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": _cpus()},
         "baseline_s": baseline_seconds(),
