@@ -124,7 +124,7 @@ typedef double v2d __attribute__((vector_size(16)));
 #define SPLAT2(x) ((v2d){(x), (x)})
 #define T v2d
 #define NAME(f) f##_v2
-#define SPLAT(x) ((v2d){(x), (x)})
+#define SPLAT(x) SPLAT2(x)
 #define LANES 2
 #define LANE(x, l) ((x)[l])
 #include "_kernel_ode.h"
