@@ -54,6 +54,11 @@ def _more_segments(status: int, segments: int, n_nodes: int) -> bool:
     return status in (_STALLED, _OVERFLOW) and segments < n_nodes
 
 
+def _doubled(segments: int, n_nodes: int) -> int:
+    """The segments of the retry that _more_segments() calls for: twice as many, at most one per node step."""
+    return min(n_nodes, 2 * segments)
+
+
 _PACK3 = struct.Struct("=3d").pack  # three float64 in native order, numpy's float64
 
 
@@ -480,7 +485,7 @@ class CosseratArm:
             if attempts:
                 method, m = attempts.pop(0)
             else:
-                method, m = Method.MULTIPLE, segments if not tried_multiple else min(N, 2 * tried_multiple)
+                method, m = Method.MULTIPLE, segments if not tried_multiple else _doubled(tried_multiple, N)
             if method == Method.SINGLE:
                 g_start = self._g.copy()
                 status, Y, Z, hist, g = self._attempt(coef, y1, y2, yd1, g_start, 3 * maxit, True)
@@ -705,7 +710,7 @@ class CosseratArm:
                         iterations, evaluations, jacobians = _counted(info, iterations, evaluations, jacobians)
                         if status == 0 or not _more_segments(status, m, N1 - 1):
                             break
-                        m = min(N1 - 1, 2 * m)
+                        m = _doubled(m, N1 - 1)
                 residual = float(info.residual)
                 if status == 0:
                     used.add(method)
