@@ -8,13 +8,19 @@ same table (``descriptor_for``).
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
+import enum
+import functools
 import math
 import re
+import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+import numpy as np
 
 import yaml
 
@@ -33,8 +39,10 @@ __all__ = [
     "load_file",
     "load_parameters",
     "load_yaml",
+    "package_defaults",
     "parse_set",
     "read_text",
+    "settings",
     "validate",
     "validate_value",
 ]
@@ -651,3 +659,62 @@ def apply_sets(params: Mapping[str, Any], items: Iterable[str]) -> dict[str, Any
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
+
+
+# ---- typed settings: one dataclass per parameter group, built at the edge from SPECS and config/*.yaml ----
+# The files whose values are the package's defaults, later ones over earlier ones (as the nodes read them);
+# controller_realtime.yaml is an alternative gain set, not a default.
+DEFAULT_FILES = ("arm.yaml", "controller.yaml", "nodes.yaml", "bridge.yaml")
+
+_S = TypeVar("_S")
+
+
+@functools.cache
+def _package_defaults() -> dict[str, Any]:
+    values: dict[str, Any] = {}
+    for name in DEFAULT_FILES:
+        values = validate(load_parameters(config_path(name)), base=values, where=f"config/{name}")
+    return values
+
+
+def package_defaults() -> dict[str, Any]:
+    """Return the validated defaults of every parameter, from the files of :data:`DEFAULT_FILES`."""
+    return dict(_package_defaults())
+
+
+@functools.cache
+def _fields(cls: type) -> tuple[tuple[str, str, Spec, Any], ...]:
+    hints = typing.get_type_hints(cls)
+    group = cls.GROUP  # type: ignore[attr-defined]
+    out = []
+    for f in dataclasses.fields(cls):
+        key = f"{group}.{f.name}"
+        if key not in SPECS:
+            raise TypeError(f"{cls.__name__}.{f.name}: no parameter {key!r} in config.SPECS")
+        hint = hints.get(f.name)
+        convert = hint if isinstance(hint, type) and issubclass(hint, enum.Enum) else None
+        out.append((f.name, key, SPECS[key], convert))
+    return tuple(out)
+
+
+def settings(cls: type[_S], params: Mapping[str, Any]) -> _S:
+    """Build the typed settings ``cls`` (a dataclass with ``GROUP``) from flat validated parameters.
+
+    Field ``f`` holds ``params["GROUP.f"]``, or the package default (:func:`package_defaults`) where ``params``
+    lacks it, so a default is written once, in ``config/``; a float is a float, an int an int, a vector a
+    float64 array and a field annotated with an enum that enum's member.
+    """
+    base = _package_defaults()
+    kwargs: dict[str, Any] = {}
+    for name, key, spec, convert in _fields(cls):
+        value = params[key] if key in params else base[key]
+        if spec.kind == "vec":
+            value = np.array(value, dtype=float)
+        elif spec.kind == "float":
+            value = float(value)
+        elif spec.kind == "int":
+            value = int(value)
+        if convert is not None:
+            value = convert(value)
+        kwargs[name] = value
+    return cls(**kwargs)
