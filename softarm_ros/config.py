@@ -705,7 +705,7 @@ def settings(cls: type[_S], params: Mapping[str, Any]) -> _S:
     """
     base = _package_defaults()
     kwargs: dict[str, Any] = {}
-    for name, key, spec, convert in _fields(cls):
+    for name, key, spec, convert in _fields(cls):  # type: ignore[arg-type]
         value = params[key] if key in params else base[key]
         if spec.kind == "vec":
             value = np.array(value, dtype=float)
