@@ -21,10 +21,11 @@ from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore
 
 from softarm_ros import contract
-from softarm_ros.bag import BagReader, BagWriter, QosProfile, decode, encode, info, repair
-from softarm_ros.bag import messages as M
-from softarm_ros.bag.definitions import schema_text, type_hash, vendored_types
+from softarm_ros.bag import BagReader, BagWriter, info, repair
 from softarm_ros.errors import BagWriteError, MessageDefinitionError
+from softarm_ros.messages import QosProfile, decode, encode
+from softarm_ros.messages import builders as M
+from softarm_ros.messages.definitions import schema_text, type_hash, vendored_types
 from softarm_ros.paths import msg_defs_path
 
 SHARE = Path(sys.prefix) / "share"

@@ -20,8 +20,9 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from softarm_ros import contract
-from softarm_ros.bag import BagReader, BagWriter, encode
-from softarm_ros.bag import messages as msgs
+from softarm_ros.bag import BagReader, BagWriter
+from softarm_ros.messages import builders as msgs
+from softarm_ros.messages import encode
 
 SOFTARM = str(Path(sys.executable).parent / "softarm")
 PLANT_E = 420000.0  # the simulated arm is 20 % stiffer than the controller's nominal model (350 kPa)

@@ -1,7 +1,7 @@
 """Property-based tests (hypothesis) of reading recordings: CDR decoding of the contract's messages and the
 MCAP reader on mutated files (issue 11, "Fuzzing").
 
-Whatever the bytes, :func:`softarm_ros.bag.decode` raises only
+Whatever the bytes, :func:`softarm_ros.messages.decode` raises only
 :class:`~softarm_ros.errors.MessageDefinitionError`, and :class:`~softarm_ros.bag.BagReader` (open,
 topics, messages, decoding, ``info``, ``repair``) only the package's :class:`~softarm_ros.errors.BagError`
 subclasses; a file with bytes flipped inside one chunk still yields every message of the other chunks.
@@ -19,9 +19,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from softarm_ros import contract
-from softarm_ros.bag import BagReader, BagWriter, QosProfile, decode, encode, info, repair
-from softarm_ros.bag import messages as M
+from softarm_ros.bag import BagReader, BagWriter, info, repair
 from softarm_ros.errors import BagError, MessageDefinitionError
+from softarm_ros.messages import QosProfile, decode, encode
+from softarm_ros.messages import builders as M
 
 QUICK = settings(max_examples=40, deadline=None, database=None, suppress_health_check=list(HealthCheck))
 LONG = settings(max_examples=3000, deadline=None, database=None, suppress_health_check=list(HealthCheck))

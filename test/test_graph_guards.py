@@ -504,7 +504,7 @@ def test_default_bringup_with_record_three_runs_keeps_the_loop():
     (from 0.5 s into it |z - z_set| never rises more than 0.1 mm above its value then, and is within 0.1 mm over
     its last 0.3 s), and the recorder dropped nothing (received = written, no publisher sequence gap, every
     step's tip pose in the file). Timing-sensitive: measured on a quiet machine."""
-    from softarm_ros.nodes.bench import graph_record
+    from softarm_ros.bench.graph import graph_record
 
     out = graph_record(runs=3)
     for i, r in enumerate(out["runs"], 1):

@@ -32,10 +32,10 @@ from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 
-from softarm_ros.bag import messages as M
-from softarm_ros.bag.packers import decode_topic, encode_topic
 from softarm_ros.hil import BridgeCore, BridgeRunner, SafetyLimits, SerialLink
 from softarm_ros.hil.protocol import STATUS_VENTED
+from softarm_ros.messages import builders as M
+from softarm_ros.messages.packers import decode_topic, encode_topic
 from softarm_ros.nodes.common import create_publisher, create_subscription
 
 P_MAX, SLEW, WATCHDOG = 100e3, 2e6, 0.2

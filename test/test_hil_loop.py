@@ -25,10 +25,10 @@ from hil_util import BIN, bridge_node, commands, emulator, raised_priority, wait
 from rclpy.executors import SingleThreadedExecutor
 
 from softarm_ros import contract
-from softarm_ros.bag import messages as M
-from softarm_ros.bag.packers import encode_topic
 from softarm_ros.control import build_controller
 from softarm_ros.hil.emulator import RegulatorBank, RegulatorSpec
+from softarm_ros.messages import builders as M
+from softarm_ros.messages.packers import encode_topic
 from softarm_ros.model import CosseratArm
 from softarm_ros.nodes.common import create_publisher, create_subscription, owner
 from softarm_ros.paths import config_path

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from softarm_ros.cli import bench
+from softarm_ros.bench import solver as bench
 
 
 def test_scaling_case_reports_every_n_and_the_memory():

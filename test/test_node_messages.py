@@ -1,8 +1,9 @@
 """The nodes' struct packers write the bytes of the generic CDR encoder (mcap_ros2's serializer), byte for byte.
 
 The per-period messages of the graph (clock, tip pose/twist/wrench, disturbance echo, pressure command,
-controller state) are packed with ``struct`` on the hot path (softarm_ros/bag/packers.py); the
-reference is ``bag.encode`` of the ``bag.messages`` builders, and ``bag.decode`` reads the packed bytes back.
+controller state) are packed with ``struct`` on the hot path (softarm_ros/messages/packers.py); the
+reference is ``messages.encode`` of the ``messages.builders`` builders, and ``messages.decode`` reads the packed
+bytes back.
 """
 
 from __future__ import annotations
@@ -10,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softarm_ros.bag import messages as M
-from softarm_ros.bag.cdr import decode, encode
-from softarm_ros.bag.packers import (
+from softarm_ros.messages import builders as M
+from softarm_ros.messages.cdr import decode, encode
+from softarm_ros.messages.packers import (
     pack_clock,
     pack_labelled,
     pack_setpoint,
@@ -90,8 +91,8 @@ def test_setpoint_reader_takes_other_shapes_like_the_dict_reader():
 
 @pytest.mark.parametrize("frame", FRAMES)
 def test_pose_array_matches_the_generic_encoder(frame):
-    """The backbone (PoseArray, N + 1 poses) packed directly: the bytes of bag.encode, for any frame padding."""
-    from softarm_ros.bag.packers import pack_pose_array
+    """The backbone (PoseArray, N + 1 poses) packed directly: the bytes of messages.encode, for any frame padding."""
+    from softarm_ros.messages.packers import pack_pose_array
 
     for n in (0, 1, 21):
         r = RNG.standard_normal((n, 3))
@@ -103,8 +104,8 @@ def test_pose_array_matches_the_generic_encoder(frame):
 
 @pytest.mark.parametrize("frame", ["", "a", "abc", "softarm_base"])
 def test_diagnostic_array_matches_the_generic_encoder(frame):
-    """The diagnostics (some 40 key/value strings a message) packed directly: the bytes of bag.encode."""
-    from softarm_ros.bag.packers import pack_diagnostic_array
+    """The diagnostics (some 40 key/value strings a message) packed directly: the bytes of messages.encode."""
+    from softarm_ros.messages.packers import pack_diagnostic_array
 
     for n_values in (0, 1, 3, 40):
         values = {f"k{'x' * (i % 5)}{i}": (RNG.standard_normal() if i % 2 else "t" * (i % 7)) for i in range(n_values)}
@@ -125,7 +126,7 @@ def test_diagnostic_array_matches_the_generic_encoder(frame):
 
 def test_float64_array_data_is_read_as_the_generic_decoder_reads_it():
     """A pressure command or controller state read without the decoder's dicts: its data, for any layout."""
-    from softarm_ros.bag.packers import unpack_float64_data
+    from softarm_ros.messages.packers import unpack_float64_data
 
     for labels in ([], ["chamber"], ["a", "bb", "ccc", "dddd", "e"]):
         for n in (0, 1, 3, 17):

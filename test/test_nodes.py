@@ -264,7 +264,7 @@ def test_take_waiting_takes_every_waiting_message_in_order(ros_domain):
     message info when asked; none is left. Fails loudly if rclpy changes that path."""
     import rclpy
 
-    from softarm_ros.bag.packers import pack_labelled, unpack_float64_data
+    from softarm_ros.messages.packers import pack_labelled, unpack_float64_data
     from softarm_ros.nodes import common
 
     rclpy.init(args=["test_take"], domain_id=int(ros_domain["ROS_DOMAIN_ID"]))

@@ -30,12 +30,12 @@ PUBLISHER = r'''
 """Publish contract topics at RATE Hz for DURATION s once every publisher is matched; print JSON counts."""
 import json, os, sys, threading, time
 if int(os.environ.get("BAG_TEST_PRIORITY", "0")):  # the load must really be offered at RATE: SCHED_FIFO where permitted
-    from softarm_ros.bag.timing import set_realtime_priority
+    from softarm_ros.realtime import set_realtime_priority
     set_realtime_priority(int(os.environ["BAG_TEST_PRIORITY"]))
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from softarm_ros import contract
-from softarm_ros.bag import messages as M
+from softarm_ros.messages import builders as M
 from softarm_ros.nodes.common import message_class, qos_profile
 
 keys, rate, duration = sys.argv[1].split(","), float(sys.argv[2]), float(sys.argv[3])

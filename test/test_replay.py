@@ -26,7 +26,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from softarm_ros import contract
 from softarm_ros.bag import BagReader
-from softarm_ros.bag.timing import Pacer, ReplayOptions, replay, set_realtime_priority
+from softarm_ros.bag.timing import Pacer, ReplayOptions, replay
+from softarm_ros.realtime import set_realtime_priority
 
 TIP_POSE = contract.topic("tip_pose").name
 
@@ -37,7 +38,7 @@ SUBSCRIBER = r'''
 """Subscribe (raw) to TOPIC until N messages or TIMEOUT s; print JSON [[recv_ns, src_ns, hex], ...]."""
 import json, os, sys, time
 if int(os.environ.get("REPLAY_TEST_PRIORITY", "0")):  # before rclpy starts its DDS threads: they inherit it
-    from softarm_ros.bag.timing import set_realtime_priority
+    from softarm_ros.realtime import set_realtime_priority
     set_realtime_priority(int(os.environ["REPLAY_TEST_PRIORITY"]))
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy

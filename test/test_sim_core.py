@@ -149,8 +149,8 @@ def test_on_measured_pressures_the_clock_starts_only_once_the_bridge_applies_the
     Without the wait (the core before it) the first measured pressures started the clock: a HIL run whose bridge had
     not matched the controller's publisher yet ran its whole duration on a vented device (0 SETs).
     """
-    from softarm_ros.bag import messages as M
-    from softarm_ros.bag.packers import decode_topic, encode_topic
+    from softarm_ros.messages import builders as M
+    from softarm_ros.messages.packers import decode_topic, encode_topic
 
     class Log:
         def __init__(self) -> None:

@@ -25,9 +25,9 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from softarm_ros import config, contract
-from softarm_ros.bag import encode
-from softarm_ros.bag import messages as M
-from softarm_ros.bag.packers import pack_marker_array
+from softarm_ros.messages import builders as M
+from softarm_ros.messages import encode
+from softarm_ros.messages.packers import pack_marker_array
 from softarm_ros.model import CosseratArm
 from softarm_ros.rosenv import local_ros_env
 from softarm_ros.viz import ArmGeometry, arm_markers, pressure_color

@@ -32,8 +32,8 @@ from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Me
 from mcap.stream_reader import breakup_chunk
 
 from ..errors import BagReadError
-from .cdr import decode
-from .qos import QosProfile, parse_offered
+from ..messages.cdr import decode
+from ..messages.qos import QosProfile, parse_offered
 
 __all__ = ["BagMessage", "BagReader", "DamagedChunk", "TopicInfo"]
 

@@ -4,26 +4,25 @@
 clock reaches ``start + (log_time - first) / rate``; the replay node only supplies ``publish`` (and
 ``publish_clock`` for ``--clock``). :class:`Pacer` waits for absolute deadlines on the monotonic
 clock (no drift accumulates: a late message does not delay the next), sleeping until shortly before
-each deadline and spinning only the last ``spin_s`` (0.3 ms). Spinning longer makes things worse on a
-loaded machine: a thread that burns its share is preempted for a whole scheduler slice (measured on
-the shared 2-core machine: p99 interval error 7.3 ms spinning 2 ms, 3.3 ms spinning 0.3 ms).
+each deadline and spinning only the last ``spin_s``: spinning longer makes things worse on a loaded
+machine, where a thread that burns its share is preempted for a whole scheduler slice
+(docs/benchmarks.md, "Replay pacing").
 
-What no waiter can undo is the OS not running the thread at all: :func:`runqueue_wait_ns` reads how
-long the calling thread has waited on a run queue (Linux ``schedstat``), so each wait reports how much
-of its lateness was the machine's (:attr:`ReplayStats.runqueue_ns`), and :func:`set_realtime_priority`
-asks for ``SCHED_FIFO`` (``replay --priority``), which removes it where permitted.
+What no waiter can undo is the OS not running the thread at all: each wait reports how much of its
+lateness was the machine's (:attr:`ReplayStats.runqueue_ns`, from :class:`softarm_ros.realtime.RunQueueClock`),
+and :func:`softarm_ros.realtime.set_realtime_priority` (``replay --priority``) removes it where permitted.
 """
 
 from __future__ import annotations
 
 import itertools
-import os
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 from ..errors import BagError
+from ..realtime import RunQueueClock
 from .reader import BagMessage, BagReader
 
 __all__ = [
@@ -31,79 +30,11 @@ __all__ = [
     "ReplayOptions",
     "ReplayStats",
     "parse_remaps",
-    "process_threads",
     "replay",
-    "runqueue_wait_ns",
     "selected_topics",
-    "set_realtime_priority",
 ]
 
-SPIN_S = 0.0003  # s spun before each deadline (the sleep's wake-up latency on an idle machine is ~0.1 ms)
-
-
-def set_realtime_priority(priority: int, threads: Iterable[int] = (0,)) -> str:
-    """Ask for ``SCHED_FIFO`` at ``priority`` (1-99) for ``threads`` (thread ids; 0, the default: the calling
-    thread) and threads they start later; :func:`process_threads` gives every thread of the process.
-
-    Return "" when granted, else why not (needs CAP_SYS_NICE or an RLIMIT_RTPRIO; the caller goes on
-    with normal scheduling). A thread that ended meanwhile is skipped. A thread that mostly sleeps is
-    harmless at real-time priority.
-    """
-    if not 1 <= int(priority) <= 99:
-        raise BagError(f"real-time priority must be in 1..99, got {priority}")
-    if not hasattr(os, "sched_setscheduler"):
-        return "real-time scheduling is not available on this system"
-    try:
-        for tid in threads:
-            try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
-            except ProcessLookupError:
-                continue  # the thread ended meanwhile
-    except PermissionError:
-        return "not permitted (needs CAP_SYS_NICE or an RLIMIT_RTPRIO)"
-    except OSError as exc:
-        return f"refused ({exc.strerror})"
-    return ""
-
-
-def process_threads() -> list[int]:
-    """Return the ids of every thread of this process (``/proc/self/task``; ``[0]``, the calling one, if unknown)."""
-    try:
-        return [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        return [0]
-
-
-class _RunQueueClock:
-    """The calling thread's total run-queue wait (ns), from ``/proc/thread-self/schedstat`` (0 if unavailable)."""
-
-    def __init__(self) -> None:
-        try:
-            self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
-        except OSError:
-            self._fd = None
-
-    def read(self) -> int:
-        if self._fd is None:
-            return 0
-        try:
-            return int(os.pread(self._fd, 128, 0).split()[1])
-        except (OSError, IndexError, ValueError):
-            return 0
-
-    def close(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
-
-
-def runqueue_wait_ns() -> int:
-    """Return how long the calling thread has waited, runnable, for a CPU so far (ns; 0 if unknown)."""
-    clock = _RunQueueClock()
-    try:
-        return clock.read()
-    finally:
-        clock.close()
+SPIN_S = 0.0003  # s spun before each deadline: a little more than the sleep's wake-up latency (docs/benchmarks.md)
 
 
 class Pacer:
@@ -117,7 +48,7 @@ class Pacer:
         self.spin_ns = int(spin_s * 1e9)
         self._wall0 = 0
         self._bag0 = 0
-        self._rq: _RunQueueClock | None = None
+        self._rq: RunQueueClock | None = None
         self._rq_mark = 0
         # run-queue wait of the waiting thread from the end of the previous wait() to the end of the last one
         # (that covers the previous message's publish too)
@@ -136,7 +67,7 @@ class Pacer:
         """Block until ``bag_time_ns`` is due (or ``stop`` is set); return the lateness in ns (>= 0)."""
         target = self.deadline(bag_time_ns)
         if self._rq is None:
-            self._rq = _RunQueueClock()  # opened by the thread that waits (the file is per thread)
+            self._rq = RunQueueClock()  # opened by the thread that waits (the file is per thread)
             self._rq_mark = self._rq.read()
         while True:
             now = time.monotonic_ns()

@@ -2,7 +2,7 @@
 
 Layout, as rosbag2's MCAP storage plugin writes it (rosbag2_storage_mcap ``mcap_storage.cpp``):
 - header profile ``ros2``; one schema per type, encoding ``ros2msg``, data = the concatenated ``.msg``
-  text (:func:`softarm_ros.bag.definitions.schema_text`), name ``pkg/msg/Name``;
+  text (:func:`softarm_ros.messages.definitions.schema_text`), name ``pkg/msg/Name``;
 - one channel per topic, message encoding ``cdr``, metadata ``offered_qos_profiles`` (YAML, version-9
   form) and ``topic_type_hash`` (``RIHS01_...``);
 - messages with ``log_time`` = receive time and ``publish_time`` = send time, in ns;
@@ -32,8 +32,8 @@ from mcap.writer import Writer as _McapWriter
 
 from .. import __version__
 from ..errors import BagReadError, BagWriteError
-from .definitions import normalize_type, schema_text, type_hash
-from .qos import QosProfile, dump_offered, parse_offered
+from ..messages.definitions import normalize_type, schema_text, type_hash
+from ..messages.qos import QosProfile, dump_offered, parse_offered
 
 __all__ = ["COMPRESSIONS", "BagWriter", "TopicEntry", "run_metadata"]
 

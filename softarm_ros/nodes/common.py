@@ -35,10 +35,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from .. import config, contract
-from ..bag.qos import QosProfile
-from ..bag.timing import process_threads, set_realtime_priority
 from ..config import SPECS, Spec, validate_value
 from ..errors import SoftarmError
+from ..messages.qos import QosProfile
+from ..realtime import process_threads, set_realtime_priority
 
 __all__ = [
     "Parameters",

@@ -33,11 +33,11 @@ import numpy as np
 from rclpy.node import Node
 
 from .. import config
-from ..bag import messages as M
-from ..bag.packers import decode_topic, pack_diagnostic_array, pack_labelled, unpack_setpoint, unpack_stamped
 from ..control import ControllerSettings, SlidingModeController, TipMeasurement
 from ..control.loopcheck import LoopMonitor, tolerated_delay
 from ..control.workspace import Workspace
+from ..messages import builders as M
+from ..messages.packers import decode_topic, pack_diagnostic_array, pack_labelled, unpack_setpoint, unpack_stamped
 from . import common
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]

@@ -46,10 +46,10 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.utilities import remove_ros_args
 
 from .. import contract
-from ..bag.definitions import normalize_type, type_hash
-from ..bag.qos import INFINITE_NS, QosProfile, adapt_request
 from ..bag.writer import COMPRESSIONS, BagWriter, run_metadata
 from ..errors import BagWriteError, MessageDefinitionError, SoftarmError
+from ..messages.definitions import normalize_type, type_hash
+from ..messages.qos import INFINITE_NS, QosProfile, adapt_request
 from .common import message_class, qos_profile, take_waiting, taps_node_name
 
 __all__ = ["RecorderNode", "command", "main", "start"]
@@ -430,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
 
     refused = ""
     if args.priority:
-        from ..bag.timing import set_realtime_priority
+        from ..realtime import set_realtime_priority
 
         try:  # before rclpy starts its DDS threads: they inherit it
             refused = set_realtime_priority(args.priority)

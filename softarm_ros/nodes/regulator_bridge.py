@@ -31,10 +31,10 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from std_srvs.srv import Trigger
 
 from .. import config
-from ..bag import messages as M
-from ..bag.packers import decode_topic, encode_topic
 from ..errors import HilError
 from ..hil import LINK_STATUS, BridgeRunner, Lifecycle, LinkState, ManagedBridge, StepReport
+from ..messages import builders as M
+from ..messages.packers import decode_topic, encode_topic
 from . import common
 
 BRIDGE_KEYS = [k for k in config.SPECS if k.startswith("bridge.")]

@@ -31,12 +31,13 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 
 from .. import contract
-from ..bag import encode
-from ..bag import messages as M
-from ..bag.qos import adapt_offers
 from ..bag.reader import BagMessage, BagReader
-from ..bag.timing import ReplayOptions, parse_remaps, replay, selected_topics, set_realtime_priority
+from ..bag.timing import ReplayOptions, parse_remaps, replay, selected_topics
 from ..errors import SoftarmError
+from ..messages import builders as M
+from ..messages import encode
+from ..messages.qos import adapt_offers
+from ..realtime import set_realtime_priority
 from .common import message_class, qos_profile, stop_on_signals
 
 __all__ = ["main"]

@@ -20,18 +20,18 @@ import numpy as np
 from rclpy.node import Node
 
 from .. import config, contract
-from ..bag import messages as M
-from ..bag import packers as messages
-from ..bag.packers import (
+from ..hil.bridge import applies_commands
+from ..messages import builders as M
+from ..messages import packers as messages
+from ..messages.packers import (
     decode_topic,
     pack_clock,
     pack_diagnostic_array,
     pack_stamped,
     state_messages,
     unpack_float64_data,
-    wrench_from_dict,
 )
-from ..hil.bridge import applies_commands
+from ..sim.disturbance import wrench_from_dict
 from ..sim.simulator import Simulator
 from ..viz import ArmGeometry, arm_markers
 from . import common

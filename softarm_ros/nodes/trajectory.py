@@ -25,9 +25,9 @@ import yaml
 from rclpy.node import Node
 
 from .. import config, contract
-from ..bag.packers import pack_setpoint
 from ..control.workspace import Workspace
 from ..errors import ScenarioError
+from ..messages.packers import pack_setpoint
 from ..model import CosseratArm
 from ..sim.scenario import load_scenario
 from ..trajectory import SetPoint, Trajectory, from_section

@@ -208,7 +208,7 @@ def load_inputs(
 ) -> CompareInputs:
     """Read what the re-simulation needs from a recording (raises :class:`CompareError` if it is missing)."""
     from ..bag import BagReader
-    from ..bag import messages as msgs
+    from ..messages import builders as msgs
 
     path = Path(path)
     if input_topic not in INPUTS:

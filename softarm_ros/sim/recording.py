@@ -22,10 +22,11 @@ from typing import Any
 import yaml
 
 from .. import config, contract
-from ..bag import BagWriter, QosProfile, encode, run_metadata
-from ..bag import messages as msgs
-from ..bag.packers import pack_marker_array  # the encoding path the simulator node publishes with
+from ..bag import BagWriter, run_metadata
 from ..errors import OutputWriteError
+from ..messages import QosProfile, encode
+from ..messages import builders as msgs
+from ..messages.packers import pack_marker_array  # the encoding path the simulator node publishes with
 from ..model.params import RodParameters
 from ..rotations import quaternions_xyzw
 from ..viz import DEFAULT_PRESSURE_SCALE, ArmGeometry, arm_markers

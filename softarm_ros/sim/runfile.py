@@ -45,7 +45,7 @@ def _tilt_deg(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
 def _load_mcap(path: Path) -> dict[str, np.ndarray]:
     from .. import contract
     from ..bag import BagReader
-    from ..bag import messages as msgs
+    from ..messages import builders as msgs
 
     names = {
         k: contract.topic(k).name

@@ -85,7 +85,7 @@ def load_shapes(path: str | Path) -> Shapes:
         )
     from .. import contract
     from ..bag import BagReader
-    from ..bag import messages as msgs
+    from ..messages import builders as msgs
 
     names = {contract.topic(k).name: k for k in ("backbone", "setpoint")}
     t_bb: list[float] = []

@@ -1,7 +1,7 @@
 """CDR (the ROS 2 wire format) encoding and decoding of messages as plain dicts, without ROS.
 
 Built on ``mcap_ros2``'s dynamic (de)serializer, driven by the vendored ``.msg`` definitions
-(:mod:`softarm_ros.bag.definitions`), so the one-process runner and the ROS nodes write the same
+(:mod:`softarm_ros.messages.definitions`), so the one-process runner and the ROS nodes write the same
 bytes. Missing fields take their ``.msg`` defaults (zero, empty, or the stated default value).
 """
 

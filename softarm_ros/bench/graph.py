@@ -1,4 +1,4 @@
-"""Benchmark of the real-time graph (issue 4, acceptance 7): ``graph_realtime(duration)``.
+"""Benchmarks of the real-time graph: ``graph_realtime(duration)`` and ``graph_record(runs)`` (docs/benchmarks.md).
 
 Runs ``softarm bringup`` of a hold scenario in real time (1 kHz control: controller.rate 1000 Hz at
 solver.dt 1 ms) with a probe node on the graph and reports:
@@ -17,7 +17,8 @@ solver.dt 1 ms) with a probe node on the graph and reports:
 - ``response_median_ms`` / ``_p99_ms``: publication of S_k to the controller's answer for S_k (transport of the
   state, the controller's update, the answer's publication).
 
-The probe takes raw messages and reads only the stamps it needs, so that it loads the machine little.
+The probe takes raw messages and reads only the stamps it needs, so that it loads the machine little. This module
+imports rclpy: ``softarm_ros.bench`` loads it only for these cases.
 """
 
 from __future__ import annotations
@@ -31,8 +32,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 
+from .. import contract
+from ..bag import BagReader
+from ..graph import LOOP_PRIORITY, RECORD_PRIORITY, run_graph
+from ..nodes.common import message_class, qos_profile, take_waiting
+from ..paths import config_path
 from ..rosenv import local_ros_env
+from ..sim.delayed import hold_checks, holds
+from ..sim.scenario import load_scenario
 
 __all__ = ["graph_realtime", "graph_record", "record_run_check"]
 
@@ -44,23 +54,25 @@ trajectory: {{type: setpoints, start: home, t0: 0.5, blend: 0.3, points: [{{z: 0
 """
 
 
-# SCHED_FIFO priority of the simulator and the controller (the 1 kHz loop) in the benchmark: at normal scheduling
-# their wake-up delays on 2 shared cores leave about a third of the periods unanswered (README "Speed").
+# SCHED_FIFO priority of the simulator and the controller (the 1 kHz loop) in the benchmark (why: README "Speed")
 PRIORITY = 20
 
 
 def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str, Any]:
-    """Run the real-time graph for ``duration`` sim seconds; return RTF, late share and latency.
+    """Run the real-time graph of a hold scenario with a probe node on it.
 
-    ``priority``: ``simulator.priority`` and ``controller_node.priority`` (SCHED_FIFO where permitted; 0: normal).
+    Parameters
+    ----------
+    duration:
+        Simulated seconds.
+    priority:
+        ``simulator.priority`` and ``controller_node.priority`` (SCHED_FIFO where permitted; 0: normal scheduling).
+
+    Returns
+    -------
+    The figures of the module's docstring (real-time factor, late share, latencies, ...) and the simulator's final
+    word, JSON-ready.
     """
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    from .. import contract
-    from ..graph import run_graph
-    from .common import message_class, qos_profile, take_waiting
-
     env = local_ros_env(dict(os.environ), new_domain=True)
     publish_ns: dict[int, int] = {}  # state stamp -> source time of S_k
     answer_ns: dict[int, int] = {}  # state stamp -> source time of the controller state answering it
@@ -202,19 +214,28 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
 
 
 def record_run_check(scenario: str | Path, bag: str | Path, result: Any) -> dict[str, Any]:
-    """Issue 11 acceptance 1 for one recorded bringup run: late share, kicks in holds, recorder drops.
+    """Check one recorded bringup run: late share, kicks in holds, recorder drops (docs/graph.md, "Measured").
 
     Late or unanswered periods: the simulator's own loop check over the run (its final status). Kicks: from the
     recorded tip poses against the scenario's set-point (:func:`softarm_ros.sim.delayed.hold_checks`: in every
     hold, from 0.5 s after it starts, |z - z_set| never rises more than 0.1 mm above its value then, and is
     within 0.1 mm over the last 0.3 s). Recorder: what it received it wrote, no publisher sequence gap, and every
     step's tip pose S_1..S_N is in the file.
-    """
-    from .. import contract
-    from ..bag import BagReader
-    from ..sim.delayed import hold_checks, holds
-    from ..sim.scenario import load_scenario
 
+    Parameters
+    ----------
+    scenario:
+        The scenario file the run was started with.
+    bag:
+        The run's recording.
+    result:
+        The run's :class:`~softarm_ros.graph.GraphResult`.
+
+    Returns
+    -------
+    The run's late share and periods, the holds' rise and end error, the recorder's counts, the tip poses missing
+    and the wall time, JSON-ready.
+    """
     sc = load_scenario(scenario)
     tip = contract.topic("tip_pose").name
     t, z = [], []
@@ -254,10 +275,19 @@ def record_run_check(scenario: str | Path, bag: str | Path, result: Any) -> dict
 
 
 def graph_record(runs: int = 3, duration: float | None = None) -> dict[str, Any]:
-    """``softarm bringup config/scenarios/setpoint.yaml --record`` with every default, ``runs`` times in a row."""
-    from ..graph import LOOP_PRIORITY, RECORD_PRIORITY, run_graph
-    from ..paths import config_path
+    """``softarm bringup config/scenarios/setpoint.yaml --record`` with every default, ``runs`` times in a row.
 
+    Parameters
+    ----------
+    runs:
+        How many runs.
+    duration:
+        Simulated seconds of each (None: the scenario's own).
+
+    Returns
+    -------
+    Every run's :func:`record_run_check`, the median late share and whether every run met the targets (``all_ok``).
+    """
     scenario = config_path("scenarios/setpoint.yaml")
     out = []
     for _ in range(runs):
@@ -291,17 +321,3 @@ def graph_record(runs: int = 3, duration: float | None = None) -> dict[str, Any]
         ),
         "runs": out,
     }
-
-
-if __name__ == "__main__":
-    import json
-    import sys
-
-    print(
-        json.dumps(
-            graph_realtime(
-                float(sys.argv[1]) if len(sys.argv) > 1 else 60.0, int(sys.argv[2]) if len(sys.argv) > 2 else PRIORITY
-            ),
-            indent=2,
-        )
-    )

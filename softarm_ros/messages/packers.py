@@ -1,18 +1,17 @@
 """The fast half of the one message encoding path: contract messages packed with :mod:`struct`, and read back.
 
-The builders of :mod:`softarm_ros.bag.messages` and :func:`softarm_ros.bag.encode` are the encoding path; the
-messages of every control period (clock, tip pose/twist/wrench, backbone, disturbance echo, pressure command,
-controller state, set-point, markers, diagnostics) have fixed layouts, and their hot path packs them here
-(``pack_*``) and reads them back (``unpack_*``), a few microseconds instead of the generic encoder's tens. The
-bytes are the generic encoder's, byte for byte (``test/test_node_messages.py`` checks it against
-``bag.encode``/``bag.decode``, i.e. ``mcap_ros2``'s CDR serializer), so the ROS nodes (``Publisher.publish(bytes)``,
-subscriptions with ``raw=True``), the one-process runner and the recorder share the same bytes.
-:func:`encode_topic` / :func:`decode_topic` are the generic path by contract topic key.
+The builders of :mod:`softarm_ros.messages.builders` and :func:`softarm_ros.messages.encode` are the encoding
+path; the messages of every control period (clock, tip pose/twist/wrench, backbone, disturbance echo, pressure
+command, controller state, set-point, markers, diagnostics) have fixed layouts, so the hot path packs them here
+(``pack_*``) and reads them back (``unpack_*``), much faster than the generic encoder (docs/graph.md, "CPU per
+message"). The bytes are the generic encoder's, byte for byte (``test/test_node_messages.py`` checks it against
+``mcap_ros2``'s CDR serializer), so the ROS nodes (``Publisher.publish(bytes)``, subscriptions with ``raw=True``),
+the one-process runner and the recorder share the same bytes. :func:`encode_topic` / :func:`decode_topic` are the
+generic path by contract topic key.
 """
 
 from __future__ import annotations
 
-import math
 import struct
 from collections.abc import Mapping, Sequence
 from functools import lru_cache
@@ -21,9 +20,8 @@ from typing import Any
 import numpy as np
 
 from .. import contract
-from ..model import Wrench
 from ..rotations import quaternions_xyzw
-from . import messages as M
+from . import builders as M
 from .cdr import decode, encode
 
 __all__ = [
@@ -40,7 +38,6 @@ __all__ = [
     "unpack_float64_data",
     "unpack_setpoint",
     "unpack_stamped",
-    "wrench_from_dict",
 ]
 
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: CDR, little endian
@@ -70,7 +67,7 @@ def pack_stamped(stamp_ns: int, frame: str, values: Sequence[float]) -> bytes:
     """Return the CDR bytes of a message that is a Header followed by float64 fields only.
 
     That is ``PoseStamped`` (position x y z, orientation x y z w), ``TwistStamped`` (linear, angular) and
-    ``WrenchStamped`` (force, torque): the same bytes as ``bag.encode`` of the ``bag.messages`` builder.
+    ``WrenchStamped`` (force, torque): the same bytes as ``messages.encode`` of the ``builders`` builder.
     """
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     if sec < 0:
@@ -101,8 +98,8 @@ def _layout(labels: tuple[str, ...], size: int, stride: int) -> bytes:
 def pack_labelled(labels: Sequence[str], values: Sequence[float], size: int = 1, stride: int = 1) -> bytes:
     """Return the CDR bytes of a ``std_msgs/Float64MultiArray`` with one layout dimension per label.
 
-    ``pack_labelled(["chamber"], p, 3, 3)`` is the pressure message of ``bag.messages.pressure_array``;
-    ``pack_labelled(names, values)`` the controller state of ``bag.messages.controller_state``.
+    ``pack_labelled(["chamber"], p, 3, 3)`` is the pressure message of ``builders.pressure_array``;
+    ``pack_labelled(names, values)`` the controller state of ``builders.controller_state``.
     """
     body = _layout(tuple(labels), int(size), int(stride))
     n = len(values)
@@ -174,7 +171,7 @@ def _setpoint_head(frame: str) -> bytes:
 
 
 def pack_setpoint(stamp_ns: int, frame: str, position: M.Vector, velocity: M.Vector, acceleration: M.Vector) -> bytes:
-    """Return the CDR bytes of the set-point (``bag.messages.setpoint``: MultiDOFJointTrajectory, one point)."""
+    """Return the CDR bytes of the set-point (``builders.setpoint``: MultiDOFJointTrajectory, one point)."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     if sec < 0:
         raise ValueError(f"a ROS time cannot be negative ({stamp_ns} ns)")
@@ -217,7 +214,7 @@ def unpack_setpoint(data: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarra
     """Return ``(stamp ns, position, velocity, acceleration)`` of a set-point message (first point).
 
     Reads any MultiDOFJointTrajectory (any frame, joint names, numbers of transforms, velocities and
-    accelerations), as ``bag.messages.setpoint_values`` does; raises ValueError when it has no point or
+    accelerations), as ``builders.setpoint_values`` does; raises ValueError when it has no point or
     no transform.
     """
     view = memoryview(data)
@@ -312,10 +309,10 @@ _MARKER_POSE = struct.Struct("<10d4fiIB")  # pose (7), scale (3), color (4), lif
 
 
 def pack_marker_array(stamp_ns: int, frame: str, markers: Sequence[Any]) -> bytes:
-    """Return the CDR bytes of ``bag.messages.marker_array`` (``visualization_msgs/MarkerArray``).
+    """Return the CDR bytes of ``builders.marker_array`` (``visualization_msgs/MarkerArray``).
 
     The points and colours of a marker go in as one numpy block each (a TRIANGLE_LIST of the discs has
-    hundreds of vertices); the bytes are ``bag.encode``'s of the ``marker_array`` dict (test/test_viz.py).
+    hundreds of vertices); the bytes are ``messages.encode``'s of the ``marker_array`` dict (test/test_viz.py).
     """
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     if sec < 0:
@@ -338,10 +335,10 @@ def pack_marker_array(stamp_ns: int, frame: str, markers: Sequence[Any]) -> byte
 
 
 def pack_diagnostic_array(message: Mapping[str, Any]) -> bytes:
-    """Return the CDR bytes of ``bag.messages.diagnostic_array``'s dict (``diagnostic_msgs/DiagnosticArray``).
+    """Return the CDR bytes of ``builders.diagnostic_array``'s dict (``diagnostic_msgs/DiagnosticArray``).
 
-    The diagnostics carry some 40 key/value strings; the generic encoder took milliseconds for them, a stall in
-    the loop every 0.1 s of sim time.
+    The diagnostics carry some 40 key/value strings, too many for the generic encoder in the loop (docs/graph.md,
+    "CPU per message").
     """
     stamp = message["header"]["stamp"]
     body = _Body()
@@ -361,7 +358,7 @@ def pack_diagnostic_array(message: Mapping[str, Any]) -> bytes:
 
 
 def pack_pose_array(stamp_ns: int, frame: str, positions: np.ndarray, quats_xyzw: Sequence[Sequence[float]]) -> bytes:
-    """Return the CDR bytes of ``geometry_msgs/PoseArray`` (the bytes of ``bag.messages.pose_array`` encoded)."""
+    """Return the CDR bytes of ``geometry_msgs/PoseArray`` (the bytes of ``builders.pose_array`` encoded)."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     if sec < 0:
         raise ValueError(f"a ROS time cannot be negative ({stamp_ns} ns)")
@@ -393,17 +390,3 @@ def state_messages(state: Any, t: float, backbone: bool) -> dict[str, bytes]:
     if backbone:
         out["backbone"] = pack_pose_array(ns, base, state.r, quaternions_xyzw(state.R))
     return out
-
-
-def _xyz(v: Mapping[str, float]) -> tuple[float, float, float]:
-    return float(v["x"]), float(v["y"]), float(v["z"])
-
-
-def wrench_from_dict(msg: Mapping[str, Any]) -> Wrench | None:
-    """Return the disturbance of a decoded WrenchStamped (frame softarm_tip = body), None if not finite."""
-    f = _xyz(msg["wrench"]["force"])
-    m = _xyz(msg["wrench"]["torque"])
-    if not all(math.isfinite(v) for v in f + m):
-        return None
-    frame = "body" if msg["header"]["frame_id"] == contract.frames()["tip"] else "base"
-    return Wrench(f, m, frame)

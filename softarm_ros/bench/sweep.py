@@ -15,20 +15,34 @@ from pathlib import Path
 from typing import Any
 
 from ..paths import config_path
-from .engine import run_tasks, tasks_for
-from .metrics import metric_names
-from .space import grid_runs, parse_grid
-from .task import load_run_scenario
+from ..sweep.engine import run_tasks, tasks_for
+from ..sweep.metrics import metric_names
+from ..sweep.space import grid_runs, parse_grid
+from ..sweep.task import load_run_scenario
 
 __all__ = ["sweep_speedup"]
 
 GRID = ("plant.arm.youngs_modulus=280000.0,330000.0,380000.0,420000.0", "plant.arm.tip_mass=0.15,0.18,0.22,0.25")
-TARGET_SPEEDUP = 1.7  # issue 15: 16 runs on the 2 cores of these machines
+TARGET_SPEEDUP = 1.7  # 16 runs on the 2 cores of these machines (docs/benchmarks.md)
 
 
 def sweep_speedup(workers: int | None = None, duration: float | None = None, repeat: int = 3) -> dict[str, Any]:
-    """Time the 16 runs serially and on ``workers`` Dask workers (default: one per core), ``repeat`` times each,
-    interleaved (serial, Dask, serial, ...): the medians and the median of the pairs' ratios (a noisy machine)."""
+    """Time the 16 runs serially and on Dask workers, interleaved (serial, Dask, serial, ...).
+
+    Parameters
+    ----------
+    workers:
+        Dask workers (default: one per core).
+    duration:
+        Simulated seconds of each run (None: the scenario's own).
+    repeat:
+        Serial/Dask pairs.
+
+    Returns
+    -------
+    Every pair's times, their medians and the median of the pairs' ratios (``speedup``: a noisy machine), with
+    the target.
+    """
     workers = workers or len(os.sched_getaffinity(0))
     path = config_path("scenarios/setpoint.yaml")
     text = Path(path).read_text(encoding="utf-8")

@@ -1,11 +1,11 @@
 """The one place that turns library values into contract messages (plain dicts, no ROS).
 
-Every builder returns a dict shaped like its ROS message; :func:`softarm_ros.bag.encode` turns it into
+Every builder returns a dict shaped like its ROS message; :func:`softarm_ros.messages.encode` turns it into
 the CDR bytes that the ROS nodes publish (``Publisher.publish`` accepts ``bytes``) and that the
 one-process runner writes, so both produce the same recording. Stamps are integer nanoseconds of the
 clock in use (sim time); :func:`seconds_to_ns` converts. Vectors are any length-3 sequences (numpy
 arrays welcome), quaternions ``[x, y, z, w]``. Readers (``stamp_ns``, ``pressures``...) go the other way.
-The per-period messages are also packed directly, to the same bytes, by :mod:`softarm_ros.bag.packers`.
+The per-period messages are also packed directly, to the same bytes, by :mod:`softarm_ros.messages.packers`.
 
 Conventions fixed here (and nowhere else):
 - pressures (command and measured): ``std_msgs/Float64MultiArray``, 3 values in Pa gauge, layout

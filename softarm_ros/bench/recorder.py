@@ -3,8 +3,9 @@
 :func:`recorder_throughput` starts the recorder and ``publishers`` publisher processes (each with
 ``topics_per_publisher`` contract-typed topics of small messages) that publish as fast as they can for
 ``duration`` s, then stops everything and counts what the file holds against what was published. It
-returns messages/s and MB/s written with the drop count (the target: >= 20,000 messages/s, zero drops).
-``python -m softarm_ros.bag.bench`` prints the result as JSON. Uses loopback DDS and its own domain.
+returns messages/s and MB/s written with the drop count (the target: >= 20,000 messages/s, zero drops). Uses
+loopback DDS and its own domain. This module imports the recorder node (rclpy): ``softarm_ros.bench`` loads it
+only for this case.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from ..bag import BagReader
+from ..nodes import recorder
 from ..rosenv import local_ros_env
 
 __all__ = ["recorder_throughput"]
@@ -27,7 +30,7 @@ import json, sys, time
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from std_msgs.msg import Float64MultiArray
-from softarm_ros.bag import encode, messages as M
+from softarm_ros.messages import builders as M, encode
 names, duration, rate = sys.argv[1].split(","), float(sys.argv[2]), float(sys.argv[3])
 rclpy.init()
 node = rclpy.create_node("bench_pub")
@@ -69,14 +72,30 @@ def recorder_throughput(
     rate_per_publisher: float = 10_500.0,
     priority: int = 20,
 ) -> dict[str, Any]:
-    """Measure the recorder: messages/s and MB/s written with zero drops (JSON-ready dict).
+    """Measure the recorder: messages/s and MB/s written, and the drops.
 
     The recorder runs with ``--priority`` (SCHED_FIFO where permitted, else normal scheduling with a
     warning in ``recorder_log``): on the shared machine a starved recorder measures the load, not itself.
-    """
-    from ..nodes import recorder  # the command line only; the recorder runs in its own process
-    from .reader import BagReader
+    Only the recorder's command line is taken from the node; it runs in its own process.
 
+    Parameters
+    ----------
+    duration:
+        Seconds of publishing.
+    publishers:
+        Publisher processes.
+    topics_per_publisher:
+        Topics of each publisher (small ``Float64MultiArray`` messages).
+    rate_per_publisher:
+        Messages/s each publisher offers (0: as fast as it can).
+    priority:
+        The recorder's SCHED_FIFO priority.
+
+    Returns
+    -------
+    Published, written and dropped counts, messages/s and MB/s over the publishing window, the target, and the
+    recorder's priority, exit status and last log line (JSON-ready).
+    """
     env = dict(os.environ)
     local_ros_env(env, new_domain=True)
     with tempfile.TemporaryDirectory(prefix="softarm_bench_") as tmp:
@@ -135,7 +154,3 @@ def recorder_throughput(
         "recorder_exit": rec.returncode,
         "recorder_log": log.strip().splitlines()[-1][-300:] if log.strip() else "",
     }
-
-
-if __name__ == "__main__":
-    print(json.dumps(recorder_throughput(), indent=2))
