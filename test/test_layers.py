@@ -67,3 +67,19 @@ def test_run_graph_takes_its_options_as_one_dataclass_or_its_fields():
         run_graph("no_such.yaml", no_such_option=1)
     with pytest.raises(TypeError):
         run_graph("no_such.yaml", {"mode": "lockstep"})
+
+
+def test_the_wire_format_and_the_recordings_import_neither_the_nodes_nor_the_model():
+    """``messages/`` (the live wire format) and ``bag/`` (MCAP files) sit below the nodes and beside the model; the
+    real-time module is the standard library's only."""
+    files = sorted((PACKAGE / "messages").glob("*.py")) + sorted((PACKAGE / "bag").glob("*.py"))
+    assert any(p.name == "packers.py" for p in files) and any(p.name == "reader.py" for p in files)
+    bad = [
+        f"{p}: {m}"
+        for p in files
+        for m in sorted(_imported(p))
+        if m.split(".")[:2] in (["softarm_ros", "nodes"], ["softarm_ros", "model"])
+    ]
+    assert not bad, bad
+    ours = {m for m in _imported(PACKAGE / "realtime.py") if m.startswith("softarm_ros")}
+    assert ours <= {"softarm_ros.errors", "softarm_ros.errors.ConfigError"}, ours

@@ -377,7 +377,8 @@ def state_messages(state: Any, t: float, backbone: bool) -> dict[str, bytes]:
     """Return the encoded state topics of a RodState at sim time ``t`` (clock, tip pose/twist/wrench[, backbone]).
 
     Each message is packed directly (``pack_stamped``, ``pack_pose_array``): this runs every period of the
-    realtime loop, where the generic encoder's dicts cost more than the engine's step.
+    realtime loop, where the generic encoder's dicts cost more than the engine's step (docs/graph.md, "CPU per
+    message").
     """
     ns = M.seconds_to_ns(t)
     base = contract.frames()["base"]
