@@ -11,8 +11,9 @@ everything on the graph, ``--regex`` the topics whose name matches (both redisco
 Subscriptions take serialized CDR (``raw=True``) with the reliability/durability every publisher
 offers and a deep keep-last queue. They belong to a second, hidden node (``_softarm_recorder_taps``) that no
 executor spins: the writer thread takes what has arrived on every subscription every few milliseconds
-(``take_message``, in bulk) and writes the bytes unchanged (no decode/encode) through
-:class:`softarm_ros.bag.BagWriter`, which flushes a chunk at least every ``--flush-interval`` (0.5 s).
+(:func:`~softarm_ros.nodes.rclpy_private.take_waiting`, in bulk) and writes the bytes unchanged (no
+decode/encode) through :class:`softarm_ros.bag.BagWriter`, which flushes a chunk at least every
+``--flush-interval`` (0.5 s).
 Taking in bulk costs a fraction of an executor dispatch per message (docs/graph.md, "Realtime pacing"): the
 recorder is a sink that may lag and catch up, and at 10 messages a millisecond the dispatches would take
 the CPU the 1 kHz loop needs. The context goes into MCAP metadata: ``softarm`` (package
@@ -48,9 +49,11 @@ from rclpy.utilities import remove_ros_args
 from .. import contract
 from ..bag.definitions import normalize_type, type_hash
 from ..bag.qos import INFINITE_NS, QosProfile, adapt_request
+from ..bag.timing import set_realtime_priority
 from ..bag.writer import COMPRESSIONS, BagWriter, run_metadata
 from ..errors import BagWriteError, MessageDefinitionError, SoftarmError
-from .common import message_class, qos_profile, take_waiting, taps_node_name
+from .common import message_class, qos_profile, taps_node_name
+from .rclpy_private import take_waiting
 
 __all__ = ["RecorderNode", "command", "main", "start"]
 
@@ -430,8 +433,6 @@ def main(argv: list[str] | None = None) -> int:
 
     refused = ""
     if args.priority:
-        from ..bag.timing import set_realtime_priority
-
         try:  # before rclpy starts its DDS threads: they inherit it
             refused = set_realtime_priority(args.priority)
         except SoftarmError as exc:

@@ -35,7 +35,7 @@ from ..bag import messages as M
 from ..bag.packers import decode_topic, encode_topic
 from ..errors import HilError
 from ..hil import LINK_STATUS, BridgeRunner, Lifecycle, LinkState, ManagedBridge, StepReport
-from . import common
+from . import common, parameters
 
 BRIDGE_KEYS = [k for k in config.SPECS if k.startswith("bridge.")]
 
@@ -50,11 +50,6 @@ _LEVELS = {
 }
 
 
-def bridge_defaults() -> dict[str, Any]:
-    """Return the validated defaults of ``config/bridge.yaml``."""
-    return config.load_file(config.config_path("bridge.yaml"))
-
-
 _AUTOSTART = {"unconfigured": (), "inactive": ("configure",), "active": ("configure", "activate")}
 
 
@@ -63,7 +58,7 @@ class RegulatorBridgeNode(LifecycleNode):
 
     def __init__(self) -> None:
         super().__init__("regulator_bridge")
-        self.params = common.Parameters(self, BRIDGE_KEYS, bridge_defaults(), read_only=BRIDGE_KEYS)
+        self.params = parameters.Parameters(self, BRIDGE_KEYS, read_only=BRIDGE_KEYS)
         values = self.values = dict(self.params.values)
         BridgeRunner.from_config(values)  # every bridge parameter checked now (builds the link, opens nothing)
         self._pub_measured = common.create_publisher(self, "pressure_measured")

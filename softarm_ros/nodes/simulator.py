@@ -34,7 +34,7 @@ from ..bag.packers import (
 from ..hil.bridge import applies_commands
 from ..sim.simulator import Simulator
 from ..viz import ArmGeometry, arm_markers
-from . import common
+from . import common, parameters, rclpy_private
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
@@ -55,10 +55,10 @@ class SimulatorNode(Node):
 
     def __init__(self) -> None:
         super().__init__("simulator")
-        self.params = common.Parameters(self, ARM_KEYS + NODE_KEYS, common.node_defaults(), read_only=READ_ONLY)
+        self.params = parameters.Parameters(self, ARM_KEYS + NODE_KEYS, read_only=READ_ONLY)
         p = self.params.values
         self.pubs = {k: common.create_publisher(self, k) for k in STATE_KEYS}
-        self.pubs["markers"] = common.create_publisher(self, "markers")  # (issue 16: the arm for RViz/Foxglove)
+        self.pubs["markers"] = common.create_publisher(self, "markers")  # the arm drawn (docs/visualization.md)
         self._echoed: OrderedDict[bytes, int] = OrderedDict()  # echo bytes -> copies sent and not yet back
         self._cmd_sub = common.create_subscription(self, p["simulator.input"], self._on_command, raw=True)
         common.create_subscription(self, "estop", self._on_estop, raw=True)
@@ -103,7 +103,7 @@ class SimulatorNode(Node):
         take = self.core.take_command
         take(_command_values(data), rx)
         if self._realtime:  # what else waits (a backlog after a stall) is taken now: the newest good one is applied
-            for msg in common.take_waiting(self._cmd_sub):
+            for msg in rclpy_private.take_waiting(self._cmd_sub):
                 take(_command_values(msg), rx)
         self.core.commanded()
 

@@ -18,7 +18,9 @@ counted and warned about.
 from __future__ import annotations
 
 import struct
-from typing import Any
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import yaml
@@ -26,15 +28,29 @@ from rclpy.node import Node
 
 from .. import config, contract
 from ..bag.packers import pack_setpoint
+from ..control.node_core import step_time
 from ..control.workspace import Workspace
 from ..errors import ScenarioError
 from ..model import CosseratArm
+from ..model.params import SolverSettings
 from ..sim.scenario import load_scenario
 from ..trajectory import SetPoint, Trajectory, from_section
-from . import common
+from . import common, parameters
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("trajectory_node.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver.", "workspace."))] + ["simulator.initial_pressure"]
+
+
+@dataclass(frozen=True)
+class TrajectoryNodeSettings:
+    """The trajectory node's own settings (``trajectory_node.*``, docs/parameters.md)."""
+
+    GROUP: ClassVar[str] = "trajectory_node"
+
+    scenario: str
+    section: str
+    rate: float
+    wait_for_subscriber: str
 
 
 class _Hold(Trajectory):
@@ -46,24 +62,47 @@ class _Hold(Trajectory):
         return SetPoint(self.position.copy(), np.zeros(3), np.zeros(3))
 
 
-def home_position(params: dict[str, Any]) -> np.ndarray:
-    """Return the initial tip position: the static solution at ``simulator.initial_pressure``."""
+def home_position(params: Mapping[str, Any]) -> np.ndarray:
+    """Return the initial tip position: the static solution at ``simulator.initial_pressure``.
+
+    Parameters
+    ----------
+    params : Mapping
+        Flat validated ``arm.*``, ``solver.*`` and ``simulator.initial_pressure``.
+
+    Returns
+    -------
+    numpy.ndarray
+        (3,) m, base frame.
+    """
     arm = CosseratArm.from_config(params)
     return np.array(arm.statics(pressure=params["simulator.initial_pressure"]).state.tip_position, dtype=float)
 
 
-def load_trajectory(params: dict[str, Any], home: np.ndarray) -> Trajectory:
-    """Build the trajectory from the scenario file, the inline section, or hold ``home``."""
-    path = params["trajectory_node.scenario"]
-    text = params["trajectory_node.section"]
-    if path:
-        scenario = load_scenario(path)
+def load_trajectory(settings: TrajectoryNodeSettings | Mapping[str, Any], home: np.ndarray) -> Trajectory:
+    """Build the trajectory from the scenario file, the inline section, or hold ``home``.
+
+    Parameters
+    ----------
+    settings : TrajectoryNodeSettings or Mapping
+        The node's settings, or flat parameters to build them from (``trajectory_node.*``; package defaults for
+        the missing ones).
+    home : numpy.ndarray
+        The arm's initial tip position (a scenario's ``start: home``).
+
+    Returns
+    -------
+    Trajectory
+    """
+    s = settings if isinstance(settings, TrajectoryNodeSettings) else config.settings(TrajectoryNodeSettings, settings)
+    if s.scenario:
+        scenario = load_scenario(s.scenario)
         if not scenario.closed_loop:
-            raise ScenarioError(f"{path}: an open-loop scenario has no trajectory to publish")
+            raise ScenarioError(f"{s.scenario}: an open-loop scenario has no trajectory to publish")
         return scenario.make_trajectory(home)
-    if text.strip():
+    if s.section.strip():
         try:
-            section = config.load_yaml(text)  # YAML 1.2 numbers, as in scenario files
+            section = config.load_yaml(s.section)  # YAML 1.2 numbers, as in scenario files
         except yaml.YAMLError as exc:
             raise ScenarioError(f"trajectory_node.section: not valid YAML ({exc})") from None
         return from_section(section, home=home)
@@ -75,26 +114,27 @@ class TrajectoryNode(Node):
 
     def __init__(self) -> None:
         super().__init__("trajectory")
-        self.params = common.Parameters(
-            self, ARM_KEYS + NODE_KEYS, common.node_defaults(), read_only=ARM_KEYS + NODE_KEYS
-        )
-        home = home_position(self.params.values)
-        self.trajectory = load_trajectory(self.params.values, home)
+        self.params = parameters.Parameters(self, ARM_KEYS + NODE_KEYS, read_only=ARM_KEYS + NODE_KEYS)
+        p = self.params.values
+        self.settings = s = config.settings(TrajectoryNodeSettings, p)
+        self.dt = SolverSettings.from_config(p).dt  # the stamps' grid (every parameter here is read-only)
+        home = home_position(p)
+        self.trajectory = load_trajectory(s, home)
         self.frame = contract.frames()["base"]
         self.pub = common.create_publisher(self, "setpoint")
-        self._gate = common.SubscriberGate(self, self.params["trajectory_node.wait_for_subscriber"], (self.pub,))
+        self._gate = common.SubscriberGate(self, s.wait_for_subscriber, (self.pub,))
         self.ticks = 0
-        self.workspace = Workspace.from_config(self.params.values)
+        self.workspace = Workspace.from_config(p)
         self.clamped = 0
         common.create_subscription(self, "clock", self._on_clock, raw=True)
-        self._timer = self.create_timer(1.0 / float(self.params["trajectory_node.rate"]), self._on_timer)
+        self._timer = self.create_timer(1.0 / s.rate, self._on_timer)
         self.get_logger().info(f"{type(self.trajectory).__name__} from home {np.round(home, 6).tolist()} m")
 
     def publish_at(self, ns: int) -> None:
         """Publish the set-point of time ``ns`` (ns), once the awaited subscriber (if any) is matched."""
         if not self._gate.ready():
             return
-        sp = self.trajectory.sample(common.step_time(ns, float(self.params["solver.dt"])))
+        sp = self.trajectory.sample(step_time(ns, self.dt))
         r, v, a, clamped = self.workspace.clamp(sp.position, sp.velocity, sp.acceleration)
         if clamped:
             self.clamped += 1

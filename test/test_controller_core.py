@@ -1,0 +1,236 @@
+"""The controller node's core without ROS (``softarm_ros.control.node_core``): which tip state gets an answer, with
+which set-point, and what the answer is (docs/graph.md "The loop", "Workspace", "Estop", "Diagnostics")."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from softarm_ros import config
+from softarm_ros.control import SlidingModeController, TipMeasurement
+from softarm_ros.control.node_core import TIP_KEYS, ControllerCore, Sync, step_time
+
+DT = 1e-3
+MS = 1_000_000  # ns a step at DT
+POSE = [0.001, -0.002, 0.172, 0.0, 0.0, 0.0, 1.0]  # position, quaternion x y z w
+TWIST = [0.0, 0.0, 0.01, 0.0, 0.0, 0.0]
+WRENCH = [0.0, 0.0, -2.0, 0.0, 0.0, 0.0]
+R_DES, V0 = np.array([0.0, 0.0, 0.18]), np.zeros(3)
+
+
+class Out:
+    """The node's side: what the core asks it to publish."""
+
+    def __init__(self) -> None:
+        self.answers: list[tuple[float, np.ndarray, float]] = []  # (t, pressure, z_des)
+        self.diagnostics: list[tuple[int, dict]] = []
+
+    def publish_answer(self, out, z_des, t):
+        self.answers.append((t, np.array(out.pressure), z_des))
+
+    def publish_diagnostics(self, ns, status):
+        self.diagnostics.append((ns, status))
+
+
+class Log:
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str]] = []
+
+    def _add(self, level, msg, **_):
+        self.lines.append((level, msg))
+
+    def info(self, msg, **kw):
+        self._add("info", msg, **kw)
+
+    def warning(self, msg, **kw):
+        self._add("warning", msg, **kw)
+
+    def error(self, msg, **kw):
+        self._add("error", msg, **kw)
+
+
+@pytest.fixture
+def params():
+    return config.package_defaults()
+
+
+def _core(params, sync, ready=None):
+    out, log = Out(), Log()
+    return ControllerCore.from_config(params, sync, DT, out, log, ready), out, log
+
+
+def _state(core, k, keys=TIP_KEYS) -> bool:
+    complete = False
+    for key in keys:
+        values = {"tip_pose": POSE, "tip_twist": TWIST, "tip_wrench": WRENCH}[key]
+        complete = core.take_tip(key, k * MS, values) or complete
+    return complete
+
+
+def _setpoint(core, k, r=R_DES):
+    core.take_setpoint(k * MS, np.array(r, dtype=float), V0.copy(), V0.copy())
+
+
+def test_step_time_is_the_runners_k_dt_on_the_grid():
+    for k in (0, 1, 7, 999, 123_456):
+        assert step_time(k * MS, DT) == k * DT  # bit for bit
+    assert step_time(1_500_000, DT) == 1_500_000 * 1e-9  # off the grid: the stamp itself
+
+
+def test_exact_sync_answers_each_state_with_its_own_setpoint_once(params):
+    core, out, _ = _core(params, Sync.EXACT)
+    assert not _state(core, 0, TIP_KEYS[:2]) and _state(core, 0, TIP_KEYS[2:])  # the third message completes it
+    core.serve()
+    assert out.answers == []  # the set-point of t_0 is not in yet
+    _setpoint(core, 0)
+    core.serve()
+    assert len(out.answers) == 1 and out.answers[0][0] == 0.0 and out.answers[0][2] == R_DES[2]
+    assert not _state(core, 0)  # republished: never a second answer
+    core.serve()
+    _setpoint(core, 1, [0.0, 0.0, 0.175])  # set-point first, state after
+    _state(core, 1)
+    core.serve()
+    assert [a[0] for a in out.answers] == [0.0, DT] and out.answers[1][2] == 0.175
+    assert core.answered == 2 and core.skipped == 0
+
+
+def test_the_answer_is_the_controllers_update_bit_for_bit(params):
+    core, out, _ = _core(params, Sync.EXACT)
+    reference = SlidingModeController.from_config(params)
+    for k in range(5):
+        _setpoint(core, k)
+        _state(core, k)
+        core.serve()
+        meas = TipMeasurement(
+            t=k * DT,
+            position=np.array(POSE[:3]),
+            rotation=None,
+            quaternion=np.array(POSE[3:]),
+            velocity=np.array(TWIST[:3]),
+            angular_velocity=np.array(TWIST[3:]),
+            force=np.array(WRENCH[:3]),
+            moment=np.array(WRENCH[3:]),
+            pressure=reference.last.pressure,
+        )
+        expected = reference.update(meas, R_DES, V0, V0).pressure
+        assert out.answers[-1][1].tobytes() == np.asarray(expected).tobytes()
+
+
+def test_exact_sync_drops_a_state_whose_setpoint_will_not_come(params):
+    core, out, _ = _core(params, Sync.EXACT)
+    _state(core, 0)
+    _state(core, 1)
+    _setpoint(core, 1)  # t_0's set-point was lost: a newer one is in
+    core.serve()
+    assert [a[0] for a in out.answers] == [DT]
+    assert core.skipped == 0  # the loop check counts the states skipped between two answers
+
+
+def test_latest_sync_answers_only_the_newest_complete_state(params):
+    core, out, _ = _core(params, Sync.LATEST)
+    _setpoint(core, 0)
+    _state(core, 0)
+    core.serve()
+    _state(core, 1, TIP_KEYS[:2])  # never completed
+    _state(core, 2)
+    _state(core, 3)
+    core.serve()  # a backlog: S_2 and S_3 complete, only S_3 is answered
+    assert [a[0] for a in out.answers] == [0.0, 3 * DT]
+    assert not _state(core, 1, TIP_KEYS[2:])  # S_1 was dropped when S_2 completed, and is older than S_3 anyway
+    assert core.skipped == 2  # S_1 and S_2 never answered
+    _setpoint(core, 9, [0.0, 0.0, 0.174])  # the newest set-point, whatever its stamp
+    _state(core, 4)
+    core.serve()
+    assert out.answers[-1][0] == 4 * DT and out.answers[-1][2] == 0.174
+
+
+def test_states_wait_until_ready(params):
+    ready = [False]
+    core, out, _ = _core(params, Sync.EXACT, ready=lambda: ready[0])
+    _setpoint(core, 0)
+    _state(core, 0)
+    core.serve()
+    assert out.answers == []
+    ready[0] = True
+    core.serve()
+    assert len(out.answers) == 1
+
+
+def test_setpoints_outside_the_workspace_are_clamped_and_nonfinite_ones_ignored(params):
+    core, out, log = _core(params, Sync.EXACT)
+    core.take_setpoint(0, np.array([0.0, 0.0, np.nan]), V0, V0)
+    assert any("non-finite set-point" in m for lvl, m in log.lines if lvl == "warning")
+    _setpoint(core, 0, [0.0, 0.0, 5.0])
+    _state(core, 0)
+    core.serve()
+    assert core.clamped == 1 and out.answers[0][2] == params["workspace.z_max"]
+    assert any("outside the workspace" in m for lvl, m in log.lines if lvl == "warning")
+
+
+def test_estop_commands_zero_and_release_resumes(params):
+    core, out, log = _core(params, Sync.EXACT)
+    core.set_estop(True)
+    assert log.lines[-1][0] == "warning"
+    for k in range(3):
+        _setpoint(core, k)
+        _state(core, k)
+        core.serve()
+    assert all(not np.any(p) for _, p, _ in out.answers) and core.estop_answers == 3
+    assert core.diagnostic_status()["level"] == "warn"
+    core.set_estop(False)
+    assert log.lines[-1] == ("info", "estop released: control resumes")
+    _setpoint(core, 3)
+    _state(core, 3)
+    core.serve()
+    assert np.any(out.answers[-1][1]) and core.estop_answers == 3
+
+
+def test_measured_pressures_feed_the_update_unless_nonfinite(params):
+    core, _, _ = _core(params, Sync.EXACT)
+    core.take_measured(np.array([1.0, np.inf, 0.0]))
+    assert core.measured is None
+    core.take_measured(np.array([1e3, 2e3, 3e3]))
+    assert core.measured is not None and core.measured.tolist() == [1e3, 2e3, 3e3]
+
+
+def test_diagnostics_every_tenth_of_a_second_and_the_status_file(params, tmp_path):
+    core, out, log = _core(params, Sync.EXACT)
+    for k in range(250):
+        _setpoint(core, k)
+        _state(core, k)
+        core.serve()
+    assert [ns for ns, _ in out.diagnostics] == [99 * MS, 199 * MS]
+    status = out.diagnostics[0][1]
+    assert status["name"] == "softarm/controller" and status["values"]["answered"] == 100
+    assert status["values"]["loop_over"] == "newest 1000 periods"
+    path = tmp_path / "controller.json"
+    core.close(str(path))
+    written = json.loads(path.read_text())
+    assert written["node"] == "controller" and written["answered"] == 250 and written["persistent_error"] is False
+    assert set(written) == {
+        "node",
+        "level",
+        "message",
+        "answered",
+        "skipped_states",
+        "clamped_setpoints",
+        "loop",
+        "loop_problems",
+        "persistent_error",
+    }
+    assert any(m.startswith("answered 250 states") for _, m in log.lines)
+
+
+def test_retune_keeps_the_integral_and_takes_the_new_gains(params):
+    core, _, _ = _core(params, Sync.EXACT)
+    for k in range(3):
+        _setpoint(core, k)
+        _state(core, k)
+        core.serve()
+    integral = core.controller.integral
+    core.retune({**params, "controller.k1": 20.0, "controller.k2": 20.0})
+    assert core.controller.settings.k1 == 20.0
+    assert core.controller.integral.tobytes() == integral.tobytes()
+    assert core.loop.tolerated == core.tolerated > 0.0
