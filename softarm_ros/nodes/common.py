@@ -81,13 +81,42 @@ def message_class(type_name: str) -> type:
 
 
 def create_publisher(node: Node, key: str) -> Any:
-    """Create the publisher of contract topic ``key`` with the contract's name, type and QoS."""
+    """Create the publisher of contract topic ``key`` with the contract's name, type and QoS.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node it belongs to.
+    key : str
+        A contract key of ``msg_defs/topics.yaml`` (``tip_pose``, ``pressure_cmd``...).
+
+    Returns
+    -------
+    rclpy.publisher.Publisher
+        It publishes messages of the contract's type, or their CDR bytes.
+    """
     t = contract.topic(key)
     return node.create_publisher(message_class(t.type), t.name, qos_profile(t.qos))
 
 
 def create_subscription(node: Node, key: str, callback: Callable[[Any], None], raw: bool = False) -> Any:
-    """Create a subscription to contract topic ``key`` (``raw=True`` hands the callback CDR bytes)."""
+    """Create a subscription to contract topic ``key`` with the contract's name, type and QoS.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node it belongs to.
+    key : str
+        A contract key of ``msg_defs/topics.yaml``.
+    callback : callable
+        Called with each message (no message info: the EventsExecutor nodes cannot take it).
+    raw : bool
+        Hand the callback the message's CDR bytes instead of a message object.
+
+    Returns
+    -------
+    rclpy.subscription.Subscription
+    """
     t = contract.topic(key)
     return node.create_subscription(message_class(t.type), t.name, callback, qos_profile(t.qos), raw=raw)
 
