@@ -11,8 +11,8 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from softarm_ros.bag.packers import pack_labelled, unpack_float64_data
 
+from softarm_ros.messages.packers import pack_labelled, unpack_float64_data
 from softarm_ros.nodes import common, parameters, rclpy_private
 
 
