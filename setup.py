@@ -5,7 +5,8 @@ Besides the Python package it installs what the ROS tools look for:
 - ``share/softarm_ros/`` (package.xml, config, msg_defs, launch),
 - ``lib/softarm_ros/<exe>`` for ``ros2 run softarm_ros <exe>`` (pip ignores setup.cfg's
   ``install_scripts``, so small launchers are installed there as data files),
-and compiles the C kernel of the rod model (``softarm_ros/model/_kernel.c``).
+and compiles the C kernels: the rod model's (``softarm_ros/model/_kernel.c``), the controller's
+(``softarm_ros/control/_smc.c``) and the arm's rotations (``softarm_ros/arm/_rotations.c``).
 """
 
 from __future__ import annotations
@@ -72,10 +73,13 @@ data_files = [
 for folder in ("config", "msg_defs", "launch"):
     data_files += _tree(folder, f"share/{PACKAGE}/{folder}")
 
+# The arm's rotations and tip measurement, included by all three kernels (the include runs downward, to arm/)
+ROTATIONS_H = "softarm_ros/arm/rotations.h"
 kernel = Extension(
     "softarm_ros.model._kernel",
     sources=["softarm_ros/model/_kernel.c"],
-    depends=["softarm_ros/model/_kernel_ode.h"],  # included twice by _kernel.c (the ODE for one and two lanes)
+    # _kernel_ode.h: included twice by _kernel.c (the ODE for one and two lanes)
+    depends=["softarm_ros/model/_kernel_ode.h", ROTATIONS_H],
     extra_compile_args=["-O3", "-std=c99", "-fno-math-errno"],
     libraries=["m"],
 )
@@ -84,6 +88,15 @@ kernel = Extension(
 controller_kernel = Extension(
     "softarm_ros.control._smc",
     sources=["softarm_ros/control/_smc.c"],
+    depends=[ROTATIONS_H],
+    extra_compile_args=["-O2", "-std=c99", "-fno-math-errno", "-ffp-contract=off"],
+    libraries=["m"],
+)
+# arm/rotations.py's compiled backing, with the controller kernel's flags (the same bits)
+rotations_kernel = Extension(
+    "softarm_ros.arm._rotations",
+    sources=["softarm_ros/arm/_rotations.c"],
+    depends=[ROTATIONS_H],
     extra_compile_args=["-O2", "-std=c99", "-fno-math-errno", "-ffp-contract=off"],
     libraries=["m"],
 )
@@ -93,7 +106,7 @@ setup(
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     package_data={PACKAGE: ["py.typed"]},
     data_files=data_files,
-    ext_modules=[kernel, controller_kernel],
+    ext_modules=[kernel, controller_kernel, rotations_kernel],
     entry_points={
         "console_scripts": ["softarm = softarm_ros.cli:main"]
         + [f"softarm-{name.replace('_', '-')} = {mod}:main" for name, mod in ROS_EXECUTABLES.items()],

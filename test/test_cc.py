@@ -21,8 +21,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from softarm_ros import config
+from softarm_ros.arm import ArmParameters
 from softarm_ros.config import defaults
-from softarm_ros.model import CosseratArm, RodParameters
+from softarm_ros.model import CosseratArm
 from softarm_ros.model.cc import ConstantCurvatureArm, arc_from_lengths, chamber_lengths
 
 SOFTARM = str(Path(sys.executable).parent / "softarm")
@@ -41,7 +43,7 @@ def weightless() -> dict:
 
 def closed_form_arc(p: dict, pressure, s: np.ndarray) -> np.ndarray:
     """Number 2 for any pressures: stretch lambda = 1 + sum F/(EA), curvature |M|/(EI), plane from M."""
-    rod = RodParameters.from_config(p)
+    rod = config.settings(ArmParameters, p)
     F = np.asarray(pressure) * rod.chamber_area
     lam = 1.0 + F.sum() / (rod.youngs_modulus * rod.area)
     M = sum(F[i] * np.cross(q, [0.0, 0.0, 1.0]) for i, q in enumerate(rod.chamber_positions))
@@ -87,7 +89,7 @@ def test_any_pressures_give_the_weightless_cosserat_arc(pressure):
 @given(st.floats(0.05, 0.4), st.floats(0.0, 8.0), st.floats(-np.pi, np.pi))
 def test_arc_from_lengths_inverts_the_chamber_lengths(s, kappa, phi):
     """Webster & Jones' mapping: l_i = s (1 - kappa d cos(t_i - phi)) gives back (s, kappa, phi)."""
-    rod = RodParameters.from_config(defaults())
+    rod = config.settings(ArmParameters, defaults())
     P = rod.chamber_positions
     t = np.arctan2(P[:, 1], P[:, 0])
     d = rod.chamber_offset
@@ -102,7 +104,7 @@ def test_arc_from_lengths_inverts_the_chamber_lengths(s, kappa, phi):
 def test_chamber_lengths_follow_the_cosserat_linear_law():
     """Equal pressures: every chamber (and the centreline) stretches by F/(EA) (number 1's elongation)."""
     p = weightless()
-    lengths = chamber_lengths(RodParameters.from_config(p), [30e3, 30e3, 30e3])
+    lengths = chamber_lengths(config.settings(ArmParameters, p), [30e3, 30e3, 30e3])
     assert np.allclose(lengths, 0.1928887, atol=1e-7)  # docs/model.md number 1: z_L = L0 (1 + F/(EA))
 
 

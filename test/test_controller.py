@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from softarm_ros.config import validate
+from softarm_ros.arm import ArmParameters
+from softarm_ros.config import settings, validate
 from softarm_ros.control import (
     ChamberMap,
     ControllerSettings,
     SlidingModeController,
     TipMeasurement,
     TipWrenchEstimator,
-    chamber_positions,
     controller_defaults,
 )
 from softarm_ros.control.smc import _sat_clip, _sat_printed
@@ -170,7 +170,7 @@ def test_own_rate_holds_between_periods():
 
 
 def test_equal_allocation_is_eq27():
-    cmap = ChamberMap(np.full(3, AREA), chamber_positions(0.03))
+    cmap = ChamberMap.of(settings(ArmParameters, {}))  # A_i = AREA, d = 0.03 m
     a = cmap.equal(28.2743, np.zeros(3), np.full(3, 1e5))
     np.testing.assert_allclose(a.pressure, 28.2743 / (3 * AREA))
     assert a.fz_met and a.fz == pytest.approx(28.2743)
@@ -185,7 +185,7 @@ def _wrench_by_eq5(pressure, d=0.03):
 
 
 def test_orientation_allocation_solves_the_chamber_map():
-    cmap = ChamberMap(np.full(3, AREA), chamber_positions(0.03))
+    cmap = ChamberMap.of(settings(ArmParameters, {}))  # A_i = AREA, d = 0.03 m
     a = cmap.with_moment(30.0, np.array([0.05, -0.2]), np.zeros(3), np.full(3, 1e5))
     fz, M = _wrench_by_eq5(a.pressure)
     assert fz == pytest.approx(30.0, rel=1e-12)
@@ -198,7 +198,7 @@ def test_orientation_allocation_solves_the_chamber_map():
 
 
 def test_orientation_allocation_keeps_the_force_and_says_when_the_moment_does_not_fit():
-    cmap = ChamberMap(np.full(3, AREA), chamber_positions(0.03))
+    cmap = ChamberMap.of(settings(ArmParameters, {}))  # A_i = AREA, d = 0.03 m
     fz = 3 * AREA * 15.4e3  # the disturbance case: pressures already lowered for the pull
     a = cmap.with_moment(fz, np.array([0.0, 1.0]), np.zeros(3), np.full(3, 1e5))
     assert a.fz_met and a.fz == pytest.approx(fz, rel=1e-12)
@@ -212,14 +212,14 @@ def test_orientation_allocation_keeps_the_force_and_says_when_the_moment_does_no
 
 def test_estimator_is_exact_for_a_straight_arm_at_rest():
     p = controller_defaults()
-    est = TipWrenchEstimator(p)
+    est = TipWrenchEstimator.from_config(p)
     # docs/model.md number 3: home z_L = L0 + (m_t g L0 + rho A g L0^2 / 2) / (EA) with n_L = m_t g
     z_home = L0 + (0.2 * 9.81 * L0 + 1100 * 0.6e-3 * 9.81 * L0**2 / 2) / EA
     n, m = est.estimate(np.array([0, 0, z_home]), np.eye(3), np.zeros(3), np.zeros(3))
     np.testing.assert_allclose(n, [0, 0, 0.2 * 9.81], atol=1e-9)
     np.testing.assert_allclose(m, 0.0, atol=1e-15)
     # number 1 (no gravity): z_L = L0 (1 + F / EA), n_L = F
-    est0 = TipWrenchEstimator(validate({"arm.gravity": [0.0, 0.0, 0.0]}, base=p))
+    est0 = TipWrenchEstimator.from_config(validate({"arm.gravity": [0.0, 0.0, 0.0]}, base=p))
     F = 3 * AREA * 30e3
     n, _ = est0.estimate(np.array([0, 0, L0 * (1 + F / EA)]), np.eye(3), np.zeros(3), np.zeros(3))
     assert n[2] == pytest.approx(F, rel=1e-12)
@@ -230,14 +230,14 @@ def test_estimator_against_the_engine_statics():
 
     p = controller_defaults()
     arm = CosseratArm.from_config(p)
-    est = TipWrenchEstimator(p)
+    est = TipWrenchEstimator.from_config(p)
     st = arm.statics(pressure=[30e3, 30e3, 30e3]).state
     n, _ = est.estimate(st.tip_position, st.tip_rotation, np.zeros(3), np.zeros(3))
     np.testing.assert_allclose(n, st.tip_force, rtol=1e-6, atol=1e-6)
     # bending (number 2): the constant-curvature moment estimate within 1 % of the engine's m(L)
     p0 = validate({"arm.gravity": [0.0, 0.0, 0.0], "arm.tip_mass": 0.0}, base=p)
     st = CosseratArm.from_config(p0).statics(pressure=[0.0, 40e3, 40e3]).state
-    _, m = TipWrenchEstimator(p0).estimate(st.tip_position, st.tip_rotation, np.zeros(3), np.zeros(3))
+    _, m = TipWrenchEstimator.from_config(p0).estimate(st.tip_position, st.tip_rotation, np.zeros(3), np.zeros(3))
     np.testing.assert_allclose(m, st.tip_moment, rtol=0.01, atol=0.01 * abs(st.tip_moment[1]))
 
 

@@ -19,7 +19,8 @@ import pytest
 
 from softarm_ros.config import load_parameters, validate
 from softarm_ros.errors import ConditioningError, ValidityError
-from softarm_ros.model import CosseratArm, RodParameters, Wrench, kernel
+from softarm_ros.model import CosseratArm, Wrench, kernel
+from softarm_ros.model import params as model_params
 from softarm_ros.paths import config_path
 
 
@@ -114,9 +115,9 @@ def test_an_integration_that_overflows_is_retried_with_multiple_shooting(monkeyp
     (the old engine stopped there with 'shooting residual inf'); the overflow itself brings in multiple
     shooting, whatever the estimate, and the run goes on. (With the adaptive warm start's higher orders single
     shooting no longer overflows on this run in 300 steps, so the test keeps the linear one.)"""
-    real = RodParameters.conditioning
+    real = model_params.conditioning
     monkeypatch.setattr(
-        RodParameters, "conditioning", lambda self, c0: {k: v for k, v in real(self, c0).items() if k != "bending"}
+        model_params, "conditioning", lambda arm, c0: {k: v for k, v in real(arm, c0).items() if k != "bending"}
     )
     arm, weight = cantilever({"solver.dt": 1e-3})
     arm.reset([0.0] * 3, weight)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from softarm_ros.arm.rotations import quaternion_xyzw
 from softarm_ros.control import quaternion_to_matrix
-from softarm_ros.rotations import quaternion_xyzw
 
 
 def test_quaternions_match_scipy_on_random_rotations():
@@ -30,7 +30,7 @@ def test_near_half_turn_rotations_take_every_branch():
 def test_a_batch_of_rotations_gives_each_one_the_bits_it_gets_alone():
     """The backbone's quaternions (a batch) and the tip pose's (one) come from one function: the backbone's last
     pose carries the tip pose's bits; and the batch matches scipy on every branch (half turns included)."""
-    from softarm_ros.rotations import quaternions_xyzw
+    from softarm_ros.arm.rotations import quaternions_xyzw
 
     rots = Rotation.random(300, random_state=11).as_matrix()
     half = [Rotation.from_rotvec(axis * (np.pi - 1e-3)).as_matrix() for axis in np.eye(3)]

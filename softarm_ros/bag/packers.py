@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from .. import contract
+from ..arm.rotations import quaternions_xyzw
 from ..model import Wrench
-from ..rotations import quaternions_xyzw
 from . import messages as M
 from .cdr import decode, encode
 

@@ -13,10 +13,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from ..arm.rotations import quaternion_to_matrix, rotation_vector, tilt_angle
 from ..config import defaults, load_parameters, validate
 from ..paths import config_path
-from ..rotations import quaternion_to_matrix, rotation_vector, tilt_angle
-from .allocation import Allocation, ChamberMap, chamber_positions
+from .allocation import Allocation, ChamberMap
 from .estimator import TipWrenchEstimator
 from .smc import ControllerSettings, ControlOutput, SlidingModeController, TipMeasurement
 
@@ -29,7 +29,6 @@ __all__ = [
     "TipMeasurement",
     "TipWrenchEstimator",
     "build_controller",
-    "chamber_positions",
     "controller_defaults",
     "quaternion_to_matrix",
     "rotation_vector",
@@ -45,4 +44,4 @@ def controller_defaults(base: Mapping[str, Any] | None = None) -> dict[str, Any]
 
 def build_controller(params: Mapping[str, Any]) -> SlidingModeController:
     """Build the controller from flat validated parameters (``controller.*`` and the nominal ``arm.*``)."""
-    return SlidingModeController(ControllerSettings.from_config(params), params)
+    return SlidingModeController.from_config(params)

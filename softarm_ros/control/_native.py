@@ -1,19 +1,37 @@
-"""ctypes binding of the controller's C kernel (``_smc.c``): the laws, called by the Python faces.
+"""The controller's C kernel (``_smc.c``, one extension module): its entries and the mirrors of its structures.
 
-:class:`Params` and :class:`IO` mirror ``smc_params_t`` and ``smc_io_t``; their sizes are checked
-against the compiled library at import, so a field added on one side only fails loudly here. The
-fields of :class:`IO` (all doubles) are also reachable as slices of one numpy array (:data:`IO_FIELD`),
-which is how the controller fills its inputs and reads its outputs without a ctypes call per field.
+:class:`Params` and :class:`IO` mirror ``smc_params_t`` and ``smc_io_t`` (ctypes structures: the memory the
+kernel reads and writes, passed by address); their sizes are checked against the compiled module at import,
+so a field added on one side only fails loudly here. The fields of :class:`IO` (all doubles) are also
+reachable as slices of one numpy array (:data:`IO_FIELD`), which is how the controller fills its inputs and
+reads its outputs without a call per field. The kernel's functions are the module's METH_FASTCALL entries,
+the same .so loaded once.
 """
 
 from __future__ import annotations
 
 import ctypes
+import importlib
 import importlib.util
+from types import ModuleType
 
 import numpy as np
 
-__all__ = ["IO", "IO_FIELD", "LIB", "TIP", "UPDATE", "UPDATE_STATE", "Params", "io_buffer", "ptr", "vec"]
+__all__ = [
+    "ALLOCATE_EQUAL",
+    "ALLOCATE_MOMENT",
+    "ESTIMATE",
+    "IO",
+    "IO_FIELD",
+    "SATURATE",
+    "TIP",
+    "UPDATE",
+    "UPDATE_STATE",
+    "Params",
+    "address",
+    "io_buffer",
+    "vec",
+]
 
 _D = ctypes.c_double
 _D3 = _D * 3
@@ -111,51 +129,37 @@ def io_buffer(io: IO) -> np.ndarray:
     return np.frombuffer(memoryview(io).cast("B"), dtype=np.float64)
 
 
-def _load() -> ctypes.CDLL:
-    spec = importlib.util.find_spec("softarm_ros.control._smc")
-    if spec is None or not spec.origin:
+def _load() -> ModuleType:
+    if importlib.util.find_spec("softarm_ros.control._smc") is None:
         raise ImportError(
             "the compiled controller kernel softarm_ros/control/_smc*.so is missing: install the "
             "package with 'pip install .' (or 'make install'), which compiles it"
         )
-    lib = ctypes.CDLL(spec.origin)
-    vp, dp = ctypes.c_void_p, ctypes.POINTER(_D)
-    lib.smc_update.argtypes = [vp, vp]
-    lib.smc_update.restype = ctypes.c_int
-    lib.smc_rotation_vector.argtypes = [dp, dp]
-    lib.smc_rotation_vector.restype = None
-    lib.smc_quaternion_to_matrix.argtypes = [dp, dp]
-    lib.smc_quaternion_to_matrix.restype = None
-    lib.smc_estimate.argtypes = [vp, dp, dp, dp, dp, dp, ctypes.c_int, dp, dp]
-    lib.smc_estimate.restype = None
-    lib.smc_allocate_equal.argtypes = [vp, _D, dp, dp, dp, dp]
-    lib.smc_allocate_equal.restype = ctypes.c_int
-    lib.smc_allocate_moment.argtypes = [vp, _D, dp, dp, dp, dp, dp, dp]
-    lib.smc_allocate_moment.restype = ctypes.c_int
-    lib.smc_matrices_to_quaternions.argtypes = [dp, ctypes.c_long, dp]
-    lib.smc_matrices_to_quaternions.restype = None
-    lib.smc_saturate.argtypes = [ctypes.c_int, _D, dp, dp, ctypes.c_long]
-    lib.smc_saturate.restype = None
-    sizes = (ctypes.c_long * 2)()
-    lib.smc_sizes(sizes)
-    if (sizes[0], sizes[1]) != (ctypes.sizeof(Params), ctypes.sizeof(IO)):
+    ext = importlib.import_module("softarm_ros.control._smc")
+    sizes = ext.sizes()
+    if tuple(sizes) != (ctypes.sizeof(Params), ctypes.sizeof(IO)):
         raise ImportError(
             f"softarm_ros/control/_smc: structure sizes {tuple(sizes)} differ from the Python "
             f"mirror ({ctypes.sizeof(Params)}, {ctypes.sizeof(IO)}): reinstall the package"
         )
-    return lib
+    return ext
 
 
-LIB = _load()
+_EXT = _load()
 # The per-period update, the per-step tip measurement and the two fused (the one-process runner's, from the
-# state's node rows) through the extension module's METH_FASTCALL entries (a tenth of a ctypes call; _smc.c)
-_EXT = importlib.import_module("softarm_ros.control._smc")
+# state's node rows); the estimate, the allocations and the saturation (the Python faces' direct calls)
 UPDATE, TIP, UPDATE_STATE = _EXT.update, _EXT.tip, _EXT.update_state
+ESTIMATE, ALLOCATE_EQUAL, ALLOCATE_MOMENT, SATURATE = (
+    _EXT.estimate,
+    _EXT.allocate_equal,
+    _EXT.allocate_moment,
+    _EXT.saturate,
+)
 
 
-def ptr(x: np.ndarray) -> ctypes._Pointer:
-    """A double pointer to a C-contiguous float64 array (the caller keeps the array alive)."""
-    return x.ctypes.data_as(ctypes.POINTER(_D))
+def address(structure: ctypes.Structure) -> int:
+    """The address of a kernel structure (the caller keeps it alive while the kernel uses it)."""
+    return ctypes.addressof(structure)
 
 
 def vec(x: object, n: int = 3) -> np.ndarray:

@@ -1,25 +1,28 @@
 /*
  * The controller's laws in C: one update of the PID sliding-mode tip controller (docs/model.md,
- * "The control law"; the paper's eq. 18-27), the pressure allocation (eq. 5, 10, 27), the
- * Kelvin-Voigt estimate of the tip wrench (eq. 11-12), the rotation helpers they need, and the tip
- * measurement (quaternion and base-frame twist) of the rod's tip node, which every loop feeds the controller.
- * Called through ctypes from softarm_ros/control/_native.py; smc.py, allocation.py, estimator.py,
- * rotations.py and model/state.py are the Python faces (settings, schedule, hold on failure, result objects).
+ * "The control law"; the paper's eq. 18-27), the pressure allocation (eq. 5, 10, 27) and the
+ * Kelvin-Voigt estimate of the tip wrench (eq. 11-12). The rotations and the tip measurement (quaternion and
+ * base-frame twist of the rod's tip node, which every loop feeds the controller) are arm/rotations.h's, shared
+ * with the model. One extension module, called through METH_FASTCALL entries (the table at the end) from
+ * softarm_ros/control/_native.py; smc.py, allocation.py and estimator.py are the Python faces (settings,
+ * schedule, hold on failure, result objects).
  *
  * Rounding. Compiled with -ffp-contract=off, so every product and sum rounds as written, like numpy's
- * element-wise operations. The dot products and 3x3 matrix-vector products are written with fma()
- * in the order numpy's OpenBLAS kernels use on x86-64 (dot3 and mat_t_vec: fma chain from the first
- * element; mat_vec: the second element's product first), so the controller's output is the same to
- * the last bit as the numpy code it replaced (docs/closed-loop-speed.md).
+ * element-wise operations. The dot products and 3x3 matrix-vector products (rotations.h: arm_dot3,
+ * arm_mat_vec, arm_mat_t_vec) are written with fma() in the order numpy's OpenBLAS kernels use on x86-64,
+ * so the controller's output is the same to the last bit as the numpy code it replaced
+ * (docs/closed-loop-speed.md).
  *
  * Layouts: smc_params_t, smc_io_t (inputs, the controller's state and the outputs, all doubles) are
- * mirrored by ctypes structures in _native.py, checked at load against smc_sizes().
+ * mirrored by ctypes structures in _native.py, checked at load against sizes().
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 #include <stddef.h>
 #include <string.h>
+
+#include "../arm/rotations.h" /* the rotations and the tip measurement, shared with the model */
 
 typedef struct {
     double c1, c2, c3;          /* sliding surface, eq. 19 */
@@ -65,128 +68,38 @@ typedef struct {
 /* the update entries copy the inputs r ... a_des as one block of 37 doubles (run_update) */
 typedef char inputs_are_contiguous[offsetof(smc_io_t, known_force) - offsetof(smc_io_t, r) == 37 * sizeof(double) ? 1 : -1];
 
-/* numpy's a @ b for 3-vectors (OpenBLAS ddot) */
-static double dot3(const double *a, const double *b) {
-    return fma(a[2], b[2], fma(a[1], b[1], a[0] * b[0]));
-}
-
-/* numpy's M @ x for a C-contiguous 3x3 M (OpenBLAS dgemv) */
-static void mat_vec(const double *M, const double *x, double *y) {
-    for (int i = 0; i < 3; i++) {
-        const double *a = M + 3 * i;
-        y[i] = fma(a[2], x[2], fma(a[0], x[0], a[1] * x[1]));
-    }
-}
-
-/* numpy's M.T @ x: column i of M dotted with x */
-static void mat_t_vec(const double *M, const double *x, double *y) {
-    for (int i = 0; i < 3; i++) y[i] = fma(M[6 + i], x[2], fma(M[3 + i], x[1], M[i] * x[0]));
-}
-
 static double clip(double x, double lo, double hi) { /* np.clip: NaN propagates, ties return the bound */
     double y = isnan(x) ? x : (x > lo ? x : lo);
     return isnan(y) ? y : (y < hi ? y : hi);
 }
 
-static double py_max(double a, double b) { return b > a ? b : a; } /* Python's max(a, b) */
-static double py_min(double a, double b) { return b < a ? b : a; } /* Python's min(a, b) */
-
-/* Rotation vector (axis x angle) of a rotation matrix: the log map. */
-void smc_rotation_vector(const double *R, double *out) {
-    double cos_a = py_max(-1.0, py_min(1.0, 0.5 * (R[0] + R[4] + R[8] - 1.0)));
-    double angle = acos(cos_a);
-    double skew[3] = {R[7] - R[5], R[2] - R[6], R[3] - R[1]};
-    if (angle < 1e-6) {
-        for (int i = 0; i < 3; i++) out[i] = 0.5 * skew[i];
-        return;
-    }
-    if (angle > M_PI - 1e-6) { /* near pi: the axis from the symmetric part */
-        int k = 0;
-        if (R[4] > R[0]) k = 1;
-        if (R[8] > R[4 * k]) k = 2;
-        double d = sqrt(py_max(2.0 * (1.0 + R[4 * k]), 1e-300)), axis[3];
-        for (int i = 0; i < 3; i++) axis[i] = (R[3 * i + k] + (i == k ? 1.0 : 0.0)) / d;
-        double norm = sqrt(dot3(axis, axis));
-        for (int i = 0; i < 3; i++) out[i] = angle * axis[i] / norm;
-        return;
-    }
-    double f = angle / (2.0 * sin(angle));
-    for (int i = 0; i < 3; i++) out[i] = f * skew[i];
-}
-
-/* Rotation matrix (row-major) of a quaternion [x, y, z, w], normalised first. */
-void smc_quaternion_to_matrix(const double *q, double *R) {
-    double x = q[0], y = q[1], z = q[2], w = q[3];
-    double n = sqrt(x * x + y * y + z * z + w * w);
-    x = x / n, y = y / n, z = z / n, w = w / n;
-    R[0] = 1 - 2 * (y * y + z * z), R[1] = 2 * (x * y - z * w), R[2] = 2 * (x * z + y * w);
-    R[3] = 2 * (x * y + z * w), R[4] = 1 - 2 * (x * x + z * z), R[5] = 2 * (y * z - x * w);
-    R[6] = 2 * (x * z - y * w), R[7] = 2 * (y * z + x * w), R[8] = 1 - 2 * (x * x + y * y);
-}
-
-/* Unit quaternion [x, y, z, w] (w >= 0) of a row-major rotation matrix: Shepperd's method (the largest of
-   the four squared components first, so that nothing is divided by a small number). */
-void smc_matrix_to_quaternion(const double *R, double *out) {
-    double r00 = R[0], r01 = R[1], r02 = R[2], r10 = R[3], r11 = R[4], r12 = R[5], r20 = R[6], r21 = R[7], r22 = R[8];
-    double tr = r00 + r11 + r22, s, x, y, z, w;
-    if (tr > 0.0) {
-        s = 2.0 * sqrt(tr + 1.0);
-        x = (r21 - r12) / s, y = (r02 - r20) / s, z = (r10 - r01) / s, w = 0.25 * s;
-    } else if (r00 > r11 && r00 > r22) {
-        s = 2.0 * sqrt(1.0 + r00 - r11 - r22);
-        x = 0.25 * s, y = (r01 + r10) / s, z = (r02 + r20) / s, w = (r21 - r12) / s;
-    } else if (r11 > r22) {
-        s = 2.0 * sqrt(1.0 + r11 - r00 - r22);
-        x = (r01 + r10) / s, y = 0.25 * s, z = (r12 + r21) / s, w = (r02 - r20) / s;
-    } else {
-        s = 2.0 * sqrt(1.0 + r22 - r00 - r11);
-        x = (r02 + r20) / s, y = (r12 + r21) / s, z = 0.25 * s, w = (r10 - r01) / s;
-    }
-    if (w < 0.0) x = -x, y = -y, z = -z, w = -w;
-    double n = sqrt(x * x + y * y + z * z + w * w);
-    out[0] = x / n, out[1] = y / n, out[2] = z / n, out[3] = w / n;
-}
-
-/* The quaternions of n row-major rotation matrices (R: 9 n values, out: 4 n). */
-void smc_matrices_to_quaternions(const double *R, long n, double *out) {
-    for (long i = 0; i < n; i++) smc_matrix_to_quaternion(R + 9 * i, out + 4 * i);
-}
-
-/* What the controller measures of the tip, from the rod's tip node row: R(L) as a quaternion, the base-frame
-   velocity R(L) q(L) and angular velocity R(L) omega(L) (q, omega are body-frame); out: 10 values. */
-void smc_tip(const double *R, const double *q, const double *w, double *out) {
-    smc_matrix_to_quaternion(R, out);
-    mat_vec(R, q, out + 4);
-    mat_vec(R, w, out + 7);
-}
-
 /* Quasi-static Kelvin-Voigt estimate of n_L, m_L (base frame): see estimator.py. */
-void smc_estimate(const smc_params_t *P, const double *r, const double *R, const double *v, const double *w,
-                  const double *acceleration, int has_acceleration, double *n_L, double *m_L) {
+static void smc_estimate(const smc_params_t *P, const double *r, const double *R, const double *v, const double *w,
+                         const double *acceleration, int has_acceleration, double *n_L, double *m_L) {
     double axis[3] = {R[2], R[5], R[8]};
-    double chord = sqrt(dot3(r, r));
-    double tilt = acos(py_max(-1.0, py_min(1.0, axis[2])));
+    double chord = sqrt(arm_dot3(r, r));
+    double tilt = acos(arm_py_max(-1.0, arm_py_min(1.0, axis[2])));
     double half = 0.5 * tilt;
     double arc_factor = half < 1e-8 ? 1.0 : half / sin(half);
     double arc = chord * arc_factor;
     double chord_dir[3] = {0.0, 0.0, 1.0};
     if (chord > 0.0)
         for (int i = 0; i < 3; i++) chord_dir[i] = r[i] / chord;
-    double arc_rate = dot3(chord_dir, v) * arc_factor;
-    double acc = has_acceleration ? dot3(axis, acceleration) : 0.0;
-    double g_axial = dot3(P->gravity, chord_dir);
+    double arc_rate = arm_dot3(chord_dir, v) * arc_factor;
+    double acc = has_acceleration ? arm_dot3(axis, acceleration) : 0.0;
+    double g_axial = arm_dot3(P->gravity, chord_dir);
     double N = (P->EA * (arc - P->L0) + P->VA * arc_rate) / P->L0 - 0.5 * P->rhoA * P->L0 * g_axial
                + P->rhoA * P->L0 * acc / 3.0;
     double u[3], u_rate[3], mb[3];
     for (int i = 0; i < 3; i++) n_L[i] = N * axis[i];
-    smc_rotation_vector(R, u);
-    mat_t_vec(R, w, u_rate);
+    arm_rotation_vector(R, u);
+    arm_mat_t_vec(R, w, u_rate);
     for (int i = 0; i < 3; i++) {
         u[i] = u[i] / P->L0;
         u_rate[i] = u_rate[i] / P->L0;
         mb[i] = P->K_theta[i] * u[i] + P->V_theta[i] * u_rate[i];
     }
-    mat_vec(R, mb, m_L);
+    arm_mat_vec(R, mb, m_L);
 }
 
 /* Pressures as equal as the box allows with sum A_i P_i = fz; returns whether fz is met. */
@@ -197,7 +110,7 @@ static int fill(const smc_params_t *P, double fz, const double *lo, const double
         p[0] = p[1] = p[2] = c; /* the usual case: equal pressures fit */
         return 1;
     }
-    double f_lo = dot3(a, lo), f_hi = dot3(a, hi), tol = 1e-9 * py_max(1.0, fabs(fz));
+    double f_lo = arm_dot3(a, lo), f_hi = arm_dot3(a, hi), tol = 1e-9 * arm_py_max(1.0, fabs(fz));
     if (fz <= f_lo) {
         for (int i = 0; i < 3; i++) p[i] = lo[i];
         return fz >= f_lo - tol;
@@ -220,7 +133,7 @@ static int fill(const smc_params_t *P, double fz, const double *lo, const double
     }
     for (int j = 0; j < nk; j++) {
         for (int i = 0; i < 3; i++) x[i] = clip(knots[j], lo[i], hi[i]);
-        g[j] = dot3(a, x);
+        g[j] = arm_dot3(a, x);
     }
     int j = 0;
     while (j < nk && g[j] < fz) j++; /* numpy searchsorted, side left */
@@ -233,19 +146,19 @@ static int fill(const smc_params_t *P, double fz, const double *lo, const double
 }
 
 /* Equal pressures (eq. 27) clipped into the box. Writes p, the produced wrench w = B p; returns fz met. */
-int smc_allocate_equal(const smc_params_t *P, double fz, const double *lo, const double *hi, double *p, double *w) {
+static int smc_allocate_equal(const smc_params_t *P, double fz, const double *lo, const double *hi, double *p, double *w) {
     int met = fill(P, fz, lo, hi, p);
-    mat_vec(P->B, p, w);
+    arm_mat_vec(P->B, p, w);
     return met;
 }
 
 /* F_z first, then the largest share s in [0, 1] of the way to the commanded moment that fits the box. */
-int smc_allocate_moment(const smc_params_t *P, double fz, const double *mxy, const double *lo, const double *hi,
-                        double *p, double *w, double *fraction) {
+static int smc_allocate_moment(const smc_params_t *P, double fz, const double *mxy, const double *lo, const double *hi,
+                               double *p, double *w, double *fraction) {
     double p_f[3], w_f[3];
     int met = fill(P, fz, lo, hi, p_f);
     int any = mxy[0] != 0.0 || mxy[1] != 0.0;
-    mat_vec(P->B, p_f, w_f);
+    arm_mat_vec(P->B, p_f, w_f);
     if (!P->has_moment || !any) {
         for (int i = 0; i < 3; i++) p[i] = p_f[i], w[i] = w_f[i];
         *fraction = any ? 0.0 : 1.0;
@@ -253,14 +166,14 @@ int smc_allocate_moment(const smc_params_t *P, double fz, const double *mxy, con
     }
     /* from the force-only pressures towards the commanded moment, with zero net force */
     double dm[3] = {0.0, mxy[0] - w_f[1], mxy[1] - w_f[2]}, p_m[3], s = 1.0;
-    mat_vec(P->B_inv, dm, p_m);
+    arm_mat_vec(P->B_inv, dm, p_m);
     for (int i = 0; i < 3; i++) {
-        if (p_m[i] > 0.0) s = py_min(s, (hi[i] - p_f[i]) / p_m[i]);
-        else if (p_m[i] < 0.0) s = py_min(s, (lo[i] - p_f[i]) / p_m[i]);
+        if (p_m[i] > 0.0) s = arm_py_min(s, (hi[i] - p_f[i]) / p_m[i]);
+        else if (p_m[i] < 0.0) s = arm_py_min(s, (lo[i] - p_f[i]) / p_m[i]);
     }
-    s = py_max(0.0, s);
+    s = arm_py_max(0.0, s);
     for (int i = 0; i < 3; i++) p[i] = clip(p_f[i] + s * p_m[i], lo[i], hi[i]); /* the clip removes round-off */
-    mat_vec(P->B, p, w);
+    arm_mat_vec(P->B, p, w);
     *fraction = s;
     return met;
 }
@@ -272,7 +185,7 @@ static double sat_value(int sat_clip, double phi, double x) {
     return x > 0.0 ? 1.0 : (x < 0.0 ? -1.0 : x);
 }
 
-void smc_saturate(int sat_clip, double phi, const double *x, double *out, long n) {
+static void smc_saturate(int sat_clip, double phi, const double *x, double *out, long n) {
     for (long i = 0; i < n; i++) out[i] = sat_value(sat_clip, phi, x[i]);
 }
 
@@ -286,17 +199,17 @@ static int finite3(const double *x) { return isfinite(x[0] + x[1] + x[2]); }
  * Returns 0 with the outputs written and the state advanced, 1 when a value is not finite (nothing
  * written to the state: the caller holds the last command).
  */
-int smc_update(const smc_params_t *P, smc_io_t *io) {
+static int smc_update(const smc_params_t *P, smc_io_t *io) {
     double n_L[3], m_L[3], e1[3], e2[3], integral[3], sigma[3], accel[3], F_p[3];
     const double *R = io->R;
-    if (io->use_quaternion != 0.0) smc_quaternion_to_matrix(io->q, io->R);
+    if (io->use_quaternion != 0.0) arm_quaternion_to_matrix(io->q, io->R);
     if (P->estimate) {
         smc_estimate(P, io->r, R, io->v, io->w, io->a_des, 1, n_L, m_L);
     } else {
         for (int i = 0; i < 3; i++) n_L[i] = io->n[i], m_L[i] = io->m[i];
     }
     /* Non-finite inputs propagate into F_p (every input enters it), checked once below. */
-    double dt = io->has_t_last != 0.0 ? py_max(0.0, io->t - io->t_last) : 0.0;
+    double dt = io->has_t_last != 0.0 ? arm_py_max(0.0, io->t - io->t_last) : 0.0;
     for (int i = 0; i < 3; i++) {
         e1[i] = io->r[i] - io->r_des[i]; /* eq. 18 */
         e2[i] = io->v[i] - io->v_des[i];
@@ -309,28 +222,28 @@ int smc_update(const smc_params_t *P, smc_io_t *io) {
     double fz_cmd;
     if (P->tip_axis) {
         double axis[3] = {R[2], R[5], R[8]};
-        fz_cmd = dot3(axis, F_p); /* (R^T F_p)_z */
+        fz_cmd = arm_dot3(axis, F_p); /* (R^T F_p)_z */
     } else { /* the axial force whose z-component is F_p,z (tip height exact whatever the tilt) */
-        fz_cmd = F_p[2] / py_max(R[8], 0.2); /* 0.2 = cos(78 deg): below it the tilt is too large */
+        fz_cmd = F_p[2] / arm_py_max(R[8], 0.2); /* 0.2 = cos(78 deg): below it the tilt is too large */
     }
     if (!(isfinite(fz_cmd) && finite3(sigma) && finite3(F_p))) return 1;
 
     /* the box this period: limits and slew */
-    double step = P->slew_rate * (io->has_t_last != 0.0 ? py_max(dt, 1e-12) : P->period), lo[3], hi[3];
+    double step = P->slew_rate * (io->has_t_last != 0.0 ? arm_py_max(dt, 1e-12) : P->period), lo[3], hi[3];
     for (int i = 0; i < 3; i++) {
         double a = io->prev[i] - step, b = io->prev[i] + step;
-        lo[i] = isnan(a) ? a : py_max(P->p_min, a);
-        hi[i] = isnan(b) ? b : py_min(P->p_max, b);
+        lo[i] = isnan(a) ? a : arm_py_max(P->p_min, a);
+        hi[i] = isnan(b) ? b : arm_py_min(P->p_max, b);
     }
     double p[3], wr[3], m_xy[2] = {0.0, 0.0}, fraction = 1.0;
     int met;
     if (P->orientation_hold) {
         double w_b[3], theta[3], d[3], m_b[3], Jw[3], m_cmd[3];
         const double *J = P->tip_inertia;
-        mat_t_vec(R, io->w, w_b);
-        smc_rotation_vector(R, theta); /* tilt of the tip from the base axis */
+        arm_mat_t_vec(R, io->w, w_b);
+        arm_rotation_vector(R, theta); /* tilt of the tip from the base axis */
         for (int i = 0; i < 3; i++) d[i] = m_L[i] - io->known_moment[i], Jw[i] = J[i] * w_b[i];
-        mat_t_vec(R, d, m_b);
+        arm_mat_t_vec(R, d, m_b);
         double cr[3] = {w_b[1] * Jw[2] - w_b[2] * Jw[1], w_b[2] * Jw[0] - w_b[0] * Jw[2],
                         w_b[0] * Jw[1] - w_b[1] * Jw[0]};
         for (int i = 0; i < 3; i++)
@@ -362,7 +275,7 @@ int smc_update(const smc_params_t *P, smc_io_t *io) {
 }
 
 /* sizeof of the shared structures, checked by _native.py at load */
-void smc_sizes(long *out) {
+static void smc_sizes(long *out) {
     out[0] = (long)sizeof(smc_params_t);
     out[1] = (long)sizeof(smc_io_t);
 }
@@ -455,7 +368,7 @@ static PyObject *run_update(update_call_t *c, int by_q) {
 /* The extension module: update(params_address, io_address, t, r, q, R, v, w, n, m, r_des, v_des, a_des) ->
    status, the per-period call: writes the inputs into the smc_io_t (R None: built from q, the tip pose
    message's form), then smc_update. Through METH_FASTCALL (about a tenth of a ctypes call; docs/engine.md,
-   "Speed"); everything else goes through ctypes (_native.py). The addresses are of an smc_params_t and an
+   "Speed"), as every entry of this module. The addresses are of an smc_params_t and an
    smc_io_t that the Python controller keeps alive. An input of the wrong shape or type raises (ValueError,
    TypeError) with nothing updated. */
 static PyObject *py_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -518,7 +431,7 @@ static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     Py_ssize_t lay[L_COUNT];
     const double *tip = tip_row(args[0], args[1], args[2], &y, &o, lay);
     if (tip == NULL) return NULL;
-    smc_tip(tip + lay[L_ROT], tip + lay[L_Q], tip + lay[L_W], (double *)o.buf);
+    arm_tip(tip + lay[L_ROT], tip + lay[L_Q], tip + lay[L_W], (double *)o.buf);
     PyBuffer_Release(&y);
     PyBuffer_Release(&o);
     Py_RETURN_NONE;
@@ -539,7 +452,7 @@ static PyObject *py_update_state(PyObject *self, PyObject *const *args, Py_ssize
     const double *tip = tip_row(args[3], args[4], args[8], &y, &o, lay);
     if (tip == NULL) return NULL;
     double *values = (double *)o.buf;
-    smc_tip(tip + lay[L_ROT], tip + lay[L_Q], tip + lay[L_W], values);
+    arm_tip(tip + lay[L_ROT], tip + lay[L_Q], tip + lay[L_W], values);
     memcpy(c.in + IN(r), tip + lay[L_POS], 3 * sizeof(double));
     memcpy(c.in + IN(q), values, 4 * sizeof(double));
     memcpy(c.in + IN(v), values + 4, 6 * sizeof(double)); /* v, w */
@@ -551,7 +464,146 @@ static PyObject *py_update_state(PyObject *self, PyObject *const *args, Py_ssize
     return run_update(&c, 1);
 }
 
+/* The address of an smc_params_t the Python side keeps alive (a ctypes structure's); NULL: an error set. */
+static const smc_params_t *params_at(PyObject *address) {
+    const smc_params_t *P = (const smc_params_t *)PyLong_AsVoidPtr(address);
+    if (P == NULL && !PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "null params address");
+    return P;
+}
+
+/* n writable float64 of obj (C-contiguous) exported into *b (the caller releases it); -1: an error set. */
+static int out_values(PyObject *obj, Py_buffer *b, Py_ssize_t n) {
+    if (PyObject_GetBuffer(obj, b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) return -1;
+    if (b->itemsize != sizeof(double) || b->format == NULL || strcmp(b->format, "d") != 0
+        || b->len != n * (Py_ssize_t)sizeof(double)) {
+        PyBuffer_Release(b);
+        PyErr_Format(PyExc_ValueError, "a controller output must be %zd writable float64", n);
+        return -1;
+    }
+    return 0;
+}
+
+/* The calls' shared shape check: nargs == expected, else usage as a TypeError (-1). */
+static int arity(Py_ssize_t nargs, Py_ssize_t expected, const char *usage) {
+    if (nargs == expected) return 0;
+    PyErr_SetString(PyExc_TypeError, usage);
+    return -1;
+}
+
+/* estimate(params, r, R, v, w, acceleration or None, n_out, m_out): smc_estimate (estimator.py). */
+static PyObject *py_estimate(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    double r[3], R[9], v[3], w[3], acc[3] = {0.0, 0.0, 0.0};
+    Py_buffer n_out, m_out;
+    if (arity(nargs, 8, "estimate(params, r, R, v, w, acceleration, n_out, m_out) takes 8 arguments") < 0) return NULL;
+    const smc_params_t *P = params_at(args[0]);
+    int has_acc = args[5] != Py_None;
+    if (P == NULL || read_values(args[1], r, 3, 1) < 0 || read_values(args[2], R, 9, 1) < 0
+        || read_values(args[3], v, 3, 1) < 0 || read_values(args[4], w, 3, 1) < 0
+        || (has_acc && read_values(args[5], acc, 3, 1) < 0))
+        return NULL;
+    if (out_values(args[6], &n_out, 3) < 0) return NULL;
+    if (out_values(args[7], &m_out, 3) < 0) {
+        PyBuffer_Release(&n_out);
+        return NULL;
+    }
+    smc_estimate(P, r, R, v, w, acc, has_acc, (double *)n_out.buf, (double *)m_out.buf);
+    PyBuffer_Release(&n_out);
+    PyBuffer_Release(&m_out);
+    Py_RETURN_NONE;
+}
+
+/* The box (lo, hi) and the outputs (p, w) of an allocation, args[0..3]; -1: an error set, nothing to release. */
+static int allocation_args(PyObject *const *args, double *lo, double *hi, Py_buffer *p, Py_buffer *w) {
+    if (read_values(args[0], lo, 3, 1) < 0 || read_values(args[1], hi, 3, 1) < 0) return -1;
+    if (out_values(args[2], p, 3) < 0) return -1;
+    if (out_values(args[3], w, 3) < 0) {
+        PyBuffer_Release(p);
+        return -1;
+    }
+    return 0;
+}
+
+/* allocate_equal(params, fz, lo, hi, p_out, w_out) -> fz met (0 or 1): smc_allocate_equal (allocation.py). */
+static PyObject *py_allocate_equal(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    double lo[3], hi[3];
+    Py_buffer p, w;
+    if (arity(nargs, 6, "allocate_equal(params, fz, lo, hi, p_out, w_out) takes 6 arguments") < 0) return NULL;
+    const smc_params_t *P = params_at(args[0]);
+    if (P == NULL) return NULL;
+    double fz = PyFloat_AsDouble(args[1]);
+    if ((fz == -1.0 && PyErr_Occurred()) || allocation_args(args + 2, lo, hi, &p, &w) < 0) return NULL;
+    int met = smc_allocate_equal(P, fz, lo, hi, (double *)p.buf, (double *)w.buf);
+    PyBuffer_Release(&p);
+    PyBuffer_Release(&w);
+    return PyLong_FromLong(met);
+}
+
+/* allocate_moment(params, fz, mxy, lo, hi, p_out, w_out) -> (fz met, moment fraction): smc_allocate_moment. */
+static PyObject *py_allocate_moment(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    double mxy[2], lo[3], hi[3], fraction = 0.0;
+    Py_buffer p, w;
+    if (arity(nargs, 7, "allocate_moment(params, fz, mxy, lo, hi, p_out, w_out) takes 7 arguments") < 0) return NULL;
+    const smc_params_t *P = params_at(args[0]);
+    if (P == NULL) return NULL;
+    double fz = PyFloat_AsDouble(args[1]);
+    if ((fz == -1.0 && PyErr_Occurred()) || read_values(args[2], mxy, 2, 1) < 0
+        || allocation_args(args + 3, lo, hi, &p, &w) < 0)
+        return NULL;
+    int met = smc_allocate_moment(P, fz, mxy, lo, hi, (double *)p.buf, (double *)w.buf, &fraction);
+    PyBuffer_Release(&p);
+    PyBuffer_Release(&w);
+    return Py_BuildValue("(id)", met, fraction);
+}
+
+/* saturate(sat_clip, phi, x, out): smc_saturate of the float64 values x into out (as many). */
+static PyObject *py_saturate(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    Py_buffer x, out;
+    if (arity(nargs, 4, "saturate(sat_clip, phi, x, out) takes 4 arguments") < 0) return NULL;
+    long sat_clip = PyLong_AsLong(args[0]);
+    if (sat_clip == -1 && PyErr_Occurred()) return NULL;
+    double phi = PyFloat_AsDouble(args[1]);
+    if (phi == -1.0 && PyErr_Occurred()) return NULL;
+    if (PyObject_GetBuffer(args[2], &x, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    Py_ssize_t n = x.len / (Py_ssize_t)sizeof(double);
+    if (x.itemsize != sizeof(double) || x.format == NULL || strcmp(x.format, "d") != 0) {
+        PyBuffer_Release(&x);
+        PyErr_SetString(PyExc_ValueError, "saturate: x must be C-contiguous float64");
+        return NULL;
+    }
+    if (out_values(args[3], &out, n) < 0) {
+        PyBuffer_Release(&x);
+        return NULL;
+    }
+    smc_saturate((int)sat_clip, phi, (const double *)x.buf, (double *)out.buf, (long)n);
+    PyBuffer_Release(&x);
+    PyBuffer_Release(&out);
+    Py_RETURN_NONE;
+}
+
+/* sizes() -> (sizeof smc_params_t, sizeof smc_io_t), checked by _native.py against its ctypes mirrors. */
+static PyObject *py_sizes(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self, (void)args;
+    if (arity(nargs, 0, "sizes() takes no arguments") < 0) return NULL;
+    long out[2];
+    smc_sizes(out);
+    return Py_BuildValue("(ll)", out[0], out[1]);
+}
+
 static PyMethodDef smc_methods[] = {
+    {"estimate", (PyCFunction)(void (*)(void))py_estimate, METH_FASTCALL,
+     "estimate(params, r, R, v, w, acceleration, n_out, m_out): the Kelvin-Voigt tip wrench estimate (smc_estimate)."},
+    {"allocate_equal", (PyCFunction)(void (*)(void))py_allocate_equal, METH_FASTCALL,
+     "allocate_equal(params, fz, lo, hi, p_out, w_out) -> int: equal pressures in the box; 1 when fz is met."},
+    {"allocate_moment", (PyCFunction)(void (*)(void))py_allocate_moment, METH_FASTCALL,
+     "allocate_moment(params, fz, mxy, lo, hi, p_out, w_out) -> (int, float): fz met, share of the moment met."},
+    {"saturate", (PyCFunction)(void (*)(void))py_saturate, METH_FASTCALL,
+     "saturate(sat_clip, phi, x, out): eq. 21 as printed (sat_clip 0) or clip(x / phi, -1, 1) into out."},
+    {"sizes", (PyCFunction)(void (*)(void))py_sizes, METH_FASTCALL,
+     "sizes() -> (int, int): sizeof smc_params_t and smc_io_t."},
     {"update", (PyCFunction)(void (*)(void))py_update, METH_FASTCALL,
      "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) -> int: one control update (smc_update) "
      "of these inputs; 0 when finite."},
@@ -564,7 +616,7 @@ static PyMethodDef smc_methods[] = {
 };
 
 static struct PyModuleDef smc_module = {PyModuleDef_HEAD_INIT, "_smc",
-                                        "C kernel of the controller (ctypes, and update() per period).", -1,
+                                        "C kernel of the controller (its laws; METH_FASTCALL entries).", -1,
                                         smc_methods};
 
 PyMODINIT_FUNC PyInit__smc(void) { return PyModule_Create(&smc_module); }

@@ -15,22 +15,14 @@ the map.
 
 from __future__ import annotations
 
-import ctypes
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ._native import LIB, Params, ptr, vec
+from ..arm import ArmParameters
+from ._native import ALLOCATE_EQUAL, ALLOCATE_MOMENT, Params, address, vec
 
-__all__ = ["Allocation", "ChamberMap", "chamber_positions"]
-
-
-def chamber_positions(offset: float) -> np.ndarray:
-    """Return the chamber centres p_1..p_3 of eq. 10 (rows, body frame, m)."""
-    d = float(offset)
-    s3 = math.sqrt(3.0) / 2.0
-    return np.array([[-d, 0.0, 0.0], [0.5 * d, s3 * d, 0.0], [0.5 * d, -s3 * d, 0.0]])
+__all__ = ["Allocation", "ChamberMap"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +49,21 @@ class ChamberMap:
         self.B_inv = np.linalg.inv(self.B) if self.has_moment else None
         self.native = Params()
         self.fill(self.native)
+        self._address = address(self.native)
+
+    @classmethod
+    def of(cls, arm: ArmParameters) -> ChamberMap:
+        """The map of an arm's three chambers.
+
+        Parameters
+        ----------
+        arm : the chamber areas A_i and centres p_i (eq. 10) of ``ArmParameters``.
+
+        Returns
+        -------
+        The chamber map.
+        """
+        return cls(arm.chamber_areas, arm.chamber_positions)
 
     def wrench(self, pressure: np.ndarray) -> np.ndarray:
         """Return (F_z, M_x, M_y) of the given pressures."""
@@ -73,14 +80,11 @@ class ChamberMap:
     def equal(self, fz: float, lo: np.ndarray, hi: np.ndarray) -> Allocation:
         """The paper's equal pressures P_i = F_z / (3 A_i) (eq. 27), clipped into the box."""
         lo, hi, p, w = vec(lo), vec(hi), np.empty(3), np.empty(3)
-        met = LIB.smc_allocate_equal(ctypes.byref(self.native), float(fz), ptr(lo), ptr(hi), ptr(p), ptr(w))
+        met = ALLOCATE_EQUAL(self._address, float(fz), lo, hi, p, w)
         return Allocation(p, float(w[0]), w[1:].copy(), bool(met), 1.0)
 
     def with_moment(self, fz: float, moment_xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Allocation:
         """Solve (F_z, M_x, M_y) ← P with F_z first and the moment scaled down to fit the box."""
         mxy, lo, hi, p, w = vec(moment_xy, 2), vec(lo), vec(hi), np.empty(3), np.empty(3)
-        fraction = ctypes.c_double()
-        met = LIB.smc_allocate_moment(
-            ctypes.byref(self.native), float(fz), ptr(mxy), ptr(lo), ptr(hi), ptr(p), ptr(w), ctypes.byref(fraction)
-        )
-        return Allocation(p, float(w[0]), w[1:].copy(), bool(met), float(fraction.value))
+        met, fraction = ALLOCATE_MOMENT(self._address, float(fz), mxy, lo, hi, p, w)
+        return Allocation(p, float(w[0]), w[1:].copy(), bool(met), float(fraction))

@@ -21,13 +21,14 @@ its constants.
 
 from __future__ import annotations
 
-import ctypes
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from ._native import LIB, Params, ptr, vec
+from ..arm import ArmParameters
+from ..config import settings
+from ._native import ESTIMATE, Params, address, vec
 
 __all__ = ["TipWrenchEstimator"]
 
@@ -35,21 +36,23 @@ __all__ = ["TipWrenchEstimator"]
 class TipWrenchEstimator:
     """Quasi-static Kelvin-Voigt estimate of n_L and m_L (base frame) from tip pose and twist."""
 
-    def __init__(self, params: Mapping[str, Any]) -> None:
-        E = float(params["arm.youngs_modulus"])
-        nu = float(params["arm.poisson_ratio"])
-        G = E / (2.0 * (1.0 + nu))
-        A = float(params["arm.area"])
-        eta = float(params["arm.viscosity"])
-        J = np.asarray(params["arm.second_moment"], dtype=float)
-        self.L0 = float(params["arm.length"])
-        self.EA, self.VA = E * A, 3.0 * eta * A  # K_l[2], V_l[2] (eq. 12)
-        self.K_theta = np.array([E * J[0], E * J[1], G * J[2]])
-        self.V_theta = np.array([3.0 * eta * J[0], 3.0 * eta * J[1], eta * J[2]])
-        self.rhoA = float(params["arm.density"]) * A
-        self.gravity = np.asarray(params["arm.gravity"], dtype=float)
+    def __init__(self, arm: ArmParameters) -> None:
+        """The estimate's constants from the arm: L0, eq. 12's axial stiffness and damping, K_theta, V_theta, rho A
+        and gravity (all derived by ``ArmParameters``)."""
+        self.L0 = arm.length
+        self.EA, self.VA = arm.axial_stiffness, arm.axial_damping  # K_l[2], V_l[2] (eq. 12)
+        self.K_theta = arm.angular_stiffness
+        self.V_theta = arm.angular_damping
+        self.rhoA = arm.mass_per_length
+        self.gravity = np.asarray(arm.gravity, dtype=float)
         self.native = Params()
         self.fill(self.native)
+        self._address = address(self.native)
+
+    @classmethod
+    def from_config(cls, params: Mapping[str, Any]) -> TipWrenchEstimator:
+        """Build from validated flat parameters (the nominal ``arm.*``)."""
+        return cls(settings(ArmParameters, params))
 
     def fill(self, P: Params) -> None:
         """Write the estimate's constants into the kernel's parameter structure."""
@@ -69,17 +72,6 @@ class TipWrenchEstimator:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Return (n_L, m_L) in the base frame."""
         r, R, v, w = vec(position), vec(rotation, 9), vec(velocity), vec(angular_velocity)
-        acc = np.zeros(3) if acceleration is None else vec(acceleration)
         n_L, m_L = np.empty(3), np.empty(3)
-        LIB.smc_estimate(
-            ctypes.byref(self.native),
-            ptr(r),
-            ptr(R),
-            ptr(v),
-            ptr(w),
-            ptr(acc),
-            int(acceleration is not None),
-            ptr(n_L),
-            ptr(m_L),
-        )
+        ESTIMATE(self._address, r, R, v, w, None if acceleration is None else vec(acceleration), n_L, m_L)
         return n_L, m_L

@@ -32,17 +32,34 @@ from typing import Any
 
 import numpy as np
 
+from ..config import settings
+from .smc import ControllerSettings
+
 __all__ = ["LoopMonitor", "LoopReport", "SHARE_LIMIT", "loop_polynomial", "tolerated_delay"]
 
 SHARE_LIMIT = 0.01  # late or unanswered periods above this share: WARN
 MIN_MARGIN_DEG = 30.0
 
 
-def loop_polynomial(params: Mapping[str, Any]) -> tuple[float, float, float]:
-    """Return (a2, a1, a0) of the linearised open loop L(s) = (a2 s^2 + a1 s + a0) / s^3 (module docstring)."""
-    c1, c2, c3 = (float(params[f"controller.{k}"]) for k in ("c1", "c2", "c3"))
-    k1, k2, phi = (float(params[f"controller.{k}"]) for k in ("k1", "k2", "phi"))
-    K = k1 + (k2 if params.get("controller.saturation", "printed") == "printed" else k2 / phi)
+def _gains(params: ControllerSettings | Mapping[str, Any]) -> ControllerSettings:
+    """The controller settings: as given, or built from flat validated parameters (``controller.*``) at this edge."""
+    return params if isinstance(params, ControllerSettings) else settings(ControllerSettings, params)
+
+
+def loop_polynomial(params: ControllerSettings | Mapping[str, Any]) -> tuple[float, float, float]:
+    """Return (a2, a1, a0) of the linearised open loop L(s) = (a2 s^2 + a1 s + a0) / s^3 (module docstring).
+
+    Parameters
+    ----------
+    params : the controller's settings (or flat ``controller.*`` parameters).
+
+    Returns
+    -------
+    (a2, a1, a0).
+    """
+    s = _gains(params)
+    c1, c2, c3, k1, k2, phi = s.c1, s.c2, s.c3, s.k1, s.k2, s.phi
+    K = k1 + (k2 if s.saturation == "printed" else k2 / phi)
     return K + c1 / c2, (K * c1 + c3) / c2, K * c3 / c2
 
 
@@ -62,17 +79,25 @@ def _crossover(a2: float, a1: float, a0: float) -> tuple[float, float]:
 
 
 def tolerated_delay(
-    params: Mapping[str, Any], dt: float | None = None, min_margin_deg: float = MIN_MARGIN_DEG
+    params: ControllerSettings | Mapping[str, Any], dt: float | None = None, min_margin_deg: float = MIN_MARGIN_DEG
 ) -> float:
-    """Return the loop delay (s) the gains of ``params`` tolerate (``controller.max_loop_delay`` if > 0).
+    """Return the loop delay (s) the gains tolerate (``max_loop_delay`` if > 0).
 
-    ``dt``: the loop's sample period (default 1/controller.rate).
+    Parameters
+    ----------
+    params : the controller's settings (or flat ``controller.*`` parameters).
+    dt : the loop's sample period (default 1 / rate).
+    min_margin_deg : the phase margin kept, deg.
+
+    Returns
+    -------
+    The delay, s (>= 0).
     """
-    given = float(params.get("controller.max_loop_delay", 0.0) or 0.0)
-    if given > 0.0:
-        return given
-    w, pm = _crossover(*loop_polynomial(params))
-    period = float(dt) if dt is not None else 1.0 / float(params.get("controller.rate", 1000.0))
+    s = _gains(params)
+    if s.max_loop_delay > 0.0:
+        return s.max_loop_delay
+    w, pm = _crossover(*loop_polynomial(s))
+    period = float(dt) if dt is not None else 1.0 / s.rate
     return max(0.0, (pm - math.radians(min_margin_deg)) / w - 0.5 * period)
 
 

@@ -29,13 +29,15 @@ import ctypes
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from .. import config
+from ..arm import ArmParameters
 from ..errors import ConfigError
-from ._native import IO, IO_FIELD, LIB, TIP, UPDATE, UPDATE_STATE, Params, io_buffer, ptr
-from .allocation import ChamberMap, chamber_positions
+from ._native import IO, IO_FIELD, SATURATE, TIP, UPDATE, UPDATE_STATE, Params, io_buffer
+from .allocation import ChamberMap
 from .estimator import TipWrenchEstimator
 
 __all__ = ["ControllerSettings", "ControlOutput", "SlidingModeController", "TipMeasurement"]
@@ -43,37 +45,45 @@ __all__ = ["ControllerSettings", "ControlOutput", "SlidingModeController", "TipM
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """The controller's gains, limits and modes (``controller.*`` parameters)."""
+    """The controller's gains, limits and modes (``controller.*``; defaults, ranges and meanings:
+    config/controller.yaml, config.SPECS). Build one with :meth:`from_config`."""
 
-    c1: float = 5.0
-    c2: float = 0.1
-    c3: float = 1.0
-    k1: float = 500.0
-    k2: float = 500.0
-    phi: float = 10.0
-    saturation: str = "printed"
-    rate: float = 1000.0
-    p_min: float = 0.0
-    p_max: float = 100e3
-    slew_rate: float = 1e7
-    allocation: str = "equal"
-    force_source: str = "plant"
-    kp_theta: float = 400.0
-    kd_theta: float = 40.0
-    projection: str = "base_z"
+    GROUP: ClassVar[str] = "controller"
+
+    c1: float
+    c2: float
+    c3: float
+    k1: float
+    k2: float
+    phi: float
+    saturation: str  # "printed" (eq. 21 as printed) or "clip"
+    rate: float
+    p_min: float
+    p_max: float
+    slew_rate: float
+    allocation: str  # "equal" (eq. 27) or "orientation_hold"
+    force_source: str  # "plant" or "estimate"
+    kp_theta: float
+    kd_theta: float
+    projection: str  # "base_z" or "tip_axis"
+    max_loop_delay: float  # s; 0: derived from the gains (loopcheck.tolerated_delay)
 
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> ControllerSettings:
-        """Build from validated flat parameters (``controller.c1`` ...); missing keys keep the defaults."""
-        kwargs = {
-            name: params[f"controller.{name}"] for name in cls.__dataclass_fields__ if f"controller.{name}" in params
-        }
-        settings = cls(**kwargs)
-        if not settings.p_min < settings.p_max:
-            raise ConfigError(
-                f"controller.p_min = {settings.p_min:g} must be below controller.p_max = {settings.p_max:g} (Pa)"
-            )
-        return settings
+        """Build from validated flat parameters; a missing key takes the package default (config/controller.yaml).
+
+        Parameters
+        ----------
+        params : flat validated parameters (``controller.c1`` ...).
+
+        Returns
+        -------
+        The settings. Raises ConfigError unless p_min < p_max.
+        """
+        s = config.settings(cls, params)
+        if not s.p_min < s.p_max:
+            raise ConfigError(f"controller.p_min = {s.p_min:g} must be below controller.p_max = {s.p_max:g} (Pa)")
+        return s
 
 
 @dataclass(slots=True)
@@ -89,6 +99,11 @@ class TipMeasurement:
     moment: np.ndarray | None = None  # m_L, N m
     pressure: np.ndarray | None = None  # measured chamber pressures, Pa
     quaternion: np.ndarray | None = None  # R_L as [x, y, z, w] (used when rotation is None)
+
+
+def _arm(arm: ArmParameters | Mapping[str, Any]) -> ArmParameters:
+    """The nominal arm: as given, or built from flat validated parameters (``arm.*``) at this edge."""
+    return arm if isinstance(arm, ArmParameters) else config.settings(ArmParameters, arm)
 
 
 _OUT0 = IO_FIELD["pressure"].start  # the outputs: pressure ... saturated, the end of the IO structure
@@ -156,7 +171,7 @@ class ControlOutput:
 def _saturate(x: np.ndarray, phi: float, clip: bool) -> np.ndarray:
     x = np.array(x, dtype=float).reshape(-1)
     out = np.empty_like(x)
-    LIB.smc_saturate(int(clip), float(phi), ptr(x), ptr(out), x.size)
+    SATURATE(int(clip), float(phi), x, out)
     return out
 
 
@@ -180,20 +195,29 @@ _CAUGHT = (ValueError, TypeError, FloatingPointError, ZeroDivisionError)
 class SlidingModeController:
     """PID sliding-mode position control of the tip (extension mode), at its own rate."""
 
-    def __init__(self, settings: ControllerSettings, params: Mapping[str, Any]) -> None:
+    def __init__(self, settings: ControllerSettings, arm: ArmParameters | Mapping[str, Any]) -> None:
+        """The controller of ``settings`` for the nominal ``arm``.
+
+        Parameters
+        ----------
+        settings : gains, limits and modes.
+        arm : the nominal arm (tip mass and inertia, gravity, chambers, and the estimator's stiffness); flat
+            validated parameters (``arm.*``) are taken too and built into ``ArmParameters`` here, at the edge.
+        """
+        arm = _arm(arm)
         self.settings = settings
+        self.arm = arm
         s = settings
         self.period = 1.0 / s.rate
-        self.tip_mass = float(params["arm.tip_mass"])
-        self.tip_inertia = np.asarray(params["arm.tip_inertia"], dtype=float)
-        self.gravity = np.asarray(params["arm.gravity"], dtype=float)
-        area = math.pi * float(params["arm.chamber_radius"]) ** 2
-        if area <= 0.0:
+        self.tip_mass = arm.tip_mass
+        self.tip_inertia = np.asarray(arm.tip_inertia, dtype=float)
+        self.gravity = np.asarray(arm.gravity, dtype=float)
+        if arm.chamber_area <= 0.0:
             raise ConfigError("controller: arm.chamber_radius is 0 (a plain rod has no chambers to control)")
-        self.chambers = ChamberMap(np.full(3, area), chamber_positions(float(params["arm.chamber_offset"])))
+        self.chambers = ChamberMap.of(arm)
         if s.allocation == "orientation_hold" and not self.chambers.has_moment:
             raise ConfigError("controller.allocation = orientation_hold needs arm.chamber_offset > 0")
-        self.estimator = TipWrenchEstimator(params) if s.force_source == "estimate" else None
+        self.estimator = TipWrenchEstimator(arm) if s.force_source == "estimate" else None
         self.native = P = Params()
         if self.estimator is not None:
             self.estimator.fill(P)
@@ -214,7 +238,7 @@ class SlidingModeController:
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> SlidingModeController:
         """Build from flat validated parameters (``controller.*`` and the nominal ``arm.*``)."""
-        return cls(ControllerSettings.from_config(params), params)
+        return cls(ControllerSettings.from_config(params), config.settings(ArmParameters, params))
 
     # The controller's state lives in the kernel's IO structure; these properties read and set it.
     @property
@@ -275,11 +299,14 @@ class SlidingModeController:
         self._t_last = None
         self.last = ControlOutput.holding(np.clip(p0, s.p_min, s.p_max))
 
-    def retuned(self, settings: ControllerSettings, params: Mapping[str, Any]) -> SlidingModeController:
-        """Return a controller with new ``settings`` (gains, limits, modes; ``params`` as for the constructor) that
+    def retuned(
+        self, settings: ControllerSettings, arm: ArmParameters | Mapping[str, Any] | None = None
+    ) -> SlidingModeController:
+        """Return a controller with new ``settings`` (gains, limits, modes; ``arm`` as for the constructor, default
+        this controller's) that
         carries this one's run state: the integral, the non-finite count, the schedule, the last command and the
         known tip wrench. A new rate restarts the schedule on the new period at the last update."""
-        new = SlidingModeController(settings, params)
+        new = SlidingModeController(settings, self.arm if arm is None else arm)
         new.integral = self.integral
         new.nonfinite = self.nonfinite
         new.updates = self.updates

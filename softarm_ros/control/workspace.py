@@ -12,16 +12,20 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+
+from ..config import settings
 
 __all__ = ["Workspace"]
 
 
 @dataclass(frozen=True)
 class Workspace:
-    """Tip height range and radius (m, base frame)."""
+    """Tip height range and radius (m, base frame; ``workspace.*`` of config/controller.yaml)."""
+
+    GROUP: ClassVar[str] = "workspace"
 
     z_min: float
     z_max: float
@@ -29,10 +33,8 @@ class Workspace:
 
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> Workspace:
-        """Build from ``workspace.z_min``, ``workspace.z_max``, ``workspace.radius``."""
-        return cls(
-            float(params["workspace.z_min"]), float(params["workspace.z_max"]), float(params["workspace.radius"])
-        )
+        """Build from ``workspace.z_min``, ``workspace.z_max``, ``workspace.radius`` (a missing key: the default)."""
+        return settings(cls, params)
 
     def contains(self, position: Any) -> bool:
         """Whether a position is inside (boundary included)."""

@@ -1,8 +1,9 @@
 /*
  * The hot kernel of the Cosserat rod model: the spatial ODE (docs/model.md "The equations"; written once, for
  * one and for two lanes, in _kernel_ode.h), its integration base -> tip, the tip residual and the Newton shooting
- * solve. The common step is called through the module entry step() (METH_FASTCALL), the rare paths through
- * ctypes (softarm_ros/model/kernel.py).
+ * solve, and the tip measurement (arm/rotations.h, shared with the controller). The common step and the tip are
+ * called through the module entries step() and tip() (METH_FASTCALL), the rare paths through ctypes
+ * (softarm_ros/model/kernel.py).
  *
  * State per node (24 doubles): r[3], R[9] (row-major, columns are d1 d2 d3), n[3], m[3], q[3], w[3].
  * Frames: r, n, m in the base frame; v, u, q, w in the body frame.
@@ -23,6 +24,8 @@
 #include <math.h>
 #include <stddef.h>
 #include <string.h>
+
+#include "../arm/rotations.h" /* the tip measurement (arm_tip), shared with the controller */
 
 typedef struct {
     int N;               /* spatial steps; N + 1 nodes */
@@ -816,8 +819,8 @@ int sa_layout(const char **names, long *values, int cap)
 }
 
 /*
- * The extension module: besides ctypes (every other entry point), the common step has a direct Python
- * entry, step(rod_address, work_address) -> status: a METH_FASTCALL call costs about a tenth of a ctypes
+ * The extension module: besides ctypes (every other entry point), the common step (and the tip measurement,
+ * py_tip below) has a direct Python entry, step(rod_address, work_address) -> status: a METH_FASTCALL call costs about a tenth of a ctypes
  * call, which is most of the Python around a step that needs no Newton iteration (docs/engine.md, "Speed").
  * The addresses are of a rod_t and a step_t that kernel.StepWork and rod.py keep alive; the GIL is
  * released during the step as ctypes does.
@@ -858,9 +861,43 @@ static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     return PyLong_FromLong(status);
 }
 
+/* tip(Y, out): what is measured of the tip (arm_tip: R(L) as a quaternion, R(L) q(L), R(L) omega(L)) from the last
+   row of the node rows Y (C-contiguous float64, node_t rows) into out (10 writable float64). Through METH_FASTCALL and
+   the buffer protocol: once per step in the closed loop. */
+static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "tip(Y, out) takes 2 arguments");
+        return NULL;
+    }
+    Py_buffer y, o;
+    if (PyObject_GetBuffer(args[0], &y, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (PyObject_GetBuffer(args[1], &o, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyBuffer_Release(&y);
+        return NULL;
+    }
+    Py_ssize_t n = y.len / (Py_ssize_t)sizeof(double);
+    int ok = y.itemsize == sizeof(double) && o.itemsize == sizeof(double) && strcmp(y.format, "d") == 0
+             && strcmp(o.format, "d") == 0 && o.len >= 10 * (Py_ssize_t)sizeof(double) && n >= NY && n % NY == 0;
+    if (ok) {
+        const node_t *tip = (const node_t *)((const double *)y.buf + (n - NY));
+        arm_tip(tip->R, tip->q, tip->w, (double *)o.buf);
+    }
+    PyBuffer_Release(&y);
+    PyBuffer_Release(&o);
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "tip: Y must be float64 node rows, out 10 float64");
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef kernel_methods[] = {
     {"step", (PyCFunction)(void (*)(void))py_step, METH_FASTCALL,
      "step(rod_address, work_address) -> int: one compiled step (sa_step); 0 when taken."},
+    {"tip", (PyCFunction)(void (*)(void))py_tip, METH_FASTCALL,
+     "tip(Y, out): the tip's quaternion, velocity and angular velocity (arm_tip) of the node rows Y into out."},
     {NULL, NULL, 0, NULL},
 };
 

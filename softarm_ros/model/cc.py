@@ -25,8 +25,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..rotations import quaternion_xyzw
-from .params import RodParameters, SolverSettings
+from ..arm.rotations import quaternion_xyzw
+from ..config import settings
+from .params import ArmParameters, SolverSettings
 from .state import Diagnostics, RodState, StepResult
 
 __all__ = ["ArcParameters", "ConstantCurvatureArm", "arc_from_lengths", "arc_pose", "chamber_lengths"]
@@ -45,12 +46,12 @@ class ArcParameters:
     phi: float
 
 
-def chamber_lengths(params: RodParameters, pressure: npt.ArrayLike) -> np.ndarray:
+def chamber_lengths(params: ArmParameters, pressure: npt.ArrayLike) -> np.ndarray:
     """Chamber lengths l_i (m) from the pressures by the Cosserat model's linear law (module docstring)."""
     P = np.asarray(pressure, dtype=float)
     F = P * params.chamber_area  # F_i = P_i A_i (eq. 5)
     _, K_theta = params.stiffness
-    lam = 1.0 + F.sum() / (params.youngs_modulus * params.area)  # eq. 11, v_3 - 1 = n_3 / (E A)
+    lam = 1.0 + F.sum() / params.axial_stiffness  # eq. 11, v_3 - 1 = n_3 / (E A)
     e3 = np.array([0.0, 0.0, 1.0])
     M_b = sum(F[i] * np.cross(p, e3) for i, p in enumerate(params.chamber_positions))  # tip moment (eq. 10)
     u = M_b / K_theta  # eq. 11: u = K_theta^-1 m (body frame), constant along s
@@ -96,14 +97,14 @@ def arc_pose(arc: ArcParameters, fraction: float) -> tuple[np.ndarray, np.ndarra
 class ConstantCurvatureArm:
     """The CC model with the interface of :class:`CosseratArm.statics` (same result type, residual 0)."""
 
-    def __init__(self, params: RodParameters, solver: SolverSettings | None = None) -> None:
+    def __init__(self, params: ArmParameters, solver: SolverSettings | None = None) -> None:
         self.params = params
-        self.solver = solver or SolverSettings()
+        self.solver = solver or settings(SolverSettings, {})  # the package defaults
 
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> ConstantCurvatureArm:
         """Build from validated flat parameters (``softarm_ros.config``)."""
-        return cls(RodParameters.from_config(p), SolverSettings.from_config(p))
+        return cls(settings(ArmParameters, p), settings(SolverSettings, p))
 
     def arc(self, pressure: Sequence[float]) -> ArcParameters:
         """The arc for the chamber pressures (Pa gauge)."""

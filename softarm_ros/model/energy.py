@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .params import RodParameters
+from ..arm import ArmParameters
 from .state import RodState
 
 __all__ = ["mechanical_energy"]
@@ -14,7 +14,7 @@ def _trapz(f: np.ndarray, s: np.ndarray) -> float:
     return float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(s)))
 
 
-def mechanical_energy(params: RodParameters, state: RodState) -> dict[str, float]:
+def mechanical_energy(params: ArmParameters, state: RodState) -> dict[str, float]:
     """Return kinetic, elastic and gravitational energy (J) and their sum (no pressure work)."""
     rho, A, I = params.density, params.area, params.second_moment
     Kl, Kt = params.stiffness

@@ -29,6 +29,7 @@ __all__ = [
     "Solver",
     "StepStruct",
     "StepWork",
+    "TIP",
     "accept",
     "history",
     "integrate",
@@ -227,8 +228,12 @@ def _load() -> ctypes.CDLL:
 
 
 _LIB = _load()
-# The common step through the extension module's METH_FASTCALL entry (a tenth of a ctypes call's cost; _kernel.c)
-_STEP = importlib.import_module("softarm_ros.model._kernel").step
+# The common step and the tip measurement through the extension module's METH_FASTCALL entries (a tenth of a
+# ctypes call's cost; _kernel.c)
+_EXT = importlib.import_module("softarm_ros.model._kernel")
+_STEP = _EXT.step
+#: tip(Y, out): the tip's quaternion, velocity and angular velocity of node rows Y into 10 float64 (arm/rotations.h)
+TIP = _EXT.tip
 
 
 def _ptr(a: np.ndarray | None) -> ctypes._Pointer | None:

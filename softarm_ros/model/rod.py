@@ -17,12 +17,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..config import settings
 from ..errors import ConditioningError, ConvergenceError, ValidityError
 from ..modes import Frame, Method, Shooting
 from . import kernel
 from .kernel import NH, NODE_FIELDS, NS, NY, STAGE_FIELDS, BdfStruct, RodStruct, SolveInfo
 from .multishoot import MAX_LAMBDA_DS, MultipleShooting, segments_for
-from .params import BDFAlpha, RodParameters, SolverSettings
+from .params import ArmParameters, BDFAlpha, SolverSettings, lambda_L, worst_family
 from .state import Diagnostics, RodState, StepResult, Wrench
 
 __all__ = ["CONDITIONING_LIMIT", "MULTIPLE_SHOOTING_FROM", "START_MAX_LAMBDA_DS", "START_SUBSTEPS", "CosseratArm"]
@@ -126,9 +127,9 @@ class _Outcome:
 class CosseratArm:
     """The arm (or any rod): ``statics()``, ``reset()`` to a static initial condition, then ``step()``."""
 
-    def __init__(self, params: RodParameters, solver: SolverSettings | None = None) -> None:
+    def __init__(self, params: ArmParameters, solver: SolverSettings | None = None) -> None:
         self.params = params
-        self.solver = solver or SolverSettings()
+        self.solver = solver or settings(SolverSettings, {})  # the package defaults
         N = self.solver.n_nodes
         self._rod = self._make_struct()
         self._rod_address = ctypes.addressof(self._rod)  # for the compiled step (kernel.StepWork.step)
@@ -146,7 +147,7 @@ class CosseratArm:
         w.set_coefficients(c.c0, c.c1, c.c2, c.d1, self.solver.tolerance, self.solver.max_iterations)
         self._newton = w.solver
         self._static_newton = kernel.Solver()
-        self._lamL, self._family = params.worst_family(c.c0)
+        self._lamL, self._family = worst_family(params, c.c0)
         # single shooting first (the compiled step) where it can resolve the step (see step())
         self._single = self._lamL <= CONDITIONING_LIMIT and self.solver.shooting == Shooting.AUTO
         self.t = 0.0
@@ -169,7 +170,7 @@ class CosseratArm:
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> CosseratArm:
         """Build from validated flat parameters (``softarm_ros.config``)."""
-        return cls(RodParameters.from_config(p), SolverSettings.from_config(p))
+        return cls(settings(ArmParameters, p), settings(SolverSettings, p))
 
     # ------------------------------------------------------------------ setup
     def _make_struct(self) -> RodStruct:
@@ -177,11 +178,12 @@ class CosseratArm:
         rod = RodStruct()
         rod.N = self.solver.n_nodes
         rod.L = p.length
-        rod.rhoA = p.density * p.area
+        rod.rhoA = p.mass_per_length
         Kl, Kt = p.stiffness
         Vl, Vt = p.damping
+        rhoJ = p.inertia_per_length
         for i in range(3):
-            rod.rhoJ[i] = p.density * p.second_moment[i]
+            rod.rhoJ[i] = rhoJ[i]
             rod.Kl[i], rod.Kt[i], rod.Vl[i], rod.Vt[i] = Kl[i], Kt[i], Vl[i], Vt[i]
             rod.G[i] = p.gravity[i]
             rod.Jt[i] = p.tip_inertia[i]
@@ -243,7 +245,7 @@ class CosseratArm:
         for i, pi in enumerate(p.chamber_positions):
             Mp += rod.F[i] * np.cross(pi, [0.0, 0.0, 1.0])
         mL = Mp + np.array(w.moment)
-        weight = p.density * p.area * p.length * G
+        weight = p.mass_per_length * p.length * G
         n0 = nL + weight
         m0 = mL + np.cross([0.0, 0.0, p.length], nL + 0.5 * weight)
         return np.concatenate([n0, m0])
@@ -255,7 +257,7 @@ class CosseratArm:
 
     def _invalid_message(self, invalid: tuple[float, int], what: str) -> str:
         v3, row = invalid
-        EA = self.params.stiffness[0][2]
+        EA = self.params.axial_stiffness
         return (
             f"{what}: the solution's stretch v3 = {v3:.4g} <= 0 at s = {self._where(row):.4g} m, i.e. the "
             f"rod would pass through itself there (the axial load exceeds what EA = {EA:.4g} N can carry "
@@ -618,7 +620,7 @@ class CosseratArm:
         """One start-up step in k sub-steps (see START_SUBSTEPS); None when it cannot be taken."""
         dt, alpha, N = self.solver.dt, self.solver.alpha, self.solver.n_nodes
         if self._start is None:
-            lam = {k: self.params.lambda_L(BDFAlpha.of(dt / k, alpha).c0) for k in START_SUBSTEPS}
+            lam = {k: lambda_L(self.params, BDFAlpha.of(dt / k, alpha).c0) for k in START_SUBSTEPS}
             k = next(
                 (k for k in START_SUBSTEPS if lam[k] / N <= START_MAX_LAMBDA_DS and self._sub_methods(lam[k])), None
             )
@@ -642,7 +644,7 @@ class CosseratArm:
         self._start_left = self._start_left - 1 if k > 1 else 0  # k = 1: one implicit-Euler step is the start-up
         self._start = (k, y1, y2, yd1, False) if self._start_left > 0 else None
         self._set_inputs(pressure, disturbance, self._bdf.c0)
-        lamL, family = self.params.worst_family(bdf.c0)
+        lamL, family = worst_family(self.params, bdf.c0)
         how = "" if used == {Method.SINGLE} else f", multiple shooting over {sub.segments} segments"
         what = (
             "start-up: one implicit-Euler step"
@@ -693,7 +695,7 @@ class CosseratArm:
         maxit = 3 * self.solver.max_iterations
         for coef in coefs:
             self._set_inputs(pressure, disturbance, coef.c0)
-            lamL = self.params.lambda_L(coef.c0)
+            lamL = lambda_L(self.params, coef.c0)
             status = -1
             for method in methods(lamL):
                 if method == Method.SINGLE:  # a fresh Jacobian per sub-step: fast transients defeat Broyden updates

@@ -3,27 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from ..modes import Frame, Method
-from .kernel import NODE_DTYPE, NODE_FIELDS, NS, NY, STAGE_FIELDS
+from .kernel import NODE_DTYPE, NODE_FIELDS, NS, NY, STAGE_FIELDS, TIP
 
 _R_POS, _R_ROT, _N, _M, _Q, _W = (NODE_FIELDS[k] for k in ("r", "R", "n", "m", "q", "w"))
 _V, _U = STAGE_FIELDS["v"], STAGE_FIELDS["u"]
-# A node row as the compiled tip measurement and the controller's fused update read it (control/_smc.c, tip and
-# update_state): (row length, offset of r, R, n, m, q, omega)
+# A node row as the controller's fused update reads it from a state (control/_smc.c, update_state), passed to it
+# with the rows: (row length, offset of r, R, n, m, q, omega)
 NODE_LAYOUT = (NY, _R_POS.start, _R_ROT.start, _N.start, _M.start, _Q.start, _W.start)
-_TIP: Any = None  # control/_smc.c's tip(), loaded on the first use (the controller package imports no model)
-
-
-def _tip_kernel() -> Any:
-    global _TIP
-    from ..control._native import TIP
-
-    _TIP = TIP
-    return TIP
 
 
 __all__ = ["NODE_LAYOUT", "Diagnostics", "RodState", "StepResult", "Wrench"]
@@ -141,13 +131,13 @@ class RodState:
 
     def tip_values(self) -> np.ndarray:
         """The tip's quaternion [x, y, z, w] of R(L), velocity R(L) q(L) and angular velocity R(L) omega(L) (base
-        frame): 10 new values from one compiled call (``smc_tip``, control/_smc.c).
+        frame): 10 new values from one compiled call (``arm_tip`` of arm/rotations.h, through model/_kernel.c).
 
         The one computation of the tip pose's quaternion and twist: the properties below, the one-process
         runner's measurement and the simulator's messages, so every loop feeds the controller the same bits.
         """
         out = np.empty(10)
-        (_TIP or _tip_kernel())(self.Y, NODE_LAYOUT, out)
+        TIP(self.Y, out)
         return out
 
     @property

@@ -22,12 +22,12 @@ from typing import Any
 import yaml
 
 from .. import config, contract
+from ..arm import ArmParameters
+from ..arm.rotations import quaternions_xyzw
 from ..bag import BagWriter, QosProfile, encode, run_metadata
 from ..bag import messages as msgs
 from ..bag.packers import pack_marker_array  # the encoding path the simulator node publishes with
 from ..errors import OutputWriteError
-from ..model.params import RodParameters
-from ..rotations import quaternions_xyzw
 from ..viz import DEFAULT_PRESSURE_SCALE, ArmGeometry, arm_markers
 from .runner import Sample, csv_row
 
@@ -84,7 +84,7 @@ class McapSink:
         # the markers' colour scale as bringup gives the graph's simulator (simulator.max_pressure = p_max)
         full = {**config.defaults(), **(params or {})}
         scale = float(full.get("controller.p_max", DEFAULT_PRESSURE_SCALE))
-        self._geometry = ArmGeometry.from_params(RodParameters.from_config(full), scale)
+        self._geometry = ArmGeometry.from_params(config.settings(ArmParameters, full), scale)
 
     def __enter__(self) -> McapSink:
         return self

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..arm.rotations import quaternion_tilt
 from ..errors import SoftarmError
-from ..rotations import quaternion_tilt
 
 __all__ = ["load_run"]
 

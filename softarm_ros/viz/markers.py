@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
-    from ..model.params import RodParameters
+    from ..arm import ArmParameters
 
 __all__ = [
     "ARROW",
@@ -79,8 +79,8 @@ class ArmGeometry:
     setpoint_diameter: float = 0.012  # m
 
     @classmethod
-    def from_params(cls, params: RodParameters, pressure_scale: float) -> ArmGeometry:
-        """Build from ``RodParameters`` (disc radius sqrt(A / pi); chamber directions of eq. 10)."""
+    def from_params(cls, params: ArmParameters, pressure_scale: float) -> ArmGeometry:
+        """Build from ``ArmParameters`` (disc radius sqrt(A / pi); chamber directions of eq. 10)."""
         p = np.asarray(params.chamber_positions)
         angles = tuple(float(math.atan2(y, x)) for x, y in p[:, :2])
         if not any(np.hypot(p[:, 0], p[:, 1])):  # no chambers (offset 0): the usual layout
