@@ -419,7 +419,7 @@ static const double *tip_row(PyObject *Y, PyObject *layout, PyObject *out, Py_bu
     return (const double *)y->buf + (n - row);
 }
 
-/* tip(Y, layout, out): smc_tip on the last row of the node rows Y (tip_row: the buffers, the layout) into out.
+/* tip(Y, layout, out): arm_tip (arm/rotations.h) on the last row of the node rows Y (tip_row: the buffers, the layout) into out.
    Through METH_FASTCALL and the buffer protocol: once per step in the closed loop. */
 static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
@@ -438,7 +438,7 @@ static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 }
 
 /* update_state(params, io, t, Y, layout, r_des, v_des, a_des, tip_out) -> status: the one-process runner's update
-   from a state's node rows, tip() and update() in one call: smc_tip of Y's tip row into tip_out (the 10 values of
+   from a state's node rows, tip() and update() in one call: arm_tip of Y's tip row into tip_out (the 10 values of
    RodState.tip_values), then the update that update(params, io, t, r, tip_out[:4], None, tip_out[4:7],
    tip_out[7:], n, m, r_des, v_des, a_des) makes with the tip row's r, n, m (R built from the quaternion, as the
    measurement the runner gave before: the same bits). tip_out is written before the set-point is read. */
@@ -608,7 +608,7 @@ static PyMethodDef smc_methods[] = {
      "update(params, io, t, r, q, R, v, w, n, m, r_des, v_des, a_des) -> int: one control update (smc_update) "
      "of these inputs; 0 when finite."},
     {"tip", (PyCFunction)(void (*)(void))py_tip, METH_FASTCALL,
-     "tip(Y, (row, r, R, n, m, q, w), out): the tip's quaternion, velocity and angular velocity (smc_tip) into out."},
+     "tip(Y, (row, r, R, n, m, q, w), out): the tip's quaternion, velocity and angular velocity (arm_tip) into out."},
     {"update_state", (PyCFunction)(void (*)(void))py_update_state, METH_FASTCALL,
      "update_state(params, io, t, Y, (row, r, R, n, m, q, w), r_des, v_des, a_des, tip_out) -> int: tip() into "
      "tip_out and the update of the tip row's measurement (R from the quaternion); 0 when finite."},

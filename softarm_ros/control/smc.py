@@ -340,7 +340,18 @@ class SlidingModeController:
         return self._last
 
     def update(self, meas: TipMeasurement, r_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray) -> ControlOutput:
-        """Return the command at meas.t: a new one on the controller's period, else the held one."""
+        """Return the command at meas.t: a new one on the controller's period, else the held one.
+
+        Parameters
+        ----------
+        meas : what is measured of the tip at meas.t (base frame).
+        r_des, v_des, a_des : the set-point's position, velocity and acceleration (base frame).
+
+        Returns
+        -------
+        The command and the law's internals; ``updated`` False when held. A non-finite computation holds the last
+        good command and counts it (``nonfinite``).
+        """
         t = meas.t
         if not self._schedule(t):
             return self._last.held(t, False)

@@ -312,7 +312,17 @@ class CosseratArm:
         )
 
     def statics(self, pressure: Sequence[float], tip_wrench: Wrench | None = None) -> StepResult:
-        """Solve the static shape for chamber pressures (Pa) and a tip wrench; the dynamic state is untouched."""
+        """Solve the static shape for chamber pressures and a tip wrench; the dynamic state is untouched.
+
+        Parameters
+        ----------
+        pressure : the three chamber pressures, Pa gauge.
+        tip_wrench : an external tip wrench, or None.
+
+        Returns
+        -------
+        The static state (velocities zero) and its diagnostics. Raises ConvergenceError, ValidityError.
+        """
         _, Y, Z, diag = self._solve_static(pressure, tip_wrench)
         res = self._result(Y, Z, self.t, diag, pressure)
         res.state.q[:] = 0.0
@@ -321,7 +331,18 @@ class CosseratArm:
 
     # ------------------------------------------------------------------ dynamics
     def reset(self, pressure: Sequence[float], disturbance: Wrench | None = None, t: float = 0.0) -> StepResult:
-        """Set the initial condition: the static solution for the initial inputs, at rest (eq. 15-16)."""
+        """Set the initial condition: the static solution for the initial inputs, at rest (eq. 15-16).
+
+        Parameters
+        ----------
+        pressure : the three chamber pressures, Pa gauge, held since before ``t``.
+        disturbance : an external tip wrench, or None.
+        t : the initial time, s.
+
+        Returns
+        -------
+        The initial state and its diagnostics.
+        """
         g, Y, Z, diag = self._solve_static(pressure, disturbance)
         for rows, fields in ((Y, NODE_FIELDS), (Z, STAGE_FIELDS)):  # at rest: q = w = 0
             rows[:, fields["q"]] = 0.0
@@ -402,7 +423,19 @@ class CosseratArm:
         return _Attempt(status, Y, Z, hist, g)
 
     def step(self, pressure: Sequence[float], disturbance: Wrench | None = None) -> StepResult:
-        """Advance one ``solver.dt`` with the inputs at the new time (implicit BDF-alpha, eq. 28)."""
+        """Advance one ``solver.dt`` with the inputs at the new time (implicit BDF-alpha, eq. 28).
+
+        Parameters
+        ----------
+        pressure : the three chamber pressures at the new time, Pa gauge.
+        disturbance : an external tip wrench at the new time, or None.
+
+        Returns
+        -------
+        The state at t + dt, the diagnostics of its solve and the pressures applied. Raises RuntimeError before
+        ``reset()``; ConvergenceError, ConditioningError or ValidityError when no method solves the step (the
+        last state is kept).
+        """
         if not self._ready:
             raise RuntimeError("call reset() before step()")
         t0 = time.perf_counter()
@@ -432,7 +465,7 @@ class CosseratArm:
             if status == 0:
                 info = work.info
                 self.t += self._bdf_dt
-                # positional (converged ... lambda_family, as declared): keywords cost 0.6 us more, a tenth of the step
+                # positional, as declared: keywords cost a tenth of the step (docs/engine.md)
                 diag = Diagnostics(
                     True,
                     info.iterations,
@@ -456,7 +489,7 @@ class CosseratArm:
     def _pressure_array(self, values: tuple[float, ...]) -> np.ndarray:
         """The step's pressures as a read-only array, shared by consecutive results with the same pressures."""
         if values != self._p_values:
-            # read-only because its buffer is immutable bytes: 0.37 us, against 0.78 us for np.array + setflags
+            # read-only because its buffer is immutable bytes: half the cost of np.array + setflags (docs/engine.md)
             self._p_values, self._p_array = values, np.frombuffer(_PACK3(*values))
         return self._p_array
 
