@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .. import contract
-from ..rotations import quaternions_xyzw
+from ..arm.rotations import quaternions_xyzw
 from . import builders as M
 from .cdr import decode, encode
 

@@ -17,12 +17,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..config import settings
 from ..errors import ConditioningError, ConvergenceError, ValidityError
 from ..modes import Frame, Method, Shooting
 from . import kernel
 from .kernel import NH, NODE_FIELDS, NS, NY, STAGE_FIELDS, BdfStruct, RodStruct, SolveInfo
 from .multishoot import MAX_LAMBDA_DS, MultipleShooting, segments_for
-from .params import BDFAlpha, RodParameters, SolverSettings
+from .params import ArmParameters, BDFAlpha, SolverSettings, lambda_L, worst_family
 from .state import Diagnostics, RodState, StepResult, Wrench
 
 __all__ = ["CONDITIONING_LIMIT", "MULTIPLE_SHOOTING_FROM", "START_MAX_LAMBDA_DS", "START_SUBSTEPS", "CosseratArm"]
@@ -126,9 +127,9 @@ class _Outcome:
 class CosseratArm:
     """The arm (or any rod): ``statics()``, ``reset()`` to a static initial condition, then ``step()``."""
 
-    def __init__(self, params: RodParameters, solver: SolverSettings | None = None) -> None:
+    def __init__(self, params: ArmParameters, solver: SolverSettings | None = None) -> None:
         self.params = params
-        self.solver = solver or SolverSettings()
+        self.solver = solver or settings(SolverSettings, {})  # the package defaults
         N = self.solver.n_nodes
         self._rod = self._make_struct()
         self._rod_address = ctypes.addressof(self._rod)  # for the compiled step (kernel.StepWork.step)
@@ -146,7 +147,7 @@ class CosseratArm:
         w.set_coefficients(c.c0, c.c1, c.c2, c.d1, self.solver.tolerance, self.solver.max_iterations)
         self._newton = w.solver
         self._static_newton = kernel.Solver()
-        self._lamL, self._family = params.worst_family(c.c0)
+        self._lamL, self._family = worst_family(params, c.c0)
         # single shooting first (the compiled step) where it can resolve the step (see step())
         self._single = self._lamL <= CONDITIONING_LIMIT and self.solver.shooting == Shooting.AUTO
         self.t = 0.0
@@ -169,7 +170,7 @@ class CosseratArm:
     @classmethod
     def from_config(cls, p: Mapping[str, Any]) -> CosseratArm:
         """Build from validated flat parameters (``softarm_ros.config``)."""
-        return cls(RodParameters.from_config(p), SolverSettings.from_config(p))
+        return cls(settings(ArmParameters, p), settings(SolverSettings, p))
 
     # ------------------------------------------------------------------ setup
     def _make_struct(self) -> RodStruct:
@@ -177,11 +178,12 @@ class CosseratArm:
         rod = RodStruct()
         rod.N = self.solver.n_nodes
         rod.L = p.length
-        rod.rhoA = p.density * p.area
+        rod.rhoA = p.mass_per_length
         Kl, Kt = p.stiffness
         Vl, Vt = p.damping
+        rhoJ = p.inertia_per_length
         for i in range(3):
-            rod.rhoJ[i] = p.density * p.second_moment[i]
+            rod.rhoJ[i] = rhoJ[i]
             rod.Kl[i], rod.Kt[i], rod.Vl[i], rod.Vt[i] = Kl[i], Kt[i], Vl[i], Vt[i]
             rod.G[i] = p.gravity[i]
             rod.Jt[i] = p.tip_inertia[i]
@@ -243,7 +245,7 @@ class CosseratArm:
         for i, pi in enumerate(p.chamber_positions):
             Mp += rod.F[i] * np.cross(pi, [0.0, 0.0, 1.0])
         mL = Mp + np.array(w.moment)
-        weight = p.density * p.area * p.length * G
+        weight = p.mass_per_length * p.length * G
         n0 = nL + weight
         m0 = mL + np.cross([0.0, 0.0, p.length], nL + 0.5 * weight)
         return np.concatenate([n0, m0])
@@ -255,7 +257,7 @@ class CosseratArm:
 
     def _invalid_message(self, invalid: tuple[float, int], what: str) -> str:
         v3, row = invalid
-        EA = self.params.stiffness[0][2]
+        EA = self.params.axial_stiffness
         return (
             f"{what}: the solution's stretch v3 = {v3:.4g} <= 0 at s = {self._where(row):.4g} m, i.e. the "
             f"rod would pass through itself there (the axial load exceeds what EA = {EA:.4g} N can carry "
@@ -310,7 +312,17 @@ class CosseratArm:
         )
 
     def statics(self, pressure: Sequence[float], tip_wrench: Wrench | None = None) -> StepResult:
-        """Solve the static shape for chamber pressures (Pa) and a tip wrench; the dynamic state is untouched."""
+        """Solve the static shape for chamber pressures and a tip wrench; the dynamic state is untouched.
+
+        Parameters
+        ----------
+        pressure : the three chamber pressures, Pa gauge.
+        tip_wrench : an external tip wrench, or None.
+
+        Returns
+        -------
+        The static state (velocities zero) and its diagnostics. Raises ConvergenceError, ValidityError.
+        """
         _, Y, Z, diag = self._solve_static(pressure, tip_wrench)
         res = self._result(Y, Z, self.t, diag, pressure)
         res.state.q[:] = 0.0
@@ -319,7 +331,18 @@ class CosseratArm:
 
     # ------------------------------------------------------------------ dynamics
     def reset(self, pressure: Sequence[float], disturbance: Wrench | None = None, t: float = 0.0) -> StepResult:
-        """Set the initial condition: the static solution for the initial inputs, at rest (eq. 15-16)."""
+        """Set the initial condition: the static solution for the initial inputs, at rest (eq. 15-16).
+
+        Parameters
+        ----------
+        pressure : the three chamber pressures, Pa gauge, held since before ``t``.
+        disturbance : an external tip wrench, or None.
+        t : the initial time, s.
+
+        Returns
+        -------
+        The initial state and its diagnostics.
+        """
         g, Y, Z, diag = self._solve_static(pressure, disturbance)
         for rows, fields in ((Y, NODE_FIELDS), (Z, STAGE_FIELDS)):  # at rest: q = w = 0
             rows[:, fields["q"]] = 0.0
@@ -400,7 +423,19 @@ class CosseratArm:
         return _Attempt(status, Y, Z, hist, g)
 
     def step(self, pressure: Sequence[float], disturbance: Wrench | None = None) -> StepResult:
-        """Advance one ``solver.dt`` with the inputs at the new time (implicit BDF-alpha, eq. 28)."""
+        """Advance one ``solver.dt`` with the inputs at the new time (implicit BDF-alpha, eq. 28).
+
+        Parameters
+        ----------
+        pressure : the three chamber pressures at the new time, Pa gauge.
+        disturbance : an external tip wrench at the new time, or None.
+
+        Returns
+        -------
+        The state at t + dt, the diagnostics of its solve and the pressures applied. Raises RuntimeError before
+        ``reset()``; ConvergenceError, ConditioningError or ValidityError when no method solves the step (the
+        last state is kept).
+        """
         if not self._ready:
             raise RuntimeError("call reset() before step()")
         t0 = time.perf_counter()
@@ -430,7 +465,7 @@ class CosseratArm:
             if status == 0:
                 info = work.info
                 self.t += self._bdf_dt
-                # positional (converged ... lambda_family, as declared): keywords cost 0.6 us more, a tenth of the step
+                # positional, as declared: keywords cost a tenth of the step (docs/engine.md)
                 diag = Diagnostics(
                     True,
                     info.iterations,
@@ -454,7 +489,7 @@ class CosseratArm:
     def _pressure_array(self, values: tuple[float, ...]) -> np.ndarray:
         """The step's pressures as a read-only array, shared by consecutive results with the same pressures."""
         if values != self._p_values:
-            # read-only because its buffer is immutable bytes: 0.37 us, against 0.78 us for np.array + setflags
+            # read-only because its buffer is immutable bytes: half the cost of np.array + setflags (docs/engine.md)
             self._p_values, self._p_array = values, np.frombuffer(_PACK3(*values))
         return self._p_array
 
@@ -618,7 +653,7 @@ class CosseratArm:
         """One start-up step in k sub-steps (see START_SUBSTEPS); None when it cannot be taken."""
         dt, alpha, N = self.solver.dt, self.solver.alpha, self.solver.n_nodes
         if self._start is None:
-            lam = {k: self.params.lambda_L(BDFAlpha.of(dt / k, alpha).c0) for k in START_SUBSTEPS}
+            lam = {k: lambda_L(self.params, BDFAlpha.of(dt / k, alpha).c0) for k in START_SUBSTEPS}
             k = next(
                 (k for k in START_SUBSTEPS if lam[k] / N <= START_MAX_LAMBDA_DS and self._sub_methods(lam[k])), None
             )
@@ -642,7 +677,7 @@ class CosseratArm:
         self._start_left = self._start_left - 1 if k > 1 else 0  # k = 1: one implicit-Euler step is the start-up
         self._start = (k, y1, y2, yd1, False) if self._start_left > 0 else None
         self._set_inputs(pressure, disturbance, self._bdf.c0)
-        lamL, family = self.params.worst_family(bdf.c0)
+        lamL, family = worst_family(self.params, bdf.c0)
         how = "" if used == {Method.SINGLE} else f", multiple shooting over {sub.segments} segments"
         what = (
             "start-up: one implicit-Euler step"
@@ -693,7 +728,7 @@ class CosseratArm:
         maxit = 3 * self.solver.max_iterations
         for coef in coefs:
             self._set_inputs(pressure, disturbance, coef.c0)
-            lamL = self.params.lambda_L(coef.c0)
+            lamL = lambda_L(self.params, coef.c0)
             status = -1
             for method in methods(lamL):
                 if method == Method.SINGLE:  # a fresh Jacobian per sub-step: fast transients defeat Broyden updates

@@ -60,7 +60,7 @@ def _check(values: dict[str, Any]) -> None:
 
 def _step(values: dict[str, Any]) -> float:
     """The simulator's step (``solver.dt``, the stamps' grid); the node declares no other solver parameter."""
-    return SolverSettings.from_config({**config.package_defaults(), **values}).dt
+    return config.settings(SolverSettings, values).dt
 
 
 class ControllerNode(Node):

@@ -117,7 +117,7 @@ class TrajectoryNode(Node):
         self.params = parameters.Parameters(self, ARM_KEYS + NODE_KEYS, read_only=ARM_KEYS + NODE_KEYS)
         p = self.params.values
         self.settings = s = config.settings(TrajectoryNodeSettings, p)
-        self.dt = SolverSettings.from_config(p).dt  # the stamps' grid (every parameter here is read-only)
+        self.dt = config.settings(SolverSettings, p).dt  # the stamps' grid (every parameter here is read-only)
         home = home_position(p)
         self.trajectory = load_trajectory(s, home)
         self.frame = contract.frames()["base"]
