@@ -42,6 +42,7 @@ __all__ = [
     "parse_set",
     "read_text",
     "settings",
+    "settings_keys",
     "validate",
     "validate_value",
 ]
@@ -681,19 +682,37 @@ def package_defaults() -> dict[str, Any]:
     return dict(_package_defaults())
 
 
+def _is_settings(hint: Any) -> bool:
+    return isinstance(hint, type) and dataclasses.is_dataclass(hint) and isinstance(getattr(hint, "GROUP", None), str)
+
+
 @functools.cache
-def _fields(cls: type) -> tuple[tuple[str, str, Spec, Any], ...]:
+def _fields(cls: type) -> tuple[tuple[str, str, Spec | None, Any], ...]:
+    """Each field's name, parameter key, spec and conversion (an enum, or the nested settings class: spec None)."""
     hints = typing.get_type_hints(cls)
     group = cls.GROUP  # type: ignore[attr-defined]
-    out = []
+    out: list[tuple[str, str, Spec | None, Any]] = []
     for f in dataclasses.fields(cls):
         key = f"{group}.{f.name}"
+        hint = hints.get(f.name)
+        if _is_settings(hint):  # a sub-group (bridge.modbus.* inside bridge.*): its GROUP is this field's key
+            if hint.GROUP != key:
+                raise TypeError(f"{cls.__name__}.{f.name}: {hint.__name__}.GROUP must be {key!r}")
+            out.append((f.name, key, None, hint))
+            continue
         if key not in SPECS:
             raise TypeError(f"{cls.__name__}.{f.name}: no parameter {key!r} in config.SPECS")
-        hint = hints.get(f.name)
         convert = hint if isinstance(hint, type) and issubclass(hint, enum.Enum) else None
         out.append((f.name, key, SPECS[key], convert))
     return tuple(out)
+
+
+def settings_keys(cls: type) -> tuple[str, ...]:
+    """Return the parameter keys the settings class ``cls`` holds (a sub-group's keys included), in field order."""
+    keys: list[str] = []
+    for _name, key, spec, sub in _fields(cls):
+        keys.extend(settings_keys(sub) if spec is None else (key,))
+    return tuple(keys)
 
 
 def settings(cls: type[_S], params: Mapping[str, Any]) -> _S:
@@ -701,11 +720,26 @@ def settings(cls: type[_S], params: Mapping[str, Any]) -> _S:
 
     Field ``f`` holds ``params["GROUP.f"]``, or the package default (:func:`package_defaults`) where ``params``
     lacks it, so a default is written once, in ``config/``; a float is a float, an int an int, a vector a
-    float64 array and a field annotated with an enum that enum's member.
+    float64 array and a field annotated with an enum that enum's member. A field annotated with another settings
+    class whose ``GROUP`` is ``"GROUP.f"`` holds that sub-group, built the same way.
+
+    Parameters
+    ----------
+    cls:
+        A frozen dataclass with a class attribute ``GROUP`` and a field (without default) per parameter of its group.
+    params:
+        Flat validated parameters (``{"bridge.rate": 100.0, ...}``); keys of other groups are ignored.
+
+    Returns
+    -------
+    The settings object.
     """
     base = _package_defaults()
     kwargs: dict[str, Any] = {}
     for name, key, spec, convert in _fields(cls):  # type: ignore[arg-type]
+        if spec is None:
+            kwargs[name] = settings(convert, params)
+            continue
         value = params[key] if key in params else base[key]
         if spec.kind == "vec":
             value = np.array(value, dtype=float)

@@ -8,18 +8,29 @@ from __future__ import annotations
 from .bridge import LINK_STATUS, BridgeRunner, Lifecycle, ManagedBridge, applies_commands, limits_from_config
 from .protocol import DeviceInfo
 from .safety import BridgeCore, LinkState, SafetyLimits, StepReport, Verdict, check_command
-from .transport import Measurement, ModbusLink, RegisterMap, RegulatorLink, SerialLink, link_from_config
+from .settings import BridgeSettings, ModbusSettings
+from .transport import (
+    Measurement,
+    ModbusLink,
+    RegisterMap,
+    RegulatorLink,
+    SerialLink,
+    link_from_config,
+    link_from_settings,
+)
 
 __all__ = [
     "LINK_STATUS",
     "BridgeCore",
     "BridgeRunner",
+    "BridgeSettings",
     "DeviceInfo",
     "Lifecycle",
     "LinkState",
     "ManagedBridge",
     "Measurement",
     "ModbusLink",
+    "ModbusSettings",
     "RegisterMap",
     "RegulatorLink",
     "SafetyLimits",
@@ -30,4 +41,5 @@ __all__ = [
     "check_command",
     "limits_from_config",
     "link_from_config",
+    "link_from_settings",
 ]

@@ -18,9 +18,10 @@ from collections.abc import Callable, Mapping
 from enum import Enum
 from typing import Any
 
-from ..errors import ConfigError
+from .. import config
 from .safety import BridgeCore, LinkState, SafetyLimits, StepReport, Verdict
-from .transport import RegulatorLink, link_from_config
+from .settings import BridgeSettings
+from .transport import RegulatorLink, link_from_settings
 
 __all__ = ["LINK_STATUS", "BridgeRunner", "Lifecycle", "ManagedBridge", "applies_commands", "limits_from_config"]
 
@@ -38,24 +39,9 @@ def applies_commands(status: Mapping[str, Any]) -> bool | None:
     return values.get("state") in (LinkState.ACTIVE.value, LinkState.WATCHDOG.value)
 
 
-def limits_from_config(params: dict[str, Any]) -> SafetyLimits:
-    """Return the safety limits the ``bridge.*`` parameters set."""
-    rate, dlt = float(params["bridge.rate"]), float(params.get("bridge.device_link_timeout", 0.0))
-    if 0.0 < dlt < 3.0 / rate:
-        raise ConfigError(
-            f"bridge.device_link_timeout = {dlt:g} s: must be 0 (off) or at least three bridge cycles "
-            f"(3 / bridge.rate = {3.0 / rate:g} s), else the device vents between two requests"
-        )
-    return SafetyLimits(
-        device_link_timeout=dlt,
-        p_max=float(params["bridge.p_max"]),
-        slew=float(params["bridge.slew"]),
-        max_interval=1.5 / float(params["bridge.rate"]),
-        watchdog=float(params["bridge.watchdog_timeout"]),
-        lost_after=int(params["bridge.lost_after"]),
-        backoff_min=float(params["bridge.backoff_min"]),
-        backoff_max=float(params["bridge.backoff_max"]),
-    )
+def limits_from_config(params: Mapping[str, Any]) -> SafetyLimits:
+    """Return the safety limits the ``bridge.*`` parameters set (:meth:`SafetyLimits.from_settings`)."""
+    return SafetyLimits.from_settings(config.settings(BridgeSettings, params))
 
 
 class BridgeRunner:
@@ -78,15 +64,39 @@ class BridgeRunner:
         self._shutdown_lock = threading.Lock()
 
     @classmethod
-    def from_config(
+    def from_settings(
         cls,
-        params: dict[str, Any],
+        s: BridgeSettings,
         on_step: Callable[[StepReport], None] | None = None,
         link: RegulatorLink | None = None,
     ) -> BridgeRunner:
-        """Build the link, limits and runner from the ``bridge.*`` parameters."""
-        link = link_from_config(params) if link is None else link
-        return cls(BridgeCore(link, limits_from_config(params)), float(params["bridge.rate"]), on_step)
+        """Build the link, the limits and the runner from the bridge's settings (opens nothing).
+
+        Parameters
+        ----------
+        s:
+            The bridge's settings.
+        on_step:
+            Called with each device cycle's report (from the device thread).
+        link:
+            The link to use instead of the one the settings describe (tests).
+
+        Returns
+        -------
+        The runner, not started.
+        """
+        link = link_from_settings(s) if link is None else link
+        return cls(BridgeCore(link, SafetyLimits.from_settings(s)), s.rate, on_step)
+
+    @classmethod
+    def from_config(
+        cls,
+        params: Mapping[str, Any],
+        on_step: Callable[[StepReport], None] | None = None,
+        link: RegulatorLink | None = None,
+    ) -> BridgeRunner:
+        """Build the runner from the ``bridge.*`` parameters: :meth:`from_settings` of their settings."""
+        return cls.from_settings(config.settings(BridgeSettings, params), on_step, link)
 
     def __enter__(self) -> BridgeRunner:
         self.start()

@@ -35,9 +35,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ChecksumError, DeviceError, HilError, LinkError, LinkTimeout, ProtocolError
+from ..errors import ChecksumError, ConfigError, DeviceError, HilError, LinkError, LinkTimeout, ProtocolError
 from ..sim.plant import REJECT_REASONS, check_command  # the simulator's rule and reasons: one check
 from .protocol import DeviceInfo
+from .settings import BridgeSettings
 from .transport import Measurement, RegulatorLink
 
 __all__ = [
@@ -78,6 +79,36 @@ class SafetyLimits:
     backoff_min: float = 0.1  # s, first reconnect delay
     backoff_max: float = 2.0  # s, reconnect delay cap (doubling from backoff_min)
     device_link_timeout: float = 0.0  # s, set on the device at open where the link can (0: leave the device's own)
+
+    @classmethod
+    def from_settings(cls, s: BridgeSettings) -> SafetyLimits:
+        """Return the limits the bridge's settings set (one device cycle: ``max_interval`` = 1.5 / ``rate``).
+
+        Parameters
+        ----------
+        s:
+            The bridge's settings.
+
+        Returns
+        -------
+        The limits; a ``device_link_timeout`` shorter than three cycles (but not 0) is a ConfigError.
+        """
+        rate, dlt = s.rate, s.device_link_timeout
+        if 0.0 < dlt < 3.0 / rate:
+            raise ConfigError(
+                f"bridge.device_link_timeout = {dlt:g} s: must be 0 (off) or at least three bridge cycles "
+                f"(3 / bridge.rate = {3.0 / rate:g} s), else the device vents between two requests"
+            )
+        return cls(
+            device_link_timeout=dlt,
+            p_max=s.p_max,
+            slew=s.slew,
+            max_interval=1.5 / rate,
+            watchdog=s.watchdog_timeout,
+            lost_after=s.lost_after,
+            backoff_min=s.backoff_min,
+            backoff_max=s.backoff_max,
+        )
 
 
 @dataclass(frozen=True)

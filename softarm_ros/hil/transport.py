@@ -12,13 +12,15 @@ a link only refuses values it cannot encode. Failures raise :class:`~softarm_ros
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
+from .. import config
 from ..errors import ChecksumError, DeviceError, LinkError, LinkTimeout, ProtocolError
 from . import protocol
 from .protocol import DeviceInfo
+from .settings import BridgeSettings
 
 if TYPE_CHECKING:  # imported where used: pyserial and pymodbus are needed only by a link of their kind
     import serial
@@ -32,6 +34,7 @@ __all__ = [
     "RegulatorLink",
     "SerialLink",
     "link_from_config",
+    "link_from_settings",
 ]
 
 
@@ -357,32 +360,34 @@ class ModbusLink:
         return rr
 
 
-def link_from_config(params: dict) -> RegulatorLink:
-    """Build the link the ``bridge.*`` parameters describe (``bridge.transport``: serial, modbus_tcp, modbus_rtu)."""
-    kind = params["bridge.transport"]
-    timeout = float(params["bridge.reply_timeout"])
+def link_from_settings(s: BridgeSettings) -> RegulatorLink:
+    """Build the link the bridge's settings describe (``transport``: serial, modbus_tcp, modbus_rtu); opens nothing.
+
+    Parameters
+    ----------
+    s:
+        The bridge's settings (its link fields and ``modbus``).
+
+    Returns
+    -------
+    A :class:`SerialLink` or a :class:`ModbusLink`, not yet open.
+    """
+    kind, timeout, modbus = s.transport, s.reply_timeout, s.modbus
     if kind == "serial":
-        return SerialLink(params["bridge.port"], int(params["bridge.baud"]), timeout)
+        return SerialLink(s.port, s.baud, timeout)
     registers = RegisterMap(
-        setpoint=int(params["bridge.modbus.setpoint_register"]),
-        measured=int(params["bridge.modbus.measured_register"]),
-        vent=int(params["bridge.modbus.vent_register"]),
-        scale=float(params["bridge.modbus.scale"]),
+        setpoint=modbus.setpoint_register,
+        measured=modbus.measured_register,
+        vent=modbus.vent_register,
+        scale=modbus.scale,
     )
     if kind == "modbus_tcp":
-        return ModbusLink(
-            registers,
-            host=params["bridge.modbus.host"],
-            port=int(params["bridge.modbus.port"]),
-            unit=int(params["bridge.modbus.unit"]),
-            timeout=timeout,
-        )
+        return ModbusLink(registers, host=modbus.host, port=modbus.port, unit=modbus.unit, timeout=timeout)
     if kind == "modbus_rtu":
-        return ModbusLink(
-            registers,
-            unit=int(params["bridge.modbus.unit"]),
-            serial_port=params["bridge.port"],
-            baudrate=int(params["bridge.baud"]),
-            timeout=timeout,
-        )
+        return ModbusLink(registers, unit=modbus.unit, serial_port=s.port, baudrate=s.baud, timeout=timeout)
     raise LinkError(f"bridge.transport = {kind!r}: must be serial, modbus_tcp or modbus_rtu")
+
+
+def link_from_config(params: Mapping[str, Any]) -> RegulatorLink:
+    """Build the link the ``bridge.*`` parameters describe: :func:`link_from_settings` of their settings."""
+    return link_from_settings(config.settings(BridgeSettings, params))
