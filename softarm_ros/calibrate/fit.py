@@ -18,6 +18,7 @@ from typing import Any, cast
 import numpy as np
 
 from ..errors import CalibrationError
+from ..model.params import RodParameters
 from .evaluate import evaluate_many, make_executor, predict
 from .keys import FitKey, apply_values
 
@@ -419,7 +420,7 @@ def fit(
             warnings=warnings,
             n_points=n_points,
             n_residuals=m,
-            length=float(fitted["arm.length"]),
+            length=RodParameters.from_config(fitted).length,
             before=_point_norms(ev0.positions, model.measured, model.mask),
             after=_point_norms(ev1.positions, model.measured, model.mask),
             predicted_before=ev0.positions,

@@ -15,12 +15,22 @@ import os
 import signal
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+from .. import config
 from ..errors import BagWriteError, OutputWriteError, SoftarmError
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["SimulateSettings", "add_arguments", "run"]
+
+
+@dataclass(frozen=True)
+class SimulateSettings:
+    """What ``softarm simulate`` itself is told (``simulate.*``): when to warn about a long run."""
+
+    GROUP: ClassVar[str] = "simulate"
+    wall_time_warning: float
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -208,7 +218,8 @@ def run(args: argparse.Namespace) -> int:
         outputs.close()
         raise SoftarmError(outputs.message())
     progress = _Progress(enabled=sys.stderr.isatty() and not args.quiet)
-    check = _WallTimeCheck(float(scenario.params.get("simulate.wall_time_warning", 0.0)), scenario.duration, outputs)
+    own = config.settings(SimulateSettings, scenario.params)
+    check = _WallTimeCheck(own.wall_time_warning, scenario.duration, outputs)
     stop: list[int] = []
     last_k = [0]
 
@@ -242,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - wall
     if outputs.failed:
         raise SoftarmError(outputs.message())
-    dt = float(scenario.plant_params["solver.dt"])
+    dt = scenario.dt
     if stopped is not None:
         files = ", ".join(outputs_paths(args)) or "no files"
         print(

@@ -117,9 +117,10 @@ def node_parameters(
     if gains == "realtime" or (gains == "auto" and mode == "realtime"):
         given = _own_gains(path, sets)
         nominal.update({k: v for k, v in realtime_gains().items() if k not in given})
-    tolerated = tolerated_delay(nominal, dt=float(sc.plant_params["solver.dt"]))
+    tolerated = tolerated_delay(nominal, dt=sc.dt)
     # The one-process runner starts from the controller's reset command, clip(0, p_min, p_max) per chamber.
-    p0 = min(max(0.0, float(sc.params["controller.p_min"])), float(sc.params["controller.p_max"]))
+    limits = sc.pressure_limits
+    p0 = limits.reset_pressure
     initial = list(sc.params.get("simulator.initial_pressure", [p0, p0, p0]))
 
     def own(prefix: str) -> dict[str, Any]:  # node parameters a scenario sets in 'overrides'
@@ -134,7 +135,7 @@ def node_parameters(
             "simulator.duration": run_for,
             "simulator.scenario": str(path),
             "simulator.initial_pressure": initial,
-            "simulator.max_pressure": float(sc.params["controller.p_max"]),
+            "simulator.max_pressure": limits.p_max,
             "simulator.max_loop_delay": float(min(tolerated, 10.0)),
         },
         "controller": {

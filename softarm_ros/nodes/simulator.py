@@ -55,7 +55,13 @@ class SimulatorNode(Node):
 
     def __init__(self) -> None:
         super().__init__("simulator")
-        self.params = common.Parameters(self, ARM_KEYS + NODE_KEYS, common.node_defaults(), read_only=READ_ONLY)
+        self.params = common.Parameters(
+            self,
+            ARM_KEYS + NODE_KEYS,
+            common.node_defaults(),
+            on_change=lambda changes: self.core.reconfigure(changes),  # the core's settings follow a change
+            read_only=READ_ONLY,
+        )
         p = self.params.values
         self.pubs = {k: common.create_publisher(self, k) for k in STATE_KEYS}
         self.pubs["markers"] = common.create_publisher(self, "markers")  # (issue 16: the arm for RViz/Foxglove)

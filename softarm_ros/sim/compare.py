@@ -36,6 +36,7 @@ import yaml
 
 from .. import config, contract
 from ..errors import CompareError, ConfigError, ScenarioError, SolverError
+from ..model.params import SolverSettings
 
 __all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs", "plot_comparison", "resimulate"]
 
@@ -98,7 +99,7 @@ class CompareResult:
             "start_s": float(inp.pose_t[0] / 1e9),
             "duration_s": float(self.t[-1]),
             "steps": self.steps,
-            "dt": float(inp.params["solver.dt"]),
+            "dt": SolverSettings.from_config(inp.params).dt,
             "input_topic": inp.input_topic,
             "input_semantics": "pressure of the state at t" if inp.implicit_input else "held from the state it answers",
             "inputs": int(len(inp.input_t)),
@@ -180,8 +181,7 @@ def _plant_from_metadata(meta: list[tuple[str, dict[str, str]]]) -> tuple[dict[s
             continue
         values = {k: v for k, v in sc.plant_params.items() if k.startswith(_PLANT_PREFIXES)}
         if sc.closed_loop:  # the runner starts from the controller's reset command (bringup does the same)
-            p_min, p_max = float(sc.params["controller.p_min"]), float(sc.params["controller.p_max"])
-            initial = sc.params.get("simulator.initial_pressure", [min(max(0.0, p_min), p_max)] * 3)
+            initial = sc.params.get("simulator.initial_pressure", [sc.pressure_limits.reset_pressure] * 3)
         else:
             initial = list(map(float, sc.pressure.at(0.0))) if sc.pressure is not None else None
         return (

@@ -1,4 +1,4 @@
-"""Scenario files for ``softarm simulate`` (issue 2's format plus issue 3's closed-loop sections).
+"""Scenario files for ``softarm simulate``: open loop (a pressure schedule) or closed loop (controller and trajectory).
 
 ```yaml
 duration: 10.0                        # s, required
@@ -28,20 +28,22 @@ import dataclasses
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import yaml
 
-from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, validate
+from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, settings, validate
 from ..control import controller_defaults
 from ..errors import ConfigError, ScenarioError
+from ..model.params import RodParameters, SolverSettings
 from ..trajectory import Trajectory, from_section
 
 __all__ = [
     "PLANT_PREFIX",
     "DisturbancePulse",
     "DisturbanceSchedule",
+    "PressureLimits",
     "PressureSchedule",
     "Scenario",
     "load_scenario",
@@ -92,6 +94,26 @@ def _fields(
         return {key: check_value(specs[key], value, f"{where}{sep}{key}") for key, value in item.items()}
     except ConfigError as exc:
         raise ScenarioError(str(exc)) from None
+
+
+@dataclass(frozen=True)
+class PressureLimits:
+    """The chamber pressure range of the controller's commands (``controller.p_min``, ``controller.p_max``), Pa gauge:
+    what a scenario's pressure schedule, a CLI's pressures and the simulator's initial command are held to."""
+
+    GROUP: ClassVar[str] = "controller"
+    p_min: float
+    p_max: float
+
+    def check(self) -> None:
+        """Raise a ConfigError unless ``p_min < p_max``."""
+        if not self.p_min < self.p_max:
+            raise ConfigError(f"controller.p_min = {self.p_min:g} must be below controller.p_max = {self.p_max:g} (Pa)")
+
+    @property
+    def reset_pressure(self) -> float:
+        """The controller's reset command per chamber, clip(0, p_min, p_max): where a closed loop starts."""
+        return min(max(0.0, self.p_min), self.p_max)
 
 
 @dataclass(frozen=True)
@@ -168,9 +190,19 @@ class Scenario:
         return self.trajectory_section is not None
 
     @property
+    def dt(self) -> float:
+        """The simulated arm's time step (``solver.dt`` of the plant), s."""
+        return SolverSettings.from_config(self.plant_params).dt
+
+    @property
+    def pressure_limits(self) -> PressureLimits:
+        """The controller's command range (``controller.p_min``, ``controller.p_max``)."""
+        return settings(PressureLimits, self.params)
+
+    @property
     def n_steps(self) -> int:
         """Number of solver steps: round(duration / solver.dt)."""
-        return max(1, int(round(self.duration / float(self.plant_params["solver.dt"]))))
+        return max(1, int(round(self.duration / self.dt)))
 
     def make_trajectory(self, home: np.ndarray) -> Trajectory:
         """Build the trajectory; ``home`` is the plant's initial tip position."""
@@ -193,7 +225,7 @@ def _validated(values: Mapping[str, Any], base: Mapping[str, Any], where: str) -
         raise ScenarioError(str(exc)) from None
 
 
-def _pressure(raw: Any, where: str, limits: tuple[float, float]) -> PressureSchedule:
+def _pressure(raw: Any, where: str, limits: PressureLimits) -> PressureSchedule:
     if not isinstance(raw, list) or not raw:
         raise ScenarioError(f"{where}: pressure: expected a list of {{t: ..., value: [P1, P2, P3]}} entries")
     times: list[float] = []
@@ -206,9 +238,9 @@ def _pressure(raw: Any, where: str, limits: tuple[float, float]) -> PressureSche
         t, v = entry["t"], entry["value"]
         if times and t <= times[-1]:
             raise ScenarioError(f"{w}.t = {t:g}: times must strictly increase")
-        if min(v) < limits[0] or max(v) > limits[1]:
+        if min(v) < limits.p_min or max(v) > limits.p_max:
             raise ScenarioError(
-                f"{w}.value = {v}: each pressure must be in [{limits[0]:g}, {limits[1]:g}] Pa "
+                f"{w}.value = {v}: each pressure must be in [{limits.p_min:g}, {limits.p_max:g}] Pa "
                 "(controller.p_min, controller.p_max; raise them in 'overrides' if intended)"
             )
         times.append(t)
@@ -302,11 +334,11 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         except ConfigError as exc:
             raise ScenarioError(str(exc)) from None
         params = _validated(parsed, params, "--set")
-    if not params["controller.p_min"] < params["controller.p_max"]:
-        raise ScenarioError(
-            f"{where}: controller.p_min = {params['controller.p_min']:g} must be below "
-            f"controller.p_max = {params['controller.p_max']:g} (Pa)"
-        )
+    limits = settings(PressureLimits, params)
+    try:
+        limits.check()
+    except ConfigError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
 
     plant = doc.get("plant") or {}
     if not isinstance(plant, Mapping):
@@ -323,14 +355,13 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
                 "changes the simulated arm, not the solver or the controller)"
             )
     plant_params = _validated(plant, params, f"{where}: plant")
-    dt = float(plant_params["solver.dt"])
+    dt = SolverSettings.from_config(plant_params).dt
     if dt > duration:
         raise ScenarioError(
             f"{where}: solver.dt = {dt:g} s is longer than duration = {duration:g} s: the run "
             "would be one step past its end (shorten solver.dt or lengthen the run)"
         )
 
-    limits = (float(params["controller.p_min"]), float(params["controller.p_max"]))
     pressure = _pressure(doc["pressure"], where, limits) if open_loop else None
     traj = None
     if closed:
@@ -358,7 +389,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     if closed:
         # validate the trajectory now (a nominal home), so a bad section fails before any simulation
         try:
-            scenario.make_trajectory(np.array([0.0, 0.0, float(params["arm.length"])]))
+            scenario.make_trajectory(np.array([0.0, 0.0, RodParameters.from_config(params).length]))
         except ScenarioError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
         except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:  # a value of the wrong kind

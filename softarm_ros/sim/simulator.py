@@ -30,20 +30,48 @@ import logging
 import math
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
+from .. import config
 from ..control.loopcheck import LoopMonitor, LoopReport
 from ..errors import SolverError
 from ..model import CosseratArm, Wrench
 from .plant import Plant, check_command
 from .scenario import load_scenario
 
-__all__ = ["RTF_LIMIT", "Level", "Outputs", "Simulator"]
+__all__ = ["RTF_LIMIT", "Level", "Outputs", "Simulator", "SimulatorSettings"]
 
 RTF_LIMIT = 0.95  # realtime mode: a real-time factor below this share of simulator.rate_factor is WARN
+
+
+@dataclass(frozen=True)
+class SimulatorSettings:
+    """The simulator node's settings (``simulator.*``, docs/parameters.md): its mode, input, limits and pacing."""
+
+    GROUP: ClassVar[str] = "simulator"
+    mode: str
+    rate_factor: float
+    input: str
+    command_timeout: float
+    answer_wait: float
+    lockstep_timeout: float
+    initial_pressure: np.ndarray
+    max_pressure: float
+    duration: float
+    backbone_every: int
+    diagnostics_period: float
+    wait_for_command: bool
+    wait_for_subscriber: str
+    scenario: str
+    priority: int
+    max_disturbance_force: float
+    max_disturbance_moment: float
+    max_loop_delay: float
+    status_file: str
 
 
 class Outputs(Protocol):
@@ -87,19 +115,33 @@ class Level:
 
 
 class Simulator:
-    """The simulator's rules (module docstring). ``p``: the node's parameter values (read as they change);
-    ``ready``: whether the awaited subscriber is in (``simulator.wait_for_subscriber``); ``fail_force``: the test hook
-    of :class:`~.plant.Plant`."""
+    """The simulator's rules (module docstring).
+
+    Parameters
+    ----------
+    p:
+        The node's validated parameter values (``arm.*``, ``solver.*``, ``simulator.*``): the edge, read once into
+        the engine and :attr:`settings`; a change at run time comes in through :meth:`reconfigure`.
+    out:
+        The node's outputs (:class:`Outputs`).
+    log:
+        An rclpy-like logger (default: :mod:`logging`).
+    ready:
+        Whether the awaited subscriber is in (``simulator.wait_for_subscriber``); default: always.
+    fail_force:
+        The test hook of :class:`~.plant.Plant`.
+    """
 
     def __init__(
-        self, p: dict[str, Any], out: Outputs, log: Any = None, ready: Any = None, fail_force: float = 0.0
+        self, p: Mapping[str, Any], out: Outputs, log: Any = None, ready: Any = None, fail_force: float = 0.0
     ) -> None:
-        self.p = p
+        self._params = dict(p)
+        self.settings = s = config.settings(SimulatorSettings, p)
         self.out = out
         self.log = log if log is not None else _StdLog()
         self.ready = ready if ready is not None else (lambda: True)
-        self.mode: str = p["simulator.mode"]
-        self.source: str = p["simulator.input"]
+        self.mode: str = s.mode
+        self.source: str = s.input
         self.rejected: dict[str, int] = {
             "wrong_length": 0,
             "non_finite": 0,
@@ -116,7 +158,7 @@ class Simulator:
         self.gap_time = 0.0  # sim time spent in gaps (held state)
         self.estop = False
         self.estops = 0
-        scenario = load_scenario(p["simulator.scenario"]) if p["simulator.scenario"] else None
+        scenario = load_scenario(s.scenario) if s.scenario else None
         # An open-loop scenario drives the pressures itself (commands are then ignored).
         self.open_loop = scenario.pressure if scenario is not None and not scenario.closed_loop else None
         self.arm = CosseratArm.from_config(p)
@@ -129,7 +171,7 @@ class Simulator:
             log=self.log,
         )
         self.dt = self.plant.dt
-        tolerated = float(p["simulator.max_loop_delay"])
+        tolerated = s.max_loop_delay
         # realtime: the command answering S_k is due one period later, at the step from S_{k+1} (the computation
         # delay of a real-time controller); lockstep and fast mode: at the step from S_k
         self._lag = 1 if self.mode == "realtime" else 0
@@ -138,13 +180,13 @@ class Simulator:
         self._fresh = False  # a good command arrived since the last step
         self._stale = 0  # steps since the last one with a new command (no controller state on the graph)
         # realtime: how long a due step waits for the answer to the state before it (closed loop, commands only)
-        self._answer_wait = float(p["simulator.answer_wait"]) / float(p["simulator.rate_factor"])
+        self._answer_wait = s.answer_wait / s.rate_factor
         self._waits = 0  # realtime steps that waited for their answer
         self._wait_from: float | None = None  # wall time the current due step started waiting
         self._starved = False  # an answer did not come within the wait: step on without waiting until one does
         self._waited = 0.0  # wall time they waited in all, s
         self._via_command = False  # lockstep: this step was triggered by the command answering S_k
-        self.command = np.array(p["simulator.initial_pressure"], dtype=float)  # last good command
+        self.command = np.array(s.initial_pressure, dtype=float)  # last good command
         self.command_t: float | None = None  # sim time of the last good command (None: none yet)
         self.command_state = "initial"
         self._latencies: deque[float] = deque(maxlen=200000)  # command arrival -> start of the step applying it, s
@@ -155,11 +197,11 @@ class Simulator:
         self._last_diag = self.first.diagnostics
         self._k0 = 0  # step at which the wall clock was (re)started
         self.wall_start = time.monotonic()
-        self._diag_every = max(1, int(round(p["simulator.diagnostics_period"] / self.dt)))
+        self._diag_every = max(1, int(round(s.diagnostics_period / self.dt)))
         self.finished = False
         self.done = False
         # Until the first command (the controller is up), S_0 is republished and the clock stands still.
-        self.started = self.open_loop is not None or not (p["simulator.wait_for_command"] or self.mode == "lockstep")
+        self.started = self.open_loop is not None or not (s.wait_for_command or self.mode == "lockstep")
         self._awaiting = self.mode == "lockstep" and not self.open_loop  # S_k published, waiting for its command
         self._await_since = time.monotonic()
         self._answered_first = False
@@ -168,6 +210,12 @@ class Simulator:
         self.bridge_applying = self.source != "pressure_measured" or self.open_loop is not None
         self.bridge_status = "no regulator bridge diagnostics yet"
         self._align = False  # realtime: the next tick sets the wall clock's origin (see realtime_tick)
+
+    def reconfigure(self, changes: Mapping[str, Any]) -> None:
+        """Take parameter changes made at run time (validated ``{key: value}``): the limits, timeouts, pacing and
+        duration read from :attr:`settings` at each use follow them; what the constructor derived stays."""
+        self._params.update(changes)
+        self.settings = config.settings(SimulatorSettings, self._params)
 
     @property
     def k(self) -> int:
@@ -212,7 +260,7 @@ class Simulator:
     def take_command(self, values: Any, rx: float) -> None:
         """Check a pressure command (decoded; ``()`` if it could not be): a good one becomes the command applied, a
         bad one is counted. ``rx``: its arrival (monotonic s). Call :meth:`commanded` after a batch."""
-        reason = check_command(values, float(self.p["simulator.max_pressure"]))
+        reason = check_command(values, self.settings.max_pressure)
         if reason:
             self.rejected[reason] += 1
             self.log.warning(f"rejected pressure command ({reason}): {list(values)!r}", throttle_duration_sec=1.0)
@@ -261,8 +309,7 @@ class Simulator:
             self.rejected["non_finite"] += 1
             self.log.warning("rejected a non-finite disturbance", throttle_duration_sec=1.0)
             return
-        f_max = float(self.p["simulator.max_disturbance_force"])
-        m_max = float(self.p["simulator.max_disturbance_moment"])
+        f_max, m_max = self.settings.max_disturbance_force, self.settings.max_disturbance_moment
         f, m = float(np.linalg.norm(w.force)), float(np.linalg.norm(w.moment))
         if f > f_max or m > m_max:
             self.rejected["disturbance_over_limit"] += 1
@@ -291,7 +338,7 @@ class Simulator:
             return self.plant.scheduled_pressure()
         if self.estop:
             return np.zeros(3)  # vented while the estop is asserted
-        timeout = float(self.p["simulator.command_timeout"])
+        timeout = self.settings.command_timeout
         if self.command_t is None:
             return self.command
         age = self.t - self.command_t
@@ -328,7 +375,7 @@ class Simulator:
             self._step_times.append(time.perf_counter() - t0)
             self._last_diag = res.diagnostics
             self.publish(res)
-            duration = float(self.p["simulator.duration"])
+            duration = self.settings.duration
             if duration > 0.0 and self.t >= duration - 0.5 * self.dt:
                 self._finish()
 
@@ -372,7 +419,7 @@ class Simulator:
         self.publish(self.arm.state)
         if first:
             self.out.publish_diagnostics()
-        duration = float(self.p["simulator.duration"])
+        duration = self.settings.duration
         if duration > 0.0 and self.t >= duration - 0.5 * self.dt:
             self._finish()
 
@@ -423,7 +470,7 @@ class Simulator:
         """
         now = time.monotonic() if now is None else now
         self.out.take_inputs(False)  # (the step takes the disturbance itself)
-        period = self.dt / float(self.p["simulator.rate_factor"])
+        period = self.dt / self.settings.rate_factor
         behind = self._k0 + int((now - self.wall_start) / period + 0.5) - self.plant.k  # steps due and not taken
         if behind <= 0:
             return
@@ -485,7 +532,7 @@ class Simulator:
             return
         if waited > 0.2:
             self.out.publish_clock()  # /clock is best effort: a lost tick must not stall the set-point
-        if waited > float(self.p["simulator.lockstep_timeout"]):
+        if waited > self.settings.lockstep_timeout:
             self.missed += 1
             self.log.warning(
                 f"lockstep: no command for step {self.plant.k} after {waited:.1f} s; going on with the held command",
@@ -586,7 +633,7 @@ class Simulator:
         if self.gaps:
             problems.append(f"recovered from {self.gaps} solver gaps ({self.gap_time:.3g} s held)")
         rtf = self.real_time_factor()
-        slow = rtf < RTF_LIMIT * float(self.p["simulator.rate_factor"])
+        slow = rtf < RTF_LIMIT * self.settings.rate_factor
         if self.mode == "realtime" and self.plant.k - self._k0 >= 1000 and slow:
             problems.append(f"real-time factor {rtf:.3g}: the loop does not keep up with the wall clock")
         if problems:
@@ -635,7 +682,7 @@ class Simulator:
             (self.log.info if loop.ok else self.log.warning)(loop.line())
         if status["persistent_error"]:
             self.log.error(f"ended with a persistent error: {status['message']}")
-        path = self.p["simulator.status_file"]
+        path = self.settings.status_file
         if path:
             with open(path, "w", encoding="utf-8") as fh:
                 json.dump(status, fh, indent=1, default=str)
