@@ -26,12 +26,12 @@ __all__ = [
 ]
 
 # SCHED_FIFO priority of the recorder under ``--record``, below the loop's: the recorder is a sink (a reader queue of
-# 5000 messages per topic, written in batches) and may lag and catch up, but at the loop's priority it took the CPU
-# from the 1 kHz loop on two cores (issue 11: 4,610-5,941 of 8,000 states answered at FIFO 20 beside it). At
-# normal scheduling on a loaded machine it is starved instead, and the publishers' history (keep_last 10) then
-# drops what it has not fetched. So: between the two; in realtime mode only with the loop above it (a realtime
-# loop at normal scheduling gets a recorder at normal scheduling); lockstep and fast mode do not wait on the wall
-# clock, so there the recorder may take the CPU first and nothing is lost.
+# 5000 messages per topic, written in batches) and may lag and catch up, but at the loop's priority it takes the CPU
+# from the 1 kHz loop on two cores (docs/benchmarks.md, "Recorder priority"). At normal scheduling on a loaded
+# machine it is starved instead, and the publishers' history (keep_last 10) then drops what it has not fetched.
+# So: between the two; in realtime mode only with the loop above it (a realtime loop at normal scheduling gets a
+# recorder at normal scheduling); lockstep and fast mode do not wait on the wall clock, so there the recorder may
+# take the CPU first and nothing is lost.
 RECORD_PRIORITY = 10
 LOOP_PRIORITY = 20  # realtime mode: the simulator and the controller (README, Speed)
 

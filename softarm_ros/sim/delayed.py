@@ -84,7 +84,7 @@ def holds(trajectory: Any, end: float) -> list[tuple[float, float]]:
 
 @dataclass
 class HoldCheck:
-    """The kick check of one hold (issue 11 acceptance 1)."""
+    """The kick check of one hold: whether the tip, settled on its set-point, is kicked off it (docs/graph.md)."""
 
     start: float
     end: float

@@ -1,4 +1,4 @@
-"""Performance numbers of closed-loop runs (issue 3's acceptance): steps, tracking, disturbance.
+"""Performance numbers of closed-loop runs (docs/validation.md): steps, tracking, disturbance.
 
 All functions take plain arrays (time, tip z, set-point z...) as read from a run's CSV columns.
 """

@@ -408,7 +408,7 @@ class Simulator:
                 f"step to t = {self.t:.6g} s failed ({self.fail_cause}); holding the last good "
                 "state and retrying every step with the newest inputs"
             )
-        elif now - self._fail_logged > 2.0:  # (rclpy's own throttle costs ~1 ms a call: too slow at 1 kHz)
+        elif now - self._fail_logged > 2.0:  # (rclpy's own throttle is too slow to call every step at 1 kHz)
             self._fail_logged = now
             since = self.failing_since
             assert since is not None  # (set above on the first failed step)
@@ -561,7 +561,7 @@ class Simulator:
         """Return the median and p99 of command-to-apply latency (arrival to step start, s), NaN without data.
 
         ``window``: over the newest ``window`` commands only (the periodic diagnostics: the statistics of a
-        whole run, 60000 commands a minute, take milliseconds, a stall the stepping would pay every 0.1 s).
+        whole run, 60000 commands a minute, would stall the stepping every 0.1 s).
         """
         if not self._latencies:
             return math.nan, math.nan

@@ -26,8 +26,8 @@ _ZERO = np.zeros(3)
 class SetPoint(NamedTuple):
     """Desired tip position (m), velocity (m/s) and acceleration (m/s²), base frame.
 
-    A named tuple, immutable as the frozen dataclass it was and a fifth of its construction time (0.15 against
-    0.7 us: the closed loop builds one a period while the set-point moves)."""
+    A named tuple: immutable, and cheap to build, as the closed loop builds one a period while the set-point moves
+    (docs/benchmarks.md, "Set-point construction")."""
 
     position: np.ndarray
     velocity: np.ndarray
