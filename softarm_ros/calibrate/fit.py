@@ -17,8 +17,9 @@ from typing import Any, cast
 
 import numpy as np
 
+from ..config import settings
 from ..errors import CalibrationError
-from ..model.params import RodParameters
+from ..sim.settings import ArmLength
 from .evaluate import evaluate_many, make_executor, predict
 from .keys import FitKey, apply_values
 
@@ -420,7 +421,7 @@ def fit(
             warnings=warnings,
             n_points=n_points,
             n_residuals=m,
-            length=RodParameters.from_config(fitted).length,
+            length=settings(ArmLength, fitted).length,
             before=_point_norms(ev0.positions, model.measured, model.mask),
             after=_point_norms(ev1.positions, model.measured, model.mask),
             predicted_before=ev0.positions,

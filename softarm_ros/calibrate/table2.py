@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from ..model.params import RodParameters
+from ..config import settings
+from ..sim.settings import ArmLength
 from .data import StaticData
 from .fit import FitResult, fit
 from .keys import parse_keys
@@ -70,7 +71,7 @@ def table2(params: Mapping[str, Any]) -> dict[str, Any]:
     from ..model import CosseratArm
     from ..model.cc import ConstantCurvatureArm
 
-    L = RodParameters.from_config(params).length
+    L = settings(ArmLength, params).length
     cos, cc = CosseratArm.from_config(params), ConstantCurvatureArm.from_config(params)
     rows = []
     for bar in PRESSURES_BAR:
@@ -89,7 +90,7 @@ def table2(params: Mapping[str, Any]) -> dict[str, Any]:
 
 def calibrate_to_experiment(params: Mapping[str, Any], workers: int | None = 1) -> FitResult:
     """Fit FIT_KEYS to the paper's four experimental numbers (x and z at 0.4 and 0.6 bar)."""
-    L = RodParameters.from_config(params).length
+    L = settings(ArmLength, params).length
     meas = np.array(
         [
             [

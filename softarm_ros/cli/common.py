@@ -10,7 +10,7 @@ from typing import Any
 
 from ..config import apply_sets, load_file, settings
 from ..errors import ConfigError
-from ..sim.scenario import PressureLimits
+from ..sim.settings import PressureLimits
 
 # A number argparse takes for a value, not an option: -1e5, -1.5E+3, -.5, -inf (argparse's own pattern
 # knows only -1 and -1.5, so "--pressure -1e5 0 0" would read -1e5 as an unknown option).

@@ -36,7 +36,7 @@ import yaml
 
 from .. import config, contract
 from ..errors import CompareError, ConfigError, ScenarioError, SolverError
-from ..model.params import SolverSettings
+from .settings import TimeStep
 
 __all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs", "plot_comparison", "resimulate"]
 
@@ -99,7 +99,7 @@ class CompareResult:
             "start_s": float(inp.pose_t[0] / 1e9),
             "duration_s": float(self.t[-1]),
             "steps": self.steps,
-            "dt": SolverSettings.from_config(inp.params).dt,
+            "dt": config.settings(TimeStep, inp.params).dt,
             "input_topic": inp.input_topic,
             "input_semantics": "pressure of the state at t" if inp.implicit_input else "held from the state it answers",
             "inputs": int(len(inp.input_t)),

@@ -28,7 +28,7 @@ import dataclasses
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import yaml
@@ -36,14 +36,13 @@ import yaml
 from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, settings, validate
 from ..control import controller_defaults
 from ..errors import ConfigError, ScenarioError
-from ..model.params import RodParameters, SolverSettings
 from ..trajectory import Trajectory, from_section
+from .settings import ArmLength, PressureLimits, TimeStep
 
 __all__ = [
     "PLANT_PREFIX",
     "DisturbancePulse",
     "DisturbanceSchedule",
-    "PressureLimits",
     "PressureSchedule",
     "Scenario",
     "load_scenario",
@@ -94,26 +93,6 @@ def _fields(
         return {key: check_value(specs[key], value, f"{where}{sep}{key}") for key, value in item.items()}
     except ConfigError as exc:
         raise ScenarioError(str(exc)) from None
-
-
-@dataclass(frozen=True)
-class PressureLimits:
-    """The chamber pressure range of the controller's commands (``controller.p_min``, ``controller.p_max``), Pa gauge:
-    what a scenario's pressure schedule, a CLI's pressures and the simulator's initial command are held to."""
-
-    GROUP: ClassVar[str] = "controller"
-    p_min: float
-    p_max: float
-
-    def check(self) -> None:
-        """Raise a ConfigError unless ``p_min < p_max``."""
-        if not self.p_min < self.p_max:
-            raise ConfigError(f"controller.p_min = {self.p_min:g} must be below controller.p_max = {self.p_max:g} (Pa)")
-
-    @property
-    def reset_pressure(self) -> float:
-        """The controller's reset command per chamber, clip(0, p_min, p_max): where a closed loop starts."""
-        return min(max(0.0, self.p_min), self.p_max)
 
 
 @dataclass(frozen=True)
@@ -192,7 +171,7 @@ class Scenario:
     @property
     def dt(self) -> float:
         """The simulated arm's time step (``solver.dt`` of the plant), s."""
-        return SolverSettings.from_config(self.plant_params).dt
+        return settings(TimeStep, self.plant_params).dt
 
     @property
     def pressure_limits(self) -> PressureLimits:
@@ -355,7 +334,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
                 "changes the simulated arm, not the solver or the controller)"
             )
     plant_params = _validated(plant, params, f"{where}: plant")
-    dt = SolverSettings.from_config(plant_params).dt
+    dt = settings(TimeStep, plant_params).dt
     if dt > duration:
         raise ScenarioError(
             f"{where}: solver.dt = {dt:g} s is longer than duration = {duration:g} s: the run "
@@ -389,7 +368,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     if closed:
         # validate the trajectory now (a nominal home), so a bad section fails before any simulation
         try:
-            scenario.make_trajectory(np.array([0.0, 0.0, RodParameters.from_config(params).length]))
+            scenario.make_trajectory(np.array([0.0, 0.0, settings(ArmLength, params).length]))
         except ScenarioError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
         except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:  # a value of the wrong kind
