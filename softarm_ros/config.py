@@ -694,7 +694,7 @@ def _fields(cls: type) -> tuple[tuple[str, str, Spec | None, Any], ...]:
     out: list[tuple[str, str, Spec | None, Any]] = []
     for f in dataclasses.fields(cls):
         key = f"{group}.{f.name}"
-        hint = hints.get(f.name)
+        hint: Any = hints.get(f.name)
         if _is_settings(hint):  # a sub-group (bridge.modbus.* inside bridge.*): its GROUP is this field's key
             if hint.GROUP != key:
                 raise TypeError(f"{cls.__name__}.{f.name}: {hint.__name__}.GROUP must be {key!r}")

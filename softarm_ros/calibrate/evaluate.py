@@ -20,7 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SolverError
+from ..errors import CompareError, SolverError
+from ..model import CosseratArm, Wrench
+from ..sim.compare import resimulate
 
 __all__ = ["Evaluation", "default_workers", "evaluate_many", "make_executor", "predict"]
 
@@ -70,7 +72,6 @@ def evaluate_many(
 
 
 def _static_positions(data: Any, params: dict[str, Any]) -> np.ndarray:
-    from ..model import CosseratArm, Wrench
 
     arm = CosseratArm.from_config(params)
     out = np.empty((data.n_points, 3))
@@ -82,7 +83,6 @@ def _static_positions(data: Any, params: dict[str, Any]) -> np.ndarray:
 
 
 def _series_positions(data: Any, params: dict[str, Any]) -> np.ndarray:
-    from ..sim.compare import resimulate
 
     return resimulate(replace(data.inputs, params=params)).simulated
 
@@ -93,8 +93,6 @@ def predict(datasets: Iterable[Any], params: dict[str, Any]) -> Evaluation:
     A solver failure is returned (not raised), so that a fit can step back from parameters the model
     cannot solve.
     """
-    from ..errors import CompareError
-
     parts = []
     try:
         for data in datasets:

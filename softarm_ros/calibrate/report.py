@@ -11,6 +11,7 @@ import numpy as np
 import yaml
 
 from ..errors import CalibrationError
+from ..figures import pyplot, save_figure
 from .fit import FitResult
 
 __all__ = ["plot_fit", "write_parameter_file"]
@@ -58,8 +59,6 @@ def write_parameter_file(path: str | Path, result: FitResult, data: Sequence[str
 
 def plot_fit(result: FitResult, out: str | Path, title: str = "") -> Path:
     """Measured against fitted (and initial) tip coordinates, point by point; the error norms below."""
-    from ..figures import pyplot, save_figure
-
     plt = pyplot()
     meas, before, after = result.measured, result.predicted_before, result.predicted_after
     idx = np.arange(len(meas))

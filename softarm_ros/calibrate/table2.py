@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from ..config import settings
+from ..model import CosseratArm
+from ..model.cc import ConstantCurvatureArm
 from ..sim.settings import ArmLength
 from .data import StaticData
 from .fit import FitResult, fit
@@ -68,9 +70,6 @@ def notes(length: float) -> list[str]:
 
 def table2(params: Mapping[str, Any]) -> dict[str, Any]:
     """Rows of Table 2 (model and paper values, mm, this package's frame) and the notes."""
-    from ..model import CosseratArm
-    from ..model.cc import ConstantCurvatureArm
-
     L = settings(ArmLength, params).length
     cos, cc = CosseratArm.from_config(params), ConstantCurvatureArm.from_config(params)
     rows = []

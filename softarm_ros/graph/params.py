@@ -13,7 +13,10 @@ from typing import Any
 
 import yaml
 
+from ..config import config_path, load_parameters, validate_value
+from ..control.loopcheck import tolerated_delay
 from ..errors import SoftarmError
+from ..sim.scenario import load_scenario
 
 __all__ = [
     "GAIN_KEYS",
@@ -61,8 +64,6 @@ GAIN_KEYS = (
 
 def realtime_gains() -> dict[str, Any]:
     """Return the realtime gain set (``config/controller_realtime.yaml``; its comments give the argument)."""
-    from ..config import config_path, load_parameters, validate_value
-
     path = config_path("controller_realtime.yaml")
     return {k: validate_value(k, v, str(path)) for k, v in load_parameters(path).items()}
 
@@ -97,10 +98,6 @@ def node_parameters(
     where the scenario and ``sets`` do not give their own. The simulator gets ``simulator.max_loop_delay``, the
     delay the controller's gains tolerate (:func:`softarm_ros.control.loopcheck.tolerated_delay`).
     """
-    from ..config import validate_value
-    from ..control.loopcheck import tolerated_delay
-    from ..sim.scenario import load_scenario
-
     path = Path(scenario_path).resolve()
     sc = load_scenario(path, sets=sets)
     if not sc.closed_loop:

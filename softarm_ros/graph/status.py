@@ -9,6 +9,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from ..errors import BagReadError
+
 __all__ = ["reached_end", "read_status", "read_statuses", "recording_summary"]
 
 
@@ -46,7 +48,6 @@ def recording_summary(path: str | Path) -> tuple[str, bool]:
     the graph published and it did not get: a starved recorder behind a full publisher history).
     """
     from ..bag.reader import BagReader
-    from ..errors import BagReadError
 
     try:
         with BagReader(path) as bag:

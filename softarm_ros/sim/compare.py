@@ -36,6 +36,9 @@ import yaml
 
 from .. import config, contract
 from ..errors import CompareError, ConfigError, ScenarioError, SolverError
+from ..figures import pyplot, save_figure
+from ..model import CosseratArm, Wrench
+from .scenario import parse_scenario
 from .settings import TimeStep
 
 __all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs", "plot_comparison", "resimulate"]
@@ -173,7 +176,6 @@ def _plant_from_metadata(meta: list[tuple[str, dict[str, str]]]) -> tuple[dict[s
         doc = _yaml(text) if text and not text.startswith("<unreadable") else None
         if not isinstance(doc, dict):
             continue
-        from .scenario import parse_scenario
 
         try:
             sc = parse_scenario(doc, text=text)
@@ -328,8 +330,6 @@ def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
     """Step the model through the recorded inputs on the solver grid; return it against the recording."""
     import time as _time
 
-    from ..model import CosseratArm, Wrench
-
     wall = _time.monotonic()
     arm = arm if arm is not None else CosseratArm.from_config(inputs.params)
     dt = float(arm.solver.dt)
@@ -391,8 +391,6 @@ def compare(
 
 def plot_comparison(result: CompareResult, out: str | Path, title: str = "") -> Path:
     """Draw recorded and simulated tip x, y, z and the error norm; save the figure; return its path."""
-    from ..figures import pyplot, save_figure
-
     plt = pyplot()
 
     t, rec, sim = result.t, result.recorded, result.simulated

@@ -26,6 +26,9 @@ from ..control import (
     build_controller,
     tilt_angle,
 )
+from ..control.workspace import Workspace
+from ..model import CosseratArm
+from ..model.state import NODE_LAYOUT, RodState
 from ..trajectory import SetPoint, Trajectory
 from .plant import Plant, PlantStep, wrench_tuple
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
@@ -45,8 +48,6 @@ __all__ = [
 
 def make_arm(params: dict[str, Any]) -> Any:
     """Build the rod engine for the (plant) parameters."""
-    from ..model import CosseratArm
-
     return CosseratArm.from_config(params)
 
 
@@ -131,7 +132,6 @@ class Lockstep:
         self.last: Sample | None = None
         self.workspace: Any = None  # a control.workspace.Workspace: set-points clamped to it (as the nodes do)
         self.clamped = 0
-        from ..model.state import NODE_LAYOUT, RodState
 
         # The engine's states (RodState) go to the controller's fused update (update_state: the measurement read
         # from the node rows in the kernel, the same bits as measurement() + update()); other states, and a
@@ -351,8 +351,6 @@ def run_scenario(
         controller = build_controller(scenario.params)
         loop = Lockstep(arm, scenario.disturbance, controller=controller, trajectory=scenario.make_trajectory)
         if "workspace.z_min" in scenario.params:
-            from ..control.workspace import Workspace
-
             loop.workspace = Workspace.from_config(scenario.params)
     else:
         loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure)

@@ -13,6 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..errors import ScenarioError
+from ..sim.runner import run_scenario
+from ..sim.scenario import parse_scenario, with_duration
+from .metrics import run_metrics
+
 __all__ = ["RunTask", "load_run_scenario", "run_one"]
 
 
@@ -33,9 +38,6 @@ class RunTask:
 def load_run_scenario(text: str, path: str, sets: tuple[str, ...] | list[str], duration: float | None) -> Any:
     """Parse a scenario from its text as ``softarm simulate PATH --set ... [--duration S]`` would."""
     import yaml
-
-    from ..errors import ScenarioError
-    from ..sim.scenario import parse_scenario, with_duration
 
     try:
         doc = yaml.safe_load(text)
@@ -64,9 +66,6 @@ def _one_line(exc: BaseException) -> str:
 
 def run_one(task: RunTask) -> dict[str, Any]:
     """Run one task; return its row (values, status, error, wall_s and the metrics)."""
-    from ..sim import run_scenario
-    from .metrics import run_metrics
-
     row: dict[str, Any] = {"index": task.index, **dict(task.values)}
     wall = time.perf_counter()
     try:

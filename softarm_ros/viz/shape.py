@@ -17,7 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from .. import contract
 from ..errors import SoftarmError
+from ..figures import pyplot, save_figure
+from ..sim.runfile import load_run
 
 __all__ = ["Shapes", "animate", "default_times", "frame_times", "load_shapes", "plot_shapes"]
 
@@ -69,8 +72,6 @@ class Shapes:
 
 def load_shapes(path: str | Path) -> Shapes:
     """Read a run (MCAP recording or ``softarm simulate`` CSV) for the shape figures."""
-    from ..sim.runfile import load_run
-
     path = Path(path)
     series = load_run(path)  # checks the file and its kind; one-line errors
     if path.suffix.lower() == ".csv":
@@ -83,7 +84,6 @@ def load_shapes(path: str | Path) -> Shapes:
             series["t"] if des is not None else np.zeros(0),
             des if des is not None else np.zeros((0, 3)),
         )
-    from .. import contract
     from ..bag import BagReader
     from ..bag import messages as msgs
 
@@ -152,8 +152,6 @@ def plot_shapes(
     shapes: Shapes, out: str | Path, times: Sequence[float] | None = None, title: str = "", option: str = "--times"
 ) -> Path:
     """Draw the backbone in side (x-z) and top (x-y) views at ``times`` (default :func:`default_times`); save."""
-    from ..figures import pyplot, save_figure
-
     plt = pyplot()
     times = default_times(shapes) if times is None else _check_times(shapes, times, option)
     fig, (side, top) = plt.subplots(1, 2, figsize=(10.0, 5.2), gridspec_kw={"width_ratios": [1.0, 1.0]})
@@ -210,9 +208,7 @@ def animate(
 
     ``progress(n)`` is called after each frame (a progress bar's update).
     """
-    from matplotlib import animation
-
-    from ..figures import pyplot
+    from matplotlib import animation  # matplotlib: an optional dependency (softarm animate)
 
     out = Path(out)
     kind = out.suffix.lower()
