@@ -97,6 +97,26 @@ def node_parameters(
     ``gains`` (see ``--gains``): in realtime mode ('auto') the realtime gain set replaces the paper's, key by key,
     where the scenario and ``sets`` do not give their own. The simulator gets ``simulator.max_loop_delay``, the
     delay the controller's gains tolerate (:func:`softarm_ros.control.loopcheck.tolerated_delay`).
+
+    Parameters
+    ----------
+    scenario_path:
+        A closed-loop scenario file.
+    duration:
+        Sim time to run (s); None: the scenario's.
+    mode:
+        ``realtime``, ``lockstep`` or ``fast`` (``simulator.mode``).
+    rate_factor:
+        Sim seconds per wall second in realtime mode.
+    sets:
+        ``--set KEY=VALUE`` items, as ``softarm simulate`` takes them.
+    gains:
+        ``auto``, ``realtime`` or ``paper``.
+
+    Returns
+    -------
+    ``{node name: {parameter: value}}`` for the simulator, the controller, the trajectory and (when the scenario
+    sets a ``bridge.*`` parameter) the regulator bridge.
     """
     path = Path(scenario_path).resolve()
     sc = load_scenario(path, sets=sets)

@@ -341,10 +341,27 @@ def run_scenario(
     arm: Any = None,
     keep_rows: bool = True,
 ) -> RunResult:
-    """Run a scenario to its end; feed every sample to ``sinks``; return the CSV table.
+    """Run a scenario to its end in one process (plant, controller and trajectory in lockstep).
 
-    ``keep_rows=False`` keeps no table in memory (the rows then go only to the sinks, e.g. a
-    :class:`~softarm_ros.sim.recording.CsvSink`): constant memory for runs of any length.
+    Parameters
+    ----------
+    scenario:
+        The validated scenario (:func:`~softarm_ros.sim.scenario.load_scenario`): open loop (its pressure schedule)
+        or closed loop (its controller and trajectory); ``n_steps`` steps of the plant's ``dt``.
+    sinks:
+        Each gets every sample (S_0 included), in step order (e.g. a :class:`~softarm_ros.sim.recording.CsvSink`).
+    progress:
+        Called as ``progress(k, n)`` once S_k is in, for k = 0 .. n.
+    arm:
+        The engine to step (default: one built from ``scenario.plant_params``).
+    keep_rows:
+        False keeps no table in memory (the rows then go only to the sinks): constant memory for runs of any
+        length.
+
+    Returns
+    -------
+    The :class:`RunResult`: the CSV columns and (``keep_rows``) rows, one per step, and the count of non-finite
+    values.
     """
     arm = arm if arm is not None else make_arm(scenario.plant_params)
     if scenario.closed_loop:

@@ -259,7 +259,23 @@ def _disturbance(raw: Any, where: str) -> DisturbanceSchedule:
 
 
 def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (), text: str = "") -> Scenario:
-    """Validate a parsed scenario document (and ``--set KEY=VALUE`` items) into a :class:`Scenario`."""
+    """Validate a parsed scenario document (and ``--set KEY=VALUE`` items) into a :class:`Scenario`.
+
+    Parameters
+    ----------
+    doc:
+        The parsed YAML document (the module docstring's format).
+    path:
+        The file it came from (in messages; the base of a trajectory's relative paths).
+    sets:
+        ``--set KEY=VALUE`` items, applied last; ``plant.arm.KEY=VALUE`` changes the simulated arm only.
+    text:
+        The file's text (kept for the recording's metadata).
+
+    Returns
+    -------
+    The :class:`Scenario`; anything wrong is a one-line :class:`~softarm_ros.errors.ScenarioError`.
+    """
     where = _where(path)
     if not isinstance(doc, Mapping):
         raise ScenarioError(
@@ -390,7 +406,19 @@ def with_duration(scenario: Scenario, duration: float | None) -> Scenario:
 
 
 def load_scenario(path: str | Path, sets: Sequence[str] = ()) -> Scenario:
-    """Read and validate a scenario file; ``sets`` are ``--set KEY=VALUE`` items (applied last)."""
+    """Read and validate a scenario file.
+
+    Parameters
+    ----------
+    path:
+        The scenario file (YAML, the module docstring's format).
+    sets:
+        ``--set KEY=VALUE`` items, applied last (:func:`parse_scenario`).
+
+    Returns
+    -------
+    The :class:`Scenario`; an unreadable or invalid file is a one-line :class:`~softarm_ros.errors.ScenarioError`.
+    """
     path = Path(path)
     try:
         text = read_text(path, "scenario file")
