@@ -28,8 +28,9 @@ from ..bag.packers import pack_marker_array  # the encoding path the simulator n
 from ..errors import OutputWriteError
 from ..model.params import RodParameters
 from ..rotations import quaternions_xyzw
-from ..viz import DEFAULT_PRESSURE_SCALE, ArmGeometry, arm_markers
+from ..viz import ArmGeometry, arm_markers
 from .runner import Sample, csv_row
+from .settings import PressureLimits
 
 __all__ = ["BACKBONE_EVERY", "CsvSink", "McapSink"]
 
@@ -83,7 +84,7 @@ class McapSink:
         self._plant = yaml.safe_dump(plant, sort_keys=True) if plant else ""
         # the markers' colour scale as bringup gives the graph's simulator (simulator.max_pressure = p_max)
         full = {**config.defaults(), **(params or {})}
-        scale = float(full.get("controller.p_max", DEFAULT_PRESSURE_SCALE))
+        scale = config.settings(PressureLimits, full).p_max
         self._geometry = ArmGeometry.from_params(RodParameters.from_config(full), scale)
 
     def __enter__(self) -> McapSink:

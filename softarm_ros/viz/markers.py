@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ARROW",
-    "DEFAULT_PRESSURE_SCALE",
     "DELETEALL",
     "LINE_STRIP",
     "SPHERE",
@@ -47,7 +46,6 @@ __all__ = [
 ARROW, SPHERE, LINE_STRIP, TRIANGLE_LIST = 0, 2, 4, 11
 ADD, DELETEALL = 0, 3
 
-DEFAULT_PRESSURE_SCALE = 1e5  # Pa, the colour scale's full red without a p_max (the default controller.p_max)
 SECTOR_TRIANGLES = 4  # triangles per chamber sector of a disc (a 120 degree fan)
 LOW, HIGH = np.array([0.15, 0.35, 1.0]), np.array([1.0, 0.15, 0.1])  # pressure colours at 0 and full scale
 
