@@ -13,7 +13,10 @@ from typing import Any
 
 import yaml
 
+from ..config import config_path, load_parameters, validate_value
+from ..control.loopcheck import tolerated_delay
 from ..errors import SoftarmError
+from ..sim.scenario import load_scenario
 
 __all__ = [
     "GAIN_KEYS",
@@ -26,12 +29,12 @@ __all__ = [
 ]
 
 # SCHED_FIFO priority of the recorder under ``--record``, below the loop's: the recorder is a sink (a reader queue of
-# 5000 messages per topic, written in batches) and may lag and catch up, but at the loop's priority it took the CPU
-# from the 1 kHz loop on two cores (issue 11: 4,610-5,941 of 8,000 states answered at FIFO 20 beside it). At
-# normal scheduling on a loaded machine it is starved instead, and the publishers' history (keep_last 10) then
-# drops what it has not fetched. So: between the two; in realtime mode only with the loop above it (a realtime
-# loop at normal scheduling gets a recorder at normal scheduling); lockstep and fast mode do not wait on the wall
-# clock, so there the recorder may take the CPU first and nothing is lost.
+# 5000 messages per topic, written in batches) and may lag and catch up, but at the loop's priority it takes the CPU
+# from the 1 kHz loop on two cores (docs/benchmarks.md, "Recorder priority"). At normal scheduling on a loaded
+# machine it is starved instead, and the publishers' history (keep_last 10) then drops what it has not fetched.
+# So: between the two; in realtime mode only with the loop above it (a realtime loop at normal scheduling gets a
+# recorder at normal scheduling); lockstep and fast mode do not wait on the wall clock, so there the recorder may
+# take the CPU first and nothing is lost.
 RECORD_PRIORITY = 10
 LOOP_PRIORITY = 20  # realtime mode: the simulator and the controller (README, Speed)
 
@@ -61,8 +64,6 @@ GAIN_KEYS = (
 
 def realtime_gains() -> dict[str, Any]:
     """Return the realtime gain set (``config/controller_realtime.yaml``; its comments give the argument)."""
-    from ..config import config_path, load_parameters, validate_value
-
     path = config_path("controller_realtime.yaml")
     return {k: validate_value(k, v, str(path)) for k, v in load_parameters(path).items()}
 
@@ -96,11 +97,27 @@ def node_parameters(
     ``gains`` (see ``--gains``): in realtime mode ('auto') the realtime gain set replaces the paper's, key by key,
     where the scenario and ``sets`` do not give their own. The simulator gets ``simulator.max_loop_delay``, the
     delay the controller's gains tolerate (:func:`softarm_ros.control.loopcheck.tolerated_delay`).
-    """
-    from ..config import validate_value
-    from ..control.loopcheck import tolerated_delay
-    from ..sim.scenario import load_scenario
 
+    Parameters
+    ----------
+    scenario_path:
+        A closed-loop scenario file.
+    duration:
+        Sim time to run (s); None: the scenario's.
+    mode:
+        ``realtime``, ``lockstep`` or ``fast`` (``simulator.mode``).
+    rate_factor:
+        Sim seconds per wall second in realtime mode.
+    sets:
+        ``--set KEY=VALUE`` items, as ``softarm simulate`` takes them.
+    gains:
+        ``auto``, ``realtime`` or ``paper``.
+
+    Returns
+    -------
+    ``{node name: {parameter: value}}`` for the simulator, the controller, the trajectory and (when the scenario
+    sets a ``bridge.*`` parameter) the regulator bridge.
+    """
     path = Path(scenario_path).resolve()
     sc = load_scenario(path, sets=sets)
     if not sc.closed_loop:
@@ -117,9 +134,10 @@ def node_parameters(
     if gains == "realtime" or (gains == "auto" and mode == "realtime"):
         given = _own_gains(path, sets)
         nominal.update({k: v for k, v in realtime_gains().items() if k not in given})
-    tolerated = tolerated_delay(nominal, dt=float(sc.plant_params["solver.dt"]))
+    tolerated = tolerated_delay(nominal, dt=sc.dt)
     # The one-process runner starts from the controller's reset command, clip(0, p_min, p_max) per chamber.
-    p0 = min(max(0.0, float(sc.params["controller.p_min"])), float(sc.params["controller.p_max"]))
+    limits = sc.pressure_limits
+    p0 = limits.reset_pressure
     initial = list(sc.params.get("simulator.initial_pressure", [p0, p0, p0]))
 
     def own(prefix: str) -> dict[str, Any]:  # node parameters a scenario sets in 'overrides'
@@ -134,7 +152,7 @@ def node_parameters(
             "simulator.duration": run_for,
             "simulator.scenario": str(path),
             "simulator.initial_pressure": initial,
-            "simulator.max_pressure": float(sc.params["controller.p_max"]),
+            "simulator.max_pressure": limits.p_max,
             "simulator.max_loop_delay": float(min(tolerated, 10.0)),
         },
         "controller": {

@@ -60,7 +60,7 @@ _DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": Durabil
 
 
 def qos_profile(spec: contract.QosSpec | QosProfile) -> QoSProfile:
-    """Return the rclpy QoS profile of a contract QoS spec or of a bag profile (``bag.qos.QosProfile``).
+    """Return the rclpy QoS profile of a contract QoS spec or of a bag profile (``messages.qos.QosProfile``).
 
     The one conversion to rclpy: history keep_all or keep_last (anything else), depth at least 1, reliability
     reliable or best_effort (anything else), durability transient_local or volatile (anything else).

@@ -55,7 +55,12 @@ class SimulatorNode(Node):
 
     def __init__(self) -> None:
         super().__init__("simulator")
-        self.params = parameters.Parameters(self, ARM_KEYS + NODE_KEYS, read_only=READ_ONLY)
+        self.params = parameters.Parameters(
+            self,
+            ARM_KEYS + NODE_KEYS,
+            on_change=lambda changes: self.core.reconfigure(changes),  # the core's settings follow a change
+            read_only=READ_ONLY,
+        )
         p = self.params.values
         self.pubs = {k: common.create_publisher(self, k) for k in STATE_KEYS}
         self.pubs["markers"] = common.create_publisher(self, "markers")  # the arm drawn (docs/visualization.md)

@@ -36,6 +36,10 @@ import yaml
 
 from .. import config, contract
 from ..errors import CompareError, ConfigError, ScenarioError, SolverError
+from ..figures import pyplot, save_figure
+from ..model import CosseratArm, Wrench
+from .scenario import parse_scenario
+from .settings import TimeStep
 
 __all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs", "plot_comparison", "resimulate"]
 
@@ -98,7 +102,7 @@ class CompareResult:
             "start_s": float(inp.pose_t[0] / 1e9),
             "duration_s": float(self.t[-1]),
             "steps": self.steps,
-            "dt": float(inp.params["solver.dt"]),
+            "dt": config.settings(TimeStep, inp.params).dt,
             "input_topic": inp.input_topic,
             "input_semantics": "pressure of the state at t" if inp.implicit_input else "held from the state it answers",
             "inputs": int(len(inp.input_t)),
@@ -172,7 +176,6 @@ def _plant_from_metadata(meta: list[tuple[str, dict[str, str]]]) -> tuple[dict[s
         doc = _yaml(text) if text and not text.startswith("<unreadable") else None
         if not isinstance(doc, dict):
             continue
-        from .scenario import parse_scenario
 
         try:
             sc = parse_scenario(doc, text=text)
@@ -180,8 +183,7 @@ def _plant_from_metadata(meta: list[tuple[str, dict[str, str]]]) -> tuple[dict[s
             continue
         values = {k: v for k, v in sc.plant_params.items() if k.startswith(_PLANT_PREFIXES)}
         if sc.closed_loop:  # the runner starts from the controller's reset command (bringup does the same)
-            p_min, p_max = float(sc.params["controller.p_min"]), float(sc.params["controller.p_max"])
-            initial = sc.params.get("simulator.initial_pressure", [min(max(0.0, p_min), p_max)] * 3)
+            initial = sc.params.get("simulator.initial_pressure", [sc.pressure_limits.reset_pressure] * 3)
         else:
             initial = list(map(float, sc.pressure.at(0.0))) if sc.pressure is not None else None
         return (
@@ -328,8 +330,6 @@ def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
     """Step the model through the recorded inputs on the solver grid; return it against the recording."""
     import time as _time
 
-    from ..model import CosseratArm, Wrench
-
     wall = _time.monotonic()
     arm = arm if arm is not None else CosseratArm.from_config(inputs.params)
     dt = float(arm.solver.dt)
@@ -391,8 +391,6 @@ def compare(
 
 def plot_comparison(result: CompareResult, out: str | Path, title: str = "") -> Path:
     """Draw recorded and simulated tip x, y, z and the error norm; save the figure; return its path."""
-    from ..figures import pyplot, save_figure
-
     plt = pyplot()
 
     t, rec, sim = result.t, result.recorded, result.simulated

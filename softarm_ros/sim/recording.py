@@ -1,6 +1,6 @@
 """Write a one-process run as it goes: an MCAP recording with the ROS graph's topics, and a CSV table.
 
-Messages are built by :mod:`softarm_ros.bag.messages` (the one place that does so), topic names,
+Messages are built by :mod:`softarm_ros.messages.builders` (the one place that does so), topic names,
 types and QoS come from the contract, and every message is stamped (and logged) with the sim time
 of the state it describes, so the file is the same whatever the wall clock did.
 
@@ -29,8 +29,9 @@ from ..errors import OutputWriteError
 from ..messages import QosProfile, encode
 from ..messages import builders as msgs
 from ..messages.packers import pack_marker_array  # the encoding path the simulator node publishes with
-from ..viz import DEFAULT_PRESSURE_SCALE, ArmGeometry, arm_markers
+from ..viz import ArmGeometry, arm_markers
 from .runner import Sample, csv_row
+from .settings import PressureLimits
 
 __all__ = ["BACKBONE_EVERY", "CsvSink", "McapSink"]
 
@@ -84,7 +85,7 @@ class McapSink:
         self._plant = yaml.safe_dump(plant, sort_keys=True) if plant else ""
         # the markers' colour scale as bringup gives the graph's simulator (simulator.max_pressure = p_max)
         full = {**config.defaults(), **(params or {})}
-        scale = float(full.get("controller.p_max", DEFAULT_PRESSURE_SCALE))
+        scale = config.settings(PressureLimits, full).p_max
         self._geometry = ArmGeometry.from_params(config.settings(ArmParameters, full), scale)
 
     def __enter__(self) -> McapSink:

@@ -26,6 +26,9 @@ from ..control import (
     build_controller,
     tilt_angle,
 )
+from ..control.workspace import Workspace
+from ..model import CosseratArm
+from ..model.state import NODE_LAYOUT, RodState
 from ..trajectory import SetPoint, Trajectory
 from .plant import Plant, PlantStep, wrench_tuple
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
@@ -45,8 +48,6 @@ __all__ = [
 
 def make_arm(params: dict[str, Any]) -> Any:
     """Build the rod engine for the (plant) parameters."""
-    from ..model import CosseratArm
-
     return CosseratArm.from_config(params)
 
 
@@ -131,7 +132,6 @@ class Lockstep:
         self.last: Sample | None = None
         self.workspace: Any = None  # a control.workspace.Workspace: set-points clamped to it (as the nodes do)
         self.clamped = 0
-        from ..model.state import NODE_LAYOUT, RodState
 
         # The engine's states (RodState) go to the controller's fused update (update_state: the measurement read
         # from the node rows in the kernel, the same bits as measurement() + update()); other states, and a
@@ -341,18 +341,33 @@ def run_scenario(
     arm: Any = None,
     keep_rows: bool = True,
 ) -> RunResult:
-    """Run a scenario to its end; feed every sample to ``sinks``; return the CSV table.
+    """Run a scenario to its end in one process (plant, controller and trajectory in lockstep).
 
-    ``keep_rows=False`` keeps no table in memory (the rows then go only to the sinks, e.g. a
-    :class:`~softarm_ros.sim.recording.CsvSink`): constant memory for runs of any length.
+    Parameters
+    ----------
+    scenario:
+        The validated scenario (:func:`~softarm_ros.sim.scenario.load_scenario`): open loop (its pressure schedule)
+        or closed loop (its controller and trajectory); ``n_steps`` steps of the plant's ``dt``.
+    sinks:
+        Each gets every sample (S_0 included), in step order (e.g. a :class:`~softarm_ros.sim.recording.CsvSink`).
+    progress:
+        Called as ``progress(k, n)`` once S_k is in, for k = 0 .. n.
+    arm:
+        The engine to step (default: one built from ``scenario.plant_params``).
+    keep_rows:
+        False keeps no table in memory (the rows then go only to the sinks): constant memory for runs of any
+        length.
+
+    Returns
+    -------
+    The :class:`RunResult`: the CSV columns and (``keep_rows``) rows, one per step, and the count of non-finite
+    values.
     """
     arm = arm if arm is not None else make_arm(scenario.plant_params)
     if scenario.closed_loop:
         controller = build_controller(scenario.params)
         loop = Lockstep(arm, scenario.disturbance, controller=controller, trajectory=scenario.make_trajectory)
         if "workspace.z_min" in scenario.params:
-            from ..control.workspace import Workspace
-
             loop.workspace = Workspace.from_config(scenario.params)
     else:
         loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure)

@@ -1,7 +1,7 @@
 """The arm as RViz/Foxglove markers, built from the engine's state (no ROS).
 
-:func:`arm_markers` returns plain :class:`Marker` values; ``bag.messages.marker_array`` turns them into the
-``visualization_msgs/MarkerArray`` dict and ``bag.packers.pack_marker_array`` into its CDR bytes (the
+:func:`arm_markers` returns plain :class:`Marker` values; ``messages.builders.marker_array`` turns them into the
+``visualization_msgs/MarkerArray`` dict and ``messages.packers.pack_marker_array`` into its CDR bytes (the
 same bytes, checked by ``test/test_viz.py``). Namespaces and ids are stable, so each message replaces the
 previous one's markers in the viewer:
 
@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ARROW",
-    "DEFAULT_PRESSURE_SCALE",
     "DELETEALL",
     "LINE_STRIP",
     "SPHERE",
@@ -47,7 +46,6 @@ __all__ = [
 ARROW, SPHERE, LINE_STRIP, TRIANGLE_LIST = 0, 2, 4, 11
 ADD, DELETEALL = 0, 3
 
-DEFAULT_PRESSURE_SCALE = 1e5  # Pa, the colour scale's full red without a p_max (the default controller.p_max)
 SECTOR_TRIANGLES = 4  # triangles per chamber sector of a disc (a 120 degree fan)
 LOW, HIGH = np.array([0.15, 0.35, 1.0]), np.array([1.0, 0.15, 0.1])  # pressure colours at 0 and full scale
 
