@@ -214,7 +214,7 @@ def graph_realtime(duration: float = 60.0, priority: int = PRIORITY) -> dict[str
 
 
 def record_run_check(scenario: str | Path, bag: str | Path, result: Any) -> dict[str, Any]:
-    """Check one recorded bringup run: late share, kicks in holds, recorder drops (docs/graph.md, "Measured").
+    """Check one recorded bringup run: late share, kicks in holds, recorder drops (docs/graph.md, "Realtime pacing").
 
     Late or unanswered periods: the simulator's own loop check over the run (its final status). Kicks: from the
     recorded tip poses against the scenario's set-point (:func:`softarm_ros.sim.delayed.hold_checks`: in every

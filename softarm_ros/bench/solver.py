@@ -7,11 +7,12 @@ from __future__ import annotations
 import resource
 import time
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
 from .. import config
+from ..arm import ArmParameters
 from ..config import defaults, load_parameters, validate
 from ..model import CosseratArm, Wrench
 from ..paths import config_path
@@ -27,14 +28,6 @@ PEER_STATIC_ERROR_N40 = 0.6145e-3  # m
 # residual norm of 1e-6; config/bench/cantilever.yaml solves 1e-4 times tighter (1e-10).
 PEER_TOLERANCE = 1e-6  # N, N m
 CONVERGED_STATIC_TIP = -63.3025e-3  # m, x of the tip
-
-
-@dataclass(frozen=True)
-class _Gravity:
-    """The one arm parameter the cantilever's tip weight needs."""
-
-    GROUP: ClassVar[str] = "arm"
-    gravity: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -124,7 +117,7 @@ def _cantilever_setup(over: dict[str, Any] | None = None) -> tuple[dict[str, Any
 
 
 def _tip_weight(params: dict[str, Any], load: _CantileverLoad) -> Wrench:
-    return Wrench(force=tuple(load.tip_weight * config.settings(_Gravity, params).gravity))
+    return Wrench(force=tuple(load.tip_weight * config.settings(ArmParameters, params).gravity))
 
 
 def _cantilever_runs(repeat: int, duration: float | None, over: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -24,11 +24,11 @@ from __future__ import annotations
 import json
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
-from enum import Enum
 from typing import Any, Protocol
 
 import numpy as np
 
+from ..modes import Mode
 from .loopcheck import LoopMonitor, LoopReport, tolerated_delay
 from .smc import ControllerSettings, ControlOutput, SlidingModeController, TipMeasurement
 from .workspace import Workspace
@@ -41,7 +41,7 @@ _KEEP_SETPOINTS = 200  # exact sync: set-points kept for states still to come
 _DIAGNOSTICS_PERIOD = 0.1  # s of sim time between two diagnostics
 
 
-class Sync(str, Enum):
+class Sync(Mode):
     """Which states get an answer (``controller_node.sync``)."""
 
     LATEST = "latest"  # real time: the newest complete state, with the newest set-point

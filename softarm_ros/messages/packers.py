@@ -338,7 +338,7 @@ def pack_diagnostic_array(message: Mapping[str, Any]) -> bytes:
     """Return the CDR bytes of ``builders.diagnostic_array``'s dict (``diagnostic_msgs/DiagnosticArray``).
 
     The diagnostics carry some 40 key/value strings, too many for the generic encoder in the loop (docs/graph.md,
-    "CPU per message").
+    "Realtime pacing").
     """
     stamp = message["header"]["stamp"]
     body = _Body()
