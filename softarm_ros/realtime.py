@@ -2,7 +2,7 @@
 
 - :func:`set_realtime_priority`: ``SCHED_FIFO`` for some threads (or every one: :func:`process_threads`), where
   permitted; the caller goes on with normal scheduling when it is refused. Why the loops ask for it:
-  docs/graph.md ("CPU per message") and README "Speed".
+  docs/graph.md ("CPU per message", "Priorities").
 - :class:`RunQueueClock` / :func:`runqueue_wait_ns`: how long a thread has waited, runnable, for a CPU (Linux
   ``schedstat``), so a late wake-up can be told as the machine's, not the waiter's.
 """

@@ -54,7 +54,7 @@ trajectory: {{type: setpoints, start: home, t0: 0.5, blend: 0.3, points: [{{z: 0
 """
 
 
-# SCHED_FIFO priority of the simulator and the controller (the 1 kHz loop) in the benchmark (why: README "Speed")
+# SCHED_FIFO priority of the simulator and the controller (the 1 kHz loop) in the benchmark (docs/graph.md, Priorities)
 PRIORITY = 20
 
 

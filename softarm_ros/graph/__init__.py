@@ -1,7 +1,7 @@
 """The ROS 2 graph of a scenario, without importing ROS at module level: node parameters and process supervision.
 
 Used by ``softarm bringup`` and ``softarm demo`` (the commands: arguments and printing), the launch file
-(``launch/softarm.launch.py``: the same parameters) and the graph benchmarks (``softarm_ros.nodes.bench``).
+(``launch/softarm.launch.py``: the same parameters) and the graph benchmarks (``softarm_ros.bench.graph``).
 Results are data: :class:`GraphResult` (how the run ended, the nodes' final status files), the recorder's count in
 the recording's metadata (:func:`recording_summary`); nothing is read back from log text.
 
