@@ -13,6 +13,8 @@ from collections.abc import MutableMapping
 from pathlib import Path
 from typing import TextIO, TypeVar, overload
 
+from .errors import ConfigError
+
 _LOCK_DIR = Path(os.environ.get("SOFTARM_LOCK_DIR", "/tmp/softarm_ros_domains"))
 _held: dict[int, TextIO] = {}  # domain -> its open lock file, kept for the life of the process (or release_domain)
 
@@ -92,8 +94,6 @@ def user_ros_env(env: MutableMapping[str, str] | None = None) -> tuple[int, str]
     (``how`` says which, for the line the command prints). ``SOFTARM_DOMAIN_LOCKED`` (set by this module
     for child processes and tests) means the domain was already chosen: it is kept.
     """
-    from .errors import ConfigError
-
     target = os.environ if env is None else env
     given = target.get("ROS_DOMAIN_ID", "").strip()
     if given and "SOFTARM_DOMAIN_LOCKED" not in target:

@@ -1,16 +1,13 @@
-"""The arm's ground floor: its parameters derive the physics once (eq. 10, 12), its C is shared, and it imports
-nothing above it; the model and the controller do not import each other (docs/architecture.md)."""
+"""The arm's ground floor: its parameters derive the physics once (eq. 10, 12) and its C is shared (that it imports
+nothing above it, and the model and the controller not each other, is test_layers.py's: docs/architecture.md)."""
 
 from __future__ import annotations
 
-import ast
 import math
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-import softarm_ros
 from softarm_ros import config
 from softarm_ros.arm import ArmParameters
 from softarm_ros.arm.rotations import quaternion_xyzw
@@ -19,31 +16,6 @@ from softarm_ros.control._native import TIP as CONTROL_TIP
 from softarm_ros.model import CosseratArm
 from softarm_ros.model.kernel import NODE_FIELDS, NY
 from softarm_ros.model.state import NODE_LAYOUT, RodState
-
-PACKAGE = Path(softarm_ros.__file__).resolve().parent
-
-
-def _package_imports(folder: str) -> set[str]:
-    """The softarm_ros packages (first level) the modules of one folder import, itself left out."""
-    out: set[str] = set()
-    for path in (PACKAGE / folder).rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.ImportFrom) and node.level:
-                parts = (node.module or "").split(".")
-                if node.level >= 2 and parts[0]:
-                    out.add(parts[0])
-                elif node.level >= 2:
-                    out |= {a.name for a in node.names}
-            elif isinstance(node, ast.Import):
-                out |= {a.name.split(".")[1] for a in node.names if a.name.startswith("softarm_ros.")}
-    return out - {folder}
-
-
-def test_the_arm_imports_no_other_module_and_model_and_control_not_each_other():
-    assert _package_imports("arm") == set()
-    assert "control" not in _package_imports("model")
-    assert "model" not in _package_imports("control")
-    assert "arm" in _package_imports("model") and "arm" in _package_imports("control")
 
 
 def test_the_derived_physics_is_eq_10_and_12():

@@ -1,14 +1,16 @@
 """The ``softarm`` command line: one console script, one module per subcommand.
 
-Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int``. Every error the
-package raises on purpose (:class:`softarm_ros.errors.SoftarmError`) becomes one line on stderr and
-exit status 2, never a traceback.
+Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int``. The table below names every
+subcommand with its one-line help; only the chosen subcommand's module is imported (so ``softarm --help`` and
+each command start without loading the others). Every error the package raises on purpose
+(:class:`softarm_ros.errors.SoftarmError`) becomes one line on stderr and exit status 2, never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import os
 import sys
 
@@ -34,21 +36,35 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the argument parser with every subcommand whose module is present."""
+def chosen_command(argv: list[str]) -> str | None:
+    """The subcommand named in ``argv``: its first word that is not an option (``softarm`` itself has only -h)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Build the argument parser: every present subcommand by name and help, the options of ``command`` only.
+
+    Parameters
+    ----------
+    command:
+        The subcommand whose module is imported and whose options are declared; the others get a bare parser
+        (``softarm --help`` shows only their names and help). None: none.
+
+    Returns
+    -------
+    The parser; a parsed ``command`` carries its module's ``run`` as ``_run``.
+    """
     parser = argparse.ArgumentParser(prog="softarm", description="Pneumatic soft arm: Cosserat model and control")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, (module_name, help_text) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name == module_name:
-                continue  # not built yet in this version
-            raise
+        if importlib.util.find_spec(module_name) is None:
+            continue  # not built yet in this version
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        if name == command:
+            module = importlib.import_module(module_name)
+            module.add_arguments(p)
+            p.set_defaults(_run=module.run)
     return parser
 
 
@@ -68,7 +84,8 @@ def _stdout_closed() -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``softarm``."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(chosen_command(argv))
     try:
         args = parser.parse_args(argv)  # --help into a closed pipe is caught as well
     except BrokenPipeError:

@@ -13,6 +13,7 @@ import math
 import sys
 
 from ..errors import SoftarmError
+from ..viz.shape import animate, frame_times, load_shapes
 
 __all__ = ["add_arguments", "run"]
 
@@ -35,8 +36,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Render the animation."""
     from tqdm import tqdm
-
-    from ..viz.shape import animate, frame_times, load_shapes
 
     for option, value, hi in (("--fps", args.fps, 120.0), ("--speed", args.speed, 1000.0)):
         if not (math.isfinite(value) and 0.0 < value <= hi):

@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 
+from ..calibrate import fit, load_data, parse_keys, plot_fit, write_parameter_file
 from ..errors import CalibrationError
+from ..sweep.engine import dask_executor  # the sweep's engine (docs/sweep.md)
 from .common import add_config_arguments, parameters_from
 
 __all__ = ["add_arguments", "run"]
@@ -66,8 +68,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Load the data, fit, report."""
-    from ..calibrate import fit, load_data, parse_keys, plot_fit, write_parameter_file
-
     if args.starts < 1 or args.starts > 5:
         raise CalibrationError(f"--starts {args.starts}: must be an integer in [1, 5]")
     if args.workers is not None and args.workers < 1:
@@ -76,8 +76,6 @@ def run(args: argparse.Namespace) -> int:
     keys = parse_keys(args.fit, params)
     datasets = load_data(args.data, params)
     if args.scheduler or (args.workers is not None and args.workers > 1):
-        from ..sweep.engine import dask_executor  # the sweep's engine (docs/sweep.md)
-
         with dask_executor(args.workers, args.scheduler) as (executor, n_workers, _address):
             result = fit(datasets, keys, params, starts=args.starts, workers=n_workers, executor=executor)
     else:

@@ -9,6 +9,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..config import apply_sets, load_file, settings
+from ..control import controller_defaults
 from ..errors import ConfigError
 from ..sim.settings import PressureLimits
 
@@ -39,8 +40,6 @@ def add_config_arguments(
 
 def parameters_from(args: argparse.Namespace) -> dict[str, Any]:
     """Return validated parameters: defaults (arm, solver, controller), then --config, then --set."""
-    from ..control import controller_defaults
-
     params = controller_defaults()
     if getattr(args, "config", None):
         params = {**params, **load_file(args.config)}

@@ -18,8 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SoftarmError
+from ..graph import run_graph
 from ..paths import config_path
 from ..rosenv import user_ros_env
+from ..sim.metrics import step_metrics, tracking_metrics
+from ..sim.runfile import load_run
+from ..sim.scenario import load_scenario
+from .plot import plot_run
 
 __all__ = ["add_arguments", "run"]
 
@@ -48,12 +53,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo; return 0 when the graph ran to its end."""
-    from ..graph import run_graph
-    from ..sim.metrics import step_metrics, tracking_metrics
-    from ..sim.runfile import load_run
-    from ..sim.scenario import load_scenario
-    from .plot import plot_run
-
     domain, how = user_ros_env()  # the user's ROS_DOMAIN_ID when set, else a private one (docs/graph.md, Domains)
     print(
         f"demo: ROS domain {domain} ({how}); watch it with: ROS_DOMAIN_ID={domain} "

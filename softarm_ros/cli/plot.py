@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SoftarmError
+from ..figures import pyplot, save_figure
 from ..sim.runfile import load_run
+from ..sweep.plot import plot_sweep
 from . import shape
 
 __all__ = ["add_arguments", "plot_run", "run"]
@@ -37,8 +39,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> Path:
     """Draw the panels of a run and save the figure; return its path."""
-    from ..figures import pyplot, save_figure
-
     plt = pyplot()
 
     t = data["t"]
@@ -88,8 +88,6 @@ def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> P
 def run(args: argparse.Namespace) -> int:
     """Plot the run (or, with ``--shape``, its arm's shape; with ``--sweep``, a sweep's results)."""
     if args.sweep:
-        from ..sweep.plot import plot_sweep
-
         plot_sweep(args.sweep, args.out, args.title or "")
         return 0
     if not args.run:

@@ -13,7 +13,9 @@ import sys
 import threading
 
 from ..errors import ConfigError
+from ..hil.emulator import CommandLog, Faults, ModbusEmulator, RegulatorBank, RegulatorSpec, SerialEmulator
 from ..hil.protocol import DEFAULT_LINK_TIMEOUT
+from ..hil.transport import RegisterMap
 
 __all__ = ["add_arguments", "run"]
 
@@ -83,9 +85,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the emulator until SIGINT/SIGTERM."""
-    from ..hil.emulator import CommandLog, Faults, ModbusEmulator, RegulatorBank, RegulatorSpec, SerialEmulator
-    from ..hil.transport import RegisterMap
-
     if args.tau < 0 or args.resolution < 0 or args.deadband < 0 or args.noise < 0 or args.p_max <= 0:
         raise ConfigError("--tau, --resolution, --deadband, --noise must be >= 0 and --p-max > 0")
     if not 0 <= args.link_timeout <= 60:

@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import SoftarmError
+from ..viz.shape import load_shapes, plot_shapes
 
 __all__ = ["add_arguments", "parse_times", "run"]
 
@@ -46,8 +47,6 @@ def parse_times(text: str | None) -> list[float] | None:
 
 def run(args: argparse.Namespace) -> int:
     """Draw the shape figure."""
-    from ..viz.shape import load_shapes, plot_shapes
-
     times = parse_times(args.times)
     shapes = load_shapes(args.run)
     plot_shapes(shapes, args.out, times, title=args.title if args.title is not None else Path(args.run).name)

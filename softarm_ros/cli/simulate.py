@@ -21,6 +21,10 @@ from typing import Any, ClassVar
 
 from .. import config
 from ..errors import BagWriteError, OutputWriteError, SoftarmError
+from ..sim import load_scenario, run_scenario
+from ..sim.recording import CsvSink, McapSink
+from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS
+from ..sim.scenario import with_duration
 
 __all__ = ["SimulateSettings", "add_arguments", "run"]
 
@@ -189,21 +193,14 @@ class _WallTimeCheck:
 
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; stream the CSV and MCAP files asked for (complete up to the last step if stopped)."""
-    from ..sim import load_scenario, run_scenario
-    from ..sim.recording import CsvSink, McapSink
-    from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS
-    from ..sim.scenario import with_duration
-
     sets = list(args.set)
     if getattr(args, "config", None):
         import yaml
 
-        from ..config import load_parameters
-
         # the file's values as leading --set items (YAML text, so that the scenario validates them as usual)
         sets = [
             f"{k}={yaml.safe_dump(v, default_flow_style=True).splitlines()[0]}"
-            for k, v in load_parameters(args.config).items()
+            for k, v in config.load_parameters(args.config).items()
         ] + sets
     scenario = with_duration(load_scenario(args.scenario, sets), args.duration)
     closed = scenario.closed_loop

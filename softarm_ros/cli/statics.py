@@ -5,14 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from typing import TYPE_CHECKING
 
 from ..errors import ConfigError
 from ..model import CosseratArm, Wrench
+from ..model.cc import ConstantCurvatureArm
 from .common import add_config_arguments, allow_negative_numbers, check_pressures, parameters_from
-
-if TYPE_CHECKING:
-    from ..model.cc import ConstantCurvatureArm
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,8 +44,6 @@ def run(args: argparse.Namespace) -> int:
     check_pressures("--pressure", args.pressure, params)
     arm: ConstantCurvatureArm | CosseratArm
     if getattr(args, "model", "cosserat") == "cc":
-        from ..model.cc import ConstantCurvatureArm
-
         arm = ConstantCurvatureArm.from_config(params)
     else:
         arm = CosseratArm.from_config(params)

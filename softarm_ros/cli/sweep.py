@@ -19,6 +19,18 @@ import yaml
 
 from ..config import read_text
 from ..errors import SoftarmError
+from ..sweep import (
+    SweepError,
+    grid_runs,
+    load_run_scenario,
+    parse_distribution,
+    parse_grid,
+    random_runs,
+    run_tasks,
+    tasks_for,
+)
+from ..sweep.metrics import metric_names
+from ..sweep.space import format_value, spec_key
 
 __all__ = ["add_arguments", "run"]
 
@@ -89,8 +101,6 @@ def _sweep_file(path: Path) -> dict[str, Any] | None:
 
 
 def _as_items(section: Any, path: Path, what: str) -> list[str]:
-    from ..sweep.space import format_value
-
     if section is None:
         return []
     if not isinstance(section, dict):
@@ -107,19 +117,6 @@ def _as_items(section: Any, path: Path, what: str) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Build the runs, check them all, run them, print the summary."""
-    from ..sweep import (
-        SweepError,
-        grid_runs,
-        load_run_scenario,
-        parse_distribution,
-        parse_grid,
-        random_runs,
-        run_tasks,
-        tasks_for,
-    )
-    from ..sweep.metrics import metric_names
-    from ..sweep.space import spec_key
-
     path = Path(args.scenario)
     spec = _sweep_file(path)
     grid_items, random_items, sets = list(args.grid), list(args.random), list(args.set)

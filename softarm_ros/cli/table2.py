@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from ..calibrate.table2 import FIT_KEYS, calibrate_to_experiment, table2
 from .common import add_config_arguments, parameters_from
 
 __all__ = ["add_arguments", "run"]
@@ -29,8 +30,6 @@ def _xz(v: list[float]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Compute and print the table (and the calibration)."""
-    from ..calibrate.table2 import FIT_KEYS, calibrate_to_experiment, table2
-
     params = parameters_from(args)
     out = table2(params)
     result = None if args.no_calibration else calibrate_to_experiment(params)

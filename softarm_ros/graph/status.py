@@ -9,6 +9,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from ..bag.reader import BagReader
 from ..errors import BagReadError
 
 __all__ = ["reached_end", "read_status", "read_statuses", "recording_summary"]
@@ -47,8 +48,6 @@ def recording_summary(path: str | Path) -> tuple[str, bool]:
     The recorder counts what it received and wrote, and the publishers' sequence numbers it never saw (messages
     the graph published and it did not get: a starved recorder behind a full publisher history).
     """
-    from ..bag.reader import BagReader
-
     try:
         with BagReader(path) as bag:
             meta = bag.metadata_dict("softarm_recorder")

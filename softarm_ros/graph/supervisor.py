@@ -147,7 +147,7 @@ def _run_graph(
     params["simulator"]["simulator.status_file"] = str(status_files["simulator"])
     params["controller"]["controller_node.status_file"] = str(status_files["controller"])
     if record is not None:
-        from ..nodes.recorder import NODE_NAME  # rclpy: the graph's library imports no ROS until it records
+        from ..nodes.recorder import NODE_NAME  # optional: rclpy (the graph's library imports no ROS until it records)
 
         params["simulator"]["simulator.wait_for_subscriber"] = NODE_NAME
         # the controller's and the trajectory's first messages must not go out before the recorder takes them
@@ -172,7 +172,7 @@ def _run_graph(
         params_file = write_params_file(params, Path(tmp) / "params.yaml")
         try:
             if record is not None:
-                from ..nodes import recorder  # rclpy (as above)
+                from ..nodes import recorder  # optional: rclpy (as above)
 
                 record = Path(record).resolve()
                 record.parent.mkdir(parents=True, exist_ok=True)

@@ -31,9 +31,7 @@ __all__ = ["MAX_LAMBDA_DS", "SEGMENT_LAMBDA", "MultipleShooting", "segments_for"
 SEGMENT_LAMBDA = 6.0  # target lambda * (segment length): exp(6) ~ 400 amplification per segment
 # Beyond lambda * ds of this the spatial grid does not resolve the step's boundary layer, whatever the
 # shooting method: Heun's factor for the decaying family, 1 - z + z^2/2, is 0.63 at z = 1.5 where exp(-z)
-# is 0.22, and exceeds one beyond z = 2. Measured on docs/model.md number 5 at N = 20: dt = 25 us
-# (lambda*ds = 1.85) puts a spurious 1 m/s spike into the tip velocity in the first 0.3 ms that N = 40
-# (0.93) and dt = 50 us (1.3) do not show.
+# is 0.22, and exceeds one beyond z = 2 (the measurement: docs/engine.md, "The boundary-layer limit").
 MAX_LAMBDA_DS = 1.5
 
 

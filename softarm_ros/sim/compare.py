@@ -35,8 +35,10 @@ import numpy as np
 import yaml
 
 from .. import config, contract
+from ..bag import BagReader
 from ..errors import CompareError, ConfigError, ScenarioError, SolverError
 from ..figures import pyplot, save_figure
+from ..messages import builders as msgs
 from ..model import CosseratArm, Wrench
 from .scenario import parse_scenario
 from .settings import TimeStep
@@ -45,7 +47,7 @@ __all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs",
 
 INPUTS = ("auto", "pressure_cmd", "pressure_measured")
 PLANT_METADATA = "softarm_plant"  # written by sim.recording.McapSink
-_TOL_NS = 1_000  # stamps within 1 us count as the same instant (rounding of k dt to ns)
+_TOL_NS = 1_000  # stamps within 1e-6 s count as the same instant (rounding of k dt to ns)
 _PLANT_PREFIXES = ("arm.", "solver.")
 
 
@@ -209,9 +211,6 @@ def load_inputs(
     path: str | Path, input_topic: str = "auto", sets: Sequence[str] = (), config_file: str | Path | None = None
 ) -> CompareInputs:
     """Read what the re-simulation needs from a recording (raises :class:`CompareError` if it is missing)."""
-    from ..bag import BagReader
-    from ..messages import builders as msgs
-
     path = Path(path)
     if input_topic not in INPUTS:
         raise CompareError(f"--input {input_topic!r}: must be one of {', '.join(INPUTS)}")

@@ -21,9 +21,9 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from ..errors import SolverError
+from ..model import Wrench
 
-if TYPE_CHECKING:  # (imported when a Plant is made: check_command needs neither the engine nor the scenarios)
-    from ..model import Wrench
+if TYPE_CHECKING:  # the scenarios import the plant
     from .scenario import DisturbanceSchedule, PressureSchedule
 
 __all__ = ["REJECT_REASONS", "Plant", "PlantStep", "check_command", "finite_state", "wrench_tuple"]
@@ -89,8 +89,6 @@ class Plant:
         fail_force: float = 0.0,
         log: Any = None,
     ) -> None:
-        from ..model import Wrench
-
         self._wrench = Wrench
         self.arm = arm
         self.schedule = disturbance

@@ -14,8 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import contract
 from ..arm.rotations import quaternion_tilt
+from ..bag import BagReader
 from ..errors import SoftarmError
+from ..messages import builders as msgs
 
 __all__ = ["load_run"]
 
@@ -43,10 +46,6 @@ def _tilt_deg(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
 
 
 def _load_mcap(path: Path) -> dict[str, np.ndarray]:
-    from .. import contract
-    from ..bag import BagReader
-    from ..messages import builders as msgs
-
     names = {
         k: contract.topic(k).name
         for k in ("tip_pose", "setpoint", "pressure_cmd", "disturbance", "controller_state", "clock")

@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ScenarioError
-from ..sim.runner import run_scenario
+from ..sim.recording import CsvSink, McapSink
+from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS, run_scenario
 from ..sim.scenario import parse_scenario, with_duration
 from .metrics import run_metrics
 
@@ -73,9 +74,6 @@ def run_one(task: RunTask) -> dict[str, Any]:
         sinks: list[Any] = []
         retries = _Retries()
         sinks.append(retries)
-        if task.mcap_path or task.csv_path:
-            from ..sim.recording import CsvSink, McapSink
-            from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS
         if task.mcap_path:  # the sinks of softarm simulate --out / --csv
             sinks.append(
                 McapSink(

@@ -18,8 +18,10 @@ from typing import Any
 import numpy as np
 
 from .. import contract
+from ..bag import BagReader
 from ..errors import SoftarmError
 from ..figures import pyplot, save_figure
+from ..messages import builders as msgs
 from ..sim.runfile import load_run
 
 __all__ = ["Shapes", "animate", "default_times", "frame_times", "load_shapes", "plot_shapes"]
@@ -84,8 +86,6 @@ def load_shapes(path: str | Path) -> Shapes:
             series["t"] if des is not None else np.zeros(0),
             des if des is not None else np.zeros((0, 3)),
         )
-    from ..bag import BagReader
-    from ..messages import builders as msgs
 
     names = {contract.topic(k).name: k for k in ("backbone", "setpoint")}
     t_bb: list[float] = []
