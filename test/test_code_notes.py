@@ -1,5 +1,5 @@
-"""Comments say why and point to docs/ (docs/architecture.md, "Comments"): the code carries no dated figures,
-no timings and no issue numbers, which go stale; docs/benchmarks.md and docs/engine.md hold the evidence."""
+"""Comments say why and point to docs/ (the rule: docs/architecture.md): the code carries no dated figures, no
+timings and no issue numbers, which go stale; docs/benchmarks.md and docs/engine.md hold the evidence."""
 
 from __future__ import annotations
 

@@ -240,6 +240,17 @@ def test_the_graph_library_and_the_run_loader_import_no_ros(tmp_path):
     assert res.stdout.strip() == "[]", res.stdout
 
 
+def test_the_regulator_bridge_core_loads_no_engine(tmp_path):
+    """The bridge checks commands by the simulator's rule (``sim.commands``) without loading the rod engine."""
+    code = (
+        "import sys, softarm_ros.hil.safety\n"
+        "print(sorted(m for m in sys.modules if m.startswith('softarm_ros.model')))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip() == "[]", res.stdout
+
+
 def test_run_graph_takes_its_options_as_one_dataclass_or_its_fields():
     fields = {f.name for f in dataclasses.fields(GraphOptions)}
     assert {"record", "duration", "mode", "sets", "echo", "env", "extra_args", "loop_priority"} <= fields

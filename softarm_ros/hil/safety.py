@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ChecksumError, ConfigError, DeviceError, HilError, LinkError, LinkTimeout, ProtocolError
-from ..sim.plant import REJECT_REASONS, check_command  # the simulator's rule and reasons: one check
+from ..sim.commands import REJECT_REASONS, check_command  # the simulator's rule and reasons: one check
 from .protocol import DeviceInfo
 from .settings import BridgeSettings
 from .transport import Measurement, RegulatorLink

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-# The names below are loaded on first use (PEP 562), so that ``softarm_ros.sim.plant`` (the command check the
+# The names below are loaded on first use (PEP 562), so that ``softarm_ros.sim.commands`` (the command check the
 # regulator bridge uses) comes without the engine, the controller and the scenarios.
 _SOURCES = {
     "metrics": ("DisturbanceMetrics", "StepMetrics", "disturbance_metrics", "step_metrics", "tracking_metrics"),

@@ -1,4 +1,4 @@
-"""The simulated plant on the step grid, and the one check of a pressure command (no ROS).
+"""The simulated plant on the step grid (no ROS).
 
 :class:`Plant` is the rule both loops step the rod engine by, the one-process runner (:class:`~.runner.Lockstep`)
 and the simulator node (through :class:`~.simulator.Simulator`): docs/architecture.md "Lockstep semantics".
@@ -8,51 +8,24 @@ value at t_{k+1}: :meth:`Plant.scheduled_pressure`) and the disturbance at t_{k+
 scenario's schedule plus the latest external wrench (the node's disturbance topic, :attr:`Plant.external`), in the
 schedule's frame (docs/graph.md "Inputs and their limits").
 
-:func:`check_command` is the rule every pressure command is checked by, in the simulator and the regulator bridge
-(``softarm_ros.hil.safety``): the reasons of :data:`REJECT_REASONS`, counted in the diagnostics as
-``rejected_<reason>`` (docs/graph.md "Diagnostics").
+:func:`check_command` (from :mod:`~.commands`, which the regulator bridge imports without the engine) is the rule
+every pressure command is checked by.
 """
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from ..errors import SolverError
 from ..model import Wrench
+from .commands import REJECT_REASONS, check_command  # the one check, here for the plant's callers
 
-if TYPE_CHECKING:  # the scenarios import the plant
+if TYPE_CHECKING:  # annotations only: stepping the plant needs no scenario parser
     from .scenario import DisturbanceSchedule, PressureSchedule
 
 __all__ = ["REJECT_REASONS", "Plant", "PlantStep", "check_command", "finite_state", "wrench_tuple"]
-
-REJECT_REASONS = ("wrong_length", "non_finite", "negative", "over_limit")
-
-
-def check_command(values: Any, max_pressure: float, channels: int = 3) -> str:
-    """Return why a pressure command (Pa, one value per chamber) is refused, one of :data:`REJECT_REASONS`, or ""
-    when it is good: ``channels`` finite values, each in [0, ``max_pressure``].
-
-    Plain floats, no numpy: the simulator runs it on every command (numpy's calls cost ten times as much).
-    """
-    if isinstance(values, (str, bytes)):
-        return "wrong_length"
-    try:
-        if len(values) != channels:
-            return "wrong_length"
-        floats = [float(v) for v in values]
-    except (TypeError, ValueError):
-        return "wrong_length"  # not a sequence of numbers (a nested array, a string)
-    for v in floats:
-        if not math.isfinite(v):
-            return "non_finite"
-    if min(floats) < 0.0:
-        return "negative"
-    if max(floats) > max_pressure:
-        return "over_limit"
-    return ""
 
 
 def finite_state(state: Any) -> bool:
