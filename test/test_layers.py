@@ -28,13 +28,15 @@ OPTIONAL = re.compile(r"^(?:rclpy|rcl_interfaces|matplotlib|dask|distributed|\w+
 
 @dataclasses.dataclass(frozen=True)
 class Import:
-    """One imported module: where (file, line), what (absolute name), whether inside a function, its comment."""
+    """One imported module: where (file, line), what (absolute name), whether inside a function, its comment, and
+    whether only type checkers see it (``if TYPE_CHECKING:``)."""
 
     where: str
     line: int
     module: str
     in_function: bool
     comment: str
+    typing_only: bool = False
 
     def __str__(self) -> str:
         return f"{self.where}:{self.line}: {self.module}"
@@ -61,7 +63,7 @@ def _is_type_checking(test: ast.expr) -> bool:
 
 
 def scan(source: str, module: str, is_package: bool = False, where: str = "<source>") -> list[Import]:
-    """The imports a source runs (``if TYPE_CHECKING:`` blocks left out), relative ones resolved against ``module``.
+    """The imports of a source (``if TYPE_CHECKING:`` blocks marked), relative ones resolved against ``module``.
 
     ``from X import n`` counts as importing ``X.n`` when that is a module of the package, else ``X``.
     """
@@ -76,26 +78,31 @@ def scan(source: str, module: str, is_package: bool = False, where: str = "<sour
         text += [ln.split("#", 1)[1] for ln in lines[node.lineno - 1 : node.end_lineno] if "#" in ln]
         return " ".join(text)
 
-    def visit(stmts: list[ast.stmt], in_function: bool) -> None:
+    def visit(stmts: list[ast.stmt], in_function: bool, typing_only: bool = False) -> None:
         for node in stmts:
             if isinstance(node, ast.Import):
-                out.extend(Import(where, node.lineno, a.name, in_function, comment(node)) for a in node.names)
+                out.extend(
+                    Import(where, node.lineno, a.name, in_function, comment(node), typing_only) for a in node.names
+                )
             elif isinstance(node, ast.ImportFrom):
                 base = package[: len(package) - node.level + 1] if node.level else []
                 mod = ".".join([*base, *([node.module] if node.module else [])])
                 targets = {f"{mod}.{a.name}" if f"{mod}.{a.name}" in known else mod for a in node.names}
-                out.extend(Import(where, node.lineno, t, in_function, comment(node)) for t in sorted(targets))
+                out.extend(
+                    Import(where, node.lineno, t, in_function, comment(node), typing_only) for t in sorted(targets)
+                )
             elif isinstance(node, ast.If) and _is_type_checking(node.test):
-                visit(node.orelse, in_function)
+                visit(node.body, in_function, True)
+                visit(node.orelse, in_function, typing_only)
             else:
                 inner = in_function or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
                 for field in ("body", "orelse", "finalbody", "handlers", "cases"):
                     children = getattr(node, field, None) or []
                     if field in ("handlers", "cases"):
                         for child in children:
-                            visit(child.body, inner)
+                            visit(child.body, inner, typing_only)
                     else:
-                        visit(children, inner)
+                        visit(children, inner, typing_only)
 
     visit(ast.parse(source).body, False)
     return out
@@ -145,7 +152,7 @@ def optional_dependencies(module: str) -> frozenset[str]:
                 continue
             seen.add(m)
             for i in imports_of(known[m]):
-                if i.in_function:
+                if i.in_function or i.typing_only:
                     continue
                 if floor(i.module):
                     todo.append(i.module)
@@ -160,7 +167,7 @@ def lazy_crossings(imports: list[Import], own: str) -> list[str]:
     bad = []
     for i in imports:
         target = floor(i.module)
-        if not i.in_function or not target or target == own:
+        if not i.in_function or i.typing_only or not target or target == own:
             continue
         needs = optional_dependencies(i.module)
         said = re.search(r"optional:\s*([\w ,/]+)", i.comment)
@@ -182,8 +189,8 @@ def test_the_arm_imports_no_other_module_and_model_and_control_not_each_other():
     assert not bad, "\n".join(bad)
     assert _crossing(_files("model"), {"arm"}) and _crossing(_files("control"), {"arm"})
     # the rule can fail: an arm module importing the model, a model module importing the controller lazily
-    probe = scan("from ..model import CosseratArm\n", "softarm_ros.arm.probe")
-    assert [floor(i.module) for i in probe] == ["model"]
+    probe = scan("import typing\nif typing.TYPE_CHECKING:\n    from ..model import X\n", "softarm_ros.arm.p")
+    assert [floor(i.module) for i in probe] == ["", "model"]  # what only type checkers see counts too
     probe = scan("def f():\n    from ..control import smc\n", "softarm_ros.model.probe")
     assert [(floor(i.module), i.line, i.in_function) for i in probe] == [("control", 2, True)]
 
