@@ -3,6 +3,7 @@ the package defaults where a dict lacks it and converted to its type; the librar
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import enum
 import importlib
@@ -24,16 +25,9 @@ from softarm_ros.sim.simulator import Simulator, SimulatorSettings
 
 PACKAGE = Path(softarm_ros.__file__).resolve().parent
 
-# Classes that hold a few keys of a group whose whole is another class's, and why they need no more.
-PARTIAL = {
-    "softarm_ros.sim.settings.PressureLimits": "the command range a scenario's pressures, a command line's "
-    "pressures and a closed loop's start are held to, before any controller exists (the whole group: the "
-    "controller's settings)",
-    "softarm_ros.sim.settings.TimeStep": "a run's step count and time axis, before any engine exists (the whole "
-    "group: the solver's settings)",
-    "softarm_ros.sim.settings.ArmLength": "a trajectory's home and the calibration's relative errors, before any "
-    "engine exists (the whole group: the arm's parameters)",
-}
+# Classes that hold a few keys of a group whose whole is another class's, and why they need no more (none: each
+# group has one class, and code that needs one of its values builds that class or is handed it).
+PARTIAL: dict[str, str] = {}
 # Keys of a group that has a whole class but no field for them: read only at the edge (key: why).
 EDGE_ONLY: dict[str, str] = {}
 
@@ -65,6 +59,15 @@ def test_the_settings_of_this_package_are_found():
     for cls in (SimulatorSettings, BridgeSettings, ModbusSettings):
         assert f"{cls.__module__}.{cls.__qualname__}" in CLASSES
     assert set(PARTIAL) <= set(CLASSES), "a PARTIAL entry names no settings class"
+
+
+def test_each_group_has_one_settings_class():
+    by_group: dict[str, list[str]] = {}
+    for name, cls in CLASSES.items():
+        if name not in PARTIAL:
+            by_group.setdefault(cls.GROUP, []).append(name)
+    twice = {g: names for g, names in by_group.items() if len(names) > 1}
+    assert not twice, twice
 
 
 @pytest.mark.parametrize("name", sorted(CLASSES))
@@ -186,18 +189,76 @@ def test_the_simulator_core_follows_a_parameter_changed_at_run_time():
     assert core.rejected["over_limit"] == 1
 
 
-# A literal ``["group.key"]`` read; a write (``d["group.key"] = ...``) is the edge assembling a dict.
-_READ = re.compile(r'\["(?:[a-z_0-9]+)\.[a-z_0-9.]+"\](?!\s*=[^=])')
-_LIBRARY = ("sim", "hil", "graph", "calibrate", "sweep", "viz", "trajectory", "cli")
+# The config/settings edge: the files that may name parameters by key, each for its reason. Everywhere else the
+# library reads a settings object's attributes (``s.dt``), never ``params["solver.dt"]``.
+_EDGE = {
+    "config.py": "the loader, the validation and config.settings itself",
+    "nodes/parameters.py": "the nodes' parameter declaration (ROS names are the keys)",
+    "graph/params.py": "the node-parameter dicts of a graph, assembled from a scenario",
+    "graph/supervisor.py": "the same dicts, completed for the processes it starts",
+    "cli/common.py": "--config and --set, turned into parameters",
+}
+_GROUPS = {key.split(".", 1)[0] for key in SPECS}
+_KEY = re.compile(r"[a-z_0-9]+\.[a-z_0-9.]+")
+# A ``.get("group.key", ...)`` outside the edge is a read where a missing key means something other than the
+# package default; such a line (or the one above it) says so with this word.
+_PRESENCE = "presence-aware"
+
+
+def _is_key(node: ast.AST) -> bool:
+    return (
+        isinstance(node, ast.Constant)
+        and isinstance(node.value, str)
+        and _KEY.fullmatch(node.value) is not None
+        and node.value.split(".", 1)[0] in _GROUPS
+    )
+
+
+def _key_reads(source: str) -> list[tuple[int, str]]:
+    """(line, kind) of each literal parameter-key read: ``x["group.key"]`` (not a write) and ``x.get("group.key"``."""
+    out: list[tuple[int, str]] = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Subscript) and isinstance(node.ctx, ast.Load) and _is_key(node.slice):
+            out.append((node.lineno, "subscript"))
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "get"
+            and node.args
+            and _is_key(node.args[0])
+        ):
+            out.append((node.lineno, "get"))
+    return sorted(out)
+
+
+def _library_reads() -> list[str]:
+    reads = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE).as_posix()
+        if rel in _EDGE:
+            continue
+        lines = path.read_text(encoding="utf-8").splitlines()
+        for n, kind in _key_reads("\n".join(lines)):
+            said = " ".join(lines[max(0, n - 2) : n])
+            if kind == "get" and _PRESENCE in said:
+                continue
+            reads.append(f"{rel}:{n}: {lines[n - 1].strip()}")
+    return reads
 
 
 def test_the_library_reads_attributes_not_parameter_keys():
-    reads = [
-        f"{path.relative_to(PACKAGE)}:{n}: {line.strip()}"
-        for part in _LIBRARY
-        for path in sorted((PACKAGE / part).rglob("*.py"))
-        if path.name != "bench.py"
-        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
-        if _READ.search(line)
-    ]
+    assert all((PACKAGE / rel).is_file() for rel in _EDGE), "an edge file that is no more: drop it from _EDGE"
+    reads = _library_reads()
     assert not reads, reads
+
+
+def test_the_key_read_check_finds_a_read_and_passes_a_write():
+    planted = (
+        'a = p["arm.length"]\n'
+        "b = f\"{p['controller.p_max']:g}\"\n"
+        'c = p.get("solver.dt", 0.01)\n'
+        'p["arm.length"] = 1.0\n'
+        'keys = ["solver.dt"]\n'
+        'd = files["status.json"]\n'
+    )
+    assert _key_reads(planted) == [(1, "subscript"), (2, "subscript"), (3, "get")]

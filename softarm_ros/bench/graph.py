@@ -248,7 +248,7 @@ def record_run_check(scenario: str | Path, bag: str | Path, result: Any) -> dict
     t_arr, z_arr = np.array(t), np.array(z)
     order = np.argsort(t_arr, kind="stable")
     t_arr, z_arr = t_arr[order], z_arr[order]
-    dt = float(sc.plant_params["solver.dt"])
+    dt = sc.dt  # the plant's solver.dt
     steps = {int(round(x / dt)) for x in t_arr}
     n = int(round(float(result.statuses.get("simulator", {}).get("t", sc.duration)) / dt))
     traj = sc.make_trajectory(np.array([0.0, 0.0, z_arr[0]])) if len(z_arr) else None

@@ -17,9 +17,9 @@ from typing import Any, cast
 
 import numpy as np
 
+from ..arm import ArmParameters
 from ..config import settings
 from ..errors import CalibrationError
-from ..sim.settings import ArmLength
 from .evaluate import evaluate_many, make_executor, predict
 from .keys import FitKey, apply_values
 
@@ -421,7 +421,7 @@ def fit(
             warnings=warnings,
             n_points=n_points,
             n_residuals=m,
-            length=settings(ArmLength, fitted).length,
+            length=settings(ArmParameters, fitted).length,
             before=_point_norms(ev0.positions, model.measured, model.mask),
             after=_point_norms(ev1.positions, model.measured, model.mask),
             predicted_before=ev0.positions,

@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from ..arm import ArmParameters
 from ..config import settings
 from ..model import CosseratArm
 from ..model.cc import ConstantCurvatureArm
-from ..sim.settings import ArmLength
 from .data import StaticData
 from .fit import FitResult, fit
 from .keys import parse_keys
@@ -70,7 +70,7 @@ def notes(length: float) -> list[str]:
 
 def table2(params: Mapping[str, Any]) -> dict[str, Any]:
     """Rows of Table 2 (model and paper values, mm, this package's frame) and the notes."""
-    L = settings(ArmLength, params).length
+    L = settings(ArmParameters, params).length
     cos, cc = CosseratArm.from_config(params), ConstantCurvatureArm.from_config(params)
     rows = []
     for bar in PRESSURES_BAR:
@@ -89,7 +89,7 @@ def table2(params: Mapping[str, Any]) -> dict[str, Any]:
 
 def calibrate_to_experiment(params: Mapping[str, Any], workers: int | None = 1) -> FitResult:
     """Fit FIT_KEYS to the paper's four experimental numbers (x and z at 0.4 and 0.6 bar)."""
-    L = settings(ArmLength, params).length
+    L = settings(ArmParameters, params).length
     meas = np.array(
         [
             [

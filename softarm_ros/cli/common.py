@@ -9,8 +9,8 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..config import apply_sets, load_file, settings
+from ..control import ControllerSettings
 from ..errors import ConfigError
-from ..sim.settings import PressureLimits
 
 # A number argparse takes for a value, not an option: -1e5, -1.5E+3, -.5, -inf (argparse's own pattern
 # knows only -1 and -1.5, so "--pressure -1e5 0 0" would read -1e5 as an unknown option).
@@ -49,7 +49,7 @@ def parameters_from(args: argparse.Namespace) -> dict[str, Any]:
 
 def check_pressures(option: str, values: Sequence[float], params: Mapping[str, Any]) -> None:
     """Refuse chamber pressures outside [controller.p_min, controller.p_max], naming the option and range."""
-    limits = settings(PressureLimits, params)
+    limits = settings(ControllerSettings, params)
     lo, hi = limits.p_min, limits.p_max
     for v in values:
         if not math.isfinite(v) or not lo <= v <= hi:

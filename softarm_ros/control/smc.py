@@ -85,6 +85,11 @@ class ControllerSettings:
             raise ConfigError(f"controller.p_min = {s.p_min:g} must be below controller.p_max = {s.p_max:g} (Pa)")
         return s
 
+    @property
+    def reset_pressure(self) -> float:
+        """The reset command per chamber, clip(0, p_min, p_max), Pa: where a closed loop starts."""
+        return min(max(0.0, self.p_min), self.p_max)
+
 
 @dataclass(slots=True)
 class TipMeasurement:

@@ -136,8 +136,9 @@ def node_parameters(
         nominal.update({k: v for k, v in realtime_gains().items() if k not in given})
     tolerated = tolerated_delay(nominal, dt=sc.dt)
     # The one-process runner starts from the controller's reset command, clip(0, p_min, p_max) per chamber.
-    limits = sc.pressure_limits
+    limits = sc.controller_settings
     p0 = limits.reset_pressure
+    # presence-aware: a scenario that sets no initial pressure starts at the reset command, not the default
     initial = list(sc.params.get("simulator.initial_pressure", [p0, p0, p0]))
 
     def own(prefix: str) -> dict[str, Any]:  # node parameters a scenario sets in 'overrides'

@@ -32,7 +32,7 @@ from std_srvs.srv import Trigger
 
 from .. import config
 from ..errors import HilError
-from ..hil import LINK_STATUS, BridgeRunner, Lifecycle, LinkState, ManagedBridge, StepReport
+from ..hil import LINK_STATUS, BridgeRunner, BridgeSettings, Lifecycle, LinkState, ManagedBridge, StepReport
 from ..messages import builders as M
 from ..messages.packers import decode_topic, encode_topic
 from . import common, parameters
@@ -59,28 +59,30 @@ class RegulatorBridgeNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__("regulator_bridge")
         self.params = parameters.Parameters(self, BRIDGE_KEYS, read_only=BRIDGE_KEYS)
-        values = self.values = dict(self.params.values)
-        BridgeRunner.from_config(values)  # every bridge parameter checked now (builds the link, opens nothing)
+        # every bridge parameter is read-only: the settings are built once, and checked now by building the runner
+        # (the link and the limits; nothing is opened)
+        self.settings = s = config.settings(BridgeSettings, self.params.values)
+        BridgeRunner.from_settings(s)
         self._pub_measured = common.create_publisher(self, "pressure_measured")
         self._pub_diag = common.create_publisher(self, "diagnostics")
         self._estop_asserted = False
         self._last_state: LinkState | None = None
         self._diag_due = False  # the link state changed: publish the diagnostics now, not at the next period
         self._state_lock = threading.Lock()
-        self.bridge = ManagedBridge(lambda: BridgeRunner.from_config(self.values, on_step=self._on_step))
+        self.bridge = ManagedBridge(lambda: BridgeRunner.from_settings(self.settings, on_step=self._on_step))
         self.create_subscription_cmd = common.create_subscription(self, "pressure_cmd", self._on_command, raw=True)
         self._sub_estop = common.create_subscription(self, "estop", self._on_estop)
         self.create_service(Trigger, "~/emergency_stop", self._srv_estop)
         self.create_service(Trigger, "~/reset", self._srv_reset)
-        self.create_timer(1.0 / values["bridge.diagnostics_rate"], self._publish_diagnostics)
+        self.create_timer(1.0 / s.diagnostics_rate, self._publish_diagnostics)
         self.create_timer(0.05, self._check_runner)
-        common.raise_priority(self, int(values["bridge.priority"]))
-        self.get_logger().info(f"unconfigured (bridge.autostart: {values['bridge.autostart']})")
-        for step in _AUTOSTART[values["bridge.autostart"]]:
+        common.raise_priority(self, s.priority)
+        self.get_logger().info(f"unconfigured (bridge.autostart: {s.autostart})")
+        for step in _AUTOSTART[s.autostart]:
             if getattr(self, f"trigger_{step}")() != TransitionCallbackReturn.SUCCESS:
                 self.bridge.shutdown()  # nothing left open or pressurised
                 raise HilError(
-                    f"bridge.autostart = {values['bridge.autostart']}: {step} failed "
+                    f"bridge.autostart = {s.autostart}: {step} failed "
                     f"({self._why or 'see the log'}); the regulators are vented"
                 )
 
@@ -103,16 +105,16 @@ class RegulatorBridgeNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the link, set the device's link timeout, vent; measured pressures flow, commands are not applied."""
-        v = self.values
+        s = self.settings
         ret = self._transition("configure", "configured (inactive): link open, vented, commands counted, not applied")
         if ret == TransitionCallbackReturn.SUCCESS:
             core = self.bridge.core
             assert core is not None  # configured: the link's runner exists
             dlt = core.device_link_timeout_set
             self.get_logger().info(
-                f"regulators on {core.link.name}: p_max {v['bridge.p_max']:g} Pa (device "
-                f"{getattr(core.device_info, 'p_max', 0):g} Pa), slew {v['bridge.slew']:g} Pa/s, watchdog "
-                f"{v['bridge.watchdog_timeout']:g} s, {v['bridge.rate']:g} Hz, device link timeout "
+                f"regulators on {core.link.name}: p_max {s.p_max:g} Pa (device "
+                f"{getattr(core.device_info, 'p_max', 0):g} Pa), slew {s.slew:g} Pa/s, watchdog "
+                f"{s.watchdog_timeout:g} s, {s.rate:g} Hz, device link timeout "
                 + (f"{dlt:g} s" if dlt is not None else "not set (the device keeps its own)")
             )
         return ret

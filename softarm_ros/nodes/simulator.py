@@ -32,7 +32,7 @@ from ..messages.packers import (
     unpack_float64_data,
 )
 from ..sim.disturbance import wrench_from_dict
-from ..sim.simulator import Simulator
+from ..sim.simulator import Simulator, SimulatorSettings
 from ..viz import ArmGeometry, arm_markers
 from . import common, parameters, rclpy_private
 
@@ -62,37 +62,38 @@ class SimulatorNode(Node):
             read_only=READ_ONLY,
         )
         p = self.params.values
+        s = config.settings(SimulatorSettings, p)  # what the node reads before the core (which builds its own) exists
         self.pubs = {k: common.create_publisher(self, k) for k in STATE_KEYS}
         self.pubs["markers"] = common.create_publisher(self, "markers")  # the arm drawn (docs/visualization.md)
         self._echoed: OrderedDict[bytes, int] = OrderedDict()  # echo bytes -> copies sent and not yet back
-        self._cmd_sub = common.create_subscription(self, p["simulator.input"], self._on_command, raw=True)
+        self._cmd_sub = common.create_subscription(self, s.input, self._on_command, raw=True)
         common.create_subscription(self, "estop", self._on_estop, raw=True)
-        if p["simulator.input"] == "pressure_measured":  # the bridge's diagnostics say when it applies the commands
+        if s.input == "pressure_measured":  # the bridge's diagnostics say when it applies the commands
             common.create_subscription(self, "diagnostics", self._on_diagnostics, raw=True)
         self._taps = common.Taps(self)
         for key in ("disturbance", "controller_state", "setpoint"):
             self._taps.add(key)
-        gate = common.SubscriberGate(self, p["simulator.wait_for_subscriber"], self.pubs.values(), settle=0.5)
+        gate = common.SubscriberGate(self, s.wait_for_subscriber, self.pubs.values(), settle=0.5)
         self.core = core = Simulator(
             p, self, self.get_logger(), gate.ready, float(os.environ.get("SOFTARM_TEST_FAIL_FORCE", "0") or 0.0)
         )
         self.arm, self.dt, self.mode = core.arm, core.dt, core.mode
         self._realtime = self.mode == "realtime"
-        self._marker_geometry = ArmGeometry.from_params(self.arm.params, p["simulator.max_pressure"])
+        self._marker_geometry = ArmGeometry.from_params(self.arm.params, s.max_pressure)
         self._marker_pressure = np.array(core.initial_pressure, dtype=float)  # what the drawn state was solved with
         self._marker_setpoint: bytes | None = None  # the newest set-point message, decoded when drawn
         self.get_logger().info(
             f"mode {self.mode}, dt {self.dt:g} s, {self.arm.solver.n_nodes + 1} nodes, input "
-            f"{'scenario pressure schedule' if core.open_loop else p['simulator.input']}, duration "
-            f"{p['simulator.duration']:g} s" + ("" if core.started else "; waiting for the first command")
+            f"{'scenario pressure schedule' if core.open_loop else s.input}, duration "
+            f"{s.duration:g} s" + ("" if core.started else "; waiting for the first command")
         )
-        if p["simulator.priority"] and self.mode == "fast":
+        if s.priority and self.mode == "fast":
             self.get_logger().warning("simulator.priority is ignored in fast mode (it steps without pause)")
-        elif p["simulator.priority"]:
-            common.raise_priority(self, int(p["simulator.priority"]))
+        elif s.priority:
+            common.raise_priority(self, s.priority)
         core.publish(core.first)
         if self._realtime:
-            self.create_timer(self.dt / p["simulator.rate_factor"], core.realtime_tick)
+            self.create_timer(self.dt / s.rate_factor, core.realtime_tick)
         elif self.mode == "fast" or core.open_loop is not None:
             self.create_timer(1e-4, core.fast_tick)
         self.create_timer(0.05, core.watchdog)
@@ -160,7 +161,7 @@ class SimulatorNode(Node):
         with, at the current sim time; the clock first (a node on sim time then reads t_k when S_k arrives)."""
         state = res.state if hasattr(res, "state") else res
         k, t = self.core.plant.k, self.core.t
-        backbone = k % int(self.params["simulator.backbone_every"]) == 0
+        backbone = k % self.core.settings.backbone_every == 0  # (follows a change at run time)
         for key, data in state_messages(state, t, backbone).items():
             self.pubs[key].publish(data)
         if backbone:

@@ -34,6 +34,7 @@ from ..messages.packers import pack_setpoint
 from ..model import CosseratArm
 from ..model.params import SolverSettings
 from ..sim.scenario import load_scenario
+from ..sim.simulator import SimulatorSettings
 from ..trajectory import SetPoint, Trajectory, from_section
 from . import common, parameters
 
@@ -76,7 +77,8 @@ def home_position(params: Mapping[str, Any]) -> np.ndarray:
         (3,) m, base frame.
     """
     arm = CosseratArm.from_config(params)
-    return np.array(arm.statics(pressure=params["simulator.initial_pressure"]).state.tip_position, dtype=float)
+    initial = config.settings(SimulatorSettings, params).initial_pressure
+    return np.array(arm.statics(pressure=initial).state.tip_position, dtype=float)
 
 
 def load_trajectory(settings: TrajectoryNodeSettings | Mapping[str, Any], home: np.ndarray) -> Trajectory:

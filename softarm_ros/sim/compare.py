@@ -38,8 +38,8 @@ from .. import config, contract
 from ..errors import CompareError, ConfigError, ScenarioError, SolverError
 from ..figures import pyplot, save_figure
 from ..model import CosseratArm, Wrench
+from ..model.params import SolverSettings
 from .scenario import parse_scenario
-from .settings import TimeStep
 
 __all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs", "plot_comparison", "resimulate"]
 
@@ -102,7 +102,7 @@ class CompareResult:
             "start_s": float(inp.pose_t[0] / 1e9),
             "duration_s": float(self.t[-1]),
             "steps": self.steps,
-            "dt": config.settings(TimeStep, inp.params).dt,
+            "dt": config.settings(SolverSettings, inp.params).dt,
             "input_topic": inp.input_topic,
             "input_semantics": "pressure of the state at t" if inp.implicit_input else "held from the state it answers",
             "inputs": int(len(inp.input_t)),
@@ -168,7 +168,7 @@ def _plant_from_metadata(meta: list[tuple[str, dict[str, str]]]) -> tuple[dict[s
         body = next(iter(doc.values()))
         params = config.flatten(body.get("ros__parameters", {})) if isinstance(body, dict) else {}
         plant_values = {k: v for k, v in params.items() if k.startswith(_PLANT_PREFIXES) and k in config.SPECS}
-        initial = params.get("simulator.initial_pressure")
+        initial = params.get("simulator.initial_pressure")  # presence-aware: absent, the run's start is unknown
         if plant_values:
             return plant_values, (list(initial) if isinstance(initial, list) else None), f"metadata {name}"
     for name in ("softarm_run", "softarm"):
@@ -183,7 +183,8 @@ def _plant_from_metadata(meta: list[tuple[str, dict[str, str]]]) -> tuple[dict[s
             continue
         values = {k: v for k, v in sc.plant_params.items() if k.startswith(_PLANT_PREFIXES)}
         if sc.closed_loop:  # the runner starts from the controller's reset command (bringup does the same)
-            initial = sc.params.get("simulator.initial_pressure", [sc.pressure_limits.reset_pressure] * 3)
+            # presence-aware: a scenario that sets no initial pressure starts at the reset command, not the default
+            initial = sc.params.get("simulator.initial_pressure", [sc.controller_settings.reset_pressure] * 3)
         else:
             initial = list(map(float, sc.pressure.at(0.0))) if sc.pressure is not None else None
         return (

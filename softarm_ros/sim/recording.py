@@ -25,13 +25,13 @@ from .. import config, contract
 from ..arm import ArmParameters
 from ..arm.rotations import quaternions_xyzw
 from ..bag import BagWriter, run_metadata
+from ..control import ControllerSettings
 from ..errors import OutputWriteError
 from ..messages import QosProfile, encode
 from ..messages import builders as msgs
 from ..messages.packers import pack_marker_array  # the encoding path the simulator node publishes with
 from ..viz import ArmGeometry, arm_markers
 from .runner import Sample, csv_row
-from .settings import PressureLimits
 
 __all__ = ["BACKBONE_EVERY", "CsvSink", "McapSink"]
 
@@ -85,7 +85,7 @@ class McapSink:
         self._plant = yaml.safe_dump(plant, sort_keys=True) if plant else ""
         # the markers' colour scale as bringup gives the graph's simulator (simulator.max_pressure = p_max)
         full = {**config.defaults(), **(params or {})}
-        scale = config.settings(PressureLimits, full).p_max
+        scale = config.settings(ControllerSettings, full).p_max
         self._geometry = ArmGeometry.from_params(config.settings(ArmParameters, full), scale)
 
     def __enter__(self) -> McapSink:

@@ -34,10 +34,11 @@ import numpy as np
 import yaml
 
 from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, settings, validate
-from ..control import controller_defaults
+from ..arm import ArmParameters
+from ..control import ControllerSettings, controller_defaults
 from ..errors import ConfigError, ScenarioError
+from ..model.params import SolverSettings
 from ..trajectory import Trajectory, from_section
-from .settings import ArmLength, PressureLimits, TimeStep
 
 __all__ = [
     "PLANT_PREFIX",
@@ -171,12 +172,12 @@ class Scenario:
     @property
     def dt(self) -> float:
         """The simulated arm's time step (``solver.dt`` of the plant), s."""
-        return settings(TimeStep, self.plant_params).dt
+        return settings(SolverSettings, self.plant_params).dt
 
     @property
-    def pressure_limits(self) -> PressureLimits:
-        """The controller's command range (``controller.p_min``, ``controller.p_max``)."""
-        return settings(PressureLimits, self.params)
+    def controller_settings(self) -> ControllerSettings:
+        """The controller's settings (``controller.*``): its command range and its reset command."""
+        return settings(ControllerSettings, self.params)
 
     @property
     def n_steps(self) -> int:
@@ -204,7 +205,7 @@ def _validated(values: Mapping[str, Any], base: Mapping[str, Any], where: str) -
         raise ScenarioError(str(exc)) from None
 
 
-def _pressure(raw: Any, where: str, limits: PressureLimits) -> PressureSchedule:
+def _pressure(raw: Any, where: str, limits: ControllerSettings) -> PressureSchedule:
     if not isinstance(raw, list) or not raw:
         raise ScenarioError(f"{where}: pressure: expected a list of {{t: ..., value: [P1, P2, P3]}} entries")
     times: list[float] = []
@@ -329,9 +330,8 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         except ConfigError as exc:
             raise ScenarioError(str(exc)) from None
         params = _validated(parsed, params, "--set")
-    limits = settings(PressureLimits, params)
     try:
-        limits.check()
+        limits = ControllerSettings.from_config(params)  # p_min < p_max checked
     except ConfigError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
 
@@ -350,7 +350,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
                 "changes the simulated arm, not the solver or the controller)"
             )
     plant_params = _validated(plant, params, f"{where}: plant")
-    dt = settings(TimeStep, plant_params).dt
+    dt = settings(SolverSettings, plant_params).dt
     if dt > duration:
         raise ScenarioError(
             f"{where}: solver.dt = {dt:g} s is longer than duration = {duration:g} s: the run "
@@ -384,7 +384,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     if closed:
         # validate the trajectory now (a nominal home), so a bad section fails before any simulation
         try:
-            scenario.make_trajectory(np.array([0.0, 0.0, settings(ArmLength, params).length]))
+            scenario.make_trajectory(np.array([0.0, 0.0, settings(ArmParameters, params).length]))
         except ScenarioError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
         except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:  # a value of the wrong kind
