@@ -37,6 +37,7 @@ __all__ = [
     "flatten",
     "load_file",
     "load_parameters",
+    "parse_parameters",
     "load_yaml",
     "package_defaults",
     "parse_set",
@@ -494,8 +495,27 @@ def load_parameters(path: str | Path, node: str | None = None) -> dict[str, Any]
     Sections ``/**`` (all nodes) and, if given, ``node`` (or ``/node``) are merged in that order.
     """
     path = Path(path)
+    return parse_parameters(read_text(path, "parameter file"), str(path), node)
+
+
+def parse_parameters(text: str, path: str, node: str | None = None) -> dict[str, Any]:
+    """Parse the text of a ROS 2 parameter file (one on disk, or one a recording holds) as :func:`load_parameters`.
+
+    Parameters
+    ----------
+    text:
+        The file's text.
+    path:
+        Where it comes from, for the errors.
+    node:
+        The node whose section is merged over ``/**`` (as ``node`` or ``/node``), if any.
+
+    Returns
+    -------
+    Flat, unvalidated ``{name: value}``; a malformed text is a one-line :class:`ConfigError`.
+    """
     try:
-        doc = load_yaml(read_text(path, "parameter file"))
+        doc = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({_one_line(exc)})") from None
     except RecursionError:

@@ -77,7 +77,7 @@ def home_position(params: Mapping[str, Any]) -> np.ndarray:
         (3,) m, base frame.
     """
     arm = CosseratArm.from_config(params)
-    initial = config.settings(SimulatorSettings, params).initial_pressure
+    initial = config.settings(SimulatorSettings, params).initial_pressure.tolist()
     return np.array(arm.statics(pressure=initial).state.tip_position, dtype=float)
 
 

@@ -39,7 +39,7 @@ from ..errors import CompareError, ConfigError, ScenarioError, SolverError
 from ..figures import pyplot, save_figure
 from ..model import CosseratArm, Wrench
 from ..model.params import SolverSettings
-from .scenario import parse_scenario
+from .scenario import scenario_from_text
 
 __all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs", "plot_comparison", "resimulate"]
 
@@ -145,6 +145,8 @@ class CompareResult:
 
 # ------------------------------------------------------------------ reading the recording
 def _yaml(text: str) -> Any:
+    """A value McapSink wrote into the metadata (the flat plant values, the initial pressure), or None if unreadable:
+    no parameter file (a node's recorded parameters go through ``config.parse_parameters``)."""
     try:
         return config.load_yaml(text)
     except (yaml.YAMLError, RecursionError):
@@ -162,23 +164,21 @@ def _plant_from_metadata(meta: list[tuple[str, dict[str, str]]]) -> tuple[dict[s
     for name, values in by_name.items():
         if not name.startswith("parameters:") or not name.rstrip("/").endswith("/simulator"):
             continue
-        doc = _yaml(values.get("parameters", ""))
-        if not isinstance(doc, dict) or not doc:
+        node = name.split(":", 1)[1]  # the recorder's record of a node's parameters: a parameter file's text
+        try:
+            params = config.parse_parameters(values.get("parameters", ""), f"metadata {name}", node)
+        except ConfigError:
             continue
-        body = next(iter(doc.values()))
-        params = config.flatten(body.get("ros__parameters", {})) if isinstance(body, dict) else {}
         plant_values = {k: v for k, v in params.items() if k.startswith(_PLANT_PREFIXES) and k in config.SPECS}
         initial = params.get("simulator.initial_pressure")  # presence-aware: absent, the run's start is unknown
         if plant_values:
             return plant_values, (list(initial) if isinstance(initial, list) else None), f"metadata {name}"
     for name in ("softarm_run", "softarm"):
         text = (by_name.get(name) or {}).get("scenario", "")
-        doc = _yaml(text) if text and not text.startswith("<unreadable") else None
-        if not isinstance(doc, dict):
+        if not text or text.startswith("<unreadable"):
             continue
-
         try:
-            sc = parse_scenario(doc, text=text)
+            sc = scenario_from_text(text)
         except ScenarioError:
             continue
         values = {k: v for k, v in sc.plant_params.items() if k.startswith(_PLANT_PREFIXES)}

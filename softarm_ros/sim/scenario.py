@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, settings, validate
 from ..arm import ArmParameters
+from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, settings, validate
 from ..control import ControllerSettings, controller_defaults
 from ..errors import ConfigError, ScenarioError
 from ..model.params import SolverSettings
@@ -48,6 +48,7 @@ __all__ = [
     "Scenario",
     "load_scenario",
     "parse_scenario",
+    "scenario_from_text",
     "with_duration",
 ]
 
@@ -424,12 +425,34 @@ def load_scenario(path: str | Path, sets: Sequence[str] = ()) -> Scenario:
         text = read_text(path, "scenario file")
     except ConfigError as exc:
         raise ScenarioError(str(exc)) from None
+    return scenario_from_text(text, path, sets)
+
+
+def scenario_from_text(text: str, path: str | Path | None = None, sets: Sequence[str] = ()) -> Scenario:
+    """Parse and validate a scenario's text (a file's, or one a recording or a sweep task holds) as
+    :func:`load_scenario` does.
+
+    Parameters
+    ----------
+    text:
+        The scenario (YAML, the module docstring's format).
+    path:
+        Where it comes from: the errors name it, and a trajectory's relative file is found beside it.
+    sets:
+        ``--set KEY=VALUE`` items, applied last (:func:`parse_scenario`).
+
+    Returns
+    -------
+    The :class:`Scenario`; invalid text is a one-line :class:`~softarm_ros.errors.ScenarioError`.
+    """
+    path = Path(path) if path is not None else None
+    where = _where(path)
     try:
         doc = load_yaml(text)
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML ({_one_line(str(exc))})") from None
+        raise ScenarioError(f"{where}: not valid YAML ({_one_line(str(exc))})") from None
     except RecursionError:
-        raise ScenarioError(f"{path}: not valid YAML (nested too deeply)") from None
+        raise ScenarioError(f"{where}: not valid YAML (nested too deeply)") from None
     if doc is None:
-        raise ScenarioError(f"{path}: empty scenario file")
+        raise ScenarioError(f"{where}: empty scenario file")
     return parse_scenario(doc, path=path, sets=sets, text=text)

@@ -13,9 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..errors import ScenarioError
 from ..sim.runner import run_scenario
-from ..sim.scenario import parse_scenario, with_duration
+from ..sim.scenario import scenario_from_text, with_duration
 from .metrics import run_metrics
 
 __all__ = ["RunTask", "load_run_scenario", "run_one"]
@@ -37,13 +36,7 @@ class RunTask:
 
 def load_run_scenario(text: str, path: str, sets: tuple[str, ...] | list[str], duration: float | None) -> Any:
     """Parse a scenario from its text as ``softarm simulate PATH --set ... [--duration S]`` would."""
-    import yaml
-
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
-    scenario = parse_scenario(doc, path=Path(path), sets=list(sets), text=text)
+    scenario = scenario_from_text(text, Path(path), list(sets))
     return with_duration(scenario, duration)
 
 
