@@ -21,6 +21,7 @@ from softarm_ros import config
 from softarm_ros.config import SPECS
 from softarm_ros.errors import ConfigError
 from softarm_ros.hil import BridgeSettings, ModbusSettings, SafetyLimits, limits_from_config
+from softarm_ros.hil.transport import ModbusLink, RegisterMap, SerialLink
 from softarm_ros.sim.simulator import Simulator, SimulatorSettings
 
 PACKAGE = Path(softarm_ros.__file__).resolve().parent
@@ -162,6 +163,29 @@ def test_the_safety_limits_come_from_the_bridge_settings():
     assert lim.max_interval == 1.5 / 200.0 and lim.p_max == 90e3
     with pytest.raises(ConfigError, match="device_link_timeout"):
         limits_from_config({"bridge.rate": 100.0, "bridge.device_link_timeout": 0.01})
+
+
+def test_the_keyword_defaults_of_the_links_and_limits_are_the_bridge_s_package_defaults():
+    d = config.package_defaults()
+    lim = SafetyLimits()
+    assert (lim.slew, lim.watchdog, lim.lost_after, lim.backoff_min, lim.backoff_max) == (
+        d["bridge.slew"],
+        d["bridge.watchdog_timeout"],
+        d["bridge.lost_after"],
+        d["bridge.backoff_min"],
+        d["bridge.backoff_max"],
+    )
+    regs = RegisterMap()
+    assert (regs.setpoint, regs.measured, regs.vent, regs.scale) == tuple(
+        d[f"bridge.modbus.{k}"] for k in ("setpoint_register", "measured_register", "vent_register", "scale")
+    )
+    serial_link = SerialLink("/dev/null")
+    assert (serial_link.baudrate, serial_link.timeout) == (d["bridge.baud"], d["bridge.reply_timeout"])
+    modbus = ModbusLink(regs)
+    assert (modbus.host, modbus.tcp_port, modbus.unit) == tuple(
+        d[f"bridge.modbus.{k}"] for k in ("host", "port", "unit")
+    )
+    assert (modbus.baudrate, modbus.timeout) == (d["bridge.baud"], d["bridge.reply_timeout"])
 
 
 class _Quiet:

@@ -431,14 +431,14 @@ class ModbusEmulator:
         self,
         bank: RegulatorBank,
         log: CommandLog,
-        registers: RegisterMap = RegisterMap(),  # noqa: B008 - frozen dataclass
+        registers: RegisterMap | None = None,  # None: RegisterMap() (bridge.modbus.*'s layout)
         port: int = 0,
         unit: int = 1,
         link_timeout: float = DEFAULT_LINK_TIMEOUT,
         rtu_link: str | Path | None = None,
         baudrate: int = 115200,
     ) -> None:
-        self.bank, self.log, self.registers = bank, log, registers
+        self.bank, self.log, self.registers = bank, log, registers if registers is not None else RegisterMap()
         self.rtu_link = Path(rtu_link) if rtu_link else None
         self.baudrate = int(baudrate)
         self._modem: _NullModem | None = None

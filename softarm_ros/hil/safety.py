@@ -38,7 +38,7 @@ import numpy as np
 from ..errors import ChecksumError, ConfigError, DeviceError, HilError, LinkError, LinkTimeout, ProtocolError
 from ..sim.plant import REJECT_REASONS, check_command  # the simulator's rule and reasons: one check
 from .protocol import DeviceInfo
-from .settings import BridgeSettings
+from .settings import BridgeSettings, bridge_defaults
 from .transport import Measurement, RegulatorLink
 
 __all__ = [
@@ -66,18 +66,23 @@ class LinkState(str, Enum):
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """The limits the bridge enforces."""
+    """The limits the bridge enforces (the bridge's own: :meth:`from_settings`).
+
+    Built bare (a test, a library user), ``slew``, ``watchdog``, ``lost_after`` and the backoff take the package
+    defaults of ``bridge.*``; ``p_max``, ``max_interval`` and ``device_link_timeout`` are a bare core's own (a wider
+    range, a 150 Hz cycle, the device's link timeout left alone), which the tests of the core are written against.
+    """
 
     p_max: float = 200e3  # Pa gauge, per chamber
-    slew: float = 2e6  # Pa/s, per chamber
+    slew: float = field(default_factory=lambda: bridge_defaults().slew)  # Pa/s, per chamber
     # The slew step of one device cycle is slew * min(elapsed, max_interval): after a stalled cycle (a reply
     # timeout, a slow scheduler) the output still moves by at most one cycle's worth, never slew * stall.
     max_interval: float = 0.01  # s; from config: 1.5 / bridge.rate
-    watchdog: float = 0.2  # s without a valid command before venting
+    watchdog: float = field(default_factory=lambda: bridge_defaults().watchdog_timeout)  # s without a valid command
     channels: int = 3
-    lost_after: int = 3  # failed exchanges in a row that count as losing the device
-    backoff_min: float = 0.1  # s, first reconnect delay
-    backoff_max: float = 2.0  # s, reconnect delay cap (doubling from backoff_min)
+    lost_after: int = field(default_factory=lambda: bridge_defaults().lost_after)  # failed exchanges: device lost
+    backoff_min: float = field(default_factory=lambda: bridge_defaults().backoff_min)  # s, first reconnect delay
+    backoff_max: float = field(default_factory=lambda: bridge_defaults().backoff_max)  # s, doubling up to this
     device_link_timeout: float = 0.0  # s, set on the device at open where the link can (0: leave the device's own)
 
     @classmethod

@@ -9,9 +9,12 @@ ranges and meanings are those of ``config/bridge.yaml`` and ``config.SPECS``, wr
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import ClassVar
 
-__all__ = ["BridgeSettings", "ModbusSettings"]
+from .. import config
+
+__all__ = ["BridgeSettings", "ModbusSettings", "bridge_defaults"]
 
 
 @dataclass(frozen=True)
@@ -49,3 +52,15 @@ class BridgeSettings:
     priority: int
     autostart: str
     modbus: ModbusSettings
+
+
+@lru_cache(maxsize=1)
+def bridge_defaults() -> BridgeSettings:
+    """The bridge's settings at the package defaults (config/bridge.yaml).
+
+    Returns
+    -------
+    The settings the keyword defaults of the links and the safety limits take their values from (built on first
+    use, not at import), so that config/bridge.yaml stays their one source.
+    """
+    return config.settings(BridgeSettings, {})

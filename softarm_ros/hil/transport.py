@@ -20,7 +20,7 @@ from .. import config
 from ..errors import ChecksumError, DeviceError, LinkError, LinkTimeout, ProtocolError
 from . import protocol
 from .protocol import DeviceInfo
-from .settings import BridgeSettings
+from .settings import BridgeSettings, bridge_defaults
 
 if TYPE_CHECKING:  # imported where used: pyserial and pymodbus are needed only by a link of their kind
     import serial
@@ -87,12 +87,16 @@ class RegulatorLink(Protocol):
 
 
 class SerialLink:
-    """The package's line protocol (:mod:`softarm_ros.hil.protocol`) over a serial port (pyserial)."""
+    """The package's line protocol (:mod:`softarm_ros.hil.protocol`) over a serial port (pyserial).
 
-    def __init__(self, port: str, baudrate: int = 115200, timeout: float = 0.05) -> None:
+    ``baudrate`` and ``timeout`` (s, one reply) default to ``bridge.baud`` and ``bridge.reply_timeout``.
+    """
+
+    def __init__(self, port: str, baudrate: int | None = None, timeout: float | None = None) -> None:
+        d = bridge_defaults()
         self.port = port
-        self.baudrate = int(baudrate)
-        self.timeout = float(timeout)
+        self.baudrate = int(d.baud if baudrate is None else baudrate)
+        self.timeout = float(d.reply_timeout if timeout is None else timeout)
         self.name = f"serial:{port}@{self.baudrate}"
         self.counters = LinkCounters()
         self._ser: serial.Serial | None = None
@@ -227,13 +231,13 @@ class RegisterMap:
 
     ``setpoint`` and ``measured`` are the first of three consecutive registers (chambers 1..3);
     ``vent`` is a register written with 1 to vent (-1: the device has none, venting writes zero set-points).
-    A register holds ``round(pressure / scale)`` as an unsigned 16-bit count.
+    A register holds ``round(pressure / scale)`` as an unsigned 16-bit count. The defaults are ``bridge.modbus.*``'s.
     """
 
-    setpoint: int = 0
-    measured: int = 16
-    vent: int = 32
-    scale: float = 10.0  # Pa per count
+    setpoint: int = field(default_factory=lambda: bridge_defaults().modbus.setpoint_register)
+    measured: int = field(default_factory=lambda: bridge_defaults().modbus.measured_register)
+    vent: int = field(default_factory=lambda: bridge_defaults().modbus.vent_register)
+    scale: float = field(default_factory=lambda: bridge_defaults().modbus.scale)  # Pa per count
     channels: int = field(default=protocol.CHANNELS)
 
     def to_counts(self, pressures: Sequence[float]) -> list[int]:
@@ -250,18 +254,28 @@ class RegisterMap:
 
 
 class ModbusLink:
-    """Three regulators behind Modbus holding registers (pymodbus), over TCP or RTU on a serial port."""
+    """Three regulators behind Modbus holding registers (pymodbus), over TCP or RTU on a serial port.
+
+    ``host``, ``port`` and ``unit`` default to ``bridge.modbus.*``, ``baudrate`` and ``timeout`` (s, one reply) to
+    ``bridge.baud`` and ``bridge.reply_timeout``; no ``serial_port``: TCP.
+    """
 
     def __init__(
         self,
         registers: RegisterMap,
-        host: str = "127.0.0.1",
-        port: int = 502,
-        unit: int = 1,
+        host: str | None = None,
+        port: int | None = None,
+        unit: int | None = None,
         serial_port: str = "",
-        baudrate: int = 115200,
-        timeout: float = 0.05,
+        baudrate: int | None = None,
+        timeout: float | None = None,
     ) -> None:
+        d = bridge_defaults()
+        host = d.modbus.host if host is None else host
+        port = d.modbus.port if port is None else port
+        unit = d.modbus.unit if unit is None else unit
+        baudrate = d.baud if baudrate is None else baudrate
+        timeout = d.reply_timeout if timeout is None else timeout
         self.registers = registers
         self.host, self.tcp_port, self.unit = host, int(port), int(unit)
         self.serial_port, self.baudrate, self.timeout = serial_port, int(baudrate), float(timeout)
