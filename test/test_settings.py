@@ -213,14 +213,13 @@ def test_the_simulator_core_follows_a_parameter_changed_at_run_time():
     assert core.rejected["over_limit"] == 1
 
 
-# The config/settings edge: the files that may name parameters by key, each for its reason. Everywhere else the
-# library reads a settings object's attributes (``s.dt``), never ``params["solver.dt"]``.
+# The config/settings edge: the files that name parameters by key, each for its reason. Everywhere else the
+# library reads a settings object's attributes (``s.dt``), never ``params["solver.dt"]``. (config.py, the nodes'
+# declaration in nodes/parameters.py and the command line's --set in cli/common.py are the edge too, but name no
+# key literally: they go through SPECS.)
 _EDGE = {
-    "config.py": "the loader, the validation and config.settings itself",
-    "nodes/parameters.py": "the nodes' parameter declaration (ROS names are the keys)",
-    "graph/params.py": "the node-parameter dicts of a graph, assembled from a scenario",
+    "graph/params.py": "the node-parameter dicts of a graph, assembled from a scenario (and read back as assembled)",
     "graph/supervisor.py": "the same dicts, completed for the processes it starts",
-    "cli/common.py": "--config and --set, turned into parameters",
 }
 _GROUPS = {key.split(".", 1)[0] for key in SPECS}
 _KEY = re.compile(r"[a-z_0-9]+\.[a-z_0-9.]+")
@@ -271,7 +270,8 @@ def _library_reads() -> list[str]:
 
 
 def test_the_library_reads_attributes_not_parameter_keys():
-    assert all((PACKAGE / rel).is_file() for rel in _EDGE), "an edge file that is no more: drop it from _EDGE"
+    stale = [rel for rel in _EDGE if not _key_reads((PACKAGE / rel).read_text(encoding="utf-8"))]
+    assert not stale, f"no key read left: drop {stale} from _EDGE"
     reads = _library_reads()
     assert not reads, reads
 
