@@ -13,7 +13,7 @@ from softarm_ros import config
 from softarm_ros.hil.safety import REJECT_REASONS as BRIDGE_REASONS
 from softarm_ros.hil.safety import check_command as bridge_check
 from softarm_ros.model import Wrench
-from softarm_ros.sim.plant import REJECT_REASONS, check_command
+from softarm_ros.sim.commands import REJECT_REASONS, check_command
 from softarm_ros.sim.runner import run_scenario
 from softarm_ros.sim.scenario import load_scenario
 from softarm_ros.sim.simulator import Simulator

@@ -8,7 +8,7 @@ value at t_{k+1}: :meth:`Plant.scheduled_pressure`) and the disturbance at t_{k+
 scenario's schedule plus the latest external wrench (the node's disturbance topic, :attr:`Plant.external`), in the
 schedule's frame (docs/graph.md "Inputs and their limits").
 
-:func:`check_command` (from :mod:`~.commands`, which the regulator bridge imports without the engine) is the rule
+:func:`.commands.check_command` (its own module, which the regulator bridge imports without the engine) is the rule
 every pressure command is checked by.
 """
 
@@ -20,12 +20,11 @@ import numpy as np
 
 from ..errors import SolverError
 from ..model import Wrench
-from .commands import REJECT_REASONS, check_command  # the one check, here for the plant's callers
 
 if TYPE_CHECKING:  # annotations only: stepping the plant needs no scenario parser
     from .scenario import DisturbanceSchedule, PressureSchedule
 
-__all__ = ["REJECT_REASONS", "Plant", "PlantStep", "check_command", "finite_state", "wrench_tuple"]
+__all__ = ["Plant", "PlantStep", "finite_state", "wrench_tuple"]
 
 
 def finite_state(state: Any) -> bool:

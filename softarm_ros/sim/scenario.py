@@ -33,11 +33,12 @@ from typing import Any
 import numpy as np
 import yaml
 
+from ..arm import ArmParameters
 from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, settings, validate
-from ..control import controller_defaults
+from ..control import ControllerSettings, controller_defaults
 from ..errors import ConfigError, ScenarioError
+from ..model.params import SolverSettings
 from ..trajectory import Trajectory, from_section
-from .settings import ArmLength, PressureLimits, TimeStep
 
 __all__ = [
     "PLANT_PREFIX",
@@ -47,6 +48,7 @@ __all__ = [
     "Scenario",
     "load_scenario",
     "parse_scenario",
+    "scenario_from_text",
     "with_duration",
 ]
 
@@ -171,12 +173,12 @@ class Scenario:
     @property
     def dt(self) -> float:
         """The simulated arm's time step (``solver.dt`` of the plant), s."""
-        return settings(TimeStep, self.plant_params).dt
+        return settings(SolverSettings, self.plant_params).dt
 
     @property
-    def pressure_limits(self) -> PressureLimits:
-        """The controller's command range (``controller.p_min``, ``controller.p_max``)."""
-        return settings(PressureLimits, self.params)
+    def controller_settings(self) -> ControllerSettings:
+        """The controller's settings (``controller.*``): its command range and its reset command."""
+        return settings(ControllerSettings, self.params)
 
     @property
     def n_steps(self) -> int:
@@ -204,7 +206,7 @@ def _validated(values: Mapping[str, Any], base: Mapping[str, Any], where: str) -
         raise ScenarioError(str(exc)) from None
 
 
-def _pressure(raw: Any, where: str, limits: PressureLimits) -> PressureSchedule:
+def _pressure(raw: Any, where: str, limits: ControllerSettings) -> PressureSchedule:
     if not isinstance(raw, list) or not raw:
         raise ScenarioError(f"{where}: pressure: expected a list of {{t: ..., value: [P1, P2, P3]}} entries")
     times: list[float] = []
@@ -329,9 +331,8 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         except ConfigError as exc:
             raise ScenarioError(str(exc)) from None
         params = _validated(parsed, params, "--set")
-    limits = settings(PressureLimits, params)
     try:
-        limits.check()
+        limits = ControllerSettings.from_config(params)  # p_min < p_max checked
     except ConfigError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
 
@@ -350,7 +351,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
                 "changes the simulated arm, not the solver or the controller)"
             )
     plant_params = _validated(plant, params, f"{where}: plant")
-    dt = settings(TimeStep, plant_params).dt
+    dt = settings(SolverSettings, plant_params).dt
     if dt > duration:
         raise ScenarioError(
             f"{where}: solver.dt = {dt:g} s is longer than duration = {duration:g} s: the run "
@@ -384,7 +385,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     if closed:
         # validate the trajectory now (a nominal home), so a bad section fails before any simulation
         try:
-            scenario.make_trajectory(np.array([0.0, 0.0, settings(ArmLength, params).length]))
+            scenario.make_trajectory(np.array([0.0, 0.0, settings(ArmParameters, params).length]))
         except ScenarioError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
         except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:  # a value of the wrong kind
@@ -424,12 +425,34 @@ def load_scenario(path: str | Path, sets: Sequence[str] = ()) -> Scenario:
         text = read_text(path, "scenario file")
     except ConfigError as exc:
         raise ScenarioError(str(exc)) from None
+    return scenario_from_text(text, path, sets)
+
+
+def scenario_from_text(text: str, path: str | Path | None = None, sets: Sequence[str] = ()) -> Scenario:
+    """Parse and validate a scenario's text (a file's, or one a recording or a sweep task holds) as
+    :func:`load_scenario` does.
+
+    Parameters
+    ----------
+    text:
+        The scenario (YAML, the module docstring's format).
+    path:
+        Where it comes from: the errors name it, and a trajectory's relative file is found beside it.
+    sets:
+        ``--set KEY=VALUE`` items, applied last (:func:`parse_scenario`).
+
+    Returns
+    -------
+    The :class:`Scenario`; invalid text is a one-line :class:`~softarm_ros.errors.ScenarioError`.
+    """
+    path = Path(path) if path is not None else None
+    where = _where(path)
     try:
         doc = load_yaml(text)
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML ({_one_line(str(exc))})") from None
+        raise ScenarioError(f"{where}: not valid YAML ({_one_line(str(exc))})") from None
     except RecursionError:
-        raise ScenarioError(f"{path}: not valid YAML (nested too deeply)") from None
+        raise ScenarioError(f"{where}: not valid YAML (nested too deeply)") from None
     if doc is None:
-        raise ScenarioError(f"{path}: empty scenario file")
+        raise ScenarioError(f"{where}: empty scenario file")
     return parse_scenario(doc, path=path, sets=sets, text=text)

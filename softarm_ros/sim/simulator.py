@@ -11,7 +11,7 @@ only: it hands in the decoded inputs (:meth:`Simulator.take_command`, :meth:`~Si
   steps by the wall clock (docs/graph.md "Realtime pacing": one period of nominal lag, ``simulator.answer_wait``,
   the starved mode, a backlog taken up to 5 steps at once); ``fast`` steps as fast as the engine goes. An open-loop
   scenario drives the pressures itself.
-- Commands (docs/graph.md "Inputs and their limits"): each is checked (:func:`~.plant.check_command`); a bad one is
+- Commands (docs/graph.md "Inputs and their limits"): each is checked (:func:`~.commands.check_command`); a bad one is
   counted and the last good one stays. It is held for ``simulator.command_timeout`` of sim time, then the chambers
   vent; an asserted estop vents them (docs/graph.md "Estop"). Disturbances beyond the limits are rejected.
   On ``pressure_measured`` the clock starts only once a regulator bridge says it applies the controller's
@@ -40,7 +40,8 @@ from .. import config
 from ..control.loopcheck import LoopMonitor, LoopReport
 from ..errors import SolverError
 from ..model import CosseratArm, Wrench
-from .plant import Plant, check_command
+from .commands import check_command
+from .plant import Plant
 from .scenario import load_scenario
 
 __all__ = ["RTF_LIMIT", "Level", "Outputs", "Simulator", "SimulatorSettings"]
