@@ -20,7 +20,7 @@ import softarm_ros
 from softarm_ros import config
 from softarm_ros.config import SPECS
 from softarm_ros.errors import ConfigError
-from softarm_ros.hil import BridgeSettings, ModbusSettings, SafetyLimits, limits_from_config
+from softarm_ros.hil import BridgeSettings, ModbusSettings, SafetyLimits
 from softarm_ros.hil.transport import ModbusLink, RegisterMap, SerialLink
 from softarm_ros.sim.simulator import Simulator, SimulatorSettings
 
@@ -158,11 +158,13 @@ def test_a_sub_group_is_built_the_same_way_and_a_field_must_name_a_parameter():
 
 
 def test_the_safety_limits_come_from_the_bridge_settings():
-    lim = limits_from_config({"bridge.rate": 200.0, "bridge.p_max": 90e3})
+    lim = SafetyLimits.from_settings(config.settings(BridgeSettings, {"bridge.rate": 200.0, "bridge.p_max": 90e3}))
     assert lim == SafetyLimits.from_settings(config.settings(BridgeSettings, {"bridge.rate": 200, "bridge.p_max": 9e4}))
     assert lim.max_interval == 1.5 / 200.0 and lim.p_max == 90e3
     with pytest.raises(ConfigError, match="device_link_timeout"):
-        limits_from_config({"bridge.rate": 100.0, "bridge.device_link_timeout": 0.01})
+        SafetyLimits.from_settings(
+            config.settings(BridgeSettings, {"bridge.rate": 100.0, "bridge.device_link_timeout": 0.01})
+        )
 
 
 def test_the_keyword_defaults_of_the_links_and_limits_are_the_bridge_s_package_defaults():

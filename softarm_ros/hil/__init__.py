@@ -5,7 +5,7 @@ No ROS here; the ROS node is ``softarm_ros/nodes/regulator_bridge.py``.
 
 from __future__ import annotations
 
-from .bridge import LINK_STATUS, BridgeRunner, Lifecycle, ManagedBridge, applies_commands, limits_from_config
+from .bridge import LINK_STATUS, BridgeRunner, Lifecycle, ManagedBridge, applies_commands
 from .protocol import DeviceInfo
 from .safety import BridgeCore, LinkState, SafetyLimits, StepReport, Verdict, check_command
 from .settings import BridgeSettings, ModbusSettings
@@ -15,7 +15,6 @@ from .transport import (
     RegisterMap,
     RegulatorLink,
     SerialLink,
-    link_from_config,
     link_from_settings,
 )
 
@@ -39,7 +38,5 @@ __all__ = [
     "Verdict",
     "applies_commands",
     "check_command",
-    "limits_from_config",
-    "link_from_config",
     "link_from_settings",
 ]

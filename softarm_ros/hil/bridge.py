@@ -18,12 +18,11 @@ from collections.abc import Callable, Mapping
 from enum import Enum
 from typing import Any
 
-from .. import config
 from .safety import BridgeCore, LinkState, SafetyLimits, StepReport, Verdict
 from .settings import BridgeSettings
 from .transport import RegulatorLink, link_from_settings
 
-__all__ = ["LINK_STATUS", "BridgeRunner", "Lifecycle", "ManagedBridge", "applies_commands", "limits_from_config"]
+__all__ = ["LINK_STATUS", "BridgeRunner", "Lifecycle", "ManagedBridge", "applies_commands"]
 
 LINK_STATUS = ": regulator link"  # the end of the name of a bridge's diagnostic status ("<node name>: regulator link")
 
@@ -37,11 +36,6 @@ def applies_commands(status: Mapping[str, Any]) -> bool | None:
         return None
     values = {kv.get("key"): kv.get("value") for kv in status.get("values", ())}
     return values.get("state") in (LinkState.ACTIVE.value, LinkState.WATCHDOG.value)
-
-
-def limits_from_config(params: Mapping[str, Any]) -> SafetyLimits:
-    """Return the safety limits the ``bridge.*`` parameters set (:meth:`SafetyLimits.from_settings`)."""
-    return SafetyLimits.from_settings(config.settings(BridgeSettings, params))
 
 
 class BridgeRunner:
@@ -87,16 +81,6 @@ class BridgeRunner:
         """
         link = link_from_settings(s) if link is None else link
         return cls(BridgeCore(link, SafetyLimits.from_settings(s)), s.rate, on_step)
-
-    @classmethod
-    def from_config(
-        cls,
-        params: Mapping[str, Any],
-        on_step: Callable[[StepReport], None] | None = None,
-        link: RegulatorLink | None = None,
-    ) -> BridgeRunner:
-        """Build the runner from the ``bridge.*`` parameters: :meth:`from_settings` of their settings."""
-        return cls.from_settings(config.settings(BridgeSettings, params), on_step, link)
 
     def __enter__(self) -> BridgeRunner:
         self.start()

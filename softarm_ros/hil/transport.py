@@ -12,11 +12,10 @@ a link only refuses values it cannot encode. Failures raise :class:`~softarm_ros
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
-from .. import config
 from ..errors import ChecksumError, DeviceError, LinkError, LinkTimeout, ProtocolError
 from . import protocol
 from .protocol import DeviceInfo
@@ -33,7 +32,6 @@ __all__ = [
     "RegisterMap",
     "RegulatorLink",
     "SerialLink",
-    "link_from_config",
     "link_from_settings",
 ]
 
@@ -400,8 +398,3 @@ def link_from_settings(s: BridgeSettings) -> RegulatorLink:
     if kind == "modbus_rtu":
         return ModbusLink(registers, unit=modbus.unit, serial_port=s.port, baudrate=s.baud, timeout=timeout)
     raise LinkError(f"bridge.transport = {kind!r}: must be serial, modbus_tcp or modbus_rtu")
-
-
-def link_from_config(params: Mapping[str, Any]) -> RegulatorLink:
-    """Build the link the ``bridge.*`` parameters describe: :func:`link_from_settings` of their settings."""
-    return link_from_settings(config.settings(BridgeSettings, params))
