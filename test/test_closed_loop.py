@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit
 
+from softarm_ros.arm import ArmParameters
+from softarm_ros.config import settings
 from softarm_ros.control import ControllerSettings, SlidingModeController
 from softarm_ros.sim import Lockstep, load_scenario, make_arm, parse_scenario, run_scenario
 from softarm_ros.sim.metrics import disturbance_metrics, step_metrics, tracking_metrics
@@ -174,7 +176,7 @@ class _FaultyController(SlidingModeController):
     """The real controller, fed a corrupted measurement (NaN tip position) at chosen steps (1 ms each)."""
 
     def __init__(self, params: dict, bad_steps: set[int]) -> None:
-        super().__init__(ControllerSettings.from_config(params), params)
+        super().__init__(ControllerSettings.from_config(params), settings(ArmParameters, params))
         self.bad_steps = bad_steps
 
     def update(self, meas, r_des, v_des, a_des):
@@ -290,7 +292,7 @@ def test_fused_update_gives_the_bits_of_measurement_and_update(controller):
     }
     sc = parse_scenario(doc)
     ctl, twin = (
-        _FusedSpy(ControllerSettings.from_config(sc.params), sc.params),
+        _FusedSpy(ControllerSettings.from_config(sc.params), settings(ArmParameters, sc.params)),
         SlidingModeController.from_config(sc.params),
     )
     loop = Lockstep(make_arm(sc.plant_params), sc.disturbance, controller=ctl, trajectory=sc.make_trajectory)

@@ -240,16 +240,20 @@ def test_inline_trajectory_section_reads_the_same_number_forms():
     """The trajectory node's inline section (``trajectory_node.section``) is read like a scenario file."""
     import numpy as np
 
-    from softarm_ros.nodes.trajectory import load_trajectory
+    from softarm_ros import config
+    from softarm_ros.nodes.trajectory import TrajectoryNodeSettings, load_trajectory
 
     home = np.array([0.0, 0.0, 0.17])
     trajs = [
         load_trajectory(
-            {
-                "trajectory_node.scenario": "",
-                "trajectory_node.section": f"{{type: setpoints, t0: 0.0, blend: 1e-1, "
-                f"points: [{{z: {z}, hold: 1e0}}]}}",
-            },
+            config.settings(
+                TrajectoryNodeSettings,
+                {
+                    "trajectory_node.scenario": "",
+                    "trajectory_node.section": f"{{type: setpoints, t0: 0.0, blend: 1e-1, "
+                    f"points: [{{z: {z}, hold: 1e0}}]}}",
+                },
+            ),
             home,
         )
         for z in ("1.8e-1", "0.18")

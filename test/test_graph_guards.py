@@ -29,6 +29,8 @@ from conftest import USERS_DOMAIN
 from rosgraph_helpers import NodeProc, Probe, write_scenario
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 
+from softarm_ros.config import settings
+from softarm_ros.control import ControllerSettings
 from softarm_ros.control.loopcheck import LoopMonitor, _crossover, loop_polynomial, tolerated_delay
 from softarm_ros.control.workspace import Workspace
 from softarm_ros.graph import realtime_gains, run_graph
@@ -79,14 +81,16 @@ def test_tolerated_delay_is_the_delay_margin_of_the_linearised_loop():
         write_scenario(Path(os.environ.get("TMPDIR", "/tmp")) / "g_one.yaml", ONE_STEP.format(duration=0.1))
     )
     for params in (sc.params, {**sc.params, **realtime_gains()}):
-        a2, a1, a0 = loop_polynomial(params)
+        gains = settings(ControllerSettings, params)
+        a2, a1, a0 = loop_polynomial(gains)
         w, pm = _crossover(a2, a1, a0)
         s = 1j * w
         L = (a2 * s * s + a1 * s + a0) / s**3
         assert abs(abs(L) - 1.0) < 1e-9
         assert abs(1.0 + L * np.exp(-s * pm / w)) < 1e-9  # the delay margin closes the loop on the axis
-        assert math.isclose(tolerated_delay(params, dt=1e-3), (pm - math.radians(30.0)) / w - 0.5e-3, rel_tol=1e-12)
-    paper, rt = tolerated_delay(sc.params, dt=1e-3), tolerated_delay({**sc.params, **realtime_gains()}, dt=1e-3)
+        assert math.isclose(tolerated_delay(gains, dt=1e-3), (pm - math.radians(30.0)) / w - 0.5e-3, rel_tol=1e-12)
+    paper = tolerated_delay(settings(ControllerSettings, sc.params), dt=1e-3)
+    rt = tolerated_delay(settings(ControllerSettings, {**sc.params, **realtime_gains()}), dt=1e-3)
     print(f"tolerated loop delay: paper gains {paper * 1e3:.3f} ms, realtime set {rt * 1e3:.3f} ms")
     assert 0.2e-3 < paper < 1e-3 and rt > 5.5e-3  # the paper's gains stand about a millisecond; the set the pattern
 

@@ -26,13 +26,11 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ..config import settings
 from .smc import ControllerSettings
 
 __all__ = ["LoopMonitor", "LoopReport", "SHARE_LIMIT", "loop_polynomial", "tolerated_delay"]
@@ -41,23 +39,17 @@ SHARE_LIMIT = 0.01  # late or unanswered periods above this share: WARN
 MIN_MARGIN_DEG = 30.0
 
 
-def _gains(params: ControllerSettings | Mapping[str, Any]) -> ControllerSettings:
-    """The controller settings: as given, or built from flat validated parameters (``controller.*``) at this edge."""
-    return params if isinstance(params, ControllerSettings) else settings(ControllerSettings, params)
-
-
-def loop_polynomial(params: ControllerSettings | Mapping[str, Any]) -> tuple[float, float, float]:
+def loop_polynomial(s: ControllerSettings) -> tuple[float, float, float]:
     """Return (a2, a1, a0) of the linearised open loop L(s) = (a2 s^2 + a1 s + a0) / s^3 (module docstring).
 
     Parameters
     ----------
-    params : the controller's settings (or flat ``controller.*`` parameters).
+    s : the controller's settings.
 
     Returns
     -------
     (a2, a1, a0).
     """
-    s = _gains(params)
     c1, c2, c3, k1, k2, phi = s.c1, s.c2, s.c3, s.k1, s.k2, s.phi
     K = k1 + (k2 if s.saturation == "printed" else k2 / phi)
     return K + c1 / c2, (K * c1 + c3) / c2, K * c3 / c2
@@ -78,14 +70,12 @@ def _crossover(a2: float, a1: float, a0: float) -> tuple[float, float]:
     return w, math.pi + phase
 
 
-def tolerated_delay(
-    params: ControllerSettings | Mapping[str, Any], dt: float | None = None, min_margin_deg: float = MIN_MARGIN_DEG
-) -> float:
+def tolerated_delay(s: ControllerSettings, dt: float | None = None, min_margin_deg: float = MIN_MARGIN_DEG) -> float:
     """Return the loop delay (s) the gains tolerate (``max_loop_delay`` if > 0).
 
     Parameters
     ----------
-    params : the controller's settings (or flat ``controller.*`` parameters).
+    s : the controller's settings.
     dt : the loop's sample period (default 1 / rate).
     min_margin_deg : the phase margin kept, deg.
 
@@ -93,7 +83,6 @@ def tolerated_delay(
     -------
     The delay, s (>= 0).
     """
-    s = _gains(params)
     if s.max_loop_delay > 0.0:
         return s.max_loop_delay
     w, pm = _crossover(*loop_polynomial(s))

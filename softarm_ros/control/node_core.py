@@ -28,6 +28,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from .. import config
+from ..arm import ArmParameters
 from ..modes import Mode
 from .loopcheck import LoopMonitor, LoopReport, tolerated_delay
 from .smc import ControllerSettings, ControlOutput, SlidingModeController, TipMeasurement
@@ -162,8 +164,9 @@ class ControllerCore:
         -------
         ControllerCore
         """
-        controller = SlidingModeController(ControllerSettings.from_config(params), params)
-        return cls(controller, Workspace.from_config(params), tolerated_delay(params, dt=dt), sync, dt, out, log, ready)
+        controller = SlidingModeController.from_config(params)
+        tolerated = tolerated_delay(controller.settings, dt=dt)
+        return cls(controller, Workspace.from_config(params), tolerated, sync, dt, out, log, ready)
 
     def retune(self, params: Mapping[str, Any]) -> None:
         """Take new gains and limits between two updates: the controller keeps its integral, schedule and command.
@@ -173,8 +176,9 @@ class ControllerCore:
         params : Mapping
             The complete validated parameters, as for :meth:`from_config`.
         """
-        self.controller = self.controller.retuned(ControllerSettings.from_config(params), params)
-        self.tolerated = tolerated_delay(params, dt=self.dt)
+        gains = ControllerSettings.from_config(params)
+        self.controller = self.controller.retuned(gains, config.settings(ArmParameters, params))
+        self.tolerated = tolerated_delay(gains, dt=self.dt)
         self.loop.tolerated = self.tolerated
 
     # ------------------------------------------------------------------ inputs

@@ -106,11 +106,6 @@ class TipMeasurement:
     quaternion: np.ndarray | None = None  # R_L as [x, y, z, w] (used when rotation is None)
 
 
-def _arm(arm: ArmParameters | Mapping[str, Any]) -> ArmParameters:
-    """The nominal arm: as given, or built from flat validated parameters (``arm.*``) at this edge."""
-    return arm if isinstance(arm, ArmParameters) else config.settings(ArmParameters, arm)
-
-
 _OUT0 = IO_FIELD["pressure"].start  # the outputs: pressure ... saturated, the end of the IO structure
 _N_OUT = IO_FIELD["saturated"].stop - _OUT0
 
@@ -200,16 +195,15 @@ _CAUGHT = (ValueError, TypeError, FloatingPointError, ZeroDivisionError)
 class SlidingModeController:
     """PID sliding-mode position control of the tip (extension mode), at its own rate."""
 
-    def __init__(self, settings: ControllerSettings, arm: ArmParameters | Mapping[str, Any]) -> None:
+    def __init__(self, settings: ControllerSettings, arm: ArmParameters) -> None:
         """The controller of ``settings`` for the nominal ``arm``.
 
         Parameters
         ----------
         settings : gains, limits and modes.
-        arm : the nominal arm (tip mass and inertia, gravity, chambers, and the estimator's stiffness); flat
-            validated parameters (``arm.*``) are taken too and built into ``ArmParameters`` here, at the edge.
+        arm : the nominal arm (tip mass and inertia, gravity, chambers, and the estimator's stiffness); build it
+            from flat parameters at the edge (:meth:`from_config`).
         """
-        arm = _arm(arm)
         self.settings = settings
         self.arm = arm
         s = settings
@@ -304,9 +298,7 @@ class SlidingModeController:
         self._t_last = None
         self.last = ControlOutput.holding(np.clip(p0, s.p_min, s.p_max))
 
-    def retuned(
-        self, settings: ControllerSettings, arm: ArmParameters | Mapping[str, Any] | None = None
-    ) -> SlidingModeController:
+    def retuned(self, settings: ControllerSettings, arm: ArmParameters | None = None) -> SlidingModeController:
         """Return a controller with new ``settings`` (gains, limits, modes; ``arm`` as for the constructor, default
         this controller's) that
         carries this one's run state: the integral, the non-finite count, the schedule, the last command and the

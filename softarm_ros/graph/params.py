@@ -13,7 +13,8 @@ from typing import Any
 
 import yaml
 
-from ..config import config_path, load_parameters, validate_value
+from ..config import config_path, load_parameters, settings, validate_value
+from ..control import ControllerSettings
 from ..control.loopcheck import tolerated_delay
 from ..errors import SoftarmError
 from ..sim.scenario import load_scenario
@@ -134,7 +135,7 @@ def node_parameters(
     if gains == "realtime" or (gains == "auto" and mode == "realtime"):
         given = _own_gains(path, sets)
         nominal.update({k: v for k, v in realtime_gains().items() if k not in given})
-    tolerated = tolerated_delay(nominal, dt=sc.dt)
+    tolerated = tolerated_delay(settings(ControllerSettings, nominal), dt=sc.dt)
     # The one-process runner starts from the controller's reset command, clip(0, p_min, p_max) per chamber.
     limits = sc.controller_settings
     p0 = limits.reset_pressure

@@ -81,14 +81,13 @@ def home_position(params: Mapping[str, Any]) -> np.ndarray:
     return np.array(arm.statics(pressure=initial).state.tip_position, dtype=float)
 
 
-def load_trajectory(settings: TrajectoryNodeSettings | Mapping[str, Any], home: np.ndarray) -> Trajectory:
+def load_trajectory(s: TrajectoryNodeSettings, home: np.ndarray) -> Trajectory:
     """Build the trajectory from the scenario file, the inline section, or hold ``home``.
 
     Parameters
     ----------
-    settings : TrajectoryNodeSettings or Mapping
-        The node's settings, or flat parameters to build them from (``trajectory_node.*``; package defaults for
-        the missing ones).
+    s : TrajectoryNodeSettings
+        The node's settings.
     home : numpy.ndarray
         The arm's initial tip position (a scenario's ``start: home``).
 
@@ -96,7 +95,6 @@ def load_trajectory(settings: TrajectoryNodeSettings | Mapping[str, Any], home: 
     -------
     Trajectory
     """
-    s = settings if isinstance(settings, TrajectoryNodeSettings) else config.settings(TrajectoryNodeSettings, settings)
     if s.scenario:
         scenario = load_scenario(s.scenario)
         if not scenario.closed_loop:

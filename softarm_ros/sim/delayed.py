@@ -49,7 +49,7 @@ def run_delayed(
     dt = loop.dt
     lag = int(round(delay / dt))
     rng = np.random.default_rng(seed)
-    monitor = LoopMonitor(tolerated_delay(params, dt=dt), window=10**9)
+    monitor = LoopMonitor(tolerated_delay(controller.settings, dt=dt), window=10**9)
     sample = loop.start()
     traj = loop.trajectory
     # a closed-loop scenario: the loop has its trajectory from start() on, and every sample its set-point
