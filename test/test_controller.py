@@ -272,7 +272,7 @@ def test_quaternion_and_matrix_inputs_give_the_same_command_bit_for_bit(over):
     quaternion: both must feed the law identical numbers (the lockstep graph equals the one-process run)."""
     from scipy.spatial.transform import Rotation
 
-    from softarm_ros.control import quaternion_to_matrix
+    from softarm_ros.arm.rotations import quaternion_to_matrix
 
     rng = np.random.default_rng(3)
     a, b = SlidingModeController.from_config(_params(**over)), SlidingModeController.from_config(_params(**over))

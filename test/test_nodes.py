@@ -259,13 +259,13 @@ def test_bringup_runs_the_realtime_loop_at_fifo_unless_told_otherwise(repo):
 
 
 def test_take_waiting_takes_every_waiting_message_in_order(ros_domain):
-    """common.take_waiting (rclpy's private take path, the nodes' one use of it): the messages a publisher sent
+    """rclpy_private.take_waiting (rclpy's private take path, the nodes' one use of it): the messages a publisher sent
     to a subscription no executor spins come back all, in order, as the CDR bytes of their encoding, with the
     message info when asked; none is left. Fails loudly if rclpy changes that path."""
     import rclpy
 
     from softarm_ros.messages.packers import pack_labelled, unpack_float64_data
-    from softarm_ros.nodes import common
+    from softarm_ros.nodes import common, rclpy_private
 
     rclpy.init(args=["test_take"], domain_id=int(ros_domain["ROS_DOMAIN_ID"]))
     try:
@@ -281,7 +281,7 @@ def test_take_waiting_takes_every_waiting_message_in_order(ros_domain):
                 pub.publish(pack_labelled(["chamber"], p, 3, 3))
             got: list = []
             while len(got) < len(values) and time.monotonic() < deadline:
-                got += common.take_waiting(sub, info=info)
+                got += rclpy_private.take_waiting(sub, info=info)
                 time.sleep(0.01)
             return got
 
@@ -291,7 +291,7 @@ def test_take_waiting_takes_every_waiting_message_in_order(ros_domain):
         assert all(isinstance(i, dict) and "source_timestamp" in i for _, i in got)
         got = send_and_take(sent[:2], info=False)
         assert [list(unpack_float64_data(d)) for d in got] == sent[:2]
-        assert common.take_waiting(sub) == []
+        assert rclpy_private.take_waiting(sub) == []
         pub_node.destroy_node()
         sub_node.destroy_node()
     finally:

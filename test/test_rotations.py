@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from softarm_ros.arm.rotations import quaternion_xyzw
-from softarm_ros.control import quaternion_to_matrix
+from softarm_ros.arm.rotations import quaternion_to_matrix, quaternion_xyzw
 
 
 def test_quaternions_match_scipy_on_random_rotations():

@@ -38,7 +38,8 @@ from rclpy.executors import SingleThreadedExecutor
 from .. import contract
 from ..bag import BagReader
 from ..graph import LOOP_PRIORITY, RECORD_PRIORITY, run_graph
-from ..nodes.common import message_class, qos_profile, take_waiting
+from ..nodes.common import message_class, qos_profile
+from ..nodes.rclpy_private import take_waiting
 from ..paths import config_path
 from ..rosenv import local_ros_env
 from ..sim.delayed import hold_checks, holds

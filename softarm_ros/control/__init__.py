@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from ..arm.rotations import quaternion_to_matrix, rotation_vector, tilt_angle
+from ..arm.rotations import tilt_angle  # sim/runner.py imports it from here
 from ..config import defaults, load_parameters, validate
 from ..paths import config_path
 from .allocation import Allocation, ChamberMap
@@ -30,8 +30,6 @@ __all__ = [
     "TipWrenchEstimator",
     "build_controller",
     "controller_defaults",
-    "quaternion_to_matrix",
-    "rotation_vector",
     "tilt_angle",
 ]
 

@@ -7,13 +7,12 @@ retries), ``state`` (what a solve returns), ``energy`` (mechanical energy); rota
 """
 
 from .energy import mechanical_energy
-from .params import ArmParameters, BDFAlpha, SolverSettings
+from .params import BDFAlpha, SolverSettings
 from .rod import CONDITIONING_LIMIT, CosseratArm
 from .state import Diagnostics, RodState, StepResult, Wrench
 
 __all__ = [
     "CONDITIONING_LIMIT",
-    "ArmParameters",
     "BDFAlpha",
     "CosseratArm",
     "Diagnostics",

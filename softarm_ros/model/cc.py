@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arm import ArmParameters
 from ..arm.rotations import quaternion_xyzw
 from ..config import settings
-from .params import ArmParameters, SolverSettings
+from .params import SolverSettings
 from .state import Diagnostics, RodState, StepResult
 
 __all__ = ["ArcParameters", "ConstantCurvatureArm", "arc_from_lengths", "arc_pose", "chamber_lengths"]

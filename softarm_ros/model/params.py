@@ -14,7 +14,7 @@ import numpy as np
 from ..arm import ArmParameters
 from ..modes import Shooting
 
-__all__ = ["ArmParameters", "BDFAlpha", "SolverSettings", "conditioning", "lambda_L", "worst_family"]
+__all__ = ["BDFAlpha", "SolverSettings", "conditioning", "lambda_L", "worst_family"]
 
 
 def conditioning(arm: ArmParameters, c0: float) -> dict[str, float]:

@@ -17,13 +17,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..arm import ArmParameters
 from ..config import settings
 from ..errors import ConditioningError, ConvergenceError, ValidityError
 from ..modes import Frame, Method, Shooting
 from . import kernel
 from .kernel import NH, NODE_FIELDS, NS, NY, STAGE_FIELDS, BdfStruct, RodStruct, SolveInfo
 from .multishoot import MAX_LAMBDA_DS, MultipleShooting, segments_for
-from .params import ArmParameters, BDFAlpha, SolverSettings, lambda_L, worst_family
+from .params import BDFAlpha, SolverSettings, lambda_L, worst_family
 from .state import Diagnostics, RodState, StepResult, Wrench
 
 __all__ = ["CONDITIONING_LIMIT", "MULTIPLE_SHOOTING_FROM", "START_MAX_LAMBDA_DS", "START_SUBSTEPS", "CosseratArm"]

@@ -11,7 +11,7 @@
 - :func:`run` is ``main()``: init, spin, shut down cleanly on SIGINT/SIGTERM (exit 0), log the ROS way.
 
 A node's parameters are :mod:`softarm_ros.nodes.parameters`; rclpy beyond its public API is
-:mod:`softarm_ros.nodes.rclpy_private` (``take_waiting`` is re-exported here for the nodes' callers).
+:mod:`softarm_ros.nodes.rclpy_private`.
 """
 
 from __future__ import annotations
@@ -50,7 +50,6 @@ __all__ = [
     "raise_priority",
     "run",
     "stop_on_signals",
-    "take_waiting",
     "taps_node_name",
 ]
 
