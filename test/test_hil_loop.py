@@ -25,7 +25,7 @@ from hil_util import BIN, bridge_node, commands, emulator, raised_priority, wait
 from rclpy.executors import SingleThreadedExecutor
 
 from softarm_ros import contract
-from softarm_ros.control import build_controller
+from softarm_ros.control import SlidingModeController
 from softarm_ros.hil.emulator import RegulatorBank, RegulatorSpec
 from softarm_ros.messages import builders as M
 from softarm_ros.messages.packers import encode_topic
@@ -45,7 +45,7 @@ def _one_process_loop(params: dict, delay: float, t_end: float) -> tuple[np.ndar
     """Controller -> a pure delay -> the emulator's regulator model (RegulatorBank, on sim time) -> CosseratArm, in
     one process without DDS; return (t, z, z_set)."""
     arm = CosseratArm.from_config(params)
-    ctl = build_controller(params)
+    ctl = SlidingModeController.from_config(params)
     dt = arm.solver.dt
     bank = RegulatorBank(RegulatorSpec())  # the emulator's defaults: tau 40 ms, 10 Pa resolution, no deadband
     res = arm.reset(pressure=[0.0, 0.0, 0.0], t=0.0)

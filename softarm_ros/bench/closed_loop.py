@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ..control import build_controller
+from ..control import SlidingModeController
 from ..paths import config_path
 from ..sim.runner import Lockstep, make_arm
 from ..sim.scenario import load_scenario
@@ -39,7 +39,10 @@ def _run_closed_loop(name: str, duration: float | None) -> dict[str, Any]:
 
     arm.step = timed_step
     loop = Lockstep(
-        arm, scenario.disturbance, controller=build_controller(scenario.params), trajectory=scenario.make_trajectory
+        arm,
+        scenario.disturbance,
+        controller=SlidingModeController.from_config(scenario.params),
+        trajectory=scenario.make_trajectory,
     )
     n_steps = int(round((scenario.duration if duration is None else min(duration, scenario.duration)) / loop.dt))
     loop.start()

@@ -41,5 +41,5 @@ def controller_defaults(base: Mapping[str, Any] | None = None) -> dict[str, Any]
 
 
 def build_controller(params: Mapping[str, Any]) -> SlidingModeController:
-    """Build the controller from flat validated parameters (``controller.*`` and the nominal ``arm.*``)."""
+    """:meth:`SlidingModeController.from_config`, the one entry; this name stays while sim/runner.py imports it."""
     return SlidingModeController.from_config(params)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..control import build_controller
+from ..control import SlidingModeController
 from ..control.loopcheck import LoopMonitor, LoopReport, tolerated_delay
 from .runner import Lockstep, make_arm, measurement
 from .scenario import Scenario
@@ -44,7 +44,7 @@ def run_delayed(
     """
     params = dict(scenario.params if params is None else params)
     arm = make_arm(scenario.plant_params)
-    controller = build_controller(params)
+    controller = SlidingModeController.from_config(params)
     loop = Lockstep(arm, scenario.disturbance, controller=controller, trajectory=scenario.make_trajectory)
     dt = loop.dt
     lag = int(round(delay / dt))
