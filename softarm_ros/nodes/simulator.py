@@ -62,7 +62,7 @@ class SimulatorNode(Node):
             read_only=READ_ONLY,
         )
         p = self.params.values
-        s = config.settings(SimulatorSettings, p)  # what the node reads before the core (which builds its own) exists
+        s = config.settings(SimulatorSettings, p)  # built once: the node reads it, then hands it to the core
         self.pubs = {k: common.create_publisher(self, k) for k in STATE_KEYS}
         self.pubs["markers"] = common.create_publisher(self, "markers")  # the arm drawn (docs/visualization.md)
         self._echoed: OrderedDict[bytes, int] = OrderedDict()  # echo bytes -> copies sent and not yet back
@@ -75,7 +75,12 @@ class SimulatorNode(Node):
             self._taps.add(key)
         gate = common.SubscriberGate(self, s.wait_for_subscriber, self.pubs.values(), settle=0.5)
         self.core = core = Simulator(
-            p, self, self.get_logger(), gate.ready, float(os.environ.get("SOFTARM_TEST_FAIL_FORCE", "0") or 0.0)
+            p,
+            self,
+            self.get_logger(),
+            gate.ready,
+            float(os.environ.get("SOFTARM_TEST_FAIL_FORCE", "0") or 0.0),
+            settings=s,
         )
         self.arm, self.dt, self.mode = core.arm, core.dt, core.mode
         self._realtime = self.mode == "realtime"

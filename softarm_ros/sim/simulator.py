@@ -131,13 +131,22 @@ class Simulator:
         Whether the awaited subscriber is in (``simulator.wait_for_subscriber``); default: always.
     fail_force:
         The test hook of :class:`~.plant.Plant`.
+    settings:
+        The ``simulator.*`` settings of ``p`` when the caller has built them already (default: built here).
     """
 
     def __init__(
-        self, p: Mapping[str, Any], out: Outputs, log: Any = None, ready: Any = None, fail_force: float = 0.0
+        self,
+        p: Mapping[str, Any],
+        out: Outputs,
+        log: Any = None,
+        ready: Any = None,
+        fail_force: float = 0.0,
+        *,
+        settings: SimulatorSettings | None = None,
     ) -> None:
         self._params = dict(p)
-        self.settings = s = config.settings(SimulatorSettings, p)
+        self.settings = s = config.settings(SimulatorSettings, p) if settings is None else settings
         self.out = out
         self.log = log if log is not None else _StdLog()
         self.ready = ready if ready is not None else (lambda: True)
