@@ -22,14 +22,15 @@ from rclpy.node import Node
 from .. import config, contract
 from ..hil.bridge import applies_commands
 from ..messages import builders as M
-from ..messages import packers as messages
 from ..messages.packers import (
     decode_topic,
     pack_clock,
     pack_diagnostic_array,
+    pack_marker_array,
     pack_stamped,
     state_messages,
     unpack_float64_data,
+    unpack_setpoint,
 )
 from ..sim.disturbance import wrench_from_dict
 from ..sim.simulator import Simulator, SimulatorSettings
@@ -197,14 +198,14 @@ class SimulatorNode(Node):
         setpoint = None
         if self._marker_setpoint is not None:
             try:
-                setpoint = messages.unpack_setpoint(self._marker_setpoint)[1]
+                setpoint = unpack_setpoint(self._marker_setpoint)[1]
             except (ValueError, struct.error):
                 setpoint = None
             if setpoint is not None and not np.all(np.isfinite(setpoint)):
                 setpoint = None  # nothing non-finite is published
         # S_0's markers (sent until the run starts) begin with a DELETEALL: the run starts on a clean display
         markers = arm_markers(state.r, state.R, self._marker_pressure, self._marker_geometry, setpoint, start=k == 0)
-        self.pubs["markers"].publish(messages.pack_marker_array(M.seconds_to_ns(t), contract.frames()["base"], markers))
+        self.pubs["markers"].publish(pack_marker_array(M.seconds_to_ns(t), contract.frames()["base"], markers))
 
     def publish_diagnostics(self, force: bool = False) -> None:
         """Publish the core's diagnostic status (``force``: the final one, over the run)."""
