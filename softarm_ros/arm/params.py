@@ -94,12 +94,12 @@ class ArmParameters:
     @property
     def axial_stiffness(self) -> float:
         """EA = K_l[2], N."""
-        return float(self.youngs_modulus * self.area)
+        return float(self.linear_stiffness[2])
 
     @property
     def axial_damping(self) -> float:
         """3 eta A = V_l[2], N s."""
-        return float(3.0 * self.viscosity * self.area)
+        return float(self.linear_damping[2])
 
     @property
     def mass_per_length(self) -> float:
