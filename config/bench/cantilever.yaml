@@ -27,3 +27,7 @@
     bench:
       tip_weight: 0.02                      # kg, removed at t = 0+
       duration: 25.0                        # s
+      # The peer's C++ build, measured beside this engine (docs/benchmarks.md, "The peer's cantilever figures"):
+      peer_rtf_plain: 32.0                  # its real-time factor at N = 40, dt = 2 ms, plain build
+      peer_rtf_over_optimised: 63.5         # the same, its optimised build
+      peer_static_error_n40: 0.6145e-3      # m: its static tip at N = 40 off the converged one (first order)

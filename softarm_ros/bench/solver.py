@@ -19,11 +19,6 @@ from ..paths import config_path
 
 __all__ = ["bench_arm", "bench_cantilever", "bench_scaling", "equal_accuracy", "median_run", "run_solver"]
 
-# docs/model.md, "A second benchmark": the peer's C++ build of the same method, measured side by side on
-# this machine (g++ -O3 -march=native): real-time factors at N = 40, dt = 2 ms, and its first-order static
-# tip error at N = 40 (-63.917 mm against the converged -63.3025 mm).
-PEER_RTF = {"plain": 32.0, "over_optimised": 63.5}
-PEER_STATIC_ERROR_N40 = 0.6145e-3  # m
 # The peer's Levenberg-Marquardt stops at a squared residual of 1e-12 (N^2, its default sos_tol), i.e. a
 # residual norm of 1e-6; config/bench/cantilever.yaml solves 1e-4 times tighter (1e-10).
 PEER_TOLERANCE = 1e-6  # N, N m
@@ -32,11 +27,14 @@ CONVERGED_STATIC_TIP = -63.3025e-3  # m, x of the tip
 
 @dataclass(frozen=True)
 class _CantileverLoad:
-    """The ``bench:`` section of config/bench/cantilever.yaml: the tip weight (kg) released at t = 0+, and the
-    simulated time (s)."""
+    """The ``bench:`` section of config/bench/cantilever.yaml: the tip weight (kg) released at t = 0+, the
+    simulated time (s), and the peer's measured figures (docs/benchmarks.md, "The peer's cantilever figures")."""
 
     tip_weight: float
     duration: float
+    peer_rtf_plain: float
+    peer_rtf_over_optimised: float
+    peer_static_error_n40: float  # m
 
 
 def run_solver(arm: CosseratArm, n_steps: int, pressure: list[float]) -> dict[str, Any]:
@@ -152,12 +150,13 @@ def equal_accuracy(step_median_s: float, dt: float) -> dict[str, Any]:
     The static tip errors at N = 40, the N the peer needs to be as close to the converged static tip as this
     engine, the peer's real-time factor there and this engine's.
     """
+    peer = _cantilever_setup()[1]
     err = abs(_static_tip_x(40) - CONVERGED_STATIC_TIP)
-    n_peer = int(np.ceil(40 * PEER_STATIC_ERROR_N40 / max(err, 1e-12)))  # first order: error ~ 1/N
-    peer_rtf = PEER_RTF["over_optimised"] * 40 / n_peer
+    n_peer = int(np.ceil(40 * peer.peer_static_error_n40 / max(err, 1e-12)))  # first order: error ~ 1/N
+    peer_rtf = peer.peer_rtf_over_optimised * 40 / n_peer
     return {
         "engine_static_tip_error_m": err,
-        "peer_static_tip_error_m": PEER_STATIC_ERROR_N40,
+        "peer_static_tip_error_m": peer.peer_static_error_n40,
         "peer_n_nodes_needed": n_peer,
         "peer_real_time_factor_at_that_n": peer_rtf,
         "engine_real_time_factor": dt / step_median_s,
@@ -182,10 +181,11 @@ def bench_cantilever(repeat: int = 3, duration: float | None = None) -> dict[str
     The median run (:func:`run_solver`) with its targets and the three variants.
     """
     out = _cantilever_runs(repeat, duration)
+    load = _cantilever_setup()[1]
     out.update(
         case="steel cantilever, N=40, dt=2 ms, alpha=-0.2, 20 g released, 25 s",
         target_real_time_factor=65.0,
-        peer_real_time_factor=PEER_RTF,
+        peer_real_time_factor={"plain": load.peer_rtf_plain, "over_optimised": load.peer_rtf_over_optimised},
     )
     out["equal_accuracy"] = equal_accuracy(out["step_median_s"], 2e-3)
     peer = _cantilever_runs(1, duration, {"solver.tolerance": PEER_TOLERANCE})
