@@ -328,15 +328,19 @@ typedef struct {
     double t, in[N_IN];
 } update_call_t;
 
+/* The calls' shared shape check: nargs == expected, else usage as a TypeError (-1). */
+static int arity(Py_ssize_t nargs, Py_ssize_t expected, const char *usage) {
+    if (nargs == expected) return 0;
+    PyErr_SetString(PyExc_TypeError, usage);
+    return -1;
+}
+
 /* An update entry's arguments (nargs of them, usage the message if not): args[0], args[1] the addresses of an
    smc_params_t and an smc_io_t that the Python controller keeps alive, args[2] t; the inputs zeroed. -1: an
    error set. */
 static int update_args(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t expected, const char *usage,
                        update_call_t *c) {
-    if (nargs != expected) {
-        PyErr_SetString(PyExc_TypeError, usage);
-        return -1;
-    }
+    if (arity(nargs, expected, usage) < 0) return -1;
     c->P = (const smc_params_t *)PyLong_AsVoidPtr(args[0]);
     if (c->P == NULL && PyErr_Occurred()) return -1;
     c->io = (smc_io_t *)PyLong_AsVoidPtr(args[1]);
@@ -423,10 +427,7 @@ static const double *tip_row(PyObject *Y, PyObject *layout, PyObject *out, Py_bu
    Through METH_FASTCALL and the buffer protocol: once per step in the closed loop. */
 static PyObject *py_tip(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 3) {
-        PyErr_SetString(PyExc_TypeError, "tip(Y, layout, out) takes 3 arguments");
-        return NULL;
-    }
+    if (arity(nargs, 3, "tip(Y, layout, out) takes 3 arguments") < 0) return NULL;
     Py_buffer y, o;
     Py_ssize_t lay[L_COUNT];
     const double *tip = tip_row(args[0], args[1], args[2], &y, &o, lay);
@@ -481,13 +482,6 @@ static int out_values(PyObject *obj, Py_buffer *b, Py_ssize_t n) {
         return -1;
     }
     return 0;
-}
-
-/* The calls' shared shape check: nargs == expected, else usage as a TypeError (-1). */
-static int arity(Py_ssize_t nargs, Py_ssize_t expected, const char *usage) {
-    if (nargs == expected) return 0;
-    PyErr_SetString(PyExc_TypeError, usage);
-    return -1;
 }
 
 /* estimate(params, r, R, v, w, acceleration or None, n_out, m_out): smc_estimate (estimator.py). */
