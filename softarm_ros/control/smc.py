@@ -25,7 +25,6 @@ object). docs/closed-loop-speed.md says why, with the measurements.
 
 from __future__ import annotations
 
-import ctypes
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -36,7 +35,7 @@ import numpy as np
 from .. import config
 from ..arm import ArmParameters
 from ..errors import ConfigError
-from ._native import IO, IO_FIELD, SATURATE, TIP, UPDATE, UPDATE_STATE, Params, io_buffer
+from ._native import IO, IO_FIELD, SATURATE, TIP, UPDATE, UPDATE_STATE, Params, address, io_buffer
 from .allocation import ChamberMap
 from .estimator import TipWrenchEstimator
 
@@ -231,7 +230,7 @@ class SlidingModeController:
         P.estimate = int(self.estimator is not None)
         self._io = IO()
         self._buf = io_buffer(self._io)  # the IO structure's values: inputs, state, outputs
-        self._p_address, self._io_address = ctypes.addressof(P), ctypes.addressof(self._io)
+        self._p_address, self._io_address = address(P), address(self._io)
         self.reset()
 
     @classmethod
