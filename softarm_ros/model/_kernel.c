@@ -819,11 +819,11 @@ int sa_layout(const char **names, long *values, int cap)
 }
 
 /*
- * The extension module: besides ctypes (every other entry point), the common step (and the tip measurement,
- * py_tip below) has a direct Python entry, step(rod_address, work_address) -> status: a METH_FASTCALL call costs about a tenth of a ctypes
- * call, which is most of the Python around a step that needs no Newton iteration (docs/engine.md, "Speed").
- * The addresses are of a rod_t and a step_t that kernel.StepWork and rod.py keep alive; the GIL is
- * released during the step as ctypes does.
+ * The extension module: two direct Python entries, the common step and the tip measurement (py_tip below); every
+ * other entry point is called through ctypes. step(rod_address, work_address, pressures) -> status: a METH_FASTCALL
+ * call costs about a tenth of a ctypes call, which is most of the Python around a step that needs no Newton
+ * iteration (docs/engine.md, "Speed"). The addresses are of a rod_t and a step_t that kernel.StepWork and rod.py keep
+ * alive; the GIL is released during the step as ctypes does.
  */
 static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
