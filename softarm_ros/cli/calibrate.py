@@ -1,8 +1,12 @@
-"""``softarm calibrate DATA... --fit KEY... [--config FILE] [--set KEY=VALUE] [--out FITTED.yaml] [--report FIG.png]``.
+"""``softarm calibrate DATA... --fit KEY... [--config FILE] [--set KEY=VALUE] [--out FITTED.yaml] [--report FIG.png]``
+and ``softarm calibrate --regulator DATA.csv [--out FITTED.yaml]``.
 
 Fits ``arm.*`` parameters to measured tip positions (static CSV ``p1,p2,p3,x,y,z[,fx,fy,fz]``, time-series
 CSV ``t,p1,p2,p3,x,y,z``, MCAP recordings) by nonlinear least squares through the model, starting from the
-package defaults < ``--config`` < ``--set`` (:mod:`softarm_ros.calibrate`; docs/calibration.md).
+package defaults < ``--config`` < ``--set`` (:mod:`softarm_ros.calibrate`; docs/calibration.md). With
+``--regulator``: ``regulator.time_constant`` and ``regulator.dead_time`` from commanded against measured
+pressures (CSV ``t,p1_cmd,p2_cmd,p3_cmd,p1,p2,p3``; :mod:`softarm_ros.calibrate.regulator`, docs/real-arm.md
+"The regulators' identification").
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import argparse
 import json
 
 from ..calibrate import fit, load_data, parse_keys, plot_fit, write_parameter_file
+from ..calibrate.regulator import fit_regulator, load_pressures, write_regulator_file
 from ..errors import CalibrationError
 from ..sweep.engine import dask_executor  # the sweep's engine (docs/sweep.md)
 from .common import add_config_arguments, parameters_from
@@ -24,14 +29,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "data",
         nargs="+",
         metavar="DATA",
-        help="static CSV (p1,p2,p3,x,y,z[,fx,fy,fz]), time-series CSV (t,p1,p2,p3,x,y,z) or .mcap",
+        help="static CSV (p1,p2,p3,x,y,z[,fx,fy,fz]), time-series CSV (t,p1,p2,p3,x,y,z) or .mcap; "
+        "with --regulator: CSV t,p1_cmd,p2_cmd,p3_cmd,p1,p2,p3",
     )
     parser.add_argument(
         "--fit",
         nargs="+",
-        required=True,
+        default=None,
         metavar="KEY",
-        help="arm.* parameters to fit: a scalar, a vector as a whole (one factor) or KEY[i]",
+        help="arm.* parameters to fit: a scalar, a vector as a whole (one factor) or KEY[i] (required unless "
+        "--regulator)",
+    )
+    parser.add_argument(
+        "--regulator",
+        action="store_true",
+        help="fit regulator.time_constant and regulator.dead_time to commanded against measured pressures",
+    )
+    parser.add_argument(
+        "--max-dead-time",
+        type=float,
+        default=0.2,
+        metavar="S",
+        help="with --regulator: the largest dead time considered, s (default 0.2)",
     )
     add_config_arguments(parser)
     parser.add_argument(
@@ -68,6 +87,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Load the data, fit, report."""
+    if args.regulator:
+        return _run_regulator(args)
+    if not args.fit:
+        raise CalibrationError("--fit KEY... is required (or --regulator for the regulators' lag and dead time)")
     if args.starts < 1 or args.starts > 5:
         raise CalibrationError(f"--starts {args.starts}: must be an integer in [1, 5]")
     if args.workers is not None and args.workers < 1:
@@ -95,4 +118,24 @@ def run(args: argparse.Namespace) -> int:
             print(f"  note: {n}")
         if args.out:
             print(f"  fitted parameters written to {args.out}")
+    return 0
+
+
+def _run_regulator(args: argparse.Namespace) -> int:
+    """``--regulator``: one recording, tau and Td, the report and the parameter file."""
+    if args.fit:
+        raise CalibrationError("--regulator fits regulator.time_constant and regulator.dead_time: drop --fit")
+    if len(args.data) != 1:
+        raise CalibrationError(f"--regulator takes one recording, {len(args.data)} given")
+    if not (args.max_dead_time > 0.0 and args.max_dead_time < float("inf")):
+        raise CalibrationError(f"--max-dead-time {args.max_dead_time:g}: must be a finite number > 0 (s)")
+    result = fit_regulator(load_pressures(args.data[0]), max_dead_time=args.max_dead_time)
+    if args.out:
+        write_regulator_file(args.out, result, args.data)
+    if args.json:
+        print(json.dumps(result.summary(), indent=2))
+    else:
+        print(result.format())
+        if args.out:
+            print(f"  regulator parameters written to {args.out}")
     return 0
