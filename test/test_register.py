@@ -165,3 +165,47 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys, case, expect):
     assert main(["register", str(data)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and err.startswith("softarm register: error:") and expect in err, err
+
+
+def test_mcap_recording_gives_the_csv_fit(tmp_path):
+    """The same samples as PoseStamped on /softarm/mocap/pose and pressures on /softarm/pressure_cmd give the CSV's
+    fit (the rows are the same numbers, so the results agree to round-off)."""
+    from softarm_ros.bag import BagWriter
+    from softarm_ros.messages import encode
+    from softarm_ros.messages.builders import pose_stamped, pressure_array
+
+    data = emulated_recording(tmp_path / "reg.csv")
+    rows = np.loadtxt(data, delimiter=",", skiprows=1)
+    bag = tmp_path / "reg.mcap"
+    with BagWriter(bag) as w:
+        w.add_topic("/softarm/mocap/pose", "geometry_msgs/msg/PoseStamped")
+        w.add_topic("/softarm/pressure_cmd", "std_msgs/msg/Float64MultiArray")
+        last = None
+        for r in rows:
+            stamp = int(round(r[0] * 1e9))
+            if last is None or np.any(r[1:4] != last):
+                w.write(
+                    "/softarm/pressure_cmd", encode("std_msgs/msg/Float64MultiArray", pressure_array(r[1:4])), stamp
+                )
+                last = r[1:4]
+            pose = pose_stamped(stamp, "mocap_world", r[4:7], r[7:11])
+            w.write("/softarm/mocap/pose", encode("geometry_msgs/msg/PoseStamped", pose), stamp + 1000)
+    from_csv = register(split_holds(load_recording(data)), controller_defaults())
+    from_mcap = register(split_holds(load_recording(bag)), controller_defaults())
+    assert from_mcap.n_samples == from_csv.n_samples
+    assert np.allclose(from_mcap.world_to_base, from_csv.world_to_base, atol=1e-9)
+    assert np.allclose(from_mcap.marker_offset, from_csv.marker_offset, atol=1e-9)
+
+
+def test_mcap_without_the_pose_topic_says_so(tmp_path, capsys):
+    from softarm_ros.bag import BagWriter
+    from softarm_ros.messages import encode
+    from softarm_ros.messages.builders import pressure_array
+
+    bag = tmp_path / "empty.mcap"
+    with BagWriter(bag) as w:
+        w.add_topic("/softarm/pressure_cmd", "std_msgs/msg/Float64MultiArray")
+        w.write("/softarm/pressure_cmd", encode("std_msgs/msg/Float64MultiArray", pressure_array([0, 0, 0])), 1)
+    assert main(["register", str(bag)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "no marker poses on /softarm/mocap/pose" in err and "--pose-topic" in err, err

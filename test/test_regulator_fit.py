@@ -158,3 +158,27 @@ def test_text_report(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "regulator.time_constant" in text and "regulator.dead_time" in text and "ms" in text
     assert math.isfinite(float(text.split("residual RMS ")[1].split()[0]))
+
+
+def test_mcap_recording_gives_the_csv_fit(tmp_path):
+    """/softarm/pressure_cmd and /softarm/pressure_measured in an MCAP file: each measured message a row at its log
+    time with the latest command; the same rows as the CSV give the same fit."""
+    from softarm_ros.bag import BagWriter
+    from softarm_ros.messages import encode
+    from softarm_ros.messages.builders import pressure_array
+
+    data, _, _ = recording(tmp_path / "p.csv", 1e-3)
+    rows = np.loadtxt(data, delimiter=",", skiprows=1)
+    bag = tmp_path / "p.mcap"
+    kind = "std_msgs/msg/Float64MultiArray"
+    with BagWriter(bag) as w:
+        w.add_topic("/softarm/pressure_cmd", kind)
+        w.add_topic("/softarm/pressure_measured", kind)
+        for r in rows:
+            stamp = int(round(r[0] * 1e9))
+            w.write("/softarm/pressure_cmd", encode(kind, pressure_array(r[1:4])), stamp)
+            w.write("/softarm/pressure_measured", encode(kind, pressure_array(r[4:7])), stamp + 1)
+    a = fit_regulator(load_pressures(data))
+    b = fit_regulator(load_pressures(bag))
+    assert b.time_constant == pytest.approx(a.time_constant, abs=1e-7)
+    assert b.dead_time == pytest.approx(a.dead_time, abs=1e-7)

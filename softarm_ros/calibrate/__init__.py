@@ -3,6 +3,8 @@
 ``data`` (static CSV, time-series CSV, MCAP recordings), ``keys`` (``--fit`` items, bounds from config
 SPECS), ``evaluate`` (one function maps parameter sets to model results: the seam for process pools and
 Dask), ``fit`` (least squares, intervals, identifiability), ``report`` (fitted parameter file, figure).
+For a real arm (docs/real-arm.md): ``register`` (the capture frame to the base, the marker offset),
+``regulator`` (the regulators' time constant and dead time), ``mcap_inputs`` (their rows from MCAP).
 """
 
 from .data import SeriesData, StaticData, load_data

@@ -31,6 +31,7 @@ import yaml
 from ..errors import CalibrationError
 from ..model import CosseratArm
 from .data import _columns  # the calibration CSV's row checks (a non-number or NaN names its row)
+from .mcap_inputs import MOCAP_TOPIC, pose_rows
 
 __all__ = [
     "POSE_COLUMNS",
@@ -50,6 +51,7 @@ MIN_HOLDS = 3  # the offset needs tip rotations about two different axes at leas
 RANK_TOLERANCE = 1e-6  # relative singular value of the column-normalised Jacobian below which a direction is unseen
 NOISE_FLOOR_M = 1e-7  # weights from an exact (noise-free) recording stay finite
 NOISE_FLOOR_RAD = 1e-7
+STAMP_TOLERANCE = 1e-9  # s: stamps in whole nanoseconds (MCAP) and in decimal seconds (CSV) settle alike
 HOLD_WARNING_M = 1e-3  # a hold's mean this far from the fitted model: the model, not the noise, limits the fit
 
 
@@ -91,35 +93,42 @@ def _read_rows(path: Path) -> tuple[list[str], list[list[str]]]:
     return [c.strip().lower() for c in rows[0]], rows[1:]
 
 
-def load_recording(path: str | Path) -> Recording:
-    """Read a registration CSV: ``t,p1,p2,p3,x,y,z[,qx,qy,qz,qw]`` (s, Pa gauge, m in the capture frame)."""
+def load_recording(path: str | Path, pose_topic: str = MOCAP_TOPIC, pressure_topic: str = "auto") -> Recording:
+    """Read a registration CSV ``t,p1,p2,p3,x,y,z[,qx,qy,qz,qw]`` (s, Pa gauge, m in the capture frame), or an
+    MCAP recording's pose and pressure topics (:func:`.mcap_inputs.pose_rows`)."""
     path = Path(path)
     if path.suffix.lower() == ".mcap":
-        raise CalibrationError(f"{path}: MCAP input is not supported yet; export t,p1,p2,p3,x,y,z,qx,qy,qz,qw as CSV")
-    header, body = _read_rows(path)
-    missing = [c for c in POSE_COLUMNS if c not in header]
-    if missing:
-        raise CalibrationError(
-            f"{path}: registration CSV without column(s) {', '.join(missing)} "
-            f"(header {','.join(POSE_COLUMNS)}[,{','.join(QUATERNION_COLUMNS)}])"
-        )
-    have_q = [c in header for c in QUATERNION_COLUMNS]
-    if any(have_q) and not all(have_q):
-        raise CalibrationError(
-            f"{path}: an orientation needs all of qx,qy,qz,qw (found "
-            f"{', '.join(c for c, h in zip(QUATERNION_COLUMNS, have_q) if h)})"
-        )
-    if not body:
-        raise CalibrationError(f"{path}: no data rows")
-    a = _columns(path, header, body, POSE_COLUMNS)
+        a = pose_rows(path, pose_topic, pressure_topic)
+        bad = np.nonzero(~np.all(np.isfinite(a), axis=1))[0]
+        if len(bad):
+            raise CalibrationError(f"{path}: the pose or pressures at t = {a[bad[0], 0]:.9f} s are not finite")
+        have_q = True
+    else:
+        header, body = _read_rows(path)
+        missing = [c for c in POSE_COLUMNS if c not in header]
+        if missing:
+            raise CalibrationError(
+                f"{path}: registration CSV without column(s) {', '.join(missing)} "
+                f"(header {','.join(POSE_COLUMNS)}[,{','.join(QUATERNION_COLUMNS)}])"
+            )
+        present = [c in header for c in QUATERNION_COLUMNS]
+        if any(present) and not all(present):
+            raise CalibrationError(
+                f"{path}: an orientation needs all of qx,qy,qz,qw (found "
+                f"{', '.join(c for c, h in zip(QUATERNION_COLUMNS, present) if h)})"
+            )
+        if not body:
+            raise CalibrationError(f"{path}: no data rows")
+        have_q = all(present)
+        a = _columns(path, header, body, POSE_COLUMNS + (QUATERNION_COLUMNS if have_q else ()))
     t = a[:, 0]
     bad = np.nonzero(np.diff(t) <= 0.0)[0]
     if len(bad):
         i = int(bad[0])
         raise CalibrationError(f"{path}: times must increase: row {i + 3} has t = {t[i + 1]:g} s after t = {t[i]:g} s")
     q = None
-    if all(have_q):
-        q = _columns(path, header, body, QUATERNION_COLUMNS)
+    if have_q:
+        q = a[:, 7:11]
         norms = np.linalg.norm(q, axis=1)
         if np.any(norms < 1e-6):
             i = int(np.argmax(norms < 1e-6))
@@ -144,7 +153,7 @@ def split_holds(rec: Recording, tolerance: float = 500.0, settle: float = 0.3) -
     pressures, positions, rotations, counts, samples = [], [], [], [], []
     dp2, dq2, n_dev = 0.0, 0.0, 0
     for a, b in bounds:
-        keep = np.arange(a, b)[rec.t[a:b] >= rec.t[a] + settle]
+        keep = np.arange(a, b)[rec.t[a:b] >= rec.t[a] + settle - STAMP_TOLERANCE]
         if len(keep) == 0:
             continue
         pos = rec.position[keep]

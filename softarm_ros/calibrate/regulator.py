@@ -27,6 +27,7 @@ import yaml
 
 from ..errors import CalibrationError
 from .data import _columns  # the calibration CSV's row checks (a non-number or NaN names its row)
+from .mcap_inputs import pressure_rows
 from .register import _read_rows
 
 __all__ = [
@@ -62,23 +63,26 @@ class PressureRecording:
 
 
 def load_pressures(path: str | Path) -> PressureRecording:
-    """Read ``t,p1_cmd,p2_cmd,p3_cmd,p1,p2,p3`` (s, Pa gauge); resample unevenly spaced rows onto their median
-    step (the command held, the measurement interpolated linearly), and say so in the notes."""
+    """Read ``t,p1_cmd,p2_cmd,p3_cmd,p1,p2,p3`` (s, Pa gauge), or an MCAP recording's command and measured
+    pressures (:func:`.mcap_inputs.pressure_rows`); resample unevenly spaced rows onto their median step (the
+    command held, the measurement interpolated linearly), and say so in the notes."""
     path = Path(path)
-    if path.suffix.lower() == ".mcap":
-        raise CalibrationError(
-            f"{path}: MCAP input is not supported yet; export t,p1_cmd,p2_cmd,p3_cmd,p1,p2,p3 as CSV"
-        )
-    header, body = _read_rows(path)
     names = ("t", *COMMAND_COLUMNS, *MEASURED_COLUMNS)
-    missing = [c for c in names if c not in header]
-    if missing:
-        raise CalibrationError(
-            f"{path}: regulator CSV without column(s) {', '.join(missing)} (header {','.join(names)})"
-        )
-    if len(body) < 10:
-        raise CalibrationError(f"{path}: a regulator recording needs at least 10 rows, it has {len(body)}")
-    a = _columns(path, header, body, names)
+    if path.suffix.lower() == ".mcap":
+        a = pressure_rows(path)
+        bad = np.nonzero(~np.all(np.isfinite(a), axis=1))[0]
+        if len(bad):
+            raise CalibrationError(f"{path}: the pressures at t = {a[bad[0], 0]:.9f} s are not finite")
+    else:
+        header, body = _read_rows(path)
+        missing = [c for c in names if c not in header]
+        if missing:
+            raise CalibrationError(
+                f"{path}: regulator CSV without column(s) {', '.join(missing)} (header {','.join(names)})"
+            )
+        a = _columns(path, header, body, names)
+    if len(a) < 10:
+        raise CalibrationError(f"{path}: a regulator recording needs at least 10 rows, it has {len(a)}")
     t, cmd, meas = a[:, 0], a[:, 1:4], a[:, 4:7]
     steps = np.diff(t)
     bad = np.nonzero(steps <= 0.0)[0]

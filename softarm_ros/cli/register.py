@@ -2,8 +2,9 @@
 
 Fits ``sensor.world_to_base`` (the base frame's pose in the capture frame) and ``sensor.marker_offset`` (the
 rigid body's origin in the tip section's frame) to marker poses recorded at held pressures (CSV
-``t,p1,p2,p3,x,y,z[,qx,qy,qz,qw]``), against the model's static tips under the arm of ``--config``/``--set``
-(:mod:`softarm_ros.calibrate.register`; docs/real-arm.md "Registration").
+``t,p1,p2,p3,x,y,z[,qx,qy,qz,qw]``, or an MCAP recording's PoseStamped and pressure topics), against the
+model's static tips under the arm of ``--config``/``--set`` (:mod:`softarm_ros.calibrate.register`;
+docs/real-arm.md "Registration").
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from ..calibrate.mcap_inputs import MOCAP_TOPIC
 from ..calibrate.register import load_recording, register, split_holds, write_registration
 from ..errors import CalibrationError
 from .common import add_config_arguments, parameters_from
@@ -21,7 +23,22 @@ __all__ = ["add_arguments", "run"]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the options."""
     parser.add_argument(
-        "recording", metavar="RECORDING", help="CSV t,p1,p2,p3 (Pa),x,y,z (m, capture frame)[,qx,qy,qz,qw]"
+        "recording",
+        metavar="RECORDING",
+        help="CSV t,p1,p2,p3 (Pa),x,y,z (m, capture frame)[,qx,qy,qz,qw], or .mcap (PoseStamped and pressures)",
+    )
+    parser.add_argument(
+        "--pose-topic",
+        default=MOCAP_TOPIC,
+        metavar="TOPIC",
+        help=f"MCAP: the marker's geometry_msgs/PoseStamped topic (default {MOCAP_TOPIC})",
+    )
+    parser.add_argument(
+        "--pressure-topic",
+        default="auto",
+        metavar="TOPIC",
+        help="MCAP: the pressures' topic (default: /softarm/pressure_measured where recorded, else "
+        "/softarm/pressure_cmd)",
     )
     add_config_arguments(parser, over="the defaults (config/arm.yaml): the arm the model predicts")
     parser.add_argument(
@@ -72,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     _positive("--position-noise", args.position_noise)
     _positive("--orientation-noise", args.orientation_noise)
     params = parameters_from(args)
-    rec = load_recording(args.recording)
+    rec = load_recording(args.recording, args.pose_topic, args.pressure_topic)
     holds = split_holds(rec, tolerance=args.hold_tolerance, settle=args.settle)
     result = register(holds, params, args.position_noise, args.orientation_noise)
     if args.out:
