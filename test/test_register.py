@@ -209,3 +209,14 @@ def test_mcap_without_the_pose_topic_says_so(tmp_path, capsys):
     assert main(["register", str(bag)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "no marker poses on /softarm/mocap/pose" in err and "--pose-topic" in err, err
+
+
+def test_a_wrong_arm_is_a_warning_and_wide_intervals(tmp_path, capsys):
+    """A modulus 14 % low moves every static tip by millimetres: the report says the model does not describe the
+    arm, and the intervals (from the hold means' scatter) widen to millimetres instead of claiming 0.1 mm."""
+    data = emulated_recording(tmp_path / "reg.csv")
+    assert main(["register", str(data), "--set", "arm.youngs_modulus=300000", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert any("do not describe" in w or "may not describe" in w for w in s["warnings"]), s["warnings"]
+    assert s["residual_max_hold_position_m"] > 1e-3
+    assert min(s["translation_ci95_m"]) > 1e-3

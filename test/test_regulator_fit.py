@@ -94,6 +94,7 @@ def test_known_tau_and_dead_time_recovered(tmp_path, capsys, rate):
         assert half == pytest.approx(1.96 * sigma, rel=0.15), (half, sigma)
     assert s["residual_rms_pa"] == pytest.approx(NOISE, rel=0.05)
     assert s["residual_rms_ideal_pa"] > 3 * NOISE  # the ideal regulator does not describe these data
+    assert s["warnings"] == [] and [c["commanded"] for c in s["chambers"]] == [True, True, True]
     tree = yaml.safe_load(out.read_text())["/**"]["ros__parameters"]["regulator"]
     assert tree["time_constant"] == pytest.approx(tau["value"]) and tree["dead_time"] == pytest.approx(td["value"])
 
@@ -182,3 +183,22 @@ def test_mcap_recording_gives_the_csv_fit(tmp_path):
     b = fit_regulator(load_pressures(bag))
     assert b.time_constant == pytest.approx(a.time_constant, abs=1e-7)
     assert b.dead_time == pytest.approx(a.dead_time, abs=1e-7)
+
+
+def test_a_regulator_that_differs_is_a_warning(tmp_path):
+    """Chamber 2's regulator at 45 ms: the joint fit is a compromise, chamber 2 alone finds its own time constant
+    (within four of its standard errors' worth, 1 ms here) and the report names it."""
+    dt = 1e-3
+    rng = np.random.default_rng(11)
+    t = dt * np.arange(2001)
+    c = commands(t)
+    p = np.column_stack([closed_form(t, c[:, [j]], tau, DEAD_TIME)[0][:, 0] for j, tau in enumerate((TAU, 0.045, TAU))])
+    path = tmp_path / "p.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "p1_cmd", "p2_cmd", "p3_cmd", "p1", "p2", "p3"])
+        w.writerows(np.column_stack([t, c, p + rng.normal(0.0, NOISE, p.shape)]).tolist())
+    r = fit_regulator(load_pressures(path))
+    assert abs(r.chambers[1]["time_constant"] - 0.045) < 1e-3
+    assert abs(r.chambers[0]["time_constant"] - TAU) < 1e-3
+    assert any(w.startswith("chamber 2's regulator differs: time constant") for w in r.warnings), r.warnings

@@ -11,7 +11,8 @@ solution is the linear recursion
 with Td = (m + f) dt (m whole steps, 0 <= f < 1): continuous in Td, and for f = 0 the per-step discretisation
 of docs/model.md (p[k+1] = p[k] + (1 - exp(-dt/tau)) (u[k] - p[k]), u the command m steps late). It runs as
 scipy.signal.lfilter. The fit: a grid over (tau, whole-step Td), then scipy.optimize.least_squares over tau,
-Td and the three initial pressures; 95 % intervals s^2 (J^T J)^-1 with Student's t, as :mod:`.fit`.
+Td and the three initial pressures; 95 % intervals s^2 (J^T J)^-1 with Student's t, as :mod:`.fit`. Each
+commanded chamber is then fitted alone from there, and a chamber whose interval misses the joint one is a warning.
 """
 
 from __future__ import annotations
@@ -137,6 +138,7 @@ class RegulatorFit:
     residual_rms_ideal: float  # Pa: of the ideal regulator (tau = Td = 0) for comparison
     n_rows: int
     dt: float
+    chambers: list[dict[str, Any]] = field(default_factory=list)  # each commanded chamber fitted alone
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
@@ -152,6 +154,7 @@ class RegulatorFit:
             "residual_rms_ideal_pa": self.residual_rms_ideal,
             "n_rows": self.n_rows,
             "dt_s": self.dt,
+            "chambers": self.chambers,
             "notes": list(self.notes),
             "warnings": list(self.warnings),
         }
@@ -169,23 +172,53 @@ class RegulatorFit:
             f"  correlation {self.correlation:+.3f}",
             f"  residual RMS {self.residual_rms:.4g} Pa (an ideal regulator: {self.residual_rms_ideal:.4g} Pa)",
         ]
+        for c in self.chambers:
+            if c["commanded"]:
+                lines.append(
+                    f"  chamber {c['chamber']} alone: time constant {1e3 * c['time_constant']:.4f} ms, "
+                    f"dead time {1e3 * c['dead_time']:.4f} ms"
+                )
+            else:
+                lines.append(f"  chamber {c['chamber']}: its command never changes (not fitted alone)")
         lines += [f"  warning: {w}" for w in self.warnings]
         lines += [f"  note: {n}" for n in self.notes]
         return "\n".join(lines)
 
 
-def fit_regulator(rec: PressureRecording, max_dead_time: float = 0.2) -> RegulatorFit:
-    """Fit tau and Td (shared by the three regulators) to the recording; see the module docstring."""
+def _refine(
+    cmd: np.ndarray, meas: np.ndarray, dt: float, tau0: float, td0: float, td_max: float
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """Least squares over tau, Td and the initial pressures of these chambers from (tau0, td0): the estimate, the
+    95 % half-widths, the tau-Td correlation and the residuals (Pa)."""
     from scipy.optimize import least_squares
     from scipy.stats import t as student_t
 
+    k = cmd.shape[1]
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        return (respond(cmd, x[2:], dt, x[0], x[1]) - meas).ravel()
+
+    lo = np.array([TAU_BOUNDS[0], 0.0, *[-np.inf] * k])
+    hi = np.array([TAU_BOUNDS[1], td_max, *[np.inf] * k])
+    x0 = np.clip(np.array([tau0, td0, *meas[0]]), lo + 1e-12, hi - 1e-12)
+    scale = np.array([max(dt, tau0), dt, *[1e3] * k])
+    res = least_squares(residual, x0, bounds=(lo, hi), x_scale=scale, jac="3-point", xtol=1e-12, ftol=1e-12)
+    J = np.asarray(res.jac)
+    r = res.fun
+    dof = max(1, len(r) - len(res.x))
+    cov = float(r @ r) / dof * np.linalg.pinv(J.T @ J)
+    half = float(student_t.ppf(0.975, dof)) * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    corr = float(cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1])) if cov[0, 0] > 0 and cov[1, 1] > 0 else float("nan")
+    return res.x, half, corr, r
+
+
+def fit_regulator(rec: PressureRecording, max_dead_time: float = 0.2) -> RegulatorFit:
+    """Fit tau and Td (shared by the three regulators) to the recording, then each commanded chamber alone (to
+    show a regulator that differs); see the module docstring."""
     dt, cmd, meas = rec.dt, rec.command, rec.measured
     n = len(cmd)
     td_max = min(max_dead_time, 0.5 * n * dt)
     p0 = meas[0].copy()
-
-    def residual(x: np.ndarray) -> np.ndarray:
-        return (respond(cmd, x[2:5], dt, x[0], x[1]) - meas).ravel()
 
     # coarse grid: whole-step dead times times log-spaced time constants, the initial pressures as measured
     best = (math.inf, TAU_GRID[0], 0.0)
@@ -197,20 +230,7 @@ def fit_regulator(rec: PressureRecording, max_dead_time: float = 0.2) -> Regulat
             cost = float(np.sum(e * e))
             if cost < best[0]:
                 best = (cost, tau, m * dt)
-    x0 = np.array([best[1], best[2], *p0])
-    lo = np.array([TAU_BOUNDS[0], 0.0, -np.inf, -np.inf, -np.inf])
-    hi = np.array([TAU_BOUNDS[1], td_max, np.inf, np.inf, np.inf])
-    x0 = np.clip(x0, lo + 1e-12, hi - 1e-12)
-    scale = np.array([max(dt, best[1]), dt, 1e3, 1e3, 1e3])
-    res = least_squares(residual, x0, bounds=(lo, hi), x_scale=scale, jac="3-point", xtol=1e-12, ftol=1e-12)
-    x = res.x
-    J = np.asarray(res.jac)
-    r = res.fun
-    dof = max(1, len(r) - len(x))
-    s2 = float(r @ r) / dof
-    cov = s2 * np.linalg.pinv(J.T @ J)
-    half = float(student_t.ppf(0.975, dof)) * np.sqrt(np.maximum(np.diag(cov), 0.0))
-    corr = float(cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1])) if cov[0, 0] > 0 and cov[1, 1] > 0 else float("nan")
+    x, half, corr, r = _refine(cmd, meas, dt, best[1], best[2], td_max)
     ideal = respond(cmd, meas[0], dt, 1e-9, 0.0) - meas
     warnings: list[str] = []
     if x[1] >= td_max - 1e-9:
@@ -220,6 +240,28 @@ def fit_regulator(rec: PressureRecording, max_dead_time: float = 0.2) -> Regulat
         )
     if x[0] >= TAU_BOUNDS[1] * 0.999:
         warnings.append("the time constant sits at its bound: the measurement does not follow the command")
+    chambers: list[dict[str, Any]] = []
+    for j in range(3):
+        if np.max(np.abs(np.diff(cmd[:, j]))) < MIN_STEP_PA:
+            chambers.append({"chamber": j + 1, "commanded": False})
+            continue
+        xj, hj, _, _ = _refine(cmd[:, [j]], meas[:, [j]], dt, float(x[0]), float(x[1]), td_max)
+        chambers.append(
+            {
+                "chamber": j + 1,
+                "commanded": True,
+                "time_constant": float(xj[0]),
+                "time_constant_ci95": [float(xj[0] - hj[0]), float(xj[0] + hj[0])],
+                "dead_time": float(xj[1]),
+                "dead_time_ci95": [float(max(0.0, xj[1] - hj[1])), float(xj[1] + hj[1])],
+            }
+        )
+        for name, i in (("time constant", 0), ("dead time", 1)):
+            if abs(xj[i] - x[i]) > hj[i] + half[i]:  # the intervals do not overlap
+                warnings.append(
+                    f"chamber {j + 1}'s regulator differs: {name} {1e3 * xj[i]:.4g} ms +- {1e3 * hj[i]:.2g} "
+                    f"against {1e3 * x[i]:.4g} ms +- {1e3 * half[i]:.2g} for all three (the model has one of each)"
+                )
     return RegulatorFit(
         time_constant=float(x[0]),
         dead_time=float(x[1]),
@@ -230,6 +272,7 @@ def fit_regulator(rec: PressureRecording, max_dead_time: float = 0.2) -> Regulat
         residual_rms_ideal=float(math.sqrt(np.mean(ideal * ideal))),
         n_rows=n,
         dt=dt,
+        chambers=chambers,
         notes=list(rec.notes),
         warnings=warnings,
     )
