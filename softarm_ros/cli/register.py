@@ -40,7 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="MCAP: the pressures' topic (default: /softarm/pressure_measured where recorded, else "
         "/softarm/pressure_cmd)",
     )
-    add_config_arguments(parser, over="the defaults (config/arm.yaml): the arm the model predicts")
+    add_config_arguments(
+        parser, over="the defaults (config/arm.yaml): the arm the model predicts", example="arm.youngs_modulus=385000"
+    )
     parser.add_argument(
         "--out", metavar="F.yaml", default=None, help="write sensor.world_to_base and sensor.marker_offset (ROS YAML)"
     )
