@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "regulator-emulator": ("softarm_ros.cli.regulator_emulator", "emulate three pressure regulators"),
     "params": ("softarm_ros.cli.params", "list every parameter: range, unit, default (--markdown: docs/parameters.md)"),
     "calibrate": ("softarm_ros.cli.calibrate", "fit arm parameters to measured tip positions (CSV, MCAP)"),
-    "register": ("softarm_ros.cli.register", "fit the capture frame to the arm's base and the marker offset (CSV, MCAP)"),
+    "register": ("softarm_ros.cli.register", "fit the capture frame to the arm's base and the marker's offset"),
     "table2": ("softarm_ros.cli.table2", "the paper's Table 2: Cosserat, constant curvature and experiment"),
 }
 
