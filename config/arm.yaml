@@ -31,5 +31,11 @@
                          # Euler (an input jump at t = 0+ breaks BDF-alpha's rest history); 0: plain eq. 28
       startup_jump: 2000.0 # Pa; a held pressure that changes by more is a jump (restart); smaller changes (a
                          # controller's command held for a period) are taken plainly (docs/model.md)
+    regulator:           # the chambers' regulators (docs/model.md, "The regulators and the sensor"); 0 = ideal
+      time_constant: 0.0 # tau, s: dp/dt = (p_cmd(t - Td) - p) / tau
+      dead_time: 0.0     # Td, s, rounded to whole solver steps
+      noise: 0.0         # Pa, std of the white noise on the measured pressures
+      resolution: 0.0    # Pa, quantisation of the applied pressures
+      seed: 0            # of the measurement noise
     simulate:
       wall_time_warning: 600.0  # s; `softarm simulate` warns (with its estimate) when a run will take longer

@@ -135,6 +135,20 @@ SPECS: dict[str, Spec] = {
         "are taken plainly (their first-order error is about 5 um of tip path per kPa "
         "at dt = 1 ms, docs/model.md); 0: every change after a hold",
     ),
+    # --- the chambers' regulators of the simulated plant (docs/model.md, "The regulators and the sensor") ---
+    "regulator.time_constant": Spec(
+        "float", 0.0, 10.0, unit="s", doc="tau: each applied pressure follows its command with this lag; 0: none"
+    ),
+    "regulator.dead_time": Spec(
+        "float", 0.0, 1.0, unit="s", doc="Td: the command reaches the regulator this late (whole steps); 0: none"
+    ),
+    "regulator.noise": Spec(
+        "float", 0.0, 1e5, unit="Pa", doc="std of the white noise on the measured pressures (not the applied)"
+    ),
+    "regulator.resolution": Spec(
+        "float", 0.0, 1e5, unit="Pa", doc="the applied pressures are multiples of this; 0: continuous"
+    ),
+    "regulator.seed": Spec("int", 0, 2**31 - 1, unit="", doc="seed of the measurement noise (a run is reproducible)"),
     # --- the simulator node (docs/graph.md) ---
     "simulator.mode": Spec(
         "str",

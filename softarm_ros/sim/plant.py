@@ -6,7 +6,9 @@ Time is the grid t_k = t_0 + k dt (``solver.dt``, never accumulated). S_0 is ``a
 pressure and the disturbance at t_0; the step S_k -> S_{k+1} takes the pressure given (an open-loop schedule's
 value at t_{k+1}: :meth:`Plant.scheduled_pressure`) and the disturbance at t_{k+1}. The disturbance at t is the
 scenario's schedule plus the latest external wrench (the node's disturbance topic, :attr:`Plant.external`), in the
-schedule's frame (docs/graph.md "Inputs and their limits").
+schedule's frame (docs/graph.md "Inputs and their limits"). With a :class:`~.regulator.Regulator` the pressure given is
+the regulators' command and the rod gets their applied pressure at t_{k+1} (docs/model.md, "The regulators and the
+sensor"); without one (the ideal regulators, the default) the rod gets the pressure given, untouched.
 
 :func:`.commands.check_command` (its own module, which the regulator bridge imports without the engine) is the rule
 every pressure command is checked by.
@@ -22,6 +24,7 @@ from ..errors import SolverError
 from ..model import Wrench
 
 if TYPE_CHECKING:  # annotations only: stepping the plant needs no scenario parser
+    from .regulator import Regulator
     from .scenario import DisturbanceSchedule, PressureSchedule
 
 __all__ = ["Plant", "PlantStep", "finite_state", "wrench_tuple"]
@@ -50,6 +53,8 @@ class Plant:
     ``strict``: a step that returns a non-finite state raises :class:`SolverError` (the simulator node holds the
     last good state instead); ``fail_force`` > 0 (a test hook) makes a step whose disturbance force is at least
     that (N) fail as an unsolvable step would. A step that raises leaves ``k`` and the state as they were.
+    ``regulator``: the chambers' regulators between the pressure given and the rod (None: ideal, see the module
+    docstring); :attr:`measured` is then their measured pressure of the current state.
     """
 
     def __init__(
@@ -60,6 +65,7 @@ class Plant:
         strict: bool = False,
         fail_force: float = 0.0,
         log: Any = None,
+        regulator: Regulator | None = None,
     ) -> None:
         self._wrench = Wrench
         self.arm = arm
@@ -72,6 +78,7 @@ class Plant:
         self.applied: Wrench | None = None  # the wrench the current state was solved with
         self.strict = strict
         self.fail_force = float(fail_force)
+        self.regulator = regulator
         self.log = log  # warns of an external wrench ignored (rclpy-like: ``warning(msg, throttle_duration_sec=)``)
 
     def time(self, k: int) -> float:
@@ -108,6 +115,8 @@ class Plant:
         """S_0: the static solution for ``pressure`` and the disturbance at t_0; return the engine's result."""
         self.t0, self.k = float(t0), 0
         self.applied = self.disturbance_at(self.t0)
+        if self.regulator is not None:
+            pressure = self.regulator.reset(pressure).tolist()
         return self.arm.reset(pressure=pressure, disturbance=self.applied, t=self.t0)
 
     def step(self, pressure: Any) -> Any:
@@ -115,9 +124,26 @@ class Plant:
         disturbance = self.disturbance_at(self.time(self.k + 1))
         if self.fail_force and disturbance is not None and np.linalg.norm(disturbance.force) >= self.fail_force:
             raise SolverError(f"test hook: |F| >= SOFTARM_TEST_FAIL_FORCE = {self.fail_force:g} N")
-        res = self.arm.step(pressure, disturbance)
-        if self.strict and not finite_state(res.state):
-            raise SolverError("the engine returned a non-finite state")
+        regulator = self.regulator
+        if regulator is not None:  # a failed step leaves the regulators as they were, as the state
+            saved = regulator.snapshot()
+            applied = regulator.step(pressure).tolist()
+            try:
+                res = self.arm.step(applied, disturbance)
+                if self.strict and not finite_state(res.state):
+                    raise SolverError("the engine returned a non-finite state")
+            except BaseException:
+                regulator.restore(saved)
+                raise
+        else:
+            res = self.arm.step(pressure, disturbance)
+            if self.strict and not finite_state(res.state):
+                raise SolverError("the engine returned a non-finite state")
         self.k += 1
         self.applied = disturbance
         return res
+
+    @property
+    def measured(self) -> np.ndarray | None:
+        """The regulators' measured pressure of the current state, Pa (None: ideal regulators, no model)."""
+        return None if self.regulator is None else self.regulator.measured

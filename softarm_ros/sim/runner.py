@@ -31,6 +31,7 @@ from ..model import CosseratArm
 from ..model.state import NODE_LAYOUT, RodState
 from ..trajectory import SetPoint, Trajectory
 from .plant import Plant, PlantStep, wrench_tuple
+from .regulator import Regulator, regulator_for
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
 
 __all__ = [
@@ -88,6 +89,7 @@ class Sample:
     setpoint: SetPoint | None = None
     control: ControlOutput | None = None  # the command issued at t_k (applied over [t_k, t_k+1])
     tip: np.ndarray | None = None  # state.tip_values() (quaternion, velocity, angular velocity), once computed
+    measured_pressure: np.ndarray | None = None  # the regulators' measurement at t_k, Pa (None: ideal regulators)
 
     @property
     def command(self) -> np.ndarray:
@@ -115,6 +117,7 @@ class Lockstep:
         pressure: PressureSchedule | None = None,
         controller: SlidingModeController | None = None,
         trajectory: Trajectory | Callable[[np.ndarray], Trajectory] | None = None,
+        regulator: Regulator | None = None,
     ) -> None:
         if (controller is None) != (trajectory is None):
             raise ValueError("closed loop needs both a controller and a trajectory")
@@ -123,7 +126,7 @@ class Lockstep:
         self.arm = arm
         self.disturbance = disturbance or DisturbanceSchedule()
         self.pressure = pressure
-        self.plant = Plant(arm, self.disturbance, pressure)
+        self.plant = Plant(arm, self.disturbance, pressure, regulator=regulator)
         self.controller = controller
         self._trajectory = trajectory
         self.trajectory: Trajectory | None = trajectory if isinstance(trajectory, Trajectory) else None
@@ -164,6 +167,8 @@ class Lockstep:
         state = res.state
         # the engine's own read-only copy of the pressures it solved with (the same values as ``pressure``)
         sample = Sample(self.k, t, state, res.pressure, dist, res.diagnostics)
+        if self.plant.regulator is not None:
+            sample.measured_pressure = self.plant.regulator.measured
         controller, trajectory = self.controller, self.trajectory
         if controller is not None and trajectory is not None:
             sp = trajectory.sample(t)
@@ -364,13 +369,16 @@ def run_scenario(
     values.
     """
     arm = arm if arm is not None else make_arm(scenario.plant_params)
+    regulator = regulator_for(scenario.plant_params, scenario.dt)
     if scenario.closed_loop:
         controller = build_controller(scenario.params)
-        loop = Lockstep(arm, scenario.disturbance, controller=controller, trajectory=scenario.make_trajectory)
+        loop = Lockstep(
+            arm, scenario.disturbance, controller=controller, trajectory=scenario.make_trajectory, regulator=regulator
+        )
         if "workspace.z_min" in scenario.params:
             loop.workspace = Workspace.from_config(scenario.params)
     else:
-        loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure)
+        loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure, regulator=regulator)
     closed = scenario.closed_loop
     columns = CSV_COLUMNS if closed else OPEN_COLUMNS
     n = scenario.n_steps

@@ -42,6 +42,7 @@ from ..errors import SolverError
 from ..model import CosseratArm, Wrench
 from .commands import check_command
 from .plant import Plant
+from .regulator import regulator_for
 from .scenario import load_scenario
 
 __all__ = ["RTF_LIMIT", "Level", "Outputs", "Simulator", "SimulatorSettings"]
@@ -170,6 +171,7 @@ class Simulator:
             strict=True,
             fail_force=fail_force,
             log=self.log,
+            regulator=regulator_for(p, self.arm.solver.dt),
         )
         self.dt = self.plant.dt
         tolerated = s.max_loop_delay
