@@ -37,5 +37,14 @@
       noise: 0.0         # Pa, std of the white noise on the measured pressures
       resolution: 0.0    # Pa, quantisation of the applied pressures
       seed: 0            # of the measurement noise
+    sensor:              # the emulated motion capture (docs/model.md, "The regulators and the sensor")
+      rate: 0.0          # Hz; 0 = a sample every step
+      position_noise: 0.0     # m, std per axis
+      orientation_noise: 0.0  # rad, std per axis of the error's rotation vector
+      latency: 0.0       # s: a pose true at t arrives at t + latency, stamped t
+      seed: 0            # of the noise
+      world_to_base: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # the base in the capture frame: x, y, z, qx, qy, qz, qw
+      marker_offset: [0.0, 0.0, 0.0]  # m, the rigid body's origin in the tip section's frame
+      frame_id: mocap    # the capture frame's name
     simulate:
       wall_time_warning: 600.0  # s; `softarm simulate` warns (with its estimate) when a run will take longer

@@ -149,6 +149,29 @@ SPECS: dict[str, Spec] = {
         "float", 0.0, 1e5, unit="Pa", doc="the applied pressures are multiples of this; 0: continuous"
     ),
     "regulator.seed": Spec("int", 0, 2**31 - 1, unit="", doc="seed of the measurement noise (a run is reproducible)"),
+    # --- the emulated motion capture of the simulated plant (docs/model.md, "The regulators and the sensor") ---
+    "sensor.rate": Spec("float", 0.0, 1e5, unit="Hz", doc="samples per second, each at a step; 0: every step"),
+    "sensor.position_noise": Spec("float", 0.0, 1.0, unit="m", doc="std of the white noise on each position axis"),
+    "sensor.orientation_noise": Spec(
+        "float", 0.0, math.pi, unit="rad", doc="std of each axis of a random rotation vector applied to the pose"
+    ),
+    "sensor.latency": Spec(
+        "float", 0.0, 10.0, unit="s", doc="a pose true at t is delivered at t + latency (stamped t)"
+    ),
+    "sensor.seed": Spec("int", 0, 2**31 - 1, unit="", doc="seed of the noise (a run is reproducible)"),
+    "sensor.world_to_base": Spec(
+        "vec",
+        None,
+        None,
+        size=7,
+        unit="m, quaternion",
+        doc="[x, y, z, qx, qy, qz, qw]: the base frame's pose in the capture frame, p_world = R(q) p_base + "
+        "[x, y, z] (q normalised; not zero)",
+    ),
+    "sensor.marker_offset": Spec(
+        "vec", None, None, unit="m", doc="the rigid body's origin in the tip section's frame: r(L) + R(L) offset"
+    ),
+    "sensor.frame_id": Spec("str", unit="", doc="the capture frame's name (the emulated pose's header frame)"),
     # --- the simulator node (docs/graph.md) ---
     "simulator.mode": Spec(
         "str",

@@ -15,6 +15,7 @@ trajectory: {type: setpoints, points: [{z: 0.2, hold: 5.0}]}
 # either way:
 disturbance:                          # optional tip wrench pulses
   - {t: 5.0, duration: 0.5, force: [0, 0, 20], moment: [0, -1, 0], frame: body}
+sensor: {dropouts: [[4.4, 4.5]]}      # optional: the emulated sensor takes no sample stamped in [t0, t1), s
 ```
 
 Open and closed loop are mutually exclusive. Any key the package does not know is rejected with
@@ -52,7 +53,17 @@ __all__ = [
     "with_duration",
 ]
 
-TOP_KEYS = ("duration", "description", "overrides", "plant", "pressure", "controller", "trajectory", "disturbance")
+TOP_KEYS = (
+    "duration",
+    "description",
+    "overrides",
+    "plant",
+    "pressure",
+    "controller",
+    "trajectory",
+    "disturbance",
+    "sensor",
+)
 _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
 
 # ``--set plant.arm.KEY=VALUE`` changes the simulated arm alone (the controller's nominal model stays).
@@ -161,6 +172,7 @@ class Scenario:
     pressure: PressureSchedule | None = None
     trajectory_section: dict[str, Any] | None = None
     disturbance: DisturbanceSchedule = field(default_factory=DisturbanceSchedule)
+    sensor_dropouts: tuple[tuple[float, float], ...] = ()  # the sensor's dropouts [t0, t1), s
     path: Path | None = None
     description: str = ""
     text: str = ""
@@ -258,6 +270,37 @@ def _disturbance(raw: Any, where: str) -> DisturbanceSchedule:
             if overlap and a.frame != b.frame:
                 raise ScenarioError(f"{where}: disturbance[{i}] and [{j}] overlap in time with different frames")
     return DisturbanceSchedule(tuple(pulses))
+
+
+SENSOR_KEYS = ("dropouts",)
+DROPOUT = Spec("vec", 0.0, None, size=2, unit="s", doc="[t0, t1]: no sample stamped in [t0, t1)")
+
+
+def _sensor(raw: Any, where: str) -> tuple[tuple[float, float], ...]:
+    if raw is None:
+        return ()
+    if not isinstance(raw, Mapping):
+        raise ScenarioError(f"{where}: sensor: expected a mapping {{dropouts: [[t0, t1], ...]}}")
+    for key in raw:
+        if key not in SENSOR_KEYS:
+            raise ScenarioError(
+                f"{where}: sensor: unknown key {key!r} (allowed: {', '.join(SENSOR_KEYS)}; "
+                "the sensor's parameters go in 'overrides' as sensor.*)"
+            )
+    items = raw.get("dropouts") or []
+    if not isinstance(items, list):
+        raise ScenarioError(f"{where}: sensor.dropouts: expected a list of [t0, t1] pairs, s")
+    out: list[tuple[float, float]] = []
+    for i, item in enumerate(items):
+        w = f"{where}: sensor.dropouts[{i}]"
+        try:
+            t0, t1 = check_value(DROPOUT, item, w)
+        except ConfigError as exc:
+            raise ScenarioError(str(exc)) from None
+        if not t1 > t0:
+            raise ScenarioError(f"{w} = {item}: t1 must be later than t0")
+        out.append((t0, t1))
+    return tuple(out)
 
 
 def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (), text: str = "") -> Scenario:
@@ -378,6 +421,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         pressure=pressure,
         trajectory_section=traj,
         disturbance=_disturbance(doc.get("disturbance"), where),
+        sensor_dropouts=_sensor(doc.get("sensor"), where),
         path=path,
         description=description,
         text=text,

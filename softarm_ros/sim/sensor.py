@@ -1,0 +1,146 @@
+"""A motion-capture system as a real arm has one: the tip's marker seen at a rate, late, noisy, in its own frame.
+
+:class:`Sensor` is a pure function of the true tip pose on the step grid (docs/model.md, "The regulators and the
+sensor"). A rigid body sits on the tip section at ``sensor.marker_offset`` (body frame of R(L)); the capture
+system's world frame holds the base at ``sensor.world_to_base`` = [x, y, z, qx, qy, qz, qw] (p_world = R(q) p_base
++ [x, y, z], q normalised). Sample j is taken at the first step t_k at or after j / ``sensor.rate`` (0: every
+step) and stamped t_k, the time its pose was true; it is delivered at t_k + ``sensor.latency``. Its position
+carries white noise of std ``sensor.position_noise`` per axis and its orientation a random rotation exp([n]x) R,
+n of std ``sensor.orientation_noise`` per axis (capture frame), from a ``numpy.random.Generator`` seeded with
+``sensor.seed``. A scenario's ``sensor: {dropouts: [[t0, t1], ...]}`` takes no sample stamped in [t0, t1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .. import config
+from ..errors import ConfigError
+
+__all__ = ["MocapSample", "Sensor", "SensorSettings", "sensor_for"]
+
+_EPS = 1e-9  # s (and samples), comparisons of times on the grid k dt
+_IDENTITY = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """The emulated motion capture (``sensor.*``)."""
+
+    GROUP: ClassVar[str] = "sensor"
+    rate: float  # Hz; 0: a sample every step
+    position_noise: float  # m, std per axis
+    orientation_noise: float  # rad, std per axis of the error's rotation vector
+    latency: float  # s from the pose being true to its delivery
+    seed: int  # of the noise
+    world_to_base: np.ndarray  # [x, y, z, qx, qy, qz, qw]: the base in the capture frame
+    marker_offset: np.ndarray  # m, the rigid body's origin in the tip section's frame
+    frame_id: str  # the capture frame's name (the pose messages' header)
+
+    @property
+    def ideal(self) -> bool:
+        """Whether the sensor is the truth itself: every step, no noise, no delay, the base frame, the tip."""
+        return (
+            self.rate == 0.0
+            and self.position_noise == 0.0
+            and self.orientation_noise == 0.0
+            and self.latency == 0.0
+            and bool(np.array_equal(self.world_to_base, _IDENTITY))
+            and not self.marker_offset.any()
+        )
+
+
+class MocapSample(NamedTuple):
+    """One pose of the capture system: when it was true, when it arrives, where the marker was (capture frame)."""
+
+    stamp: float  # s, the time the pose was true (a step of the grid)
+    delivery: float  # s, stamp + latency
+    position: np.ndarray  # (3,), m
+    quaternion: np.ndarray  # (4,) [x, y, z, w], w >= 0
+
+
+class Sensor:
+    """The emulated motion capture on the step grid of ``dt`` (see the module docstring).
+
+    :meth:`observe` takes the true tip pose of each step in order and returns the sample taken at it (or None);
+    the samples taken wait in :attr:`pending` until :meth:`deliver` hands out those due by a time.
+    """
+
+    def __init__(self, settings: SensorSettings, dt: float, dropouts: Sequence[tuple[float, float]] = ()) -> None:
+        self.settings = settings
+        self.dt = float(dt)
+        self.dropouts = tuple((float(a), float(b)) for a, b in dropouts)
+        q = settings.world_to_base[3:]
+        if not np.linalg.norm(q) > 1e-9:
+            raise ConfigError(
+                f"sensor.world_to_base = {settings.world_to_base.tolist()}: the quaternion [qx, qy, qz, qw] "
+                "(the last 4 numbers) must not be zero"
+            )
+        self.rotation = Rotation.from_quat(q)  # normalised by scipy
+        self.translation = settings.world_to_base[:3].copy()
+        self.rng = np.random.default_rng(settings.seed)
+        self.pending: deque[MocapSample] = deque()
+        self._next = 0  # the index j of the next sample due (at j / rate)
+        self.taken = 0
+        self.dropped = 0
+
+    def due(self, t: float) -> bool:
+        """Whether a sample is taken at the step of time t (in step order; each step asked once)."""
+        rate = self.settings.rate
+        if rate == 0.0:
+            return True
+        if t * rate + _EPS < self._next:
+            return False
+        self._next = math.floor(t * rate + _EPS) + 1
+        return True
+
+    def dropped_at(self, t: float) -> bool:
+        """Whether t falls in one of the scenario's dropouts [t0, t1)."""
+        return any(a - _EPS <= t < b - _EPS for a, b in self.dropouts)
+
+    def pose(self, r_l: Any, rot_l: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The marker's true pose in the capture frame: position, quaternion [x, y, z, w] (w >= 0), no noise."""
+        rot_l = np.asarray(rot_l, dtype=float)
+        p_base = np.asarray(r_l, dtype=float) + rot_l @ self.settings.marker_offset
+        p = self.rotation.apply(p_base) + self.translation
+        rot = self.rotation * Rotation.from_matrix(rot_l)
+        return p, rot.as_quat(canonical=True)
+
+    def observe(self, t: float, r_l: Any, rot_l: Any) -> MocapSample | None:
+        """The sample taken at the step of time t from the true tip pose (r(L), R(L)), or None (not due, dropped)."""
+        if not self.due(t):
+            return None
+        if self.dropped_at(t):
+            self.dropped += 1
+            return None
+        s = self.settings
+        p, q = self.pose(r_l, rot_l)
+        if s.position_noise > 0.0:
+            p = p + self.rng.normal(0.0, s.position_noise, 3)
+        if s.orientation_noise > 0.0:
+            noise = Rotation.from_rotvec(self.rng.normal(0.0, s.orientation_noise, 3))
+            q = (noise * Rotation.from_quat(q)).as_quat(canonical=True)
+        sample = MocapSample(t, t + s.latency, p, q)
+        self.pending.append(sample)
+        self.taken += 1
+        return sample
+
+    def deliver(self, t: float) -> list[MocapSample]:
+        """The samples taken that have arrived by time t (delivery <= t), oldest first; they leave :attr:`pending`."""
+        out: list[MocapSample] = []
+        while self.pending and self.pending[0].delivery <= t + _EPS:
+            out.append(self.pending.popleft())
+        return out
+
+
+def sensor_for(params: Mapping[str, Any], dt: float, dropouts: Sequence[tuple[float, float]] = ()) -> Sensor | None:
+    """The emulated sensor of validated parameters (and a scenario's dropouts); None where it is the truth itself."""
+    s = config.settings(SensorSettings, params)
+    return None if s.ideal and not dropouts else Sensor(s, dt, dropouts)
