@@ -55,6 +55,15 @@ topics:
     units: Pa (gauge), 3 values, layout dimension labelled "chamber"
     frame: ""
     description: chamber pressures measured by the regulators (bridge) or the emulator
+  mocap_pose:
+    name: /softarm/mocap/pose
+    type: geometry_msgs/msg/PoseStamped
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: m (position), unit quaternion x y z w (orientation of the marker)
+    frame: mocap
+    description: >-
+      the emulated motion capture's pose of the tip's marker in the capture frame (sensor.frame_id), stamped
+      with the time it was true, at sensor.rate (docs/model.md, "The regulators and the sensor")
   setpoint:
     name: /softarm/setpoint
     type: trajectory_msgs/msg/MultiDOFJointTrajectory

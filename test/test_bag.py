@@ -38,6 +38,8 @@ def _sample(key: str, i: int) -> dict:
     ns = 1_000_000 * i + 7
     if key in ("tip_pose",):
         return M.pose_stamped(ns, "softarm_base", [0.001 * i, -0.002, 0.17], [0.0, 0.6, 0.0, 0.8])
+    if key == "mocap_pose":
+        return M.pose_stamped(ns, "mocap", [0.5 + 0.001 * i, 1.03, -0.3], [0.6, 0.0, 0.0, 0.8])
     if key == "tip_twist":
         return M.twist_stamped(ns, "softarm_base", [i, 2.0, 3.0], [4.0, 5.0, -6.5])
     if key in ("tip_wrench", "disturbance"):

@@ -23,7 +23,7 @@ from .. import config
 from ..errors import BagWriteError, OutputWriteError, SoftarmError
 from ..sim import load_scenario, run_scenario
 from ..sim.recording import CsvSink, McapSink
-from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS
+from ..sim.runner import csv_columns
 from ..sim.scenario import with_duration
 
 __all__ = ["SimulateSettings", "add_arguments", "run"]
@@ -210,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
             "--out", lambda: McapSink(args.out, closed, scenario_path=Path(args.scenario), params=scenario.plant_params)
         )
     if args.csv:
-        outputs.open("--csv", lambda: CsvSink(args.csv, CSV_COLUMNS if closed else OPEN_COLUMNS, closed))
+        outputs.open("--csv", lambda: CsvSink(args.csv, csv_columns(scenario), closed))
     if outputs.failed:
         outputs.close()
         raise SoftarmError(outputs.message())

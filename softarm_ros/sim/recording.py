@@ -32,6 +32,7 @@ from ..messages import builders as msgs
 from ..messages.packers import pack_marker_array  # the encoding path the simulator node publishes with
 from ..viz import ArmGeometry, arm_markers
 from .runner import Sample, csv_row
+from .sensor import SensorSettings
 
 __all__ = ["BACKBONE_EVERY", "CsvSink", "McapSink"]
 
@@ -87,6 +88,7 @@ class McapSink:
         full = {**config.defaults(), **(params or {})}
         scale = config.settings(ControllerSettings, full).p_max
         self._geometry = ArmGeometry.from_params(config.settings(ArmParameters, full), scale)
+        self._mocap_frame = config.settings(SensorSettings, full).frame_id
 
     def __enter__(self) -> McapSink:
         return self
@@ -97,7 +99,11 @@ class McapSink:
         self.close()
 
     def _put(self, key: str, message: dict[str, Any], stamp: int) -> None:
-        t = self._topics[key]
+        t = self._topics.get(key)
+        if t is None:  # a measurement's topic (the models': docs/model.md), declared with its first message
+            t = contract.topic(key)
+            self.writer.add_topic(t.name, t.type, [QosProfile.from_spec(t.qos)])
+            self._topics[key] = t
         self.writer.write(t.name, encode(t.type, message), log_time=stamp, publish_time=stamp)
 
     def add(self, sample: Sample) -> None:
@@ -131,6 +137,11 @@ class McapSink:
         else:
             f, m, frame = sample.disturbance
             self._put("disturbance", msgs.wrench_stamped(ns, self.tip if frame == "body" else base, f, m), ns)
+        if sample.measured_pressure is not None:
+            self._put("pressure_measured", msgs.pressure_array(sample.measured_pressure), ns)
+        for seen in sample.mocap:  # logged when delivered, stamped when true (the capture frame)
+            pose = msgs.pose_stamped(msgs.seconds_to_ns(seen.stamp), self._mocap_frame, seen.position, seen.quaternion)
+            self._put("mocap_pose", pose, ns)
         if self.closed_loop and sample.setpoint is not None and sample.control is not None:
             sp, c = sample.setpoint, sample.control
             self._put("setpoint", msgs.setpoint(ns, base, sp.position, sp.velocity, sp.acceleration), ns)

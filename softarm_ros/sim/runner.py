@@ -33,13 +33,18 @@ from ..trajectory import SetPoint, Trajectory
 from .plant import Plant, PlantStep, wrench_tuple
 from .regulator import Regulator, regulator_for
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
+from .sensor import MocapSample, Sensor, sensor_for
 
 __all__ = [
     "CSV_COLUMNS",
+    "MEASURED_COLUMNS",
+    "MOCAP_COLUMNS",
+    "NO_MOCAP",
     "Lockstep",
     "RunResult",
     "Sample",
     "SampleSink",
+    "csv_columns",
     "csv_row",
     "make_arm",
     "measurement",
@@ -90,6 +95,8 @@ class Sample:
     control: ControlOutput | None = None  # the command issued at t_k (applied over [t_k, t_k+1])
     tip: np.ndarray | None = None  # state.tip_values() (quaternion, velocity, angular velocity), once computed
     measured_pressure: np.ndarray | None = None  # the regulators' measurement at t_k, Pa (None: ideal regulators)
+    mocap: tuple[MocapSample, ...] = ()  # the emulated sensor's samples delivered at t_k (stamped when true)
+    mocap_latest: MocapSample | None = None  # the newest delivered by t_k (NO_MOCAP: none yet; None: no sensor)
 
     @property
     def command(self) -> np.ndarray:
@@ -118,6 +125,7 @@ class Lockstep:
         controller: SlidingModeController | None = None,
         trajectory: Trajectory | Callable[[np.ndarray], Trajectory] | None = None,
         regulator: Regulator | None = None,
+        sensor: Sensor | None = None,
     ) -> None:
         if (controller is None) != (trajectory is None):
             raise ValueError("closed loop needs both a controller and a trajectory")
@@ -128,6 +136,8 @@ class Lockstep:
         self.pressure = pressure
         self.plant = Plant(arm, self.disturbance, pressure, regulator=regulator)
         self.controller = controller
+        self.sensor = sensor
+        self.mocap_latest: MocapSample | None = NO_MOCAP if sensor is not None else None
         self._trajectory = trajectory
         self.trajectory: Trajectory | None = trajectory if isinstance(trajectory, Trajectory) else None
         self.k = 0
@@ -169,6 +179,14 @@ class Lockstep:
         sample = Sample(self.k, t, state, res.pressure, dist, res.diagnostics)
         if self.plant.regulator is not None:
             sample.measured_pressure = self.plant.regulator.measured
+        sensor = self.sensor
+        if sensor is not None:
+            sensor.observe(t, state.tip_position, state.tip_rotation)
+            delivered = sensor.deliver(t)
+            if delivered:
+                sample.mocap = tuple(delivered)
+                self.mocap_latest = delivered[-1]
+            sample.mocap_latest = self.mocap_latest
         controller, trajectory = self.controller, self.trajectory
         if controller is not None and trajectory is not None:
             sp = trajectory.sample(t)
@@ -261,10 +279,27 @@ CLOSED_COLUMNS = [
     "nonfinite",
 ]
 CSV_COLUMNS = OPEN_COLUMNS + CLOSED_COLUMNS
+# With a regulator model or an emulated sensor (docs/model.md, "The regulators and the sensor") the table adds the
+# measurement after the truth; a run with neither has only the columns above, as without the models.
+MEASURED_COLUMNS = ["p1_measured", "p2_measured", "p3_measured"]
+MOCAP_COLUMNS = ["mocap_stamp", "mocap_x", "mocap_y", "mocap_z", "mocap_qx", "mocap_qy", "mocap_qz", "mocap_qw"]
+# the sensor's newest sample before its first delivery: NaN in every column
+NO_MOCAP = MocapSample(math.nan, math.nan, np.full(3, math.nan), np.full(4, math.nan))
+
+
+def csv_columns(scenario: Scenario) -> list[str]:
+    """The CSV columns of a scenario's run: the truth, then (with the models) the measurement."""
+    columns = CSV_COLUMNS if scenario.closed_loop else OPEN_COLUMNS
+    if regulator_for(scenario.plant_params, scenario.dt) is not None:
+        columns = columns + MEASURED_COLUMNS
+    if sensor_for(scenario.plant_params, scenario.dt, scenario.sensor_dropouts) is not None:
+        columns = columns + MOCAP_COLUMNS
+    return list(columns)
 
 
 def csv_row(sample: Sample, closed_loop: bool) -> list[float]:
-    """The CSV values of one sample (columns :data:`OPEN_COLUMNS` [+ :data:`CLOSED_COLUMNS`])."""
+    """The CSV values of one sample (columns :data:`OPEN_COLUMNS` [+ :data:`CLOSED_COLUMNS`] [+
+    :data:`MEASURED_COLUMNS`] [+ :data:`MOCAP_COLUMNS`]: :func:`csv_columns`)."""
     st = sample.state
     r = st.tip_position
     tip = st.tip_values() if sample.tip is None else sample.tip
@@ -312,6 +347,11 @@ def csv_row(sample: Sample, closed_loop: bool) -> list[float]:
             float(c.saturated),
             float(c.nonfinite),
         ]
+    if sample.measured_pressure is not None:
+        row += list(sample.measured_pressure)
+    mocap = sample.mocap_latest
+    if mocap is not None:
+        row += [mocap.stamp, *mocap.position, *mocap.quaternion]
     return [float(x) for x in row]
 
 
@@ -370,17 +410,23 @@ def run_scenario(
     """
     arm = arm if arm is not None else make_arm(scenario.plant_params)
     regulator = regulator_for(scenario.plant_params, scenario.dt)
+    sensor = sensor_for(scenario.plant_params, scenario.dt, scenario.sensor_dropouts)
     if scenario.closed_loop:
         controller = build_controller(scenario.params)
         loop = Lockstep(
-            arm, scenario.disturbance, controller=controller, trajectory=scenario.make_trajectory, regulator=regulator
+            arm,
+            scenario.disturbance,
+            controller=controller,
+            trajectory=scenario.make_trajectory,
+            regulator=regulator,
+            sensor=sensor,
         )
         if "workspace.z_min" in scenario.params:
             loop.workspace = Workspace.from_config(scenario.params)
     else:
-        loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure, regulator=regulator)
+        loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure, regulator=regulator, sensor=sensor)
     closed = scenario.closed_loop
-    columns = CSV_COLUMNS if closed else OPEN_COLUMNS
+    columns = csv_columns(scenario)
     n = scenario.n_steps
     rows: list[list[float]] = []
     sample = loop.start()

@@ -16,13 +16,15 @@ import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from .. import config
 from ..errors import ConfigError
+
+if TYPE_CHECKING:  # annotations only
+    from scipy.spatial.transform import Rotation
 
 __all__ = ["MocapSample", "Sensor", "SensorSettings", "sensor_for"]
 
@@ -77,13 +79,16 @@ class Sensor:
         self.settings = settings
         self.dt = float(dt)
         self.dropouts = tuple((float(a), float(b)) for a, b in dropouts)
+        from scipy.spatial.transform import Rotation  # on first use: a run without a sensor does not load scipy
+
+        self._rotation_type = Rotation
         q = settings.world_to_base[3:]
         if not np.linalg.norm(q) > 1e-9:
             raise ConfigError(
                 f"sensor.world_to_base = {settings.world_to_base.tolist()}: the quaternion [qx, qy, qz, qw] "
                 "(the last 4 numbers) must not be zero"
             )
-        self.rotation = Rotation.from_quat(q)  # normalised by scipy
+        self.rotation: Rotation = Rotation.from_quat(q)  # normalised by scipy
         self.translation = settings.world_to_base[:3].copy()
         self.rng = np.random.default_rng(settings.seed)
         self.pending: deque[MocapSample] = deque()
@@ -110,7 +115,7 @@ class Sensor:
         rot_l = np.asarray(rot_l, dtype=float)
         p_base = np.asarray(r_l, dtype=float) + rot_l @ self.settings.marker_offset
         p = self.rotation.apply(p_base) + self.translation
-        rot = self.rotation * Rotation.from_matrix(rot_l)
+        rot = self.rotation * self._rotation_type.from_matrix(rot_l)
         return p, rot.as_quat(canonical=True)
 
     def observe(self, t: float, r_l: Any, rot_l: Any) -> MocapSample | None:
@@ -125,8 +130,9 @@ class Sensor:
         if s.position_noise > 0.0:
             p = p + self.rng.normal(0.0, s.position_noise, 3)
         if s.orientation_noise > 0.0:
-            noise = Rotation.from_rotvec(self.rng.normal(0.0, s.orientation_noise, 3))
-            q = (noise * Rotation.from_quat(q)).as_quat(canonical=True)
+            rotation = self._rotation_type
+            noise = rotation.from_rotvec(self.rng.normal(0.0, s.orientation_noise, 3))
+            q = (noise * rotation.from_quat(q)).as_quat(canonical=True)
         sample = MocapSample(t, t + s.latency, p, q)
         self.pending.append(sample)
         self.taken += 1

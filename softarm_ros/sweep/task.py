@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..sim.recording import CsvSink, McapSink
-from ..sim.runner import CSV_COLUMNS, OPEN_COLUMNS, run_scenario
+from ..sim.runner import csv_columns, run_scenario
 from ..sim.scenario import scenario_from_text, with_duration
 from .metrics import run_metrics
 
@@ -77,9 +77,7 @@ def run_one(task: RunTask) -> dict[str, Any]:
                 )
             )
         if task.csv_path:
-            sinks.append(
-                CsvSink(task.csv_path, CSV_COLUMNS if scenario.closed_loop else OPEN_COLUMNS, scenario.closed_loop)
-            )
+            sinks.append(CsvSink(task.csv_path, csv_columns(scenario), scenario.closed_loop))
         try:
             result = run_scenario(scenario, sinks=sinks)
         finally:
