@@ -94,3 +94,73 @@ def test_the_recording_adds_the_measurement_topics_only_with_the_models(tmp_path
     for (msg, m), s in zip(poses, stamps):
         assert m["header"]["frame_id"] == "world"
         assert abs(msg.log_time * 1e-9 - (s + 0.003)) < 1e-9
+
+
+class _Outputs:
+    """Records what the simulator core publishes: states' times and the measurements."""
+
+    def __init__(self) -> None:
+        self.core = None
+        self.times: list[float] = []
+        self.mocap: list = []  # (time published, sample)
+        self.measured: list[np.ndarray] = []
+
+    def take_inputs(self, disturbance: bool = True) -> None:
+        pass
+
+    def publish_state(self, res, republish: bool = False) -> None:
+        self.times.append(self.core.t)
+
+    def publish_clock(self) -> None:
+        pass
+
+    def publish_diagnostics(self, force: bool = False) -> None:
+        pass
+
+    def publish_measurement(self, samples, measured) -> None:
+        self.mocap += [(self.core.t, s) for s in samples]
+        if measured is not None:
+            self.measured.append(np.array(measured))
+
+
+def _core_params(path, **sets):
+    from softarm_ros import config
+
+    values = config.defaults()
+    for name in ("controller.yaml", "nodes.yaml"):
+        values = config.validate(config.load_parameters(config.config_path(name)), base=values)
+    values.update({"simulator.mode": "fast", "simulator.scenario": str(path), "simulator.duration": 0.05})
+    return config.validate(sets, base=values)
+
+
+def test_the_simulator_core_measures_as_the_one_process_run(tmp_path):
+    from softarm_ros.sim.simulator import Simulator
+
+    path = tmp_path / "models.yaml"
+    path.write_text(OPEN + MODELS, encoding="utf-8")
+    scenario = scenario_from_text(OPEN + MODELS)
+    ref = run_scenario(scenario)
+    sets = {k: v for k, v in scenario.params.items() if k.startswith(("regulator.", "sensor."))}
+    for source, publishes in (("pressure_cmd", True), ("pressure_measured", False)):
+        out = _Outputs()
+        core = Simulator(_core_params(path, **sets, **{"simulator.input": source}), out)
+        out.core = core
+        core.publish(core.first)
+        while not core.done:
+            core.fast_tick()
+        assert out.times == list(ref.column("t"))
+        # the same samples (stamps, poses) delivered at the same steps as in the run's CSV
+        stamp = ref.column("mocap_stamp")
+        for t, s in out.mocap:
+            k = int(round(t / 0.001))
+            assert s.stamp == stamp[k] and s.position[0] == ref.column("mocap_x")[k]
+        assert [round(s.stamp, 6) for _, s in out.mocap] == [0.0, 0.005, 0.01, 0.015, 0.03, 0.035, 0.04, 0.045]
+        if publishes:  # no bridge: the regulator model's measured pressures, as the run's
+            got = np.array(out.measured)
+            np.testing.assert_array_equal(got[:, 0], ref.column("p1_measured"))
+        else:  # the bridge publishes them (the simulator steps on them)
+            assert out.measured == []
+    plain_path = tmp_path / "plain.yaml"
+    plain_path.write_text(OPEN, encoding="utf-8")
+    core = Simulator(_core_params(plain_path), _Outputs())  # the defaults: no models, nothing measured
+    assert core.sensor is None and not core.measuring

@@ -147,6 +147,7 @@ def node_parameters(
     out = {
         "simulator": {
             **plant,
+            **{k: v for k, v in sc.plant_params.items() if k.startswith(("regulator.", "sensor."))},
             **own("simulator."),
             "simulator.mode": mode,
             "simulator.rate_factor": float(rate_factor),

@@ -25,6 +25,7 @@ from ..messages import builders as M
 from ..messages import packers as messages
 from ..messages.packers import (
     decode_topic,
+    encode_topic,
     pack_clock,
     pack_diagnostic_array,
     pack_stamped,
@@ -38,8 +39,10 @@ from . import common, parameters, rclpy_private
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith("simulator.")]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
-# Changing these at run time would need a new engine or a new loop: refused (read-only).
-READ_ONLY = ARM_KEYS + ["simulator.mode", "simulator.input", "simulator.priority"]
+# the plant's regulators and sensor (docs/model.md, "The regulators and the sensor"), built with the core
+MODEL_KEYS = [k for k in config.SPECS if k.startswith(("regulator.", "sensor."))]
+# Changing these at run time would need a new engine, new models or a new loop: refused (read-only).
+READ_ONLY = ARM_KEYS + MODEL_KEYS + ["simulator.mode", "simulator.input", "simulator.priority"]
 STATE_KEYS = ("tip_pose", "tip_twist", "tip_wrench", "backbone", "clock", "diagnostics", "disturbance")
 
 
@@ -57,7 +60,7 @@ class SimulatorNode(Node):
         super().__init__("simulator")
         self.params = parameters.Parameters(
             self,
-            ARM_KEYS + NODE_KEYS,
+            ARM_KEYS + MODEL_KEYS + NODE_KEYS,
             on_change=lambda changes: self.core.reconfigure(changes),  # the core's settings follow a change
             read_only=READ_ONLY,
         )
@@ -78,6 +81,11 @@ class SimulatorNode(Node):
             p, self, self.get_logger(), gate.ready, float(os.environ.get("SOFTARM_TEST_FAIL_FORCE", "0") or 0.0)
         )
         self.arm, self.dt, self.mode = core.arm, core.dt, core.mode
+        if core.sensor is not None:  # the emulated motion capture, beside the truth
+            self.pubs["mocap_pose"] = common.create_publisher(self, "mocap_pose")
+            self._mocap_frame = core.sensor.settings.frame_id
+        if core.publishes_measured:  # the regulator model's, when no bridge publishes them
+            self.pubs["pressure_measured"] = common.create_publisher(self, "pressure_measured")
         self._realtime = self.mode == "realtime"
         self._marker_geometry = ArmGeometry.from_params(self.arm.params, s.max_pressure)
         self._marker_pressure = np.array(core.initial_pressure, dtype=float)  # what the drawn state was solved with
@@ -205,6 +213,14 @@ class SimulatorNode(Node):
         """Publish the core's diagnostic status (``force``: the final one, over the run)."""
         msg = M.diagnostic_array(M.seconds_to_ns(self.core.t), [self.core.diagnostic_status(force)])
         self.pubs["diagnostics"].publish(pack_diagnostic_array(msg))
+
+    def publish_measurement(self, samples: list[Any], measured: Any) -> None:
+        """Publish the emulated sensor's samples (stamped when true, capture frame) and the measured pressures."""
+        for m in samples:
+            values = [*m.position.tolist(), *m.quaternion.tolist()]
+            self.pubs["mocap_pose"].publish(pack_stamped(M.seconds_to_ns(m.stamp), self._mocap_frame, values))
+        if measured is not None:
+            self.pubs["pressure_measured"].publish(encode_topic("pressure_measured", M.pressure_array(measured)))
 
     def close(self) -> None:
         """Destroy the taps' node; log the run's totals and write the status file (the core)."""

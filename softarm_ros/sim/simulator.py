@@ -19,6 +19,9 @@ only: it hands in the decoded inputs (:meth:`Simulator.take_command`, :meth:`~Si
   vented device that no command has reached yet, and the loop is not closed.
 - A step the engine cannot solve holds the last good state (republished at the new times), is ERROR, is retried
   every step and recovers by itself (docs/graph.md "Diagnostics"; the model's own remedies: docs/model.md).
+- With a regulator model or an emulated sensor (docs/model.md, "The regulators and the sensor") each new state's
+  measurement goes to :meth:`Outputs.publish_measurement`: the sensor's samples delivered by then and, when no
+  regulator bridge runs (``simulator.input: pressure_cmd``), the regulators' measured pressures.
 - Each step's loop age feeds a :class:`~softarm_ros.control.loopcheck.LoopMonitor`; :meth:`Simulator.diagnostic_status`
   and :meth:`~Simulator.final_status` are the diagnostics and the status file (with ``finished``).
 """
@@ -44,6 +47,7 @@ from .commands import check_command
 from .plant import Plant
 from .regulator import regulator_for
 from .scenario import load_scenario
+from .sensor import MocapSample, sensor_for
 
 __all__ = ["RTF_LIMIT", "Level", "Outputs", "Simulator", "SimulatorSettings"]
 
@@ -90,6 +94,10 @@ class Outputs(Protocol):
 
     def publish_diagnostics(self, force: bool = False) -> None:
         """Publish the diagnostics (``force``: the final ones, over the run)."""
+
+    def publish_measurement(self, samples: list[MocapSample], measured: np.ndarray | None) -> None:
+        """Publish the sensor's samples delivered now and the measured pressures (None: not this node's to
+        publish); called only with a sensor or a regulator model (:attr:`Simulator.measuring`)."""
 
 
 class _StdLog:
@@ -174,6 +182,10 @@ class Simulator:
             regulator=regulator_for(p, self.arm.solver.dt),
         )
         self.dt = self.plant.dt
+        self.sensor = sensor_for(p, self.dt, scenario.sensor_dropouts if scenario is not None else ())
+        # the measured pressures are the bridge's where one runs (the simulator then steps on them)
+        self.publishes_measured = self.plant.regulator is not None and self.source == "pressure_cmd"
+        self.measuring = self.sensor is not None or self.publishes_measured
         tolerated = s.max_loop_delay
         # realtime: the command answering S_k is due one period later, at the step from S_{k+1} (the computation
         # delay of a real-time controller); lockstep and fast mode: at the step from S_k
@@ -233,8 +245,19 @@ class Simulator:
     def publish(self, res: Any) -> None:
         """Publish a new state (and, every ``simulator.diagnostics_period``, the diagnostics)."""
         self.out.publish_state(res)
+        if self.measuring:
+            self._measure(res.state if hasattr(res, "state") else res)
         if self.plant.k % self._diag_every == 0:
             self.out.publish_diagnostics()
+
+    def _measure(self, state: Any) -> None:
+        """The sensor sees the state of t_k; its samples due by t_k and the measured pressures go out."""
+        samples: list[MocapSample] = []
+        sensor = self.sensor
+        if sensor is not None:
+            sensor.observe(self.t, state.tip_position, state.tip_rotation)
+            samples = sensor.deliver(self.t)
+        self.out.publish_measurement(samples, self.plant.measured if self.publishes_measured else None)
 
     # ------------------------------------------------------------------ start
     def _try_start(self) -> None:
