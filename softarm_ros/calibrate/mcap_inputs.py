@@ -22,7 +22,7 @@ from ..messages.builders import pressures, stamp_ns
 
 __all__ = ["MOCAP_TOPIC", "pose_rows", "pressure_rows"]
 
-MOCAP_TOPIC = "/softarm/mocap/pose"  # the sensor emulator's topic; a capture driver's is remapped or named
+MOCAP_TOPIC = contract.topic("mocap_pose").name  # the sensor emulator's topic; a capture driver's is remapped or named
 
 
 def _names() -> tuple[str, str]:

@@ -67,7 +67,6 @@ class Plant:
         log: Any = None,
         regulator: Regulator | None = None,
     ) -> None:
-        self._wrench = Wrench
         self.arm = arm
         self.schedule = disturbance
         self.pressure = pressure
@@ -105,7 +104,7 @@ class Plant:
                 "a disturbance message in another frame than the scenario's pulse is ignored while the pulse acts",
                 throttle_duration_sec=5.0,
             )
-        return self._wrench(
+        return Wrench(
             (float(force[0]), float(force[1]), float(force[2])),
             (float(moment[0]), float(moment[1]), float(moment[2])),
             frame,

@@ -85,7 +85,7 @@ class McapSink:
         plant = {k: v for k, v in (params or {}).items() if k.startswith(("arm.", "solver."))}
         self._plant = yaml.safe_dump(plant, sort_keys=True) if plant else ""
         # the markers' colour scale as bringup gives the graph's simulator (simulator.max_pressure = p_max)
-        full = {**config.defaults(), **(params or {})}
+        full = params or {}  # config.settings fills what a run's parameters lack from the package defaults
         scale = config.settings(ControllerSettings, full).p_max
         self._geometry = ArmGeometry.from_params(config.settings(ArmParameters, full), scale)
         self._mocap_frame = config.settings(SensorSettings, full).frame_id
