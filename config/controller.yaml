@@ -41,6 +41,19 @@
       # loop down to 30 deg of phase margin less half a period (docs/graph.md, "The loop"): the paper's gains
       # cross over at 1051 rad/s with 87 deg, so about 0.45 ms at 1 kHz. Above it the loop check warns.
       max_loop_delay: 0.0
+    # The tip estimator of a measured pose stream (softarm_ros/control/tip_estimator.py; docs/model.md, "The tip
+    # estimator"): a Kalman filter per axis at each pose's stamp, predicted to the control instant.
+    estimator:
+      process_noise: 1.0             # m s^-5/2: sqrt of the white jerk's spectral density
+      angular_process_noise: 0.5     # rad s^-3/2: sqrt of the white angular acceleration's spectral density
+      position_noise: 0.0            # m; 0: the sensor's (sensor.position_noise)
+      orientation_noise: 0.0         # rad; 0: the sensor's (sensor.orientation_noise)
+      gate: 0.9999                   # chi-square gate, 3 dof: a sample beyond its quantile (21.1) is an outlier
+      hold_after: 0.025              # s (3 periods at 120 Hz): HOLD
+      max_horizon: 0.25              # s: STALE beyond it
+      initial_velocity: 0.1          # m/s
+      initial_acceleration: 1.0      # m/s^2
+      initial_angular_velocity: 1.0  # rad/s
     # The reachable tip workspace (base frame); set-points outside are clamped to it, counted and warned about
     # (trajectory and controller nodes, the one-process runner; docs/graph.md, "Workspace"). The paper's arm
     # reaches z = 0.1720 m at zero pressure (the lowest without a pull: p_min = 0) and 0.2483 m with 100 kPa in

@@ -312,6 +312,31 @@ SPECS: dict[str, Spec] = {
         doc="loop delay the gains tolerate; 0: derived from the gains (delay "
         "margin of the linearised loop to 30 deg, docs/graph.md)",
     ),
+    # --- the tip estimator of a measured pose stream (docs/model.md, "The tip estimator") ---
+    "estimator.process_noise": _pos(
+        "m s^-5/2", "sqrt of the white jerk's spectral density (constant-acceleration model)"
+    ),
+    "estimator.angular_process_noise": _pos(
+        "rad s^-3/2", "sqrt of the white angular acceleration's spectral density (constant-rate model)"
+    ),
+    "estimator.position_noise": Spec(
+        "float", 0.0, 1.0, unit="m", doc="the measurement's std per axis; 0: the sensor's (sensor.position_noise)"
+    ),
+    "estimator.orientation_noise": Spec(
+        "float",
+        0.0,
+        math.pi,
+        unit="rad",
+        doc="the measurement's std per axis; 0: the sensor's (sensor.orientation_noise)",
+    ),
+    "estimator.gate": Spec(
+        "float", 0.5, 1.0, hi_open=True, unit="", doc="probability of the chi-square gate (3 dof) on the innovation"
+    ),
+    "estimator.hold_after": _pos("s", "no sample fused for longer than this (stamp to control instant): HOLD"),
+    "estimator.max_horizon": _pos("s", "prediction beyond this: STALE (the state held at the bound)"),
+    "estimator.initial_velocity": _pos("m/s", "std of the first sample's velocity (taken as zero)"),
+    "estimator.initial_acceleration": _pos("m/s^2", "std of the first sample's acceleration (taken as zero)"),
+    "estimator.initial_angular_velocity": _pos("rad/s", "std of the first sample's angular velocity (taken as zero)"),
     # --- the controller node (docs/graph.md) ---
     "controller_node.sync": Spec(
         "str",
