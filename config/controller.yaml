@@ -51,6 +51,9 @@
       gate: 0.9999                   # chi-square gate, 3 dof: a sample beyond its quantile (21.1) is an outlier
       hold_after: 0.025              # s (3 periods at 120 Hz): HOLD
       max_horizon: 0.25              # s: STALE beyond it
+      # beyond hold_after the prediction carries on with the "acceleration" (the model; its noisy acceleration
+      # grows as h^2/2), the "velocity" (acceleration 0) or holds the "position" (docs/model.md, "The tip estimator")
+      hold_extrapolation: velocity
       initial_velocity: 0.1          # m/s
       initial_acceleration: 1.0      # m/s^2
       initial_angular_velocity: 1.0  # rad/s

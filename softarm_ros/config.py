@@ -334,6 +334,12 @@ SPECS: dict[str, Spec] = {
     ),
     "estimator.hold_after": _pos("s", "no sample fused for longer than this (stamp to control instant): HOLD"),
     "estimator.max_horizon": _pos("s", "prediction beyond this: STALE (the state held at the bound)"),
+    "estimator.hold_extrapolation": Spec(
+        "str",
+        choices=("acceleration", "velocity", "position"),
+        doc="beyond hold_after the prediction carries on with the acceleration (the model), the velocity, or "
+        "holds the position",
+    ),
     "estimator.initial_velocity": _pos("m/s", "std of the first sample's velocity (taken as zero)"),
     "estimator.initial_acceleration": _pos("m/s^2", "std of the first sample's acceleration (taken as zero)"),
     "estimator.initial_angular_velocity": _pos("rad/s", "std of the first sample's angular velocity (taken as zero)"),

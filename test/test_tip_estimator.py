@@ -176,6 +176,41 @@ def test_a_100_ms_dropout_holds_then_recovers_and_a_1_s_dropout_goes_stale():
     assert status[3.01] is TrackStatus.OK and est.counters.restarts == 1
 
 
+@pytest.mark.parametrize("mode", ["acceleration", "velocity", "position"])
+def test_a_hold_extrapolates_as_stated(mode):
+    omega = np.array([0.1, -0.2, 0.3])  # rad/s
+
+    def moving(t):
+        return _sine(t)[0], Rotation.from_rotvec(omega * t).as_matrix()
+
+    est = _estimator(hold_extrapolation=mode)
+    _run(est, moving, 2.0, np.random.default_rng(6), start=10.0)
+    t0, h0, x, rot, w = est._stamp, est.settings.hold_after, est.x, est.rot, est.omega
+    h = 0.2  # HOLD
+    e = est.estimate(t0 + h)
+    assert e.status is TrackStatus.HOLD
+    if mode == "acceleration":  # the model: p + v h + a h^2/2
+        p, v, a, r, wr = x[0] + x[1] * h + x[2] * h * h / 2, x[1] + x[2] * h, x[2], Rotation.from_rotvec(w * h), w
+    elif mode == "velocity":  # the model to hold_after, then the velocity on
+        p0, v0 = x[0] + x[1] * h0 + x[2] * h0 * h0 / 2, x[1] + x[2] * h0
+        p, v, a, r, wr = p0 + v0 * (h - h0), v0, 0.0 * x[2], Rotation.from_rotvec(w * h), w
+    else:  # the model to hold_after, then held
+        p, v, a, r, wr = (
+            x[0] + x[1] * h0 + x[2] * h0 * h0 / 2,
+            0.0 * x[1],
+            0.0 * x[2],
+            Rotation.from_rotvec(w * h0),
+            0 * w,
+        )
+    assert e.position == pytest.approx(p, abs=1e-12) and e.velocity == pytest.approx(v, abs=1e-12)
+    assert e.acceleration == pytest.approx(a, abs=1e-12) and e.angular_velocity == pytest.approx(wr, abs=1e-12)
+    assert e.rotation == pytest.approx(r.as_matrix() @ rot, abs=1e-12)
+    # STALE: held at max_horizon
+    late = est.estimate(t0 + 10.0)
+    assert late.status is TrackStatus.STALE
+    assert np.array_equal(late.position, est.estimate(t0 + est.settings.max_horizon).position)
+
+
 def test_a_frozen_pose_is_flagged_counted_and_not_fused():
     est = _estimator()
     p, rot = np.array([0.0, 0.0, 0.2]), np.eye(3)

@@ -51,6 +51,7 @@ class EstimatorSettings:
     gate: float  # probability of the chi-square gate (3 degrees of freedom)
     hold_after: float  # s without a fused sample before HOLD
     max_horizon: float  # s of prediction before STALE
+    hold_extrapolation: str  # beyond hold_after: "acceleration" (the model), "velocity" or "position"
     initial_velocity: float  # m/s, std of the first velocity (zero)
     initial_acceleration: float  # m/s^2, std of the first acceleration (zero)
     initial_angular_velocity: float  # rad/s, std of the first angular velocity (zero)
@@ -283,8 +284,10 @@ class TipEstimator:
     def estimate(self, t: float) -> TipEstimate | None:
         """The state predicted to the control instant t (at or after the last fused stamp); None before any sample.
 
-        The prediction runs at most ``max_horizon`` ahead: beyond it the status is STALE and the state is the one
-        predicted to the bound (held, not extrapolated further).
+        The model's prediction runs at most ``hold_after`` ahead; beyond it (HOLD) it carries on as
+        ``hold_extrapolation`` says: with the acceleration (the model), with the velocity (acceleration 0), or
+        holding the position and orientation (rates 0). It runs at most ``max_horizon`` ahead: beyond it the
+        status is STALE and the state is the one at the bound (held). The std are the model's over the horizon.
         """
         if self._stamp is None:
             return None
@@ -298,10 +301,20 @@ class TipEstimator:
             )
         horizon = max(horizon, 0.0)
         status = self._status(horizon)
-        h = min(horizon, self.settings.max_horizon)
-        f = _transition(h)
-        x = f @ self.x
-        p = f @ self.p @ f.T + _jerk_noise(h, self.q_pos)
+        s = self.settings
+        h = min(horizon, s.max_horizon)
+        h0 = h if s.hold_extrapolation == "acceleration" else min(h, s.hold_after)
+        x = _transition(h0) @ self.x
+        omega = self.omega.copy()
+        rotation = _expm(omega * h0) @ self.rot
+        if h > h0 and s.hold_extrapolation == "velocity":
+            x[0] = x[0] + x[1] * (h - h0)
+            x[2] = 0.0
+            rotation = _expm(omega * (h - h0)) @ rotation
+        elif h > h0:  # "position": held where the model put it at hold_after
+            x[1:] = 0.0
+            omega[:] = 0.0
+        p = _transition(h) @ self.p @ _transition(h).T + _jerk_noise(h, self.q_pos)
         fr = np.array([[1.0, h], [0.0, 1.0]])
         p_rot = fr @ self.p_rot @ fr.T + _angular_noise(h, self.q_rot)
         return TipEstimate(
@@ -309,8 +322,8 @@ class TipEstimator:
             position=x[0],
             velocity=x[1],
             acceleration=x[2],
-            rotation=_expm(self.omega * h) @ self.rot,
-            angular_velocity=self.omega.copy(),
+            rotation=rotation,
+            angular_velocity=omega,
             status=status,
             horizon=horizon,
             position_std=math.sqrt(p[0, 0]),
