@@ -245,6 +245,8 @@ def test_out_of_order_and_duplicate_stamps_are_rejected_and_counted():
         (0.1, [0.0, 0.0, 0.2], [0, math.inf, 0, 1], "quaternion"),
         (0.1, [0.0, 0.0, 0.2], [0, 0, 0, 0], "quaternion"),
         (0.1, [0.0, 0.0], [0, 0, 0, 1], "position"),
+        (0.1, [0.0, 0.0, 0.2], np.full((3, 3), math.nan), "rotation"),
+        (0.1, [0.0, 0.0, 0.2], 2.0 * np.eye(3), "orthonormal"),
     ],
 )
 def test_bad_input_raises_a_clear_error_and_never_gives_a_nan_estimate(stamp, position, rotation, what):
@@ -309,3 +311,47 @@ def test_settings_are_validated_and_noise_is_required():
         TipEstimator(_settings())  # an ideal sensor and no noise of its own
     est = TipEstimator(_settings(position_noise=2e-4, orientation_noise=1e-3), NOISE, ANGLE_NOISE)
     assert est.r_pos == pytest.approx(4e-8) and est.r_rot == pytest.approx(1e-6)  # its own win over the sensor's
+
+
+def test_the_emulated_sensor_through_registration_feeds_the_estimator():
+    """sim/sensor.py's samples (a y-up capture frame, an offset marker, 120 Hz, noise, latency) registered by
+    to_base and fused: the estimate at each control step tracks the truth as the filter claims."""
+    from softarm_ros.sim.sensor import Sensor, SensorSettings
+
+    q_w = (Rotation.from_euler("y", 0.3) * Rotation.from_euler("x", -math.pi / 2)).as_quat()
+    world_to_base = np.concatenate([[0.5, 0.1, -0.2], q_w])
+    offset = np.array([0.0, 0.0, 0.02])
+    params = config.package_defaults()
+    params.update(
+        {
+            "sensor.rate": RATE,
+            "sensor.position_noise": NOISE,
+            "sensor.orientation_noise": ANGLE_NOISE,
+            "sensor.latency": LATENCY,
+            "sensor.world_to_base": world_to_base.tolist(),
+            "sensor.marker_offset": offset.tolist(),
+        }
+    )
+    sensor = Sensor(config.settings(SensorSettings, params), DT)
+    est = TipEstimator(_settings(), sensor.settings.position_noise, sensor.settings.orientation_noise)
+    tilt = 0.05  # rad, about x: small enough that the marker's lever adds little to the motion
+
+    def tip(t):
+        return _sine(t)[0], Rotation.from_rotvec([tilt * math.sin(W * t), 0.0, 0.0]).as_matrix()
+
+    errors, stds = [], []
+    for k in range(6000):
+        t = k * DT
+        sensor.observe(t, *tip(t))
+        for sample in sensor.deliver(t):
+            est.update(sample.stamp, *to_base(sample.position, sample.quaternion, world_to_base, offset))
+        e = est.estimate(t)
+        if e is not None and t >= 1.0:
+            errors.append(e.position - tip(t)[0])
+            stds.append(e.position_std)
+    rms = np.sqrt(np.mean(np.square(errors), axis=0))
+    claimed = math.sqrt(np.mean(np.square(stds)))
+    # the orientation noise moves the registered tip by offset x noise (0.02 m x 0.87 mrad = 0.017 mm per
+    # axis), which the filter does not model: 10 % more than its claim on top of the 25 %
+    assert np.all(rms <= 1.25 * 1.1 * claimed), (rms, claimed)
+    assert est.counters.outliers == 0 and est.counters.fused == sensor.taken

@@ -237,6 +237,8 @@ class TipEstimator:
         rot_in = np.asarray(rotation, dtype=float)
         if rot_in.shape == (3, 3):
             rot = _finite("rotation", rot_in, 9).reshape(3, 3)
+            if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6):
+                raise ValueError(f"tip estimator: rotation = {rot.tolist()} is not orthonormal")
         else:
             rot = _quat_to_matrix(_unit_quaternion("quaternion", rot_in))
         if self._last_seen is not None and t <= self._last_seen:
