@@ -83,7 +83,9 @@ class SeriesData:
 Dataset = StaticData | SeriesData
 
 
-def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+def read_rows(path: Path, expected: str) -> tuple[list[str], list[list[str]]]:
+    """The lower-cased header and the data rows of a calibration CSV (blank and ``#`` lines skipped); ``expected``
+    names the header in the message of an empty file."""
     try:
         with path.open(newline="", encoding="utf-8") as fh:
             rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r) and not r[0].startswith("#")]
@@ -92,7 +94,7 @@ def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     except (OSError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{path}: cannot read ({exc})") from None
     if not rows:
-        raise CalibrationError(f"{path}: empty (expected a header p1,p2,p3,x,y,z or t,p1,p2,p3,x,y,z)")
+        raise CalibrationError(f"{path}: empty (expected a header {expected})")
     return [c.strip().lower() for c in rows[0]], rows[1:]
 
 
@@ -119,7 +121,7 @@ def _columns(path: Path, header: list[str], body: list[list[str]], names: Sequen
 
 
 def _load_csv(path: Path, params: dict[str, Any]) -> Dataset:
-    header, body = _read_csv(path)
+    header, body = read_rows(path, "p1,p2,p3,x,y,z or t,p1,p2,p3,x,y,z")
     if "t" in header:
         missing = [c for c in SERIES_COLUMNS if c not in header]
         if missing:

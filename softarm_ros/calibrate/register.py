@@ -18,7 +18,6 @@ means' (so a model error that differs from hold to hold widens them, as it shoul
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -30,7 +29,7 @@ import yaml
 
 from ..errors import CalibrationError
 from ..model import CosseratArm
-from .data import _columns  # the calibration CSV's row checks (a non-number or NaN names its row)
+from .data import _columns, read_rows  # the calibration CSV's reader and row checks (a non-number or NaN names its row)
 from .mcap_inputs import MOCAP_TOPIC, pose_rows
 
 __all__ = [
@@ -80,19 +79,6 @@ class Holds:
     samples: list[tuple[np.ndarray, np.ndarray | None]] = field(default_factory=list)  # per hold: positions, R
 
 
-def _read_rows(path: Path) -> tuple[list[str], list[list[str]]]:
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r) and not r[0].startswith("#")]
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path}: cannot read ({exc})") from None
-    if not rows:
-        raise CalibrationError(f"{path}: empty (expected a header {','.join(POSE_COLUMNS + QUATERNION_COLUMNS)})")
-    return [c.strip().lower() for c in rows[0]], rows[1:]
-
-
 def load_recording(path: str | Path, pose_topic: str = MOCAP_TOPIC, pressure_topic: str = "auto") -> Recording:
     """Read a registration CSV ``t,p1,p2,p3,x,y,z[,qx,qy,qz,qw]`` (s, Pa gauge, m in the capture frame), or an
     MCAP recording's pose and pressure topics (:func:`.mcap_inputs.pose_rows`)."""
@@ -104,7 +90,7 @@ def load_recording(path: str | Path, pose_topic: str = MOCAP_TOPIC, pressure_top
             raise CalibrationError(f"{path}: the pose or pressures at t = {a[bad[0], 0]:.9f} s are not finite")
         have_q = True
     else:
-        header, body = _read_rows(path)
+        header, body = read_rows(path, ",".join(POSE_COLUMNS + QUATERNION_COLUMNS))
         missing = [c for c in POSE_COLUMNS if c not in header]
         if missing:
             raise CalibrationError(

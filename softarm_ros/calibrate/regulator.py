@@ -27,9 +27,8 @@ import numpy as np
 import yaml
 
 from ..errors import CalibrationError
-from .data import _columns  # the calibration CSV's row checks (a non-number or NaN names its row)
+from .data import _columns, read_rows  # the calibration CSV's reader and row checks (a non-number or NaN names its row)
 from .mcap_inputs import pressure_rows
-from .register import _read_rows
 
 __all__ = [
     "COMMAND_COLUMNS",
@@ -75,7 +74,7 @@ def load_pressures(path: str | Path) -> PressureRecording:
         if len(bad):
             raise CalibrationError(f"{path}: the pressures at t = {a[bad[0], 0]:.9f} s are not finite")
     else:
-        header, body = _read_rows(path)
+        header, body = read_rows(path, ",".join(names))
         missing = [c for c in names if c not in header]
         if missing:
             raise CalibrationError(
