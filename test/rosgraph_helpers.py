@@ -22,6 +22,7 @@ import rclpy
 from ament_index_python.packages import get_package_prefix
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from softarm_ros import contract
 from softarm_ros.nodes.common import create_publisher, message_class, qos_profile
@@ -198,3 +199,11 @@ def cmdline(pid: int) -> str:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     except OSError:
         return ""
+
+
+def pressure_command(values: Sequence[float]) -> Any:
+    """A ``std_msgs/Float64MultiArray`` pressure command, as the controller publishes it (one chamber dimension)."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label="chamber", size=len(values), stride=len(values))]
+    msg.data = [float(v) for v in values]
+    return msg

@@ -17,8 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from rosgraph_helpers import NodeProc, Probe, all_finite, children_of, cmdline, write_scenario
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from rosgraph_helpers import NodeProc, Probe, all_finite, children_of, cmdline, pressure_command, write_scenario
 
 HOLD = """
 duration: 60.0
@@ -33,13 +32,6 @@ Z_HOME = 0.1720338  # m, tip at zero pressure with gravity and the tip mass (doc
 def stamp_to_s(stamp) -> float:
     """Return a header stamp in seconds."""
     return stamp.sec + stamp.nanosec * 1e-9
-
-
-def _cmd(values):
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label="chamber", size=len(values), stride=len(values))]
-    msg.data = [float(v) for v in values]
-    return msg
 
 
 def test_bad_commands_are_rejected_counted_and_the_last_good_one_stays(tmp_path, ros_domain):
@@ -61,7 +53,7 @@ def test_bad_commands_are_rejected_counted_and_the_last_good_one_stays(tmp_path,
         pub = probe.publisher("pressure_cmd")
         good = [20000.0, 21000.0, 22000.0]
         probe.wait(lambda: pub.get_subscription_count() > 0, 60.0, "the simulator's subscription")
-        probe.wait(lambda: (pub.publish(_cmd(good)), sim.wait_log("clock started", 0.3))[1], 60.0, "start")
+        probe.wait(lambda: (pub.publish(pressure_command(good)), sim.wait_log("clock started", 0.3))[1], 60.0, "start")
         bad = {
             "non_finite": [[math.nan, 0.0, 0.0], [0.0, math.inf, 0.0], [0.0, 0.0, -math.inf]],
             "wrong_length": [[1.0, 2.0], [1.0, 2.0, 3.0, 4.0], []],
@@ -69,7 +61,7 @@ def test_bad_commands_are_rejected_counted_and_the_last_good_one_stays(tmp_path,
             "over_limit": [[100000.5, 0.0, 0.0], [5e6, 5e6, 5e6]],
         }
         for values in (v for vs in bad.values() for v in vs):
-            pub.publish(_cmd(values))
+            pub.publish(pressure_command(values))
             time.sleep(0.02)
         total = sum(len(v) for v in bad.values())
         probe.wait(lambda: probe.diagnostics().get("rejected_inputs") == str(total), 30.0, f"{total} rejections")

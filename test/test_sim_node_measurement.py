@@ -6,15 +6,7 @@ from __future__ import annotations
 
 import math
 
-from rosgraph_helpers import NodeProc, Probe
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-
-
-def _cmd(values):
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label="chamber", size=len(values), stride=len(values))]
-    msg.data = [float(v) for v in values]
-    return msg
+from rosgraph_helpers import NodeProc, Probe, pressure_command
 
 
 def test_the_node_publishes_the_emulated_pose_and_the_measured_pressures(tmp_path, ros_domain):
@@ -44,7 +36,7 @@ def test_the_node_publishes_the_emulated_pose_and_the_measured_pressures(tmp_pat
         pub = probe.publisher("pressure_cmd")
         probe.wait(lambda: pub.get_subscription_count() > 0, 60.0, "the simulator's subscription")
         cmd = [20000.0, 20000.0, 20000.0]
-        probe.wait(lambda: (pub.publish(_cmd(cmd)), sim.wait_log("clock started", 0.3))[1], 60.0, "start")
+        probe.wait(lambda: (pub.publish(pressure_command(cmd)), sim.wait_log("clock started", 0.3))[1], 60.0, "start")
         probe.wait(lambda: len(probe.get("mocap_pose")) >= 20, 60.0, "20 emulated poses")
         probe.wait(lambda: len(probe.get("pressure_measured")) >= 50, 60.0, "measured pressures")
         poses = probe.get("mocap_pose")

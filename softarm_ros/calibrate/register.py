@@ -25,12 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ..errors import CalibrationError
 from ..model import CosseratArm
 from .data import _columns, read_rows  # the calibration CSV's reader and row checks (a non-number or NaN names its row)
 from .mcap_inputs import MOCAP_TOPIC, pose_rows
+from .report import write_parameters
 
 __all__ = [
     "POSE_COLUMNS",
@@ -383,16 +383,5 @@ def write_registration(path: str | Path, result: Registration, data: Sequence[st
         + f" over {result.n_samples} samples in {result.n_holds} holds",
     ]
     head += [f"# warning: {w}" for w in result.warnings]
-    tree = {
-        "/**": {
-            "ros__parameters": {
-                "sensor": {"world_to_base": result.world_to_base, "marker_offset": result.marker_offset}
-            }
-        }
-    }
-    body = yaml.safe_dump(tree, default_flow_style=None, sort_keys=True)
-    try:
-        path.write_text("\n".join(head) + "\n" + body, encoding="utf-8")
-    except OSError as exc:
-        raise CalibrationError(f"--out {path}: cannot write ({exc.strerror})") from None
-    return path
+    values = {"sensor.world_to_base": result.world_to_base, "sensor.marker_offset": result.marker_offset}
+    return write_parameters(path, head, values)

@@ -24,11 +24,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ..errors import CalibrationError
 from .data import _columns, read_rows  # the calibration CSV's reader and row checks (a non-number or NaN names its row)
 from .mcap_inputs import pressure_rows
+from .report import write_parameters
 
 __all__ = [
     "COMMAND_COLUMNS",
@@ -288,16 +288,5 @@ def write_regulator_file(path: str | Path, result: RegulatorFit, data: Sequence[
         f"# residual RMS {result.residual_rms:.4g} Pa",
     ]
     head += [f"# warning: {w}" for w in result.warnings]
-    tree = {
-        "/**": {
-            "ros__parameters": {
-                "regulator": {"time_constant": result.time_constant, "dead_time": result.dead_time},
-            }
-        }
-    }
-    body = yaml.safe_dump(tree, default_flow_style=None, sort_keys=True)
-    try:
-        path.write_text("\n".join(head) + "\n" + body, encoding="utf-8")
-    except OSError as exc:
-        raise CalibrationError(f"--out {path}: cannot write ({exc.strerror})") from None
-    return path
+    values = {"regulator.time_constant": result.time_constant, "regulator.dead_time": result.dead_time}
+    return write_parameters(path, head, values)

@@ -14,7 +14,7 @@ from ..errors import CalibrationError
 from ..figures import pyplot, save_figure
 from .fit import FitResult
 
-__all__ = ["plot_fit", "write_parameter_file"]
+__all__ = ["plot_fit", "write_parameter_file", "write_parameters"]
 
 
 def _nest(flat: dict[str, Any]) -> dict[str, Any]:
@@ -49,7 +49,14 @@ def write_parameter_file(path: str | Path, result: FitResult, data: Sequence[str
         head.append(f"# {key}: {entry['initial']} -> {entry['value']}, 95 % interval {entry['ci95']}")
     head.append(f"# residual RMS {s['residual_rms_before_m']:.3e} m -> {s['residual_rms_after_m']:.3e} m")
     head += [f"# warning: {w}" for w in s["warnings"]]
-    body = yaml.safe_dump({"/**": {"ros__parameters": _nest(arm)}}, default_flow_style=None, sort_keys=True)
+    return write_parameters(path, head, arm)
+
+
+def write_parameters(path: str | Path, head: Sequence[str], values: dict[str, Any]) -> Path:
+    """Write flat ``values`` (``{"group.key": value}``) as a ROS parameter file (``/**: ros__parameters:``) below the
+    comment lines ``head``; the one writer of the fitted files (calibration, registration, regulators)."""
+    path = Path(path)
+    body = yaml.safe_dump({"/**": {"ros__parameters": _nest(values)}}, default_flow_style=None, sort_keys=True)
     try:
         path.write_text("\n".join(head) + "\n" + body, encoding="utf-8")
     except OSError as exc:
