@@ -24,9 +24,14 @@
       # "equal": the paper's equal pressures (eq. 27); "orientation_hold": F_z and the tip moment
       # (M_x, M_y) allocated together through the 3x3 chamber map, holding the tip axis along +z
       allocation: equal
-      # where the tip internal force n_L comes from: "plant" (the simulated state, as the paper) or
-      # "estimate" (Kelvin-Voigt axial estimate from the measured tip pose and velocity)
+      # where the tip internal force n_L comes from: "plant" (the simulated state, as the paper),
+      # "estimate" (Kelvin-Voigt axial estimate from the measured tip pose and velocity) or "setpoint" (the same
+      # estimate at the set-point, taken ahead by the regulators' dead time and lag: regulator.*, the controller's
+      # model of them; docs/model.md, "Control from a measured pose")
       force_source: plant
+      # what the law is fed: "state" (the tip pose, twist and wrench of the simulated state, as the paper) or
+      # "measured" (the tip estimated from a motion-capture pose stream, estimator.*: what a real arm gives)
+      feedback: state
       # orientation hold: commanded tip angular acceleration -kp_theta theta - kd_theta omega
       kp_theta: 400.0    # 1/s^2
       kd_theta: 40.0     # 1/s
@@ -50,7 +55,9 @@
       orientation_noise: 0.0         # rad; 0: the sensor's (sensor.orientation_noise)
       gate: 0.9999                   # chi-square gate, 3 dof: a sample beyond its quantile (21.1) is an outlier
       hold_after: 0.025              # s (3 periods at 120 Hz): HOLD
-      max_horizon: 0.25              # s: STALE beyond it
+      max_horizon: 0.25              # s: STALE beyond it (the law degrades: fed the set-point, the integral held)
+      vent_after: 2.0                # s stale: the controller vents (zero command; the node stops commanding and
+                                     # the bridge's watchdog vents the regulators)
       # beyond hold_after the prediction carries on with the "acceleration" (the model; its noisy acceleration
       # grows as h^2/2), the "velocity" (acceleration 0) or holds the "position" (docs/model.md, "The tip estimator")
       hold_extrapolation: velocity

@@ -298,7 +298,17 @@ SPECS: dict[str, Spec] = {
     "controller.p_max": Spec("float", -1e5, 1e6, unit="Pa", doc="highest chamber pressure command (gauge)"),
     "controller.slew_rate": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max command change rate"),
     "controller.allocation": Spec("str", choices=("equal", "orientation_hold"), doc="eq. 27, or F_z + tip moment"),
-    "controller.force_source": Spec("str", choices=("plant", "estimate"), doc="where n_L comes from"),
+    "controller.force_source": Spec(
+        "str",
+        choices=("plant", "estimate", "setpoint"),
+        doc="where n_L comes from: the plant's state, the estimate from the measured tip, or the model at the "
+        "set-point ahead of the regulators' lag (docs/model.md, \"Control from a measured pose\")",
+    ),
+    "controller.feedback": Spec(
+        "str",
+        choices=("state", "measured"),
+        doc="what the law is fed: the tip state (pose, twist, wrench) or the tip estimated from a measured pose stream",
+    ),
     "controller.kp_theta": Spec("float", 0.0, 1e6, unit="1/s^2", doc="orientation hold: tilt stiffness"),
     "controller.kd_theta": Spec("float", 0.0, 1e4, unit="1/s", doc="orientation hold: tilt damping"),
     "controller.projection": Spec(
@@ -313,6 +323,14 @@ SPECS: dict[str, Spec] = {
         "margin of the linearised loop to 30 deg, docs/graph.md)",
     ),
     # --- the tip estimator of a measured pose stream (docs/model.md, "The tip estimator") ---
+    "estimator.vent_after": Spec(
+        "float",
+        0.0,
+        3600.0,
+        lo_open=True,
+        unit="s",
+        doc="stale this long (no pose fused): the controller vents (zero command; the node stops commanding)",
+    ),
     "estimator.process_noise": _pos(
         "m s^-5/2", "sqrt of the white jerk's spectral density (constant-acceleration model)"
     ),

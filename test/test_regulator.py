@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 
 from softarm_ros import config
+from softarm_ros.arm.hardware import RegulatorSettings
 from softarm_ros.errors import ConfigError, ScenarioError, SolverError
 from softarm_ros.sim.plant import Plant
-from softarm_ros.sim.regulator import Regulator, RegulatorSettings, regulator_for
+from softarm_ros.sim.regulator import Regulator, regulator_for
 from softarm_ros.sim.runner import run_scenario
 from softarm_ros.sim.scenario import scenario_from_text
 

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from softarm_ros import config
+from softarm_ros.arm.hardware import SensorSettings
 from softarm_ros.errors import ConfigError, ScenarioError
 from softarm_ros.sim.scenario import scenario_from_text
-from softarm_ros.sim.sensor import Sensor, SensorSettings, sensor_for
+from softarm_ros.sim.sensor import Sensor, sensor_for
 
 DT = 0.001
 

@@ -44,7 +44,7 @@ BAD = [
     ({k: v for k, v in SHORT_CLOSED.items() if k != "trajectory"}, "needs a 'trajectory' section"),
     ({**SHORT_CLOSED, "controller": {"k1": -500.0}}, "controller.k1"),
     ({**SHORT_CLOSED, "trajectory": {"type": "circle"}}, "unknown trajectory type"),
-    ({**SHORT_CLOSED, "gains": {}}, "unknown key 'gains'"),
+    ({**SHORT_CLOSED, "gain": {}}, "unknown key 'gain'"),
 ]
 
 

@@ -278,7 +278,8 @@ def test_a_constant_rotation_rate_is_estimated():
 
 
 def test_to_base_recovers_the_tip_from_a_y_up_yawed_offset_capture_frame():
-    from softarm_ros.sim.sensor import Sensor, SensorSettings
+    from softarm_ros.arm.hardware import SensorSettings
+    from softarm_ros.sim.sensor import Sensor
 
     # the base in a y-up capture frame: z_base along +y_world, then a 0.3 rad yaw, 0.5 m away
     q_w = (Rotation.from_euler("y", 0.3) * Rotation.from_euler("x", -math.pi / 2)).as_quat()
@@ -316,7 +317,8 @@ def test_settings_are_validated_and_noise_is_required():
 def test_the_emulated_sensor_through_registration_feeds_the_estimator():
     """sim/sensor.py's samples (a y-up capture frame, an offset marker, 120 Hz, noise, latency) registered by
     to_base and fused: the estimate at each control step tracks the truth as the filter claims."""
-    from softarm_ros.sim.sensor import Sensor, SensorSettings
+    from softarm_ros.arm.hardware import SensorSettings
+    from softarm_ros.sim.sensor import Sensor
 
     q_w = (Rotation.from_euler("y", 0.3) * Rotation.from_euler("x", -math.pi / 2)).as_quat()
     world_to_base = np.concatenate([[0.5, 0.1, -0.2], q_w])

@@ -34,10 +34,12 @@ import numpy as np
 
 from .. import config
 from ..arm import ArmParameters
+from ..arm.hardware import RegulatorSettings
 from ..errors import ConfigError
 from ._native import IO, IO_FIELD, SATURATE, TIP, UPDATE, UPDATE_STATE, Params, address, io_buffer
 from .allocation import ChamberMap
 from .estimator import TipWrenchEstimator
+from .feedforward import SetpointFeedforward
 
 __all__ = ["ControllerSettings", "ControlOutput", "SlidingModeController", "TipMeasurement"]
 
@@ -61,7 +63,8 @@ class ControllerSettings:
     p_max: float
     slew_rate: float
     allocation: str  # "equal" (eq. 27) or "orientation_hold"
-    force_source: str  # "plant" or "estimate"
+    force_source: str  # "plant", "estimate" or "setpoint"
+    feedback: str  # "state" or "measured"
     kp_theta: float
     kd_theta: float
     projection: str  # "base_z" or "tip_axis"
@@ -194,7 +197,9 @@ _CAUGHT = (ValueError, TypeError, FloatingPointError, ZeroDivisionError)
 class SlidingModeController:
     """PID sliding-mode position control of the tip (extension mode), at its own rate."""
 
-    def __init__(self, settings: ControllerSettings, arm: ArmParameters) -> None:
+    def __init__(
+        self, settings: ControllerSettings, arm: ArmParameters, regulator: RegulatorSettings | None = None
+    ) -> None:
         """The controller of ``settings`` for the nominal ``arm``.
 
         Parameters
@@ -202,9 +207,12 @@ class SlidingModeController:
         settings : gains, limits and modes.
         arm : the nominal arm (tip mass and inertia, gravity, chambers, and the estimator's stiffness); build it
             from flat parameters at the edge (:meth:`from_config`).
+        regulator : the controller's model of the regulators, used by ``force_source: setpoint`` (its lag and dead
+            time are compensated: feedforward.py); None: ideal regulators.
         """
         self.settings = settings
         self.arm = arm
+        self.regulator = regulator
         s = settings
         self.period = 1.0 / s.rate
         self.tip_mass = arm.tip_mass
@@ -216,6 +224,10 @@ class SlidingModeController:
         if s.allocation == "orientation_hold" and not self.chambers.has_moment:
             raise ConfigError("controller.allocation = orientation_hold needs arm.chamber_offset > 0")
         self.estimator = TipWrenchEstimator(arm) if s.force_source == "estimate" else None
+        self.feedforward: SetpointFeedforward | None = None
+        if s.force_source == "setpoint":
+            ideal = RegulatorSettings(0.0, 0.0, 0.0, 0.0, 0)
+            self.feedforward = SetpointFeedforward(arm, regulator or ideal, self.period)
         self.native = P = Params()
         if self.estimator is not None:
             self.estimator.fill(P)
@@ -236,7 +248,11 @@ class SlidingModeController:
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> SlidingModeController:
         """Build from flat validated parameters (``controller.*`` and the nominal ``arm.*``)."""
-        return cls(ControllerSettings.from_config(params), config.settings(ArmParameters, params))
+        return cls(
+            ControllerSettings.from_config(params),
+            config.settings(ArmParameters, params),
+            config.settings(RegulatorSettings, params),
+        )
 
     # The controller's state lives in the kernel's IO structure; these properties read and set it.
     @property
@@ -302,7 +318,7 @@ class SlidingModeController:
         this controller's) that
         carries this one's run state: the integral, the non-finite count, the schedule, the last command and the
         known tip wrench. A new rate restarts the schedule on the new period at the last update."""
-        new = SlidingModeController(settings, self.arm if arm is None else arm)
+        new = SlidingModeController(settings, self.arm if arm is None else arm, self.regulator)
         new.integral = self.integral
         new.nonfinite = self.nonfinite
         new.updates = self.updates
@@ -352,7 +368,10 @@ class SlidingModeController:
         if not self._schedule(t):
             return self._last.held(t, False)
         status = -1  # plant force source without n_L: hold
-        if meas.force is not None or self.estimator is not None:
+        force, moment = meas.force, meas.moment
+        if self.feedforward is not None:
+            force, moment = self.feedforward.force(r_des, v_des, a_des)
+        if force is not None or self.estimator is not None:
             try:  # the kernel reads the inputs (rotation None: R from the quaternion) and updates
                 status = UPDATE(
                     self._p_address,
@@ -363,8 +382,8 @@ class SlidingModeController:
                     meas.rotation,
                     meas.velocity,
                     meas.angular_velocity,
-                    _ZERO3 if meas.force is None else meas.force,
-                    _ZERO3 if meas.moment is None else meas.moment,
+                    _ZERO3 if force is None else force,
+                    _ZERO3 if moment is None else moment,
                     r_des,
                     v_des,
                     a_des,

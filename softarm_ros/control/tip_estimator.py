@@ -51,6 +51,7 @@ class EstimatorSettings:
     gate: float  # probability of the chi-square gate (3 degrees of freedom)
     hold_after: float  # s without a fused sample before HOLD
     max_horizon: float  # s of prediction before STALE
+    vent_after: float  # s of STALE before the controller vents
     hold_extrapolation: str  # beyond hold_after: "acceleration" (the model), "velocity" or "position"
     initial_velocity: float  # m/s, std of the first velocity (zero)
     initial_acceleration: float  # m/s^2, std of the first acceleration (zero)

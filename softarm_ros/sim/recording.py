@@ -23,6 +23,7 @@ import yaml
 
 from .. import config, contract
 from ..arm import ArmParameters
+from ..arm.hardware import SensorSettings
 from ..arm.rotations import quaternions_xyzw
 from ..bag import BagWriter, run_metadata
 from ..control import ControllerSettings
@@ -32,7 +33,6 @@ from ..messages import builders as msgs
 from ..messages.packers import pack_marker_array  # the encoding path the simulator node publishes with
 from ..viz import ArmGeometry, arm_markers
 from .runner import Sample, csv_row
-from .sensor import SensorSettings
 
 __all__ = ["BACKBONE_EVERY", "CsvSink", "McapSink"]
 

@@ -18,31 +18,14 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
 from .. import config
+from ..arm.hardware import RegulatorSettings
 
-__all__ = ["Regulator", "RegulatorSettings", "regulator_for"]
-
-
-@dataclass(frozen=True)
-class RegulatorSettings:
-    """The regulators' model (``regulator.*``): every chamber's regulator alike."""
-
-    GROUP: ClassVar[str] = "regulator"
-    time_constant: float  # tau, s; 0: no lag
-    dead_time: float  # Td, s, rounded to whole steps; 0: none
-    noise: float  # std of the measurement's white noise, Pa; 0: none
-    resolution: float  # quantisation step of the applied pressure, Pa; 0: none
-    seed: int  # of the measurement noise's generator
-
-    @property
-    def ideal(self) -> bool:
-        """Whether the regulators apply and measure the command exactly (today's plant)."""
-        return self.time_constant == 0.0 and self.dead_time == 0.0 and self.noise == 0.0 and self.resolution == 0.0
+__all__ = ["Regulator", "regulator_for"]
 
 
 class Regulator:

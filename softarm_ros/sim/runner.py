@@ -26,7 +26,10 @@ from ..control import (
     build_controller,
     tilt_angle,
 )
+from ..control.measured import FeedbackState, MeasuredTip
+from ..control.tip_estimator import TipEstimate
 from ..control.workspace import Workspace
+from ..errors import ConfigError
 from ..model import CosseratArm
 from ..model.state import NODE_LAYOUT, RodState
 from ..trajectory import SetPoint, Trajectory
@@ -39,6 +42,7 @@ __all__ = [
     "CSV_COLUMNS",
     "MEASURED_COLUMNS",
     "MOCAP_COLUMNS",
+    "ESTIMATE_COLUMNS",
     "NO_MOCAP",
     "Lockstep",
     "RunResult",
@@ -97,6 +101,8 @@ class Sample:
     measured_pressure: np.ndarray | None = None  # the regulators' measurement at t_k, Pa (None: ideal regulators)
     mocap: tuple[MocapSample, ...] = ()  # the emulated sensor's samples delivered at t_k (stamped when true)
     mocap_latest: MocapSample | None = None  # the newest delivered by t_k (NO_MOCAP: none yet; None: no sensor)
+    estimate: TipEstimate | None = None  # feedback measured: the tip estimated at the newest update (None: none yet)
+    feedback: FeedbackState | None = None  # feedback measured: what the law was fed at its newest update
 
     @property
     def command(self) -> np.ndarray:
@@ -126,6 +132,7 @@ class Lockstep:
         trajectory: Trajectory | Callable[[np.ndarray], Trajectory] | None = None,
         regulator: Regulator | None = None,
         sensor: Sensor | None = None,
+        measured: MeasuredTip | None = None,
     ) -> None:
         if (controller is None) != (trajectory is None):
             raise ValueError("closed loop needs both a controller and a trajectory")
@@ -137,6 +144,11 @@ class Lockstep:
         self.plant = Plant(arm, self.disturbance, pressure, regulator=regulator)
         self.controller = controller
         self.sensor = sensor
+        # controller.feedback: measured: the law is fed what the sensor delivers, through the estimator
+        self.measured = measured
+        if measured is not None and (controller is None or sensor is None):
+            raise ValueError("measured feedback needs a controller and an emulated sensor")
+        self.bad_poses = 0
         self.mocap_latest: MocapSample | None = NO_MOCAP if sensor is not None else None
         self._trajectory = trajectory
         self.trajectory: Trajectory | None = trajectory if isinstance(trajectory, Trajectory) else None
@@ -149,7 +161,12 @@ class Lockstep:
         # The engine's states (RodState) go to the controller's fused update (update_state: the measurement read
         # from the node rows in the kernel, the same bits as measurement() + update()); other states, and a
         # controller whose update() is its own (a wrapper, a fault injector), to measurement() + update().
-        fused = controller is not None and type(controller).update is SlidingModeController.update
+        fused = (
+            controller is not None
+            and measured is None
+            and controller.feedforward is None
+            and type(controller).update is SlidingModeController.update
+        )
         self._fused_state: Any = RodState if fused else None
         self._layout = NODE_LAYOUT
 
@@ -195,7 +212,10 @@ class Lockstep:
                 if clamped:
                     sp, self.clamped = SetPoint(r, v, a), self.clamped + 1
             sample.setpoint = sp
-            if type(state) is self._fused_state:
+            if self.measured is not None:
+                sample.tip = state.tip_values()
+                sample.control = self._measured_update(sample, controller, sp)
+            elif type(state) is self._fused_state:
                 sample.tip = tip = np.empty(10)
                 sample.control = controller.update_state(
                     t, state.Y, self._layout, sp.position, sp.velocity, sp.acceleration, tip
@@ -207,6 +227,25 @@ class Lockstep:
                 sample.control = controller.update(meas, sp.position, sp.velocity, sp.acceleration)
         self.last = sample
         return sample
+
+    def _measured_update(self, sample: Sample, controller: SlidingModeController, sp: SetPoint) -> ControlOutput:
+        """The law fed the estimate of the poses delivered by t_k (control/measured.py's policy)."""
+        measured = self.measured
+        assert measured is not None
+        for m in sample.mocap:
+            try:
+                measured.take(m.stamp, m.position, m.quaternion)
+            except ValueError:
+                self.bad_poses += 1  # counted, not fused (the sensor emulator makes none: a driver could)
+        t = sample.t
+        if not controller.due(t):
+            sample.estimate, sample.feedback = measured.last, measured.state
+            return controller.last.held(t, False)
+        meas, state = measured.measurement(t, sp.position, sp.velocity)
+        sample.estimate, sample.feedback = measured.last, state
+        if meas is None:  # vent: zero command, the integral held
+            return controller.hold(t)
+        return controller.update(meas, sp.position, sp.velocity, sp.acceleration)
 
     def plant_step(self, pressure: np.ndarray) -> PlantStep:
         """Advance the plant one dt with ``pressure`` and the disturbance at t_{k+1}."""
@@ -283,6 +322,16 @@ CSV_COLUMNS = OPEN_COLUMNS + CLOSED_COLUMNS
 # measurement after the truth; a run with neither has only the columns above, as without the models.
 MEASURED_COLUMNS = ["p1_measured", "p2_measured", "p3_measured"]
 MOCAP_COLUMNS = ["mocap_stamp", "mocap_x", "mocap_y", "mocap_z", "mocap_qx", "mocap_qy", "mocap_qz", "mocap_qw"]
+# controller.feedback: measured adds the estimate the law was fed (base frame), its horizon (s since the last fused
+# pose) and the policy's state as a number (FEEDBACK_CODES)
+ESTIMATE_COLUMNS = ["est_x", "est_y", "est_z", "est_vx", "est_vy", "est_vz", "est_horizon", "feedback_state"]
+FEEDBACK_CODES = {
+    FeedbackState.WAITING: 0.0,
+    FeedbackState.TRACKING: 1.0,
+    FeedbackState.DEGRADED: 2.0,
+    FeedbackState.VENT: 3.0,
+}
+_NO_ESTIMATE = [math.nan] * 7
 # the sensor's newest sample before its first delivery: NaN in every column
 NO_MOCAP = MocapSample(math.nan, math.nan, np.full(3, math.nan), np.full(4, math.nan))
 
@@ -294,6 +343,8 @@ def csv_columns(scenario: Scenario) -> list[str]:
         columns = columns + MEASURED_COLUMNS
     if sensor_for(scenario.plant_params, scenario.dt, scenario.sensor_dropouts) is not None:
         columns = columns + MOCAP_COLUMNS
+    if scenario.closed_loop and scenario.controller_settings.feedback == "measured":
+        columns = columns + ESTIMATE_COLUMNS
     return list(columns)
 
 
@@ -352,6 +403,10 @@ def csv_row(sample: Sample, closed_loop: bool) -> list[float]:
     mocap = sample.mocap_latest
     if mocap is not None:
         row += [mocap.stamp, *mocap.position, *mocap.quaternion]
+    if sample.feedback is not None:
+        e = sample.estimate
+        row += _NO_ESTIMATE if e is None else [*e.position, *e.velocity, e.horizon]
+        row.append(FEEDBACK_CODES[sample.feedback])
     return [float(x) for x in row]
 
 
@@ -420,6 +475,7 @@ def run_scenario(
             trajectory=scenario.make_trajectory,
             regulator=regulator,
             sensor=sensor,
+            measured=measured_tip(scenario, sensor),
         )
         if "workspace.z_min" in scenario.params:
             loop.workspace = Workspace.from_config(scenario.params)
@@ -440,4 +496,24 @@ def run_scenario(
         if progress is not None:
             progress(k, n)
     nonfinite = loop.controller.nonfinite if loop.controller is not None else 0
-    return RunResult(list(columns), rows, closed, n, nonfinite, {"clamped_setpoints": loop.clamped})
+    extra: dict[str, Any] = {"clamped_setpoints": loop.clamped}
+    if loop.measured is not None:
+        extra["feedback"] = {**loop.measured.summary(), "bad_poses": loop.bad_poses}
+    return RunResult(list(columns), rows, closed, n, nonfinite, extra)
+
+
+def measured_tip(scenario: Scenario, sensor: Sensor | None) -> MeasuredTip | None:
+    """The estimator between the emulated sensor and the law when the scenario's controller runs on
+    ``feedback: measured`` (its registration and noise are the controller's ``sensor.*``, the nominal parameters,
+    as ``softarm register`` writes them); None on ``feedback: state``. Raises ConfigError when there is no sensor."""
+    if scenario.controller_settings.feedback != "measured":
+        return None
+    if sensor is None:
+        raise ConfigError(
+            "controller.feedback = measured needs the emulated motion capture: set sensor.rate, "
+            "sensor.position_noise and sensor.orientation_noise above 0 (docs/real-arm.md)"
+        )
+    try:
+        return MeasuredTip.from_config(scenario.params)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc

@@ -4,6 +4,7 @@
 duration: 10.0                        # s, required
 description: free text                # optional
 overrides: {arm.viscosity: 150.0}     # any package parameter, validated like the config file
+gains: controller_hardware.yaml       # optional: a gain set's parameter file (beside the scenario, else config/)
 plant: {arm.youngs_modulus: 420e3}    # arm.* values of the simulated plant only (the controller
                                       # keeps the nominal model: robustness runs)
 # open loop:
@@ -20,7 +21,7 @@ sensor: {dropouts: [[4.4, 4.5]]}      # optional: the emulated sensor takes no s
 
 Open and closed loop are mutually exclusive. Any key the package does not know is rejected with
 its name; every error is a :class:`~softarm_ros.errors.ScenarioError` with a one-line message.
-Precedence: package defaults < ``overrides`` < ``controller:`` < ``--set``.
+Precedence: package defaults < ``overrides`` < ``gains`` < ``controller:`` < ``--set``.
 """
 
 from __future__ import annotations
@@ -35,10 +36,21 @@ import numpy as np
 import yaml
 
 from ..arm import ArmParameters
-from ..config import SPECS, Spec, check_value, load_yaml, parse_set, read_text, settings, validate
+from ..config import (
+    SPECS,
+    Spec,
+    check_value,
+    load_parameters,
+    load_yaml,
+    parse_set,
+    read_text,
+    settings,
+    validate,
+)
 from ..control import ControllerSettings, controller_defaults
 from ..errors import ConfigError, ScenarioError
 from ..model.params import SolverSettings
+from ..paths import config_path
 from ..trajectory import Trajectory, from_section
 
 __all__ = [
@@ -63,6 +75,7 @@ TOP_KEYS = (
     "trajectory",
     "disturbance",
     "sensor",
+    "gains",
 )
 _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
 
@@ -303,6 +316,31 @@ def _sensor(raw: Any, where: str) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
+def gains_path(name: Any, path: Path | None, where: str) -> Path:
+    """The file a scenario's ``gains: NAME`` names: beside the scenario, else the package's config/ (the gain sets
+    shipped: controller_realtime.yaml, controller_hardware.yaml)."""
+    if not isinstance(name, str) or not name.strip():
+        raise ScenarioError(
+            f"{where}: gains = {name!r}: expected the name of a parameter file (e.g. controller_hardware.yaml)"
+        )
+    candidates = ([path.parent / name] if path is not None else []) + [config_path(name)]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ScenarioError(
+        f"{where}: gains = {name!r}: no such file (looked in {', '.join(str(c.parent) for c in candidates)})"
+    )
+
+
+def _gains(name: Any, path: Path | None, params: dict[str, Any], where: str) -> dict[str, Any]:
+    """Apply a gain set's parameter file (validated: a bad key or value names the file and the key)."""
+    source = gains_path(name, path, where)
+    try:
+        return validate(load_parameters(source), base=params, where=str(source))
+    except ConfigError as exc:
+        raise ScenarioError(f"{where}: gains: {exc}") from None
+
+
 def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (), text: str = "") -> Scenario:
     """Validate a parsed scenario document (and ``--set KEY=VALUE`` items) into a :class:`Scenario`.
 
@@ -357,6 +395,8 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     if not isinstance(overrides, Mapping):
         raise ScenarioError(f"{where}: overrides: expected a mapping of parameter: value")
     params = _validated(overrides, params, f"{where}: overrides")
+    if "gains" in doc:
+        params = _gains(doc["gains"], path, params, where)
     if closed:
         section = doc.get("controller") or {}
         if not isinstance(section, Mapping):

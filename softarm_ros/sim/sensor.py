@@ -15,48 +15,20 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from .. import config
+from ..arm.hardware import SensorSettings
 from ..errors import ConfigError
 
 if TYPE_CHECKING:  # annotations only
     from scipy.spatial.transform import Rotation
 
-__all__ = ["MocapSample", "Sensor", "SensorSettings", "sensor_for"]
+__all__ = ["MocapSample", "Sensor", "sensor_for"]
 
 _EPS = 1e-9  # s (and samples), comparisons of times on the grid k dt
-_IDENTITY = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
-
-
-@dataclass(frozen=True)
-class SensorSettings:
-    """The emulated motion capture (``sensor.*``)."""
-
-    GROUP: ClassVar[str] = "sensor"
-    rate: float  # Hz; 0: a sample every step
-    position_noise: float  # m, std per axis
-    orientation_noise: float  # rad, std per axis of the error's rotation vector
-    latency: float  # s from the pose being true to its delivery
-    seed: int  # of the noise
-    world_to_base: np.ndarray  # [x, y, z, qx, qy, qz, qw]: the base in the capture frame
-    marker_offset: np.ndarray  # m, the rigid body's origin in the tip section's frame
-    frame_id: str  # the capture frame's name (the pose messages' header)
-
-    @property
-    def ideal(self) -> bool:
-        """Whether the sensor is the truth itself: every step, no noise, no delay, the base frame, the tip."""
-        return (
-            self.rate == 0.0
-            and self.position_noise == 0.0
-            and self.orientation_noise == 0.0
-            and self.latency == 0.0
-            and bool(np.array_equal(self.world_to_base, _IDENTITY))
-            and not self.marker_offset.any()
-        )
 
 
 class MocapSample(NamedTuple):
