@@ -27,12 +27,13 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-distributed-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-rosbags-pip</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- python-control: the measured loop's margins (softarm_ros/control/margins.py; pip extra "design") -->
+  <test_depend>python3-control-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

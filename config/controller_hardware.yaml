@@ -13,10 +13,11 @@
 #   F = m_t/c2 [(K c2 + c1) e' + (K c1 + c3) e + K c3 int(e)],  K = k1 + k2 (printed saturation, |sigma| < phi):
 # D = 4 N s/m, P = 617 N/m, I = 4200 N/(m s) with the values below: an integral that removes a 10 % stiffness error
 # in about EA/L0 / I = 0.3 s. Linearised with the tip mass and the rod's axial stiffness and damping, the lag, the dead
-# time and half a sensor period (the latency is predicted out), it crosses over at about 4.5 rad/s with a phase
-# margin near 90 deg and a gain margin near 13 dB (python-control; docs/model.md gives the figures computed by
-# softarm_ros.control.margins). The sliding surface's own weights (c1 = 6, c2 = 1 s, c3 = 1500 1/s) are what
-# realises that PID through eq. 19-20: the law is not in sliding mode on hardware, its reaching gain is low.
+# time and half a sensor period (the latency is predicted out: control/margins.py, python-control), it crosses over
+# at 3.5 rad/s with a phase margin of 94 deg, a gain margin of 19 dB and a delay margin of 0.48 s; the paper's law on
+# the estimate with the realtime gains keeps 3.4 dB (docs/model.md, "Control from a measured pose"). The sliding
+# surface's own weights (c1 = 6, c2 = 1 s, c3 = 1500 1/s) are what realise that PID through eq. 19-20: the law is
+# not in sliding mode on hardware, its reaching gain is low.
 /**:
   ros__parameters:
     controller:
@@ -29,3 +30,8 @@
       c3: 1500.0         # 1/s
       rate: 250.0        # Hz: twice a 120 Hz capture's rate; the regulators cannot follow faster
       max_loop_delay: 0.0
+    estimator:
+      # beyond hold_after (a dropout) the tip is held where the model put it: extrapolating the noisy velocity of a
+      # 120 Hz, 0.1 mm capture over a 100 ms dropout rises the error by 0.42 mm, holding the position by 0.12 mm
+      # (softarm bench --case real_arm, docs/validation.md)
+      hold_extrapolation: position

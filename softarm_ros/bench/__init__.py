@@ -2,6 +2,7 @@
 
 - :mod:`~softarm_ros.bench.solver`: ``arm``, ``cantilever``, ``scaling`` (the engine alone);
 - :mod:`~softarm_ros.bench.closed_loop`: ``closed_loop`` (engine, controller and trajectory in one process);
+- :mod:`~softarm_ros.bench.real_arm`: ``real_arm`` (the loop on an emulated mocap stream and lagging regulators);
 - :mod:`~softarm_ros.bench.sweep`: ``sweep`` (a local Dask cluster against serial runs);
 - :mod:`~softarm_ros.bench.recorder`: ``recorder`` (the recorder node's throughput);
 - :mod:`~softarm_ros.bench.graph`: ``graph``, ``graph_record`` (the real-time graph).
@@ -35,6 +36,7 @@ _FUNCTIONS = {
     "cantilever": ("solver", "bench_cantilever"),
     "scaling": ("solver", "bench_scaling"),
     "closed_loop": ("closed_loop", "bench_closed_loop"),
+    "real_arm": ("real_arm", "bench_real_arm"),
     "sweep": ("sweep", "sweep_speedup"),
     "recorder": ("recorder", "recorder_throughput"),
     "graph": ("graph", "graph_realtime"),
@@ -115,6 +117,7 @@ def run(
         "arm": {"repeat": repeat},
         "cantilever": {"repeat": repeat},
         "closed_loop": {"repeat": repeat, "duration": closed_loop_duration},
+        "real_arm": {"repeat": repeat},
         "graph": {"duration": graph_duration, "priority": graph_priority},
         "graph_record": {"runs": 3},  # three default bringups with --record
     }

@@ -12,8 +12,8 @@ and ``sensor.marker_offset``: what ``softarm register`` fits), fuses it at its h
 - ``degraded``: no pose fused for longer (STALE), or none yet (``waiting``): the law is fed the set-point itself,
   so its feedback is zero and the integral held; what is left is the feedforward (``force_source: setpoint``) and the
   held integral: the arm stays where the model puts it, without a kick. WARN.
-- ``vent``: stale for ``estimator.vent_after``: the command is zero (the one-process loop), the controller node
-  stops commanding and the regulator bridge's watchdog vents. ERROR.
+- ``vent``: stale for ``estimator.vent_after`` (from the last fused stamp + ``max_horizon``): the command is zero
+  (the one-process loop), the controller node stops commanding and the regulator bridge's watchdog vents. ERROR.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ class MeasuredTip:
         if self._stale_since is None:
             self._stale_since = t
             c.stale_episodes += 1
-        if t - self._stale_since >= self.settings.vent_after:
+        if est.horizon - self.settings.max_horizon >= self.settings.vent_after:  # stale since last stamp + max_horizon
             self.state = FeedbackState.VENT
             c.vent += 1
             return None, self.state

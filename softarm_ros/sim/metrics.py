@@ -99,3 +99,26 @@ def disturbance_metrics(
         p[before].copy(),
         p[during].mean(axis=0) - p[before],
     )
+
+
+def end_of_hold_errors(
+    t: np.ndarray, error: np.ndarray, holds: Sequence[tuple[float, float]], last: float = 0.3
+) -> list[float]:
+    """Return the mean error (signed, m) over the last ``last`` s of each (start, end) hold (NaN: no sample)."""
+    out = []
+    for _, t1 in holds:
+        w = (t >= t1 - last - 1e-12) & (t < t1 - 1e-12)
+        out.append(float(np.mean(error[w])) if w.any() else float("nan"))
+    return out
+
+
+def high_frequency_rms(t: np.ndarray, signal: np.ndarray, cutoff: float = 10.0, t_from: float = 0.0) -> float:
+    """Return the RMS of ``signal``'s content above ``cutoff`` Hz for t >= t_from: a 4th-order Butterworth high-pass
+    run forward and backward (scipy.signal's ``sosfiltfilt``, no phase shift) on the uniformly sampled series."""
+    from scipy import signal as sp_signal  # on first use: a run without these figures does not load scipy.signal
+
+    fs = 1.0 / float(t[1] - t[0])
+    sos = sp_signal.butter(4, cutoff, "highpass", fs=fs, output="sos")
+    hf = sp_signal.sosfiltfilt(sos, np.asarray(signal, dtype=float))
+    h = hf[t >= t_from - 1e-12]
+    return float(np.sqrt(np.mean(h * h)))
