@@ -54,6 +54,8 @@
       position_noise: 0.0            # m; 0: the sensor's (sensor.position_noise)
       orientation_noise: 0.0         # rad; 0: the sensor's (sensor.orientation_noise)
       gate: 0.9999                   # chi-square gate, 3 dof: a sample beyond its quantile (21.1) is an outlier
+      outlier_restart: 3             # outliers in a row: the motion left the model (a violent move, a recovery
+                                     # after a vent), so the track restarts from the newest pose
       hold_after: 0.025              # s (3 periods at 120 Hz): HOLD
       max_horizon: 0.25              # s: STALE beyond it (the law degrades: fed the set-point, the integral held)
       vent_after: 2.0                # s stale: the controller vents (zero command; the node stops commanding and

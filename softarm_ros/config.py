@@ -347,6 +347,13 @@ SPECS: dict[str, Spec] = {
         unit="rad",
         doc="the measurement's std per axis; 0: the sensor's (sensor.orientation_noise)",
     ),
+    "estimator.outlier_restart": Spec(
+        "int",
+        1,
+        1000,
+        unit="",
+        doc="this many outliers in a row restart the track from the newest pose (the model lost the motion)",
+    ),
     "estimator.gate": Spec(
         "float", 0.5, 1.0, hi_open=True, unit="", doc="probability of the chi-square gate (3 dof) on the innovation"
     ),

@@ -100,6 +100,31 @@ def test_one_process_recording_agrees_to_the_solver_tolerance(tmp_path):
     assert text.returncode == 0 and "rms" in text.stdout and "|r|" in text.stdout
 
 
+def test_a_measured_feedback_run_with_emulated_regulators_replays_on_the_measured_pressures(tmp_path):
+    """One process, the controller on the emulated capture, the regulators lagging (30 ms + 5 ms): the recorded
+    measured pressures are the ones each state was solved with, so the re-simulation on them is exact."""
+    doc = {
+        **CLOSED,
+        "gains": "controller_hardware.yaml",
+        "overrides": {
+            "regulator.time_constant": 0.03,
+            "regulator.dead_time": 0.005,
+            "sensor.rate": 120.0,
+            "sensor.position_noise": 1e-4,
+            "sensor.orientation_noise": 1e-3,
+            "sensor.latency": 0.005,
+        },
+    }
+    bag = _simulate(tmp_path, doc, "measured")
+    report = _compare(bag)
+    assert report["input_topic"] == contract.topic("pressure_measured").name
+    assert report["recorded_range_m"] > 5e-3  # the step was made
+    assert report["rms_m"] < 1e-6 and report["max_m"] < 1e-6, report
+    # the commands are not what the rod felt (the regulators lag them): on them the error is large
+    lagged = _compare(bag, "--input", "pressure_cmd")
+    assert lagged["rms_m"] > 1e-5, lagged
+
+
 def test_a_wrong_arm_parameter_shows_a_clearly_larger_error(tmp_path):
     bag = _simulate(tmp_path, CLOSED, "closed")
     right = _compare(bag)

@@ -179,3 +179,28 @@ def test_measured_feedback_without_a_sensor_is_a_config_error():
     sc = load_scenario(config_path("scenarios/setpoint.yaml"), ["controller.feedback=measured", "sensor.rate=0"])
     with pytest.raises(ConfigError, match="feedback = measured needs the emulated motion capture"):
         run_scenario(sc)
+
+
+def test_a_3s_dropout_vents_then_the_loop_recovers_when_the_poses_return():
+    """Beyond max_horizon + vent_after (2.25 s) without a pose the command is zero (the arm sinks home); the first
+    poses after restart the track (the stale one, then outliers in a row: estimator.outlier_restart) and the tip is
+    back on its set-point within 0.5 s."""
+    from softarm_ros.sim.scenario import scenario_from_text
+
+    text = (
+        config_path("scenarios/real_arm_setpoint.yaml").read_text(encoding="utf-8").split("trajectory:")[0]
+        + "trajectory: {type: setpoints, t0: 0.5, blend: 0.3, points: [{z: 0.18, hold: 5.5}]}\n"
+        + "sensor: {dropouts: [[2.0, 5.0]]}\n"
+    ).replace("duration: 8.0", "duration: 6.0")
+    scenario = scenario_from_text(text, config_path("scenarios/real_arm_setpoint.yaml"))
+    result = run_scenario(scenario)
+    t, z, z_des = (result.column(c) for c in ("t", "tip_z", "z_des"))
+    state, p_cmd = result.column("feedback_state"), result.column("p1_cmd")
+    vent = state == 3.0
+    assert vent.any() and np.all(p_cmd[vent] == 0.0)
+    assert t[vent][0] == pytest.approx(2.0 + 0.25 + 2.0, abs=0.01)  # the last pose stamped before 2.0 s
+    assert z[(t > 4.9) & (t < 5.0)].max() < 0.1725  # vented: the arm sank home (0.17203 m)
+    fb = result.extra["feedback"]
+    assert fb["stale_episodes"] == 1 and fb["restarts"] >= 1, fb
+    after = t >= 5.5
+    assert np.abs(z - z_des)[after].max() < 0.3e-3

@@ -171,7 +171,10 @@ class _WallTimeCheck:
         self.done = limit <= 0
 
     def __call__(self, k: int, n: int) -> None:
-        if self.done or k == 0:
+        if k == 0:  # S_0 is in: the pace is timed from here, without the start-up (imports, the initial statics)
+            self.start = time.monotonic()
+            return
+        if self.done:
             return
         elapsed = time.monotonic() - self.start
         if elapsed < self.after:
@@ -267,6 +270,20 @@ def run(args: argparse.Namespace) -> int:
             "radius) were clamped to it",
             file=sys.stderr,
         )
+    feedback = result.extra.get("feedback")
+    if feedback is not None:  # controller.feedback: measured: what the law ran on (docs/model.md)
+        degraded = feedback["updates_degraded"] + feedback["updates_vent"]
+        refused = feedback["outliers"] + feedback["frozen"] + feedback["out_of_order"] + feedback["bad_poses"]
+        if degraded or refused or not args.quiet:
+            print(
+                f"softarm simulate: {'warning: ' if degraded or refused else ''}measured feedback: "
+                f"{feedback['fused']} of {feedback['poses_received']} poses fused ({feedback['outliers']} outliers, "
+                f"{feedback['frozen']} frozen, {feedback['out_of_order']} out of order, {feedback['bad_poses']} "
+                f"malformed); updates tracking {feedback['updates_tracking']} (beyond hold_after "
+                f"{feedback['updates_hold']}), degraded {feedback['updates_degraded']}, vent {feedback['updates_vent']}"
+                f"; longest gap {1e3 * feedback['longest_gap_s']:.1f} ms",
+                file=sys.stderr,
+            )
     if not args.quiet:
         mode = "closed loop" if closed else "open loop"
         simulated = result.n_steps * dt

@@ -49,6 +49,7 @@ class EstimatorSettings:
     position_noise: float  # m, the measurement's std per axis; 0: the sensor's
     orientation_noise: float  # rad, per axis of the rotation vector; 0: the sensor's
     gate: float  # probability of the chi-square gate (3 degrees of freedom)
+    outlier_restart: int  # outliers in a row that restart the track
     hold_after: float  # s without a fused sample before HOLD
     max_horizon: float  # s of prediction before STALE
     vent_after: float  # s of STALE before the controller vents
@@ -85,7 +86,7 @@ class Counters:
     out_of_order: int = 0  # stamp at or before the last sample's
     outliers: int = 0  # beyond the chi-square gate
     frozen: int = 0  # identical to the previous sample
-    restarts: int = 0  # a sample after STALE restarted the track
+    restarts: int = 0  # a sample after STALE, or outlier_restart outliers in a row, restarted the track
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -197,6 +198,7 @@ class TipEstimator:
         self._last_seen: float | None = None  # the last sample's stamp (fused or not)
         self._last_pose: tuple[np.ndarray, np.ndarray] | None = None
         self._frozen = False
+        self._outliers_in_a_row = 0
         self.x = np.zeros((3, 3))  # rows p, v, a; columns x, y, z
         self.p = np.zeros((3, 3))  # the shared covariance of [p, v, a]
         self.rot = np.eye(3)
@@ -210,6 +212,7 @@ class TipEstimator:
 
     def _start(self, stamp: float, r: np.ndarray, rot: np.ndarray) -> None:
         s = self.settings
+        self._outliers_in_a_row = 0
         self.x = np.zeros((3, 3))
         self.x[0] = r
         self.p = np.diag([self.r_pos, s.initial_velocity**2, s.initial_acceleration**2])
@@ -228,7 +231,8 @@ class TipEstimator:
         """Fuse the tip pose true at ``stamp`` (base frame; rotation a 3x3 matrix or a quaternion [x, y, z, w]).
 
         Returns whether it was fused; a stamp not after the last one's, a repeat of the previous pose and an
-        outlier are not (counted in :attr:`counters`). A sample after STALE restarts the track from itself.
+        outlier are not (counted in :attr:`counters`). A sample after STALE, or the ``outlier_restart``-th outlier in a
+        row, restarts the track from itself.
         NaN or infinite input raises ValueError.
         """
         t = float(stamp)
@@ -272,7 +276,15 @@ class TipEstimator:
         s_rot = p_rot[0, 0] + self.r_rot
         if float(nu @ nu) / s_pos > self.gate_d2 or float(nu_rot @ nu_rot) / s_rot > self.gate_d2:
             self.counters.outliers += 1
-            return False
+            self._outliers_in_a_row += 1
+            if self._outliers_in_a_row < self.settings.outlier_restart:
+                return False
+            # the gate would lock the track out of the truth for good (a motion the model cannot follow): restart
+            self.counters.restarts += 1
+            self._start(t, r, rot)
+            self.counters.fused += 1
+            return True
+        self._outliers_in_a_row = 0
         k = p[:, 0] / s_pos  # the gain of H = [1, 0, 0], the same for every axis
         self.x = x + np.outer(k, nu)
         self.p = p - np.outer(k, p[0])

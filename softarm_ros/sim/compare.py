@@ -41,6 +41,7 @@ from ..figures import pyplot, save_figure
 from ..messages import builders as msgs
 from ..model import CosseratArm, Wrench
 from ..model.params import SolverSettings
+from .recording import ONE_PROCESS_SOURCE
 from .scenario import scenario_from_text
 
 __all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs", "plot_comparison", "resimulate"]
@@ -275,7 +276,12 @@ def load_inputs(
     dist = [dists[t] for t in dist_t]
     if "disturbance" not in have:
         notes.append(f"no {names['disturbance']} recorded: re-simulated without a tip disturbance")
-    implicit = run_meta.get("mode") == "open_loop" and key == "pressure_cmd"
+    # the input at t is the pressure S_k was solved with: an open loop's schedule, or (one process) the emulated
+    # regulators' measurement (sim/runner.py: measured_pressure of the state at t_k); a bridge's measured pressures
+    # and every command are held from the state they answer
+    implicit = (run_meta.get("mode") == "open_loop" and key == "pressure_cmd") or (
+        key == "pressure_measured" and run_meta.get("source") == ONE_PROCESS_SOURCE
+    )
 
     # parameters: defaults < recording metadata < --config < --set
     values, initial, source = _plant_from_metadata(meta)

@@ -34,9 +34,11 @@ from ..messages.packers import pack_marker_array  # the encoding path the simula
 from ..viz import ArmGeometry, arm_markers
 from .runner import Sample, csv_row
 
-__all__ = ["BACKBONE_EVERY", "CsvSink", "McapSink"]
+__all__ = ["BACKBONE_EVERY", "ONE_PROCESS_SOURCE", "CsvSink", "McapSink"]
 
 BACKBONE_EVERY = 10  # steps between backbone messages (100 Hz at dt = 1 ms): 21 poses per message
+
+ONE_PROCESS_SOURCE = "softarm simulate"  # the run metadata's source of a one-process recording
 
 
 class McapSink:
@@ -80,7 +82,7 @@ class McapSink:
             self._topics[key] = t
         self.writer.add_metadata(
             "softarm_run",
-            run_metadata(scenario_path, mode="closed_loop" if closed_loop else "open_loop", source="softarm simulate"),
+            run_metadata(scenario_path, mode="closed_loop" if closed_loop else "open_loop", source=ONE_PROCESS_SOURCE),
         )
         plant = {k: v for k, v in (params or {}).items() if k.startswith(("arm.", "solver."))}
         self._plant = yaml.safe_dump(plant, sort_keys=True) if plant else ""
