@@ -15,8 +15,8 @@ position, velocity and acceleration, orientation and angular velocity now (docs/
 Plain numpy rather than filterpy (compared in docs/model.md, "The tip estimator", with the cost of an update of
 each): with a shared covariance an update is a few 3x3 products for all three axes at once, where filterpy's
 ``KalmanFilter`` holds one general filter per axis, and the gate, the frozen-pose check and the dropout policy
-would be written around it all the same. scipy gives the quaternions' matrices (``Rotation``) and the gate's
-quantile (``scipy.stats.chi2``).
+would be written around it all the same. The arm's rotations give the quaternions' matrices and scipy the gate's
+quantile (``scipy.special.gammaincinv``: the chi-square distribution's inverse).
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ from enum import Enum
 from typing import Any, ClassVar
 
 import numpy as np
+
+from ..arm.rotations import quaternion_to_matrix
 
 __all__ = ["Counters", "EstimatorSettings", "TipEstimate", "TipEstimator", "TrackStatus", "to_base"]
 
@@ -90,9 +92,7 @@ class Counters:
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return np.asarray(Rotation.from_quat(q).as_matrix())
+    return quaternion_to_matrix(q)  # the arm's compiled rotations (a scipy Rotation per pose costs more)
 
 
 def _finite(name: str, value: Any, size: int) -> np.ndarray:
@@ -186,13 +186,15 @@ class TipEstimator:
                 "tip estimator: no measurement noise: set estimator.position_noise and estimator.orientation_noise "
                 f"(or the sensor's) above 0 (got {sigma_p:g} m, {sigma_r:g} rad)"
             )
-        from scipy.stats import chi2
+        from scipy.special import gammaincinv  # on first use; scipy.stats' import alone costs more than a run
 
         self.r_pos = sigma_p * sigma_p
         self.r_rot = sigma_r * sigma_r
         self.q_pos = s.process_noise**2
         self.q_rot = s.angular_process_noise**2
-        self.gate_d2 = float(chi2.ppf(s.gate, 3))  # 3 axes, one scalar innovation covariance
+        # the chi-square quantile of 3 degrees of freedom (3 axes, one scalar innovation covariance):
+        # P(3/2, x/2) = gate, so x = 2 P^-1(3/2, gate) with P the regularised lower incomplete gamma function
+        self.gate_d2 = 2.0 * float(gammaincinv(1.5, s.gate))
         self.counters = Counters()
         self._stamp: float | None = None  # the last fused sample's stamp
         self._last_seen: float | None = None  # the last sample's stamp (fused or not)
