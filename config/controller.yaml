@@ -66,6 +66,18 @@
       initial_velocity: 0.1          # m/s
       initial_acceleration: 1.0      # m/s^2
       initial_angular_velocity: 1.0  # rad/s
+    # The live digital twin (softarm_ros/twin; docs/model.md, "The twin"): the arm's reduced model on the measured
+    # pressures beside the arm, its stiffness, viscosity and tip mass fitted while it runs, its faults named.
+    twin:
+      enabled: false
+      adapt: true                # the controller's model takes the fitted stiffness and tip mass once determined
+      forgetting: 0.995          # per capture pose: a memory of about 200 poses (1.7 s at 120 Hz)
+      window: 0.1                # s: residuals averaged over it
+      threshold: 6.0             # standard errors of the window's mean (the sensor's and the fit's own noise)
+      update_period: 0.1         # s between two hand-overs of the fitted parameters to the controller
+      stiffness_prior: 0.3       # relative std before any data
+      viscosity_prior: 0.5
+      tip_mass_prior: 0.5
     # The reachable tip workspace (base frame); set-points outside are clamped to it, counted and warned about
     # (trajectory and controller nodes, the one-process runner; docs/graph.md, "Workspace"). The paper's arm
     # reaches z = 0.1720 m at zero pressure (the lowest without a pull: p_min = 0) and 0.2483 m with 100 kPa in

@@ -322,6 +322,18 @@ SPECS: dict[str, Spec] = {
         doc="loop delay the gains tolerate; 0: derived from the gains (delay "
         "margin of the linearised loop to 30 deg, docs/graph.md)",
     ),
+    # --- the live digital twin (docs/model.md, "The twin") ---
+    "twin.enabled": Spec("bool", unit="", doc="run the twin beside the loop (needs controller.feedback: measured)"),
+    "twin.adapt": Spec("bool", unit="", doc="the controller's model takes the twin's fitted stiffness and tip mass"),
+    "twin.forgetting": Spec(
+        "float", 0.9, 1.0, lo_open=True, unit="", doc="the fit's forgetting factor per capture pose (1: none)"
+    ),
+    "twin.window": _pos("s", "the residuals' averaging window"),
+    "twin.threshold": _pos("", "standard errors of a window's mean residual that name a fault"),
+    "twin.update_period": _pos("s", "between two hand-overs of the fitted parameters to the controller"),
+    "twin.stiffness_prior": _pos("", "relative std of the stiffness scale before any data"),
+    "twin.viscosity_prior": _pos("", "relative std of the viscosity scale before any data"),
+    "twin.tip_mass_prior": _pos("", "relative std of the tip mass before any data"),
     # --- the tip estimator of a measured pose stream (docs/model.md, "The tip estimator") ---
     "estimator.vent_after": Spec(
         "float",

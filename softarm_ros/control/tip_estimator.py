@@ -208,6 +208,11 @@ class TipEstimator:
         self.p_rot = np.zeros((2, 2))  # the shared covariance of [angle error, rate]
 
     @property
+    def last_stamp(self) -> float | None:
+        """The last fused pose's stamp, s (None before any)."""
+        return self._stamp
+
+    @property
     def started(self) -> bool:
         """Whether a sample has been fused."""
         return self._stamp is not None

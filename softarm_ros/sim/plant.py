@@ -24,6 +24,7 @@ from ..errors import SolverError
 from ..model import Wrench
 
 if TYPE_CHECKING:  # annotations only: stepping the plant needs no scenario parser
+    from .faults import FaultSchedule
     from .regulator import Regulator
     from .scenario import DisturbanceSchedule, PressureSchedule
 
@@ -78,6 +79,8 @@ class Plant:
         self.strict = strict
         self.fail_force = float(fail_force)
         self.regulator = regulator
+        self.faults: FaultSchedule | None = None  # the scenario's plant faults (sim/faults.py), set by the caller
+        self.gravity = np.zeros(3)  # G of the simulated arm, m/s^2 (a payload's weight), set with the faults
         self.log = log  # warns of an external wrench ignored (rclpy-like: ``warning(msg, throttle_duration_sec=)``)
 
     def time(self, k: int) -> float:
@@ -94,6 +97,14 @@ class Plant:
         another frame acts)."""
         scheduled = self.schedule.at(t) if self.schedule is not None else None
         topic = self.external
+        mass = self.faults.payload(t) if self.faults else 0.0
+        if mass:  # a payload's weight, base frame (with the external wrench, in the schedule's frame if base)
+            weight = mass * self.gravity
+            if topic is None:
+                topic = Wrench((float(weight[0]), float(weight[1]), float(weight[2])), (0.0, 0.0, 0.0), "base")
+            elif topic.frame == "base":
+                f = np.asarray(topic.force, dtype=float) + weight
+                topic = Wrench((float(f[0]), float(f[1]), float(f[2])), topic.moment, "base")
         if scheduled is None:
             return topic
         force, moment, frame = scheduled
@@ -127,6 +138,8 @@ class Plant:
         if regulator is not None:  # a failed step leaves the regulators as they were, as the state
             saved = regulator.snapshot()
             applied = regulator.step(pressure).tolist()
+            if self.faults:
+                applied = self._faulty(regulator, saved, applied)
             try:
                 res = self.arm.step(applied, disturbance)
                 if self.strict and not finite_state(res.state):
@@ -135,12 +148,25 @@ class Plant:
                 regulator.restore(saved)
                 raise
         else:
+            if self.faults:  # ideal regulators: a leak only (a stuck regulator needs the regulator model)
+                pressure = (
+                    np.asarray(pressure, dtype=float) * self.faults.leak_factors(self.time(self.k + 1))
+                ).tolist()
             res = self.arm.step(pressure, disturbance)
             if self.strict and not finite_state(res.state):
                 raise SolverError("the engine returned a non-finite state")
         self.k += 1
         self.applied = disturbance
         return res
+
+    def _faulty(self, regulator: Regulator, saved: tuple[Any, ...], applied: list[float]) -> list[float]:
+        """The pressures the rod feels through the scheduled faults at t_{k+1} (sim/faults.py): a stuck regulator
+        holds its output of the step before, a leak loses its share downstream of the regulator's sensor."""
+        assert self.faults is not None
+        t = self.time(self.k + 1)
+        for i in self.faults.stuck_chambers(t):
+            regulator.hold(i, float(saved[0][i]))
+        return (np.asarray(regulator.applied, dtype=float) * self.faults.leak_factors(t)).tolist()
 
     @property
     def measured(self) -> np.ndarray | None:

@@ -86,6 +86,13 @@ class Regulator:
         self._measure()
         return self.applied
 
+    def hold(self, chamber: int, value: float) -> None:
+        """Hold one chamber's output (0-based) at ``value`` (Pa) for the current step: a stuck regulator
+        (sim/faults.py); the applied and the measured pressure follow it."""
+        self.state[chamber] = value
+        self.applied = self._quantised(self.state)
+        self._measure()
+
 
 def regulator_for(params: Mapping[str, Any], dt: float) -> Regulator | None:
     """The regulators of validated parameters ``params``; None where they are ideal (the plant applies commands)."""

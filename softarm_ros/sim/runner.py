@@ -19,6 +19,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from .. import config
+from ..arm import ArmParameters
+from ..arm.hardware import RegulatorSettings, SensorSettings
 from ..control import (
     ControlOutput,
     SlidingModeController,
@@ -27,12 +30,13 @@ from ..control import (
     tilt_angle,
 )
 from ..control.measured import FeedbackState, MeasuredTip
-from ..control.tip_estimator import TipEstimate
+from ..control.tip_estimator import EstimatorSettings, TipEstimate
 from ..control.workspace import Workspace
 from ..errors import ConfigError
 from ..model import CosseratArm
 from ..model.state import NODE_LAYOUT, RodState
 from ..trajectory import SetPoint, Trajectory
+from ..twin import Twin, TwinSettings
 from .plant import Plant, PlantStep, wrench_tuple
 from .regulator import Regulator, regulator_for
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
@@ -133,6 +137,7 @@ class Lockstep:
         regulator: Regulator | None = None,
         sensor: Sensor | None = None,
         measured: MeasuredTip | None = None,
+        twin: Twin | None = None,
     ) -> None:
         if (controller is None) != (trajectory is None):
             raise ValueError("closed loop needs both a controller and a trajectory")
@@ -149,6 +154,12 @@ class Lockstep:
         if measured is not None and (controller is None or sensor is None):
             raise ValueError("measured feedback needs a controller and an emulated sensor")
         self.bad_poses = 0
+        # twin.enabled: the twin beside the loop (twin/core.py): its fit handed to the controller, its faults acted on
+        self.twin = twin
+        if twin is not None and measured is None:
+            raise ValueError("the twin needs measured feedback (controller.feedback: measured)")
+        self.vented_by_twin = False
+        self._handover_at = 0.0
         self.mocap_latest: MocapSample | None = NO_MOCAP if sensor is not None else None
         self._trajectory = trajectory
         self.trajectory: Trajectory | None = trajectory if isinstance(trajectory, Trajectory) else None
@@ -238,14 +249,41 @@ class Lockstep:
             except ValueError:
                 self.bad_poses += 1  # counted, not fused (the sensor emulator makes none: a driver could)
         t = sample.t
+        if self.twin is not None:
+            controller = self._twin(sample, controller)
         if not controller.due(t):
             sample.estimate, sample.feedback = measured.last, measured.state
             return controller.last.held(t, False)
         meas, state = measured.measurement(t, sp.position, sp.velocity)
         sample.estimate, sample.feedback = measured.last, state
-        if meas is None:  # vent: zero command, the integral held
+        if meas is None or self.vented_by_twin:  # vent: zero command, the integral held
             return controller.hold(t)
         return controller.update(meas, sp.position, sp.velocity, sp.acceleration)
+
+    def _twin(self, sample: Sample, controller: SlidingModeController) -> SlidingModeController:
+        """Feed the twin what a real arm gives at t_k (the measured pressures, the poses delivered, the command of
+        t_{k-1}); hand its fit to the controller every ``twin.update_period`` once determined; vent on a stuck
+        regulator (docs/model.md, "The twin")."""
+        twin = self.twin
+        assert twin is not None
+        t = sample.t
+        if self.last is not None:
+            twin.command(self.last.t, self.last.command)
+        measured = sample.measured_pressure if sample.measured_pressure is not None else sample.pressure
+        twin.measured_pressure(t, measured)
+        for m in sample.mocap:
+            try:
+                twin.pose(m.stamp, m.position, m.quaternion)
+            except ValueError:
+                pass  # counted by the controller's estimator (bad_poses)
+        if any(f.kind == "stuck_regulator" for f in twin.faults):
+            self.vented_by_twin = True
+        if twin.settings.adapt and t >= self._handover_at - 1e-9:
+            self._handover_at = t + twin.settings.update_period
+            if twin.determined():
+                controller = controller.retuned(controller.settings, twin.adapted_arm())
+                self.controller = controller
+        return controller
 
     def plant_step(self, pressure: np.ndarray) -> PlantStep:
         """Advance the plant one dt with ``pressure`` and the disturbance at t_{k+1}."""
@@ -476,11 +514,16 @@ def run_scenario(
             regulator=regulator,
             sensor=sensor,
             measured=measured_tip(scenario, sensor),
+            twin=twin_for(scenario),
         )
         if "workspace.z_min" in scenario.params:
             loop.workspace = Workspace.from_config(scenario.params)
     else:
         loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure, regulator=regulator, sensor=sensor)
+    if scenario.faults:  # the plant's faults (sim/faults.py): in the plant, its regulators and its sensor
+        loop.plant.faults, loop.plant.gravity = scenario.faults, np.asarray(arm.params.gravity, dtype=float)
+        if sensor is not None:
+            sensor.faults = scenario.faults
     closed = scenario.closed_loop
     columns = csv_columns(scenario)
     n = scenario.n_steps
@@ -499,7 +542,49 @@ def run_scenario(
     extra: dict[str, Any] = {"clamped_setpoints": loop.clamped}
     if loop.measured is not None:
         extra["feedback"] = {**loop.measured.summary(), "bad_poses": loop.bad_poses}
+    if loop.twin is not None:
+        extra["twin"] = twin_summary(loop.twin, scenario)
     return RunResult(list(columns), rows, closed, n, nonfinite, extra)
+
+
+def twin_for(scenario: Scenario) -> Twin | None:
+    """The twin of a scenario with ``twin.enabled`` (its model the nominal arm, its knowledge of the capture and the
+    regulators the nominal ``sensor.*`` and ``regulator.*``); None otherwise."""
+    p = scenario.params
+    settings = config.settings(TwinSettings, p)
+    if not settings.enabled:
+        return None
+    if scenario.controller_settings.feedback != "measured":
+        raise ConfigError("twin.enabled needs controller.feedback = measured (the twin fits what a real arm gives)")
+    return Twin(
+        settings,
+        config.settings(ArmParameters, p),
+        config.settings(SensorSettings, p),
+        config.settings(RegulatorSettings, p),
+        config.settings(EstimatorSettings, p),
+    )
+
+
+def twin_summary(twin: Twin, scenario: Scenario) -> dict[str, Any]:
+    """The twin's summary with each scheduled fault's detection: the first fault of its kind (and chamber) the
+    twin named at or after it (``t_detected`` None: missed)."""
+    out = twin.summary()
+    named = list(twin.faults)
+    scheduled = []
+    for f in scenario.faults.faults:
+        hit = next(
+            (
+                n
+                for n in named
+                if n.kind == f.kind and (not f.chamber or n.chamber == f.chamber) and n.t_detected >= f.t - 1e-9
+            ),
+            None,
+        )
+        entry = {**f.describe(), "t_fault": f.t, "t_detected": None if hit is None else hit.t_detected}
+        entry.pop("t")
+        scheduled.append(entry)
+    out["scheduled"] = scheduled
+    return out
 
 
 def measured_tip(scenario: Scenario, sensor: Sensor | None) -> MeasuredTip | None:

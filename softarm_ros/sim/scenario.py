@@ -17,6 +17,7 @@ trajectory: {type: setpoints, points: [{z: 0.2, hold: 5.0}]}
 disturbance:                          # optional tip wrench pulses
   - {t: 5.0, duration: 0.5, force: [0, 0, 20], moment: [0, -1, 0], frame: body}
 sensor: {dropouts: [[4.4, 4.5]]}      # optional: the emulated sensor takes no sample stamped in [t0, t1), s
+faults: [{t: 4.0, kind: leak, chamber: 2, fraction: 0.2}]   # optional: plant faults (sim/faults.py)
 ```
 
 Open and closed loop are mutually exclusive. Any key the package does not know is rejected with
@@ -52,6 +53,7 @@ from ..errors import ConfigError, ScenarioError
 from ..model.params import SolverSettings
 from ..paths import config_path
 from ..trajectory import Trajectory, from_section
+from .faults import FaultSchedule, parse_faults
 
 __all__ = [
     "PLANT_PREFIX",
@@ -76,6 +78,7 @@ TOP_KEYS = (
     "disturbance",
     "sensor",
     "gains",
+    "faults",
 )
 _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
 
@@ -186,6 +189,7 @@ class Scenario:
     trajectory_section: dict[str, Any] | None = None
     disturbance: DisturbanceSchedule = field(default_factory=DisturbanceSchedule)
     sensor_dropouts: tuple[tuple[float, float], ...] = ()  # the sensor's dropouts [t0, t1), s
+    faults: FaultSchedule = field(default_factory=FaultSchedule)  # the plant's faults (sim/faults.py)
     path: Path | None = None
     description: str = ""
     text: str = ""
@@ -462,6 +466,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         trajectory_section=traj,
         disturbance=_disturbance(doc.get("disturbance"), where),
         sensor_dropouts=_sensor(doc.get("sensor"), where),
+        faults=parse_faults(doc.get("faults"), where, duration),
         path=path,
         description=description,
         text=text,

@@ -26,6 +26,8 @@ from ..errors import ConfigError
 if TYPE_CHECKING:  # annotations only
     from scipy.spatial.transform import Rotation
 
+    from .faults import FaultSchedule
+
 __all__ = ["MocapSample", "Sensor", "sensor_for"]
 
 _EPS = 1e-9  # s (and samples), comparisons of times on the grid k dt
@@ -67,6 +69,10 @@ class Sensor:
         self._next = 0  # the index j of the next sample due (at j / rate)
         self.taken = 0
         self.dropped = 0
+        self.last: MocapSample | None = None  # the newest sample taken
+        self.faults: FaultSchedule | None = (
+            None  # the scenario's faults (sensor_freeze, marker_slip), set by the caller
+        )
 
     def due(self, t: float) -> bool:
         """Whether a sample is taken at the step of time t (in step order; each step asked once)."""
@@ -82,10 +88,12 @@ class Sensor:
         """Whether t falls in one of the scenario's dropouts [t0, t1)."""
         return any(a - _EPS <= t < b - _EPS for a, b in self.dropouts)
 
-    def pose(self, r_l: Any, rot_l: Any) -> tuple[np.ndarray, np.ndarray]:
-        """The marker's true pose in the capture frame: position, quaternion [x, y, z, w] (w >= 0), no noise."""
+    def pose(self, r_l: Any, rot_l: Any, slip: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The marker's true pose in the capture frame: position, quaternion [x, y, z, w] (w >= 0), no noise;
+        ``slip`` (m, tip frame): a marker slipped from ``sensor.marker_offset`` by that much (sim/faults.py)."""
         rot_l = np.asarray(rot_l, dtype=float)
-        p_base = np.asarray(r_l, dtype=float) + rot_l @ self.settings.marker_offset
+        offset = self.settings.marker_offset if slip is None else self.settings.marker_offset + slip
+        p_base = np.asarray(r_l, dtype=float) + rot_l @ offset
         p = self.rotation.apply(p_base) + self.translation
         rot = self.rotation * self._rotation_type.from_matrix(rot_l)
         return p, rot.as_quat(canonical=True)
@@ -98,7 +106,13 @@ class Sensor:
             self.dropped += 1
             return None
         s = self.settings
-        p, q = self.pose(r_l, rot_l)
+        faults = self.faults
+        if faults and faults.frozen(t) and self.last is not None:  # the driver repeats its last pose, new stamps
+            sample = MocapSample(t, t + s.latency, self.last.position, self.last.quaternion)
+            self.pending.append(sample)
+            self.taken += 1
+            return sample
+        p, q = self.pose(r_l, rot_l, faults.marker_shift(t) if faults else None)
         if s.position_noise > 0.0:
             p = p + self.rng.normal(0.0, s.position_noise, 3)
         if s.orientation_noise > 0.0:
@@ -108,6 +122,7 @@ class Sensor:
         sample = MocapSample(t, t + s.latency, p, q)
         self.pending.append(sample)
         self.taken += 1
+        self.last = sample
         return sample
 
     def deliver(self, t: float) -> list[MocapSample]:
