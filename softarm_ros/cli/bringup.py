@@ -18,6 +18,11 @@ its own gains, and the simulator is told the loop delay those gains tolerate. Th
 write their final status as JSON (``simulator.status_file``, ``controller_node.status_file``); the summary gives
 their loop check (WARN above 1 % late or unanswered periods or above the tolerated delay) and bringup exits 3
 when the simulator ended with a persistent error (a step it could not solve up to the end).
+
+The emulated chain (docs/hil.md, "The emulated chain in bringup"): a scenario with ``hil: {emulator: true}``, or
+``--emulate-regulators``, also runs the regulator emulator (``--tau`` and ``--dead-time`` from
+``regulator.time_constant`` and ``regulator.dead_time``) on a pty private to the run and the regulator bridge on it,
+the simulator on the measured pressures; the summary gives the emulator's counts.
 """
 
 from __future__ import annotations
@@ -73,6 +78,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate-factor", type=float, default=1.0, help="sim s per wall s in realtime mode")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter")
     parser.add_argument("--log-lines", type=int, default=20, help="log lines shown of a node that died")
+    parser.add_argument(
+        "--emulate-regulators",
+        action="store_true",
+        help="run the regulator emulator (lag and dead time from regulator.*) and the bridge on it, the plant on "
+        "the measured pressures, as a scenario's 'hil: {emulator: true}' does (docs/hil.md)",
+    )
 
 
 def options(args: argparse.Namespace) -> GraphOptions:
@@ -87,6 +98,7 @@ def options(args: argparse.Namespace) -> GraphOptions:
         record_priority=args.record_priority,
         loop_priority=args.loop_priority,
         gains=args.gains,
+        emulate_regulators=args.emulate_regulators,
     )
 
 

@@ -3,6 +3,9 @@
 
 Prints the port to open on stdout (the pty path, or ``127.0.0.1:PORT`` with ``--modbus-port``) and
 runs until SIGINT or SIGTERM. SIGUSR1 disconnects it for ``--disconnect-for`` seconds (fault injection).
+``--dead-time`` delays each set-point before it reaches the lag; ``--priority`` asks for SCHED_FIFO (beside a loop
+that runs at it: docs/hil.md). ``python -m softarm_ros.cli.regulator_emulator`` runs it too (how ``softarm bringup``
+starts it as a child process).
 """
 
 from __future__ import annotations
@@ -16,8 +19,9 @@ from ..errors import ConfigError
 from ..hil.emulator import CommandLog, Faults, ModbusEmulator, RegulatorBank, RegulatorSpec, SerialEmulator
 from ..hil.protocol import DEFAULT_LINK_TIMEOUT
 from ..hil.transport import RegisterMap
+from ..realtime import process_threads, set_realtime_priority
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "main", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,6 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="keep a symlink at PATH pointing at the current pty (so clients can reconnect)",
     )
     parser.add_argument("--tau", type=float, default=0.04, help="first-order lag time constant, s (default 0.04)")
+    parser.add_argument(
+        "--dead-time",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="each set-point reaches the lag S seconds after it arrives (default 0: at once)",
+    )
     parser.add_argument("--resolution", type=float, default=10.0, help="set-point resolution, Pa (default 10)")
     parser.add_argument("--deadband", type=float, default=0.0, help="valve deadband, Pa (default 0)")
     parser.add_argument("--p-max", type=float, default=300e3, help="maximum pressure, Pa (default 300e3)")
@@ -81,12 +92,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--log", default=None, metavar="FILE", help="append every command received to FILE (JSON lines)"
     )
+    parser.add_argument(
+        "--priority",
+        type=int,
+        default=0,
+        metavar="P",
+        help="SCHED_FIFO priority where permitted (1-99; 0, the default: normal scheduling)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the emulator until SIGINT/SIGTERM."""
     if args.tau < 0 or args.resolution < 0 or args.deadband < 0 or args.noise < 0 or args.p_max <= 0:
         raise ConfigError("--tau, --resolution, --deadband, --noise must be >= 0 and --p-max > 0")
+    if not 0 <= args.dead_time <= 1:
+        raise ConfigError(f"--dead-time {args.dead_time:g}: must be in [0, 1] s")
+    if not 0 <= args.priority <= 99:
+        raise ConfigError(f"--priority {args.priority}: must be in 0..99 (0: normal scheduling)")
     if not 0 <= args.link_timeout <= 60:
         raise ConfigError(f"--link-timeout {args.link_timeout:g}: must be in [0, 60] s (0: never vent by itself)")
     if not abs(args.offset) < args.p_max:
@@ -94,8 +116,17 @@ def run(args: argparse.Namespace) -> int:
     if args.modbus_port is not None and not 0 <= args.modbus_port <= 65535:
         raise ConfigError(f"--modbus-port {args.modbus_port}: must be in [0, 65535]")
     bank = RegulatorBank(
-        RegulatorSpec(args.tau, args.resolution, args.deadband, args.p_max, args.noise, args.seed, args.offset)
+        RegulatorSpec(
+            args.tau, args.resolution, args.deadband, args.p_max, args.noise, args.seed, args.offset, args.dead_time
+        )
     )
+    if args.priority:  # before the serving thread starts: it inherits the policy
+        refused = set_realtime_priority(args.priority, process_threads())
+        if refused:
+            print(
+                f"regulator-emulator: priority {args.priority}: SCHED_FIFO refused ({refused}); normal scheduling",
+                file=sys.stderr,
+            )
     log = CommandLog(args.log)
     stop = threading.Event()
     if args.modbus_rtu and (args.modbus_port is not None or not args.link):
@@ -131,3 +162,15 @@ def run(args: argparse.Namespace) -> int:
         log.close()
     print("regulator-emulator: stopped", file=sys.stderr)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``softarm regulator-emulator`` with ``argv`` (default: the command line's), as the ``softarm`` command does
+    (its errors one line on stderr, exit status 2)."""
+    from . import main as softarm_main
+
+    return softarm_main(["regulator-emulator", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -2,12 +2,16 @@
 file passes to its nodes (no ROS import).
 
 In realtime mode the controller runs the realtime gain set (``config/controller_realtime.yaml``) unless the scenario
-sets its own gains, and the simulator is told the loop delay those gains tolerate (docs/graph.md).
+sets its own gains, and the simulator is told the loop delay those gains tolerate (docs/graph.md). A scenario with
+``hil: {emulator: true}`` (or bringup's ``--emulate-regulators``) runs the emulated chain: the regulator emulator
+(:func:`regulator_emulation`: its lag and dead time from ``regulator.*``) behind the regulator bridge, the plant on
+the measured pressures (docs/hil.md, "The emulated chain in bringup").
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,14 +21,17 @@ from ..config import config_path, load_parameters, settings, validate_value
 from ..control import ControllerSettings
 from ..control.loopcheck import tolerated_delay
 from ..errors import SoftarmError
-from ..sim.scenario import load_scenario
+from ..sim.regulator import RegulatorSettings
+from ..sim.scenario import Scenario, load_scenario
 
 __all__ = [
     "GAIN_KEYS",
     "LOOP_PRIORITY",
     "RECORD_PRIORITY",
+    "RegulatorEmulation",
     "node_parameters",
     "realtime_gains",
+    "regulator_emulation",
     "with_loop_priority",
     "write_params_file",
 ]
@@ -92,6 +99,8 @@ def node_parameters(
     rate_factor: float = 1.0,
     sets: Sequence[str] = (),
     gains: str = "auto",
+    emulator_link: str | Path | None = None,
+    emulate: bool = False,
 ) -> dict[str, dict[str, Any]]:
     """Return every node's flat ROS parameters for a scenario (the params file bringup writes).
 
@@ -113,14 +122,21 @@ def node_parameters(
         ``--set KEY=VALUE`` items, as ``softarm simulate`` takes them.
     gains:
         ``auto``, ``realtime`` or ``paper``.
+    emulator_link:
+        The emulated chain (``hil.emulator``, or ``emulate``): the port of the regulator emulator the caller runs
+        (bringup's private link), the bridge's ``bridge.port``; None: the ``bridge.port`` given (the launch file's
+        ``bridge_port:=``, an emulator started by hand).
+    emulate:
+        Run the emulated chain whatever the scenario says (bringup's ``--emulate-regulators``).
 
     Returns
     -------
     ``{node name: {parameter: value}}`` for the simulator, the controller, the trajectory and (when the scenario
-    sets a ``bridge.*`` parameter) the regulator bridge.
+    sets a ``bridge.*`` parameter, or runs the emulated chain) the regulator bridge.
     """
     path = Path(scenario_path).resolve()
     sc = load_scenario(path, sets=sets)
+    emulated = _emulated(sc, path, mode, emulate)
     if not sc.closed_loop:
         raise SoftarmError(
             f"{scenario_path}: bringup runs closed-loop scenarios (controller + trajectory); "
@@ -174,7 +190,10 @@ def node_parameters(
     }
     # A scenario (or --set) that sets any bridge.* parameter runs the regulator bridge in the graph, configured and
     # activated (bridge.autostart: inactive to start it inactive), the plant on its measured pressures (docs/hil.md)
-    if bridge := own("bridge."):
+    bridge = own("bridge.")
+    if emulated:
+        bridge = _emulated_bridge(bridge, path, emulator_link)
+    if bridge:
         out["regulator_bridge"] = {**bridge, "bridge.autostart": bridge.get("bridge.autostart", "active")}
         out["simulator"].setdefault("simulator.input", "pressure_measured")
     # On the measured pressures the simulator's clock waits until the bridge applies a command, and the controller
@@ -189,6 +208,90 @@ def node_parameters(
 
 
 BRIDGE_NODE = "regulator_bridge"  # the regulator bridge's node name (softarm_ros/nodes/regulator_bridge.py)
+
+# The emulated chain's bridge timeouts unless the scenario sets its own: the emulator is a Python process on a
+# shared machine and may be off-CPU for longer than a real board takes to answer (docs/hil.md, test_hil_loop.py)
+EMULATED_BRIDGE = {"bridge.reply_timeout": 0.25, "bridge.watchdog_timeout": 0.5}
+
+
+@dataclass(frozen=True)
+class RegulatorEmulation:
+    """The regulator emulator of the emulated chain: ``softarm regulator-emulator``'s options from ``regulator.*``.
+
+    ``tau`` (``--tau``, s) and ``dead_time`` (``--dead-time``, s) are the scenario's ``regulator.time_constant`` and
+    ``regulator.dead_time``; ``resolution`` (``--resolution``, Pa: the emulator quantises the set-point) its
+    ``regulator.resolution``. ``regulator.noise`` is not passed on: the plant steps on the measured pressures, so
+    the emulator's sensor noise would reach the rod as pressure (docs/hil.md).
+    """
+
+    tau: float
+    dead_time: float
+    resolution: float
+
+    def arguments(self) -> list[str]:
+        """Return the emulator's command-line options for this lag, dead time and resolution."""
+        return ["--tau", repr(self.tau), "--dead-time", repr(self.dead_time), "--resolution", repr(self.resolution)]
+
+
+def _emulated(sc: Scenario, path: Path, mode: str, emulate: bool) -> bool:
+    """Whether the scenario runs the emulated chain; it needs realtime mode (the emulator lives on the wall clock)."""
+    if not (sc.hil_emulator or emulate):
+        return False
+    if mode != "realtime":
+        raise SoftarmError(
+            f"{path}: the regulator emulator (hil.emulator) runs on the wall clock: the emulated chain needs "
+            f"--mode realtime, not {mode}"
+        )
+    return True
+
+
+def _emulated_bridge(bridge: Mapping[str, Any], path: Path, link: str | Path | None) -> dict[str, Any]:
+    """The bridge's parameters in the emulated chain: on the emulator's port, the line protocol."""
+    out = {**EMULATED_BRIDGE, **bridge}
+    transport = out.get("bridge.transport", "serial")
+    if transport != "serial":
+        raise SoftarmError(
+            f"{path}: hil.emulator emulates regulators on the line protocol: bridge.transport must be serial, "
+            f"not {transport}"
+        )
+    if link is not None:
+        if "bridge.port" in bridge:
+            raise SoftarmError(
+                f"{path}: hil.emulator runs its own regulator emulator on a private port: leave bridge.port "
+                f"unset (it is {bridge['bridge.port']!r}), or drop hil.emulator to use that port"
+            )
+        out["bridge.port"] = str(link)
+    elif "bridge.port" not in bridge:
+        raise SoftarmError(
+            f"{path}: hil.emulator: softarm bringup starts the regulator emulator; elsewhere start "
+            "'softarm regulator-emulator --link PATH' yourself and set bridge.port=PATH (docs/hil.md)"
+        )
+    return out
+
+
+def regulator_emulation(
+    scenario_path: str | Path, sets: Sequence[str] = (), emulate: bool = False
+) -> RegulatorEmulation | None:
+    """Return the regulator emulator a scenario's emulated chain runs, or None when it runs none.
+
+    Parameters
+    ----------
+    scenario_path:
+        A scenario file.
+    sets:
+        ``--set KEY=VALUE`` items (``regulator.*`` among them change the emulator).
+    emulate:
+        Whether the emulated chain runs whatever the scenario says (bringup's ``--emulate-regulators``).
+
+    Returns
+    -------
+    The emulator's lag, dead time and resolution (:class:`RegulatorEmulation`), or None without ``hil.emulator``.
+    """
+    sc = load_scenario(Path(scenario_path), sets=sets)
+    if not (sc.hil_emulator or emulate):
+        return None
+    r = settings(RegulatorSettings, sc.plant_params)
+    return RegulatorEmulation(r.time_constant, r.dead_time, r.resolution)
 
 
 def with_subscriber(names: str, name: str) -> str:

@@ -1,5 +1,6 @@
 """A node as a supervised child process: its argv and environment, its log forwarded line by line, its stop
-(SIGINT, then SIGTERM, then SIGKILL). No ROS import: the child is ``python -m softarm_ros.nodes.<name>``.
+(SIGINT, then SIGTERM, then SIGKILL). No ROS import: the child is ``python -m softarm_ros.nodes.<name>`` (the
+emulated chain's regulator emulator: ``python -m softarm_ros.cli.regulator_emulator``).
 """
 
 from __future__ import annotations
@@ -15,10 +16,14 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..rosenv import local_ros_env
 
-__all__ = ["NodeProcess", "child_env", "node_command"]
+if TYPE_CHECKING:  # annotations only
+    from .params import RegulatorEmulation
+
+__all__ = ["NodeProcess", "child_env", "emulator_command", "node_command"]
 
 _PR_SET_PDEATHSIG = 1
 
@@ -105,6 +110,38 @@ class NodeProcess:
 def node_command(name: str, params_file: Path, extra: Sequence[str] = ()) -> list[str]:
     """Return the argv of one node: ``python -m softarm_ros.nodes.<name> --ros-args --params-file F``."""
     return [sys.executable, "-m", f"softarm_ros.nodes.{name}", "--ros-args", "--params-file", str(params_file), *extra]
+
+
+def emulator_command(emulation: RegulatorEmulation, link: Path, log: Path, priority: int = 0) -> list[str]:
+    """Return the argv of the emulated chain's regulator emulator (``softarm regulator-emulator`` as a module).
+
+    Parameters
+    ----------
+    emulation:
+        Its lag, dead time and resolution (from ``regulator.*``).
+    link:
+        The symlink it keeps at its pty (the bridge's ``bridge.port``).
+    log:
+        Its JSON-lines command log (the run's status reads it).
+    priority:
+        SCHED_FIFO priority where permitted (0: normal scheduling).
+
+    Returns
+    -------
+    The argv.
+    """
+    return [
+        sys.executable,
+        "-m",
+        "softarm_ros.cli.regulator_emulator",
+        "--link",
+        str(link),
+        "--log",
+        str(log),
+        *emulation.arguments(),
+        "--priority",
+        str(int(priority)),
+    ]
 
 
 def child_env(env: Mapping[str, str] | None = None) -> dict[str, str]:

@@ -1,5 +1,6 @@
-"""What a run of the graph reports, as data: the nodes' final status files (JSON, written as they exit) and the
-recorder's own count in the recording's metadata. Nothing here reads log text.
+"""What a run of the graph reports, as data: the nodes' final status files (JSON, written as they exit), the
+recorder's own count in the recording's metadata and the regulator emulator's command log (JSON lines). Nothing here
+reads log text.
 """
 
 from __future__ import annotations
@@ -7,12 +8,16 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..bag.reader import BagReader
 from ..errors import BagReadError
+from ..hil.emulator import read_log
 
-__all__ = ["reached_end", "read_status", "read_statuses", "recording_summary"]
+if TYPE_CHECKING:  # annotations only
+    from .params import RegulatorEmulation
+
+__all__ = ["emulator_status", "reached_end", "read_status", "read_statuses", "recording_summary"]
 
 
 def read_status(path: str | Path) -> dict[str, Any] | None:
@@ -64,3 +69,36 @@ def recording_summary(path: str | Path) -> tuple[str, bool]:
         f"recording WARN: {text} (the recorder could not keep up with the loop on this machine; "
         "docs/graph.md, Priorities)"
     ), False
+
+
+def emulator_status(log: str | Path, emulation: RegulatorEmulation, exit_status: int | None) -> dict[str, Any]:
+    """Return the regulator emulator's status from its command log: what reached it, what it refused, its own vents.
+
+    Parameters
+    ----------
+    log:
+        Its JSON-lines command log (none written: every count 0).
+    emulation:
+        Its lag and dead time (reported beside the counts).
+    exit_status:
+        How it exited (None: still running).
+
+    Returns
+    -------
+    ``{"node", "tau", "dead_time", "sets", "vents", "invalid", "watchdog_vents", "exit_status"}``.
+    """
+    try:
+        entries = read_log(log)
+    except (OSError, UnicodeDecodeError):
+        entries = []
+    valid = [e for e in entries if isinstance(e, dict) and e.get("valid") is True]
+    return {
+        "node": "regulator_emulator",
+        "tau": emulation.tau,
+        "dead_time": emulation.dead_time,
+        "sets": sum(1 for e in valid if e.get("verb") == "SET"),
+        "vents": sum(1 for e in valid if e.get("verb") == "VENT"),
+        "invalid": sum(1 for e in entries if isinstance(e, dict) and e.get("valid") is False),
+        "watchdog_vents": sum(1 for e in entries if isinstance(e, dict) and e.get("fault") == "device_watchdog_vent"),
+        "exit_status": exit_status,
+    }

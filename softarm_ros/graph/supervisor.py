@@ -7,6 +7,11 @@ reaches the duration (it exits 0 and its status file says ``finished``), or on C
 nodes with SIGINT (the recorder last, so that the file is complete). A node that dies on its own stops the rest.
 The result is data: the exit kind, the reason, the nodes' final status files (``simulator.status_file``,
 ``controller_node.status_file``) read into :attr:`GraphResult.statuses`.
+
+The emulated chain (``hil: {emulator: true}``, or ``emulate_regulators``) also runs the regulator emulator as a
+supervised child (``python -m softarm_ros.cli.regulator_emulator``, its lag and dead time from ``regulator.*``) on a
+port private to the run, before the bridge that opens it; it is stopped after the bridge has vented it, and its
+command log's counts are its status (``statuses["regulator_emulator"]``: :func:`~.status.emulator_status`).
 """
 
 from __future__ import annotations
@@ -21,14 +26,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .params import RECORD_PRIORITY, node_parameters, with_loop_priority, with_subscriber, write_params_file
-from .process import NodeProcess, child_env, node_command
-from .status import reached_end, read_statuses
+from .params import (
+    RECORD_PRIORITY,
+    RegulatorEmulation,
+    node_parameters,
+    regulator_emulation,
+    with_loop_priority,
+    with_subscriber,
+    write_params_file,
+)
+from .process import NodeProcess, child_env, emulator_command, node_command
+from .status import emulator_status, reached_end, read_statuses
 
 __all__ = ["GraphOptions", "GraphResult", "run_graph"]
 
 
 RECORDER_START_TIMEOUT = 30.0  # s for the recorder to take its subscriptions (a started rclpy process: ~1-3 s)
+EMULATOR_START_TIMEOUT = 20.0  # s for the regulator emulator to open its pty (a Python process, no ROS: < 1 s idle)
+EMULATOR = "regulator_emulator"  # the emulator's name among the processes, its log lines and its status
 
 
 @dataclass(frozen=True)
@@ -41,6 +56,7 @@ class GraphOptions:
     ``loop_priority`` (SCHED_FIFO where permitted, 0: normal scheduling; see bringup's ``--record-priority``).
     Supervision: ``log_lines`` (lines shown of a node that died), ``echo`` (where the nodes' log lines go; None:
     nowhere), ``env`` (the nodes' environment; None: this process's), ``extra_args`` (node -> more ``--ros-args``).
+    ``emulate_regulators``: run the emulated chain (regulator emulator and bridge) whatever the scenario says.
     """
 
     duration: float | None = None
@@ -55,6 +71,7 @@ class GraphOptions:
     echo: Callable[[str], None] | None = print
     env: Mapping[str, str] | None = None
     extra_args: Mapping[str, Sequence[str]] | None = None
+    emulate_regulators: bool = False
 
 
 @dataclass
@@ -100,12 +117,30 @@ class GraphResult:
                 out.append(f"{name}: {st['clamped_setpoints']} set-points clamped to the workspace")
             if st.get("estops"):
                 out.append(f"{name}: estop asserted {st['estops']} times")
+        if emu := self.statuses.get(EMULATOR):
+            out.append(_emulator_line(emu))
         return out
 
     @property
     def loop_ok(self) -> bool:
         """Whether no node's loop check warned."""
         return not any(st.get("loop_problems") for st in self.statuses.values())
+
+
+def _emulator_line(st: Mapping[str, Any]) -> str:
+    """The summary line of the regulator emulator's status (its command log's counts, its exit status)."""
+    problems = []
+    if st.get("invalid"):
+        problems.append(f"{st['invalid']} invalid requests")
+    if st.get("watchdog_vents"):
+        problems.append(f"vented by its own link timeout {st['watchdog_vents']} times")
+    if st.get("exit_status") not in (0, None):
+        problems.append(f"exited with status {st['exit_status']}")
+    what = (
+        f"{st.get('sets', 0)} set-points received, {st.get('vents', 0)} vents (tau {float(st['tau']) * 1e3:.3g} ms, "
+        f"dead time {float(st['dead_time']) * 1e3:.3g} ms)"
+    )
+    return f"{EMULATOR}: " + (f"WARN: {'; '.join(problems)}; " if problems else "ok: ") + what
 
 
 class _Stop(Exception):
@@ -125,9 +160,14 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
     env_ = child_env(opts.env)  # the domain is chosen once, here
     with tempfile.TemporaryDirectory(prefix="softarm_status_") as tmp:
         files = {"simulator": Path(tmp) / "simulator.json", "controller": Path(tmp) / "controller.json"}
-        result = _run_graph(scenario, opts, env_, files)
+        emulation = regulator_emulation(scenario, opts.sets, opts.emulate_regulators)
+        result = _run_graph(scenario, opts, env_, files, (emulation, Path(tmp)) if emulation is not None else None)
         result.domain = int(env_["ROS_DOMAIN_ID"])
         result.statuses.update(read_statuses(files))
+        if emulation is not None and EMULATOR in result.processes:
+            result.statuses[EMULATOR] = emulator_status(
+                Path(tmp) / "regulators.jsonl", emulation, result.processes[EMULATOR].poll()
+            )
     sim = result.statuses.get("simulator", {})
     if result.status == 0 and sim.get("persistent_error"):
         result.status, result.failed = 3, "simulator"
@@ -136,11 +176,26 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
 
 
 def _run_graph(
-    scenario: str | Path, opts: GraphOptions, env: Mapping[str, str], status_files: Mapping[str, Path]
+    scenario: str | Path,
+    opts: GraphOptions,
+    env: Mapping[str, str],
+    status_files: Mapping[str, Path],
+    emulator: tuple[RegulatorEmulation, Path] | None = None,
 ) -> GraphResult:
+    """Run the graph (``emulator``: the emulated chain's emulator and the directory of its private link and log)."""
     mode, record, echo, log_lines = opts.mode, opts.record, opts.echo, opts.log_lines
+    link = emulator[1] / "regulators" if emulator is not None else None
     params = with_loop_priority(
-        node_parameters(scenario, opts.duration, mode, opts.rate_factor, opts.sets, opts.gains),
+        node_parameters(
+            scenario,
+            opts.duration,
+            mode,
+            opts.rate_factor,
+            opts.sets,
+            opts.gains,
+            emulator_link=link,
+            emulate=opts.emulate_regulators,
+        ),
         mode,
         opts.loop_priority,
     )
@@ -193,6 +248,18 @@ def _run_graph(
                 procs["recorder"] = rec
                 if not _wait_ready(rec, ready, RECORDER_START_TIMEOUT):
                     return _fail(procs, "recorder", "the recorder did not start", log_lines, say, t0)
+            if emulator is not None and link is not None:
+                emulation, where = emulator
+                # beside the loop as the bridge is: at its SCHED_FIFO priority in realtime mode (docs/hil.md)
+                priority = params.get("regulator_bridge", {}).get("bridge.priority", 0)
+                argv = emulator_command(emulation, link, where / "regulators.jsonl", int(priority))
+                say(
+                    f"bringup: regulator emulator (tau {emulation.tau * 1e3:g} ms, dead time "
+                    f"{emulation.dead_time * 1e3:g} ms) on {link}, the regulator bridge on it"
+                )
+                procs[EMULATOR] = NodeProcess(EMULATOR, argv, env_, echo=echo).start()
+                if not _wait_ready(procs[EMULATOR], link, EMULATOR_START_TIMEOUT):
+                    return _fail(procs, EMULATOR, "the regulator emulator did not start", log_lines, say, t0)
             order: list[str] = ["regulator_bridge", "trajectory", "controller", "simulator"]
             for name in [n for n in order if n in params]:
                 extra = list((opts.extra_args or {}).get(name, ()))
@@ -220,7 +287,8 @@ def _run_graph(
 
 
 def _wait_ready(proc: NodeProcess, ready: Path, timeout: float) -> bool:
-    """Wait until the recorder has written its ready file (its subscriptions taken); False on exit or timeout."""
+    """Wait until a child's ready file is there (the recorder's: its subscriptions taken; the emulator's link: its pty
+    open); False on exit or timeout."""
     deadline = time.monotonic() + timeout
     while not ready.exists():
         if proc.poll() is not None or time.monotonic() > deadline:
@@ -230,13 +298,16 @@ def _wait_ready(proc: NodeProcess, ready: Path, timeout: float) -> bool:
 
 
 def _stop_all(procs: Mapping[str, NodeProcess]) -> None:
-    """Stop the nodes (trajectory, controller, simulator), the recorder last."""
+    """Stop the nodes (trajectory, controller, simulator, bridge), then the regulator emulator (the bridge's vent has
+    reached it), the recorder last."""
     order = [n for n in ("trajectory", "controller", "simulator", "regulator_bridge") if n in procs]
     threads = [threading.Thread(target=procs[n].stop) for n in order]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
+    if EMULATOR in procs:
+        procs[EMULATOR].stop()
     if "recorder" in procs and procs["recorder"].poll() is None:
         time.sleep(0.3)  # let the last messages reach the file
         procs["recorder"].stop(timeout=20.0)

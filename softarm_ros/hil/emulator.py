@@ -1,6 +1,8 @@
 """Three emulated pressure regulators behind a pseudo-terminal (line protocol) or a Modbus TCP server on loopback.
 
-Each regulator follows its set-point with a first-order lag (time constant ``tau``), quantises the
+Each regulator follows its set-point with a first-order lag (time constant ``tau``), after a dead time
+(``dead_time``: a set-point, a vent's zero included, reaches the lag that much later on the emulator's clock, a
+delay line of timestamped set-points; docs/hil.md, "The emulated chain in bringup"), quantises the
 set-point to ``resolution``, misses it by ``offset`` (a calibration error: what it delivers, and its sensor
 reads, is set-point + offset), holds still while the error is within ``deadband``, never exceeds
 ``p_max`` (a SET above it is refused with ``ERR RANGE``), and reports its pressure with Gaussian
@@ -22,6 +24,7 @@ import select
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,6 +63,7 @@ class RegulatorSpec:
     noise: float = 0.0  # Pa, standard deviation of the sensor noise
     seed: int | None = None
     offset: float = 0.0  # Pa, delivered = set-point + offset for a set-point > 0 (clamped to [0, p_max])
+    dead_time: float = 0.0  # s, a set-point reaches the lag this much later (0: at once)
 
 
 @dataclass(frozen=True)
@@ -72,13 +76,19 @@ class Faults:
 
 
 class RegulatorBank:
-    """The pressures of three regulators as a function of time (thread-safe)."""
+    """The pressures of three regulators as a function of time (thread-safe).
+
+    ``_target`` is the set-point the lag follows; ``_commanded`` the newest one received. Without dead time they are
+    the same; with it, each received set-point waits in ``_pending`` (due time, set-point) until ``dead_time`` later.
+    """
 
     def __init__(self, spec: RegulatorSpec, channels: int = protocol.CHANNELS) -> None:
         self.spec = spec
         self.channels = channels
         self._p = np.zeros(channels)
         self._target = np.zeros(channels)
+        self._commanded = np.zeros(channels)
+        self._pending: deque[tuple[float, np.ndarray]] = deque()
         self._t: float | None = None  # time of the last update (the first call sets it)
         self.vented = True
         self.watchdog_tripped = False
@@ -86,6 +96,14 @@ class RegulatorBank:
         self._lock = threading.Lock()
 
     def _advance(self, now: float) -> None:
+        # the set-points due by now reach the lag at their own due time (the lag runs up to each, then switches)
+        while self._pending and self._pending[0][0] <= now:
+            due, target = self._pending.popleft()
+            self._relax(due)
+            self._target[:] = target
+        self._relax(now)
+
+    def _relax(self, now: float) -> None:
         if self._t is None:
             self._t = now
         dt = max(0.0, now - self._t)
@@ -103,8 +121,16 @@ class RegulatorBank:
                 err = math.copysign(db, err0)
             self._p[i] = self._target[i] + err
 
+    def _set_target(self, now: float) -> None:
+        """The newest set-point (``_commanded``) reaches the lag now, or ``dead_time`` later."""
+        if self.spec.dead_time > 0:
+            self._pending.append((now + self.spec.dead_time, self._commanded.copy()))
+        else:
+            self._target[:] = self._commanded
+
     def command(self, pressures: Sequence[float], now: float | None = None) -> None:
-        """Apply new set-points (Pa), quantised to the resolution, missed by the offset, limited to [0, p_max]."""
+        """Apply new set-points (Pa), quantised to the resolution, missed by the offset, limited to [0, p_max];
+        they reach the lag ``dead_time`` after ``now``."""
         now = time.monotonic() if now is None else now
         res = self.spec.resolution
         with self._lock:
@@ -112,16 +138,18 @@ class RegulatorBank:
             for i, p in enumerate(pressures):
                 q = round(p / res) * res if res > 0 else float(p)
                 q = q + self.spec.offset if q > 0 else 0.0  # a set-point of zero exhausts, whatever the offset
-                self._target[i] = min(max(q, 0.0), self.spec.p_max)
+                self._commanded[i] = min(max(q, 0.0), self.spec.p_max)
+            self._set_target(now)
             self.vented = False
             self.watchdog_tripped = False
 
     def vent(self, now: float | None = None, watchdog: bool = False) -> None:
-        """Exhaust every chamber (set-points zero)."""
+        """Exhaust every chamber (set-points zero; through the same valves, so after the dead time too)."""
         now = time.monotonic() if now is None else now
         with self._lock:
             self._advance(now)
-            self._target[:] = 0.0
+            self._commanded[:] = 0.0
+            self._set_target(now)
             self.vented = True
             self.watchdog_tripped = watchdog
 
@@ -133,9 +161,9 @@ class RegulatorBank:
             return [float(v) for v in self._p]
 
     def targets(self) -> list[float]:
-        """Return the current (quantised) set-points (Pa)."""
+        """Return the newest (quantised) set-points received (Pa; with a dead time the lag follows them later)."""
         with self._lock:
-            return [float(v) for v in self._target]
+            return [float(v) for v in self._commanded]
 
     def measure(self, now: float | None = None) -> list[float]:
         """Return the sensed pressures: true pressure plus noise (Pa)."""
@@ -152,7 +180,7 @@ class RegulatorBank:
         if self.watchdog_tripped:
             s |= protocol.STATUS_WATCHDOG
         with self._lock:
-            if (self._target >= self.spec.p_max).any():
+            if (self._commanded >= self.spec.p_max).any():
                 s |= protocol.STATUS_LIMIT
         return s
 

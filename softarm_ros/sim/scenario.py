@@ -16,6 +16,8 @@ trajectory: {type: setpoints, points: [{z: 0.2, hold: 5.0}]}
 disturbance:                          # optional tip wrench pulses
   - {t: 5.0, duration: 0.5, force: [0, 0, 20], moment: [0, -1, 0], frame: body}
 sensor: {dropouts: [[4.4, 4.5]]}      # optional: the emulated sensor takes no sample stamped in [t0, t1), s
+hil: {emulator: true}                 # optional, closed loop: softarm bringup runs the regulator emulator (lag
+                                      # and dead time from regulator.*) behind the regulator bridge (docs/hil.md)
 ```
 
 Open and closed loop are mutually exclusive. Any key the package does not know is rejected with
@@ -63,6 +65,7 @@ TOP_KEYS = (
     "trajectory",
     "disturbance",
     "sensor",
+    "hil",
 )
 _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
 
@@ -173,6 +176,7 @@ class Scenario:
     trajectory_section: dict[str, Any] | None = None
     disturbance: DisturbanceSchedule = field(default_factory=DisturbanceSchedule)
     sensor_dropouts: tuple[tuple[float, float], ...] = ()  # the sensor's dropouts [t0, t1), s
+    hil_emulator: bool = False  # softarm bringup runs the regulator emulator behind the bridge (docs/hil.md)
     path: Path | None = None
     description: str = ""
     text: str = ""
@@ -303,6 +307,25 @@ def _sensor(raw: Any, where: str) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
+HIL_FIELDS = {
+    "emulator": Spec("bool", doc="softarm bringup runs the regulator emulator (regulator.* lag and dead time)"),
+}
+
+
+def _hil(raw: Any, where: str, closed: bool) -> bool:
+    if raw is None:
+        return False
+    if not isinstance(raw, Mapping):
+        raise ScenarioError(f"{where}: hil: expected a mapping {{emulator: true}}")
+    emulate = bool(_fields(raw, HIL_FIELDS, f"{where}: hil").get("emulator", False))
+    if emulate and not closed:
+        raise ScenarioError(
+            f"{where}: hil.emulator: the regulator emulator sits behind the controller's bridge: a closed-loop "
+            "scenario only (an open-loop one drives the plant's own regulator model, regulator.*)"
+        )
+    return emulate
+
+
 def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (), text: str = "") -> Scenario:
     """Validate a parsed scenario document (and ``--set KEY=VALUE`` items) into a :class:`Scenario`.
 
@@ -422,6 +445,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         trajectory_section=traj,
         disturbance=_disturbance(doc.get("disturbance"), where),
         sensor_dropouts=_sensor(doc.get("sensor"), where),
+        hil_emulator=_hil(doc.get("hil"), where, bool(closed)),
         path=path,
         description=description,
         text=text,

@@ -16,7 +16,8 @@ only: it hands in the decoded inputs (:meth:`Simulator.take_command`, :meth:`~Si
   vent; an asserted estop vents them (docs/graph.md "Estop"). Disturbances beyond the limits are rejected.
   On ``pressure_measured`` the clock starts only once a regulator bridge says it applies the controller's
   commands (:meth:`Simulator.take_bridge_status`, docs/hil.md): until then the measured pressures are those of a
-  vented device that no command has reached yet, and the loop is not closed.
+  vented device that no command has reached yet, and the loop is not closed. The measured pressures went through
+  the regulators already, so the plant's own regulator model (``regulator.*``) is not applied to them again.
 - A step the engine cannot solve holds the last good state (republished at the new times), is ERROR, is retried
   every step and recovers by itself (docs/graph.md "Diagnostics"; the model's own remedies: docs/model.md).
 - With a regulator model or an emulated sensor (docs/model.md, "The regulators and the sensor") each new state's
@@ -181,6 +182,9 @@ class Simulator:
         # An open-loop scenario drives the pressures itself (commands are then ignored).
         self.open_loop = scenario.pressure if scenario is not None and not scenario.closed_loop else None
         self.arm = CosseratArm.from_config(p)
+        # On the measured pressures the regulators (a bridge's device, or its emulator) have lagged them already: the
+        # plant applies them as they come, not through its own regulator model again (docs/hil.md)
+        own_regulators = self.source == "pressure_cmd" or self.open_loop is not None
         self.plant = Plant(
             self.arm,
             scenario.disturbance if scenario is not None else None,
@@ -188,7 +192,7 @@ class Simulator:
             strict=True,
             fail_force=fail_force,
             log=self.log,
-            regulator=regulator_for(p, self.arm.solver.dt),
+            regulator=regulator_for(p, self.arm.solver.dt) if own_regulators else None,
         )
         self.dt = self.plant.dt
         self.sensor = sensor_for(p, self.dt, scenario.sensor_dropouts if scenario is not None else ())
