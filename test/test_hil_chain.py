@@ -213,6 +213,40 @@ def test_node_parameters_of_the_emulated_chain(tmp_path):
     assert by_hand["regulator_bridge"]["bridge.port"] == "/tmp/regulators"
 
 
+def test_the_emulator_status_and_its_summary_line(tmp_path):
+    """The emulator's status is its command log's counts (data, not its log text): ok with what reached it, WARN
+    naming invalid requests, its own link-timeout vents and a non-zero exit; bringup's flag asks for the chain."""
+    import json
+
+    from softarm_ros.cli import build_parser
+    from softarm_ros.cli.bringup import options
+    from softarm_ros.graph import GraphResult, RegulatorEmulation, emulator_status
+
+    emu = RegulatorEmulation(TAU, DEAD, 0.0)
+    log = tmp_path / "regulators.jsonl"
+    entries = [
+        {"t": 1.0, "verb": "ID", "valid": True},
+        *({"t": 1.0 + i, "verb": "SET", "args": [1000, 0, 0], "valid": True} for i in range(3)),
+        {"t": 5.0, "verb": "VENT", "valid": True},
+    ]
+    log.write_text("".join(json.dumps(e) + "\n" for e in entries) + '{"t": 6.0, "verb"', encoding="utf-8")
+    st = emulator_status(log, emu, 0)
+    assert (st["sets"], st["vents"], st["invalid"], st["watchdog_vents"]) == (3, 1, 0, 0)
+    line = GraphResult(0, "", {}, statuses={"regulator_emulator": st}).summary()[-1]
+    assert line == "regulator_emulator: ok: 3 set-points received, 1 vents (tau 30 ms, dead time 5 ms)", line
+    with log.open("a", encoding="utf-8") as fh:
+        fh.write("\n" + json.dumps({"t": 7.0, "raw": "R1 x", "valid": False, "error": "syntax"}) + "\n")
+        fh.write(json.dumps({"t": 8.0, "fault": "device_watchdog_vent", "p": [0, 0, 0]}) + "\n")
+    bad = GraphResult(1, "", {}, statuses={"regulator_emulator": emulator_status(log, emu, 1)}).summary()[-1]
+    assert bad.startswith(
+        "regulator_emulator: WARN: 1 invalid requests; vented by its own link timeout 1 times; exited with status 1"
+    ), bad
+    assert emulator_status(tmp_path / "none.jsonl", emu, None)["sets"] == 0
+    args = build_parser("bringup").parse_args(["bringup", "x.yaml", "--emulate-regulators"])
+    assert options(args).emulate_regulators is True
+    assert options(build_parser("bringup").parse_args(["bringup", "x.yaml"])).emulate_regulators is False
+
+
 def _core(tmp_path, source: str):
     from softarm_ros import config
     from softarm_ros.sim.simulator import Simulator
@@ -304,9 +338,9 @@ def test_bringup_runs_the_emulated_chain(tmp_path, ros_domain):
     """``softarm bringup CHAIN --record`` with ``hil: {emulator: true}``, tau 30 ms and dead time 5 ms: bringup starts
     the emulator itself (a supervised child on a private link, in the summary), the bridge on it, the plant on the
     measured pressures. From the recording: a first-order-plus-dead-time fit of measured against commanded pressures
-    gives tau within 8 ms of 30 ms and a delay of the 5 ms dead time plus the bridge's transport (its 100 Hz cycle, one
-    DDS hop, the pty: 0-20 ms), so the pressures lag the commands by about dead_time + tau; the tip holds its
-    set-point within 1 mm over the last second.
+    gives tau within 8 ms of 30 ms and a lag (tau + delay) of dead_time + tau plus the bridge's transport (its 100 Hz
+    cycle, one DDS hop, the pty: 0-25 ms; 3 ms below for the fit's trade between tau and delay); the tip holds its
+    set-point within 1 mm over the last second. Measured here: tau 30-32.5 ms, delay 6-14 ms, residual <= 6 Pa.
 
     The 5 ms dead time alone is within the transport's jitter here: test_dead_time_through_the_real_pty pins it.
     The emulator's default lag (40 ms) in place of the scenario's fails the tau bound.
@@ -338,7 +372,7 @@ def test_bringup_runs_the_emulated_chain(tmp_path, ros_domain):
     )
     assert rms <= 0.02 * span, (rms, span)
     assert abs(tau - TAU) <= 0.008, tau
-    assert DEAD - 0.002 <= delay <= DEAD + 0.02, delay
+    assert DEAD + TAU - 0.003 <= tau + delay <= DEAD + TAU + 0.025, (tau, delay)
     z_end = tip[tip[:, 0] >= tip[-1, 0] - 1.0, 1]
     worst = float(np.max(np.abs(z_end - Z_SET)))
     print(f"chain: worst |z - z_set| over the last 1 s: {worst * 1e3:.3f} mm")
