@@ -176,6 +176,7 @@ def node_parameters(
         },
         "controller": {
             **nominal,
+            "solver.dt": sc.dt,  # the states' grid: its loop check counts a period per step (not per default 1 ms)
             **own("controller_node."),
             "controller_node.sync": "exact" if mode == "lockstep" else "latest",
         },
