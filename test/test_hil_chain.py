@@ -345,8 +345,8 @@ def test_bringup_runs_the_emulated_chain(tmp_path, ros_domain):
     delay alone trade against each other under load (tau 22.5-42.5 ms), so only their sum is checked.
 
     The 5 ms dead time alone is within the transport's jitter here: test_dead_time_through_the_real_pty pins it and
-    the lag against the closed form. Ideal regulators (no lag, no dead time) give 15 ms (the transport, the grid's floor)
-    and fail.
+    the lag against the closed form. Ideal regulators (no lag, no dead time) give 15 ms (the transport, the grid's
+    floor) and fail.
     """
     scenario = tmp_path / "chain.yaml"
     scenario.write_text(CHAIN, encoding="utf-8")
