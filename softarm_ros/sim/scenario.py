@@ -18,6 +18,8 @@ disturbance:                          # optional tip wrench pulses
   - {t: 5.0, duration: 0.5, force: [0, 0, 20], moment: [0, -1, 0], frame: body}
 sensor: {dropouts: [[4.4, 4.5]]}      # optional: the emulated sensor takes no sample stamped in [t0, t1), s
 faults: [{t: 4.0, kind: leak, chamber: 2, fraction: 0.2}]   # optional: plant faults (sim/faults.py)
+hil: {emulator: true}                 # optional, closed loop: softarm bringup runs the regulator emulator (lag
+                                      # and dead time from regulator.*) behind the regulator bridge (docs/hil.md)
 ```
 
 Open and closed loop are mutually exclusive. Any key the package does not know is rejected with
@@ -79,6 +81,7 @@ TOP_KEYS = (
     "sensor",
     "gains",
     "faults",
+    "hil",
 )
 _EPS = 1e-9  # s, time comparisons (schedules are evaluated at k dt)
 
@@ -190,6 +193,7 @@ class Scenario:
     disturbance: DisturbanceSchedule = field(default_factory=DisturbanceSchedule)
     sensor_dropouts: tuple[tuple[float, float], ...] = ()  # the sensor's dropouts [t0, t1), s
     faults: FaultSchedule = field(default_factory=FaultSchedule)  # the plant's faults (sim/faults.py)
+    hil_emulator: bool = False  # softarm bringup runs the regulator emulator behind the bridge (docs/hil.md)
     path: Path | None = None
     description: str = ""
     text: str = ""
@@ -343,6 +347,23 @@ def _gains(name: Any, path: Path | None, params: dict[str, Any], where: str) -> 
         return validate(load_parameters(source), base=params, where=str(source))
     except ConfigError as exc:
         raise ScenarioError(f"{where}: gains: {exc}") from None
+HIL_FIELDS = {
+    "emulator": Spec("bool", doc="softarm bringup runs the regulator emulator (regulator.* lag and dead time)"),
+}
+
+
+def _hil(raw: Any, where: str, closed: bool) -> bool:
+    if raw is None:
+        return False
+    if not isinstance(raw, Mapping):
+        raise ScenarioError(f"{where}: hil: expected a mapping {{emulator: true}}")
+    emulate = bool(_fields(raw, HIL_FIELDS, f"{where}: hil").get("emulator", False))
+    if emulate and not closed:
+        raise ScenarioError(
+            f"{where}: hil.emulator: the regulator emulator sits behind the controller's bridge: a closed-loop "
+            "scenario only (an open-loop one drives the plant's own regulator model, regulator.*)"
+        )
+    return emulate
 
 
 def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (), text: str = "") -> Scenario:
@@ -467,6 +488,7 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
         disturbance=_disturbance(doc.get("disturbance"), where),
         sensor_dropouts=_sensor(doc.get("sensor"), where),
         faults=parse_faults(doc.get("faults"), where, duration),
+        hil_emulator=_hil(doc.get("hil"), where, bool(closed)),
         path=path,
         description=description,
         text=text,
