@@ -4,6 +4,7 @@ which set-point, and what the answer is (docs/graph.md "The loop", "Workspace", 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,9 @@ import pytest
 from softarm_ros import config
 from softarm_ros.control import SlidingModeController, TipMeasurement
 from softarm_ros.control.node_core import TIP_KEYS, ControllerCore, Sync, step_time
+from softarm_ros.messages import builders as M
+from softarm_ros.sim.runner import run_scenario
+from softarm_ros.sim.scenario import scenario_from_text, with_duration
 
 DT = 1e-3
 MS = 1_000_000  # ns a step at DT
@@ -234,3 +238,163 @@ def test_retune_keeps_the_integral_and_takes_the_new_gains(params):
     assert core.controller.settings.k1 == 20.0
     assert core.controller.integral.tobytes() == integral.tobytes()
     assert core.loop.tolerated == core.tolerated > 0.0
+
+
+# ---------------------------------------------------------------------- measured feedback (a pose stream)
+REPO = Path(__file__).resolve().parent.parent
+NS = 1_000_000_000
+
+
+class MeasuredOut(Out):
+    """The node's side on measured feedback: the estimates too."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.estimates: list[tuple[int, object]] = []
+
+    def publish_estimate(self, ns, estimate):
+        self.estimates.append((ns, estimate))
+
+
+class Keep:
+    """A sample sink that keeps what the one-process loop's measured update saw and did."""
+
+    def __init__(self) -> None:
+        self.samples: list = []
+
+    def add(self, s) -> None:
+        self.samples.append((s.t, s.mocap, s.setpoint, s.control, s.estimate, s.feedback))
+
+
+def test_a_pose_stream_gives_the_one_process_loops_commands_bit_for_bit():
+    """The same poses (stamped when true, delivered late, with a dropout long enough to degrade) and set-points
+    handed to the core give the commands and estimates of ``Lockstep``'s measured update, update for update."""
+    path = REPO / "config" / "scenarios" / "real_arm_setpoint.yaml"
+    text = path.read_text(encoding="utf-8") + "\nsensor: {dropouts: [[0.55, 0.95]]}\n"
+    scenario = with_duration(scenario_from_text(text, path), 1.3)
+    keep = Keep()
+    result = run_scenario(scenario, [keep], keep_rows=False)
+    ref = [(t, c, est, fb) for t, _, _, c, est, fb in keep.samples if c.updated]
+    assert result.extra["feedback"]["updates_degraded"] > 10 and result.extra["feedback"]["updates_tracking"] > 100
+    out, log = MeasuredOut(), Log()
+    core = ControllerCore.from_config(scenario.params, Sync.LATEST, scenario.dt, out, log)
+    assert core.measured is not None
+    for t, mocap, sp, _, _, _ in keep.samples:
+        for m in mocap:
+            core.take_pose(M.seconds_to_ns(m.stamp), m.position, m.quaternion)
+        core.take_setpoint(M.seconds_to_ns(t), sp.position, sp.velocity, sp.acceleration)
+        core.tick(M.seconds_to_ns(t))
+    assert len(out.answers) == len(ref) > 300
+    for (t, p, _), (t_ref, c, _est, fb) in zip(out.answers, ref):
+        assert t == t_ref and p.tobytes() == c.pressure.tobytes(), (t, p, c.pressure, fb)
+    # the estimate published at each update is the one the loop fed (from the first pose on)
+    fed = [(M.seconds_to_ns(t), est) for t, _, est, _ in ref if est is not None and est.t == t]
+    assert len(out.estimates) == len(fed) > 300
+    for (ns, est), (ns_ref, est_ref) in zip(out.estimates, fed):
+        assert ns == ns_ref and est.position.tobytes() == est_ref.position.tobytes()
+        assert est.velocity.tobytes() == est_ref.velocity.tobytes()
+    assert core.feedback_summary()["updates_degraded"] == result.extra["feedback"]["updates_degraded"]
+    assert any(level == "warning" and m.startswith("degraded") for level, m in log.lines)
+
+
+def _measured_params() -> dict:
+    return {
+        **config.package_defaults(),
+        "controller.feedback": "measured",
+        "controller.force_source": "setpoint",
+        "controller.rate": 250.0,
+        "sensor.position_noise": 1e-4,
+        "sensor.orientation_noise": 8.7e-4,
+    }
+
+
+def _pose_stream(core, t0: float, t1: float, t_end: float, period: float = 1 / 120, tick: float = 0.004):
+    """Ticks every ``tick`` s up to t_end, with a pose every ``period`` s stamped in [t0, t1) (5 ms late)."""
+    stamps = [t0 + i * period for i in range(int((t1 - t0) / period))]
+    rng = np.random.default_rng(3)  # noisy poses: a repeated one is frozen (rejected)
+    n = int(round(t_end / tick))
+    published = []
+    for k in range(n + 1):
+        t = k * tick
+        while stamps and stamps[0] + 0.005 <= t:
+            s = stamps.pop(0)
+            core.take_pose(int(round(s * NS)), [0.0, 0.0, 0.1725] + rng.normal(0.0, 1e-4, 3), [0.0, 0.0, 0.0, 1.0])
+        published.append(core.tick(int(round(t * NS))))
+    return published
+
+
+def test_measured_feedback_degrades_after_max_horizon_then_vents_and_says_so():
+    out, log = MeasuredOut(), Log()
+    core = ControllerCore.from_config(_measured_params(), Sync.LATEST, DT, out, log)
+    core.take_setpoint(0, R_DES.copy(), V0.copy(), V0.copy())
+    s = core.measured.settings
+    published = _pose_stream(core, 0.0, 0.5, 0.5 + s.max_horizon + s.vent_after + 0.5)
+    tick = 0.004
+    last_pose = int((0.5 - 1e-9) * 120) / 120
+    degraded_at = last_pose + s.max_horizon
+    vent_at = degraded_at + s.vent_after
+    # commands on every tick until the vent, none after it
+    times = [k * tick for k in range(len(published))]
+    assert all(p for t, p in zip(times, published) if t < vent_at - tick)
+    assert not any(p for t, p in zip(times, published) if t > vent_at + tick)
+    assert core.measured.state.value == "vent"
+    errors = [m for level, m in log.lines if level == "error"]
+    assert len(errors) == 1 and errors[0].startswith("vent:") and "watchdog" in errors[0]
+    assert any(level == "warning" and m.startswith("degraded") for level, m in log.lines)
+    # diagnostics: OK while tracking, WARN degraded, ERROR venting; the counts ride along
+    by_t = [(ns / NS, st) for ns, st in out.diagnostics]
+    assert all(st["level"] == "ok" for t, st in by_t if 0.05 < t < degraded_at - 0.01)
+    assert any(st["level"] == "warn" and st["values"]["feedback"] == "degraded" for t, st in by_t)
+    final = by_t[-1][1]
+    assert final["level"] == "error" and final["values"]["feedback"] == "vent"
+    assert final["values"]["fused"] > 50 and final["values"]["updates_vent"] > 0
+    # degraded: the law was fed the set-point: zero error, the integral held
+    deg = [st for t, st in by_t if degraded_at + 0.01 < t < vent_at - 0.01]
+    assert deg and all(st["values"]["feedback"] == "degraded" for st in deg)
+    status = core.final_status()
+    assert status["level"] == "error" and status["feedback"]["updates_vent"] > 0
+
+
+def test_a_malformed_pose_is_counted_and_dropped():
+    out, log = MeasuredOut(), Log()
+    core = ControllerCore.from_config(_measured_params(), Sync.LATEST, DT, out, log)
+    core.take_setpoint(0, R_DES.copy(), V0.copy(), V0.copy())
+    core.take_pose(0, [0.0, 0.0, 0.1725], [0.0, 0.0, 0.0, 1.0])
+    core.take_pose(1 * MS, [float("nan"), 0.0, 0.17], [0.0, 0.0, 0.0, 1.0])
+    core.take_pose(2 * MS, [0.0, 0.0, 0.17], [0.0, 0.0, 0.0, 0.0])  # not a rotation
+    core.take_pose(3 * MS, [0.0, 0.0], [0.0, 0.0, 0.0, 1.0])  # too short
+    core.reject_pose("not a PoseStamped")  # what the node counts when a message does not decode
+    assert core.tick(4 * MS)
+    summary = core.feedback_summary()
+    assert summary["bad_poses"] == 4 and summary["fused"] == 1 and summary["state"] == "tracking"
+    ((_, status),) = out.diagnostics  # the tick's: WARN, the malformed poses seen since the previous status
+    assert status["level"] == "warn" and status["values"]["bad_poses"] == 4, status
+    assert core.diagnostic_status()["level"] == "ok"  # none since
+    assert "4 malformed poses dropped" in core.diagnostic_status(final=True)["message"]
+    assert sum(level == "warning" and "malformed" in m for level, m in log.lines) >= 1
+
+
+def test_measured_feedback_ignores_tip_states_and_waits_for_poses_ahead_of_its_clock():
+    out, log = MeasuredOut(), Log()
+    core = ControllerCore.from_config(_measured_params(), Sync.LATEST, DT, out, log)
+    assert not _state(core, 0)  # no tip state is ever awaited or answered
+    core.take_setpoint(0, R_DES.copy(), V0.copy(), V0.copy())
+    core.take_pose(10 * MS, [0.0, 0.0, 0.1725], [0.0, 0.0, 0.0, 1.0])  # stamped 10 ms ahead
+    assert core.tick(4 * MS) and core.feedback_summary()["fused"] == 0
+    assert core.feedback_summary()["poses_waiting"] == 1
+    assert core.tick(12 * MS) and core.feedback_summary()["fused"] == 1
+    assert core.measured.state.value == "tracking"
+    assert not core.tick(12 * MS)  # the same instant twice: one update
+
+
+def test_measured_feedback_needs_a_wrench_source_and_a_noise():
+    from softarm_ros.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="force_source"):
+        ControllerCore.from_config(
+            {**_measured_params(), "controller.force_source": "plant"}, Sync.LATEST, DT, MeasuredOut(), Log()
+        )
+    with pytest.raises(ConfigError, match="noise"):
+        ControllerCore.from_config(
+            {**_measured_params(), "sensor.position_noise": 0.0}, Sync.LATEST, DT, MeasuredOut(), Log()
+        )

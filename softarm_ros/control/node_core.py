@@ -17,12 +17,19 @@ publishes what the core hands its outputs (:class:`Outputs`). The rules (docs/gr
   counted and warned about; an asserted estop makes every answer a zero command with the integral held; the loop
   check (states never answered, how much older each answered state was than the newest received, against the
   delay the gains tolerate) feeds the diagnostics and the status file.
+
+``controller.feedback: measured`` (docs/graph.md "Measured feedback"): no tip state is awaited. The node hands in the
+capture driver's poses (:meth:`~ControllerCore.take_pose`, capture frame, header stamps) and calls
+:meth:`~ControllerCore.tick` on a timer at ``controller.rate`` with its clock. Each tick fuses the poses stamped by
+then and runs one update at that instant with the newest set-point, by the one-process loop's rules
+(``sim.runner.Lockstep``'s measured update, :class:`~.measured.MeasuredTip`'s policy): tracking, the estimate;
+waiting or degraded, the set-point; vent, nothing is published (the regulator bridge's watchdog vents).
 """
 
 from __future__ import annotations
 
 import json
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
@@ -30,9 +37,12 @@ import numpy as np
 
 from .. import config
 from ..arm import ArmParameters
+from ..errors import ConfigError
 from ..modes import Mode
 from .loopcheck import LoopMonitor, LoopReport, tolerated_delay
+from .measured import FeedbackState, MeasuredTip
 from .smc import ControllerSettings, ControlOutput, SlidingModeController, TipMeasurement
+from .tip_estimator import TipEstimate
 from .workspace import Workspace
 
 __all__ = ["TIP_KEYS", "ControllerCore", "Outputs", "Sync", "step_time"]
@@ -41,6 +51,7 @@ TIP_KEYS = ("tip_pose", "tip_twist", "tip_wrench")
 _KEEP_PARTIAL = 50  # incomplete states kept (the oldest is dropped beyond)
 _KEEP_SETPOINTS = 200  # exact sync: set-points kept for states still to come
 _DIAGNOSTICS_PERIOD = 0.1  # s of sim time between two diagnostics
+_KEEP_POSES = 1000  # measured feedback: poses waiting for the clock to reach their stamp (the oldest dropped beyond)
 
 
 class Sync(Mode):
@@ -78,6 +89,9 @@ class Outputs(Protocol):
     def publish_diagnostics(self, ns: int, status: dict[str, Any]) -> None:
         """Publish one diagnostic status, stamped ``ns``."""
 
+    def publish_estimate(self, ns: int, estimate: TipEstimate) -> None:
+        """Measured feedback: publish an update's tip estimate (base frame), stamped ``ns``, the control instant."""
+
 
 Setpoint = tuple[np.ndarray, np.ndarray, np.ndarray]  # position, velocity, acceleration (base frame)
 
@@ -103,6 +117,9 @@ class ControllerCore:
         An rclpy-like logger (``info``, ``warning``, ``error``, each taking ``throttle_duration_sec``).
     ready : callable, optional
         Whether answers may be published (the awaited subscriber is in); until then complete states wait.
+    measured : MeasuredTip, optional
+        ``controller.feedback: measured``: the registration, estimator and dropout policy between the pose stream
+        and the law (then :meth:`take_pose` and :meth:`tick` drive the updates; no tip state is awaited).
     """
 
     def __init__(
@@ -115,6 +132,7 @@ class ControllerCore:
         out: Outputs,
         log: Any,
         ready: Callable[[], bool] | None = None,
+        measured: MeasuredTip | None = None,
     ) -> None:
         self.controller = controller
         self.workspace = workspace
@@ -140,6 +158,24 @@ class ControllerCore:
         self.estop = False
         self.estop_answers = 0
         self.skipped = 0  # states never answered (a newer one was answered instead)
+        # measured feedback (docs/graph.md "Measured feedback")
+        self.measured = measured
+        self._poses: deque[tuple[int, Any, Any]] = deque()  # (stamp ns, position, quaternion) not yet fused
+        # s: a tick this much before an update's due instant is taken as that instant. 0 (the one-process loop's
+        # rule) on a clock whose ticks fall on the schedule (sim time); the node sets half a period on the wall clock,
+        # where a timer's jitter would otherwise skip the update to the next tick.
+        self.jitter = 0.0
+        self.bad_poses = 0  # malformed or non-finite poses, dropped
+        self.dropped_poses = 0  # poses that waited too long for the clock to reach their stamp
+        self.missed_periods = 0  # controller periods with no tick (the timer fell behind)
+        self._t_tick: float | None = None  # the newest tick's instant, s
+        self._t_first: float | None = None  # the first update's instant (the controller's schedule starts there)
+        self._t_call: float | None = None  # the newest update or hold instant
+        self._t_start: float | None = None  # the first tick with a set-point
+        self._t_diag: float | None = None  # the newest diagnostics' instant
+        self._feedback: FeedbackState | None = None  # the policy's state at the newest update
+        self._seen = (0, 0, 0)  # outliers, frozen and bad poses at the previous diagnostics
+        self._seen_now = (0, 0, 0)
 
     @classmethod
     def from_config(
@@ -156,17 +192,30 @@ class ControllerCore:
         Parameters
         ----------
         params : Mapping
-            ``controller.*``, ``workspace.*`` and the nominal ``arm.*``.
+            ``controller.*``, ``workspace.*`` and the nominal ``arm.*`` (``controller.feedback: measured``: also
+            ``estimator.*``, the controller's ``sensor.*`` and ``regulator.*``).
         sync, dt, out, log, ready
             As for the constructor.
 
         Returns
         -------
         ControllerCore
+            Raises ConfigError on measured feedback without a wrench source or a measurement noise.
         """
         controller = SlidingModeController.from_config(params)
         tolerated = tolerated_delay(controller.settings, dt=dt)
-        return cls(controller, Workspace.from_config(params), tolerated, sync, dt, out, log, ready)
+        measured = None
+        if controller.settings.feedback == "measured":
+            if controller.settings.force_source == "plant":
+                raise ConfigError(
+                    "controller.feedback = measured needs controller.force_source = setpoint or estimate: a pose "
+                    "stream carries no tip wrench (docs/real-arm.md, \"Connecting a real capture driver\")"
+                )
+            try:
+                measured = MeasuredTip.from_config(params)
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from exc
+        return cls(controller, Workspace.from_config(params), tolerated, sync, dt, out, log, ready, measured)
 
     def retune(self, params: Mapping[str, Any]) -> None:
         """Take new gains and limits between two updates: the controller keeps its integral, schedule and command.
@@ -177,6 +226,8 @@ class ControllerCore:
             The complete validated parameters, as for :meth:`from_config`.
         """
         gains = ControllerSettings.from_config(params)
+        if gains.rate != self.controller.settings.rate and self._t_first is not None:
+            self._t_first = self._t_call  # a new rate restarts the schedule at the last update (retuned())
         self.controller = self.controller.retuned(gains, config.settings(ArmParameters, params))
         self.tolerated = tolerated_delay(gains, dt=self.dt)
         self.loop.tolerated = self.tolerated
@@ -234,6 +285,8 @@ class ControllerCore:
         bool
             Whether it completed a state (then :meth:`serve` may answer it).
         """
+        if self.measured is not None:
+            return False  # measured feedback: the law is fed the pose stream, never a tip state
         if ns > self._newest_ns:
             self._newest_ns = ns
         if ns <= self._last_done:
@@ -289,6 +342,214 @@ class ControllerCore:
             self._waiting.pop(0)
             self._answer(ns, self._states.pop(ns), sp)
 
+    # ------------------------------------------------------------------ measured feedback
+    def take_pose(self, ns: int, position: Any, quaternion: Any) -> None:
+        """Take one pose of the capture driver (measured feedback; ignored otherwise).
+
+        Parameters
+        ----------
+        ns : int
+            Its header stamp, ns: when the pose was true, on the node's clock.
+        position, quaternion : sequence of float
+            The marker's position (m) and orientation (x y z w) in the capture frame. A malformed or non-finite
+            pose is counted (``bad_poses``) and dropped when the clock reaches its stamp.
+
+        The pose is fused at the first tick at or after its stamp (:meth:`tick`), as the one-process loop fuses the
+        poses delivered by t_k before its update at t_k; a pose stamped ahead of the clock waits for it.
+        """
+        if self.measured is None:
+            return
+        self._poses.append((int(ns), position, quaternion))
+        if len(self._poses) > _KEEP_POSES:
+            self._poses.popleft()
+            self.dropped_poses += 1
+            self.log.warning(
+                f"{self.dropped_poses} poses dropped: stamped ahead of the controller's clock (is the capture driver "
+                "on the same clock? use_sim_time; docs/real-arm.md, \"Connecting a real capture driver\")",
+                throttle_duration_sec=5.0,
+            )
+
+    def reject_pose(self, why: str) -> None:
+        """Count a pose message the node could not decode (``bad_poses``) and warn (throttled)."""
+        self.bad_poses += 1
+        self.log.warning(f"dropped a malformed pose ({why}; {self.bad_poses} so far)", throttle_duration_sec=1.0)
+
+    def _fuse(self, t: float) -> None:
+        """Fuse the waiting poses stamped at or before t, in their order of arrival."""
+        m = self.measured
+        assert m is not None
+        later: deque[tuple[int, Any, Any]] = deque()
+        while self._poses:
+            ns, position, quaternion = pose = self._poses.popleft()
+            stamp = step_time(ns, self.dt)
+            if stamp > t:
+                later.append(pose)
+                continue
+            try:
+                m.take(stamp, position, quaternion)
+            except (ValueError, TypeError) as exc:  # counted and dropped: a driver's bad pose never stops the loop
+                self.reject_pose(str(exc))
+        self._poses = later
+
+    def _instant(self, t: float) -> float | None:
+        """The control instant of a tick at t: t when an update is due; the due instant when the tick came early by
+        less than :attr:`jitter` (a wall-clock timer's); None when no update is due."""
+        c = self.controller
+        if c.due(t):
+            return t
+        if self._t_first is None or self.jitter <= 0.0:
+            return None
+        due = self._t_first + c.updates * c.period
+        return due if due - t < self.jitter and c.due(due) else None
+
+    def tick(self, now_ns: int) -> bool:
+        """One control update at the node's clock ``now_ns`` (measured feedback; the timer at ``controller.rate``).
+
+        The rules of the one-process loop's measured update: the poses stamped by now are fused; when an update is
+        due, the policy says what the law is fed (tracking: the estimate; waiting or degraded: the set-point, the
+        integral held) and the command goes out with the controller state and the estimate; when venting the
+        controller holds zero and nothing is published (the regulator bridge's watchdog vents). An asserted estop
+        commands zero. Diagnostics go out every 0.1 s of the clock.
+
+        Parameters
+        ----------
+        now_ns : int
+            The node's clock, ns (sim time under ``use_sim_time``, else wall time).
+
+        Returns
+        -------
+        bool
+            Whether a command was published.
+        """
+        m = self.measured
+        if m is None:
+            raise RuntimeError("tick() drives controller.feedback = measured only")
+        t = step_time(now_ns, self.dt)
+        if self._t_tick is not None and t <= self._t_tick:
+            if t < self._t_tick:
+                self.log.warning(
+                    f"the clock went back ({t:.6f} s after {self._t_tick:.6f} s): tick ignored",
+                    throttle_duration_sec=1.0,
+                )
+            return False
+        self._t_tick = t
+        self._fuse(t)
+        published = False
+        if self._last_setpoint is not None and self.ready():
+            published = self._measured_update(now_ns, t)
+        if self._t_diag is None or t - self._t_diag >= _DIAGNOSTICS_PERIOD - 1e-9:
+            self._t_diag = t
+            self.out.publish_diagnostics(now_ns, self.diagnostic_status())
+        return published
+
+    def _measured_update(self, now_ns: int, t: float) -> bool:
+        m = self.measured
+        assert m is not None and self._last_setpoint is not None
+        if self._t_start is None:
+            self._t_start = t
+        t_u = self._instant(t)
+        if t_u is None:
+            return False
+        c = self.controller
+        _, r, v, a = self._last_setpoint
+        before = c.updates
+        meas, state = m.measurement(t_u, r, v)
+        self._on_feedback(state, t_u)
+        self._t_call = t_u
+        if meas is None:  # vent: zero held, the integral held; nothing published
+            c.hold(t_u)
+            return False
+        if self.estop:
+            out = c.hold(t_u)
+            self.estop_answers += 1
+        else:
+            out = c.update(meas, r, v, a)
+            if self._t_first is None:
+                self._t_first = t_u
+        if before:
+            self.missed_periods += max(0, c.updates - before - 1)
+        if not np.all(np.isfinite(out.pressure)):  # the library promises this; never publish NaN anyway
+            self.log.error("controller returned a non-finite command; not published")
+            return False
+        self.answered += 1
+        self.out.publish_answer(out, float(r[2]), t_u)
+        if m.last is not None:
+            self.out.publish_estimate(now_ns + int(round((t_u - t) * 1e9)), m.last)
+        return True
+
+    def _on_feedback(self, state: FeedbackState, t: float) -> None:
+        """Log the policy's transitions: tracking (info), degraded (WARN), vent (ERROR, once an episode)."""
+        previous, self._feedback = self._feedback, state
+        if state is previous:
+            return
+        m = self.measured
+        assert m is not None
+        est = m.last
+        gap = f"{est.horizon:.3g} s" if est is not None else "ever"
+        s = m.settings
+        if state is FeedbackState.TRACKING:
+            self.log.info(f"tracking: the law is fed the estimate of the pose stream ({m.received} poses so far)")
+        elif state is FeedbackState.DEGRADED:
+            self.log.warning(
+                f"degraded: no pose fused for {gap} (> estimator.max_horizon = {s.max_horizon:g} s): the law is fed "
+                f"the set-point, its integral held; venting after {s.vent_after:g} s more"
+            )
+        elif state is FeedbackState.VENT:
+            self.log.error(
+                f"vent: no pose fused for {gap} (stale for estimator.vent_after = {s.vent_after:g} s): no command "
+                "is published; the regulator bridge's watchdog vents the chambers"
+            )
+
+    def _feedback_problems(self, final: bool) -> tuple[str, list[str]]:
+        """The measured feedback's level (``ok``, ``warn``, ``error``) and what is wrong (docs/graph.md)."""
+        m = self.measured
+        assert m is not None
+        e = m.estimator.counters
+        state, s = m.state, m.settings
+        level, problems = "ok", []
+        if state is FeedbackState.VENT:
+            level = "error"
+            problems.append(f"venting: no pose fused for estimator.vent_after = {s.vent_after:g} s")
+        elif state is FeedbackState.DEGRADED:
+            level = "warn"
+            problems.append(f"degraded: no pose fused for more than estimator.max_horizon = {s.max_horizon:g} s")
+        elif (
+            state is FeedbackState.WAITING
+            and self._t_start is not None
+            and self._t_tick is not None
+            and self._t_tick - self._t_start >= s.vent_after
+        ):
+            level = "warn"
+            ahead = f"; {len(self._poses)} stamped ahead of the clock" if self._poses else ""
+            problems.append(f"waiting: no pose fused {self._t_tick - self._t_start:.3g} s after the start{ahead}")
+        seen = (e.outliers, e.frozen, self.bad_poses)
+        self._seen_now = seen
+        base = (0, 0, 0) if final else self._seen
+        new = [n - b for n, b in zip(seen, base)]
+        for count, what in zip(new, ("outliers rejected", "frozen (repeated) poses", "malformed poses dropped")):
+            if count > 0:
+                problems.append(f"{count} {what}")
+        if final and m.counters.vent:
+            level = "error"
+            problems.append(f"vented for {m.counters.vent} updates")
+        elif final and m.counters.degraded:
+            problems.append(f"degraded for {m.counters.degraded} updates")
+        if problems and level == "ok":
+            level = "warn"
+        return level, problems
+
+    def feedback_summary(self) -> dict[str, Any]:
+        """Measured feedback: :meth:`MeasuredTip.summary` and the core's own counts (JSON-ready); {} otherwise."""
+        if self.measured is None:
+            return {}
+        return {
+            **self.measured.summary(),
+            "bad_poses": self.bad_poses,
+            "dropped_poses": self.dropped_poses,
+            "poses_waiting": len(self._poses),
+            "missed_periods": self.missed_periods,
+        }
+
     # ------------------------------------------------------------------ the update
     def _answer(self, ns: int, parts: dict[str, np.ndarray], sp: Setpoint) -> None:
         pose, twist, wrench = parts["tip_pose"], parts["tip_twist"], parts["tip_wrench"]
@@ -332,19 +593,32 @@ class ControllerCore:
         self.loop.period(max(0.0, newest - t))
 
     # ------------------------------------------------------------------ reports
-    def status_level(self, report: LoopReport) -> tuple[str, str]:
-        """Return the diagnostics level (``ok`` or ``warn``) and message of the controller."""
+    def status_level(self, report: LoopReport, final: bool = False) -> tuple[str, str]:
+        """Return the diagnostics level (``ok``, ``warn``; ``error`` when venting on measured feedback) and message
+        of the controller (``final``: over the whole run)."""
         problems = report.problems() if report.periods >= 100 else []
+        level = "ok"
+        if self.measured is not None:
+            level, feedback = self._feedback_problems(final)
+            problems += feedback
         if self.estop:
             problems.append("estop asserted: commanding zero")
         if problems:
-            return "warn", "; ".join(problems)
+            return ("warn" if level == "ok" else level), "; ".join(problems)
+        if self.measured is not None:
+            return "ok", f"{self.measured.state.value}: {self.answered} updates, {self.clamped} set-points clamped"
         return "ok", f"{self.answered} states answered, {self.clamped} set-points clamped"
 
     def diagnostic_status(self, final: bool = False) -> dict[str, Any]:
-        """Return the diagnostic status ``softarm/controller`` (``final``: the loop check over the whole run)."""
+        """Return the diagnostic status ``softarm/controller`` (``final``: the loop check over the whole run).
+
+        On measured feedback it carries the policy's state (``feedback``) and :meth:`feedback_summary`'s counts;
+        outliers, frozen and malformed poses make it WARN in the status after they are seen (the run's status: any).
+        """
         report = self.loop.report(window=not final)
-        level, message = self.status_level(report)
+        level, message = self.status_level(report, final)
+        if not final:
+            self._seen = self._seen_now
         values = {
             "answered": self.answered,
             "skipped_states": self.skipped,
@@ -355,6 +629,10 @@ class ControllerCore:
             **report.values(),
             "loop_over": "run" if final else "newest 1000 periods",
         }
+        if self.measured is not None:
+            summary = self.feedback_summary()
+            values["feedback"] = summary.pop("state")
+            values.update(summary)
         return {
             "name": "softarm/controller",
             "hardware_id": "softarm_controller",
@@ -366,8 +644,8 @@ class ControllerCore:
     def final_status(self) -> dict[str, Any]:
         """Return the run's status (``controller_node.status_file``: what bringup reads)."""
         report = self.loop.report(window=False)
-        level, message = self.status_level(report)
-        return {
+        level, message = self.status_level(report, final=True)
+        status = {
             "node": "controller",
             "level": level,
             "message": message,
@@ -378,15 +656,28 @@ class ControllerCore:
             "loop_problems": report.problems(),
             "persistent_error": False,
         }
+        if self.measured is not None:
+            status["feedback"] = self.feedback_summary()
+        return status
 
     def close(self, status_file: str = "") -> None:
         """Log the totals and the loop check; write the run's status to ``status_file`` (if not empty)."""
+        last = max(self._last_done, 0) * 1e-9 if self.measured is None else (self._t_call or 0.0)
         self.log.info(
-            f"answered {self.answered} states, last t = {max(self._last_done, 0) * 1e-9:.6g} s, "
+            f"answered {self.answered} {'states' if self.measured is None else 'updates'}, last t = {last:.6g} s, "
             f"non-finite updates {self.controller.nonfinite}, set-points clamped {self.clamped}"
         )
         report = self.loop.report(window=False)
-        (self.log.info if report.ok else self.log.warning)(report.line("state age", p99=False))
+        if self.measured is not None:
+            f = self.feedback_summary()
+            self.log.info(
+                f"measured feedback ({f['state']} at the end): {f['poses_received']} poses, {f['fused']} fused, "
+                f"{f['outliers']} outliers, {f['frozen']} frozen, {f['bad_poses']} malformed; updates tracking "
+                f"{f['updates_tracking']} (hold {f['updates_hold']}), waiting {f['updates_waiting']}, degraded "
+                f"{f['updates_degraded']}, vent {f['updates_vent']}; longest gap {f['longest_gap_s']:.3g} s"
+            )
+        if self.measured is None or report.periods:  # no tip states on a pose stream: no state age
+            (self.log.info if report.ok else self.log.warning)(report.line("state age", p99=False))
         if status_file:
             with open(status_file, "w", encoding="utf-8") as fh:
                 json.dump(self.final_status(), fh, indent=1)
