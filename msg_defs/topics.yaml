@@ -57,13 +57,34 @@ topics:
     description: chamber pressures measured by the regulators (bridge) or the emulator
   mocap_pose:
     name: /softarm/mocap/pose
+    # best effort, as capture drivers publish (vrpn_mocap: sensor-data QoS): a best-effort subscription matches a
+    # reliable publisher too (mocap4r2's), a reliable one would not match a best-effort driver (docs/real-arm.md)
     type: geometry_msgs/msg/PoseStamped
-    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    qos: {reliability: best_effort, history: keep_last, depth: 10, durability: volatile}
     units: m (position), unit quaternion x y z w (orientation of the marker)
     frame: mocap
     description: >-
-      the emulated motion capture's pose of the tip's marker in the capture frame (sensor.frame_id), stamped
-      with the time it was true, at sensor.rate (docs/model.md, "The regulators and the sensor")
+      the tip's marker pose in the capture frame (sensor.frame_id), stamped with the time it was true: the emulated
+      motion capture's at sensor.rate, or a capture driver's remapped here; the controller's input on
+      controller.feedback measured (docs/model.md, "The regulators and the sensor"; docs/real-arm.md)
+  tip_estimate:
+    name: /softarm/tip_estimate
+    type: geometry_msgs/msg/PoseStamped
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: m (position), unit quaternion x y z w (orientation of the tip section)
+    frame: softarm_base
+    description: >-
+      controller.feedback measured: the tip pose the controller estimated from the pose stream at each update,
+      predicted to the control instant it is stamped with (docs/model.md, "The tip estimator")
+  tip_estimate_twist:
+    name: /softarm/tip_estimate_twist
+    type: geometry_msgs/msg/TwistStamped
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: m/s (linear), rad/s (angular)
+    frame: softarm_base
+    description: >-
+      controller.feedback measured: the tip velocity and angular velocity estimated at each update, both in the
+      base frame, stamped with the control instant
   setpoint:
     name: /softarm/setpoint
     type: trajectory_msgs/msg/MultiDOFJointTrajectory

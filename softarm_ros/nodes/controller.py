@@ -7,6 +7,13 @@ which set-point, and every check (workspace, estop, loop check) are the rules of
 :class:`softarm_ros.control.node_core.ControllerCore`: this node decodes messages, takes what waits on its
 subscriptions, and publishes what the core hands it.
 
+``controller.feedback: measured`` (a real arm: docs/graph.md "Measured feedback", docs/real-arm.md): no tip state is
+subscribed to. The node subscribes to the contract's ``mocap_pose`` (remap it onto a capture driver's topic:
+``--ros-args -r /softarm/mocap/pose:=/vrpn_mocap/arm/pose``; best effort, as drivers publish), and a timer at
+``controller.rate`` on the node's clock (sim time under ``use_sim_time``) runs one update
+(:meth:`~softarm_ros.control.node_core.ControllerCore.tick`); each update also publishes the estimate the law was fed
+(``tip_estimate``, ``tip_estimate_twist``).
+
 ``controller_node.sync``: ``latest`` (real time) or ``exact`` (lockstep), :class:`~softarm_ros.control.node_core.Sync`.
 Gains and limits are ROS parameters with descriptors; a change is validated (range, and p_min < p_max) and applied
 between two updates, the controller's integral and schedule kept (:meth:`~ControllerCore.retune`). The final status
@@ -23,18 +30,30 @@ from typing import Any, ClassVar
 import numpy as np
 from rclpy.node import Node
 
-from .. import config
+from .. import config, contract
+from ..arm.rotations import quaternion_xyzw
 from ..control import ControllerSettings
 from ..control.node_core import TIP_KEYS, ControllerCore, Sync
 from ..messages import builders as M
-from ..messages.packers import decode_topic, pack_diagnostic_array, pack_labelled, unpack_setpoint, unpack_stamped
+from ..messages.packers import (
+    decode_topic,
+    pack_diagnostic_array,
+    pack_labelled,
+    pack_stamped,
+    unpack_setpoint,
+    unpack_stamped,
+)
 from ..model.params import SolverSettings
 from . import common, parameters, rclpy_private
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]
 ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "workspace."))] + ["solver.dt"]
-READ_ONLY = ARM_KEYS + ["controller_node.sync", "controller_node.priority"]
+# the controller's models of the capture system and the regulators, and the tip estimator (measured feedback; the
+# regulators' lag and dead time also for force_source: setpoint): what `softarm register` and `calibrate` fit
+MODEL_KEYS = [k for k in config.SPECS if k.startswith(("estimator.", "sensor.", "regulator."))]
+READ_ONLY = ARM_KEYS + MODEL_KEYS + ["controller_node.sync", "controller_node.priority", "controller.feedback"]
 TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields after the header
+POSE_FLOATS = 7  # PoseStamped: position, quaternion x y z w
 
 
 @dataclass(frozen=True)
@@ -69,7 +88,7 @@ class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller")
         self.params = parameters.Parameters(
-            self, ARM_KEYS + NODE_KEYS, check=_check, on_change=self._on_change, read_only=READ_ONLY
+            self, ARM_KEYS + NODE_KEYS + MODEL_KEYS, check=_check, on_change=self._on_change, read_only=READ_ONLY
         )
         p = self.params.values
         self.settings = s = config.settings(ControllerNodeSettings, p)
@@ -80,10 +99,26 @@ class ControllerNode(Node):
         self.core = ControllerCore.from_config(p, s.sync, _step(p), self, self.get_logger(), self._gate.ready)
         self.pub_diag = common.create_publisher(self, "diagnostics")
         common.create_subscription(self, "estop", self._on_estop, raw=True)
+        self._taps = common.Taps(self)
+        if self.core.measured is not None:
+            self._start_measured()
+        else:
+            self._start_state(s)
+        common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
+        common.raise_priority(self, s.priority)
+        c = self.core.controller.settings
+        feed = "a pose stream (feedback measured)" if self.core.measured is not None else f"sync {s.sync.value}"
+        self.get_logger().info(
+            f"gains c1={c.c1:g} c2={c.c2:g} c3={c.c3:g} k1={c.k1:g} k2={c.k2:g} phi={c.phi:g}, "
+            f"allocation {c.allocation}, n_L from {c.force_source}, {feed}; "
+            f"tolerated loop delay {self.core.tolerated * 1e3:.3g} ms"
+        )
+
+    def _start_state(self, s: ControllerNodeSettings) -> None:
+        """Feedback state: answer the simulator's tip states (docs/graph.md "The loop")."""
         # Each tip message is an event (the last of a state's three completes it and triggers the answer). In latest
         # sync the set-point is taken when a state is answered (common.Taps: no executor dispatch per set-point);
         # in exact sync (lockstep) the set-point of t_k may come after the state: its arrival is an event too.
-        self._taps = common.Taps(self)
         events = (*TIP_KEYS, "setpoint") if s.sync is Sync.EXACT else TIP_KEYS
         self._tapped = () if s.sync is Sync.EXACT else ("setpoint",)
         for key in self._tapped:
@@ -92,21 +127,47 @@ class ControllerNode(Node):
             key: common.create_subscription(self, key, functools.partial(self._on_event, key), raw=True)
             for key in events
         }
-        common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
-        common.raise_priority(self, s.priority)
-        c = self.core.controller.settings
+
+    def _start_measured(self) -> None:
+        """Feedback measured: the capture driver's poses, a timer at controller.rate (docs/graph.md "Measured
+        feedback"); the set-point is taken at each tick, the newest one used."""
+        self._tapped = ("setpoint",)
+        self._taps.add("setpoint")
+        self._event_subs = {}
+        self.pub_est = common.create_publisher(self, "tip_estimate")
+        self.pub_est_twist = common.create_publisher(self, "tip_estimate_twist")
+        self._base = contract.frames()["base"]
+        self._frame_id = self.core.measured.sensor.frame_id if self.core.measured is not None else ""
+        self._frames_seen: set[str] = set()
+        self._pose_sub = common.create_subscription(self, "mocap_pose", self._on_pose, raw=True)
+        # on the wall clock a timer's tick may come a little before its update's instant: take it as that instant
+        sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._timer: Any = None
+        self._start_timer(sim_time)
         self.get_logger().info(
-            f"gains c1={c.c1:g} c2={c.c2:g} c3={c.c3:g} k1={c.k1:g} k2={c.k2:g} phi={c.phi:g}, "
-            f"allocation {c.allocation}, n_L from {c.force_source}, sync {s.sync.value}; "
-            f"tolerated loop delay {self.core.tolerated * 1e3:.3g} ms"
+            f"feedback measured: poses on {self._pose_sub.topic_name} (capture frame {self._frame_id!r}, "
+            f"registered by sensor.world_to_base and sensor.marker_offset), updates at "
+            f"{self.core.controller.settings.rate:g} Hz on the {'sim' if sim_time else 'wall'} clock; "
+            f"no tip state is awaited"
         )
+
+    def _start_timer(self, sim_time: bool) -> None:
+        """(Re)create the update timer at controller.rate."""
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        period = 1.0 / self.core.controller.settings.rate
+        self.core.jitter = 0.0 if sim_time else 0.5 * period
+        self._timer = self.create_timer(period, self._on_tick)
 
     # ------------------------------------------------------------------ parameters
     def _on_change(self, changes: dict[str, Any]) -> None:
         """Apply new gains/limits (the core keeps the controller's integral, schedule and command)."""
         p = self.params.values
+        rate = self.core.controller.settings.rate
         self.core.retune(p)
         self.settings = config.settings(ControllerNodeSettings, p)
+        if self.core.measured is not None and self.core.controller.settings.rate != rate:
+            self._start_timer(bool(self.get_parameter("use_sim_time").value))
 
     # ------------------------------------------------------------------ inputs
     def _on_estop(self, data: bytes) -> None:
@@ -141,6 +202,31 @@ class ControllerNode(Node):
                     self._store(tapped, msg)
             self.core.serve()
 
+    def _on_pose(self, data: bytes) -> None:
+        """A capture driver's pose (capture frame): decoded and handed to the core; a malformed one is counted."""
+        try:
+            ns, frame, values = unpack_stamped(data, POSE_FLOATS)
+        except (ValueError, struct.error, UnicodeDecodeError) as exc:
+            self.core.reject_pose(f"not a PoseStamped: {exc}")
+            return
+        if frame not in self._frames_seen:
+            self._frames_seen.add(frame)
+            if frame != self._frame_id:
+                self.get_logger().warning(
+                    f"poses in frame {frame!r}, sensor.frame_id is {self._frame_id!r}: sensor.world_to_base is "
+                    "taken as that frame's transform to the base (docs/real-arm.md, \"Connecting a real capture "
+                    "driver\")"
+                )
+        self.core.take_pose(ns, values[:3], values[3:])
+
+    def _on_tick(self) -> None:
+        """One update (the core's tick) at the node's clock, after what is waiting on the pose and set-point topics."""
+        for msg in rclpy_private.take_waiting(self._pose_sub):
+            self._on_pose(msg)
+        for msg in self._taps.take("setpoint"):
+            self._store("setpoint", msg)
+        self.core.tick(self.get_clock().now().nanoseconds)
+
     def _store(self, key: str, data: bytes) -> bool:
         """Decode a message and hand it to the core; return whether it completed a state."""
         if key == "setpoint":
@@ -168,6 +254,13 @@ class ControllerNode(Node):
     def publish_diagnostics(self, ns: int, status: dict[str, Any]) -> None:
         """Publish the core's diagnostic status, stamped ``ns``."""
         self.pub_diag.publish(pack_diagnostic_array(M.diagnostic_array(ns, [status])))
+
+    def publish_estimate(self, ns: int, estimate: Any) -> None:
+        """Publish the tip estimate an update was fed (base frame), stamped ``ns``, the control instant."""
+        q = quaternion_xyzw(estimate.rotation)
+        self.pub_est.publish(pack_stamped(ns, self._base, [*map(float, estimate.position), *map(float, q)]))
+        twist = [*map(float, estimate.velocity), *map(float, estimate.angular_velocity)]
+        self.pub_est_twist.publish(pack_stamped(ns, self._base, twist))
 
     def close(self) -> None:
         """Destroy the taps' node; log the totals and the loop check and write the status file (the core)."""
