@@ -36,11 +36,11 @@ def _sample(key: str, i: int) -> dict:
     """A message of contract topic ``key`` carrying the number ``i``."""
     t = contract.topic(key)
     ns = 1_000_000 * i + 7
-    if key in ("tip_pose",):
+    if key in ("tip_pose", "tip_estimate"):
         return M.pose_stamped(ns, "softarm_base", [0.001 * i, -0.002, 0.17], [0.0, 0.6, 0.0, 0.8])
     if key == "mocap_pose":
         return M.pose_stamped(ns, "mocap", [0.5 + 0.001 * i, 1.03, -0.3], [0.6, 0.0, 0.0, 0.8])
-    if key == "tip_twist":
+    if key in ("tip_twist", "tip_estimate_twist"):
         return M.twist_stamped(ns, "softarm_base", [i, 2.0, 3.0], [4.0, 5.0, -6.5])
     if key in ("tip_wrench", "disturbance"):
         return M.wrench_stamped(ns, "softarm_tip", [0.1, 0.2, i], [0.0, -1e-3, 2.5])

@@ -278,7 +278,7 @@ def test_a_pose_stream_gives_the_one_process_loops_commands_bit_for_bit():
     assert result.extra["feedback"]["updates_degraded"] > 10 and result.extra["feedback"]["updates_tracking"] > 100
     out, log = MeasuredOut(), Log()
     core = ControllerCore.from_config(scenario.params, Sync.LATEST, scenario.dt, out, log)
-    assert core.measured is not None
+    assert core.measured_tip is not None
     for t, mocap, sp, _, _, _ in keep.samples:
         for m in mocap:
             core.take_pose(M.seconds_to_ns(m.stamp), m.position, m.quaternion)
@@ -327,7 +327,7 @@ def test_measured_feedback_degrades_after_max_horizon_then_vents_and_says_so():
     out, log = MeasuredOut(), Log()
     core = ControllerCore.from_config(_measured_params(), Sync.LATEST, DT, out, log)
     core.take_setpoint(0, R_DES.copy(), V0.copy(), V0.copy())
-    s = core.measured.settings
+    s = core.measured_tip.settings
     published = _pose_stream(core, 0.0, 0.5, 0.5 + s.max_horizon + s.vent_after + 0.5)
     tick = 0.004
     last_pose = int((0.5 - 1e-9) * 120) / 120
@@ -337,7 +337,7 @@ def test_measured_feedback_degrades_after_max_horizon_then_vents_and_says_so():
     times = [k * tick for k in range(len(published))]
     assert all(p for t, p in zip(times, published) if t < vent_at - tick)
     assert not any(p for t, p in zip(times, published) if t > vent_at + tick)
-    assert core.measured.state.value == "vent"
+    assert core.measured_tip.state.value == "vent"
     errors = [m for level, m in log.lines if level == "error"]
     assert len(errors) == 1 and errors[0].startswith("vent:") and "watchdog" in errors[0]
     assert any(level == "warning" and m.startswith("degraded") for level, m in log.lines)
@@ -383,7 +383,7 @@ def test_measured_feedback_ignores_tip_states_and_waits_for_poses_ahead_of_its_c
     assert core.tick(4 * MS) and core.feedback_summary()["fused"] == 0
     assert core.feedback_summary()["poses_waiting"] == 1
     assert core.tick(12 * MS) and core.feedback_summary()["fused"] == 1
-    assert core.measured.state.value == "tracking"
+    assert core.measured_tip.state.value == "tracking"
     assert not core.tick(12 * MS)  # the same instant twice: one update
 
 
@@ -398,3 +398,16 @@ def test_measured_feedback_needs_a_wrench_source_and_a_noise():
         ControllerCore.from_config(
             {**_measured_params(), "sensor.position_noise": 0.0}, Sync.LATEST, DT, MeasuredOut(), Log()
         )
+
+
+def test_state_feedback_with_measured_pressures_still_answers_its_states(params):
+    """The measured chamber pressures and the measured-feedback estimator are two things: taking the first never
+    turns the core away from the tip states."""
+    core, out, _ = _core(params, Sync.EXACT)
+    core.take_measured(np.array([1e3, 2e3, 3e3]))
+    assert core.measured_tip is None
+    for k in range(3):
+        _setpoint(core, k)
+        _state(core, k)
+        core.serve()
+    assert len(out.answers) == 3

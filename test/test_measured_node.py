@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -16,7 +17,16 @@ from rclpy.qos import ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_helpers import NodeProc, Probe
 
 from softarm_ros import contract
+from softarm_ros.bag import BagReader
+from softarm_ros.control.node_core import ControllerCore, Sync
+from softarm_ros.messages import builders as M
 from softarm_ros.messages.packers import pack_setpoint
+from softarm_ros.nodes.controller import estimate_messages
+from softarm_ros.sim.recording import McapSink
+from softarm_ros.sim.runner import run_scenario
+from softarm_ros.sim.scenario import load_scenario, with_duration
+
+REPO = Path(__file__).resolve().parent.parent
 
 DRIVER_TOPIC = "/vrpn_mocap/arm/pose"  # vrpn_mocap's name for a rigid body "arm"
 Z_POSE = 0.1725  # m: the marker where the capture frame is the base frame (sensor.world_to_base: identity)
@@ -64,7 +74,8 @@ def _controller_status(probe: Probe) -> dict:
     for msg in reversed(probe.get("diagnostics")):
         for status in msg.status:
             if status.name == "softarm/controller":
-                return {"level": _level(status), "message": status.message, **{kv.key: kv.value for kv in status.values}}
+                values = {kv.key: kv.value for kv in status.values}
+                return {"level": _level(status), "message": status.message, **values}
     return {}
 
 
@@ -147,3 +158,57 @@ def test_the_controller_runs_on_a_remapped_pose_stream_without_tip_states(tmp_pa
     written = json.loads(status_file.read_text())
     assert written["level"] == "error" and written["feedback"]["updates_vent"] > 0
     assert written["feedback"]["poses_received"] >= 20 and written["feedback"]["bad_poses"] == 0
+
+
+def test_a_one_process_recording_holds_the_estimates_the_node_publishes(tmp_path):
+    """``softarm simulate --out`` on feedback measured writes tip_estimate and tip_estimate_twist: the bytes the
+    controller node publishes for the same poses and set-points (its core fed what the one-process loop saw)."""
+    path = REPO / "config" / "scenarios" / "real_arm_setpoint.yaml"
+    scenario = with_duration(load_scenario(path), 0.4)
+    samples = []
+
+    class Keep:
+        def add(self, s):
+            samples.append((s.t, s.mocap, s.setpoint))
+
+    out = tmp_path / "run.mcap"
+    with McapSink(out, True, params=scenario.plant_params) as sink:
+        run_scenario(scenario, [sink, Keep()], keep_rows=False)
+
+    class Node:
+        def __init__(self) -> None:
+            self.sent: list[tuple[int, bytes, bytes]] = []
+
+        def publish_answer(self, *_):
+            pass
+
+        def publish_diagnostics(self, *_):
+            pass
+
+        def publish_estimate(self, ns, estimate):
+            self.sent.append((ns, *estimate_messages(ns, contract.frames()["base"], estimate)))
+
+    node = Node()
+    core = ControllerCore.from_config(scenario.params, Sync.LATEST, scenario.dt, node, _Quiet())
+    for t, mocap, sp in samples:
+        for m in mocap:
+            core.take_pose(M.seconds_to_ns(m.stamp), m.position, m.quaternion)
+        core.take_setpoint(M.seconds_to_ns(t), sp.position, sp.velocity, sp.acceleration)
+        core.tick(M.seconds_to_ns(t))
+    names = [contract.topic(k).name for k in ("tip_estimate", "tip_estimate_twist")]
+    with BagReader(out) as r:
+        assert {n: r.topics[n].type for n in names} == {n: contract.topic(k).type for n, k in zip(names, KEYS)}
+        recorded = {n: [(m.log_time, m.data) for m in r.messages([n])] for n in names}
+    assert len(node.sent) > 50
+    assert recorded[names[0]] == [(ns, pose) for ns, pose, _ in node.sent]
+    assert recorded[names[1]] == [(ns, twist) for ns, _, twist in node.sent]
+
+
+KEYS = ("tip_estimate", "tip_estimate_twist")
+
+
+class _Quiet:
+    def info(self, *_, **__):
+        pass
+
+    warning = error = info

@@ -159,7 +159,7 @@ class ControllerCore:
         self.estop_answers = 0
         self.skipped = 0  # states never answered (a newer one was answered instead)
         # measured feedback (docs/graph.md "Measured feedback")
-        self.measured = measured
+        self.measured_tip = measured
         self._poses: deque[tuple[int, Any, Any]] = deque()  # (stamp ns, position, quaternion) not yet fused
         # s: a tick this much before an update's due instant is taken as that instant. 0 (the one-process loop's
         # rule) on a clock whose ticks fall on the schedule (sim time); the node sets half a period on the wall clock,
@@ -285,7 +285,7 @@ class ControllerCore:
         bool
             Whether it completed a state (then :meth:`serve` may answer it).
         """
-        if self.measured is not None:
+        if self.measured_tip is not None:
             return False  # measured feedback: the law is fed the pose stream, never a tip state
         if ns > self._newest_ns:
             self._newest_ns = ns
@@ -357,7 +357,7 @@ class ControllerCore:
         The pose is fused at the first tick at or after its stamp (:meth:`tick`), as the one-process loop fuses the
         poses delivered by t_k before its update at t_k; a pose stamped ahead of the clock waits for it.
         """
-        if self.measured is None:
+        if self.measured_tip is None:
             return
         self._poses.append((int(ns), position, quaternion))
         if len(self._poses) > _KEEP_POSES:
@@ -376,7 +376,7 @@ class ControllerCore:
 
     def _fuse(self, t: float) -> None:
         """Fuse the waiting poses stamped at or before t, in their order of arrival."""
-        m = self.measured
+        m = self.measured_tip
         assert m is not None
         later: deque[tuple[int, Any, Any]] = deque()
         while self._poses:
@@ -421,7 +421,7 @@ class ControllerCore:
         bool
             Whether a command was published.
         """
-        m = self.measured
+        m = self.measured_tip
         if m is None:
             raise RuntimeError("tick() drives controller.feedback = measured only")
         t = step_time(now_ns, self.dt)
@@ -443,7 +443,7 @@ class ControllerCore:
         return published
 
     def _measured_update(self, now_ns: int, t: float) -> bool:
-        m = self.measured
+        m = self.measured_tip
         assert m is not None and self._last_setpoint is not None
         if self._t_start is None:
             self._t_start = t
@@ -482,7 +482,7 @@ class ControllerCore:
         previous, self._feedback = self._feedback, state
         if state is previous:
             return
-        m = self.measured
+        m = self.measured_tip
         assert m is not None
         est = m.last
         gap = f"{est.horizon:.3g} s" if est is not None else "ever"
@@ -502,7 +502,7 @@ class ControllerCore:
 
     def _feedback_problems(self, final: bool) -> tuple[str, list[str]]:
         """The measured feedback's level (``ok``, ``warn``, ``error``) and what is wrong (docs/graph.md)."""
-        m = self.measured
+        m = self.measured_tip
         assert m is not None
         e = m.estimator.counters
         state, s = m.state, m.settings
@@ -540,10 +540,10 @@ class ControllerCore:
 
     def feedback_summary(self) -> dict[str, Any]:
         """Measured feedback: :meth:`MeasuredTip.summary` and the core's own counts (JSON-ready); {} otherwise."""
-        if self.measured is None:
+        if self.measured_tip is None:
             return {}
         return {
-            **self.measured.summary(),
+            **self.measured_tip.summary(),
             "bad_poses": self.bad_poses,
             "dropped_poses": self.dropped_poses,
             "poses_waiting": len(self._poses),
@@ -598,15 +598,15 @@ class ControllerCore:
         of the controller (``final``: over the whole run)."""
         problems = report.problems() if report.periods >= 100 else []
         level = "ok"
-        if self.measured is not None:
+        if self.measured_tip is not None:
             level, feedback = self._feedback_problems(final)
             problems += feedback
         if self.estop:
             problems.append("estop asserted: commanding zero")
         if problems:
             return ("warn" if level == "ok" else level), "; ".join(problems)
-        if self.measured is not None:
-            return "ok", f"{self.measured.state.value}: {self.answered} updates, {self.clamped} set-points clamped"
+        if self.measured_tip is not None:
+            return "ok", f"{self.measured_tip.state.value}: {self.answered} updates, {self.clamped} set-points clamped"
         return "ok", f"{self.answered} states answered, {self.clamped} set-points clamped"
 
     def diagnostic_status(self, final: bool = False) -> dict[str, Any]:
@@ -629,7 +629,7 @@ class ControllerCore:
             **report.values(),
             "loop_over": "run" if final else "newest 1000 periods",
         }
-        if self.measured is not None:
+        if self.measured_tip is not None:
             summary = self.feedback_summary()
             values["feedback"] = summary.pop("state")
             values.update(summary)
@@ -656,19 +656,19 @@ class ControllerCore:
             "loop_problems": report.problems(),
             "persistent_error": False,
         }
-        if self.measured is not None:
+        if self.measured_tip is not None:
             status["feedback"] = self.feedback_summary()
         return status
 
     def close(self, status_file: str = "") -> None:
         """Log the totals and the loop check; write the run's status to ``status_file`` (if not empty)."""
-        last = max(self._last_done, 0) * 1e-9 if self.measured is None else (self._t_call or 0.0)
+        last = max(self._last_done, 0) * 1e-9 if self.measured_tip is None else (self._t_call or 0.0)
         self.log.info(
-            f"answered {self.answered} {'states' if self.measured is None else 'updates'}, last t = {last:.6g} s, "
+            f"answered {self.answered} {'states' if self.measured_tip is None else 'updates'}, last t = {last:.6g} s, "
             f"non-finite updates {self.controller.nonfinite}, set-points clamped {self.clamped}"
         )
         report = self.loop.report(window=False)
-        if self.measured is not None:
+        if self.measured_tip is not None:
             f = self.feedback_summary()
             self.log.info(
                 f"measured feedback ({f['state']} at the end): {f['poses_received']} poses, {f['fused']} fused, "
@@ -676,7 +676,7 @@ class ControllerCore:
                 f"{f['updates_tracking']} (hold {f['updates_hold']}), waiting {f['updates_waiting']}, degraded "
                 f"{f['updates_degraded']}, vent {f['updates_vent']}; longest gap {f['longest_gap_s']:.3g} s"
             )
-        if self.measured is None or report.periods:  # no tip states on a pose stream: no state age
+        if self.measured_tip is None or report.periods:  # no tip states on a pose stream: no state age
             (self.log.info if report.ok else self.log.warning)(report.line("state age", p99=False))
         if status_file:
             with open(status_file, "w", encoding="utf-8") as fh:

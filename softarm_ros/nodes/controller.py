@@ -73,6 +73,16 @@ def state_values(out: Any, z_des: float, t_state: float) -> dict[str, float]:
     return {**M.controller_state_values(out, z_des), "t": t_state}
 
 
+def estimate_messages(ns: int, frame: str, estimate: Any) -> tuple[bytes, bytes]:
+    """Return the CDR bytes of ``tip_estimate`` (PoseStamped) and ``tip_estimate_twist`` (TwistStamped) of a
+    :class:`~softarm_ros.control.tip_estimator.TipEstimate`, stamped ``ns`` in ``frame`` (the one-process recording's
+    messages, bit for bit)."""
+    q = quaternion_xyzw(estimate.rotation)
+    pose = pack_stamped(ns, frame, [*map(float, estimate.position), *map(float, q)])
+    twist = pack_stamped(ns, frame, [*map(float, estimate.velocity), *map(float, estimate.angular_velocity)])
+    return pose, twist
+
+
 def _check(values: dict[str, Any]) -> None:
     ControllerSettings.from_config(values)  # p_min < p_max
 
@@ -100,14 +110,14 @@ class ControllerNode(Node):
         self.pub_diag = common.create_publisher(self, "diagnostics")
         common.create_subscription(self, "estop", self._on_estop, raw=True)
         self._taps = common.Taps(self)
-        if self.core.measured is not None:
+        if self.core.measured_tip is not None:
             self._start_measured()
         else:
             self._start_state(s)
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         common.raise_priority(self, s.priority)
         c = self.core.controller.settings
-        feed = "a pose stream (feedback measured)" if self.core.measured is not None else f"sync {s.sync.value}"
+        feed = "a pose stream (feedback measured)" if self.core.measured_tip is not None else f"sync {s.sync.value}"
         self.get_logger().info(
             f"gains c1={c.c1:g} c2={c.c2:g} c3={c.c3:g} k1={c.k1:g} k2={c.k2:g} phi={c.phi:g}, "
             f"allocation {c.allocation}, n_L from {c.force_source}, {feed}; "
@@ -137,7 +147,7 @@ class ControllerNode(Node):
         self.pub_est = common.create_publisher(self, "tip_estimate")
         self.pub_est_twist = common.create_publisher(self, "tip_estimate_twist")
         self._base = contract.frames()["base"]
-        self._frame_id = self.core.measured.sensor.frame_id if self.core.measured is not None else ""
+        self._frame_id = self.core.measured_tip.sensor.frame_id if self.core.measured_tip is not None else ""
         self._frames_seen: set[str] = set()
         self._pose_sub = common.create_subscription(self, "mocap_pose", self._on_pose, raw=True)
         # on the wall clock a timer's tick may come a little before its update's instant: take it as that instant
@@ -166,7 +176,7 @@ class ControllerNode(Node):
         rate = self.core.controller.settings.rate
         self.core.retune(p)
         self.settings = config.settings(ControllerNodeSettings, p)
-        if self.core.measured is not None and self.core.controller.settings.rate != rate:
+        if self.core.measured_tip is not None and self.core.controller.settings.rate != rate:
             self._start_timer(bool(self.get_parameter("use_sim_time").value))
 
     # ------------------------------------------------------------------ inputs
@@ -257,10 +267,9 @@ class ControllerNode(Node):
 
     def publish_estimate(self, ns: int, estimate: Any) -> None:
         """Publish the tip estimate an update was fed (base frame), stamped ``ns``, the control instant."""
-        q = quaternion_xyzw(estimate.rotation)
-        self.pub_est.publish(pack_stamped(ns, self._base, [*map(float, estimate.position), *map(float, q)]))
-        twist = [*map(float, estimate.velocity), *map(float, estimate.angular_velocity)]
-        self.pub_est_twist.publish(pack_stamped(ns, self._base, twist))
+        pose, twist = estimate_messages(ns, self._base, estimate)
+        self.pub_est.publish(pose)
+        self.pub_est_twist.publish(twist)
 
     def close(self) -> None:
         """Destroy the taps' node; log the totals and the loop check and write the status file (the core)."""

@@ -24,9 +24,10 @@ import yaml
 from .. import config, contract
 from ..arm import ArmParameters
 from ..arm.hardware import SensorSettings
-from ..arm.rotations import quaternions_xyzw
+from ..arm.rotations import quaternion_xyzw, quaternions_xyzw
 from ..bag import BagWriter, run_metadata
 from ..control import ControllerSettings
+from ..control.measured import FeedbackState
 from ..errors import OutputWriteError
 from ..messages import QosProfile, encode
 from ..messages import builders as msgs
@@ -147,6 +148,12 @@ class McapSink:
             self._put("setpoint", msgs.setpoint(ns, base, sp.position, sp.velocity, sp.acceleration), ns)
             values = msgs.controller_state_values(c, sp.position[2])
             self._put("controller_state", msgs.controller_state(values), ns)
+        est = sample.estimate
+        if est is not None and est.t == sample.t and sample.feedback is not FeedbackState.VENT:
+            # feedback measured: the estimate of this step's update, as the controller node publishes it (none
+            # while venting, when the node publishes nothing)
+            self._put("tip_estimate", msgs.pose_stamped(ns, base, est.position, quaternion_xyzw(est.rotation)), ns)
+            self._put("tip_estimate_twist", msgs.twist_stamped(ns, base, est.velocity, est.angular_velocity), ns)
 
     def close(self) -> None:
         """Finish the file."""
