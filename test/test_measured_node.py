@@ -30,6 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 DRIVER_TOPIC = "/vrpn_mocap/arm/pose"  # vrpn_mocap's name for a rigid body "arm"
 Z_POSE = 0.1725  # m: the marker where the capture frame is the base frame (sensor.world_to_base: identity)
+Z_SET = 0.1725  # m: half a millimetre above home (0.1720 m)
 
 
 class Driver:
@@ -212,3 +213,47 @@ class _Quiet:
         pass
 
     warning = error = info
+
+
+def test_on_sim_time_the_controller_starts_the_simulators_clock_and_holds_a_setpoint(tmp_path, ros_domain):
+    """The simulator holds its clock until a first command; the controller on sim time ticks once on the steady
+    clock to give it, then on the sim clock at controller.rate, fed the emulated mocap (120 Hz, 0.1 mm, 5 ms late)
+    and nothing else of the arm: the tip goes to a set-point half a millimetre above home and holds it (a raw step
+    of several millimetres, with no blend, is beyond what the hardware gains are tuned for, in one process too)."""
+    sensor = [
+        "-p",
+        "sensor.rate:=120.0",
+        "-p",
+        "sensor.position_noise:=1.0e-4",
+        "-p",
+        "sensor.orientation_noise:=8.7e-4",
+        "-p",
+        "sensor.latency:=0.005",
+    ]
+    probe = Probe(ros_domain)
+    sim = NodeProc("simulator", ros_domain, tmp_path, ["-p", "simulator.command_timeout:=600.0", *sensor])
+    ctl = NodeProc(
+        "controller",
+        ros_domain,
+        tmp_path,
+        ["--params-file", str(REPO / "config" / "controller_hardware.yaml"), "-p", "use_sim_time:=true", *sensor],
+    )
+    try:
+        sp = probe.publisher("setpoint")
+        setpoint = pack_setpoint(0, contract.frames()["base"], [0.0, 0.0, Z_SET], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        probe.wait(lambda: sp.get_subscription_count() > 0, 60.0, "the controller's set-point subscription")
+        probe.wait(lambda: (sp.publish(setpoint), sim.wait_log("clock started", 0.2))[1], 60.0, "the clock's start")
+        probe.wait(lambda: (sp.publish(setpoint), probe.sim_time() > 3.0)[1], 60.0, "3 s of sim time")
+        poses = probe.get("tip_pose")
+        late = [p.pose.position.z for p in poses if 1.5 < p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec]
+        assert late and max(abs(z - Z_SET) for z in late) < 3e-4, (min(late), max(late))
+        estimates = probe.get("tip_estimate")
+        assert estimates and abs(estimates[-1].pose.position.z - Z_SET) < 3e-4
+        # stamped with the control instants: on the sim clock at 250 Hz (4 ms apart once running)
+        t = [e.header.stamp.sec + 1e-9 * e.header.stamp.nanosec for e in estimates[-50:]]
+        assert all(abs(b - a - 0.004) < 1e-6 for a, b in zip(t, t[1:])), t
+        assert _controller_status(probe).get("feedback") == "tracking"
+    finally:
+        probe.close()
+        assert ctl.stop() == 0, ctl.text()
+        assert sim.stop() == 0, sim.text()

@@ -168,7 +168,7 @@ class ControllerCore:
         self.bad_poses = 0  # malformed or non-finite poses, dropped
         self.dropped_poses = 0  # poses that waited too long for the clock to reach their stamp
         self.missed_periods = 0  # controller periods with no tick (the timer fell behind)
-        self._t_tick: float | None = None  # the newest tick's instant, s
+        self._t_tick: float | None = None  # the newest tick's instant with a set-point, s
         self._t_first: float | None = None  # the first update's instant (the controller's schedule starts there)
         self._t_call: float | None = None  # the newest update or hold instant
         self._t_start: float | None = None  # the first tick with a set-point
@@ -432,10 +432,10 @@ class ControllerCore:
                     throttle_duration_sec=1.0,
                 )
             return False
-        self._t_tick = t
         self._fuse(t)
         published = False
         if self._last_setpoint is not None and self.ready():
+            self._t_tick = t  # one update an instant (a tick before the first set-point may come again at it)
             published = self._measured_update(now_ns, t)
         if self._t_diag is None or t - self._t_diag >= _DIAGNOSTICS_PERIOD - 1e-9:
             self._t_diag = t

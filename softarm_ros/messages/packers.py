@@ -37,6 +37,7 @@ __all__ = [
     "state_messages",
     "unpack_float64_data",
     "unpack_setpoint",
+    "unpack_clock",
     "unpack_stamped",
 ]
 
@@ -82,6 +83,14 @@ def pack_clock(stamp_ns: int) -> bytes:
     if sec < 0:
         raise ValueError(f"a ROS time cannot be negative ({stamp_ns} ns)")
     return _CDR_LE + _TIME.pack(sec, nsec)
+
+
+def unpack_clock(data: bytes) -> int:
+    """Return the time (ns) of a ``rosgraph_msgs/Clock`` message's CDR bytes (see pack_clock)."""
+    if bytes(data[:4]) != _CDR_LE:
+        raise ValueError("not a little-endian CDR message")
+    sec, nsec = _TIME.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
 
 
 @lru_cache(maxsize=64)

@@ -10,9 +10,9 @@ subscriptions, and publishes what the core hands it.
 ``controller.feedback: measured`` (a real arm: docs/graph.md "Measured feedback", docs/real-arm.md): no tip state is
 subscribed to. The node subscribes to the contract's ``mocap_pose`` (remap it onto a capture driver's topic:
 ``--ros-args -r /softarm/mocap/pose:=/vrpn_mocap/arm/pose``; best effort, as drivers publish), and a timer at
-``controller.rate`` on the node's clock (sim time under ``use_sim_time``) runs one update
-(:meth:`~softarm_ros.control.node_core.ControllerCore.tick`); each update also publishes the estimate the law was fed
-(``tip_estimate``, ``tip_estimate_twist``).
+``controller.rate`` on the wall clock (on ``use_sim_time``: every ``/clock`` tick, the core's schedule picking the
+updates) drives :meth:`~softarm_ros.control.node_core.ControllerCore.tick`; each update also publishes the estimate
+the law was fed (``tip_estimate``, ``tip_estimate_twist``).
 
 ``controller_node.sync``: ``latest`` (real time) or ``exact`` (lockstep), :class:`~softarm_ros.control.node_core.Sync`.
 Gains and limits are ROS parameters with descriptors; a change is validated (range, and p_min < p_max) and applied
@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from .. import config, contract
@@ -40,6 +41,7 @@ from ..messages.packers import (
     pack_diagnostic_array,
     pack_labelled,
     pack_stamped,
+    unpack_clock,
     unpack_setpoint,
     unpack_stamped,
 )
@@ -150,10 +152,18 @@ class ControllerNode(Node):
         self._frame_id = self.core.measured_tip.sensor.frame_id if self.core.measured_tip is not None else ""
         self._frames_seen: set[str] = set()
         self._pose_sub = common.create_subscription(self, "mocap_pose", self._on_pose, raw=True)
-        # on the wall clock a timer's tick may come a little before its update's instant: take it as that instant
         sim_time = bool(self.get_parameter("use_sim_time").value)
         self._timer: Any = None
-        self._start_timer(sim_time)
+        self._kick: Any = None
+        if sim_time:
+            # On sim time every /clock tick is a tick of the core, whose schedule picks the updates (the one-process
+            # loop's rule at every step): a timer on the sim clock fires off its period when the clock runs at the
+            # simulator's pace. The first update is also tried on the steady clock: a simulator holds its clock at
+            # S_0 until the first command comes (simulator.wait_for_command).
+            common.create_subscription(self, "clock", self._on_clock, raw=True)
+            self._kick = self.create_timer(0.05, self._on_kick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            self._start_timer()
         self.get_logger().info(
             f"feedback measured: poses on {self._pose_sub.topic_name} (capture frame {self._frame_id!r}, "
             f"registered by sensor.world_to_base and sensor.marker_offset), updates at "
@@ -161,12 +171,13 @@ class ControllerNode(Node):
             f"no tip state is awaited"
         )
 
-    def _start_timer(self, sim_time: bool) -> None:
-        """(Re)create the update timer at controller.rate."""
+    def _start_timer(self) -> None:
+        """(Re)create the update timer at controller.rate (the wall clock)."""
         if self._timer is not None:
             self.destroy_timer(self._timer)
         period = 1.0 / self.core.controller.settings.rate
-        self.core.jitter = 0.0 if sim_time else 0.5 * period
+        # a timer's tick may come a little before its update's instant: taken as that instant
+        self.core.jitter = 0.5 * period
         self._timer = self.create_timer(period, self._on_tick)
 
     # ------------------------------------------------------------------ parameters
@@ -176,8 +187,8 @@ class ControllerNode(Node):
         rate = self.core.controller.settings.rate
         self.core.retune(p)
         self.settings = config.settings(ControllerNodeSettings, p)
-        if self.core.measured_tip is not None and self.core.controller.settings.rate != rate:
-            self._start_timer(bool(self.get_parameter("use_sim_time").value))
+        if self._timer is not None and self.core.controller.settings.rate != rate:
+            self._start_timer()
 
     # ------------------------------------------------------------------ inputs
     def _on_estop(self, data: bytes) -> None:
@@ -229,13 +240,29 @@ class ControllerNode(Node):
                 )
         self.core.take_pose(ns, values[:3], values[3:])
 
-    def _on_tick(self) -> None:
-        """One update (the core's tick) at the node's clock, after what is waiting on the pose and set-point topics."""
+    def _on_kick(self) -> None:
+        """Tick at the clock's time until the first command is out (then this timer ends)."""
+        if self.core.answered:
+            self._kick.cancel()
+            return
+        self._on_tick()
+
+    def _on_clock(self, data: bytes) -> None:
+        """Sim time: a tick of the core at each /clock time."""
+        try:
+            ns = unpack_clock(data)
+        except (ValueError, struct.error):
+            return
+        self._on_tick(ns)
+
+    def _on_tick(self, ns: int | None = None) -> None:
+        """One tick of the core at ``ns`` (default: the node's clock now), after what is waiting on the pose and
+        set-point topics."""
         for msg in rclpy_private.take_waiting(self._pose_sub):
             self._on_pose(msg)
         for msg in self._taps.take("setpoint"):
             self._store("setpoint", msg)
-        self.core.tick(self.get_clock().now().nanoseconds)
+        self.core.tick(self.get_clock().now().nanoseconds if ns is None else ns)
 
     def _store(self, key: str, data: bytes) -> bool:
         """Decode a message and hand it to the core; return whether it completed a state."""
