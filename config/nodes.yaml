@@ -23,6 +23,8 @@
       max_disturbance_force: 100.0   # N
       max_disturbance_moment: 10.0   # N m
       max_loop_delay: 0.0       # s the controller's gains tolerate (bringup derives it); 0 = no delay check
+      command_period: 0.0       # s between new commands by design (a controller on measured feedback, at
+                                # controller.rate; bringup derives it); 0 = a command every step
       status_file: ""           # JSON final status for bringup; empty = none
     controller_node:
       sync: latest              # latest | exact (lockstep: wait for the set-point of the state's time)

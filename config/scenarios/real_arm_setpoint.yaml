@@ -4,7 +4,8 @@
 # feedback measured, the set-point's force ahead of the regulators). The same steps as setpoint.yaml.
 # The regulator.* and sensor.* values are both the emulated arm's and the controller's model of it (what
 # `softarm calibrate --regulator` and `softarm register` fit on hardware).
-# Run: softarm simulate config/scenarios/real_arm_setpoint.yaml --csv real_arm.csv
+# Run: softarm simulate config/scenarios/real_arm_setpoint.yaml --csv real_arm.csv (one process), or the whole chain:
+# softarm bringup config/scenarios/real_arm_setpoint.yaml --record (the regulator emulator behind the bridge)
 duration: 8.0
 description: set-point steps home -> 0.18 -> 0.20 -> 0.19 m from an emulated mocap stream through lagging regulators
 gains: controller_hardware.yaml
@@ -16,6 +17,7 @@ overrides:
   sensor.orientation_noise: 8.7e-4 # rad per axis (0.05 deg)
   sensor.latency: 0.005            # s
 controller: {}
+hil: {emulator: true}             # bringup: the regulator emulator (regulator.* lag and dead time) behind the bridge
 trajectory:
   type: setpoints
   start: home

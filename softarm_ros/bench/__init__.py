@@ -5,7 +5,8 @@
 - :mod:`~softarm_ros.bench.real_arm`: ``real_arm`` (the loop on an emulated mocap stream and lagging regulators);
 - :mod:`~softarm_ros.bench.sweep`: ``sweep`` (a local Dask cluster against serial runs);
 - :mod:`~softarm_ros.bench.recorder`: ``recorder`` (the recorder node's throughput);
-- :mod:`~softarm_ros.bench.graph`: ``graph``, ``graph_record`` (the real-time graph).
+- :mod:`~softarm_ros.bench.graph`: ``graph``, ``graph_record`` (the real-time graph), ``graph_real_arm`` (the real-arm
+  chain through bringup).
 
 Each case reports medians and is compared with a baseline measured in the same command (a fixed numpy workload),
 because these machines are shared and noisy. What the cases measure, the targets and the figures:
@@ -41,10 +42,11 @@ _FUNCTIONS = {
     "recorder": ("recorder", "recorder_throughput"),
     "graph": ("graph", "graph_realtime"),
     "graph_record": ("graph", "graph_record"),
+    "graph_real_arm": ("graph", "graph_real_arm"),
 }
 CASES = tuple(_FUNCTIONS)
 # the cases whose modules need an optional dependency: rclpy (the ROS cases) or dask (the sweep)
-_OPTIONAL = frozenset(("sweep", "recorder", "graph", "graph_record"))
+_OPTIONAL = frozenset(("sweep", "recorder", "graph", "graph_record", "graph_real_arm"))
 
 
 def baseline_seconds(repeat: int = 5) -> float:
@@ -120,6 +122,7 @@ def run(
         "real_arm": {"repeat": repeat},
         "graph": {"duration": graph_duration, "priority": graph_priority},
         "graph_record": {"runs": 3},  # three default bringups with --record
+        "graph_real_arm": {"runs": 3},
     }
     for case in (c for c in CASES if c in chosen or "all" in chosen):
         result[case] = _case(case, **kwargs.get(case, {}))

@@ -322,3 +322,41 @@ def graph_record(runs: int = 3, duration: float | None = None) -> dict[str, Any]
         ),
         "runs": out,
     }
+
+
+def graph_real_arm(runs: int = 3) -> dict[str, Any]:
+    """``softarm bringup config/scenarios/real_arm_setpoint.yaml --record``, ``runs`` times: the whole chain (emulated
+    mocap, the regulator emulator behind the bridge on a pty, the controller on ``feedback: measured``), with the
+    one-process figures of the same scenario beside it (docs/validation.md, "Control from a measured pose").
+
+    Returns
+    -------
+    Per run the figures of its recording (:func:`~softarm_ros.bench.real_arm.recording_figures`), the controller's
+    feedback summary, the loop check and the recorder's counts; the median RMS; the machine's load average.
+    """
+    from .real_arm import recording_figures, run_figures
+
+    path = config_path("scenarios/real_arm_setpoint.yaml")
+    scenario = load_scenario(path)
+    out = []
+    for _ in range(runs):
+        env = local_ros_env(dict(os.environ), new_domain=True)
+        load = os.getloadavg()[0]
+        with tempfile.TemporaryDirectory(prefix="softarm_bench_real_arm_") as tmp:
+            bag = Path(tmp) / "run.mcap"
+            result = run_graph(path, record=bag, mode="realtime", echo=None, env=env, loop_priority=LOOP_PRIORITY)
+            run: dict[str, Any] = {"status": result.status, "load_average_1min": load}
+            if result.status == 0:
+                run["figures"] = recording_figures(scenario, bag)
+                run["feedback"] = result.statuses.get("controller", {}).get("feedback", {})
+                run["summary"] = result.summary()
+            out.append(run)
+    rms = [r["figures"]["rms_mm"] for r in out if "figures" in r]
+    one_process, _ = run_figures("real_arm_setpoint")
+    return {
+        "case": "bringup config/scenarios/real_arm_setpoint.yaml --record: emulated mocap 120 Hz, 0.1 mm / 0.05 deg, "
+        "5 ms; the regulator emulator (30 ms + 5 ms) behind the bridge at 100 Hz; config/controller_hardware.yaml",
+        "rms_mm_median": float(np.median(rms)) if rms else float("nan"),
+        "runs": out,
+        "one_process": one_process,
+    }

@@ -15,7 +15,8 @@ from __future__ import annotations
 import math
 import statistics
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,10 +28,11 @@ from ..control.margins import measured_loop_margins
 from ..control.smc import ControllerSettings
 from ..paths import config_path
 from ..sim.metrics import end_of_hold_errors, high_frequency_rms, step_metrics, tracking_metrics
+from ..sim.runfile import load_run
 from ..sim.runner import FEEDBACK_CODES, RunResult, run_scenario
 from ..sim.scenario import Scenario, load_scenario, scenario_from_text
 
-__all__ = ["REAL_ARM_SCENARIOS", "bench_real_arm", "figures", "run_figures"]
+__all__ = ["REAL_ARM_SCENARIOS", "bench_real_arm", "column_figures", "figures", "recording_figures", "run_figures"]
 
 REAL_ARM_SCENARIOS = ("real_arm_setpoint", "real_arm_double_sine")
 _CHAMBERS = ("1", "2", "3")
@@ -51,7 +53,31 @@ def figures(scenario: Scenario, result: RunResult) -> dict[str, Any]:
     the applied pressures' content above 10 Hz (kPa RMS, the largest chamber); with measured feedback the updates
     per policy state.
     """
-    t, z, z_des = (result.column(c) for c in ("t", "tip_z", "z_des"))
+    return column_figures(scenario, result.column, result.columns, result.extra, result.nonfinite)
+
+
+def recording_figures(scenario: Scenario, path: str | Path) -> dict[str, Any]:
+    """:func:`figures` of a recording (a ``softarm bringup --record`` MCAP, or a CSV), read by :func:`load_run`."""
+    data = load_run(path)
+    # a graph's recording is on the messages' stamps (a step republished, a message lost): onto the solver's grid
+    t, first = np.unique(data["t"], return_index=True)
+    grid = np.arange(t[0], t[-1] + 0.5 * scenario.dt, scenario.dt)
+    columns = {
+        k: np.interp(grid, t, np.asarray(v, dtype=float)[first]) for k, v in data.items() if len(v) == len(data["t"])
+    }
+    columns["t"] = grid
+    return column_figures(scenario, columns.__getitem__, tuple(columns), {}, 0)
+
+
+def column_figures(
+    scenario: Scenario,
+    column: Callable[[str], np.ndarray],
+    columns: Sequence[str],
+    extra: Mapping[str, Any],
+    nonfinite: int,
+) -> dict[str, Any]:
+    """:func:`figures` of a run's named columns (``t``, ``tip_z``, ``z_des``, ``p1_cmd``, ``p1``...)."""
+    t, z, z_des = (column(c) for c in ("t", "tip_z", "z_des"))
     home = np.array([0.0, 0.0, float(z[0])])
     trajectory = scenario.make_trajectory(home)
     events = trajectory.events()
@@ -67,16 +93,14 @@ def figures(scenario: Scenario, result: RunResult) -> dict[str, Any]:
         out["overshoot_percent"] = [s.overshoot_percent for s in steps]
         out["end_of_hold_mean_error_mm"] = [1e3 * e for e in end_of_hold_errors(t, err, holds)]
     out["command_above_10hz_kpa"] = 1e-3 * max(
-        high_frequency_rms(t, result.column(f"p{i}_cmd"), 10.0, t_from) for i in _CHAMBERS
+        high_frequency_rms(t, column(f"p{i}_cmd"), 10.0, t_from) for i in _CHAMBERS
     )
-    out["applied_above_10hz_kpa"] = 1e-3 * max(
-        high_frequency_rms(t, result.column(f"p{i}"), 10.0, t_from) for i in _CHAMBERS
-    )
-    if "feedback_state" in result.columns:
-        states = result.column("feedback_state")
+    out["applied_above_10hz_kpa"] = 1e-3 * max(high_frequency_rms(t, column(f"p{i}"), 10.0, t_from) for i in _CHAMBERS)
+    if "feedback_state" in columns:
+        states = column("feedback_state")
         out["steps_by_feedback_state"] = {s.value: int(np.sum(states == code)) for s, code in FEEDBACK_CODES.items()}
-        out["feedback"] = result.extra.get("feedback", {})
-    out["nonfinite"] = result.nonfinite
+        out["feedback"] = extra.get("feedback", {})
+    out["nonfinite"] = nonfinite
     return out
 
 

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from datetime import datetime
+from pathlib import Path
 
 from ..errors import ConfigError
 from ..graph import LOOP_PRIORITY, RECORD_PRIORITY, GraphOptions, recording_summary, run_graph
@@ -40,7 +42,14 @@ __all__ = ["add_arguments", "options", "run"]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the bringup options."""
     parser.add_argument("scenario", help="scenario file (closed loop: controller + trajectory sections)")
-    parser.add_argument("--record", metavar="FILE.mcap", help="record the contract's topics to this MCAP file")
+    parser.add_argument(
+        "--record",
+        nargs="?",
+        const="",
+        metavar="FILE.mcap",
+        help="record the contract's topics to this MCAP file (bare --record: SCENARIO_YYYY_MM_DD-HH_MM_SS.mcap in the "
+        "current directory, rosbag2's naming)",
+    )
     parser.add_argument(
         "--record-priority",
         type=int,
@@ -102,8 +111,16 @@ def options(args: argparse.Namespace) -> GraphOptions:
     )
 
 
+def default_recording(scenario: str, now: datetime | None = None) -> str:
+    """The file a bare ``--record`` writes: the scenario's stem and the start time, as rosbag2 names its bags."""
+    stamp = (now or datetime.now()).strftime("%Y_%m_%d-%H_%M_%S")
+    return f"{Path(scenario).stem}_{stamp}.mcap"
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``softarm bringup``."""
+    if args.record == "":
+        args.record = default_recording(args.scenario)
     for option, value in (("--record-priority", args.record_priority), ("--loop-priority", args.loop_priority)):
         if not 0 <= value <= 99:
             raise ConfigError(f"{option} must be in 0..99 (0: normal scheduling), got {value}")
@@ -131,6 +148,11 @@ def run(args: argparse.Namespace) -> int:
             + (f"; recording in {args.record}" if args.record else "")
             + ("" if result.loop_ok else "; loop check WARN (docs/graph.md, Troubleshooting)")
             + ("" if recording_ok else "; recording WARN: messages lost")
+            + (
+                ""
+                if result.feedback_ok
+                else "; feedback WARN: the controller ran degraded or vented (docs/real-arm.md)"
+            )
         )
     elif result.status in (1, 3):
         print(f"bringup: {result.reason}", file=sys.stderr)

@@ -51,6 +51,7 @@ TIP_KEYS = ("tip_pose", "tip_twist", "tip_wrench")
 _KEEP_PARTIAL = 50  # incomplete states kept (the oldest is dropped beyond)
 _KEEP_SETPOINTS = 200  # exact sync: set-points kept for states still to come
 _DIAGNOSTICS_PERIOD = 0.1  # s of sim time between two diagnostics
+_SETPOINT_HORIZON = 0.1  # s: measured feedback, a set-point is extrapolated at most this far to the update instant
 _KEEP_POSES = 1000  # measured feedback: poses waiting for the clock to reach their stamp (the oldest dropped beyond)
 
 
@@ -168,6 +169,7 @@ class ControllerCore:
         self.bad_poses = 0  # malformed or non-finite poses, dropped
         self.dropped_poses = 0  # poses that waited too long for the clock to reach their stamp
         self.missed_periods = 0  # controller periods with no tick (the timer fell behind)
+        self.late_setpoints = 0  # updates whose newest set-point was older than _SETPOINT_HORIZON
         self._t_tick: float | None = None  # the newest tick's instant with a set-point, s
         self._t_first: float | None = None  # the first update's instant (the controller's schedule starts there)
         self._t_call: float | None = None  # the newest update or hold instant
@@ -451,7 +453,7 @@ class ControllerCore:
         if t_u is None:
             return False
         c = self.controller
-        _, r, v, a = self._last_setpoint
+        r, v, a = self._setpoint_at(t_u)
         before = c.updates
         meas, state = m.measurement(t_u, r, v)
         self._on_feedback(state, t_u)
@@ -476,6 +478,33 @@ class ControllerCore:
         if m.last is not None:
             self.out.publish_estimate(now_ns + int(round((t_u - t) * 1e9)), m.last)
         return True
+
+    def _setpoint_at(self, t_u: float) -> Setpoint:
+        """The set-point of the update instant ``t_u`` (measured feedback): the one stamped t_u, else the newest
+        stamped before it carried to t_u by its velocity and acceleration, at most _SETPOINT_HORIZON (a trajectory
+        publisher behind the clock: each set-point says when it holds; the message carries v and a for this)."""
+        ns_u = int(round(t_u * 1e9))
+        exact = self._setpoints.get(ns_u)
+        if exact is not None:
+            return exact
+        before = [ns for ns in self._setpoints if ns <= ns_u]
+        if not before:  # all stamped after t_u (the publisher ahead of the clock): the earliest
+            return next(iter(self._setpoints.values())) if self._setpoints else self._last_setpoint[1:]  # type: ignore[index]
+        ns = max(before)
+        r, v, a = self._setpoints[ns]
+        h = ns_u - ns
+        if h <= 0:
+            return r, v, a
+        late = h * 1e-9
+        if late > _SETPOINT_HORIZON:
+            self.late_setpoints += 1
+            self.log.warning(
+                f"the newest set-point is {late * 1e3:.3g} ms older than the update at t = {t_u:.6g} s: carried "
+                f"{_SETPOINT_HORIZON * 1e3:g} ms by its velocity, then held ({self.late_setpoints} so far)",
+                throttle_duration_sec=1.0,
+            )
+            late = _SETPOINT_HORIZON
+        return r + v * late + a * (0.5 * late * late), v + a * late, a
 
     def _on_feedback(self, state: FeedbackState, t: float) -> None:
         """Log the policy's transitions: tracking (info), degraded (WARN), vent (ERROR, once an episode)."""
@@ -548,6 +577,7 @@ class ControllerCore:
             "dropped_poses": self.dropped_poses,
             "poses_waiting": len(self._poses),
             "missed_periods": self.missed_periods,
+            "late_setpoints": self.late_setpoints,
         }
 
     # ------------------------------------------------------------------ the update

@@ -17,12 +17,12 @@ from typing import Any
 
 import yaml
 
-from ..config import config_path, load_parameters, settings, validate_value
+from ..config import config_path, load_parameters, package_defaults, settings, validate_value
 from ..control import ControllerSettings
 from ..control.loopcheck import tolerated_delay
 from ..errors import SoftarmError
 from ..sim.regulator import RegulatorSettings
-from ..sim.scenario import Scenario, load_scenario
+from ..sim.scenario import Scenario, gains_path, load_scenario
 
 __all__ = [
     "GAIN_KEYS",
@@ -84,6 +84,10 @@ def _own_gains(path: Path, sets: Sequence[str]) -> set[str]:
         doc = {}
     own: set[str] = set()
     if isinstance(doc, Mapping):
+        if doc.get("gains"):  # the scenario's own gain set (gains: FILE) is its choice, whole
+            own |= {
+                k for k in load_parameters(gains_path(doc["gains"], path, str(path))) if k.startswith("controller.")
+            }
         if isinstance(doc.get("controller"), Mapping):
             own |= {f"controller.{k}" for k in doc["controller"]}
         if isinstance(doc.get("overrides"), Mapping):
@@ -176,6 +180,9 @@ def node_parameters(
         },
         "controller": {
             **nominal,
+            # its models of the capture system and the regulators, and the tip estimator (measured feedback,
+            # force_source: setpoint): the scenario's nominal values, as the one-process loop gives them
+            **{k: v for k, v in sc.params.items() if k.startswith(("estimator.", "sensor.", "regulator."))},
             "solver.dt": sc.dt,  # the states' grid: its loop check counts a period per step (not per default 1 ms)
             **own("controller_node."),
             "controller_node.sync": "exact" if mode == "lockstep" else "latest",
@@ -189,6 +196,9 @@ def node_parameters(
             "trajectory_node.scenario": str(path),
         },
     }
+    if settings(ControllerSettings, nominal).feedback == "measured":
+        # the poses are stamped on the simulator's clock (the time they were true): the controller's updates too
+        out["controller"]["use_sim_time"] = True
     # A scenario (or --set) that sets any bridge.* parameter runs the regulator bridge in the graph, configured and
     # activated (bridge.autostart: inactive to start it inactive), the plant on its measured pressures (docs/hil.md)
     bridge = own("bridge.")
@@ -196,7 +206,18 @@ def node_parameters(
         bridge = _emulated_bridge(bridge, path, emulator_link)
     if bridge:
         out["regulator_bridge"] = {**bridge, "bridge.autostart": bridge.get("bridge.autostart", "active")}
+    if emulated:
+        # The controller's model of the chain it drives: the regulators' dead time and the bridge's sample and hold
+        # at bridge.rate (half a period on average), as `softarm calibrate --regulator` finds it on commanded against
+        # measured pressures (docs/hil.md, "The emulated chain in bringup")
+        rate = float(out["regulator_bridge"].get("bridge.rate", package_defaults()["bridge.rate"]))
+        dead = float(sc.params.get("regulator.dead_time", package_defaults()["regulator.dead_time"]))
+        out["controller"]["regulator.dead_time"] = dead + 0.5 / rate
         out["simulator"].setdefault("simulator.input", "pressure_measured")
+    # A controller on measured feedback updates at its own rate, not once a state: its commands are that far apart
+    # by design, not counted late by the simulator's loop check (simulator.command_period)
+    if settings(ControllerSettings, nominal).feedback == "measured":
+        out["simulator"].setdefault("simulator.command_period", 1.0 / settings(ControllerSettings, nominal).rate)
     # On the measured pressures the simulator's clock waits until the bridge applies a command, and the controller
     # answers S_0 once (a republished state gets no second answer): that first command must not go out before the
     # bridge's subscription is matched, else neither waits for the other's next message (docs/hil.md)

@@ -117,14 +117,35 @@ class GraphResult:
                 out.append(f"{name}: {st['clamped_setpoints']} set-points clamped to the workspace")
             if st.get("estops"):
                 out.append(f"{name}: estop asserted {st['estops']} times")
+        if feedback := self.statuses.get("controller", {}).get("feedback"):
+            out.append(_feedback_line(feedback))
         if emu := self.statuses.get(EMULATOR):
             out.append(_emulator_line(emu))
         return out
 
     @property
+    def feedback_ok(self) -> bool:
+        """Whether the controller (measured feedback) never vented nor ran degraded on a stale pose."""
+        f = self.statuses.get("controller", {}).get("feedback") or {}
+        return not (f.get("updates_vent") or f.get("updates_degraded"))
+
+    @property
     def loop_ok(self) -> bool:
         """Whether no node's loop check warned."""
         return not any(st.get("loop_problems") for st in self.statuses.values())
+
+
+def _feedback_line(f: Mapping[str, Any]) -> str:
+    """The summary line of the controller's measured feedback (docs/real-arm.md, the dropout policy)."""
+    bad = f.get("updates_vent") or f.get("updates_degraded")
+    return (
+        f"controller: measured feedback {'WARN' if bad else 'ok'}: {f.get('fused')} of {f.get('poses_received')} "
+        f"poses fused ({f.get('outliers')} outliers, {f.get('frozen')} frozen, {f.get('bad_poses')} malformed); "
+        f"updates tracking {f.get('updates_tracking')}, waiting {f.get('updates_waiting')}, degraded "
+        f"{f.get('updates_degraded')}, vent {f.get('updates_vent')}; longest gap "
+        f"{float(f.get('longest_gap_s') or 0.0):.3g} s"
+        + (f"; {f['late_setpoints']} updates on a set-point older than 0.1 s" if f.get("late_setpoints") else "")
+    )
 
 
 def _emulator_line(st: Mapping[str, Any]) -> str:

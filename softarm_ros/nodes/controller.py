@@ -178,7 +178,7 @@ class ControllerNode(Node):
         period = 1.0 / self.core.controller.settings.rate
         # a timer's tick may come a little before its update's instant: taken as that instant
         self.core.jitter = 0.5 * period
-        self._timer = self.create_timer(period, self._on_tick)
+        self._timer = self.create_timer(period, self._on_timer)
 
     # ------------------------------------------------------------------ parameters
     def _on_change(self, changes: dict[str, Any]) -> None:
@@ -187,7 +187,7 @@ class ControllerNode(Node):
         rate = self.core.controller.settings.rate
         self.core.retune(p)
         self.settings = config.settings(ControllerNodeSettings, p)
-        if self._timer is not None and self.core.controller.settings.rate != rate:
+        if getattr(self, "_timer", None) is not None and self.core.controller.settings.rate != rate:  # measured
             self._start_timer()
 
     # ------------------------------------------------------------------ inputs
@@ -254,6 +254,10 @@ class ControllerNode(Node):
         except (ValueError, struct.error):
             return
         self._on_tick(ns)
+
+    def _on_timer(self) -> None:
+        """The update timer (no argument: rclpy hands a callback that takes one a TimerInfo)."""
+        self._on_tick()
 
     def _on_tick(self, ns: int | None = None) -> None:
         """One tick of the core at ``ns`` (default: the node's clock now), after what is waiting on the pose and

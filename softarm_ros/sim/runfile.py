@@ -48,7 +48,15 @@ def _tilt_deg(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
 def _load_mcap(path: Path) -> dict[str, np.ndarray]:
     names = {
         k: contract.topic(k).name
-        for k in ("tip_pose", "setpoint", "pressure_cmd", "disturbance", "controller_state", "clock")
+        for k in (
+            "tip_pose",
+            "setpoint",
+            "pressure_cmd",
+            "pressure_measured",
+            "disturbance",
+            "controller_state",
+            "clock",
+        )
     }
     series: dict[str, list[list[float]]] = {k: [] for k in names}
     headerless: set[str] = set()  # series timed by log time (Float64MultiArray has no header)
@@ -73,7 +81,7 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
             elif key == "setpoint":
                 pos, _, _ = msgs.setpoint_values(data)
                 series[key].append([t, *pos])
-            elif key == "pressure_cmd":
+            elif key in ("pressure_cmd", "pressure_measured"):
                 series[key].append([t, *msgs.pressures(data)])
             elif key == "disturbance":
                 w = data["wrench"]
@@ -121,6 +129,9 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
     if series["pressure_cmd"]:
         for i in range(3):
             out[f"p{i + 1}_cmd"] = on_pose_times(series["pressure_cmd"], i + 1)
+    if series["pressure_measured"]:  # the regulators' measured pressures: what the chambers held (p1..p3)
+        for i in range(3):
+            out[f"p{i + 1}"] = on_pose_times(series["pressure_measured"], i + 1)
     if series["disturbance"]:
         for j, name in enumerate(("dist_fx", "dist_fy", "dist_fz", "dist_mx", "dist_my", "dist_mz")):
             out[name] = on_pose_times(series["disturbance"], j + 1)

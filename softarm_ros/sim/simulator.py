@@ -78,6 +78,7 @@ class SimulatorSettings:
     max_disturbance_force: float
     max_disturbance_moment: float
     max_loop_delay: float
+    command_period: float
     status_file: str
 
 
@@ -204,6 +205,8 @@ class Simulator:
         # delay of a real-time controller); lockstep and fast mode: at the step from S_k
         self._lag = 1 if self.mode == "realtime" else 0
         self.loop = LoopMonitor(tolerated if tolerated > 0 else math.inf, nominal=self._lag * self.dt)
+        # how far apart new commands are by design (a controller on measured feedback): not counted as late
+        self._command_slack = max(0.0, s.command_period - self.dt)
         self._answered_t = -math.inf  # sim time of the newest state the controller reports answered
         self._fresh = False  # a good command arrived since the last step
         self._stale = 0  # steps since the last one with a new command (no controller state on the graph)
@@ -425,10 +428,11 @@ class Simulator:
         if self.mode == "lockstep":
             age = 0.0 if self._via_command else self.dt  # a step without its answer applies the previous command
         elif math.isfinite(self._answered_t):
-            age = max(0.0, self.t - self._answered_t)
-        else:  # no controller state on the graph: each step since the last new command adds a period
+            age = max(0.0, self.t - self._answered_t - self._command_slack)
+        else:  # no controller state on the graph: each step since the last new command adds a period, beyond the
+            # command period by design (simulator.command_period: a pose-fed controller, the regulator bridge)
             self._stale = 0 if self._fresh else self._stale + 1
-            age = self._stale * self.dt
+            age = max(0.0, self._stale * self.dt - self._command_slack)
         self._fresh = False
         self.loop.period(age)
 

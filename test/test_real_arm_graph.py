@@ -1,0 +1,71 @@
+"""Issue 24, acceptance 6: the whole real-arm chain through ``softarm bringup``, as a user runs it.
+
+``softarm bringup config/scenarios/real_arm_setpoint.yaml --record`` with every default: the simulator's emulated
+motion capture (120 Hz, 0.1 mm / 0.05 deg, 5 ms late, in the capture frame) -> the controller on
+``feedback: measured`` (config/controller_hardware.yaml, no tip state subscribed to) -> the regulator bridge on a
+pty -> the regulator emulator (30 ms lag, 5 ms dead time) -> the measured pressures -> the simulator. The run must
+hold its set-points (the end-of-hold error bound of the acceptance, 0.05 mm, on the true tip height), report its
+feedback in the summary, and leave a recording that rosbags reads, ``softarm compare`` re-simulates and
+``softarm plot`` draws. The tracking figures (RMS, overshoot) through the graph depend on the machine's load; they
+are measured in ``softarm bench --case graph_real_arm`` (docs/validation.md), not asserted here.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+
+from hil_util import SOFTARM
+from rosbags.highlevel import AnyReader
+
+from softarm_ros import contract
+from softarm_ros.bench.real_arm import recording_figures
+from softarm_ros.paths import config_path
+from softarm_ros.sim.scenario import load_scenario
+
+
+def test_the_real_arm_chain_through_bringup_holds_its_setpoints_and_its_recording_compares(tmp_path, ros_domain):
+    scenario = config_path("scenarios/real_arm_setpoint.yaml")
+    proc = subprocess.run(
+        [SOFTARM, "bringup", str(scenario), "--record"],
+        env=ros_domain,
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=tmp_path,
+    )
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-4000:]
+    assert "bringup: regulator emulator (tau 30 ms, dead time 5 ms)" in out, out[-3000:]
+    feedback = re.search(r"controller: measured feedback (ok|WARN): (\d+) of (\d+) poses fused", out)
+    assert feedback and feedback.group(1) == "ok", out[-3000:]
+    assert int(feedback.group(3)) >= 900  # 120 Hz over 8 s: 960 poses
+    (bag,) = tmp_path.glob("real_arm_setpoint_*.mcap")  # bare --record: the scenario's name and the time
+
+    figures = recording_figures(load_scenario(scenario), bag)
+    print(f"\nreal-arm chain through bringup: {figures}")
+    assert figures["nonfinite"] == 0
+    assert len(figures["end_of_hold_mean_error_mm"]) == 3
+    assert max(abs(e) for e in figures["end_of_hold_mean_error_mm"]) <= 0.05, figures
+    assert figures["peak_mm"] < 20.0, figures  # no fall home, no runaway (a vent would leave the 0.18-0.20 m holds)
+
+    topics = {contract.topic(k).name for k in ("tip_pose", "mocap_pose", "tip_estimate", "pressure_measured")}
+    with AnyReader([bag]) as reader:  # the rosbag2 MCAP format, read by rosbags
+        counts = {c.topic: c.msgcount for c in reader.connections if c.topic in topics}
+    assert set(counts) == topics and min(counts.values()) >= 500, counts
+
+    compare = subprocess.run(
+        [SOFTARM, "compare", str(bag)], env=ros_domain, capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert compare.returncode == 0, compare.stdout + compare.stderr
+    rms = re.search(r"\|r\|\s+(\S+)\s+(\S+)", compare.stdout)
+    assert rms and float(rms.group(1)) < 5e-4, compare.stdout  # re-simulated on the recorded measured pressures
+
+    plot = subprocess.run(
+        [SOFTARM, "plot", str(bag), "--out", str(tmp_path / "run.png")],
+        env=ros_domain,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert plot.returncode == 0 and (tmp_path / "run.png").stat().st_size > 10_000, plot.stderr
