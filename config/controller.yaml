@@ -75,6 +75,7 @@
       window: 0.1                # s: residuals averaged over it
       threshold: 6.0             # standard errors of the window's mean (the sensor's and the fit's own noise)
       update_period: 0.1         # s between two hand-overs of the fitted parameters to the controller
+      max_change: 0.02           # relative change of a parameter per hand-over at most (bumpless: 20 % in 1 s)
       stiffness_prior: 0.3       # relative std before any data
       viscosity_prior: 0.5
       tip_mass_prior: 0.5

@@ -282,6 +282,15 @@ SPECS: dict[str, Spec] = {
         "the gains, docs/graph.md); above it the simulator's loop check warns; "
         "0: no delay check",
     ),
+    "simulator.command_period": Spec(
+        "float",
+        0.0,
+        10.0,
+        unit="s",
+        doc="period between new commands by design (a controller on measured feedback updates at controller.rate, "
+        "not once a state; bringup derives it): the loop check counts a step late only when its command is older "
+        "than that; 0: a command every step",
+    ),
     "simulator.status_file": Spec(
         "str", unit="", doc="JSON file the simulator writes its final status to (bringup reads it); empty: none"
     ),
@@ -331,6 +340,9 @@ SPECS: dict[str, Spec] = {
     "twin.window": _pos("s", "the residuals' averaging window"),
     "twin.threshold": _pos("", "standard errors of a window's mean residual that name a fault"),
     "twin.update_period": _pos("s", "between two hand-overs of the fitted parameters to the controller"),
+    "twin.max_change": _pos(
+        "", "largest relative change of a parameter the controller takes at one hand-over (a bumpless hand-over)"
+    ),
     "twin.stiffness_prior": _pos("", "relative std of the stiffness scale before any data"),
     "twin.viscosity_prior": _pos("", "relative std of the viscosity scale before any data"),
     "twin.tip_mass_prior": _pos("", "relative std of the tip mass before any data"),

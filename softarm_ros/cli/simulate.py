@@ -11,6 +11,7 @@ files complete up to that step. A run whose measured pace means more wall time t
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import sys
@@ -63,6 +64,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--csv", default=None, metavar="FILE", help="write one row per step to FILE")
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the run's topics to an MCAP file")
+    parser.add_argument(
+        "--summary",
+        default=None,
+        metavar="F.json",
+        help="write the run's summary as JSON (steps, wall time, clamps, measured feedback, the twin's parameters "
+        "with their 95 %% intervals and the faults it named)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
 
 
@@ -284,10 +292,36 @@ def run(args: argparse.Namespace) -> int:
                 f"; longest gap {1e3 * feedback['longest_gap_s']:.1f} ms",
                 file=sys.stderr,
             )
+    twin = result.extra.get("twin")
+    if twin is not None:  # twin.enabled: what it fitted and named (docs/model.md, "The twin")
+        for f in twin["faults"]:  # a fault named is said even with --quiet
+            where = f" in chamber {f['chamber']}" if f.get("chamber") else ""
+            print(
+                f"softarm simulate: twin: WARN: {f['kind']}{where} at t = {f['t_detected']:g} s ({f['evidence']})",
+                file=sys.stderr,
+            )
+        if not args.quiet:
+            fitted = ", ".join(
+                f"{k.split('.', 1)[1]} {v['value']:.4g} [{v['ci95'][0]:.4g}, {v['ci95'][1]:.4g}]"
+                for k, v in twin["parameters"].items()
+                if v.get("identified", True)
+            )
+            print(f"softarm simulate: twin: {fitted} (95 %); {len(twin['faults'])} faults named", file=sys.stderr)
+    simulated = result.n_steps * dt
+    rtf = simulated / wall if wall > 0 else float("inf")
+    if args.summary:
+        summary = {
+            "scenario": str(args.scenario),
+            "steps": result.n_steps,
+            "simulated_s": simulated,
+            "wall_s": wall,
+            "real_time_factor": rtf,
+            "nonfinite_commands": result.nonfinite,
+            **{k: v for k, v in result.extra.items()},
+        }
+        _write_summary(args.summary, summary)
     if not args.quiet:
         mode = "closed loop" if closed else "open loop"
-        simulated = result.n_steps * dt
-        rtf = simulated / wall if wall > 0 else float("inf")
         print(
             f"{args.scenario}: {mode}, {result.n_steps} steps, {simulated:g} s simulated in "
             f"{wall:.2f} s ({rtf:.1f}x real time)"
@@ -300,3 +334,16 @@ def run(args: argparse.Namespace) -> int:
 def outputs_paths(args: argparse.Namespace) -> list[str]:
     """The files the run writes."""
     return [p for p in (args.out, args.csv) if p]
+
+
+def _write_summary(path: str, summary: dict) -> None:
+    """Write the run's summary (``--summary``) as JSON; a file that cannot be written is a one-line error."""
+    try:
+        text = json.dumps(summary, indent=1, allow_nan=False, default=float) + "\n"
+    except ValueError as exc:
+        raise SoftarmError(f"--summary {path}: the summary holds a non-finite number ({exc})") from None
+    try:
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    except OSError as exc:
+        raise SoftarmError(f"--summary {path}: cannot write ({exc.strerror})") from None

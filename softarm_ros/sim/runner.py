@@ -250,7 +250,7 @@ class Lockstep:
                 self.bad_poses += 1  # counted, not fused (the sensor emulator makes none: a driver could)
         t = sample.t
         if self.twin is not None:
-            controller = self._twin(sample, controller)
+            controller = self._twin(sample, controller, sp)
         if not controller.due(t):
             sample.estimate, sample.feedback = measured.last, measured.state
             return controller.last.held(t, False)
@@ -260,13 +260,14 @@ class Lockstep:
             return controller.hold(t)
         return controller.update(meas, sp.position, sp.velocity, sp.acceleration)
 
-    def _twin(self, sample: Sample, controller: SlidingModeController) -> SlidingModeController:
+    def _twin(self, sample: Sample, controller: SlidingModeController, sp: SetPoint) -> SlidingModeController:
         """Feed the twin what a real arm gives at t_k (the measured pressures, the poses delivered, the command of
         t_{k-1}); hand its fit to the controller every ``twin.update_period`` once determined; vent on a stuck
         regulator (docs/model.md, "The twin")."""
         twin = self.twin
         assert twin is not None
         t = sample.t
+        twin.setpoint(t, sp.velocity, sp.acceleration)
         if self.last is not None:
             twin.command(self.last.t, self.last.command)
         measured = sample.measured_pressure if sample.measured_pressure is not None else sample.pressure
@@ -281,7 +282,7 @@ class Lockstep:
         if twin.settings.adapt and t >= self._handover_at - 1e-9:
             self._handover_at = t + twin.settings.update_period
             if twin.determined():
-                controller = controller.retuned(controller.settings, twin.adapted_arm())
+                controller = controller.retuned(controller.settings, twin.handover(controller.arm))
                 self.controller = controller
         return controller
 
@@ -584,6 +585,17 @@ def twin_summary(twin: Twin, scenario: Scenario) -> dict[str, Any]:
         entry.pop("t")
         scheduled.append(entry)
     out["scheduled"] = scheduled
+    # each fault named with the scheduled fault it found (t_fault None: nothing of its kind was scheduled there)
+    for entry, n in zip(out["faults"], named):
+        cause = next(
+            (
+                f
+                for f in reversed(scenario.faults.faults)
+                if n.kind == f.kind and (not f.chamber or n.chamber == f.chamber) and n.t_detected >= f.t - 1e-9
+            ),
+            None,
+        )
+        entry["t_fault"] = None if cause is None else cause.t
     return out
 
 

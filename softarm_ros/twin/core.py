@@ -51,6 +51,10 @@ from ..control.tip_estimator import EstimatorSettings, TipEstimator, to_base
 __all__ = ["NamedFault", "Twin", "TwinSettings"]
 
 _Z95 = 1.959963984540054  # the standard normal's 0.975 quantile
+# The payload's test takes the poses of a hold from this long after the set-point came to rest: the set-point
+# steps' transients (the tip settles within 0.3 s, docs/validation.md) hold what the reduced model leaves out of the
+# dynamics, which no sensor noise explains
+_SETTLE = 0.5  # s
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,7 @@ class TwinSettings:
     window: float  # s, the residuals' averaging window
     threshold: float  # standard errors of a window's mean beyond which a residual names a fault
     update_period: float  # s between two hand-overs of the fitted parameters to the controller
+    max_change: float  # relative change of a parameter per hand-over at most (bumpless)
     stiffness_prior: float  # relative std of the stiffness scale before any data
     viscosity_prior: float  # relative std of the viscosity scale before any data
     tip_mass_prior: float  # relative std of the tip mass before any data
@@ -185,9 +190,9 @@ class Twin:
         self.P = self.P0.copy()
         rate = sensor.rate if sensor.rate > 0 else 1000.0
         n = max(2, int(round(s.window * rate)))
-        self.axial = _Window(n)
+        self.axial = _Window(2 * n)  # the payload's test: two windows of poses at rest, back to back
         self.lateral = _Window(n)
-        self.pressure_window = _Window(n)
+        self.pressure_window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, measured, predicted)
         self.regulators = _RegulatorModel(regulator)
         self.pressures: deque[tuple[float, np.ndarray]] = deque(maxlen=4096)  # (t, measured), the newest last
         self.faults: list[NamedFault] = []
@@ -200,11 +205,27 @@ class Twin:
         self._outliers_seen = 0
         self._restarts_seen = 0
         self.adapting = True
+        self.armed = False  # the model-based detectors (leak, payload) act once the fit was determined
+        self.vented = False  # a stuck regulator was named: the loop vents, the twin judges the arm no more
+        self._rebase_until = -math.inf  # after a marker slip: the residuals re-zeroed until then
+        self._rebase: list[np.ndarray] = []
+        self._payload_base: float | None = None  # the tip mass when a payload was named
+        self._moved_at = -math.inf  # the set-point's last instant in motion (setpoint())
+        self._stats = np.zeros(3)  # holds: poses modelled, sum of (axial residual / its std)^2, of lateral^2 per axis
+        self._stats_moving = np.zeros(3)  # the same in the set-point's moves and their settling
+        self._payload_pending: tuple[float, float] | None = None  # (t, z) of an axial step not yet confirmed
 
     # ------------------------------------------------------------------ inputs
     def command(self, t: float, p_cmd: Any) -> None:
         """The pressure command issued at t (Pa)."""
         self.regulators.command(t, np.asarray(p_cmd, dtype=float))
+
+    def setpoint(self, t: float, velocity: Any, acceleration: Any) -> None:
+        """The set-point's velocity and acceleration at t: the payload's test takes the poses of a hold (module
+        docstring), from ``twin.window`` after the set-point came to rest."""
+        moving = bool(np.any(np.abs(velocity) > 1e-9) or np.any(np.abs(acceleration) > 1e-9))
+        if moving:
+            self._moved_at = float(t)
 
     def measured_pressure(self, t: float, p: Any) -> None:
         """The regulators' measured pressures at t (Pa); their residual against the model of the commands."""
@@ -216,7 +237,9 @@ class Twin:
         predicted = self.regulators.predict(t)
         if predicted is None:
             return
-        self.pressure_window.add(p - predicted)
+        self.pressure_window.append((float(t), p, predicted.copy()))
+        while self.pressure_window and self.pressure_window[0][0] < t - self.settings.window - 1e-9:
+            self.pressure_window.popleft()
 
     def _pressure_at(self, t: float) -> np.ndarray | None:
         """The newest measured pressures at or before t."""
@@ -254,7 +277,7 @@ class Twin:
         e = est.estimate(stamp)
         if p is None or e is None:
             return
-        self._model(stamp, r_l - self._slip, e.velocity, e.acceleration, p)
+        self._model(stamp, r_l - self._slip, e.velocity, e.acceleration, p, e.velocity_std)
 
     def _check_slip(self, stamp: float) -> None:
         """A restart on outliers in a row that all innovated by one vector: the marker moved, not the arm."""
@@ -265,10 +288,16 @@ class Twin:
         if size > self.settings.threshold * self.sigma_pos and spread < 0.25 * size:
             self._slip = self._slip + mean
             self._name("marker_slip", stamp, 0, size, f"the pose stepped by {1e3 * size:.2f} mm in one sample")
+            # the step's size from three noisy samples is within a few sigma_pos: the residuals of the next two
+            # windows give the rest of it (the slip moved the marker, not the arm), then the detectors go on
+            self._rebase_until = stamp + 2.0 * self.settings.window
+            self._rebase = []
         self._innovations.clear()
 
     # ------------------------------------------------------------------ the model, the fit, the detectors
-    def _model(self, t: float, r: np.ndarray, v: np.ndarray, a: np.ndarray, p: np.ndarray) -> None:
+    def _model(
+        self, t: float, r: np.ndarray, v: np.ndarray, a: np.ndarray, p: np.ndarray, velocity_std: float = 0.0
+    ) -> None:
         chord = float(np.linalg.norm(r))
         axis = r / chord
         length = chord  # extension mode: the arc is the chord (its tilt stays below a few mrad)
@@ -279,7 +308,8 @@ class Twin:
         theta, P = self.theta, self.P
         noise_pos = self.theta[0] * self.EA * self.sigma_pos
         noise_p = float(np.sqrt(np.sum(self.areas**2))) * self.regulator.noise
-        R = noise_pos**2 + noise_p**2
+        noise_v = self.theta[1] * self.VA * velocity_std  # the viscous term on the estimate's velocity
+        R = noise_pos**2 + noise_p**2 + noise_v**2
         r_axial = y - float(x @ theta)
         s_axial = math.sqrt(R + float(x @ P @ x))
         # lateral: the measured lateral position less the small-bending prediction of the measured pressures
@@ -289,8 +319,27 @@ class Twin:
         u = moment / (self.EI * theta[0])
         predicted_lateral = 0.5 * self.arm.length**2 * np.array([u[1], -u[0]])
         r_lateral = r[:2] - predicted_lateral
-        self.axial.add(np.array([r_axial / s_axial]))
+        if t <= self._rebase_until:  # after a marker slip: what is left of its offset (x, y lateral; z axial)
+            self._rebase.append(np.array([r_lateral[0], r_lateral[1], -r_axial / (theta[0] * self.EA)]))
+            return
+        if self._rebase:
+            self._slip = self._slip + np.mean(np.array(self._rebase), axis=0)
+            self._rebase = []
+            self.axial.clear()
+            self.lateral.clear()
+            return
+        # the payload's test takes the quasi-static poses only: in motion the residual also holds what the reduced
+        # model leaves out of the dynamics (the bending's own damping and inertia), which no sensor noise explains
+        if t - self._moved_at > _SETTLE:  # in a hold: a step of the residual is a force the model does not know
+            self.axial.add(np.array([r_axial / s_axial]))
+        else:
+            self.axial.clear()
         self.lateral.add(r_lateral / self.sigma_pos)
+        # the residuals' run statistics, in holds (the reduced model is quasi-static: a move's transient is beyond it)
+        if t - self._moved_at > _SETTLE:
+            self._stats += np.array([1.0, (r_axial / s_axial) ** 2, float(r_lateral @ r_lateral) / 2.0])
+        else:
+            self._stats_moving += np.array([1.0, (r_axial / s_axial) ** 2, float(r_lateral @ r_lateral) / 2.0])
         self.residual = {
             "t": t,
             "axial_force": r_axial,
@@ -300,7 +349,10 @@ class Twin:
         }
         if self.adapting:
             lam = self.settings.forgetting
-            k = P @ x / (lam * R + float(x @ P @ x))
+            # the fit weighs each pose by the position's noise alone (the estimate's velocity noise, in the test's
+            # variance R, is correlated with it; with it the prior's pull doubles the tip mass's error, measured)
+            R_fit = noise_pos**2 + noise_p**2
+            k = P @ x / (lam * R_fit + float(x @ P @ x))
             self.theta = theta + k * r_axial
             P = (P - np.outer(k, x @ P)) / lam
             self.P = np.minimum(P, np.sqrt(np.outer(np.diag(self.P0), np.diag(self.P0))))  # no wind-up
@@ -309,9 +361,10 @@ class Twin:
 
     def _detect(self, t: float) -> None:
         k = self.settings.threshold
-        if self.axial.full and self.lateral.full:
-            n = self.axial.n
-            z_axial = float(self.axial.mean()[0]) * math.sqrt(n)
+        if not self.armed and not self.vented and self.determined():
+            self.armed = True  # before, the residuals are the model's mismatch the fit is taking out
+        if self.armed and self.lateral.full:
+            n = self.lateral.n
             lateral = self.lateral.mean() * math.sqrt(n)
             z_lateral = float(np.linalg.norm(lateral))
             if z_lateral > k:
@@ -326,31 +379,73 @@ class Twin:
                     f"lateral residual {z_lateral:.1f} standard errors toward chamber {chamber}",
                 )
                 self.adapting = False  # a leak is not the arm's stiffness: the fit holds
-            elif z_axial < -k:
-                mass = (
-                    -float(self.axial.mean()[0])
-                    * float(self.residual.get("axial_force_std", 0.0))
-                    / float(np.linalg.norm(self.g))
-                )
-                self._name(
-                    "payload", t, 0, round(mass, 4), f"axial residual {z_axial:.1f} standard errors (heavier tip)"
-                )
-        if self.pressure_window.full:
-            n = self.pressure_window.n
-            mean = self.pressure_window.mean()
-            tolerance = k * max(self.regulator.noise, 1.0) / math.sqrt(n) + 2.0 * self.regulator.resolution
-            tolerance = np.maximum(tolerance, 0.01 * np.abs(self.pressures[-1][1]) if self.pressures else tolerance)
-            for i in np.nonzero(np.abs(mean) > tolerance)[0]:
-                self._name(
-                    "stuck_regulator", t, int(i) + 1, 0.0, f"measured {mean[i]:+.0f} Pa from the model of the commands"
-                )
+        if self.armed and self.adapting and self.axial.full:
+            # a payload is a step of the axial residual at rest: the newer window's mean against the older's (a
+            # level the reduced model leaves, slow beside a window, cancels; the fit's forgetting takes it up)
+            values = np.array(self.axial.values)[:, 0]
+            n = len(values) // 2
+            step = float(values[n:].mean() - values[:n].mean())
+            z_step = step * math.sqrt(n / 2.0)
+            if abs(z_step) > k and self._payload_pending is None:
+                self._payload_pending = (t, z_step)  # confirmed two windows later if no leak explains it
+        pending = self._payload_pending
+        if pending is not None and self.armed and t >= pending[0] + 2.0 * self.settings.window - 1e-9:
+            self._payload_pending = None
+            z_step = pending[1]
+            # a leak also takes axial force, and bends the arm: a step with a lateral residual is the leak's
+            if not any(f.kind == "leak" for f in self.faults) and self._name(
+                "payload",
+                t,
+                0,
+                0.0,
+                f"axial residual stepped {z_step:+.1f} standard errors at rest "
+                f"({'heavier' if z_step < 0 else 'lighter'} tip), no lateral residual",
+            ):
+                # the tip mass changed: its variance back to the prior, so that the fit follows it at once
+                self.P[2, :] = self.P[:, 2] = 0.0
+                self.P[2, 2] = self.P0[2, 2]
+                self.axial.clear()
+                self._payload_base = float(self.theta[2])
+        if (
+            self.pressure_window
+            and self.pressure_window[-1][0] - self.pressure_window[0][0] >= 0.9 * self.settings.window
+        ):
+            self._detect_regulators(t)
 
-    def _name(self, kind: str, t: float, chamber: int, value: float, evidence: str) -> None:
+    def _detect_regulators(self, t: float) -> None:
+        """A chamber's regulator that does not follow its commands (module docstring): its measured pressure off
+        the model's prediction by more than the noise allows, or held still while the prediction moves."""
+        k = self.settings.threshold
+        measured = np.array([m for _, m, _ in self.pressure_window])
+        predicted = np.array([q for _, _, q in self.pressure_window])
+        n = len(measured)
+        noise, resolution = self.regulator.noise, self.regulator.resolution
+        mean = np.mean(measured - predicted, axis=0)
+        tolerance = k * max(noise, 1.0) / math.sqrt(n) + 2.0 * resolution
+        tolerance = np.maximum(tolerance, 0.01 * np.abs(measured[-1]))
+        # held still: a measured swing within its noise and resolution while the commands' model swings well beyond
+        still = 2.0 * resolution + 2.0 * k * noise
+        moving = np.ptp(predicted, axis=0)
+        held = (np.ptp(measured, axis=0) <= still) & (moving > 4.0 * still + 20.0)
+        for i in np.nonzero((np.abs(mean) > tolerance) | held)[0]:
+            evidence = (
+                f"measured held within {still:.0f} Pa while the commands' model moved {moving[i]:.0f} Pa"
+                if held[i]
+                else f"measured {mean[i]:+.0f} Pa from the model of the commands"
+            )
+            if self._name("stuck_regulator", t, int(i) + 1, 0.0, evidence):
+                self.armed = False  # the loop vents: what follows is no longer the arm's model to judge
+                self.adapting = False
+                self.vented = True
+
+    def _name(self, kind: str, t: float, chamber: int, value: float, evidence: str) -> bool:
+        """Name a fault once (per kind and chamber); return whether it is new."""
         key = (kind, chamber)
         if key in self._named:
-            return
+            return False
         self._named.add(key)
         self.faults.append(NamedFault(kind, float(t), chamber, value, evidence))
+        return True
 
     # ------------------------------------------------------------------ outputs
     def parameters(self) -> dict[str, dict[str, Any]]:
@@ -367,34 +462,73 @@ class Twin:
         ):
             value, half = self.theta[i] * nominal, _Z95 * sd[i] * nominal
             out[key] = {"value": float(value), "ci95": [float(value - half), float(value + half)]}
+        # the viscosity's fit takes up the dynamics the reduced model leaves out; not handed over (adapted_arm)
+        out["arm.viscosity"]["identified"] = False
         return out
 
     def adapted_arm(self) -> ArmParameters:
-        """The nominal arm with the fitted stiffness and tip mass (and viscosity, where the motion determined it
-        within 20 %)."""
-        s_E, s_eta, m_t = (float(v) for v in self.theta)
-        sd = np.sqrt(np.diag(self.P))
-        viscosity = self.arm.viscosity * (s_eta if _Z95 * sd[1] < 0.2 * abs(s_eta) else 1.0)
+        """The nominal arm with the fitted stiffness and tip mass. The viscosity stays nominal: its regressor is the
+        estimate's velocity, which lags and smooths the true one, so its fit is biased low with an interval that
+        does not say so (measured: 580-680 Pa s for a plant's 2250, 95 % intervals +-20 %; docs/model.md)."""
+        s_E, _, m_t = (float(v) for v in self.theta)
         return replace(
             self.arm,
             youngs_modulus=self.arm.youngs_modulus * min(max(s_E, 0.5), 2.0),
-            viscosity=max(viscosity, 0.0),
             tip_mass=min(max(m_t, 0.0), 10.0 * self.arm.tip_mass + 1.0),
         )
 
+    def handover(self, current: ArmParameters) -> ArmParameters:
+        """The arm the controller takes now: from its ``current`` model toward :meth:`adapted_arm`, each parameter
+        by at most ``twin.max_change`` of its value (a bumpless hand-over: the law's integral follows a slow
+        change of its model, where a jump of 20 % in the stiffness kicks the tip)."""
+        target = self.adapted_arm()
+        step = self.settings.max_change
+
+        def toward(now: float, goal: float) -> float:
+            limit = step * max(abs(now), 1e-9)
+            return now + min(max(goal - now, -limit), limit)
+
+        return replace(
+            current,
+            youngs_modulus=toward(current.youngs_modulus, target.youngs_modulus),
+            viscosity=toward(current.viscosity, target.viscosity),
+            tip_mass=toward(current.tip_mass, target.tip_mass) if current.tip_mass > 0 else target.tip_mass,
+        )
+
     def determined(self) -> bool:
-        """Whether the stiffness scale and the tip mass are known within 5 % (95 %) and no fault was named."""
+        """Whether the stiffness scale and the tip mass are known within 5 % (95 %) and no model fault (a leak)
+        was named."""
         sd = np.sqrt(np.diag(self.P))
         return (
-            not self.faults
+            not any(f.kind == "leak" for f in self.faults)
             and _Z95 * sd[0] < 0.05 * abs(self.theta[0])
             and _Z95 * sd[2] < 0.05 * max(abs(self.theta[2]), 1e-6)
         )
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready: the parameters, the faults named, the poses taken."""
+        faults = [
+            replace(f, value=round(float(self.theta[2]) - self._payload_base, 4))
+            if f.kind == "payload" and self._payload_base is not None
+            else f
+            for f in self.faults
+        ]  # a payload's mass: what the fit's tip mass took up since it was named
+        n, m = max(self._stats[0], 1.0), max(self._stats_moving[0], 1.0)
         return {
             "parameters": self.parameters(),
-            "faults": [f.describe() for f in self.faults],
+            # the residuals over the run's holds: the axial one in its own standard deviations (1: at the sensor's
+            # noise), the lateral one in m per axis (sensor.position_noise: at the noise); and in the moves
+            "residual": {
+                "poses_modelled": int(self._stats[0]),
+                "axial_rms_std": float(math.sqrt(self._stats[1] / n)),
+                "lateral_rms_m": float(math.sqrt(self._stats[2] / n)),
+                "position_noise_m": self.sigma_pos,
+                "moving": {
+                    "poses_modelled": int(self._stats_moving[0]),
+                    "axial_rms_std": float(math.sqrt(self._stats_moving[1] / m)),
+                    "lateral_rms_m": float(math.sqrt(self._stats_moving[2] / m)),
+                },
+            },
+            "faults": [f.describe() for f in faults],
             "poses": self.poses,
         }
