@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import yaml
 
+from softarm_ros.control import build_controller
 from softarm_ros.errors import ScenarioError
-from softarm_ros.sim import load_scenario, parse_scenario
+from softarm_ros.sim import load_scenario, make_arm, parse_scenario, run_scenario
 from softarm_ros.sim.scenario import DisturbanceSchedule
 
 CLOSED = {"duration": 1.0, "controller": {}, "trajectory": {"type": "setpoints", "points": [{"z": 0.2, "hold": 1.0}]}}
@@ -55,6 +56,49 @@ def test_plant_section_changes_only_the_plant():
     sc = parse_scenario(_with(CLOSED, plant={"arm.youngs_modulus": 420e3, "arm.tip_mass": 0.25}))
     assert sc.plant_params["arm.youngs_modulus"] == 420e3 and sc.params["arm.youngs_modulus"] == 350e3
     assert sc.plant_params["arm.tip_mass"] == 0.25 and sc.params["arm.tip_mass"] == 0.2
+
+
+AT_HOME = {  # the set-point is the plant's own home until t0: e1 = e2 = 0 and the law's acceleration is zero at t = 0
+    "duration": 0.002,
+    "controller": {},
+    "trajectory": {"type": "setpoints", "start": "home", "t0": 0.2, "blend": 0.3, "points": [{"z": 0.18, "hold": 1}]},
+}
+
+
+def test_set_plant_changes_only_the_plant_and_the_controller_keeps_the_nominal_model():
+    """``--set plant.arm.tip_mass=0.3`` is a plant-only mismatch: the controller's model keeps the nominal 0.2 kg.
+
+    With the plant.* items applied to the controller's parameters too (a matched run) it failed: the nominal tip mass
+    0.3 and the two runs' first commands equal."""
+    plant_only = parse_scenario(AT_HOME, sets=["plant.arm.tip_mass=0.3"])
+    assert plant_only.plant_params["arm.tip_mass"] == 0.3
+    assert plant_only.params["arm.tip_mass"] == 0.2  # the nominal model (config/arm.yaml)
+    assert build_controller(plant_only.params).tip_mass == 0.2
+    assert make_arm(plant_only.plant_params).params.tip_mass == 0.3
+    # the runs: at t = 0 the tip is at its set-point at rest (sigma = 0), so eq. 26's F_p,z = n_L,z - m_t g (gravity
+    # along +z, the arm hangs; the plant's n_L, the controller's m_t): a plant-only run commands (0.3 - 0.2) g more
+    matched = parse_scenario(AT_HOME, sets=["arm.tip_mass=0.3"])
+    assert matched.params["arm.tip_mass"] == matched.plant_params["arm.tip_mass"] == 0.3
+    fz_plant_only = run_scenario(plant_only).column("fz_cmd")[0]
+    fz_matched = run_scenario(matched).column("fz_cmd")[0]
+    assert fz_plant_only - fz_matched == pytest.approx((0.3 - 0.2) * 9.81, rel=1e-9)
+
+
+def test_set_plant_beats_the_scenarios_plant_section():
+    """Precedence (the module docstring of sim/scenario.py): for the plant, ``plant:`` overrides the nominal values
+    (``--set arm.*`` included) and ``--set plant.*`` overrides ``plant:``; the controller sees neither.
+
+    With the file's plant section applied after the plant.* items it failed: the plant kept 0.25 kg."""
+    doc = _with(CLOSED, plant={"arm.tip_mass": 0.25, "arm.youngs_modulus": 420e3})
+    sc = parse_scenario(doc, sets=["plant.arm.tip_mass=0.3"])
+    assert sc.plant_params["arm.tip_mass"] == 0.3  # --set plant.* over plant:
+    assert sc.plant_params["arm.youngs_modulus"] == 420e3  # what --set did not name stays the file's
+    assert sc.params["arm.tip_mass"] == 0.2 and sc.params["arm.youngs_modulus"] == 350e3
+    nominal = parse_scenario(doc, sets=["arm.tip_mass=0.28"])
+    assert nominal.params["arm.tip_mass"] == 0.28  # --set arm.* sets the nominal model ...
+    assert nominal.plant_params["arm.tip_mass"] == 0.25  # ... and the plant: section still wins for the plant
+    both = parse_scenario(doc, sets=["plant.arm.tip_mass=0.3", "arm.tip_mass=0.28"])
+    assert (both.params["arm.tip_mass"], both.plant_params["arm.tip_mass"]) == (0.28, 0.3)
 
 
 def test_schedules():

@@ -24,7 +24,9 @@ hil: {emulator: true}                 # optional, closed loop: softarm bringup r
 
 Open and closed loop are mutually exclusive. Any key the package does not know is rejected with
 its name; every error is a :class:`~softarm_ros.errors.ScenarioError` with a one-line message.
-Precedence: package defaults < ``overrides`` < ``gains`` < ``controller:`` < ``--set``.
+Precedence: package defaults < ``overrides`` < ``gains`` < ``controller:`` < ``--set`` (the nominal model and the
+controller); the simulated plant starts from those values, then ``plant:`` < ``--set plant.arm.KEY=VALUE`` (neither
+reaches the controller's model).
 """
 
 from __future__ import annotations
@@ -347,6 +349,8 @@ def _gains(name: Any, path: Path | None, params: dict[str, Any], where: str) -> 
         return validate(load_parameters(source), base=params, where=str(source))
     except ConfigError as exc:
         raise ScenarioError(f"{where}: gains: {exc}") from None
+
+
 HIL_FIELDS = {
     "emulator": Spec("bool", doc="softarm bringup runs the regulator emulator (regulator.* lag and dead time)"),
 }
