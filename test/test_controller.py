@@ -143,6 +143,52 @@ def test_slew_rate_bounds_every_change():
         plant.step(out.pressure, dt)
 
 
+def test_slew_step_is_the_rate_times_the_real_update_interval():
+    """Updates every 3 ms (a mocap-rate loop) with a 1 kHz controller: each command may move by slew_rate x 3 ms =
+    6000 Pa, not by one nominal period's 2000 Pa (docs/model.md, "The control law in one frame": every command is
+    limited by controller.slew_rate). A far set-point keeps the command on the slew limit: it ramps by exactly
+    6000 Pa an update (and an update off the 1 kHz schedule is held, not counted as an interval).
+
+    With the step computed from the nominal period (1 ms) it failed: 2000 Pa an update."""
+    slew, dt = 2e6, 3e-3
+    ctl = SlidingModeController.from_config(_params(slew_rate=slew, rate=1000.0))
+    z, far = L0 + 0.2 * 9.81 / (EA / L0), np.array([0.0, 0.0, L0 + 0.05])
+    prev = np.zeros(3)
+    for k in range(6):
+        out = ctl.update(_meas(k * dt, z, 0.0, 0.2 * 9.81), far, np.zeros(3), np.zeros(3))
+        assert out.updated
+        step = (slew * dt) if k else (slew * 1e-3)  # the first update has no interval: one nominal period
+        np.testing.assert_allclose(out.pressure - prev, step, rtol=1e-9)
+        prev = out.pressure
+    out = ctl.update(_meas(5 * dt + 0.5e-3, z, 0.0, 0.2 * 9.81), far, np.zeros(3), np.zeros(3))
+    assert not out.updated  # 0.5 ms is not on the 1 kHz schedule: held
+    out = ctl.update(_meas(6 * dt, z, 0.0, 0.2 * 9.81), far, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(out.pressure - prev, slew * dt, rtol=1e-9)
+
+
+def test_reset_forgets_the_integral_and_runs_as_a_fresh_controller():
+    """After reset() the controller is a new one: integral zero, schedule restarted, and the same commands as a
+    controller just built, update for update, to the bit.
+
+    With reset() keeping its integral it failed: the integral of the first run was still there."""
+    z = L0 + 0.2 * 9.81 / (EA / L0)
+    target = np.array([0, 0, z + 0.005])
+    used = SlidingModeController.from_config(_params())
+    for k in range(50):
+        out = used.update(_meas(k * 1e-3, z, 0.0, 1.962), target, np.zeros(3), np.zeros(3))
+    assert out.integral[2] < -1e-5  # 5 mm below the set-point for 50 ms: the error integrated
+    used.reset()
+    np.testing.assert_array_equal(used.integral, np.zeros(3))
+    np.testing.assert_array_equal(used.last.pressure, np.zeros(3))
+    fresh = SlidingModeController.from_config(_params())
+    for k in range(20):
+        t = 1.0 + k * 1e-3
+        a = used.update(_meas(t, z, 0.0, 1.962), target, np.zeros(3), np.zeros(3))
+        b = fresh.update(_meas(t, z, 0.0, 1.962), target, np.zeros(3), np.zeros(3))
+        np.testing.assert_array_equal(a.data, b.data)
+        assert a.updated == b.updated
+
+
 def test_non_finite_input_holds_the_last_good_command():
     ctl = SlidingModeController.from_config(_params())
     z = L0 + 0.2 * 9.81 / (EA / L0)
@@ -223,6 +269,31 @@ def test_estimator_is_exact_for_a_straight_arm_at_rest():
     F = 3 * AREA * 30e3
     n, _ = est0.estimate(np.array([0, 0, L0 * (1 + F / EA)]), np.eye(3), np.zeros(3), np.zeros(3))
     assert n[2] == pytest.approx(F, rel=1e-12)
+
+
+def test_estimator_viscous_term_is_the_kelvin_voigt_axial_damping_3_eta_a():
+    """A straight arm (no gravity) under a known uniform strain history eps(t) = eps0 sin(w t): the estimate is the
+    integral of eq. 12's axial law along the arm (docs/model.md, "The equations": V_l[2] = 3 eta A) over L0,
+    N = E A eps + 3 eta A eps' + rho A L0 a / 3 (control/estimator.py, the tip velocity L0 eps', the velocity
+    growing linearly to the tip, a = L0 eps''), from the raw Table 3 values, not the estimator's constants.
+
+    With eta A in place of 3 eta A in the estimator it failed: the viscous term one third of the closed form."""
+    p = validate({"arm.gravity": [0.0, 0.0, 0.0]}, base=controller_defaults())
+    est = TipWrenchEstimator.from_config(p)
+    E, eta, A, rho, L = (
+        float(p[k]) for k in ("arm.youngs_modulus", "arm.viscosity", "arm.area", "arm.density", "arm.length")
+    )
+    eps0, w = 0.05, 2 * math.pi * 3.0  # 5 % strain at 3 Hz: strain rates up to 0.94 1/s
+    for t in np.linspace(0.0, 0.5, 26):
+        eps, eps_rate, eps_acc = eps0 * math.sin(w * t), eps0 * w * math.cos(w * t), -eps0 * w**2 * math.sin(w * t)
+        r, v, a = (np.array([0.0, 0.0, x]) for x in (L * (1 + eps), L * eps_rate, L * eps_acc))
+        n, m = est.estimate(r, np.eye(3), v, np.zeros(3), a)
+        N = E * A * eps + 3 * eta * A * eps_rate + rho * A * L * (L * eps_acc) / 3
+        assert n[2] == pytest.approx(N, rel=1e-12, abs=1e-12), t
+        np.testing.assert_array_equal(n[:2], 0.0)
+        # the viscous term alone: the same pose at rest and moving
+        n_rest, _ = est.estimate(r, np.eye(3), np.zeros(3), np.zeros(3), a)
+        assert n[2] - n_rest[2] == pytest.approx(3 * eta * A * eps_rate, rel=1e-9, abs=1e-12), t
 
 
 def test_estimator_against_the_engine_statics():
