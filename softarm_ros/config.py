@@ -66,8 +66,8 @@ class Spec:
 
     def describe_range(self) -> str:
         """Return the allowed range as text, e.g. ``(0, inf)`` or ``[-0.5, 0]``."""
-        if self.kind == "str" and self.choices:
-            return "one of " + ", ".join(self.choices)
+        if self.kind == "str":
+            return ("one of " + ", ".join(self.choices)) if self.choices else "any text"
         if self.kind == "bool":
             return "true or false"
         lo = "-inf" if self.lo is None else f"{self.lo:g}"
