@@ -74,6 +74,37 @@ def test_parameter_reference_names_every_parameter_and_its_range():
     assert docgen.parameters_markdown(extra) != text
 
 
+def test_the_allowed_column_and_softarm_params_say_what_each_kind_holds():
+    """A text parameter's range is "any text" (or its choices), never "a finite number": in docs/parameters.md, in
+    ``softarm params`` and in the error for a value of the wrong kind.
+
+    With Spec.describe_range calling every choice-less parameter a number it failed on the 11 text parameters
+    (bridge.port, sensor.frame_id, the nodes' scenario, section, status_file and wait_for_subscriber)."""
+    rows = {
+        ln.split("`")[1]: ln
+        for ln in (DOCS / "parameters.md").read_text(encoding="utf-8").splitlines()
+        if ln[:3] == "| `"
+    }
+    params = subprocess.run([str(BIN / "softarm"), "params"], capture_output=True, text=True, timeout=60).stdout
+    lines = {ln.split()[0]: ln for ln in params.splitlines() if ln.strip()}
+    text_keys = [k for k, spec in config.SPECS.items() if spec.kind == "str" and not spec.choices]
+    assert len(text_keys) >= 11, text_keys
+    for key, spec in config.SPECS.items():
+        allowed = [c.strip() for c in rows[key].split(" | ")][2]
+        if spec.kind == "str":
+            expected = f"one of {', '.join(spec.choices)}" if spec.choices else "any text"
+            assert allowed == expected, rows[key]
+            assert f"({expected})" in lines[key], lines[key]
+        elif spec.kind == "bool":
+            assert allowed == "true or false", rows[key]
+        else:
+            assert allowed[0] in "[(" or allowed.startswith("each in "), rows[key]
+        if spec.kind in ("str", "bool"):
+            assert "number" not in rows[key].split(" | ")[2] and "finite number" not in lines[key], key
+    with pytest.raises(config.ConfigError, match=r"^bridge\.port = 5: must be any text$"):
+        config.validate_value("bridge.port", 5)
+
+
 def test_topic_table_holds_every_contract_topic():
     text = (DOCS / "architecture.md").read_text(encoding="utf-8")
     for t in contract.topics().values():
@@ -115,20 +146,61 @@ def test_readme_quickstart_runs_as_written(tmp_path):
     assert "arm.youngs_modulus" in outputs["params"]
 
 
-def test_readme_python_example_runs_and_reaches_the_closed_form():
-    code = _block(README.read_text(encoding="utf-8"), "## Python API", "python")
+def _tip_after_the_step(stdout: str) -> tuple[float, float]:
+    match = re.search(r"t = ([0-9.]+) s, tip z = ([0-9.]+) m", stdout)
+    assert match, stdout
+    return float(match.group(1)), float(match.group(2))
+
+
+@pytest.mark.parametrize("where", ["repository", "elsewhere"])
+def test_readme_python_example_runs_where_it_says_and_reaches_the_closed_form(tmp_path, where):
+    """The README's Python example, with the venv's Python, in the repository (its folder first on sys.path, where
+    the source tree's softarm_ros/ has no compiled kernel) and in any other folder: it runs and the tip
+    0.2 s after a 30 kPa step is at the static closed form.
+
+    In the repository it failed before the package took its submodules from the installed copy there
+    (softarm_ros/__init__.py): "the compiled rod kernel softarm_ros/model/_kernel*.so is missing"."""
+    text = README.read_text(encoding="utf-8")
+    code = _block(text, "## Python API", "python")
     assert len(code.strip().splitlines()) <= 6
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert "in the repository too" in text.split("## Python API", 1)[1].split("```", 1)[0]
+    cwd = REPO if where == "repository" else tmp_path
+    assert (cwd / "softarm_ros" / "__init__.py").is_file() == (where == "repository")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    res = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
-    match = re.search(r"t = ([0-9.]+) s, tip z = ([0-9.]+) m", res.stdout)
-    assert match, res.stdout
-    t, tip_z = float(match.group(1)), float(match.group(2))
+    t, tip_z = _tip_after_the_step(res.stdout)
     assert t == 0.2
     # 0.2 s after the 30 kPa step the axial mode (zeta = 0.46 at eta = 1500) has decayed to ~1e-3 of the
     # 22 mm stretch: the tip is at the static closed form of the quickstart test within 0.1 mm
     E, A, L0, rho, g, mt, Ai = 350e3, 0.6e-3, 0.17, 1100.0, 9.81, 0.2, 3.141592653589793e-4
     z = L0 + (3 * 30e3 * Ai + mt * g) * L0 / (E * A) + rho * A * g * L0**2 / (2 * E * A)
     assert abs(tip_z - z) < 1e-4
+
+
+def test_a_source_tree_imports_the_installed_build_and_warns_when_edited_since(tmp_path):
+    """A folder holding the source tree's softarm_ros/__init__.py (no compiled kernel beside it) takes its submodules
+    from the installed copy; a source file newer than that install is named in a warning, none when there is none."""
+    tree = tmp_path / "softarm_ros"
+    tree.mkdir()
+    (tree / "__init__.py").write_text((REPO / "softarm_ros" / "__init__.py").read_text(encoding="utf-8"))
+    installed = Path(config.__file__).resolve().parent
+    probe = "import softarm_ros.model.kernel as k; print(k.__file__)"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+
+    def run() -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True)
+
+    old = (installed / "__init__.py").stat().st_mtime - 10.0
+    os.utime(tree / "__init__.py", (old, old))
+    res = run()
+    assert res.returncode == 0, res.stderr
+    assert Path(res.stdout.strip()).resolve() == installed / "model" / "kernel.py"
+    assert "changed after the install" not in res.stderr, res.stderr
+    (tree / "edited.py").write_text("x = 1\n")  # now: newer than the install
+    res = run()
+    assert res.returncode == 0, res.stderr
+    assert "edited.py changed after the install" in res.stderr and "make install" in res.stderr, res.stderr
 
 
 def _defined_tests(path: Path) -> set[str]:
