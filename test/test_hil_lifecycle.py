@@ -39,7 +39,8 @@ def _measured_since(probe, t: float) -> list[list[float]]:
 
 def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
     """unconfigured (nothing sent) -> configure (LINK, VENT; measured pressures flow; commands counted, not
-    applied) -> activate (the command reached) -> deactivate (vented within 0.5 s, commands not applied) ->
+    applied) -> activate (the command reached) -> deactivate (VENT within 0.1 s, half the watchdog, the measured
+    pressure under 1 % within 0.5 s, commands not applied) ->
     cleanup (vented, link closed: nothing more reaches the device) -> configure, activate again -> shutdown (vents,
     finalized) -> SIGINT.
 
@@ -92,7 +93,9 @@ def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
         low = next(tm for tm, p in probe.measured if tm >= t_deact and max(p) < 0.01 * CMD[0])
         vent = commands(emu.entries(), "VENT", after=t_deact)
         assert vent, commands(emu.entries())[-3:]
-        assert vent[0]["t"] - t_deact <= 0.5, vent[0]["t"] - t_deact
+        # sent on deactivate, not by the watchdog (0.2 s after the last command applied): within half of it, over
+        # DDS (the service round trip included; test_deactivate_vents_at_once_not_by_the_watchdog bounds the bridge)
+        assert vent[0]["t"] - t_deact <= WATCHDOG / 2, vent[0]["t"] - t_deact
         assert low - t_deact <= 0.5, low - t_deact  # the measured pressure (DDS, the probe's clock) at < 1 %
         probe.spin_for(0.5)
         assert not pressure_sets(emu.entries(), after=vent[0]["t"])
@@ -125,6 +128,43 @@ def test_lifecycle_sequence_through_the_services(tmp_path, ros_domain, probe):
         f"{(t_done - t_deact) * 1e3:.0f} ms, device VENT {(vent[0]['t'] - t_deact) * 1e3:.1f} ms and measured < 1 % "
         f"{(low - t_deact) * 1e3:.0f} ms after it was asked for"
     )
+
+
+DEACTIVATE_VENT_BOUND = 0.05  # s: a quarter of the watchdog (0.2 s), which would vent a bridge that did not
+
+
+def test_deactivate_vents_at_once_not_by_the_watchdog(tmp_path):
+    """ManagedBridge (no ROS) over the real pty, the controller's commands still streaming: deactivate sends VENT
+    to the device at once (the emulator sees it within 50 ms of the request, a quarter of the 0.2 s watchdog) and
+    nothing asks for pressure after it; the watchdog did not vent. Three deactivations, the worst is asserted.
+
+    With ``hold()`` no longer venting (BridgeCore.hold stopping the commands only) it failed: the VENT came from
+    the watchdog, about 200 ms after the last command applied."""
+    lim = SafetyLimits(p_max=P_MAX, slew=SLEW, watchdog=WATCHDOG)
+    delays = []
+    with emulator(tmp_path, nice=NICE) as emu:
+        bridge = ManagedBridge(lambda: BridgeRunner(BridgeCore(SerialLink(emu.where, 115200, 0.1), lim), 200.0))
+        assert bridge.configure() == ""
+        with Feeder(bridge) as feed:
+            feed.command = CMD
+            for _ in range(3):
+                t_act = time.monotonic()
+                assert bridge.activate() == "" and bridge.state is Lifecycle.ACTIVE
+                assert wait_for(
+                    lambda t0=t_act: (s := pressure_sets(emu.entries(), after=t0)) and s[-1]["args"] == [4e4] * 3, 5.0
+                )
+                t_deact = time.monotonic()
+                assert bridge.deactivate() == "" and bridge.state is Lifecycle.INACTIVE
+                vent = wait_for(lambda t0=t_deact: commands(emu.entries(), "VENT", after=t0), 2.0)
+                assert vent, commands(emu.entries())[-3:]
+                delays.append(vent[0]["t"] - t_deact)
+                time.sleep(0.3)  # past the watchdog: nothing asks for pressure while inactive
+                assert not pressure_sets(emu.entries(), after=vent[0]["t"]), pressure_sets(emu.entries())[-3:]
+        watchdog_vents = bridge.core.snapshot()["watchdog_vents"]
+        bridge.shutdown()
+    print(f"\ndeactivate -> VENT at the device: {', '.join(f'{d * 1e3:.1f}' for d in delays)} ms")
+    assert max(delays) <= DEACTIVATE_VENT_BOUND, delays
+    assert watchdog_vents == 0
 
 
 def test_managed_bridge_error_path_vents_and_closes(tmp_path):
