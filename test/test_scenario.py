@@ -8,6 +8,7 @@ import yaml
 
 from softarm_ros.control import build_controller
 from softarm_ros.errors import ScenarioError
+from softarm_ros.graph import node_parameters
 from softarm_ros.sim import load_scenario, make_arm, parse_scenario, run_scenario
 from softarm_ros.sim.scenario import DisturbanceSchedule
 
@@ -65,8 +66,9 @@ AT_HOME = {  # the set-point is the plant's own home until t0: e1 = e2 = 0 and t
 }
 
 
-def test_set_plant_changes_only_the_plant_and_the_controller_keeps_the_nominal_model():
-    """``--set plant.arm.tip_mass=0.3`` is a plant-only mismatch: the controller's model keeps the nominal 0.2 kg.
+def test_set_plant_changes_only_the_plant_and_the_controller_keeps_the_nominal_model(repo):
+    """``--set plant.arm.tip_mass=0.3`` is a plant-only mismatch: the controller's model keeps the nominal 0.2 kg,
+    in one process and in the parameters ``softarm bringup`` gives the controller node.
 
     With the plant.* items applied to the controller's parameters too (a matched run) it failed: the nominal tip mass
     0.3 and the two runs' first commands equal."""
@@ -82,6 +84,8 @@ def test_set_plant_changes_only_the_plant_and_the_controller_keeps_the_nominal_m
     fz_plant_only = run_scenario(plant_only).column("fz_cmd")[0]
     fz_matched = run_scenario(matched).column("fz_cmd")[0]
     assert fz_plant_only - fz_matched == pytest.approx((0.3 - 0.2) * 9.81, rel=1e-9)
+    nodes = node_parameters(repo / "config" / "scenarios" / "setpoint.yaml", sets=["plant.arm.tip_mass=0.3"])
+    assert nodes["simulator"]["arm.tip_mass"] == 0.3 and nodes["controller"]["arm.tip_mass"] == 0.2
 
 
 def test_set_plant_beats_the_scenarios_plant_section():
