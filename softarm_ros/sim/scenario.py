@@ -24,7 +24,9 @@ hil: {emulator: true}                 # optional, closed loop: softarm bringup r
 
 Open and closed loop are mutually exclusive. Any key the package does not know is rejected with
 its name; every error is a :class:`~softarm_ros.errors.ScenarioError` with a one-line message.
-Precedence: package defaults < ``overrides`` < ``gains`` < ``controller:`` < ``--set``.
+Precedence: package defaults < ``overrides`` < ``gains`` < ``controller:`` < ``--set`` (the nominal model and the
+controller); the simulated plant starts from those values, then ``plant:`` < ``--set plant.arm.KEY=VALUE`` (neither
+reaches the controller's model).
 """
 
 from __future__ import annotations
