@@ -135,3 +135,36 @@ def test_120s_of_a_double_sine_with_noise_names_no_fault():
     twin = result.extra["twin"]
     print(f"\n120 s double sine: {twin['parameters']}, residual {twin['residual']}")
     assert twin["faults"] == [], twin["faults"]
+
+
+def test_the_offline_twin_on_a_recording_gives_the_live_runs_parameters_and_faults(tmp_path):
+    """Acceptance 5: ``softarm simulate --out`` of the mismatched arm with a leak, live twin in ``--summary``; then
+    ``softarm twin RECORDING.mcap --json`` on that file (the same code, fed only what a real arm gives): the same
+    parameters (to 1e-9) and the same faults at the same times."""
+    scenario = tmp_path / "leak.yaml"
+    text = re.sub(r"^duration: .*$", "duration: 5.0", SCENARIO.read_text(encoding="utf-8"), flags=re.M)
+    scenario.write_text(text + "\nfaults: [{t: 4.0, kind: leak, chamber: 2, fraction: 0.2}]\n", encoding="utf-8")
+    sets = [a for s in ["twin.enabled=true", *MISMATCH] for a in ("--set", s)]
+    live = subprocess.run(
+        [SOFTARM, "simulate", str(scenario), *sets, "--out", "run.mcap", "--summary", "live.json", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert live.returncode == 0, live.stderr
+    offline = subprocess.run(
+        [SOFTARM, "twin", "run.mcap", "--json"], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
+    assert offline.returncode == 0, offline.stderr
+    a = json.loads((tmp_path / "live.json").read_text(encoding="utf-8"))["twin"]
+    b = json.loads(offline.stdout)
+    for key, p in a["parameters"].items():
+        assert b["parameters"][key]["value"] == pytest.approx(p["value"], rel=1e-9), key
+        assert b["parameters"][key]["ci95"] == pytest.approx(p["ci95"], rel=1e-9), key
+    assert [(f["kind"], f.get("chamber"), f["t_detected"]) for f in b["faults"]] == [
+        (f["kind"], f.get("chamber"), f["t_detected"]) for f in a["faults"]
+    ]
+    assert [f["kind"] for f in a["faults"]] == ["leak"]
+    report = subprocess.run([SOFTARM, "twin", "run.mcap"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert "WARN fault  leak in chamber 2 at t = 4.1" in report.stdout, report.stdout

@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("softarm_ros.cli.info", "summarise an MCAP recording (like ros2 bag info)"),
     "bag": ("softarm_ros.cli.bag", "recording tools (repair)"),
     "compare": ("softarm_ros.cli.compare", "re-simulate a recording and compare the tip trajectories"),
+    "twin": ("softarm_ros.cli.twin", "run a recording through the twin: its residual, fitted parameters and faults"),
     "bringup": ("softarm_ros.cli.bringup", "start the ROS 2 graph for a scenario, one process per node"),
     "demo": ("softarm_ros.cli.demo", "the main job: the set-point scenario through the ROS graph"),
     "sweep": ("softarm_ros.cli.sweep", "run a scenario over a grid or random samples of parameters (Dask)"),
