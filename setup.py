@@ -27,6 +27,7 @@ ROS_EXECUTABLES = {
     "recorder": "softarm_ros.nodes.recorder",
     "replay": "softarm_ros.nodes.replay",
     "regulator_bridge": "softarm_ros.nodes.regulator_bridge",
+    "twin": "softarm_ros.nodes.twin",
 }
 
 LAUNCHER = """#!/bin/sh

@@ -31,6 +31,10 @@
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the commands before the first one
       priority: 0               # SCHED_FIFO priority where permitted; 0 = normal scheduling
       status_file: ""           # JSON final status for bringup; empty = none
+    twin_node:
+      save_path: twin_parameters.yaml   # the ~/save service's parameter file (the fitted arm)
+      priority: 0               # SCHED_FIFO priority where permitted (bringup: below the loop's); 0 = normal
+      status_file: ""           # JSON summary at shutdown for bringup; empty = none
     trajectory_node:
       scenario: ""              # scenario file whose trajectory section is published
       section: ""               # inline YAML trajectory section when no scenario is given; empty: hold home

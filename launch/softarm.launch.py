@@ -47,7 +47,7 @@ def _nodes(context, *args, **kwargs):
         )
     nodes = {
         name: Node(package="softarm_ros", executable=name, name=name, output="screen", parameters=[params[name]])
-        for name in ("regulator_bridge", "trajectory", "controller", "simulator")
+        for name in ("regulator_bridge", "twin", "trajectory", "controller", "simulator")
         if name in params
     }
     actions += list(nodes.values())

@@ -113,6 +113,16 @@ topics:
     units: s
     frame: ""
     description: simulation time published by the simulator
+  twin_residual:
+    name: /softarm/twin/residual
+    type: std_msgs/msg/Float64MultiArray
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: SI (t s, forces N, lateral m, youngs_modulus Pa, tip_mass kg); layout labels name each value
+    frame: softarm_base
+    description: >-
+      the twin's residual at each capture pose it modelled (the measured pose against the reduced model on the
+      measured pressures, docs/model.md "The twin"): t, the axial force residual and its std, the lateral residual
+      (x, y) and its std, the fitted E and tip mass, the number of faults named
   diagnostics:
     name: /diagnostics
     type: diagnostic_msgs/msg/DiagnosticArray

@@ -413,6 +413,16 @@ SPECS: dict[str, Spec] = {
     "controller_node.status_file": Spec(
         "str", unit="", doc="JSON file the controller writes its final status to (bringup reads it); empty: none"
     ),
+    # --- the twin node (docs/model.md, "The twin") ---
+    "twin_node.save_path": Spec(
+        "str", unit="", doc="parameter file the twin's ~/save service writes the fitted arm to (relative: the cwd)"
+    ),
+    "twin_node.priority": Spec(
+        "int", 0, 99, unit="", doc="SCHED_FIFO priority of the twin where permitted (0: normal scheduling)"
+    ),
+    "twin_node.status_file": Spec(
+        "str", unit="", doc="JSON file the twin writes its run's summary to at shutdown (bringup reads it); empty: none"
+    ),
     # --- the trajectory node (docs/graph.md) ---
     "trajectory_node.scenario": Spec("str", unit="", doc="scenario file whose trajectory section is published"),
     "trajectory_node.section": Spec(

@@ -17,7 +17,7 @@ import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory, get_resource
 
 # The executables issue 4 and 5 name for `ros2 run softarm_ros <name>`.
-EXECUTABLES = ("simulator", "controller", "trajectory", "recorder", "replay", "regulator_bridge")
+EXECUTABLES = ("simulator", "controller", "trajectory", "recorder", "replay", "regulator_bridge", "twin")
 
 
 def test_ament_index_holds_softarm_ros():

@@ -69,3 +69,40 @@ def test_the_real_arm_chain_through_bringup_holds_its_setpoints_and_its_recordin
         timeout=120,
     )
     assert plot.returncode == 0 and (tmp_path / "run.png").stat().st_size > 10_000, plot.stderr
+
+
+def test_the_twin_node_runs_beside_the_chain_and_publishes_its_residual(tmp_path, ros_domain):
+    """Issue 25, item 1: ``softarm bringup config/scenarios/real_arm_twin.yaml --record`` (twin.enabled) starts the
+    twin node beside the chain: its residual on the contract's twin_residual (a labelled Float64MultiArray) and its
+    status on /diagnostics are recorded, and the summary names what it fitted. (Its fit through the graph depends on
+    the load; the one-process figures are test_twin.py's.)"""
+    from softarm_ros.bag import BagReader
+    from softarm_ros.messages import builders as msgs
+    from softarm_ros.nodes.twin import RESIDUAL_LABELS
+
+    scenario = config_path("scenarios/real_arm_twin.yaml")
+    bag = tmp_path / "twin.mcap"
+    proc = subprocess.run(
+        [SOFTARM, "bringup", str(scenario), "--duration", "3", "--record", str(bag)],
+        env=ros_domain,
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=tmp_path,
+    )
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-4000:]
+    line = re.search(r"bringup: twin: (ok|WARN): .*?(\d+) of (\d+) poses; youngs_modulus (\S+)", out)
+    assert line, out[-3000:]
+    residual, statuses = [], []
+    topic, diag = contract.topic("twin_residual").name, contract.topic("diagnostics").name
+    with BagReader(bag) as reader:
+        for m, d in reader.decoded(topics=[topic, diag]):
+            if m.topic == topic:
+                residual.append(msgs.labelled_values(d))
+            else:
+                statuses += [s for s in d["status"] if s["name"] == "softarm: twin"]
+    assert len(residual) >= 50, len(residual)
+    assert set(residual[-1]) == set(RESIDUAL_LABELS)
+    assert all(r["lateral_std"] == 1e-4 for r in residual)  # the sensor's noise, the scenario's
+    assert statuses and {"poses", "arm.youngs_modulus.value"} <= {kv["key"] for kv in statuses[-1]["values"]}

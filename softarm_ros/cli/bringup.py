@@ -93,6 +93,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run the regulator emulator (lag and dead time from regulator.*) and the bridge on it, the plant on "
         "the measured pressures, as a scenario's 'hil: {emulator: true}' does (docs/hil.md)",
     )
+    _twin_argument(parser)
+
+
+def _twin_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--twin",
+        action="store_true",
+        help="run the twin node beside the loop (needs sensor.rate: the emulated capture; docs/model.md 'The twin')",
+    )
 
 
 def options(args: argparse.Namespace) -> GraphOptions:
@@ -108,6 +117,7 @@ def options(args: argparse.Namespace) -> GraphOptions:
         loop_priority=args.loop_priority,
         gains=args.gains,
         emulate_regulators=args.emulate_regulators,
+        twin=args.twin,
     )
 
 

@@ -331,6 +331,36 @@ class SlidingModeController:
             new._t_first, new.updates = new._t_last, 1
         return new
 
+    def handed_over(
+        self, arm: ArmParameters, r_des: np.ndarray, v_des: np.ndarray, a_des: np.ndarray
+    ) -> SlidingModeController:
+        """:meth:`retuned` onto a new model of the arm (the twin's fit, docs/model.md "The twin"), bumpless: the
+        integral moves so that the axial force command of eq. 20 at the set-point stays what it was.
+
+        F_p = n_L - m_t G + m_t a (eq. 20), with a's integral part -(K c3/c2) int e1 inside the boundary layer
+        (K = k1 + k2/phi, control/loopcheck.py): a new tip mass m' and feedforward n_L' change F_p,z by
+        dF = dn_z - dm G_z + dm a_z, which the integral takes back: d int e1 = dF / (m' K c3/c2). With the rod's
+        force measured (force_source plant, estimate) only the tip mass moves it.
+        """
+        new = self.retuned(self.settings, arm)
+        s = self.settings
+        K = s.k1 + (s.k2 if s.saturation == "printed" else s.k2 / s.phi)
+        gain = new.tip_mass * K * s.c3 / s.c2
+        if not (math.isfinite(gain) and gain > 0.0):
+            return new
+        dn = 0.0
+        if self.feedforward is not None and new.feedforward is not None:
+            dn = float(
+                new.feedforward.force(r_des, v_des, a_des)[0][2] - self.feedforward.force(r_des, v_des, a_des)[0][2]
+            )
+        dm = new.tip_mass - self.tip_mass
+        accel = float(self.last.data[_ACC][2]) if self.last is not None else float(a_des[2])
+        d_force = dn - dm * float(self.gravity[2]) + dm * accel
+        integral = new.integral
+        integral[2] += d_force / gain
+        new.integral = integral
+        return new
+
     def due(self, t: float) -> bool:
         """Whether t is on the controller's own period (the first call always is)."""
         if self._t_first is None:

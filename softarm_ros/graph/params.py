@@ -105,6 +105,7 @@ def node_parameters(
     gains: str = "auto",
     emulator_link: str | Path | None = None,
     emulate: bool = False,
+    twin: bool = False,
 ) -> dict[str, dict[str, Any]]:
     """Return every node's flat ROS parameters for a scenario (the params file bringup writes).
 
@@ -199,6 +200,21 @@ def node_parameters(
     if settings(ControllerSettings, nominal).feedback == "measured":
         # the poses are stamped on the simulator's clock (the time they were true): the controller's updates too
         out["controller"]["use_sim_time"] = True
+    if twin or bool(sc.params.get("twin.enabled", False)):
+        if float(sc.params.get("sensor.rate", 0.0)) <= 0.0:
+            raise SoftarmError(
+                f"{scenario_path}: the twin (--twin, twin.enabled) needs the capture's poses: set sensor.rate "
+                "(the simulator's emulated motion capture; docs/model.md, 'The twin')"
+            )
+        out["twin"] = {
+            **{
+                k: v
+                for k, v in sc.params.items()
+                if k.startswith(("arm.", "estimator.", "sensor.", "regulator.", "twin."))
+            },
+            "solver.dt": sc.dt,
+            "use_sim_time": True,  # the poses are stamped on the simulator's clock; the pressures timed by it too
+        }
     # A scenario (or --set) that sets any bridge.* parameter runs the regulator bridge in the graph, configured and
     # activated (bridge.autostart: inactive to start it inactive), the plant on its measured pressures (docs/hil.md)
     bridge = own("bridge.")

@@ -72,6 +72,7 @@ class GraphOptions:
     env: Mapping[str, str] | None = None
     extra_args: Mapping[str, Sequence[str]] | None = None
     emulate_regulators: bool = False
+    twin: bool = False  # run the twin node beside the loop (bringup --twin; a scenario's twin.enabled does too)
 
 
 @dataclass
@@ -119,6 +120,8 @@ class GraphResult:
                 out.append(f"{name}: estop asserted {st['estops']} times")
         if feedback := self.statuses.get("controller", {}).get("feedback"):
             out.append(_feedback_line(feedback))
+        if twin := self.statuses.get("twin"):
+            out.append(_twin_line(twin))
         if emu := self.statuses.get(EMULATOR):
             out.append(_emulator_line(emu))
         return out
@@ -146,6 +149,27 @@ def _feedback_line(f: Mapping[str, Any]) -> str:
         f"{float(f.get('longest_gap_s') or 0.0):.3g} s"
         + (f"; {f['late_setpoints']} updates on a set-point older than 0.1 s" if f.get("late_setpoints") else "")
     )
+
+
+def _twin_line(st: Mapping[str, Any]) -> str:
+    """The summary line of the twin node (its fit and the faults it named: docs/model.md, "The twin")."""
+    p = st.get("parameters", {})
+    fit = ", ".join(
+        f"{k.split('.', 1)[1]} {v['value']:.4g} [{v['ci95'][0]:.4g}, {v['ci95'][1]:.4g}]"
+        for k, v in p.items()
+        if v.get("identified", True)
+    )
+    faults = st.get("faults", [])
+    named = "; ".join(
+        f"{f['kind']}{' in chamber ' + str(f['chamber']) if f.get('chamber') else ''} at t = {f['t_detected']:g} s"
+        for f in faults
+    )
+    poses, expected = int(st.get("poses", 0)), int(st.get("poses_expected", 0))
+    behind = poses < 0.8 * expected
+    warn = ("faults named: " + named + "; " if faults else "") + (
+        f"took {poses} of about {expected} capture poses (the node fell behind); " if behind else ""
+    )
+    return f"twin: {'WARN: ' + warn if warn else 'ok: '}{poses} of {expected} poses; {fit} (95 %)"
 
 
 def _emulator_line(st: Mapping[str, Any]) -> str:
@@ -180,7 +204,11 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
     opts = dataclasses.replace(options or GraphOptions(), **fields)  # an unknown keyword: TypeError
     env_ = child_env(opts.env)  # the domain is chosen once, here
     with tempfile.TemporaryDirectory(prefix="softarm_status_") as tmp:
-        files = {"simulator": Path(tmp) / "simulator.json", "controller": Path(tmp) / "controller.json"}
+        files = {
+            "simulator": Path(tmp) / "simulator.json",
+            "controller": Path(tmp) / "controller.json",
+            "twin": Path(tmp) / "twin.json",
+        }
         emulation = regulator_emulation(scenario, opts.sets, opts.emulate_regulators)
         result = _run_graph(scenario, opts, env_, files, (emulation, Path(tmp)) if emulation is not None else None)
         result.domain = int(env_["ROS_DOMAIN_ID"])
@@ -216,12 +244,15 @@ def _run_graph(
             opts.gains,
             emulator_link=link,
             emulate=opts.emulate_regulators,
+            twin=opts.twin,
         ),
         mode,
         opts.loop_priority,
     )
     params["simulator"]["simulator.status_file"] = str(status_files["simulator"])
     params["controller"]["controller_node.status_file"] = str(status_files["controller"])
+    if "twin" in params:
+        params["twin"]["twin_node.status_file"] = str(status_files["twin"])
     if record is not None:
         from ..nodes.recorder import NODE_NAME  # optional: rclpy (the graph's library imports no ROS until it records)
 
@@ -281,7 +312,7 @@ def _run_graph(
                 procs[EMULATOR] = NodeProcess(EMULATOR, argv, env_, echo=echo).start()
                 if not _wait_ready(procs[EMULATOR], link, EMULATOR_START_TIMEOUT):
                     return _fail(procs, EMULATOR, "the regulator emulator did not start", log_lines, say, t0)
-            order: list[str] = ["regulator_bridge", "trajectory", "controller", "simulator"]
+            order: list[str] = ["regulator_bridge", "twin", "trajectory", "controller", "simulator"]
             for name in [n for n in order if n in params]:
                 extra = list((opts.extra_args or {}).get(name, ()))
                 procs[name] = NodeProcess(name, node_command(name, params_file, extra), env_, echo=echo).start()
@@ -321,7 +352,7 @@ def _wait_ready(proc: NodeProcess, ready: Path, timeout: float) -> bool:
 def _stop_all(procs: Mapping[str, NodeProcess]) -> None:
     """Stop the nodes (trajectory, controller, simulator, bridge), then the regulator emulator (the bridge's vent has
     reached it), the recorder last."""
-    order = [n for n in ("trajectory", "controller", "simulator", "regulator_bridge") if n in procs]
+    order = [n for n in ("trajectory", "controller", "simulator", "regulator_bridge", "twin") if n in procs]
     threads = [threading.Thread(target=procs[n].stop) for n in order]
     for t in threads:
         t.start()

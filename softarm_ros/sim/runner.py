@@ -281,8 +281,10 @@ class Lockstep:
             self.vented_by_twin = True
         if twin.settings.adapt and t >= self._handover_at - 1e-9:
             self._handover_at = t + twin.settings.update_period
-            if twin.determined():
-                controller = controller.retuned(controller.settings, twin.handover(controller.arm))
+            if twin.determined() and twin.at_rest(t):
+                controller = controller.handed_over(
+                    twin.handover(controller.arm), sp.position, sp.velocity, sp.acceleration
+                )
                 self.controller = controller
         return controller
 

@@ -163,6 +163,8 @@ class Twin:
     sensor : the capture's registration and noise (``sensor.*``, the controller's knowledge of it).
     regulator : the regulators' model (``regulator.*``): the pressure residual's prediction and noise.
     estimator : the twin's own tip estimator's settings (``estimator.*``).
+    pressure_offset_test : whether a regulator's measured pressure off the model's prediction names it stuck (the
+        pressures timed as the commands were); else only a held output does.
     """
 
     def __init__(
@@ -172,8 +174,13 @@ class Twin:
         sensor: SensorSettings,
         regulator: RegulatorSettings,
         estimator: EstimatorSettings,
+        pressure_offset_test: bool = True,
     ) -> None:
         self.settings = s = settings
+        # the regulators' offset test needs the pressures timed as the commands were (the one-process loop, a
+        # recording); the twin node times headerless pressure messages by their arrival, so it takes only the
+        # held-output test (a ramp's arrival jitter would read as an offset)
+        self.pressure_offset_test = pressure_offset_test
         self.arm = arm
         self.sensor = sensor
         self.regulator = regulator
@@ -427,7 +434,8 @@ class Twin:
         still = 2.0 * resolution + 2.0 * k * noise
         moving = np.ptp(predicted, axis=0)
         held = (np.ptp(measured, axis=0) <= still) & (moving > 4.0 * still + 20.0)
-        for i in np.nonzero((np.abs(mean) > tolerance) | held)[0]:
+        offset = np.abs(mean) > tolerance if self.pressure_offset_test else np.zeros(len(mean), dtype=bool)
+        for i in np.nonzero(offset | held)[0]:
             evidence = (
                 f"measured held within {still:.0f} Pa while the commands' model moved {moving[i]:.0f} Pa"
                 if held[i]
@@ -494,6 +502,11 @@ class Twin:
             viscosity=toward(current.viscosity, target.viscosity),
             tip_mass=toward(current.tip_mass, target.tip_mass) if current.tip_mass > 0 else target.tip_mass,
         )
+
+    def at_rest(self, t: float) -> bool:
+        """Whether the set-point has been at rest for the settling time at t (the hand-over waits for a hold: in a
+        move the fit also takes up what the quasi-static model leaves out of the dynamics)."""
+        return t - self._moved_at > _SETTLE
 
     def determined(self) -> bool:
         """Whether the stiffness scale and the tip mass are known within 5 % (95 %) and no model fault (a leak)
