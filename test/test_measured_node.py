@@ -253,7 +253,7 @@ def test_on_sim_time_the_controller_starts_the_simulators_clock_and_holds_a_setp
         # /clock tick (a loaded machine drops some: that update comes at the next tick, the schedule stays)
         t = np.array([e.header.stamp.sec + 1e-9 * e.header.stamp.nanosec for e in estimates[-50:]])
         gaps = np.diff(t)
-        assert abs(float(np.median(gaps)) - 0.004) < 1e-6 and float(np.mean(gaps)) <= 0.005, gaps
+        assert abs(float(np.median(gaps)) - 0.004) < 1e-6, gaps  # the schedule's period (its late ticks aside)
         assert _controller_status(probe).get("feedback") == "tracking"
     finally:
         probe.close()

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import json
 import struct
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from rclpy.node import Node
 from std_srvs.srv import Trigger
@@ -57,6 +58,16 @@ RESIDUAL_LABELS = (
 _DIAGNOSTICS_PERIOD = 0.5  # s of the node's clock
 
 
+@dataclass(frozen=True)
+class TwinNodeSettings:
+    """The twin node's own parameters (``twin_node.*``)."""
+
+    GROUP: ClassVar[str] = "twin_node"
+    save_path: str  # the ~/save service's parameter file
+    priority: int  # SCHED_FIFO priority where permitted; 0: normal scheduling
+    status_file: str  # JSON summary at shutdown; empty: none
+
+
 class TwinNode(Node):
     """The twin beside the arm (module docstring)."""
 
@@ -64,6 +75,7 @@ class TwinNode(Node):
         super().__init__("twin")
         self.params = parameters.Parameters(self, KEYS, read_only=KEYS)
         p = self.params.values
+        self.settings = config.settings(TwinNodeSettings, p)
         self.twin = Twin(
             config.settings(TwinSettings, p),
             config.settings(ArmParameters, p),
@@ -86,7 +98,7 @@ class TwinNode(Node):
         self._taps = common.Taps(self)
         self._taps.add("setpoint")
         self.create_service(Trigger, "~/save", self._on_save)
-        common.raise_priority(self, int(p.get("twin_node.priority", 0)))
+        common.raise_priority(self, self.settings.priority)
         self.get_logger().info(
             f"twin on {self._pose_sub.topic_name}: the fitted stiffness and tip mass, the faults named "
             f"(threshold {self.twin.settings.threshold:g} standard errors over {self.twin.settings.window:g} s)"
@@ -185,7 +197,6 @@ class TwinNode(Node):
                 for f in faults
             )
             return {"name": "softarm: twin", "level": "warn", "message": f"faults named: {named}", "values": values}
-        p = summary["parameters"]
         expected = self.expected_poses()
         values["poses_expected"] = expected
         if summary["poses"] < 0.8 * expected:
@@ -198,13 +209,14 @@ class TwinNode(Node):
         return {
             "name": "softarm: twin",
             "level": "ok",
-            "message": f"E {p['arm.youngs_modulus']['value']:.4g} Pa, tip mass {p['arm.tip_mass']['value']:.4g} kg"
+            "message": f"E {self.twin.theta[0] * self.twin.arm.youngs_modulus:.4g} Pa, tip mass "
+            f"{self.twin.theta[2]:.4g} kg"
             f" ({'determined' if self.twin.determined() else 'not yet determined'})",
             "values": values,
         }
 
     def _on_save(self, request: Any, response: Any) -> Any:
-        path = str(self.params.values.get("twin_node.save_path") or "twin_parameters.yaml")
+        path = self.settings.save_path or "twin_parameters.yaml"
         arm = self.twin.adapted_arm()
         try:
             write_parameters(
@@ -226,7 +238,7 @@ class TwinNode(Node):
         self.get_logger().info(f"twin: {summary['poses']} poses, parameters {summary['parameters']}")
         for f in summary["faults"]:
             self.get_logger().warning(f"twin: fault named: {f}")
-        path = str(self.params.values.get("twin_node.status_file") or "")
+        path = self.settings.status_file
         if path:
             with open(path, "w", encoding="utf-8") as fh:
                 json.dump(

@@ -470,8 +470,8 @@ class Twin:
         ):
             value, half = self.theta[i] * nominal, _Z95 * sd[i] * nominal
             out[key] = {"value": float(value), "ci95": [float(value - half), float(value + half)]}
-        # the viscosity's fit takes up the dynamics the reduced model leaves out; not handed over (adapted_arm)
-        out["arm.viscosity"]["identified"] = False
+            if i == 1:  # the viscosity's fit takes up the dynamics the reduced model leaves out: not handed over
+                out[key]["identified"] = False
         return out
 
     def adapted_arm(self) -> ArmParameters:

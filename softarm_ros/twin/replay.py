@@ -25,6 +25,7 @@ from ..bag import BagReader
 from ..control.tip_estimator import EstimatorSettings
 from ..errors import ScenarioError, SoftarmError
 from ..messages import builders as msgs
+from ..model.params import SolverSettings
 from ..sim.scenario import scenario_from_text
 from .core import Twin, TwinSettings
 
@@ -104,7 +105,7 @@ def replay_twin(path: str | Path, params: dict[str, Any], pose_topic: str | None
         config.settings(RegulatorSettings, params),
         config.settings(EstimatorSettings, params),
     )
-    dt_ns = int(round(float(params["solver.dt"]) * 1e9))
+    dt_ns = int(round(config.settings(SolverSettings, params).dt * 1e9))
     bad = 0
     with BagReader(path) as reader:
         for t_ns, kind, value in _events(reader, dt_ns, pose_topic or contract.topic("mocap_pose").name):
