@@ -40,3 +40,4 @@
       section: ""               # inline YAML trajectory section when no scenario is given; empty: hold home
       rate: 1000.0              # Hz without sim time; with /clock one set-point per tick
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the set-point before the first one
+      priority: 0               # SCHED_FIFO priority where permitted; 0 = normal scheduling

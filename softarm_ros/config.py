@@ -443,6 +443,13 @@ SPECS: dict[str, Spec] = {
         "subscribed to the set-point, all matched, before it is published; "
         "empty: none",
     ),
+    "trajectory_node.priority": Spec(
+        "int",
+        0,
+        99,
+        unit="",
+        doc="SCHED_FIFO priority of the trajectory node where permitted (0: normal scheduling)",
+    ),
     # --- the workspace set-points are clamped to (docs/graph.md) ---
     "workspace.z_min": Spec(
         "float",

@@ -347,7 +347,9 @@ def write_params_file(params: Mapping[str, Mapping[str, Any]], path: Path) -> Pa
 
 def with_loop_priority(params: dict[str, dict[str, Any]], mode: str, priority: int) -> dict[str, dict[str, Any]]:
     """In realtime mode, run the simulator and the controller at SCHED_FIFO ``priority`` (0: leave them); a
-    ``--set`` of either parameter wins. Lockstep and fast mode do not wait on the wall clock: left alone."""
+    ``--set`` of either parameter wins (``trajectory_node.priority`` is the trajectory's, left at normal scheduling:
+    at the loop's it did not help on a loaded 2-core machine, measured). Lockstep and fast mode do not wait on the
+    wall clock: left alone."""
     if mode == "realtime" and priority:
         params["simulator"].setdefault("simulator.priority", int(priority))
         params["controller"].setdefault("controller_node.priority", int(priority))

@@ -52,6 +52,7 @@ class TrajectoryNodeSettings:
     section: str
     rate: float
     wait_for_subscriber: str
+    priority: int
 
 
 class _Hold(Trajectory):
@@ -128,6 +129,7 @@ class TrajectoryNode(Node):
         self.clamped = 0
         common.create_subscription(self, "clock", self._on_clock, raw=True)
         self._timer = self.create_timer(1.0 / s.rate, self._on_timer)
+        common.raise_priority(self, s.priority)
         self.get_logger().info(f"{type(self.trajectory).__name__} from home {np.round(home, 6).tolist()} m")
 
     def publish_at(self, ns: int) -> None:
