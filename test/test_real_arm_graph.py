@@ -106,3 +106,40 @@ def test_the_twin_node_runs_beside_the_chain_and_publishes_its_residual(tmp_path
     assert set(residual[-1]) == set(RESIDUAL_LABELS)
     assert all(r["lateral_std"] == 1e-4 for r in residual)  # the sensor's noise, the scenario's
     assert statuses and {"poses", "arm.youngs_modulus.value"} <= {kv["key"] for kv in statuses[-1]["values"]}
+
+
+def test_the_twin_nodes_save_service_writes_a_parameter_file_simulate_takes(tmp_path, ros_domain):
+    """Issue 25, item 2: ``~/save`` (std_srvs/Trigger) of ``ros2 run softarm_ros twin`` writes the fitted arm as a
+    ROS parameter file; ``softarm simulate --config`` takes it. With no pose yet the fit is the prior: the nominal
+    arm (config/arm.yaml: E 350 kPa, tip mass 0.2 kg), which the file must hold exactly. Started bare (no capture
+    noise given) the node says which parameters it needs in one line and exits."""
+    import yaml
+    from rosgraph_helpers import NodeProc, Probe
+    from std_srvs.srv import Trigger
+
+    bare = NodeProc("twin", ros_domain, tmp_path)  # started bare: no capture noise to weigh residuals by
+    assert bare.proc.wait(timeout=60) != 0
+    assert "sensor.position_noise" in bare.text() and "Traceback" not in bare.text(), bare.text()
+    out = tmp_path / "fitted.yaml"
+    noise = ["-p", "sensor.position_noise:=1.0e-4", "-p", "sensor.orientation_noise:=8.7e-4"]
+    node = NodeProc("twin", ros_domain, tmp_path, ["-p", f"twin_node.save_path:={out}", *noise])
+    probe = Probe(ros_domain)
+    try:
+        client = probe.node.create_client(Trigger, "/twin/save")
+        probe.wait(lambda: client.service_is_ready(), 60.0, "the twin's ~/save service")
+        future = client.call_async(Trigger.Request())
+        probe.wait(future.done, 20.0, "the save")
+        assert future.result().success, future.result().message
+    finally:
+        probe.close()
+        assert node.stop() == 0, node.text()
+    values = yaml.safe_load(out.read_text(encoding="utf-8"))["/**"]["ros__parameters"]["arm"]
+    assert values == {"youngs_modulus": 350e3, "tip_mass": 0.2}
+    sim = subprocess.run(
+        [SOFTARM, "simulate", str(config_path("scenarios/setpoint.yaml")), "--config", str(out), "--duration", "0.05"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert sim.returncode == 0, sim.stderr

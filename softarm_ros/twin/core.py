@@ -47,6 +47,7 @@ import numpy as np
 from ..arm import ArmParameters
 from ..arm.hardware import RegulatorSettings, SensorSettings
 from ..control.tip_estimator import EstimatorSettings, TipEstimator, to_base
+from ..errors import ConfigError
 
 __all__ = ["NamedFault", "Twin", "TwinSettings"]
 
@@ -184,7 +185,13 @@ class Twin:
         self.arm = arm
         self.sensor = sensor
         self.regulator = regulator
-        self.estimator = TipEstimator(estimator, sensor.position_noise, sensor.orientation_noise)
+        try:
+            self.estimator = TipEstimator(estimator, sensor.position_noise, sensor.orientation_noise)
+        except ValueError as exc:  # no noise to weigh the residuals by: a configuration, said in one line
+            raise ConfigError(
+                f"twin: {exc}; the twin measures its residuals in the capture's noise (sensor.position_noise, "
+                "sensor.orientation_noise: what 'softarm register' reports)"
+            ) from None
         self.sigma_pos = float(estimator.position_noise or sensor.position_noise)
         self.EA, self.VA = arm.axial_stiffness / arm.length, arm.axial_damping / arm.length
         self.rhoAL = arm.mass_per_length * arm.length
