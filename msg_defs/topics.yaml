@@ -123,6 +123,16 @@ topics:
       the twin's residual at each capture pose it modelled (the measured pose against the reduced model on the
       measured pressures, docs/model.md "The twin"): t, the axial force residual and its std, the lateral residual
       (x, y) and its std, the fitted E and tip mass, the number of faults named
+  twin_parameters:
+    name: /softarm/twin/parameters
+    type: std_msgs/msg/Float64MultiArray
+    qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+    units: SI (t s, youngs_modulus Pa, tip_mass kg); layout labels name each value
+    frame: ""
+    description: >-
+      the arm the twin hands to the controller (twin.adapt): once its fit is determined, in a hold, every
+      twin.update_period, each value at most twin.max_change from the last one sent; the controller's model takes
+      it bumplessly (docs/model.md "The twin")
   diagnostics:
     name: /diagnostics
     type: diagnostic_msgs/msg/DiagnosticArray

@@ -74,8 +74,9 @@ def test_the_real_arm_chain_through_bringup_holds_its_setpoints_and_its_recordin
 def test_the_twin_node_runs_beside_the_chain_and_publishes_its_residual(tmp_path, ros_domain):
     """Issue 25, item 1: ``softarm bringup config/scenarios/real_arm_twin.yaml --record`` (twin.enabled) starts the
     twin node beside the chain: its residual on the contract's twin_residual (a labelled Float64MultiArray) and its
-    status on /diagnostics are recorded, and the summary names what it fitted. (Its fit through the graph depends on
-    the load; the one-process figures are test_twin.py's.)"""
+    status on /diagnostics are recorded, the controller takes its fitted arm (twin_parameters, in the holds, 2 % a
+    step at most), and the summary names what it fitted. (Its fit through the graph depends on the load; the
+    one-process figures are test_twin.py's.)"""
     from softarm_ros.bag import BagReader
     from softarm_ros.messages import builders as msgs
     from softarm_ros.nodes.twin import RESIDUAL_LABELS
@@ -106,6 +107,16 @@ def test_the_twin_node_runs_beside_the_chain_and_publishes_its_residual(tmp_path
     assert set(residual[-1]) == set(RESIDUAL_LABELS)
     assert all(r["lateral_std"] == 1e-4 for r in residual)  # the sensor's noise, the scenario's
     assert statuses and {"poses", "arm.youngs_modulus.value"} <= {kv["key"] for kv in statuses[-1]["values"]}
+    # the hand-over: the twin's fitted arm to the controller, in the hold, each step within twin.max_change (2 %)
+    model = []
+    with BagReader(bag) as reader:
+        for _, d in reader.decoded(topics=[contract.topic("twin_parameters").name]):
+            model.append(msgs.labelled_values(d))
+    taken = re.search(r"the twin's model taken (\d+) times", out)
+    assert model and taken and int(taken.group(1)) >= 1, out[-3000:]
+    E = [350e3] + [m["youngs_modulus"] for m in model]
+    assert all(abs(b / a - 1.0) <= 0.02 + 1e-12 for a, b in zip(E, E[1:])), E
+    assert all(m["t"] >= 0.8 + 0.5 for m in model)  # the first hold from 0.8 s, settled 0.5 s
 
 
 def test_the_twin_nodes_save_service_writes_a_parameter_file_simulate_takes(tmp_path, ros_domain):

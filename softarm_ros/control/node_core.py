@@ -29,8 +29,10 @@ waiting or degraded, the set-point; vent, nothing is published (the regulator br
 from __future__ import annotations
 
 import json
+import math
 from collections import OrderedDict, deque
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -170,6 +172,8 @@ class ControllerCore:
         self.dropped_poses = 0  # poses that waited too long for the clock to reach their stamp
         self.missed_periods = 0  # controller periods with no tick (the timer fell behind)
         self.late_setpoints = 0  # updates whose newest set-point was older than _SETPOINT_HORIZON
+        self.twin_model: tuple[float, float] | None = None  # (E, tip mass) the twin handed over (take_model)
+        self.twin_model_updates = 0
         self._t_tick: float | None = None  # the newest tick's instant with a set-point, s
         self._t_first: float | None = None  # the first update's instant (the controller's schedule starts there)
         self._t_call: float | None = None  # the newest update or hold instant
@@ -230,8 +234,27 @@ class ControllerCore:
         gains = ControllerSettings.from_config(params)
         if gains.rate != self.controller.settings.rate and self._t_first is not None:
             self._t_first = self._t_call  # a new rate restarts the schedule at the last update (retuned())
-        self.controller = self.controller.retuned(gains, config.settings(ArmParameters, params))
+        arm = config.settings(ArmParameters, params)
+        if self.twin_model is not None:  # the twin's fit stays the model (take_model)
+            arm = replace(arm, youngs_modulus=self.twin_model[0], tip_mass=self.twin_model[1])
+        self.controller = self.controller.retuned(gains, arm)
         self.tolerated = tolerated_delay(gains, dt=self.dt)
+
+    def take_model(self, youngs_modulus: float, tip_mass: float) -> bool:
+        """The twin's fitted arm (``twin_parameters``, docs/model.md "The twin"): the controller's model takes it,
+        bumplessly (:meth:`SlidingModeController.handed_over` at the newest set-point); non-finite or non-positive
+        values are refused. Return whether it was taken."""
+        if not (math.isfinite(youngs_modulus) and youngs_modulus > 0 and math.isfinite(tip_mass) and tip_mass >= 0):
+            self.log.warning("ignored a non-finite or non-positive model from the twin", throttle_duration_sec=1.0)
+            return False
+        if self._last_setpoint is None:
+            return False
+        _, r, v, a = self._last_setpoint
+        arm = replace(self.controller.arm, youngs_modulus=float(youngs_modulus), tip_mass=float(tip_mass))
+        self.controller = self.controller.handed_over(arm, r, v, a)
+        self.twin_model = (float(youngs_modulus), float(tip_mass))
+        self.twin_model_updates += 1
+        return True
         self.loop.tolerated = self.tolerated
 
     # ------------------------------------------------------------------ inputs
@@ -578,6 +601,8 @@ class ControllerCore:
             "poses_waiting": len(self._poses),
             "missed_periods": self.missed_periods,
             "late_setpoints": self.late_setpoints,
+            "twin_model_updates": self.twin_model_updates,
+            "twin_model": list(self.twin_model) if self.twin_model is not None else None,
         }
 
     # ------------------------------------------------------------------ the update

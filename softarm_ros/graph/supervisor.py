@@ -148,6 +148,12 @@ def _feedback_line(f: Mapping[str, Any]) -> str:
         f"{f.get('updates_degraded')}, vent {f.get('updates_vent')}; longest gap "
         f"{float(f.get('longest_gap_s') or 0.0):.3g} s"
         + (f"; {f['late_setpoints']} updates on a set-point older than 0.1 s" if f.get("late_setpoints") else "")
+        + (
+            f"; the twin's model taken {f['twin_model_updates']} times (E {f['twin_model'][0]:.4g} Pa, tip mass "
+            f"{f['twin_model'][1]:.4g} kg)"
+            if f.get("twin_model_updates")
+            else ""
+        )
     )
 
 

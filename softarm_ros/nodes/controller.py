@@ -42,6 +42,7 @@ from ..messages.packers import (
     pack_labelled,
     pack_stamped,
     unpack_clock,
+    unpack_float64_data,
     unpack_setpoint,
     unpack_stamped,
 )
@@ -117,6 +118,7 @@ class ControllerNode(Node):
         else:
             self._start_state(s)
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
+        common.create_subscription(self, "twin_parameters", self._on_twin, raw=True)  # the twin's fitted arm
         common.raise_priority(self, s.priority)
         c = self.core.controller.settings
         feed = "a pose stream (feedback measured)" if self.core.measured_tip is not None else f"sync {s.sync.value}"
@@ -239,6 +241,17 @@ class ControllerNode(Node):
                     "driver\")"
                 )
         self.core.take_pose(ns, values[:3], values[3:])
+
+    def _on_twin(self, data: bytes) -> None:
+        """The twin's fitted arm (t, E, tip mass): the core's model takes it, bumplessly (ControllerCore.take_model)."""
+        try:
+            values = unpack_float64_data(data)
+        except (ValueError, struct.error):
+            return
+        if len(values) == 3 and self.core.take_model(values[1], values[2]) and self.core.twin_model_updates == 1:
+            self.get_logger().info(
+                f"the twin's model taken: E {values[1]:.4g} Pa, tip mass {values[2]:.4g} kg (then at each hand-over)"
+            )
 
     def _on_kick(self) -> None:
         """Tick at the clock's time until the first command is out (then this timer ends)."""

@@ -38,7 +38,7 @@ from ..messages.packers import (
 from ..twin.core import Twin, TwinSettings
 from . import common, parameters
 
-__all__ = ["RESIDUAL_LABELS", "TwinNode", "main"]
+__all__ = ["MODEL_LABELS", "RESIDUAL_LABELS", "TwinNode", "main"]
 
 KEYS = [
     k for k in config.SPECS if k.startswith(("arm.", "estimator.", "sensor.", "regulator.", "twin.", "twin_node."))
@@ -55,6 +55,8 @@ RESIDUAL_LABELS = (
     "tip_mass",
     "faults",
 )
+# the hand-over message's values, in order (the contract's twin_parameters)
+MODEL_LABELS = ("t", "youngs_modulus", "tip_mass")
 _DIAGNOSTICS_PERIOD = 0.5  # s of the node's clock
 
 
@@ -91,6 +93,10 @@ class TwinNode(Node):
         self._t_diag = -1e300
         self.pub = common.create_publisher(self, "twin_residual")
         self.pub_diag = common.create_publisher(self, "diagnostics")
+        self.pub_model = common.create_publisher(self, "twin_parameters")
+        self._handed = self.twin.arm  # the arm last handed to the controller (nominal at first)
+        self._t_handover = -1e300
+        self.handovers = 0
         self._pose_sub = common.create_subscription(self, "mocap_pose", self._on_pose, raw=True)
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         common.create_subscription(self, "pressure_cmd", self._on_command, raw=True)
@@ -168,9 +174,25 @@ class TwinNode(Node):
                 )
             )
         now = self._now()
+        self._hand_over(ns * 1e-9)
         if now - self._t_diag >= _DIAGNOSTICS_PERIOD:
             self._t_diag = now
             self.pub_diag.publish(pack_diagnostic_array(M.diagnostic_array(ns, [self.status()])))
+
+    def _hand_over(self, t: float) -> None:
+        """Every twin.update_period of the poses' time, once determined and in a hold: the next step of the fitted arm
+        to the controller (twin_parameters), as the one-process loop hands it over (sim/runner.py)."""
+        s = self.twin.settings
+        if not s.adapt or t - self._t_handover < s.update_period - 1e-9:
+            return
+        if not (self.twin.determined() and self.twin.at_rest(t)):
+            return
+        self._t_handover = t
+        self._handed = self.twin.handover(self._handed)
+        self.handovers += 1
+        self.pub_model.publish(
+            pack_labelled(MODEL_LABELS, [t, float(self._handed.youngs_modulus), float(self._handed.tip_mass)])
+        )
 
     # ------------------------------------------------------------------ outputs
     def expected_poses(self) -> int:
@@ -186,6 +208,7 @@ class TwinNode(Node):
         values: dict[str, Any] = {f"{k}.value": v["value"] for k, v in summary["parameters"].items()}
         values.update({f"{k}.ci95": str(v["ci95"]) for k, v in summary["parameters"].items()})
         values["poses"] = summary["poses"]
+        values["handovers"] = self.handovers
         values["bad_messages"] = self.bad_messages
         faults = summary["faults"]
         for i, f in enumerate(faults):
