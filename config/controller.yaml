@@ -86,3 +86,7 @@
       z_min: 0.165       # m
       z_max: 0.25        # m
       radius: 0.02       # m
+      # box: the three limits above only; computed: also the reachable set of the pressure cube [p_min, p_max]^3
+      # (softarm workspace; sampled on resolution^3 static solves, cached per arm in ~/.cache/softarm_ros)
+      source: box
+      resolution: 13

@@ -443,6 +443,19 @@ SPECS: dict[str, Spec] = {
         unit="m",
         doc="largest reachable distance of the tip from the base axis; set-points beyond are clamped and counted",
     ),
+    "workspace.source": Spec(
+        "str",
+        choices=("box", "computed"),
+        doc="box: clamp to z_min, z_max, radius only; computed: also to the reachable set of the pressure cube "
+        "(softarm workspace, cached per arm; docs/model.md, \"The workspace\")",
+    ),
+    "workspace.resolution": Spec(
+        "int",
+        3,
+        101,
+        unit="",
+        doc="pressure grid points per axis of the computed workspace (resolution^3 static solves, cached)",
+    ),
     # --- the regulator bridge (docs/hil.md) ---
     "bridge.transport": Spec(
         "str",

@@ -20,6 +20,7 @@ from ..errors import SoftarmError
 COMMANDS: dict[str, tuple[str, str]] = {
     "statics": ("softarm_ros.cli.statics", "solve the static shape for given pressures and tip wrench"),
     "inverse": ("softarm_ros.cli.inverse", "the chamber pressures whose static tip is at a point"),
+    "workspace": ("softarm_ros.cli.workspace", "the reachable tip set of the pressure cube (cached per arm)"),
     "simulate": ("softarm_ros.cli.simulate", "run a scenario in one process (no DDS)"),
     "bench": ("softarm_ros.cli.bench", "measure solver speed (JSON)"),
     "plot": ("softarm_ros.cli.plot", "draw the paper's panels for a run (MCAP or CSV)"),

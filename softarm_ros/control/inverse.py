@@ -123,7 +123,7 @@ def _newton(
     return (x, f + r) if float(np.linalg.norm(f)) <= 1e-3 * tolerance else None
 
 
-def _check(target: Sequence[float], bounds: tuple[float, float]) -> tuple[np.ndarray, float, float]:
+def _check(target: Sequence[float] | np.ndarray, bounds: tuple[float, float]) -> tuple[np.ndarray, float, float]:
     r = np.asarray(target, dtype=float).reshape(-1)
     if r.shape != (3,) or not np.all(np.isfinite(r)):
         raise ConfigError(f"inverse statics: the target must be 3 finite numbers x y z (m), got {list(r)}")
@@ -137,10 +137,10 @@ def _check(target: Sequence[float], bounds: tuple[float, float]) -> tuple[np.nda
 
 
 def solve(
-    target: Sequence[float],
+    target: Sequence[float] | np.ndarray,
     model: Any,
     bounds: tuple[float, float] = (0.0, 100e3),
-    warm_start: Sequence[float] | None = None,
+    warm_start: Sequence[float] | np.ndarray | None = None,
     tolerance: float = TOLERANCE,
 ) -> InverseResult:
     """The pressures in [p_min, p_max]^3 whose static tip is nearest ``target`` (m, base frame).

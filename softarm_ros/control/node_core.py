@@ -43,7 +43,7 @@ from .loopcheck import LoopMonitor, LoopReport, tolerated_delay
 from .measured import FeedbackState, MeasuredTip
 from .smc import ControllerSettings, ControlOutput, SlidingModeController, TipMeasurement
 from .tip_estimator import TipEstimate
-from .workspace import Workspace
+from .workspace import ClampedWorkspace, Workspace
 
 __all__ = ["TIP_KEYS", "ControllerCore", "Outputs", "Sync", "step_time"]
 
@@ -125,7 +125,7 @@ class ControllerCore:
     def __init__(
         self,
         controller: SlidingModeController,
-        workspace: Workspace,
+        workspace: Workspace | ClampedWorkspace,
         tolerated: float,
         sync: Sync | str,
         dt: float,
@@ -257,7 +257,7 @@ class ControllerCore:
             self.clamped += 1
             w = self.workspace
             self.log.warning(
-                f"set-point outside the workspace (z in [{w.z_min:g}, {w.z_max:g}] m, radius {w.radius:g} m): "
+                f"set-point outside the workspace ({w.describe()}): "
                 f"clamped to {[round(float(x), 6) for x in r]} ({self.clamped} so far)",
                 throttle_duration_sec=1.0,
             )

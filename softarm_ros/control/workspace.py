@@ -5,6 +5,8 @@ up and saturates the pressures. ``workspace.z_min`` / ``workspace.z_max`` bound 
 ``workspace.radius`` its distance from the base axis (sqrt(x^2 + y^2)), all in the base frame. A clamped
 set-point is held on the boundary: the clamped components of its velocity and acceleration are zeroed. The
 trajectory node, the controller node and the one-process runner apply the same rule (:meth:`Workspace.clamp`).
+``workspace.source: computed`` adds the reachable set of the pressure cube (:class:`ClampedWorkspace`, over
+control/reachable.py's :class:`~softarm_ros.control.reachable.ComputedWorkspace`); the box stays an extra limit.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from ..config import settings
 
-__all__ = ["Workspace"]
+__all__ = ["ClampedWorkspace", "Workspace"]
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,10 @@ class Workspace:
     def from_config(cls, params: Mapping[str, Any]) -> Workspace:
         """Build from ``workspace.z_min``, ``workspace.z_max``, ``workspace.radius`` (a missing key: the default)."""
         return settings(cls, params)
+
+    def describe(self) -> str:
+        """The limits, for a warning."""
+        return f"z in [{self.z_min:g}, {self.z_max:g}] m, radius {self.radius:g} m"
 
     def contains(self, position: Any) -> bool:
         """Whether a position is inside (boundary included)."""
@@ -62,3 +68,43 @@ class Workspace:
             a[:2] = 0.0
             clamped = True
         return r, v, a, clamped
+
+
+@dataclass(frozen=True)
+class ClampedWorkspace:
+    """The box, then the computed reachable set (``workspace.source: computed``): what passes both is reachable."""
+
+    box: Workspace
+    reachable: Any  # a control.reachable.ComputedWorkspace (with its model attached)
+
+    @property
+    def z_min(self) -> float:
+        """The box's lowest height."""
+        return self.box.z_min
+
+    @property
+    def z_max(self) -> float:
+        """The box's highest height."""
+        return self.box.z_max
+
+    @property
+    def radius(self) -> float:
+        """The box's radius."""
+        return self.box.radius
+
+    def describe(self) -> str:
+        """The limits, for a warning."""
+        lo, hi = self.reachable.z_range
+        return f"{self.box.describe()}, and the reachable set of the pressure cube (z in [{lo:.6g}, {hi:.6g}] m)"
+
+    def contains(self, position: Any) -> bool:
+        """Whether a position is inside both."""
+        return self.box.contains(position) and bool(self.reachable.contains(position))
+
+    def clamp(
+        self, position: Any, velocity: Any = None, acceleration: Any = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """The box's clamp, then the reachable set's (the nearest reachable point, at rest)."""
+        r, v, a, boxed = self.box.clamp(position, velocity, acceleration)
+        r, v, a, outside = self.reachable.clamp(r, v, a)
+        return r, v, a, boxed or outside

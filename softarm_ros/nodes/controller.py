@@ -46,6 +46,7 @@ from ..messages.packers import (
     unpack_stamped,
 )
 from ..model.params import SolverSettings
+from ..sim.workspace import workspace_for
 from . import common, parameters, rclpy_private
 
 NODE_KEYS = [k for k in config.SPECS if k.startswith(("controller.", "controller_node."))]
@@ -109,6 +110,7 @@ class ControllerNode(Node):
         # no command before the awaited subscriber (the recorder under bringup --record) takes them all
         self._gate = common.SubscriberGate(self, s.wait_for_subscriber, (self.pub_cmd, self.pub_state))
         self.core = ControllerCore.from_config(p, s.sync, _step(p), self, self.get_logger(), self._gate.ready)
+        self.core.workspace = workspace_for(p)  # workspace.source: computed needs the model (sim/workspace.py)
         self.pub_diag = common.create_publisher(self, "diagnostics")
         common.create_subscription(self, "estop", self._on_estop, raw=True)
         self._taps = common.Taps(self)

@@ -28,13 +28,13 @@ from rclpy.node import Node
 
 from .. import config, contract
 from ..control.node_core import step_time
-from ..control.workspace import Workspace
 from ..errors import ScenarioError
 from ..messages.packers import pack_setpoint
 from ..model import CosseratArm
 from ..model.params import SolverSettings
 from ..sim.scenario import load_scenario
 from ..sim.simulator import SimulatorSettings
+from ..sim.workspace import workspace_for
 from ..trajectory import SetPoint, Trajectory, from_section
 from . import common, parameters
 
@@ -124,7 +124,7 @@ class TrajectoryNode(Node):
         self.pub = common.create_publisher(self, "setpoint")
         self._gate = common.SubscriberGate(self, s.wait_for_subscriber, (self.pub,))
         self.ticks = 0
-        self.workspace = Workspace.from_config(p)
+        self.workspace = workspace_for(p)
         self.clamped = 0
         common.create_subscription(self, "clock", self._on_clock, raw=True)
         self._timer = self.create_timer(1.0 / s.rate, self._on_timer)
@@ -140,8 +140,8 @@ class TrajectoryNode(Node):
             self.clamped += 1
             w = self.workspace
             self.get_logger().warning(
-                f"set-point {[round(float(x), 6) for x in sp.position]} m outside the workspace (z in [{w.z_min:g}, "
-                f"{w.z_max:g}] m, radius {w.radius:g} m): clamped to {[round(float(x), 6) for x in r]} "
+                f"set-point {[round(float(x), 6) for x in sp.position]} m outside the workspace ({w.describe()}): "
+                f"clamped to {[round(float(x), 6) for x in r]} "
                 f"({self.clamped} so far)",
                 throttle_duration_sec=1.0,
             )

@@ -31,7 +31,6 @@ from ..control import (
 )
 from ..control.measured import FeedbackState, MeasuredTip
 from ..control.tip_estimator import EstimatorSettings, TipEstimate
-from ..control.workspace import Workspace
 from ..errors import ConfigError
 from ..model import CosseratArm
 from ..model.state import NODE_LAYOUT, RodState
@@ -41,6 +40,7 @@ from .plant import Plant, PlantStep, wrench_tuple
 from .regulator import Regulator, regulator_for
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
 from .sensor import MocapSample, Sensor, sensor_for
+from .workspace import workspace_for
 
 __all__ = [
     "CSV_COLUMNS",
@@ -166,7 +166,7 @@ class Lockstep:
         self.k = 0
         self.dt = float(arm.solver.dt)
         self.last: Sample | None = None
-        self.workspace: Any = None  # a control.workspace.Workspace: set-points clamped to it (as the nodes do)
+        self.workspace: Any = None  # sim/workspace.py's workspace_for: set-points clamped to it (as the nodes do)
         self.clamped = 0
 
         # The engine's states (RodState) go to the controller's fused update (update_state: the measurement read
@@ -517,7 +517,7 @@ def run_scenario(
             twin=twin_for(scenario),
         )
         if "workspace.z_min" in scenario.params:
-            loop.workspace = Workspace.from_config(scenario.params)
+            loop.workspace = workspace_for(scenario.params)
     else:
         loop = Lockstep(arm, scenario.disturbance, pressure=scenario.pressure, regulator=regulator, sensor=sensor)
     if scenario.faults:  # the plant's faults (sim/faults.py): in the plant, its regulators and its sensor
