@@ -5,6 +5,21 @@
 /**:
   ros__parameters:
     controller:
+      # extension: the paper's law on the tip height (eq. 18-27, equal pressures); position3d: the 3-D tip, by the
+      # inverse statics of the set-point fed forward and a task-space PID through the tip Jacobian dr/dP
+      # (docs/model.md, "3-D position control")
+      mode: extension
+      position3d:
+        # per base axis x, y, z: the lateral axes see the slow bending mode (about 8 rad/s with the printed tip
+        # inertia, lightly damped), z the axial one (72 rad/s, number 4)
+        kp: [2.0, 2.0, 2.0]        # static loop gains
+        kd: [0.15, 0.15, 0.3]      # s
+        ki: [8.0, 8.0, 8.0]        # 1/s
+        # feedforward at r_des + lead v_des + lead2 a_des: the lag of each mode (lead2 ~ 1/omega_n^2)
+        lead: [0.015, 0.015, 0.0]      # s
+        lead2: [0.016, 0.016, 0.0002]  # s^2
+        model_period: 0.05     # s, exact inverse statics of the set-point (chord Newton from the last)
+        jacobian_period: 0.5   # s, the tip Jacobian dr/dP refreshed
       # sliding surface sigma = c1 e1 + c2 e2 + c3 int(e1) dt (eq. 19), the paper's gains (section 5.2)
       c1: 5.0
       c2: 0.1            # s

@@ -297,6 +297,29 @@ SPECS: dict[str, Spec] = {
     "controller.p_min": Spec("float", -1e5, 1e6, unit="Pa", doc="lowest chamber pressure command (gauge)"),
     "controller.p_max": Spec("float", -1e5, 1e6, unit="Pa", doc="highest chamber pressure command (gauge)"),
     "controller.slew_rate": Spec("float", 0.0, 1e10, lo_open=True, unit="Pa/s", doc="max command change rate"),
+    "controller.mode": Spec(
+        "str",
+        choices=("extension", "position3d"),
+        doc="extension: the paper's law on the tip height (eq. 18-27); position3d: inverse-statics feedforward and "
+        "task-space PID on the 3-D tip (docs/model.md, \"3-D position control\")",
+    ),
+    "controller.position3d.kp": Spec(
+        "vec", 0.0, 1e4, unit="", doc="position3d: proportional gains along base x, y, z (static loop gains)"
+    ),
+    "controller.position3d.kd": Spec("vec", 0.0, 1e3, unit="s", doc="position3d: derivative gains along x, y, z"),
+    "controller.position3d.ki": Spec("vec", 0.0, 1e5, unit="1/s", doc="position3d: integral gains along x, y, z"),
+    "controller.position3d.lead": Spec(
+        "vec", 0.0, 10.0, unit="s", doc="position3d: feedforward at r_des + lead v_des + lead2 a_des, per axis"
+    ),
+    "controller.position3d.lead2": Spec(
+        "vec", 0.0, 100.0, unit="s^2", doc="position3d: the feedforward's acceleration lead per axis (1/omega_n^2)"
+    ),
+    "controller.position3d.model_period": Spec(
+        "float", 0.0, 10.0, lo_open=True, unit="s", doc="position3d: period of the exact inverse-statics refresh"
+    ),
+    "controller.position3d.jacobian_period": Spec(
+        "float", 0.0, 100.0, lo_open=True, unit="s", doc="position3d: period of the tip Jacobian's refresh"
+    ),
     "controller.allocation": Spec("str", choices=("equal", "orientation_hold"), doc="eq. 27, or F_z + tip moment"),
     "controller.force_source": Spec(
         "str",

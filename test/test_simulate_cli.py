@@ -43,7 +43,8 @@ BAD = [
     ({**SHORT_CLOSED, "pressure": [{"t": 0.0, "value": [0, 0, 0]}]}, "mutually exclusive"),
     ({k: v for k, v in SHORT_CLOSED.items() if k != "trajectory"}, "needs a 'trajectory' section"),
     ({**SHORT_CLOSED, "controller": {"k1": -500.0}}, "controller.k1"),
-    ({**SHORT_CLOSED, "trajectory": {"type": "circle"}}, "unknown trajectory type"),
+    ({**SHORT_CLOSED, "trajectory": {"type": "spiral"}}, "unknown trajectory type"),
+    ({**SHORT_CLOSED, "trajectory": {"type": "circle"}}, "trajectory.center is required"),
     ({**SHORT_CLOSED, "gain": {}}, "unknown key 'gain'"),
 ]
 

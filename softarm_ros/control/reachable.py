@@ -286,8 +286,14 @@ class ComputedWorkspace:
         model = self.__dict__.get("_model")
         if model is None:
             return (r, False) if m >= 0.0 else (self.nearest(r), True)
-        res = solve(r, model[0], model[1], self._nearest_sample(r))
-        return (r, False) if res.reachable else (res.nearest, True)
+        last: Any = self.__dict__.get("_last")  # (query, answer, outside, pressures): a held set-point asked once
+        if last is not None and np.array_equal(last[0], r):
+            return last[1].copy(), last[2]
+        near = last is not None and float(np.linalg.norm(last[0] - r)) < 1e-3
+        res = solve(r, model[0], model[1], last[3] if near else self._nearest_sample(r))
+        answer = (r, False) if res.reachable else (res.nearest, True)
+        object.__setattr__(self, "_last", (r.copy(), answer[0].copy(), answer[1], res.pressures))
+        return answer
 
     def clamp(
         self, position: Any, velocity: Any = None, acceleration: Any = None

@@ -46,6 +46,7 @@ from ..messages.packers import (
     unpack_stamped,
 )
 from ..model.params import SolverSettings
+from ..sim.controllers import controller_for, is_position3d
 from ..sim.workspace import workspace_for
 from . import common, parameters, rclpy_private
 
@@ -54,7 +55,16 @@ ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "workspace."))] + [
 # the controller's models of the capture system and the regulators, and the tip estimator (measured feedback; the
 # regulators' lag and dead time also for force_source: setpoint): what `softarm register` and `calibrate` fit
 MODEL_KEYS = [k for k in config.SPECS if k.startswith(("estimator.", "sensor.", "regulator."))]
-READ_ONLY = ARM_KEYS + MODEL_KEYS + ["controller_node.sync", "controller_node.priority", "controller.feedback"]
+READ_ONLY = (
+    ARM_KEYS
+    + MODEL_KEYS
+    + [
+        "controller_node.sync",
+        "controller_node.priority",
+        "controller.feedback",
+        "controller.mode",
+    ]
+)
 TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields after the header
 POSE_FLOATS = 7  # PoseStamped: position, quaternion x y z w
 
@@ -111,6 +121,8 @@ class ControllerNode(Node):
         self._gate = common.SubscriberGate(self, s.wait_for_subscriber, (self.pub_cmd, self.pub_state))
         self.core = ControllerCore.from_config(p, s.sync, _step(p), self, self.get_logger(), self._gate.ready)
         self.core.workspace = workspace_for(p)  # workspace.source: computed needs the model (sim/workspace.py)
+        if is_position3d(p):  # the 3-D law needs the static model (sim/controllers.py), as the one-process runner
+            self.core.controller = controller_for(p)
         self.pub_diag = common.create_publisher(self, "diagnostics")
         common.create_subscription(self, "estop", self._on_estop, raw=True)
         self._taps = common.Taps(self)

@@ -26,16 +26,17 @@ from ..control import (
     ControlOutput,
     SlidingModeController,
     TipMeasurement,
-    build_controller,
     tilt_angle,
 )
 from ..control.measured import FeedbackState, MeasuredTip
+from ..control.position3d import Position3DController
 from ..control.tip_estimator import EstimatorSettings, TipEstimate
 from ..errors import ConfigError
 from ..model import CosseratArm
 from ..model.state import NODE_LAYOUT, RodState
 from ..trajectory import SetPoint, Trajectory
 from ..twin import Twin, TwinSettings
+from .controllers import controller_for, is_position3d
 from .plant import Plant, PlantStep, wrench_tuple
 from .regulator import Regulator, regulator_for
 from .scenario import DisturbanceSchedule, PressureSchedule, Scenario
@@ -107,6 +108,7 @@ class Sample:
     mocap_latest: MocapSample | None = None  # the newest delivered by t_k (NO_MOCAP: none yet; None: no sensor)
     estimate: TipEstimate | None = None  # feedback measured: the tip estimated at the newest update (None: none yet)
     feedback: FeedbackState | None = None  # feedback measured: what the law was fed at its newest update
+    three_d: bool = False  # controller.mode position3d: the CSV's POSITION3D_COLUMNS follow
 
     @property
     def command(self) -> np.ndarray:
@@ -179,6 +181,7 @@ class Lockstep:
             and type(controller).update is SlidingModeController.update
         )
         self._fused_state: Any = RodState if fused else None
+        self._three_d = isinstance(controller, Position3DController)
         self._layout = NODE_LAYOUT
 
     def time(self, k: int) -> float:
@@ -205,6 +208,7 @@ class Lockstep:
         state = res.state
         # the engine's own read-only copy of the pressures it solved with (the same values as ``pressure``)
         sample = Sample(self.k, t, state, res.pressure, dist, res.diagnostics)
+        sample.three_d = self._three_d
         if self.plant.regulator is not None:
             sample.measured_pressure = self.plant.regulator.measured
         sensor = self.sensor
@@ -369,6 +373,8 @@ FEEDBACK_CODES = {
     FeedbackState.DEGRADED: 2.0,
     FeedbackState.VENT: 3.0,
 }
+# controller.mode: position3d adds the set-point's lateral rates and the law's lateral internals (3-D errors)
+POSITION3D_COLUMNS = ["vx_des", "vy_des", "ax_des", "ay_des", "ex", "ey", "vex", "vey", "integral_x", "integral_y"]
 _NO_ESTIMATE = [math.nan] * 7
 # the sensor's newest sample before its first delivery: NaN in every column
 NO_MOCAP = MocapSample(math.nan, math.nan, np.full(3, math.nan), np.full(4, math.nan))
@@ -383,6 +389,8 @@ def csv_columns(scenario: Scenario) -> list[str]:
         columns = columns + MOCAP_COLUMNS
     if scenario.closed_loop and scenario.controller_settings.feedback == "measured":
         columns = columns + ESTIMATE_COLUMNS
+    if scenario.closed_loop and is_position3d(scenario.params):
+        columns = columns + POSITION3D_COLUMNS
     return list(columns)
 
 
@@ -445,6 +453,10 @@ def csv_row(sample: Sample, closed_loop: bool) -> list[float]:
         e = sample.estimate
         row += _NO_ESTIMATE if e is None else [*e.position, *e.velocity, e.horizon]
         row.append(FEEDBACK_CODES[sample.feedback])
+    if sample.three_d and closed_loop:
+        sp, c = sample.setpoint, sample.control
+        assert sp is not None and c is not None
+        row += [*sp.velocity[:2], *sp.acceleration[:2], *c.e1[:2], *c.e2[:2], *c.integral[:2]]
     return [float(x) for x in row]
 
 
@@ -505,7 +517,7 @@ def run_scenario(
     regulator = regulator_for(scenario.plant_params, scenario.dt)
     sensor = sensor_for(scenario.plant_params, scenario.dt, scenario.sensor_dropouts)
     if scenario.closed_loop:
-        controller = build_controller(scenario.params)
+        controller = controller_for(scenario.params)
         loop = Lockstep(
             arm,
             scenario.disturbance,

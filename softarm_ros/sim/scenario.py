@@ -347,6 +347,8 @@ def _gains(name: Any, path: Path | None, params: dict[str, Any], where: str) -> 
         return validate(load_parameters(source), base=params, where=str(source))
     except ConfigError as exc:
         raise ScenarioError(f"{where}: gains: {exc}") from None
+
+
 HIL_FIELDS = {
     "emulator": Spec("bool", doc="softarm bringup runs the regulator emulator (regulator.* lag and dead time)"),
 }
@@ -471,12 +473,12 @@ def parse_scenario(doc: Any, path: Path | None = None, sets: Iterable[str] = (),
     if closed:
         if not isinstance(doc["trajectory"], Mapping):
             raise ScenarioError(
-                f"{where}: trajectory: expected a mapping with a 'type' (setpoints, double_sine, waypoints)"
+                f"{where}: trajectory: expected a mapping with a 'type' (setpoints, double_sine, waypoints, circle)"
             )
         if not isinstance(doc["trajectory"].get("type"), str):
             raise ScenarioError(
                 f"{where}: trajectory.type = {doc['trajectory'].get('type')!r}: must be the name of "
-                "a trajectory type (setpoints, double_sine, waypoints)"
+                "a trajectory type (setpoints, double_sine, waypoints, circle)"
             )
         traj = dict(doc["trajectory"])
     scenario = Scenario(

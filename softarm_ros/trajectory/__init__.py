@@ -7,6 +7,9 @@ time. :func:`from_section` builds one from a scenario's ``trajectory:`` section:
                  points: [{z: 0.18, hold: 3.0}, {position: [0, 0, 0.2], hold: 3.0}]}
     trajectory: {type: double_sine, t0: 0.5, move: 2.0, fade: 1.0}
     trajectory: {type: waypoints, file: path.csv, start: home}
+    trajectory: {type: circle, center: [0, 0, 0.21], radius: 0.005, period: 4.0, cycles: 2, t0: 0.5, blend: 1.0}
+
+Set-points may leave the axis: ``{x: 0.003, y: -0.002, z: 0.195, hold: 2.0}`` (x and y default to 0, the axis).
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ import numpy as np
 
 from ..errors import ScenarioError
 from .blend import QuinticSegment, smoothstep5
-from .generators import DoubleSine, SetPoint, SetpointSequence, Trajectory, Waypoints
+from .generators import Circle, DoubleSine, SetPoint, SetpointSequence, Trajectory, Waypoints
 
 __all__ = [
     "TRAJECTORY_TYPES",
+    "Circle",
     "DoubleSine",
     "QuinticSegment",
     "SetPoint",
@@ -39,6 +43,7 @@ TRAJECTORY_TYPES: dict[str, tuple[str, ...]] = {
     "setpoints": ("start", "t0", "blend", "points"),
     "double_sine": ("start", "t0", "move", "fade", "z0", "amplitude", "periods"),
     "waypoints": ("start", "file"),
+    "circle": ("start", "t0", "move", "blend", "center", "radius", "axis", "period", "cycles"),
 }
 
 
@@ -65,21 +70,33 @@ def _start(section: Mapping[str, Any], home: np.ndarray | None) -> np.ndarray:
     raise ScenarioError(f"trajectory.start = {start!r}: must be 'home' or [x, y, z] in m")
 
 
+def _coordinate(item: Mapping[str, Any], key: str, where: str, default: float | None) -> float:
+    if key not in item:
+        if default is None:
+            raise ScenarioError(f"{where}: missing '{key}' (m)")
+        return default
+    value = item[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ScenarioError(f"{where}.{key} = {value!r}: must be a finite number (m)")
+    return float(value)
+
+
 def _point(item: Any, i: int) -> tuple[np.ndarray, float]:
     where = f"trajectory.points[{i}]"
     if not isinstance(item, Mapping):
-        raise ScenarioError(f"{where}: expected a mapping like {{z: 0.18, hold: 3.0}}")
+        raise ScenarioError(
+            f"{where}: expected a mapping like {{z: 0.18, hold: 3.0}} or {{x: 0.003, z: 0.195, hold: 2}}"
+        )
     for key in item:
-        if key not in ("position", "z", "hold"):
-            raise ScenarioError(f"{where}: unknown key {key!r} (allowed: position, z, hold)")
+        if key not in ("position", "x", "y", "z", "hold"):
+            raise ScenarioError(f"{where}: unknown key {key!r} (allowed: position, x, y, z, hold)")
     if ("position" in item) == ("z" in item):
-        raise ScenarioError(f"{where}: give exactly one of 'position: [x, y, z]' or 'z'")
+        raise ScenarioError(f"{where}: give exactly one of 'position: [x, y, z]' or 'z' (with x, y: default 0)")
     if "z" in item:
-        z = item["z"]
-        if isinstance(z, bool) or not isinstance(z, (int, float)) or not math.isfinite(z):
-            raise ScenarioError(f"{where}.z = {z!r}: must be a finite number (m)")
-        pos = np.array([0.0, 0.0, float(z)])
+        pos = np.array([_coordinate(item, k, where, d) for k, d in (("x", 0.0), ("y", 0.0), ("z", None))])
     else:
+        if "x" in item or "y" in item:
+            raise ScenarioError(f"{where}: x and y go with z, not with 'position'")
         raw = item["position"]
         ok = (
             isinstance(raw, (list, tuple))
@@ -95,6 +112,18 @@ def _point(item: Any, i: int) -> tuple[np.ndarray, float]:
     if isinstance(hold, bool) or not isinstance(hold, (int, float)) or not math.isfinite(hold) or hold <= 0:
         raise ScenarioError(f"{where}.hold = {hold!r}: must be a finite number > 0 (s)")
     return pos, float(hold)
+
+
+def _vector(section: Mapping[str, Any], key: str, default: list[float] | None) -> np.ndarray:
+    raw = section.get(key, default)
+    ok = (
+        isinstance(raw, (list, tuple))
+        and len(raw) == 3
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in raw)
+    )
+    if not ok:
+        raise ScenarioError(f"trajectory.{key} = {raw!r}: must be [x, y, z], three finite numbers")
+    return np.asarray(raw, dtype=float)
 
 
 def from_section(section: Any, home: np.ndarray | None = None, base_dir: Path | None = None) -> Trajectory:
@@ -141,6 +170,34 @@ def from_section(section: Any, home: np.ndarray | None = None, base_dir: Path | 
             z0=_number(section, "z0", 0.2, lo=-math.inf),
             amplitude=_number(section, "amplitude", 0.0125),
             periods=(float(periods[0]), float(periods[1])),
+        )
+    if kind == "circle":
+        for key, what in (("center", "[x, y, z] in m"), ("radius", "m"), ("period", "s")):
+            if key not in section:
+                raise ScenarioError(f"trajectory.{key} is required for type circle ({what})")
+        radius, period = _number(section, "radius", 0.0), _number(section, "period", 0.0)
+        cycles, move = _number(section, "cycles", 1.0), _number(section, "move", 2.0)
+        for key, value in (("radius", radius), ("period", period), ("cycles", cycles), ("move", move)):
+            if value <= 0:
+                raise ScenarioError(f"trajectory.{key} = {section.get(key)!r}: must be a finite number > 0")
+        axis = _vector(section, "axis", [0.0, 0.0, 1.0])
+        if not np.any(axis):
+            raise ScenarioError("trajectory.axis = [0, 0, 0]: must not be zero")
+        blend = _number(section, "blend", 1.0)
+        if blend > cycles * period:
+            raise ScenarioError(
+                f"trajectory.blend = {blend:g}: must be at most cycles * period = {cycles * period:g} s"
+            )
+        return Circle(
+            _start(section, home),
+            _vector(section, "center", None),
+            radius,
+            period,
+            cycles=cycles,
+            axis=axis,
+            t0=_number(section, "t0", 0.0),
+            move=move,
+            blend=blend,
         )
     # waypoints
     file = section.get("file")

@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import ScenarioError
 from .blend import QuinticSegment, smoothstep5
 
-__all__ = ["DoubleSine", "SetPoint", "SetpointSequence", "Trajectory", "Waypoints"]
+__all__ = ["Circle", "DoubleSine", "SetPoint", "SetpointSequence", "Trajectory", "Waypoints"]
 
 _ZERO = np.zeros(3)
 
@@ -270,3 +270,113 @@ class Waypoints(Trajectory):
     def events(self) -> list[tuple[float, float]]:
         """Return the waypoint intervals."""
         return [(float(a), float(b)) for a, b in zip(self.times[:-1], self.times[1:])]
+
+
+def _ramp_integral(u: float) -> float:
+    """The integral over [0, u] of the minimum-jerk step s (u in [0, 1]): 5u^4/2 - 3u^5 + u^6."""
+    return u**4 * (2.5 + u * (-3.0 + u))
+
+
+def _circle_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n, e1, e2): the unit axis and a right-handed basis of the plane normal to it; e1 is base x projected on the
+    plane (base y where the axis is along x), so that axis +z gives e1 = x, e2 = y."""
+    n = axis / np.linalg.norm(axis)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = ref - (ref @ n) * n
+    e1 /= np.linalg.norm(e1)
+    return n, e1, np.cross(n, e1)
+
+
+class Circle(Trajectory):
+    """A circle about ``axis`` through ``center`` of ``radius``, ``cycles`` times at ``period``, from rest to rest.
+
+    From ``t0`` the set-point moves rest-to-rest (minimum jerk, ``move`` s) from the start to the circle's first
+    point c + R e1; then the phase phi(tau) runs: its rate is faded in over ``blend`` s by the minimum-jerk step s,
+    phi' = omega s(tau / b), held at omega = 2 pi / period, and faded out the same way, so that the whole path is C2
+    and phi reaches exactly cycles 2 pi (the fades add omega b / 2 each: the constant part lasts
+    cycles period - b). Closed forms, with u(phi) = cos phi e1 + sin phi e2 and u' = -sin phi e1 + cos phi e2:
+
+        r = c + R u,   v = R phi' u',   a = R phi'' u' - R phi'^2 u
+    """
+
+    def __init__(
+        self,
+        start: np.ndarray,
+        center: Sequence[float] | np.ndarray,
+        radius: float,
+        period: float,
+        cycles: float = 1.0,
+        axis: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+        t0: float = 0.0,
+        move: float = 2.0,
+        blend: float = 1.0,
+    ) -> None:
+        self.start = _vec3(start, "trajectory.start")
+        self.center = _vec3(center, "trajectory.center")
+        ax = _vec3(axis, "trajectory.axis")
+        if not np.linalg.norm(ax) > 0.0:
+            raise ScenarioError(f"trajectory.axis = {list(axis)}: must not be zero")
+        if not (radius > 0 and period > 0 and cycles > 0 and move > 0 and blend >= 0 and t0 >= 0):
+            raise ScenarioError(
+                "trajectory: circle needs radius, period, cycles, move > 0 and blend, t0 >= 0 "
+                f"(got {radius}, {period}, {cycles}, {move}, {blend}, {t0})"
+            )
+        if blend > cycles * period:
+            raise ScenarioError(f"trajectory.blend = {blend}: at most cycles * period = {cycles * period} s")
+        self.radius, self.period, self.cycles = float(radius), float(period), float(cycles)
+        self.t0, self.move, self.blend = float(t0), float(move), float(blend)
+        self.axis, self.e1, self.e2 = _circle_basis(ax)
+        self.omega = 2.0 * math.pi / self.period
+        self.circle_start = self.t0 + self.move
+        self.steady = self.cycles * self.period - self.blend  # at full rate, between the fades
+        self.circle_end = self.circle_start + self.blend + self.steady + self.blend
+        self.end_time = self.circle_end
+        first = self.center + self.radius * self.e1
+        self._move = QuinticSegment(self.t0, self.move, self.start, _ZERO, _ZERO, first, _ZERO, _ZERO)
+        self._first = _held_point(first)
+        self._last = _held_point(self.point(self.cycles * 2.0 * math.pi)[0])
+
+    def phase(self, tau: float) -> tuple[float, float, float]:
+        """phi, phi', phi'' at time tau since the circle's start (the fades' closed forms)."""
+        w, b = self.omega, self.blend
+        if tau <= 0.0:
+            return 0.0, 0.0, 0.0
+        if b > 0.0 and tau < b:
+            u = tau / b
+            s, ds, _ = smoothstep5(u)
+            return w * b * _ramp_integral(u), w * s, w * ds / b
+        if tau < b + self.steady:
+            return w * b / 2.0 + w * (tau - b), w, 0.0
+        total = self.cycles * 2.0 * math.pi
+        rest = self.circle_end - self.circle_start - tau  # time left to the end
+        if rest <= 0.0:
+            return total, 0.0, 0.0
+        u = rest / b
+        s, ds, _ = smoothstep5(u)
+        return total - w * b * _ramp_integral(u), w * s, -w * ds / b
+
+    def point(self, phi: float, dphi: float = 0.0, ddphi: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration on the circle at phase phi and its rates."""
+        c, s = math.cos(phi), math.sin(phi)
+        u = c * self.e1 + s * self.e2
+        du = -s * self.e1 + c * self.e2
+        R = self.radius
+        return self.center + R * u, R * dphi * du, R * ddphi * du - R * dphi * dphi * u
+
+    def sample(self, t: float) -> SetPoint:
+        """Return the set-point at time t."""
+        if t < self.circle_start:
+            return SetPoint(*self._move.sample(t)) if t > self.t0 else SetPoint(*self._move.sample(self.t0))
+        if t >= self.circle_end:
+            return self._last
+        return SetPoint(*self.point(*self.phase(t - self.circle_start)))
+
+    def events(self) -> list[tuple[float, float]]:
+        """Return the positioning move, the blend-in, the circles at full rate and the blend-out."""
+        a = self.circle_start
+        return [
+            (self.t0, a),
+            (a, a + self.blend),
+            (a + self.blend, a + self.blend + self.steady),
+            (a + self.blend + self.steady, self.circle_end),
+        ]
