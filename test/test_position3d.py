@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
 
+from softarm_ros import contract
 from softarm_ros.control import SlidingModeController, TipMeasurement, controller_defaults
 from softarm_ros.control.position3d import Position3DController
+from softarm_ros.graph import run_graph
 from softarm_ros.model import CosseratArm
 from softarm_ros.paths import config_path
 from softarm_ros.sim.controllers import controller_for
@@ -103,3 +106,37 @@ def test_integral_is_frozen_while_a_chamber_is_clipped():
         out = ctl.update(meas, target, np.zeros(3), np.zeros(3))
     assert out.saturated and np.all(out.pressure == 0.0)
     np.testing.assert_array_equal(out.integral, 0.0)  # never integrated: no windup
+
+
+SHORT_CIRCLE = """
+duration: 1.5
+overrides: {controller.mode: position3d}
+controller: {}
+trajectory: {type: circle, start: home, t0: 0.1, move: 0.5, center: [0.0, 0.0, 0.2], radius: 0.004, period: 1.0,
+             cycles: 1, blend: 0.3}
+"""
+
+
+def test_position3d_lockstep_over_dds_equals_the_one_process_run(tmp_path, ros_domain):
+    # acceptance 6 for the 3-D law: simulator, controller (position3d, its own static model) and trajectory nodes in
+    # lockstep record the same tip, to the bit, as the one-process runner
+    scenario = tmp_path / "circle.yaml"
+    scenario.write_text(SHORT_CIRCLE, encoding="utf-8")
+    bag = tmp_path / "lockstep.mcap"
+    result = run_graph(
+        scenario, record=bag, mode="lockstep", echo=None, env=ros_domain, sets=["simulator.lockstep_timeout=300.0"]
+    )
+    assert result.status == 0, result.reason
+    ref = run_scenario(load_scenario(scenario))
+    ref_xyz = np.column_stack([ref.column("tip_x"), ref.column("tip_y"), ref.column("tip_z")])
+    got = {}
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == contract.topic("tip_pose").name]
+        for c, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, c.msgtype)
+            k = round((m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) / 1e6)
+            got[k] = (m.pose.position.x, m.pose.position.y, m.pose.position.z)
+    steps = sorted(got)
+    assert len(steps) >= 0.95 * len(ref_xyz) and steps[-1] == len(ref_xyz) - 1
+    assert np.max(np.abs(ref_xyz[steps, 0])) > 3e-3  # the tip really went round (4 mm circle)
+    np.testing.assert_array_equal(np.array([got[k] for k in steps]), ref_xyz[steps])

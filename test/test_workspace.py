@@ -18,7 +18,7 @@ import pytest
 from softarm_ros.config import apply_sets
 from softarm_ros.control import controller_defaults
 from softarm_ros.control.inverse import solve
-from softarm_ros.control.reachable import BAND, ComputedWorkspace, cache_path
+from softarm_ros.control.reachable import BAND, ComputedWorkspace, band, cache_path
 from softarm_ros.control.workspace import ClampedWorkspace, Workspace
 from softarm_ros.model import CosseratArm
 from softarm_ros.sim.workspace import computed_workspace, workspace_for, workspace_key
@@ -60,24 +60,26 @@ def test_reach_toward_chamber_1_s_opposite_is_the_issue_s_14_2_mm(ws):
 
 
 def test_every_sample_is_inside_its_table_within_the_band(ws):
-    excess = [-ws.margin(x) for x in ws.tips if math.hypot(x[0], x[1]) > 1e-9]
+    margins = [ws.margin(x) for x in ws.tips if math.hypot(x[0], x[1]) > 1e-9]
+    excess = [-m for m, _ in margins]
     assert max(excess) < 0.25e-3 < BAND
+    assert all(-m < 0.5 * width for m, width in margins)  # every sample well within the band at its reach
 
 
 def test_table_boundary_agrees_with_the_exact_inverse_statics(ws):
-    # BAND inside the table's boundary is reachable, BAND outside is not (the inverse statics decides)
+    # the band inside the table's boundary is reachable, the band outside is not (the inverse statics decides), over
+    # the whole height range: near home and full extension (small reach) the band narrows to 0.1 mm + 3 % of R
     rng = np.random.default_rng(7)
     lo, hi = ws.z_range
-    checked = 0
-    for _ in range(12):
-        z, th = rng.uniform(lo + 2e-3, hi - 2e-3), rng.uniform(0.0, 2 * math.pi)
+    heights = list(rng.uniform(lo, hi, 16)) + [lo + 0.5e-3, lo + 2e-3, hi - 2e-3, hi - 0.5e-3]
+    for z in heights:
+        th = rng.uniform(0.0, 2 * math.pi)
         R = ws.reach_at(z, th)
-        inner = [max(R - BAND, 0.0) * math.cos(th), max(R - BAND, 0.0) * math.sin(th), z]
-        outer = [(R + BAND) * math.cos(th), (R + BAND) * math.sin(th), z]
+        w = band(R)
+        inner = [max(R - w, 0.0) * math.cos(th), max(R - w, 0.0) * math.sin(th), z]
+        outer = [(R + w) * math.cos(th), (R + w) * math.sin(th), z]
         assert solve(inner, ARM).reachable, (z, th, R)
         assert not solve(outer, ARM).reachable, (z, th, R)
-        checked += 1
-    assert checked == 12
 
 
 def test_clamp_inside_unchanged_outside_the_nearest_reachable_point(ws):

@@ -1,5 +1,7 @@
 """The ``closed_loop`` case of ``softarm bench``: the set-point and double-sine scenarios in one process (engine +
-controller + trajectory at 1 kHz), each step split into the engine's part and the rest (docs/closed-loop-speed.md)."""
+controller + trajectory at 1 kHz), each step split into the engine's part and the rest (docs/closed-loop-speed.md);
+and the 3-D circle under ``controller.mode: position3d`` with the computed workspace (docs/model.md, "3-D position
+control"), the controller's model work (inverse statics, Jacobian) counted in the rest."""
 
 from __future__ import annotations
 
@@ -8,15 +10,16 @@ from typing import Any
 
 import numpy as np
 
-from ..control import SlidingModeController
 from ..paths import config_path
+from ..sim.controllers import controller_for
 from ..sim.runner import Lockstep, make_arm
 from ..sim.scenario import load_scenario
+from ..sim.workspace import workspace_for
 from .solver import median_run
 
 __all__ = ["CLOSED_LOOP_SCENARIOS", "bench_closed_loop"]
 
-CLOSED_LOOP_SCENARIOS = ("setpoint", "double_sine")
+CLOSED_LOOP_SCENARIOS = ("setpoint", "double_sine", "circle")
 
 
 def _run_closed_loop(name: str, duration: float | None) -> dict[str, Any]:
@@ -41,9 +44,11 @@ def _run_closed_loop(name: str, duration: float | None) -> dict[str, Any]:
     loop = Lockstep(
         arm,
         scenario.disturbance,
-        controller=SlidingModeController.from_config(scenario.params),
+        controller=controller_for(scenario.params),
         trajectory=scenario.make_trajectory,
     )
+    if scenario.params.get("workspace.source") == "computed":  # (the box alone: not clamped here, as before)
+        loop.workspace = workspace_for(scenario.params)
     n_steps = int(round((scenario.duration if duration is None else min(duration, scenario.duration)) / loop.dt))
     loop.start()
     steps = np.empty(n_steps)
@@ -86,8 +91,8 @@ def bench_closed_loop(repeat: int = 3, duration: float | None = None) -> dict[st
     engine and controller + runner parts, and the controller's non-finite count.
     """
     out: dict[str, Any] = {
-        "case": "config/scenarios/{setpoint,double_sine}.yaml, one process, controller and trajectory at 1 kHz, "
-        "no output files",
+        "case": "config/scenarios/{setpoint,double_sine,circle}.yaml, one process, controller and trajectory at 1 kHz, "
+        "no output files (circle: position3d, the computed workspace)",
         "target_real_time_factor": 50.0,
     }
     for name in CLOSED_LOOP_SCENARIOS:

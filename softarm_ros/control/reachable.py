@@ -29,7 +29,7 @@ import numpy as np
 
 from .inverse import TipMap, solve, tip_map
 
-__all__ = ["ComputedWorkspace", "cache_dir", "cache_key", "cache_path", "load_or_compute"]
+__all__ = ["ComputedWorkspace", "band", "cache_dir", "cache_key", "cache_path", "load_or_compute"]
 
 #: bump when the file's content changes meaning
 FORMAT = 1
@@ -39,6 +39,10 @@ TABLE_ANGLES = 360
 #: within this distance (m) of the table's boundary the exact inverse statics decides (the table cuts the
 #: boundary's creases, the images of the cube's edges, by up to 0.25 mm: docs/model.md, "The workspace")
 BAND = 0.5e-3
+#: where the reach R is small (near home and full extension) the creases are short and the band narrows with it:
+#: min(BAND, BAND_FLOOR + BAND_SLOPE R) (checked on both sides by test/test_workspace.py)
+BAND_FLOOR = 0.1e-3
+BAND_SLOPE = 0.03
 #: mesh vertices around a point whose triangles its projection searches
 NEAREST_VERTICES = 12
 
@@ -85,6 +89,11 @@ def _face_triangles(n: int) -> np.ndarray:
         tris.append(np.stack([a, b, c], axis=-1).reshape(-1, 3))
         tris.append(np.stack([a, c, d], axis=-1).reshape(-1, 3))
     return np.concatenate(tris)
+
+
+def band(reach: float) -> float:
+    """The width (m) of the boundary band at lateral reach ``reach`` where the exact inverse statics decides."""
+    return min(BAND, BAND_FLOOR + BAND_SLOPE * reach)
 
 
 def _slice_segments(v: np.ndarray, z: float) -> np.ndarray:
@@ -266,12 +275,14 @@ class ComputedWorkspace:
         object.__setattr__(self, "_model", (tip_map(model), (float(bounds[0]), float(bounds[1]))))
         return self
 
-    def margin(self, position: Any) -> float:
-        """R(z, theta) - rho (m) by the table: positive inside, negative outside (-inf beyond the heights)."""
+    def margin(self, position: Any) -> tuple[float, float]:
+        """(R(z, theta) - rho, the band at R) in m by the table: the margin positive inside, negative outside (-inf
+        beyond the heights); beyond the band inside, the table decides."""
         x, y, z = (float(c) for c in position)
         if not self.heights[0] <= z <= self.heights[-1]:
-            return -math.inf
-        return self.reach_at(z, math.atan2(y, x)) - math.hypot(x, y)
+            return -math.inf, BAND
+        R = self.reach_at(z, math.atan2(y, x))
+        return R - math.hypot(x, y), band(R)
 
     def _nearest_sample(self, position: np.ndarray) -> np.ndarray:
         return np.array(self.pressures[int(np.argmin(np.sum((self.tips - position) ** 2, axis=1)))])
@@ -280,8 +291,8 @@ class ComputedWorkspace:
         """(the nearest reachable point, whether ``position`` is outside): the table deep inside, the exact inverse
         statics (with a model attached) or the mesh near and beyond the boundary."""
         r = np.array(position, dtype=float)
-        m = self.margin(r)
-        if m >= BAND:
+        m, width = self.margin(r)
+        if m >= width:
             return r, False
         model = self.__dict__.get("_model")
         if model is None:

@@ -326,6 +326,7 @@ class Circle(Trajectory):
         self.radius, self.period, self.cycles = float(radius), float(period), float(cycles)
         self.t0, self.move, self.blend = float(t0), float(move), float(blend)
         self.axis, self.e1, self.e2 = _circle_basis(ax)
+        self._axes = [(float(self.center[i]), float(self.e1[i]), float(self.e2[i])) for i in range(3)]
         self.omega = 2.0 * math.pi / self.period
         self.circle_start = self.t0 + self.move
         self.steady = self.cycles * self.period - self.blend  # at full rate, between the fades
@@ -356,12 +357,18 @@ class Circle(Trajectory):
         return total - w * b * _ramp_integral(u), w * s, -w * ds / b
 
     def point(self, phi: float, dphi: float = 0.0, ddphi: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Position, velocity and acceleration on the circle at phase phi and its rates."""
+        """Position, velocity and acceleration on the circle at phase phi and its rates (per axis in Python floats,
+        as QuinticSegment.sample: the loop builds one a period)."""
         c, s = math.cos(phi), math.sin(phi)
-        u = c * self.e1 + s * self.e2
-        du = -s * self.e1 + c * self.e2
         R = self.radius
-        return self.center + R * u, R * dphi * du, R * ddphi * du - R * dphi * dphi * u
+        rv, ra1, ra2 = R * dphi, R * ddphi, R * dphi * dphi
+        p, v, a = [], [], []
+        for c0, e1, e2 in self._axes:
+            u, du = c * e1 + s * e2, -s * e1 + c * e2
+            p.append(c0 + R * u)
+            v.append(rv * du)
+            a.append(ra1 * du - ra2 * u)
+        return np.array(p), np.array(v), np.array(a)
 
     def sample(self, t: float) -> SetPoint:
         """Return the set-point at time t."""
