@@ -3,6 +3,10 @@ and 3-D set-point scenarios against issue 26's acceptance 3, the law's parts, an
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
@@ -140,3 +144,28 @@ def test_position3d_lockstep_over_dds_equals_the_one_process_run(tmp_path, ros_d
     assert len(steps) >= 0.95 * len(ref_xyz) and steps[-1] == len(ref_xyz) - 1
     assert np.max(np.abs(ref_xyz[steps, 0])) > 3e-3  # the tip really went round (4 mm circle)
     np.testing.assert_array_equal(np.array([got[k] for k in steps]), ref_xyz[steps])
+
+
+def test_plot_xy_draws_a_3d_run(tmp_path):
+    softarm = str(Path(sys.executable).with_name("softarm"))
+    scenario = tmp_path / "circle.yaml"
+    scenario.write_text(SHORT_CIRCLE, encoding="utf-8")
+    csv_path, png = tmp_path / "c.csv", tmp_path / "c.png"
+    p = subprocess.run([softarm, "simulate", str(scenario), "--csv", str(csv_path), "--quiet"], capture_output=True)
+    assert p.returncode == 0, p.stderr
+    header = csv_path.read_text().splitlines()[0].split(",")
+    assert header[-10:] == [
+        "vx_des",
+        "vy_des",
+        "ax_des",
+        "ay_des",
+        "ex",
+        "ey",
+        "vex",
+        "vey",
+        "integral_x",
+        "integral_y",
+    ]
+    p = subprocess.run([softarm, "plot", str(csv_path), "--xy", "--out", str(png)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert png.stat().st_size > 10_000

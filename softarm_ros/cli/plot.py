@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="FIG.png", help="figure file to write (PNG, PDF, SVG)")
     parser.add_argument("--title", default=None, help="figure title (default: the run's file name)")
     shape.add_arguments(parser)  # --shape, --times (cli/shape.py)
+    parser.add_argument(
+        "--xy",
+        action="store_true",
+        help="a 3-D run's tip path in the x-y plane beside the 3-D tracking error (controller.mode: position3d)",
+    )
 
 
 def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> Path:
@@ -85,6 +90,30 @@ def plot_run(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> P
     return save_figure(fig, out, "--out")
 
 
+def plot_xy(data: dict[str, np.ndarray], out: str | Path, title: str = "") -> Path:
+    """Draw the tip path and the set-point in the x-y plane and the 3-D error |r_L - r_des| over time; save it."""
+    if "x_des" not in data:
+        raise SoftarmError("--xy needs a closed-loop run (columns x_des, y_des, z_des)")
+    plt = pyplot()
+    t = data["t"]
+    tip = np.stack([data["tip_x"], data["tip_y"], data["tip_z"]], axis=1)
+    des = np.stack([data["x_des"], data["y_des"], data["z_des"]], axis=1)
+    err = np.linalg.norm(tip - des, axis=1)
+    fig, (path, error) = plt.subplots(1, 2, figsize=(12.0, 5.0))
+    path.plot(1e3 * des[:, 0], 1e3 * des[:, 1], color="k", lw=1.0, ls="--", label="set-point")
+    path.plot(1e3 * tip[:, 0], 1e3 * tip[:, 1], color="C0", lw=1.2, label="tip")
+    path.set(xlabel="x (mm)", ylabel="y (mm)", title="tip path, top view (base frame)")
+    path.set_aspect("equal")
+    path.grid(True, alpha=0.3)
+    path.legend(fontsize=8)
+    error.semilogy(t, np.maximum(1e3 * err, 1e-6), color="C3", lw=1.0)
+    error.set(xlabel="t (s)", ylabel="|r_L - r_des| (mm)", title="3-D tracking error")
+    error.grid(True, which="both", alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, out, "--out")
+
+
 def run(args: argparse.Namespace) -> int:
     """Plot the run (or, with ``--shape``, its arm's shape; with ``--sweep``, a sweep's results)."""
     if args.sweep:
@@ -97,5 +126,9 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "times", None) is not None:
         raise SoftarmError("--times goes with --shape")
     data = load_run(args.run)
-    plot_run(data, args.out, args.title if args.title is not None else Path(args.run).name)
+    title = args.title if args.title is not None else Path(args.run).name
+    if getattr(args, "xy", False):
+        plot_xy(data, args.out, title)
+        return 0
+    plot_run(data, args.out, title)
     return 0
