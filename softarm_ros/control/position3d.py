@@ -49,6 +49,11 @@ from .smc import (
 
 __all__ = ["Position3DController", "Position3DSettings"]
 
+# where an update's values go in the output array: pressure, e1, e2, sigma, integral, fz_cmd, fz, fraction, saturated
+_SLOTS = np.concatenate(
+    [np.arange(f.start, f.stop) for f in (_P, _E1, _E2, _SIGMA, _INT)] + [np.array([_FZ_CMD, _FZ, _FRACTION, _SAT])]
+)
+
 
 @dataclass(frozen=True)
 class Position3DSettings:
@@ -190,12 +195,19 @@ class Position3DController(SlidingModeController):
             self._int3 = integral
         area = self._areas
         data = np.zeros(_N_OUT)
-        data[_P] = p
-        data[_E1], data[_E2], data[_SIGMA], data[_INT] = e, ed, sigma, self._int3
-        data[_FZ_CMD] = sum(wanted[i] * area[i] for i in range(3))
-        data[_FZ] = sum(p[i] * area[i] for i in range(3))
-        data[_FRACTION] = 1.0
-        data[_SAT] = float(saturated)
+        data[_SLOTS] = (
+            p
+            + e
+            + ed
+            + sigma
+            + self._int3
+            + [
+                wanted[0] * area[0] + wanted[1] * area[1] + wanted[2] * area[2],
+                p[0] * area[0] + p[1] * area[1] + p[2] * area[2],
+                1.0,
+                float(saturated),
+            ]
+        )
         self.last = ControlOutput(t, data, self.nonfinite, True)  # (the setter: the next slew starts here)
         return self._last
 

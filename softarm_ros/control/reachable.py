@@ -21,7 +21,7 @@ import json
 import math
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -176,6 +176,12 @@ class ComputedWorkspace:
     angles: np.ndarray  # (A + 1,) rad, 0 .. 2 pi (the last column repeats the first)
     reach: np.ndarray  # (H, A + 1) m, the lateral reach R(z, theta)
     key: str = ""
+    _z_lo: float = field(init=False, repr=False, compare=False, default=0.0)  # heights[0], heights[-1] as floats
+    _z_hi: float = field(init=False, repr=False, compare=False, default=0.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_z_lo", float(self.heights[0]))
+        object.__setattr__(self, "_z_hi", float(self.heights[-1]))
 
     @property
     def z_range(self) -> tuple[float, float]:
@@ -228,18 +234,21 @@ class ComputedWorkspace:
     # ------------------------------------------------------------------ queries
     def reach_at(self, z: float, theta: float) -> float:
         """The lateral reach R(z, theta) (m), bilinear in the table; 0 outside the heights."""
-        h = self.heights
-        if not h[0] <= z <= h[-1]:
+        lo, hi, nh = self._z_lo, self._z_hi, len(self.heights)
+        if not lo <= z <= hi:
             return 0.0
-        fz = (z - h[0]) / (h[-1] - h[0]) * (len(h) - 1)
-        iz = min(int(fz), len(h) - 2)
+        fz = (z - lo) / (hi - lo) * (nh - 1)
+        iz = min(int(fz), nh - 2)
         wz = fz - iz
         fa = (theta % (2.0 * math.pi)) / (2.0 * math.pi) * (len(self.angles) - 1)
         ia = min(int(fa), len(self.angles) - 2)
         wa = fa - ia
-        R = self.reach
-        low = R[iz, ia] * (1 - wa) + R[iz, ia + 1] * wa
-        up = R[iz + 1, ia] * (1 - wa) + R[iz + 1, ia + 1] * wa
+        R = self.__dict__.get("_rows")  # the table as lists: indexing them costs a tenth of numpy's scalar indexing
+        if R is None:
+            R = self.reach.tolist()
+            object.__setattr__(self, "_rows", R)
+        low = R[iz][ia] * (1 - wa) + R[iz][ia + 1] * wa
+        up = R[iz + 1][ia] * (1 - wa) + R[iz + 1][ia + 1] * wa
         return float(low * (1 - wz) + up * wz)
 
     def contains(self, position: Any) -> bool:
@@ -283,6 +292,13 @@ class ComputedWorkspace:
             return -math.inf, BAND
         R = self.reach_at(z, math.atan2(y, x))
         return R - math.hypot(x, y), band(R)
+
+    def inside(self, x: float, y: float, z: float) -> bool:
+        """Whether (x, y, z) is inside by the table alone, beyond the band (the fast path of the clamp)."""
+        if not self._z_lo <= z <= self._z_hi:
+            return False
+        R = self.reach_at(z, math.atan2(y, x))
+        return R - math.hypot(x, y) >= band(R)
 
     def _nearest_sample(self, position: np.ndarray) -> np.ndarray:
         return np.array(self.pressures[int(np.argmin(np.sum((self.tips - position) ** 2, axis=1)))])

@@ -104,7 +104,13 @@ class ClampedWorkspace:
     def clamp(
         self, position: Any, velocity: Any = None, acceleration: Any = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """The box's clamp, then the reachable set's (the nearest reachable point, at rest)."""
+        """The box's clamp, then the reachable set's (the nearest reachable point, at rest); a point well inside both
+        (the usual case: checked in floats, a few us) comes back as given."""
+        if velocity is not None and acceleration is not None:
+            x, y, z = (float(c) for c in position)
+            b = self.box
+            if b.z_min <= z <= b.z_max and math.hypot(x, y) <= b.radius and self.reachable.inside(x, y, z):
+                return position, velocity, acceleration, False
         r, v, a, boxed = self.box.clamp(position, velocity, acceleration)
         r, v, a, outside = self.reachable.clamp(r, v, a)
         return r, v, a, boxed or outside
