@@ -12,7 +12,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from softarm_ros import contract
-from softarm_ros.control import SlidingModeController, TipMeasurement, controller_defaults
+from softarm_ros.control import ControllerSettings, SlidingModeController, TipMeasurement, controller_defaults
 from softarm_ros.control.position3d import Position3DController
 from softarm_ros.graph import run_graph
 from softarm_ros.model import CosseratArm
@@ -169,3 +169,23 @@ def test_plot_xy_draws_a_3d_run(tmp_path):
     p = subprocess.run([softarm, "plot", str(csv_path), "--xy", "--out", str(png)], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     assert png.stat().st_size > 10_000
+
+
+def test_retuned_keeps_the_integral_and_the_linearisation():
+    params = {**controller_defaults(), "controller.mode": "position3d"}
+    ctl = controller_for(params)
+    arm = CosseratArm.from_config(params)
+    st = arm.statics([40e3, 40e3, 40e3]).state
+    meas = TipMeasurement(0.0, st.tip_position, st.tip_rotation, np.zeros(3), np.zeros(3))
+    target = st.tip_position + np.array([1e-3, 0.0, 0.0])
+    for k in range(20):
+        meas.t = k * 1e-3
+        ctl.update(meas, target, np.zeros(3), np.zeros(3))
+    new = ctl.retuned(ControllerSettings.from_config({**params, "controller.slew_rate": 2e7}))
+    assert isinstance(new, Position3DController) and new.settings.slew_rate == 2e7
+    assert new._int3 == ctl._int3 and new._Ji == ctl._Ji and new.updates == ctl.updates
+    np.testing.assert_array_equal(new.last.pressure, ctl.last.pressure)
+    meas.t = 20e-3
+    a = ctl.update(meas, target, np.zeros(3), np.zeros(3))
+    b = new.update(meas, target, np.zeros(3), np.zeros(3))
+    np.testing.assert_array_equal(a.pressure, b.pressure)  # (no slew limit reached: the same command)

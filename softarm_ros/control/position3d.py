@@ -70,6 +70,25 @@ class Position3DSettings:
     jacobian_period: float  # s between Jacobian refreshes
 
 
+# what a retuned controller carries over: the schedule, the counters, the integral and the model's linearisation
+_RUN_STATE = (
+    "nonfinite",
+    "updates",
+    "_t_first",
+    "_t_last",
+    "_int3",
+    "_p_k",
+    "_r_k",
+    "_pk",
+    "_rk",
+    "_J_inv",
+    "_Ji",
+    "_t_model",
+    "_t_jacobian",
+    "model_solves",
+)
+
+
 class Position3DController(SlidingModeController):
     """Feedforward from inverse statics plus task-space PID through the tip Jacobian wrt the pressures."""
 
@@ -119,7 +138,11 @@ class Position3DController(SlidingModeController):
     def retuned(self, settings: ControllerSettings, arm: ArmParameters | None = None) -> Position3DController:
         """A controller with new limits carrying this one's run state (the integral, the model's linearisation)."""
         new = Position3DController(settings, self.arm if arm is None else arm, self.model, self.gains, self.regulator)
-        new.__dict__.update({k: v for k, v in self.__dict__.items() if k not in ("settings", "native", "arm")})
+        for name in _RUN_STATE:
+            setattr(new, name, getattr(self, name))
+        new.last = self.last
+        if new.settings.rate != self.settings.rate and new._t_first is not None:
+            new._t_first, new.updates = new._t_last, 1
         return new
 
     def _jacobian_at(self, p: np.ndarray, r: np.ndarray) -> None:
