@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
 
+from softarm_ros import contract
 from softarm_ros.config import apply_sets
 from softarm_ros.control import controller_defaults
 from softarm_ros.control.inverse import solve
@@ -138,3 +140,24 @@ def test_cli_writes_the_boundary_and_prints_the_summary(tmp_path, cache):
     assert all(min(float(v) for v in r[:3]) == 0.0 or max(float(v) for v in r[:3]) == 1e5 for r in rows[1:])
     p = subprocess.run([SOFTARM, "workspace", "--set", "workspace.resolution=2"], capture_output=True, text=True)
     assert p.returncode == 2 and "workspace.resolution" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_the_workspace_is_a_marker_of_the_recording(tmp_path, ws, cache):
+    # workspace.source: computed puts the boundary mesh in the first /softarm/markers message of `softarm simulate`
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(
+        "duration: 0.05\noverrides: {workspace.source: computed}\ncontroller: {}\n"
+        "trajectory: {type: setpoints, points: [{z: 0.18, hold: 1.0}]}\n",
+        encoding="utf-8",
+    )
+    bag = tmp_path / "run.mcap"
+    env = {**os.environ, "SOFTARM_CACHE_DIR": str(cache)}
+    p = subprocess.run(
+        [SOFTARM, "simulate", str(scenario), "--out", str(bag), "--quiet"], capture_output=True, text=True, env=env
+    )
+    assert p.returncode == 0, p.stderr
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == contract.topic("markers").name]
+        first = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)][:2]
+    spaces = [[m for m in msg.markers if m.ns == "workspace"] for msg in first]
+    assert len(spaces[0]) == 1 and len(spaces[0][0].points) == 3 * len(ws.triangles) and not spaces[1]

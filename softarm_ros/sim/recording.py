@@ -32,8 +32,9 @@ from ..errors import OutputWriteError
 from ..messages import QosProfile, encode
 from ..messages import builders as msgs
 from ..messages.packers import pack_marker_array  # the encoding path the simulator node publishes with
-from ..viz import ArmGeometry, arm_markers
+from ..viz import ArmGeometry, arm_markers, workspace_marker
 from .runner import Sample, csv_row
+from .workspace import computed_workspace
 
 __all__ = ["BACKBONE_EVERY", "ONE_PROCESS_SOURCE", "CsvSink", "McapSink"]
 
@@ -92,6 +93,11 @@ class McapSink:
         scale = config.settings(ControllerSettings, full).p_max
         self._geometry = ArmGeometry.from_params(config.settings(ArmParameters, full), scale)
         self._mocap_frame = config.settings(SensorSettings, full).frame_id
+        # workspace.source: computed: the reachable set's boundary as a marker in the first message (cached per arm)
+        self._workspace: Any = None
+        if full.get("workspace.source") == "computed":
+            ws = computed_workspace(full)[0]
+            self._workspace = workspace_marker(ws.tips[ws.triangles])
 
     def __enter__(self) -> McapSink:
         return self
@@ -131,6 +137,8 @@ class McapSink:
             self._put("backbone", msgs.pose_array(ns, base, st.r, quaternions_xyzw(st.R)), ns)
             sp_position = sample.setpoint.position if sample.setpoint is not None else None
             markers = arm_markers(st.r, st.R, sample.pressure, self._geometry, sp_position, start=sample.k == 0)
+            if sample.k == 0 and self._workspace is not None:
+                markers.append(self._workspace)
             self.writer.write(
                 self._topics["markers"].name, pack_marker_array(ns, base, markers), log_time=ns, publish_time=ns
             )

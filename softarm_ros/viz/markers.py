@@ -11,6 +11,8 @@ previous one's markers in the viewer:
   direction p_i, eq. 10), coloured by that chamber's pressure: blue at 0 Pa, red at ``pressure_scale``.
 - ``setpoint`` 0: SPHERE at the set-point (when there is one).
 - ``tip_frame`` 0, 1, 2: ARROWs along d1, d2, d3 of the tip section (red, green, blue).
+- ``workspace`` 0: TRIANGLE_LIST of the reachable set's boundary (``workspace.source: computed``; the mesh of
+  control/reachable.py), translucent, in the first message only (:func:`workspace_marker`).
 
 The markers of a run's first state start with a DELETEALL (``start=True``), clearing what an earlier run left.
 Positions are m in the base frame (``softarm_base``); colours RGBA in [0, 1].
@@ -40,6 +42,7 @@ __all__ = [
     "Marker",
     "arm_markers",
     "pressure_color",
+    "workspace_marker",
 ]
 
 # visualization_msgs/Marker types and actions
@@ -166,3 +169,9 @@ def arm_markers(
             )
         )
     return out
+
+
+def workspace_marker(triangles: npt.ArrayLike) -> Marker:
+    """The ``workspace`` marker: the boundary mesh's triangles (T, 3, 3) (m, base frame), one translucent colour."""
+    tri = np.asarray(triangles, dtype=float).reshape(-1, 3)
+    return Marker("workspace", 0, TRIANGLE_LIST, color=(0.3, 0.7, 1.0, 0.15), points=tri.copy())
