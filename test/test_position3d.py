@@ -55,6 +55,18 @@ def test_circle_tracking_acceptance_3():
     np.testing.assert_allclose(np.hypot(des[after, 0], des[after, 1]), 0.005, atol=1e-12)
 
 
+def test_circle_on_the_emulated_real_arm_acceptance_4():
+    # 120 Hz capture, 0.1 mm noise, 5 ms latency, via the estimator; regulators tau = 30 ms, Td = 5 ms: RMS <= 0.5 mm
+    sc, res, t, tip, des, pressures = _run("real_arm_circle")
+    traj = sc.make_trajectory(tip[0])
+    after = t >= traj.circle_start + traj.blend
+    err = np.linalg.norm(tip - des, axis=1)[after]
+    rms = float(np.sqrt(np.mean(err**2)))
+    assert rms <= 0.5e-3, rms
+    assert rms < 0.1e-3 and float(err.max()) < 0.3e-3  # measured 0.055 mm RMS, 0.153 mm peak
+    assert pressures.min() >= 0.0 and pressures.max() <= 100e3 and res.nonfinite == 0
+
+
 def test_3d_setpoint_steps_acceptance_3():
     # overshoot <= 5 % of the step, end-of-hold error <= 0.01 mm, pressures within bounds at every step
     sc, res, t, tip, des, pressures = _run("waypoints3d")
