@@ -28,13 +28,13 @@ from rclpy.node import Node
 
 from .. import config, contract
 from ..control.node_core import step_time
+from ..control.workspace import Workspace
 from ..errors import ScenarioError
 from ..messages.packers import pack_setpoint
 from ..model import CosseratArm
 from ..model.params import SolverSettings
 from ..sim.scenario import load_scenario
 from ..sim.simulator import SimulatorSettings
-from ..sim.workspace import workspace_for
 from ..trajectory import SetPoint, Trajectory, from_section
 from . import common, parameters
 
@@ -124,7 +124,9 @@ class TrajectoryNode(Node):
         self.pub = common.create_publisher(self, "setpoint")
         self._gate = common.SubscriberGate(self, s.wait_for_subscriber, (self.pub,))
         self.ticks = 0
-        self.workspace = workspace_for(p)
+        # the box only: the computed workspace is the nominal arm's, which the controller node has and this node (given
+        # the plant's arm.* for the home position) has not; the controller clamps to it (docs/graph.md, "Workspace")
+        self.workspace = Workspace.from_config(p)
         self.clamped = 0
         common.create_subscription(self, "clock", self._on_clock, raw=True)
         self._timer = self.create_timer(1.0 / s.rate, self._on_timer)
