@@ -125,6 +125,8 @@ class TrajectoryNode(Node):
         self.pub = common.create_publisher(self, "setpoint")
         self._gate = common.SubscriberGate(self, s.wait_for_subscriber, (self.pub,))
         self.ticks = 0
+        # the box only: the computed workspace is the nominal arm's, which the controller node has and this node (given
+        # the plant's arm.* for the home position) has not; the controller clamps to it (docs/graph.md, "Workspace")
         self.workspace = Workspace.from_config(p)
         self.clamped = 0
         common.create_subscription(self, "clock", self._on_clock, raw=True)
@@ -142,8 +144,8 @@ class TrajectoryNode(Node):
             self.clamped += 1
             w = self.workspace
             self.get_logger().warning(
-                f"set-point {[round(float(x), 6) for x in sp.position]} m outside the workspace (z in [{w.z_min:g}, "
-                f"{w.z_max:g}] m, radius {w.radius:g} m): clamped to {[round(float(x), 6) for x in r]} "
+                f"set-point {[round(float(x), 6) for x in sp.position]} m outside the workspace ({w.describe()}): "
+                f"clamped to {[round(float(x), 6) for x in r]} "
                 f"({self.clamped} so far)",
                 throttle_duration_sec=1.0,
             )
