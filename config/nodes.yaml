@@ -34,3 +34,6 @@
       section: ""               # inline YAML trajectory section when no scenario is given; empty: hold home
       rate: 1000.0              # Hz without sim time; with /clock one set-point per tick
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the set-point before the first one
+    bag:                        # reading recordings (softarm info, bag repair, plot, compare, replay): docs/recordings.md
+      max_chunk_bytes: 33554432           # 32 MiB decompressed per chunk (ros2 bag writes 768 KiB chunks, this package 1 MiB)
+      max_decompressed_bytes: 4294967296  # 4 GiB decompressed in all, per pass through the file

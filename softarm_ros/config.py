@@ -504,6 +504,24 @@ SPECS: dict[str, Spec] = {
         "estimate, when the run's measured pace means more wall time than "
         "this (0: never)",
     ),
+    # --- reading recordings (docs/recordings.md, "Bounds") ---
+    "bag.max_chunk_bytes": Spec(
+        "int",
+        1024,
+        2**40,
+        unit="bytes",
+        doc="largest decompressed size of one MCAP chunk the reader accepts (as its record states it, checked "
+        "before decompressing; a frame that decompresses past its stated size is a damaged chunk); past it the "
+        "file is refused in one line",
+    ),
+    "bag.max_decompressed_bytes": Spec(
+        "int",
+        1024,
+        2**50,
+        unit="bytes",
+        doc="largest decompressed size of all the chunks of one MCAP file (each pass the reader makes through "
+        "them); past it the file is refused in one line",
+    ),
 }
 
 

@@ -10,15 +10,22 @@ damaged chunk (flipped bits, a bad CRC, a torn compression frame) is skipped, ne
 in :attr:`BagReader.damaged_chunks` with the messages it held (counted from the chunk's message index
 records where they are readable), and :meth:`BagReader.damage_report` says so in one line. Every
 message of every intact chunk is still read.
+
+Every chunk's stated decompressed size is checked against :class:`~softarm_ros.bag.chunks.ReadLimits` (per chunk
+and in all) before it is decompressed: past a bound the file is refused in one line naming the chunk, the size
+and the parameter (docs/recordings.md, "Bounds"). Messages are read from the chunks by this module (not by
+mcap's reader, whose decompression trusts the stated size and whose log-time order holds every chunk that
+overlaps in time): a chunk at a time, the messages still waiting from earlier chunks bounded as well.
 """
 
 from __future__ import annotations
 
+import heapq
 import io
 import os
 import struct
 from collections import defaultdict
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
@@ -29,16 +36,21 @@ from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, MessageIndex, Metadata, Schema
-from mcap.stream_reader import breakup_chunk
 
-from ..errors import BagReadError
+from ..errors import BagReadError, MessageDefinitionError
 from ..messages.cdr import decode
+from ..messages.definitions import normalize_type
 from ..messages.qos import QosProfile, parse_offered
+from .chunks import ReadLimits, chunk_records, decompress_chunk, default_limits, format_bytes
 
 __all__ = ["BagMessage", "BagReader", "DamagedChunk", "TopicInfo"]
 
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_LEN = 1 + 8 + 20 + 8
+# What a message waiting in the log-time merge costs, besides its data: the record's opcode, length, channel id,
+# sequence and two times, and the Python objects holding it (a record object, its fields, the heap entry: measured
+# about 330 bytes, docs/recordings.md "Bounds").
+_WAITING_COST = 9 + 22 + 330
 
 
 @dataclass(frozen=True)
@@ -88,9 +100,18 @@ class TopicInfo:
 class BagReader:
     """Read one MCAP recording; use as a context manager."""
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        """Open ``path`` and read its topics, metadata and statistics (raises :class:`BagReadError`)."""
+    def __init__(self, path: str | os.PathLike[str], limits: ReadLimits | None = None) -> None:
+        """Open ``path`` and read its topics, metadata and statistics (raises :class:`BagReadError`).
+
+        Parameters
+        ----------
+        path:
+            The MCAP file.
+        limits:
+            How much may be decompressed, per chunk and in all (default: the package's ``bag.*`` defaults).
+        """
         self.path = Path(path)
+        self.limits = default_limits() if limits is None else limits
         try:
             self._file: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         except OSError as exc:
@@ -112,6 +133,9 @@ class BagReader:
         self.damaged_chunks: list[DamagedChunk] = []
         self._damaged_offsets: dict[int, DamagedChunk] = {}
         self._reader: SeekingReader | None = None  # the indexed reader (None: a scanned file)
+        self._chunk_indexes: list[ChunkIndex] = []  # the intact indexed chunks (an indexed file)
+        self._chunk_numbers: dict[int, int] = {}  # an indexed chunk's offset -> its position among the chunks
+        self._chunk_spans: dict[int, _Span] = {}  # an intact indexed chunk's offset -> its messages' log times
         try:
             self._open()
         except BagReadError:
@@ -202,7 +226,9 @@ class BagReader:
         intact: list[ChunkIndex] = []
         indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
         self.chunk_count = len(indexes)
+        total = 0
         for i, ci in enumerate(indexes):
+            self._chunk_numbers[ci.chunk_start_offset] = i
             reason = ""
             try:
                 if ci.chunk_start_offset + 9 + 1 > self.size:
@@ -213,7 +239,11 @@ class BagReader:
                 if opcode != Opcode.CHUNK or ci.chunk_start_offset + 9 + length > self.size:
                     raise ValueError("the index points at no complete chunk record")
                 body = self._file.read(length)
-                breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(body))), validate_crc=True)
+                chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+                total = self._check_bounds(chunk, i, ci.chunk_start_offset, total)
+                span = _span(chunk_records(decompress_chunk(chunk)))  # one record at a time: only the bytes held
+            except BagReadError:
+                raise  # a bound: the file is refused, not one chunk
             except Exception as exc:  # noqa: BLE001 - zstd, lz4, CRC and parse errors alike mean "damaged"
                 reason = _reason(exc)
             if reason:
@@ -223,7 +253,9 @@ class BagReader:
                 )
             else:
                 intact.append(ci)
+                self._chunk_spans[ci.chunk_start_offset] = span
         summary.chunk_indexes = intact
+        self._chunk_indexes = intact
 
     def _lost_from_index(self, offsets: dict[int, int], channels: dict[int, Channel]) -> dict[str, int] | None:
         """Count a chunk's messages per topic from its message index records (None if unreadable)."""
@@ -246,6 +278,27 @@ class BagReader:
             self._counts[cid] = max(0, self._counts.get(cid, 0) - n)
             self.message_count = max(0, self.message_count - n)
         return dict(lost)
+
+    def _check_bounds(self, chunk: Chunk, index: int, offset: int, total: int) -> int:
+        """Refuse a chunk whose stated size passes a bound, before decompressing it; return the running total."""
+        size = len(chunk.data) if chunk.compression == "" else chunk.uncompressed_size
+        lim = self.limits
+        where = f"{self.path}: chunk {index} at byte {offset}"
+        if size > lim.max_chunk_bytes:
+            raise BagReadError(
+                f"{where} states {size} bytes decompressed ({format_bytes(size)}), more than bag.max_chunk_bytes = "
+                f"{lim.max_chunk_bytes} ({format_bytes(lim.max_chunk_bytes)}): refused before decompressing "
+                "(raise the bound for a trusted file: docs/recordings.md, Bounds)"
+            )
+        total += size
+        if total > lim.max_decompressed_bytes:
+            raise BagReadError(
+                f"{where} brings the decompressed total to {total} bytes ({format_bytes(total)}), more than "
+                f"bag.max_decompressed_bytes = {lim.max_decompressed_bytes} "
+                f"({format_bytes(lim.max_decompressed_bytes)}): refused before decompressing "
+                "(raise the bound for a trusted file: docs/recordings.md, Bounds)"
+            )
+        return total
 
     def _mark_damaged(self, chunk: DamagedChunk) -> None:
         if chunk.offset not in self._damaged_offsets:
@@ -312,6 +365,7 @@ class BagReader:
         f.seek(8)
         pos = 8
         chunk_no = 0
+        total = 0  # decompressed bytes of this pass, against bag.max_decompressed_bytes
         damaged: DamagedChunk | None = None  # the last damaged chunk, while its message indexes follow
         lost: dict[str, int] = defaultdict(int)
         while True:
@@ -333,7 +387,13 @@ class BagReader:
                     chunk = None
                     try:
                         chunk = Chunk.read(stream)
-                        records: list[Any] = breakup_chunk(chunk, validate_crc=True)
+                        total = self._check_bounds(chunk, chunk_no - 1, pos, total)
+                        data = decompress_chunk(chunk)
+                        for _ in chunk_records(data):
+                            pass  # the whole chunk parses (else it is damaged) before any record is yielded
+                        records: Iterable[Any] = chunk_records(data)
+                    except BagReadError:
+                        raise
                     except Exception as exc:  # noqa: BLE001 - zstd, lz4, CRC and parse errors alike
                         # the record is complete (its length fits the file): skip it, read on
                         damaged = DamagedChunk(
@@ -364,6 +424,8 @@ class BagReader:
                     records = [Footer.read(stream)]
                 else:
                     records = []
+            except BagReadError:
+                raise
             except Exception:  # noqa: BLE001 - a corrupt tail (bad CRC, torn compression) ends the scan
                 break
             pos += 9 + length
@@ -433,17 +495,11 @@ class BagReader:
             for cid, ch in channels.items()
         }
         try:
-            if self._reader is not None:
-                names = sorted({ch.topic for ch in channels.values()})
-                if not names or (self.chunk_count and len(self.damaged_chunks) == self.chunk_count):
-                    return  # (with no intact chunk left, mcap would fall back to reading the damaged ones)
-                source: Iterator[Message] = (
-                    m
-                    for _, _, m in self._reader.iter_messages(
-                        topics=names, starting_at=start, ending_before=end, log_time_order=True
-                    )
-                )
-            else:
+            if self._reader is not None and self.chunk_count:
+                if not channels or not self._chunk_indexes:
+                    return  # no wanted topic, or no intact chunk left
+                source: Iterator[Message] = self._indexed_messages(set(channels), start, end)
+            else:  # a scanned file, or an index that lists no chunk (the data section may hold messages)
                 source = self._scan_messages(set(channels))
             for m in source:
                 ch = channels.get(m.channel_id)
@@ -455,13 +511,142 @@ class BagReader:
         except (McapError, struct.error, EOFError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as exc:
             raise BagReadError(f"{self.path}: damaged while reading messages ({_reason(exc)})") from None
 
+    def _indexed_messages(self, channel_ids: set[int], start: int | None, end: int | None) -> Iterator[Message]:
+        """Yield the messages of the intact indexed chunks in log-time order, ties in file order (as mcap's reader).
+
+        The chunks are taken by the log times their messages hold (found when the file was opened; the index's
+        may lie). A chunk in order within itself that overlaps no other is streamed a record at a time; the
+        others are merged, and the messages waiting in the merge may not cost more than ``bag.max_chunk_bytes``.
+        """
+        chunks = []
+        for ci in self._chunk_indexes:
+            span = self._chunk_spans[ci.chunk_start_offset]
+            if span.first is None or span.last is None:
+                continue  # no message in it
+            if ci.message_index_offsets and not channel_ids & ci.message_index_offsets.keys():
+                continue
+            if (start is not None and span.last < start) or (end is not None and span.first >= end):
+                continue
+            chunks.append((span.first, ci.chunk_start_offset, span.last, span.ordered, ci))
+        chunks.sort(key=lambda c: c[:2])
+        waiting: list[tuple[int, int, int, Message]] = []  # (log time, chunk offset, record number, message)
+        held = 0
+        for k, (first, offset, last, ordered, ci) in enumerate(chunks):
+            while waiting and waiting[0][:2] < (first, offset):
+                msg = heapq.heappop(waiting)[3]
+                held -= _WAITING_COST + len(msg.data)
+                yield msg
+            records = chunk_records(self._read_chunk(ci))
+            if not waiting and ordered and (k + 1 == len(chunks) or (last, offset) < chunks[k + 1][:2]):
+                yield from (r for r in records if isinstance(r, Message) and r.channel_id in channel_ids)
+                continue
+            for i, rec in enumerate(records):
+                if not isinstance(rec, Message) or rec.channel_id not in channel_ids:
+                    continue
+                heapq.heappush(waiting, (rec.log_time, offset, i, rec))
+                held += _WAITING_COST + len(rec.data)
+                if held > self.limits.max_chunk_bytes:
+                    raise BagReadError(
+                        f"{self.path}: chunks overlapping in time (or out of order within): reading them in "
+                        f"log-time order would hold {len(waiting)} messages ({format_bytes(held)}) at once at the "
+                        f"chunk at byte {offset}, more than bag.max_chunk_bytes = {self.limits.max_chunk_bytes} "
+                        f"({format_bytes(self.limits.max_chunk_bytes)}) (raise the bound for a trusted file: "
+                        "docs/recordings.md, Bounds)"
+                    )
+        while waiting:
+            yield heapq.heappop(waiting)[3]
+
+    def _read_chunk(self, ci: ChunkIndex) -> bytes:
+        """Return the decompressed records of the indexed chunk ``ci`` (checked when the file was opened)."""
+        self._file.seek(ci.chunk_start_offset)
+        opcode, length = struct.unpack("<BQ", self._file.read(9))
+        if opcode != Opcode.CHUNK or ci.chunk_start_offset + 9 + length > self.size:
+            raise ValueError(f"the index points at no complete chunk record at byte {ci.chunk_start_offset}")
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(self._file.read(length))))
+        # the file may have changed since it was opened
+        self._check_bounds(chunk, self._chunk_numbers[ci.chunk_start_offset], ci.chunk_start_offset, 0)
+        return decompress_chunk(chunk)
+
     def decoded(
         self, topics: Iterable[str] | None = None, start: int | None = None, end: int | None = None
     ) -> Iterator[tuple[BagMessage, dict[str, Any]]]:
-        """Yield ``(message, decoded dict)`` pairs, decoded with the schema stored in the file."""
-        schemas = {t.name: t.schema for t in self.topics.values()}
+        """Yield ``(message, decoded dict)`` pairs, decoded with the schema stored in the file.
+
+        Only CDR channels can be decoded: a wanted topic stored in another encoding (protobuf, JSON...) is
+        refused before any message is read, and a message that does not decode names the file and its topic.
+        """
+        infos = self.topics
+        wanted = infos.keys() if topics is None else [t for t in topics if t in infos]
+        for name in sorted(wanted):
+            t = infos[name]
+            if t.serialization_format != "cdr":
+                raise BagReadError(
+                    f"{self.path}: topic {name}: its messages are {t.serialization_format or 'of no encoding'!r} "
+                    f"(schema encoding {t.schema_encoding or 'none'!r}, type {t.type or 'none'!r}), not CDR: "
+                    "only cdr channels (ROS 2 messages) can be decoded"
+                )
+        schemas = {t.name: t.schema for t in infos.values()}
         for msg in self.messages(topics, start, end):
-            yield msg, decode(msg.type, msg.data, schemas.get(msg.topic) or None)
+            try:
+                data = decode(msg.type, msg.data, schemas.get(msg.topic) or None)
+            except MessageDefinitionError as exc:
+                raise MessageDefinitionError(f"{self.path}: topic {msg.topic}: {_one_line(exc)}") from None
+            yield msg, data
+
+    def check_types(self, expected: Mapping[str, str]) -> None:
+        """Refuse a recording whose topic of an expected name carries another message type.
+
+        Parameters
+        ----------
+        expected:
+            Message type by topic name (e.g. the contract's); topics absent from the recording are not checked.
+
+        Raises
+        ------
+        BagReadError
+            Naming the file, the topic, the recorded type and the expected one.
+        """
+        for name, want in sorted(expected.items()):
+            t = self.topics.get(name)
+            if t is None or _same_type(t.type, want):
+                continue
+            raise BagReadError(
+                f"{self.path}: topic {name} is recorded as {t.type or 'no type'!r} "
+                f"({t.serialization_format or 'no encoding'}), not {want}: not a recording this command can read"
+            )
+
+
+@dataclass(frozen=True)
+class _Span:
+    """The log times of a chunk's messages: first, last (None: no message) and whether they never go back."""
+
+    first: int | None
+    last: int | None
+    ordered: bool
+
+
+def _span(records: Iterable[Any]) -> _Span:
+    """Return the :class:`_Span` of a chunk's records (read one at a time)."""
+    first: int | None = None
+    last: int | None = None
+    previous = -1
+    ordered = True
+    for rec in records:
+        if isinstance(rec, Message):
+            t = rec.log_time
+            ordered = ordered and t >= previous
+            previous = t
+            first = t if first is None else min(first, t)
+            last = t if last is None else max(last, t)
+    return _Span(first, last, ordered)
+
+
+def _same_type(recorded: str, expected: str) -> bool:
+    """Whether two message type names are the same type (``pkg/Name`` is ``pkg/msg/Name``)."""
+    try:
+        return normalize_type(recorded) == normalize_type(expected)
+    except MessageDefinitionError:
+        return False
 
 
 def _one_line(exc: BaseException) -> str:

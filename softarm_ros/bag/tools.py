@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import BagError
+from .chunks import ReadLimits
 from .reader import BagReader, DamagedChunk
 from .writer import BagWriter
 
@@ -46,9 +47,21 @@ class BagInfo:
     lost_messages: int | None = 0  # messages in damaged chunks (None: some count unknown)
 
 
-def info(path: str | os.PathLike[str]) -> BagInfo:
-    """Summarise a recording: duration, topics, types, counts, rates, metadata."""
-    with BagReader(path) as reader:
+def info(path: str | os.PathLike[str], limits: ReadLimits | None = None) -> BagInfo:
+    """Summarise a recording: duration, topics, types, counts, rates, metadata.
+
+    Parameters
+    ----------
+    path:
+        The MCAP file.
+    limits:
+        The reader's decompression bounds (default: the package's ``bag.*``).
+
+    Returns
+    -------
+    The summary (raises :class:`~softarm_ros.errors.BagReadError` for an unreadable or refused file).
+    """
+    with BagReader(path, limits) as reader:
         duration = reader.duration_ns * 1e-9
         topics = []
         for t in sorted(reader.topics.values(), key=lambda t: t.name):
@@ -143,16 +156,21 @@ class RepairReport:
 
 
 def repair(
-    src: str | os.PathLike[str], dst: str | os.PathLike[str], compression: str = "zstd", chunk_size: int = 1024 * 1024
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    compression: str = "zstd",
+    chunk_size: int = 1024 * 1024,
+    limits: ReadLimits | None = None,
 ) -> RepairReport:
     """Rewrite a (possibly unfinished or damaged) recording as a complete, indexed one.
 
-    Every message of every intact chunk is kept; damaged chunks are skipped and counted in the report.
+    Every message of every intact chunk is kept; damaged chunks are skipped and counted in the report. A file
+    refused by the reader's bounds (``limits``, default the package's ``bag.*``) writes no output.
     """
     if Path(src).resolve() == Path(dst).resolve():
         raise BagError(f"repair writes a new file: output {dst} is the input")
     with (
-        BagReader(src) as reader,
+        BagReader(src, limits) as reader,
         BagWriter(dst, compression=compression, chunk_size=chunk_size, overwrite=True) as writer,
     ):
         topics = reader.topics

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..bag.chunks import limits_from_sets
 from ..bag.tools import repair
 from ..bag.writer import COMPRESSIONS
+from .info import add_limit_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,11 +19,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("input", help="the recording to repair")
     p.add_argument("output", help="the repaired file to write")
     p.add_argument("--compression", choices=sorted(COMPRESSIONS), default="zstd", help="chunk compression")
+    add_limit_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the chosen tool."""
-    report = repair(args.input, args.output, compression=args.compression)
+    report = repair(args.input, args.output, compression=args.compression, limits=limits_from_sets(args.sets))
     if report.warning:
         print(f"softarm bag: warning: {report.warning}", file=sys.stderr)
     state = (
