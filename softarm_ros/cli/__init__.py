@@ -9,6 +9,7 @@ each command start without loading the others). Every error the package raises o
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import importlib.util
 import os
@@ -83,6 +84,23 @@ def _stdout_closed() -> int:
     return 1
 
 
+# A write that failed for want of room or a device (stdout on /dev/full, a full disk): one line, not a traceback.
+_WRITE_FAILED = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO)
+
+
+def _write_failed(command: str, exc: OSError) -> int:
+    """Say in one line that the output could not be written; keep the interpreter's final flush quiet."""
+    where = f" ({exc.filename})" if exc.filename else " (the standard output)"
+    print(f"softarm {command}: error: cannot write the output{where}: {exc.strerror or exc}", file=sys.stderr)
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``softarm``."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -103,6 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"softarm {args.command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        if exc.errno not in _WRITE_FAILED:
+            raise
+        return _write_failed(args.command, exc)
 
 
 if __name__ == "__main__":

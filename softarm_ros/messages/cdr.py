@@ -7,6 +7,8 @@ bytes. Missing fields take their ``.msg`` defaults (zero, empty, or the stated d
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Callable, Mapping
 from functools import lru_cache
 from typing import Any
@@ -34,7 +36,10 @@ def _encoder(type_name: str) -> Callable[[Any], bytes]:
 def _decoder(type_name: str, text: str | None) -> Callable[[bytes], Any]:
     full = normalize_type(type_name)
     try:
-        return generate_dynamic(full, text if text is not None else schema_text(full))[full]
+        # the vendored .msg parser prints a line to stderr before it raises on a bad definition (a recording's
+        # schema is input): the error below says it in one line
+        with contextlib.redirect_stderr(io.StringIO()):
+            return generate_dynamic(full, text if text is not None else schema_text(full))[full]
     except MessageDefinitionError:
         raise
     except Exception as exc:

@@ -219,6 +219,7 @@ def load_inputs(
     names = {k: contract.topic(k).name for k in ("tip_pose", "pressure_cmd", "pressure_measured", "disturbance")}
     notes: list[str] = []
     with BagReader(path) as reader:
+        reader.check_types({n: contract.topic(k).type for k, n in names.items()})  # else a KeyError below
         topics = reader.topics
         have = {k for k, n in names.items() if topics.get(n) is not None and topics[n].count > 0}
         if "tip_pose" not in have:

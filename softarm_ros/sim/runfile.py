@@ -53,6 +53,7 @@ def _load_mcap(path: Path) -> dict[str, np.ndarray]:
     series: dict[str, list[list[float]]] = {k: [] for k in names}
     headerless: set[str] = set()  # series timed by log time (Float64MultiArray has no header)
     with BagReader(path) as reader:
+        reader.check_types({name: contract.topic(k).type for k, name in names.items()})  # else a KeyError below
         damage = reader.damage_report()
         if damage:
             print(f"softarm plot: warning: {damage}", file=sys.stderr)

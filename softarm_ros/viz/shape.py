@@ -93,6 +93,7 @@ def load_shapes(path: str | Path) -> Shapes:
     t_sp: list[float] = []
     sp: list[list[float]] = []
     with BagReader(path) as reader:
+        reader.check_types({name: contract.topic(k).type for name, k in names.items()})  # else a KeyError below
         for message, data in reader.decoded(topics=list(names)):
             t = msgs.stamp_ns(data) * 1e-9
             if names[message.topic] == "backbone":
