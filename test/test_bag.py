@@ -382,3 +382,17 @@ def damaged_copy(src: Path, dst: Path, chunk_size: int = 32 * 1024) -> tuple[int
     assert n >= 3, "too few chunks to damage one in the middle"
     offset, lost = flip_inside_chunk(dst, n // 2)
     return n, offset, lost
+
+
+def test_a_repaired_file_holds_one_rosbag2_metadata_record_with_the_new_counts(tmp_path):
+    """Issue 27 item 8: the source's rosbag2 record is replaced, not copied beside the new one (read with mcap)."""
+    src, fixed = tmp_path / "flipped.mcap", tmp_path / "fixed.mcap"
+    intact, _ = damaged_recording(src)  # 1000 messages written, 200 of them in a damaged chunk
+    report = repair(src, fixed)
+    assert report.messages == len(intact) == 800
+    with fixed.open("rb") as fh:
+        records = [(m.name, dict(m.metadata)) for m in SeekingReader(fh).iter_metadata()]
+    rosbag2 = [values for name, values in records if name == "rosbag2"]
+    assert len(rosbag2) == 1, [name for name, _ in records]
+    meta = yaml.safe_load(rosbag2[0]["serialized_metadata"])
+    assert meta["message_count"] == 800 and meta["topics_with_message_count"][0]["message_count"] == 800
