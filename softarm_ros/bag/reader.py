@@ -190,6 +190,8 @@ class BagReader:
         opcode, length = struct.unpack("<BQ", head)
         if opcode != Opcode.HEADER:
             raise BagReadError(f"{self.path}: first record is not an MCAP header")
+        if 8 + 9 + length > self.size:  # (a read of the stated length would allocate it first, file or not)
+            raise BagReadError(f"{self.path}: the header record states {length} bytes, more than the file holds")
         body = self._file.read(length)
         return Header.read(ReadDataStream(io.BytesIO(body)))
 
@@ -202,7 +204,7 @@ class BagReader:
         return tail[-8:] == MAGIC and tail[0] == Opcode.FOOTER
 
     def _open_indexed(self) -> None:
-        reader = SeekingReader(self._file)
+        reader = SeekingReader(self._file, record_size_limit=self.size)  # no record is longer than the file
         summary = reader.get_summary()
         if summary is None or not summary.channels:
             raise ValueError("no summary")

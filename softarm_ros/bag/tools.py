@@ -6,7 +6,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import BagError
+from ..errors import BagError, MessageDefinitionError
 from .chunks import ReadLimits
 from .reader import BagReader, DamagedChunk
 from .writer import BagWriter
@@ -180,15 +180,18 @@ def repair(
                 if channel_id in t.channel_ids:
                     qos_text = ch.metadata.get("offered_qos_profiles")
                     break
-            writer.add_topic(
-                t.name,
-                t.type,
-                offered_qos=qos_text if qos_text is not None else t.offered_qos,
-                type_hash_=t.type_hash,
-                schema=t.schema,
-                schema_encoding=t.schema_encoding or "ros2msg",
-                serialization_format=t.serialization_format or "cdr",
-            )
+            try:
+                writer.add_topic(
+                    t.name,
+                    t.type,
+                    offered_qos=qos_text if qos_text is not None else t.offered_qos,
+                    type_hash_=t.type_hash,
+                    schema=t.schema,
+                    schema_encoding=t.schema_encoding or "ros2msg",
+                    serialization_format=t.serialization_format or "cdr",
+                )
+            except MessageDefinitionError as exc:  # a channel without a schema, or of a foreign type name
+                raise MessageDefinitionError(f"{src}: topic {t.name}: cannot be written again: {exc}") from None
         kept = 0
         for name, values in reader.metadata:
             if name != "rosbag2":
