@@ -2,14 +2,13 @@
 
 A 53 KB MCAP holding a zstd chunk of 1.5 GiB zeros (and a 6.6 MB lz4 one) is refused by every command that reads
 recordings in one line naming ``bag.max_chunk_bytes``, exit status 2, the process's peak resident memory (its own
-``getrusage``, from ``os.wait4``) under 300 MB; chunks that lie about their size are damaged chunks, never a large
-allocation; chunks that overlap in time come out in mcap's own log-time order (the independent reference) or are
-refused past the bound.
+``getrusage``, from ``os.wait4`` in a small launcher) under 300 MB; chunks that lie about their size are damaged
+chunks, never a large allocation; chunks that overlap in time come out in mcap's own log-time order (the independent
+reference) or are refused past the bound.
 """
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import tracemalloc
@@ -50,17 +49,41 @@ def bombs(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+# Linux keeps a process's peak resident memory across exec, and a child forked from this (large) test process starts
+# with its parent's: the command is started from a small launcher, whose child's peak is the command's own.
+_LAUNCHER = """
+import os, subprocess, sys
+proc = subprocess.Popen(sys.argv[2:])
+_, status, usage = os.wait4(proc.pid, 0)
+proc.returncode = 0
+with open(sys.argv[1], "w") as f:
+    f.write(f"{os.waitstatus_to_exitcode(status)} {usage.ru_maxrss}")
+"""
+
+
 def run_measured(argv: list[str], tmp_path: Path, env: dict[str, str] | None = None) -> tuple[int, str, str, float]:
     """Run ``argv``; return its exit status, stdout, stderr and its peak resident memory in MB (``wait4``)."""
-    with (tmp_path / "out.txt").open("w+") as out, (tmp_path / "err.txt").open("w+") as err:
-        proc = subprocess.Popen(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL, cwd=tmp_path, env=env)
-        try:
-            _, status, usage = os.wait4(proc.pid, 0)
-        finally:
-            proc.returncode = 0  # reaped here, not by Popen
-        out.seek(0)
-        err.seek(0)
-        return os.waitstatus_to_exitcode(status), out.read(), err.read(), usage.ru_maxrss / 1024
+    usage = tmp_path / "usage.txt"
+    r = subprocess.run(
+        [sys.executable, "-c", _LAUNCHER, str(usage), *argv],
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        cwd=tmp_path,
+        env=env,
+        timeout=300,
+    )
+    code, maxrss_kb = (int(v) for v in usage.read_text().split())
+    return code, r.stdout, r.stderr, maxrss_kb / 1024
+
+
+def test_the_memory_measurement_sees_what_a_command_allocates(tmp_path):
+    code, _, _, peak = run_measured(
+        [sys.executable, "-c", "b = bytearray(400 * 2**20); b[::4096] = b'x' * len(b[::4096])"], tmp_path
+    )
+    assert code == 0 and 400 < peak < 480, peak
+    code, _, _, small = run_measured([sys.executable, "-c", "pass"], tmp_path)
+    assert code == 0 and small < 30, small  # not this test process's own memory
 
 
 def _assert_refused(code: int, out: str, err: str, peak: float, parameter: str = "bag.max_chunk_bytes") -> None:
