@@ -166,6 +166,21 @@ def test_the_bounds_are_parameters_of_info_and_repair(tmp_path):
         assert r.returncode == 2 and says in r.stderr and len(r.stderr.splitlines()) == 1, r.stderr
 
 
+def test_compare_reads_with_the_bounds_of_its_set_options(tmp_path):
+    """compare's --set bag.* reaches its reader (it was accepted, and ignored, before)."""
+    run = tmp_path / "step.mcap"
+    scenario = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "open_loop_step.yaml"
+    made = subprocess.run(
+        [SOFTARM, "simulate", str(scenario), "--out", str(run), "--quiet"], capture_output=True, text=True, timeout=120
+    )
+    assert made.returncode == 0, made.stderr
+    r = subprocess.run(
+        [SOFTARM, "compare", str(run), "--set", "bag.max_chunk_bytes=1024"], capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+    assert "more than bag.max_chunk_bytes = 1024" in r.stderr
+
+
 # ---- chunks that lie: damaged, and never a large allocation (measured with tracemalloc, in this process) ----
 def _peak_mb(fn) -> tuple[object, float]:
     tracemalloc.start()

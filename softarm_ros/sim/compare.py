@@ -36,6 +36,7 @@ import yaml
 
 from .. import config, contract
 from ..bag import BagReader
+from ..bag.chunks import ReadLimits
 from ..errors import CompareError, ConfigError, ScenarioError, SolverError
 from ..figures import pyplot, save_figure
 from ..messages import builders as msgs
@@ -209,6 +210,16 @@ def _assign_to_states(pose_pub: np.ndarray, pose_t: np.ndarray, msg_pub: np.ndar
     return np.where(idx >= 0, t_running[np.clip(idx, 0, None)], pose_t[0]).astype(np.int64)
 
 
+def _read_limits(sets: Sequence[str], config_file: str | Path | None) -> ReadLimits:
+    """The reader's bounds (``bag.*``): the package's, under ``--config`` and the ``--set bag.*`` items."""
+    try:
+        given = config.load_file(config_file) if config_file else {}
+        bag_sets = [item for item in sets if item.partition("=")[0].strip().startswith("bag.")]
+        return config.settings(ReadLimits, config.apply_sets(given, bag_sets))
+    except ConfigError as exc:
+        raise CompareError(str(exc)) from None
+
+
 def load_inputs(
     path: str | Path, input_topic: str = "auto", sets: Sequence[str] = (), config_file: str | Path | None = None
 ) -> CompareInputs:
@@ -218,7 +229,7 @@ def load_inputs(
         raise CompareError(f"--input {input_topic!r}: must be one of {', '.join(INPUTS)}")
     names = {k: contract.topic(k).name for k in ("tip_pose", "pressure_cmd", "pressure_measured", "disturbance")}
     notes: list[str] = []
-    with BagReader(path) as reader:
+    with BagReader(path, _read_limits(sets, config_file)) as reader:
         reader.check_types({n: contract.topic(k).type for k, n in names.items()})  # else a KeyError below
         topics = reader.topics
         have = {k for k, n in names.items() if topics.get(n) is not None and topics[n].count > 0}
