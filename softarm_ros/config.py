@@ -511,8 +511,9 @@ SPECS: dict[str, Spec] = {
         2**40,
         unit="bytes",
         doc="largest decompressed size of one MCAP chunk the reader accepts (as its record states it, checked "
-        "before decompressing; a frame that decompresses past its stated size is a damaged chunk); past it the "
-        "file is refused in one line",
+        "before decompressing; a frame that decompresses past its stated size is a damaged chunk), and of the "
+        "messages waiting when chunks that overlap in time are merged in log-time order; past it the file is "
+        "refused in one line",
     ),
     "bag.max_decompressed_bytes": Spec(
         "int",

@@ -9,6 +9,7 @@ itself is capped at the stated size, so a lying header yields a damaged chunk, n
 from __future__ import annotations
 
 import io
+import struct
 import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -32,9 +33,13 @@ __all__ = [
     "default_limits",
     "format_bytes",
     "limits_from_sets",
+    "message_times",
 ]
 
 _MIB = 1024**2
+_HEAD = struct.Struct("<BQ")  # a record's opcode and length
+_MESSAGE = struct.Struct("<HIQQ")  # a message's channel id, sequence, log time and publish time
+_LOG_TIME = struct.Struct("<Q")
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,30 @@ def decompress_chunk(chunk: Chunk) -> bytes:
     return data
 
 
+def _walk(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """Yield ``(opcode, start, end)`` of each record of a decompressed chunk (its body is ``data[start:end]``)."""
+    pos, end = 0, len(data)
+    while pos < end:
+        if end - pos < 9:
+            raise ChunkDamage("a torn record at the end of the chunk")
+        opcode, length = _HEAD.unpack_from(data, pos)
+        if opcode == 0:
+            raise ChunkDamage(f"a record with the invalid opcode 0 at byte {pos} of the chunk")
+        start = pos + 9
+        if length > end - start:
+            raise ChunkDamage(f"a record of {length} bytes runs past the end of the chunk")
+        if opcode == Opcode.MESSAGE and length < _MESSAGE.size:
+            raise ChunkDamage(f"a message record of {length} bytes, shorter than its fields")
+        pos = start + length
+        yield opcode, start, pos
+
+
+def _definition(opcode: int, body: bytes) -> Schema | Channel:
+    """Parse a schema or channel record's body (within its stated length: a field past it is damage)."""
+    stream = ReadDataStream(io.BytesIO(body))
+    return Channel.read(stream) if opcode == Opcode.CHANNEL else Schema.read(stream)
+
+
 def chunk_records(data: bytes) -> Iterator[Schema | Channel | Message]:
     """Yield the schema, channel and message records of a decompressed chunk, one at a time.
 
@@ -175,24 +204,37 @@ def chunk_records(data: bytes) -> Iterator[Schema | Channel | Message]:
     Raises
     ------
     ChunkDamage
-        A record with opcode 0 (invalid in MCAP: zeros are no records) or one running past the end.
+        A record with opcode 0 (invalid in MCAP: zeros are no records), one running past the end, a message
+        shorter than its fields.
     """
-    stream = ReadDataStream(io.BytesIO(data))
-    end = len(data)
-    while stream.count < end:
-        if end - stream.count < 9:
-            raise ChunkDamage("a torn record at the end of the chunk")
-        opcode = stream.read1()
-        length = stream.read8()
-        if opcode == 0:
-            raise ChunkDamage(f"a record with the invalid opcode 0 at byte {stream.count - 9} of the chunk")
-        if length > end - stream.count:
-            raise ChunkDamage(f"a record of {length} bytes runs past the end of the chunk")
-        if opcode == Opcode.CHANNEL:
-            yield Channel.read(stream)
-        elif opcode == Opcode.MESSAGE:
-            yield Message.read(stream, length)
-        elif opcode == Opcode.SCHEMA:
-            yield Schema.read(stream)
-        else:
-            stream.read(length)
+    for opcode, start, end in _walk(data):
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(data, start)
+            yield Message(
+                channel_id=channel_id,
+                sequence=sequence,
+                log_time=log_time,
+                publish_time=publish_time,
+                data=data[start + _MESSAGE.size : end],
+            )
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            yield _definition(opcode, data[start:end])
+
+
+def message_times(data: bytes) -> Iterator[int]:
+    """Yield the log times of a decompressed chunk's messages, checking every record as :func:`chunk_records` does.
+
+    Parameters
+    ----------
+    data:
+        What :func:`decompress_chunk` returned.
+
+    Returns
+    -------
+    An iterator over the log times (ns), in record order (raises :class:`ChunkDamage` as :func:`chunk_records`).
+    """
+    for opcode, start, end in _walk(data):
+        if opcode == Opcode.MESSAGE:
+            yield _LOG_TIME.unpack_from(data, start + 6)[0]
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            _definition(opcode, data[start:end])

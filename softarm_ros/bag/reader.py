@@ -41,7 +41,7 @@ from ..errors import BagReadError, MessageDefinitionError
 from ..messages.cdr import decode
 from ..messages.definitions import normalize_type
 from ..messages.qos import QosProfile, parse_offered
-from .chunks import ReadLimits, chunk_records, decompress_chunk, default_limits, format_bytes
+from .chunks import ReadLimits, chunk_records, decompress_chunk, default_limits, format_bytes, message_times
 
 __all__ = ["BagMessage", "BagReader", "DamagedChunk", "TopicInfo"]
 
@@ -243,7 +243,7 @@ class BagReader:
                 body = self._file.read(length)
                 chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
                 total = self._check_bounds(chunk, i, ci.chunk_start_offset, total)
-                span = _span(chunk_records(decompress_chunk(chunk)))  # one record at a time: only the bytes held
+                span = _span(message_times(decompress_chunk(chunk)))  # record by record: only the bytes held
             except BagReadError:
                 raise  # a bound: the file is refused, not one chunk
             except Exception as exc:  # noqa: BLE001 - zstd, lz4, CRC and parse errors alike mean "damaged"
@@ -391,7 +391,7 @@ class BagReader:
                         chunk = Chunk.read(stream)
                         total = self._check_bounds(chunk, chunk_no - 1, pos, total)
                         data = decompress_chunk(chunk)
-                        for _ in chunk_records(data):
+                        for _ in message_times(data):
                             pass  # the whole chunk parses (else it is damaged) before any record is yielded
                         records: Iterable[Any] = chunk_records(data)
                     except BagReadError:
@@ -627,19 +627,17 @@ class _Span:
     ordered: bool
 
 
-def _span(records: Iterable[Any]) -> _Span:
-    """Return the :class:`_Span` of a chunk's records (read one at a time)."""
+def _span(times: Iterable[int]) -> _Span:
+    """Return the :class:`_Span` of a chunk's message log times (read one at a time)."""
     first: int | None = None
     last: int | None = None
     previous = -1
     ordered = True
-    for rec in records:
-        if isinstance(rec, Message):
-            t = rec.log_time
-            ordered = ordered and t >= previous
-            previous = t
-            first = t if first is None else min(first, t)
-            last = t if last is None else max(last, t)
+    for t in times:
+        ordered = ordered and t >= previous
+        previous = t
+        first = t if first is None else min(first, t)
+        last = t if last is None else max(last, t)
     return _Span(first, last, ordered)
 
 
