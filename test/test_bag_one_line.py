@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from mcap.records import Message, Schema
-from mcap_craft import TIP, chunk_of, mcap_file
+from mcap.records import Schema
+from mcap_craft import TIP, chunk_of, mcap_file, tip_message, tip_schema
 
 from softarm_ros import contract
 from softarm_ros.bag import BagWriter
@@ -91,14 +91,15 @@ PROTOBUF = Schema(id=1, name=TIP.type, encoding="protobuf", data=b"\x0a\x0bnot a
     ("channel_encoding", "schema", "says"),
     [
         ("protobuf", PROTOBUF, "its messages are 'protobuf'"),
+        ("protobuf", tip_schema(), "its messages are 'protobuf'"),  # bytes that would decode as CDR: refused
         ("protobuf", Schema(id=1, name="foxglove.PoseInFrame", encoding="protobuf", data=b"\x0a\x00"), "recorded as"),
         ("cdr", PROTOBUF, f"topic {TIP.name}"),
     ],
-    ids=["protobuf-channel", "protobuf-type", "cdr-with-a-protobuf-schema"],
+    ids=["protobuf-channel", "protobuf-channel-ros2msg-schema", "protobuf-type", "cdr-with-a-protobuf-schema"],
 )
 @pytest.mark.parametrize("command", ["plot", "info"])
 def test_a_protobuf_channel_is_not_decoded_as_cdr(tmp_path, channel_encoding, schema, says, command):
-    msgs = [Message(channel_id=1, sequence=i, log_time=i, publish_time=i, data=b"\x0a\x02\x08\x01") for i in range(5)]
+    msgs = [tip_message(i) for i in range(5)]  # CDR bytes under the channel's encoding
     path = tmp_path / "proto.mcap"
     path.write_bytes(mcap_file([chunk_of(msgs)], channel_encoding=channel_encoding, schema=schema))
     argv = {
