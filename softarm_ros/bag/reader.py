@@ -608,8 +608,9 @@ class BagReader:
         BagReadError
             Naming the file, the topic, the recorded type and the expected one.
         """
+        topics = self.topics
         for name, want in sorted(expected.items()):
-            t = self.topics.get(name)
+            t = topics.get(name)
             if t is None or _same_type(t.type, want):
                 continue
             raise BagReadError(
