@@ -49,7 +49,7 @@ MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_LEN = 1 + 8 + 20 + 8
 # What a message waiting in the log-time merge costs, besides its data: the record's opcode, length, channel id,
 # sequence and two times, and the Python objects holding it (a record object, its fields, the heap entry: measured
-# about 330 bytes, docs/recordings.md "Bounds").
+# 312 bytes for an empty one, counted as 330: docs/recordings.md "Bounds").
 _WAITING_COST = 9 + 22 + 330
 
 
