@@ -273,3 +273,33 @@ def test_repair_writes_nothing_for_a_refused_file(bombs, tmp_path):
     with pytest.raises(BagReadError, match="bag.max_chunk_bytes"):
         repair(bombs["zstd"], tmp_path / "out.mcap")
     assert not (tmp_path / "out.mcap").exists()
+
+
+@pytest.mark.parametrize("where", ["header", "summary schema"])
+def test_a_record_or_field_stating_more_than_the_file_allocates_nothing(tmp_path, where):
+    """A 3 KB file stating 200 MB in its header record, or 100 MB of schema data in its summary: both were read at
+    the stated length (a buffered read allocates it first; 190 and 98 MB traced, found by test_fuzz_bounds)."""
+    data = bytearray(mcap_file([chunk_of([tip_message(i) for i in range(5)])], indexed=True))
+    if where == "header":
+        data[9:17] = (200_000_000).to_bytes(8, "little")
+    else:
+        summary_start = int.from_bytes(data[-28:-20], "little")  # the footer's first field, before the magic
+        assert data[summary_start] == 0x03  # a schema record opens the summary
+        at = summary_start + 9 + 2
+        at += 4 + int.from_bytes(data[at : at + 4], "little")  # past the name
+        at += 4 + int.from_bytes(data[at : at + 4], "little")  # past the encoding: the data's length
+        data[at : at + 4] = (100_000_000).to_bytes(4, "little")
+    path = tmp_path / "liar.mcap"
+    path.write_bytes(bytes(data))
+
+    def read() -> int:
+        try:
+            with BagReader(path) as r:
+                return sum(1 for _ in r.messages())
+        except BagReadError as exc:
+            assert "\n" not in str(exc)
+            return -1
+
+    count, peak = _peak_mb(read)
+    assert peak < 2, f"{peak:.1f} MB traced"
+    assert count == (-1 if where == "header" else 5)  # a damaged summary: the file is read by scanning

@@ -29,7 +29,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, cast
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -204,7 +204,9 @@ class BagReader:
         return tail[-8:] == MAGIC and tail[0] == Opcode.FOOTER
 
     def _open_indexed(self) -> None:
-        reader = SeekingReader(self._file, record_size_limit=self.size)  # no record is longer than the file
+        # no record is longer than the file, and no field within one: mcap's reader reads fields straight from the file
+        within = cast(IO[bytes], _WithinFile(self._file, self.size))  # read, seek and tell are all mcap calls
+        reader = SeekingReader(within, record_size_limit=self.size)
         summary = reader.get_summary()
         if summary is None or not summary.channels:
             raise ValueError("no summary")
@@ -617,6 +619,31 @@ class BagReader:
                 f"{self.path}: topic {name} is recorded as {t.type or 'no type'!r} "
                 f"({t.serialization_format or 'no encoding'}), not {want}: not a recording this command can read"
             )
+
+
+class _WithinFile:
+    """A file whose reads never ask for more bytes than remain in it.
+
+    A buffered read of ``n`` bytes allocates ``n`` first; mcap's reader asks for the lengths the records state (a
+    3 KB file's schema stating 100 MB of data allocated 100 MB).
+    """
+
+    def __init__(self, file: IO[bytes], size: int) -> None:
+        self._file = file
+        self._size = size
+
+    def read(self, n: int | None = -1) -> bytes:
+        """Read at most ``n`` bytes, and never more than remain before the end of the file."""
+        left = max(0, self._size - self._file.tell())
+        return self._file.read(left if n is None or n < 0 else min(n, left))
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        """Move to ``offset`` (as :meth:`io.IOBase.seek`)."""
+        return self._file.seek(offset, whence)
+
+    def tell(self) -> int:
+        """Return the position in the file."""
+        return self._file.tell()
 
 
 @dataclass(frozen=True)
