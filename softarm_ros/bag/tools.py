@@ -6,7 +6,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import BagError
+from ..errors import BagError, MessageDefinitionError
+from .chunks import ReadLimits
 from .reader import BagReader, DamagedChunk
 from .writer import BagWriter
 
@@ -46,9 +47,21 @@ class BagInfo:
     lost_messages: int | None = 0  # messages in damaged chunks (None: some count unknown)
 
 
-def info(path: str | os.PathLike[str]) -> BagInfo:
-    """Summarise a recording: duration, topics, types, counts, rates, metadata."""
-    with BagReader(path) as reader:
+def info(path: str | os.PathLike[str], limits: ReadLimits | None = None) -> BagInfo:
+    """Summarise a recording: duration, topics, types, counts, rates, metadata.
+
+    Parameters
+    ----------
+    path:
+        The MCAP file.
+    limits:
+        The reader's decompression bounds (default: the package's ``bag.*``).
+
+    Returns
+    -------
+    The summary (raises :class:`~softarm_ros.errors.BagReadError` for an unreadable or refused file).
+    """
+    with BagReader(path, limits) as reader:
         duration = reader.duration_ns * 1e-9
         topics = []
         for t in sorted(reader.topics.values(), key=lambda t: t.name):
@@ -143,16 +156,21 @@ class RepairReport:
 
 
 def repair(
-    src: str | os.PathLike[str], dst: str | os.PathLike[str], compression: str = "zstd", chunk_size: int = 1024 * 1024
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    compression: str = "zstd",
+    chunk_size: int = 1024 * 1024,
+    limits: ReadLimits | None = None,
 ) -> RepairReport:
     """Rewrite a (possibly unfinished or damaged) recording as a complete, indexed one.
 
-    Every message of every intact chunk is kept; damaged chunks are skipped and counted in the report.
+    Every message of every intact chunk is kept; damaged chunks are skipped and counted in the report. A file
+    refused by the reader's bounds (``limits``, default the package's ``bag.*``) writes no output.
     """
     if Path(src).resolve() == Path(dst).resolve():
         raise BagError(f"repair writes a new file: output {dst} is the input")
     with (
-        BagReader(src) as reader,
+        BagReader(src, limits) as reader,
         BagWriter(dst, compression=compression, chunk_size=chunk_size, overwrite=True) as writer,
     ):
         topics = reader.topics
@@ -162,15 +180,18 @@ def repair(
                 if channel_id in t.channel_ids:
                     qos_text = ch.metadata.get("offered_qos_profiles")
                     break
-            writer.add_topic(
-                t.name,
-                t.type,
-                offered_qos=qos_text if qos_text is not None else t.offered_qos,
-                type_hash_=t.type_hash,
-                schema=t.schema,
-                schema_encoding=t.schema_encoding or "ros2msg",
-                serialization_format=t.serialization_format or "cdr",
-            )
+            try:
+                writer.add_topic(
+                    t.name,
+                    t.type,
+                    offered_qos=qos_text if qos_text is not None else t.offered_qos,
+                    type_hash_=t.type_hash,
+                    schema=t.schema,
+                    schema_encoding=t.schema_encoding or "ros2msg",
+                    serialization_format=t.serialization_format or "cdr",
+                )
+            except MessageDefinitionError as exc:  # a channel without a schema, or of a foreign type name
+                raise MessageDefinitionError(f"{src}: topic {t.name}: cannot be written again: {exc}") from None
         kept = 0
         for name, values in reader.metadata:
             if name != "rosbag2":
