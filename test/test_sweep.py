@@ -354,3 +354,149 @@ def test_simulate_duration_overrides_the_scenario_and_plant_sets_change_the_plan
     assert bad.returncode == 2 and "--duration" in bad.stderr
     bad = _softarm("simulate", sc, "--set", "plant.solver.dt=0.002", "--quiet")
     assert bad.returncode == 2 and "plant" in bad.stderr
+
+
+# ------------------------------------------------------------------ bounds, resume by specification, full disk
+GRID_100 = ",".join(str(100.0 + i) for i in range(100))
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--grid", "controller.k1=1.0", "--scheduler", "notaurl"], "not a scheduler address"),
+        (
+            [
+                "--grid",
+                f"controller.k1={GRID_100}",
+                "--grid",
+                f"controller.k2={GRID_100}",
+                "--grid",
+                f"arm.density={GRID_100}",
+            ],
+            "--grid: 1000000 runs, more than --max-runs",
+        ),
+        (["--grid", "controller.k1=1.0,2.0,3.0", "--max-runs", "2"], "3 runs, more than --max-runs 2"),
+        (["--random", "arm.viscosity=relative(10)", "--samples", "100000000"], "100000000 runs, more than"),
+        (["--grid", "controller.k1=1.0", "--workers", "1000"], "--force-workers"),
+        (["--grid", "controller.k1=1.0", "--max-runs", "0"], "--max-runs 0: must be at least 1"),
+    ],
+)
+def test_bounds_are_one_line_exit_2_before_anything_is_built(tmp_path, capsys, args, message):
+    """A 1e6-point product (three keys of 100 values), 1e8 samples or 1000 workers on this machine's cores: refused
+    at once (in this process: no cluster, no run, no results file), in seconds (the imports and the scenario's
+    parse; building 1e6 runs alone takes minutes and gigabytes)."""
+    sc = _scenario(tmp_path)
+    out = tmp_path / "results.csv"
+    wall = time.monotonic()
+    assert _in_process("sweep", sc, *args, "--out", out) == 2
+    assert time.monotonic() - wall < 10.0
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_force_workers_allows_more_workers_than_cores(tmp_path):
+    from softarm_ros.cli import build_parser
+    from softarm_ros.cli.sweep import cores, plan
+
+    sc = _scenario(tmp_path)
+    n = cores() + 1
+    args = build_parser("sweep").parse_args(["sweep", str(sc), "--grid", "controller.k1=1.0", "--out", "x.csv"])
+    args.workers, args.force_workers = n, True
+    assert plan(args).workers == n
+
+
+def _listener(http: bool):
+    """A server on loopback that accepts connections and is not a Dask scheduler: an HTTP server, or a socket
+    that never answers."""
+    import threading
+    from http.server import BaseHTTPRequestHandler, HTTPServer
+
+    class Quiet(BaseHTTPRequestHandler):
+        def log_message(self, format, *args):  # noqa: A002 - the base class's signature
+            pass  # the server's own log is not the sweep's stderr
+
+    if http:
+        server = HTTPServer(("127.0.0.1", 0), Quiet)
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        return server.server_address[1], server.shutdown
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    sock.listen(8)
+    return sock.getsockname()[1], sock.close
+
+
+@pytest.mark.parametrize("http", [True, False], ids=["http-server", "silent-listener"])
+def test_a_scheduler_address_that_never_answers_is_refused_in_the_documented_5_s(tmp_path, capsys, http):
+    sc = _scenario(tmp_path)
+    out = tmp_path / "results.csv"
+    port, stop = _listener(http)
+    try:
+        wall = time.monotonic()
+        status = _in_process(
+            "sweep", sc, "--grid", "controller.k1=1.0", "--scheduler", f"tcp://127.0.0.1:{port}", "--out", out
+        )
+        took = time.monotonic() - wall
+    finally:
+        stop()
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert "cannot reach the scheduler" in err and len(err.strip().splitlines()) == 1, err
+    assert took < 5.0 + 4.0, took  # the 5 s of docs/sweep.md, and the start-up (imports, the scenario parsed)
+    assert not out.exists()
+
+
+def _grid_args(sc, out, values="250,500", *extra):
+    return ["sweep", sc, "--grid", f"controller.k1={values}", "--out", out, "--workers", "0", *extra]
+
+
+def test_resume_refuses_the_rows_of_a_changed_grid_or_duration(tmp_path, capsys):
+    """The rows are keyed by the run's specification: after the grid's values or --duration changed, --resume
+    refuses the old file (one line, exit 2, the file untouched) instead of keeping its rows as this sweep's."""
+    sc = _scenario(tmp_path)
+    out = tmp_path / "results.csv"
+    assert _in_process(*_grid_args(sc, out, "250,500", "--duration", "0.2")) == 0
+    before = out.read_bytes()
+    rows = _rows(out)
+    assert len(rows) == 2 and all(len(r["spec"]) == 16 for r in rows) and rows[0]["spec"] != rows[1]["spec"]
+    capsys.readouterr()
+    # the same sweep resumes: every row kept, nothing run again
+    assert _in_process(*_grid_args(sc, out, "250,500", "--duration", "0.2", "--resume", "--json")) == 0
+    assert json.loads(capsys.readouterr().out)["skipped"] == 2
+    for changed in (
+        ["300,500", "--duration", "0.2"],
+        ["250,500,750", "--duration", "0.2"],
+        ["250,500", "--duration", "0.25"],
+    ):
+        assert _in_process(*_grid_args(sc, out, *changed, "--resume")) == 2, changed
+        err = capsys.readouterr().err
+        assert "made by another sweep" in err and "--overwrite" in err and len(err.strip().splitlines()) == 1, err
+        assert out.read_bytes() == before
+    # a changed scenario text (the same file name) is another sweep too
+    doc = dict(SHORT, duration=0.3)
+    sc.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    assert _in_process(*_grid_args(sc, out, "250,500", "--resume")) == 2
+    assert "made by another sweep" in capsys.readouterr().err
+
+
+def test_a_full_disk_is_one_line_and_keeps_the_rows_written(tmp_path, capsys, monkeypatch):
+    """/dev/full: the kernel's ENOSPC on every write. As --out, the sweep stops at its header (one line, exit 2);
+    at the sweep's close (the sorted copy), the streamed file keeps every finished row."""
+    sc = _scenario(tmp_path)
+    assert _in_process(*_grid_args(sc, "/dev/full", "250", "--overwrite")) == 2
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and len(err.strip().splitlines()) == 1, err
+
+    from softarm_ros.sweep import engine
+
+    def full(path):
+        return open("/dev/full", "w", encoding="utf-8", newline=""), tmp_path / "never.tmp"
+
+    monkeypatch.setattr(engine, "_sorted_file", full)
+    out = tmp_path / "results.csv"
+    assert _in_process(*_grid_args(sc, out, "250,500", "--duration", "0.2")) == 2
+    err = capsys.readouterr().err
+    assert "cannot rewrite it in index order (No space left on device)" in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    rows = _rows(out)
+    assert sorted(int(r["index"]) for r in rows) == [0, 1] and all(r["status"] == "ok" for r in rows)

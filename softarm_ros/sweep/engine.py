@@ -2,19 +2,25 @@
 
 Results are streamed: each finished run is appended to the results CSV and flushed, so an interrupted sweep
 keeps every completed row and ``--resume`` skips them. At the end the file is rewritten in index order.
-The local cluster is Dask's ``LocalCluster``: one single-threaded worker process per core, scheduler, workers and
-(disabled) dashboard bound to 127.0.0.1; its worker processes are spawned (not forked) and import no ROS.
+The local cluster is Dask's ``LocalCluster``: one single-threaded worker process per core, scheduler and workers
+bound to 127.0.0.1, no dashboard; its worker processes are forked on Linux when this process holds no rclpy (else
+spawned: :func:`worker_config`) and import no ROS. Each row carries ``spec``, a hash of what made it (the scenario's
+text, the run's ``--set`` items, the duration, the sweep's grid or samples), so that ``--resume`` refuses the rows
+of another sweep (docs/sweep.md, "Resume").
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import csv
 import gc
 import logging
 import math
 import os
+import re
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -27,8 +33,10 @@ from .task import RunTask, run_one
 __all__ = ["SweepSummary", "dask_executor", "read_results", "run_tasks", "tasks_for"]
 
 FIXED = ["index"]
-TAIL = ["status", "error", "wall_s"]
+TAIL = ["status", "error", "spec", "wall_s"]
 SCHEDULER_TIMEOUT = 5.0  # s to reach a scheduler given by address before the sweep is refused
+# what --scheduler takes: [tcp|tls://]HOST:PORT (Dask's own parser would read "notaurl" as an address)
+_ADDRESS = re.compile(r"^(?:(?:tcp|tls)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):\d{1,5}$")
 
 
 @dataclass
@@ -79,7 +87,9 @@ def read_results(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
 class _Results:
     """The results CSV: the rows a resumed sweep keeps, then appended one row at a time."""
 
-    def __init__(self, path: Path, header: list[str], resume: bool, overwrite: bool) -> None:
+    def __init__(
+        self, path: Path, header: list[str], resume: bool, overwrite: bool, specs: dict[int, str] | None = None
+    ) -> None:
         self.path = path
         self.header = header
         self.done: dict[int, dict[str, str]] = {}
@@ -97,8 +107,24 @@ class _Results:
                     self.done[int(row["index"])] = row
                 except ValueError:
                     continue
+            if specs is not None and "spec" in header:
+                foreign = [i for i, row in self.done.items() if specs.get(i) != row.get("spec")]
+                if foreign:
+                    raise SweepError(
+                        f"{path}: --resume: {len(foreign)} of its {len(self.done)} completed rows were made by "
+                        "another sweep (the scenario, a --set or --grid value, the samples or --duration "
+                        "changed; first: run "
+                        f"{min(foreign)}): --overwrite runs this sweep from the start, or give another --out"
+                    )
         elif path.exists() and not overwrite:
             raise SweepError(f"{path} exists: --resume skips its completed rows, --overwrite replaces it")
+
+    def _full(self, exc: OSError) -> SweepError:
+        """The one-line error of a write that failed (a full disk): what the file still holds."""
+        return SweepError(
+            f"{self.path}: cannot write ({exc.strerror or exc}); the rows written before are kept "
+            "(--resume runs the rest)"
+        )
 
     def open(self) -> None:
         """Start the file: the header and the kept rows."""
@@ -108,30 +134,63 @@ class _Results:
         except OSError as exc:
             raise SweepError(f"{self.path}: cannot write ({exc.strerror})") from None
         self.writer = csv.writer(self.fh, lineterminator="\n")
-        self.writer.writerow(self.header)
-        for index in sorted(self.done):
-            self.writer.writerow([self.done[index].get(k, "") for k in self.header])
-        self.fh.flush()
+        try:
+            self.writer.writerow(self.header)
+            for index in sorted(self.done):
+                self.writer.writerow([self.done[index].get(k, "") for k in self.header])
+            self.fh.flush()
+        except OSError as exc:
+            raise self._full(exc) from None
 
     def add(self, row: dict[str, Any]) -> None:
         """Append one finished run and flush it to the file."""
-        self.writer.writerow([_cell(row.get(k)) for k in self.header])
-        self.fh.flush()
+        try:
+            self.writer.writerow([_cell(row.get(k)) for k in self.header])
+            self.fh.flush()
+        except OSError as exc:
+            raise self._full(exc) from None
         self.done[int(row["index"])] = {k: _cell(row.get(k)) for k in self.header}
 
     def close(self, sort: bool) -> None:
-        """Close the file; ``sort``: rewrite it in index order (every row exactly once)."""
+        """Close the file; ``sort``: rewrite it in index order (every row exactly once).
+
+        The sorted copy is written beside it and renamed over it only when complete, so a write that fails
+        (a full disk) leaves the streamed file as it was: every finished row, in the order they finished.
+        """
         if self.fh is None:
             return
-        self.fh.close()
-        if sort:
-            tmp = self.path.with_name(self.path.name + ".tmp")
-            with open(tmp, "w", encoding="utf-8", newline="") as fh:
-                w = csv.writer(fh, lineterminator="\n")
+        fh, self.fh = self.fh, None
+        try:
+            fh.close()
+        except OSError as exc:  # its buffer could not be flushed: the rows flushed before are on disk
+            if sort:
+                raise self._full(exc) from None
+            return
+        if not sort:
+            return
+        tmp: Path | None = None
+        try:
+            out, tmp = _sorted_file(self.path)
+            with out:
+                w = csv.writer(out, lineterminator="\n")
                 w.writerow(self.header)
                 for index in sorted(self.done):
                     w.writerow([self.done[index].get(k, "") for k in self.header])
             os.replace(tmp, self.path)
+        except OSError as exc:
+            if tmp is not None:
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+            raise SweepError(
+                f"{self.path}: cannot rewrite it in index order ({exc.strerror or exc}); its "
+                f"{len(self.done)} rows are kept in the order they finished"
+            ) from None
+
+
+def _sorted_file(path: Path) -> tuple[Any, Path]:
+    """A new file beside ``path`` for its sorted copy (a fresh name: an existing file or link is never followed)."""
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    return os.fdopen(fd, "w", encoding="utf-8", newline=""), Path(name)
 
 
 def _progress(total: int, initial: int) -> Any:
@@ -170,6 +229,7 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
+        check_scheduler(scheduler)
         try:
             client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
         except (OSError, TimeoutError) as exc:
@@ -202,6 +262,58 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any, int, str]:
     return client, cluster, workers, str(cluster.scheduler_address)
 
 
+def check_address(address: str) -> None:
+    """Refuse (one line) a ``--scheduler`` that is not ``[tcp://|tls://]HOST:PORT``."""
+    if not _ADDRESS.match(address):
+        raise SweepError(f"--scheduler {address!r}: not a scheduler address (expected tcp://HOST:PORT)")
+
+
+def check_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT) -> None:
+    """Refuse an address that is not ``[tcp://]HOST:PORT`` or where no Dask scheduler answers within ``timeout``.
+
+    Dask's client waits on its handshake without a deadline of its own, so a server that accepts the
+    connection and never answers (an HTTP server, a silent listener) would hold the sweep; this asks the
+    address who it is, under one deadline for the connection and the answer together.
+
+    Parameters
+    ----------
+    address: what ``--scheduler`` was given.
+    timeout: s for the whole exchange.
+
+    Returns
+    -------
+    None; raises :class:`SweepError` (one line) when the address is refused.
+    """
+    check_address(address)
+    from distributed.comm import connect
+
+    async def identity() -> Any:
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            await comm.close()
+
+    async def bounded() -> Any:
+        return await asyncio.wait_for(identity(), timeout)
+
+    try:
+        answer = asyncio.run(bounded())
+    except (asyncio.TimeoutError, TimeoutError):
+        raise SweepError(
+            f"--scheduler {address}: cannot reach the scheduler (no Dask answer within {timeout:g} s)"
+        ) from None
+    except Exception as exc:  # noqa: BLE001 - any failure of the exchange: not a scheduler we can use
+        raise SweepError(
+            f"--scheduler {address}: cannot reach the scheduler ({' '.join(str(exc).split()) or type(exc).__name__})"
+        ) from None
+    if not isinstance(answer, dict) or answer.get("type") != "Scheduler":
+        raise SweepError(
+            f"--scheduler {address}: cannot reach the scheduler (the server there is not a Dask scheduler)"
+        )
+
+
 @contextlib.contextmanager
 def dask_executor(workers: int | None, scheduler: str | None) -> Iterator[tuple[Any, int, str]]:
     """A ``concurrent.futures``-style executor on Dask (the sweep's cluster), with its worker count and address.
@@ -231,16 +343,19 @@ def run_tasks(
     """Run every task not already in ``out``; stream the rows to ``out``; return the summary.
 
     ``workers = 0`` (and no scheduler) runs the tasks one after another in this process (the baseline of the
-    sweep benchmark); otherwise Dask runs them.
+    sweep benchmark); otherwise Dask runs them. With a ``spec`` column in ``header``, ``resume`` keeps only
+    rows whose spec is the task's at that index, and refuses a file holding any other.
     """
-    results = _Results(out, header, resume, overwrite)
+    results = _Results(out, header, resume, overwrite, {t.index: t.spec for t in tasks})
     todo = [t for t in tasks if t.index not in results.done]
+    specs = {t.index: t.spec for t in tasks}
     skipped = len(tasks) - len(todo)
     wall = time.perf_counter()
     failed = [0]
     bar: Any = None
 
     def take(row: dict[str, Any]) -> None:
+        row.setdefault("spec", specs[int(row["index"])])
         results.add(row)
         if row["status"] != "ok":
             failed[0] += 1
@@ -280,6 +395,7 @@ def run_tasks(
                     row = {
                         "index": task.index,
                         **dict(task.values),
+                        "spec": task.spec,
                         "status": type(exc).__name__,
                         "error": " ".join(str(exc).split()),
                         "wall_s": math.nan,
@@ -310,8 +426,10 @@ def tasks_for(
     duration: float | None,
     csv_dir: Path | None,
     mcap_dir: Path | None,
+    sweep: str = "",
 ) -> list[RunTask]:
-    """The worker tasks of a sweep's runs (files named by each run's index and values)."""
+    """The worker tasks of a sweep's runs (files named by each run's index and values); ``sweep``: the sweep's
+    space as text (:attr:`RunTask.sweep`, part of every row's ``spec``)."""
     tasks = []
     for run in runs:
         name = run.name()
@@ -325,6 +443,7 @@ def tasks_for(
                 duration,
                 str(csv_dir / f"{name}.csv") if csv_dir else None,
                 str(mcap_dir / f"{name}.mcap") if mcap_dir else None,
+                sweep,
             )
         )
     return tasks

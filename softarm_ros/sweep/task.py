@@ -8,6 +8,8 @@ The worker loads the compiled kernel itself on first use. Any failure is the row
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +35,18 @@ class RunTask:
     duration: float | None = None
     csv_path: str | None = None
     mcap_path: str | None = None
+    sweep: str = ""  # the whole sweep's space (its grid, or its distributions, samples and seed), as text
+
+    @property
+    def spec(self) -> str:
+        """A hash of the run's full specification: the scenario's text, every ``--set`` item (the sweep's base and
+        this run's values), the duration and the sweep's space (:attr:`sweep`), so that ``--resume`` keeps a row
+        only for the same run of the same sweep (docs/sweep.md, "Resume")."""
+        text = json.dumps(
+            [self.scenario_text, list(self.sets), None if self.duration is None else float(self.duration), self.sweep],
+            separators=(",", ":"),
+        )
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
 def load_run_scenario(text: str, path: str, sets: tuple[str, ...] | list[str], duration: float | None) -> Any:
@@ -60,7 +74,7 @@ def _one_line(exc: BaseException) -> str:
 
 def run_one(task: RunTask) -> dict[str, Any]:
     """Run one task; return its row (values, status, error, wall_s and the metrics)."""
-    row: dict[str, Any] = {"index": task.index, **dict(task.values)}
+    row: dict[str, Any] = {"index": task.index, **dict(task.values), "spec": task.spec}
     wall = time.perf_counter()
     try:
         scenario = load_run_scenario(task.scenario_text, task.scenario_path, task.sets, task.duration)
