@@ -22,9 +22,11 @@ import numpy as np
 
 from ..errors import CompareError, SolverError
 from ..model import CosseratArm, Wrench
-from ..sim.compare import resimulate
+from ..sim.compare import estimate, resimulate
 
-__all__ = ["Evaluation", "default_workers", "evaluate_many", "make_executor", "predict"]
+__all__ = ["Evaluation", "default_workers", "evaluate_many", "evaluation_cost", "make_executor", "predict"]
+
+PROBE_POINTS = 3  # static points timed by evaluation_cost
 
 
 @dataclass
@@ -106,3 +108,26 @@ def predict(datasets: Iterable[Any], params: dict[str, Any]) -> Evaluation:
     if not np.all(np.isfinite(pos)):
         return Evaluation(None, "the model returned non-finite positions")
     return Evaluation(pos)
+
+
+def evaluation_cost(datasets: Iterable[Any], params: dict[str, Any]) -> float:
+    """The estimated wall time of one :func:`predict` on ``datasets``, s (in one process): the static solves timed on
+    the first :data:`PROBE_POINTS` points and scaled by the point count, a time series by its steps
+    (:func:`softarm_ros.sim.compare.estimate`). Nothing of the data's size is run."""
+    import time
+
+    CosseratArm.from_config(params)  # untimed: the kernel's first load in a process is no evaluation's cost
+    total = 0.0
+    for data in datasets:
+        if data.kind == "static":
+            n = min(PROBE_POINTS, data.n_points)
+            probe = replace(data, pressure=data.pressure[:n], force=data.force[:n], position=data.position[:n])
+            wall = time.perf_counter()
+            try:
+                _static_positions(probe, params)
+            except (SolverError, ValueError):
+                pass  # the fit reports it; the time spent is still the estimate's
+            total += (time.perf_counter() - wall) / n * data.n_points
+        else:
+            total += estimate(replace(data.inputs, params=params)).wall_s
+    return total

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, cast
@@ -23,7 +24,7 @@ from ..errors import CalibrationError
 from .evaluate import evaluate_many, make_executor, predict
 from .keys import FitKey, apply_values
 
-__all__ = ["CORRELATION_WARNING", "FitResult", "ParameterFit", "fit"]
+__all__ = ["CORRELATION_WARNING", "FitResult", "ParameterFit", "check_counts", "expected_evaluations", "fit"]
 
 CORRELATION_WARNING = 0.95  # |correlation| above which two parameters are reported as not told apart
 NO_EFFECT_M = 1e-12  # a parameter whose 100 % change moves no measured coordinate by this much is not identified
@@ -31,6 +32,7 @@ FD_STEP = 1e-4  # forward-difference step of the (dimensionless) fit variables
 START_FACTORS = (1.0, 0.6, 1.6, 0.8, 1.3)  # the starts: the initial values times these factors
 RANK_TOLERANCE = 1e-7  # singular value (of the column-normalised Jacobian) below which a combination is unseen
 FAILED_RESIDUAL_M = 1.0  # residual of every coordinate where the model cannot be solved (the fit steps back)
+TYPICAL_ITERATIONS = 10  # Jacobians per start a fit of this package's data typically takes (its estimate)
 
 # Pairs a plain warning explains (the physics that couples them).
 _PAIR_HINTS = {
@@ -189,6 +191,7 @@ class _Model:
         self.fn = functools.partial(predict, self.datasets)
         self.cache: dict[tuple[float, ...], Any] = {}
         self.evaluations = 0
+        self.bar: Any = None  # a progress bar of the evaluations (fit(progress=True))
 
     def params_at(self, x: Iterable[float]) -> dict[str, Any]:
         return apply_values(self.params, self.keys, x)
@@ -201,6 +204,8 @@ class _Model:
                 self.fn, [self.params_at(x) for x in unique], workers=self.workers, executor=self.executor
             )
             self.evaluations += len(unique)
+            if self.bar is not None:
+                self.bar.update(len(unique))
             for x, r in zip(unique, results):
                 self.cache[tuple(x)] = r
         return [self.cache[tuple(x)] for x in xs]
@@ -247,23 +252,8 @@ def _point_norms(pred: np.ndarray, meas: np.ndarray, mask: np.ndarray) -> np.nda
     return np.linalg.norm(e, axis=1)
 
 
-def fit(
-    datasets: Sequence[Any],
-    keys: Sequence[FitKey],
-    params: Mapping[str, Any],
-    starts: int = 3,
-    workers: int | None = None,
-    executor: Any = None,
-    max_nfev: int = 60,
-) -> FitResult:
-    """Fit ``keys`` to the datasets from ``params`` (the initial values); see the module docstring.
-
-    ``starts``: how many starting points (the initial values, then scaled by START_FACTORS); the best wins.
-    ``executor``/``workers``: where the model runs (:func:`.evaluate.evaluate_many`).
-    """
-    from scipy.optimize import least_squares
-    from scipy.stats import t as student_t
-
+def check_counts(datasets: Sequence[Any], keys: Sequence[FitKey]) -> int:
+    """Refuse (one line) data with no more measured coordinates than fitted keys; return the number of points."""
     n_points = sum(d.n_points for d in datasets)
     n_coords = sum(d.n_points * len(d.axes) for d in datasets)
     if n_coords <= len(keys):
@@ -272,8 +262,39 @@ def fit(
             f"for {len(keys)} fitted parameter(s); need more coordinates than parameters (one "
             "left over at least, to estimate the noise)"
         )
+    return n_points
+
+
+def expected_evaluations(n_keys: int, starts: int) -> int:
+    """The model evaluations a fit of ``n_keys`` parameters from ``starts`` starting points typically takes (the
+    wall-time estimate's count and the progress bar's total): :data:`TYPICAL_ITERATIONS` Jacobians (``n_keys``
+    evaluations each, and the point itself) per start, and the final Jacobian."""
+    return starts * TYPICAL_ITERATIONS * (n_keys + 1) + n_keys + 1
+
+
+def fit(
+    datasets: Sequence[Any],
+    keys: Sequence[FitKey],
+    params: Mapping[str, Any],
+    starts: int = 3,
+    workers: int | None = None,
+    executor: Any = None,
+    max_nfev: int = 60,
+    progress: bool = False,
+) -> FitResult:
+    """Fit ``keys`` to the datasets from ``params`` (the initial values); see the module docstring.
+
+    ``starts``: how many starting points (the initial values, then scaled by START_FACTORS); the best wins.
+    ``executor``/``workers``: where the model runs (:func:`.evaluate.evaluate_many`).
+    ``progress``: a progress bar of the model evaluations (tqdm, on stderr, on a terminal only).
+    """
+    from scipy.optimize import least_squares
+    from scipy.stats import t as student_t
+
+    n_points = check_counts(datasets, keys)
     own = executor is None and (workers is None or workers > 1)
     pool = make_executor(workers) if own else None
+    bar: Any = None
     try:
         model = _Model(
             datasets,
@@ -282,6 +303,12 @@ def fit(
             executor if executor is not None else pool,
             1 if (pool is None and executor is None) else workers,
         )
+        if progress and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            bar = model.bar = tqdm(
+                total=expected_evaluations(len(keys), starts), unit="eval", desc="calibrate", file=sys.stderr
+            )
         x0 = np.array([k.x0(params) for k in keys])
         bounds = [k.bounds(params) for k in keys]
         lo = np.array([b[0] for b in bounds])
@@ -318,6 +345,12 @@ def fit(
         J = model.jacobian(x, lo, hi)
         r = model.residual(x)
         ev1 = model.evaluate([x])[0]
+        if ev1.positions is None:  # every start ended where the model fails: data the model cannot describe
+            raise CalibrationError(
+                "the fit ended where the model cannot be solved ("
+                + ", ".join(f"{key.text} = {key.value(v, params)}" for key, v in zip(keys, x))
+                + f": {ev1.error}); the data are not tip positions of this arm in m under pressures in Pa?"
+            )
         m, k = len(r), len(keys)
         dof = max(1, m - k)
         s2 = float(r @ r) / dof
@@ -433,5 +466,7 @@ def fit(
             notes=notes,
         )
     finally:
+        if bar is not None:
+            bar.close()
         if pool is not None:
             pool.shutdown()

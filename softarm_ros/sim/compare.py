@@ -26,6 +26,7 @@ from __future__ import annotations
 import bisect
 import json
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +45,20 @@ from ..model.params import SolverSettings
 from .recording import ONE_PROCESS_SOURCE
 from .scenario import scenario_from_text
 
-__all__ = ["INPUTS", "CompareInputs", "CompareResult", "compare", "load_inputs", "plot_comparison", "resimulate"]
+__all__ = [
+    "INPUTS",
+    "CompareInputs",
+    "CompareResult",
+    "WallEstimate",
+    "check_wall",
+    "compare",
+    "duration_text",
+    "estimate",
+    "load_inputs",
+    "plot_comparison",
+    "resimulate",
+    "step_cost",
+]
 
 INPUTS = ("auto", "pressure_cmd", "pressure_measured")
 PLANT_METADATA = "softarm_plant"  # written by sim.recording.McapSink
@@ -327,13 +341,103 @@ def load_inputs(
 
 
 # ------------------------------------------------------------------ the re-simulation
+PROBE_NODES = 20  # spatial steps of the timed probe of :func:`estimate` (at most the arm's own)
+PROBE_FALLBACK_DT = 1e-3  # s: the probe's step where 20 nodes cannot solve the arm's own (the package default)
+PROBE_STEPS = 5  # time steps it times (after its static start)
+PROBE_RAMP_PA_S = 1e6  # Pa/s of the probe's pressure ramp (1 kPa per ms: a brisk command, not a jump)
+
+
+@dataclass(frozen=True)
+class WallEstimate:
+    """What a re-simulation will cost, estimated before it allocates anything (docs/recordings.md, "Wall time")."""
+
+    steps: int  # solver steps over the recording's span
+    n_nodes: int
+    step_s: float  # estimated wall time of one step, s
+    wall_s: float  # the start (the arm built, its static state) and steps * step_s
+    lower_bound: bool = False  # timed on the fallback step (:func:`step_cost`): the run takes longer
+
+    def text(self) -> str:
+        """``N steps of N nodes, about X s`` (``at least X s`` for a lower bound)."""
+        about = "at least" if self.lower_bound else "about"
+        return f"{self.steps} steps of {self.n_nodes} nodes, {about} {duration_text(self.wall_s)}"
+
+
+def duration_text(seconds: float) -> str:
+    """Seconds as a short human figure (``45 s``, ``12 min``, ``3.2 h``, ``11 days``)."""
+    if seconds < 120:
+        return f"{seconds:.2g} s" if seconds < 10 else f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.3g} days"
+
+
+def step_cost(params: dict[str, Any], pressure: Sequence[float] | None = None) -> tuple[float, float, bool]:
+    """The wall time of a re-simulation's start (the arm built, its static state solved) and of one solver step
+    under ``params``, s, and whether that is a lower bound: timed on a probe of the same arm with at most
+    :data:`PROBE_NODES` spatial steps over :data:`PROBE_STEPS` steps of a pressure ramp (:data:`PROBE_RAMP_PA_S`)
+    after its static start, scaled by the node count (the shooting integrates over every node). Where the probe's
+    coarse grid cannot solve the arm's ``solver.dt`` (a small step needs many nodes, and the fine grid's solver
+    costs more per node), the probe steps on :data:`PROBE_FALLBACK_DT` instead and the figure is a lower bound.
+    Raises :class:`SolverError` when neither probe solves."""
+    import time as _time
+
+    solver = config.settings(SolverSettings, params)
+    n = int(solver.n_nodes)
+    u = [float(v) for v in (pressure if pressure is not None else (0.0, 0.0, 0.0))]
+    for dt in (float(solver.dt), PROBE_FALLBACK_DT):
+        nodes = min(n, PROBE_NODES)
+        try:
+            wall = _time.perf_counter()
+            probe = CosseratArm.from_config({**params, "solver.n_nodes": nodes, "solver.dt": dt})
+            probe.reset(pressure=u, t=0.0)
+            start = _time.perf_counter() - wall
+            wall = _time.perf_counter()
+            for k in range(PROBE_STEPS):
+                probe.step(pressure=[v + PROBE_RAMP_PA_S * dt * (k + 1) for v in u])
+        except SolverError:
+            if dt == PROBE_FALLBACK_DT:
+                raise
+            continue
+        scale = n / nodes
+        return start * scale, (_time.perf_counter() - wall) / PROBE_STEPS * scale, dt != float(solver.dt)
+    raise AssertionError("unreachable: the fallback probe returns or raises")
+
+
+def estimate(inputs: CompareInputs) -> WallEstimate:
+    """Estimate the wall time of :func:`resimulate` on ``inputs`` (its step count from the recorded span and
+    ``solver.dt``, each step timed by :func:`step_cost`); nothing of the run's size is allocated."""
+    solver = config.settings(SolverSettings, inputs.params)
+    span = int(inputs.pose_t[-1]) - int(inputs.pose_t[0])
+    steps = int(math.ceil(span / (float(solver.dt) * 1e9) - 1e-6)) if span > 0 else 0
+    try:
+        start, step, lower = step_cost(inputs.params, inputs.initial_pressure)
+    except SolverError as exc:
+        raise CompareError(f"{inputs.path}: the model cannot be solved at the start: {exc}") from None
+    return WallEstimate(steps, int(solver.n_nodes), step, start + steps * step, lower)
+
+
+def check_wall(est: WallEstimate, max_wall_s: float, force: bool, what: str, option: str = "--max-wall-time") -> None:
+    """Refuse (one line) a run estimated above ``max_wall_s`` unless ``force``; ``what`` names the run."""
+    if est.wall_s > max_wall_s and not force:
+        raise CompareError(
+            f"{what}: {est.text()} (estimated), more than {option} {max_wall_s:g} s: give a larger "
+            f"{option}, or --force to run it anyway"
+        )
+
+
 def _latest(times: Sequence[int], t: int) -> int:
     """Index of the last time <= t (within the tolerance), -1 if none."""
     return bisect.bisect_right(times, t + _TOL_NS) - 1
 
 
-def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
-    """Step the model through the recorded inputs on the solver grid; return it against the recording."""
+def resimulate(inputs: CompareInputs, arm: Any = None, progress: bool = False) -> CompareResult:
+    """Step the model through the recorded inputs on the solver grid; return it against the recording.
+
+    ``progress``: a progress bar of the steps (tqdm, on stderr, on a terminal only).
+    """
     import time as _time
 
     wall = _time.monotonic()
@@ -362,10 +466,17 @@ def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
 
     positions = np.empty((n_steps + 1, 3))
     j = -1
+    bar: Any = None
+    if progress and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_steps, unit="step", desc="re-simulating", file=sys.stderr, dynamic_ncols=True)
     try:
         res = arm.reset(pressure=list(inputs.initial_pressure), disturbance=wrench(grid[0]), t=0.0)
         positions[0] = res.state.tip_position
         for j in range(n_steps):
+            if bar is not None and j % 100 == 0:
+                bar.update(min(100, n_steps - j))
             # lockstep: the command answering S_j is held over t_j -> t_{j+1}; an open-loop recording's
             # pressure (and always the disturbance) is the one the state at t_{j+1} is solved with
             u = pressure(grid[j + 1] if inputs.implicit_input else grid[j])
@@ -375,6 +486,9 @@ def resimulate(inputs: CompareInputs, arm: Any = None) -> CompareResult:
         raise CompareError(
             f"{inputs.path}: the re-simulation failed at step {j + 1} (t = {(grid[j + 1] - t0) * 1e-9:.6g} s): {exc}"
         ) from None
+    finally:
+        if bar is not None:
+            bar.close()
     grid_s = (np.array(grid, dtype=np.int64) - t0) / 1e9
     t_s = (inputs.pose_t - t0) / 1e9
     on_grid = {g: i for i, g in enumerate(grid)}

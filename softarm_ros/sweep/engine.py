@@ -3,8 +3,9 @@
 Results are streamed: each finished run is appended to the results CSV and flushed, so an interrupted sweep
 keeps every completed row and ``--resume`` skips them. At the end the file is rewritten in index order.
 The local cluster is Dask's ``LocalCluster``: one single-threaded worker process per core, scheduler and workers
-bound to 127.0.0.1, no dashboard; its worker processes are forked on Linux when this process holds no rclpy (else
-spawned: :func:`worker_config`) and import no ROS. Each row carries ``spec``, a hash of what made it (the scenario's
+bound to 127.0.0.1, no dashboard (their HTTP ports, on 127.0.0.1 too, serve only ``/health``); its worker
+processes are forked on Linux when this process holds no rclpy (else spawned: :func:`worker_config`) and import
+no ROS. Each row carries ``spec``, a hash of what made it (the scenario's
 text, the run's ``--set`` items, the duration, the sweep's grid or samples), so that ``--resume`` refuses the rows
 of another sweep (docs/sweep.md, "Resume").
 """
@@ -213,6 +214,10 @@ def worker_config() -> dict[str, Any]:
       with DDS threads is not): they start in about 0.5 s instead of 1.4 s and inherit the loaded kernel.
     """
     cfg: dict[str, Any] = {
+        # Dask's scheduler and workers open an HTTP port even without a dashboard (the scheduler's on 8787, or a
+        # free one, the workers' on free ones), on the cluster's host (127.0.0.1); it serves only /health here
+        "distributed.scheduler.http.routes": ["distributed.http.health"],
+        "distributed.worker.http.routes": ["distributed.http.health"],
         "distributed.worker.profile.enabled": False,
         "distributed.admin.tick.interval": "500ms",
         "distributed.admin.system-monitor.interval": "5s",
