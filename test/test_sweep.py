@@ -472,6 +472,13 @@ def test_resume_refuses_the_rows_of_a_changed_grid_or_duration(tmp_path, capsys)
         err = capsys.readouterr().err
         assert "made by another sweep" in err and "--overwrite" in err and len(err.strip().splitlines()) == 1, err
         assert out.read_bytes() == before
+    # a file made before rows carried their spec (no spec column): refused, with the way on
+    old = tmp_path / "old.csv"
+    header = out.read_text().splitlines()[0].split(",")
+    old.write_text(",".join(c for c in header if c != "spec") + "\n", encoding="utf-8")
+    assert _in_process(*_grid_args(sc, old, "250,500", "--duration", "0.2", "--resume")) == 2
+    err = capsys.readouterr().err
+    assert "columns differ" in err and "--overwrite" in err and len(err.strip().splitlines()) == 1, err
     # a changed scenario text (the same file name) is another sweep too
     doc = dict(SHORT, duration=0.3)
     sc.write_text(yaml.safe_dump(doc), encoding="utf-8")

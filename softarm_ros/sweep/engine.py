@@ -100,7 +100,10 @@ class _Results:
         if path.exists() and resume:
             old_header, rows = read_results(path)
             if old_header != header:
-                raise SweepError(f"{path}: --resume: its columns differ from this sweep's (another sweep's results?)")
+                raise SweepError(
+                    f"{path}: --resume: its columns differ from this sweep's (another sweep's results, or one made "
+                    "before rows carried their spec): --overwrite runs this sweep from the start, or give another --out"
+                )
             for row in rows:
                 if None in row or None in row.values():
                     continue  # a row cut short by a kill: run it again
