@@ -121,6 +121,17 @@ def test_a_1e308_cell_is_refused(tmp_path, capsys, column, header, expect):
     assert "row 3" in line and expect in line, line
 
 
+def test_regulator_data_with_5_mpa_is_refused_in_one_line(tmp_path, capsys):
+    rows = [
+        [0.01 * i, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0] if i < 5 else [0.01 * i, 3e4, 3e4, 3e4, 2e4, 2e4, 2e4]
+        for i in range(12)
+    ]
+    rows[2][1] = 5e6
+    path = _csv(tmp_path / "reg.csv", rows, "t,p1_cmd,p2_cmd,p3_cmd,p1,p2,p3", bom=True)
+    line = _one_line(capsys, "calibrate", "--regulator", path)
+    assert "row 4, column p1_cmd: 5e+06 Pa is outside [-100000, 1e+06] Pa" in line, line
+
+
 def test_a_utf8_byte_order_mark_is_read_as_the_same_data(tmp_path):
     plain = load_data([_csv(tmp_path / "plain.csv", GOOD)], controller_defaults())[0]
     bom = load_data([_csv(tmp_path / "bom.csv", GOOD, bom=True)], controller_defaults())[0]

@@ -191,7 +191,7 @@ def read_table(
     return header, list(names), np.frombuffer(values, dtype=float).reshape(n, len(names)).copy()
 
 
-def _check_range(path: Path, a: np.ndarray, names: Sequence[str], lo: float, hi: float, unit: str, why: str) -> None:
+def check_range(path: Path, a: np.ndarray, names: Sequence[str], lo: float, hi: float, unit: str, why: str) -> None:
     """Refuse the first value of ``a`` (rows, the ``names`` columns) outside [lo, hi], naming its row and column."""
     bad = np.argwhere((a < lo) | (a > hi))
     if len(bad):
@@ -206,7 +206,7 @@ def _check_plausible(path: Path, params: dict[str, Any], pressure: np.ndarray, p
     limits = {**controller_defaults(), **params}
     p_lo, p_hi = PRESSURE_RANGE
     vacuum = bool(np.any(pressure < -VACUUM_PA))
-    _check_range(
+    check_range(
         path,
         pressure,
         ("p1", "p2", "p3"),
@@ -258,7 +258,7 @@ def _load_csv(path: Path, params: dict[str, Any]) -> Dataset:
     if "t" in header:
         if len(a) < 2:
             raise CalibrationError(f"{path}: a time series needs at least 2 rows, it has {len(a)}")
-        _check_range(path, a[:, :1], ("t",), -TIME_LIMIT_S, TIME_LIMIT_S, "s", " (the times a calibration takes)")
+        check_range(path, a[:, :1], ("t",), -TIME_LIMIT_S, TIME_LIMIT_S, "s", " (the times a calibration takes)")
         _check_plausible(path, params, a[:, 1:4], a[:, 4:7])
         t = a[:, 0]
         stamps = np.round(t * 1e9).astype(np.int64)
@@ -290,7 +290,7 @@ def _load_csv(path: Path, params: dict[str, Any]) -> Dataset:
     _check_plausible(path, params, a[:, 0:3], a[:, 3:6])
     if len(names) > len(STATIC_COLUMNS):
         force = a[:, 6:9].copy()
-        _check_range(path, force, FORCE_COLUMNS, -FORCE_LIMIT_N, FORCE_LIMIT_N, "N", " (not a tip force on this arm)")
+        check_range(path, force, FORCE_COLUMNS, -FORCE_LIMIT_N, FORCE_LIMIT_N, "N", " (not a tip force on this arm)")
     else:
         force = np.zeros((len(a), 3))
     return StaticData(str(path), a[:, 0:3].copy(), force, a[:, 3:6].copy())

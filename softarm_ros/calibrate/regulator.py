@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import CalibrationError
-from .data import _columns, read_rows  # the calibration CSV's reader and row checks (a non-number or NaN names its row)
+from .data import PRESSURE_RANGE, check_range, read_table  # the calibration CSV's reader and checks (naming the row)
 from .mcap_inputs import pressure_rows
 from .report import write_parameters
 
@@ -74,13 +74,18 @@ def load_pressures(path: str | Path) -> PressureRecording:
         if len(bad):
             raise CalibrationError(f"{path}: the pressures at t = {a[bad[0], 0]:.9f} s are not finite")
     else:
-        header, body = read_rows(path, ",".join(names))
-        missing = [c for c in names if c not in header]
-        if missing:
-            raise CalibrationError(
-                f"{path}: regulator CSV without column(s) {', '.join(missing)} (header {','.join(names)})"
-            )
-        a = _columns(path, header, body, names)
+
+        def choose(header: list[str]) -> list[str]:
+            missing = [c for c in names if c not in header]
+            if missing:
+                raise CalibrationError(
+                    f"{path}: regulator CSV without column(s) {', '.join(missing)} (header {','.join(names)})"
+                )
+            return list(names)
+
+        _, _, a = read_table(path, ",".join(names), choose)  # row by row into numbers: bounded memory
+        lo, hi = PRESSURE_RANGE
+        check_range(path, a[:, 1:], names[1:], lo, hi, "Pa", " gauge (the most a run may command; the columns are Pa)")
     if len(a) < 10:
         raise CalibrationError(f"{path}: a regulator recording needs at least 10 rows, it has {len(a)}")
     t, cmd, meas = a[:, 0], a[:, 1:4], a[:, 4:7]
