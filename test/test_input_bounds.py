@@ -287,6 +287,8 @@ def test_force_lets_a_long_estimate_run_and_calibrate_bounds_its_workers(tmp_pat
     good = _csv(tmp_path / "good.csv", GOOD)
     line = _one_line(capsys, "calibrate", good, "--fit", "arm.youngs_modulus", "--workers", "1000")
     assert "--workers 1000: more than the" in line and "--force-workers" in line
+    line = _one_line(capsys, "calibrate", good, "--fit", "arm.youngs_modulus", "--scheduler", "notaurl")
+    assert "--scheduler 'notaurl': not a scheduler address" in line
     line = _one_line(capsys, "calibrate", good, "--fit", "arm.youngs_modulus", "--max-wall-time", "1e-9")
     assert "about 62 model evaluations" in line and "more than --max-wall-time 1e-09 s" in line
 
