@@ -13,6 +13,7 @@ items 2, 6 and acceptance 1-3).
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import time
@@ -197,7 +198,8 @@ def test_a_million_row_csv_is_refused_by_its_wall_time_estimate_in_bounded_memor
 
 
 def test_the_fits_wall_time_estimate_is_printed_and_near_the_measured_one(tmp_path):
-    """A small fit: the estimate (made before it) against the wall time it took, within a factor of 3 either way."""
+    """A small fit: the estimate (made before it) against the wall time it took (the faster of two), within a factor
+    of 3 either way."""
     import test_calibrate as tc
 
     from softarm_ros.calibrate import fit, parse_keys
@@ -209,9 +211,11 @@ def test_the_fits_wall_time_estimate_is_printed_and_near_the_measured_one(tmp_pa
     data = load_data([tc.static_csv(tmp_path, tc.STATIC_TRUTH)], params)
     keys = parse_keys(list(tc.STATIC_TRUTH), params)
     est = evaluation_cost(data, params) * expected_evaluations(len(keys), 1)
-    wall = time.perf_counter()
-    fit(data, keys, params, starts=1, workers=1)
-    took = time.perf_counter() - wall
+    took = math.inf
+    for _ in range(2):  # the faster of two (the machine is shared)
+        wall = time.perf_counter()
+        fit(data, keys, params, starts=1, workers=1)
+        took = min(took, time.perf_counter() - wall)
     print(f"fit wall time: estimated {est:.2f} s, took {took:.2f} s")
     assert took / 3 < est < 3 * took
 

@@ -27,6 +27,7 @@ from ..sim.compare import estimate, resimulate
 __all__ = ["Evaluation", "default_workers", "evaluate_many", "evaluation_cost", "make_executor", "predict"]
 
 PROBE_POINTS = 3  # static points timed by evaluation_cost
+PROBE_REPEATS = 3  # times they are timed (the fastest counts)
 
 
 @dataclass
@@ -111,9 +112,9 @@ def predict(datasets: Iterable[Any], params: dict[str, Any]) -> Evaluation:
 
 
 def evaluation_cost(datasets: Iterable[Any], params: dict[str, Any]) -> float:
-    """The estimated wall time of one :func:`predict` on ``datasets``, s (in one process): the static solves timed on
-    the first :data:`PROBE_POINTS` points and scaled by the point count, a time series by its steps
-    (:func:`softarm_ros.sim.compare.estimate`). Nothing of the data's size is run."""
+    """The estimated wall time of one :func:`predict` on ``datasets``, s (in one process): the static solves timed
+    on the first :data:`PROBE_POINTS` points (the fastest of :data:`PROBE_REPEATS`) and scaled by the point count,
+    a time series by its steps (:func:`softarm_ros.sim.compare.estimate`). Nothing of the data's size is run."""
     import time
 
     CosseratArm.from_config(params)  # untimed: the kernel's first load in a process is no evaluation's cost
@@ -122,12 +123,15 @@ def evaluation_cost(datasets: Iterable[Any], params: dict[str, Any]) -> float:
         if data.kind == "static":
             n = min(PROBE_POINTS, data.n_points)
             probe = replace(data, pressure=data.pressure[:n], force=data.force[:n], position=data.position[:n])
-            wall = time.perf_counter()
-            try:
-                _static_positions(probe, params)
-            except (SolverError, ValueError):
-                pass  # the fit reports it; the time spent is still the estimate's
-            total += (time.perf_counter() - wall) / n * data.n_points
+            walls = []
+            for _ in range(PROBE_REPEATS):  # the fastest: a shared machine's pauses are no cost of the model
+                wall = time.perf_counter()
+                try:
+                    _static_positions(probe, params)
+                except (SolverError, ValueError):
+                    pass  # the fit reports it; the time spent is still the estimate's
+                walls.append(time.perf_counter() - wall)
+            total += min(walls) / n * data.n_points
         else:
             total += estimate(replace(data.inputs, params=params)).wall_s
     return total
