@@ -19,6 +19,7 @@
       device_link_timeout: 0.5   # s, set on the device at configure (LINK): it vents by itself after this long
                                  # without a request, e.g. when the bridge is killed (0: keep the device's own)
       autostart: unconfigured    # lifecycle state at start: unconfigured | inactive | active (docs/hil.md)
+      status_file: ""            # JSON final status (link losses, vents, failed transitions) for bringup; empty = none
       priority: 0                # SCHED_FIFO priority where permitted; 0 = normal scheduling (docs/hil.md)
       modbus:
         host: 127.0.0.1          # Modbus TCP

@@ -506,6 +506,12 @@ SPECS: dict[str, Spec] = {
         doc="lifecycle state the node drives itself to at start (unconfigured: wait for "
         "configure/activate on ~/change_state; bringup and the launch file: active)",
     ),
+    "bridge.status_file": Spec(
+        "str",
+        unit="",
+        doc="JSON file the bridge writes its final status to (link losses, vents, failed transitions; bringup reads "
+        "it); empty: none",
+    ),
     # --- softarm simulate (docs/configuration.md) ---
     "simulate.wall_time_warning": Spec(
         "float",

@@ -8,18 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from softarm_ros.rosenv import local_ros_env, lock_domain, release_domain
+from softarm_ros.rosenv import local_ros_env, release_domain
 
 REPO = Path(__file__).resolve().parent.parent
-# The "user's" domain of test_graph_guards' domain test (ROS_DOMAIN_ID=47 softarm bringup); that test holds it
-# while it runs. The run's own domain, held for the whole run, is drawn while 47 is held, so it is never 47.
-USERS_DOMAIN = 47
+# The "user's" domain of test_graph_guards' domain test (ROS_DOMAIN_ID=147 softarm bringup): outside the private
+# draws (1-100), so no test's own domain is ever it; bringup holds it while it runs.
+USERS_DOMAIN = 147
 
 # Before anything imports rclpy: loopback discovery and a domain held by this run.
-_users_held = lock_domain(USERS_DOMAIN)
 local_ros_env()
-if _users_held:
-    release_domain(USERS_DOMAIN)
 os.environ.setdefault("AMENT_PREFIX_PATH", str(Path(os.sys.prefix)))
 
 

@@ -412,11 +412,12 @@ def _watch(proc: subprocess.Popen, lines: list[str]) -> threading.Thread:
 
 @pytest.mark.parametrize("given", [True, False])
 def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
-    """Acceptance 5. The test holds domain 47 through softarm_ros.rosenv's lock file while it runs, so that no other
-    run of this package draws it as a private domain meanwhile (a run that holds it now is waited for)."""
+    """Acceptance 5. The user's domain (147, never drawn as a private one) is waited for while another session's run
+    holds it, then taken by bringup itself through softarm_ros.rosenv's lock file."""
     users = USERS_DOMAIN
     if given:
         assert lock_domain(users, timeout=300.0), f"domain {users} stayed held by another run for 5 minutes"
+        release_domain(users)  # bringup takes it itself (a domain another run holds is refused: test_trust_graph.py)
     # long enough that the probe is matched before the run ends (lockstep runs as fast as it can); stopped by SIGINT
     scenario = write_scenario(tmp_path / "hold.yaml", HOLD.replace("duration: 60.0", "duration: 30.0"))
     if given:
@@ -447,8 +448,6 @@ def test_bringup_runs_on_the_users_domain_or_prints_its_own(tmp_path, given):
             proc.send_signal(signal.SIGINT)
         proc.wait(120)
         pump.join(5)
-        if given:
-            release_domain(users)
     assert proc.returncode in (0, 130), "".join(lines[-30:])  # 130: stopped by SIGINT once the probe saw it
 
 

@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     for line in result.summary():
         print(f"bringup: {line}")
     recording_ok = True
-    if args.record and result.status in (0, 3):
+    if args.record and result.status in (0, 3, 4):
         line, recording_ok = recording_summary(args.record)
         print(f"bringup: {line}")
     if result.status == 0:
@@ -132,6 +132,6 @@ def run(args: argparse.Namespace) -> int:
             + ("" if result.loop_ok else "; loop check WARN (docs/graph.md, Troubleshooting)")
             + ("" if recording_ok else "; recording WARN: messages lost")
         )
-    elif result.status in (1, 3):
+    elif result.status in (1, 3, 4):
         print(f"bringup: {result.reason}", file=sys.stderr)
     return result.status

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
+import stat
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -56,3 +58,42 @@ def check_pressures(option: str, values: Sequence[float], params: Mapping[str, A
                 f"{option} {shown}: each pressure must be a finite number in [{lo:g}, {hi:g}] Pa gauge "
                 "(controller.p_min, controller.p_max; change them with --set if intended)"
             )
+
+
+def check_distinct_files(outputs: Mapping[str, str | None], inputs: Mapping[str, str | None] | None = None) -> None:
+    """Refuse outputs that name the same file (each would overwrite the other) or an input, in one line.
+
+    ``outputs`` and ``inputs``: option -> path (None: not given). Paths are compared resolved (symlinks, ``..``),
+    and by device and inode where the file exists (a hard link).
+    """
+
+    def identity(path: str) -> tuple[str, tuple[int, int] | None] | None:
+        real = os.path.realpath(path)
+        try:
+            st = os.stat(real)
+        except OSError:
+            return real, None
+        if not stat.S_ISREG(st.st_mode):
+            return None  # a device (/dev/null, /dev/full) or a pipe: many writers may share it
+        return real, (st.st_dev, st.st_ino)
+
+    seen: list[tuple[str, str, str, tuple[int, int] | None]] = []  # (kind, option, real path, inode)
+    for kind, items in (("input", inputs or {}), ("output", outputs)):
+        for option, path in items.items():
+            if not path:
+                continue
+            ident = identity(str(path))
+            if ident is None:
+                continue
+            real, inode = ident
+            for other_kind, other, other_real, other_inode in seen:
+                if real == other_real or (inode is not None and inode == other_inode):
+                    what = (
+                        "an output would overwrite an input"
+                        if other_kind == "input"
+                        else "one output would overwrite the other"
+                    )
+                    raise ConfigError(
+                        f"{option} {path} and {other} name the same file ({what}): give each its own file"
+                    )
+            seen.append((kind, option, real, inode))

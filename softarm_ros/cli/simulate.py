@@ -25,6 +25,7 @@ from ..sim import load_scenario, run_scenario
 from ..sim.recording import CsvSink, McapSink
 from ..sim.runner import csv_columns
 from ..sim.scenario import with_duration
+from .common import check_distinct_files
 
 __all__ = ["SimulateSettings", "add_arguments", "run"]
 
@@ -205,6 +206,10 @@ def run(args: argparse.Namespace) -> int:
             f"{k}={yaml.safe_dump(v, default_flow_style=True).splitlines()[0]}"
             for k, v in config.load_parameters(args.config).items()
         ] + sets
+    check_distinct_files(
+        {"--out": args.out, "--csv": args.csv},
+        {"the scenario": args.scenario, "--config": getattr(args, "config", None)},
+    )
     scenario = with_duration(load_scenario(args.scenario, sets), args.duration)
     closed = scenario.closed_loop
     outputs = _Outputs()

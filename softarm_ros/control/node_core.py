@@ -50,6 +50,10 @@ __all__ = ["TIP_KEYS", "ControllerCore", "Outputs", "Sync", "step_time"]
 TIP_KEYS = ("tip_pose", "tip_twist", "tip_wrench")
 _KEEP_PARTIAL = 50  # incomplete states kept (the oldest is dropped beyond)
 _KEEP_SETPOINTS = 200  # exact sync: set-points kept for states still to come
+# s: a set-point stamped further ahead of the run's newest time (tip state or tick) is not the run's (a stray
+# publisher, a wall-clock stamp on a sim-time graph, 2038): rejected. The trajectory stamps each set-point with the
+# clock tick it answers, at most a period or two ahead of the newest state.
+SETPOINT_LEAD = 1.0
 _DIAGNOSTICS_PERIOD = 0.1  # s of sim time between two diagnostics
 _KEEP_POSES = 1000  # measured feedback: poses waiting for the clock to reach their stamp (the oldest dropped beyond)
 
@@ -155,6 +159,9 @@ class ControllerCore:
         self.measured: np.ndarray | None = None  # the newest measured chamber pressures, Pa
         self.answered = 0
         self.clamped = 0  # set-points clamped to the workspace
+        self.frame = ""  # the frame set-points must be given in ("": any; the node sets the contract's base frame)
+        self.rejected = {"setpoint_wrong_frame": 0, "setpoint_stamp_outside_run": 0}
+        self._now_ns = -1  # the run's newest time seen (tip stamp or tick), ns
         self.estop = False
         self.estop_answers = 0
         self.skipped = 0  # states never answered (a newer one was answered instead)
@@ -247,8 +254,29 @@ class ControllerCore:
         if np.all(np.isfinite(pressure)):
             self.measured = pressure
 
-    def take_setpoint(self, ns: int, r: Any, v: Any, a: Any) -> None:
-        """Take the set-point stamped ``ns``: position, velocity, acceleration (a non-finite one is ignored)."""
+    def take_setpoint(self, ns: int, r: Any, v: Any, a: Any, frame: str | None = None) -> None:
+        """Take the set-point stamped ``ns``: position, velocity, acceleration (a non-finite one is ignored).
+
+        ``frame`` (its header's frame_id; None: not checked) must be :attr:`frame`, and ``ns`` not negative nor more
+        than :data:`SETPOINT_LEAD` ahead of the run's newest time: else it is rejected and counted (:attr:`rejected`).
+        """
+        if frame is not None and self.frame and frame != self.frame:
+            self.rejected["setpoint_wrong_frame"] += 1
+            self.log.warning(
+                f"rejected a set-point in frame {frame!r} (set-points are in {self.frame!r}; "
+                f"{self.rejected['setpoint_wrong_frame']} so far)",
+                throttle_duration_sec=1.0,
+            )
+            return
+        if ns < 0 or (self._now_ns >= 0 and ns > self._now_ns + int(SETPOINT_LEAD * 1e9)):
+            self.rejected["setpoint_stamp_outside_run"] += 1
+            self.log.warning(
+                f"rejected a set-point stamped {ns * 1e-9:.9g} s: outside the run's time (newest "
+                f"{max(self._now_ns, 0) * 1e-9:.9g} s, at most {SETPOINT_LEAD:g} s ahead; "
+                f"{self.rejected['setpoint_stamp_outside_run']} so far)",
+                throttle_duration_sec=1.0,
+            )
+            return
         if not all(np.all(np.isfinite(x)) for x in (r, v, a)):
             self.log.warning("ignored a non-finite set-point", throttle_duration_sec=1.0)
             return
@@ -289,6 +317,7 @@ class ControllerCore:
             return False  # measured feedback: the law is fed the pose stream, never a tip state
         if ns > self._newest_ns:
             self._newest_ns = ns
+            self._now_ns = max(self._now_ns, ns)
         if ns <= self._last_done:
             return False  # already answered (a republished state)
         parts = self._partial.setdefault(ns, {})
@@ -424,6 +453,7 @@ class ControllerCore:
         m = self.measured_tip
         if m is None:
             raise RuntimeError("tick() drives controller.feedback = measured only")
+        self._now_ns = max(self._now_ns, int(now_ns))
         t = step_time(now_ns, self.dt)
         if self._t_tick is not None and t <= self._t_tick:
             if t < self._t_tick:
@@ -603,6 +633,9 @@ class ControllerCore:
             problems += feedback
         if self.estop:
             problems.append("estop asserted: commanding zero")
+        if sum(self.rejected.values()):
+            bad = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in self.rejected.items() if n)
+            problems.append(f"rejected set-points not of this run: {bad}")
         if problems:
             return ("warn" if level == "ok" else level), "; ".join(problems)
         if self.measured_tip is not None:
@@ -626,6 +659,8 @@ class ControllerCore:
             "estop": self.estop,
             "estop_answers": self.estop_answers,
             "nonfinite_updates": self.controller.nonfinite,
+            "rejected_inputs": sum(self.rejected.values()),
+            **{f"rejected_{k}": v for k, v in self.rejected.items()},
             **report.values(),
             "loop_over": "run" if final else "newest 1000 periods",
         }
@@ -652,6 +687,8 @@ class ControllerCore:
             "answered": self.answered,
             "skipped_states": self.skipped,
             "clamped_setpoints": self.clamped,
+            "rejected_inputs": sum(self.rejected.values()),
+            "rejected": dict(self.rejected),
             "loop": report.values(),
             "loop_problems": report.problems(),
             "persistent_error": False,

@@ -44,6 +44,7 @@ __all__ = ["GraphOptions", "GraphResult", "run_graph"]
 RECORDER_START_TIMEOUT = 30.0  # s for the recorder to take its subscriptions (a started rclpy process: ~1-3 s)
 EMULATOR_START_TIMEOUT = 20.0  # s for the regulator emulator to open its pty (a Python process, no ROS: < 1 s idle)
 EMULATOR = "regulator_emulator"  # the emulator's name among the processes, its log lines and its status
+BRIDGE = "regulator_bridge"  # the regulator bridge's name among the processes and its status
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,8 @@ class GraphOptions:
 class GraphResult:
     """How a bringup run ended."""
 
-    status: int  # 0 done, 1 a node died, 3 the simulator ended with a persistent error, 130 interrupted
+    status: int  # 0 done, 1 a node died, 3 the simulator ended with a persistent error, 4 a link lost or a vent, 130
+    # interrupted
     reason: str
     processes: dict[str, NodeProcess]
     failed: str | None = None
@@ -117,9 +119,34 @@ class GraphResult:
                 out.append(f"{name}: {st['clamped_setpoints']} set-points clamped to the workspace")
             if st.get("estops"):
                 out.append(f"{name}: estop asserted {st['estops']} times")
+            if st.get("foreign_publishers"):
+                who = ", ".join(st["foreign_publishers"])
+                out.append(f"{name}: WARN: foreign publishers on its input (not this run's): {who}")
+            if st.get("vents"):
+                first = st.get("first_vent_t")
+                out.append(
+                    f"{name}: WARN: vented {st['vents']} times for want of a command (simulator.command_timeout), "
+                    f"{float(st.get('vented_time', 0)):.3g} s of sim time vented"
+                    + (f", first at t = {float(first):.4g} s" if first is not None else "")
+                )
+        if bridge := self.statuses.get(BRIDGE):
+            problems = bridge.get("problems") or []
+            out.append(f"{BRIDGE}: " + (f"WARN: {'; '.join(problems)}" if problems else f"ok: {bridge.get('message')}"))
         if emu := self.statuses.get(EMULATOR):
             out.append(_emulator_line(emu))
         return out
+
+    def lost_links(self) -> list[str]:
+        """Return what the run lost on the way (a regulator link, a vent for want of commands), one phrase each."""
+        lost = []
+        sim = self.statuses.get("simulator", {})
+        if sim.get("vents"):
+            lost.append(f"the simulator vented {sim['vents']} times for want of a command")
+        if sim.get("foreign_publishers"):
+            lost.append(f"foreign publishers on the simulator's input: {', '.join(sim['foreign_publishers'])}")
+        bridge = self.statuses.get(BRIDGE, {})
+        lost.extend(bridge.get("problems") or [])
+        return lost
 
     @property
     def loop_ok(self) -> bool:
@@ -159,7 +186,11 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
     opts = dataclasses.replace(options or GraphOptions(), **fields)  # an unknown keyword: TypeError
     env_ = child_env(opts.env)  # the domain is chosen once, here
     with tempfile.TemporaryDirectory(prefix="softarm_status_") as tmp:
-        files = {"simulator": Path(tmp) / "simulator.json", "controller": Path(tmp) / "controller.json"}
+        files = {
+            "simulator": Path(tmp) / "simulator.json",
+            "controller": Path(tmp) / "controller.json",
+            BRIDGE: Path(tmp) / "regulator_bridge.json",
+        }
         emulation = regulator_emulation(scenario, opts.sets, opts.emulate_regulators)
         result = _run_graph(scenario, opts, env_, files, (emulation, Path(tmp)) if emulation is not None else None)
         result.domain = int(env_["ROS_DOMAIN_ID"])
@@ -172,6 +203,14 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
     if result.status == 0 and sim.get("persistent_error"):
         result.status, result.failed = 3, "simulator"
         result.reason = f"the simulator ended with a persistent error: {sim.get('message')}"
+    lost = result.lost_links()
+    if result.failed == EMULATOR:
+        code = result.processes[EMULATOR].poll() if EMULATOR in result.processes else None
+        lost.insert(0, f"the regulator link (the regulator emulator exited with status {code} mid-run)")
+        result.reason = "lost " + "; ".join(lost)
+    elif result.status == 0 and lost:
+        result.status, result.failed = 4, BRIDGE if result.statuses.get(BRIDGE, {}).get("problems") else "simulator"
+        result.reason = "the run reached its end but lost a link on the way: " + "; ".join(lost)
     return result
 
 
@@ -201,6 +240,8 @@ def _run_graph(
     )
     params["simulator"]["simulator.status_file"] = str(status_files["simulator"])
     params["controller"]["controller_node.status_file"] = str(status_files["controller"])
+    if BRIDGE in params:
+        params[BRIDGE]["bridge.status_file"] = str(status_files[BRIDGE])
     if record is not None:
         from ..nodes.recorder import NODE_NAME  # optional: rclpy (the graph's library imports no ROS until it records)
 

@@ -177,6 +177,7 @@ class ManagedBridge:
         self.state = Lifecycle.UNCONFIGURED
         self.runner: BridgeRunner | None = None
         self.ignored_unconfigured = 0  # commands that arrived with no link at all
+        self.failure_vented: bool | None = None  # a failed configure: whether its vent was acknowledged (None: none)
         self._lock = threading.Lock()
 
     @property
@@ -204,7 +205,7 @@ class ManagedBridge:
         while not runner.core.vent_acknowledged:
             if time.monotonic() > deadline or runner.error is not None:
                 why = runner.error or runner.core.last_error or "no answer"
-                runner.stop()
+                self.failure_vented = runner.stop()
                 return f"the device did not answer and vent within {self.open_timeout:g} s: {why}"
             time.sleep(0.005)
         self.runner = runner

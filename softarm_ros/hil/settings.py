@@ -51,6 +51,7 @@ class BridgeSettings:
     device_link_timeout: float
     priority: int
     autostart: str
+    status_file: str
     modbus: ModbusSettings
 
 

@@ -26,6 +26,7 @@ from .cdr import decode, encode
 
 __all__ = [
     "decode_topic",
+    "header_frame",
     "encode_topic",
     "pack_clock",
     "pack_diagnostic_array",
@@ -217,6 +218,17 @@ def pack_setpoint(stamp_ns: int, frame: str, position: M.Vector, velocity: M.Vec
         0,
     )
     return _CDR_LE + head + tail
+
+
+def header_frame(data: bytes) -> str:
+    """Return the ``header.frame_id`` of a CDR message that begins with a ``std_msgs/Header`` (stamped types)."""
+    view = memoryview(data)
+    if bytes(view[:4]) != _CDR_LE:
+        raise ValueError("not a little-endian CDR message")
+    (length,) = _U32.unpack_from(view, 12)  # after the encapsulation (4) and the stamp (8)
+    if length == 0 or 16 + length > len(view):
+        raise ValueError("truncated header frame_id")
+    return bytes(view[16 : 16 + length - 1]).decode("utf-8")  # (the CDR string's NUL dropped)
 
 
 def unpack_setpoint(data: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:

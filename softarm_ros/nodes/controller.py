@@ -38,6 +38,7 @@ from ..control.node_core import TIP_KEYS, ControllerCore, Sync
 from ..messages import builders as M
 from ..messages.packers import (
     decode_topic,
+    header_frame,
     pack_diagnostic_array,
     pack_labelled,
     pack_stamped,
@@ -109,6 +110,7 @@ class ControllerNode(Node):
         # no command before the awaited subscriber (the recorder under bringup --record) takes them all
         self._gate = common.SubscriberGate(self, s.wait_for_subscriber, (self.pub_cmd, self.pub_state))
         self.core = ControllerCore.from_config(p, s.sync, _step(p), self, self.get_logger(), self._gate.ready)
+        self.core.frame = contract.frames()["base"]  # the trajectory's set-points are in the base frame
         self.pub_diag = common.create_publisher(self, "diagnostics")
         common.create_subscription(self, "estop", self._on_estop, raw=True)
         self._taps = common.Taps(self)
@@ -269,10 +271,11 @@ class ControllerNode(Node):
         if key == "setpoint":
             try:
                 ns, r, v, a = unpack_setpoint(data)
-            except (ValueError, struct.error):
+                frame = header_frame(data)
+            except (ValueError, struct.error, UnicodeDecodeError):
                 self.get_logger().warning("ignored a malformed set-point", throttle_duration_sec=1.0)
                 return False
-            self.core.take_setpoint(ns, r, v, a)
+            self.core.take_setpoint(ns, r, v, a, frame)
             return False
         try:
             ns, _, values = unpack_stamped(data, TIP_FLOATS[key])

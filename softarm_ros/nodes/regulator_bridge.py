@@ -24,7 +24,9 @@ A managed (lifecycle) node, a thin wrapper over :mod:`softarm_ros.hil` (the life
 
 from __future__ import annotations
 
+import json
 import threading
+import time
 from typing import Any
 
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -69,6 +71,10 @@ class RegulatorBridgeNode(LifecycleNode):
         self._last_state: LinkState | None = None
         self._diag_due = False  # the link state changed: publish the diagnostics now, not at the next period
         self._state_lock = threading.Lock()
+        self._failures: list[str] = []  # failed lifecycle transitions, "name: why" (diagnostics, final status)
+        self._losses: list[tuple[float, str]] = []  # (monotonic s, error) each time the link was lost
+        self._t0 = time.monotonic()
+        self._fatal: tuple[float, str] | None = None  # autostart failed: (when, why); the node exits after a grace
         self.bridge = ManagedBridge(lambda: BridgeRunner.from_settings(self.settings, on_step=self._on_step))
         self.create_subscription_cmd = common.create_subscription(self, "pressure_cmd", self._on_command, raw=True)
         self._sub_estop = common.create_subscription(self, "estop", self._on_estop)
@@ -80,11 +86,23 @@ class RegulatorBridgeNode(LifecycleNode):
         self.get_logger().info(f"unconfigured (bridge.autostart: {s.autostart})")
         for step in _AUTOSTART[s.autostart]:
             if getattr(self, f"trigger_{step}")() != TransitionCallbackReturn.SUCCESS:
-                self.bridge.shutdown()  # nothing left open or pressurised
-                raise HilError(
-                    f"bridge.autostart = {s.autostart}: {step} failed "
-                    f"({self._why or 'see the log'}); the regulators are vented"
-                )
+                self._autostart_failed(step)
+                break
+
+    def _autostart_failed(self, step: str) -> None:
+        """An autostart transition failed: say on /diagnostics (ERROR, for FATAL_GRACE s) what happened, then exit."""
+        failed_vent = self.bridge.failure_vented  # a configure whose device never answered: None or False
+        vented = self.bridge.shutdown()  # nothing left open (True: no link was open)
+        if step == "configure" and not failed_vent:
+            what = (
+                f"no regulator answered on {self.settings.port} and no vent was acknowledged: the regulators' "
+                "pressures are unknown (vent them by hand if they may be pressurised)"
+            )
+        else:
+            what = "the regulators are vented" if vented else "the vent was not acknowledged"
+        why = f"bridge.autostart = {self.settings.autostart}: {step} failed ({self._why or 'see the log'}); {what}"
+        self._fatal = (time.monotonic(), why)
+        self._publish_diagnostics()
 
     # ----- lifecycle transitions (ManagedBridge does the work) -----
     _why = ""
@@ -95,13 +113,24 @@ class RegulatorBridgeNode(LifecycleNode):
         except Exception as exc:  # noqa: BLE001 - any failure of a transition goes to the error path (vents)
             self._why = f"{type(exc).__name__}: {exc}"
             self.get_logger().error(f"{name} failed: {self._why}")
+            self._failed(name)
             return TransitionCallbackReturn.ERROR
         if why:
             self._why = why
             self.get_logger().error(f"{name} failed: {why}")
+            self._failed(name)
             return TransitionCallbackReturn.FAILURE
+        self._failed_now = False
         self.get_logger().info(ok_text)
         return TransitionCallbackReturn.SUCCESS
+
+    def _failed(self, name: str) -> None:
+        """Count a failed transition; /diagnostics says it now (ERROR until a later transition succeeds)."""
+        self._failures.append(f"{name}: {self._why}")
+        self._failed_now = True
+        self._diag_due = True
+
+    _failed_now = False  # the newest transition failed (cleared by a successful one)
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the link, set the device's link timeout, vent; measured pressures flow, commands are not applied."""
@@ -193,6 +222,8 @@ class RegulatorBridgeNode(LifecycleNode):
         with self._state_lock:
             changed = report.state is not self._last_state
             self._last_state = report.state
+            if changed and report.state is LinkState.DISCONNECTED and self.bridge.state is not Lifecycle.UNCONFIGURED:
+                self._losses.append((time.monotonic(), str(report.error or "")))
         if changed:
             self._diag_due = True  # published by the next _check_runner: a simulator on pressure_measured waits for it
             text = f"link {report.state.value}" + (f" ({report.error})" if report.error else "")
@@ -210,7 +241,12 @@ class RegulatorBridgeNode(LifecycleNode):
                 "lifecycle": life.value,
                 "state": "closed",
                 "ignored_unconfigured": self.bridge.ignored_unconfigured,
+                "failed_transitions": len(self._failures),
+                "last_failure": self._failures[-1] if self._failures else "",
             }
+            if self._fatal is not None or self._failed_now:
+                why = self._fatal[1] if self._fatal is not None else f"{self._failures[-1]}; link closed"
+                return {"name": name, "level": "error", "message": why, "hardware_id": "", "values": values}
             return {
                 "name": name,
                 "level": "ok" if life is Lifecycle.UNCONFIGURED else "warn",
@@ -218,7 +254,13 @@ class RegulatorBridgeNode(LifecycleNode):
                 "hardware_id": "",
                 "values": values,
             }
-        snap = {"lifecycle": life.value, **core.snapshot(), "ignored_unconfigured": self.bridge.ignored_unconfigured}
+        snap = {
+            "lifecycle": life.value,
+            **core.snapshot(),
+            "ignored_unconfigured": self.bridge.ignored_unconfigured,
+            "failed_transitions": len(self._failures),
+            "last_failure": self._failures[-1] if self._failures else "",
+        }
         state = core.state
         message = f"{life.value}, {state.value}"
         if snap["measured_stale"]:
@@ -230,6 +272,12 @@ class RegulatorBridgeNode(LifecycleNode):
         self._pub_diag.publish(encode_topic("diagnostics", M.diagnostic_array(stamp, [self._status()])))
 
     def _check_runner(self) -> None:
+        if self._fatal is not None:
+            since, why = self._fatal
+            self._publish_diagnostics()  # the ERROR status, while subscribers may still be matching
+            if time.monotonic() - since >= FATAL_GRACE:
+                raise HilError(why)
+            return
         if self._diag_due:
             self._diag_due = False
             self._publish_diagnostics()
@@ -238,9 +286,10 @@ class RegulatorBridgeNode(LifecycleNode):
             raise HilError(f"the device thread failed (regulators vented): {runner.error!r}")
 
     def close(self) -> None:
-        """Vent and close the link (called on every shutdown path by ``common.run``)."""
+        """Vent and close the link (called on every shutdown path by ``common.run``); write the final status."""
         core = self.bridge.core
         vented = self.bridge.shutdown()
+        self._write_status(core.snapshot() if core is not None else None, vented)
         if core is None:
             print(
                 f"[regulator_bridge] shutdown: no link open (ignored_unconfigured={self.bridge.ignored_unconfigured})",
@@ -254,6 +303,47 @@ class RegulatorBridgeNode(LifecycleNode):
             f"rtt_p99_ms={snap['rtt_p99_ms']:.3f}",
             flush=True,
         )
+
+    def final_status(self, snap: dict[str, Any] | None, vented: bool) -> dict[str, Any]:
+        """Return the bridge's final status (``bridge.status_file``): link losses, vents, failed transitions."""
+        losses = [{"t_wall": round(t - self._t0, 3), "error": e} for t, e in self._losses]
+        snap = snap or {}
+        had_link = bool(snap)
+        problems = []
+        if losses:
+            problems.append(
+                f"regulator link lost {len(losses)} times (first {losses[0]['t_wall']:.3g} s after start: "
+                f"{losses[0]['error'] or 'no answer'})"
+            )
+        if self._failures:
+            problems.append(f"{len(self._failures)} failed transitions ({self._failures[-1]})")
+        if snap.get("watchdog_vents"):
+            problems.append(f"vented by its command watchdog {snap['watchdog_vents']} times")
+        if had_link and not vented:
+            problems.append("its final vent was not acknowledged (the device's own link timeout must vent it)")
+        return {
+            "node": "regulator_bridge",
+            "level": "warn" if problems else "ok",
+            "message": "; ".join(problems) if problems else "link kept to the end, vented at shutdown",
+            "link_losses": losses,
+            "reconnects": int(snap.get("reconnects", 0)),
+            "watchdog_vents": int(snap.get("watchdog_vents", 0)),
+            "estops": int(snap.get("estops", 0)),
+            "failed_transitions": list(self._failures),
+            "vented_at_shutdown": bool(vented) if had_link else None,
+            "exchanges": int(snap.get("exchanges", 0)),
+            "last_error": str(snap.get("last_error", "")),
+            "problems": problems,
+        }
+
+    def _write_status(self, snap: dict[str, Any] | None, vented: bool) -> None:
+        path = self.settings.status_file
+        if path:
+            with open(path, "w", encoding="utf-8") as fh:
+                json.dump(self.final_status(snap, vented), fh, indent=1, default=str)
+
+
+FATAL_GRACE = 1.0  # s an autostart failure is on /diagnostics (ERROR) before the node exits (status 2)
 
 
 def main(args: list[str] | None = None) -> int:

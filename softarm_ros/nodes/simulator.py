@@ -44,6 +44,11 @@ ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
 MODEL_KEYS = [k for k in config.SPECS if k.startswith(("regulator.", "sensor."))]
 # Changing these at run time would need a new engine, new models or a new loop: refused (read-only).
 READ_ONLY = ARM_KEYS + MODEL_KEYS + ["simulator.mode", "simulator.input", "simulator.priority"]
+# Who may publish on the simulator's input (by node name, in its namespace): the controller on pressure_cmd, the
+# regulator bridge on pressure_measured. Any other publisher there is foreign (another run, a stray `ros2 topic pub`):
+# counted, WARN on /diagnostics, in the final status and bringup's summary (docs/graph.md, "Domains").
+COMMAND_SOURCES = {"pressure_cmd": ("controller",), "pressure_measured": ("regulator_bridge",)}
+PUBLISHER_CHECK_PERIOD = 0.5  # s of wall time between two looks at the input topic's publishers
 STATE_KEYS = ("tip_pose", "tip_twist", "tip_wrench", "backbone", "clock", "diagnostics", "disturbance")
 
 
@@ -111,6 +116,8 @@ class SimulatorNode(Node):
         elif self.mode == "fast" or core.open_loop is not None:
             self.create_timer(1e-4, core.fast_tick)
         self.create_timer(0.05, core.watchdog)
+        self._sources = COMMAND_SOURCES.get(s.input, ())
+        self.create_timer(PUBLISHER_CHECK_PERIOD, self._check_publishers)
 
     @property
     def done(self) -> bool:
@@ -126,6 +133,19 @@ class SimulatorNode(Node):
             for msg in rclpy_private.take_waiting(self._cmd_sub):
                 take(_command_values(msg), rx)
         self.core.commanded()
+
+    def _check_publishers(self) -> None:
+        """Tell the core the publishers on the input topic that are not this run's controller (or bridge)."""
+        topic = self._cmd_sub.topic_name
+        ns = self.get_namespace()
+        foreign = sorted(
+            {
+                f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                for i in self.get_publishers_info_by_topic(topic)
+                if not (common.owner(i.node_name) in self._sources and i.node_namespace == ns)
+            }
+        )
+        self.core.take_foreign_publishers(topic, foreign)
 
     def _on_diagnostics(self, data: bytes) -> None:
         """pressure_measured, until the clock starts: hand the core what a regulator bridge's status says."""

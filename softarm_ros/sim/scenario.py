@@ -347,6 +347,8 @@ def _gains(name: Any, path: Path | None, params: dict[str, Any], where: str) -> 
         return validate(load_parameters(source), base=params, where=str(source))
     except ConfigError as exc:
         raise ScenarioError(f"{where}: gains: {exc}") from None
+
+
 HIL_FIELDS = {
     "emulator": Spec("bool", doc="softarm bringup runs the regulator emulator (regulator.* lag and dead time)"),
 }

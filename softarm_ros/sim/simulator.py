@@ -178,6 +178,11 @@ class Simulator:
         self.gap_time = 0.0  # sim time spent in gaps (held state)
         self.estop = False
         self.estops = 0
+        self.foreign_publishers: set[str] = set()  # every node seen publishing on the input that is not its source
+        self.foreign_now: list[str] = []  # those publishing there at the newest look
+        self.vents = 0  # times the chambers were vented for want of a command (simulator.command_timeout)
+        self.vented_steps = 0  # steps taken vented that way
+        self.first_vent_t: float | None = None  # sim time of the first such vent
         scenario = load_scenario(s.scenario) if s.scenario else None
         # An open-loop scenario drives the pressures itself (commands are then ignored).
         self.open_loop = scenario.pressure if scenario is not None and not scenario.closed_loop else None
@@ -324,6 +329,22 @@ class Simulator:
         elif self.mode == "lockstep" and self._awaiting:
             self._answer_step()  # the answer to S_k (good, or bad and replaced by the last good command)
 
+    def take_foreign_publishers(self, topic: str, nodes: list[str]) -> None:
+        """The nodes publishing on the input ``topic`` now that are not this run's source (the node's look at the
+        graph): a new one is logged; all are counted in the diagnostics and the final status."""
+        new = [n for n in nodes if n not in self.foreign_publishers]
+        if new:
+            self.log.warning(
+                f"foreign publisher(s) on {topic}: {', '.join(new)} (not this run's "
+                f"{'controller' if self.source == 'pressure_cmd' else 'regulator bridge'}): the commands applied may "
+                "not be the loop's; counted in /diagnostics and the final status"
+            )
+        self.foreign_publishers.update(nodes)
+        changed = nodes != self.foreign_now
+        self.foreign_now = list(nodes)
+        if changed:
+            self.out.publish_diagnostics()
+
     def take_bridge_status(self, applying: bool, message: str) -> None:
         """A regulator bridge's diagnostics (pressure_measured): whether it applies the controller's commands (its
         link state ``active``, or ``watchdog`` after it: :func:`~softarm_ros.hil.bridge.applies_commands`) and its
@@ -384,7 +405,11 @@ class Simulator:
         if age > timeout + 1e-12:
             if self.command_state != "vented":
                 self.log.warning(f"no command for {age:.3f} s (> command_timeout {timeout:g} s): venting to zero")
+                self.vents += 1
+                if self.first_vent_t is None:
+                    self.first_vent_t = self.t
             self.command_state = "vented"
+            self.vented_steps += 1
             return np.zeros(3)
         if age > 1.5 * self.dt and self.command_state == "ok":
             self.command_state = "holding"
@@ -643,6 +668,10 @@ class Simulator:
             "solver_gap_time": self.gap_time,
             "estop": self.estop,
             "estops": self.estops,
+            "vents": self.vents,
+            "vented_time": self.vented_steps * self.dt,
+            "foreign_publishers": " ".join(sorted(self.foreign_publishers)),
+            "foreign_publishers_now": len(self.foreign_now),
             "answer_waits": self._waits,
             "answer_wait_mean": self._waited / self._waits if self._waits else 0.0,
         }
@@ -669,6 +698,8 @@ class Simulator:
             problems.append("estop asserted: vented")
         if self.command_state == "vented":
             problems.append("no command: vented")
+        if self.foreign_publishers:
+            problems.append(f"foreign publishers on the input: {', '.join(sorted(self.foreign_publishers))}")
         if self.gaps:
             problems.append(f"recovered from {self.gaps} solver gaps ({self.gap_time:.3g} s held)")
         rtf = self.real_time_factor()
@@ -700,6 +731,10 @@ class Simulator:
             "rejected": dict(self.rejected),
             "missed_commands": self.missed,
             "estops": self.estops,
+            "vents": self.vents,
+            "vented_time": self.vented_steps * self.dt,
+            "first_vent_t": self.first_vent_t,
+            "foreign_publishers": sorted(self.foreign_publishers),
             "real_time_factor": self.real_time_factor(),
             "latency_median": med,
             "latency_p99": p99,
