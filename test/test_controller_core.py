@@ -220,6 +220,8 @@ def test_diagnostics_every_tenth_of_a_second_and_the_status_file(params, tmp_pat
         "answered",
         "skipped_states",
         "clamped_setpoints",
+        "rejected_inputs",
+        "rejected",
         "loop",
         "loop_problems",
         "persistent_error",

@@ -22,11 +22,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hil_util import emulator
-from rosgraph_helpers import Probe, children_of, cmdline, write_scenario
+from rosgraph_helpers import Probe, children_of, cmdline, pressure_command, write_scenario
 
 from softarm_ros import contract, rosenv
 from softarm_ros.bag.reader import BagReader
 from softarm_ros.errors import ConfigError
+from softarm_ros.messages.packers import pack_setpoint
 
 SOFTARM = os.path.join(sys.prefix, "bin", "softarm")
 LIB = Path(sys.prefix) / "lib" / "softarm_ros"
@@ -315,7 +316,7 @@ def test_bringup_exits_non_zero_when_the_bridge_loses_its_link_mid_run(tmp_path,
     assert proc.returncode == 4, out[-3000:]
     assert re.search(r"bringup: simulator: WARN: vented 1 times for want of a command", out), out[-3000:]
     assert "bringup: regulator_bridge: WARN: regulator link lost 1 times" in out
-    assert "the run reached its end but lost a link on the way" in out
+    assert "the run reached its end, but: the simulator vented 1 times for want of a command" in out
     assert "done (" not in out
 
 
@@ -420,3 +421,52 @@ def test_dds_binds_its_receiving_sockets_on_loopback_only(tmp_path, ros_domain):
     without = _binds_of_a_node(dict(ros_domain, FASTDDS_DEFAULT_PROFILES_FILE=str(blank)))
     print(f"without it: {without}")
     assert any(a == "0.0.0.0" and p < lo_port for a, p in without), without  # the test can fail
+
+
+# --- item 1: foreign commands and set-points -------------------------------------------------------------------
+
+
+def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_path, ros_domain):
+    """A second publisher on pressure_cmd (90 kPa) and set-points in a wrong frame or stamped in 2038 (z 0.24 m),
+    while a lockstep bringup runs: the simulator names the foreign publisher (WARN in the summary, exit 4), the
+    controller rejects and counts both kinds of set-point, and never controls to 0.24 m."""
+    scenario = write_scenario(tmp_path / "short.yaml", SHORT.format(duration=4.0))
+    proc = subprocess.Popen(
+        [SOFTARM, "bringup", str(scenario), "--mode", "lockstep"],
+        env=ros_domain,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    probe = Probe(ros_domain, name="intruder")
+    try:
+        cmd = probe.publisher("pressure_cmd")
+        sp = probe.publisher("setpoint")
+        probe.wait(lambda: probe.sim_time() > 0.2, 60.0, "the run to start")
+        base = contract.frames()["base"]
+        zero = np.zeros(3)
+        wrong_frame = pack_setpoint(int(probe.sim_time() * 1e9), "map", np.array([0.0, 0.0, 0.24]), zero, zero)
+        far_future = pack_setpoint(2_145_916_800 * 10**9, base, np.array([0.0, 0.0, 0.24]), zero, zero)
+        for _ in range(20):
+            cmd.publish(pressure_command([90e3, 90e3, 90e3]))
+            sp.publish(wrong_frame)
+            sp.publish(far_future)
+            time.sleep(0.05)
+        time.sleep(1.0)  # the simulator's look at the graph (every 0.5 s) sees the intruder while it is there
+        states = probe.get("controller_state")
+        out = proc.communicate(timeout=120)[0]
+    finally:
+        probe.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    summary = [ln for ln in out.splitlines() if ln.startswith("bringup: ")]
+    print("\n".join(summary))
+    assert proc.returncode == 4, out[-3000:]
+    assert re.search(r"bringup: simulator: WARN: foreign publishers on its input \(not this run's\): /intruder", out)
+    m = re.search(r"bringup: controller: (\d+) inputs rejected \{([^}]*)\}", out)
+    assert m, out[-3000:]
+    print(f"controller rejected: {m.group(2)}")
+    assert "'setpoint_wrong_frame': 20" in m.group(2) and "'setpoint_stamp_outside_run': 20" in m.group(2)
+    z = [m.data[[d.label for d in m.layout.dim].index("z_des")] for m in states]
+    assert z and max(z) < 0.2, max(z)  # the run's own set-point (0.18 m), never the intruder's 0.24 m

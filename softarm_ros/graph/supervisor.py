@@ -210,7 +210,7 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
         result.reason = "lost " + "; ".join(lost)
     elif result.status == 0 and lost:
         result.status, result.failed = 4, BRIDGE if result.statuses.get(BRIDGE, {}).get("problems") else "simulator"
-        result.reason = "the run reached its end but lost a link on the way: " + "; ".join(lost)
+        result.reason = "the run reached its end, but: " + "; ".join(lost)
     return result
 
 
