@@ -24,11 +24,14 @@
       max_disturbance_moment: 10.0   # N m
       max_loop_delay: 0.0       # s the controller's gains tolerate (bringup derives it); 0 = no delay check
       status_file: ""           # JSON final status for bringup; empty = none
+      command_sources: ""       # nodes whose commands on the input are taken (bringup: controller); empty = any publisher
+      run_id: ""                # the run this simulator belongs to (bringup draws one): its controller's must match
     controller_node:
       sync: latest              # latest | exact (lockstep: wait for the set-point of the state's time)
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the commands before the first one
       priority: 0               # SCHED_FIFO priority where permitted; 0 = normal scheduling
       status_file: ""           # JSON final status for bringup; empty = none
+      run_id: ""                # the run this controller belongs to (bringup draws one), said in its /diagnostics
     trajectory_node:
       scenario: ""              # scenario file whose trajectory section is published
       section: ""               # inline YAML trajectory section when no scenario is given; empty: hold home

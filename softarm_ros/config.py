@@ -285,6 +285,20 @@ SPECS: dict[str, Spec] = {
     "simulator.status_file": Spec(
         "str", unit="", doc="JSON file the simulator writes its final status to (bringup reads it); empty: none"
     ),
+    "simulator.run_id": Spec(
+        "str",
+        unit="",
+        doc="the run the simulator belongs to (bringup draws one): with simulator.command_sources, only commands "
+        "of a publisher whose process says this run id in its /diagnostics (the controller's run_id) are taken; "
+        "empty: sources by node name only",
+    ),
+    "simulator.command_sources": Spec(
+        "str",
+        unit="",
+        doc="node names (comma-separated, in the simulator's namespace) whose messages on its input are taken; "
+        "any other publisher's are rejected and counted (foreign_publisher); bringup: the controller, or the "
+        "regulator bridge on pressure_measured; empty: every publisher's are taken",
+    ),
     # --- the control law's gains and limits (docs/model.md, "The control law in one frame") ---
     "controller.c1": Spec("float", 0.0, 1e6, unit="", doc="sliding surface weight of e1 (eq. 19)"),
     "controller.c2": Spec("float", 0.0, 1e6, lo_open=True, unit="s", doc="sliding surface weight of e2 (eq. 19)"),
@@ -400,6 +414,12 @@ SPECS: dict[str, Spec] = {
     ),
     "controller_node.status_file": Spec(
         "str", unit="", doc="JSON file the controller writes its final status to (bringup reads it); empty: none"
+    ),
+    "controller_node.run_id": Spec(
+        "str",
+        unit="",
+        doc="the run the controller belongs to (bringup draws one), said in its /diagnostics (value run_id) so that "
+        "its simulator knows its commands; empty: none",
     ),
     # --- the trajectory node (docs/graph.md) ---
     "trajectory_node.scenario": Spec("str", unit="", doc="scenario file whose trajectory section is published"),

@@ -28,6 +28,7 @@ from softarm_ros import contract, rosenv
 from softarm_ros.bag.reader import BagReader
 from softarm_ros.errors import ConfigError
 from softarm_ros.messages.packers import pack_setpoint
+from softarm_ros.sim.compare import trust_warnings
 
 SOFTARM = os.path.join(sys.prefix, "bin", "softarm")
 LIB = Path(sys.prefix) / "lib" / "softarm_ros"
@@ -428,8 +429,9 @@ def test_dds_binds_its_receiving_sockets_on_loopback_only(tmp_path, ros_domain):
 
 def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_path, ros_domain):
     """A second publisher on pressure_cmd (90 kPa) and set-points in a wrong frame or stamped in 2038 (z 0.24 m),
-    while a lockstep bringup runs: the simulator names the foreign publisher (WARN in the summary, exit 4), the
-    controller rejects and counts both kinds of set-point, and never controls to 0.24 m."""
+    while a lockstep bringup runs: the simulator rejects every foreign command (by its publisher's gid) and names the
+    publisher (WARN in the summary, exit 4), the controller rejects and counts both kinds of set-point; the tip stays
+    at the run's own set-point (0.18 m), never driven to the intruder's pressures or 0.24 m."""
     scenario = write_scenario(tmp_path / "short.yaml", SHORT.format(duration=4.0))
     proc = subprocess.Popen(
         [SOFTARM, "bringup", str(scenario), "--mode", "lockstep"],
@@ -454,6 +456,7 @@ def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_p
             time.sleep(0.05)
         time.sleep(1.0)  # the simulator's look at the graph (every 0.5 s) sees the intruder while it is there
         states = probe.get("controller_state")
+        tips = [m.pose.position.z for m in probe.get("tip_pose")]
         out = proc.communicate(timeout=120)[0]
     finally:
         probe.close()
@@ -470,3 +473,56 @@ def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_p
     assert "'setpoint_wrong_frame': 20" in m.group(2) and "'setpoint_stamp_outside_run': 20" in m.group(2)
     z = [m.data[[d.label for d in m.layout.dim].index("z_des")] for m in states]
     assert z and max(z) < 0.2, max(z)  # the run's own set-point (0.18 m), never the intruder's 0.24 m
+    assert re.search(r"bringup: simulator: 20 inputs rejected \{'foreign_publisher': 20\}", out), out[-3000:]
+    assert "periods late" in out and "controller: loop check ok (0 of" in out  # no step taken on a foreign command
+    print(f"highest tip: {max(tips):.5f} m")
+    assert 0.179 < max(tips) < 0.1815, max(tips)
+
+
+# --- item 1: compare warns on foreign or backward data ---------------------------------------------------------
+
+
+def test_trust_warnings_name_backward_stamps_conflicts_and_several_publishers():
+    ms = 1_000_000
+    clean = np.array([0, 0, 0, 1 * ms, 2 * ms, 3 * ms], dtype=np.int64)  # S_0 republished, then one state a step
+    assert trust_warnings(clean, 0, {}, "/softarm/tip_pose") == []
+    mixed = np.array([0, 1 * ms, 2 * ms, 0, 3 * ms, 1 * ms, 4 * ms], dtype=np.int64)  # a second graph's, interleaved
+    out = trust_warnings(mixed, 2, {"state_topics_with_several_publishers": "/softarm/tip_pose"}, "/softarm/tip_pose")
+    assert len(out) == 3
+    assert out[0].startswith("2 of 7 /softarm/tip_pose messages are stamped before the one before them")
+    assert out[1].startswith("2 /softarm/tip_pose messages repeat a stamp at another position")
+    assert "more than one publisher on /softarm/tip_pose" in out[2]
+
+
+def test_two_graphs_forced_onto_one_domain_reject_each_others_commands_and_compare_warns(tmp_path):
+    """The lock bypassed (SOFTARM_DOMAIN_LOCKED: a child of a run that chose the domain), two realtime graphs on one
+    domain, their nodes of the same names: each simulator rejects the other controller's commands (by the run id
+    its process says; exit 4, named), and ``softarm compare`` on the first run's recording, which took the second's
+    tip poses too, warns of them. (The controllers still see both simulators' states: not told apart yet. Lockstep
+    stalls on that, each state stamp answered once: realtime mode here.)"""
+    domain = _free_domain()
+    env = dict(_user_env(ROS_DOMAIN_ID=str(domain)), SOFTARM_DOMAIN_LOCKED="1")
+    runs = []
+    for name, z in (("one", 0.18), ("two", 0.19)):
+        scenario = write_scenario(tmp_path / f"{name}.yaml", SHORT.format(duration=3.0).replace("0.18", str(z)))
+        argv = [SOFTARM, "bringup", str(scenario), "--loop-priority", "0", "--record", str(tmp_path / f"{name}.mcap")]
+        runs.append(subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+        time.sleep(0.5)
+    try:
+        outs = [p.communicate(timeout=120)[0] for p in runs]
+    finally:
+        for p in runs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    for p, out in zip(runs, outs, strict=True):
+        summary = [ln for ln in out.splitlines() if ln.startswith("bringup: ")]
+        print("\n".join(summary))
+        rejected = re.search(r"bringup: simulator: (\d+) inputs rejected \{'foreign_publisher': (\d+)\}", out)
+        assert p.returncode == 4 and rejected and int(rejected.group(2)) > 100, out[-3000:]
+        assert re.search(r"simulator: WARN: foreign publishers on its input \(not this run's\): /controller", out)
+    proc = subprocess.run([SOFTARM, "compare", str(tmp_path / "one.mcap")], capture_output=True, text=True, timeout=300)
+    print(proc.stderr.strip())
+    assert proc.returncode == 0, proc.stderr
+    assert re.search(r"warning: \d+ of \d+ /softarm/tip_pose messages are stamped before the one before", proc.stderr)
+    assert "warning: the recorder saw more than one publisher on /softarm/tip_pose" in proc.stderr

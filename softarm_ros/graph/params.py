@@ -10,6 +10,7 @@ the measured pressures (docs/hil.md, "The emulated chain in bringup").
 
 from __future__ import annotations
 
+import secrets
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -200,6 +201,13 @@ def node_parameters(
     # On the measured pressures the simulator's clock waits until the bridge applies a command, and the controller
     # answers S_0 once (a republished state gets no second answer): that first command must not go out before the
     # bridge's subscription is matched, else neither waits for the other's next message (docs/hil.md)
+    # only the run's own source is obeyed on the simulator's input: another publisher there is rejected and named
+    measured = out["simulator"].get("simulator.input") == "pressure_measured"
+    out["simulator"].setdefault("simulator.command_sources", BRIDGE_NODE if measured else "controller")
+    # the run's identity: the controller says it in its /diagnostics, the simulator takes only its process's commands
+    run_id = secrets.token_hex(6)
+    out["simulator"].setdefault("simulator.run_id", run_id)
+    out["controller"].setdefault("controller_node.run_id", run_id)
     if out["simulator"].get("simulator.input") == "pressure_measured":
         ctl = out["controller"]
         ctl["controller_node.wait_for_subscriber"] = with_subscriber(

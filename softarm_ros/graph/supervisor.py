@@ -130,11 +130,28 @@ class GraphResult:
                     + (f", first at t = {float(first):.4g} s" if first is not None else "")
                 )
         if bridge := self.statuses.get(BRIDGE):
-            problems = bridge.get("problems") or []
-            out.append(f"{BRIDGE}: " + (f"WARN: {'; '.join(problems)}" if problems else f"ok: {bridge.get('message')}"))
+            problems = self._bridge_problems()
+            text = f"WARN: {'; '.join(problems)}" if problems else f"ok: {bridge.get('message')}"
+            late = int(bridge.get("watchdog_vents", 0)) - self._mid_run_watchdog_vents()
+            out.append(
+                f"{BRIDGE}: {text}" + (f" (vented by its watchdog {late} times as the run stopped)" if late else "")
+            )
         if emu := self.statuses.get(EMULATOR):
             out.append(_emulator_line(emu))
         return out
+
+    def _mid_run_watchdog_vents(self) -> int:
+        """The bridge's command-watchdog vents before the simulator finished (after it, the controller's stop)."""
+        times = self.statuses.get(BRIDGE, {}).get("watchdog_vent_times") or []
+        end = self.statuses.get("simulator", {}).get("finished_wall")
+        return sum(1 for t in times if end is None or float(t) < float(end))
+
+    def _bridge_problems(self) -> list[str]:
+        """What went wrong at the regulator bridge: its own problems and its watchdog's vents mid-run."""
+        problems = list(self.statuses.get(BRIDGE, {}).get("problems") or [])
+        if n := self._mid_run_watchdog_vents():
+            problems.append(f"vented by its command watchdog {n} times while the run went on")
+        return problems
 
     def lost_links(self) -> list[str]:
         """Return what the run lost on the way (a regulator link, a vent for want of commands), one phrase each."""
@@ -144,8 +161,7 @@ class GraphResult:
             lost.append(f"the simulator vented {sim['vents']} times for want of a command")
         if sim.get("foreign_publishers"):
             lost.append(f"foreign publishers on the simulator's input: {', '.join(sim['foreign_publishers'])}")
-        bridge = self.statuses.get(BRIDGE, {})
-        lost.extend(bridge.get("problems") or [])
+        lost.extend(self._bridge_problems())
         return lost
 
     @property
@@ -209,7 +225,7 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
         lost.insert(0, f"the regulator link (the regulator emulator exited with status {code} mid-run)")
         result.reason = "lost " + "; ".join(lost)
     elif result.status == 0 and lost:
-        result.status, result.failed = 4, BRIDGE if result.statuses.get(BRIDGE, {}).get("problems") else "simulator"
+        result.status, result.failed = 4, BRIDGE if result._bridge_problems() else "simulator"
         result.reason = "the run reached its end, but: " + "; ".join(lost)
     return result
 
@@ -254,6 +270,8 @@ def _run_graph(
         params["trajectory"]["trajectory_node.wait_for_subscriber"] = NODE_NAME
     env_ = child_env(env)
     say = echo or (lambda _line: None)
+    if run_id := params["simulator"].get("simulator.run_id"):
+        say(f"bringup: run {run_id}: the simulator takes only the commands of the controller saying it (/diagnostics)")
     procs: dict[str, NodeProcess] = {}
     t0 = time.monotonic()
     old_term = signal.getsignal(signal.SIGTERM)

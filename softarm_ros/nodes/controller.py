@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import struct
+import time
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -57,6 +58,11 @@ MODEL_KEYS = [k for k in config.SPECS if k.startswith(("estimator.", "sensor.", 
 READ_ONLY = ARM_KEYS + MODEL_KEYS + ["controller_node.sync", "controller_node.priority", "controller.feedback"]
 TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields after the header
 POSE_FLOATS = 7  # PoseStamped: position, quaternion x y z w
+# bringup's run id (controller_node.run_id) is said in the diagnostics every ANNOUNCE_PERIOD s of wall time from the
+# start until ANNOUNCE_AFTER s after the first answer (then in the periodic diagnostics): the simulator holds a command
+# of a process it has not heard say its run id, so the first command waits for it (docs/graph.md, "Domains")
+ANNOUNCE_PERIOD = 0.1
+ANNOUNCE_AFTER = 1.0
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,7 @@ class ControllerNodeSettings:
     wait_for_subscriber: str
     priority: int
     status_file: str
+    run_id: str
 
 
 def state_values(out: Any, z_des: float, t_state: float) -> dict[str, float]:
@@ -120,6 +127,13 @@ class ControllerNode(Node):
             self._start_state(s)
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         common.raise_priority(self, s.priority)
+        self._first_answer: float | None = None  # monotonic time of the first answer (the announcements end after)
+        if (
+            s.run_id
+        ):  # say the run id until 1 s after the first answer: the simulator then knows this process's commands
+            self._announcer = self.create_timer(
+                ANNOUNCE_PERIOD, self._announce, clock=Clock(clock_type=ClockType.STEADY_TIME)
+            )
         c = self.core.controller.settings
         feed = "a pose stream (feedback measured)" if self.core.measured_tip is not None else f"sync {s.sync.value}"
         self.get_logger().info(
@@ -292,8 +306,27 @@ class ControllerNode(Node):
         self.pub_cmd.publish(pack_labelled([M.CHAMBER_LABEL], [float(v) for v in out.pressure], 3, 3))
 
     def publish_diagnostics(self, ns: int, status: dict[str, Any]) -> None:
-        """Publish the core's diagnostic status, stamped ``ns``."""
+        """Publish the core's diagnostic status, stamped ``ns`` (with the run id, when there is one)."""
+        if self.settings.run_id:
+            status = {**status, "values": {**status["values"], "run_id": self.settings.run_id}}
         self.pub_diag.publish(pack_diagnostic_array(M.diagnostic_array(ns, [status])))
+
+    def _announce(self) -> None:
+        """Until 1 s after the first answer: the diagnostics with the run id, every ANNOUNCE_PERIOD of wall time."""
+        now = time.monotonic()
+        if self.core.answered and self._first_answer is None:
+            self._first_answer = now
+        if self._first_answer is not None and now - self._first_answer > ANNOUNCE_AFTER:
+            self._announcer.cancel()
+            return
+        status = {
+            "name": "softarm/controller/run",
+            "hardware_id": "softarm_controller",
+            "level": "ok",
+            "message": f"run {self.settings.run_id}",
+            "values": {},
+        }
+        self.publish_diagnostics(self.get_clock().now().nanoseconds, status)
 
     def publish_estimate(self, ns: int, estimate: Any) -> None:
         """Publish the tip estimate an update was fed (base frame), stamped ``ns``, the control instant."""

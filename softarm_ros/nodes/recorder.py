@@ -29,6 +29,7 @@ import argparse
 import json
 import os
 import re
+import struct
 import subprocess
 import sys
 import threading
@@ -144,8 +145,15 @@ def _from_rclpy(q: Any) -> QosProfile:
     )
 
 
+# The state topics: one publisher (the simulator), stamps that never go back (S_0 is republished at 0 until the
+# clock starts). Two publishers, or a stamp before the one before, mean foreign data in the recording (another graph
+# on the domain): counted into the metadata record ``softarm_trust``, which ``softarm compare`` warns about.
+_STATE_TOPICS = frozenset(contract.topic(k).name for k in ("tip_pose", "tip_twist", "tip_wrench"))
+_STAMP = struct.Struct("<iI")  # header.stamp after the CDR encapsulation header
+
+
 class _TopicState:
-    __slots__ = ("name", "type", "offered", "announced", "received", "lost", "last_seq")
+    __slots__ = ("name", "type", "offered", "announced", "received", "lost", "last_seq", "state", "last_ns", "backward")
 
     def __init__(self, name: str, type_name: str, offered: list[QosProfile]) -> None:
         self.name = name
@@ -154,7 +162,10 @@ class _TopicState:
         self.announced = False
         self.received = 0
         self.lost = 0
-        self.last_seq: dict[bytes, int] = {}
+        self.last_seq: dict[bytes, int] = {}  # publisher gid -> its newest sequence number (its key: the publishers)
+        self.state = name in _STATE_TOPICS
+        self.last_ns = -1  # a state topic: the newest header stamp
+        self.backward = 0  # a state topic: messages stamped before the one before them
 
 
 class RecorderNode(Node):
@@ -325,6 +336,12 @@ class RecorderNode(Node):
                     if last is not None and seq > last + 1:
                         st.lost += seq - last - 1
                     st.last_seq[key] = seq
+                if st.state and len(data) >= 12:
+                    sec, nsec = _STAMP.unpack_from(data, 4)
+                    ns = sec * 1_000_000_000 + nsec
+                    if ns < st.last_ns:
+                        st.backward += 1
+                    st.last_ns = ns
                 queue.append((st, data, info["received_timestamp"], info["source_timestamp"]))
         return taken
 
@@ -361,6 +378,19 @@ class RecorderNode(Node):
             self._error = exc
             print(f"[{NODE_NAME}] error: {exc!r}", file=sys.stderr, flush=True)
 
+    def _trust(self) -> dict[str, str]:
+        """The metadata record ``softarm_trust``: publishers seen per topic, and on the state topics (one publisher,
+        stamps never back) those with more than one and the messages stamped before the one before."""
+        publishers = {s.name: len(s.last_seq) for s in self._states.values() if s.received}
+        several = sorted(s.name for s in self._states.values() if s.state and len(s.last_seq) > 1)
+        backward = {s.name: s.backward for s in self._states.values() if s.state and s.backward}
+        return {
+            "publishers": json.dumps(publishers, sort_keys=True),
+            "state_topics_with_several_publishers": ",".join(several),
+            "backward_stamps": str(sum(backward.values())),
+            "backward_by_topic": json.dumps(backward, sort_keys=True),
+        }
+
     def close(self) -> None:
         """Drain the queue and finish the file (summary, index); called once at shutdown."""
         self._stop.set()
@@ -378,6 +408,7 @@ class RecorderNode(Node):
                         "stop_time_ns": str(time.time_ns()),
                     },
                 )
+                self._writer.add_metadata("softarm_trust", self._trust())
             except SoftarmError as exc:
                 self._error = exc
         try:

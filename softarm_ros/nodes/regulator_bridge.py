@@ -73,6 +73,8 @@ class RegulatorBridgeNode(LifecycleNode):
         self._state_lock = threading.Lock()
         self._failures: list[str] = []  # failed lifecycle transitions, "name: why" (diagnostics, final status)
         self._losses: list[tuple[float, str]] = []  # (monotonic s, error) each time the link was lost
+        self._watchdog_times: list[float] = []  # wall time (time.time) of each vent by the command watchdog
+        self._watchdog_seen = 0
         self._t0 = time.monotonic()
         self._fatal: tuple[float, str] | None = None  # autostart failed: (when, why); the node exits after a grace
         self.bridge = ManagedBridge(lambda: BridgeRunner.from_settings(self.settings, on_step=self._on_step))
@@ -224,6 +226,11 @@ class RegulatorBridgeNode(LifecycleNode):
             self._last_state = report.state
             if changed and report.state is LinkState.DISCONNECTED and self.bridge.state is not Lifecycle.UNCONFIGURED:
                 self._losses.append((time.monotonic(), str(report.error or "")))
+            core = self.bridge.core
+            vents = core.counters.watchdog_vents if core is not None else self._watchdog_seen
+            if vents > self._watchdog_seen:
+                self._watchdog_times.extend([time.time()] * (vents - self._watchdog_seen))
+                self._watchdog_seen = vents
         if changed:
             self._diag_due = True  # published by the next _check_runner: a simulator on pressure_measured waits for it
             text = f"link {report.state.value}" + (f" ({report.error})" if report.error else "")
@@ -317,8 +324,6 @@ class RegulatorBridgeNode(LifecycleNode):
             )
         if self._failures:
             problems.append(f"{len(self._failures)} failed transitions ({self._failures[-1]})")
-        if snap.get("watchdog_vents"):
-            problems.append(f"vented by its command watchdog {snap['watchdog_vents']} times")
         if had_link and not vented:
             problems.append("its final vent was not acknowledged (the device's own link timeout must vent it)")
         return {
@@ -328,6 +333,7 @@ class RegulatorBridgeNode(LifecycleNode):
             "link_losses": losses,
             "reconnects": int(snap.get("reconnects", 0)),
             "watchdog_vents": int(snap.get("watchdog_vents", 0)),
+            "watchdog_vent_times": list(self._watchdog_times),  # wall s (time.time): bringup counts those mid-run
             "estops": int(snap.get("estops", 0)),
             "failed_transitions": list(self._failures),
             "vented_at_shutdown": bool(vented) if had_link else None,

@@ -44,11 +44,16 @@ ARM_KEYS = [k for k in config.SPECS if k.startswith(("arm.", "solver."))]
 MODEL_KEYS = [k for k in config.SPECS if k.startswith(("regulator.", "sensor."))]
 # Changing these at run time would need a new engine, new models or a new loop: refused (read-only).
 READ_ONLY = ARM_KEYS + MODEL_KEYS + ["simulator.mode", "simulator.input", "simulator.priority"]
-# Who may publish on the simulator's input (by node name, in its namespace): the controller on pressure_cmd, the
-# regulator bridge on pressure_measured. Any other publisher there is foreign (another run, a stray `ros2 topic pub`):
-# counted, WARN on /diagnostics, in the final status and bringup's summary (docs/graph.md, "Domains").
-COMMAND_SOURCES = {"pressure_cmd": ("controller",), "pressure_measured": ("regulator_bridge",)}
+# simulator.command_sources (bringup: the controller, or the regulator bridge on pressure_measured): a message on the
+# input from any other publisher is rejected and counted, and the publisher named (another run on the domain, a stray
+# `ros2 topic pub`: docs/graph.md, "Domains"). The messages are taken from a tap that gives each one's publisher gid
+# (the EventsExecutor's callbacks get no message info); the dispatched subscription only wakes the node.
 PUBLISHER_CHECK_PERIOD = 0.5  # s of wall time between two looks at the input topic's publishers
+GRAPH_REFRESH = 0.02  # s: at most this often the graph is asked again about a publisher it did not name
+UNVERIFIED_GRACE = 2.0  # s a publisher the graph does not list yet (discovery lags) is taken, counted as unverified
+TAP_WAIT = 0.002  # s a wake-up waits for its message on the tap (a copy to a second reader arrives microseconds later)
+LEFTOVER_PERIOD = 0.01  # s: a message the wake-up did not find on the tap is taken by this timer
+_UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # rmw's node name for an endpoint whose node it has not heard of yet
 STATE_KEYS = ("tip_pose", "tip_twist", "tip_wrench", "backbone", "clock", "diagnostics", "disturbance")
 
 
@@ -82,6 +87,19 @@ class SimulatorNode(Node):
         self._taps = common.Taps(self)
         for key in ("disturbance", "controller_state", "setpoint"):
             self._taps.add(key)
+        self._sources = tuple(n.strip() for n in s.command_sources.split(",") if n.strip())
+        self._senders = self._taps.add(s.input) if self._sources else None  # the input again, with publisher gids
+        self._trusted: dict[bytes, str] = {}  # publisher gid -> its node (one of the sources)
+        self._foreign: dict[bytes, str] = {}  # publisher gid -> its node (not a source)
+        self._unknown_since: dict[bytes, float] = {}  # gid -> when first seen, for a publisher the graph did not name
+        self._graph_checked = -1.0
+        # simulator.run_id: a publisher is the run's when its process (its gid's participant prefix, the first 12
+        # bytes under rmw_fastrtps) says the run id in its /diagnostics; until one says, its commands wait
+        self._run_id = s.run_id if self._sources else ""
+        self._ids = self._taps.add("diagnostics") if self._run_id else None  # /diagnostics again, with publisher gids
+        self._run_prefixes: set[bytes] = set()  # participants that said this run's id
+        self._other_runs: dict[bytes, str] = {}  # participant -> the other run id it said
+        self._pending: list[tuple[bytes, bytes, float]] = []  # (message, publisher gid, arrival) waiting for a word
         gate = common.SubscriberGate(self, s.wait_for_subscriber, self.pubs.values(), settle=0.5)
         self.core = core = Simulator(
             p,
@@ -116,8 +134,9 @@ class SimulatorNode(Node):
         elif self.mode == "fast" or core.open_loop is not None:
             self.create_timer(1e-4, core.fast_tick)
         self.create_timer(0.05, core.watchdog)
-        self._sources = COMMAND_SOURCES.get(s.input, ())
-        self.create_timer(PUBLISHER_CHECK_PERIOD, self._check_publishers)
+        if self._sources:
+            self.create_timer(PUBLISHER_CHECK_PERIOD, self._check_publishers)
+            self.create_timer(LEFTOVER_PERIOD, self._take_leftovers)
 
     @property
     def done(self) -> bool:
@@ -127,6 +146,11 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------ inputs
     def _on_command(self, data: bytes) -> None:
         rx = time.monotonic()
+        if self._senders is not None:  # a wake-up: the messages and their senders are the tap's
+            rclpy_private.take_waiting(self._cmd_sub)
+            if self._take_verified(rx, TAP_WAIT):
+                self.core.commanded()
+            return
         take = self.core.take_command
         take(_command_values(data), rx)
         if self._realtime:  # what else waits (a backlog after a stall) is taken now: the newest good one is applied
@@ -134,18 +158,125 @@ class SimulatorNode(Node):
                 take(_command_values(msg), rx)
         self.core.commanded()
 
-    def _check_publishers(self) -> None:
-        """Tell the core the publishers on the input topic that are not this run's controller (or bridge)."""
-        topic = self._cmd_sub.topic_name
+    def _take_leftovers(self) -> None:
+        """Messages of the tap whose wake-up came before them (or whose wake-up was dropped)."""
+        if self._take_verified(time.monotonic(), 0.0):
+            self.core.commanded()
+
+    def _take_verified(self, rx: float, wait: float) -> int:
+        """Take the input's messages from the tap (waiting up to ``wait`` s for one): a source's go to the core, any
+        other publisher's are rejected; return how many were taken."""
+        assert self._senders is not None
+        got = rclpy_private.take_waiting(self._senders, info=True)
+        if not got and wait > 0.0:
+            end = time.perf_counter() + wait
+            while not got and time.perf_counter() < end:
+                got = rclpy_private.take_waiting(self._senders, info=True)
+        taken = 0
+        if self._ids is not None:
+            self._learn_runs()
+            waiting, self._pending = self._pending, []
+            items = [(data, gid, first) for data, gid, first in waiting]
+            items += [(data, bytes(info["publisher_gid"]["data"])[:16], rx) for data, info in got]
+            for data, gid, first in items:
+                verdict, who = self._run_sender(gid, first)
+                if verdict == "wait":
+                    self._pending.append((data, gid, first))
+                elif verdict == "ok":
+                    self.core.take_command(_command_values(data), rx)
+                    taken += 1
+                else:
+                    self.core.reject_foreign(who)
+            return taken
+        for data, info in got:
+            ok, who = self._sender(info)
+            if ok:
+                self.core.take_command(_command_values(data), rx)
+                taken += 1
+            else:
+                self.core.reject_foreign(who)
+        return taken
+
+    def _learn_runs(self) -> None:
+        """Read which processes said which run id in their /diagnostics (value run_id), by participant prefix."""
+        assert self._ids is not None
+        for data, info in rclpy_private.take_waiting(self._ids, info=True):
+            try:
+                statuses = decode_topic("diagnostics", data)["status"]
+            except Exception:  # noqa: BLE001 - a malformed diagnostics message says nothing about a run
+                continue
+            for status in statuses:
+                run = next((kv["value"] for kv in status.get("values", ()) if kv.get("key") == "run_id"), None)
+                if run is None:
+                    continue
+                prefix = bytes(info["publisher_gid"]["data"])[:12]
+                if run == self._run_id:
+                    self._run_prefixes.add(prefix)
+                    self._other_runs.pop(prefix, None)
+                elif prefix not in self._run_prefixes:
+                    self._other_runs[prefix] = str(run)
+
+    def _run_sender(self, gid: bytes, first: float) -> tuple[str, str]:
+        """Whether a command's publisher is this run's ("ok"), another's ("reject") or not known yet ("wait"; after
+        UNVERIFIED_GRACE: rejected if this run's controller is known, else judged by node name, counted unverified)."""
+        prefix = gid[:12]
+        if prefix in self._run_prefixes:
+            return "ok", "this run's"
+        if prefix in self._other_runs:
+            name = self._foreign.get(gid) or self._trusted.get(gid) or "a publisher"
+            return "reject", f"{name} of run {self._other_runs[prefix]}"
+        if time.monotonic() - first < UNVERIFIED_GRACE:
+            return "wait", ""
+        if self._run_prefixes:
+            return "reject", f"publisher {gid.hex()} (it never said this run's id {self._run_id})"
+        info = {"publisher_gid": {"data": gid}}
+        ok, who = self._sender(info)
+        return ("ok" if ok else "reject"), who
+
+    def _sender(self, info: dict[str, Any]) -> tuple[bool, str]:
+        """Whether a message's publisher (its message info's gid) is one of the sources; and who it is."""
+        gid = bytes(info["publisher_gid"]["data"])[:16]
+        if gid in self._trusted:
+            return True, self._trusted[gid]
+        now = time.monotonic()
+        if gid not in self._foreign and now - self._graph_checked > GRAPH_REFRESH:
+            self._refresh_publishers()
+            if gid in self._trusted:
+                return True, self._trusted[gid]
+        if gid in self._foreign:
+            return False, self._foreign[gid]
+        first = self._unknown_since.setdefault(gid, now)
+        if now - first < UNVERIFIED_GRACE:
+            self.core.unverified += 1
+            return True, "a publisher not yet named by the graph"
+        return False, f"publisher {gid.hex()} (no node named for it)"
+
+    def _refresh_publishers(self) -> list[str]:
+        """Sort the input topic's publishers into sources and foreign ones (by node name and namespace); return the
+        foreign ones' names."""
+        self._graph_checked = time.monotonic()
         ns = self.get_namespace()
-        foreign = sorted(
-            {
-                f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                for i in self.get_publishers_info_by_topic(topic)
-                if not (common.owner(i.node_name) in self._sources and i.node_namespace == ns)
-            }
-        )
-        self.core.take_foreign_publishers(topic, foreign)
+        now: set[str] = set()
+        if self._ids is not None:
+            self._learn_runs()
+        for i in self.get_publishers_info_by_topic(self._cmd_sub.topic_name):
+            if i.node_name == _UNKNOWN_NODE:
+                continue
+            gid = bytes(i.endpoint_gid)[:16]
+            other = self._other_runs.get(gid[:12])
+            if other is not None:  # a source's name, but another run's process
+                self._foreign[gid] = name = f"{i.node_namespace.rstrip('/')}/{i.node_name} (run {other})"
+                now.add(name)
+            elif common.owner(i.node_name) in self._sources and i.node_namespace == ns:
+                self._trusted[gid] = i.node_name
+            else:
+                self._foreign[gid] = name = f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                now.add(name)
+        return sorted(now)
+
+    def _check_publishers(self) -> None:
+        """Tell the core the publishers on the input topic that are not among its sources (seen so far)."""
+        self.core.take_foreign_publishers(self._cmd_sub.topic_name, self._refresh_publishers())
 
     def _on_diagnostics(self, data: bytes) -> None:
         """pressure_measured, until the clock starts: hand the core what a regulator bridge's status says."""

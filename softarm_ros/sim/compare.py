@@ -26,7 +26,7 @@ from __future__ import annotations
 import bisect
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -235,7 +235,9 @@ def load_inputs(
             notes.append(damage)
         meta = list(reader.metadata)
         run_meta = reader.metadata_dict("softarm_run") or reader.metadata_dict("softarm")
+        trust = reader.metadata_dict("softarm_trust")
         poses: dict[int, tuple[int, list[float]]] = {}  # stamp -> (first publish time, position)
+        conflicting = 0  # tip poses of a stamp already recorded at another position (a second graph's)
         pose_pub_all: list[int] = []
         pose_t_all: list[int] = []
         inputs: list[tuple[int, list[float]]] = []
@@ -246,7 +248,10 @@ def load_inputs(
                 if m.topic == names["tip_pose"]:
                     t = msgs.stamp_ns(data)
                     p = data["pose"]["position"]
-                    poses.setdefault(t, (m.publish_time, [float(p["x"]), float(p["y"]), float(p["z"])]))
+                    r = [float(p["x"]), float(p["y"]), float(p["z"])]
+                    first = poses.setdefault(t, (m.publish_time, r))
+                    if first[1] != r:
+                        conflicting += 1
                     pose_pub_all.append(m.publish_time)
                     pose_t_all.append(t)
                 elif m.topic == names[key]:
@@ -260,6 +265,8 @@ def load_inputs(
                     dists[msgs.stamp_ns(data)] = None if not any(f) and not any(mo) else (f, mo, frame)
         except (KeyError, ValueError, TypeError) as exc:
             raise CompareError(f"{path}: a recorded message is not what the contract says ({exc})") from None
+    warnings = [damage] if damage else []
+    warnings += trust_warnings(np.array(pose_t_all, dtype=np.int64), conflicting, trust, names["tip_pose"])
     pose_t = np.array(sorted(poses), dtype=np.int64)
     pose_r = np.array([poses[t][1] for t in pose_t], dtype=float)
     input_t = _assign_to_states(
@@ -322,8 +329,44 @@ def load_inputs(
         initial_p,
         initial_source,
         notes,
-        [damage] if damage else [],
+        warnings,
     )
+
+
+def trust_warnings(stamps: np.ndarray, conflicting: int, trust: Mapping[str, str], topic: str) -> list[str]:
+    """Warnings of foreign or backward data in a recording (issue 27): tip poses stamped before the one before them
+    (in the order they were published), poses of one stamp at two positions, and what the recorder's
+    ``softarm_trust`` metadata says (several publishers of a state topic, backward stamps).
+
+    Parameters
+    ----------
+    stamps:
+        The tip poses' header stamps, ns, in publication order.
+    conflicting:
+        Tip poses whose stamp was recorded before at another position.
+    trust:
+        The metadata record ``softarm_trust`` (empty: a recording made before it, or by another recorder).
+    topic:
+        The tip pose topic's name (for the text).
+
+    Returns
+    -------
+    One line per finding; empty for a recording of one graph.
+    """
+    out = []
+    back = int(np.sum(np.diff(stamps) < 0)) if len(stamps) > 1 else 0
+    if back:
+        out.append(
+            f"{back} of {len(stamps)} {topic} messages are stamped before the one before them: the recording mixes "
+            "data of more than one graph or a restarted simulator (docs/graph.md, \"Domains\"); the comparison is "
+            "not of one run"
+        )
+    if conflicting:
+        out.append(f"{conflicting} {topic} messages repeat a stamp at another position: foreign data in the recording")
+    several = trust.get("state_topics_with_several_publishers", "")
+    if several:
+        out.append(f"the recorder saw more than one publisher on {several}: foreign data in the recording")
+    return out
 
 
 # ------------------------------------------------------------------ the re-simulation

@@ -79,6 +79,8 @@ class SimulatorSettings:
     max_disturbance_moment: float
     max_loop_delay: float
     status_file: str
+    command_sources: str
+    run_id: str
 
 
 class Outputs(Protocol):
@@ -168,7 +170,9 @@ class Simulator:
             "negative": 0,
             "over_limit": 0,
             "disturbance_over_limit": 0,
+            "foreign_publisher": 0,
         }
+        self.unverified = 0  # commands from a publisher the graph did not name yet (taken: discovery may lag)
         self.accepted = 0
         self.missed = 0  # lockstep steps that went ahead without their command
         self.solver_failures = 0  # steps that could not be solved (each one a step of a gap)
@@ -232,6 +236,7 @@ class Simulator:
         self.wall_start = time.monotonic()
         self._diag_every = max(1, int(round(s.diagnostics_period / self.dt)))
         self.finished = False
+        self.finished_wall: float | None = None
         self.done = False
         # Until the first command (the controller is up), S_0 is republished and the clock stands still.
         self.started = self.open_loop is not None or not (s.wait_for_command or self.mode == "lockstep")
@@ -328,6 +333,15 @@ class Simulator:
             self.realtime_poll()  # the answer a due step may be waiting for
         elif self.mode == "lockstep" and self._awaiting:
             self._answer_step()  # the answer to S_k (good, or bad and replaced by the last good command)
+
+    def reject_foreign(self, who: str) -> None:
+        """A command from ``who``, a publisher that is not one of ``simulator.command_sources``: rejected, counted."""
+        self.rejected["foreign_publisher"] += 1
+        self.log.warning(
+            f"rejected a command from {who}: not this run's ({self.settings.command_sources}); "
+            f"{self.rejected['foreign_publisher']} so far",
+            throttle_duration_sec=1.0,
+        )
 
     def take_foreign_publishers(self, topic: str, nodes: list[str]) -> None:
         """The nodes publishing on the input ``topic`` now that are not this run's source (the node's look at the
@@ -609,6 +623,7 @@ class Simulator:
 
     def _finish(self) -> None:
         self.finished = True
+        self.finished_wall = time.time()
         self.out.publish_diagnostics(force=True)
         self.log.info(
             f"finished: t = {self.t:.6g} s after {self.plant.k} steps, real-time factor {self.real_time_factor():.3g}"
@@ -672,6 +687,7 @@ class Simulator:
             "vented_time": self.vented_steps * self.dt,
             "foreign_publishers": " ".join(sorted(self.foreign_publishers)),
             "foreign_publishers_now": len(self.foreign_now),
+            "unverified_commands": self.unverified,
             "answer_waits": self._waits,
             "answer_wait_mean": self._waited / self._waits if self._waits else 0.0,
         }
@@ -722,6 +738,7 @@ class Simulator:
             "t": self.t,
             "steps": self.plant.k,
             "finished": self.finished,  # reached simulator.duration (bringup's end of the run)
+            "finished_wall": self.finished_wall,  # time.time() it did (None: it did not)
             "persistent_error": self.failing_since is not None,
             "solver_error": self.fail_cause if self.failing_since is not None else "",
             "solver_failures": self.solver_failures,
@@ -735,6 +752,7 @@ class Simulator:
             "vented_time": self.vented_steps * self.dt,
             "first_vent_t": self.first_vent_t,
             "foreign_publishers": sorted(self.foreign_publishers),
+            "unverified_commands": self.unverified,
             "real_time_factor": self.real_time_factor(),
             "latency_median": med,
             "latency_p99": p99,
