@@ -141,10 +141,14 @@ class GraphResult:
         return out
 
     def _mid_run_watchdog_vents(self) -> int:
-        """The bridge's command-watchdog vents before the simulator finished (after it, the controller's stop)."""
+        """The bridge's command-watchdog vents while the loop ran: after the simulator's clock started (before it, no
+        command was due) and before it finished (after it, the controller's stop)."""
         times = self.statuses.get(BRIDGE, {}).get("watchdog_vent_times") or []
-        end = self.statuses.get("simulator", {}).get("finished_wall")
-        return sum(1 for t in times if end is None or float(t) < float(end))
+        sim = self.statuses.get("simulator", {})
+        start, end = sim.get("started_wall"), sim.get("finished_wall")
+        return sum(
+            1 for t in times if (start is None or float(t) > float(start)) and (end is None or float(t) < float(end))
+        )
 
     def _bridge_problems(self) -> list[str]:
         """What went wrong at the regulator bridge: its own problems and its watchdog's vents mid-run."""

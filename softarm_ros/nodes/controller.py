@@ -203,7 +203,7 @@ class ControllerNode(Node):
         rate = self.core.controller.settings.rate
         self.core.retune(p)
         self.settings = config.settings(ControllerNodeSettings, p)
-        if self._timer is not None and self.core.controller.settings.rate != rate:
+        if getattr(self, "_timer", None) is not None and self.core.controller.settings.rate != rate:  # (measured)
             self._start_timer()
 
     # ------------------------------------------------------------------ inputs
@@ -274,6 +274,8 @@ class ControllerNode(Node):
     def _on_tick(self, ns: int | None = None) -> None:
         """One tick of the core at ``ns`` (default: the node's clock now), after what is waiting on the pose and
         set-point topics."""
+        if not isinstance(ns, int):
+            ns = None  # a timer's call (rclpy hands a timer callback with a parameter its TimerInfo): the clock now
         for msg in rclpy_private.take_waiting(self._pose_sub):
             self._on_pose(msg)
         for msg in self._taps.take("setpoint"):

@@ -95,7 +95,8 @@ class SimulatorNode(Node):
         self._graph_checked = -1.0
         # simulator.run_id: a publisher is the run's when its process (its gid's participant prefix, the first 12
         # bytes under rmw_fastrtps) says the run id in its /diagnostics; until one says, its commands wait
-        self._run_id = s.run_id if self._sources else ""
+        self._run_id = s.run_id if self._sources and s.input == "pressure_cmd" else ""  # (a bridge says none)
+        self._prefix_since: dict[bytes, float] = {}  # participant -> when its first command came (not yet placed)
         self._ids = self._taps.add("diagnostics") if self._run_id else None  # /diagnostics again, with publisher gids
         self._run_prefixes: set[bytes] = set()  # participants that said this run's id
         self._other_runs: dict[bytes, str] = {}  # participant -> the other run id it said
@@ -225,7 +226,8 @@ class SimulatorNode(Node):
         if prefix in self._other_runs:
             name = self._foreign.get(gid) or self._trusted.get(gid) or "a publisher"
             return "reject", f"{name} of run {self._other_runs[prefix]}"
-        if time.monotonic() - first < UNVERIFIED_GRACE:
+        since = self._prefix_since.setdefault(prefix, first)
+        if time.monotonic() - since < UNVERIFIED_GRACE:
             return "wait", ""
         if self._run_prefixes:
             return "reject", f"publisher {gid.hex()} (it never said this run's id {self._run_id})"

@@ -237,6 +237,7 @@ class Simulator:
         self._diag_every = max(1, int(round(s.diagnostics_period / self.dt)))
         self.finished = False
         self.finished_wall: float | None = None
+        self.started_wall: float | None = None  # time.time() the clock started (None: an open loop, or not yet)
         self.done = False
         # Until the first command (the controller is up), S_0 is republished and the clock stands still.
         self.started = self.open_loop is not None or not (s.wait_for_command or self.mode == "lockstep")
@@ -289,6 +290,7 @@ class Simulator:
         if self.started or not self._answered_first or not self.bridge_applying or not self.ready():
             return
         self.started = True
+        self.started_wall = time.time()
         self.wall_start = time.monotonic()
         self._k0 = self.plant.k
         self._align = self.mode == "realtime"
@@ -739,6 +741,7 @@ class Simulator:
             "steps": self.plant.k,
             "finished": self.finished,  # reached simulator.duration (bringup's end of the run)
             "finished_wall": self.finished_wall,  # time.time() it did (None: it did not)
+            "started_wall": self.started_wall,  # time.time() the clock started
             "persistent_error": self.failing_since is not None,
             "solver_error": self.fail_cause if self.failing_since is not None else "",
             "solver_failures": self.solver_failures,
