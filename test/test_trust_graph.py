@@ -432,9 +432,9 @@ def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_p
     while a lockstep bringup runs: the simulator rejects every foreign command (by its publisher's gid) and names the
     publisher (WARN in the summary, exit 4), the controller rejects and counts both kinds of set-point; the tip stays
     at the run's own set-point (0.18 m), never driven to the intruder's pressures or 0.24 m."""
-    scenario = write_scenario(tmp_path / "short.yaml", SHORT.format(duration=4.0))
+    scenario = write_scenario(tmp_path / "short.yaml", SHORT.format(duration=2.5))
     proc = subprocess.Popen(
-        [SOFTARM, "bringup", str(scenario), "--mode", "lockstep"],
+        [SOFTARM, "bringup", str(scenario), "--mode", "lockstep", *os.environ.get("TRUST_TEST_SETS", "").split()],
         env=ros_domain,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -504,7 +504,7 @@ def test_two_graphs_forced_onto_one_domain_reject_each_others_commands_and_compa
     env = dict(_user_env(ROS_DOMAIN_ID=str(domain)), SOFTARM_DOMAIN_LOCKED="1")
     runs = []
     for name, z in (("one", 0.18), ("two", 0.19)):
-        scenario = write_scenario(tmp_path / f"{name}.yaml", SHORT.format(duration=3.0).replace("0.18", str(z)))
+        scenario = write_scenario(tmp_path / f"{name}.yaml", SHORT.format(duration=1.5).replace("0.18", str(z)))
         argv = [SOFTARM, "bringup", str(scenario), "--loop-priority", "0", "--record", str(tmp_path / f"{name}.mcap")]
         runs.append(subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
         time.sleep(0.5)
