@@ -4,7 +4,8 @@ Fast DDS discovers over multicast on every interface unless told otherwise, so e
 package starts (tests, demo, bench, bringup) calls :func:`local_ros_env` first.
 
 A domain is held through a lock file (``flock``) in a directory private to the user (docs/graph.md, "Domains"):
-``$SOFTARM_LOCK_DIR``, else ``$XDG_RUNTIME_DIR/softarm_ros_domains``, else ``/tmp/softarm_ros_domains-<uid>``. The
+``$SOFTARM_LOCK_DIR``, else ``/tmp/softarm_ros_domains-<uid>`` (one place for every process of the user, whatever
+its session's environment: ``XDG_RUNTIME_DIR`` is not set for all of them). The
 directory is made 0700 and checked before each use (a directory, not a symlink, owned by the user, no access for
 group or others); a lock file is opened with ``O_NOFOLLOW`` (created with ``O_EXCL``), never truncated, and must be
 a regular file of the user's with one link: a symlink or a file planted at its path is refused, its target untouched.
@@ -51,13 +52,7 @@ class DomainHeld(ConfigError):
 def lock_dir() -> Path:
     """Return the user's private lock directory, made (0700) and checked; ConfigError (one line) when unsafe."""
     given = os.environ.get("SOFTARM_LOCK_DIR", "").strip()
-    runtime = os.environ.get("XDG_RUNTIME_DIR", "").strip()
-    if given:
-        path = Path(given)
-    elif runtime and Path(runtime).is_dir():
-        path = Path(runtime) / "softarm_ros_domains"
-    else:
-        path = Path("/tmp") / f"softarm_ros_domains-{os.getuid()}"
+    path = Path(given) if given else Path("/tmp") / f"softarm_ros_domains-{os.getuid()}"
     try:
         os.mkdir(path, 0o700)
     except FileExistsError:
