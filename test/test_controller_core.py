@@ -8,10 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import settings as settings_
+from hypothesis import strategies as st
 
 from softarm_ros import config
 from softarm_ros.control import SlidingModeController, TipMeasurement
-from softarm_ros.control.node_core import TIP_KEYS, ControllerCore, Sync, step_time
+from softarm_ros.control.node_core import SETPOINT_LEAD, TIP_KEYS, ControllerCore, Sync, step_time
 from softarm_ros.messages import builders as M
 from softarm_ros.sim.runner import run_scenario
 from softarm_ros.sim.scenario import scenario_from_text, with_duration
@@ -413,3 +416,43 @@ def test_state_feedback_with_measured_pressures_still_answers_its_states(params)
         _state(core, k)
         core.serve()
     assert len(out.answers) == 3
+
+
+def test_set_points_of_another_frame_or_outside_the_runs_time_are_rejected_and_counted(params):
+    """Issue 27: a set-point in frame 'map', or stamped in 2038, is not the run's: rejected, counted (diagnostics,
+    final status, WARN), and the newest-set-point slot stays the run's (a 2038 stamp would hold it for good)."""
+    core, out, log = _core(params, Sync.LATEST)
+    core.frame = "softarm_base"
+    assert _state(core, 0)
+    far = np.array([0.0, 0.0, 0.24])
+    core.take_setpoint(0, far, V0.copy(), V0.copy(), "map")
+    core.take_setpoint(2_145_916_800 * 10**9, far, V0.copy(), V0.copy(), "softarm_base")
+    core.take_setpoint(-MS, far, V0.copy(), V0.copy(), "softarm_base")
+    core.take_setpoint(0, R_DES.copy(), V0.copy(), V0.copy(), "softarm_base")
+    core.serve()
+    assert core.rejected == {"setpoint_wrong_frame": 1, "setpoint_stamp_outside_run": 2}
+    assert out.answers and out.answers[-1][2] == pytest.approx(0.18)  # controlled to the run's own 0.18 m
+    for k in range(1, 400):  # later set-points of the run are taken (the 2038 one holds nothing)
+        _setpoint(core, k, [0.0, 0.0, 0.19])
+        assert _state(core, k)
+        core.serve()
+    assert out.answers[-1][2] == pytest.approx(0.19)
+    status = core.final_status()
+    assert status["rejected_inputs"] == 3 and status["rejected"]["setpoint_stamp_outside_run"] == 2
+    assert status["level"] == "warn" and "rejected set-points not of this run" in status["message"]
+    values = core.diagnostic_status()["values"]
+    assert values["rejected_setpoint_wrong_frame"] == 1 and values["rejected_inputs"] == 3
+    assert sum("rejected a set-point" in m for _, m in log.lines) == 3
+
+
+@settings_(max_examples=60, deadline=None)
+@given(lead=st.floats(min_value=-5.0, max_value=5.0, allow_nan=False))
+def test_a_set_point_is_taken_exactly_when_its_stamp_is_within_the_lead_of_the_run(lead):
+    """Property: with the run at t = 1 s, a set-point stamped 1 s + lead is taken iff 0 <= stamp <= 1 s + 1 s."""
+    core, _, _ = _core(config.package_defaults(), Sync.LATEST)
+    core.frame = "softarm_base"
+    assert _state(core, 1000)
+    ns = int(round((1.0 + lead) * 1e9))
+    core.take_setpoint(ns, R_DES.copy(), V0.copy(), V0.copy(), "softarm_base")
+    taken = sum(core.rejected.values()) == 0
+    assert taken == (0 <= ns <= 1000 * MS + int(SETPOINT_LEAD * 1e9))
