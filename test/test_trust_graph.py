@@ -22,10 +22,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hil_util import emulator
+from hypothesis import given
+from hypothesis import settings as hyp_settings
+from hypothesis import strategies as st
 from rosgraph_helpers import Probe, children_of, cmdline, pressure_command, write_scenario
 
 from softarm_ros import contract, rosenv
 from softarm_ros.bag.reader import BagReader
+from softarm_ros.cli.common import check_distinct_files
 from softarm_ros.errors import ConfigError
 from softarm_ros.messages.packers import pack_setpoint
 from softarm_ros.sim.compare import trust_warnings
@@ -526,3 +530,30 @@ def test_two_graphs_forced_onto_one_domain_reject_each_others_commands_and_compa
     assert proc.returncode == 0, proc.stderr
     assert re.search(r"warning: \d+ of \d+ /softarm/tip_pose messages are stamped before the one before", proc.stderr)
     assert "warning: the recorder saw more than one publisher on /softarm/tip_pose" in proc.stderr
+
+
+_NAME = st.text(alphabet="abcdef", min_size=1, max_size=3)  # (never "zz" nor "zlink", made below)
+
+
+@hyp_settings(max_examples=80, deadline=None)
+@given(a=_NAME, b=_NAME, dots=st.integers(min_value=0, max_value=2), sub=st.booleans(), exists=st.booleans())
+def test_outputs_are_refused_exactly_when_they_resolve_to_one_file(tmp_path_factory, a, b, dots, sub, exists):
+    """Property: two outputs are refused iff they are one file (however spelt: ``./``, ``zz/..``, a symlink)."""
+    root = tmp_path_factory.mktemp("outs")
+    (root / "zz").mkdir()
+    first = root / a
+    if exists:
+        first.write_text("x")
+    spelt = str(root) + "/" + "./" * dots + ("zz/../" if sub else "") + b
+    link = root / "zlink"
+    link.symlink_to(first)
+    same = a == b
+    try:
+        check_distinct_files({"--out": str(first), "--csv": spelt})
+        refused = False
+    except ConfigError as exc:
+        refused = True
+        assert "name the same file" in str(exc) and "\n" not in str(exc)
+    assert refused == same
+    with pytest.raises(ConfigError, match="name the same file"):
+        check_distinct_files({"--out": str(first), "--csv": str(link)})
