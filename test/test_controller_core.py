@@ -430,7 +430,7 @@ def test_set_points_of_another_frame_or_outside_the_runs_time_are_rejected_and_c
     core.take_setpoint(-MS, far, V0.copy(), V0.copy(), "softarm_base")
     core.take_setpoint(0, R_DES.copy(), V0.copy(), V0.copy(), "softarm_base")
     core.serve()
-    assert core.rejected == {"setpoint_wrong_frame": 1, "setpoint_stamp_outside_run": 2}
+    assert core.rejected == {"setpoint_wrong_frame": 1, "setpoint_stamp_outside_run": 2, "state_foreign": 0}
     assert out.answers and out.answers[-1][2] == pytest.approx(0.18)  # controlled to the run's own 0.18 m
     for k in range(1, 400):  # later set-points of the run are taken (the 2038 one holds nothing)
         _setpoint(core, k, [0.0, 0.0, 0.19])
@@ -439,7 +439,7 @@ def test_set_points_of_another_frame_or_outside_the_runs_time_are_rejected_and_c
     assert out.answers[-1][2] == pytest.approx(0.19)
     status = core.final_status()
     assert status["rejected_inputs"] == 3 and status["rejected"]["setpoint_stamp_outside_run"] == 2
-    assert status["level"] == "warn" and "rejected set-points not of this run" in status["message"]
+    assert status["level"] == "warn" and "rejected inputs not of this run" in status["message"]
     values = core.diagnostic_status()["values"]
     assert values["rejected_setpoint_wrong_frame"] == 1 and values["rejected_inputs"] == 3
     assert sum("rejected a set-point" in m for _, m in log.lines) == 3

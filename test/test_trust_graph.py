@@ -500,10 +500,11 @@ def test_trust_warnings_name_backward_stamps_conflicts_and_several_publishers():
 
 def test_two_graphs_forced_onto_one_domain_reject_each_others_commands_and_compare_warns(tmp_path):
     """The lock bypassed (SOFTARM_DOMAIN_LOCKED: a child of a run that chose the domain), two realtime graphs on one
-    domain, their nodes of the same names: each simulator rejects the other controller's commands (by the run id
-    its process says; exit 4, named), and ``softarm compare`` on the first run's recording, which took the second's
-    tip poses too, warns of them. (The controllers still see both simulators' states: not told apart yet. Lockstep
-    stalls on that, each state stamp answered once: realtime mode here.)"""
+    domain, their nodes of the same names: each simulator rejects the other controller's commands and each controller
+    the other simulator's tip states (by the run id their processes say; exit 4, named), and ``softarm compare`` on the
+    first run's recording, which took the second's tip poses too, warns of them. (The trajectory nodes still take
+    both clocks and the controllers both runs' set-points, stamp and frame permitting: a lockstep run can stall on
+    that, docs/graph.md "Run identity": realtime mode here.)"""
     domain = _free_domain()
     env = dict(_user_env(ROS_DOMAIN_ID=str(domain)), SOFTARM_DOMAIN_LOCKED="1")
     runs = []
@@ -525,6 +526,8 @@ def test_two_graphs_forced_onto_one_domain_reject_each_others_commands_and_compa
         rejected = re.search(r"bringup: simulator: (\d+) inputs rejected \{'foreign_publisher': (\d+)\}", out)
         assert p.returncode == 4 and rejected and int(rejected.group(2)) > 100, out[-3000:]
         assert re.search(r"simulator: WARN: foreign publishers on its input \(not this run's\): /controller", out)
+        states = re.search(r"bringup: controller: \d+ inputs rejected \{[^}]*'state_foreign': (\d+)", out)
+        assert states and int(states.group(1)) > 100, out[-3000:]
     proc = subprocess.run([SOFTARM, "compare", str(tmp_path / "one.mcap")], capture_output=True, text=True, timeout=300)
     print(proc.stderr.strip())
     assert proc.returncode == 0, proc.stderr

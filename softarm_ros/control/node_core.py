@@ -160,7 +160,7 @@ class ControllerCore:
         self.answered = 0
         self.clamped = 0  # set-points clamped to the workspace
         self.frame = ""  # the frame set-points must be given in ("": any; the node sets the contract's base frame)
-        self.rejected = {"setpoint_wrong_frame": 0, "setpoint_stamp_outside_run": 0}
+        self.rejected = {"setpoint_wrong_frame": 0, "setpoint_stamp_outside_run": 0, "state_foreign": 0}
         self._now_ns = -1  # the run's newest time seen (tip stamp or tick), ns
         self.estop = False
         self.estop_answers = 0
@@ -294,6 +294,13 @@ class ControllerCore:
             self._setpoints.popitem(last=False)
         if self._last_setpoint is None or ns >= self._last_setpoint[0]:
             self._last_setpoint = (ns, r, v, a)
+
+    def reject_state(self, who: str) -> None:
+        """A tip message of ``who``, not this run's simulator: rejected and counted."""
+        self.rejected["state_foreign"] += 1
+        self.log.warning(
+            f"rejected a tip state of {who} ({self.rejected['state_foreign']} so far)", throttle_duration_sec=1.0
+        )
 
     def take_tip(self, key: str, ns: int, values: Any) -> bool:
         """Take one tip message of the state stamped ``ns``.
@@ -635,7 +642,7 @@ class ControllerCore:
             problems.append("estop asserted: commanding zero")
         if sum(self.rejected.values()):
             bad = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in self.rejected.items() if n)
-            problems.append(f"rejected set-points not of this run: {bad}")
+            problems.append(f"rejected inputs not of this run: {bad}")
         if problems:
             return ("warn" if level == "ok" else level), "; ".join(problems)
         if self.measured_tip is not None:

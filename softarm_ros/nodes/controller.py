@@ -155,6 +155,17 @@ class ControllerNode(Node):
             key: common.create_subscription(self, key, functools.partial(self._on_event, key), raw=True)
             for key in events
         }
+        # controller_node.run_id: the tip states are taken from taps that give each message's publisher, and only
+        # those of the process that says the run id in its /diagnostics (the simulator's) are taken; the dispatched
+        # subscriptions only wake the node (docs/graph.md, "Run identity")
+        self._state_taps = {key: self._taps.add(key) for key in TIP_KEYS} if s.run_id else {}
+        self._ids = self._taps.add("diagnostics") if s.run_id else None
+        self._run_prefixes: set[bytes] = set()
+        self._other_runs: dict[bytes, str] = {}
+        self._prefix_since: dict[bytes, float] = {}
+        self._pending: list[tuple[str, bytes, bytes, float]] = []  # (key, message, participant, arrival)
+        if s.run_id:
+            self.create_timer(0.01, self._take_leftovers)
 
     def _start_measured(self) -> None:
         """Feedback measured: the capture driver's poses, a timer at controller.rate (docs/graph.md "Measured
@@ -228,9 +239,13 @@ class ControllerNode(Node):
         machine) the backlog is handled in this one callback, and only the newest state gets an answer in real
         time (the executor's later events find nothing to take).
         """
-        complete = self._store(key, data)
+        if self._ids is not None and key in self._state_taps:  # a wake-up: the states and their senders are the taps'
+            rclpy_private.take_waiting(self._event_subs[key])
+            complete = self._take_states(wait=0.002)
+        else:
+            complete = self._store(key, data)
         if complete or key == "setpoint":
-            if complete and self.core.sync is Sync.LATEST:
+            if complete and self.core.sync is Sync.LATEST and self._ids is None:
                 for k, sub in self._event_subs.items():
                     for msg in rclpy_private.take_waiting(sub):
                         self._store(k, msg)
@@ -238,6 +253,68 @@ class ControllerNode(Node):
                 for msg in self._taps.take(tapped):
                     self._store(tapped, msg)
             self.core.serve()
+
+    def _take_leftovers(self) -> None:
+        """States whose wake-up came before them on the taps (or waited for their process's word)."""
+        if self._take_states(wait=0.0):
+            for tapped in self._tapped:
+                for msg in self._taps.take(tapped):
+                    self._store(tapped, msg)
+            self.core.serve()
+
+    def _take_states(self, wait: float) -> bool:
+        """Take the tip messages waiting on the taps (up to ``wait`` s for one): this run's simulator's are stored,
+        another run's rejected and counted, a process not heard from yet waits; return whether a state completed."""
+        for key in self._state_taps:  # the wake-ups' own copies (the taps' are the ones taken)
+            rclpy_private.take_waiting(self._event_subs[key])
+        self._learn_runs()
+        got = [
+            (k, d, bytes(i["publisher_gid"]["data"])[:12])
+            for k, t in self._state_taps.items()
+            for d, i in rclpy_private.take_waiting(t, info=True)
+        ]
+        if not got and wait > 0.0:
+            end = time.perf_counter() + wait
+            while not got and time.perf_counter() < end:
+                got = [
+                    (k, d, bytes(i["publisher_gid"]["data"])[:12])
+                    for k, t in self._state_taps.items()
+                    for d, i in rclpy_private.take_waiting(t, info=True)
+                ]
+        now = time.monotonic()
+        items, self._pending = [*self._pending, *((k, d, p, now) for k, d, p in got)], []
+        complete = False
+        for key, data, prefix, _first in items:
+            if prefix in self._run_prefixes:
+                complete = self._store(key, data) or complete
+            elif prefix in self._other_runs:
+                self.core.reject_state(f"a simulator of run {self._other_runs[prefix]}")
+            elif now - self._prefix_since.setdefault(prefix, now) < 2.0:
+                self._pending.append((key, data, prefix, _first))
+            elif self._run_prefixes:
+                self.core.reject_state("a publisher that never said this run's id")
+            else:
+                complete = self._store(key, data) or complete  # no simulator said a run id: as before
+        return complete
+
+    def _learn_runs(self) -> None:
+        """Which processes said which run id in their /diagnostics (value run_id), by participant prefix."""
+        assert self._ids is not None
+        for data, info in rclpy_private.take_waiting(self._ids, info=True):
+            try:
+                statuses = decode_topic("diagnostics", data)["status"]
+            except Exception:  # noqa: BLE001 - a malformed diagnostics message says nothing about a run
+                continue
+            for status in statuses:
+                run = next((kv["value"] for kv in status.get("values", ()) if kv.get("key") == "run_id"), None)
+                if run is None:
+                    continue
+                prefix = bytes(info["publisher_gid"]["data"])[:12]
+                if run == self.settings.run_id:
+                    self._run_prefixes.add(prefix)
+                    self._other_runs.pop(prefix, None)
+                elif prefix not in self._run_prefixes:
+                    self._other_runs[prefix] = str(run)
 
     def _on_pose(self, data: bytes) -> None:
         """A capture driver's pose (capture frame): decoded and handed to the core; a malformed one is counted."""

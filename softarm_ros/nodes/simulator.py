@@ -48,6 +48,8 @@ READ_ONLY = ARM_KEYS + MODEL_KEYS + ["simulator.mode", "simulator.input", "simul
 # input from any other publisher is rejected and counted, and the publisher named (another run on the domain, a stray
 # `ros2 topic pub`: docs/graph.md, "Domains"). The messages are taken from a tap that gives each one's publisher gid
 # (the EventsExecutor's callbacks get no message info); the dispatched subscription only wakes the node.
+ANNOUNCE_PERIOD = 0.1  # s of wall time between two announcements of the run id, until ANNOUNCE_AFTER after the start
+ANNOUNCE_AFTER = 1.0
 PUBLISHER_CHECK_PERIOD = 0.5  # s of wall time between two looks at the input topic's publishers
 GRAPH_REFRESH = 0.02  # s: at most this often the graph is asked again about a publisher it did not name
 UNVERIFIED_GRACE = 2.0  # s a publisher the graph does not list yet (discovery lags) is taken, counted as unverified
@@ -117,6 +119,10 @@ class SimulatorNode(Node):
         if core.publishes_measured:  # the regulator model's, when no bridge publishes them
             self.pubs["pressure_measured"] = common.create_publisher(self, "pressure_measured")
         self._realtime = self.mode == "realtime"
+        self._said_run_id = s.run_id
+        self._started_at: float | None = None
+        if s.run_id:  # the controller takes only the states of the process that says its run's id
+            self._announcer = self.create_timer(ANNOUNCE_PERIOD, self._announce)
         self._marker_geometry = ArmGeometry.from_params(self.arm.params, s.max_pressure)
         self._marker_pressure = np.array(core.initial_pressure, dtype=float)  # what the drawn state was solved with
         self._marker_setpoint: bytes | None = None  # the newest set-point message, decoded when drawn
@@ -369,8 +375,29 @@ class SimulatorNode(Node):
         self.pubs["markers"].publish(pack_marker_array(M.seconds_to_ns(t), contract.frames()["base"], markers))
 
     def publish_diagnostics(self, force: bool = False) -> None:
-        """Publish the core's diagnostic status (``force``: the final one, over the run)."""
-        msg = M.diagnostic_array(M.seconds_to_ns(self.core.t), [self.core.diagnostic_status(force)])
+        """Publish the core's diagnostic status (``force``: the final one, over the run), with the run id if any."""
+        status = self.core.diagnostic_status(force)
+        if self._said_run_id:
+            status["values"]["run_id"] = self._said_run_id
+        msg = M.diagnostic_array(M.seconds_to_ns(self.core.t), [status])
+        self.pubs["diagnostics"].publish(pack_diagnostic_array(msg))
+
+    def _announce(self) -> None:
+        """Until 1 s after the clock started: the run id on /diagnostics (the controller then knows these states)."""
+        now = time.monotonic()
+        if self.core.started and self._started_at is None:
+            self._started_at = now
+        if self._started_at is not None and now - self._started_at > ANNOUNCE_AFTER:
+            self._announcer.cancel()
+            return
+        status = {
+            "name": "softarm/simulator/run",
+            "hardware_id": "softarm_sim",
+            "level": "ok",
+            "message": f"run {self._said_run_id}",
+            "values": {"run_id": self._said_run_id},
+        }
+        msg = M.diagnostic_array(M.seconds_to_ns(self.core.t), [status])
         self.pubs["diagnostics"].publish(pack_diagnostic_array(msg))
 
     def publish_measurement(self, samples: list[Any], measured: Any) -> None:
