@@ -26,14 +26,17 @@
       command_period: 0.0       # s between new commands by design (a controller on measured feedback, at
                                 # controller.rate; bringup derives it); 0 = a command every step
       status_file: ""           # JSON final status for bringup; empty = none
+      command_sources: ""       # nodes whose commands on the input are taken (bringup: controller); empty = any publisher
+      run_id: ""                # the run this simulator belongs to (bringup draws one): its controller's must match
     controller_node:
       sync: latest              # latest | exact (lockstep: wait for the set-point of the state's time)
       wait_for_subscriber: ""   # node that must be subscribed (all matched) to the commands before the first one
       priority: 0               # SCHED_FIFO priority where permitted; 0 = normal scheduling
       status_file: ""           # JSON final status for bringup; empty = none
+      run_id: ""                # the run this controller belongs to (bringup draws one), said in its /diagnostics
     twin_node:
       save_path: twin_parameters.yaml   # the ~/save service's parameter file (the fitted arm)
-      priority: 0               # SCHED_FIFO priority where permitted (bringup: below the loop's); 0 = normal
+      priority: 0               # SCHED_FIFO priority where permitted ; 0 = normal scheduling
       status_file: ""           # JSON summary at shutdown for bringup; empty = none
     trajectory_node:
       scenario: ""              # scenario file whose trajectory section is published

@@ -44,6 +44,7 @@ __all__ = ["GraphOptions", "GraphResult", "run_graph"]
 RECORDER_START_TIMEOUT = 30.0  # s for the recorder to take its subscriptions (a started rclpy process: ~1-3 s)
 EMULATOR_START_TIMEOUT = 20.0  # s for the regulator emulator to open its pty (a Python process, no ROS: < 1 s idle)
 EMULATOR = "regulator_emulator"  # the emulator's name among the processes, its log lines and its status
+BRIDGE = "regulator_bridge"  # the regulator bridge's name among the processes and its status
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,8 @@ class GraphOptions:
 class GraphResult:
     """How a bringup run ended."""
 
-    status: int  # 0 done, 1 a node died, 3 the simulator ended with a persistent error, 130 interrupted
+    status: int  # 0 done, 1 a node died, 3 the simulator ended with a persistent error, 4 a link lost or a vent, 130
+    # interrupted
     reason: str
     processes: dict[str, NodeProcess]
     failed: str | None = None
@@ -118,6 +120,23 @@ class GraphResult:
                 out.append(f"{name}: {st['clamped_setpoints']} set-points clamped to the workspace")
             if st.get("estops"):
                 out.append(f"{name}: estop asserted {st['estops']} times")
+            if st.get("foreign_publishers"):
+                who = ", ".join(st["foreign_publishers"])
+                out.append(f"{name}: WARN: foreign publishers on its input (not this run's): {who}")
+            if st.get("vents"):
+                first = st.get("first_vent_t")
+                out.append(
+                    f"{name}: WARN: vented {st['vents']} times for want of a command (simulator.command_timeout), "
+                    f"{float(st.get('vented_time', 0)):.3g} s of sim time vented"
+                    + (f", first at t = {float(first):.4g} s" if first is not None else "")
+                )
+        if bridge := self.statuses.get(BRIDGE):
+            problems = self._bridge_problems()
+            text = f"WARN: {'; '.join(problems)}" if problems else f"ok: {bridge.get('message')}"
+            late = int(bridge.get("watchdog_vents", 0)) - self._mid_run_watchdog_vents()
+            out.append(
+                f"{BRIDGE}: {text}" + (f" (vented by its watchdog {late} times as the run stopped)" if late else "")
+            )
         if feedback := self.statuses.get("controller", {}).get("feedback"):
             out.append(_feedback_line(feedback))
         if twin := self.statuses.get("twin"):
@@ -125,6 +144,37 @@ class GraphResult:
         if emu := self.statuses.get(EMULATOR):
             out.append(_emulator_line(emu))
         return out
+
+    def _mid_run_watchdog_vents(self) -> int:
+        """The bridge's command-watchdog vents while the loop ran: after the simulator's clock started (before it, no
+        command was due) and before it finished (after it, the controller's stop)."""
+        times = self.statuses.get(BRIDGE, {}).get("watchdog_vent_times") or []
+        sim = self.statuses.get("simulator", {})
+        start, end = sim.get("started_wall"), sim.get("finished_wall")
+        return sum(
+            1 for t in times if (start is None or float(t) > float(start)) and (end is None or float(t) < float(end))
+        )
+
+    def _bridge_problems(self) -> list[str]:
+        """What went wrong at the regulator bridge: its own problems and its watchdog's vents mid-run."""
+        problems = list(self.statuses.get(BRIDGE, {}).get("problems") or [])
+        if n := self._mid_run_watchdog_vents():
+            problems.append(f"vented by its command watchdog {n} times while the run went on")
+        return problems
+
+    def lost_links(self) -> list[str]:
+        """Return what the run lost on the way (a regulator link, a vent for want of commands), one phrase each."""
+        lost = []
+        sim = self.statuses.get("simulator", {})
+        if sim.get("vents"):
+            lost.append(f"the simulator vented {sim['vents']} times for want of a command")
+        if sim.get("foreign_publishers"):
+            lost.append(f"foreign publishers on the simulator's input: {', '.join(sim['foreign_publishers'])}")
+        lost.extend(self._bridge_problems())
+        feedback = self.statuses.get("controller", {}).get("feedback") or {}
+        if feedback.get("updates_vent"):  # measured feedback: the capture stream stale past the vent (docs/real-arm.md)
+            lost.append(f"the controller vented {feedback['updates_vent']} updates for want of a capture pose")
+        return lost
 
     @property
     def feedback_ok(self) -> bool:
@@ -214,6 +264,7 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
             "simulator": Path(tmp) / "simulator.json",
             "controller": Path(tmp) / "controller.json",
             "twin": Path(tmp) / "twin.json",
+            BRIDGE: Path(tmp) / "regulator_bridge.json",
         }
         emulation = regulator_emulation(scenario, opts.sets, opts.emulate_regulators)
         result = _run_graph(scenario, opts, env_, files, (emulation, Path(tmp)) if emulation is not None else None)
@@ -227,6 +278,14 @@ def run_graph(scenario: str | Path, options: GraphOptions | None = None, **field
     if result.status == 0 and sim.get("persistent_error"):
         result.status, result.failed = 3, "simulator"
         result.reason = f"the simulator ended with a persistent error: {sim.get('message')}"
+    lost = result.lost_links()
+    if result.failed == EMULATOR:
+        code = result.processes[EMULATOR].poll() if EMULATOR in result.processes else None
+        lost.insert(0, f"the regulator link (the regulator emulator exited with status {code} mid-run)")
+        result.reason = "lost " + "; ".join(lost)
+    elif result.status == 0 and lost:
+        result.status, result.failed = 4, BRIDGE if result._bridge_problems() else "simulator"
+        result.reason = "the run reached its end, but: " + "; ".join(lost)
     return result
 
 
@@ -259,6 +318,8 @@ def _run_graph(
     params["controller"]["controller_node.status_file"] = str(status_files["controller"])
     if "twin" in params:
         params["twin"]["twin_node.status_file"] = str(status_files["twin"])
+    if BRIDGE in params:
+        params[BRIDGE]["bridge.status_file"] = str(status_files[BRIDGE])
     if record is not None:
         from ..nodes.recorder import NODE_NAME  # optional: rclpy (the graph's library imports no ROS until it records)
 
@@ -271,6 +332,8 @@ def _run_graph(
         params["trajectory"]["trajectory_node.wait_for_subscriber"] = NODE_NAME
     env_ = child_env(env)
     say = echo or (lambda _line: None)
+    if run_id := params["simulator"].get("simulator.run_id"):
+        say(f"bringup: run {run_id}: the simulator takes only the commands of the controller saying it (/diagnostics)")
     procs: dict[str, NodeProcess] = {}
     t0 = time.monotonic()
     old_term = signal.getsignal(signal.SIGTERM)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import struct
+import time
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -38,6 +39,7 @@ from ..control.node_core import TIP_KEYS, ControllerCore, Sync
 from ..messages import builders as M
 from ..messages.packers import (
     decode_topic,
+    header_frame,
     pack_diagnostic_array,
     pack_labelled,
     pack_stamped,
@@ -68,6 +70,11 @@ READ_ONLY = (
 )
 TIP_FLOATS = {"tip_pose": 7, "tip_twist": 6, "tip_wrench": 6}  # float64 fields after the header
 POSE_FLOATS = 7  # PoseStamped: position, quaternion x y z w
+# bringup's run id (controller_node.run_id) is said in the diagnostics every ANNOUNCE_PERIOD s of wall time from the
+# start until ANNOUNCE_AFTER s after the first answer (then in the periodic diagnostics): the simulator holds a command
+# of a process it has not heard say its run id, so the first command waits for it (docs/graph.md, "Domains")
+ANNOUNCE_PERIOD = 0.1
+ANNOUNCE_AFTER = 1.0
 
 
 @dataclass(frozen=True)
@@ -80,6 +87,7 @@ class ControllerNodeSettings:
     wait_for_subscriber: str
     priority: int
     status_file: str
+    run_id: str
 
 
 def state_values(out: Any, z_des: float, t_state: float) -> dict[str, float]:
@@ -124,6 +132,7 @@ class ControllerNode(Node):
         self.core.workspace = workspace_for(p)  # workspace.source: computed needs the model (sim/workspace.py)
         if is_position3d(p):  # the 3-D law needs the static model (sim/controllers.py), as the one-process runner
             self.core.controller = controller_for(p)
+        self.core.frame = contract.frames()["base"]  # the trajectory's set-points are in the base frame
         self.pub_diag = common.create_publisher(self, "diagnostics")
         common.create_subscription(self, "estop", self._on_estop, raw=True)
         self._taps = common.Taps(self)
@@ -134,6 +143,13 @@ class ControllerNode(Node):
         common.create_subscription(self, "pressure_measured", self._on_measured, raw=True)
         common.create_subscription(self, "twin_parameters", self._on_twin, raw=True)  # the twin's fitted arm
         common.raise_priority(self, s.priority)
+        self._first_answer: float | None = None  # monotonic time of the first answer (the announcements end after)
+        if (
+            s.run_id
+        ):  # say the run id until 1 s after the first answer: the simulator then knows this process's commands
+            self._announcer = self.create_timer(
+                ANNOUNCE_PERIOD, self._announce, clock=Clock(clock_type=ClockType.STEADY_TIME)
+            )
         c = self.core.controller.settings
         feed = "a pose stream (feedback measured)" if self.core.measured_tip is not None else f"sync {s.sync.value}"
         self.get_logger().info(
@@ -155,6 +171,17 @@ class ControllerNode(Node):
             key: common.create_subscription(self, key, functools.partial(self._on_event, key), raw=True)
             for key in events
         }
+        # controller_node.run_id: the tip states are taken from taps that give each message's publisher, and only
+        # those of the process that says the run id in its /diagnostics (the simulator's) are taken; the dispatched
+        # subscriptions only wake the node (docs/graph.md, "Run identity")
+        self._state_taps = {key: self._taps.add(key) for key in TIP_KEYS} if s.run_id else {}
+        self._ids = self._taps.add("diagnostics") if s.run_id else None
+        self._run_prefixes: set[bytes] = set()
+        self._other_runs: dict[bytes, str] = {}
+        self._prefix_since: dict[bytes, float] = {}
+        self._pending: list[tuple[str, bytes, bytes, float]] = []  # (key, message, participant, arrival)
+        if s.run_id:
+            self.create_timer(0.01, self._take_leftovers)
 
     def _start_measured(self) -> None:
         """Feedback measured: the capture driver's poses, a timer at controller.rate (docs/graph.md "Measured
@@ -228,9 +255,13 @@ class ControllerNode(Node):
         machine) the backlog is handled in this one callback, and only the newest state gets an answer in real
         time (the executor's later events find nothing to take).
         """
-        complete = self._store(key, data)
+        if self._ids is not None and key in self._state_taps:  # a wake-up: the states and their senders are the taps'
+            rclpy_private.take_waiting(self._event_subs[key])
+            complete = self._take_states(wait=0.002)
+        else:
+            complete = self._store(key, data)
         if complete or key == "setpoint":
-            if complete and self.core.sync is Sync.LATEST:
+            if complete and self.core.sync is Sync.LATEST and self._ids is None:
                 for k, sub in self._event_subs.items():
                     for msg in rclpy_private.take_waiting(sub):
                         self._store(k, msg)
@@ -238,6 +269,68 @@ class ControllerNode(Node):
                 for msg in self._taps.take(tapped):
                     self._store(tapped, msg)
             self.core.serve()
+
+    def _take_leftovers(self) -> None:
+        """States whose wake-up came before them on the taps (or waited for their process's word)."""
+        if self._take_states(wait=0.0):
+            for tapped in self._tapped:
+                for msg in self._taps.take(tapped):
+                    self._store(tapped, msg)
+            self.core.serve()
+
+    def _take_states(self, wait: float) -> bool:
+        """Take the tip messages waiting on the taps (up to ``wait`` s for one): this run's simulator's are stored,
+        another run's rejected and counted, a process not heard from yet waits; return whether a state completed."""
+        for key in self._state_taps:  # the wake-ups' own copies (the taps' are the ones taken)
+            rclpy_private.take_waiting(self._event_subs[key])
+        self._learn_runs()
+        got = [
+            (k, d, bytes(i["publisher_gid"]["data"])[:12])
+            for k, t in self._state_taps.items()
+            for d, i in rclpy_private.take_waiting(t, info=True)
+        ]
+        if not got and wait > 0.0:
+            end = time.perf_counter() + wait
+            while not got and time.perf_counter() < end:
+                got = [
+                    (k, d, bytes(i["publisher_gid"]["data"])[:12])
+                    for k, t in self._state_taps.items()
+                    for d, i in rclpy_private.take_waiting(t, info=True)
+                ]
+        now = time.monotonic()
+        items, self._pending = [*self._pending, *((k, d, p, now) for k, d, p in got)], []
+        complete = False
+        for key, data, prefix, _first in items:
+            if prefix in self._run_prefixes:
+                complete = self._store(key, data) or complete
+            elif prefix in self._other_runs:
+                self.core.reject_state(f"a simulator of run {self._other_runs[prefix]}")
+            elif now - self._prefix_since.setdefault(prefix, now) < 2.0:
+                self._pending.append((key, data, prefix, _first))
+            elif self._run_prefixes:
+                self.core.reject_state("a publisher that never said this run's id")
+            else:
+                complete = self._store(key, data) or complete  # no simulator said a run id: as before
+        return complete
+
+    def _learn_runs(self) -> None:
+        """Which processes said which run id in their /diagnostics (value run_id), by participant prefix."""
+        assert self._ids is not None
+        for data, info in rclpy_private.take_waiting(self._ids, info=True):
+            try:
+                statuses = decode_topic("diagnostics", data)["status"]
+            except Exception:  # noqa: BLE001 - a malformed diagnostics message says nothing about a run
+                continue
+            for status in statuses:
+                run = next((kv["value"] for kv in status.get("values", ()) if kv.get("key") == "run_id"), None)
+                if run is None:
+                    continue
+                prefix = bytes(info["publisher_gid"]["data"])[:12]
+                if run == self.settings.run_id:
+                    self._run_prefixes.add(prefix)
+                    self._other_runs.pop(prefix, None)
+                elif prefix not in self._run_prefixes:
+                    self._other_runs[prefix] = str(run)
 
     def _on_pose(self, data: bytes) -> None:
         """A capture driver's pose (capture frame): decoded and handed to the core; a malformed one is counted."""
@@ -289,6 +382,8 @@ class ControllerNode(Node):
     def _on_tick(self, ns: int | None = None) -> None:
         """One tick of the core at ``ns`` (default: the node's clock now), after what is waiting on the pose and
         set-point topics."""
+        if not isinstance(ns, int):
+            ns = None  # a timer's call (rclpy hands a timer callback with a parameter its TimerInfo): the clock now
         for msg in rclpy_private.take_waiting(self._pose_sub):
             self._on_pose(msg)
         for msg in self._taps.take("setpoint"):
@@ -300,10 +395,11 @@ class ControllerNode(Node):
         if key == "setpoint":
             try:
                 ns, r, v, a = unpack_setpoint(data)
-            except (ValueError, struct.error):
+                frame = header_frame(data)
+            except (ValueError, struct.error, UnicodeDecodeError):
                 self.get_logger().warning("ignored a malformed set-point", throttle_duration_sec=1.0)
                 return False
-            self.core.take_setpoint(ns, r, v, a)
+            self.core.take_setpoint(ns, r, v, a, frame)
             return False
         try:
             ns, _, values = unpack_stamped(data, TIP_FLOATS[key])
@@ -320,8 +416,27 @@ class ControllerNode(Node):
         self.pub_cmd.publish(pack_labelled([M.CHAMBER_LABEL], [float(v) for v in out.pressure], 3, 3))
 
     def publish_diagnostics(self, ns: int, status: dict[str, Any]) -> None:
-        """Publish the core's diagnostic status, stamped ``ns``."""
+        """Publish the core's diagnostic status, stamped ``ns`` (with the run id, when there is one)."""
+        if self.settings.run_id:
+            status = {**status, "values": {**status["values"], "run_id": self.settings.run_id}}
         self.pub_diag.publish(pack_diagnostic_array(M.diagnostic_array(ns, [status])))
+
+    def _announce(self) -> None:
+        """Until 1 s after the first answer: the diagnostics with the run id, every ANNOUNCE_PERIOD of wall time."""
+        now = time.monotonic()
+        if self.core.answered and self._first_answer is None:
+            self._first_answer = now
+        if self._first_answer is not None and now - self._first_answer > ANNOUNCE_AFTER:
+            self._announcer.cancel()
+            return
+        status = {
+            "name": "softarm/controller/run",
+            "hardware_id": "softarm_controller",
+            "level": "ok",
+            "message": f"run {self.settings.run_id}",
+            "values": {},
+        }
+        self.publish_diagnostics(self.get_clock().now().nanoseconds, status)
 
     def publish_estimate(self, ns: int, estimate: Any) -> None:
         """Publish the tip estimate an update was fed (base frame), stamped ``ns``, the control instant."""

@@ -80,6 +80,8 @@ class SimulatorSettings:
     max_loop_delay: float
     command_period: float
     status_file: str
+    command_sources: str
+    run_id: str
 
 
 class Outputs(Protocol):
@@ -169,7 +171,9 @@ class Simulator:
             "negative": 0,
             "over_limit": 0,
             "disturbance_over_limit": 0,
+            "foreign_publisher": 0,
         }
+        self.unverified = 0  # commands from a publisher the graph did not name yet (taken: discovery may lag)
         self.accepted = 0
         self.missed = 0  # lockstep steps that went ahead without their command
         self.solver_failures = 0  # steps that could not be solved (each one a step of a gap)
@@ -179,6 +183,11 @@ class Simulator:
         self.gap_time = 0.0  # sim time spent in gaps (held state)
         self.estop = False
         self.estops = 0
+        self.foreign_publishers: set[str] = set()  # every node seen publishing on the input that is not its source
+        self.foreign_now: list[str] = []  # those publishing there at the newest look
+        self.vents = 0  # times the chambers were vented for want of a command (simulator.command_timeout)
+        self.vented_steps = 0  # steps taken vented that way
+        self.first_vent_t: float | None = None  # sim time of the first such vent
         scenario = load_scenario(s.scenario) if s.scenario else None
         # An open-loop scenario drives the pressures itself (commands are then ignored).
         self.open_loop = scenario.pressure if scenario is not None and not scenario.closed_loop else None
@@ -230,6 +239,8 @@ class Simulator:
         self.wall_start = time.monotonic()
         self._diag_every = max(1, int(round(s.diagnostics_period / self.dt)))
         self.finished = False
+        self.finished_wall: float | None = None
+        self.started_wall: float | None = None  # time.time() the clock started (None: an open loop, or not yet)
         self.done = False
         # Until the first command (the controller is up), S_0 is republished and the clock stands still.
         self.started = self.open_loop is not None or not (s.wait_for_command or self.mode == "lockstep")
@@ -282,6 +293,7 @@ class Simulator:
         if self.started or not self._answered_first or not self.bridge_applying or not self.ready():
             return
         self.started = True
+        self.started_wall = time.time()
         self.wall_start = time.monotonic()
         self._k0 = self.plant.k
         self._align = self.mode == "realtime"
@@ -326,6 +338,31 @@ class Simulator:
             self.realtime_poll()  # the answer a due step may be waiting for
         elif self.mode == "lockstep" and self._awaiting:
             self._answer_step()  # the answer to S_k (good, or bad and replaced by the last good command)
+
+    def reject_foreign(self, who: str) -> None:
+        """A command from ``who``, a publisher that is not one of ``simulator.command_sources``: rejected, counted."""
+        self.rejected["foreign_publisher"] += 1
+        self.log.warning(
+            f"rejected a command from {who}: not this run's ({self.settings.command_sources}); "
+            f"{self.rejected['foreign_publisher']} so far",
+            throttle_duration_sec=1.0,
+        )
+
+    def take_foreign_publishers(self, topic: str, nodes: list[str]) -> None:
+        """The nodes publishing on the input ``topic`` now that are not this run's source (the node's look at the
+        graph): a new one is logged; all are counted in the diagnostics and the final status."""
+        new = [n for n in nodes if n not in self.foreign_publishers]
+        if new:
+            self.log.warning(
+                f"foreign publisher(s) on {topic}: {', '.join(new)} (not this run's "
+                f"{'controller' if self.source == 'pressure_cmd' else 'regulator bridge'}): the commands applied may "
+                "not be the loop's; counted in /diagnostics and the final status"
+            )
+        self.foreign_publishers.update(nodes)
+        changed = nodes != self.foreign_now
+        self.foreign_now = list(nodes)
+        if changed:
+            self.out.publish_diagnostics()
 
     def take_bridge_status(self, applying: bool, message: str) -> None:
         """A regulator bridge's diagnostics (pressure_measured): whether it applies the controller's commands (its
@@ -387,7 +424,11 @@ class Simulator:
         if age > timeout + 1e-12:
             if self.command_state != "vented":
                 self.log.warning(f"no command for {age:.3f} s (> command_timeout {timeout:g} s): venting to zero")
+                self.vents += 1
+                if self.first_vent_t is None:
+                    self.first_vent_t = self.t
             self.command_state = "vented"
+            self.vented_steps += 1
             return np.zeros(3)
         if age > 1.5 * self.dt and self.command_state == "ok":
             self.command_state = "holding"
@@ -588,6 +629,7 @@ class Simulator:
 
     def _finish(self) -> None:
         self.finished = True
+        self.finished_wall = time.time()
         self.out.publish_diagnostics(force=True)
         self.log.info(
             f"finished: t = {self.t:.6g} s after {self.plant.k} steps, real-time factor {self.real_time_factor():.3g}"
@@ -647,6 +689,11 @@ class Simulator:
             "solver_gap_time": self.gap_time,
             "estop": self.estop,
             "estops": self.estops,
+            "vents": self.vents,
+            "vented_time": self.vented_steps * self.dt,
+            "foreign_publishers": " ".join(sorted(self.foreign_publishers)),
+            "foreign_publishers_now": len(self.foreign_now),
+            "unverified_commands": self.unverified,
             "answer_waits": self._waits,
             "answer_wait_mean": self._waited / self._waits if self._waits else 0.0,
         }
@@ -673,6 +720,8 @@ class Simulator:
             problems.append("estop asserted: vented")
         if self.command_state == "vented":
             problems.append("no command: vented")
+        if self.foreign_publishers:
+            problems.append(f"foreign publishers on the input: {', '.join(sorted(self.foreign_publishers))}")
         if self.gaps:
             problems.append(f"recovered from {self.gaps} solver gaps ({self.gap_time:.3g} s held)")
         rtf = self.real_time_factor()
@@ -695,6 +744,8 @@ class Simulator:
             "t": self.t,
             "steps": self.plant.k,
             "finished": self.finished,  # reached simulator.duration (bringup's end of the run)
+            "finished_wall": self.finished_wall,  # time.time() it did (None: it did not)
+            "started_wall": self.started_wall,  # time.time() the clock started
             "persistent_error": self.failing_since is not None,
             "solver_error": self.fail_cause if self.failing_since is not None else "",
             "solver_failures": self.solver_failures,
@@ -704,6 +755,11 @@ class Simulator:
             "rejected": dict(self.rejected),
             "missed_commands": self.missed,
             "estops": self.estops,
+            "vents": self.vents,
+            "vented_time": self.vented_steps * self.dt,
+            "first_vent_t": self.first_vent_t,
+            "foreign_publishers": sorted(self.foreign_publishers),
+            "unverified_commands": self.unverified,
             "real_time_factor": self.real_time_factor(),
             "latency_median": med,
             "latency_p99": p99,
