@@ -148,7 +148,7 @@ def test_injected_delay_realtime_gains_hold_and_the_paper_gains_are_reported(tmp
 
 
 def test_workspace_clamps_and_the_runner_applies_it(tmp_path):
-    w = Workspace(0.165, 0.25, 0.02)
+    w = Workspace.from_config({"workspace.z_min": 0.165, "workspace.z_max": 0.25, "workspace.radius": 0.02})
     r, v, a, clamped = w.clamp([0.0, 0.0, 5.0], [0.1, 0.0, 1.0], [0.0, 0.0, 2.0])
     assert clamped and r.tolist() == [0.0, 0.0, 0.25] and v.tolist() == [0.1, 0.0, 0.0] and a[2] == 0.0
     r, _, _, clamped = w.clamp([0.03, 0.04, -1.0])

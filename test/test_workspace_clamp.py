@@ -10,7 +10,7 @@ import pytest
 
 from softarm_ros.control.workspace import Workspace
 
-W = Workspace(z_min=0.165, z_max=0.25, radius=0.02)
+W = Workspace.from_config({"workspace.z_min": 0.165, "workspace.z_max": 0.25, "workspace.radius": 0.02})
 V, A = [0.1, -0.2, 0.3], [1.0, 2.0, -3.0]
 
 

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from .. import config
+from ..control.workspace import Workspace
 from ..paths import config_path
 from ..sim.controllers import controller_for
 from ..sim.runner import Lockstep, make_arm
@@ -47,7 +49,7 @@ def _run_closed_loop(name: str, duration: float | None) -> dict[str, Any]:
         controller=controller_for(scenario.params),
         trajectory=scenario.make_trajectory,
     )
-    if scenario.params.get("workspace.source") == "computed":  # (the box alone: not clamped here, as before)
+    if config.settings(Workspace, scenario.params).source == "computed":  # (the box alone: not clamped here, as before)
         loop.workspace = workspace_for(scenario.params)
     n_steps = int(round((scenario.duration if duration is None else min(duration, scenario.duration)) / loop.dt))
     loop.start()

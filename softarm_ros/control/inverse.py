@@ -31,7 +31,7 @@ from ..errors import ConfigError
 
 __all__ = ["TOLERANCE", "InverseResult", "TipMap", "jacobian", "solve", "tip_map"]
 
-#: a target counts as reached when the static tip of the answer is this close (m); acceptance 1 of issue 26: 1e-6
+#: a target counts as reached when the static tip of the answer is this close (m; docs/model.md, "Inverse statics")
 TOLERANCE = 1e-7
 #: forward-difference step of the Jacobian, as a fraction of the pressure range (100 Pa of 100 kPa)
 FD_STEP = 1e-3

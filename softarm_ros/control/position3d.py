@@ -21,8 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
@@ -43,6 +42,7 @@ from .smc import (
     _SIGMA,
     ControllerSettings,
     ControlOutput,
+    Position3DSettings,
     SlidingModeController,
     TipMeasurement,
 )
@@ -53,21 +53,6 @@ __all__ = ["Position3DController", "Position3DSettings"]
 _SLOTS = np.concatenate(
     [np.arange(f.start, f.stop) for f in (_P, _E1, _E2, _SIGMA, _INT)] + [np.array([_FZ_CMD, _FZ, _FRACTION, _SAT])]
 )
-
-
-@dataclass(frozen=True)
-class Position3DSettings:
-    """The task-space gains and the model's refresh periods (``controller.position3d.*``)."""
-
-    GROUP: ClassVar[str] = "controller.position3d"
-
-    kp: np.ndarray  # 1, per base axis x, y, z: static loop gains
-    kd: np.ndarray  # s
-    ki: np.ndarray  # 1/s
-    lead: np.ndarray  # s: the feedforward taken at r_des + lead v_des + lead2 a_des (per axis)
-    lead2: np.ndarray  # s^2
-    model_period: float  # s between exact inverse-statics refreshes of the feedforward
-    jacobian_period: float  # s between Jacobian refreshes
 
 
 # what a retuned controller carries over: the schedule, the counters, the integral and the model's linearisation
@@ -109,11 +94,12 @@ class Position3DController(SlidingModeController):
     @classmethod
     def from_config_with_model(cls, params: Mapping[str, Any], model: Any) -> Position3DController:
         """Build from flat validated parameters and the static model of the nominal arm."""
+        settings = ControllerSettings.from_config(params)
         return cls(
-            ControllerSettings.from_config(params),
+            settings,
             config.settings(ArmParameters, params),
             model,
-            config.settings(Position3DSettings, params),
+            settings.position3d,
             config.settings(RegulatorSettings, params),
         )
 

@@ -41,7 +41,22 @@ from .allocation import ChamberMap
 from .estimator import TipWrenchEstimator
 from .feedforward import SetpointFeedforward
 
-__all__ = ["ControllerSettings", "ControlOutput", "SlidingModeController", "TipMeasurement"]
+__all__ = ["ControllerSettings", "ControlOutput", "Position3DSettings", "SlidingModeController", "TipMeasurement"]
+
+
+@dataclass(frozen=True)
+class Position3DSettings:
+    """The task-space gains and the model's refresh periods (``controller.position3d.*``)."""
+
+    GROUP: ClassVar[str] = "controller.position3d"
+
+    kp: np.ndarray  # 1, per base axis x, y, z: static loop gains
+    kd: np.ndarray  # s
+    ki: np.ndarray  # 1/s
+    lead: np.ndarray  # s: the feedforward taken at r_des + lead v_des + lead2 a_des (per axis)
+    lead2: np.ndarray  # s^2
+    model_period: float  # s between exact inverse-statics refreshes of the feedforward
+    jacobian_period: float  # s between Jacobian refreshes
 
 
 @dataclass(frozen=True)
@@ -69,6 +84,8 @@ class ControllerSettings:
     kd_theta: float
     projection: str  # "base_z" or "tip_axis"
     max_loop_delay: float  # s; 0: derived from the gains (loopcheck.tolerated_delay)
+    mode: str  # "extension" (the paper's law, eq. 18-27) or "position3d" (control/position3d.py)
+    position3d: Position3DSettings  # controller.position3d.*: the gains of mode position3d
 
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> ControllerSettings:

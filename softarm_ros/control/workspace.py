@@ -32,10 +32,12 @@ class Workspace:
     z_min: float
     z_max: float
     radius: float
+    source: str  # "box": these limits only; "computed": also the reachable set (sim/workspace.py builds it)
+    resolution: int  # pressure grid points per axis of the computed workspace (control/reachable.py)
 
     @classmethod
     def from_config(cls, params: Mapping[str, Any]) -> Workspace:
-        """Build from ``workspace.z_min``, ``workspace.z_max``, ``workspace.radius`` (a missing key: the default)."""
+        """Build from ``workspace.*`` (a missing key: the default)."""
         return settings(cls, params)
 
     def describe(self) -> str:

@@ -6,7 +6,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from ..control import SlidingModeController, build_controller
+from .. import config
+from ..control import ControllerSettings, SlidingModeController, build_controller
 from ..control.position3d import Position3DController
 from ..model import CosseratArm
 
@@ -15,7 +16,7 @@ __all__ = ["controller_for", "is_position3d"]
 
 def is_position3d(params: Mapping[str, Any]) -> bool:
     """Whether ``controller.mode`` is position3d."""
-    return params.get("controller.mode", "extension") == "position3d"
+    return config.settings(ControllerSettings, params).mode == "position3d"
 
 
 def controller_for(params: Mapping[str, Any]) -> SlidingModeController:

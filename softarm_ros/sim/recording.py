@@ -28,6 +28,7 @@ from ..arm.rotations import quaternion_xyzw, quaternions_xyzw
 from ..bag import BagWriter, run_metadata
 from ..control import ControllerSettings
 from ..control.measured import FeedbackState
+from ..control.workspace import Workspace
 from ..errors import OutputWriteError
 from ..messages import QosProfile, encode
 from ..messages import builders as msgs
@@ -95,7 +96,7 @@ class McapSink:
         self._mocap_frame = config.settings(SensorSettings, full).frame_id
         # workspace.source: computed: the reachable set's boundary as a marker in the first message (cached per arm)
         self._workspace: Any = None
-        if full.get("workspace.source") == "computed":
+        if config.settings(Workspace, full).source == "computed":
             ws = computed_workspace(full)[0]
             self._workspace = workspace_marker(ws.tips[ws.triangles])
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from ..config import package_defaults, settings
+from ..config import settings
 from ..control import ControllerSettings
 from ..control.reachable import ComputedWorkspace, load_or_compute
 from ..control.workspace import ClampedWorkspace, Workspace
@@ -30,7 +30,7 @@ def workspace_key(params: Mapping[str, Any]) -> dict[str, Any]:
     keyed = {k: v for k, v in params.items() if k.startswith("arm.")}
     keyed.update({"solver.n_nodes": solver.n_nodes, "solver.tolerance": solver.tolerance})
     keyed.update({"controller.p_min": lo, "controller.p_max": hi})
-    keyed["workspace.resolution"] = int(params.get("workspace.resolution", package_defaults()["workspace.resolution"]))
+    keyed["workspace.resolution"] = settings(Workspace, params).resolution
     return keyed
 
 
@@ -41,7 +41,7 @@ def computed_workspace(
     whether it came from the cache."""
     bounds = _bounds(params)
     keyed = workspace_key(params)
-    resolution = int(keyed["workspace.resolution"])
+    resolution = settings(Workspace, params).resolution
     ws, cached = load_or_compute(keyed, lambda: CosseratArm.from_config(params), bounds, resolution, progress)
     return ws.with_model(CosseratArm.from_config(params), bounds), cached
 
@@ -50,6 +50,6 @@ def workspace_for(params: Mapping[str, Any]) -> Workspace | ClampedWorkspace:
     """The box (``workspace.source: box``, the default: today's clamp, to the bit), or the box and the reachable
     set (``computed``)."""
     box = Workspace.from_config(params)
-    if params.get("workspace.source", "box") != "computed":
+    if box.source != "computed":
         return box
     return ClampedWorkspace(box, computed_workspace(params)[0])
