@@ -49,3 +49,7 @@ def test_hil_commands_run_as_written(tmp_path, ros_domain, name):
     assert commands(log)[-1]["verb"] == "VENT", commands(log)[-3:]
     if name == "bringup":  # the bridge came up through its lifecycle inside the graph
         assert "[regulator_bridge]" in out and "active: applying pressure commands" in out, out[-3000:]
+        # issue 27, item 4: the documented run's loop check counted a period per 1 ms (7201 of 8001 "late", a
+        # structural false alarm); on the states' own grid (solver.dt) the share is the machine's, not 90 %
+        check = re.search(r"controller: loop check \S+.*?\((\d+) of (\d+) periods late", out)
+        assert check and int(check.group(1)) < 0.5 * int(check.group(2)), out[-3000:]

@@ -246,6 +246,7 @@ class ControllerCore:
             arm = replace(arm, youngs_modulus=self.twin_model[0], tip_mass=self.twin_model[1])
         self.controller = self.controller.retuned(gains, arm)
         self.tolerated = tolerated_delay(gains, dt=self.dt)
+        self.loop.tolerated = self.tolerated
 
     def take_model(self, youngs_modulus: float, tip_mass: float) -> bool:
         """The twin's fitted arm (``twin_parameters``, docs/model.md "The twin"): the controller's model takes it,
