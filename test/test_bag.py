@@ -49,6 +49,8 @@ def _sample(key: str, i: int) -> dict:
         return M.pose_array(ns, "softarm_base", pos, [[0, 0, 0, 1]] * 21)
     if key in ("pressure_cmd", "pressure_measured"):
         return M.pressure_array([1000.0 * i, 2.5e4, 0.0])
+    if key in ("twin_residual", "twin_parameters"):  # labelled Float64MultiArrays, as the controller state
+        return M.controller_state({"t": 0.001 * i, "youngs_modulus": 3.5e5 + i, "tip_mass": 0.2})
     if key == "controller_state":
         return M.controller_state({"sigma": 0.25, "e1": -1e-4, "e2": float(i), "F_z": 3.0, "saturated": 0.0})
     if key == "setpoint":

@@ -223,6 +223,7 @@ def node_parameters(
         bridge = _emulated_bridge(bridge, path, emulator_link)
     if bridge:
         out["regulator_bridge"] = {**bridge, "bridge.autostart": bridge.get("bridge.autostart", "active")}
+        out["simulator"].setdefault("simulator.input", "pressure_measured")
     if emulated:
         # The controller's model of the chain it drives: the regulators' dead time and the bridge's sample and hold
         # at bridge.rate (half a period on average), as `softarm calibrate --regulator` finds it on commanded against
@@ -230,7 +231,6 @@ def node_parameters(
         rate = float(out["regulator_bridge"].get("bridge.rate", package_defaults()["bridge.rate"]))
         dead = float(sc.params.get("regulator.dead_time", package_defaults()["regulator.dead_time"]))
         out["controller"]["regulator.dead_time"] = dead + 0.5 / rate
-        out["simulator"].setdefault("simulator.input", "pressure_measured")
     # A controller on measured feedback updates at its own rate, not once a state: its commands are that far apart
     # by design, not counted late by the simulator's loop check (simulator.command_period)
     if settings(ControllerSettings, nominal).feedback == "measured":
