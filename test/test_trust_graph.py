@@ -457,7 +457,7 @@ def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_p
             cmd.publish(pressure_command([90e3, 90e3, 90e3]))
             sp.publish(wrong_frame)
             sp.publish(far_future)
-            time.sleep(0.05)
+            time.sleep(0.01)  # all within 0.2 s: a lockstep run of 2.5 s may end in about 1 s of wall time
         time.sleep(1.0)  # the simulator's look at the graph (every 0.5 s) sees the intruder while it is there
         states = probe.get("controller_state")
         tips = [m.pose.position.z for m in probe.get("tip_pose")]

@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from ..config import SPECS
+from ..arm import ArmParameters
+from ..config import SPECS, settings
 from ..control import controller_defaults
 from ..errors import CalibrationError, SoftarmError
 from ..sim.compare import CompareInputs, load_inputs
@@ -91,7 +92,8 @@ Dataset = StaticData | SeriesData
 # widest command limits a run may have (the ranges of controller.p_min and controller.p_max, which bound what
 # `softarm simulate` takes: a vacuum chamber's -40 kPa is measured data, 5 MPa or -200 kPa are not); a tip further
 # than POSITION_LENGTHS arm lengths from the base is not a tip position of this arm (most often mm for m).
-PRESSURE_RANGE = (float(SPECS["controller.p_min"].lo or 0.0), float(SPECS["controller.p_max"].hi or 0.0))
+_P_MIN, _P_MAX = (SPECS[f"controller.{bound}"] for bound in ("p_min", "p_max"))  # the specs, not parameter values
+PRESSURE_RANGE = (float(_P_MIN.lo or 0.0), float(_P_MAX.hi or 0.0))
 POSITION_LENGTHS = 10.0
 VACUUM_PA = 101325.0  # a gauge pressure below -1 atm is none
 FORCE_LIMIT_N = 1.0e3  # a known tip force above 1 kN on a soft arm of a few hundred grams is a unit error
@@ -217,7 +219,7 @@ def _check_plausible(path: Path, params: dict[str, Any], pressure: np.ndarray, p
         + " (the most a run may command: the range of controller.p_min and controller.p_max, as softarm simulate "
         "holds them; the columns are Pa, not kPa or bar)",
     )
-    length = float(limits["arm.length"])
+    length = float(settings(ArmParameters, limits).length)
     reach = POSITION_LENGTHS * length
     far = np.abs(position) > reach
     if np.any(far):

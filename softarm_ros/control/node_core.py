@@ -263,7 +263,6 @@ class ControllerCore:
         self.twin_model = (float(youngs_modulus), float(tip_mass))
         self.twin_model_updates += 1
         return True
-        self.loop.tolerated = self.tolerated
 
     # ------------------------------------------------------------------ inputs
     def set_estop(self, on: bool) -> None:

@@ -360,7 +360,8 @@ def load_inputs(
 
 
 def trust_warnings(stamps: np.ndarray, conflicting: int, trust: Mapping[str, str], topic: str) -> list[str]:
-    """Warnings of foreign or backward data in a recording (issue 27): tip poses stamped before the one before them
+    """Warnings of foreign or backward data in a recording (docs/recordings.md): tip poses stamped before the one
+    before them
     (in the order they were published), poses of one stamp at two positions, and what the recorder's
     ``softarm_trust`` metadata says (several publishers of a state topic, backward stamps).
 
