@@ -470,6 +470,7 @@ def _busy(stop_at: float) -> None:
         time.sleep(0.01)
 
 
+@pytest.mark.long  # a whole graph run of 10-20 s: make long (make test's 10 minutes)
 def test_busy_loop_beside_the_graph_is_warned_in_diagnostics_and_summary(tmp_path, ros_domain):
     """Two busy loops above the loop's priority, one per CPU, three quarters of the time: the periods they take
     are late; the simulator's and the controller's loop check go WARN, and the bringup summary says so."""

@@ -19,6 +19,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 import rclpy
 from geometry_msgs.msg import PoseStamped
 from hil_util import BIN, bridge_node, commands, emulator, raised_priority, wait_for
@@ -353,6 +354,7 @@ def _end_pressures(run: dict, t_end: float) -> tuple[float, float, float]:
     return p_closed, p_dev, p_cmd
 
 
+@pytest.mark.long  # a whole graph run of 10-20 s: make long (make test's 10 minutes)
 def test_hil_loop_settles_within_1mm(tmp_path, ros_domain):
     run = _run_loop(tmp_path, ros_domain, (), T_END)
     sc, dt, tips, sets = run["sc"], run["dt"], run["tips"], run["sets"]

@@ -133,6 +133,7 @@ trajectory: {type: circle, start: home, t0: 0.1, move: 0.5, center: [0.0, 0.0, 0
 """
 
 
+@pytest.mark.long  # a whole graph run of 10-20 s: make long (make test's 10 minutes)
 def test_position3d_lockstep_over_dds_equals_the_one_process_run(tmp_path, ros_domain):
     # acceptance 6 for the 3-D law: simulator, controller (position3d, its own static model) and trajectory nodes in
     # lockstep record the same tip, to the bit, as the one-process runner

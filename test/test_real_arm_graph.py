@@ -15,6 +15,7 @@ from __future__ import annotations
 import re
 import subprocess
 
+import pytest
 from hil_util import SOFTARM
 from rosbags.highlevel import AnyReader
 
@@ -24,6 +25,7 @@ from softarm_ros.paths import config_path
 from softarm_ros.sim.scenario import load_scenario
 
 
+@pytest.mark.long  # a whole graph run of 10-20 s: make long (make test's 10 minutes)
 def test_the_real_arm_chain_through_bringup_holds_its_setpoints_and_its_recording_compares(tmp_path, ros_domain):
     scenario = config_path("scenarios/real_arm_setpoint.yaml")
     proc = subprocess.run(
@@ -71,6 +73,7 @@ def test_the_real_arm_chain_through_bringup_holds_its_setpoints_and_its_recordin
     assert plot.returncode == 0 and (tmp_path / "run.png").stat().st_size > 10_000, plot.stderr
 
 
+@pytest.mark.long  # a whole graph run of 10-20 s: make long (make test's 10 minutes)
 def test_the_twin_node_runs_beside_the_chain_and_publishes_its_residual(tmp_path, ros_domain):
     """Issue 25, item 1: ``softarm bringup config/scenarios/real_arm_twin.yaml --record`` (twin.enabled) starts the
     twin node beside the chain: its residual on the contract's twin_residual (a labelled Float64MultiArray) and its

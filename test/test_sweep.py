@@ -158,6 +158,7 @@ def _stop(procs):
             p.wait()
 
 
+@pytest.mark.long  # a whole graph run of 10-20 s: make long (make test's 10 minutes)
 def test_an_existing_scheduler_with_two_worker_processes_gives_the_local_rows(tmp_path):
     """``dask scheduler`` and two ``dask worker`` processes on loopback, reached by --scheduler."""
     sc = _scenario(tmp_path)

@@ -498,6 +498,7 @@ def test_trust_warnings_name_backward_stamps_conflicts_and_several_publishers():
     assert "more than one publisher on /softarm/tip_pose" in out[2]
 
 
+@pytest.mark.long  # a whole graph run of 10-20 s: make long (make test's 10 minutes)
 def test_two_graphs_forced_onto_one_domain_reject_each_others_commands_and_compare_warns(tmp_path):
     """The lock bypassed (SOFTARM_DOMAIN_LOCKED: a child of a run that chose the domain), two realtime graphs on one
     domain, their nodes of the same names: each simulator rejects the other controller's commands and each controller
