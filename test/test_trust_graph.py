@@ -436,7 +436,8 @@ def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_p
     while a lockstep bringup runs: the simulator rejects every foreign command (by its publisher's gid) and names the
     publisher (WARN in the summary, exit 4), the controller rejects and counts both kinds of set-point; the tip stays
     at the run's own set-point (0.18 m), never driven to the intruder's pressures or 0.24 m."""
-    scenario = write_scenario(tmp_path / "short.yaml", SHORT.format(duration=2.5))
+    # 6 s of sim time: the intruder (found by discovery, then 1 s of messages) is heard while the run goes on
+    scenario = write_scenario(tmp_path / "short.yaml", SHORT.format(duration=6.0))
     proc = subprocess.Popen(
         [SOFTARM, "bringup", str(scenario), "--mode", "lockstep", *os.environ.get("TRUST_TEST_SETS", "").split()],
         env=ros_domain,
@@ -449,6 +450,8 @@ def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_p
         cmd = probe.publisher("pressure_cmd")
         sp = probe.publisher("setpoint")
         probe.wait(lambda: probe.sim_time() > 0.2, 60.0, "the run to start")
+        # matched first: a message published before discovery pairs the publisher with a subscriber is not delivered
+        probe.wait(lambda: sp.get_subscription_count() > 0 and cmd.get_subscription_count() > 0, 30.0, "the match")
         base = contract.frames()["base"]
         zero = np.zeros(3)
         wrong_frame = pack_setpoint(int(probe.sim_time() * 1e9), "map", np.array([0.0, 0.0, 0.24]), zero, zero)
@@ -457,7 +460,7 @@ def test_foreign_commands_and_set_points_are_rejected_and_counted_over_dds(tmp_p
             cmd.publish(pressure_command([90e3, 90e3, 90e3]))
             sp.publish(wrong_frame)
             sp.publish(far_future)
-            time.sleep(0.01)  # all within 0.2 s: a lockstep run of 2.5 s may end in about 1 s of wall time
+            time.sleep(0.05)
         time.sleep(1.0)  # the simulator's look at the graph (every 0.5 s) sees the intruder while it is there
         states = probe.get("controller_state")
         tips = [m.pose.position.z for m in probe.get("tip_pose")]

@@ -122,22 +122,23 @@ class TwinNode(Node):
             return
         self.twin.setpoint(ns * 1e-9, v, a)
 
-    def _on_command(self, data: bytes) -> None:
+    def _pressures(self, data: bytes) -> tuple[float, ...] | None:
+        """The three chamber pressures of a Float64MultiArray (None, counted, when malformed)."""
         try:
             values = unpack_float64_data(data)
         except (ValueError, struct.error):
+            values = ()
+        if len(values) != 3:
             self.bad_messages += 1
-            return
-        if len(values) == 3:
+            return None
+        return values
+
+    def _on_command(self, data: bytes) -> None:
+        if (values := self._pressures(data)) is not None:
             self.twin.command(self._now(), values)
 
     def _on_measured(self, data: bytes) -> None:
-        try:
-            values = unpack_float64_data(data)
-        except (ValueError, struct.error):
-            self.bad_messages += 1
-            return
-        if len(values) == 3:
+        if (values := self._pressures(data)) is not None:
             self.twin.measured_pressure(self._now(), values)
 
     def _on_pose(self, data: bytes) -> None:
