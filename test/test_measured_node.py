@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_helpers import NodeProc, Probe
@@ -215,6 +216,7 @@ class _Quiet:
     warning = error = info
 
 
+@pytest.mark.long  # 8-10 s of runs: make long (make test's 10 minutes)
 def test_on_sim_time_the_controller_starts_the_simulators_clock_and_holds_a_setpoint(tmp_path, ros_domain):
     """The simulator holds its clock until a first command; the controller on sim time ticks once on the steady
     clock to give it, then on the sim clock at controller.rate, fed the emulated mocap (120 Hz, 0.1 mm, 5 ms late)

@@ -137,6 +137,7 @@ def test_120s_of_a_double_sine_with_noise_names_no_fault():
     assert twin["faults"] == [], twin["faults"]
 
 
+@pytest.mark.long  # 8-10 s of runs: make long (make test's 10 minutes)
 def test_the_offline_twin_on_a_recording_gives_the_live_runs_parameters_and_faults(tmp_path):
     """Acceptance 5: ``softarm simulate --out`` of the mismatched arm with a leak, live twin in ``--summary``; then
     ``softarm twin RECORDING.mcap --json`` on that file (the same code, fed only what a real arm gives): the same

@@ -289,7 +289,10 @@ def test_plot_shape_times_and_bad_ones(runs, capsys):
     assert times[1] == pytest.approx(0.05, abs=1.5e-3) and times[2] == pytest.approx(0.25, abs=1.5e-3)
 
 
-@pytest.mark.parametrize("kind", ["simulate", "bringup"])
+@pytest.mark.parametrize(
+    "kind",
+    ["simulate", pytest.param("bringup", marks=pytest.mark.long)],  # bringup's: make long (10 minutes)
+)
 def test_animate_renders_a_gif(runs, kind, capsys):
     from PIL import Image
 
