@@ -35,6 +35,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from .. import contract
 from ..errors import SoftarmError
+from ..messages.packers import decode_topic
 from ..messages.qos import QosProfile
 from ..realtime import process_threads, set_realtime_priority
 from .rclpy_private import RCLError, events_executor, take_waiting
@@ -342,3 +343,24 @@ def stop_on_signals(event: threading.Event) -> Iterator[Any]:
     finally:
         for sig, previous in handlers.items():
             signal.signal(sig, previous)
+
+
+def learn_runs(sub: Any, run_id: str, ours: set[bytes], others: dict[bytes, str]) -> None:
+    """Read which processes said which run id in their /diagnostics (value ``run_id``), by participant prefix (the
+    first 12 bytes of a publisher's gid): those saying ``run_id`` into ``ours``, the others into ``others``. ``sub``
+    is a taken (never dispatched) diagnostics subscription (docs/graph.md, "Run identity")."""
+    for data, info in take_waiting(sub, info=True):
+        try:
+            statuses = decode_topic("diagnostics", data)["status"]
+        except Exception:  # noqa: BLE001 - a malformed diagnostics message says nothing about a run
+            continue
+        for status in statuses:
+            run = next((kv["value"] for kv in status.get("values", ()) if kv.get("key") == "run_id"), None)
+            if run is None:
+                continue
+            prefix = bytes(info["publisher_gid"]["data"])[:12]
+            if run == run_id:
+                ours.add(prefix)
+                others.pop(prefix, None)
+            elif prefix not in ours:
+                others[prefix] = str(run)

@@ -205,23 +205,9 @@ class SimulatorNode(Node):
         return taken
 
     def _learn_runs(self) -> None:
-        """Read which processes said which run id in their /diagnostics (value run_id), by participant prefix."""
+        """Which processes said which run id in their /diagnostics (common.learn_runs)."""
         assert self._ids is not None
-        for data, info in rclpy_private.take_waiting(self._ids, info=True):
-            try:
-                statuses = decode_topic("diagnostics", data)["status"]
-            except Exception:  # noqa: BLE001 - a malformed diagnostics message says nothing about a run
-                continue
-            for status in statuses:
-                run = next((kv["value"] for kv in status.get("values", ()) if kv.get("key") == "run_id"), None)
-                if run is None:
-                    continue
-                prefix = bytes(info["publisher_gid"]["data"])[:12]
-                if run == self._run_id:
-                    self._run_prefixes.add(prefix)
-                    self._other_runs.pop(prefix, None)
-                elif prefix not in self._run_prefixes:
-                    self._other_runs[prefix] = str(run)
+        common.learn_runs(self._ids, self._run_id, self._run_prefixes, self._other_runs)
 
     def _run_sender(self, gid: bytes, first: float) -> tuple[str, str]:
         """Whether a command's publisher is this run's ("ok"), another's ("reject") or not known yet ("wait"; after
